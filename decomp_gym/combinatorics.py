@@ -1,0 +1,298 @@
+"""Counting, enumerating and uniformly sampling input-trees (paper appendices A and C).
+
+A tree is built in three steps: a set partition of the ``m`` inputs into ``r`` groups, a rooted tree
+over the groups (the virtual root is vertex ``r``), and a label in ``0..r-1`` for every state such that
+every leaf group owns a state. Enumeration and sampling follow these steps.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import lru_cache
+from math import comb, factorial
+from typing import Iterator
+
+import numpy as np
+
+from .tree import InputTree, Node
+
+
+def _check_sizes(n: int, m: int) -> tuple[int, int]:
+    if isinstance(n, bool) or isinstance(m, bool) or int(n) != n or int(m) != m or n < 1 or m < 1:
+        raise ValueError(f"n and m must be positive integers, got n={n!r}, m={m!r}")
+    return int(n), int(m)
+
+
+@lru_cache(maxsize=None)
+def surjections(a: int, b: int) -> int:
+    """``Delta^a_b``: the number of surjections from an ``a``-set onto a ``b``-set."""
+    return sum((-1) ** c * comb(b, c) * (b - c) ** a for c in range(b))
+
+
+def structures(r: int, k: int) -> int:
+    """Rooted trees over ``r`` labelled groups (under the virtual root) with exactly ``k`` leaves."""
+    return comb(r, k) * (surjections(r - 1, r - k) + surjections(r - 1, r - k + 1))
+
+
+def state_assignments(n: int, r: int, k: int) -> int:
+    """Labellings of ``n`` states onto ``r`` groups in which each of the ``k`` leaves owns a state."""
+    return sum(comb(n, i) * surjections(n - i, k) * (r - k) ** i for i in range(n - k + 1))
+
+
+def partitions_count(m: int, r: int) -> int:
+    """Stirling number of the second kind: set partitions of ``m`` inputs into ``r`` groups."""
+    return surjections(m, r) // factorial(r)
+
+
+def count_terms(n: int, m: int) -> dict[tuple[int, int], int]:
+    """Trees with ``r`` groups and ``k`` leaves, keyed by ``(r, k)``, for ``r = 2..m``."""
+    n, m = _check_sizes(n, m)
+    return {(r, k): partitions_count(m, r) * structures(r, k) * state_assignments(n, r, k) for r in range(2, m + 1) for k in range(1, r + 1)}
+
+
+def count_by_groups(n: int, m: int) -> dict[int, int]:
+    """Trees with ``r`` groups, keyed by ``r``."""
+    out: dict[int, int] = {}
+    for (r, _), value in count_terms(n, m).items():
+        out[r] = out.get(r, 0) + value
+    return out
+
+
+def count(n: int, m: int) -> int:
+    """``N(n, m)``: the number of decompositions of a system with ``n`` states and ``m`` inputs.
+
+    Examples
+    --------
+    >>> count(10, 4)
+    121645676
+    """
+    return sum(count_terms(n, m).values())
+
+
+# ---- building blocks -----------------------------------------------------------------------------
+
+
+def set_partitions(m: int, r: int) -> Iterator[tuple[tuple[int, ...], ...]]:
+    """Every partition of ``range(m)`` into ``r`` non-empty groups, each ordered by smallest element."""
+
+    def grow(j: int, blocks: list[list[int]]):
+        if j == m:
+            if len(blocks) == r:
+                yield tuple(tuple(b) for b in blocks)
+            return
+        if m - j < r - len(blocks):
+            return
+        for b in blocks:
+            b.append(j)
+            yield from grow(j + 1, blocks)
+            b.pop()
+        if len(blocks) < r:
+            blocks.append([j])
+            yield from grow(j + 1, blocks)
+            blocks.pop()
+
+    yield from grow(0, [])
+
+
+def prufer_to_parents(code: tuple[int, ...], r: int) -> tuple[int, ...]:
+    """Decode a Pruefer code over vertices ``0..r`` (vertex ``r`` is the root) into parent indices.
+
+    Returns
+    -------
+    tuple of int
+        ``parent[g]`` for each group ``g < r``; ``-1`` means the virtual root.
+    """
+    size = r + 1
+    if len(code) != size - 2:
+        raise ValueError(f"a Pruefer code for {size} vertices has length {size - 2}, got {len(code)}")
+    degree = [1] * size
+    for v in code:
+        degree[v] += 1
+    adjacency: list[list[int]] = [[] for _ in range(size)]
+    for v in code:
+        leaf = min(u for u in range(size) if degree[u] == 1)
+        adjacency[leaf].append(v)
+        adjacency[v].append(leaf)
+        degree[leaf] -= 1
+        degree[v] -= 1
+    last = [u for u in range(size) if degree[u] == 1]
+    adjacency[last[0]].append(last[1])
+    adjacency[last[1]].append(last[0])
+    parent = [-2] * size
+    parent[r] = r
+    stack = [r]
+    while stack:
+        v = stack.pop()
+        for u in adjacency[v]:
+            if parent[u] == -2:
+                parent[u] = v
+                stack.append(u)
+    return tuple(-1 if parent[g] == r else parent[g] for g in range(r))
+
+
+@lru_cache(maxsize=None)
+def tree_shapes(r: int) -> tuple[tuple[int, ...], ...]:
+    """Every rooted tree over ``r`` labelled groups, as parent tuples (``-1`` = virtual root)."""
+    if r == 1:
+        return ((-1,),)
+    return tuple(prufer_to_parents(code, r) for code in itertools.product(range(r + 1), repeat=r - 1))
+
+
+def leaf_groups(parents: tuple[int, ...]) -> tuple[int, ...]:
+    """Groups that are nobody's parent."""
+    inner = set(parents)
+    return tuple(g for g in range(len(parents)) if g not in inner)
+
+
+@lru_cache(maxsize=8)
+def _all_labels(n: int, r: int) -> np.ndarray:
+    grids = np.indices((r,) * n, dtype=np.uint8).reshape(n, -1).T
+    grids.setflags(write=False)
+    return grids
+
+
+def build_tree(n: int, m: int, groups, parents, labels) -> InputTree:
+    """Assemble an :class:`InputTree` from groups, parent indices and a state label per state."""
+    r = len(groups)
+    own = [[] for _ in range(r)]
+    for i, g in enumerate(labels):
+        own[int(g)].append(i)
+    built: list[Node | None] = [None] * r
+    children: list[list[int]] = [[] for _ in range(r)]
+    for g, p in enumerate(parents):
+        if p >= 0:
+            children[p].append(g)
+
+    def make(g: int) -> Node:
+        if built[g] is None:
+            built[g] = Node(groups[g], tuple(own[g]), tuple(make(c) for c in children[g]))
+        return built[g]
+
+    return InputTree(n, m, tuple(make(g) for g in range(r) if parents[g] == -1))
+
+
+# ---- enumeration --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TreeBlock:
+    """A block of trees sharing groups and shape, differing in the state labels.
+
+    Attributes
+    ----------
+    groups : tuple of tuple of int
+        The input groups, ordered by smallest input.
+    parents : tuple of int
+        Parent group of each group; ``-1`` is the virtual root.
+    labels : ndarray of uint8, shape (B, n)
+        The group owning each state, one row per tree.
+    """
+
+    groups: tuple[tuple[int, ...], ...]
+    parents: tuple[int, ...]
+    labels: np.ndarray
+
+
+def enumerate_blocks(n: int, m: int, max_block: int = 65536) -> Iterator[TreeBlock]:
+    """Stream every decomposition once, in blocks of at most ``max_block`` trees (the fast path).
+
+    Memory stays at ``O(r^n)`` labels per shape, whatever the number of trees.
+    """
+    n, m = _check_sizes(n, m)
+    for r in range(2, m + 1):
+        labels_all = _all_labels(n, r)
+        for groups in set_partitions(m, r):
+            for parents in tree_shapes(r):
+                leaves = leaf_groups(parents)
+                valid = np.ones(len(labels_all), dtype=bool)
+                for leaf in leaves:
+                    valid &= (labels_all == leaf).any(axis=1)
+                labels = labels_all[valid]
+                for start in range(0, len(labels), max_block):
+                    yield TreeBlock(groups, parents, labels[start : start + max_block])
+
+
+def enumerate_all(n: int, m: int) -> Iterator[InputTree]:
+    """Every decomposition of an ``(n, m)`` system exactly once, as :class:`InputTree` values, streamed.
+
+    For millions of trees use :func:`enumerate_blocks`, which skips building Python objects.
+    """
+    for block in enumerate_blocks(n, m):
+        for labels in block.labels:
+            yield build_tree(n, m, block.groups, block.parents, labels)
+
+
+# ---- uniform sampling --------------------------------------------------------------------------
+
+
+def _draw(rng: np.random.Generator, weights: dict) -> object:
+    keys = list(weights)
+    total = sum(weights.values())
+    # Exact integer weights can exceed float precision in sum; the ratio is what matters.
+    probs = np.array([weights[k] / total for k in keys], dtype=float)
+    return keys[int(rng.choice(len(keys), p=probs / probs.sum()))]
+
+
+def random_partition(m: int, r: int, rng: np.random.Generator) -> tuple[tuple[int, ...], ...]:
+    """A uniformly random partition of ``range(m)`` into ``r`` groups (a uniform surjection, labels forgotten)."""
+    while True:
+        labels = rng.integers(0, r, size=m)
+        if len(np.unique(labels)) == r:
+            blocks = [tuple(int(j) for j in np.flatnonzero(labels == g)) for g in range(r)]
+            return tuple(sorted(blocks))
+
+
+def random_shape(r: int, k: int, rng: np.random.Generator) -> tuple[int, ...]:
+    """A uniformly random rooted tree over ``r`` groups with ``k`` leaves, from a Pruefer code.
+
+    The code has length ``r - 1`` over ``0..r`` (``r`` = root) with exactly ``r - k`` distinct non-root entries.
+    """
+    if not 1 <= k <= r:
+        raise ValueError(f"k must lie in 1..r={r}, got {k}")
+    if r == 1:
+        return (-1,)
+    inner = rng.choice(r, size=r - k, replace=False)
+    alphabet = np.append(inner, r)
+    while True:
+        code = rng.choice(alphabet, size=r - 1)
+        if set(inner.tolist()) <= set(code.tolist()):
+            return prufer_to_parents(tuple(int(c) for c in code), r)
+
+
+def random_labels(n: int, r: int, leaves: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Uniform state labels in ``0..r-1``, re-drawn until every leaf owns a state."""
+    while True:
+        labels = rng.integers(0, r, size=n)
+        if all((labels == leaf).any() for leaf in leaves):
+            return labels
+
+
+def sample_uniform(n: int, m: int, size: int, rng: np.random.Generator) -> list[InputTree]:
+    """Draw ``size`` decompositions uniformly at random (appendix C).
+
+    Parameters
+    ----------
+    n, m : int
+        Numbers of states and inputs.
+    size : int
+        Number of trees (duplicates possible).
+    rng : numpy.random.Generator
+        The source of every random draw.
+    """
+    n, m = _check_sizes(n, m)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if m < 2:
+        raise ValueError(f"a system with m={m} input has no decomposition; it needs at least two inputs")
+    terms = count_terms(n, m)
+    by_r = count_by_groups(n, m)
+    out = []
+    for _ in range(int(size)):
+        r = _draw(rng, by_r)
+        groups = random_partition(m, r, rng)
+        k = _draw(rng, {k: terms[(r, k)] for k in range(1, r + 1) if terms[(r, k)] > 0})
+        parents = random_shape(r, k, rng)
+        labels = random_labels(n, r, leaf_groups(parents), rng)
+        out.append(build_tree(n, m, groups, parents, labels))
+    return out

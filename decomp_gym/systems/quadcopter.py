@@ -1,0 +1,107 @@
+"""Quadcopter: a rigid body with ZYX Euler angles; horizontal position is not a state (SPEC section 3)."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+from .problem import ControlProblem
+
+#: Mass, principal inertia (diagonal), arm length, rotor moment factor, gravity.
+PARAMETERS = {"m": 0.5, "I": (4.86e-3, 4.86e-3, 8.8e-3), "l": 0.225, "k_M": 0.0382550336, "g": 9.81}
+
+STATE_NAMES = ("z", "phi", "theta", "psi", "dx", "dy", "dz", "dphi", "dtheta", "dpsi")
+INPUT_NAMES = ("T", "F_phi", "F_theta", "F_psi")
+
+
+def euler_rate_matrix(phi, theta):
+    """``W(phi, theta)`` with body rates ``omega = W deta``, shape ``(..., 3, 3)``."""
+    phi, theta = np.broadcast_arrays(phi, theta)
+    sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    one, zero = np.ones_like(sp), np.zeros_like(sp)
+    return np.stack(
+        [np.stack([one, zero, -st], -1), np.stack([zero, cp, sp * ct], -1), np.stack([zero, -sp, cp * ct], -1)], -2
+    )
+
+
+def euler_rate_matrix_dot(phi, theta, dphi, dtheta):
+    """Exact time derivative ``dW/dt`` of :func:`euler_rate_matrix`, shape ``(..., 3, 3)``."""
+    phi, theta, dphi, dtheta = np.broadcast_arrays(phi, theta, dphi, dtheta)
+    sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    zero = np.zeros_like(sp * dphi)
+    return np.stack(
+        [
+            np.stack([zero, zero, -ct * dtheta], -1),
+            np.stack([zero, -sp * dphi, cp * ct * dphi - sp * st * dtheta], -1),
+            np.stack([zero, -cp * dphi, -sp * ct * dphi - cp * st * dtheta], -1),
+        ],
+        -2,
+    )
+
+
+def quadcopter_dynamics(x, u, m: float, I, l: float, k_M: float, g: float) -> np.ndarray:  # noqa: E741
+    """State derivative of the quadcopter for batches ``x (..., 10)``, ``u (..., 4)``."""
+    x = np.asarray(x)
+    u = np.asarray(u)
+    phi, theta, psi = x[..., 1], x[..., 2], x[..., 3]
+    deta = x[..., 7:10]
+    T, F_phi, F_theta, F_psi = (u[..., i] for i in range(4))
+    sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    ss, cs = np.sin(psi), np.cos(psi)
+    # (T/m) R e_z - g e_z, with R e_z the third column of Rz(psi) Ry(theta) Rx(phi).
+    a = T / m
+    ddx = a * (cs * st * cp + ss * sp)
+    ddy = a * (ss * st * cp - cs * sp)
+    ddz = a * (ct * cp) - g
+    W = euler_rate_matrix(phi, theta)
+    dW = euler_rate_matrix_dot(phi, theta, deta[..., 0], deta[..., 1])
+    omega = np.einsum("...ij,...j->...i", W, deta)
+    inertia = np.asarray(I, dtype=float)
+    tau = np.stack(np.broadcast_arrays(l * F_phi, l * F_theta, k_M * F_psi), axis=-1)
+    domega = (tau - np.cross(omega, inertia * omega)) / inertia
+    rhs = domega - np.einsum("...ij,...j->...i", dW, deta)
+    shape = np.broadcast_shapes(W.shape[:-2], rhs.shape[:-1])
+    ddeta = np.linalg.solve(np.broadcast_to(W, shape + (3, 3)), np.broadcast_to(rhs, shape + (3,))[..., None])[..., 0]
+    parts = np.broadcast_arrays(x[..., 6], deta[..., 0], deta[..., 1], deta[..., 2], ddx, ddy, ddz,
+                                ddeta[..., 0], ddeta[..., 1], ddeta[..., 2])
+    return np.stack(parts, axis=-1)
+
+
+def quadcopter() -> ControlProblem:
+    """The quadcopter of the paper, with SPEC section 3's costs, boxes and grids.
+
+    Returns
+    -------
+    ControlProblem
+        States ``z, phi, theta, psi, dx, dy, dz, dphi, dtheta, dpsi`` (world velocities, Euler-angle
+        rates); inputs ``T, F_phi, F_theta, F_psi`` giving body torques ``(l F_phi, l F_theta, k_M F_psi)``.
+        ``parameters`` holds ``m``, ``I`` (diagonal), ``l``, ``k_M`` and ``g``. ``gtol`` is ``None``:
+        policy evaluation runs every sweep.
+    """
+    p = PARAMETERS
+    mg = p["m"] * p["g"]
+    q4 = np.pi / 4
+    return ControlProblem(
+        name="quadcopter",
+        state_names=STATE_NAMES,
+        input_names=INPUT_NAMES,
+        dynamics=partial(quadcopter_dynamics, **p),
+        goal=[1, 0, 0, 0, 0, 0, 0, 0, 0, 0],
+        u0=[mg, 0, 0, 0],
+        Q=np.diag([5, 0.001, 0.001, 5, 0.5, 0.5, 0.05, 0.075, 0.075, 0.05]),
+        R=np.diag([0.002, 0.01, 0.01, 0.004]),
+        gamma=0.99975,
+        dt=2.5e-4,
+        limits=[[0.5, 1.5], [-0.7, 0.7], [-0.7, 0.7], [-np.pi, np.pi], [-2, 2], [-2, 2], [-1.5, 1.5],
+                [-6, 6], [-6, 6], [-2.5, 2.5]],
+        state_bounds=[[0.7, 1.3], [-q4, q4], [-q4, q4], [-q4, q4], [-1, 1], [-1, 1], [-0.75, 0.75],
+                      [-0.5, 0.5], [-0.5, 0.5], [-0.25, 0.25]],
+        lims=[[0, 2 * mg], [-0.25 * mg, 0.25 * mg], [-0.25 * mg, 0.25 * mg], [-0.125 * mg, 0.125 * mg]],
+        num_points=[7, 7, 7, 35, 7, 7, 7, 11, 11, 35],
+        num_action_samples=[40, 40, 40, 40],
+        max_iter=5000,
+        max_policy_iter=800,
+        gtol=None,
+        parameters=dict(p),
+    )
