@@ -120,13 +120,16 @@ class InputTree:
     roots: tuple[Node, ...]
 
     def __post_init__(self) -> None:
-        if int(self.n) != self.n or self.n < 1 or int(self.m) != self.m or self.m < 1:
-            raise ValueError(f"n and m must be positive integers, got n={self.n}, m={self.m}")
+        if isinstance(self.n, bool) or isinstance(self.m, bool) or int(self.n) != self.n or self.n < 1 or int(self.m) != self.m or self.m < 1:
+            raise ValueError(f"n and m must be positive integers, got n={self.n!r}, m={self.m!r}")
         object.__setattr__(self, "n", int(self.n))
         object.__setattr__(self, "m", int(self.m))
         roots = tuple(self.roots)
         if not roots:
             raise ValueError("a tree needs at least one node under the root")
+        for root in roots:
+            if not isinstance(root, Node):
+                raise TypeError(f"tree roots must be Node objects, got {type(root).__name__}")
         object.__setattr__(self, "roots", tuple(sorted(roots, key=_node_order)))
         self._validate(single_allowed=False)
 
@@ -243,8 +246,21 @@ class InputTree:
 
     @cached_property
     def _key(self) -> bytes:
-        C, S = self.key_matrices()
-        return bytes([self.n, self.m]) + np.packbits(np.concatenate([C.ravel(), S.ravel()])).tobytes()
+        n, m = self.n, self.m
+        bits = 0
+        for node in self.nodes:
+            parent = self.parent(node)
+            linked = node.inputs + (parent.inputs if parent is not None else ())
+            for j in node.inputs:
+                for k in linked:
+                    if k != j:
+                        bits |= 1 << (j * m + k)
+                for i in node.states:
+                    bits |= 1 << (m * m + j * n + i)
+        size = m * m + m * n
+        # Same bytes as np.packbits over [C.ravel(), S.ravel()]: bit 0 is the most significant.
+        packed = int(f"{bits:0{size}b}"[::-1], 2) << ((-size) % 8) if bits else 0
+        return bytes([n, m]) + packed.to_bytes((size + 7) // 8, "big")
 
     def key(self) -> bytes:
         """The ``(C, S)`` hash key as bytes; equal trees, and only they, have equal keys."""

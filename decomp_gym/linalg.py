@@ -1,0 +1,245 @@
+"""Batched small-matrix Lyapunov and Riccati solvers for the estimator's hot path.
+
+Both work on stacks ``(B, n, n)``. Every solution is checked by its residual; items that fail the check
+are re-solved one by one with scipy (Bartels-Stewart, Schur-based CARE), so defective or repeated
+eigenvalues, which decompositions produce often, never give a silently wrong answer.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import scipy.linalg
+
+RESIDUAL_TOL = 1e-9
+# Riccati residuals of ill-conditioned but sound sub-problems reach 1e-5 relative; garbage is near 1.
+CARE_RESIDUAL_TOL = 1e-4
+
+
+@lru_cache(maxsize=None)
+def _vech_operator_indices(n: int):
+    """Index tables to assemble the symmetric-basis matrix of ``X -> A'X + XA``.
+
+    Row ``(i, j)`` with ``i <= j`` and column ``(k, l)`` with ``k <= l`` get
+    ``A_ki d_lj + d_ki A_lj`` plus, for ``k < l``, the mirrored term ``A_li d_kj + d_li A_kj``.
+    """
+    pairs = [(i, j) for i in range(n) for j in range(i, n)]
+    terms = []  # (row, col, flat index into A) triples, each contributing +A[flat]
+    for r, (i, j) in enumerate(pairs):
+        for c, (k, l) in enumerate(pairs):
+            for kk, ll in ((k, l), (l, k)) if k < l else ((k, l),):
+                if ll == j:
+                    terms.append((r, c, kk * n + i))
+                if kk == i:
+                    terms.append((r, c, ll * n + j))
+    layers: list[list[tuple[int, int, int]]] = []
+    for term in terms:
+        for layer in layers:
+            if (term[0], term[1]) not in layer[0]:
+                layer[0].add((term[0], term[1]))
+                layer[1].append(term)
+                break
+        else:
+            layers.append([{(term[0], term[1])}, [term]])
+    # Within a layer every (row, col) is unique, so a plain fancy-index add replaces np.add.at.
+    tables = tuple(tuple(np.array(t, dtype=np.intp) for t in zip(*layer[1])) for layer in layers)
+    iu = np.triu_indices(n)
+    return len(pairs), tables, iu
+
+
+def lyapunov_batch(A: np.ndarray, W: np.ndarray, tol: float = RESIDUAL_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``A' X + X A + W = 0`` for stacks of ``A`` (B, n, n) and symmetric ``W`` (B, n, n).
+
+    Returns
+    -------
+    X : ndarray, shape (B, n, n)
+        Symmetric solutions (NaN where no unique solution exists).
+    ok : ndarray of bool, shape (B,)
+        Whether a unique solution was found with relative residual below ``tol``.
+    """
+    A = np.asarray(A, dtype=float)
+    W = np.asarray(W, dtype=float)
+    count, n = A.shape[0], A.shape[1]
+    X = np.full((count, n, n), np.nan)
+    ok = np.zeros(count, dtype=bool)
+    if count == 0:
+        return X, ok
+    size, tables, iu = _vech_operator_indices(n)
+    L = np.zeros((count, size, size))
+    flatA = A.reshape(count, -1)
+    for rows, cols, flat in tables:
+        L[:, rows, cols] += flatA[:, flat]
+    rhs = -W[:, iu[0], iu[1]]
+    with np.errstate(all="ignore"):
+        try:
+            vech = np.linalg.solve(L, rhs[..., None])[..., 0]
+            solved = np.ones(count, dtype=bool)
+        except np.linalg.LinAlgError:
+            vech = np.full((count, size), np.nan)
+            solved = np.zeros(count, dtype=bool)
+            for b in range(count):
+                try:
+                    vech[b] = np.linalg.solve(L[b], rhs[b])
+                    solved[b] = True
+                except np.linalg.LinAlgError:
+                    pass
+        X[:, iu[0], iu[1]] = vech
+        X[:, iu[1], iu[0]] = vech
+        At = np.swapaxes(A, 1, 2)
+        resid = np.abs(At @ X + X @ A + W).max(axis=(1, 2))
+        scale = np.abs(At).max(axis=(1, 2)) * np.abs(X).max(axis=(1, 2)) + np.abs(W).max(axis=(1, 2))
+        ok = solved & np.isfinite(resid) & (resid <= tol * np.maximum(scale, 1e-300))
+    for b in np.flatnonzero(~ok):
+        X[b], ok[b] = _lyapunov_scipy(A[b], W[b], tol)
+    return X, ok
+
+
+def _lyapunov_scipy(A: np.ndarray, W: np.ndarray, tol: float) -> tuple[np.ndarray, bool]:
+    try:
+        X = scipy.linalg.solve_continuous_lyapunov(A.T, -W)
+    except (np.linalg.LinAlgError, ValueError):
+        return np.full_like(A, np.nan), False
+    X = 0.5 * (X + X.T)
+    resid = np.abs(A.T @ X + X @ A + W).max()
+    scale = np.abs(A).max() * np.abs(X).max() + np.abs(W).max()
+    good = bool(np.isfinite(resid) and resid <= max(tol, 1e-7) * max(scale, 1e-300))
+    return (X if good else np.full_like(A, np.nan)), good
+
+
+def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = CARE_RESIDUAL_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """Stabilising solutions of ``A'P + PA - P B R^-1 B' P + Q = 0`` for stacks.
+
+    The structure-preserving doubling algorithm (SDA) solves the whole stack at once. It converges
+    to the stabilising solution where one exists; items whose doubling does not converge or whose
+    residual fails the check go to ``scipy.linalg.solve_continuous_are``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (B, n, n)
+    B : ndarray, shape (B, n, p)
+    Q : ndarray, shape (B, n, n)
+    R : ndarray, shape (B, p, p)
+
+    Returns
+    -------
+    P : ndarray, shape (B, n, n)
+        NaN where no stabilising solution was found.
+    ok : ndarray of bool, shape (B,)
+    """
+    A = np.asarray(A, dtype=float)
+    Bm = np.asarray(B, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    R = np.asarray(R, dtype=float)
+    count, n = A.shape[0], A.shape[1]
+    P = np.full((count, n, n), np.nan)
+    ok = np.zeros(count, dtype=bool)
+    if count == 0:
+        return P, ok
+    Rinv = np.linalg.inv(R)
+    G = Bm @ Rinv @ np.swapaxes(Bm, 1, 2)
+    G = 0.5 * (G + np.swapaxes(G, 1, 2))
+    with np.errstate(all="ignore"):
+        Pk, good = _care_sda(A, G, Q)
+        At = np.swapaxes(A, 1, 2)
+        resid = np.abs(At @ Pk + Pk @ A - Pk @ G @ Pk + Q).max(axis=(1, 2))
+        scale = np.abs(At @ Pk).max(axis=(1, 2)) + np.abs(Pk @ G @ Pk).max(axis=(1, 2)) + np.abs(Q).max(axis=(1, 2))
+        good &= np.isfinite(resid) & (resid <= tol * np.maximum(scale, 1e-300))
+    P[good] = Pk[good]
+    ok[good] = True
+    for b in np.flatnonzero(~good):
+        P[b], ok[b] = _care_scipy(A[b], Bm[b], Q[b], R[b], tol)
+    return P, ok
+
+
+def _care_sda(A: np.ndarray, G: np.ndarray, H: np.ndarray, max_iter: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Doubling for ``A'X + XA - XGX + H = 0`` after a Cayley transform with shift ``gamma``.
+
+    With ``A_g = A - gamma I`` and ``W = A_g + G A_g^-T H``, the symplectic pencil starts at
+    ``E = I + 2 gamma W^-1``, ``G0 = 2 gamma W^-1 G A_g^-T``, ``H0 = 2 gamma W^-T H A_g^-1``;
+    each doubling squares the Cayley image of the closed loop, so ``E -> 0`` and ``H -> X``.
+    """
+    count, n = A.shape[0], A.shape[1]
+    eye = np.eye(n)
+    T = lambda X: np.swapaxes(X, 1, 2)  # noqa: E731
+    norm = lambda X: np.sqrt((X**2).sum(axis=(1, 2)))  # noqa: E731
+    gamma = (norm(A) / np.sqrt(n) + np.sqrt(norm(G) * norm(H)) + 1e-3)[:, None, None]
+    Ag_inv = _inv(A - gamma * eye)
+    Ag_invT = T(Ag_inv)
+    W_inv = _inv(A - gamma * eye + G @ Ag_invT @ H)
+    E = eye + 2 * gamma * W_inv
+    Gk = 2 * gamma * W_inv @ G @ Ag_invT
+    Hk = 2 * gamma * T(W_inv) @ H @ Ag_inv
+    converged = np.zeros(count, dtype=bool)
+    out = np.zeros_like(Hk)
+    active = np.arange(count)
+    for _ in range(max_iter):
+        Minv = _inv(eye + Gk @ Hk)
+        EM = E @ Minv
+        Gk = Gk + EM @ Gk @ T(E)
+        H_next = Hk + T(E) @ T(Minv) @ Hk @ E
+        E = EM @ E
+        change = np.abs(H_next - Hk).max(axis=(1, 2))
+        Hk = H_next
+        done = np.isfinite(change) & (change <= 1e-14 * np.abs(Hk).max(axis=(1, 2))) & (np.abs(E).max(axis=(1, 2)) < 1e-8)
+        dead = ~np.isfinite(change)
+        if done.any():
+            converged[active[done]] = True
+            out[active[done]] = Hk[done]
+        keep = ~(done | dead)
+        if not keep.any():
+            break
+        if not keep.all():
+            active, E, Gk, Hk = active[keep], E[keep], Gk[keep], Hk[keep]
+    Hk = out
+    X = 0.5 * (Hk + T(Hk))
+    good = converged & np.isfinite(X).all(axis=(1, 2))
+    return np.where(good[:, None, None], X, 0.0), good
+
+
+def _inv(Z: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.inv(Z)
+    except np.linalg.LinAlgError:
+        return _safe_inv(Z)
+
+
+def _safe_inv(Z: np.ndarray) -> np.ndarray:
+    out = np.full_like(Z, np.nan)
+    for b in range(Z.shape[0]):
+        try:
+            out[b] = np.linalg.inv(Z[b])
+        except np.linalg.LinAlgError:
+            pass
+    return out
+
+
+def _hurwitz(Acl: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    out = np.zeros(len(Acl), dtype=bool)
+    idx = np.flatnonzero(mask)
+    if idx.size:
+        out[idx] = np.linalg.eigvals(Acl[idx]).real.max(axis=1) < 0
+    return out
+
+
+def _care_scipy(A, B, Q, R, tol) -> tuple[np.ndarray, bool]:
+    n = A.shape[0]
+    try:
+        P = scipy.linalg.solve_continuous_are(A, B, Q, R, balanced=False)
+    except (np.linalg.LinAlgError, ValueError):
+        return np.full((n, n), np.nan), False
+    P = 0.5 * (P + P.T)
+    if not np.all(np.isfinite(P)):
+        return np.full((n, n), np.nan), False
+    G = B @ np.linalg.solve(R, B.T)
+    resid = np.abs(A.T @ P + P @ A - P @ G @ P + Q).max()
+    scale = np.abs(A.T @ P).max() + np.abs(P @ G @ P).max() + np.abs(Q).max()
+    # scipy returns garbage rather than raising when no stabilising solution exists: check it.
+    if not resid <= tol * scale or np.linalg.eigvals(A - G @ P).real.max() >= 0:
+        return np.full((n, n), np.nan), False
+    return P, True
+
+
+def care(A, B, Q, R) -> tuple[np.ndarray, bool]:
+    """Stabilising CARE solution for one problem (scipy), with a success flag."""
+    return _care_scipy(np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float), np.asarray(R, float), CARE_RESIDUAL_TOL)
