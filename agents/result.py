@@ -1,0 +1,200 @@
+"""The common contract of every search: a budget in, a frozen :class:`SearchResult` out, saved atomically."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from decomp_gym.estimate import Estimate, Evaluator
+from decomp_gym.tree import InputTree
+
+
+@dataclass(frozen=True)
+class Budget:
+    """When a search stops: after ``seconds`` of wall-clock time and/or ``evals`` unique evaluations.
+
+    At least one limit must be set. Tests use ``evals`` so that runs are deterministic.
+    """
+
+    seconds: float | None = None
+    evals: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.seconds is None and self.evals is None:
+            raise ValueError("a budget needs seconds and/or evals")
+        if self.seconds is not None and not (self.seconds > 0):
+            raise ValueError(f"budget seconds must be positive, got {self.seconds}")
+        if self.evals is not None and (int(self.evals) != self.evals or self.evals < 1):
+            raise ValueError(f"budget evals must be a positive integer, got {self.evals}")
+
+
+@dataclass
+class BudgetClock:
+    """Tracks a :class:`Budget` against an :class:`Evaluator`'s unique-evaluation count."""
+
+    budget: Budget
+    evaluator: Evaluator
+    start_time: float = field(default_factory=time.perf_counter)
+    start_unique: int = -1
+
+    def __post_init__(self) -> None:
+        if self.start_unique < 0:
+            self.start_unique = self.evaluator.unique
+
+    @property
+    def elapsed(self) -> float:
+        """Seconds since the search started."""
+        return time.perf_counter() - self.start_time
+
+    @property
+    def used(self) -> int:
+        """Unique evaluations made by this search."""
+        return self.evaluator.unique - self.start_unique
+
+    @property
+    def remaining_evals(self) -> float:
+        """Unique evaluations left (``inf`` without an evaluation limit)."""
+        return math.inf if self.budget.evals is None else self.budget.evals - self.used
+
+    def spent(self) -> bool:
+        """Whether either limit is reached."""
+        if self.budget.evals is not None and self.used >= self.budget.evals:
+            return True
+        return self.budget.seconds is not None and self.elapsed >= self.budget.seconds
+
+
+@dataclass(frozen=True)
+class ScoredTree:
+    """A tree in the paper's notation with its figures."""
+
+    tree: str
+    tree_json: list
+    err_lqr: float
+    f_comp: float
+    fitness: float
+
+    @classmethod
+    def of(cls, tree: InputTree, estimate: Estimate, names) -> "ScoredTree":
+        """Build from a tree, its :class:`Estimate` and the system's names."""
+        return cls(tree.notation(names), tree.to_json(names), estimate.err_lqr, estimate.f_comp, estimate.fitness)
+
+    def as_dict(self) -> dict:
+        """JSON form; ``err_lqr`` is ``"inf"`` when unstable."""
+        out = asdict(self)
+        out["err_lqr"] = "inf" if math.isinf(self.err_lqr) else self.err_lqr
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ScoredTree":
+        """Inverse of :meth:`as_dict`."""
+        err = data["err_lqr"]
+        return cls(str(data["tree"]), list(data["tree_json"]), math.inf if err == "inf" else float(err), float(data["f_comp"]), float(data["fitness"]))
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One point of the best-so-far curve."""
+
+    seconds: float
+    evals: int
+    best_fitness: float
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """What a search returns and writes.
+
+    Attributes
+    ----------
+    method, system : str
+    seed : int
+    seconds : float
+        Wall-clock time used.
+    unique : int
+        Unique decompositions evaluated by this search.
+    best : tuple of ScoredTree
+        Best first (for NSGA-II: the Pareto front sorted by ``F_err``).
+    curve : tuple of CurvePoint
+        The best-so-far fitness against time and evaluations.
+    settings : dict
+        The method's settings and the budget.
+    interrupted : bool
+        Whether Ctrl-C stopped the search before its budget was spent.
+    """
+
+    method: str
+    system: str
+    seed: int
+    seconds: float
+    unique: int
+    best: tuple[ScoredTree, ...]
+    curve: tuple[CurvePoint, ...]
+    settings: dict
+    interrupted: bool = False
+
+    def summary(self) -> dict:
+        """The CLI's ``--json`` object (no curve)."""
+        return {"method": self.method, "system": self.system, "seed": self.seed, "seconds": self.seconds, "unique": self.unique, "interrupted": self.interrupted, "best": [b.as_dict() for b in self.best]}
+
+    def as_dict(self) -> dict:
+        """Everything, the curve included: what ``save`` writes."""
+        out = self.summary()
+        out["curve"] = [asdict(p) for p in self.curve]
+        out["settings"] = self.settings
+        return out
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write JSON atomically (temp file in the same folder, then rename)."""
+        return write_json_atomic(path, self.as_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "SearchResult":
+        """Read a file written by :meth:`save`.
+
+        Raises
+        ------
+        FileNotFoundError
+            If the file is missing.
+        ValueError
+            If it is truncated, corrupted or not a search result.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no search result at {path}")
+        try:
+            data = json.loads(path.read_text())
+            return cls(
+                method=str(data["method"]),
+                system=str(data["system"]),
+                seed=int(data["seed"]),
+                seconds=float(data["seconds"]),
+                unique=int(data["unique"]),
+                best=tuple(ScoredTree.from_dict(b) for b in data["best"]),
+                curve=tuple(CurvePoint(float(p["seconds"]), int(p["evals"]), float(p["best_fitness"])) for p in data["curve"]),
+                settings=dict(data["settings"]),
+                interrupted=bool(data.get("interrupted", False)),
+            )
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ValueError(f"{path} is not a valid search result file ({type(exc).__name__}: {exc})") from None
+
+
+def write_json_atomic(path: str | os.PathLike, data) -> Path:
+    """Write ``data`` as JSON to ``path`` through a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(data, handle, indent=1, allow_nan=False)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

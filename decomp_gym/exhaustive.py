@@ -1,0 +1,277 @@
+"""Exhaustive search: score every decomposition and certify the optimum (and the Pareto set).
+
+The enumeration is split into tasks, one per (input partition, tree shape); worker processes score
+their tasks with their own :class:`~decomp_gym.estimate.Evaluator` and send back only the best ``K``
+trees, the Pareto set over ``(F_err, F_comp)`` and counts, so memory stays small whatever ``N(n, m)``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from . import combinatorics
+from .estimate import Estimate, Evaluator
+from .systems.problem import ControlProblem
+from .tree import InputTree
+
+Candidate = tuple[float, float, float, float, bytes, tuple, tuple, tuple]
+# (fitness, f_err, f_comp, err_lqr, key, groups, parents, labels)
+
+
+@dataclass(frozen=True)
+class RankedTree:
+    """One tree of an exhaustive result, with its figures."""
+
+    tree: InputTree
+    estimate: Estimate
+
+    def as_dict(self, names) -> dict:
+        """JSON object ``{"tree": notation, "tree_json": ..., "err_lqr", "f_comp", "f_err", "fitness"}``."""
+        return {"tree": self.tree.notation(names), "tree_json": self.tree.to_json(names), **self.estimate.as_dict()}
+
+
+@dataclass(frozen=True)
+class ExhaustiveResult:
+    """The outcome of :func:`exhaustive`.
+
+    Attributes
+    ----------
+    system : str
+    count : int
+        Trees scored.
+    total : int
+        ``N(n, m)``; ``count == total`` when the search completed.
+    seconds : float
+    top : tuple of RankedTree
+        The best trees by fitness, best first; ``top[0]`` is the certified optimum when complete.
+    pareto : tuple of RankedTree
+        The non-dominated set over ``(F_err, F_comp)``, sorted by ``F_err``.
+    unstable : int
+        Trees whose decomposed closed loop is unstable.
+    """
+
+    system: str
+    count: int
+    total: int
+    seconds: float
+    top: tuple[RankedTree, ...]
+    pareto: tuple[RankedTree, ...]
+    unstable: int
+
+    @property
+    def complete(self) -> bool:
+        """Whether every decomposition was scored, so that ``top[0]`` is certified."""
+        return self.count == self.total
+
+    @property
+    def optimum(self) -> RankedTree:
+        """The best tree found (certified when :attr:`complete`)."""
+        return self.top[0]
+
+    def as_dict(self, names) -> dict:
+        """The CLI's ``--json`` object."""
+        return {
+            "system": self.system,
+            "count": self.count,
+            "total": self.total,
+            "complete": self.complete,
+            "seconds": self.seconds,
+            "unstable": self.unstable,
+            "top": [t.as_dict(names) for t in self.top],
+            "pareto": [t.as_dict(names) for t in self.pareto],
+        }
+
+
+def _tasks(n: int, m: int) -> list[tuple[int, tuple, tuple, int]]:
+    """Units of work ``(r, groups, parents, trees)``, largest first for load balance."""
+    out = []
+    for r in range(2, m + 1):
+        shapes = combinatorics.tree_shapes(r)
+        for groups in combinatorics.set_partitions(m, r):
+            for parents in shapes:
+                k = len(combinatorics.leaf_groups(parents))
+                out.append((r, groups, parents, combinatorics.state_assignments(n, r, k)))
+    out.sort(key=lambda t: -t[3])
+    return out
+
+
+def pareto_front(points: list[tuple[float, float, object]]) -> list[tuple[float, float, object]]:
+    """Non-dominated points of ``(f_err, f_comp, payload)`` (both minimised), sorted by ``f_err``.
+
+    Among points equal in both objectives the first by sort order is kept.
+    """
+    ordered = sorted(points, key=lambda p: (p[0], p[1]))
+    front, best_comp = [], math.inf
+    for point in ordered:
+        if point[1] < best_comp:
+            front.append(point)
+            best_comp = point[1]
+    return front
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(system: ControlProblem) -> None:
+    _WORKER["evaluator"] = Evaluator(system)
+    _WORKER["limits"] = threadpool_limits(1)
+
+
+def _score_task(task, top_k: int, chunk: int = 4096) -> tuple[int, int, list[Candidate], list[Candidate]]:
+    """Score one (partition, shape) task; return count, unstable count, best ``top_k`` and Pareto set."""
+    evaluator: Evaluator = _WORKER["evaluator"]
+    r, groups, parents, _ = task
+    n, m = evaluator.system.n, evaluator.system.m
+    labels_all = combinatorics._all_labels(n, r)
+    valid = np.ones(len(labels_all), dtype=bool)
+    for leaf in combinatorics.leaf_groups(parents):
+        valid &= (labels_all == leaf).any(axis=1)
+    labels = labels_all[valid]
+    best: list = []
+    front: list[Candidate] = []
+    count = unstable = 0
+    for start in range(0, len(labels), chunk):
+        block = labels[start : start + chunk]
+        owned = [[tuple(np.flatnonzero(row == g).tolist()) for g in range(r)] for row in block]
+        specs = [[(groups[g], own[g], parents[g]) for g in range(r)] for own in owned]
+        estimates = evaluator.evaluate_specs(specs)
+        count += len(specs)
+        chunk_points = []
+        for row, est in zip(block, estimates):
+            if not est.stable:
+                unstable += 1
+            cand = (est.fitness, est.f_err, est.f_comp, est.err_lqr, b"", groups, parents, tuple(row.tolist()))
+            if len(best) < top_k:
+                heapq.heappush(best, _NegKey(cand))
+            elif cand[0] < best[0].cand[0]:
+                heapq.heapreplace(best, _NegKey(cand))
+            if est.stable:
+                chunk_points.append((est.f_err, est.f_comp, cand))
+        front = [p[2] for p in pareto_front([(c[1], c[2], c) for c in front] + chunk_points)]
+    return count, unstable, [b.cand for b in best], front
+
+
+class _NegKey:
+    """Max-heap wrapper on fitness, so the heap root is the worst of the kept best."""
+
+    __slots__ = ("cand",)
+
+    def __init__(self, cand: Candidate) -> None:
+        self.cand = cand
+
+    def __lt__(self, other: "_NegKey") -> bool:
+        return self.cand[0] > other.cand[0]
+
+
+def exhaustive(
+    system: ControlProblem,
+    top: int = 10,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    checkpoint: Callable[["ExhaustiveResult"], None] | None = None,
+    checkpoint_seconds: float = 30.0,
+) -> ExhaustiveResult:
+    """Score every decomposition of ``system``; return the best ``top`` and the Pareto set.
+
+    Parameters
+    ----------
+    system : ControlProblem
+    top : int
+        How many of the best trees to keep.
+    workers : int, optional
+        Worker processes; all cores by default, 1 runs in this process.
+    progress : callable, optional
+        ``progress(done, total)`` after each finished task.
+    checkpoint : callable, optional
+        Called with the partial result every ``checkpoint_seconds`` (for atomic saves).
+
+    Returns
+    -------
+    ExhaustiveResult
+        On Ctrl-C the partial result so far (``complete`` is False); nothing found is lost.
+    """
+    if not isinstance(system, ControlProblem):
+        raise TypeError(f"exhaustive needs a ControlProblem, got {type(system).__name__}")
+    if int(top) != top or top < 1:
+        raise ValueError(f"top must be a positive integer, got {top}")
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    total = combinatorics.count(system.n, system.m)
+    tasks = _tasks(system.n, system.m)
+    state = {"count": 0, "unstable": 0, "best": [], "front": []}
+    start = time.perf_counter()
+    last_checkpoint = start
+
+    def absorb(result) -> None:
+        count, unstable, best, front = result
+        state["count"] += count
+        state["unstable"] += unstable
+        state["best"] = sorted(state["best"] + best, key=_rank)[:top]
+        state["front"] = [p[2] for p in pareto_front([(c[1], c[2], c) for c in state["front"] + front])]
+
+    def snapshot() -> ExhaustiveResult:
+        return _result(system, state, total, time.perf_counter() - start)
+
+    try:
+        if workers == 1:
+            _init_worker(system)
+            for task in tasks:
+                absorb(_score_task(task, top))
+                if progress:
+                    progress(state["count"], total)
+                if checkpoint and time.perf_counter() - last_checkpoint > checkpoint_seconds:
+                    checkpoint(snapshot())
+                    last_checkpoint = time.perf_counter()
+        else:
+            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(system,)) as pool:
+                futures = [pool.submit(_score_task, task, top) for task in tasks]
+                try:
+                    for future in as_completed(futures):
+                        absorb(future.result())
+                        if progress:
+                            progress(state["count"], total)
+                        if checkpoint and time.perf_counter() - last_checkpoint > checkpoint_seconds:
+                            checkpoint(snapshot())
+                            last_checkpoint = time.perf_counter()
+                except KeyboardInterrupt:
+                    for future in futures:
+                        future.cancel()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+    except KeyboardInterrupt:
+        pass
+    return snapshot()
+
+
+def _rank(cand: Candidate) -> tuple:
+    # Ties in F (exact decompositions at the floor with equal F_comp) break by structure, deterministically.
+    return (cand[0], cand[5], cand[6], cand[7])
+
+
+def _result(system: ControlProblem, state: dict, total: int, seconds: float) -> ExhaustiveResult:
+    n, m = system.n, system.m
+
+    def ranked(cand: Candidate) -> RankedTree:
+        fitness, f_err, f_comp, err, _, groups, parents, labels = cand
+        tree = combinatorics.build_tree(n, m, groups, parents, labels)
+        return RankedTree(tree, Estimate(err, f_comp, f_err, fitness))
+
+    return ExhaustiveResult(
+        system=system.name,
+        count=state["count"],
+        total=total,
+        seconds=seconds,
+        top=tuple(ranked(c) for c in sorted(state["best"], key=_rank)),
+        pareto=tuple(ranked(c) for c in state["front"]),
+        unstable=state["unstable"],
+    )
