@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+from pathlib import Path
 
 from . import combinatorics
 
@@ -22,6 +25,92 @@ def _cmd_count(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_system(name: str):
+    """The registered system called ``name`` (errors list the known names)."""
+    from .systems import get_system
+
+    return get_system(name)
+
+
+def read_tree(system, text: str):
+    """A tree from JSON text, a JSON file, or the paper's notation."""
+    from .tree import parse_tree
+
+    candidate = Path(text)
+    if len(text) < 4096 and not text.lstrip().startswith(("[", "{", "pi_", "π")):
+        if candidate.is_file():
+            return parse_tree(candidate.read_text(), system)
+        raise FileNotFoundError(f"tree {text!r} is neither a tree (JSON or paper notation) nor an existing file")
+    return parse_tree(text, system)
+
+
+def _estimate_object(system, tree, estimate) -> dict:
+    return {**estimate.as_dict(), "tree": tree.notation(system)}
+
+
+def _print_estimate(system, tree, estimate, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(_estimate_object(system, tree, estimate)))
+        return
+    err = "inf (unstable)" if not estimate.stable else f"{estimate.err_lqr:.6g}"
+    print(f"{tree.notation(system)}\n  err_lqr = {err}   F_comp = {estimate.f_comp:.6g}   F = {estimate.fitness:.6g}")
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from .estimate import Evaluator
+
+    system = load_system(args.system)
+    evaluator = Evaluator(system)
+    if args.batch is not None:
+        if args.tree is not None:
+            raise CliError("give either TREE or --batch FILE, not both")
+        path = Path(args.batch)
+        if not path.is_file():
+            raise FileNotFoundError(f"no batch file at {path}")
+        lines = [(i + 1, line) for i, line in enumerate(path.read_text().splitlines()) if line.strip()]
+        trees = []
+        for number, line in lines:
+            try:
+                trees.append(read_tree(system, line))
+            except (ValueError, FileNotFoundError) as exc:
+                raise ValueError(f"{path}:{number}: {exc}") from None
+        for tree, estimate in zip(trees, evaluator.evaluate(trees)):
+            _print_estimate(system, tree, estimate, args.json)
+        return 0
+    if args.tree is None:
+        raise CliError("give a TREE (JSON, a JSON file or paper notation) or --batch FILE.jsonl")
+    tree = read_tree(system, args.tree)
+    _print_estimate(system, tree, evaluator(tree), args.json)
+    return 0
+
+
+def _cmd_exhaustive(args: argparse.Namespace) -> int:
+    from .exhaustive import exhaustive
+    from .progress import progress_bar
+    from decomp_gym.agents.result import write_json_atomic
+
+    system = load_system(args.system)
+    if args.top < 1:
+        raise CliError(f"--top must be >= 1, got {args.top}")
+    total = combinatorics.count(system.n, system.m)
+    save = (lambda result: write_json_atomic(args.out, result.as_dict(system))) if args.out else None
+    with progress_bar(total, f"exhaustive {system.name}", unit="tree", enabled=not args.quiet) as bar:
+        result = exhaustive(system, top=args.top, workers=args.workers, progress=lambda done, _: bar.update_to(done), checkpoint=save)
+    if args.out:
+        write_json_atomic(args.out, result.as_dict(system))
+    if args.json:
+        print(json.dumps(result.as_dict(system)))
+    else:
+        state = "certified optimum" if result.complete else f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
+        print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")
+        for rank, item in enumerate(result.top, 1):
+            e = item.estimate
+            err = "inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}"
+            print(f"{rank:3d}. F = {e.fitness:.4e}  err = {err}  F_comp = {e.f_comp:.3e}  {item.tree.notation(system)}")
+        print(f"Pareto set over (F_err, F_comp): {len(result.pareto)} trees")
+    return 0 if result.complete else 130
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     parser = _Parser(prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions.")
@@ -30,6 +119,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("n", type=int, help="number of states")
     p.add_argument("m", type=int, help="number of inputs")
     p.set_defaults(handler=_cmd_count)
+
+    p = sub.add_parser(
+        "estimate",
+        help="score a decomposition: err_lqr, F_comp and F",
+        description="Score a decomposition with the LQR value-error estimate.\n\nexamples:\n"
+        "  decomp-gym estimate biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]' --json\n"
+        "  decomp-gym estimate quadcopter tree.json\n  decomp-gym estimate biped --batch trees.jsonl --json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("system", help="biped, manipulator, quadcopter, cartpole, ...")
+    p.add_argument("tree", nargs="?", help="JSON text, a JSON file, or paper notation")
+    p.add_argument("--batch", metavar="FILE.jsonl", help="score one tree per line, printing one result per line")
+    p.add_argument("--json", action="store_true", help="print JSON objects")
+    p.set_defaults(handler=_cmd_estimate)
+
+    p = sub.add_parser(
+        "exhaustive",
+        help="score every decomposition and certify the optimum",
+        description="Score every decomposition across all cores; print the best and the Pareto set size.\n"
+        "Ctrl-C stops and keeps what was found.\n\nexample:\n  decomp-gym exhaustive biped --top 5 --out biped_exhaustive.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("system")
+    p.add_argument("--top", type=int, default=10, help="how many best trees to keep (default 10)")
+    p.add_argument("--out", help="write the result JSON here (atomically, also during the run)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_exhaustive)
     return parser
 
 

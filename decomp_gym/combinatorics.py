@@ -268,8 +268,78 @@ def random_labels(n: int, r: int, leaves: tuple[int, ...], rng: np.random.Genera
             return labels
 
 
+@dataclass(frozen=True)
+class _SamplerTables:
+    """Probability arrays of :func:`sample_uniform` for one ``(n, m)``, computed once.
+
+    ``shapes[(r, k)]`` holds every parent tuple with ``k`` leaves, shape ``(S, r)``, for ``r <= _SHAPE_TABLE_MAX_R``.
+    """
+
+    r_values: np.ndarray
+    r_cdf: np.ndarray
+    k_values: dict[int, np.ndarray]
+    k_cdf: dict[int, np.ndarray]
+    shapes: dict[tuple[int, int], np.ndarray]
+
+
+_SHAPE_TABLE_MAX_R = 5
+
+
+def _cdf(weights: list[int]) -> np.ndarray:
+    total = sum(weights)
+    # Exact integers can exceed float range in a sum; the ratios are what matter.
+    cdf = np.cumsum([w / total for w in weights])
+    cdf[-1] = 1.0
+    return cdf
+
+
+@lru_cache(maxsize=64)
+def _sampler_tables(n: int, m: int) -> _SamplerTables:
+    terms = count_terms(n, m)
+    by_r = count_by_groups(n, m)
+    r_values = [r for r in sorted(by_r) if by_r[r] > 0]
+    k_values, k_cdf, shapes = {}, {}, {}
+    for r in r_values:
+        ks = [k for k in range(1, r + 1) if terms[(r, k)] > 0]
+        k_values[r] = np.array(ks)
+        k_cdf[r] = _cdf([terms[(r, k)] for k in ks])
+        if r <= _SHAPE_TABLE_MAX_R:
+            for k in ks:
+                rows = [p for p in tree_shapes(r) if len(leaf_groups(p)) == k]
+                shapes[(r, k)] = np.array(rows, dtype=np.int64).reshape(len(rows), r)
+    return _SamplerTables(np.array(r_values), _cdf([by_r[r] for r in r_values]), k_values, k_cdf, shapes)
+
+
+def _draw_index(rng: np.random.Generator, cdf: np.ndarray, size: int) -> np.ndarray:
+    return np.minimum(np.searchsorted(cdf, rng.random(size), side="right"), len(cdf) - 1)
+
+
+def _covering_labels(num: int, r: int, required: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Rows of ``num`` uniform labels in ``0..r-1``, each row re-drawn until it hits every label marked in ``required``.
+
+    ``required`` is a boolean array of shape ``(B, r)``; the result has shape ``(B, num)``.
+    """
+    count_rows = required.shape[0]
+    labels = np.empty((count_rows, num), dtype=np.int64)
+    todo = np.arange(count_rows)
+    while todo.size:
+        draw = rng.integers(0, r, size=(todo.size, num))
+        hit = np.zeros((todo.size, r), dtype=bool)
+        hit[np.arange(todo.size)[:, None], draw] = True
+        ok = (hit | ~required[todo]).all(axis=1)
+        labels[todo[ok]] = draw[ok]
+        todo = todo[~ok]
+    return labels
+
+
 def sample_uniform(n: int, m: int, size: int, rng: np.random.Generator) -> list[InputTree]:
     """Draw ``size`` decompositions uniformly at random (appendix C).
+
+    The draws follow SPEC section 1 and are vectorised over the batch: ``r`` proportional to its count,
+    a uniform set partition (a uniform surjection, re-drawn until onto), ``k`` proportional to its
+    count, a uniform shape with ``k`` leaves (a uniform Pruefer code with exactly ``r - k`` distinct
+    non-root entries; for ``r <= 5`` drawn from the table of all such shapes, which is the same
+    distribution), and uniform state labels re-drawn until every leaf owns a state.
 
     Parameters
     ----------
@@ -279,20 +349,44 @@ def sample_uniform(n: int, m: int, size: int, rng: np.random.Generator) -> list[
         Number of trees (duplicates possible).
     rng : numpy.random.Generator
         The source of every random draw.
+
+    Returns
+    -------
+    list of InputTree
+        ``size`` independent uniform draws; the same seed gives the same list.
     """
     n, m = _check_sizes(n, m)
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if m < 2:
         raise ValueError(f"a system with m={m} input has no decomposition; it needs at least two inputs")
-    terms = count_terms(n, m)
-    by_r = count_by_groups(n, m)
-    out = []
-    for _ in range(int(size)):
-        r = _draw(rng, by_r)
-        groups = random_partition(m, r, rng)
-        k = _draw(rng, {k: terms[(r, k)] for k in range(1, r + 1) if terms[(r, k)] > 0})
-        parents = random_shape(r, k, rng)
-        labels = random_labels(n, r, leaf_groups(parents), rng)
-        out.append(build_tree(n, m, groups, parents, labels))
-    return out
+    if isinstance(size, bool) or int(size) != size or size < 0:
+        raise ValueError(f"size must be a non-negative integer, got {size!r}")
+    size = int(size)
+    tables = _sampler_tables(n, m)
+    rs = tables.r_values[_draw_index(rng, tables.r_cdf, size)]
+    out: list[InputTree | None] = [None] * size
+    for r in np.unique(rs).tolist():
+        rows = np.flatnonzero(rs == r)
+        count_rows = rows.size
+        partition = _covering_labels(m, r, np.ones((count_rows, r), dtype=bool), rng)
+        ks = tables.k_values[r][_draw_index(rng, tables.k_cdf[r], count_rows)]
+        parents = np.empty((count_rows, r), dtype=np.int64)
+        for k in np.unique(ks).tolist():
+            sel = np.flatnonzero(ks == k)
+            table = tables.shapes.get((r, k))
+            if table is not None:
+                parents[sel] = table[rng.integers(0, len(table), size=sel.size)]
+            else:
+                for b in sel:
+                    parents[b] = random_shape(r, k, rng)
+        is_leaf = np.ones((count_rows, r), dtype=bool)
+        inner = parents >= 0
+        is_leaf[np.nonzero(inner)[0], parents[inner]] = False
+        labels = _covering_labels(n, r, is_leaf, rng)
+        for b, i in enumerate(rows.tolist()):
+            blocks: list[list[int]] = [[] for _ in range(r)]
+            for j, g in enumerate(partition[b].tolist()):
+                blocks[g].append(j)
+            out[i] = build_tree(n, m, sorted(tuple(block) for block in blocks), parents[b].tolist(), labels[b].tolist())
+    return out  # type: ignore[return-value]

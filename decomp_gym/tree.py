@@ -260,7 +260,7 @@ class InputTree:
         size = m * m + m * n
         # Same bytes as np.packbits over [C.ravel(), S.ravel()]: bit 0 is the most significant.
         packed = int(f"{bits:0{size}b}"[::-1], 2) << ((-size) % 8) if bits else 0
-        return bytes([n, m]) + packed.to_bytes((size + 7) // 8, "big")
+        return n.to_bytes(2, "big") + m.to_bytes(2, "big") + packed.to_bytes((size + 7) // 8, "big")
 
     def key(self) -> bytes:
         """The ``(C, S)`` hash key as bytes; equal trees, and only they, have equal keys."""
@@ -269,8 +269,12 @@ class InputTree:
     @classmethod
     def from_key(cls, key: bytes) -> "InputTree":
         """Rebuild a tree from :meth:`key`."""
-        n, m = key[0], key[1]
-        bits = np.unpackbits(np.frombuffer(key[2:], dtype=np.uint8))[: m * m + m * n]
+        if not isinstance(key, (bytes, bytearray)) or len(key) < 4:
+            raise ValueError(f"a tree key is bytes with a 4-byte header, got {key!r}")
+        n, m = int.from_bytes(key[0:2], "big"), int.from_bytes(key[2:4], "big")
+        if len(key) != 4 + (m * m + m * n + 7) // 8:
+            raise ValueError(f"key of length {len(key)} does not fit n={n}, m={m}")
+        bits = np.unpackbits(np.frombuffer(key[4:], dtype=np.uint8))[: m * m + m * n]
         C = bits[: m * m].reshape(m, m)
         S = bits[m * m :].reshape(m, n)
         group_of = [min([j] + [k for k in range(m) if C[j, k] and C[k, j]]) for j in range(m)]
