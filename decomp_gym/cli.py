@@ -148,6 +148,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_exhaustive)
+
+    from .cli_render import add_render_parser
+
+    add_render_parser(sub)
     return parser
 
 

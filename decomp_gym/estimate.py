@@ -161,19 +161,12 @@ def linearise_subtree(system: ControlProblem, subtree_inputs: Sequence[int]) -> 
     return system.jacobians(system.goal, u)
 
 
-def estimate(system: ControlProblem, tree: InputTree, ref: LqrReference | None = None) -> Estimate:
-    """Score one tree exactly as SPEC section 2 reads, with one scipy solve per node (the reference).
+def decomposed_gain(system: ControlProblem, tree: InputTree) -> np.ndarray | None:
+    """``K_delta`` (m x n): the sum of the root's sub-tree gains, solved child-first (SPEC section 2, step 2).
 
-    Parameters
-    ----------
-    system : ControlProblem
-    tree : InputTree
-        A decomposition of ``system``.
-    ref : LqrReference, optional
-        Precomputed :func:`reference` of ``system``.
+    Returns ``None`` when a sub-problem's Riccati equation has no stabilising solution.
     """
     _check_tree(system, tree)
-    ref = ref or reference(system)
     n, m, half = system.n, system.m, 0.5 * system.lam
     totals: dict[int, np.ndarray] = {}
     for node in tree.solve_order:
@@ -186,15 +179,38 @@ def estimate(system: ControlProblem, tree: InputTree, ref: LqrReference | None =
         R_t = system.R[np.ix_(U, U)]
         P, solved = care(A_t, B_t, Q_t, R_t)
         if not solved:
-            return combine(math.inf, 1.0, ref.eps)
+            return None
         K = K.copy()
         K[np.ix_(U, X)] = np.linalg.solve(R_t, B_t.T @ P)
         totals[id(node)] = K
-    K_delta = sum(totals[id(r)] for r in tree.roots)
-    A_cl = ref.A - ref.B @ K_delta - half * np.eye(n)
+    return sum(totals[id(r)] for r in tree.roots)
+
+
+def decomposed_value(system: ControlProblem, K_delta: np.ndarray, ref: LqrReference | None = None) -> np.ndarray | None:
+    """``P_delta``: the discounted value matrix of ``u = u0 - K_delta (x - x_d)`` on the linearisation, or ``None`` if unstable."""
+    ref = ref or reference(system)
+    A_cl = ref.A - ref.B @ K_delta - 0.5 * system.lam * np.eye(system.n)
     if np.linalg.eigvals(A_cl).real.max() >= 0:
+        return None
+    return scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(system.Q + K_delta.T @ system.R @ K_delta))
+
+
+def estimate(system: ControlProblem, tree: InputTree, ref: LqrReference | None = None) -> Estimate:
+    """Score one tree exactly as SPEC section 2 reads, with one scipy solve per node (the reference).
+
+    Parameters
+    ----------
+    system : ControlProblem
+    tree : InputTree
+        A decomposition of ``system``.
+    ref : LqrReference, optional
+        Precomputed :func:`reference` of ``system``.
+    """
+    ref = ref or reference(system)
+    K_delta = decomposed_gain(system, tree)
+    P_delta = None if K_delta is None else decomposed_value(system, K_delta, ref)
+    if P_delta is None:
         return combine(math.inf, 1.0, ref.eps)
-    P_delta = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(system.Q + K_delta.T @ system.R @ K_delta))
     err = float(np.sum((P_delta - ref.P) * ref.M))
     return combine(err, f_comp(system, tree, ref), ref.eps)
 
@@ -286,9 +302,9 @@ class Evaluator:
             keys.append(tree.key())
         todo: dict[bytes, InputTree] = {}
         for key, tree in zip(keys, trees):
-            if key in self.cache:
+            if key in self.cache or key in todo:
                 self._hits += 1
-            elif key not in todo:
+            else:
                 todo[key] = tree
         if todo:
             specs = [_tree_spec(t) for t in todo.values()]

@@ -104,17 +104,25 @@ def _tasks(n: int, m: int) -> list[tuple[int, tuple, tuple, int]]:
     return out
 
 
-def pareto_front(points: list[tuple[float, float, object]]) -> list[tuple[float, float, object]]:
+def pareto_front(points: list[tuple[float, float, object]], rtol: float = 1e-9) -> list[tuple[float, float, object]]:
     """Non-dominated points of ``(f_err, f_comp, payload)`` (both minimised), sorted by ``f_err``.
 
-    Among points equal in both objectives the first by sort order is kept.
+    ``f_err`` values within ``rtol`` of each other count as equal, so that two trees whose errors
+    differ only by round-off do not both appear; of such a group only the cheapest is kept.
     """
     ordered = sorted(points, key=lambda p: (p[0], p[1]))
-    front, best_comp = [], math.inf
-    for point in ordered:
-        if point[1] < best_comp:
-            front.append(point)
-            best_comp = point[1]
+    front: list[tuple[float, float, object]] = []
+    best_comp = math.inf
+    i = 0
+    while i < len(ordered):
+        j = i + 1
+        while j < len(ordered) and ordered[j][0] <= ordered[i][0] * (1 + rtol) + 1e-300:
+            j += 1
+        cheapest = min(ordered[i:j], key=lambda p: p[1])
+        if cheapest[1] < best_comp:
+            front.append(cheapest)
+            best_comp = cheapest[1]
+        i = j
     return front
 
 

@@ -1,0 +1,142 @@
+"""``decomp-gym render SYSTEM --out frame.png``: save one frame of a robot's MuJoCo env.
+
+Wire it into the CLI with :func:`add_render_parser`; the handler is set as ``handler`` on the
+parsed arguments, as for the other sub-commands. MuJoCo is imported only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+#: Systems that have an env, in the CLI's order.
+RENDER_SYSTEMS = ("biped", "manipulator", "quadcopter", "cartpole")
+
+
+def add_render_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``render`` sub-command to ``subparsers`` (from ``ArgumentParser.add_subparsers``).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The new sub-parser; its ``handler`` default is :func:`render_command`.
+    """
+    p = subparsers.add_parser(
+        "render",
+        help="save a PNG frame of a robot's MuJoCo env",
+        description=(
+            "Render one frame of a robot's MuJoCo control env (offscreen) and save it as a PNG.\n"
+            "The state is the goal unless --state or --seed is given.\n\n"
+            "examples:\n"
+            "  decomp-gym render biped --out biped.png\n"
+            "  decomp-gym render quadcopter --seed 3 --out quad.png\n"
+            "  decomp-gym render cartpole --state '[0, 0, 2.5, 0]' --out cartpole.png"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("system", choices=RENDER_SYSTEMS, help="the robot")
+    p.add_argument("--out", default="frame.png", help="output PNG file (default: frame.png)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--state", help="SPEC state as a JSON list, in the system's state order (default: the goal)")
+    group.add_argument("--seed", type=int, help="draw the state as the env's reset does, with this seed")
+    p.add_argument("--n-links", type=int, default=4, choices=(2, 3, 4), help="manipulator links (default: 4)")
+    p.add_argument("--width", type=int, default=640, help="frame width in pixels (default: 640)")
+    p.add_argument("--height", type=int, default=480, help="frame height in pixels (default: 480)")
+    p.add_argument("--camera", help="model camera name (default: the env's)")
+    p.set_defaults(handler=render_command)
+    return p
+
+
+def _default_headless_gl() -> None:
+    """Use EGL for offscreen rendering on a Linux machine without a display, unless MUJOCO_GL is set."""
+    if "MUJOCO_GL" in os.environ or not sys.platform.startswith("linux"):
+        return
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+def _parse_state(text: str) -> list[float]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--state must be a JSON list of numbers, got {text!r}: {exc.msg}") from None
+    if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ValueError(f"--state must be a JSON list of numbers, got {text!r}")
+    return [float(v) for v in value]
+
+
+def render_frame(
+    system: str,
+    *,
+    state=None,
+    seed: int | None = None,
+    n_links: int = 4,
+    width: int = 640,
+    height: int = 480,
+    camera: str | None = None,
+):
+    """One RGB frame of ``system``'s env at ``state`` (default: the goal), shape ``(height, width, 3)``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown system or an invalid state (the env's validation message).
+    """
+    if system not in RENDER_SYSTEMS:
+        raise ValueError(f"unknown system {system!r}; known: {list(RENDER_SYSTEMS)}")
+    _default_headless_gl()
+    from decomp_gym import envs
+
+    cls = {
+        "biped": envs.BipedEnv,
+        "manipulator": envs.ManipulatorEnv,
+        "quadcopter": envs.QuadcopterEnv,
+        "cartpole": envs.CartpoleEnv,
+    }[system]
+    kwargs = {"render_mode": "rgb_array", "width": width, "height": height}
+    if camera is not None:
+        kwargs["camera"] = camera
+    if system == "manipulator":
+        kwargs["n_links"] = n_links
+    env = cls(**kwargs)
+    try:
+        if state is None and seed is not None:
+            env.reset(seed=seed)
+        else:
+            env.reset(options={"state": env.problem.goal if state is None else state})
+        return env.render()
+    finally:
+        env.close()
+
+
+def render_command(args: argparse.Namespace) -> int:
+    """Handler of ``decomp-gym render``: write the PNG atomically and print its path."""
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"--out must name a .png file, got {str(out)!r}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"the folder of --out does not exist: {str(out.parent)!r}")
+    state = None if args.state is None else _parse_state(args.state)
+    frame = render_frame(
+        args.system,
+        state=state,
+        seed=args.seed,
+        n_links=args.n_links,
+        width=args.width,
+        height=args.height,
+        camera=args.camera,
+    )
+    import matplotlib.image
+
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        matplotlib.image.imsave(tmp, frame, format="png")
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    print(out)
+    return 0

@@ -1,0 +1,138 @@
+"""The cart-pole as a Gymnasium control env (``PolicyDecomp-Cartpole-v0``)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from decomp_gym.systems import ControlProblem, get_system
+
+from .base import ControlEnv, asset_path, set_physics_options
+
+#: Default physics steps per control step: 5 x 1 ms = 5 ms control period.
+DEFAULT_FRAME_SKIP = 5
+
+
+def cartpole_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
+    """The cart-pole's MJCF (``assets/cartpole.xml``) with ``problem``'s numbers.
+
+    Cart mass ``mc``, pole mass ``mp`` (a point mass at distance ``l`` from the pivot), ``l``,
+    gravity and the timestep (``problem.dt``) are set from the problem.
+    """
+    problem = get_system("cartpole") if problem is None else problem
+    p = problem.parameters
+    spec = mujoco.MjSpec.from_file(str(asset_path("cartpole.xml")))
+    set_physics_options(spec, problem.dt, p["g"])
+    length = float(p["l"])
+    cart = spec.body("cart")
+    cart.mass = float(p["mc"])
+    cart.ipos = [0.0, 0.0, 0.0]
+    pole = spec.body("pole")
+    pole.pos = [0.0, 0.0, 0.0]
+    pole.mass = float(p["mp"])
+    pole.ipos = [0.0, 0.0, length]
+    pole.iquat = [1.0, 0.0, 0.0, 0.0]
+    spec.geom("rod").fromto = [0.0, 0.0, 0.0, 0.0, 0.0, length]
+    spec.geom("bob").pos = [0.0, 0.0, length]
+    spec.joint("theta").ref = np.pi
+    spec.joint("theta").pos = [0.0, 0.0, 0.0]
+    return spec
+
+
+def cartpole_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
+    """The compiled cart-pole model; see :func:`cartpole_spec`."""
+    return cartpole_spec(problem).compile()
+
+
+class CartpoleEnv(ControlEnv):
+    """Cart-pole with a force on the cart and a torque at the pivot (SPEC section 3).
+
+    ## Description
+
+    A cart of mass ``mc = 5`` moves on a rail (slide x); a pole carries a point mass
+    ``mp = 1`` at ``l = 0.9`` from the pivot (SPEC's equations are those of a point mass on a
+    massless rod; the pole's inertia about the pivot axis is ``1e-12``). ``F`` pushes the cart and
+    ``tau`` turns the pole at the pivot, reacting on the cart. ``theta = 0`` hangs down, positive
+    counter-clockwise in the x-z view (the bob moves to +x); the goal is upright,
+    ``theta = pi``, which is the model's exact reference pose. RK4, timestep SPEC's
+    ``dt = 1e-3`` s, no contacts.
+
+    ## Observation space
+
+    ``Box(-inf, inf, (4,), float64)``: SPEC's state ``[x, dx, theta, dtheta]`` (m, m/s, rad,
+    rad/s), read from the joints ``x`` and ``theta`` by name.
+
+    ## Action space
+
+    ``Box(lims)``, float64: ``[F, tau]`` in N and N m, each in ``[-9, 9]``. Actions are clipped
+    to the box; a non-finite entry or a wrong shape raises ``ValueError``.
+
+    ## Reward
+
+    ``-c(x, u) * dt`` with SPEC's stage cost (:meth:`ControlProblem.stage_cost`), ``x`` the state
+    at the start of the step and ``u`` the clipped action; ``info["cost"]`` holds ``c``.
+
+    ## Starting state
+
+    Uniform in SPEC's ``state_bounds`` (drawn with ``np_random``), or exactly
+    ``options["state"]`` (shape (4,), finite, inside ``limits``).
+
+    ## Episode end
+
+    Terminated when the state leaves SPEC's ``limits`` (bounds included):
+    ``x in [-1.5, 1.5]``, ``dx in [-3, 3]``, ``theta in [0, 2 pi]``, ``dtheta in [-3, 3]``.
+    Truncated after 4 s (``max_episode_steps = 800`` at the default ``frame_skip``).
+
+    ## Arguments
+
+    ``gym.make("PolicyDecomp-Cartpole-v0", frame_skip=5, render_mode=None, width=640,
+    height=480, camera="side")``
+
+    - ``frame_skip``: physics steps (1 ms each) per control step; ``env.unwrapped.dt`` is the
+      control period, 5 ms by default (the cart-pole's LQR closed loop, fastest pole about
+      14 rad/s, is insensitive to it). Pass ``max_episode_steps`` to ``gym.make`` along with
+      another ``frame_skip`` to keep 4 s.
+    - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
+    - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
+
+    Unknown keyword arguments raise ``TypeError``.
+
+    ## Version history
+
+    - v0: initial version.
+    """
+
+    def __init__(
+        self,
+        *,
+        frame_skip: int = DEFAULT_FRAME_SKIP,
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        camera: str = "side",
+    ) -> None:
+        problem = get_system("cartpole")
+        super().__init__(
+            problem,
+            cartpole_model(problem),
+            frame_skip=frame_skip,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            camera=camera,
+        )
+        jx, jt = self.model.joint("x"), self.model.joint("theta")
+        self._q = (int(jx.qposadr[0]), int(jt.qposadr[0]))
+        self._v = (int(jx.dofadr[0]), int(jt.dofadr[0]))
+
+    def _read_state(self) -> np.ndarray:
+        q, v = self.data.qpos, self.data.qvel
+        return np.array([q[self._q[0]], v[self._v[0]], q[self._q[1]], v[self._v[1]]])
+
+    def _write_state(self, x: np.ndarray) -> None:
+        self.data.qpos[self._q[0]], self.data.qvel[self._v[0]] = x[0], x[1]
+        self.data.qpos[self._q[1]], self.data.qvel[self._v[1]] = x[2], x[3]
+
+    def _read_derivative(self) -> np.ndarray:
+        v, a = self.data.qvel, self.data.qacc
+        return np.array([v[self._v[0]], a[self._v[0]], v[self._v[1]], a[self._v[1]]])

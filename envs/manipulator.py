@@ -1,0 +1,195 @@
+"""The planar n-link arm as a Gymnasium control env (``PolicyDecomp-Manipulator-v0``)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from decomp_gym.systems import ControlProblem, get_system
+
+from .base import ControlEnv, asset_path, set_physics_options
+
+#: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
+DEFAULT_FRAME_SKIP = 1
+
+#: Link counts with presets in :func:`decomp_gym.systems.get_system`.
+LINK_COUNTS = (2, 3, 4)
+
+#: Inertia about a rod's own axis (irrelevant in the plane; MuJoCo needs it positive).
+_AXIAL_INERTIA = 1e-12
+
+
+def manipulator_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
+    """The arm's model as an :class:`mujoco.MjSpec`: the scene ``assets/manipulator.xml`` plus the links.
+
+    Parameters
+    ----------
+    problem : ControlProblem, optional
+        A manipulator problem (default: the 4-link arm). Its ``parameters`` give the link masses
+        ``m`` and lengths ``l`` and gravity ``g``; ``dt`` gives the timestep.
+
+    Notes
+    -----
+    Link ``j`` is a body at the end of link ``j-1`` with a hinge ``theta_j`` about ``-y`` at its
+    upper end, an explicit inertial (mass ``m_j`` at the midpoint, inertia ``m_j l_j^2 / 12`` about
+    the hinge axis) and a motor ``tau_j``. The links are built upright with ``ref = pi`` on
+    ``theta_1``, so ``qpos`` equals SPEC's relative angles (all zero hangs down) and the upright
+    goal is the exact reference pose. Geoms are visual only.
+    """
+    problem = get_system("manipulator") if problem is None else problem
+    p = problem.parameters
+    masses = [float(v) for v in p["m"]]
+    lengths = [float(v) for v in p["l"]]
+    if len(masses) != len(lengths) or len(masses) != problem.m:
+        raise ValueError(f"the problem's masses {masses} and lengths {lengths} must have one entry per input")
+    spec = mujoco.MjSpec.from_file(str(asset_path("manipulator.xml")))
+    spec.modelname = f"decomp_gym_manipulator{len(masses)}"
+    set_physics_options(spec, problem.dt, p["g"])
+    parent = spec.body("base")
+    offset = 0.0
+    radius = 0.035
+    for j, (mass, length) in enumerate(zip(masses, lengths), start=1):
+        body = parent.add_body(name=f"link_{j}", pos=[0.0, 0.0, offset])
+        body.explicitinertial = True
+        body.mass = mass
+        body.ipos = [0.0, 0.0, length / 2]
+        body.iquat = [1.0, 0.0, 0.0, 0.0]
+        rod = mass * length**2 / 12
+        body.inertia = [rod, rod, _AXIAL_INERTIA]
+        body.add_joint(
+            name=f"theta_{j}",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0.0, -1.0, 0.0],
+            pos=[0.0, 0.0, 0.0],
+            ref=np.pi if j == 1 else 0.0,
+        )
+        body.add_geom(
+            name=f"link_{j}",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            fromto=[0.0, 0.0, 0.0, 0.0, 0.0, length],
+            size=[radius, 0.0, 0.0],
+            material="link_odd" if j % 2 else "link_even",
+            mass=0.0,
+            contype=0,
+            conaffinity=0,
+        )
+        body.add_geom(
+            name=f"joint_{j}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            fromto=[0.0, -radius * 1.3, 0.0, 0.0, radius * 1.3, 0.0],
+            size=[radius * 1.25, 0.0, 0.0],
+            material="joint",
+            mass=0.0,
+            contype=0,
+            conaffinity=0,
+        )
+        act = spec.add_actuator(name=f"tau_{j}", target=f"theta_{j}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_motor()
+        parent, offset, radius = body, length, radius * 0.8
+    parent.add_site(name="tip", pos=[0.0, 0.0, offset], size=[radius, 0.0, 0.0], rgba=[0.95, 0.95, 0.95, 1.0])
+    return spec
+
+
+def manipulator_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
+    """The compiled arm model; see :func:`manipulator_spec`."""
+    return manipulator_spec(problem).compile()
+
+
+class ManipulatorEnv(ControlEnv):
+    """Planar n-link arm of uniform rods with joint torque motors (SPEC section 3).
+
+    ## Description
+
+    An arm of ``n_links`` uniform rods (2, 3 or 4; default 4 with masses ``[5.4, 1.8, 0.6, 0.2]``
+    and lengths ``[0.2, 0.5, 0.25, 0.125]``, the 2- and 3-link presets being the base of it)
+    hangs from a fixed shoulder in the vertical x-z plane under gravity. The hinges use relative
+    angles, counter-clockwise in the x-z view; all zero hangs straight down and the goal is
+    upright, ``theta_1 = pi``. Each joint has a torque motor; no damping, armature or friction.
+    The model is generated with :class:`mujoco.MjSpec` (:func:`manipulator_spec`). RK4, timestep
+    SPEC's ``dt = 1e-3`` s, no contacts.
+
+    ## Observation space
+
+    ``Box(-inf, inf, (2 n,), float64)``: SPEC's state ``[theta_1..theta_n, dtheta_1..dtheta_n]``
+    (rad, rad/s), read from the hinges by name.
+
+    ## Action space
+
+    ``Box(lims)``, float64: ``[tau_1..tau_n]`` in N m, within ``[+-24, +-15, +-7.5, +-1]``
+    (first ``n``). Actions are clipped to the box; a non-finite entry or a wrong shape raises
+    ``ValueError``.
+
+    ## Reward
+
+    ``-c(x, u) * dt`` with SPEC's stage cost (:meth:`ControlProblem.stage_cost`), ``x`` the state
+    at the start of the step and ``u`` the clipped action; ``info["cost"]`` holds ``c``.
+
+    ## Starting state
+
+    Uniform in SPEC's ``state_bounds`` (drawn with ``np_random``), or exactly
+    ``options["state"]`` (shape (2 n,), finite, inside ``limits``).
+
+    ## Episode end
+
+    Terminated when the state leaves SPEC's ``limits`` (bounds included):
+    ``theta_1 in [pi/2, 3 pi/2]``, the other angles in ``[-pi/2, pi/2]``, rates in ``[-1.5, 1.5]``.
+    Truncated after 4 s (``max_episode_steps = 4000`` at the default ``frame_skip``).
+
+    ## Arguments
+
+    ``gym.make("PolicyDecomp-Manipulator-v0", n_links=4, frame_skip=1, render_mode=None,
+    width=640, height=480, camera="side")``
+
+    - ``n_links``: 2, 3 or 4 (the presets of ``get_system("manipulator", n_links=n)``).
+    - ``frame_skip``: physics steps (1 ms each) per control step; ``env.unwrapped.dt`` is the
+      control period, 1 ms by default. The default is SPEC's ``dt`` because the arm's LQR gains
+      (its fastest closed-loop pole is near 2000 rad/s) make the sampled closed loop unstable
+      already with a 2 ms zero-order hold. Pass ``max_episode_steps`` to ``gym.make`` along with
+      another ``frame_skip`` to keep 4 s.
+    - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
+    - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
+
+    Unknown keyword arguments raise ``TypeError``.
+
+    ## Version history
+
+    - v0: initial version.
+    """
+
+    def __init__(
+        self,
+        *,
+        n_links: int = 4,
+        frame_skip: int = DEFAULT_FRAME_SKIP,
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        camera: str = "side",
+    ) -> None:
+        if isinstance(n_links, bool) or n_links not in LINK_COUNTS:
+            raise ValueError(f"n_links must be one of {list(LINK_COUNTS)}, got {n_links!r}")
+        self.n_links = int(n_links)
+        problem = get_system("manipulator", n_links=self.n_links)
+        super().__init__(
+            problem,
+            manipulator_model(problem),
+            frame_skip=frame_skip,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            camera=camera,
+        )
+        joints = [self.model.joint(f"theta_{j}") for j in range(1, self.n_links + 1)]
+        self._qpos_idx = np.array([int(j.qposadr[0]) for j in joints])
+        self._qvel_idx = np.array([int(j.dofadr[0]) for j in joints])
+
+    def _read_state(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos[self._qpos_idx], self.data.qvel[self._qvel_idx]])
+
+    def _write_state(self, x: np.ndarray) -> None:
+        n = self.n_links
+        self.data.qpos[self._qpos_idx] = x[:n]
+        self.data.qvel[self._qvel_idx] = x[n:]
+
+    def _read_derivative(self) -> np.ndarray:
+        return np.concatenate([self.data.qvel[self._qvel_idx], self.data.qacc[self._qvel_idx]])

@@ -1,0 +1,207 @@
+"""The quadcopter as a Gymnasium control env (``PolicyDecomp-Quadcopter-v0``)."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from decomp_gym.systems import ControlProblem, get_system
+from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_dot
+
+from .base import ControlEnv, asset_path, set_physics_options
+
+#: Default physics steps per control step: 4 x 0.25 ms = 1 ms control period.
+DEFAULT_FRAME_SKIP = 4
+
+
+def quadcopter_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
+    """The quadcopter's MJCF (``assets/quadcopter.xml``) with ``problem``'s numbers.
+
+    Mass, inertia, the torque gears ``l`` and ``k_M``, gravity and the timestep (``problem.dt``)
+    are set from the problem; the XML's own values are only defaults for viewing the file.
+    """
+    problem = get_system("quadcopter") if problem is None else problem
+    p = problem.parameters
+    spec = mujoco.MjSpec.from_file(str(asset_path("quadcopter.xml")))
+    set_physics_options(spec, problem.dt, p["g"])
+    body = spec.body("quad")
+    body.mass = float(p["m"])
+    body.ipos = [0.0, 0.0, 0.0]
+    body.iquat = [1.0, 0.0, 0.0, 0.0]
+    body.inertia = [float(v) for v in p["I"]]
+    spec.site("thrust").pos = [0.0, 0.0, 0.0]
+    spec.site("thrust").quat = [1.0, 0.0, 0.0, 0.0]
+    arm, k_M = float(p["l"]), float(p["k_M"])
+    spec.actuator("T").gear = [0, 0, 1, 0, 0, 0]
+    spec.actuator("F_phi").gear = [0, 0, 0, arm, 0, 0]
+    spec.actuator("F_theta").gear = [0, 0, 0, 0, arm, 0]
+    spec.actuator("F_psi").gear = [0, 0, 0, 0, 0, k_M]
+    return spec
+
+
+def quadcopter_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
+    """The compiled quadcopter model; see :func:`quadcopter_spec`."""
+    return quadcopter_spec(problem).compile()
+
+
+def euler_to_quat(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Unit quaternion ``(w, x, y, z)`` of ``R = Rz(psi) Ry(theta) Rx(phi)``."""
+    cx, sx = np.cos(phi / 2), np.sin(phi / 2)
+    cy, sy = np.cos(theta / 2), np.sin(theta / 2)
+    cz, sz = np.cos(psi / 2), np.sin(psi / 2)
+    return np.array(
+        [
+            cz * cy * cx + sz * sy * sx,
+            cz * cy * sx - sz * sy * cx,
+            cz * sy * cx + sz * cy * sx,
+            sz * cy * cx - cz * sy * sx,
+        ]
+    )
+
+
+def quat_to_euler(quat) -> np.ndarray:
+    """ZYX Euler angles ``(phi, theta, psi)`` of a quaternion ``(w, x, y, z)``; ``phi, psi`` in (-pi, pi]."""
+    w, x, y, z = (float(v) for v in quat)
+    s = 2.0 / (w * w + x * x + y * y + z * z)  # also normalises
+    r00 = 1.0 - s * (y * y + z * z)
+    r10 = s * (x * y + w * z)
+    r20 = s * (x * z - w * y)
+    r21 = s * (y * z + w * x)
+    r22 = 1.0 - s * (x * x + y * y)
+    return np.array([math.atan2(r21, r22), -math.asin(min(1.0, max(-1.0, r20))), math.atan2(r10, r00)])
+
+
+def euler_rates(phi: float, theta: float, omega) -> np.ndarray:
+    """Euler-angle rates ``deta = W(phi, theta)^-1 omega`` from the body angular velocity."""
+    sp, cp = math.sin(phi), math.cos(phi)
+    ct, tt = math.cos(theta), math.tan(theta)
+    p, q, r = (float(v) for v in omega)
+    return np.array([p + (sp * q + cp * r) * tt, cp * q - sp * r, (sp * q + cp * r) / ct])
+
+
+class QuadcopterEnv(ControlEnv):
+    """Quadcopter with thrust and three body torques, ZYX Euler angles (SPEC section 3).
+
+    ## Description
+
+    A rigid body of mass ``m = 0.5`` and inertia ``diag(4.86e-3, 4.86e-3, 8.8e-3)`` (a MuJoCo free
+    body) is driven by a thrust ``T`` along its z axis and the body torques
+    ``(l F_phi, l F_theta, k_M F_psi)`` with ``l = 0.225``, ``k_M = 0.0382550336``, applied by four
+    motors on one site at the centre of mass (gears ``[0 0 1 0 0 0]``, ``[0 0 0 l 0 0]``, ...).
+    The attitude is described by Euler angles ``R = Rz(psi) Ry(theta) Rx(phi)``. The horizontal
+    position is not a state; it starts at 0. RK4, timestep SPEC's ``dt = 2.5e-4`` s, no contacts.
+
+    ## Observation space
+
+    ``Box(-inf, inf, (10,), float64)``: SPEC's state
+    ``[z, phi, theta, psi, dx, dy, dz, dphi, dtheta, dpsi]``: height (m), Euler angles (rad),
+    world-frame velocity (m/s) and Euler-angle rates (rad/s). The angles come from the free joint's
+    quaternion; the rates from its angular velocity, which MuJoCo gives in the body frame
+    (``omega = W(phi, theta) deta``). ``psi`` is kept continuous (unwrapped) along an episode, so
+    it can leave ``[-pi, pi]`` and end the episode.
+
+    ## Action space
+
+    ``Box(lims)``, float64: ``[T, F_phi, F_theta, F_psi]`` in N with ``T in [0, 2 m g]``,
+    ``F_phi, F_theta in [-0.25 m g, 0.25 m g]``, ``F_psi in [-0.125 m g, 0.125 m g]``. Actions
+    are clipped to the box; a non-finite entry or a wrong shape raises ``ValueError``.
+
+    ## Reward
+
+    ``-c(x, u) * dt`` with SPEC's stage cost (:meth:`ControlProblem.stage_cost`), ``x`` the state
+    at the start of the step and ``u`` the clipped action; ``info["cost"]`` holds ``c``.
+
+    ## Starting state
+
+    Uniform in SPEC's ``state_bounds`` (drawn with ``np_random``), or exactly
+    ``options["state"]`` (shape (10,), finite, inside ``limits``), at horizontal position 0.
+
+    ## Episode end
+
+    Terminated when the state leaves SPEC's ``limits`` (bounds included):
+    ``z in [0.5, 1.5]``, ``phi, theta in [-0.7, 0.7]``, ``psi in [-pi, pi]``, ``dx, dy in [-2, 2]``,
+    ``dz in [-1.5, 1.5]``, ``dphi, dtheta in [-6, 6]``, ``dpsi in [-2.5, 2.5]``.
+    Truncated after 4 s (``max_episode_steps = 4000`` at the default ``frame_skip``).
+
+    ## Arguments
+
+    ``gym.make("PolicyDecomp-Quadcopter-v0", frame_skip=4, render_mode=None, width=640,
+    height=480, camera="chase")``
+
+    - ``frame_skip``: physics steps (0.25 ms each) per control step; ``env.unwrapped.dt`` is the
+      control period, 1 ms by default. Pass ``max_episode_steps`` to ``gym.make`` along with
+      another ``frame_skip`` to keep 4 s.
+    - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
+    - ``width``, ``height``, ``camera``: frame size and model camera (``"chase"`` follows the body).
+
+    Unknown keyword arguments raise ``TypeError``.
+
+    ## Version history
+
+    - v0: initial version.
+    """
+
+    def __init__(
+        self,
+        *,
+        frame_skip: int = DEFAULT_FRAME_SKIP,
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        camera: str = "chase",
+    ) -> None:
+        problem = get_system("quadcopter")
+        super().__init__(
+            problem,
+            quadcopter_model(problem),
+            frame_skip=frame_skip,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            camera=camera,
+        )
+        root = self.model.joint("root")
+        if root.type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError("the quadcopter's root joint must be a free joint")
+        self._qpos0 = int(root.qposadr[0])
+        self._qvel0 = int(root.dofadr[0])
+        self._psi_ref = 0.0
+
+    # ------------------------------------------------------------------ hooks
+    def _euler(self) -> np.ndarray:
+        q = self.data.qpos[self._qpos0 + 3 : self._qpos0 + 7]
+        eta = quat_to_euler(q)
+        # keep psi continuous: the 2 pi branch nearest to the last observed value
+        eta[2] += 2 * math.pi * round((self._psi_ref - eta[2]) / (2 * math.pi))
+        return eta
+
+    def _read_state(self) -> np.ndarray:
+        v = self.data.qvel[self._qvel0 : self._qvel0 + 6]
+        eta = self._euler()
+        deta = euler_rates(eta[0], eta[1], v[3:6])  # qvel[3:6] is the body-frame angular velocity
+        z = self.data.qpos[self._qpos0 + 2]
+        return np.concatenate([[z], eta, v[0:3], deta])
+
+    def _write_state(self, x: np.ndarray) -> None:
+        z, phi, theta, psi = x[0:4]
+        q = self.data.qpos
+        q[self._qpos0 : self._qpos0 + 3] = [0.0, 0.0, z]
+        q[self._qpos0 + 3 : self._qpos0 + 7] = euler_to_quat(phi, theta, psi)
+        v = self.data.qvel
+        v[self._qvel0 : self._qvel0 + 3] = x[4:7]
+        v[self._qvel0 + 3 : self._qvel0 + 6] = euler_rate_matrix(phi, theta) @ x[7:10]
+
+    def _read_derivative(self) -> np.ndarray:
+        x = self._read_state()
+        phi, theta = x[1], x[2]
+        deta = x[7:10]
+        a = self.data.qacc[self._qvel0 : self._qvel0 + 6]
+        domega = a[3:6]  # derivative of the body-frame angular velocity
+        dW = euler_rate_matrix_dot(phi, theta, deta[0], deta[1])
+        ddeta = np.linalg.solve(euler_rate_matrix(phi, theta), domega - dW @ deta)
+        return np.concatenate([[x[6]], deta, a[0:3], ddeta])
+
+    def _after_observe(self, x: np.ndarray) -> None:
+        self._psi_ref = float(x[3])

@@ -1,0 +1,55 @@
+"""Gymnasium registration of the control envs, with string entry points.
+
+Importing this module (or :mod:`decomp_gym`, which calls :func:`register_envs`) loads neither
+MuJoCo nor torch: the env modules are imported by Gymnasium only when an env is made.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+#: Env id -> (entry point, max_episode_steps). The steps give 4 s at each env's default
+#: control period: biped, manipulator and quadcopter 1 ms, cart-pole 5 ms.
+ENVS: dict[str, tuple[str, int]] = {
+    "PolicyDecomp-Biped-v0": ("decomp_gym.envs.biped:BipedEnv", 4000),
+    "PolicyDecomp-Manipulator-v0": ("decomp_gym.envs.manipulator:ManipulatorEnv", 4000),
+    "PolicyDecomp-Quadcopter-v0": ("decomp_gym.envs.quadcopter:QuadcopterEnv", 4000),
+    "PolicyDecomp-Cartpole-v0": ("decomp_gym.envs.cartpole:CartpoleEnv", 800),
+}
+
+#: System name (as in :func:`decomp_gym.systems.get_system`) -> env id.
+SYSTEM_ENV_IDS: dict[str, str] = {
+    "biped": "PolicyDecomp-Biped-v0",
+    "manipulator": "PolicyDecomp-Manipulator-v0",
+    "quadcopter": "PolicyDecomp-Quadcopter-v0",
+    "cartpole": "PolicyDecomp-Cartpole-v0",
+}
+
+
+#: Splitting-MDP env id -> system name (``None``: pass ``system=`` to ``gym.make``).
+DECOMPOSE_ENVS: dict[str, str | None] = {
+    "PolicyDecomp-Decompose-Biped-v0": "biped",
+    "PolicyDecomp-Decompose-Manipulator-v0": "manipulator",
+    "PolicyDecomp-Decompose-Quadcopter-v0": "quadcopter",
+    "PolicyDecomp-Decompose-Cartpole-v0": "cartpole",
+    "PolicyDecomp-Decompose-v0": None,
+}
+
+DECOMPOSE_ENTRY_POINT = "decomp_gym.envs.decomposition:DecompositionEnv"
+
+
+def register_envs() -> list[str]:
+    """Register the env ids with :func:`gymnasium.register`; calling it again changes nothing.
+
+    Returns
+    -------
+    list of str
+        All ids of this package, registered now or before.
+    """
+    for env_id, (entry_point, steps) in ENVS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+    for env_id, system in DECOMPOSE_ENVS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=DECOMPOSE_ENTRY_POINT, kwargs={} if system is None else {"system": system})
+    return list(ENVS) + list(DECOMPOSE_ENVS)
