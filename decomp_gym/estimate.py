@@ -227,18 +227,75 @@ def fitness(system: ControlProblem, tree: InputTree) -> float:
 
 # ---- the batched Evaluator -----------------------------------------------------------------------
 
-# A sub-tree is identified by (inputs, own-state bitmask, child identities), built bottom-up.
-SubtreeId = tuple
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """The structure shared by trees that differ only in which node owns which state.
+
+    Groups are listed in any order; ``parents[g]`` is the parent group (``-1``: the virtual root).
+    A sub-tree's identity is its canonical structure (each node's inputs and its parent's inputs,
+    sorted by inputs) plus the own-state bitmasks of its nodes in that order, so equal sub-trees of
+    different trees share one cached solution.
+    """
+
+    groups: tuple[tuple[int, ...], ...]
+    parents: tuple[int, ...]
+    order: tuple[tuple[int, ...], ...]
+    structure: tuple[tuple, ...]
+    children: tuple[tuple[int, ...], ...]
+    below: tuple[tuple[int, ...], ...]
+    levels: tuple[tuple[int, ...], ...]
+    roots: tuple[int, ...]
+
+    @classmethod
+    def of(cls, groups, parents) -> "Shape":
+        """Derive the sub-tree orders, structures and levels of ``(groups, parents)``."""
+        groups = tuple(tuple(g) for g in groups)
+        parents = tuple(int(p) for p in parents)
+        r = len(groups)
+        children = [[] for _ in range(r)]
+        for g, p in enumerate(parents):
+            if p >= 0:
+                children[p].append(g)
+
+        def members(g: int) -> list[int]:
+            out = [g]
+            for c in children[g]:
+                out += members(c)
+            return out
+
+        def height(g: int) -> int:
+            return 1 + max((height(c) for c in children[g]), default=-1)
+
+        order, structure, below = [], [], []
+        for g in range(r):
+            sub = sorted(members(g), key=lambda h: groups[h])
+            order.append(tuple(sub))
+            structure.append(tuple((groups[h], groups[parents[h]] if h != g else ()) for h in sub))
+            below.append(tuple(sorted(j for h in sub for j in groups[h])))
+        heights = [height(g) for g in range(r)]
+        levels = tuple(tuple(g for g in range(r) if heights[g] == h) for h in range(max(heights) + 1))
+        return cls(groups, parents, tuple(order), tuple(structure), tuple(tuple(c) for c in children), tuple(below), levels, tuple(g for g in range(r) if parents[g] < 0))
 
 
-@dataclass(eq=False)
-class _Job:
-    ident: SubtreeId
-    inputs: tuple[int, ...]
-    states: tuple[int, ...]
-    inputs_below: tuple[int, ...]
-    children: tuple[SubtreeId, ...]
-    height: int
+def tree_shape(tree: InputTree) -> tuple[Shape, tuple[int, ...]]:
+    """The :class:`Shape` of ``tree`` and its own-state bitmask per group (groups in preorder)."""
+    index = {id(node): i for i, node in enumerate(tree.nodes)}
+    groups = tuple(node.inputs for node in tree.nodes)
+    parents = tuple(index[id(tree.parent(node))] if tree.parent(node) is not None else -1 for node in tree.nodes)
+    masks = tuple(sum(1 << i for i in node.states) for node in tree.nodes)
+    return _shape_cached(groups, parents), masks
+
+
+_SHAPES: dict[tuple, Shape] = {}
+
+
+def _shape_cached(groups, parents) -> Shape:
+    key = (groups, parents)
+    shape = _SHAPES.get(key)
+    if shape is None:
+        shape = _SHAPES[key] = Shape.of(groups, parents)
+    return shape
 
 
 @dataclass(eq=False)
@@ -258,18 +315,21 @@ class Evaluator:
     """
 
     system: ControlProblem
-    subtree_cache_size: int = 2_000_000
+    subtree_cache_size: int = 1_000_000
     cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.system, ControlProblem):
             raise TypeError(f"Evaluator needs a ControlProblem, got {type(self.system).__name__}")
         self.ref = reference(self.system)
-        self._subtrees: dict[SubtreeId, np.ndarray | None] = {}
+        self._subtrees: dict[tuple, np.ndarray | None] = {}
         self._linear: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self._flops: dict[tuple, float] = {}
         self._hits = 0
         self._q_definite = bool(np.linalg.eigvalsh(self.system.Q).min() > 0)
+        n = self.system.n
+        bits = (np.arange(1 << n)[:, None] >> np.arange(n)) & 1
+        self._mask_points = np.prod(np.where(bits, self.system.num_points.astype(float), 1.0), axis=1)
+        self._mask_size = bits.sum(axis=1)
 
     # -- public API --
 
@@ -306,30 +366,37 @@ class Evaluator:
                 self._hits += 1
             else:
                 todo[key] = tree
-        if todo:
-            specs = [_tree_spec(t) for t in todo.values()]
-            for key, est in zip(todo, self.evaluate_specs(specs)):
-                self.cache[key] = est
+        by_shape: dict[Shape, list[tuple[bytes, tuple[int, ...]]]] = {}
+        for key, tree in todo.items():
+            shape, masks = tree_shape(tree)
+            by_shape.setdefault(shape, []).append((key, masks))
+        for shape, items in by_shape.items():
+            fitness, f_err, f_comp, err = self.evaluate_block(shape, np.array([m for _, m in items], dtype=np.int64))
+            for (key, _), values in zip(items, zip(err.tolist(), f_comp.tolist(), f_err.tolist(), fitness.tolist())):
+                self.cache[key] = Estimate(*values)
         return [self.cache[k] for k in keys]
 
-    def evaluate_specs(self, specs: Sequence[Sequence[tuple[tuple[int, ...], tuple[int, ...], int]]]) -> list[Estimate]:
-        """Score trees given as node lists ``(inputs, own_states, parent_index)`` (parents listed first or not).
+    def evaluate_block(self, shape: Shape, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Score trees of one :class:`Shape` given their own-state bitmasks (B, r); bypasses the fitness cache.
 
-        This is the path of exhaustive search: no :class:`InputTree` objects, no fitness cache.
+        Returns
+        -------
+        fitness, f_err, f_comp, err_lqr : ndarray, shape (B,)
+            As in :class:`Estimate` (``err_lqr = inf``, ``F = 1``, ``F_comp = 1`` when unstable).
         """
+        masks = np.asarray(masks, dtype=np.int64)
+        if masks.ndim != 2 or masks.shape[1] != len(shape.groups):
+            raise ValueError(f"masks must have shape (B, {len(shape.groups)}), got {masks.shape}")
         with threadpool_limits(1):
-            roots_per_tree = self._register(specs)
-            errs = self._final_errors(roots_per_tree)
-            # A sub-tree holding every input is a whole tree's only branch: never shared, never kept.
-            for roots in roots_per_tree:
-                if len(roots) == 1:
-                    self._subtrees.pop(roots[0], None)
-        out = []
-        for spec, err in zip(specs, errs):
-            fc = self._f_comp(spec) if math.isfinite(err) else 1.0
-            out.append(combine(err, fc, self.ref.eps))
-        self._trim()
-        return out
+            gains = self._subtree_gains(shape, masks)
+            err = self._final_errors(gains)
+        f_comp = self._f_comp_block(shape, masks)
+        stable = np.isfinite(err)
+        f_err = np.where(stable, -np.expm1(-np.maximum(np.abs(np.where(stable, err, 0.0)), self.ref.eps)), 1.0)
+        f_comp = np.where(stable, f_comp, 1.0)
+        if len(self._subtrees) > self.subtree_cache_size:
+            self._subtrees.clear()
+        return f_err * f_comp, f_err, f_comp, err
 
     def best_known(self, count: int = 10) -> list[tuple[bytes, Estimate]]:
         """The ``count`` best cached trees, by fitness."""
@@ -337,69 +404,74 @@ class Evaluator:
 
     # -- internals --
 
-    def _trim(self) -> None:
-        if len(self._subtrees) > self.subtree_cache_size:
-            self._subtrees.clear()
-
-    def _f_comp(self, spec) -> float:
-        total = 0.0
-        for inputs, states_below in _subtree_states(spec):
-            key = (inputs, states_below)
-            value = self._flops.get(key)
-            if value is None:
-                value = node_flops(self.system, states_below, inputs)
-                self._flops[key] = value
-            total += value
+    def _f_comp_block(self, shape: Shape, masks: np.ndarray) -> np.ndarray:
+        system = self.system
+        total = np.zeros(len(masks))
+        for g, inputs in enumerate(shape.groups):
+            below = np.bitwise_or.reduce(masks[:, list(shape.order[g])], axis=1)
+            grid = self._mask_points[below]
+            d = self._mask_size[below]
+            actions = float(np.prod(system.num_action_samples[list(inputs)].astype(float)))
+            total += system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
         return total / self.ref.joint_flops
 
-    def _register(self, specs) -> list[list[SubtreeId]]:
-        """Solve, in one batched pass, every sub-tree of ``specs`` not cached yet; return each tree's root ids."""
-        pending: dict[SubtreeId, _Job] = {}
-        roots_per_tree = []
-        for spec in specs:
-            jobs = _jobs_for(spec)
-            for job in jobs:
-                if job.ident not in self._subtrees and job.ident not in pending:
-                    pending[job.ident] = job
-            roots_per_tree.append([jobs[i].ident for i, (_, _, parent) in enumerate(spec) if parent < 0])
-        if pending:
-            self._solve_jobs(list(pending.values()))
-        return roots_per_tree
+    def _subtree_gains(self, shape: Shape, masks: np.ndarray) -> list[np.ndarray | None]:
+        """``K_delta`` per tree (``None`` where a sub-problem CARE fails), solving uncached sub-trees level by level."""
+        m, n = self.system.m, self.system.n
+        everything = tuple(range(m))
+        local: dict[tuple, np.ndarray | None] = {}
+        rows = masks.tolist()
+        idents: list[list[tuple]] = [None] * len(shape.groups)  # type: ignore[list-item]
+        for level in shape.levels:
+            groups_jobs: dict[tuple[int, int], list] = {}
+            for g in level:
+                order, structure = shape.order[g], shape.structure[g]
+                keep = shape.below[g] != everything
+                store = self._subtrees if keep else local
+                ids = [(structure, tuple(row[h] for h in order)) for row in rows]
+                idents[g] = ids
+                fresh: dict[tuple, int] = {}
+                for b, ident in enumerate(ids):
+                    if ident not in store and ident not in fresh:
+                        fresh[ident] = b
+                for ident, b in fresh.items():
+                    kids = [self._lookup(idents[c][b], local) for c in shape.children[g]]
+                    if any(k is None for k in kids):
+                        store[ident] = None
+                        continue
+                    K = kids[0] if len(kids) == 1 else (sum(kids) if kids else np.zeros((m, n)))
+                    state_mask = 0
+                    for h in order:
+                        state_mask |= rows[b][h]
+                    states = tuple(i for i in range(n) if state_mask >> i & 1)
+                    groups_jobs.setdefault((len(states), len(shape.groups[g])), []).append((ident, store, shape.groups[g], states, shape.below[g], K))
+            for items in groups_jobs.values():
+                self._solve_group(items)
+        out: list[np.ndarray | None] = []
+        for b in range(len(rows)):
+            parts = [self._lookup(idents[g][b], local) for g in shape.roots]
+            out.append(None if any(p is None for p in parts) else (parts[0] if len(parts) == 1 else sum(parts)))
+        return out
+
+    def _lookup(self, ident: tuple, local: dict) -> np.ndarray | None:
+        if ident in local:
+            return local[ident]
+        return self._subtrees[ident]
 
     def _linearised(self, subtree_inputs: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         if subtree_inputs not in self._linear:
             self._linear[subtree_inputs] = linearise_subtree(self.system, subtree_inputs)
         return self._linear[subtree_inputs]
 
-    def _solve_jobs(self, jobs: list[_Job]) -> None:
-        """Solve jobs level by level (children before parents), batching equal shapes."""
-        system, half = self.system, 0.5 * self.system.lam
-        n, m = system.n, system.m
-        levels: dict[int, list[_Job]] = {}
-        for job in jobs:
-            levels.setdefault(job.height, []).append(job)
-        for height in sorted(levels):
-            groups: dict[tuple[int, int], list[tuple[_Job, np.ndarray]]] = {}
-            for job in levels[height]:
-                if job.ident in self._subtrees:
-                    continue
-                kids = [self._subtrees[c] for c in job.children]
-                if any(k is None for k in kids):
-                    self._subtrees[job.ident] = None
-                    continue
-                K = kids[0] if len(kids) == 1 else sum(kids, np.zeros((m, n)))
-                groups.setdefault((len(job.states), len(job.inputs)), []).append((job, K))
-            for items in groups.values():
-                self._solve_group(items)
-
-    def _solve_group(self, items: list[tuple["_Job", np.ndarray]]) -> None:
-        """Assemble and solve the sub-problem CAREs of jobs of equal shape as one stack."""
+    def _solve_group(self, items: list[tuple]) -> None:
+        """Assemble and solve the sub-problem CAREs of equally sized sub-trees as one stack."""
         system, count = self.system, len(items)
-        jobs = [job for job, _ in items]
-        K = np.stack([k for _, k in items])
-        X = np.array([job.states for job in jobs], dtype=np.intp)
-        U = np.array([job.inputs for job in jobs], dtype=np.intp)
-        A_v, B_v = self._linearised_stack([job.inputs_below for job in jobs])
+        K = np.stack([it[5] for it in items])
+        X = np.array([it[3] for it in items], dtype=np.intp)
+        U = np.array([it[2] for it in items], dtype=np.intp)
+        pairs = [self._linearised(it[4]) for it in items]
+        A_v = np.stack([p[0] for p in pairs])
+        B_v = np.stack([p[1] for p in pairs])
         b = np.arange(count)[:, None, None]
         A_full = A_v - B_v @ K
         Q_full = system.Q + np.swapaxes(K, 1, 2) @ system.R @ K
@@ -408,32 +480,21 @@ class Evaluator:
         Q_t = Q_full[b, X[:, :, None], X[:, None, :]]
         B_t = B_v[b, X[:, :, None], U[:, None, :]]
         R_t = system.R[U[:, :, None], U[:, None, :]]
-        P, ok = care_batch(A_t, B_t, Q_t, R_t)
+        P, ok = care_batch(A_t, B_t, Q_t, R_t, slow_pole=0.5 * system.lam)
         gains = np.linalg.solve(R_t, np.swapaxes(B_t, 1, 2) @ np.where(ok[:, None, None], P, 0.0))
         K = K.copy()
         K[b, U[:, :, None], X[:, None, :]] = gains
-        for job, good, K_b in zip(jobs, ok, K):
-            self._subtrees[job.ident] = K_b if good else None
+        for (ident, store, *_), good, K_b in zip(items, ok, K):
+            store[ident] = K_b if good else None
 
-    def _linearised_stack(self, subtree_inputs: list[tuple[int, ...]]) -> tuple[np.ndarray, np.ndarray]:
-        pairs = [self._linearised(s) for s in subtree_inputs]
-        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-
-    def _final_errors(self, roots_per_tree: list[list[SubtreeId]]) -> np.ndarray:
+    def _final_errors(self, gains: list[np.ndarray | None]) -> np.ndarray:
         system, ref = self.system, self.ref
-        n = system.n
-        errs = np.full(len(roots_per_tree), math.inf)
-        gains, rows = [], []
-        for t, roots in enumerate(roots_per_tree):
-            parts = [self._subtrees.get(r) for r in roots]
-            if any(p is None for p in parts):
-                continue
-            gains.append(sum(parts))
-            rows.append(t)
+        errs = np.full(len(gains), math.inf)
+        rows = [t for t, K in enumerate(gains) if K is not None]
         if not rows:
             return errs
-        K = np.stack(gains)
-        A_cl = ref.A - ref.B @ K - 0.5 * system.lam * np.eye(n)
+        K = np.stack([gains[t] for t in rows])
+        A_cl = ref.A - ref.B @ K - 0.5 * system.lam * np.eye(system.n)
         G = K - ref.K
         D = np.swapaxes(G, 1, 2) @ system.R @ G
         E, ok = lyapunov_batch(A_cl, 0.5 * (D + np.swapaxes(D, 1, 2)))
@@ -450,67 +511,7 @@ class Evaluator:
             return out
         if self._q_definite:
             P = self.ref.P + E[idx]
-            try:
-                np.linalg.cholesky(P)
-                out[idx] = True
-            except np.linalg.LinAlgError:
-                for b, Pb in zip(idx, P):
-                    try:
-                        np.linalg.cholesky(Pb)
-                        out[b] = True
-                    except np.linalg.LinAlgError:
-                        pass
-            # Cholesky is exact in theory; confirm borderline cases with eigenvalues.
-            return out
-        out[idx] = np.linalg.eigvals(A_cl[idx]).real.max(axis=1) < 0
+            out[idx] = np.linalg.eigvalsh(0.5 * (P + np.swapaxes(P, 1, 2)))[:, 0] > 0
+        else:
+            out[idx] = np.linalg.eigvals(A_cl[idx]).real.max(axis=1) < 0
         return out
-
-
-def _tree_spec(tree: InputTree) -> list[tuple[tuple[int, ...], tuple[int, ...], int]]:
-    index = {id(node): i for i, node in enumerate(tree.nodes)}
-    return [(node.inputs, node.states, index[id(tree.parent(node))] if tree.parent(node) is not None else -1) for node in tree.nodes]
-
-
-def _children_lists(spec) -> list[list[int]]:
-    kids: list[list[int]] = [[] for _ in spec]
-    for i, (_, _, parent) in enumerate(spec):
-        if parent >= 0:
-            kids[parent].append(i)
-    return kids
-
-
-def _subtree_states(spec) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
-    kids = _children_lists(spec)
-    below: list[set | None] = [None] * len(spec)
-
-    def states(i: int) -> set:
-        if below[i] is None:
-            s = set(spec[i][1])
-            for c in kids[i]:
-                s |= states(c)
-            below[i] = s
-        return below[i]
-
-    return [(tuple(spec[i][0]), tuple(sorted(states(i)))) for i in range(len(spec))]
-
-
-def _jobs_for(spec) -> list[_Job]:
-    kids = _children_lists(spec)
-    jobs: list[_Job | None] = [None] * len(spec)
-
-    def make(i: int) -> _Job:
-        if jobs[i] is None:
-            child_jobs = [make(c) for c in kids[i]]
-            inputs = tuple(spec[i][0])
-            own = tuple(spec[i][1])
-            states = tuple(sorted(set(own).union(*(c.states for c in child_jobs))))
-            below = tuple(sorted(set(inputs).union(*(c.inputs_below for c in child_jobs))))
-            child_ids = tuple(sorted(c.ident for c in child_jobs))
-            height = 1 + max((c.height for c in child_jobs), default=-1)
-            jobs[i] = _Job((inputs, own, child_ids), inputs, states, below, tuple(c.ident for c in child_jobs), height)
-        return jobs[i]
-
-    for i in range(len(spec)):
-        make(i)
-    return jobs  # type: ignore[return-value]
-

@@ -19,7 +19,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
-from .estimate import Estimate, Evaluator
+from .estimate import Estimate, Evaluator, Shape
 from .systems.problem import ControlProblem
 from .tree import InputTree
 
@@ -134,38 +134,52 @@ def _init_worker(system: ControlProblem) -> None:
     _WORKER["limits"] = threadpool_limits(1)
 
 
-def _score_task(task, top_k: int, chunk: int = 4096) -> tuple[int, int, list[Candidate], list[Candidate]]:
+def _score_task(task, top_k: int, chunk: int = 8192) -> tuple[int, int, list[Candidate], list[Candidate]]:
     """Score one (partition, shape) task; return count, unstable count, best ``top_k`` and Pareto set."""
     evaluator: Evaluator = _WORKER["evaluator"]
     r, groups, parents, _ = task
-    n, m = evaluator.system.n, evaluator.system.m
+    n = evaluator.system.n
+    shape = Shape.of(groups, parents)
     labels_all = combinatorics._all_labels(n, r)
     valid = np.ones(len(labels_all), dtype=bool)
     for leaf in combinatorics.leaf_groups(parents):
         valid &= (labels_all == leaf).any(axis=1)
     labels = labels_all[valid]
+    weights = np.int64(1) << np.arange(n, dtype=np.int64)
     best: list = []
     front: list[Candidate] = []
     count = unstable = 0
     for start in range(0, len(labels), chunk):
         block = labels[start : start + chunk]
-        owned = [[tuple(np.flatnonzero(row == g).tolist()) for g in range(r)] for row in block]
-        specs = [[(groups[g], own[g], parents[g]) for g in range(r)] for own in owned]
-        estimates = evaluator.evaluate_specs(specs)
-        count += len(specs)
-        chunk_points = []
-        for row, est in zip(block, estimates):
-            if not est.stable:
-                unstable += 1
-            cand = (est.fitness, est.f_err, est.f_comp, est.err_lqr, b"", groups, parents, tuple(row.tolist()))
+        masks = np.stack([(block == g) @ weights for g in range(r)], axis=1)
+        fitness, f_err, f_comp, err = evaluator.evaluate_block(shape, masks)
+        count += len(block)
+        stable = np.isfinite(err)
+        unstable += int((~stable).sum())
+        # Only rows that can enter the best K or the Pareto set become Python objects.
+        pick = np.argsort(fitness, kind="stable")[:top_k]
+        for i in pick.tolist():
+            cand = (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))
             if len(best) < top_k:
                 heapq.heappush(best, _NegKey(cand))
             elif cand[0] < best[0].cand[0]:
                 heapq.heapreplace(best, _NegKey(cand))
-            if est.stable:
-                chunk_points.append((est.f_err, est.f_comp, cand))
-        front = [p[2] for p in pareto_front([(c[1], c[2], c) for c in front] + chunk_points)]
+        idx = np.flatnonzero(stable)
+        chunk_front = _front_indices(f_err[idx], f_comp[idx])
+        points = [(float(f_err[i]), float(f_comp[i]), (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))) for i in idx[chunk_front].tolist()]
+        front = [p[2] for p in pareto_front([(c[1], c[2], c) for c in front] + points)]
     return count, unstable, [b.cand for b in best], front
+
+
+def _front_indices(f_err: np.ndarray, f_comp: np.ndarray) -> np.ndarray:
+    """Indices of a superset of the non-dominated points (exact filtering follows in :func:`pareto_front`)."""
+    if not len(f_err):
+        return np.zeros(0, dtype=np.intp)
+    order = np.lexsort((f_comp, f_err))
+    running = np.minimum.accumulate(f_comp[order])
+    keep = np.ones(len(order), dtype=bool)
+    keep[1:] = f_comp[order][1:] < running[:-1] * (1 + 1e-9)
+    return order[keep]
 
 
 class _NegKey:

@@ -107,7 +107,7 @@ def _lyapunov_scipy(A: np.ndarray, W: np.ndarray, tol: float) -> tuple[np.ndarra
     return (X if good else np.full_like(A, np.nan)), good
 
 
-def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = CARE_RESIDUAL_TOL) -> tuple[np.ndarray, np.ndarray]:
+def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = CARE_RESIDUAL_TOL, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Stabilising solutions of ``A'P + PA - P B R^-1 B' P + Q = 0`` for stacks.
 
     The structure-preserving doubling algorithm (SDA) solves the whole stack at once. It converges
@@ -120,6 +120,10 @@ def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: 
     B : ndarray, shape (B, n, p)
     Q : ndarray, shape (B, n, n)
     R : ndarray, shape (B, p, p)
+
+    slow_pole : float
+        A guess of the slowest closed-loop decay rate (``lambda / 2`` for a discounted problem); the
+        doubling's Cayley shift is the geometric mean of it and an estimate of the fastest.
 
     Returns
     -------
@@ -140,7 +144,7 @@ def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: 
     G = Bm @ Rinv @ np.swapaxes(Bm, 1, 2)
     G = 0.5 * (G + np.swapaxes(G, 1, 2))
     with np.errstate(all="ignore"):
-        Pk, good = _care_sda(A, G, Q)
+        Pk, good = _care_sda(A, G, Q, slow_pole)
         At = np.swapaxes(A, 1, 2)
         resid = np.abs(At @ Pk + Pk @ A - Pk @ G @ Pk + Q).max(axis=(1, 2))
         scale = np.abs(At @ Pk).max(axis=(1, 2)) + np.abs(Pk @ G @ Pk).max(axis=(1, 2)) + np.abs(Q).max(axis=(1, 2))
@@ -152,7 +156,7 @@ def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: 
     return P, ok
 
 
-def _care_sda(A: np.ndarray, G: np.ndarray, H: np.ndarray, max_iter: int = 60) -> tuple[np.ndarray, np.ndarray]:
+def _care_sda(A: np.ndarray, G: np.ndarray, H: np.ndarray, slow_pole: float = 0.5, max_iter: int = 60) -> tuple[np.ndarray, np.ndarray]:
     """Doubling for ``A'X + XA - XGX + H = 0`` after a Cayley transform with shift ``gamma``.
 
     With ``A_g = A - gamma I`` and ``W = A_g + G A_g^-T H``, the symplectic pencil starts at
@@ -163,7 +167,8 @@ def _care_sda(A: np.ndarray, G: np.ndarray, H: np.ndarray, max_iter: int = 60) -
     eye = np.eye(n)
     T = lambda X: np.swapaxes(X, 1, 2)  # noqa: E731
     norm = lambda X: np.sqrt((X**2).sum(axis=(1, 2)))  # noqa: E731
-    gamma = (norm(A) / np.sqrt(n) + np.sqrt(norm(G) * norm(H)) + 1e-3)[:, None, None]
+    fastest = np.sqrt(norm(A) ** 2 / n + norm(G) * norm(H))
+    gamma = (np.sqrt(fastest * max(slow_pole, 1e-3)) + 1e-3)[:, None, None]
     Ag_inv = _inv(A - gamma * eye)
     Ag_invT = T(Ag_inv)
     W_inv = _inv(A - gamma * eye + G @ Ag_invT @ H)
@@ -232,6 +237,17 @@ def _care_scipy(A, B, Q, R, tol) -> tuple[np.ndarray, bool]:
     if not np.all(np.isfinite(P)):
         return np.full((n, n), np.nan), False
     G = B @ np.linalg.solve(R, B.T)
+    # The Schur method loses up to 1e-6 relative on stiff sub-problems; Newton-Kleinman steps restore it.
+    for _ in range(2):
+        K = np.linalg.solve(R, B.T @ P)
+        A_cl = A - B @ K
+        if not np.all(np.isfinite(A_cl)) or np.linalg.eigvals(A_cl).real.max() >= 0:
+            break
+        try:
+            P_next = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(Q + K.T @ R @ K))
+        except (np.linalg.LinAlgError, ValueError):
+            break
+        P = 0.5 * (P_next + P_next.T)
     resid = np.abs(A.T @ P + P @ A - P @ G @ P + Q).max()
     scale = np.abs(A.T @ P).max() + np.abs(P @ G @ P).max() + np.abs(Q).max()
     # scipy returns garbage rather than raising when no stabilising solution exists: check it.
