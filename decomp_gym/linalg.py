@@ -90,8 +90,12 @@ def lyapunov_batch(A: np.ndarray, W: np.ndarray, tol: float = RESIDUAL_TOL) -> t
         resid = np.abs(At @ X + X @ A + W).max(axis=(1, 2))
         scale = np.abs(At).max(axis=(1, 2)) * np.abs(X).max(axis=(1, 2)) + np.abs(W).max(axis=(1, 2))
         ok = solved & np.isfinite(resid) & (resid <= tol * np.maximum(scale, 1e-300))
-    for b in np.flatnonzero(~ok):
+        # A (near-)singular operator yields huge X whose residual still looks small next to |A||X|.
+        ill_posed = np.abs(X).max(axis=(1, 2)) * np.abs(At).max(axis=(1, 2)) > 1e13 * np.abs(W).max(axis=(1, 2))
+        ok &= ~ill_posed
+    for b in np.flatnonzero(~(ok | ill_posed)):
         X[b], ok[b] = _lyapunov_scipy(A[b], W[b], tol)
+    X[ill_posed] = np.nan
     return X, ok
 
 
@@ -104,6 +108,7 @@ def _lyapunov_scipy(A: np.ndarray, W: np.ndarray, tol: float) -> tuple[np.ndarra
     resid = np.abs(A.T @ X + X @ A + W).max()
     scale = np.abs(A).max() * np.abs(X).max() + np.abs(W).max()
     good = bool(np.isfinite(resid) and resid <= max(tol, 1e-7) * max(scale, 1e-300))
+    good = good and np.abs(X).max() * np.abs(A).max() <= 1e13 * np.abs(W).max()
     return (X if good else np.full_like(A, np.nan)), good
 
 
