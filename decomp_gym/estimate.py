@@ -22,13 +22,15 @@ from typing import Iterable, Sequence
 
 import numpy as np
 import scipy.linalg
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .linalg import care, care_batch, lyapunov_batch
 from .systems.problem import ControlProblem
 from .tree import InputTree
 
 FLOOR_RELATIVE = 1e-12
+# Tiny matrices: BLAS threads only contend (DESIGN.md); a controller made once limits cheaply.
+_BLAS = ThreadpoolController()
 
 
 @dataclass(frozen=True)
@@ -370,10 +372,12 @@ class Evaluator:
         for key, tree in todo.items():
             shape, masks = tree_shape(tree)
             by_shape.setdefault(shape, []).append((key, masks))
-        for shape, items in by_shape.items():
-            fitness, f_err, f_comp, err = self.evaluate_block(shape, np.array([m for _, m in items], dtype=np.int64))
-            for (key, _), values in zip(items, zip(err.tolist(), f_comp.tolist(), f_err.tolist(), fitness.tolist())):
-                self.cache[key] = Estimate(*values)
+        if by_shape:
+            blocks = [(shape, np.array([m for _, m in items], dtype=np.int64)) for shape, items in by_shape.items()]
+            scores = self.evaluate_blocks(blocks)
+            for items, (fitness, f_err, f_comp, err) in zip(by_shape.values(), scores):
+                for (key, _), values in zip(items, zip(err.tolist(), f_comp.tolist(), f_err.tolist(), fitness.tolist())):
+                    self.cache[key] = Estimate(*values)
         return [self.cache[k] for k in keys]
 
     def evaluate_block(self, shape: Shape, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -384,19 +388,32 @@ class Evaluator:
         fitness, f_err, f_comp, err_lqr : ndarray, shape (B,)
             As in :class:`Estimate` (``err_lqr = inf``, ``F = 1``, ``F_comp = 1`` when unstable).
         """
-        masks = np.asarray(masks, dtype=np.int64)
-        if masks.ndim != 2 or masks.shape[1] != len(shape.groups):
-            raise ValueError(f"masks must have shape (B, {len(shape.groups)}), got {masks.shape}")
-        with threadpool_limits(1):
-            gains = self._subtree_gains(shape, masks)
-            err = self._final_errors(gains)
-        f_comp = self._f_comp_block(shape, masks)
-        stable = np.isfinite(err)
-        f_err = np.where(stable, -np.expm1(-np.maximum(np.abs(np.where(stable, err, 0.0)), self.ref.eps)), 1.0)
-        f_comp = np.where(stable, f_comp, 1.0)
+        return self.evaluate_blocks([(shape, masks)])[0]
+
+    def evaluate_blocks(self, blocks: Sequence[tuple[Shape, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Score several shape blocks at once: sub-problems of equal size are solved as one stack across blocks."""
+        checked = []
+        for shape, masks in blocks:
+            masks = np.asarray(masks, dtype=np.int64)
+            if masks.ndim != 2 or masks.shape[1] != len(shape.groups):
+                raise ValueError(f"masks must have shape (B, {len(shape.groups)}), got {masks.shape}")
+            checked.append((shape, masks))
+        with _BLAS.limit(limits=1):
+            gains = self._subtree_gains(checked)
+            sizes = [len(masks) for _, masks in checked]
+            err_all = self._final_errors([k for block in gains for k in block])
+        out = []
+        offset = 0
+        for (shape, masks), size in zip(checked, sizes):
+            err = err_all[offset : offset + size]
+            offset += size
+            stable = np.isfinite(err)
+            f_err = np.where(stable, -np.expm1(-np.maximum(np.abs(np.where(stable, err, 0.0)), self.ref.eps)), 1.0)
+            f_comp = np.where(stable, self.f_comp_block(shape, masks), 1.0)
+            out.append((f_err * f_comp, f_err, f_comp, err))
         if len(self._subtrees) > self.subtree_cache_size:
             self._subtrees.clear()
-        return f_err * f_comp, f_err, f_comp, err
+        return out
 
     def best_known(self, count: int = 10) -> list[tuple[bytes, Estimate]]:
         """The ``count`` best cached trees, by fitness."""
@@ -404,7 +421,8 @@ class Evaluator:
 
     # -- internals --
 
-    def _f_comp_block(self, shape: Shape, masks: np.ndarray) -> np.ndarray:
+    def f_comp_block(self, shape: Shape, masks: np.ndarray) -> np.ndarray:
+        """``F_comp`` of trees of one shape from their own-state bitmasks (B, r); no LQR solve."""
         system = self.system
         total = np.zeros(len(masks))
         for g, inputs in enumerate(shape.groups):
@@ -415,42 +433,52 @@ class Evaluator:
             total += system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
         return total / self.ref.joint_flops
 
-    def _subtree_gains(self, shape: Shape, masks: np.ndarray) -> list[np.ndarray | None]:
-        """``K_delta`` per tree (``None`` where a sub-problem CARE fails), solving uncached sub-trees level by level."""
+    def _subtree_gains(self, blocks: list[tuple[Shape, np.ndarray]]) -> list[list[np.ndarray | None]]:
+        """``K_delta`` per tree and block (``None`` where a sub-problem CARE fails).
+
+        Uncached sub-trees are solved level by level (children first) across all blocks, so every
+        CARE of one size in a level is one stack.
+        """
         m, n = self.system.m, self.system.n
         everything = tuple(range(m))
         local: dict[tuple, np.ndarray | None] = {}
-        rows = masks.tolist()
-        idents: list[list[tuple]] = [None] * len(shape.groups)  # type: ignore[list-item]
-        for level in shape.levels:
-            groups_jobs: dict[tuple[int, int], list] = {}
-            for g in level:
-                order, structure = shape.order[g], shape.structure[g]
-                keep = shape.below[g] != everything
-                store = self._subtrees if keep else local
-                ids = [(structure, tuple(row[h] for h in order)) for row in rows]
-                idents[g] = ids
-                fresh: dict[tuple, int] = {}
-                for b, ident in enumerate(ids):
-                    if ident not in store and ident not in fresh:
-                        fresh[ident] = b
-                for ident, b in fresh.items():
-                    kids = [self._lookup(idents[c][b], local) for c in shape.children[g]]
-                    if any(k is None for k in kids):
-                        store[ident] = None
-                        continue
-                    K = kids[0] if len(kids) == 1 else (sum(kids) if kids else np.zeros((m, n)))
-                    state_mask = 0
-                    for h in order:
-                        state_mask |= rows[b][h]
-                    states = tuple(i for i in range(n) if state_mask >> i & 1)
-                    groups_jobs.setdefault((len(states), len(shape.groups[g])), []).append((ident, store, shape.groups[g], states, shape.below[g], K))
-            for items in groups_jobs.values():
+        rows = [masks.tolist() for _, masks in blocks]
+        idents: list[list] = [[None] * len(shape.groups) for shape, _ in blocks]
+        depth = max(len(shape.levels) for shape, _ in blocks)
+        for height in range(depth):
+            jobs: dict[tuple[int, int], list] = {}
+            for k, (shape, _) in enumerate(blocks):
+                if height >= len(shape.levels):
+                    continue
+                for g in shape.levels[height]:
+                    order, structure = shape.order[g], shape.structure[g]
+                    store = self._subtrees if shape.below[g] != everything else local
+                    ids = [(structure, tuple(row[h] for h in order)) for row in rows[k]]
+                    idents[k][g] = ids
+                    fresh: dict[tuple, int] = {}
+                    for b, ident in enumerate(ids):
+                        if ident not in store and ident not in fresh:
+                            fresh[ident] = b
+                    for ident, b in fresh.items():
+                        kids = [self._lookup(idents[k][c][b], local) for c in shape.children[g]]
+                        if any(kid is None for kid in kids):
+                            store[ident] = None
+                            continue
+                        K = kids[0] if len(kids) == 1 else (sum(kids) if kids else np.zeros((m, n)))
+                        state_mask = 0
+                        for h in order:
+                            state_mask |= rows[k][b][h]
+                        states = tuple(i for i in range(n) if state_mask >> i & 1)
+                        jobs.setdefault((len(states), len(shape.groups[g])), []).append((ident, store, shape.groups[g], states, shape.below[g], K))
+            for items in jobs.values():
                 self._solve_group(items)
-        out: list[np.ndarray | None] = []
-        for b in range(len(rows)):
-            parts = [self._lookup(idents[g][b], local) for g in shape.roots]
-            out.append(None if any(p is None for p in parts) else (parts[0] if len(parts) == 1 else sum(parts)))
+        out = []
+        for k, (shape, _) in enumerate(blocks):
+            gains: list[np.ndarray | None] = []
+            for b in range(len(rows[k])):
+                parts = [self._lookup(idents[k][g][b], local) for g in shape.roots]
+                gains.append(None if any(p is None for p in parts) else (parts[0] if len(parts) == 1 else sum(parts)))
+            out.append(gains)
         return out
 
     def _lookup(self, ident: tuple, local: dict) -> np.ndarray | None:

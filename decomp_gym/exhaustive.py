@@ -11,7 +11,8 @@ import heapq
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import itertools
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Callable
 
@@ -47,7 +48,9 @@ class ExhaustiveResult:
     ----------
     system : str
     count : int
-        Trees scored.
+        Trees covered: scored, or pruned because they provably cannot enter ``top`` or ``pareto``.
+    scored : int
+        Trees whose LQR estimate was computed.
     total : int
         ``N(n, m)``; ``count == total`` when the search completed.
     seconds : float
@@ -56,11 +59,12 @@ class ExhaustiveResult:
     pareto : tuple of RankedTree
         The non-dominated set over ``(F_err, F_comp)``, sorted by ``F_err``.
     unstable : int
-        Trees whose decomposed closed loop is unstable.
+        Scored trees whose decomposed closed loop is unstable.
     """
 
     system: str
     count: int
+    scored: int
     total: int
     seconds: float
     top: tuple[RankedTree, ...]
@@ -82,6 +86,7 @@ class ExhaustiveResult:
         return {
             "system": self.system,
             "count": self.count,
+            "scored": self.scored,
             "total": self.total,
             "complete": self.complete,
             "seconds": self.seconds,
@@ -134,8 +139,20 @@ def _init_worker(system: ControlProblem) -> None:
     _WORKER["limits"] = threadpool_limits(1)
 
 
-def _score_task(task, top_k: int, chunk: int = 8192) -> tuple[int, int, list[Candidate], list[Candidate]]:
-    """Score one (partition, shape) task; return count, unstable count, best ``top_k`` and Pareto set."""
+def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = math.inf, prune: bool = True, chunk: int = 8192):
+    """Score one (partition, shape) task.
+
+    With ``prune``, a tree is scored only if it could still matter: its fitness lower bound
+    ``floor * F_comp`` (``floor = 1 - exp(-eps)``, the least ``F_err`` of any tree) is below the
+    ``top_k``-th best fitness known (``bound``), or its ``F_comp`` is below that of the cheapest tree
+    known to sit on the floor (``exact_comp``), which dominates every costlier tree. Candidates are
+    scored cheapest first so the bounds tighten as the task runs. Pruning never changes the result.
+
+    Returns
+    -------
+    tuple
+        ``(trees, scored, unstable, best, front)``.
+    """
     evaluator: Evaluator = _WORKER["evaluator"]
     r, groups, parents, _ = task
     n = evaluator.system.n
@@ -146,17 +163,34 @@ def _score_task(task, top_k: int, chunk: int = 8192) -> tuple[int, int, list[Can
         valid &= (labels_all == leaf).any(axis=1)
     labels = labels_all[valid]
     weights = np.int64(1) << np.arange(n, dtype=np.int64)
+    masks_all = np.stack([(labels == g) @ weights for g in range(r)], axis=1)
+    floor = -math.expm1(-evaluator.ref.eps)
+    if prune:
+        comp_all = evaluator.f_comp_block(shape, masks_all)
+        order = np.argsort(comp_all, kind="stable")
+    else:
+        comp_all = np.zeros(len(labels))
+        order = np.arange(len(labels))
     best: list = []
     front: list[Candidate] = []
-    count = unstable = 0
-    for start in range(0, len(labels), chunk):
-        block = labels[start : start + chunk]
-        masks = np.stack([(block == g) @ weights for g in range(r)], axis=1)
-        fitness, f_err, f_comp, err = evaluator.evaluate_block(shape, masks)
-        count += len(block)
+    scored = unstable = 0
+    position = 0
+    while position < len(order):
+        idx = order[position : position + chunk]
+        position += len(idx)
+        if prune:
+            kth = best[0].cand[0] if len(best) == top_k else math.inf
+            limit = min(bound, kth)
+            comp = comp_all[idx]
+            keep = (comp * floor <= limit) | (comp < exact_comp)
+            if not keep.any():
+                break  # sorted by F_comp: every later tree is pruned too
+            idx = idx[keep]
+        block = labels[idx]
+        fitness, f_err, f_comp, err = evaluator.evaluate_block(shape, masks_all[idx])
+        scored += len(idx)
         stable = np.isfinite(err)
         unstable += int((~stable).sum())
-        # Only rows that can enter the best K or the Pareto set become Python objects.
         pick = np.argsort(fitness, kind="stable")[:top_k]
         for i in pick.tolist():
             cand = (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))
@@ -164,11 +198,14 @@ def _score_task(task, top_k: int, chunk: int = 8192) -> tuple[int, int, list[Can
                 heapq.heappush(best, _NegKey(cand))
             elif cand[0] < best[0].cand[0]:
                 heapq.heapreplace(best, _NegKey(cand))
-        idx = np.flatnonzero(stable)
-        chunk_front = _front_indices(f_err[idx], f_comp[idx])
-        points = [(float(f_err[i]), float(f_comp[i]), (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))) for i in idx[chunk_front].tolist()]
+        on_floor = stable & (f_err <= floor * (1 + 1e-12))
+        if on_floor.any():
+            exact_comp = min(exact_comp, float(f_comp[on_floor].min()))
+        stable_idx = np.flatnonzero(stable)
+        chunk_front = _front_indices(f_err[stable_idx], f_comp[stable_idx])
+        points = [(float(f_err[i]), float(f_comp[i]), (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))) for i in stable_idx[chunk_front].tolist()]
         front = [p[2] for p in pareto_front([(c[1], c[2], c) for c in front] + points)]
-    return count, unstable, [b.cand for b in best], front
+    return len(labels), scored, unstable, [b.cand for b in best], front
 
 
 def _front_indices(f_err: np.ndarray, f_comp: np.ndarray) -> np.ndarray:
@@ -198,11 +235,12 @@ def exhaustive(
     system: ControlProblem,
     top: int = 10,
     workers: int | None = None,
+    prune: bool = True,
     progress: Callable[[int, int], None] | None = None,
     checkpoint: Callable[["ExhaustiveResult"], None] | None = None,
     checkpoint_seconds: float = 30.0,
 ) -> ExhaustiveResult:
-    """Score every decomposition of ``system``; return the best ``top`` and the Pareto set.
+    """Search every decomposition of ``system``; return the certified best ``top`` and the Pareto set.
 
     Parameters
     ----------
@@ -211,6 +249,9 @@ def exhaustive(
         How many of the best trees to keep.
     workers : int, optional
         Worker processes; all cores by default, 1 runs in this process.
+    prune : bool
+        Skip trees that provably cannot enter the best ``top`` or the Pareto set (see
+        :func:`_score_task`); the result is the same, only ``scored`` is smaller.
     progress : callable, optional
         ``progress(done, total)`` after each finished task.
     checkpoint : callable, optional
@@ -229,50 +270,66 @@ def exhaustive(
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     total = combinatorics.count(system.n, system.m)
-    tasks = _tasks(system.n, system.m)
-    state = {"count": 0, "unstable": 0, "best": [], "front": []}
+    # Many small groups first: their trees are cheap, so good bounds arrive early.
+    tasks = sorted(_tasks(system.n, system.m), key=lambda t: (-t[0], -sum(p < 0 for p in t[2])))
+    state = {"count": 0, "scored": 0, "unstable": 0, "best": [], "front": []}
     start = time.perf_counter()
-    last_checkpoint = start
+    last_checkpoint = [start]
 
     def absorb(result) -> None:
-        count, unstable, best, front = result
+        count, scored, unstable, best, front = result
         state["count"] += count
+        state["scored"] += scored
         state["unstable"] += unstable
         state["best"] = sorted(state["best"] + best, key=_rank)[:top]
         state["front"] = [p[2] for p in pareto_front([(c[1], c[2], c) for c in state["front"] + front])]
+        if progress:
+            progress(state["count"], total)
+        if checkpoint and time.perf_counter() - last_checkpoint[0] > checkpoint_seconds:
+            checkpoint(snapshot())
+            last_checkpoint[0] = time.perf_counter()
+
+    def bounds() -> tuple[float, float]:
+        kth = state["best"][-1][0] if len(state["best"]) == top else math.inf
+        floor = -math.expm1(-_WORKER_EPS[0]) if _WORKER_EPS else 0.0
+        exact = [c[2] for c in state["front"] if c[1] <= floor * (1 + 1e-12)]
+        return kth, min(exact, default=math.inf)
 
     def snapshot() -> ExhaustiveResult:
         return _result(system, state, total, time.perf_counter() - start)
 
+    _WORKER_EPS[:] = [Evaluator(system).ref.eps]
     try:
         if workers == 1:
             _init_worker(system)
             for task in tasks:
-                absorb(_score_task(task, top))
-                if progress:
-                    progress(state["count"], total)
-                if checkpoint and time.perf_counter() - last_checkpoint > checkpoint_seconds:
-                    checkpoint(snapshot())
-                    last_checkpoint = time.perf_counter()
+                absorb(_score_task(task, top, *bounds(), prune=prune))
         else:
             with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(system,)) as pool:
-                futures = [pool.submit(_score_task, task, top) for task in tasks]
+                pending = set()
+                queue = iter(tasks)
                 try:
-                    for future in as_completed(futures):
-                        absorb(future.result())
-                        if progress:
-                            progress(state["count"], total)
-                        if checkpoint and time.perf_counter() - last_checkpoint > checkpoint_seconds:
-                            checkpoint(snapshot())
-                            last_checkpoint = time.perf_counter()
+                    # Submit lazily, a few tasks per worker, so each task starts with the freshest bounds.
+                    for task in itertools.islice(queue, 2 * workers):
+                        pending.add(pool.submit(_score_task, task, top, *bounds(), prune=prune))
+                    while pending:
+                        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for future in done:
+                            absorb(future.result())
+                            nxt = next(queue, None)
+                            if nxt is not None:
+                                pending.add(pool.submit(_score_task, nxt, top, *bounds(), prune=prune))
                 except KeyboardInterrupt:
-                    for future in futures:
+                    for future in pending:
                         future.cancel()
                     pool.shutdown(wait=False, cancel_futures=True)
                     raise
     except KeyboardInterrupt:
         pass
     return snapshot()
+
+
+_WORKER_EPS: list[float] = []
 
 
 def _rank(cand: Candidate) -> tuple:
@@ -291,6 +348,7 @@ def _result(system: ControlProblem, state: dict, total: int, seconds: float) -> 
     return ExhaustiveResult(
         system=system.name,
         count=state["count"],
+        scored=state["scored"],
         total=total,
         seconds=seconds,
         top=tuple(ranked(c) for c in sorted(state["best"], key=_rank)),
