@@ -9,6 +9,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.tree import InputTree
@@ -35,10 +36,14 @@ class Budget:
 
 @dataclass
 class BudgetClock:
-    """Tracks a :class:`Budget` against an :class:`Evaluator`'s unique-evaluation count."""
+    """Tracks a :class:`Budget` against a unique-evaluation count.
+
+    ``evaluator`` is anything with a ``unique`` count: an :class:`Evaluator`, or a
+    :class:`~decomp_gym.agents.common.SearchRun` (which counts the trees its search looked at).
+    """
 
     budget: Budget
-    evaluator: Evaluator
+    evaluator: Evaluator | Any
     start_time: float = field(default_factory=time.perf_counter)
     start_unique: int = -1
 

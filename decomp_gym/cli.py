@@ -150,8 +150,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_exhaustive)
 
     from .cli_render import add_render_parser
+    from .cli_rl import add_train_ppo_parser
+    from .cli_search import add_experiment_parser, add_search_parser
+    from .cli_synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
-    add_render_parser(sub)
+    for add in (add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser):
+        add(sub)
     return parser
 
 
@@ -168,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("decomp-gym: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head or similar
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

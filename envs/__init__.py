@@ -20,6 +20,7 @@ _LAZY = {
     "ManipulatorEnv": "manipulator",
     "QuadcopterEnv": "quadcopter",
     "CartpoleEnv": "cartpole",
+    "DecompositionEnv": "decomposition",
 }
 
 __all__ = ["ENVS", "SYSTEM_ENV_IDS", "register_envs", *_LAZY]

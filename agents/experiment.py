@@ -1,0 +1,510 @@
+"""The paper's experiment (table II): every method, several independent runs per system, in parallel.
+
+:func:`run_experiment` runs ``runs`` seeds of each (system, method) pair as independent processes
+(``concurrent.futures.ProcessPoolExecutor``, ``max_workers = os.cpu_count()`` unless told; each worker
+pins BLAS to one thread with threadpoolctl), then records per system and method, as mean ± std over the
+runs:
+
+- ``err_lqr`` and ``F`` of the best tree (for NSGA-II, the front's tree of lowest ``F``);
+- the unique decompositions evaluated;
+- the time to the best (the first point of the best-so-far curve at the run's final best ``F``);
+- where the certified optimum ``F_opt`` is known: the regret ``F_best / F_opt`` and the share of runs
+  with ``F_best <= F_opt * (1 + 1e-9)``.
+
+Optima come from a mapping ``{system: F_opt}``, a JSON file holding one (values may also be objects
+with a ``"fitness"`` key), or ``"exhaustive"``, which asks :mod:`decomp_gym.exhaustive` for them.
+
+Output (:meth:`ExperimentResult.save`): ``experiment.json`` (the table and every run, curves included),
+``table.md`` (the Markdown table), ``curves.png`` (best ``F`` against time per method, log y) and one
+result file per run under ``runs/``.
+
+Ctrl-C: the running searches stop and keep what they found, runs not started are dropped, and the
+table is built from what finished (``interrupted`` is set).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import signal
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from decomp_gym.systems import available_systems, get_system
+
+from .common import best_fitness
+from .result import Budget, ScoredTree, SearchResult, write_json_atomic
+
+__all__ = [
+    "PAPER_SECONDS",
+    "DEFAULT_SECONDS",
+    "ExperimentResult",
+    "MethodStats",
+    "RunSpec",
+    "load_optima",
+    "paper_seconds",
+    "plot_curves",
+    "run_experiment",
+    "run_one",
+    "time_to_best",
+]
+
+PAPER_SECONDS: dict[str, float] = {"biped": 300.0, "manipulator": 600.0, "manipulator4": 600.0, "quadcopter": 1200.0}
+"""The paper's time budget per system (SPEC section 5)."""
+
+DEFAULT_SECONDS = 10.0
+"""Time budget of a system the paper did not run (cart-pole, 2- and 3-link manipulators)."""
+
+HIT_TOLERANCE = 1e-9
+
+
+def paper_seconds(system: str, scale: float = 1.0) -> float:
+    """``scale`` times the paper's budget for ``system`` (``DEFAULT_SECONDS`` times ``scale`` for others)."""
+    return scale * PAPER_SECONDS.get(system, DEFAULT_SECONDS)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One independent run: a method on a system with a seed and a budget."""
+
+    system: str
+    method: str
+    seed: int
+    seconds: float | None = None
+    evals: int | None = None
+    options: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """File stem of the run's result, e.g. ``biped-ga-seed0``."""
+        return f"{self.system}-{self.method}-seed{self.seed}"
+
+
+def run_one(spec: RunSpec, out_dir: str | os.PathLike | None = None, progress=None) -> SearchResult:
+    """Run one search with BLAS on one thread; save its result under ``out_dir/runs/`` if given.
+
+    Ctrl-C stops the search, which returns what it found (``interrupted=True``). ``progress`` is the
+    search's progress hook.
+    """
+    from threadpoolctl import threadpool_limits
+
+    from . import get_method
+
+    search = get_method(spec.method)
+    system = get_system(spec.system)
+    with threadpool_limits(1):
+        result = search(system, Budget(seconds=spec.seconds, evals=spec.evals), seed=spec.seed, progress=progress, **spec.options)
+    if out_dir is not None:
+        result.save(Path(out_dir) / "runs" / f"{spec.name}.json")
+    return result
+
+
+_STOP = None  # a worker's multiprocessing.Event: set by the parent on Ctrl-C
+
+
+def _worker_init(stop) -> None:
+    # Idle workers ignore Ctrl-C (so the pool survives it); a running search re-enables it.
+    global _STOP
+    _STOP = stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _stop_hook(info) -> None:
+    if not info.done and _STOP is not None and _STOP.is_set():
+        raise KeyboardInterrupt  # caught by the search loop, which keeps its result
+
+
+def _worker_run(spec: RunSpec, out_dir: str | None) -> SearchResult | None:
+    if _STOP is not None and _STOP.is_set():
+        return None  # queued before Ctrl-C, started after it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return run_one(spec, out_dir, progress=_stop_hook)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def time_to_best(result: SearchResult) -> float:
+    """Seconds until the run first reached its final best ``F`` (``nan`` without a curve)."""
+    if not result.curve:
+        return math.nan
+    final = result.curve[-1].best_fitness
+    return next(p.seconds for p in result.curve if p.best_fitness <= final)
+
+
+def _best_tree(result: SearchResult) -> ScoredTree | None:
+    return min(result.best, key=lambda b: b.fitness, default=None)
+
+
+def _is_hit(f_best: float, f_opt: float) -> bool:
+    return f_best <= f_opt * (1 + HIT_TOLERANCE)
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    arr = np.asarray(values, dtype=float)
+    if not arr.size:
+        return (math.nan, math.nan)
+    return (float(arr.mean()), float(arr.std(ddof=1)) if arr.size > 1 else 0.0)
+
+
+@dataclass(frozen=True)
+class MethodStats:
+    """One row of the table: a method on a system over its runs, each figure as ``(mean, std)``.
+
+    ``regret`` and ``hit_share`` are ``None`` when the system's optimum is not known. A run whose best
+    tree is unstable has ``err_lqr = inf``, and so has the mean.
+    """
+
+    system: str
+    method: str
+    runs: int
+    err_lqr: tuple[float, float]
+    fitness: tuple[float, float]
+    unique: tuple[float, float]
+    time_to_best: tuple[float, float]
+    regret: tuple[float, float] | None = None
+    hit_share: float | None = None
+    interrupted: int = 0
+
+    @classmethod
+    def of(cls, system: str, method: str, results: Sequence[SearchResult], f_opt: float | None) -> "MethodStats":
+        """Aggregate the runs of one (system, method) pair."""
+        bests = [_best_tree(r) for r in results]
+        err = [b.err_lqr if b is not None else math.inf for b in bests]
+        fit = [best_fitness(r) for r in results]
+        regret = hit = None
+        if f_opt is not None and results:
+            regret = _mean_std([f / f_opt for f in fit])
+            hit = sum(_is_hit(f, f_opt) for f in fit) / len(fit)
+        return cls(
+            system,
+            method,
+            len(results),
+            _mean_std(err),
+            _mean_std(fit),
+            _mean_std([r.unique for r in results]),
+            _mean_std([time_to_best(r) for r in results]),
+            regret,
+            hit,
+            sum(r.interrupted for r in results),
+        )
+
+    def as_dict(self) -> dict:
+        """JSON-ready (non-finite numbers as strings)."""
+        return {k: _jsonable(v) for k, v in asdict(self).items()}
+
+
+def _jsonable(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _fmt(pair: tuple[float, float] | None, digits: int = 4) -> str:
+    if pair is None:
+        return "-"
+    mean, std = pair
+    if not math.isfinite(mean):
+        return str(mean)
+    return f"{mean:.{digits}g} ± {std:.2g}"
+
+
+@dataclass(frozen=True)
+class ExperimentResult:
+    """The table, every run, and the settings of an experiment."""
+
+    rows: tuple[MethodStats, ...]
+    runs: tuple[tuple[RunSpec, SearchResult], ...]
+    optima: dict
+    settings: dict
+    interrupted: bool = False
+
+    def markdown(self) -> str:
+        """Table II as Markdown."""
+        lines = [
+            "| system | method | runs | err_lqr | F | unique | time to best (s) | regret F/F_opt | hit share |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for row in self.rows:
+            hit = "-" if row.hit_share is None else f"{row.hit_share:.0%}"
+            unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
+            lines.append(f"| {row.system} | {row.method} | {row.runs} | {_fmt(row.err_lqr)} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |")
+        return "\n".join(lines) + "\n"
+
+    def as_dict(self) -> dict:
+        """What ``experiment.json`` holds."""
+        return {
+            "settings": self.settings,
+            "optima": self.optima,
+            "interrupted": self.interrupted,
+            "table": [row.as_dict() for row in self.rows],
+            "runs": [dict(run=asdict(spec), result=result.as_dict()) for spec, result in self.runs],
+        }
+
+    def save(self, out_dir: str | os.PathLike) -> Path:
+        """Write ``experiment.json``, ``table.md`` and ``curves.png`` into ``out_dir``; returns the JSON path."""
+        out = Path(out_dir)
+        path = write_json_atomic(out / "experiment.json", self.as_dict())
+        tmp = out / ".table.md.tmp"
+        tmp.write_text(self.markdown())
+        os.replace(tmp, out / "table.md")
+        plot_curves(self, out / "curves.png")
+        return path
+
+
+def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
+    """Best ``F`` against time, one panel per system, one colour per method (log y); dashed: ``F_opt``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    systems = list(dict.fromkeys(spec.system for spec, _ in experiment.runs)) or ["-"]
+    methods = list(dict.fromkeys(spec.method for spec, _ in experiment.runs))
+    colours = {m: f"C{i}" for i, m in enumerate(methods)}
+    fig, axes = plt.subplots(1, len(systems), figsize=(5 * len(systems), 4), squeeze=False)
+    for ax, system in zip(axes[0], systems):
+        labelled = set()
+        for spec, result in experiment.runs:
+            if spec.system != system or not result.curve:
+                continue
+            xs = [p.seconds for p in result.curve]
+            ys = [max(p.best_fitness, 1e-300) for p in result.curve]
+            label = None if spec.method in labelled else spec.method
+            labelled.add(spec.method)
+            ax.step(xs, ys, where="post", color=colours[spec.method], alpha=0.7, lw=1.2, label=label)
+        if system in experiment.optima:
+            ax.axhline(experiment.optima[system], color="k", ls="--", lw=0.8, label="F_opt")
+        ax.set_yscale("log")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("best F")
+        ax.set_title(system)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[str] = ()) -> dict[str, float]:
+    """Certified optima ``{system: F_opt}`` from a mapping, a JSON file, or ``"exhaustive"``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file is missing.
+    ValueError
+        If it is not a JSON object, a registered system's value is not a number in (0, 1] (or an
+        object with such a ``"fitness"``), or ``"exhaustive"`` is asked for without
+        :mod:`decomp_gym.exhaustive`. Entries for names that are not registered systems are ignored.
+    """
+    if source is None:
+        return {}
+    if isinstance(source, str) and source == "exhaustive":
+        try:
+            from decomp_gym.exhaustive import exhaustive
+        except ImportError:
+            raise ValueError("optima='exhaustive' needs decomp_gym.exhaustive, which is not installed") from None
+        out = {}
+        for s in systems:
+            result = exhaustive(get_system(s), top=1)
+            if not result.complete:
+                raise ValueError(f"the exhaustive search of {s!r} did not complete; its optimum is not certified")
+            out[s] = float(result.optimum.estimate.fitness)
+        return out
+    if isinstance(source, (str, os.PathLike)):
+        path = Path(source)
+        if not path.exists():
+            raise FileNotFoundError(f"no optima file at {path}")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"optima file {path} is not valid JSON: {exc}") from None
+        where = str(path)
+    else:
+        data, where = source, "optima"
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{where} must map system names to F_opt, got {type(data).__name__}")
+    out = {}
+    known = available_systems()
+    for name, value in data.items():
+        if name not in known:
+            continue  # other entries (e.g. a "biped_tree" next to "biped") are ignored
+        if isinstance(value, Mapping):
+            value = value.get("fitness")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value <= 1):
+            raise ValueError(f"{where}: the optimum of {name!r} must be a number in (0, 1], got {value!r}")
+        out[str(name)] = float(value)
+    return out
+
+
+def _resolve_seconds(seconds, systems: Sequence[str], evals: int | None) -> dict[str, float | None]:
+    if seconds is None:
+        return {s: (None if evals is not None else paper_seconds(s)) for s in systems}
+    if isinstance(seconds, Mapping):
+        missing = [s for s in systems if s not in seconds]
+        if missing:
+            raise ValueError(f"no time budget for systems {missing}")
+        return {s: float(seconds[s]) for s in systems}
+    if isinstance(seconds, (int, float)):
+        return {s: float(seconds) for s in systems}
+    values = list(seconds)
+    if len(values) == 1:
+        return {s: float(values[0]) for s in systems}
+    if len(values) != len(systems):
+        raise ValueError(f"give one time budget or one per system ({len(systems)}), got {len(values)}")
+    return {s: float(v) for s, v in zip(systems, values)}
+
+
+def run_experiment(
+    systems: Sequence[str] = ("biped", "manipulator", "quadcopter"),
+    methods: Sequence[str] = ("ga", "mcts", "random", "nsga2"),
+    runs: int = 5,
+    seconds: float | Sequence[float] | Mapping[str, float] | None = None,
+    evals: int | None = None,
+    *,
+    seed0: int = 0,
+    optima: Mapping | str | os.PathLike | None = None,
+    out: str | os.PathLike | None = None,
+    workers: int | None = None,
+    options: Mapping[str, dict] | None = None,
+    on_run: Callable[[RunSpec, SearchResult], None] | None = None,
+) -> ExperimentResult:
+    """Run every method ``runs`` times on every system and tabulate (see the module docstring).
+
+    Parameters
+    ----------
+    systems, methods : sequence of str
+        Registered system names and :data:`~decomp_gym.agents.METHODS` names; unknown methods are
+        rejected (``"mcts"`` is skipped silently only when no MCTS is registered and it came by default).
+    runs : int
+        Runs (seeds ``seed0 .. seed0 + runs - 1``) per system and method.
+    seconds : float, sequence or mapping, optional
+        Time budget: one for all systems, one per system, or by name. Default: the paper's
+        (:data:`PAPER_SECONDS`; :data:`DEFAULT_SECONDS` for other systems), unless ``evals`` is given.
+    evals : int, optional
+        Unique-evaluation budget per run (with ``seconds``, whichever comes first).
+    seed0 : int
+        First seed.
+    optima : mapping, path or "exhaustive", optional
+        Certified optima, see :func:`load_optima`.
+    out : path, optional
+        Folder for the output files (none are written without it).
+    workers : int, optional
+        Processes; default ``os.cpu_count()``; 1 runs in this process.
+    options : mapping, optional
+        Per-method search options, e.g. ``{"ga": {"population": 100}}``.
+    on_run : callable, optional
+        Called with each finished run (a progress hook).
+
+    Returns
+    -------
+    ExperimentResult
+    """
+    from . import METHODS
+
+    systems = list(systems)
+    methods = list(methods)
+    if not systems or not methods:
+        raise ValueError("an experiment needs at least one system and one method")
+    for s in systems:
+        if s not in available_systems():
+            raise ValueError(f"unknown system {s!r}; known: {available_systems()}")
+    if methods == ["ga", "mcts", "random", "nsga2"] and "mcts" not in METHODS:
+        methods.remove("mcts")
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"unknown search method {m!r}; known: {sorted(METHODS)}")
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise ValueError(f"runs must be a positive integer, got {runs!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    options = {k: dict(v) for k, v in (options or {}).items()}
+    unknown = sorted(set(options) - set(methods))
+    if unknown:
+        raise ValueError(f"options given for methods {unknown} that are not run")
+    budgets = _resolve_seconds(seconds, systems, evals)
+    for s, b in budgets.items():
+        Budget(seconds=b, evals=evals)  # validates
+    optimum = load_optima(optima, systems)
+    specs = [RunSpec(s, m, seed0 + k, budgets[s], evals, options.get(m, {})) for s in systems for m in methods for k in range(runs)]
+    out_dir = None if out is None else str(out)
+    done, interrupted = _execute(specs, out_dir, workers or os.cpu_count() or 1, on_run)
+    finished = [(specs[i], result) for i, result in sorted(done, key=lambda pair: pair[0])]
+    rows = []
+    for s in systems:
+        for m in methods:
+            results = [r for spec, r in finished if spec.system == s and spec.method == m]
+            rows.append(MethodStats.of(s, m, results, optimum.get(s)))
+    settings = {"systems": systems, "methods": methods, "runs": runs, "seed0": seed0, "seconds": budgets, "evals": evals, "options": options, "workers": workers or os.cpu_count()}
+    experiment = ExperimentResult(tuple(rows), tuple(finished), {s: optimum[s] for s in systems if s in optimum}, settings, interrupted or any(r.interrupted for _, r in finished))
+    if out_dir is not None:
+        experiment.save(out_dir)
+    return experiment
+
+
+def _execute(specs: list[RunSpec], out_dir: str | None, workers: int, on_run) -> tuple[list[tuple[int, SearchResult]], bool]:
+    """Run ``specs``; returns ``(index, result)`` pairs in completion order and whether Ctrl-C came."""
+    done: list[tuple[int, SearchResult]] = []
+
+    def record(index: int, result: SearchResult) -> None:
+        done.append((index, result))
+        if on_run is not None:
+            on_run(specs[index], result)
+
+    if workers == 1:
+        try:
+            for index, spec in enumerate(specs):
+                result = run_one(spec, out_dir)
+                record(index, result)
+                if result.interrupted:
+                    return done, True
+        except KeyboardInterrupt:
+            return done, True
+        return done, False
+    interrupted = False
+    stop = multiprocessing.Event()
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), initializer=_worker_init, initargs=(stop,))
+    futures: dict[Future, int] = {pool.submit(_worker_run, spec, out_dir): i for i, spec in enumerate(specs)}
+    pending = set(futures)
+
+    def collect(fut: Future) -> None:
+        result = fut.result()
+        if result is not None:
+            record(futures[fut], result)
+
+    try:
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                collect(fut)
+    except KeyboardInterrupt:
+        # Running searches stop (the same Ctrl-C, or the stop event) and return what they found;
+        # queued ones are dropped.
+        interrupted = True
+        stop.set()
+        for fut in pending:
+            fut.cancel()
+        for fut in pending:
+            if not fut.cancelled():
+                try:
+                    collect(fut)
+                except (Exception, KeyboardInterrupt):  # noqa: BLE001 - a run that died keeps no result
+                    pass
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return done, interrupted

@@ -1,0 +1,370 @@
+"""A MaskablePPO baseline (sb3-contrib) on the splitting MDP :class:`~decomp_gym.envs.decomposition.DecompositionEnv`.
+
+:func:`train_ppo` trains a ``MultiInputPolicy`` on the env (masks from ``env.action_masks()``), keeps
+track of every tree the env reached, and then runs the trained policy once, deterministically with
+masks, from the undecomposed system (the policy is deterministic and so is the env, so one episode
+is the policy's answer). Every split step scores one tree through the shared Evaluator, so the
+number of env steps bounds the number of fitness evaluations; the Evaluator counts the unique ones.
+
+torch, stable-baselines3 and sb3-contrib are imported only when a function here runs (the ``rl``
+extra). The model is saved in SB3's zip format, which holds pickled objects: load only models you
+trained yourself.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from decomp_gym.envs.decomposition import DecompositionEnv
+from decomp_gym.estimate import Estimate, Evaluator
+from decomp_gym.systems.problem import ControlProblem
+from decomp_gym.tree import InputTree
+
+from .common import Progress, ProgressInfo, as_evaluator, make_settings
+from .result import Budget, CurvePoint, ScoredTree, SearchResult, write_json_atomic
+
+__all__ = ["PpoResult", "PpoSettings", "load_ppo", "policy_tree", "train_ppo"]
+
+MODEL_FILE = "ppo_model.zip"
+RESULT_FILE = "ppo_result.json"
+
+
+@dataclass(frozen=True)
+class PpoSettings:
+    """Settings of :func:`train_ppo` (SB3's names; the defaults suit episodes of at most ``m`` steps).
+
+    Attributes
+    ----------
+    timesteps : int
+        Env steps to train for (an evaluation budget may stop training earlier).
+    n_steps, batch_size, n_epochs : int
+        Rollout length, minibatch size and epochs per update.
+    learning_rate, ent_coef, gae_lambda : float
+    gamma : float
+        Discount; 1 keeps the return equal to the final tree's score (the reward is potential-based).
+    net_arch : tuple of int
+        Hidden layers of the policy and value networks.
+    threads : int
+        torch threads (``torch.set_num_threads``).
+    """
+
+    timesteps: int = 20_000
+    n_steps: int = 256
+    batch_size: int = 64
+    n_epochs: int = 4
+    learning_rate: float = 3e-4
+    ent_coef: float = 0.01
+    gae_lambda: float = 0.95
+    gamma: float = 1.0
+    net_arch: tuple[int, ...] = (128, 128)
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"PpoSettings.{name} must be a positive integer, got {value!r}")
+        for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"PpoSettings.{name} must be a finite number >= 0, got {value!r}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        arch = tuple(self.net_arch)
+        if not arch or any(isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1 for w in arch):
+            raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
+        object.__setattr__(self, "net_arch", tuple(int(w) for w in arch))
+
+
+@dataclass(frozen=True)
+class PpoResult:
+    """What :func:`train_ppo` returns.
+
+    Attributes
+    ----------
+    search : SearchResult
+        ``method="ppo"``: the best trees the env reached during training, the best-so-far curve
+        (``evals`` = unique evaluations), ``unique``, and the settings (``env_steps``, ``evaluations``
+        and ``policy`` among them).
+    policy : ScoredTree or None
+        The tree the trained policy builds, deterministically with masks; ``None`` if it stopped at
+        the undecomposed system (it cannot: stop is illegal there).
+    env_steps : int
+        Env steps taken in training.
+    evaluations : int
+        Fitness look-ups in training (one per split step).
+    unique : int
+        Distinct trees the Evaluator scored for this run: training, then the policy's episode (which
+        may add up to ``m - 1`` trees beyond an evaluation budget).
+    model_path : str or None
+        Where the SB3 zip was saved.
+    episode_returns : tuple of float
+        The return of every training episode that ended, in order (not written to JSON).
+    """
+
+    search: SearchResult
+    policy: ScoredTree | None
+    env_steps: int
+    evaluations: int
+    unique: int
+    model_path: str | None = None
+    episode_returns: tuple[float, ...] = ()
+
+    def summary(self) -> dict:
+        """JSON-ready figures (what the CLI prints with ``--json``)."""
+        out = self.search.summary()
+        out.update(env_steps=self.env_steps, evaluations=self.evaluations, model_path=self.model_path, policy=None if self.policy is None else self.policy.as_dict())
+        return out
+
+
+@dataclass
+class _Tracker:
+    """Everything the env reached during training (keys of this run only)."""
+
+    evaluator: Evaluator
+    budget: Budget | None
+    start_unique: int
+    start_time: float = field(default_factory=time.perf_counter)
+    seen: set = field(default_factory=set)
+    best: float = math.inf
+    curve: list = field(default_factory=list)
+    env_steps: int = 0
+    evaluations: int = 0
+    returns: list = field(default_factory=list)
+
+    @property
+    def unique(self) -> int:
+        return self.evaluator.unique - self.start_unique
+
+    def observe(self, tree: InputTree | None, fitness: float | None) -> None:
+        """One env step; ``tree`` and its ``fitness`` when it was a legal split (a fitness look-up)."""
+        self.env_steps += 1
+        if tree is None or fitness is None:
+            return
+        self.evaluations += 1
+        self.seen.add(tree.key())
+        if fitness < self.best or not self.curve:
+            self.best = min(self.best, fitness)
+            self.curve.append(CurvePoint(time.perf_counter() - self.start_time, self.unique, self.best))
+
+    def spent(self) -> bool:
+        if self.budget is None:
+            return False
+        if self.budget.evals is not None and self.unique >= self.budget.evals:
+            return True
+        return self.budget.seconds is not None and time.perf_counter() - self.start_time >= self.budget.seconds
+
+
+class _TrackedEnv(DecompositionEnv):
+    """The env, reporting every step to a tracker: legal splits are look-ups, stop and illegal actions are not."""
+
+    tracker: _Tracker | None = None
+    _return: float = 0.0
+
+    def reset(self, *, seed=None, options=None):
+        self._return = 0.0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        try:
+            index = int(np.asarray(action).reshape(-1)[0])
+            split = 0 <= index < self.action_space.n - 1 and bool(self._mask[index])
+        except (TypeError, ValueError, IndexError):
+            split = False
+        out = super().step(action)
+        if self.tracker is not None:
+            self.tracker.observe(self.tree if split else None, out[4]["fitness"] if split else None)
+            self._return += out[1]
+            if out[2] or out[3]:
+                self.tracker.returns.append(self._return)
+        return out
+
+
+def _import_rl():
+    try:
+        import torch
+        from sb3_contrib import MaskablePPO
+        from stable_baselines3.common.callbacks import BaseCallback
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError(f"PPO needs the rl extra (torch, stable-baselines3, sb3-contrib): {exc}") from None
+    return torch, MaskablePPO, BaseCallback
+
+
+def policy_tree(model, env: DecompositionEnv) -> tuple[InputTree, Estimate | None, int]:
+    """Run ``model`` once, deterministically with masks, from the undecomposed system.
+
+    Returns
+    -------
+    tree : InputTree
+        The final tree.
+    estimate : Estimate or None
+        Its scores (``None`` for the undecomposed system).
+    steps : int
+        Steps of the episode.
+    """
+    obs, _ = env.reset()
+    steps, done = 0, False
+    while not done:
+        action, _ = model.predict(obs, action_masks=env.action_masks(), deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(int(action))
+        steps += 1
+        done = terminated or truncated
+    return env.tree, env.estimate, steps
+
+
+def train_ppo(
+    target: ControlProblem | Evaluator,
+    seed: int = 0,
+    *,
+    budget: Budget | None = None,
+    out: str | os.PathLike | None = None,
+    top: int = 10,
+    progress: Progress | None = None,
+    settings: PpoSettings | None = None,
+    **options: Any,
+) -> PpoResult:
+    """Train MaskablePPO on the splitting MDP of ``target``, then build the policy's tree.
+
+    Parameters
+    ----------
+    target : ControlProblem or Evaluator
+        The system, or an Evaluator whose fitness cache to share.
+    seed : int
+        Seeds SB3 (torch, numpy) and the env.
+    budget : Budget, optional
+        Stop training early once this many unique evaluations (or seconds) are used; checked every step.
+        The policy's episode after training may score up to ``m - 1`` more trees.
+    out : path, optional
+        Folder for ``ppo_model.zip`` (SB3) and ``ppo_result.json`` (written atomically).
+    top : int
+        How many best trees the result lists.
+    progress : callable, optional
+        Progress hook (see :mod:`decomp_gym.agents.common`).
+    settings : PpoSettings, optional
+        Base settings; ``options`` override its fields (an unknown one raises ``TypeError``).
+
+    Returns
+    -------
+    PpoResult
+        On Ctrl-C, the model so far (saved) with ``search.interrupted=True``.
+    """
+    cfg = make_settings(PpoSettings, settings, options)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if budget is not None and not isinstance(budget, Budget):
+        raise TypeError(f"budget must be a Budget, got {type(budget).__name__}")
+    torch, MaskablePPO, BaseCallback = _import_rl()
+    torch.set_num_threads(cfg.threads)
+    evaluator = as_evaluator(target)
+    system = evaluator.system
+    tracker = _Tracker(evaluator, budget, evaluator.unique)
+    env = _TrackedEnv(system, evaluator=evaluator)
+    env.tracker = tracker
+    total = cfg.timesteps
+
+    class _Callback(BaseCallback):
+        last = -math.inf
+
+        def _on_step(self) -> bool:
+            if progress is not None and (time.perf_counter() - self.last >= 0.1):
+                self.last = time.perf_counter()
+                fraction = tracker.env_steps / total
+                if budget is not None and budget.evals is not None:
+                    fraction = max(fraction, tracker.unique / budget.evals)
+                progress(ProgressInfo(time.perf_counter() - tracker.start_time, tracker.unique, tracker.best, min(1.0, fraction)))
+            return not tracker.spent()
+
+    model = MaskablePPO(
+        "MultiInputPolicy",
+        env,
+        learning_rate=cfg.learning_rate,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        ent_coef=cfg.ent_coef,
+        policy_kwargs={"net_arch": list(cfg.net_arch)},
+        seed=int(seed),
+        device="cpu",
+        verbose=0,
+    )
+    interrupted = False
+    try:
+        model.learn(total_timesteps=total, callback=_Callback())
+    except KeyboardInterrupt:
+        interrupted = True
+    env.tracker = None
+    seconds = time.perf_counter() - tracker.start_time
+    tree, estimate, _ = policy_tree(model, env)
+    policy = None if estimate is None else ScoredTree.of(tree, estimate, system)
+    if estimate is not None:
+        tracker.seen.add(tree.key())
+        tracker.best = min(tracker.best, estimate.fitness)
+    best = sorted(((evaluator.cache[k].fitness, k) for k in tracker.seen), key=lambda fk: fk)[:top]
+    run_settings = asdict(cfg)
+    run_settings["net_arch"] = list(cfg.net_arch)
+    run_settings.update(
+        budget=None if budget is None else {"seconds": budget.seconds, "evals": budget.evals},
+        top=top,
+        env_steps=tracker.env_steps,
+        evaluations=tracker.evaluations,
+        policy=None if policy is None else policy.as_dict(),
+    )
+    curve = list(tracker.curve)
+    if curve and curve[-1].evals != tracker.unique:
+        curve.append(CurvePoint(seconds, tracker.unique, tracker.best))
+    search = SearchResult(
+        method="ppo",
+        system=system.name,
+        seed=int(seed),
+        seconds=seconds,
+        unique=tracker.unique,
+        best=tuple(ScoredTree.of(InputTree.from_key(k), evaluator.cache[k], system) for _, k in best),
+        curve=tuple(curve),
+        settings=run_settings,
+        interrupted=interrupted,
+    )
+    model_path = None
+    if out is not None:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        model_path = str(folder / MODEL_FILE)
+        tmp = folder / f".{MODEL_FILE}.tmp.zip"
+        model.save(tmp)
+        os.replace(tmp, model_path)
+    result = PpoResult(search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, tuple(tracker.returns))
+    if out is not None:
+        write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), "env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path, "policy": None if policy is None else policy.as_dict()})
+    return result
+
+
+def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str):
+    """Load a model saved by :func:`train_ppo` with an env of ``target``.
+
+    Returns
+    -------
+    model : sb3_contrib.MaskablePPO
+    env : DecompositionEnv
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no file at ``path``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / MODEL_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no PPO model at {path}")
+    _, MaskablePPO, _ = _import_rl()
+    env = DecompositionEnv(target) if not isinstance(target, Evaluator) else DecompositionEnv(evaluator=target)
+    model = MaskablePPO.load(str(path), env=env, device="cpu")
+    return model, env

@@ -1,0 +1,91 @@
+"""The ``train-ppo`` sub-command of ``decomp-gym``.
+
+``decomp-gym train-ppo SYSTEM [--timesteps N] [--evals N] [--seconds S] [--out DIR] [--seed K] [--json] [-o KEY=VALUE ...]``
+    Trains MaskablePPO (sb3-contrib) on the splitting MDP ``PolicyDecomp-Decompose`` of SYSTEM, saves the
+    model (``DIR/ppo_model.zip``, SB3's format) and the result (``DIR/ppo_result.json``), and prints the
+    best decompositions the env reached during training and the one the trained policy builds
+    (deterministically, with masks), with ``F``, plus the env steps, fitness look-ups and unique
+    evaluations. ``--evals``/``--seconds`` stop training early. Needs the ``rl`` extra. Ctrl-C stops
+    training, saves and prints what it has, and exits with 130.
+
+User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 through ``cli.main``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from .cli_search import _option, _options, _positive_float, _positive_int, _seed
+
+
+def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
+    """Add ``train-ppo`` to the sub-command action ``sub``; returns its parser."""
+    p = sub.add_parser(
+        "train-ppo",
+        help="train a MaskablePPO baseline on the splitting MDP and report its decompositions",
+        description=__doc__.split("\n\n")[1].strip() + "\n\nexamples:\n  decomp-gym train-ppo cartpole --timesteps 4000 --out ppo_cartpole\n  decomp-gym train-ppo biped --evals 2000 --seed 1 --json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
+    p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
+    p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
+    p.add_argument("--seconds", type=_positive_float, default=None, help="stop after this many seconds of training")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--out", default=None, metavar="DIR", help="folder for ppo_model.zip and ppo_result.json")
+    p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
+    p.add_argument("--top", type=_positive_int, default=5, help="how many trees to print (default 5)")
+    p.add_argument("--option", "-o", type=_option, action="append", metavar="KEY=VALUE", help="a PPO setting, e.g. -o n_steps=128 (repeatable)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(handler=cmd_train_ppo)
+    return p
+
+
+def cmd_train_ppo(args: argparse.Namespace) -> int:
+    """Handler of ``train-ppo``."""
+    from decomp_gym.agents.common import tqdm_progress
+    from decomp_gym.agents.ppo import train_ppo
+    from decomp_gym.agents.result import Budget
+    from decomp_gym.systems import get_system
+
+    system = get_system(args.system)
+    options = _options(args.option)
+    if args.timesteps is not None:
+        options["timesteps"] = args.timesteps
+    budget = Budget(seconds=args.seconds, evals=args.evals) if args.seconds is not None or args.evals is not None else None
+    with tqdm_progress(desc=f"ppo {args.system}", disable=True if args.no_progress else None) as hook:
+        result = train_ppo(system, seed=args.seed, budget=budget, out=args.out, top=max(10, args.top), progress=hook, **options)
+    if args.json:
+        summary = result.summary()
+        summary["best"] = summary["best"][: args.top]
+        print(json.dumps(summary, indent=1))
+    else:
+        print(_table(result, args.top))
+    if result.search.interrupted:
+        print(f"decomp-gym: training interrupted; kept the model so far{' in ' + str(args.out) if args.out else ''}", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _num(value: float) -> str:
+    return "inf" if math.isinf(value) else f"{value:.4g}"
+
+
+def _table(result, top: int) -> str:
+    s = result.search
+    lines = [
+        f"ppo on {s.system}, seed {s.seed}: {result.env_steps:,} env steps, {result.evaluations:,} fitness look-ups, {result.unique:,} unique decompositions in {s.seconds:.1f} s"
+        + (" (interrupted)" if s.interrupted else ""),
+    ]
+    if result.policy is not None:
+        p = result.policy
+        lines.append(f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.tree}")
+    lines.append("best decompositions reached in training:")
+    lines.append(f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition")
+    for rank, b in enumerate(s.best[:top], 1):
+        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.tree}")
+    if result.model_path:
+        lines.append(f"model saved to {result.model_path}")
+    return "\n".join(lines)

@@ -1,0 +1,88 @@
+"""Tests of the MaskablePPO baseline: a short training run completes, saves, reloads and builds valid trees."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("sb3_contrib")
+
+from decomp_gym.agents.ppo import MODEL_FILE, RESULT_FILE, PpoSettings, load_ppo, policy_tree, train_ppo  # noqa: E402
+from decomp_gym.agents.result import Budget, SearchResult  # noqa: E402
+from decomp_gym.combinatorics import count  # noqa: E402
+from decomp_gym.estimate import Evaluator  # noqa: E402
+from decomp_gym.systems import get_system  # noqa: E402
+from decomp_gym.tree import parse_tree  # noqa: E402
+
+SHORT = {"timesteps": 1024, "n_steps": 128, "batch_size": 64, "n_epochs": 2}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    system = get_system("cartpole")
+    evaluator = Evaluator(system)
+    result = train_ppo(evaluator, seed=0, out=out, **SHORT)
+    return system, evaluator, out, result
+
+
+def test_training_completes_and_counts_steps_and_evaluations(trained):
+    system, evaluator, _, result = trained
+    assert result.env_steps == SHORT["timesteps"]
+    # Cart-pole episodes are one split long (stop is illegal at the start), so every step is a look-up.
+    assert result.evaluations == result.env_steps
+    assert result.unique == evaluator.unique <= count(4, 2)
+    assert result.search.curve[-1].evals <= result.unique
+    assert result.search.unique == result.unique and result.search.method == "ppo"
+    fitness = [b.fitness for b in result.search.best]
+    assert fitness == sorted(fitness) and result.search.curve[-1].best_fitness == fitness[0]
+
+
+def test_policy_tree_is_valid_and_scored(trained):
+    system, evaluator, _, result = trained
+    tree = parse_tree(result.policy.tree, system)
+    assert tree.is_decomposition
+    assert result.policy.fitness == evaluator(tree).fitness
+
+
+def test_saves_and_reloads(trained):
+    system, evaluator, out, result = trained
+    assert (out / MODEL_FILE).is_file() and result.model_path == str(out / MODEL_FILE)
+    saved = SearchResult.load(out / RESULT_FILE)
+    assert saved.method == "ppo" and saved.unique == result.unique
+    data = json.loads((out / RESULT_FILE).read_text())
+    assert data["env_steps"] == result.env_steps and data["policy"]["tree"] == result.policy.tree
+    model, env = load_ppo(out, evaluator)
+    tree, estimate, steps = policy_tree(model, env)
+    assert tree.notation(system) == result.policy.tree and estimate.fitness == result.policy.fitness and steps == 1
+    with pytest.raises(FileNotFoundError):
+        load_ppo(out / "missing.zip", system)
+
+
+def test_evaluation_budget_stops_training_early():
+    result = train_ppo(get_system("manipulator2"), seed=1, budget=Budget(evals=12), timesteps=4096, n_steps=64, batch_size=32, n_epochs=1)
+    assert result.env_steps < 4096
+    assert 12 <= result.unique <= 12 + 1  # the policy's one-split episode may add one tree
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="timesteps"):
+        PpoSettings(timesteps=0)
+    with pytest.raises(ValueError, match="net_arch"):
+        PpoSettings(net_arch=())
+    with pytest.raises(TypeError, match="no option"):
+        train_ppo(get_system("cartpole"), learning_rat=1e-3)
+
+
+def test_cli_train_ppo(tmp_path, capsys):
+    from decomp_gym import cli
+    from decomp_gym.cli_rl import add_train_ppo_parser
+
+    parser = cli._Parser(prog="decomp-gym")
+    add_train_ppo_parser(parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser))
+    args = parser.parse_args(["train-ppo", "cartpole", "--timesteps", "64", "-o", "n_steps=32", "-o", "batch_size=32", "--out", str(tmp_path), "--json", "--no-progress"])
+    assert args.handler(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["env_steps"] == 64 and printed["method"] == "ppo" and printed["policy"]["tree"]
+    assert (tmp_path / MODEL_FILE).is_file()
