@@ -1,0 +1,179 @@
+"""DP policy-compute time on this CPU for the paper's decompositions, next to the paper's GPU times.
+
+Usage::
+
+    python benchmarks/synthesis.py                       # every case (full runs where they fit the budget)
+    python benchmarks/synthesis.py --cases biped-ga manipulator-ga
+    python benchmarks/synthesis.py --cases biped-heuristic --probe-iters 3
+
+For each case the script first *probes* every node: it runs ``--probe-iters`` policy iterations of
+that node alone (on a coarser grid of the same dimension when the node's tables would not fit
+``--max-memory``, scaling the time by the grid size) and projects ``per-iteration time x max_iter``.
+When the projection is within ``--budget`` seconds it then runs the full solve (all nodes, the
+system's settings) and reports the measured wall and CPU time. The projection is an upper bound: a
+node that meets the policy-change rule stops before ``max_iter``.
+
+The paper's numbers are MATLAB on an RTX 2080 Ti (table "Summary of search results"): biped GA
+7.35 s, biped MCTS 23 s (mean over runs), manipulator GA 14.94 s, manipulator MCTS 821 s, quadcopter
+GA 9534 s. The machine here is shared, so CPU seconds are printed next to wall seconds. The probe's
+first iterations run more sweeps than later ones (the value starts at 0), so projections for
+nodes with ``gtol`` lean high.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from decomp_gym.synthesis import Settings, solve
+from decomp_gym.synthesis.policy_iteration import NodeRun, NodeSolution
+from decomp_gym.systems import get_system
+from decomp_gym.tree import parse_tree
+
+
+@dataclass(frozen=True)
+class Case:
+    system: str
+    tree: str
+    paper_seconds: float | None
+    note: str
+    options: tuple = ()
+
+
+CASES: dict[str, Case] = {
+    "biped-ga": Case("biped", "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]", 7.35, "paper table III row GA"),
+    "biped-mcts": Case("biped", "[pi_{tau_r}(l_r), pi_{tau_l}(theta, dtheta), pi_{F_r}(l_r, dz, pi_{tau_r}), pi_{F_l}(alpha_r, dx)]", 23.0, "paper table III row MCTS; 23 s is the mean over MCTS runs"),
+    "biped-heuristic": Case("biped", "[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]", None, "paper table III row Heuristic; the paper gives no time"),
+    "manipulator-ga": Case("manipulator", "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]", 14.94, "decentralised; samples [12,8,3,2]"),
+    "manipulator-mcts": Case("manipulator", "[pi_{tau_1, tau_2}(theta_1, theta_2, dtheta_1, dtheta_2), pi_{tau_3, tau_4}(theta_3, theta_4, dtheta_3, dtheta_4)]", 821.0, "joints 1-2 and 3-4 coupled; 821 s is the paper's MCTS mean"),
+    "quadcopter-ga": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi}(z, dz, phi, dphi, dy, dtheta), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{T, F_phi})]", 9534.5, "paper table V row GA; samples 10 per input", (("num_action_samples", 10),)),
+    "quadcopter-heuristic": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]", None, "samples 10 per input (SPEC: DP may use 10); the paper's 9534 s is its GA tree", (("num_action_samples", 10),)),
+}
+
+
+def node_bytes(G: int, d: int, k: int, m: int, itemsize: int) -> int:
+    """Persistent bytes of a node (see ``policy_iteration``'s memory note)."""
+    return G * ((2**d) * (4 + itemsize) + 8 * (d + m + 3 * k + 4))
+
+
+def probe(system, tree, settings: Settings, iters: int, max_memory: int, seed: int = 0) -> list[dict]:
+    """Time ``iters`` iterations of every node alone and project to ``max_iter``."""
+    rng = np.random.default_rng(seed)
+    done: dict[int, NodeSolution] = {}
+    rows = []
+    itemsize = np.dtype(settings.dtype).itemsize
+    for node in tree.solve_order:
+        dims = list(node.subtree_states)
+        full = np.array(settings.num_points)[dims]
+        G_full = int(np.prod(full, dtype=np.int64))
+        d, k = len(dims), len(node.inputs)
+        samples = int(np.prod([settings.num_action_samples[j] for j in node.inputs]))
+        per_point = node_bytes(1, d, k, system.m, itemsize)
+        points = np.array(settings.num_points)
+        scale = 1.0
+        if G_full * per_point > max_memory or G_full * samples > 5e7:
+            # a coarser grid of the same dimension; the per-iteration time is linear in G for large G
+            target = max(2.0, (min(max_memory / per_point, 5e7 / samples) / 1.0) ** (1.0 / d))
+            coarse = np.minimum(full, int(target))
+            points = points.copy()
+            points[dims] = coarse
+            scale = G_full / float(np.prod(coarse))
+        node_settings = settings.replace(num_points=tuple(int(p) for p in points), max_iter=iters)
+        if scale != 1.0:
+            descendants = [_stand_in(system, d_node, node_settings) for d_node in node.postorder() if d_node is not node]
+        else:
+            descendants = [done[id(c)] for c in node.postorder() if c is not node]
+        t0, c0 = time.perf_counter(), time.process_time()
+        run = NodeRun(system, node, descendants, node_settings, rng)
+        setup = time.perf_counter() - t0
+        t1, c1 = time.perf_counter(), time.process_time()
+        while not run.iterate():
+            pass
+        wall, cpu = time.perf_counter() - t1, time.process_time() - c1
+        sweeps = run.total_sweeps
+        sol = run.solution()
+        if scale == 1.0:
+            done[id(node)] = sol
+        per_iter = wall / run.iteration
+        rows.append(
+            {
+                "node": "pi_{" + ", ".join(system.input_names[j] for j in node.inputs) + "}(" + ", ".join(system.state_names[i] for i in dims) + ")",
+                "grid_points": G_full,
+                "samples": samples,
+                "probe_grid": int(np.prod(points[dims])),
+                "iterations": run.iteration,
+                "sweeps_per_iter": sweeps / max(1, run.iteration),
+                "seconds_per_iter": per_iter * scale,
+                "cpu_per_iter": cpu / run.iteration * scale,
+                "projected_seconds": (setup + per_iter * settings.max_iter) * scale,
+                "projected_cpu": cpu / run.iteration * settings.max_iter * scale,
+                "memory_bytes": G_full * per_point,
+            }
+        )
+    return rows
+
+
+def _stand_in(system, node, settings: Settings) -> NodeSolution:
+    """A descendant's tables on a probe grid (values do not matter for timing)."""
+    from decomp_gym.synthesis.grid import Grid
+
+    grid = Grid.for_states(system.limits, np.array(settings.num_points), node.subtree_states)
+    u0 = system.u0[list(node.inputs)]
+    return NodeSolution(node.inputs, grid, np.tile(u0, (grid.size, 1)), np.zeros(grid.size), 0, 0, False, 0.0)
+
+
+def run_full(system, tree, settings: Settings, workers: int, seed: int = 0) -> dict:
+    t0, c0 = time.perf_counter(), time.process_time()
+    policy = solve(system, tree, settings, seed=seed, workers=workers)
+    return {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0, "nodes": policy.summary(), "parameters": policy.num_parameters}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
+    parser.add_argument("--probe-iters", type=int, default=20, help="iterations per node in the probe (default 20)")
+    parser.add_argument("--budget", type=float, default=300.0, help="run the full solve when the projection is below this many seconds")
+    parser.add_argument("--max-memory", type=float, default=4.0, help="GiB per node before the probe uses a coarser grid")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes of the full solve")
+    parser.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    parser.add_argument("--no-full", action="store_true", help="probe only")
+    parser.add_argument("--json", help="write the results to this JSON file")
+    args = parser.parse_args(argv)
+    results = {}
+    for name in args.cases:
+        case = CASES[name]
+        system = get_system(case.system)
+        tree = parse_tree(case.tree, system)
+        settings = Settings.for_system(system, dtype=args.dtype, **dict(case.options))
+        print(f"\n== {name}: {tree.notation(system)}", flush=True)
+        print(f"   {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.max_policy_iter}, gtol {settings.gtol}")
+        rows = probe(system, tree, settings, args.probe_iters, int(args.max_memory * 2**30))
+        for r in rows:
+            coarse = "" if r["probe_grid"] == r["grid_points"] else f" (probed on {r['probe_grid']} points, scaled)"
+            print(f"   {r['node']}: G={r['grid_points']:,} x {r['samples']} samples, {r['sweeps_per_iter']:.1f} sweeps/iter, {1e3 * r['seconds_per_iter']:.2f} ms/iter -> {r['projected_seconds']:.1f} s projected{coarse}", flush=True)
+        projected = sum(r["projected_seconds"] for r in rows)
+        entry = {"tree": tree.notation(system), "paper_gpu_seconds": case.paper_seconds, "projected_seconds": projected, "probe": rows}
+        if not args.no_full and projected <= args.budget:
+            full = run_full(system, tree, settings, args.workers)
+            entry["measured"] = full
+            ratio = f", {case.paper_seconds / full['wall']:.2f}x the paper's GPU speed" if case.paper_seconds else ""
+            print(f"   measured: {full['wall']:.2f} s wall, {full['cpu']:.2f} s CPU (workers={args.workers}); paper GPU: {case.paper_seconds} s{ratio}")
+            for row in full["nodes"]:
+                print(f"     {row['inputs']}({', '.join(row['states'])}): {row['iterations']} it, {row['sweeps']} sweeps, {row['seconds']:.2f} s{'' if row['converged'] else ' (max_iter)'}")
+        else:
+            hours = projected / 3600
+            print(f"   projected: {projected:.1f} s ({hours:.2f} h) on this CPU; paper GPU: {case.paper_seconds} s; full run skipped (budget {args.budget:.0f} s)")
+        results[name] = entry
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(results, handle, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

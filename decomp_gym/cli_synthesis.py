@@ -1,0 +1,331 @@
+"""The ``solve``, ``rollout`` and ``basin`` sub-commands of ``decomp-gym``.
+
+:func:`add_solve_parser`, :func:`add_rollout_parser` and :func:`add_basin_parser` each add one
+sub-parser whose handler (in ``set_defaults(handler=...)``) returns the exit status. User errors
+raise ``ValueError``; the main CLI prints them as one line with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+_FORMATTER = argparse.RawDescriptionHelpFormatter
+
+
+def _system(name: str):
+    from .systems import get_system
+
+    return get_system(name)
+
+
+def _tree(system, text: str):
+    from .tree import InputTree, parse_tree
+
+    if text.strip().lower() in ("joint", "undecomposed"):
+        return InputTree.undecomposed(system.n, system.m)
+    if not text.lstrip().startswith(("[", "{", "pi_", "π")) and os.path.isfile(text):
+        text = Path(text).read_text()
+    return parse_tree(text, system)
+
+
+def _gtol(text: str):
+    if text.lower() == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"--gtol must be a positive number or 'none', got {text!r}") from None
+
+
+# ---- solve -----------------------------------------------------------------------------------------
+
+
+def add_solve_parser(sub) -> argparse.ArgumentParser:
+    """Add ``solve SYSTEM TREE``: DP policies of a decomposition, saved as ``.npz``."""
+    p = sub.add_parser(
+        "solve",
+        help="compute a decomposition's policies by dynamic programming",
+        description=(
+            "Compute the lookup-table policies of a decomposition by modified policy iteration (SPEC section 4),\n"
+            "child-first, and save them as a .npz policy file. TREE is JSON, the paper's notation, a file holding\n"
+            "either, or 'joint' for the undecomposed (joint optimal) policy. Ctrl-C saves the finished nodes in\n"
+            "a file marked incomplete.\n\n"
+            "example: decomp-gym solve biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]'\n"
+            "example: decomp-gym solve cartpole joint --num-points 17 --max-iter 100 --out cartpole.npz"
+        ),
+        formatter_class=_FORMATTER,
+    )
+    p.add_argument("system", help="system name (biped, manipulator, manipulator2, manipulator3, quadcopter, cartpole)")
+    p.add_argument("tree", help="decomposition: JSON, paper notation, a file, or 'joint'")
+    p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
+    p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
+    p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
+    p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
+    p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
+    p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+    p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
+    p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_solve)
+    return p
+
+
+def _solve_options(args, system) -> dict:
+    options = {}
+    for flag, key, size in (("num_points", "num_points", system.n), ("samples", "num_action_samples", system.m)):
+        value = getattr(args, flag)
+        if value is not None:
+            if len(value) not in (1, size):
+                raise ValueError(f"--{flag.replace('_', '-')} takes 1 or {size} values for {system.name}, got {len(value)}")
+            options[key] = value[0] if len(value) == 1 else tuple(value)
+    for key in ("max_iter", "max_policy_iter", "dtype", "backend", "device"):
+        if getattr(args, key) is not None:
+            options[key] = getattr(args, key)
+    if args.gtol is not None:
+        options["gtol"] = _gtol(args.gtol)
+    return options
+
+
+class _Bar:
+    """A tqdm bar over the nodes on stderr, with the running nodes' iterations as postfix."""
+
+    def __init__(self, tree, system, enabled: bool) -> None:
+        self.tqdm = None
+        self.system = system
+        self.running: dict[int, str] = {}
+        self.last = 0.0
+        if enabled:
+            from tqdm import tqdm
+
+            self.tqdm = tqdm(total=len(tree.nodes), desc="nodes", unit="node", file=sys.stderr, dynamic_ncols=True)
+
+    def __call__(self, event) -> None:
+        if self.tqdm is None:
+            return
+        name = ",".join(self.system.input_names[j] for j in event.node.inputs)
+        if event.finished:
+            self.running.pop(event.index, None)
+            state = "converged" if event.solution.converged else "max_iter"
+            self.tqdm.write(f"  pi_{{{name}}}: {event.iteration} iterations, {event.solution.seconds:.2f} s ({state})", file=sys.stderr)
+            self.tqdm.update(1)
+        else:
+            self.running[event.index] = f"{name} {event.iteration}/{event.max_iter}"
+        now = time.monotonic()
+        if event.finished or now - self.last > 0.25:
+            self.last = now
+            self.tqdm.set_postfix_str(" ".join(self.running.values()))
+
+    def close(self) -> None:
+        if self.tqdm is not None:
+            self.tqdm.close()
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    """Handler of ``solve``."""
+    from .synthesis import SolveInterrupted, solve
+
+    system = _system(args.system)
+    tree = _tree(system, args.tree)
+    options = _solve_options(args, system)
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        raise ValueError(f"--out folder {out.parent} does not exist")
+    bar = _Bar(tree, system, enabled=not args.quiet)
+    start = time.perf_counter()
+    try:
+        policy = solve(system, tree, seed=args.seed, progress=bar, workers=args.workers, **options)
+    except SolveInterrupted as stop:
+        bar.close()
+        partial = stop.policy
+        partial.save(out)
+        done = len(partial.solutions)
+        print(f"decomp-gym: interrupted; saved {done} of {len(tree.nodes)} finished nodes to {out} (incomplete)", file=sys.stderr)
+        return 130
+    bar.close()
+    policy.save(out)
+    wall = time.perf_counter() - start
+    if args.json:
+        print(json.dumps({"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}))
+    else:
+        print(f"{tree.notation(system) if tree.is_decomposition else 'joint (undecomposed)'}")
+        for row in policy.summary():
+            print(f"  pi_{{{', '.join(row['inputs'])}}}({', '.join(row['states'])}): {row['grid_points']} points, {row['iterations']} iterations, {row['sweeps']} sweeps, {row['seconds']:.2f} s{'' if row['converged'] else ' (max_iter)'}")
+        print(f"total {wall:.2f} s, {policy.num_parameters} parameters -> {out}")
+    return 0
+
+
+# ---- shared by rollout and basin -------------------------------------------------------------------
+
+
+def _policy(system, text: str):
+    from .closedloop import lqr_policy
+
+    if text.lower() == "lqr":
+        return lqr_policy(system)
+    from .synthesis import DecomposedPolicy
+
+    if not os.path.isfile(text):
+        raise FileNotFoundError(f"no policy file {text!r} (pass a .npz from 'decomp-gym solve', or 'lqr')")
+    policy = DecomposedPolicy.load(text, system)
+    if not policy.complete:
+        names = [[system.input_names[j] for j in n.inputs] for n in policy.missing_nodes()]
+        raise ValueError(f"policy file {text} is incomplete (an interrupted solve); nodes with inputs {names} have no tables")
+    return policy
+
+
+def _env_factory(system):
+    """A factory of the system's MuJoCo env, or None (with a message) when it cannot be made."""
+    try:
+        import gymnasium
+
+        from . import envs as _envs
+
+        _envs.register_envs()
+        base = system.name.rstrip("0123456789") if system.name.startswith("manipulator") else system.name
+        env_id = _envs.SYSTEM_ENV_IDS[base]
+        kwargs = {"n_links": system.n // 2} if base == "manipulator" else {}
+        gymnasium.make(env_id, **kwargs).close()
+    except Exception as exc:  # noqa: BLE001 - any failure means: no env, use the model
+        print(f"decomp-gym: no MuJoCo env for {system.name} ({type(exc).__name__}: {exc}); using the analytic model instead", file=sys.stderr)
+        return None
+    return lambda: gymnasium.make(env_id, **kwargs)
+
+
+def _state(system, values, seed: int) -> np.ndarray:
+    if values is None:
+        from .closedloop import sample_states
+
+        return sample_states(system, 1, seed, "state_bounds")[0]
+    if len(values) != system.n:
+        raise ValueError(f"--state needs {system.n} values ({', '.join(system.state_names)}), got {len(values)}")
+    x = np.array(values, dtype=float)
+    lo, hi = system.limits[:, 0], system.limits[:, 1]
+    bad = np.flatnonzero((x < lo) | (x > hi))
+    if bad.size:
+        raise ValueError("--state must lie inside limits: " + ", ".join(f"{system.state_names[i]}={x[i]:g} not in [{lo[i]:g}, {hi[i]:g}]" for i in bad))
+    return x
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("system", help="system name")
+    p.add_argument("--policy", required=True, help="policy file from 'decomp-gym solve', or 'lqr' for the joint LQR gain")
+    p.add_argument("--seconds", type=float, default=4.0, help="simulated time (default: 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of sampled initial states (default: 0)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+# ---- rollout ---------------------------------------------------------------------------------------
+
+
+def add_rollout_parser(sub) -> argparse.ArgumentParser:
+    """Add ``rollout SYSTEM --policy P``: one closed-loop run in the MuJoCo env."""
+    p = sub.add_parser(
+        "rollout",
+        help="run a policy from one initial state",
+        description=(
+            "Run a policy in the system's MuJoCo env (PolicyDecomp-<Name>-v0) from one initial state and report\n"
+            "success, discounted cost and the final state. Without --state the state is drawn from state_bounds.\n\n"
+            "example: decomp-gym rollout cartpole --policy cartpole.npz --state 0 0 2.6 0 --plot run.png --json"
+        ),
+        formatter_class=_FORMATTER,
+    )
+    _common(p)
+    p.add_argument("--state", type=float, nargs="+", metavar="X", help="initial state, one value per state")
+    p.add_argument("--plot", help="write the trajectory as a PNG")
+    p.add_argument("--analytic", action="store_true", help="simulate the analytic model (RK4 on f) instead of MuJoCo")
+    p.set_defaults(handler=cmd_rollout)
+    return p
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    """Handler of ``rollout``."""
+    from .closedloop import plot_trajectories, rollout, simulate_one
+
+    system = _system(args.system)
+    policy = _policy(system, args.policy)
+    x0 = _state(system, args.state, args.seed)
+    if not args.seconds > 0:
+        raise ValueError(f"--seconds must be positive, got {args.seconds}")
+    factory = None if args.analytic else _env_factory(system)
+    if factory is None:
+        traj = simulate_one(policy, x0, system, seconds=args.seconds)
+        source = "analytic"
+    else:
+        traj = rollout(policy, factory, x0, system, seconds=args.seconds)
+        source = "mujoco"
+    if args.plot:
+        plot_trajectories({args.policy: traj}, system, args.plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}")
+    if args.json:
+        print(json.dumps({**traj.to_dict(), "simulator": source}))
+    else:
+        print(f"{'success' if traj.success else 'failure'}{' (left the limits)' if traj.terminated else ''}: cost {traj.cost:.6g} over {traj.seconds_simulated:.3f} s ({source})")
+        print("final state: " + ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, traj.final_state)))
+    return 0
+
+
+# ---- basin -----------------------------------------------------------------------------------------
+
+
+def add_basin_parser(sub) -> argparse.ArgumentParser:
+    """Add ``basin SYSTEM --policy P``: the share of initial states that reach the goal."""
+    p = sub.add_parser(
+        "basin",
+        help="estimate a policy's basin of attraction",
+        description=(
+            "Estimate the basin of attraction: the share of initial states, uniform in limits, whose run ends\n"
+            "within the goal tolerance. The analytic model runs all states at once; --env runs each in MuJoCo.\n"
+            "--slice A B maps success over a grid of two states (the others at the goal) instead.\n\n"
+            "example: decomp-gym basin cartpole --policy cartpole.npz --samples 500 --json\n"
+            "example: decomp-gym basin manipulator --policy ga.npz --slice theta_1 dtheta_1 --points 21 --plot basin.png"
+        ),
+        formatter_class=_FORMATTER,
+    )
+    _common(p)
+    p.add_argument("--samples", type=int, default=200, help="initial states (default: 200)")
+    p.add_argument("--bounds", choices=["limits", "state_bounds"], default="limits", help="box the initial states are drawn from")
+    p.add_argument("--env", action="store_true", help="run each state in the MuJoCo env (slower)")
+    p.add_argument("--through-limits", action="store_true", help="analytic runs may leave limits on the way and still succeed (the envs stop there)")
+    p.add_argument("--slice", nargs=2, metavar=("A", "B"), help="a 2-D map over states A and B")
+    p.add_argument("--points", type=int, default=21, help="grid points per state of --slice (default: 21)")
+    p.add_argument("--plot", help="write the --slice map as a PNG")
+    p.set_defaults(handler=cmd_basin)
+    return p
+
+
+def cmd_basin(args: argparse.Namespace) -> int:
+    """Handler of ``basin``."""
+    from .closedloop import basin, basin_slice, plot_basin
+
+    system = _system(args.system)
+    policy = _policy(system, args.policy)
+    if args.samples < 1:
+        raise ValueError(f"--samples must be a positive integer, got {args.samples}")
+    if args.plot and not args.slice:
+        raise ValueError("--plot draws a --slice map; pass --slice A B")
+    if args.env and args.through_limits:
+        raise ValueError("--through-limits needs the analytic model; the MuJoCo envs stop at the limits")
+    env = _env_factory(system) if args.env else None
+    if args.slice:
+        if args.points < 2:
+            raise ValueError(f"--points must be at least 2, got {args.points}")
+        result = basin_slice(policy, system, states=tuple(args.slice), points=args.points, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
+        if args.plot:
+            plot_basin({args.policy: result}, system, args.plot)
+    else:
+        result = basin(policy, system, samples=args.samples, seed=args.seed, bounds=args.bounds, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    else:
+        print(f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})")
+    return 0

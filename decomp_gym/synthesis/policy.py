@@ -1,0 +1,262 @@
+"""A decomposed policy: one lookup table per input over its node's states, callable on states.
+
+Files are ``.npz`` archives read with ``np.load(..., allow_pickle=False)``: a ``header`` entry (JSON
+text: format, system name, tree JSON, settings, seed, completeness and per-node statistics) and
+``policy_<i>`` (G_i x k_i) and ``value_<i>`` (G_i,) arrays for the ``i``-th solved node of the header's
+``nodes`` list. They are written atomically (a temporary file in the same folder, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..systems.problem import ControlProblem
+from ..tree import InputTree, Node, parse_tree
+from .grid import Grid
+from .policy_iteration import NodeSolution
+from .settings import Settings
+
+FORMAT = "decomp_gym.policy"
+VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class DecomposedPolicy:
+    """The solved tables of an input-tree, possibly partial (an interrupted solve).
+
+    Attributes
+    ----------
+    system : ControlProblem
+    tree : InputTree
+        The decomposition (or :meth:`InputTree.undecomposed` for the joint policy).
+    settings : Settings
+        How the tables were computed.
+    solutions : tuple of NodeSolution
+        The solved nodes, in the tree's solve order (child-first).
+    seed : int or None
+        The seed, when the solve was seeded with an integer.
+    """
+
+    system: ControlProblem
+    tree: InputTree
+    settings: Settings
+    solutions: tuple[NodeSolution, ...]
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "solutions", tuple(self.solutions))
+        by_inputs = {node.inputs: node for node in self.tree.nodes}
+        for sol in self.solutions:
+            node = by_inputs.get(sol.inputs)
+            if node is None:
+                raise ValueError(f"solution for inputs {list(sol.inputs)} matches no node of the tree")
+            if sol.grid.dims != node.subtree_states:
+                raise ValueError(f"solution for inputs {list(sol.inputs)} is over states {list(sol.grid.dims)}; its node's subtree has {list(node.subtree_states)}")
+            if sol.policy.shape != (sol.grid.size, len(sol.inputs)) or sol.value.shape != (sol.grid.size,):
+                raise ValueError(f"solution for inputs {list(sol.inputs)} has tables of shapes {sol.policy.shape} and {sol.value.shape}; the grid has {sol.grid.size} nodes")
+
+    # ---- structure ---------------------------------------------------------------------------------
+
+    @property
+    def complete(self) -> bool:
+        """Whether every node of the tree is solved."""
+        return len(self.solutions) == len(self.tree.nodes)
+
+    def finished_nodes(self) -> list[Node]:
+        """The solved nodes, in solve order."""
+        solved = {sol.inputs for sol in self.solutions}
+        return [node for node in self.tree.solve_order if node.inputs in solved]
+
+    def missing_nodes(self) -> list[Node]:
+        """The nodes without tables, in solve order."""
+        solved = {sol.inputs for sol in self.solutions}
+        return [node for node in self.tree.solve_order if node.inputs not in solved]
+
+    def solution_for(self, node_or_input) -> NodeSolution:
+        """The solution of a node (a :class:`Node`) or of the node holding an input (index or name)."""
+        if isinstance(node_or_input, Node):
+            key = node_or_input.inputs
+        else:
+            j = self.system.input_index(node_or_input) if isinstance(node_or_input, str) else int(node_or_input)
+            key = self.tree.node_of_input(j).inputs
+        for sol in self.solutions:
+            if sol.inputs == key:
+                return sol
+        raise ValueError(f"node with inputs {[self.system.input_names[j] for j in key]} is not solved in this policy")
+
+    @property
+    def num_parameters(self) -> int:
+        """Policy table entries, ``sum_v |U_v| prod num_points[X^_v]``."""
+        return sum(sol.policy.size for sol in self.solutions)
+
+    @property
+    def seconds(self) -> float:
+        """Total solve time of the solved nodes."""
+        return float(sum(sol.seconds for sol in self.solutions))
+
+    def summary(self) -> list[dict]:
+        """Per solved node: inputs and states by name, grid size, iterations, sweeps, converged, seconds."""
+        names_u, names_x = self.system.input_names, self.system.state_names
+        return [
+            {
+                "inputs": [names_u[j] for j in sol.inputs],
+                "states": [names_x[i] for i in sol.grid.dims],
+                "grid_points": sol.grid.size,
+                "iterations": sol.iterations,
+                "sweeps": sol.sweeps,
+                "converged": sol.converged,
+                "seconds": sol.seconds,
+            }
+            for sol in self.solutions
+        ]
+
+    # ---- evaluation --------------------------------------------------------------------------------
+
+    def __call__(self, x) -> np.ndarray:
+        """Inputs at states ``x (..., n)``: each node's tables interpolated on its states, clipped to ``lims``.
+
+        Raises
+        ------
+        ValueError
+            If the policy is incomplete or ``x`` has the wrong trailing dimension.
+        """
+        if not self.complete:
+            missing = [[self.system.input_names[j] for j in node.inputs] for node in self.missing_nodes()]
+            raise ValueError(f"policy is incomplete (an interrupted solve): nodes with inputs {missing} have no tables")
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1:] != (self.system.n,):
+            raise ValueError(f"states must have trailing dimension n={self.system.n}, got shape {x.shape}")
+        u = np.empty(x.shape[:-1] + (self.system.m,))
+        for sol in self.solutions:
+            u[..., list(sol.inputs)] = sol.actions(x)
+        return np.clip(u, self.system.lims[:, 0], self.system.lims[:, 1])
+
+    def node_value(self, node_or_input, x) -> np.ndarray:
+        """The DP value of a node's subsystem at states ``x (..., n)`` (interpolated on its states)."""
+        sol = self.solution_for(node_or_input)
+        x = np.asarray(x, dtype=float)
+        return sol.grid.interpolate(sol.value, x[..., list(sol.grid.dims)])
+
+    # ---- files -------------------------------------------------------------------------------------
+
+    def header(self) -> dict:
+        """The JSON header written by :meth:`save`."""
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "system": self.system.name,
+            "tree": self.tree.to_json(self.system),
+            "notation": self.tree.notation(self.system),
+            "undecomposed": not self.tree.is_decomposition,
+            "settings": self.settings.to_dict(),
+            "seed": self.seed,
+            "complete": self.complete,
+            "finished_nodes": [_node_label(node, self.system) for node in self.finished_nodes()],
+            "nodes": self.summary(),
+        }
+
+    def save(self, path) -> Path:
+        """Write the policy to ``path`` (``.npz``) atomically; returns the path."""
+        path = Path(path)
+        arrays = {"header": np.array(json.dumps(self.header()))}
+        for i, sol in enumerate(self.solutions):
+            arrays[f"policy_{i}"] = sol.policy
+            arrays[f"value_{i}"] = sol.value
+        folder = path.parent if str(path.parent) else Path(".")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                np.savez_compressed(handle, **arrays)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def read_header(cls, path) -> dict:
+        """The JSON header of a policy file, without building the policy."""
+        with np.load(path, allow_pickle=False) as data:
+            return _parse_header(data, path)
+
+    @classmethod
+    def load(cls, path, system: ControlProblem | None = None) -> "DecomposedPolicy":
+        """Read a policy written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : path-like
+        system : ControlProblem, optional
+            The system; by default the registered system named in the header. Pass it for a system
+            that is not in the registry.
+
+        Raises
+        ------
+        ValueError
+            If the file is not a policy file, names another system, or its tables do not fit the grids.
+        """
+        with np.load(path, allow_pickle=False) as data:
+            header = _parse_header(data, path)
+            if system is None:
+                from ..systems import get_system
+
+                system = get_system(header["system"])
+            elif system.name != header["system"]:
+                raise ValueError(f"policy file {path} is for system {header['system']!r}, not {system.name!r}")
+            if header.get("undecomposed"):
+                tree = InputTree.undecomposed(system.n, system.m)
+            else:
+                tree = parse_tree(header["tree"], system)
+            settings = Settings.from_dict(header["settings"])
+            settings.check(system)
+            solutions = []
+            for i, info in enumerate(header["nodes"]):
+                inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
+                dims = tuple(sorted(system.state_index(name) for name in info["states"]))
+                grid = Grid.for_states(system.limits, np.array(settings.num_points), dims)
+                try:
+                    policy, value = data[f"policy_{i}"], data[f"value_{i}"]
+                except KeyError:
+                    raise ValueError(f"policy file {path} lacks the tables of node {i} ({info['inputs']})") from None
+                solutions.append(
+                    NodeSolution(
+                        inputs=inputs,
+                        grid=grid,
+                        policy=np.asarray(policy, dtype=float),
+                        value=np.asarray(value, dtype=float),
+                        iterations=int(info["iterations"]),
+                        sweeps=int(info["sweeps"]),
+                        converged=bool(info["converged"]),
+                        seconds=float(info["seconds"]),
+                    )
+                )
+        return cls(system, tree, settings, tuple(solutions), header.get("seed"))
+
+
+def _node_label(node: Node, system: ControlProblem) -> str:
+    label = ", ".join(system.input_names[j] for j in node.inputs)
+    args = ", ".join(system.state_names[i] for i in node.subtree_states)
+    return f"pi_{{{label}}}({args})"
+
+
+def _parse_header(data, path) -> dict:
+    if "header" not in data.files:
+        raise ValueError(f"{path} is not a decomp_gym policy file: it has no header entry")
+    try:
+        header = json.loads(str(data["header"]))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} has a header that is not JSON: {exc}") from None
+    if header.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a decomp_gym policy file (format {header.get('format')!r}, expected {FORMAT!r})")
+    if header.get("version") != VERSION:
+        raise ValueError(f"{path} has policy format version {header.get('version')!r}; this version reads {VERSION}")
+    return header

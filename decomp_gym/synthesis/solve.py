@@ -1,0 +1,265 @@
+"""Solve every node of an input-tree, child-first, into a :class:`DecomposedPolicy`."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..systems.problem import ControlProblem
+from ..tree import InputTree, Node, parse_tree
+from .dynamics import rk4_step
+from .policy import DecomposedPolicy
+from .policy_iteration import NodeRun, NodeSolution
+from .settings import Settings
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What a ``progress`` callback of :func:`solve` receives.
+
+    Attributes
+    ----------
+    node : Node
+        The node concerned.
+    index : int
+        Its position in the tree's solve order.
+    num_nodes : int
+        Nodes in the tree.
+    iteration : int
+        Policy iterations done on the node.
+    max_iter : int
+        The iteration limit.
+    stable : int
+        Consecutive stable iterations so far.
+    finished : bool
+        True once, when the node's tables are stored (``solution`` is then set).
+    solution : NodeSolution or None
+    """
+
+    node: Node
+    index: int
+    num_nodes: int
+    iteration: int
+    max_iter: int
+    stable: int
+    finished: bool
+    solution: NodeSolution | None = None
+
+
+class SolveInterrupted(KeyboardInterrupt):
+    """A :func:`solve` stopped by ``KeyboardInterrupt``; ``policy`` holds the nodes finished before it."""
+
+    def __init__(self, policy: DecomposedPolicy) -> None:
+        super().__init__(f"solve interrupted after {len(policy.solutions)} of {len(policy.tree.nodes)} nodes")
+        self.policy = policy
+
+
+def solve(
+    system: ControlProblem | str,
+    tree: InputTree | str | list,
+    settings: Settings | None = None,
+    *,
+    seed: int | None = None,
+    rng: np.random.Generator | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    batch_nodes: bool = True,
+    workers: int = 1,
+    **options,
+) -> DecomposedPolicy:
+    """Compute the policies of a decomposition by modified policy iteration (SPEC section 4).
+
+    Parameters
+    ----------
+    system : ControlProblem or str
+        The system, or its registered name.
+    tree : InputTree, str or list
+        The decomposition (an :class:`InputTree`, JSON, or the paper's notation). Pass
+        ``InputTree.undecomposed(n, m)`` for the joint optimal policy.
+    settings : Settings, optional
+        Solver settings; by default :meth:`Settings.for_system`.
+    seed : int, optional
+        Seed of the random stream; or pass ``rng``. Each node draws from its own child stream
+        (``rng.spawn``, one per node in solve order), so the result does not depend on scheduling.
+    rng : numpy.random.Generator, optional
+    progress : callable, optional
+        Called with a :class:`Progress` after every iteration of every node and once per finished node.
+        It may raise ``KeyboardInterrupt`` to stop.
+    batch_nodes : bool
+        Run the nodes whose descendants are solved in lockstep, sharing one dynamics call per
+        improvement (fewer, larger numpy calls on small grids). The result is the same either way.
+    workers : int
+        With more than 1, solve ready nodes in that many worker processes (one node per job);
+        ``progress`` then hears only of finished nodes. The result is the same.
+    **options
+        Overrides of :class:`Settings` fields (``max_iter``, ``num_points``, ...).
+
+    Returns
+    -------
+    DecomposedPolicy
+        Complete; :meth:`DecomposedPolicy.summary` reports per-node times and iterations.
+
+    Raises
+    ------
+    SolveInterrupted
+        On ``KeyboardInterrupt``; its ``policy`` has the finished nodes (``complete`` is False).
+    TypeError
+        On an unknown option, or both ``seed`` and ``rng``.
+    """
+    if isinstance(system, str):
+        from ..systems import get_system
+
+        system = get_system(system)
+    if not isinstance(tree, InputTree):
+        tree = parse_tree(tree, system)
+    if tree.n != system.n or tree.m != system.m:
+        raise ValueError(f"tree is over {tree.n} states and {tree.m} inputs; {system.name} has {system.n} and {system.m}")
+    if settings is None:
+        settings = Settings.for_system(system, **options)
+    elif options:
+        settings = settings.replace(**options)
+    settings.check(system)
+    if seed is not None and rng is not None:
+        raise TypeError("pass either seed or rng, not both")
+    if rng is None:
+        rng = np.random.default_rng(seed)
+    order = tree.solve_order
+    streams = dict(zip((id(n) for n in order), rng.spawn(len(order))))
+    position = {id(n): i for i, n in enumerate(order)}
+    done: dict[int, NodeSolution] = {}
+
+    def partial() -> DecomposedPolicy:
+        return DecomposedPolicy(system, tree, settings, tuple(done[id(n)] for n in order if id(n) in done), seed)
+
+    def report(node: Node, iteration: int, stable: int, finished: bool, solution: NodeSolution | None = None) -> None:
+        if progress is not None:
+            progress(Progress(node, position[id(node)], len(order), iteration, settings.max_iter, stable, finished, solution))
+
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    try:
+        if workers > 1:
+            _parallel(system, order, settings, streams, done, report, int(workers))
+        elif batch_nodes:
+            _lockstep(system, order, settings, streams, done, report)
+        else:
+            for node in order:
+                run = NodeRun(system, node, _descendants(node, done), settings, streams[id(node)])
+                while not run.iterate(lambda it, st, node=node: report(node, it, st, False)):
+                    pass
+                done[id(node)] = sol = run.solution()
+                report(node, run.iteration, run.stable, True, sol)
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, SolveInterrupted):
+            raise
+        raise SolveInterrupted(partial()) from None
+    return partial()
+
+
+def _descendants(node: Node, done: dict[int, NodeSolution]) -> list[NodeSolution]:
+    return [done[id(d)] for d in node.postorder() if d is not node]
+
+
+def _lockstep(system: ControlProblem, order, settings: Settings, streams, done: dict, report) -> None:
+    """Run every node whose descendants are solved together, one iteration at a time."""
+    active: list[tuple[Node, NodeRun]] = []
+    started: set[int] = set()
+    while len(done) < len(order):
+        for node in order:
+            if id(node) not in started and all(id(c) in done for c in node.children):
+                started.add(id(node))
+                active.append((node, NodeRun(system, node, _descendants(node, done), settings, streams[id(node)])))
+        for _, run in active:
+            run.evaluate()
+        pieces = [(run, rows) for _, run in active for rows in run.chunks()]
+        for batch in _pack(pieces, settings.chunk_bytes):
+            _step_batch(system, batch)
+        still: list[tuple[Node, NodeRun]] = []
+        for node, run in active:
+            if run.end_iteration(lambda it, st, node=node: report(node, it, st, False)):
+                done[id(node)] = sol = run.solution()
+                report(node, run.iteration, run.stable, True, sol)
+            else:
+                still.append((node, run))
+        active = still
+
+
+def _solve_one(system: ControlProblem, node: Node, descendants, settings: Settings, rng) -> tuple[NodeSolution, int]:
+    run = NodeRun(system, node, descendants, settings, rng)
+    while not run.iterate():
+        pass
+    return run.solution(), run.stable
+
+
+def _parallel(system: ControlProblem, order, settings: Settings, streams, done: dict, report, workers: int) -> None:
+    """Solve ready nodes in worker processes; a parent is submitted once its children are back."""
+    import multiprocessing as mp
+    import pickle
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    try:
+        pickle.dumps(system)
+    except Exception as exc:  # noqa: BLE001 - any pickling failure means the same thing here
+        raise ValueError(f"workers > 1 sends the system to worker processes, but {system.name!r} does not pickle ({exc}); use workers=1") from None
+
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method))
+    pending: dict = {}
+    submitted: set[int] = set()
+    try:
+        while len(done) < len(order):
+            for node in order:
+                if id(node) not in submitted and all(id(c) in done for c in node.children):
+                    submitted.add(id(node))
+                    job = pool.submit(_solve_one, system, node, _descendants(node, done), settings, streams[id(node)])
+                    pending[job] = node
+            finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            for job in finished:
+                node = pending.pop(job)
+                sol, stable = job.result()
+                done[id(node)] = sol
+                report(node, sol.iterations, stable, True, sol)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _pack(pieces, budget: int):
+    """Group consecutive (run, rows) pieces into batches of at most ``budget`` working bytes."""
+    batch, used = [], 0
+    for run, rows in pieces:
+        size = (rows.stop - rows.start) * run.samples * run.bytes_per_sample
+        if batch and used + size > budget:
+            yield batch
+            batch, used = [], 0
+        batch.append((run, rows))
+        used += size
+    if batch:
+        yield batch
+
+
+def _step_batch(system: ControlProblem, batch) -> None:
+    """Draw the actions of every piece, take one RK4 step for all of them, and let each node improve."""
+    drawn = []
+    for run, rows in batch:
+        actions = run.draw(rows)
+        x, u = run.sub.batch(rows, actions)
+        drawn.append((run, rows, actions, x, u))
+    start = time.perf_counter()
+    if len(drawn) == 1:
+        _, _, _, x, u = drawn[0]
+        free = drawn[0][0].sub.free
+    else:
+        x = np.concatenate([d[3] for d in drawn])
+        u = np.concatenate([d[4] for d in drawn])
+        free = np.concatenate([np.broadcast_to(d[0].sub.free, d[3].shape) for d in drawn])
+    nxt = rk4_step(system.f, x, u, system.dt, system.limits, free)
+    elapsed = time.perf_counter() - start
+    total = len(x)
+    offset = 0
+    for run, rows, actions, xs, _ in drawn:
+        count = len(xs)
+        run.seconds += elapsed * count / total
+        run.improve(rows, actions, nxt[offset : offset + count])
+        offset += count

@@ -1,0 +1,92 @@
+"""Bellman sweeps of a fixed policy: ``V <- c + P V`` with a sparse stencil matrix ``P``.
+
+For a fixed policy the next state of every grid node is fixed, so the interpolation stencils are
+computed once per policy; ``P`` has one row per grid node with the ``2**d`` corner weights of that
+node's next state, times ``gamma``. The goal node's row and cost are zero, so its value stays 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # the C loop behind scipy's CSR matvec, without the Python layer (about 5 us less per sweep)
+    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+except ImportError:  # pragma: no cover - depends on scipy's private layout
+    _csr_matvec = None
+
+
+class NumpySweeps:
+    """Policy evaluation on the CPU with scipy's CSR kernel.
+
+    Parameters
+    ----------
+    index : ndarray of int32 or int64, shape (G, K)
+        Corner node indices of each node's next state.
+    weight : ndarray, shape (G, K)
+        Corner weights times ``gamma``, zero on the goal row; float32 or float64.
+    cost : ndarray, shape (G,)
+        Stage cost ``c dt`` of the policy, zero at the goal; same dtype as ``weight``.
+    copy : bool
+        Copy the arrays (default). With False the operator takes them over and :meth:`set_rows`
+        writes into them, which saves their memory.
+    """
+
+    def __init__(self, index: np.ndarray, weight: np.ndarray, cost: np.ndarray, copy: bool = True) -> None:
+        G, K = index.shape
+        self.size = G
+        self.dtype = weight.dtype
+        itype = np.int32 if G * K < 2**31 else np.int64
+        self.indptr = np.arange(0, G * K + 1, K, dtype=itype)
+        self.indices = np.array(index, dtype=itype, copy=copy or None).reshape(-1)
+        self.data = np.array(weight, copy=copy or None).reshape(-1)
+        self.cost = np.array(cost, dtype=self.dtype, copy=copy or None)
+
+    def set_rows(self, rows: np.ndarray, index: np.ndarray, weight: np.ndarray, cost: np.ndarray) -> None:
+        """Replace the stencils and costs of grid nodes ``rows`` (a policy change there)."""
+        K = self.indptr[1]
+        self.indices.reshape(-1, K)[rows] = index
+        self.data.reshape(-1, K)[rows] = weight
+        self.cost[rows] = cost
+
+    def apply(self, value: np.ndarray) -> np.ndarray:
+        """One sweep: ``c + P V``."""
+        if _csr_matvec is None:  # pragma: no cover - scipy without the private kernel
+            from scipy.sparse import csr_array
+
+            return self.cost + csr_array((self.data, self.indices, self.indptr), shape=(self.size, self.size)) @ value
+        out = self.cost.copy()
+        _csr_matvec(self.size, self.size, self.indptr, self.indices, self.data, value, out)
+        return out
+
+    def run(self, value: np.ndarray, max_sweeps: int, gtol: float | None) -> tuple[np.ndarray, int]:
+        """Sweep until ``max|dV| < gtol`` or ``max_sweeps`` sweeps.
+
+        Returns
+        -------
+        value : ndarray, shape (G,)
+        sweeps : int
+            Sweeps done.
+        """
+        value = np.ascontiguousarray(value, dtype=self.dtype)
+        diff = np.empty_like(value)
+        for sweep in range(1, max_sweeps + 1):
+            new = self.apply(value)
+            if gtol is not None:
+                np.subtract(new, value, out=diff)
+                value = new
+                if max(diff.max(), -diff.min()) < gtol:
+                    return value, sweep
+            else:
+                value = new
+        return value, max_sweeps
+
+
+def make_sweeps(index: np.ndarray, weight: np.ndarray, cost: np.ndarray, backend: str = "numpy", device: str = "cpu", copy: bool = True):
+    """The sweep operator of ``backend`` (``"numpy"`` or ``"torch"``), with the interface of :class:`NumpySweeps`."""
+    if backend == "numpy":
+        return NumpySweeps(index, weight, cost, copy=copy)
+    if backend == "torch":
+        from .torch_backend import TorchSweeps
+
+        return TorchSweeps(index, weight, cost, device=device)
+    raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")

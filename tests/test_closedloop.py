@@ -1,0 +1,257 @@
+"""Tests of closed-loop evaluation: rollouts (analytic and MuJoCo), LQR, basins, costs, plots and the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from decomp_gym import closedloop
+from decomp_gym.closedloop import (
+    LinearPolicy,
+    basin,
+    basin_slice,
+    compare_values,
+    goal_tolerance,
+    lqr_policy,
+    plot_basin,
+    plot_trajectories,
+    rollout,
+    simulate,
+    simulate_one,
+)
+from decomp_gym.synthesis import solve
+from decomp_gym.systems import get_system
+from decomp_gym.tree import InputTree
+
+#: A coarse joint DP of the cart-pole that still swings up: 13^4 grid, 4x4 samples, 40 iterations.
+CARTPOLE_DP = {"num_points": 13, "num_action_samples": 4, "max_iter": 40}
+
+SWING_UP = np.array([[0.0, 0.0, 0.3, 0.0], [0.0, 0.0, 1.0, 0.0], [-0.5, 0.0, 2.0, 1.0]])
+STABILISE = np.array([[0.0, 0.0, np.pi - 0.3, 0.0], [0.3, 0.0, np.pi + 0.3, 0.0], [0.5, 0.5, np.pi + 0.5, -0.5]])
+
+
+@pytest.fixture(scope="module")
+def cartpole():
+    return get_system("cartpole")
+
+
+@pytest.fixture(scope="module")
+def cartpole_dp(cartpole):
+    return solve(cartpole, InputTree.undecomposed(cartpole.n, cartpole.m), seed=0, **CARTPOLE_DP)
+
+
+def _env_factory(name: str, **kwargs):
+    gym = pytest.importorskip("gymnasium")
+    pytest.importorskip("mujoco")
+    try:
+        import decomp_gym.envs as envs
+    except ImportError:
+        pytest.skip("the MuJoCo envs are not installed")
+    envs.register_envs()
+    if name not in gym.registry:
+        pytest.skip(f"{name} is not registered")
+    return lambda: gym.make(name, **kwargs)
+
+
+# ---- the joint DP of the cart-pole -----------------------------------------------------------------
+
+
+def test_cartpole_joint_dp_swings_up_and_stabilises_in_the_model(cartpole, cartpole_dp):
+    runs = simulate(cartpole_dp, np.vstack([SWING_UP, STABILISE]), cartpole)
+    assert runs.success.all(), runs.final_states
+    assert not runs.terminated.any()
+    assert np.all(np.abs(runs.final_states[:, 2] - np.pi) < 0.1)
+    # swinging up costs more than stabilising
+    assert runs.costs[: len(SWING_UP)].min() > runs.costs[len(SWING_UP) :].max()
+
+
+def test_cartpole_joint_dp_swings_up_in_mujoco(cartpole, cartpole_dp):
+    factory = _env_factory("PolicyDecomp-Cartpole-v0")
+    for x0 in (SWING_UP[0], STABILISE[0]):
+        traj = rollout(cartpole_dp, factory, x0, cartpole)
+        assert traj.success and not traj.terminated
+        assert traj.seconds_simulated == pytest.approx(4.0)
+        model = simulate_one(cartpole_dp, x0, cartpole)
+        # the env holds each input for 5 ms rather than 1 ms; the costs agree to a few percent
+        assert traj.cost == pytest.approx(model.cost, rel=0.05)
+
+
+def test_lqr_fails_where_the_dp_swings_up(cartpole, cartpole_dp):
+    lqr = lqr_policy(cartpole)
+    assert not simulate(lqr, SWING_UP[:1], cartpole).success[0]
+    assert simulate(cartpole_dp, SWING_UP[:1], cartpole).success[0]
+
+
+# ---- LQR and the rollout machinery -----------------------------------------------------------------
+
+
+def test_lqr_policy_is_the_discounted_care_gain_and_clips(cartpole):
+    from scipy.linalg import solve_continuous_are
+
+    lqr = lqr_policy(cartpole)
+    A, B = cartpole.jacobians()
+    P = solve_continuous_are(A - 0.5 * cartpole.lam * np.eye(4), B, cartpole.Q, cartpole.R)
+    assert np.allclose(lqr.K, np.linalg.solve(cartpole.R, B.T @ P))
+    x = cartpole.goal + np.array([0.01, 0, 0.02, 0])
+    assert np.allclose(lqr(x), -lqr.K @ (x - cartpole.goal))
+    far = lqr(cartpole.goal + np.array([1.0, 2.0, 1.0, 2.0]))
+    assert np.all(np.abs(far) <= 9)
+
+
+def test_simulate_matches_mujoco_for_lqr(cartpole):
+    factory = _env_factory("PolicyDecomp-Cartpole-v0", frame_skip=1, max_episode_steps=1000)
+    x0 = np.array([0.2, 0.0, np.pi + 0.2, 0.0])
+    lqr = lqr_policy(cartpole)
+    env_run = rollout(lqr, factory, x0, cartpole, seconds=1.0)
+    model_run = simulate_one(lqr, x0, cartpole, seconds=1.0)
+    assert env_run.states.shape == model_run.states.shape == (1001, 4)
+    assert np.allclose(env_run.states, model_run.states, atol=1e-6)
+    assert env_run.cost == pytest.approx(model_run.cost, rel=1e-6)
+
+
+def test_cost_is_discounted_sum_of_stage_costs(cartpole):
+    policy = LinearPolicy(np.zeros((2, 4)), cartpole.goal, cartpole.u0, cartpole.lims)
+    x0 = cartpole.goal + np.array([0.1, 0.0, 0.0, 0.0])
+    run = simulate_one(policy, x0, cartpole, seconds=0.5)
+    t = run.times[:-1]
+    expected = np.sum(cartpole.gamma ** (t / cartpole.dt) * cartpole.stage_cost(run.states[:-1], run.actions)) * cartpole.dt
+    assert run.cost == pytest.approx(expected)
+    assert run.cost == pytest.approx(25 * 0.01 * (1 - cartpole.gamma**500) / (1 - cartpole.gamma) * cartpole.dt, rel=1e-9)
+
+
+def test_leaving_the_limits_terminates_and_fails(cartpole):
+    push = LinearPolicy(np.zeros((2, 4)), cartpole.goal, np.array([9.0, 0.0]), cartpole.lims)
+    run = simulate(push, cartpole.goal[None], cartpole, seconds=4.0)
+    assert run.terminated[0] and not run.success[0]
+    free = simulate(push, cartpole.goal[None], cartpole, seconds=2.0, stop_outside_limits=False)
+    assert not free.terminated[0] and free.final_states[0, 0] > 1.5
+
+
+def test_goal_tolerances_by_robot_and_overrides(cartpole):
+    tol = goal_tolerance(cartpole)
+    assert tol.tolist() == [0.15, 0.3, 0.1, 0.3]
+    assert goal_tolerance(cartpole, {"theta": 0.5})[2] == 0.5
+    assert np.all(goal_tolerance(cartpole, 0.2) == 0.2)
+    for name in ("biped", "manipulator", "manipulator2", "manipulator3", "quadcopter"):
+        system = get_system(name)
+        assert set(closedloop.GOAL_TOLERANCES[name]) == set(system.state_names)
+    with pytest.raises(ValueError, match="unknown state"):
+        goal_tolerance(cartpole, {"phi": 0.1})
+    with pytest.raises(ValueError, match="positive"):
+        goal_tolerance(cartpole, {"x": -1})
+
+
+# ---- basins, costs, plots --------------------------------------------------------------------------
+
+
+def test_basin_of_lqr_and_dp(cartpole, cartpole_dp):
+    near = basin(lqr_policy(cartpole), cartpole, samples=40, seed=1, bounds="state_bounds", seconds=3.0)
+    assert near.success.shape == (40,) and 0.0 <= near.success_rate <= 1.0
+    assert near.to_dict()["samples"] == 40
+    wide = basin(cartpole_dp, samples=40, seed=1, seconds=3.0)
+    assert wide.success_rate > 0.3
+    assert basin(cartpole_dp, samples=40, seed=1, seconds=3.0).success.tolist() == wide.success.tolist()
+
+
+def test_basin_slice_and_plots(cartpole, cartpole_dp, tmp_path):
+    sl = basin_slice(cartpole_dp, states=("theta", "dtheta"), points=(5, 4), seconds=2.0)
+    i, j, vi, vj = sl.axes
+    assert (i, j) == (2, 3) and len(vi) == 5 and len(vj) == 4 and sl.success.shape == (20,)
+    assert np.all(sl.states[:, [0, 1]] == 0)
+    plot_basin({"joint": sl}, cartpole, tmp_path / "basin.png")
+    runs = {"dp": simulate_one(cartpole_dp, SWING_UP[0], seconds=2.0), "lqr": simulate_one(lqr_policy(cartpole), STABILISE[0], cartpole, seconds=2.0)}
+    plot_trajectories(runs, cartpole, tmp_path / "traj.png")
+    assert (tmp_path / "basin.png").stat().st_size > 1000 and (tmp_path / "traj.png").stat().st_size > 1000
+
+
+def test_compare_values_against_the_joint_policy(cartpole, cartpole_dp):
+    result = compare_values({"joint": cartpole_dp, "lqr": lqr_policy(cartpole)}, cartpole, reference="joint", samples=16, seed=0, seconds=2.0)
+    assert result.reference == "joint" and result.value_error["joint"] == 0
+    assert set(result.mean_cost) == {"joint", "lqr"}
+    auto = compare_values({"joint": cartpole_dp, "lqr": lqr_policy(cartpole)}, cartpole, samples=16, seed=0, seconds=2.0)
+    assert auto.value_error[auto.reference] == 0 and min(auto.value_error.values()) == 0
+    with pytest.raises(ValueError, match="reference"):
+        compare_values({"a": cartpole_dp}, cartpole, reference="b")
+
+
+# ---- the CLI ---------------------------------------------------------------------------------------
+
+
+def _cli(argv: list[str]) -> int:
+    """Run the sub-commands through the main CLI's parser and error handling."""
+    from decomp_gym import cli
+    from decomp_gym.cli_synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
+
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    if "solve" not in sub.choices:
+        for add in (add_solve_parser, add_rollout_parser, add_basin_parser):
+            add(sub)
+    original = cli.build_parser
+    cli.build_parser = lambda: parser
+    try:
+        return cli.main(argv)
+    finally:
+        cli.build_parser = original
+
+
+def test_cli_solve_rollout_basin(tmp_path, capsys):
+    out = tmp_path / "cp.npz"
+    tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
+    assert _cli(["solve", "cartpole", tree, "--out", str(out), "--num-points", "7", "--max-iter", "3", "--samples", "2", "--quiet", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["policy"] == str(out) and len(summary["nodes"]) == 2
+    assert _cli(["rollout", "cartpole", "--policy", str(out), "--state", "0", "0", "3.0", "0", "--seconds", "0.5", "--analytic", "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert set(run) >= {"success", "cost", "final_state", "seconds_simulated"} and run["seconds_simulated"] == pytest.approx(0.5)
+    assert _cli(["basin", "cartpole", "--policy", "lqr", "--samples", "8", "--seconds", "0.5", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["samples"] == 8 and 0 <= res["success_rate"] <= 1 and res["seconds"] >= 0
+    plot = tmp_path / "b.png"
+    assert _cli(["basin", "cartpole", "--policy", "lqr", "--slice", "theta", "dtheta", "--points", "3", "--seconds", "0.2", "--plot", str(plot)]) == 0
+    assert plot.exists()
+
+
+def test_cli_rollout_in_mujoco_with_a_plot(tmp_path, capsys):
+    _env_factory("PolicyDecomp-Cartpole-v0")
+    plot = tmp_path / "run.png"
+    assert _cli(["rollout", "cartpole", "--policy", "lqr", "--state", "0", "0", "3.0", "0", "--seconds", "1", "--plot", str(plot), "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert run["simulator"] == "mujoco" and run["seconds_simulated"] == pytest.approx(1.0) and plot.exists()
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    assert _cli(["solve", "cartpole", "[pi_{F}(x)]", "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
+    assert _cli(["rollout", "cartpole", "--policy", "lqr", "--state", "0", "0"]) == 2
+    assert _cli(["rollout", "cartpole", "--policy", str(tmp_path / "missing.npz")]) == 2
+    assert _cli(["solve", "cartpole", "joint", "--num-points", "1", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(line.startswith("decomp-gym: error:") for line in err)
+
+
+def test_cli_interrupt_saves_finished_nodes(tmp_path, capsys, monkeypatch):
+    import decomp_gym.synthesis as synthesis
+
+    real = synthesis.solve
+
+    def interrupted(*args, progress=None, **kwargs):
+        def stop(event):
+            progress(event)
+            if event.finished:
+                raise KeyboardInterrupt
+
+        return real(*args, progress=stop, **kwargs)
+
+    monkeypatch.setattr(synthesis, "solve", interrupted)
+    out = tmp_path / "partial.npz"
+    tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
+    assert _cli(["solve", "cartpole", tree, "--out", str(out), "--num-points", "5", "--max-iter", "2", "--samples", "2"]) == 130
+    assert "incomplete" in capsys.readouterr().err
+    from decomp_gym.synthesis import DecomposedPolicy
+
+    header = DecomposedPolicy.read_header(out)
+    assert header["complete"] is False and len(header["finished_nodes"]) == 1
+    assert _cli(["rollout", "cartpole", "--policy", str(out), "--analytic"]) == 2
