@@ -150,11 +150,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=_cmd_exhaustive)
 
     from .cli_render import add_render_parser
+    from .cli_reproduce import add_reproduce_parser
     from .cli_rl import add_train_ppo_parser
+    from .cli_show import add_show_parser
     from .cli_search import add_experiment_parser, add_search_parser
     from .cli_synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
-    for add in (add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser):
+    for add in (add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):
         add(sub)
     return parser
 

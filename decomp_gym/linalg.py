@@ -7,6 +7,7 @@ eigenvalues, which decompositions produce often, never give a silently wrong ans
 
 from __future__ import annotations
 
+import warnings
 from functools import lru_cache
 
 import numpy as np
@@ -101,7 +102,10 @@ def lyapunov_batch(A: np.ndarray, W: np.ndarray, tol: float = RESIDUAL_TOL) -> t
 
 def _lyapunov_scipy(A: np.ndarray, W: np.ndarray, tol: float) -> tuple[np.ndarray, bool]:
     try:
-        X = scipy.linalg.solve_continuous_lyapunov(A.T, -W)
+        with warnings.catch_warnings():
+            # scipy warns, then perturbs, on near-singular equations; the checks below judge the answer.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            X = scipy.linalg.solve_continuous_lyapunov(A.T, -W)
     except (np.linalg.LinAlgError, ValueError):
         return np.full_like(A, np.nan), False
     X = 0.5 * (X + X.T)

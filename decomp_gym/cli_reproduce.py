@@ -1,0 +1,73 @@
+"""The ``reproduce`` sub-command of ``decomp-gym``: the paper's results as a Markdown report.
+
+``decomp-gym reproduce [--quick] [--out DIR] [--seed K]``
+    Regenerates Fig. 2 (the decomposition counts), the certified optima, table II (every search method,
+    several runs per system), tables III-V (the best decompositions, with the paper's trees scored by our
+    estimator), the DP policy compute times and the closed-loop figures into DIR/report.md with PNGs
+    (see :mod:`decomp_gym.reproduce`). ``--quick`` uses short budgets and coarse grids (under 10 minutes on
+    two cores); the full run uses the paper's budgets (300/600/1200 s, 5 runs) and certifies the
+    manipulator's optimum too (hours). report.md is rewritten after every section, so Ctrl-C keeps the
+    finished ones (exit status 130); a failing section is reported in the file.
+
+User errors raise ``ValueError`` (one line and exit status 2 through ``cli.main``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .cli_search import _positive_float, _positive_int, _seed
+
+
+def add_reproduce_parser(sub) -> argparse.ArgumentParser:
+    """Add ``reproduce`` to the sub-command action ``sub``; returns its parser."""
+    p = sub.add_parser(
+        "reproduce",
+        help="regenerate the paper's figures and tables into a Markdown report",
+        description=__doc__.split("\n\n")[1].strip()
+        + "\n\nexamples:\n  decomp-gym reproduce --quick --out repro_quick\n  decomp-gym reproduce --out repro_full --seed 1",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--quick", action="store_true", help="short budgets and coarse grids (minutes, not hours)")
+    p.add_argument("--out", default="reproduce_results", metavar="DIR", help="output folder (default reproduce_results)")
+    p.add_argument("--seed", type=_seed, default=0, help="first seed of every random choice (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    g = p.add_argument_group("partial runs (smaller reports, e.g. for tests)")
+    g.add_argument("--systems", nargs="+", default=None, help="systems of the search sections (default: cartpole biped manipulator quadcopter)")
+    g.add_argument("--methods", nargs="+", default=None, help="search methods (default: ga mcts random nsga2)")
+    g.add_argument("--runs", type=_positive_int, default=None, help="runs per system and method (default 2 with --quick, else 5)")
+    g.add_argument("--seconds", type=_positive_float, default=None, help="search budget per run, all systems (default: by mode and system)")
+    g.add_argument("--workers", type=_positive_int, default=None, help="processes for the searches (default: all cores)")
+    g.add_argument("--skip-exhaustive", action="store_true", help="no exhaustive search (no certified optima)")
+    g.add_argument("--skip-dp", action="store_true", help="no policy compute times")
+    g.add_argument("--skip-closedloop", action="store_true", help="no closed-loop figures")
+    p.set_defaults(handler=cmd_reproduce)
+    return p
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """Handler of ``reproduce``."""
+    from .reproduce import Config, reproduce
+
+    config = Config.make(
+        args.out,
+        args.quick,
+        seed=args.seed,
+        systems=args.systems,
+        methods=args.methods,
+        runs=args.runs,
+        seconds=args.seconds,
+        workers=args.workers,
+        dp=not args.skip_dp,
+        closed_loop=not args.skip_closedloop,
+        exhaustive=not args.skip_exhaustive,
+        progress=not args.quiet,
+    )
+    try:
+        path = reproduce(config)
+    except KeyboardInterrupt:
+        print(f"decomp-gym: interrupted; the finished sections are in {config.out / 'report.md'}", file=sys.stderr)
+        return 130
+    print(path)
+    return 0

@@ -1,0 +1,210 @@
+"""The ``show`` sub-command of ``decomp-gym``: one decomposition in words, numbers and a picture.
+
+``decomp-gym show SYSTEM TREE [--out tree.png] [--json]``
+    Prints the tree in the paper's notation and in JSON, its sub-problems (per node, child-first: the
+    inputs ``U_v``, own states ``X_v``, subtree states ``X^_v``, the DP grid size
+    ``prod num_points[X^_v]`` and the action samples ``prod num_action_samples[U_v]``), the number of
+    policy parameters (``sum_v |U_v| prod num_points[X^_v]``) and the LQR estimate (``err_lqr``,
+    ``F_comp``, ``F``). ``--out`` draws the tree as a PNG: one box per node with its inputs and own
+    states, edges to the parent, the virtual root on top.
+
+User errors raise ``ValueError``/``FileNotFoundError`` (one line and exit status 2 through ``cli.main``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import textwrap
+from pathlib import Path
+from typing import Sequence
+
+from .tree import InputTree, Node
+
+
+def add_show_parser(sub) -> argparse.ArgumentParser:
+    """Add ``show`` to the sub-command action ``sub``; returns its parser."""
+    p = sub.add_parser(
+        "show",
+        help="print a decomposition's notation, JSON, sub-problems and estimate; draw it as a PNG",
+        description=__doc__.split("\n\n")[1].strip()
+        + "\n\nexamples:\n"
+        "  decomp-gym show biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]' --out tree.png\n"
+        "  decomp-gym show quadcopter tree.json --json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
+    p.add_argument("tree", help="JSON text, a JSON file, or paper notation")
+    p.add_argument("--out", default=None, metavar="FILE.png", help="draw the tree into this PNG")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(handler=cmd_show)
+    return p
+
+
+# ---- figures ---------------------------------------------------------------------------------------
+
+
+def subproblems(system, tree: InputTree) -> list[dict]:
+    """The sub-problems of ``tree``, child-first (the order they are solved in).
+
+    Returns
+    -------
+    list of dict
+        Per node: ``inputs``, ``states`` (own), ``subtree_states`` (``X^_v``), ``children`` (their
+        inputs), ``grid`` (``prod num_points[X^_v]``), ``action_samples``
+        (``prod num_action_samples[U_v]``) and ``parameters`` (``|U_v| * grid``).
+    """
+    out = []
+    for node in tree.solve_order:
+        grid = math.prod(int(system.num_points[i]) for i in node.subtree_states)
+        samples = math.prod(int(system.num_action_samples[j]) for j in node.inputs)
+        out.append(
+            {
+                "inputs": [system.input_names[j] for j in node.inputs],
+                "states": [system.state_names[i] for i in node.states],
+                "subtree_states": [system.state_names[i] for i in node.subtree_states],
+                "children": [[system.input_names[j] for j in c.inputs] for c in node.children],
+                "grid": grid,
+                "action_samples": samples,
+                "parameters": len(node.inputs) * grid,
+            }
+        )
+    return out
+
+
+def describe(system, tree: InputTree) -> dict:
+    """Everything ``show`` prints, as a JSON-ready object."""
+    from .estimate import estimate
+
+    est = estimate(system, tree)
+    return {
+        "system": system.name,
+        "tree": tree.notation(system),
+        "tree_json": tree.to_json(system),
+        "subproblems": subproblems(system, tree),
+        "policy_parameters": tree.num_policy_parameters(system.num_points),
+        "joint_policy_parameters": system.m * math.prod(int(k) for k in system.num_points),
+        **est.as_dict(),
+    }
+
+
+def format_text(info: dict) -> str:
+    """The human-readable form of :func:`describe`'s object."""
+    lines = [f"{info['system']}: {info['tree']}", "", "JSON:", "  " + json.dumps(info["tree_json"]), "", "sub-problems (solved in this order):"]
+    header = f"  {'#':>2}  {'inputs':<16} {'own states':<24} {'subtree states X^_v':<34} {'grid':>12} {'samples':>9}"
+    lines.append(header)
+    for k, sp in enumerate(info["subproblems"], 1):
+        lines.append(
+            f"  {k:>2}  {', '.join(sp['inputs']):<16} {', '.join(sp['states']) or '-':<24} {', '.join(sp['subtree_states']):<34} {sp['grid']:>12,} {sp['action_samples']:>9,}"
+        )
+    lines.append("")
+    lines.append(f"policy parameters: {info['policy_parameters']:,} (undecomposed: {info['joint_policy_parameters']:,})")
+    err = info["err_lqr"]
+    err_text = "inf (unstable)" if err == "inf" else f"{err:.6g}"
+    lines.append(f"LQR estimate: err_lqr = {err_text}   F_comp = {info['f_comp']:.6g}   F = {info['fitness']:.6g}")
+    return "\n".join(lines)
+
+
+# ---- picture ---------------------------------------------------------------------------------------
+
+
+def _layout(roots: Sequence[Node]) -> tuple[dict[int, tuple[float, int]], float]:
+    """``{id(node): (x, depth)}`` with leaves spaced one apart and parents centred over their children."""
+    pos: dict[int, tuple[float, int]] = {}
+    next_x = [0.0]
+
+    def place(node: Node, depth: int) -> float:
+        if node.is_leaf:
+            x = next_x[0]
+            next_x[0] += 1.0
+        else:
+            xs = [place(c, depth + 1) for c in node.children]
+            x = (xs[0] + xs[-1]) / 2
+        pos[id(node)] = (x, depth)
+        return x
+
+    for root in roots:
+        place(root, 1)
+    return pos, next_x[0]
+
+
+def _node_label(system, node: Node) -> str:
+    inputs = ", ".join(system.input_names[j] for j in node.inputs)
+    states = ", ".join(system.state_names[i] for i in node.states) or "(none)"
+    return f"u: {inputs}\nx: {states}"
+
+
+def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = None) -> Path:
+    """Draw ``tree`` as a PNG: one box per node (inputs and own states), edges to the parent, the virtual root on top.
+
+    Parameters
+    ----------
+    system : ControlProblem
+        For the names.
+    tree : InputTree
+    path : path-like
+        The PNG to write (its folder is created).
+    title : str, optional
+        Defaults to the tree's notation.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pos, width = _layout(tree.roots)
+    depth = max(d for _, d in pos.values())
+    root_x = (min(x for x, _ in pos.values()) + max(x for x, _ in pos.values())) / 2
+    fig, ax = plt.subplots(figsize=(max(4.0, 2.4 * width), 1.0 + 1.5 * (depth + 1)))
+    box = dict(boxstyle="round,pad=0.4", fc="#e8f0fe", ec="#3367d6", lw=1.2)
+
+    def edges(node: Node, parent_xy: tuple[float, float]) -> None:
+        x, d = pos[id(node)]
+        ax.plot([parent_xy[0], x], [parent_xy[1], -d], color="0.4", lw=1.2, zorder=1)
+        for child in node.children:
+            edges(child, (x, -d))
+
+    for root in tree.roots:
+        edges(root, (root_x, 0.0))
+    ax.text(root_x, 0.0, "root", ha="center", va="center", fontsize=9, bbox=dict(boxstyle="round,pad=0.4", fc="0.9", ec="0.3", ls="--"), zorder=2)
+    for root in tree.roots:
+        for node in root.preorder():
+            x, d = pos[id(node)]
+            ax.text(x, -d, _node_label(system, node), ha="center", va="center", fontsize=8, family="monospace", bbox=box, zorder=2)
+    ax.set_xlim(-0.7, width - 0.3)
+    ax.set_ylim(-depth - 0.6, 0.6)
+    ax.axis("off")
+    text = title if title is not None else tree.notation(system)
+    ax.set_title(textwrap.fill(text, width=max(60, int(40 * width))), fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+# ---- handler ---------------------------------------------------------------------------------------
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    """Handler of ``show``."""
+    from .cli import load_system, read_tree
+
+    system = load_system(args.system)
+    tree = read_tree(system, args.tree)
+    info = describe(system, tree)
+    if args.out:
+        info["picture"] = str(draw_tree(system, tree, args.out))
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(format_text(info))
+        if args.out:
+            print(f"picture: {info['picture']}")
+    return 0

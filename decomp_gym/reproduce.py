@@ -1,0 +1,656 @@
+"""Regenerate the paper's results as a Markdown report with figures (``decomp-gym reproduce``).
+
+:func:`reproduce` writes ``DIR/report.md`` and PNGs next to it (matplotlib, Agg), one section at a time:
+
+1. Fig. 2: the decomposition counts ``N(n, m)`` (exact integers, :func:`decomp_gym.combinatorics.count`).
+2. Certified optima: the exhaustive search (cart-pole and biped always, the manipulator in the full run
+   only; the quadcopter is never certified).
+3. Table II: every search method, several runs per system (:func:`decomp_gym.agents.experiment.run_experiment`),
+   beside the certified optima and the paper's figures.
+4. Tables III-V: the best decomposition per method and robot, and the paper's trees scored by our estimator.
+5. Policy compute times: DP (:func:`decomp_gym.synthesis.solve`) for the GA decompositions of the biped and
+   the manipulator, beside the paper's 7.35 s / 14.94 s / 9534 s.
+6. Closed loop (:mod:`decomp_gym.closedloop`): the manipulator's decentralised policy against the MCTS one
+   (joints 1-2 / 3-4 coupled), and the quadcopter heuristic against the joint LQR.
+
+``report.md`` is rewritten atomically after every section, so an interrupted run keeps the finished ones;
+a section that raises is reported in the file with its error and the run goes on. Progress goes to stderr.
+``quick=True`` uses short budgets and coarse grids (minutes on two cores); every such number is labelled.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["PAPER_TREES", "PAPER_TABLE_II", "PAPER_DP_SECONDS", "Config", "Report", "reproduce"]
+
+#: The paper's decompositions (tables III-V; SPEC section 6 for the quadcopter heuristic), by system and label.
+#: The quadcopter "Pareto" row lists ``pi_T`` under both ``F_phi`` and ``F_theta``; a tree node has one
+#: parent, so it is transcribed with ``pi_T`` under ``F_phi`` only (``F_theta`` still sees it through ``F_phi``).
+PAPER_TREES: dict[str, dict[str, tuple[str, str]]] = {
+    "biped": {
+        "GA": ("[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]", "736"),
+        "MCTS": ("[pi_{tau_r}(l_r), pi_{tau_l}(theta, dtheta), pi_{F_r}(l_r, dz, pi_{tau_r}), pi_{F_l}(alpha_r, dx)]", "736"),
+        "Random": ("[pi_{tau_r}(theta, dtheta), pi_{tau_l}(alpha_r), pi_{F_r}(l_r, dz), pi_{F_l}(alpha_r, dx, pi_{tau_l})]", "736"),
+        "Heuristic": ("[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]", "26,522,860"),
+    },
+    "manipulator": {
+        "GA": ("[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]", "884"),
+        "MCTS": ("[pi_{tau_1, tau_2}(theta_1, dtheta_1, theta_2, dtheta_2), pi_{tau_3, tau_4}(theta_3, dtheta_3, theta_4, dtheta_4)]", "97,682"),
+        "Random": ("[pi_{tau_1}(theta_1, dtheta_3), pi_{tau_2}(theta_4, dtheta_2), pi_{tau_3}(theta_2, dtheta_4), pi_{tau_4}(theta_3, dtheta_1)]", "884"),
+    },
+    "quadcopter": {
+        "GA": ("[pi_{F_psi}(psi, dpsi), pi_{T, F_phi}(z, dz, phi, dphi, dy, dtheta), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{T, F_phi})]", "14,817,796"),
+        "MCTS": ("[pi_{F_psi}(psi, dpsi), pi_{T, F_phi, F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx)]", "42,707,812"),
+        "Pareto": ("[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(z, dz, phi, dphi, dy, pi_{T}), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{F_phi})]", "14,263,214"),
+        "Heuristic": ("[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]", "2,352"),
+    },
+}
+
+#: The paper's table II: ``(err_lqr, policy compute time in s, unique decompositions)`` as printed.
+PAPER_TABLE_II: dict[str, dict[str, tuple[str, str, str]]] = {
+    "biped": {"ga": ("0.1018 ± 0", "7.35 ± 0", "33,785 ± 591"), "mcts": ("0.105 ± 0.008", "23 ± 20.7", "21,588 ± 448"), "random": ("0.217 ± 0.163", "23 ± 20.9", "29,625 ± 409")},
+    "manipulator": {"ga": ("0.0357 ± 0", "14.94 ± 0", "60,135 ± 2,604"), "mcts": ("0.087 ± 0.167", "821 ± 152", "19,993 ± 297"), "random": ("16.89 ± 22.27", "59.5 ± 36.6", "40,295 ± 545")},
+    "quadcopter": {"ga": ("(1.43 ± 0)e-16", "9534.5 ± 0", "169,408 ± 1,475"), "mcts": ("(1.08 ± 0.53)e-16", "-", "38,306 ± 2,832"), "random": ("(5.72 ± 3.36)e-18", "-", "75,176 ± 1,095")},
+}
+
+#: The paper's policy compute times for the GA decompositions (MATLAB on an RTX 2080 Ti), in seconds.
+PAPER_DP_SECONDS: dict[str, float] = {"biped": 7.35, "manipulator": 14.94, "quadcopter": 9534.0}
+
+#: The three robots of the paper as ``(n, m)``, marked in Fig. 2.
+ROBOTS: dict[str, tuple[int, int]] = {"biped": (6, 4), "manipulator": (8, 4), "quadcopter": (10, 4)}
+
+QUICK_SECONDS: dict[str, float] = {"cartpole": 3.0, "biped": 8.0, "manipulator": 8.0, "quadcopter": 6.0}
+"""Search budget per run in ``--quick`` (the full run uses the paper's, 300/600/1200 s; 10 s for others)."""
+
+EXHAUSTIVE_QUICK = ("cartpole", "biped")
+EXHAUSTIVE_FULL = ("cartpole", "biped", "manipulator")
+
+#: Coarse DP settings of the closed-loop studies (the coupled manipulator tree's 4-D nodes need them on a CPU).
+MANIP_COARSE = {"num_points": [9, 9, 9, 9, 7, 7, 7, 7], "num_action_samples": [6, 4, 3, 2], "max_policy_iter": 100, "gtol": None}
+QUAD_COARSE = {"num_action_samples": 10, "max_policy_iter": 200}
+
+
+# ---- configuration ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Config:
+    """What :func:`reproduce` runs.
+
+    Attributes
+    ----------
+    out : Path
+        Output folder (``report.md`` and the PNGs).
+    quick : bool
+        Short budgets, coarse grids.
+    seed : int
+        First seed of every random choice.
+    systems : tuple of str
+        Systems of the search sections.
+    methods : tuple of str or None
+        Search methods (default: every registered one of ga, mcts, random, nsga2).
+    runs : int
+        Runs per system and method.
+    seconds : dict
+        Search budget per system and run.
+    workers : int or None
+        Processes for the searches and the exhaustive search (default: all cores).
+    dp, closed_loop, exhaustive : bool
+        Whether to run those sections.
+    progress : bool
+        Progress messages on stderr.
+    """
+
+    out: Path
+    quick: bool = False
+    seed: int = 0
+    systems: tuple[str, ...] = ("cartpole", "biped", "manipulator", "quadcopter")
+    methods: tuple[str, ...] | None = None
+    runs: int = 5
+    seconds: Mapping[str, float] = field(default_factory=dict)
+    workers: int | None = None
+    dp: bool = True
+    closed_loop: bool = True
+    exhaustive: bool = True
+    progress: bool = True
+
+    @classmethod
+    def make(
+        cls,
+        out: str | os.PathLike,
+        quick: bool = False,
+        *,
+        seed: int = 0,
+        systems: Sequence[str] | None = None,
+        methods: Sequence[str] | None = None,
+        runs: int | None = None,
+        seconds: float | None = None,
+        workers: int | None = None,
+        dp: bool = True,
+        closed_loop: bool = True,
+        exhaustive: bool = True,
+        progress: bool = True,
+    ) -> "Config":
+        """Defaults for the quick or the full run, with overrides; unknown systems/methods raise ``ValueError``."""
+        from decomp_gym.agents import METHODS
+        from decomp_gym.agents.experiment import DEFAULT_SECONDS, PAPER_SECONDS
+        from decomp_gym.systems import available_systems
+
+        systems = tuple(systems) if systems else cls.systems
+        for s in systems:
+            if s not in available_systems():
+                raise ValueError(f"unknown system {s!r}; known: {available_systems()}")
+        if methods:
+            for m in methods:
+                if m not in METHODS:
+                    raise ValueError(f"unknown search method {m!r}; known: {sorted(METHODS)}")
+        if runs is not None and runs < 1:
+            raise ValueError(f"runs must be a positive integer, got {runs}")
+        if seconds is not None and not seconds > 0:
+            raise ValueError(f"seconds must be positive, got {seconds}")
+        if seconds is not None:
+            budget = {s: float(seconds) for s in systems}
+        elif quick:
+            budget = {s: QUICK_SECONDS.get(s, 3.0) for s in systems}
+        else:
+            budget = {s: PAPER_SECONDS.get(s, DEFAULT_SECONDS) for s in systems}
+        return cls(Path(out), quick, seed, systems, tuple(methods) if methods else None, runs or (2 if quick else 5), budget, workers, dp, closed_loop, exhaustive, progress)
+
+    def search_methods(self) -> tuple[str, ...]:
+        """The methods to run: the given ones, or every registered one of ga, mcts, random, nsga2."""
+        from decomp_gym.agents import METHODS
+
+        if self.methods:
+            return self.methods
+        return tuple(m for m in ("ga", "mcts", "random", "nsga2") if m in METHODS)
+
+
+# ---- the report ------------------------------------------------------------------------------------
+
+
+@dataclass
+class Report:
+    """``report.md``: a title, a preamble and sections, rewritten atomically on every :meth:`add`."""
+
+    path: Path
+    title: str
+    preamble: str
+    sections: list[tuple[str, str]] = field(default_factory=list)
+
+    def add(self, title: str, body: str) -> None:
+        """Append a section and rewrite the file."""
+        self.sections.append((title, body.rstrip() + "\n"))
+        self.write()
+
+    def text(self) -> str:
+        """The whole Markdown document."""
+        parts = [f"# {self.title}\n", self.preamble.rstrip() + "\n"]
+        if self.sections:
+            parts.append("## Contents\n\n" + "\n".join(f"{k}. {t}" for k, (t, _) in enumerate(self.sections, 1)) + "\n")
+        parts += [f"## {t}\n\n{b}" for t, b in self.sections]
+        return "\n".join(parts)
+
+    def write(self) -> Path:
+        """Write through a temporary file and ``os.replace``."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        tmp.write_text(self.text())
+        os.replace(tmp, self.path)
+        return self.path
+
+
+@dataclass
+class Context:
+    """State shared by the sections: the config, the report folder, and results of earlier sections."""
+
+    config: Config
+    say: Callable[[str], None]
+    optima: dict[str, dict] = field(default_factory=dict)
+    experiment: object | None = None
+    policies: dict[str, object] = field(default_factory=dict)
+    interrupted: bool = False
+    """Set by a section whose long call caught Ctrl-C itself and returned partial results."""
+
+    @property
+    def out(self) -> Path:
+        """The report folder."""
+        return self.config.out
+
+
+# ---- small helpers ---------------------------------------------------------------------------------
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _system(name: str):
+    from decomp_gym.systems import get_system
+
+    return get_system(name)
+
+
+def _num(value: float, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float) and math.isinf(value):
+        return "inf (unstable)"
+    return f"{value:.{digits}g}"
+
+
+def _pair(pair, digits: int = 4) -> str:
+    if pair is None:
+        return "-"
+    mean, std = pair
+    if not math.isfinite(mean):
+        return "inf" if math.isinf(mean) else "-"
+    return f"{mean:.{digits}g} ± {std:.2g}"
+
+
+def _code(text: str) -> str:
+    return "`" + text.replace("|", "\\|").replace("`", "'") + "`"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _image(name: str, caption: str) -> str:
+    return f"![{caption}]({name})\n\n*{caption}*\n"
+
+
+def _mode(config: Config) -> str:
+    return "**quick run** (short budgets, coarse grids)" if config.quick else "full run (the paper's budgets)"
+
+
+# ---- section 1: Fig. 2 -----------------------------------------------------------------------------
+
+
+def section_counts(ctx: Context) -> str:
+    """Fig. 2: ``N(n, m)`` for n = 1..12 and m = 2..6, log scale, the robots marked; a table of exact values."""
+    from decomp_gym.combinatorics import count
+
+    ns, ms = range(1, 13), range(2, 7)
+    values = {(n, m): count(n, m) for n in ns for m in ms}
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for m in ms:
+        ax.semilogy(list(ns), [max(values[n, m], 1) for n in ns], "o-", ms=3, label=f"m = {m} inputs")
+    for name, (n, m) in ROBOTS.items():
+        ax.semilogy([n], [values[n, m]], "k*", ms=12)
+        ax.annotate(f"{name}\n{values[n, m]:,}", (n, values[n, m]), textcoords="offset points", xytext=(8, -24), fontsize=8)
+    ax.set_xlabel("n (state variables)")
+    ax.set_ylabel("N(n, m) decompositions")
+    ax.set_title("Number of decompositions (exact counts)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(ctx.out / "fig2_counts.png", dpi=120)
+    plt.close(fig)
+    rows = [[str(n)] + [f"{values[n, m]:,}" for m in ms] for n in ns]
+    robots = ", ".join(f"{k} (n={n}, m={m}): {values[n, m]:,}" for k, (n, m) in ROBOTS.items())
+    return (
+        _image("fig2_counts.png", "Fig. 2: N(n, m), the number of decompositions, log scale; stars mark the three robots")
+        + f"\nThe robots: {robots}.\n\n"
+        + _table(["n \\ m"] + [str(m) for m in ms], rows)
+    )
+
+
+# ---- section 2: certified optima -------------------------------------------------------------------
+
+
+def section_optima(ctx: Context) -> str:
+    """The exhaustive search of the small systems: the certified optimum per system."""
+    from decomp_gym.combinatorics import count
+    from decomp_gym.exhaustive import exhaustive
+
+    cfg = ctx.config
+    wanted = EXHAUSTIVE_QUICK if cfg.quick else EXHAUSTIVE_FULL
+    rows = []
+    notes = []
+    for name in cfg.systems:
+        system = _system(name)
+        total = count(system.n, system.m)
+        if name not in wanted:
+            why = "skipped in --quick (about 10+ min on two cores); run without --quick" if name.startswith("manipulator") else f"not certified: {total:,} trees are too many to score here"
+            rows.append([name, f"{total:,}", "no", "-", "-", "-", why])
+            continue
+        ctx.say(f"exhaustive {name}: {total:,} trees")
+        result = exhaustive(system, top=1, workers=cfg.workers)
+        if not result.complete:
+            ctx.interrupted = True
+        best = result.optimum
+        ctx.optima[name] = {"fitness": best.estimate.fitness, "err_lqr": best.estimate.err_lqr, "tree": best.tree.notation(system), "complete": result.complete}
+        rows.append([name, f"{total:,}", "yes" if result.complete else "INCOMPLETE", _num(best.estimate.fitness), _num(best.estimate.err_lqr), _code(best.tree.notation(system)), f"{result.seconds:.1f} s"])
+    if not cfg.exhaustive:
+        notes.append("The exhaustive search was switched off for this run; no optimum is certified.")
+    body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F.\n\n"
+    body += _table(["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows)
+    return body + ("\n" + "\n".join(notes) + "\n" if notes else "")
+
+
+# ---- section 3: Table II ---------------------------------------------------------------------------
+
+
+def section_search(ctx: Context) -> str:
+    """Table II: every method over several runs per system, beside the certified optima and the paper."""
+    from decomp_gym.agents.experiment import run_experiment
+
+    cfg = ctx.config
+    methods = cfg.search_methods()
+    optima = {s: v["fitness"] for s, v in ctx.optima.items() if v.get("complete")}
+    total = len(cfg.systems) * len(methods) * cfg.runs
+    done = [0]
+
+    def on_run(spec, result) -> None:
+        done[0] += 1
+        ctx.say(f"search run {done[0]}/{total}: {spec.method} on {spec.system}, seed {spec.seed}: {result.unique:,} unique")
+
+    ctx.say(f"search: {total} runs of {', '.join(f'{s} {cfg.seconds[s]:g} s' for s in cfg.systems)}")
+    experiment = run_experiment(cfg.systems, methods, cfg.runs, dict(cfg.seconds), seed0=cfg.seed, optima=optima, out=ctx.out / "experiment", workers=cfg.workers, on_run=on_run)
+    ctx.experiment = experiment
+    rows = []
+    for row in experiment.rows:
+        opt = ctx.optima.get(row.system)
+        paper = PAPER_TABLE_II.get(row.system, {}).get(row.method, ("-", "-", "-"))
+        if opt and opt.get("complete"):
+            f_opt = _num(opt["fitness"])
+            hit = "-" if row.hit_share is None else f"{row.hit_share:.0%}"
+        else:
+            f_opt, hit = "not certified", "-"
+        unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
+        rows.append([row.system, row.method, str(row.runs), _pair(row.err_lqr), _pair(row.fitness), unique, _pair(row.time_to_best, 3), f_opt, hit, paper[0], paper[2]])
+    budgets = ", ".join(f"{s}: {cfg.seconds[s]:g} s" for s in cfg.systems)
+    body = f"{_mode(cfg)}: {cfg.runs} runs per system and method (seeds {cfg.seed}..{cfg.seed + cfg.runs - 1}), budgets per run {budgets}.\n\n"
+    body += "Mean ± std over the runs of the best tree's err_lqr and F, the unique decompositions evaluated and the time to the best. "
+    body += "F_opt is the certified optimum from the exhaustive search; hit share = runs that reached it. The last two columns are the paper's (5 runs of 300/600/1200 s).\n\n"
+    body += _table(["system", "method", "runs", "err_lqr", "F", "unique", "time to best (s)", "F_opt", "hit share", "paper err_lqr", "paper unique"], rows)
+    uncertified = [s for s in cfg.systems if not ctx.optima.get(s, {}).get("complete")]
+    for s in uncertified:
+        best = _best_found(experiment, s)
+        if best is not None:
+            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {_num(best[1].fitness)}, err_lqr = {_num(best[1].err_lqr)}: {_code(best[1].tree)} ({best[0]}).\n"
+    if experiment.interrupted:
+        ctx.interrupted = True
+        body += "\n**Interrupted**: the table holds the runs that finished.\n"
+    body += "\n" + _image("experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)")
+    body += "\nAll runs, curves included: `experiment/experiment.json`; per run: `experiment/runs/`.\n"
+    return body
+
+
+def _best_found(experiment, system: str):
+    """``(method, ScoredTree)`` of the lowest F over all runs of ``system``, or None."""
+    best = None
+    for spec, result in experiment.runs:
+        if spec.system != system:
+            continue
+        for tree in result.best:
+            if best is None or tree.fitness < best[1].fitness:
+                best = (spec.method, tree)
+    return best
+
+
+# ---- section 4: Tables III-V -----------------------------------------------------------------------
+
+
+def _score(system, text_or_json) -> tuple[object, object]:
+    from decomp_gym.estimate import estimate
+    from decomp_gym.tree import parse_tree
+
+    tree = parse_tree(text_or_json, system)
+    return tree, estimate(system, tree)
+
+
+def section_trees(ctx: Context) -> str:
+    """Tables III-V: the best decomposition per method per robot, and the paper's trees scored by our estimator."""
+    cfg = ctx.config
+    robots = [s for s in cfg.systems if s in ("cartpole", "biped", "manipulator", "manipulator4", "quadcopter")]
+    parts = []
+    for name in robots:
+        system = _system(name)
+        joint = system.m * math.prod(int(k) for k in system.num_points)
+        rows = [["optimal (undecomposed)", "pi*", f"{joint:,}", "0", "1", "-"]]
+        if ctx.experiment is not None:
+            for method in cfg.search_methods():
+                found = [(spec, t) for spec, r in ctx.experiment.runs if spec.system == name and spec.method == method for t in r.best]
+                if not found:
+                    continue
+                spec, best = min(found, key=lambda p: p[1].fitness)
+                tree, _ = _score(system, best.tree_json)
+                rows.append([f"{method} (ours, seed {spec.seed})", _code(best.tree), f"{tree.num_policy_parameters(system.num_points):,}", _num(best.err_lqr), _num(best.f_comp), _num(best.fitness)])
+        paper_key = "manipulator" if name.startswith("manipulator") else name
+        for label, (text, params) in PAPER_TREES.get(paper_key, {}).items():
+            try:
+                tree, est = _score(system, text)
+            except ValueError as exc:
+                rows.append([f"{label} (paper)", _code(text), f"paper: {params}", f"does not parse: {exc}", "-", "-"])
+                continue
+            ours = tree.num_policy_parameters(system.num_points)
+            rows.append([f"{label} (paper)", _code(tree.notation(system)), f"{ours:,} (paper: {params})", _num(est.err_lqr), _num(est.f_comp), _num(est.fitness)])
+        opt = ctx.optima.get(name)
+        if opt and opt.get("complete"):
+            tree, est = _score(system, opt["tree"])
+            rows.append(["certified optimum", _code(opt["tree"]), f"{tree.num_policy_parameters(system.num_points):,}", _num(est.err_lqr), _num(est.f_comp), _num(est.fitness)])
+        table = {"biped": "Table III", "manipulator": "Table IV", "manipulator4": "Table IV", "quadcopter": "Table V"}.get(name, "Extra (not in the paper)")
+        parts.append(f"### {table}: {name}\n\n" + _table(["decomposition from", "delta (paper notation)", "# policy parameters", "err_lqr", "F_comp", "F"], rows))
+    note = "Each search row is the tree of lowest F over that method's runs. The paper's trees are scored by our estimator (SPEC section 2).\n"
+    note += "The quadcopter's Pareto tree of the paper lists pi_T under two nodes; it is transcribed with pi_T under F_phi only (this gives the paper's 14,263,214 parameters). "
+    note += "Our parameter counts follow SPEC (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
+    note += "where the paper's 97,682 counts one table per node instead of one per input (ours: 2 x 97,682).\n\n"
+    return note + "\n".join(parts)
+
+
+# ---- section 5: policy compute times ---------------------------------------------------------------
+
+
+def dp_settings(system, quick: bool) -> dict:
+    """DP overrides of the compute-time section: fewer iterations in ``quick``, the system's defaults otherwise."""
+    return {"max_iter": min(200, int(system.max_iter))} if quick else {}
+
+
+def section_dp(ctx: Context) -> str:
+    """DP time on this CPU for the GA decompositions of the biped and the manipulator, beside the paper's."""
+    try:
+        from decomp_gym.synthesis import solve
+    except Exception as exc:  # noqa: BLE001 - another helper's module; its absence only drops this section
+        return f"Policy synthesis is not available (`{type(exc).__name__}: {exc}`); no compute times.\n"
+    cfg = ctx.config
+    rows = []
+    for name in ("biped", "manipulator"):
+        system = _system(name)
+        tree, _ = _score(system, PAPER_TREES[name]["GA"][0])
+        options = dp_settings(system, cfg.quick)
+        ctx.say(f"DP: {name} GA decomposition ({options or 'default settings'})")
+        start = time.perf_counter()
+        try:
+            policy = solve(system, tree, seed=cfg.seed, **options)
+        except Exception as exc:  # noqa: BLE001 - report the failure in the row
+            rows.append([name, _code(tree.notation(system)), "-", f"failed: {type(exc).__name__}: {exc}", f"{PAPER_DP_SECONDS[name]:g}", "-"])
+            continue
+        wall = time.perf_counter() - start
+        ctx.policies[name] = policy
+        iters = ", ".join(f"{s['iterations']}{'' if s['converged'] else '*'}" for s in policy.summary())
+        grid = "system grid" + (f", max_iter {options['max_iter']} (quick: fewer iterations)" if options else f", max_iter {system.max_iter}")
+        rows.append([name, _code(tree.notation(system)), grid, f"{wall:.2f}", f"{PAPER_DP_SECONDS[name]:g}", iters])
+    rows.append(["quadcopter", _code(PAPER_TREES["quadcopter"]["GA"][0]), "-", "not run: 14.8 M-entry tables, hours on a CPU", f"{PAPER_DP_SECONDS['quadcopter']:g}", "-"])
+    body = f"{_mode(cfg)}. Modified policy iteration (SPEC section 4) on this machine's CPU ({os.cpu_count()} cores, numpy), one process; "
+    body += "the paper's times are MATLAB on an RTX 2080 Ti.\n\n"
+    body += _table(["system", "GA decomposition", "settings", "our DP time (s)", "paper (s)", "iterations per node (* = not converged)"], rows)
+    if cfg.quick:
+        body += "\n**Quick run:** the iteration cap is lowered, so these times are lower bounds of a converged solve.\n"
+    return body
+
+
+# ---- section 6: closed loop ------------------------------------------------------------------------
+
+
+def section_manipulator_loop(ctx: Context) -> str:
+    """The manipulator: decentralised (GA) against joints 1-2 / 3-4 coupled (MCTS), trajectories and basins."""
+    from decomp_gym import closedloop as cl
+    from decomp_gym.synthesis import solve
+
+    cfg = ctx.config
+    system = _system("manipulator")
+    options = {**MANIP_COARSE, "max_iter": 40 if cfg.quick else 120}
+    policies, times = {}, {}
+    for label in ("GA", "MCTS"):
+        tree, _ = _score(system, PAPER_TREES["manipulator"][label][0])
+        ctx.say(f"closed loop: solving the manipulator's {label} decomposition on a coarse grid")
+        start = time.perf_counter()
+        policies[f"{label} (coarse)"] = solve(system, tree, seed=cfg.seed, **options)
+        times[label] = time.perf_counter() - start
+    if "manipulator" in ctx.policies:
+        policies["GA (system grid)"] = ctx.policies["manipulator"]
+    policies["LQR (joint)"] = cl.lqr_policy(system)
+    x0s = np.array([[np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0], [np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0]])
+    trajs = {}
+    for label, pol in policies.items():
+        runs = cl.simulate(pol, x0s, system, stop_outside_limits=False)
+        for k in range(len(x0s)):
+            trajs[f"{label} #{k + 1}"] = runs.trajectory(k)
+    cl.plot_trajectories(trajs, system, ctx.out / "manipulator_trajectories.png", title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)")
+    X = cl.sample_states(system, 32 if cfg.quick else 96, cfg.seed, "state_bounds")
+    rows = []
+    for label, pol in policies.items():
+        runs = cl.simulate(pol, X, system, record=False)
+        free = cl.simulate(pol, X, system, record=False, stop_outside_limits=False)
+        rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{100 * np.mean(free.success):.0f}%", f"{np.mean(runs.costs):.4g}"])
+    points = 9 if cfg.quick else 15
+    slices = {label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points) for label, pol in policies.items() if "LQR" not in label}
+    cl.plot_basin(slices, system, ctx.out / "manipulator_basins.png", title="manipulator: basin over (theta_1, theta_2), the rest at the goal")
+    grid = f"coarse grid (9 points per angle, 7 per rate), samples {MANIP_COARSE['num_action_samples']}, max_iter {options['max_iter']}, every sweep run"
+    body = f"{_mode(cfg)}. Both decompositions solved on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
+    body += "The paper: the decentralised policy swings up, the coupled one (lower err_lqr) diverges under the input limits.\n\n"
+    body += _image("manipulator_trajectories.png", "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR")
+    body += "\n" + _table(["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)", "success if runs may leave the limits", "mean cost"], rows)
+    body += "\nGA (system grid) is the policy of the compute-time section (the system's grid"
+    body += ", fewer iterations in --quick)" if cfg.quick else ")"
+    body += "; the joint LQR is unconstrained by the grid but clipped to the input limits.\n"
+    body += "\n" + _image("manipulator_basins.png", f"Manipulator: basin of attraction over (theta_1, theta_2), {points}x{points} grid")
+    return body
+
+
+def section_quadcopter_loop(ctx: Context) -> str:
+    """The quadcopter: the heuristic decomposition against the joint LQR, trajectories and basins."""
+    from decomp_gym import closedloop as cl
+    from decomp_gym.synthesis import solve
+
+    cfg = ctx.config
+    system = _system("quadcopter")
+    options = {**QUAD_COARSE, "max_iter": 60 if cfg.quick else 200}
+    tree, est = _score(system, PAPER_TREES["quadcopter"]["Heuristic"][0])
+    ctx.say("closed loop: solving the quadcopter heuristic")
+    start = time.perf_counter()
+    heuristic = solve(system, tree, seed=cfg.seed, **options)
+    seconds = time.perf_counter() - start
+    lqr = cl.lqr_policy(system)
+    x0 = np.array([1.2, 0.4, -0.3, 0.3, 0.5, -0.5, 0.3, 0.2, -0.2, 0.1])
+    trajs = {"heuristic (DP)": cl.simulate_one(heuristic, x0, system, stop_outside_limits=False), "LQR (joint)": cl.simulate_one(lqr, x0, system)}
+    cl.plot_trajectories(trajs, system, ctx.out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start")
+    X = cl.sample_states(system, 24 if cfg.quick else 64, cfg.seed, "state_bounds")
+    rows = []
+    for label, pol in (("heuristic (DP)", heuristic), ("LQR (joint)", lqr)):
+        runs = cl.simulate(pol, X, system, record=False)
+        rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{np.mean(runs.costs):.4g}"])
+    points = 9 if cfg.quick else 13
+    sl = {label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]]) for label, pol in (("heuristic", heuristic), ("LQR", lqr))}
+    cl.plot_basin(sl, system, ctx.out / "quadcopter_basins.png", title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal")
+    body = f"{_mode(cfg)}. The heuristic {_code(tree.notation(system))} (err_lqr = {_num(est.err_lqr)}) solved by DP with action samples 10, max_iter {options['max_iter']} on the system grid ({seconds:.1f} s); analytic model, 4 s.\n"
+    body += "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest.\n\n"
+    body += _image("quadcopter_trajectories.png", "Quadcopter: the heuristic decomposition vs the joint LQR")
+    body += "\n" + _table(["policy", f"success from {len(X)} states in state_bounds", "left the limits", "mean cost"], rows)
+    body += "\n" + _image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
+    return body
+
+
+# ---- driver ----------------------------------------------------------------------------------------
+
+
+def _failure(exc: BaseException) -> str:
+    tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    return f"**This section failed:** `{type(exc).__name__}: {exc}`\n\n<details><summary>traceback</summary>\n\n```\n{tb.rstrip()}\n```\n\n</details>\n"
+
+
+def _sections(config: Config) -> list[tuple[str, Callable[[Context], str]]]:
+    out: list[tuple[str, Callable[[Context], str]]] = [("Fig. 2: the number of decompositions", section_counts)]
+    if config.exhaustive:
+        out.append(("Certified optima (exhaustive search)", section_optima))
+    out.append(("Table II: search summary", section_search))
+    out.append(("Tables III-V: the best decompositions", section_trees))
+    if config.dp:
+        out.append(("Policy compute times", section_dp))
+    if config.closed_loop:
+        if any(s.startswith("manipulator") for s in config.systems):
+            out.append(("Closed loop: the manipulator", section_manipulator_loop))
+        if "quadcopter" in config.systems:
+            out.append(("Closed loop: the quadcopter", section_quadcopter_loop))
+    return out
+
+
+def _preamble(config: Config) -> str:
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return (
+        f"Regenerated results of Khadke & Geyer, *Search Methods for Policy Decompositions*, by `decomp-gym reproduce`.\n\n"
+        f"- mode: {_mode(config)}\n- seed: {config.seed}\n- systems: {', '.join(config.systems)}\n"
+        f"- machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, {when}\n"
+    )
+
+
+def reproduce(config: Config) -> Path:
+    """Run every section of ``config`` and write ``config.out / "report.md"`` (see the module docstring).
+
+    Returns
+    -------
+    pathlib.Path
+        The report. On ``KeyboardInterrupt`` the finished sections are kept, the report says so,
+        and the interrupt is raised again.
+    """
+    config.out.mkdir(parents=True, exist_ok=True)
+
+    def say(message: str) -> None:
+        if config.progress:
+            print(f"[reproduce {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+    report = Report(config.out / "report.md", "decomp_gym: the paper's results, regenerated", _preamble(config))
+    report.write()
+    ctx = Context(config, say)
+    start = time.perf_counter()
+    for title, fn in _sections(config):
+        say(f"section: {title}")
+        t0 = time.perf_counter()
+        try:
+            body = fn(ctx)
+        except KeyboardInterrupt:
+            report.add(title, "**Interrupted** (Ctrl-C) during this section; the sections above are complete.")
+            raise
+        except Exception as exc:  # noqa: BLE001 - a failing section is reported, not fatal
+            say(f"section {title!r} failed: {type(exc).__name__}: {exc}")
+            body = _failure(exc)
+        report.add(title, body + f"\n<sub>section time: {time.perf_counter() - t0:.1f} s</sub>\n")
+        say(f"wrote {report.path} ({title}, {time.perf_counter() - t0:.1f} s)")
+        if ctx.interrupted:
+            report.preamble += "- **interrupted** (Ctrl-C): the sections below the last one were not run\n"
+            report.write()
+            raise KeyboardInterrupt
+    report.preamble += f"- total time: {time.perf_counter() - start:.0f} s\n"
+    report.write()
+    return report.path
