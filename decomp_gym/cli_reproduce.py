@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli_search import _positive_float, _positive_int, _seed
+from .cli_types import positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
 def add_reproduce_parser(sub) -> argparse.ArgumentParser:

@@ -25,6 +25,8 @@ import json
 import math
 import sys
 
+from .cli_types import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+
 SEARCH_DEFAULT_SCALE = 0.1
 """Share of the paper's budget a search gets when no budget is given."""
 
@@ -32,49 +34,6 @@ OTHER_DEFAULT_SECONDS = 1.0
 """Default ``search`` budget for systems the paper did not run (10% of the experiment's 10 s)."""
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer seed, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer seed, got {text!r}")
-    return value
-
-
-def _option(text: str) -> tuple[str, object]:
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key.strip(), value
-
-
-def _options(pairs) -> dict:
-    return dict(pairs or [])
 
 
 def default_search_seconds(system: str) -> float:
