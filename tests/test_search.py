@@ -225,11 +225,14 @@ def _interrupt_after(seconds: float) -> threading.Timer:
 
 
 def test_ctrl_c_keeps_the_result(tmp_path):
+    # A runner started in the background inherits SIGINT as ignored; Ctrl-C must reach Python here.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = _interrupt_after(1.0)
     try:
         result = ga_search(get_system("manipulator3"), Budget(seconds=60), seed=0)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert result.interrupted and result.unique > 0 and result.seconds < 30
     loaded = SearchResult.load(result.save(tmp_path / "r.json"))
     assert loaded.interrupted and loaded.best == result.best
