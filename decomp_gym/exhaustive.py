@@ -20,12 +20,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
-from .estimate import Estimate, Evaluator, Shape
+from .estimate import Estimate, Evaluator, Shape, reference
 from .systems.problem import ControlProblem
 from .tree import InputTree
 
-Candidate = tuple[float, float, float, float, bytes, tuple, tuple, tuple]
-# (fitness, f_err, f_comp, err_lqr, key, groups, parents, labels)
+Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
+# (fitness, f_err, f_comp, err_lqr, groups, parents, labels)
 
 
 @dataclass(frozen=True)
@@ -191,9 +191,13 @@ def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = m
         scored += len(idx)
         stable = np.isfinite(err)
         unstable += int((~stable).sum())
+
+        def candidate(i: int) -> Candidate:
+            return (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), groups, parents, tuple(block[i].tolist()))
+
         pick = np.argsort(fitness, kind="stable")[:top_k]
         for i in pick.tolist():
-            cand = (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))
+            cand = candidate(i)
             if len(best) < top_k:
                 heapq.heappush(best, _NegKey(cand))
             elif cand[0] < best[0].cand[0]:
@@ -203,7 +207,7 @@ def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = m
             exact_comp = min(exact_comp, float(f_comp[on_floor].min()))
         stable_idx = np.flatnonzero(stable)
         chunk_front = _front_indices(f_err[stable_idx], f_comp[stable_idx])
-        points = [(float(f_err[i]), float(f_comp[i]), (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), b"", groups, parents, tuple(block[i].tolist()))) for i in stable_idx[chunk_front].tolist()]
+        points = [(float(f_err[i]), float(f_comp[i]), candidate(i)) for i in stable_idx[chunk_front].tolist()]
         front = [p[2] for p in pareto_front([(c[1], c[2], c) for c in front] + points)]
     return len(labels), scored, unstable, [b.cand for b in best], front
 
@@ -273,6 +277,7 @@ def exhaustive(
     # Many small groups first: their trees are cheap, so good bounds arrive early.
     tasks = sorted(_tasks(system.n, system.m), key=lambda t: (-t[0], -sum(p < 0 for p in t[2])))
     state = {"count": 0, "scored": 0, "unstable": 0, "best": [], "front": []}
+    floor = -math.expm1(-reference(system).eps)
     start = time.perf_counter()
     last_checkpoint = [start]
 
@@ -291,14 +296,12 @@ def exhaustive(
 
     def bounds() -> tuple[float, float]:
         kth = state["best"][-1][0] if len(state["best"]) == top else math.inf
-        floor = -math.expm1(-_WORKER_EPS[0]) if _WORKER_EPS else 0.0
         exact = [c[2] for c in state["front"] if c[1] <= floor * (1 + 1e-12)]
         return kth, min(exact, default=math.inf)
 
     def snapshot() -> ExhaustiveResult:
         return _result(system, state, total, time.perf_counter() - start)
 
-    _WORKER_EPS[:] = [Evaluator(system).ref.eps]
     try:
         if workers == 1:
             _init_worker(system)
@@ -329,19 +332,16 @@ def exhaustive(
     return snapshot()
 
 
-_WORKER_EPS: list[float] = []
-
-
 def _rank(cand: Candidate) -> tuple:
     # Ties in F (exact decompositions at the floor with equal F_comp) break by structure, deterministically.
-    return (cand[0], cand[5], cand[6], cand[7])
+    return (cand[0], cand[4], cand[5], cand[6])
 
 
 def _result(system: ControlProblem, state: dict, total: int, seconds: float) -> ExhaustiveResult:
     n, m = system.n, system.m
 
     def ranked(cand: Candidate) -> RankedTree:
-        fitness, f_err, f_comp, err, _, groups, parents, labels = cand
+        fitness, f_err, f_comp, err, groups, parents, labels = cand
         tree = combinatorics.build_tree(n, m, groups, parents, labels)
         return RankedTree(tree, Estimate(err, f_comp, f_err, fitness))
 
