@@ -24,7 +24,8 @@ import numpy as np
 import scipy.linalg
 from threadpoolctl import ThreadpoolController
 
-from .linalg import care, care_batch, lyapunov_batch
+from .kernels import value_errors
+from .linalg import RESIDUAL_TOL, care, care_gain_batch, lyapunov_batch
 from .systems.problem import ControlProblem
 from .tree import InputTree
 
@@ -300,6 +301,21 @@ def _shape_cached(groups, parents) -> Shape:
     return shape
 
 
+@dataclass(frozen=True, eq=False)
+class _Job:
+    """Distinct sub-trees of one (block, group) waiting for their CARE: table rows, children's gain sum, states."""
+
+    block: int
+    group: int
+    rows: np.ndarray
+    K: np.ndarray
+    state_masks: np.ndarray
+    keys: list | None
+
+    def subset(self, pick: np.ndarray) -> "_Job":
+        return _Job(self.block, self.group, self.rows[pick], self.K[pick], self.state_masks[pick], self.keys)
+
+
 @dataclass(eq=False)
 class Evaluator:
     """Batched, caching scorer of decompositions of one system.
@@ -324,7 +340,10 @@ class Evaluator:
         if not isinstance(self.system, ControlProblem):
             raise TypeError(f"Evaluator needs a ControlProblem, got {type(self.system).__name__}")
         self.ref = reference(self.system)
-        self._subtrees: dict[tuple, np.ndarray | None] = {}
+        self._rows: dict[tuple, int] = {}
+        self._table_K = np.zeros((0, self.system.m, self.system.n))
+        self._table_ok = np.zeros(0, dtype=bool)
+        self._used = 0
         self._linear: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._hits = 0
         self._q_definite = bool(np.linalg.eigvalsh(self.system.Q).min() > 0)
@@ -401,7 +420,7 @@ class Evaluator:
         with _BLAS.limit(limits=1):
             gains = self._subtree_gains(checked)
             sizes = [len(masks) for _, masks in checked]
-            err_all = self._final_errors([k for block in gains for k in block])
+            err_all = self._final_errors(np.concatenate([K for K, _ in gains]), np.concatenate([ok for _, ok in gains]))
         out = []
         offset = 0
         for (shape, masks), size in zip(checked, sizes):
@@ -411,8 +430,6 @@ class Evaluator:
             f_err = np.where(stable, -np.expm1(-np.maximum(np.abs(np.where(stable, err, 0.0)), self.ref.eps)), 1.0)
             f_comp = np.where(stable, self.f_comp_block(shape, masks), 1.0)
             out.append((f_err * f_comp, f_err, f_comp, err))
-        if len(self._subtrees) > self.subtree_cache_size:
-            self._subtrees.clear()
         return out
 
     def best_known(self, count: int = 10) -> list[tuple[bytes, Estimate]]:
@@ -433,102 +450,151 @@ class Evaluator:
             total += system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
         return total / self.ref.joint_flops
 
-    def _subtree_gains(self, blocks: list[tuple[Shape, np.ndarray]]) -> list[list[np.ndarray | None]]:
-        """``K_delta`` per tree and block (``None`` where a sub-problem CARE fails).
+    def _subtree_gains(self, blocks: list[tuple[Shape, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``K_delta`` per tree of every block, as stacks ``(B, m, n)`` with a flag per tree.
 
-        Uncached sub-trees are solved level by level (children first) across all blocks, so every
-        CARE of one size in a level is one stack.
+        Sub-trees are handled by their distinct own-state patterns: per block and group the rows of
+        the masks of the group's sub-tree are made unique, the gains of every distinct sub-tree are
+        looked up in the sub-tree cache or solved, and trees index them. Uncached sub-trees are solved
+        level by level (children first) across all blocks, so every CARE of one size in a level is one
+        stack. Whole-tree branches are never shared between trees, so they bypass the cache.
         """
         m, n = self.system.m, self.system.n
         everything = tuple(range(m))
-        local: dict[tuple, np.ndarray | None] = {}
-        rows = [masks.tolist() for _, masks in blocks]
-        idents: list[list] = [[None] * len(shape.groups) for shape, _ in blocks]
+        inverse: dict[tuple[int, int], np.ndarray] = {}
+        tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         depth = max(len(shape.levels) for shape, _ in blocks)
         for height in range(depth):
-            jobs: dict[tuple[int, int], list] = {}
-            for k, (shape, _) in enumerate(blocks):
+            jobs: dict[tuple[int, int], list[_Job]] = {}
+            for k, (shape, masks) in enumerate(blocks):
                 if height >= len(shape.levels):
                     continue
                 for g in shape.levels[height]:
-                    order, structure = shape.order[g], shape.structure[g]
-                    store = self._subtrees if shape.below[g] != everything else local
-                    ids = [(structure, tuple(row[h] for h in order)) for row in rows[k]]
-                    idents[k][g] = ids
-                    fresh: dict[tuple, int] = {}
-                    for b, ident in enumerate(ids):
-                        if ident not in store and ident not in fresh:
-                            fresh[ident] = b
-                    for ident, b in fresh.items():
-                        kids = [self._lookup(idents[k][c][b], local) for c in shape.children[g]]
-                        if any(kid is None for kid in kids):
-                            store[ident] = None
-                            continue
-                        K = kids[0] if len(kids) == 1 else (sum(kids) if kids else np.zeros((m, n)))
-                        state_mask = 0
-                        for h in order:
-                            state_mask |= rows[k][b][h]
-                        states = tuple(i for i in range(n) if state_mask >> i & 1)
-                        jobs.setdefault((len(states), len(shape.groups[g])), []).append((ident, store, shape.groups[g], states, shape.below[g], K))
-            for items in jobs.values():
-                self._solve_group(items)
+                    order = list(shape.order[g])
+                    unique, first, back = np.unique(masks[:, order], axis=0, return_index=True, return_inverse=True)
+                    inverse[(k, g)] = back.reshape(-1)
+                    gains = np.zeros((len(unique), m, n))
+                    ok = np.ones(len(unique), dtype=bool)
+                    tables[(k, g)] = gains, ok
+                    keys = None
+                    todo = np.arange(len(unique))
+                    if shape.below[g] != everything:
+                        keys, todo = self._cached(shape.structure[g], unique, gains, ok)
+                    if not todo.size:
+                        continue
+                    K = np.zeros((todo.size, m, n))
+                    for c in shape.children[g]:
+                        child_gains, child_ok = tables[(k, c)]
+                        rows = inverse[(k, c)][first[todo]]
+                        K += child_gains[rows]
+                        ok[todo] &= child_ok[rows]
+                    state_masks = np.bitwise_or.reduce(unique[todo], axis=1)
+                    failed = todo[~ok[todo]]
+                    if keys is not None and failed.size:
+                        self._store([keys[i] for i in failed.tolist()], gains[failed], ok[failed])
+                    live = ok[todo]
+                    job = _Job(k, g, todo[live], K[live], state_masks[live], keys)
+                    for d in np.unique(self._mask_size[job.state_masks]).tolist():
+                        pick = self._mask_size[job.state_masks] == d
+                        jobs.setdefault((d, len(shape.groups[g])), []).append(job.subset(pick))
+            for (d, _), parts in jobs.items():
+                self._solve_group(blocks, d, parts, tables)
         out = []
-        for k, (shape, _) in enumerate(blocks):
-            gains: list[np.ndarray | None] = []
-            for b in range(len(rows[k])):
-                parts = [self._lookup(idents[k][g][b], local) for g in shape.roots]
-                gains.append(None if any(p is None for p in parts) else (parts[0] if len(parts) == 1 else sum(parts)))
-            out.append(gains)
+        for k, (shape, masks) in enumerate(blocks):
+            K = np.zeros((len(masks), m, n))
+            ok = np.ones(len(masks), dtype=bool)
+            for g in shape.roots:
+                gains, good = tables[(k, g)]
+                K += gains[inverse[(k, g)]]
+                ok &= good[inverse[(k, g)]]
+            out.append((K, ok))
         return out
 
-    def _lookup(self, ident: tuple, local: dict) -> np.ndarray | None:
-        if ident in local:
-            return local[ident]
-        return self._subtrees[ident]
+    def _cached(self, structure: tuple, unique: np.ndarray, gains: np.ndarray, ok: np.ndarray) -> tuple[list, np.ndarray]:
+        """Fill ``gains``/``ok`` of the distinct sub-trees found in the cache; return all keys and the misses."""
+        raw = unique.tobytes()
+        width = unique.shape[1] * unique.itemsize
+        keys = [(structure, raw[i * width : (i + 1) * width]) for i in range(len(unique))]
+        found = np.array([self._rows.get(key, -1) for key in keys], dtype=np.intp)
+        hit = found >= 0
+        gains[hit] = self._table_K[found[hit]]
+        ok[hit] = self._table_ok[found[hit]]
+        return keys, np.flatnonzero(~hit)
+
+    def _store(self, keys: list, gains: np.ndarray, ok: np.ndarray) -> None:
+        """Add solved sub-trees to the cache (cleared when it outgrows ``subtree_cache_size``)."""
+        if self._used + len(keys) > self.subtree_cache_size:
+            self._rows.clear()
+            self._used = 0
+        # Rows are counted apart from the dict: a key stored twice in one batch takes two rows.
+        start = self._used
+        need = self._used = start + len(keys)
+        if need > len(self._table_K):
+            size = max(need, 2 * len(self._table_K), 1024)
+            self._table_K = np.concatenate([self._table_K[:start], np.zeros((size - start,) + self._table_K.shape[1:])])
+            self._table_ok = np.concatenate([self._table_ok[:start], np.zeros(size - start, dtype=bool)])
+        self._table_K[start:need] = gains
+        self._table_ok[start:need] = ok
+        self._rows.update(zip(keys, range(start, need)))
 
     def _linearised(self, subtree_inputs: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         if subtree_inputs not in self._linear:
             self._linear[subtree_inputs] = linearise_subtree(self.system, subtree_inputs)
         return self._linear[subtree_inputs]
 
-    def _solve_group(self, items: list[tuple]) -> None:
-        """Assemble and solve the sub-problem CAREs of equally sized sub-trees as one stack."""
-        system, count = self.system, len(items)
-        K = np.stack([it[5] for it in items])
-        X = np.array([it[3] for it in items], dtype=np.intp)
-        U = np.array([it[2] for it in items], dtype=np.intp)
-        pairs = [self._linearised(it[4]) for it in items]
-        A_v = np.stack([p[0] for p in pairs])
-        B_v = np.stack([p[1] for p in pairs])
-        b = np.arange(count)[:, None, None]
+    def _solve_group(self, blocks, d: int, parts: list["_Job"], tables: dict) -> None:
+        """Assemble and solve the sub-problem CAREs of sub-trees with ``d`` states as one stack."""
+        system, n = self.system, self.system.n
+        K = np.concatenate([job.K for job in parts])
+        bits = (K.shape[0], n)
+        masks = np.concatenate([job.state_masks for job in parts])
+        X = np.flatnonzero(((masks[:, None] >> np.arange(n)) & 1).ravel()).reshape(bits[0], d) % n
+        U = np.concatenate([np.broadcast_to(np.array(blocks[job.block][0].groups[job.group], dtype=np.intp), (len(job.rows), len(blocks[job.block][0].groups[job.group]))) for job in parts])
+        A_v = np.concatenate([np.broadcast_to(self._linearised(blocks[job.block][0].below[job.group])[0], (len(job.rows), n, n)) for job in parts])
+        B_v = np.concatenate([np.broadcast_to(self._linearised(blocks[job.block][0].below[job.group])[1], (len(job.rows), n, system.m)) for job in parts])
+        b = np.arange(len(K))[:, None, None]
         A_full = A_v - B_v @ K
         Q_full = system.Q + np.swapaxes(K, 1, 2) @ system.R @ K
-        d = X.shape[1]
         A_t = A_full[b, X[:, :, None], X[:, None, :]] - 0.5 * system.lam * np.eye(d)
         Q_t = Q_full[b, X[:, :, None], X[:, None, :]]
         B_t = B_v[b, X[:, :, None], U[:, None, :]]
         R_t = system.R[U[:, :, None], U[:, None, :]]
-        P, ok = care_batch(A_t, B_t, Q_t, R_t, slow_pole=0.5 * system.lam)
-        gains = np.linalg.solve(R_t, np.swapaxes(B_t, 1, 2) @ np.where(ok[:, None, None], P, 0.0))
-        K = K.copy()
+        gains, ok = care_gain_batch(A_t, B_t, Q_t, R_t, slow_pole=0.5 * system.lam)
         K[b, U[:, :, None], X[:, None, :]] = gains
-        for (ident, store, *_), good, K_b in zip(items, ok, K):
-            store[ident] = K_b if good else None
+        K[~ok] = 0.0
+        offset = 0
+        for job in parts:
+            size = len(job.rows)
+            table_K, table_ok = tables[(job.block, job.group)]
+            table_K[job.rows] = K[offset : offset + size]
+            table_ok[job.rows] = ok[offset : offset + size]
+            if job.keys is not None:
+                self._store([job.keys[i] for i in job.rows.tolist()], K[offset : offset + size], ok[offset : offset + size])
+            offset += size
 
-    def _final_errors(self, gains: list[np.ndarray | None]) -> np.ndarray:
+    def _final_errors(self, K: np.ndarray, solved: np.ndarray) -> np.ndarray:
         system, ref = self.system, self.ref
-        errs = np.full(len(gains), math.inf)
-        rows = [t for t, K in enumerate(gains) if K is not None]
-        if not rows:
+        errs = np.full(len(K), math.inf)
+        rows = np.flatnonzero(solved)
+        if not rows.size:
             return errs
-        K = np.stack([gains[t] for t in rows])
+        K = K[rows]
         A_cl = ref.A - ref.B @ K - 0.5 * system.lam * np.eye(system.n)
         G = K - ref.K
         D = np.swapaxes(G, 1, 2) @ system.R @ G
-        E, ok = lyapunov_batch(A_cl, 0.5 * (D + np.swapaxes(D, 1, 2)))
-        stable = ok & self._hurwitz(A_cl, E, ok)
-        err = np.einsum("bij,ij->b", np.where(stable[:, None, None], E, 0.0), ref.M)
-        errs[np.array(rows)[stable]] = err[stable]
+        D = 0.5 * (D + np.swapaxes(D, 1, 2))
+        err = np.zeros(len(K))
+        status = np.full(len(K), -1, dtype=np.int64)
+        if self._q_definite:
+            value_errors(np.ascontiguousarray(A_cl), np.ascontiguousarray(D), ref.P, ref.M, err, status, RESIDUAL_TOL)
+        retry = np.flatnonzero(status < 0)
+        if retry.size:
+            E, ok = lyapunov_batch(A_cl[retry], D[retry])
+            stable = ok & self._hurwitz(A_cl[retry], E, ok)
+            err[retry] = np.einsum("bij,ij->b", np.where(stable[:, None, None], E, 0.0), ref.M)
+            status[retry] = stable
+        stable = status == 1
+        errs[rows[stable]] = err[stable]
         return errs
 
     def _hurwitz(self, A_cl: np.ndarray, E: np.ndarray, ok: np.ndarray) -> np.ndarray:

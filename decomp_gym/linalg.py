@@ -13,6 +13,8 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg
 
+from .kernels import care_gains
+
 RESIDUAL_TOL = 1e-9
 # Riccati residuals of ill-conditioned but sound sub-problems reach 1e-5 relative; garbage is near 1.
 CARE_RESIDUAL_TOL = 1e-4
@@ -268,3 +270,156 @@ def _care_scipy(A, B, Q, R, tol) -> tuple[np.ndarray, bool]:
 def care(A, B, Q, R) -> tuple[np.ndarray, bool]:
     """Stabilising CARE solution for one problem (scipy), with a success flag."""
     return _care_scipy(np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float), np.asarray(R, float), CARE_RESIDUAL_TOL)
+
+
+def reachable_from_inputs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """States that the inputs reach through the nonzero pattern of ``A`` (stacks).
+
+    State ``j`` is reached when some input drives it (``B[j] != 0``) or when ``A[j, i] != 0`` for a
+    reached state ``i``. The reached set is closed under ``A``, so in the order (reached, rest)
+    ``A`` is block upper triangular and ``B`` is zero on the rest: the exact zeros of the matrices
+    define the split, whatever their origin.
+
+    Returns
+    -------
+    ndarray of bool, shape (count, n)
+    """
+    n = A.shape[1]
+    edges = (A != 0).astype(float)
+    edges[:, np.arange(n), np.arange(n)] = 0.0
+    reach = (B != 0).any(axis=2)
+    for _ in range(n):
+        grown = reach | ((edges @ reach[..., None].astype(float))[..., 0] > 0)
+        if (grown == reach).all():
+            break
+        reach = grown
+    return reach
+
+
+def sylvester_batch(F: np.ndarray, G: np.ndarray, C: np.ndarray, tol: float = RESIDUAL_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``F X + X G = C`` for stacks ``F`` (B, p, p), ``G`` (B, q, q), ``C`` (B, p, q).
+
+    Solved through the Kronecker form (``p q`` unknowns), with a residual check.
+
+    Returns
+    -------
+    X : ndarray, shape (B, p, q)
+    ok : ndarray of bool, shape (B,)
+    """
+    count, p, q = C.shape
+    eye_p, eye_q = np.eye(p), np.eye(q)
+    L = F[:, :, None, :, None] * eye_q[None, None, :, None, :] + eye_p[None, :, None, :, None] * np.swapaxes(G, 1, 2)[:, None, :, None, :]
+    with np.errstate(all="ignore"):
+        try:
+            X = np.linalg.solve(L.reshape(count, p * q, p * q), C.reshape(count, p * q, 1)).reshape(count, p, q)
+        except np.linalg.LinAlgError:
+            X = np.stack([_solve_or_nan(L[b].reshape(p * q, p * q), C[b].reshape(p * q)) for b in range(count)]).reshape(count, p, q)
+        resid = np.abs(F @ X + X @ G - C).max(axis=(1, 2))
+        scale = (np.abs(F).max(axis=(1, 2)) + np.abs(G).max(axis=(1, 2))) * np.abs(X).max(axis=(1, 2)) + np.abs(C).max(axis=(1, 2))
+        ok = np.isfinite(resid) & (resid <= tol * np.maximum(scale, 1e-300))
+    return X, ok
+
+
+def _solve_or_nan(L: np.ndarray, c: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(L, c)
+    except np.linalg.LinAlgError:
+        return np.full_like(c, np.nan)
+
+
+def care_gain_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal gains ``K = R^-1 B' P`` of stabilising CARE solutions, solved on the reachable part.
+
+    The compiled kernel :func:`~decomp_gym.kernels.care_gains` solves each item; the items it cannot
+    certify go to the same reduction in batched numpy (:func:`care_gain_reduced`), whose own failures
+    go to :func:`care_batch` and from there to scipy.
+
+    Returns
+    -------
+    K : ndarray, shape (count, p, n)
+        Zero where no stabilising solution exists.
+    ok : ndarray of bool, shape (count,)
+    """
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float)
+    Q = np.ascontiguousarray(Q, dtype=float)
+    R = np.asarray(R, dtype=float)
+    count, n, p = B.shape
+    K = np.zeros((count, p, n))
+    status = np.zeros(count, dtype=np.int64)
+    if count:
+        Rinv = np.ascontiguousarray(np.broadcast_to(np.linalg.inv(R), (count, p, p)))
+        care_gains(A, B, Q, Rinv, float(slow_pole), CARE_RESIDUAL_TOL, K, status)
+    retry = np.flatnonzero(status < 0)
+    if retry.size:
+        K[retry], solved = care_gain_reduced(A[retry], B[retry], Q[retry], np.broadcast_to(R, (count, p, p))[retry], slow_pole)
+        status[retry] = solved
+    K[status != 1] = 0.0
+    return K, status == 1
+
+
+def care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal gains ``K = R^-1 B' P`` of stabilising CARE solutions, solved on the reachable part (numpy).
+
+    With the states the inputs reach first (:func:`reachable_from_inputs`), ``A = [[A11, A12],
+    [0, A22]]`` and ``B = [B1; 0]``. The stabilising solution exists iff it exists for
+    ``(A11, B1, Q11, R)`` and ``A22`` is Hurwitz; then ``P11`` is that smaller CARE's solution and
+    ``P12`` solves the Sylvester equation ``(A11 - G11 P11)' P12 + P12 A22 + P11 A12 + Q12 = 0``
+    (``G11 = B1 R^-1 B1'``), which gives every column of ``K``; ``P22`` is never needed. Items whose
+    reduced solve fails a check are solved whole by :func:`care_batch`.
+
+    Returns
+    -------
+    K : ndarray, shape (count, p, n)
+        Zero where no stabilising solution exists.
+    ok : ndarray of bool, shape (count,)
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    R = np.asarray(R, dtype=float)
+    count, n, p = B.shape
+    K = np.zeros((count, p, n))
+    ok = np.zeros(count, dtype=bool)
+    if count == 0:
+        return K, ok
+    reach = reachable_from_inputs(A, B)
+    sizes = reach.sum(axis=1)
+    perm = np.argsort(~reach, axis=1, kind="stable")
+    Rinv = np.linalg.inv(R)
+    retry = np.zeros(count, dtype=bool)
+    cols = np.arange(p)
+    for d in np.unique(sizes).tolist():
+        idx = np.flatnonzero(sizes == d)
+        pi = perm[idx]
+        rows, full = pi[:, :, None], pi[:, None, :]
+        Ap = A[idx[:, None, None], rows, full]
+        Qp = Q[idx[:, None, None], rows, full]
+        B1 = B[idx[:, None, None], pi[:, :d, None], cols[None, None, :]]
+        Ri = Rinv[idx]
+        Kp = np.zeros((len(idx), p, n))
+        good = np.ones(len(idx), dtype=bool)
+        if d < n:
+            with np.errstate(all="ignore"):
+                good &= np.linalg.eigvals(Ap[:, d:, d:]).real.max(axis=1) < 0
+        if d > 0:
+            P11, solved = care_batch(Ap[:, :d, :d], B1, Qp[:, :d, :d], R[idx], slow_pole=slow_pole)
+            P11 = np.where(solved[:, None, None], P11, 0.0)
+            good &= solved
+            RB = Ri @ np.swapaxes(B1, 1, 2)
+            Kp[:, :, :d] = RB @ P11
+            if d < n:
+                closed = Ap[:, :d, :d] - B1 @ Kp[:, :, :d]
+                P12, fine = sylvester_batch(np.swapaxes(closed, 1, 2), Ap[:, d:, d:], -(P11 @ Ap[:, :d, d:] + Qp[:, :d, d:]))
+                Kp[:, :, d:] = RB @ np.where(fine[:, None, None], P12, 0.0)
+                retry[idx[good & ~fine]] = True
+                good &= fine
+        Kp[~good] = 0.0
+        K[idx[:, None, None], cols[None, :, None], full] = Kp
+        ok[idx] = good
+    if retry.any():
+        idx = np.flatnonzero(retry)
+        P, solved = care_batch(A[idx], B[idx], Q[idx], R[idx], slow_pole=slow_pole)
+        K[idx] = np.where(solved[:, None, None], Rinv[idx] @ np.swapaxes(B[idx], 1, 2) @ np.where(solved[:, None, None], P, 0.0), 0.0)
+        ok[idx] = solved
+    return K, ok

@@ -168,6 +168,25 @@ def test_evaluator_cache_counts_unique(systems):
     assert evaluator.unique == len({t.key() for t in trees})
 
 
+@pytest.mark.parametrize("name", ["manipulator3", "biped", "quadcopter"])
+def test_evaluator_results_do_not_depend_on_batching_or_cache(systems, name):
+    """Bit-identical scores whether a tree is scored alone, in one batch, after overlapping batches
+    filled the sub-tree cache, or with a cache so small that it is cleared between batches."""
+    system = systems[name]
+    trees = sample_uniform(system.n, system.m, 400, np.random.default_rng(3))
+    whole = Evaluator(system).evaluate(trees)
+    warmed = Evaluator(system)
+    warmed.evaluate(trees[200:])
+    warmed.evaluate(trees[50:300])
+    tiny = Evaluator(system, subtree_cache_size=40)
+    for start in range(0, len(trees), 37):
+        tiny.evaluate(trees[start : start + 37])
+    alone = Evaluator(system)
+    assert warmed.evaluate(trees) == whole
+    assert tiny.evaluate(trees) == whole
+    assert [alone(t) for t in trees[:40]] == whole[:40]
+
+
 # ---- fitness arithmetic -------------------------------------------------------------------------
 
 
