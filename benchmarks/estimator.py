@@ -33,6 +33,7 @@ def random_unique(system, count: int, seed: int):
 
 
 def time_evaluator(system, trees) -> float:
+    Evaluator(system).evaluate(trees[:20])  # loads the compiled kernels (timed apart, in main)
     evaluator = Evaluator(system)
     start = time.perf_counter()
     evaluator.evaluate(trees)
@@ -76,6 +77,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
+    start = time.perf_counter()
+    Evaluator(get_system("cartpole")).evaluate(combinatorics.enumerate_all(4, 2))
+    print(f"first call, loading the compiled kernels (numba cache): {time.perf_counter() - start:.2f} s")
     print(f"{'system':12s} {'baseline/s':>11s} {'Evaluator/s':>12s} {'ratio':>7s} {'blocks/s':>10s} {'ratio':>7s}  {'N(n,m)':>12s} {'projected exhaustive, 2 cores':>30s}")
     with threadpool_limits(1):
         for name in args.systems:

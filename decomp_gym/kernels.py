@@ -279,39 +279,6 @@ def _mm(A, B):
     return out
 
 
-@njit(cache=True, inline="always")
-def _inverse(A):
-    """Gauss-Jordan inverse with partial pivoting; ``(inverse, ok)``."""
-    n = A.shape[0]
-    M = A.copy()
-    inv = np.eye(n)
-    for k in range(n):
-        p = k
-        best = abs(M[k, k])
-        for i in range(k + 1, n):
-            if abs(M[i, k]) > best:
-                best = abs(M[i, k])
-                p = i
-        if not best > 0.0 or not np.isfinite(best):
-            return inv, False
-        if p != k:
-            for j in range(n):
-                M[k, j], M[p, j] = M[p, j], M[k, j]
-                inv[k, j], inv[p, j] = inv[p, j], inv[k, j]
-        f = 1.0 / M[k, k]
-        for j in range(n):
-            M[k, j] *= f
-            inv[k, j] *= f
-        for i in range(n):
-            if i != k:
-                g = M[i, k]
-                if g != 0.0:
-                    for j in range(n):
-                        M[i, j] -= g * M[k, j]
-                        inv[i, j] -= g * inv[k, j]
-    return inv, True
-
-
 @njit(cache=True)
 def _hurwitz(A):
     """1 when ``A`` is Hurwitz, 0 when not, -1 when unsure; per strongly connected block of ``A``."""

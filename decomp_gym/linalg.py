@@ -331,7 +331,7 @@ def care_gain_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, 
     """Optimal gains ``K = R^-1 B' P`` of stabilising CARE solutions, solved on the reachable part.
 
     The compiled kernel :func:`~decomp_gym.kernels.care_gains` solves each item; the items it cannot
-    certify go to the same reduction in batched numpy (:func:`care_gain_reduced`), whose own failures
+    certify go to the same reduction in batched numpy (:func:`_care_gain_reduced`), whose own failures
     go to :func:`care_batch` and from there to scipy.
 
     Returns
@@ -352,14 +352,14 @@ def care_gain_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, 
         care_gains(A, B, Q, Rinv, float(slow_pole), CARE_RESIDUAL_TOL, K, status)
     retry = np.flatnonzero(status < 0)
     if retry.size:
-        K[retry], solved = care_gain_reduced(A[retry], B[retry], Q[retry], np.broadcast_to(R, (count, p, p))[retry], slow_pole)
+        K[retry], solved = _care_gain_reduced(A[retry], B[retry], Q[retry], np.broadcast_to(R, (count, p, p))[retry], slow_pole)
         status[retry] = solved
     K[status != 1] = 0.0
     return K, status == 1
 
 
-def care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """Optimal gains ``K = R^-1 B' P`` of stabilising CARE solutions, solved on the reachable part (numpy).
+def _care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`care_gain_batch`'s reduction in batched numpy, for the items its kernel could not certify.
 
     With the states the inputs reach first (:func:`reachable_from_inputs`), ``A = [[A11, A12],
     [0, A22]]`` and ``B = [B1; 0]``. The stabilising solution exists iff it exists for
@@ -367,22 +367,10 @@ def care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
     ``P12`` solves the Sylvester equation ``(A11 - G11 P11)' P12 + P12 A22 + P11 A12 + Q12 = 0``
     (``G11 = B1 R^-1 B1'``), which gives every column of ``K``; ``P22`` is never needed. Items whose
     reduced solve fails a check are solved whole by :func:`care_batch`.
-
-    Returns
-    -------
-    K : ndarray, shape (count, p, n)
-        Zero where no stabilising solution exists.
-    ok : ndarray of bool, shape (count,)
     """
-    A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
-    Q = np.asarray(Q, dtype=float)
-    R = np.asarray(R, dtype=float)
     count, n, p = B.shape
     K = np.zeros((count, p, n))
     ok = np.zeros(count, dtype=bool)
-    if count == 0:
-        return K, ok
     reach = reachable_from_inputs(A, B)
     sizes = reach.sum(axis=1)
     perm = np.argsort(~reach, axis=1, kind="stable")

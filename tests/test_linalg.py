@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 
 from decomp_gym.kernels import lyapunov_structured, value_errors
-from decomp_gym.linalg import care_batch, care_gain_batch, lyapunov_batch, reachable_from_inputs, sylvester_batch
+from decomp_gym.linalg import _care_gain_reduced, care_batch, care_gain_batch, lyapunov_batch, reachable_from_inputs, sylvester_batch
 
 
 def _stable(rng, count, n):
@@ -119,12 +119,13 @@ def test_care_gain_batch_matches_scipy_on_partly_reachable_systems(n, p, density
     reach = reachable_from_inputs(A, B).sum(axis=1)
     reduced = ((reach > 0) & (reach < n)).sum()
     assert reduced > count // 4 if partial else reduced < count // 4, "the draw must exercise the intended path"
-    K, ok = care_gain_batch(A, B, Q, R)
-    for a, b, q, r, k, good in zip(A, B, Q, R, K, ok):
-        want = _scipy_gain(a, b, q, r)
-        assert good == (want is not None)
-        if good:
-            assert np.allclose(k, want, rtol=1e-7, atol=1e-9 * max(1.0, np.abs(want).max()))
+    for solver in (care_gain_batch, _care_gain_reduced):  # the kernel, and the numpy path it falls back to
+        K, ok = solver(A, B, Q, R)
+        for a, b, q, r, k, good in zip(A, B, Q, R, K, ok):
+            want = _scipy_gain(a, b, q, r)
+            assert good == (want is not None)
+            if good:
+                assert np.allclose(k, want, rtol=1e-7, atol=1e-9 * max(1.0, np.abs(want).max()))
 
 
 def test_care_gain_batch_unstable_unreached_part_is_flagged():
