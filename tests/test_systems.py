@@ -16,6 +16,8 @@ from decomp_gym.systems import (
     manipulator,
     quadcopter,
 )
+from decomp_gym.systems.arm_kernel import _sincos
+from decomp_gym.systems.manipulator import manipulator_dynamics
 from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_dot
 
 ALL = available_systems()
@@ -385,6 +387,65 @@ def test_two_link_closed_form():
         N2 = m2 * c2 * g * np.sin(t1 + t2)
         N = np.array([(m1 * c1 + m2 * l1) * g * np.sin(t1) + N2, N2])
         np.testing.assert_allclose(p.f(x, u)[2:], np.linalg.solve(M, u - C - N), rtol=1e-10, atol=1e-10)
+
+
+def _reference_arm(p: ControlProblem):
+    """The plain-numpy arm (``np.linalg.solve`` on the relative-angle M, C, N)."""
+    return lambda x, u: manipulator_dynamics(x, u, p.parameters["m"], p.parameters["l"], p.parameters["g"])
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_compiled_arm_matches_the_numpy_reference(n):
+    """The compiled kernel (absolute angles, Cholesky, its own sin/cos) against the numpy reference."""
+    p = manipulator(n)
+    ref = _reference_arm(p)
+    rng = np.random.default_rng(20 + n)
+    wide = p.limits + np.array([-2.0, 2.0]) * (p.limits[:, 1:] - p.limits[:, :1])
+    x = rng.uniform(wide[:, 0], wide[:, 1], size=(3000, 2 * n))  # more than one kernel block, a partial last one
+    u = rng.uniform(2 * p.lims[:, 0], 2 * p.lims[:, 1], size=(3000, n))
+    expected = ref(x, u)
+    scale = np.abs(expected).max(axis=0)
+    for xs, us in ((x, u), (np.asfortranarray(x), np.asfortranarray(u))):
+        got = p.f(xs, us)
+        assert got.shape == expected.shape
+        worst = (np.abs(got - expected) / scale).max()  # relative to each derivative's magnitude
+        assert worst < 1e-12, worst
+    # leading batch dimensions, one input broadcast over many states, read-only input
+    got = p.f(x[:12].reshape(3, 4, 2 * n), u[0])
+    np.testing.assert_allclose(got, ref(x[:12], u[0]).reshape(3, 4, 2 * n), rtol=1e-12, atol=1e-12 * scale.max())
+    np.testing.assert_allclose(p.f(p.goal, p.u0), ref(p.goal, p.u0), atol=1e-12)
+
+
+def test_compiled_arm_far_angles_and_non_finite_states():
+    """Angles beyond the kernel's range reduction fall back to the C library; NaN propagates."""
+    p = manipulator(3)
+    ref = _reference_arm(p)
+    x = np.array([[1e6, -3e5, 2.5, 0.3, -0.2, 0.1], [np.pi, 0, 0, 0, 0, 0]])
+    u = np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(p.f(x, u), ref(x, u), rtol=1e-9, atol=1e-9)
+    x[1, 1] = np.nan
+    out = p.f(x, u)
+    assert np.all(np.isnan(out[1, 3:])) and np.all(np.isfinite(out[0]))
+
+
+def test_compiled_arm_agrees_with_its_complex_path():
+    """Complex input (the complex-step Jacobians) takes the numpy path; its real part is the real f."""
+    p = manipulator(4)
+    x, u = _sample_batch(p, np.random.default_rng(31), 50)
+    np.testing.assert_allclose(p.f(x.astype(complex), u).real, p.f(x, u), rtol=1e-12, atol=1e-12)
+    assert np.iscomplexobj(p.f(x, u.astype(complex)))
+
+
+def test_kernel_sin_cos_match_the_c_library():
+    rng = np.random.default_rng(3)
+    near_quadrants = np.arange(-40, 41)[:, None] * (np.pi / 2) + np.array([-1e-9, 0.0, 1e-12, 1e-6])
+    points = np.concatenate([rng.uniform(-10, 10, 4000), near_quadrants.ravel(), rng.uniform(-1e5, 1e5, 2000), [0.0, -0.0]])
+    got = np.array([_sincos(v) for v in points])
+    small = np.abs(points) < 10
+    assert np.abs(got[small, 0] - np.sin(points[small])).max() <= 2.3e-16
+    assert np.abs(got[small, 1] - np.cos(points[small])).max() <= 2.3e-16
+    assert np.abs(got[:, 0] - np.sin(points)).max() <= 1e-15
+    assert np.abs(got[:, 1] - np.cos(points)).max() <= 1e-15
 
 
 def _rk4(problem, x, u, dt, steps):

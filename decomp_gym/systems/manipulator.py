@@ -7,10 +7,11 @@ every per-link list of the 4-link preset (masses, lengths, the diagonals of ``Q`
 
 from __future__ import annotations
 
-from functools import partial
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from .arm_kernel import arm_rates
 from .problem import ControlProblem
 
 MASSES = (5.4, 1.8, 0.6, 0.2)
@@ -73,7 +74,11 @@ def manipulator_terms(theta, dtheta, masses, lengths, g: float = GRAVITY):
 
 
 def manipulator_dynamics(x, u, masses, lengths, g: float) -> np.ndarray:
-    """State derivative ``(dtheta, M^-1 (tau - C dtheta - N))`` for batches ``x (..., 2n)``, ``u (..., n)``."""
+    """State derivative ``(dtheta, M^-1 (tau - C dtheta - N))`` for batches ``x (..., 2n)``, ``u (..., n)``.
+
+    The reference implementation in plain numpy (``np.linalg.solve`` on :func:`manipulator_terms`);
+    it takes complex input. :class:`ArmDynamics` is the fast one.
+    """
     x = np.asarray(x)
     u = np.asarray(u)
     n = len(masses)
@@ -86,6 +91,57 @@ def manipulator_dynamics(x, u, masses, lengths, g: float) -> np.ndarray:
     ddtheta = np.linalg.solve(M, rhs[..., None])[..., 0]
     dtheta = np.broadcast_to(dtheta, shape + (n,))
     return np.concatenate([dtheta, ddtheta], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class ArmDynamics:
+    """``f(x, u)`` of the arm: the compiled kernel on real input, :func:`manipulator_dynamics` on complex.
+
+    Parameters
+    ----------
+    masses, lengths : tuple of float
+        Per link, base first.
+    g : float
+        Gravity.
+    """
+
+    masses: tuple[float, ...]
+    lengths: tuple[float, ...]
+    g: float = GRAVITY
+    H: np.ndarray = field(init=False, repr=False)
+    w: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "masses", tuple(float(m) for m in self.masses))
+        object.__setattr__(self, "lengths", tuple(float(v) for v in self.lengths))
+        H, w = _chain_constants(self.masses, self.lengths)
+        object.__setattr__(self, "H", H)
+        object.__setattr__(self, "w", w)
+
+    def __call__(self, x, u) -> np.ndarray:
+        """State derivatives for batches ``x (..., 2n)`` and ``u (..., n)`` (broadcast against each other)."""
+        x = np.asarray(x)
+        u = np.asarray(u)
+        if np.iscomplexobj(x) or np.iscomplexobj(u):
+            return manipulator_dynamics(x, u, self.masses, self.lengths, self.g)
+        n = len(self.masses)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        xt = _samples_last(x, shape, 2 * n)
+        ut = _samples_last(u, shape, n)
+        out = np.empty((2 * n, xt.shape[1]))
+        arm_rates(xt, ut, self.H, self.w, self.g, out)
+        return out.T.reshape(shape + (2 * n,))
+
+
+def _samples_last(a: np.ndarray, shape: tuple[int, ...], width: int) -> np.ndarray:
+    """``a`` broadcast to ``shape + (width,)`` as a C-contiguous float64 ``(width, N)`` array.
+
+    No copy when ``a`` is already the transpose of such an array (the layout the DP's RK4 uses).
+    """
+    if a.shape != shape + (width,):
+        a = np.broadcast_to(a, shape + (width,))
+    # writable too: numba compiles read-only arrays (views of broadcasts, frozen goals) separately
+    return np.require(a.reshape(-1, width).T, dtype=np.float64, requirements=["C", "W"])
 
 
 def manipulator(n_links: int = 4) -> ControlProblem:
@@ -117,7 +173,7 @@ def manipulator(n_links: int = 4) -> ControlProblem:
         name="manipulator" if n == 4 else f"manipulator{n}",
         state_names=tuple(f"theta_{i + 1}" for i in range(n)) + tuple(f"dtheta_{i + 1}" for i in range(n)),
         input_names=tuple(f"tau_{i + 1}" for i in range(n)),
-        dynamics=partial(manipulator_dynamics, masses=masses, lengths=lengths, g=GRAVITY),
+        dynamics=ArmDynamics(masses, lengths, GRAVITY),
         goal=[np.pi] + [0.0] * (2 * n - 1),
         u0=np.zeros(n),
         Q=np.diag([4.0] * n + [0.1] * n),
