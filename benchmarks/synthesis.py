@@ -18,12 +18,18 @@ The paper's numbers are MATLAB on an RTX 2080 Ti (table "Summary of search resul
 GA 9534 s. The machine here is shared, so CPU seconds are printed next to wall seconds. The probe's
 first iterations run more sweeps than later ones (the value starts at 0), so projections for
 nodes with ``gtol`` lean high.
+
+Measured here (2 shared Xeon cores, another process busy on one of them, load about 1.8):
+biped GA 5.0 s wall with ``--workers 1``, 4.4 s with ``--workers 2``; manipulator GA 10.2 s and
+7.9 s. CPU seconds include the worker processes'. The first solve after installing compiles the
+numba kernels (about 6 s, cached on disk afterwards; loading them takes about 0.5 s per process).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -127,10 +133,18 @@ def _stand_in(system, node, settings: Settings) -> NodeSolution:
     return NodeSolution(node.inputs, grid, np.tile(u0, (grid.size, 1)), np.zeros(grid.size), 0, 0, False, 0.0)
 
 
+def _cpu_seconds() -> tuple[float, float]:
+    """CPU seconds of this process and of its reaped children (the solve's worker processes)."""
+    t = os.times()
+    return t.user + t.system, t.children_user + t.children_system
+
+
 def run_full(system, tree, settings: Settings, workers: int, seed: int = 0) -> dict:
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, (own0, kids0) = time.perf_counter(), _cpu_seconds()
     policy = solve(system, tree, settings, seed=seed, workers=workers)
-    return {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0, "nodes": policy.summary(), "parameters": policy.num_parameters}
+    wall, (own1, kids1) = time.perf_counter() - t0, _cpu_seconds()
+    cpu = {"cpu": own1 - own0 + kids1 - kids0, "cpu_workers": kids1 - kids0}
+    return {"wall": wall, **cpu, "load": os.getloadavg()[0], "nodes": policy.summary(), "parameters": policy.num_parameters}
 
 
 def main(argv=None) -> int:
@@ -162,7 +176,7 @@ def main(argv=None) -> int:
             full = run_full(system, tree, settings, args.workers)
             entry["measured"] = full
             ratio = f", {case.paper_seconds / full['wall']:.2f}x the paper's GPU speed" if case.paper_seconds else ""
-            print(f"   measured: {full['wall']:.2f} s wall, {full['cpu']:.2f} s CPU (workers={args.workers}); paper GPU: {case.paper_seconds} s{ratio}")
+            print(f"   measured: {full['wall']:.2f} s wall, {full['cpu']:.2f} s CPU with the workers' (workers={args.workers}, load {full['load']:.2f}); paper GPU: {case.paper_seconds} s{ratio}")
             for row in full["nodes"]:
                 print(f"     {row['inputs']}({', '.join(row['states'])}): {row['iterations']} it, {row['sweeps']} sweeps, {row['seconds']:.2f} s{'' if row['converged'] else ' (max_iter)'}")
         else:

@@ -11,7 +11,8 @@ from scipy.linalg import solve_continuous_are
 
 from decomp_gym.synthesis import DecomposedPolicy, Grid, Settings, SolveInterrupted, solve
 from decomp_gym.synthesis.dynamics import rk4_step
-from decomp_gym.synthesis.policy_iteration import Subproblem
+from decomp_gym.synthesis.kernels import sweep_until
+from decomp_gym.synthesis.policy_iteration import NodeRun, Subproblem
 from decomp_gym.synthesis.sweeps import NumpySweeps
 from decomp_gym.systems import get_system
 from decomp_gym.systems.problem import ControlProblem
@@ -98,6 +99,117 @@ def test_rk4_is_fourth_order_and_holds_masked_states():
     assert np.all(clipped == 2)
 
 
+def _textbook_rk4(f, x, u, dt, limits=None, free=None):
+    """RK4 written out plainly, every k masked (the reference for the buffered implementation)."""
+    mask = np.ones(x.shape[-1]) if free is None else np.asarray(free, dtype=float)
+    k1 = f(x, u) * mask
+    k2 = f(x + 0.5 * dt * k1, u) * mask
+    k3 = f(x + 0.5 * dt * k2, u) * mask
+    k4 = f(x + dt * k3, u) * mask
+    out = x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return out if limits is None else np.clip(out, limits[:, 0], limits[:, 1])
+
+
+@pytest.mark.parametrize("name", ["biped", "manipulator", "cartpole"])
+def test_rk4_gives_the_textbook_numbers_in_either_layout(name):
+    system = get_system(name)
+    rng = np.random.default_rng(4)
+    x = rng.uniform(system.limits[:, 0], system.limits[:, 1], size=(700, system.n))
+    u = rng.uniform(system.lims[:, 0], system.lims[:, 1], size=(700, system.m))
+    rows = rng.random((700, system.n)) < 0.5
+    for free in (None, rows[0], rows):
+        expected = _textbook_rk4(system.f, x, u, system.dt, system.limits, free)
+        for order in ("C", "F"):
+            mask = None if free is None else np.asarray(free, order=order)
+            got = rk4_step(system.f, np.asarray(x, order=order), np.asarray(u, order=order), system.dt, system.limits, mask)
+            assert np.array_equal(got, expected)
+
+
+def test_rk4_survives_dynamics_that_return_their_input():
+    x = np.array([[0.5, -1.0], [2.0, 3.0]])
+    f = lambda x, u: x  # noqa: E731 - dx/dt = x, handed back as the very array it was given
+    assert np.array_equal(rk4_step(f, x, np.zeros((2, 1)), 0.1), _textbook_rk4(f, x, np.zeros((2, 1)), 0.1))
+    view = lambda x, u: x[..., ::-1]  # noqa: E731 - a view of the input
+    assert np.array_equal(rk4_step(view, x, np.zeros((2, 1)), 0.1), _textbook_rk4(view, x, np.zeros((2, 1)), 0.1))
+
+
+def _numpy_stencils(grid: Grid, x_t, dtype):
+    """The stencil arithmetic of Grid.weights_t in plain numpy, state by state."""
+    N = x_t.shape[1]
+    index = np.zeros((2**grid.ndim, N), dtype=np.int64)
+    weight = np.ones((2**grid.ndim, N), dtype=dtype)
+    size = 1
+    for k in range(grid.ndim):
+        last = int(grid.num_points[k]) - 1
+        t = np.clip((x_t[k] - grid.lower[k]) * (1.0 / grid.spacing[k]), 0.0, float(last))
+        i0 = np.minimum(t.astype(np.int64), last - 1)
+        frac = (t - i0).astype(dtype)
+        base = i0 * grid.strides[k]
+        index[size : 2 * size] = index[:size] + base + grid.strides[k]
+        index[:size] += base
+        weight[size : 2 * size] = weight[:size] * frac
+        weight[:size] *= 1 - frac
+        size *= 2
+    return index, weight
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_compiled_stencils_and_interpolation_match_numpy(dtype):
+    rng = np.random.default_rng(6)
+    for d in (1, 2, 3, 5):
+        grid = Grid(tuple(range(d)), rng.uniform(-2, 0, d), rng.uniform(0.5, 3, d), rng.integers(2, 7, d))
+        x = rng.uniform(grid.lower - 0.5, grid.upper + 0.5, size=(500, d))
+        x[:20] = grid.points()[rng.integers(0, grid.size, 20)]  # exactly on nodes, the upper faces included
+        x_t = x.T.copy()
+        index, weight = grid.weights_t(x_t, dtype)
+        ref_index, ref_weight = _numpy_stencils(grid, x_t, dtype)
+        assert weight.dtype == dtype and np.array_equal(index, ref_index) and np.array_equal(weight, ref_weight)
+        table = rng.normal(size=grid.size).astype(dtype)
+        got = grid.interpolate_t(table, x_t)
+        assert got.dtype == dtype
+        np.testing.assert_allclose(got, np.einsum("kn,kn->n", table[ref_index], ref_weight), rtol=8 * np.finfo(dtype).eps, atol=8 * np.finfo(dtype).eps)
+    with pytest.raises(ValueError, match="NaN"):
+        grid.weights_t(np.full((d, 1), np.nan))
+
+
+def _python_sweeps(index, weight, cost, value, max_sweeps, gtol):
+    """Bellman sweeps row by row in Python, each row summed from its cost (as scipy's csr_matvec sums)."""
+    value = value.copy()
+    for sweep in range(1, max_sweeps + 1):
+        new = value.copy()
+        for i in range(len(cost)):
+            total = cost[i]
+            for j, w in zip(index[i], weight[i]):
+                total = total + w * value[j]
+            new[i] = total
+        change = np.abs(new - value).max()
+        value = new
+        if gtol is not None and change < gtol:
+            return value, sweep
+    return value, max_sweeps
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_compiled_sweeps_match_the_row_sums(dtype):
+    rng = np.random.default_rng(7)
+    G, K = 40, 4
+    index = rng.integers(0, G, size=(G, K)).astype(np.int32)
+    weight = (rng.random((G, K)) * 0.99 / K).astype(dtype)
+    cost = rng.random(G).astype(dtype)
+    op = NumpySweeps(index, weight, cost)
+    v0 = rng.random(G).astype(dtype)
+    for max_sweeps, gtol in ((200, 1e-4), (15, None)):
+        got, sweeps = op.run(v0, max_sweeps, gtol)
+        ref, ref_sweeps = _python_sweeps(index, weight, cost, v0, max_sweeps, gtol)
+        assert sweeps == ref_sweeps and got.dtype == dtype and np.array_equal(got, ref)
+    assert 1 < op.run(v0, 200, 1e-4)[1] < 200
+    assert np.array_equal(op.apply(v0), _python_sweeps(index, weight, cost, v0, 1, None)[0])
+    # a NaN never passes for converged
+    bad = cost.copy()
+    bad[3] = np.nan
+    assert sweep_until(op.indptr, op.indices, op.data, bad, v0, 9, 1e30)[1] == 9
+
+
 # ---- settings --------------------------------------------------------------------------------------
 
 
@@ -181,6 +293,33 @@ def test_subproblem_reads_descendant_tables_and_zeroes_other_inputs(biped_quick)
     assert np.all(nxt[:, held] == system.goal[held])
     with pytest.raises(ValueError, match="needs solved tables"):
         Subproblem(system, node, [], biped_quick.settings)
+
+
+def test_batches_are_state_major_and_draws_are_the_generator_uniforms(biped_quick):
+    system = biped_quick.system
+    node = next(n for n in biped_quick.tree.nodes if n.inputs == (system.input_index("F_r"),))
+    sub = Subproblem(system, node, [biped_quick.solution_for("tau_l")], biped_quick.settings)
+    actions = np.random.default_rng(0).uniform(0, 2000, size=(4, 3, 1))
+    x, u = sub.batch(slice(2, 6), actions)
+    assert x.T.flags.c_contiguous and u.T.flags.c_contiguous
+    expected_x = np.tile(system.goal, (12, 1))
+    expected_x[:, list(sub.dims)] = np.repeat(sub.points[2:6], 3, axis=0)
+    expected_u = np.repeat(sub.base_input[2:6], 3, axis=0)
+    expected_u[:, sub.own] = actions.reshape(12, 1)
+    assert np.array_equal(x, expected_x) and np.array_equal(u, expected_u)
+    run = NodeRun(system, node, [biped_quick.solution_for("tau_l")], biped_quick.settings, np.random.default_rng(9))
+    twin = np.random.default_rng(9)
+    twin.uniform(run.lo, run.hi, size=(sub.grid.size, 1))  # the initial policy
+    assert np.array_equal(run.draw(slice(0, 5)), twin.uniform(run.lo, run.hi, size=(5, run.samples, 1)))
+
+
+def test_manipulator_tables_do_not_depend_on_scheduling():
+    tree = "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3)]"
+    quick = {"num_points": 5, "max_iter": 3, "max_policy_iter": 10, "num_action_samples": 3}
+    lockstep = solve("manipulator3", tree, seed=2, **quick)
+    for other in (solve("manipulator3", tree, seed=2, batch_nodes=False, **quick), solve("manipulator3", tree, seed=2, workers=2, **quick)):
+        for s1, s2 in zip(lockstep.solutions, other.solutions):
+            assert np.array_equal(s1.policy, s2.policy) and np.array_equal(s1.value, s2.value)
 
 
 def test_goal_node_has_value_zero_and_action_u0(biped_quick):

@@ -37,20 +37,58 @@ def rk4_step(
     Returns
     -------
     ndarray, shape (..., n)
+        In ``x``'s memory layout: a state-major batch (``x.T`` C-contiguous, as
+        :meth:`~decomp_gym.synthesis.policy_iteration.Subproblem.batch` builds it) stays state-major,
+        and so does every intermediate stage that ``f`` sees.
     """
     mask = None if free is None or np.all(free) else np.asarray(free, dtype=float)
-
-    def deriv(state: np.ndarray) -> np.ndarray:
-        k = f(state, u)
-        return k * mask if mask is not None else k
-
     half = 0.5 * dt
-    k1 = deriv(x)
-    k2 = deriv(x + half * k1)
-    k3 = deriv(x + half * k2)
-    k4 = deriv(x + dt * k3)
-    out = x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    k1 = f(x, u)
+    stage = _buffer(x, k1)
+    k2 = _own(f(_stage(x, half, k1, mask, stage), u), stage)
+    k3 = _own(f(_stage(x, half, k2, mask, stage), u), stage)
+    # k2 + k3 now, so that the last stage can reuse the stage buffer
+    total = np.add(k2, k3)
+    k4 = f(_stage(x, dt, k3, mask, stage), u)
+    # x + (dt / 6) (k1 + 2 (k2 + k3) + k4), in that order of operations, with the held states'
+    # derivatives zeroed: the mask (0 or 1) applied once to the sum gives the same numbers as
+    # applied to every k
+    total *= 2.0
+    total += k1
+    total += k4
+    if mask is not None:
+        total *= mask
+    total *= dt / 6.0
+    total += x
     if limits is not None:
         limits = np.asarray(limits)
-        np.clip(out, limits[:, 0], limits[:, 1], out=out)
+        np.maximum(total, limits[:, 0], out=total)
+        np.minimum(total, limits[:, 1], out=total)
+    return total
+
+
+def _own(k: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """``k``, copied if it shares memory with ``state``: f may hand back a view of its input, and the
+    next stage overwrites that buffer."""
+    return k.copy() if np.may_share_memory(k, state) else k
+
+
+def _stage(x: np.ndarray, scale: float, k: np.ndarray, mask: np.ndarray | None, out: np.ndarray) -> np.ndarray:
+    """``x + scale * (k * mask)`` into ``out``, without temporaries."""
+    if mask is None:
+        np.multiply(k, scale, out=out)
+    else:
+        np.multiply(k, mask, out=out)
+        out *= scale
+    out += x
     return out
+
+
+def _buffer(x: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """A buffer for the stages: ``x``'s memory layout when the shapes agree, so a state-major batch
+    (``x.T`` contiguous) stays contiguous through every operation."""
+    shape = np.broadcast_shapes(np.shape(x), np.shape(k))
+    dtype = np.result_type(x, k, float)
+    if np.shape(x) == shape:
+        return np.empty_like(x, dtype=dtype)
+    return np.empty(shape, dtype=dtype)

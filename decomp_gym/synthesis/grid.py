@@ -12,6 +12,8 @@ from functools import cached_property
 
 import numpy as np
 
+from . import kernels
+
 
 @dataclass(frozen=True, eq=False)
 class Grid:
@@ -168,31 +170,38 @@ class Grid:
         index, weight : ndarray, shape (2**d, N)
             Row ``c`` is corner ``c``: bit ``k`` of ``c`` set means the upper node along state ``k``.
         """
-        x_t = np.asarray(x_t, dtype=float)
+        x_t = np.ascontiguousarray(x_t, dtype=np.float64)
         if x_t.ndim != 2 or x_t.shape[0] != self.ndim:
             raise ValueError(f"weights_t needs points of shape ({self.ndim}, N), got {x_t.shape}")
         itype = np.int32 if self.size < 2**31 else np.int64
         N = x_t.shape[1]
         index = np.empty((2**self.ndim, N), dtype=itype)
         weight = np.empty((2**self.ndim, N), dtype=dtype)
-        index[0] = 0
-        weight[0] = 1
-        size = 1
-        for k in range(self.ndim):
-            # every operation runs along the N points, contiguous, whatever d is
-            last = int(self.num_points[k]) - 1
-            t = (x_t[k] - self.lower[k]) * (1.0 / self.spacing[k])
-            np.clip(t, 0.0, float(last), out=t)
-            i0 = t.astype(itype)
-            np.minimum(i0, last - 1, out=i0)
-            frac = (t - i0).astype(dtype, copy=False)
-            base = i0 * itype(self.strides[k])
-            index[size : 2 * size] = index[:size] + (base + itype(self.strides[k]))
-            index[:size] += base
-            weight[size : 2 * size] = weight[:size] * frac
-            weight[:size] *= 1 - frac
-            size *= 2
+        kernels.stencils_t(x_t, self.lower, self._inv_spacing, self._last, self.strides, index, weight)
         return index, weight
+
+    def interpolate_t(self, table: np.ndarray, x_t) -> np.ndarray:
+        """Multilinear interpolation of ``table`` (shape ``(G,)``) at ``N`` points ``x_t (d, N)``.
+
+        One compiled pass with the stencils of :meth:`weights_t` (bit for bit), without storing them:
+        the fast path for many points. Returns shape ``(N,)`` in the table's dtype.
+        """
+        table = np.ascontiguousarray(table)
+        x_t = np.ascontiguousarray(x_t, dtype=np.float64)
+        if x_t.ndim != 2 or x_t.shape[0] != self.ndim:
+            raise ValueError(f"interpolate_t needs points of shape ({self.ndim}, N), got {x_t.shape}")
+        if table.shape != (self.size,):
+            raise ValueError(f"table must have shape ({self.size},), got {table.shape}")
+        out = np.empty(x_t.shape[1], dtype=table.dtype)
+        return kernels.interpolate_t(x_t, self.lower, self._inv_spacing, self._last, self.strides, table, out)
+
+    @cached_property
+    def _inv_spacing(self) -> np.ndarray:
+        return 1.0 / self.spacing
+
+    @cached_property
+    def _last(self) -> np.ndarray:
+        return self.num_points - 1
 
     def interpolate(self, table, x) -> np.ndarray:
         """Multilinear interpolation of ``table`` (shape ``(G,)`` or ``grid.shape``, or ``(G, k)``) at ``x (..., d)``.

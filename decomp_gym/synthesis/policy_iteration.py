@@ -152,17 +152,22 @@ class Subproblem:
         quad = np.einsum("bsi,ij,bsj->bs", du, self.R_own, du)
         return self.fixed_cost[rows, None] + quad + np.einsum("bsi,bi->bs", du, self.cross[rows])
 
-    def batch(self, rows: slice, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Full states and inputs ``(b*S, n)``, ``(b*S, m)`` at grid nodes ``rows`` with own actions ``(b, S, k)``."""
-        b, S, _ = actions.shape
+    def batch(self, rows: slice, actions: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Full states and inputs ``(b*S, n)``, ``(b*S, m)`` at grid nodes ``rows`` with own actions ``(b, S, k)``.
+
+        Both are state-major in memory (their transposes are C-contiguous): every numpy operation of
+        the RK4 step then runs along the samples, and a system's ``f`` reads each state contiguously.
+        ``out``, a pair of ``(n, b*S)`` and ``(m, b*S)`` arrays, receives the transposes instead of new
+        arrays (a scheduler joins several nodes' batches this way).
+        """
+        b, S, k = actions.shape
         system = self.system
-        x = np.empty((b, S, system.n))
-        x[...] = system.goal
-        x[..., self.dims] = self.points[rows, None, :]
-        u = np.empty((b, S, system.m))
-        u[...] = self.base_input[rows, None, :]
-        u[..., self.own] = actions
-        return x.reshape(b * S, -1), u.reshape(b * S, -1)
+        xt, ut = out if out is not None else (np.empty((system.n, b * S)), np.empty((system.m, b * S)))
+        xt[...] = system.goal[:, None]
+        xt[self.dims] = np.repeat(self.points[rows].T, S, axis=1)
+        ut[...] = np.repeat(self.base_input[rows].T, S, axis=1)
+        ut[self.own] = actions.reshape(b * S, k).T
+        return xt.T, ut.T
 
     def next_states(self, rows: slice, actions: np.ndarray) -> np.ndarray:
         """One clipped RK4 step from grid nodes ``rows`` with own actions ``(b, S, k)``; returns ``(b, S, d)``."""
@@ -197,7 +202,7 @@ class NodeRun:
         G, d, k = grid.size, grid.ndim, len(sub.own)
         self.dtype = dtype = np.dtype(settings.dtype)
         self.lo, self.hi = system.lims[sub.own, 0], system.lims[sub.own, 1]
-        span = self.hi - self.lo
+        self.span = span = self.hi - self.lo
         self.max_tol = settings.u_max_tol * span
         self.mean_tol = settings.u_mean_tol * span
         self.samples = int(np.prod([settings.num_action_samples[j] for j in sub.own]))
@@ -245,7 +250,9 @@ class NodeRun:
 
     def draw(self, rows: slice) -> np.ndarray:
         """Fresh uniform actions ``(b, S, k)`` for the grid nodes ``rows``."""
-        return self.rng.uniform(self.lo, self.hi, size=(rows.stop - rows.start, self.samples, len(self.sub.own)))
+        size = (rows.stop - rows.start, self.samples, len(self.sub.own))
+        # the numbers of rng.uniform(lo, hi, size), bit for bit, without its broadcasting overhead
+        return self.lo + self.span * self.rng.random(size)
 
     def improve(self, rows: slice, actions: np.ndarray, next_full: np.ndarray) -> None:
         """Keep, at each node of ``rows``, the best sampled action if its one-step value beats ``V``.
@@ -256,10 +263,9 @@ class NodeRun:
         sub, grid = self.sub, self.grid
         b, S, _ = actions.shape
         c = sub.stage_cost(rows, actions)
-        # corner-major stencils (2**d, b*S): every numpy operation runs along the samples
-        idx, w = grid.weights_t(next_full[:, sub.dims].T, self.dtype)
+        states = np.asarray(next_full).T[sub.dims]  # (d, b*S)
         value = self.value
-        q = c + self.gamma * np.einsum("kn,kn->n", value[idx], w).reshape(b, S)
+        q = c + self.gamma * grid.interpolate_t(value, states).reshape(b, S)
         best = np.argmin(q, axis=1)
         better = q[np.arange(b), best] < value[rows]
         if rows.start <= self.goal < rows.stop:
@@ -270,7 +276,8 @@ class NodeRun:
             flat = hit * S + sel
             where = rows.start + hit
             self._new_policy[where] = actions[hit, sel]
-            self.sweeps.set_rows(where, idx[:, flat].T, w[:, flat].T * self.gamma, c[hit, sel])
+            idx, w = grid.weights_t(states[:, flat], self.dtype)
+            self.sweeps.set_rows(where, idx.T, w.T * self.gamma, c[hit, sel])
         self.seconds += time.perf_counter() - start
 
     def end_iteration(self, callback: Callable[[int, int], None] | None = None) -> bool:

@@ -241,25 +241,24 @@ def _pack(pieces, budget: int):
 
 def _step_batch(system: ControlProblem, batch) -> None:
     """Draw the actions of every piece, take one RK4 step for all of them, and let each node improve."""
+    counts = [(rows.stop - rows.start) * run.samples for run, rows in batch]
+    total = sum(counts)
+    # the pieces side by side in the state-major layout of Subproblem.batch
+    xt, ut = np.empty((system.n, total)), np.empty((system.m, total))
+    free = np.empty((system.n, total), dtype=bool) if len(batch) > 1 else batch[0][0].sub.free
     drawn = []
-    for run, rows in batch:
-        actions = run.draw(rows)
-        x, u = run.sub.batch(rows, actions)
-        drawn.append((run, rows, actions, x, u))
-    start = time.perf_counter()
-    if len(drawn) == 1:
-        _, _, _, x, u = drawn[0]
-        free = drawn[0][0].sub.free
-    else:
-        x = np.concatenate([d[3] for d in drawn])
-        u = np.concatenate([d[4] for d in drawn])
-        free = np.concatenate([np.broadcast_to(d[0].sub.free, d[3].shape) for d in drawn])
-    nxt = rk4_step(system.f, x, u, system.dt, system.limits, free)
-    elapsed = time.perf_counter() - start
-    total = len(x)
     offset = 0
-    for run, rows, actions, xs, _ in drawn:
-        count = len(xs)
-        run.seconds += elapsed * count / total
-        run.improve(rows, actions, nxt[offset : offset + count])
+    for (run, rows), count in zip(batch, counts):
+        actions = run.draw(rows)
+        cols = slice(offset, offset + count)
+        run.sub.batch(rows, actions, out=(xt[:, cols], ut[:, cols]))
+        if len(batch) > 1:
+            free[:, cols] = run.sub.free[:, None]
+        drawn.append((run, rows, actions, cols))
         offset += count
+    start = time.perf_counter()
+    nxt = rk4_step(system.f, xt.T, ut.T, system.dt, system.limits, free.T)
+    elapsed = time.perf_counter() - start
+    for (run, rows, actions, cols), count in zip(drawn, counts):
+        run.seconds += elapsed * count / total
+        run.improve(rows, actions, nxt[cols])

@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # the C loop behind scipy's CSR matvec, without the Python layer (about 5 us less per sweep)
-    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
-except ImportError:  # pragma: no cover - depends on scipy's private layout
-    _csr_matvec = None
+from .kernels import sweep_until
 
 
 class NumpySweeps:
-    """Policy evaluation on the CPU with scipy's CSR kernel.
+    """Policy evaluation on the CPU: a compiled loop over the CSR rows (:func:`~.kernels.sweep_until`).
 
     Parameters
     ----------
@@ -50,16 +47,10 @@ class NumpySweeps:
 
     def apply(self, value: np.ndarray) -> np.ndarray:
         """One sweep: ``c + P V``."""
-        if _csr_matvec is None:  # pragma: no cover - scipy without the private kernel
-            from scipy.sparse import csr_array
-
-            return self.cost + csr_array((self.data, self.indices, self.indptr), shape=(self.size, self.size)) @ value
-        out = self.cost.copy()
-        _csr_matvec(self.size, self.size, self.indptr, self.indices, self.data, value, out)
-        return out
+        return self.run(value, 1, None)[0]
 
     def run(self, value: np.ndarray, max_sweeps: int, gtol: float | None) -> tuple[np.ndarray, int]:
-        """Sweep until ``max|dV| < gtol`` or ``max_sweeps`` sweeps.
+        """Sweep until ``max|dV| < gtol`` or ``max_sweeps`` sweeps, in one compiled loop.
 
         Returns
         -------
@@ -68,17 +59,7 @@ class NumpySweeps:
             Sweeps done.
         """
         value = np.ascontiguousarray(value, dtype=self.dtype)
-        diff = np.empty_like(value)
-        for sweep in range(1, max_sweeps + 1):
-            new = self.apply(value)
-            if gtol is not None:
-                np.subtract(new, value, out=diff)
-                value = new
-                if max(diff.max(), -diff.min()) < gtol:
-                    return value, sweep
-            else:
-                value = new
-        return value, max_sweeps
+        return sweep_until(self.indptr, self.indices, self.data, self.cost, value, int(max_sweeps), -1.0 if gtol is None else float(gtol))
 
 
 def make_sweeps(index: np.ndarray, weight: np.ndarray, cost: np.ndarray, backend: str = "numpy", device: str = "cpu", copy: bool = True):
