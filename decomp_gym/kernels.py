@@ -17,7 +17,7 @@ RESIDUAL_TOL = 1e-9
 ILL_POSED = 1e13
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _block_order(A):
     """Permutation of the states into strongly connected components of ``A``'s graph, sinks first, and block starts."""
     n = A.shape[0]
@@ -55,7 +55,7 @@ def _block_order(A):
     return perm, starts[: blocks + 1]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _gauss(L, c):
     """Solve ``L y = c`` in place by partial pivoting; False when a pivot vanishes."""
     size = L.shape[0]
@@ -86,7 +86,7 @@ def _gauss(L, c):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _diagonal_block(A, C, lo, hi, X, L, c):
     """``A_II' Y + Y A_II = C_II`` for the symmetric diagonal block ``[lo, hi)``, into ``X`` (``L``, ``c``: workspace)."""
     b = hi - lo
@@ -120,7 +120,7 @@ def _diagonal_block(A, C, lo, hi, X, L, c):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _off_block(A, C, lo_i, hi_i, lo_j, hi_j, X, L, c):
     """``A_II' Y + Y A_JJ = C_IJ`` for the block ``[lo_i, hi_i) x [lo_j, hi_j)``, into ``X`` and its mirror."""
     bi, bj = hi_i - lo_i, hi_j - lo_j
@@ -223,7 +223,7 @@ def lyapunov_blocks(A, W, X, ok, tol):
         ok[b] = _lyapunov_one(A[b], W[b], X[b], tol)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _positive_definite(S):
     """Whether the symmetric part of ``S`` has a Cholesky factor."""
     n = S.shape[0]
@@ -267,7 +267,7 @@ def value_errors(A, W, P, M, err, status, tol):
         status[b] = 1 if _positive_definite(E) else 0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mm(A, B):
     out = np.zeros((A.shape[0], B.shape[1]))
     for i in range(A.shape[0]):
@@ -308,7 +308,7 @@ def _hurwitz(A):
     return 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mm_into(A, B, out):
     for i in range(A.shape[0]):
         for j in range(B.shape[1]):
@@ -321,7 +321,7 @@ def _mm_into(A, B, out):
                     out[i, j] += a * B[k, j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mtm_into(A, B, out):
     """``out = A' B``."""
     for i in range(A.shape[1]):
