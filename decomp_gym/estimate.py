@@ -301,6 +301,18 @@ def _shape_cached(groups, parents) -> Shape:
     return shape
 
 
+def _unique_rows(rows: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distinct rows of a (B, k) array of ``bits``-bit masks: ``(unique, first index, inverse)``."""
+    if len(rows) == 1:
+        return rows, np.zeros(1, dtype=np.intp), np.zeros(1, dtype=np.intp)
+    if bits * rows.shape[1] <= 62:
+        packed = (rows << (bits * np.arange(rows.shape[1], dtype=np.int64))).sum(axis=1)
+        _, first, inverse = np.unique(packed, return_index=True, return_inverse=True)
+        return rows[first], first, inverse.reshape(-1)
+    unique, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    return unique, first, inverse.reshape(-1)
+
+
 @dataclass(frozen=True, eq=False)
 class _Job:
     """Distinct sub-trees of one (block, group) waiting for their CARE: table rows, children's gain sum, states."""
@@ -471,8 +483,7 @@ class Evaluator:
                     continue
                 for g in shape.levels[height]:
                     order = list(shape.order[g])
-                    unique, first, back = np.unique(masks[:, order], axis=0, return_index=True, return_inverse=True)
-                    inverse[(k, g)] = back.reshape(-1)
+                    unique, first, inverse[(k, g)] = _unique_rows(masks[:, order], n)
                     gains = np.zeros((len(unique), m, n))
                     ok = np.ones(len(unique), dtype=bool)
                     tables[(k, g)] = gains, ok
@@ -549,9 +560,11 @@ class Evaluator:
         bits = (K.shape[0], n)
         masks = np.concatenate([job.state_masks for job in parts])
         X = np.flatnonzero(((masks[:, None] >> np.arange(n)) & 1).ravel()).reshape(bits[0], d) % n
-        U = np.concatenate([np.broadcast_to(np.array(blocks[job.block][0].groups[job.group], dtype=np.intp), (len(job.rows), len(blocks[job.block][0].groups[job.group]))) for job in parts])
-        A_v = np.concatenate([np.broadcast_to(self._linearised(blocks[job.block][0].below[job.group])[0], (len(job.rows), n, n)) for job in parts])
-        B_v = np.concatenate([np.broadcast_to(self._linearised(blocks[job.block][0].below[job.group])[1], (len(job.rows), n, system.m)) for job in parts])
+        counts = [len(job.rows) for job in parts]
+        U = np.repeat(np.array([blocks[job.block][0].groups[job.group] for job in parts], dtype=np.intp), counts, axis=0)
+        linear = [self._linearised(blocks[job.block][0].below[job.group]) for job in parts]
+        A_v = np.repeat(np.stack([pair[0] for pair in linear]), counts, axis=0)
+        B_v = np.repeat(np.stack([pair[1] for pair in linear]), counts, axis=0)
         b = np.arange(len(K))[:, None, None]
         A_full = A_v - B_v @ K
         Q_full = system.Q + np.swapaxes(K, 1, 2) @ system.R @ K

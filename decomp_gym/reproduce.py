@@ -3,8 +3,8 @@
 :func:`reproduce` writes ``DIR/report.md`` and PNGs next to it (matplotlib, Agg), one section at a time:
 
 1. Fig. 2: the decomposition counts ``N(n, m)`` (exact integers, :func:`decomp_gym.combinatorics.count`).
-2. Certified optima: the exhaustive search (cart-pole and biped always, the manipulator in the full run
-   only; the quadcopter is never certified).
+2. Certified optima: the exhaustive search (cart-pole and biped always; the manipulator and the
+   quadcopter in the full run only, a few minutes and about 20 minutes on two cores).
 3. Table II: every search method, several runs per system (:func:`decomp_gym.agents.experiment.run_experiment`),
    beside the certified optima and the paper's figures.
 4. Tables III-V: the best decomposition per method and robot, and the paper's trees scored by our estimator.
@@ -75,7 +75,7 @@ QUICK_SECONDS: dict[str, float] = {"cartpole": 3.0, "biped": 8.0, "manipulator":
 """Search budget per run in ``--quick`` (the full run uses the paper's, 300/600/1200 s; 10 s for others)."""
 
 EXHAUSTIVE_QUICK = ("cartpole", "biped")
-EXHAUSTIVE_FULL = ("cartpole", "biped", "manipulator")
+EXHAUSTIVE_FULL = ("cartpole", "biped", "manipulator", "quadcopter")
 
 #: Coarse DP settings of the closed-loop studies (the coupled manipulator tree's 4-D nodes need them on a CPU).
 MANIP_COARSE = {"num_points": [9, 9, 9, 9, 7, 7, 7, 7], "num_action_samples": [6, 4, 3, 2], "max_policy_iter": 100, "gtol": None}
@@ -331,7 +331,7 @@ def section_optima(ctx: Context) -> str:
         system = _system(name)
         total = count(system.n, system.m)
         if name not in wanted:
-            why = "skipped in --quick (about 10+ min on two cores); run without --quick" if name.startswith("manipulator") else f"not certified: {total:,} trees are too many to score here"
+            why = f"skipped in --quick ({total:,} trees, minutes on two cores); run without --quick" if cfg.quick else "not certified in this run"
             rows.append([name, f"{total:,}", "no", "-", "-", "-", why])
             continue
         ctx.say(f"exhaustive {name}: {total:,} trees")

@@ -54,6 +54,23 @@ def test_paper_figures(systems, scorer):
     assert est.f_err == pytest.approx(-math.expm1(-ref.eps), rel=1e-12)
 
 
+QUADCOPTER_CERTIFIED = "[pi_{T}(z, dz), pi_{F_phi}(z, phi, dy, dz, dphi, pi_{T}), pi_{F_theta}(z, phi, theta, dx, dy, dz, dphi, dtheta, pi_{F_phi}), pi_{F_psi}(psi, dpsi)]"
+
+
+@pytest.mark.parametrize("scorer", ["reference", "evaluator"])
+def test_quadcopter_certified_optimum_is_exact_and_beats_the_papers_ga_tree(systems, scorer):
+    """The optimum of `decomp-gym exhaustive quadcopter` (all 121,645,676 trees): a cascade
+    T -> F_phi -> F_theta beside F_psi, exact like the paper's GA tree but cheaper (F_comp 6.469e-8
+    against 6.587e-8). Both scorers must agree on it."""
+    score = estimate if scorer == "reference" else (lambda s, t: Evaluator(s)(t))
+    quad = systems["quadcopter"]
+    best = score(quad, parse_tree(QUADCOPTER_CERTIFIED, quad))
+    paper = score(quad, parse_tree(QUADCOPTER_GA, quad))
+    assert best.stable and abs(best.err_lqr) < 1e-12
+    assert best.fitness == pytest.approx(2.93162e-20, rel=1e-5)
+    assert best.fitness < paper.fitness == pytest.approx(2.98531e-20, rel=1e-5)
+
+
 def test_policy_parameter_counts(systems):
     quad = systems["quadcopter"]
     assert parse_tree(QUADCOPTER_GA, quad).num_policy_parameters(quad.num_points) == 14_817_796
