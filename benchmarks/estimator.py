@@ -48,23 +48,30 @@ def time_reference(system, trees) -> float:
     return len(trees) / (time.perf_counter() - start)
 
 
-def time_blocks(system, min_trees: int, seed: int) -> float:
-    """Trees per second of the exhaustive path (one core) on randomly chosen (partition, shape) tasks."""
+def time_blocks(system, min_trees: int, seed: int, chunk: int = 8192) -> float:
+    """Trees per second of the exhaustive path (one core, no pruning), on chunks drawn like its work.
+
+    Tasks are drawn with probability proportional to their tree counts, and each gives one chunk
+    of ``chunk`` consecutive trees in the order the exhaustive search scores them (by ``F_comp``).
+    """
     exhaustive_module._init_worker(system)
+    evaluator = exhaustive_module._WORKER["evaluator"]
     tasks = exhaustive_module._tasks(system.n, system.m)
+    sizes = np.array([t[3] for t in tasks], dtype=float)
     rng = np.random.default_rng(seed)
-    order = rng.permutation(len(tasks))
     done = 0
-    start = time.perf_counter()
-    for i in order:
-        task = tasks[i]
-        if task[3] > 4 * min_trees:
-            continue
-        count, *_ = exhaustive_module._score_task(task, 10)
-        done += count
-        if done >= min_trees:
-            break
-    return done / (time.perf_counter() - start)
+    elapsed = 0.0
+    while done < min_trees:
+        task = tasks[rng.choice(len(tasks), p=sizes / sizes.sum())]
+        shape, _, masks = exhaustive_module.task_masks(task, system.n)
+        order = np.argsort(evaluator.f_comp_block(shape, masks), kind="stable")
+        start = rng.integers(0, max(1, len(order) - chunk + 1))
+        block = masks[order[start : start + chunk]]
+        began = time.perf_counter()
+        evaluator.evaluate_block(shape, block)
+        elapsed += time.perf_counter() - began
+        done += len(block)
+    return done / elapsed
 
 
 def main() -> None:

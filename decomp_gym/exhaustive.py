@@ -139,6 +139,18 @@ def _init_worker(system: ControlProblem) -> None:
     _WORKER["limits"] = threadpool_limits(1)
 
 
+def task_masks(task, n: int) -> tuple[Shape, np.ndarray, np.ndarray]:
+    """The trees of one task: its :class:`Shape`, the state labels (T, n) and own-state bitmasks (T, r)."""
+    r, groups, parents, _ = task
+    labels_all = combinatorics._all_labels(n, r)
+    valid = np.ones(len(labels_all), dtype=bool)
+    for leaf in combinatorics.leaf_groups(parents):
+        valid &= (labels_all == leaf).any(axis=1)
+    labels = labels_all[valid]
+    weights = np.int64(1) << np.arange(n, dtype=np.int64)
+    return Shape.of(groups, parents), labels, np.stack([(labels == g) @ weights for g in range(r)], axis=1)
+
+
 def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = math.inf, prune: bool = True, chunk: int = 8192):
     """Score one (partition, shape) task.
 
@@ -155,15 +167,7 @@ def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = m
     """
     evaluator: Evaluator = _WORKER["evaluator"]
     r, groups, parents, _ = task
-    n = evaluator.system.n
-    shape = Shape.of(groups, parents)
-    labels_all = combinatorics._all_labels(n, r)
-    valid = np.ones(len(labels_all), dtype=bool)
-    for leaf in combinatorics.leaf_groups(parents):
-        valid &= (labels_all == leaf).any(axis=1)
-    labels = labels_all[valid]
-    weights = np.int64(1) << np.arange(n, dtype=np.int64)
-    masks_all = np.stack([(labels == g) @ weights for g in range(r)], axis=1)
+    shape, labels, masks_all = task_masks(task, evaluator.system.n)
     floor = -math.expm1(-evaluator.ref.eps)
     if prune:
         comp_all = evaluator.f_comp_block(shape, masks_all)

@@ -255,7 +255,10 @@ def _care_scipy(A, B, Q, R, tol) -> tuple[np.ndarray, bool]:
         if not np.all(np.isfinite(A_cl)) or np.linalg.eigvals(A_cl).real.max() >= 0:
             break
         try:
-            P_next = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(Q + K.T @ R @ K))
+            with warnings.catch_warnings():
+                # scipy warns, then perturbs, on near-singular equations; the residual check below judges.
+                warnings.simplefilter("ignore", RuntimeWarning)
+                P_next = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(Q + K.T @ R @ K))
         except (np.linalg.LinAlgError, ValueError):
             break
         P = 0.5 * (P_next + P_next.T)
