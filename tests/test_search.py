@@ -7,6 +7,7 @@ cache held (its budget counts the trees it looked at), so this only makes the te
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -218,21 +219,23 @@ def test_results_file_round_trip_and_corruption(tmp_path, cartpole):
         SearchResult.load(tmp_path / "missing.json")
 
 
-def _interrupt_after(seconds: float) -> threading.Timer:
+@contextlib.contextmanager
+def _ctrl_c_after(seconds: float):
+    """Send this process SIGINT after ``seconds``, with Python's handler installed meanwhile: a runner
+    started in the background inherits SIGINT as ignored, and Ctrl-C must reach Python here."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(seconds, os.kill, args=(os.getpid(), signal.SIGINT))
     timer.start()
-    return timer
-
-
-def test_ctrl_c_keeps_the_result(tmp_path):
-    # A runner started in the background inherits SIGINT as ignored; Ctrl-C must reach Python here.
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    timer = _interrupt_after(1.0)
     try:
-        result = ga_search(get_system("manipulator3"), Budget(seconds=60), seed=0)
+        yield
     finally:
         timer.cancel()
         signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_keeps_the_result(tmp_path):
+    with _ctrl_c_after(1.0):
+        result = ga_search(get_system("manipulator"), Budget(seconds=60), seed=0)
     assert result.interrupted and result.unique > 0 and result.seconds < 30
     loaded = SearchResult.load(result.save(tmp_path / "r.json"))
     assert loaded.interrupted and loaded.best == result.best
@@ -298,11 +301,9 @@ def test_cli_bad_input_exits_2(argv, monkeypatch, capsys):
 
 def test_cli_ctrl_c_saves_the_result(tmp_path, monkeypatch, capsys):
     out = tmp_path / "res.json"
-    timer = _interrupt_after(1.5)
-    try:
-        code = _main(monkeypatch, ["search", "manipulator3", "--method", "random", "--seconds", "60", "--out", str(out), "--no-progress"])
-    finally:
-        timer.cancel()
+    # The 4-link arm: a random search could exhaust manipulator3's 10,512 trees before the interrupt.
+    with _ctrl_c_after(1.5):
+        code = _main(monkeypatch, ["search", "manipulator", "--method", "random", "--seconds", "60", "--out", str(out), "--no-progress"])
     assert code == 130
     result = SearchResult.load(out)
     assert result.interrupted and result.unique > 0
@@ -360,11 +361,8 @@ def test_load_optima_errors(tmp_path):
 
 
 def test_experiment_ctrl_c_keeps_finished_and_running_runs(tmp_path):
-    timer = _interrupt_after(2.5)
-    try:
-        experiment = run_experiment(["manipulator3"], ["random"], runs=3, seconds=60, workers=2, out=tmp_path)
-    finally:
-        timer.cancel()
+    with _ctrl_c_after(2.5):
+        experiment = run_experiment(["manipulator"], ["random"], runs=3, seconds=60, workers=2, out=tmp_path)
     assert experiment.interrupted
     assert len(experiment.runs) == 2 and all(r.interrupted and r.unique > 0 for _, r in experiment.runs)
     assert experiment.rows[0].runs == 2 and experiment.rows[0].interrupted == 2
