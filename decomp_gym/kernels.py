@@ -269,13 +269,8 @@ def value_errors(A, W, P, M, err, status, tol):
 
 @njit(cache=True)
 def _mm(A, B):
-    out = np.zeros((A.shape[0], B.shape[1]))
-    for i in range(A.shape[0]):
-        for k in range(A.shape[1]):
-            a = A[i, k]
-            if a != 0.0:
-                for j in range(B.shape[1]):
-                    out[i, j] += a * B[k, j]
+    out = np.empty((A.shape[0], B.shape[1]))
+    _mm_into(A, B, out)
     return out
 
 
@@ -316,20 +311,6 @@ def _mm_into(A, B, out):
     for i in range(A.shape[0]):
         for k in range(A.shape[1]):
             a = A[i, k]
-            if a != 0.0:
-                for j in range(B.shape[1]):
-                    out[i, j] += a * B[k, j]
-
-
-@njit(cache=True)
-def _mtm_into(A, B, out):
-    """``out = A' B``."""
-    for i in range(A.shape[1]):
-        for j in range(B.shape[1]):
-            out[i, j] = 0.0
-    for k in range(A.shape[0]):
-        for i in range(A.shape[1]):
-            a = A[k, i]
             if a != 0.0:
                 for j in range(B.shape[1]):
                     out[i, j] += a * B[k, j]
@@ -398,7 +379,7 @@ def _sda(A, G, H, slow_pole):
     Hk = np.empty((n, n))
     _mm_into(W_inv, G, T1)
     _mm_into(T1, Ag_invT, Gk)
-    _mtm_into(W_inv, H, T1)
+    _mm_into(W_inv.T, H, T1)
     _mm_into(T1, Ag_inv, Hk)
     Gk *= 2 * gamma
     Hk *= 2 * gamma
@@ -422,7 +403,7 @@ def _sda(A, G, H, slow_pole):
         Gk += T2
         # Hk += E' Minv' Hk E
         _mm_into(Minv, E, T1)
-        _mtm_into(T1, Hk, T2)
+        _mm_into(T1.T, Hk, T2)
         _mm_into(T2, E, T1)
         change = 0.0
         top = 0.0
