@@ -56,17 +56,24 @@ def _block_order(A):
 
 
 @njit(cache=True)
+def _pivot_row(M, k):
+    """Row of the largest ``|M[i, k]|`` for ``i >= k`` (partial pivoting); -1 when that is 0 or not finite."""
+    p = k
+    best = abs(M[k, k])
+    for i in range(k + 1, M.shape[0]):
+        if abs(M[i, k]) > best:
+            best = abs(M[i, k])
+            p = i
+    return p if best > 0.0 and np.isfinite(best) else -1
+
+
+@njit(cache=True)
 def _gauss(L, c):
     """Solve ``L y = c`` in place by partial pivoting; False when a pivot vanishes."""
     size = L.shape[0]
     for k in range(size):
-        p = k
-        best = abs(L[k, k])
-        for i in range(k + 1, size):
-            if abs(L[i, k]) > best:
-                best = abs(L[i, k])
-                p = i
-        if not best > 0.0 or not np.isfinite(best):
+        p = _pivot_row(L, k)
+        if p < 0:
             return False
         if p != k:
             for j in range(k, size):
@@ -325,13 +332,8 @@ def _inverse_into(A, out, work):
             work[i, j] = A[i, j]
             out[i, j] = 1.0 if i == j else 0.0
     for k in range(n):
-        p = k
-        best = abs(work[k, k])
-        for i in range(k + 1, n):
-            if abs(work[i, k]) > best:
-                best = abs(work[i, k])
-                p = i
-        if not best > 0.0 or not np.isfinite(best):
+        p = _pivot_row(work, k)
+        if p < 0:
             return False
         if p != k:
             for j in range(n):
