@@ -230,14 +230,6 @@ def _safe_inv(Z: np.ndarray) -> np.ndarray:
     return out
 
 
-def _hurwitz(Acl: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    out = np.zeros(len(Acl), dtype=bool)
-    idx = np.flatnonzero(mask)
-    if idx.size:
-        out[idx] = np.linalg.eigvals(Acl[idx]).real.max(axis=1) < 0
-    return out
-
-
 def _care_scipy(A, B, Q, R, tol) -> tuple[np.ndarray, bool]:
     n = A.shape[0]
     try:
