@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 
 from decomp_gym import cli
-from decomp_gym import reproduce as rep
+from decomp_gym import report as rep
+from decomp_gym.report import sections as rep_sections
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -179,7 +180,7 @@ def test_failing_section_is_reported_and_interrupt_keeps_finished_sections(tmp_p
     def stop(ctx):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(rep, "_sections", lambda config: [("Broken", boom), ("Counts", rep.section_counts), ("Stopped", stop), ("Never", rep.section_counts)])
+    monkeypatch.setattr(rep, "_sections", lambda config: [("Broken", boom), ("Counts", rep_sections.section_counts), ("Stopped", stop), ("Never", rep_sections.section_counts)])
     config = rep.Config.make(tmp_path, quick=True, systems=["cartpole"], progress=False)
     with pytest.raises(KeyboardInterrupt):
         rep.reproduce(config)

@@ -183,7 +183,7 @@ def test_compare_values_against_the_joint_policy(cartpole, cartpole_dp):
 def _cli(argv: list[str]) -> int:
     """Run the sub-commands through the main CLI's parser and error handling."""
     from decomp_gym import cli
-    from decomp_gym.cli_synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
+    from decomp_gym.cli.synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

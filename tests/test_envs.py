@@ -437,7 +437,7 @@ def test_cli_render_writes_png(tmp_path):
 
     import matplotlib.image
 
-    from decomp_gym.cli_render import add_render_parser
+    from decomp_gym.cli.render import add_render_parser
 
     parser = argparse.ArgumentParser()
     add_render_parser(parser.add_subparsers(dest="command"))

@@ -175,7 +175,7 @@ def test_interrupt_keeps_what_was_found():
 def test_registered_for_the_cli_and_the_experiment(tmp_path, capsys):
     assert METHODS["mcts"] is mcts_search and get_method("mcts") is mcts_search
     from decomp_gym import cli
-    from decomp_gym.cli_search import add_search_parser
+    from decomp_gym.cli.search import add_search_parser
 
     parser = cli._Parser(prog="decomp-gym")
     add_search_parser(parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser))

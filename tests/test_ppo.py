@@ -77,7 +77,7 @@ def test_settings_are_checked():
 
 def test_cli_train_ppo(tmp_path, capsys):
     from decomp_gym import cli
-    from decomp_gym.cli_rl import add_train_ppo_parser
+    from decomp_gym.cli.rl import add_train_ppo_parser
 
     parser = cli._Parser(prog="decomp-gym")
     add_train_ppo_parser(parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser))

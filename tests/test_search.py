@@ -20,7 +20,7 @@ import pytest
 from decomp_gym import cli
 from decomp_gym.agents import METHODS, Budget, GASettings, NSGA2Settings, ParetoArchive, ProgressInfo, SearchResult, best_fitness, ga_search, nsga2_search, random_search
 from decomp_gym.agents.experiment import load_optima, run_experiment, time_to_best
-from decomp_gym.cli_search import add_experiment_parser, add_search_parser
+from decomp_gym.cli.search import add_experiment_parser, add_search_parser
 from decomp_gym.combinatorics import enumerate_all
 from decomp_gym.estimate import Evaluator
 from decomp_gym.systems import get_system

@@ -20,7 +20,7 @@ import textwrap
 from pathlib import Path
 from typing import Sequence
 
-from .tree import InputTree, Node
+from ..tree import InputTree, Node
 
 
 def add_show_parser(sub) -> argparse.ArgumentParser:
@@ -75,7 +75,7 @@ def subproblems(system, tree: InputTree) -> list[dict]:
 
 def describe(system, tree: InputTree) -> dict:
     """Everything ``show`` prints, as a JSON-ready object."""
-    from .estimate import estimate
+    from ..estimate import estimate
 
     est = estimate(system, tree)
     return {
@@ -194,7 +194,7 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
 
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``show``."""
-    from .cli import load_system, read_tree
+    from .common import load_system, read_tree
 
     system = load_system(args.system)
     tree = read_tree(system, args.tree)

@@ -16,23 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .common import load_system, read_tree
+
 _FORMATTER = argparse.RawDescriptionHelpFormatter
-
-
-def _system(name: str):
-    from .systems import get_system
-
-    return get_system(name)
-
-
-def _tree(system, text: str):
-    from .tree import InputTree, parse_tree
-
-    if text.strip().lower() in ("joint", "undecomposed"):
-        return InputTree.undecomposed(system.n, system.m)
-    if not text.lstrip().startswith(("[", "{", "pi_", "π")) and os.path.isfile(text):
-        text = Path(text).read_text()
-    return parse_tree(text, system)
 
 
 def _gtol(text: str):
@@ -133,10 +119,10 @@ class _Bar:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     """Handler of ``solve``."""
-    from .synthesis import SolveInterrupted, solve
+    from ..synthesis import SolveInterrupted, solve
 
-    system = _system(args.system)
-    tree = _tree(system, args.tree)
+    system = load_system(args.system)
+    tree = read_tree(system, args.tree, allow_joint=True)
     options = _solve_options(args, system)
     out = Path(args.out)
     if out.parent and not out.parent.exists():
@@ -169,11 +155,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _policy(system, text: str):
-    from .closedloop import lqr_policy
+    from ..closedloop import lqr_policy
 
     if text.lower() == "lqr":
         return lqr_policy(system)
-    from .synthesis import DecomposedPolicy
+    from ..synthesis import DecomposedPolicy
 
     if not os.path.isfile(text):
         raise FileNotFoundError(f"no policy file {text!r} (pass a .npz from 'decomp-gym solve', or 'lqr')")
@@ -189,7 +175,7 @@ def _env_factory(system):
     try:
         import gymnasium
 
-        from . import envs as _envs
+        from .. import envs as _envs
 
         _envs.register_envs()
         base = system.name.rstrip("0123456789") if system.name.startswith("manipulator") else system.name
@@ -204,7 +190,7 @@ def _env_factory(system):
 
 def _state(system, values, seed: int) -> np.ndarray:
     if values is None:
-        from .closedloop import sample_states
+        from ..closedloop import sample_states
 
         return sample_states(system, 1, seed, "state_bounds")[0]
     if len(values) != system.n:
@@ -250,9 +236,9 @@ def add_rollout_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_rollout(args: argparse.Namespace) -> int:
     """Handler of ``rollout``."""
-    from .closedloop import plot_trajectories, rollout, simulate_one
+    from ..closedloop import plot_trajectories, rollout, simulate_one
 
-    system = _system(args.system)
+    system = load_system(args.system)
     policy = _policy(system, args.policy)
     x0 = _state(system, args.state, args.seed)
     if not args.seconds > 0:
@@ -305,9 +291,9 @@ def add_basin_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_basin(args: argparse.Namespace) -> int:
     """Handler of ``basin``."""
-    from .closedloop import basin, basin_slice, plot_basin
+    from ..closedloop import basin, basin_slice, plot_basin
 
-    system = _system(args.system)
+    system = load_system(args.system)
     policy = _policy(system, args.policy)
     if args.samples < 1:
         raise ValueError(f"--samples must be a positive integer, got {args.samples}")

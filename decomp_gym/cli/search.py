@@ -25,7 +25,7 @@ import json
 import math
 import sys
 
-from .cli_types import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 SEARCH_DEFAULT_SCALE = 0.1
 """Share of the paper's budget a search gets when no budget is given."""

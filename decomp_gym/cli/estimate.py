@@ -1,47 +1,19 @@
-"""The ``decomp-gym`` command: one entry point with sub-commands."""
+"""The ``count``, ``estimate`` and ``exhaustive`` sub-commands of ``decomp-gym``."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
-from . import combinatorics
-
-
-class CliError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        raise CliError(message)
+from .. import combinatorics
+from .common import CliError, load_system, read_tree
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
     print(combinatorics.count(args.n, args.m))
     return 0
-
-
-def load_system(name: str):
-    """The registered system called ``name`` (errors list the known names)."""
-    from .systems import get_system
-
-    return get_system(name)
-
-
-def read_tree(system, text: str):
-    """A tree from JSON text, a JSON file, or the paper's notation."""
-    from .tree import parse_tree
-
-    candidate = Path(text)
-    if len(text) < 4096 and not text.lstrip().startswith(("[", "{", "pi_", "π")):
-        if candidate.is_file():
-            return parse_tree(candidate.read_text(), system)
-        raise FileNotFoundError(f"tree {text!r} is neither a tree (JSON or paper notation) nor an existing file")
-    return parse_tree(text, system)
 
 
 def _estimate_object(system, tree, estimate) -> dict:
@@ -57,7 +29,7 @@ def _print_estimate(system, tree, estimate, as_json: bool) -> None:
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
-    from .estimate import Evaluator
+    from ..estimate import Evaluator
 
     system = load_system(args.system)
     evaluator = Evaluator(system)
@@ -85,8 +57,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
-    from .exhaustive import exhaustive
-    from .progress import progress_bar
+    from ..exhaustive import exhaustive
+    from ..progress import progress_bar
     from decomp_gym.agents.result import write_json_atomic
 
     system = load_system(args.system)
@@ -111,10 +83,8 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
     return 0 if result.complete else 130
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every sub-command."""
-    parser = _Parser(prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def add_estimate_parsers(sub) -> None:
+    """Add ``count``, ``estimate`` and ``exhaustive`` to the sub-command action ``sub``."""
     p = sub.add_parser("count", help="print N(n, m), the number of decompositions", description="Print N(n, m) exactly.\n\nexample: decomp-gym count 10 4", formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("n", type=int, help="number of states")
     p.add_argument("m", type=int, help="number of inputs")
@@ -148,36 +118,3 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_exhaustive)
-
-    from .cli_render import add_render_parser
-    from .cli_reproduce import add_reproduce_parser
-    from .cli_rl import add_train_ppo_parser
-    from .cli_show import add_show_parser
-    from .cli_search import add_experiment_parser, add_search_parser
-    from .cli_synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
-
-    for add in (add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):
-        add(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; user errors print one line on stderr and return 2."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-        return int(args.handler(args) or 0)
-    except (CliError, ValueError, TypeError, FileNotFoundError, KeyError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"decomp-gym: error: {message}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("decomp-gym: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # output piped into head or similar
-        sys.stderr.close()
-        return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -18,7 +18,7 @@ import json
 import math
 import sys
 
-from .cli_types import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
 def add_train_ppo_parser(sub) -> argparse.ArgumentParser:

@@ -4,7 +4,7 @@
     Regenerates Fig. 2 (the decomposition counts), the certified optima, table II (every search method,
     several runs per system), tables III-V (the best decompositions, with the paper's trees scored by our
     estimator), the DP policy compute times and the closed-loop figures into DIR/report.md with PNGs
-    (see :mod:`decomp_gym.reproduce`). ``--quick`` uses short budgets and coarse grids (under 10 minutes on
+    (see :mod:`decomp_gym.report`). ``--quick`` uses short budgets and coarse grids (under 10 minutes on
     two cores); the full run uses the paper's budgets (300/600/1200 s, 5 runs) and certifies the
     manipulator's optimum too (hours). report.md is rewritten after every section, so Ctrl-C keeps the
     finished ones (exit status 130); a failing section is reported in the file.
@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli_types import positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
 def add_reproduce_parser(sub) -> argparse.ArgumentParser:
@@ -48,7 +48,7 @@ def add_reproduce_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Handler of ``reproduce``."""
-    from .reproduce import Config, reproduce
+    from ..report import Config, reproduce
 
     config = Config.make(
         args.out,

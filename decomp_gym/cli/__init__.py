@@ -1,0 +1,50 @@
+"""The ``decomp-gym`` command: one entry point with sub-commands, one module per command group."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .common import CliError, _Parser, load_system, read_tree
+
+__all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every sub-command."""
+    parser = _Parser(prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    from .estimate import add_estimate_parsers
+    from .render import add_render_parser
+    from .reproduce import add_reproduce_parser
+    from .rl import add_train_ppo_parser
+    from .show import add_show_parser
+    from .search import add_experiment_parser, add_search_parser
+    from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
+
+    for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; user errors print one line on stderr and return 2."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return int(args.handler(args) or 0)
+    except (CliError, ValueError, TypeError, FileNotFoundError, KeyError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"decomp-gym: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("decomp-gym: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into head or similar
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

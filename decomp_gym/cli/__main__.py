@@ -1,0 +1,7 @@
+"""``python -m decomp_gym.cli``: the same command as ``decomp-gym``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

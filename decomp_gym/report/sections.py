@@ -1,0 +1,337 @@
+"""The report's sections: each takes the shared :class:`~decomp_gym.report.Context` and returns Markdown."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from . import markdown as md
+from .paper import EXHAUSTIVE_FULL, EXHAUSTIVE_QUICK, MANIP_COARSE, PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUAD_COARSE, ROBOTS
+
+if TYPE_CHECKING:
+    from . import Config, Context
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _system(name: str):
+    from decomp_gym.systems import get_system
+
+    return get_system(name)
+
+
+def _mode(config: Config) -> str:
+    return "**quick run** (short budgets, coarse grids)" if config.quick else "full run (the paper's budgets)"
+
+
+
+
+# ---- section 1: Fig. 2 -----------------------------------------------------------------------------
+
+
+def section_counts(ctx: Context) -> str:
+    """Fig. 2: ``N(n, m)`` for n = 1..12 and m = 2..6, log scale, the robots marked; a table of exact values."""
+    from decomp_gym.combinatorics import count
+
+    ns, ms = range(1, 13), range(2, 7)
+    values = {(n, m): count(n, m) for n in ns for m in ms}
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for m in ms:
+        ax.semilogy(list(ns), [max(values[n, m], 1) for n in ns], "o-", ms=3, label=f"m = {m} inputs")
+    for name, (n, m) in ROBOTS.items():
+        ax.semilogy([n], [values[n, m]], "k*", ms=12)
+        ax.annotate(f"{name}\n{values[n, m]:,}", (n, values[n, m]), textcoords="offset points", xytext=(8, -24), fontsize=8)
+    ax.set_xlabel("n (state variables)")
+    ax.set_ylabel("N(n, m) decompositions")
+    ax.set_title("Number of decompositions (exact counts)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(ctx.out / "fig2_counts.png", dpi=120)
+    plt.close(fig)
+    rows = [[str(n)] + [f"{values[n, m]:,}" for m in ms] for n in ns]
+    robots = ", ".join(f"{k} (n={n}, m={m}): {values[n, m]:,}" for k, (n, m) in ROBOTS.items())
+    return (
+        md.image("fig2_counts.png", "Fig. 2: N(n, m), the number of decompositions, log scale; stars mark the three robots")
+        + f"\nThe robots: {robots}.\n\n"
+        + md.table(["n \\ m"] + [str(m) for m in ms], rows)
+    )
+
+
+# ---- section 2: certified optima -------------------------------------------------------------------
+
+
+def section_optima(ctx: Context) -> str:
+    """The exhaustive search of the small systems: the certified optimum per system."""
+    from decomp_gym.combinatorics import count
+    from decomp_gym.exhaustive import exhaustive
+
+    cfg = ctx.config
+    wanted = EXHAUSTIVE_QUICK if cfg.quick else EXHAUSTIVE_FULL
+    rows = []
+    notes = []
+    for name in cfg.systems:
+        system = _system(name)
+        total = count(system.n, system.m)
+        if name not in wanted:
+            why = f"skipped in --quick ({total:,} trees, minutes on two cores); run without --quick" if cfg.quick else "not certified in this run"
+            rows.append([name, f"{total:,}", "no", "-", "-", "-", why])
+            continue
+        ctx.say(f"exhaustive {name}: {total:,} trees")
+        result = exhaustive(system, top=1, workers=cfg.workers)
+        if not result.complete:
+            ctx.interrupted = True
+        best = result.optimum
+        ctx.optima[name] = {"fitness": best.estimate.fitness, "err_lqr": best.estimate.err_lqr, "tree": best.tree.notation(system), "complete": result.complete}
+        rows.append([name, f"{total:,}", "yes" if result.complete else "INCOMPLETE", md.num(best.estimate.fitness), md.num(best.estimate.err_lqr), md.code(best.tree.notation(system)), f"{result.seconds:.1f} s"])
+    if not cfg.exhaustive:
+        notes.append("The exhaustive search was switched off for this run; no optimum is certified.")
+    body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F.\n\n"
+    body += md.table(["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows)
+    return body + ("\n" + "\n".join(notes) + "\n" if notes else "")
+
+
+# ---- section 3: Table II ---------------------------------------------------------------------------
+
+
+def section_search(ctx: Context) -> str:
+    """Table II: every method over several runs per system, beside the certified optima and the paper."""
+    from decomp_gym.agents.experiment import run_experiment
+
+    cfg = ctx.config
+    methods = cfg.search_methods()
+    optima = {s: v["fitness"] for s, v in ctx.optima.items() if v.get("complete")}
+    total = len(cfg.systems) * len(methods) * cfg.runs
+    done = [0]
+
+    def on_run(spec, result) -> None:
+        done[0] += 1
+        ctx.say(f"search run {done[0]}/{total}: {spec.method} on {spec.system}, seed {spec.seed}: {result.unique:,} unique")
+
+    ctx.say(f"search: {total} runs of {', '.join(f'{s} {cfg.seconds[s]:g} s' for s in cfg.systems)}")
+    experiment = run_experiment(cfg.systems, methods, cfg.runs, dict(cfg.seconds), seed0=cfg.seed, optima=optima, out=ctx.out / "experiment", workers=cfg.workers, on_run=on_run)
+    ctx.experiment = experiment
+    rows = []
+    for row in experiment.rows:
+        opt = ctx.optima.get(row.system)
+        paper = PAPER_TABLE_II.get(row.system, {}).get(row.method, ("-", "-", "-"))
+        if opt and opt.get("complete"):
+            f_opt = md.num(opt["fitness"])
+            hit = "-" if row.hit_share is None else f"{row.hit_share:.0%}"
+        else:
+            f_opt, hit = "not certified", "-"
+        unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
+        rows.append([row.system, row.method, str(row.runs), md.pair(row.err_lqr), md.pair(row.fitness), unique, md.pair(row.time_to_best, 3), f_opt, hit, paper[0], paper[2]])
+    budgets = ", ".join(f"{s}: {cfg.seconds[s]:g} s" for s in cfg.systems)
+    body = f"{_mode(cfg)}: {cfg.runs} runs per system and method (seeds {cfg.seed}..{cfg.seed + cfg.runs - 1}), budgets per run {budgets}.\n\n"
+    body += "Mean ± std over the runs of the best tree's err_lqr and F, the unique decompositions evaluated and the time to the best. "
+    body += "F_opt is the certified optimum from the exhaustive search; hit share = runs that reached it. The last two columns are the paper's (5 runs of 300/600/1200 s).\n\n"
+    body += md.table(["system", "method", "runs", "err_lqr", "F", "unique", "time to best (s)", "F_opt", "hit share", "paper err_lqr", "paper unique"], rows)
+    uncertified = [s for s in cfg.systems if not ctx.optima.get(s, {}).get("complete")]
+    for s in uncertified:
+        best = _best_found(experiment, s)
+        if best is not None:
+            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.num(best[1].err_lqr)}: {md.code(best[1].tree)} ({best[0]}).\n"
+    if experiment.interrupted:
+        ctx.interrupted = True
+        body += "\n**Interrupted**: the table holds the runs that finished.\n"
+    body += "\n" + md.image("experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)")
+    body += "\nAll runs, curves included: `experiment/experiment.json`; per run: `experiment/runs/`.\n"
+    return body
+
+
+def _best_found(experiment, system: str):
+    """``(method, ScoredTree)`` of the lowest F over all runs of ``system``, or None."""
+    best = None
+    for spec, result in experiment.runs:
+        if spec.system != system:
+            continue
+        for tree in result.best:
+            if best is None or tree.fitness < best[1].fitness:
+                best = (spec.method, tree)
+    return best
+
+
+# ---- section 4: Tables III-V -----------------------------------------------------------------------
+
+
+def _score(system, text_or_json) -> tuple[object, object]:
+    from decomp_gym.estimate import estimate
+    from decomp_gym.tree import parse_tree
+
+    tree = parse_tree(text_or_json, system)
+    return tree, estimate(system, tree)
+
+
+def section_trees(ctx: Context) -> str:
+    """Tables III-V: the best decomposition per method per robot, and the paper's trees scored by our estimator."""
+    cfg = ctx.config
+    robots = [s for s in cfg.systems if s in ("cartpole", "biped", "manipulator", "manipulator4", "quadcopter")]
+    parts = []
+    for name in robots:
+        system = _system(name)
+        joint = system.m * math.prod(int(k) for k in system.num_points)
+        rows = [["optimal (undecomposed)", "pi*", f"{joint:,}", "0", "1", "-"]]
+        if ctx.experiment is not None:
+            for method in cfg.search_methods():
+                found = [(spec, t) for spec, r in ctx.experiment.runs if spec.system == name and spec.method == method for t in r.best]
+                if not found:
+                    continue
+                spec, best = min(found, key=lambda p: p[1].fitness)
+                tree, _ = _score(system, best.tree_json)
+                rows.append([f"{method} (ours, seed {spec.seed})", md.code(best.tree), f"{tree.num_policy_parameters(system.num_points):,}", md.num(best.err_lqr), md.num(best.f_comp), md.num(best.fitness)])
+        paper_key = "manipulator" if name.startswith("manipulator") else name
+        for label, (text, params) in PAPER_TREES.get(paper_key, {}).items():
+            try:
+                tree, est = _score(system, text)
+            except ValueError as exc:
+                rows.append([f"{label} (paper)", md.code(text), f"paper: {params}", f"does not parse: {exc}", "-", "-"])
+                continue
+            ours = tree.num_policy_parameters(system.num_points)
+            rows.append([f"{label} (paper)", md.code(tree.notation(system)), f"{ours:,} (paper: {params})", md.num(est.err_lqr), md.num(est.f_comp), md.num(est.fitness)])
+        opt = ctx.optima.get(name)
+        if opt and opt.get("complete"):
+            tree, est = _score(system, opt["tree"])
+            rows.append(["certified optimum", md.code(opt["tree"]), f"{tree.num_policy_parameters(system.num_points):,}", md.num(est.err_lqr), md.num(est.f_comp), md.num(est.fitness)])
+        table = {"biped": "Table III", "manipulator": "Table IV", "manipulator4": "Table IV", "quadcopter": "Table V"}.get(name, "Extra (not in the paper)")
+        parts.append(f"### {table}: {name}\n\n" + md.table(["decomposition from", "delta (paper notation)", "# policy parameters", "err_lqr", "F_comp", "F"], rows))
+    note = "Each search row is the tree of lowest F over that method's runs. The paper's trees are scored by our estimator (SPEC section 2).\n"
+    note += "The quadcopter's Pareto tree of the paper lists pi_T under two nodes; it is transcribed with pi_T under F_phi only (this gives the paper's 14,263,214 parameters). "
+    note += "Our parameter counts follow SPEC (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
+    note += "where the paper's 97,682 counts one table per node instead of one per input (ours: 2 x 97,682).\n\n"
+    return note + "\n".join(parts)
+
+
+# ---- section 5: policy compute times ---------------------------------------------------------------
+
+
+def dp_settings(system, quick: bool) -> dict:
+    """DP overrides of the compute-time section: fewer iterations in ``quick``, the system's defaults otherwise."""
+    return {"max_iter": min(200, int(system.max_iter))} if quick else {}
+
+
+def section_dp(ctx: Context) -> str:
+    """DP time on this CPU for the GA decompositions of the biped and the manipulator, beside the paper's."""
+    try:
+        from decomp_gym.synthesis import solve
+    except Exception as exc:  # noqa: BLE001 - another helper's module; its absence only drops this section
+        return f"Policy synthesis is not available (`{type(exc).__name__}: {exc}`); no compute times.\n"
+    cfg = ctx.config
+    rows = []
+    for name in ("biped", "manipulator"):
+        system = _system(name)
+        tree, _ = _score(system, PAPER_TREES[name]["GA"][0])
+        options = dp_settings(system, cfg.quick)
+        ctx.say(f"DP: {name} GA decomposition ({options or 'default settings'})")
+        start = time.perf_counter()
+        try:
+            policy = solve(system, tree, seed=cfg.seed, **options)
+        except Exception as exc:  # noqa: BLE001 - report the failure in the row
+            rows.append([name, md.code(tree.notation(system)), "-", f"failed: {type(exc).__name__}: {exc}", f"{PAPER_DP_SECONDS[name]:g}", "-"])
+            continue
+        wall = time.perf_counter() - start
+        ctx.policies[name] = policy
+        iters = ", ".join(f"{s['iterations']}{'' if s['converged'] else '*'}" for s in policy.summary())
+        grid = "system grid" + (f", max_iter {options['max_iter']} (quick: fewer iterations)" if options else f", max_iter {system.max_iter}")
+        rows.append([name, md.code(tree.notation(system)), grid, f"{wall:.2f}", f"{PAPER_DP_SECONDS[name]:g}", iters])
+    rows.append(["quadcopter", md.code(PAPER_TREES["quadcopter"]["GA"][0]), "-", "not run: 14.8 M-entry tables, hours on a CPU", f"{PAPER_DP_SECONDS['quadcopter']:g}", "-"])
+    body = f"{_mode(cfg)}. Modified policy iteration (SPEC section 4) on this machine's CPU ({os.cpu_count()} cores, numpy), one process; "
+    body += "the paper's times are MATLAB on an RTX 2080 Ti.\n\n"
+    body += md.table(["system", "GA decomposition", "settings", "our DP time (s)", "paper (s)", "iterations per node (* = not converged)"], rows)
+    if cfg.quick:
+        body += "\n**Quick run:** the iteration cap is lowered, so these times are lower bounds of a converged solve.\n"
+    return body
+
+
+# ---- section 6: closed loop ------------------------------------------------------------------------
+
+
+def section_manipulator_loop(ctx: Context) -> str:
+    """The manipulator: decentralised (GA) against joints 1-2 / 3-4 coupled (MCTS), trajectories and basins."""
+    from decomp_gym import closedloop as cl
+    from decomp_gym.synthesis import solve
+
+    cfg = ctx.config
+    system = _system("manipulator")
+    options = {**MANIP_COARSE, "max_iter": 40 if cfg.quick else 120}
+    policies, times = {}, {}
+    for label in ("GA", "MCTS"):
+        tree, _ = _score(system, PAPER_TREES["manipulator"][label][0])
+        ctx.say(f"closed loop: solving the manipulator's {label} decomposition on a coarse grid")
+        start = time.perf_counter()
+        policies[f"{label} (coarse)"] = solve(system, tree, seed=cfg.seed, **options)
+        times[label] = time.perf_counter() - start
+    if "manipulator" in ctx.policies:
+        policies["GA (system grid)"] = ctx.policies["manipulator"]
+    policies["LQR (joint)"] = cl.lqr_policy(system)
+    x0s = np.array([[np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0], [np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0]])
+    trajs = {}
+    for label, pol in policies.items():
+        runs = cl.simulate(pol, x0s, system, stop_outside_limits=False)
+        for k in range(len(x0s)):
+            trajs[f"{label} #{k + 1}"] = runs.trajectory(k)
+    cl.plot_trajectories(trajs, system, ctx.out / "manipulator_trajectories.png", title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)")
+    X = cl.sample_states(system, 32 if cfg.quick else 96, cfg.seed, "state_bounds")
+    rows = []
+    for label, pol in policies.items():
+        runs = cl.simulate(pol, X, system, record=False)
+        free = cl.simulate(pol, X, system, record=False, stop_outside_limits=False)
+        rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{100 * np.mean(free.success):.0f}%", f"{np.mean(runs.costs):.4g}"])
+    points = 9 if cfg.quick else 15
+    slices = {label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points) for label, pol in policies.items() if "LQR" not in label}
+    cl.plot_basin(slices, system, ctx.out / "manipulator_basins.png", title="manipulator: basin over (theta_1, theta_2), the rest at the goal")
+    grid = f"coarse grid (9 points per angle, 7 per rate), samples {MANIP_COARSE['num_action_samples']}, max_iter {options['max_iter']}, every sweep run"
+    body = f"{_mode(cfg)}. Both decompositions solved on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
+    body += "The paper: the decentralised policy swings up, the coupled one (lower err_lqr) diverges under the input limits.\n\n"
+    body += md.image("manipulator_trajectories.png", "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR")
+    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)", "success if runs may leave the limits", "mean cost"], rows)
+    body += "\nGA (system grid) is the policy of the compute-time section (the system's grid"
+    body += ", fewer iterations in --quick)" if cfg.quick else ")"
+    body += "; the joint LQR is unconstrained by the grid but clipped to the input limits.\n"
+    body += "\n" + md.image("manipulator_basins.png", f"Manipulator: basin of attraction over (theta_1, theta_2), {points}x{points} grid")
+    return body
+
+
+def section_quadcopter_loop(ctx: Context) -> str:
+    """The quadcopter: the heuristic decomposition against the joint LQR, trajectories and basins."""
+    from decomp_gym import closedloop as cl
+    from decomp_gym.synthesis import solve
+
+    cfg = ctx.config
+    system = _system("quadcopter")
+    options = {**QUAD_COARSE, "max_iter": 60 if cfg.quick else 200}
+    tree, est = _score(system, PAPER_TREES["quadcopter"]["Heuristic"][0])
+    ctx.say("closed loop: solving the quadcopter heuristic")
+    start = time.perf_counter()
+    heuristic = solve(system, tree, seed=cfg.seed, **options)
+    seconds = time.perf_counter() - start
+    lqr = cl.lqr_policy(system)
+    x0 = np.array([1.2, 0.4, -0.3, 0.3, 0.5, -0.5, 0.3, 0.2, -0.2, 0.1])
+    trajs = {"heuristic (DP)": cl.simulate_one(heuristic, x0, system, stop_outside_limits=False), "LQR (joint)": cl.simulate_one(lqr, x0, system)}
+    cl.plot_trajectories(trajs, system, ctx.out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start")
+    X = cl.sample_states(system, 24 if cfg.quick else 64, cfg.seed, "state_bounds")
+    rows = []
+    for label, pol in (("heuristic (DP)", heuristic), ("LQR (joint)", lqr)):
+        runs = cl.simulate(pol, X, system, record=False)
+        rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{np.mean(runs.costs):.4g}"])
+    points = 9 if cfg.quick else 13
+    sl = {label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]]) for label, pol in (("heuristic", heuristic), ("LQR", lqr))}
+    cl.plot_basin(sl, system, ctx.out / "quadcopter_basins.png", title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal")
+    body = f"{_mode(cfg)}. The heuristic {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}) solved by DP with action samples 10, max_iter {options['max_iter']} on the system grid ({seconds:.1f} s); analytic model, 4 s.\n"
+    body += "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest.\n\n"
+    body += md.image("quadcopter_trajectories.png", "Quadcopter: the heuristic decomposition vs the joint LQR")
+    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds", "left the limits", "mean cost"], rows)
+    body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
+    return body
