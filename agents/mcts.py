@@ -1,7 +1,7 @@
 """Monte-Carlo tree search over input-trees, top-down from the undecomposed system (SPEC section 5).
 
 The search graph's nodes are input-trees; a node's children are its splits
-(:func:`decomp_gym.envs.decomposition.legal_splits`, one per tree of :func:`decomp_gym.moves.splits`).
+(:func:`decomp_gym.splitting.legal_splits`, one per tree of :func:`decomp_gym.splitting.splits`).
 One rollout:
 
 1. starts at the root, the undecomposed system (which is not a decomposition and is never scored);
@@ -38,7 +38,7 @@ from typing import Literal
 
 import numpy as np
 
-from decomp_gym.envs.decomposition import legal_splits, next_tree, score
+from decomp_gym.splitting import legal_splits, next_tree, score
 from decomp_gym.estimate import Evaluator
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree

@@ -1,4 +1,4 @@
-"""Moves on input-trees: the five GA mutations and the MCTS split moves (SPEC section 1).
+"""Moves on input-trees: the five GA mutations (SPEC section 1).
 
 Mutations
 ---------
@@ -21,28 +21,22 @@ mutation graph's out-edges. That graph is strongly connected on every space test
 not: there many trees have no valid move at all. The operators also accept the undecomposed system
 (only :func:`decouple` changes it).
 
-Splits
-------
-:func:`split_actions` lists the MCTS children of a tree as :class:`Split` values, :func:`apply_split`
-builds one, and :func:`splits` builds them all.
+The MCTS split moves live in :mod:`decomp_gym.splitting`.
 """
 
 from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import Callable, Iterator, Literal, Mapping, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
 from .tree import InputTree, Node
 
 __all__ = [
-    "ARRANGEMENTS",
     "MUTATIONS",
     "NEIGHBOURS",
-    "Split",
-    "apply_split",
     "couple",
     "couple_neighbours",
     "decouple",
@@ -53,9 +47,6 @@ __all__ = [
     "move_subtree_neighbours",
     "mutate",
     "mutation_neighbours",
-    "split_actions",
-    "split_is_valid",
-    "splits",
     "swap_neighbours",
     "swap_states",
 ]
@@ -625,187 +616,3 @@ def mutation_neighbours(tree: InputTree, operators: Sequence[str] | None = None)
     if unknown:
         raise ValueError(f"unknown mutation operators {unknown}; known: {list(NEIGHBOURS)}")
     return _unique(t for name in names for t in NEIGHBOURS[name](tree) if t != tree)
-
-
-# ---- MCTS splits ---------------------------------------------------------------------------------
-
-Arrangement = Literal["decoupled", "a_under_b", "b_under_a"]
-ARRANGEMENTS: tuple[str, ...] = ("decoupled", "a_under_b", "b_under_a")
-"""How the two halves of a split leaf hang: siblings in the leaf's place, or one the parent of the other."""
-
-
-@dataclass(frozen=True)
-class Split:
-    """One MCTS child of a tree: split a leaf into groups A and B.
-
-    Attributes
-    ----------
-    leaf_inputs : tuple of int
-        The inputs of the leaf to split (they identify it), sorted, at least two.
-    group_a : tuple of int
-        The inputs of group A, a non-empty proper subset of ``leaf_inputs``; B gets the rest.
-    states_a : tuple of int
-        The leaf's own states that go to A; B gets the rest.
-    arrangement : {"decoupled", "a_under_b", "b_under_a"}
-        ``"decoupled"``: A and B both hang where the leaf hung; ``"a_under_b"``: B takes the leaf's
-        place and A is B's child; ``"b_under_a"``: the reverse.
-    """
-
-    leaf_inputs: tuple[int, ...]
-    group_a: tuple[int, ...]
-    states_a: tuple[int, ...]
-    arrangement: Arrangement
-
-    def __post_init__(self) -> None:
-        for name in ("leaf_inputs", "group_a", "states_a"):
-            object.__setattr__(self, name, tuple(sorted(int(x) for x in getattr(self, name))))
-        if self.arrangement not in ARRANGEMENTS:
-            raise ValueError(f"arrangement must be one of {list(ARRANGEMENTS)}, got {self.arrangement!r}")
-
-    @property
-    def group_b(self) -> tuple[int, ...]:
-        """The inputs of group B."""
-        return tuple(j for j in self.leaf_inputs if j not in self.group_a)
-
-
-def _find_leaf(tree: InputTree, leaf_inputs: tuple[int, ...]) -> Node:
-    for node in tree.nodes:
-        if node.inputs == leaf_inputs:
-            if not node.is_leaf:
-                raise ValueError(f"node with inputs {list(leaf_inputs)} is not a leaf; only leaves are split")
-            return node
-    raise ValueError(f"no node of the tree has exactly the inputs {list(leaf_inputs)}")
-
-
-def _halves_valid(states_a: tuple[int, ...], states_b: tuple[int, ...], arrangement: str) -> bool:
-    if arrangement == "decoupled":
-        return bool(states_a) and bool(states_b)
-    if arrangement == "a_under_b":
-        return bool(states_a)
-    return bool(states_b)
-
-
-def _check_split(tree: InputTree, split: Split) -> tuple[Node, tuple[int, ...]]:
-    """The leaf and B's states; raises ``ValueError`` for a malformed split (not for an invalid result)."""
-    if not isinstance(split, Split):
-        raise TypeError(f"split must be a Split, got {type(split).__name__}")
-    leaf = _find_leaf(tree, split.leaf_inputs)
-    if len(leaf.inputs) < 2:
-        raise ValueError(f"leaf with inputs {list(leaf.inputs)} has a single input and cannot be split")
-    if not split.group_a or not set(split.group_a) < set(leaf.inputs):
-        raise ValueError(f"group_a {list(split.group_a)} must be a non-empty proper subset of the leaf's inputs {list(leaf.inputs)}")
-    if not set(split.states_a) <= set(leaf.states):
-        raise ValueError(f"states_a {list(split.states_a)} must be a subset of the leaf's own states {list(leaf.states)}")
-    return leaf, tuple(i for i in leaf.states if i not in split.states_a)
-
-
-def split_is_valid(tree: InputTree, split: Split) -> bool:
-    """Whether :func:`apply_split` would give a valid tree (every leaf owning a state).
-
-    Raises
-    ------
-    ValueError
-        If the split does not fit the tree (no such leaf, ``group_a`` or ``states_a`` out of it).
-    """
-    _check_tree(tree)
-    _, states_b = _check_split(tree, split)
-    return _halves_valid(split.states_a, states_b, split.arrangement)
-
-
-def _replace_leaf(tree: InputTree, leaf: Node, replacement: tuple[Node, ...]) -> InputTree:
-    """Rebuild only the path from ``leaf`` to the root; every other node object is shared."""
-    current, new = leaf, replacement
-    parent = tree.parent(current)
-    while parent is not None:
-        kids = tuple(c for c in parent.children if c is not current) + new
-        current, new = parent, (Node(parent.inputs, parent.states, kids),)
-        parent = tree.parent(current)
-    roots = tuple(c for c in tree.roots if c is not current) + new
-    return InputTree(tree.n, tree.m, roots)
-
-
-def _build_split(tree: InputTree, leaf: Node, group_a, group_b, states_a, states_b, arrangement: str) -> InputTree:
-    if arrangement == "decoupled":
-        replacement = (Node(group_a, states_a), Node(group_b, states_b))
-    elif arrangement == "a_under_b":
-        replacement = (Node(group_b, states_b, (Node(group_a, states_a),)),)
-    else:
-        replacement = (Node(group_a, states_a, (Node(group_b, states_b),)),)
-    return _replace_leaf(tree, leaf, replacement)
-
-
-def apply_split(tree: InputTree, split: Split) -> InputTree:
-    """The child of ``tree`` made by ``split``.
-
-    ``split`` and the split with A and B exchanged (``group_a`` and ``states_a`` complemented,
-    ``a_under_b`` and ``b_under_a`` swapped) give the same tree.
-
-    Raises
-    ------
-    ValueError
-        If the split does not fit the tree, or its result would leave a leaf without a state
-        (see :func:`split_is_valid`).
-    """
-    _check_tree(tree)
-    leaf, states_b = _check_split(tree, split)
-    if not _halves_valid(split.states_a, states_b, split.arrangement):
-        raise ValueError(f"{split} leaves a leaf without a state; every leaf must own at least one state")
-    return _build_split(tree, leaf, split.group_a, split.group_b, split.states_a, states_b, split.arrangement)
-
-
-def _valid_splits(tree: InputTree) -> Iterator[tuple[Node, tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...], str]]:
-    for leaf in tree.nodes:
-        if not leaf.is_leaf or len(leaf.inputs) < 2:
-            continue
-        first, rest = leaf.inputs[0], leaf.inputs[1:]
-        for size in range(len(rest)):  # A takes `first` and `size` of the rest; B is never empty
-            for extra in itertools.combinations(rest, size):
-                group_a = (first, *extra)
-                group_b = tuple(j for j in rest if j not in extra)
-                for mask in itertools.product((True, False), repeat=len(leaf.states)):
-                    states_a = tuple(i for i, s in zip(leaf.states, mask) if s)
-                    states_b = tuple(i for i, s in zip(leaf.states, mask) if not s)
-                    for arrangement in ARRANGEMENTS:
-                        if _halves_valid(states_a, states_b, arrangement):
-                            yield leaf, group_a, group_b, states_a, states_b, arrangement
-
-
-def split_actions(tree: InputTree) -> tuple[Split, ...]:
-    """Every valid split of ``tree``, each child once, in a deterministic order.
-
-    Leaves are taken in preorder; A is the group that holds the leaf's smallest input (so each
-    unordered pair {A, B} appears once); A's input subsets by size, then lexicographically; A's state
-    subsets from all states downwards (binary order); arrangements in :data:`ARRANGEMENTS` order.
-    Distinct actions give distinct trees.
-
-    Parameters
-    ----------
-    tree : InputTree
-        Any tree, including :meth:`InputTree.undecomposed`.
-
-    Returns
-    -------
-    tuple of Split
-    """
-    _check_tree(tree)
-    return tuple(Split(leaf.inputs, a, sa, arr) for leaf, a, _, sa, _, arr in _valid_splits(tree))  # type: ignore[arg-type]
-
-
-def splits(tree: InputTree) -> tuple[InputTree, ...]:
-    """The MCTS children of ``tree`` (SPEC section 1), distinct, in the order of :func:`split_actions`.
-
-    ``splits(tree)[i] == apply_split(tree, split_actions(tree)[i])``. Distinct actions give distinct
-    trees; the result is still de-duplicated (by tree equality, which is key equality).
-
-    Parameters
-    ----------
-    tree : InputTree
-        Any tree, including :meth:`InputTree.undecomposed`.
-
-    Returns
-    -------
-    tuple of InputTree
-        Empty when no leaf has two inputs.
-    """
-    _check_tree(tree)
-    return _unique(_build_split(tree, *args) for args in _valid_splits(tree))

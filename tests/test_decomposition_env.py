@@ -1,4 +1,4 @@
-"""Tests of the splitting MDP: encoding, masks against ``moves.splits``, rewards, env API."""
+"""Tests of the splitting MDP: encoding, masks against ``splitting.splits``, rewards, env API."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from decomp_gym.envs.decomposition import (
 )
 from decomp_gym.envs.registration import DECOMPOSE_ENVS, register_envs
 from decomp_gym.estimate import Evaluator
-from decomp_gym.moves import Split, split_actions, splits
+from decomp_gym.splitting import Split, split_actions, splits
 from decomp_gym.systems import get_system
 from decomp_gym.tree import InputTree, Names
 

@@ -13,7 +13,7 @@ from decomp_gym.agents.common import SearchRun
 from decomp_gym.agents.mcts import MctsPlanner, MctsSettings, mcts_search
 from decomp_gym.agents.result import Budget, SearchResult
 from decomp_gym.combinatorics import count, enumerate_all
-from decomp_gym.envs.decomposition import score
+from decomp_gym.splitting import score
 from decomp_gym.estimate import Evaluator
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree

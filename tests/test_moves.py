@@ -14,11 +14,8 @@ from scipy.stats import chisquare
 from decomp_gym import moves
 from decomp_gym.combinatorics import count, enumerate_all, sample_uniform
 from decomp_gym.moves import (
-    ARRANGEMENTS,
     MUTATIONS,
     NEIGHBOURS,
-    Split,
-    apply_split,
     couple,
     couple_neighbours,
     decouple,
@@ -27,11 +24,9 @@ from decomp_gym.moves import (
     move_subtree,
     mutate,
     mutation_neighbours,
-    split_actions,
-    split_is_valid,
-    splits,
     swap_states,
 )
+from decomp_gym.splitting import ARRANGEMENTS, Split, apply_split, split_actions, split_is_valid, splits
 from decomp_gym.tree import InputTree, Names
 
 # ---- helpers: an independent view of a tree ---------------------------------------------------------
