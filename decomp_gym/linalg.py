@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg
 
-from .kernels import care_gains
+from ._kernels.care import care_gains
 
 RESIDUAL_TOL = 1e-9
 # Riccati residuals of ill-conditioned but sound sub-problems reach 1e-5 relative; garbage is near 1.

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from decomp_gym.kernels import lyapunov_structured, value_errors
+from decomp_gym._kernels.lyapunov import lyapunov_structured, value_errors
 from decomp_gym.linalg import _care_gain_reduced, care_batch, care_gain_batch, lyapunov_batch, reachable_from_inputs, sylvester_batch
 
 

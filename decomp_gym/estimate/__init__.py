@@ -1,0 +1,44 @@
+"""Scores of decompositions: the LQR value-error estimate, the compute fraction and the fitness (SPEC section 2).
+
+- :mod:`~decomp_gym.estimate.reference`: :func:`estimate` scores one tree the straightforward way, one scipy
+  call per node and per tree. It is the reference and the benchmarks' baseline.
+- :mod:`~decomp_gym.estimate.evaluator`: :class:`Evaluator` scores batches with caches; every search uses it.
+"""
+
+from .evaluator import Evaluator, Shape, tree_shape
+from .reference import (
+    FLOOR_RELATIVE,
+    Estimate,
+    LqrReference,
+    box_moments,
+    combine,
+    decomposed_gain,
+    decomposed_value,
+    err_lqr,
+    estimate,
+    f_comp,
+    fitness,
+    linearise_subtree,
+    node_flops,
+    reference,
+)
+
+__all__ = [
+    "FLOOR_RELATIVE",
+    "Estimate",
+    "Evaluator",
+    "LqrReference",
+    "Shape",
+    "box_moments",
+    "combine",
+    "decomposed_gain",
+    "decomposed_value",
+    "err_lqr",
+    "estimate",
+    "f_comp",
+    "fitness",
+    "linearise_subtree",
+    "node_flops",
+    "reference",
+    "tree_shape",
+]
