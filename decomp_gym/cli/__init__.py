@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .common import CliError, _Parser, load_system, read_tree
@@ -30,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; user errors print one line on stderr and return 2."""
+    os.environ.setdefault("MPLBACKEND", "Agg")  # figures go to files; never open a window
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

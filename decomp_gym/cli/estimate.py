@@ -59,7 +59,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
     from ..exhaustive import exhaustive
     from ..progress import progress_bar
-    from decomp_gym.agents.result import write_json_atomic
+    from ..io import write_json_atomic
 
     system = load_system(args.system)
     if args.top < 1:

@@ -131,12 +131,9 @@ def render_command(args: argparse.Namespace) -> int:
     )
     import matplotlib.image
 
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
+    from ..io import atomic_path
+
+    with atomic_path(out) as tmp:
         matplotlib.image.imsave(tmp, frame, format="png")
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     print(out)
     return 0

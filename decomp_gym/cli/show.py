@@ -16,11 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import textwrap
-from pathlib import Path
-from typing import Sequence
 
-from ..tree import InputTree, Node
+from ..tree import InputTree
 
 
 def add_show_parser(sub) -> argparse.ArgumentParser:
@@ -106,94 +103,12 @@ def format_text(info: dict) -> str:
     return "\n".join(lines)
 
 
-# ---- picture ---------------------------------------------------------------------------------------
-
-
-def _layout(roots: Sequence[Node]) -> tuple[dict[int, tuple[float, int]], float]:
-    """``{id(node): (x, depth)}`` with leaves spaced one apart and parents centred over their children."""
-    pos: dict[int, tuple[float, int]] = {}
-    next_x = [0.0]
-
-    def place(node: Node, depth: int) -> float:
-        if node.is_leaf:
-            x = next_x[0]
-            next_x[0] += 1.0
-        else:
-            xs = [place(c, depth + 1) for c in node.children]
-            x = (xs[0] + xs[-1]) / 2
-        pos[id(node)] = (x, depth)
-        return x
-
-    for root in roots:
-        place(root, 1)
-    return pos, next_x[0]
-
-
-def _node_label(system, node: Node) -> str:
-    inputs = ", ".join(system.input_names[j] for j in node.inputs)
-    states = ", ".join(system.state_names[i] for i in node.states) or "(none)"
-    return f"u: {inputs}\nx: {states}"
-
-
-def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = None) -> Path:
-    """Draw ``tree`` as a PNG: one box per node (inputs and own states), edges to the parent, the virtual root on top.
-
-    Parameters
-    ----------
-    system : ControlProblem
-        For the names.
-    tree : InputTree
-    path : path-like
-        The PNG to write (its folder is created).
-    title : str, optional
-        Defaults to the tree's notation.
-
-    Returns
-    -------
-    pathlib.Path
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pos, width = _layout(tree.roots)
-    depth = max(d for _, d in pos.values())
-    root_x = (min(x for x, _ in pos.values()) + max(x for x, _ in pos.values())) / 2
-    fig, ax = plt.subplots(figsize=(max(4.0, 2.4 * width), 1.0 + 1.5 * (depth + 1)))
-    box = dict(boxstyle="round,pad=0.4", fc="#e8f0fe", ec="#3367d6", lw=1.2)
-
-    def edges(node: Node, parent_xy: tuple[float, float]) -> None:
-        x, d = pos[id(node)]
-        ax.plot([parent_xy[0], x], [parent_xy[1], -d], color="0.4", lw=1.2, zorder=1)
-        for child in node.children:
-            edges(child, (x, -d))
-
-    for root in tree.roots:
-        edges(root, (root_x, 0.0))
-    ax.text(root_x, 0.0, "root", ha="center", va="center", fontsize=9, bbox=dict(boxstyle="round,pad=0.4", fc="0.9", ec="0.3", ls="--"), zorder=2)
-    for root in tree.roots:
-        for node in root.preorder():
-            x, d = pos[id(node)]
-            ax.text(x, -d, _node_label(system, node), ha="center", va="center", fontsize=8, family="monospace", bbox=box, zorder=2)
-    ax.set_xlim(-0.7, width - 0.3)
-    ax.set_ylim(-depth - 0.6, 0.6)
-    ax.axis("off")
-    text = title if title is not None else tree.notation(system)
-    ax.set_title(textwrap.fill(text, width=max(60, int(40 * width))), fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
 # ---- handler ---------------------------------------------------------------------------------------
 
 
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``show``."""
+    from ..plots import draw_tree
     from .common import load_system, read_tree
 
     system = load_system(args.system)

@@ -30,6 +30,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
+from ..io import write_text_atomic
 from .paper import PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUICK_SECONDS
 from .sections import (
     _mode,
@@ -166,12 +167,8 @@ class Report:
         return "\n".join(parts)
 
     def write(self) -> Path:
-        """Write through a temporary file and ``os.replace``."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        tmp.write_text(self.text())
-        os.replace(tmp, self.path)
-        return self.path
+        """Write the file atomically."""
+        return write_text_atomic(self.path, self.text())
 
 
 @dataclass

@@ -17,9 +17,6 @@ if TYPE_CHECKING:
 
 
 def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt

@@ -1,0 +1,56 @@
+"""Closed-loop evaluation of policies: rollouts, costs, success and basins of attraction.
+
+Two simulators, one interface:
+
+- :func:`rollout` runs a policy in a Gymnasium env handed in (an env or an env factory). It knows only
+  Gymnasium's API: ``reset(options={"state": x})`` starts at a state, observations are the system's
+  state vector, actions are inputs in physical units, ``env.unwrapped.dt`` is the control period and
+  ``terminated`` means the state left the allowed region.
+- :func:`simulate` runs the analytic model ``ControlProblem.f`` with RK4 on a batch of initial
+  states at once (the same step as the DP, without its clipping), which makes basins cheap and
+  shows the DP against the model it was solved on.
+
+Cost
+----
+Both recompute the discounted cost from the recorded states and actions: with control period ``h``
+and ``t_k = k h``, ``cost = sum_k gamma^(t_k / dt) c(x_k, u_k) h``, where ``dt`` and ``gamma`` are the
+system's. With ``h = dt`` this is the DP's own objective; an env's reward is ``-c(x_k, u_k) h``, so this
+is also the discounted sum of its rewards.
+
+Success
+-------
+A run succeeds when it is not terminated (it stayed inside ``limits``) and its final state is within
+the goal tolerance, ``|x_T - x_d| <= tol`` for every state. :data:`GOAL_TOLERANCES` holds the per-robot
+tolerances; :func:`goal_tolerance` resolves them and takes overrides.
+"""
+
+from ..plots import plot_basin, plot_trajectories
+from .basin import Basin, basin, basin_slice, sample_states
+from .compare import ValueComparison, compare_values
+from .policies import DEFAULT_TOLERANCE, GOAL_TOLERANCES, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
+from .rollout import describe_env, rollout
+from .simulate import BatchRollout, Trajectory, simulate, simulate_one
+
+__all__ = [
+    "DEFAULT_TOLERANCE",
+    "GOAL_TOLERANCES",
+    "SECONDS",
+    "Basin",
+    "BatchRollout",
+    "LinearPolicy",
+    "Policy",
+    "Trajectory",
+    "ValueComparison",
+    "basin",
+    "basin_slice",
+    "compare_values",
+    "describe_env",
+    "goal_tolerance",
+    "lqr_policy",
+    "plot_basin",
+    "plot_trajectories",
+    "rollout",
+    "sample_states",
+    "simulate",
+    "simulate_one",
+]

@@ -1,0 +1,157 @@
+"""Basins of attraction: success over sampled initial states or over 2-D slices of the state space."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..systems.problem import ControlProblem
+from .policies import SECONDS, Policy
+from .rollout import rollout
+from .simulate import _system_of, simulate
+
+__all__ = ["Basin", "basin", "basin_slice", "sample_states"]
+
+
+@dataclass(frozen=True, eq=False)
+class Basin:
+    """Success over a set of initial states.
+
+    Attributes
+    ----------
+    states : ndarray, shape (N, n)
+    success : ndarray of bool, shape (N,)
+    seconds : float
+        Wall time of the evaluation.
+    axes : tuple, optional
+        For a 2-D slice: ``(i, j, values_i, values_j)``; ``success.reshape(len(values_i), len(values_j))``
+        is the map.
+    """
+
+    states: np.ndarray
+    success: np.ndarray
+    seconds: float
+    axes: tuple | None = None
+
+    @property
+    def success_rate(self) -> float:
+        """Share of initial states that succeed."""
+        return float(np.mean(self.success)) if self.success.size else 0.0
+
+    def to_dict(self) -> dict:
+        """``samples``, ``success_rate``, ``seconds`` (JSON-ready)."""
+        return {"samples": int(self.success.size), "success_rate": self.success_rate, "seconds": float(self.seconds)}
+
+
+def sample_states(system: ControlProblem, samples: int, rng: np.random.Generator | int | None = None, bounds: str | np.ndarray = "limits") -> np.ndarray:
+    """``samples`` initial states uniform in ``limits`` (default), ``state_bounds``, or an explicit (n, 2) box."""
+    if isinstance(bounds, str):
+        if bounds not in ("limits", "state_bounds"):
+            raise ValueError(f"bounds must be 'limits', 'state_bounds' or an (n, 2) box, got {bounds!r}")
+        box = getattr(system, bounds)
+    else:
+        box = np.asarray(bounds, dtype=float)
+        if box.shape != (system.n, 2):
+            raise ValueError(f"bounds box must have shape ({system.n}, 2), got {box.shape}")
+    if int(samples) != samples or samples < 1:
+        raise ValueError(f"samples must be a positive integer, got {samples}")
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    return rng.uniform(box[:, 0], box[:, 1], size=(int(samples), system.n))
+
+
+def basin(
+    policy: Policy,
+    system: ControlProblem | None = None,
+    *,
+    samples: int = 200,
+    seed: int | None = 0,
+    states: np.ndarray | None = None,
+    bounds: str | np.ndarray = "limits",
+    env=None,
+    seconds: float = SECONDS,
+    tolerance=None,
+    stop_outside_limits: bool = True,
+    batch: int = 1024,
+) -> Basin:
+    """Basin of attraction: the share of initial states whose run succeeds.
+
+    Parameters
+    ----------
+    policy : callable
+    system : ControlProblem, optional
+    samples, seed, bounds
+        Initial states uniform in ``bounds`` (:func:`sample_states`) unless ``states`` is given.
+    states : array, shape (N, n), optional
+        Explicit initial states (a grid, say).
+    env : gymnasium.Env or callable, optional
+        Run each state in this env (a loop); without it the analytic model runs all states at once,
+        in batches of ``batch``.
+    seconds, tolerance, stop_outside_limits
+        As in :func:`simulate`. The envs always stop at the limits; with the analytic model
+        ``stop_outside_limits=False`` counts a run that leaves ``limits`` on the way and still ends
+        at the goal as a success.
+    """
+    system = _system_of(policy, system)
+    start = time.perf_counter()
+    X = sample_states(system, samples, seed, bounds) if states is None else np.atleast_2d(np.asarray(states, dtype=float))
+    if env is None:
+        ok = np.concatenate(
+            [
+                simulate(policy, X[i : i + batch], system, seconds=seconds, tolerance=tolerance, stop_outside_limits=stop_outside_limits, record=False).success
+                for i in range(0, len(X), batch)
+            ]
+        )
+    else:
+        if not stop_outside_limits:
+            raise ValueError("stop_outside_limits=False needs the analytic model; the envs stop at the limits")
+        factory = env if not hasattr(env, "step") else None
+        live = env() if factory is not None else env
+        try:
+            ok = np.array([rollout(policy, live, x, system, seconds=seconds, tolerance=tolerance).success for x in X], dtype=bool)
+        finally:
+            if factory is not None:
+                live.close()
+    return Basin(X, ok, time.perf_counter() - start)
+
+
+def basin_slice(
+    policy: Policy,
+    system: ControlProblem | None = None,
+    *,
+    states: tuple = (0, 1),
+    points: int | tuple[int, int] = 21,
+    box: np.ndarray | None = None,
+    center=None,
+    **kwargs,
+) -> Basin:
+    """Success over a 2-D grid of two states, the others at the goal (the paper's basin panels).
+
+    Parameters
+    ----------
+    states : pair of int or str
+        The two states (indices or names).
+    points : int or pair
+        Grid points per state.
+    box : array (2, 2), optional
+        Ranges of the two states; ``limits`` by default.
+    center : array (n,), optional
+        Values of the other states; the goal by default.
+    **kwargs
+        Passed to :func:`basin` (``env``, ``seconds``, ``tolerance``, ``stop_outside_limits``).
+    """
+    system = _system_of(policy, system)
+    i, j = (system.state_index(s) if isinstance(s, str) else int(s) for s in states)
+    if i == j:
+        raise ValueError(f"basin_slice needs two different states, got {states}")
+    pi, pj = (points, points) if np.ndim(points) == 0 else points
+    rng_box = system.limits[[i, j]] if box is None else np.asarray(box, dtype=float)
+    vi = np.linspace(rng_box[0, 0], rng_box[0, 1], int(pi))
+    vj = np.linspace(rng_box[1, 0], rng_box[1, 1], int(pj))
+    base = system.goal if center is None else np.asarray(center, dtype=float)
+    X = np.tile(base, (len(vi) * len(vj), 1))
+    gi, gj = np.meshgrid(vi, vj, indexing="ij")
+    X[:, i], X[:, j] = gi.ravel(), gj.ravel()
+    result = basin(policy, system, states=X, **kwargs)
+    return Basin(result.states, result.success, result.seconds, (i, j, vi, vj))

@@ -1,0 +1,224 @@
+"""The analytic closed loop: batched RK4 on ``ControlProblem.f``, and the records of runs.
+
+Two simulators, one interface:
+
+- :func:`rollout` runs a policy in a Gymnasium env handed in (an env or an env factory). It knows only
+  Gymnasium's API: ``reset(options={"state": x})`` starts at a state, observations are the system's
+  state vector, actions are inputs in physical units, ``env.unwrapped.dt`` is the control period and
+  ``terminated`` means the state left the allowed region.
+- :func:`simulate` runs the analytic model ``ControlProblem.f`` with RK4 on a batch of initial
+  states at once (the same step as the DP, without its clipping), which makes basins cheap and
+  shows the DP against the model it was solved on.
+
+Cost
+----
+Both recompute the discounted cost from the recorded states and actions: with control period ``h``
+and ``t_k = k h``, ``cost = sum_k gamma^(t_k / dt) c(x_k, u_k) h``, where ``dt`` and ``gamma`` are the
+system's. With ``h = dt`` this is the DP's own objective; an env's reward is ``-c(x_k, u_k) h``, so this
+is also the discounted sum of its rewards.
+
+Success
+-------
+A run succeeds when it is not terminated (it stayed inside ``limits``) and its final state is within
+the goal tolerance, ``|x_T - x_d| <= tol`` for every state. :data:`GOAL_TOLERANCES` holds the per-robot
+tolerances; :func:`goal_tolerance` resolves them and takes overrides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..systems.problem import ControlProblem
+from .policies import SECONDS, Policy, goal_tolerance
+
+__all__ = ["BatchRollout", "Trajectory", "simulate", "simulate_one"]
+
+
+# ---- results ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    times : ndarray, shape (T+1,)
+    states : ndarray, shape (T+1, n)
+    actions : ndarray, shape (T, m)
+        The (clipped) inputs applied over each step.
+    cost : float
+        Discounted cost (see the module docstring).
+    success : bool
+    terminated : bool
+        The run left ``limits`` (the env said so, or the analytic state did) and stopped early.
+    """
+
+    times: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    cost: float
+    success: bool
+    terminated: bool
+
+    @property
+    def final_state(self) -> np.ndarray:
+        """The last state."""
+        return self.states[-1]
+
+    @property
+    def seconds_simulated(self) -> float:
+        """Simulated time."""
+        return float(self.times[-1] - self.times[0])
+
+    def to_dict(self) -> dict:
+        """``success``, ``cost``, ``final_state``, ``seconds_simulated``, ``terminated`` (JSON-ready)."""
+        return {
+            "success": bool(self.success),
+            "cost": float(self.cost),
+            "final_state": [float(v) for v in self.final_state],
+            "seconds_simulated": self.seconds_simulated,
+            "terminated": bool(self.terminated),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class BatchRollout:
+    """Analytic runs from many initial states (:func:`simulate`).
+
+    Attributes
+    ----------
+    times : ndarray, shape (T+1,)
+    states : ndarray, shape (B, T+1, n), or ``(B, 1, n)`` (the final states) when not recorded
+    actions : ndarray, shape (B, T, m), or ``(B, 0, m)`` when not recorded
+    costs : ndarray, shape (B,)
+    success : ndarray of bool, shape (B,)
+    terminated : ndarray of bool, shape (B,)
+    final_states : ndarray, shape (B, n)
+        The state when each run ended (its last state inside the limits, for a terminated run).
+    """
+
+    times: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    costs: np.ndarray
+    success: np.ndarray
+    terminated: np.ndarray
+    final_states: np.ndarray
+
+    def trajectory(self, i: int) -> Trajectory:
+        """Run ``i`` as a :class:`Trajectory` (needs recorded states)."""
+        if self.states.shape[1] != len(self.times):
+            raise ValueError("this batch did not record trajectories; simulate with record=True")
+        return Trajectory(self.times, self.states[i], self.actions[i], float(self.costs[i]), bool(self.success[i]), bool(self.terminated[i]))
+
+
+# ---- simulators ------------------------------------------------------------------------------------
+
+
+def _system_of(policy: Policy, system: ControlProblem | None) -> ControlProblem:
+    if system is not None:
+        return system
+    found = getattr(policy, "system", None)
+    if isinstance(found, ControlProblem):
+        return found
+    raise ValueError("pass system=...: the policy does not carry its ControlProblem")
+
+
+def simulate(
+    policy: Policy,
+    x0,
+    system: ControlProblem | None = None,
+    *,
+    seconds: float = SECONDS,
+    dt: float | None = None,
+    tolerance=None,
+    stop_outside_limits: bool = True,
+    record: bool = True,
+) -> BatchRollout:
+    """Analytic closed loop: RK4 on ``system.f``, the input held over each control period.
+
+    Parameters
+    ----------
+    policy : callable
+        ``policy(x (B, n)) -> u (B, m)``; inputs are clipped to ``lims`` here as well.
+    x0 : array, shape (n,) or (B, n)
+        Initial states.
+    system : ControlProblem, optional
+        Defaults to ``policy.system`` (a :class:`~decomp_gym.synthesis.DecomposedPolicy` has one).
+    seconds : float
+        Simulated time.
+    dt : float, optional
+        Control period and RK4 step; the system's ``dt`` by default.
+    tolerance : dict or array, optional
+        Goal tolerance overrides (:func:`goal_tolerance`).
+    stop_outside_limits : bool
+        Freeze a run (terminated, not a success) once it leaves ``limits``, as the envs do. With
+        False the runs continue outside (useful for costs of diverging policies).
+    record : bool
+        Keep whole trajectories; with False only final states (less memory for basins).
+    """
+    system = _system_of(policy, system)
+    x = np.array(x0, dtype=float)
+    x = np.atleast_2d(x)
+    if x.shape[-1] != system.n:
+        raise ValueError(f"initial states must have {system.n} entries (states of {system.name}), got shape {np.shape(x0)}")
+    h = system.dt if dt is None else float(dt)
+    if not h > 0:
+        raise ValueError(f"dt must be positive, got {dt}")
+    if not seconds > 0:
+        raise ValueError(f"seconds must be positive, got {seconds}")
+    steps = int(round(seconds / h))
+    tol = goal_tolerance(system, tolerance)
+    lo, hi = system.limits[:, 0], system.limits[:, 1]
+    lims = system.lims
+    B = len(x)
+    alive = np.ones(B, dtype=bool)
+    terminated = np.zeros(B, dtype=bool)
+    costs = np.zeros(B)
+    states = np.empty((B, steps + 1 if record else 1, system.n))
+    actions = np.zeros((B, steps if record else 0, system.m))
+    states[:, 0] = x
+    final = x.copy()
+    decay = system.gamma ** (h / system.dt)
+    weight = h
+    from ..synthesis.dynamics import rk4_step
+
+    for k in range(steps):
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            if record:
+                states[:, k + 1 :] = states[:, k : k + 1]
+            break
+        xs = x[idx]
+        u = np.clip(np.asarray(policy(xs), dtype=float).reshape(len(idx), system.m), lims[:, 0], lims[:, 1])
+        costs[idx] += weight * system.stage_cost(xs, u)
+        weight *= decay
+        nxt = rk4_step(system.f, xs, u, h)
+        x[idx] = nxt
+        if record:
+            actions[idx, k] = u
+            states[:, k + 1] = states[:, k]
+            states[idx, k + 1] = nxt
+        bad = ~np.all(np.isfinite(nxt), axis=-1)
+        if stop_outside_limits:
+            bad |= ~np.all((nxt >= lo) & (nxt <= hi), axis=-1)
+        if np.any(bad):
+            terminated[idx[bad]] = True
+            alive[idx[bad]] = False
+            final[idx[bad]] = xs[bad]
+    final[alive] = x[alive]
+    success = ~terminated & np.all(np.abs(final - system.goal) <= tol, axis=-1)
+    times = np.arange(steps + 1) * h
+    result = BatchRollout(times, states if record else final[:, None, :], actions, costs, success, terminated, final)
+    return result
+
+
+def simulate_one(policy: Policy, x0, system: ControlProblem | None = None, **kwargs) -> Trajectory:
+    """:func:`simulate` from one initial state, as a :class:`Trajectory`."""
+    x0 = np.asarray(x0, dtype=float)
+    if x0.ndim != 1:
+        raise ValueError(f"simulate_one takes one initial state of shape (n,), got shape {x0.shape}")
+    return simulate(policy, x0[None], system, record=True, **kwargs).trajectory(0)

@@ -1,0 +1,181 @@
+"""Figures: closed-loop trajectories, basin maps and decomposition trees (matplotlib, imported on first use).
+
+Library code never picks a matplotlib backend; the CLI and the report choose Agg.
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+from typing import TYPE_CHECKING, Mapping, Sequence
+
+import numpy as np
+
+from .systems.problem import ControlProblem
+from .tree import InputTree, Node
+
+if TYPE_CHECKING:
+    from .closedloop import Basin, Trajectory
+
+__all__ = ["draw_tree", "plot_basin", "plot_trajectories"]
+
+
+def _pyplot():
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_trajectories(trajectories: Mapping[str, Trajectory] | list, system: ControlProblem, path=None, *, states=None, title: str | None = None):
+    """State trajectories against time, one panel per state, one line per run (panel (b) of the paper's figures).
+
+    Parameters
+    ----------
+    trajectories : dict or list
+        Label -> :class:`Trajectory` (or a list, labelled by position).
+    system : ControlProblem
+    path : path-like, optional
+        Write a PNG there.
+    states : list of int or str, optional
+        The states to draw; all by default.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot()
+    if not isinstance(trajectories, Mapping):
+        trajectories = {f"run {i}": t for i, t in enumerate(trajectories)}
+    chosen = list(range(system.n)) if states is None else [system.state_index(s) if isinstance(s, str) else int(s) for s in states]
+    cols = min(4, len(chosen))
+    rows = int(np.ceil(len(chosen) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    for ax, i in zip(axes.ravel(), chosen):
+        for label, traj in trajectories.items():
+            style = "-" if traj.success else "--"
+            ax.plot(traj.times, traj.states[:, i], style, label=label, lw=1.2)
+        ax.axhline(system.goal[i], color="k", lw=0.6, ls=":")
+        ax.set_title(system.state_names[i], fontsize=9)
+        ax.set_xlabel("t [s]", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[len(chosen) :]:
+        ax.axis("off")
+    axes.ravel()[0].legend(fontsize=6, loc="best")
+    fig.suptitle(title or f"{system.name}: closed loop (dashed: not settled at the goal)", fontsize=10)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path=None, *, title: str | None = None):
+    """Basin maps over 2-D slices (panel (c)): success (filled) or failure over two states, the others at the goal.
+
+    Parameters
+    ----------
+    result : Basin or dict of Basin
+        From :func:`basin_slice`; a dict draws one panel per label.
+    path : path-like, optional
+        Write a PNG there.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot()
+    results = result if isinstance(result, Mapping) else {"": result}
+    fig, axes = plt.subplots(1, len(results), figsize=(3.4 * len(results), 3.2), squeeze=False)
+    for ax, (label, res) in zip(axes.ravel(), results.items()):
+        if res.axes is None:
+            raise ValueError("plot_basin needs a 2-D slice from basin_slice")
+        i, j, vi, vj = res.axes
+        grid = res.success.reshape(len(vi), len(vj)).astype(float)
+        ax.imshow(grid.T, origin="lower", extent=(vi[0], vi[-1], vj[0], vj[-1]), aspect="auto", cmap="Greens", vmin=0, vmax=1.3)
+        ax.plot(system.goal[i], system.goal[j], "r+", ms=10)
+        ax.set_xlabel(system.state_names[i])
+        ax.set_ylabel(system.state_names[j])
+        ax.set_title(f"{label} ({100 * res.success_rate:.0f}% succeed)".strip(), fontsize=9)
+    fig.suptitle(title or f"{system.name}: basin of attraction", fontsize=10)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def _layout(roots: Sequence[Node]) -> tuple[dict[int, tuple[float, int]], float]:
+    """``{id(node): (x, depth)}`` with leaves spaced one apart and parents centred over their children."""
+    pos: dict[int, tuple[float, int]] = {}
+    next_x = [0.0]
+
+    def place(node: Node, depth: int) -> float:
+        if node.is_leaf:
+            x = next_x[0]
+            next_x[0] += 1.0
+        else:
+            xs = [place(c, depth + 1) for c in node.children]
+            x = (xs[0] + xs[-1]) / 2
+        pos[id(node)] = (x, depth)
+        return x
+
+    for root in roots:
+        place(root, 1)
+    return pos, next_x[0]
+
+
+def _node_label(system, node: Node) -> str:
+    inputs = ", ".join(system.input_names[j] for j in node.inputs)
+    states = ", ".join(system.state_names[i] for i in node.states) or "(none)"
+    return f"u: {inputs}\nx: {states}"
+
+
+def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = None) -> Path:
+    """Draw ``tree`` as a PNG: one box per node (inputs and own states), edges to the parent, the virtual root on top.
+
+    Parameters
+    ----------
+    system : ControlProblem
+        For the names.
+    tree : InputTree
+    path : path-like
+        The PNG to write (its folder is created).
+    title : str, optional
+        Defaults to the tree's notation.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    plt = _pyplot()
+
+    pos, width = _layout(tree.roots)
+    depth = max(d for _, d in pos.values())
+    root_x = (min(x for x, _ in pos.values()) + max(x for x, _ in pos.values())) / 2
+    fig, ax = plt.subplots(figsize=(max(4.0, 2.4 * width), 1.0 + 1.5 * (depth + 1)))
+    box = dict(boxstyle="round,pad=0.4", fc="#e8f0fe", ec="#3367d6", lw=1.2)
+
+    def edges(node: Node, parent_xy: tuple[float, float]) -> None:
+        x, d = pos[id(node)]
+        ax.plot([parent_xy[0], x], [parent_xy[1], -d], color="0.4", lw=1.2, zorder=1)
+        for child in node.children:
+            edges(child, (x, -d))
+
+    for root in tree.roots:
+        edges(root, (root_x, 0.0))
+    ax.text(root_x, 0.0, "root", ha="center", va="center", fontsize=9, bbox=dict(boxstyle="round,pad=0.4", fc="0.9", ec="0.3", ls="--"), zorder=2)
+    for root in tree.roots:
+        for node in root.preorder():
+            x, d = pos[id(node)]
+            ax.text(x, -d, _node_label(system, node), ha="center", va="center", fontsize=8, family="monospace", bbox=box, zorder=2)
+    ax.set_xlim(-0.7, width - 0.3)
+    ax.set_ylim(-depth - 0.6, 0.6)
+    ax.axis("off")
+    text = title if title is not None else tree.notation(system)
+    ax.set_title(textwrap.fill(text, width=max(60, int(40 * width))), fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
