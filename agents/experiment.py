@@ -36,10 +36,11 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from decomp_gym.io import write_json_atomic, write_text_atomic
 from decomp_gym.systems import available_systems, get_system
 
 from .common import best_fitness
-from .result import Budget, ScoredTree, SearchResult, write_json_atomic
+from .result import Budget, ScoredTree, SearchResult
 
 __all__ = [
     "PAPER_SECONDS",
@@ -256,9 +257,7 @@ class ExperimentResult:
         """Write ``experiment.json``, ``table.md`` and ``curves.png`` into ``out_dir``; returns the JSON path."""
         out = Path(out_dir)
         path = write_json_atomic(out / "experiment.json", self.as_dict())
-        tmp = out / ".table.md.tmp"
-        tmp.write_text(self.markdown())
-        os.replace(tmp, out / "table.md")
+        write_text_atomic(out / "table.md", self.markdown())
         plot_curves(self, out / "curves.png")
         return path
 

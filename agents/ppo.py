@@ -24,11 +24,12 @@ import numpy as np
 
 from decomp_gym.envs.decomposition import DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
+from decomp_gym.io import atomic_path, write_json_atomic
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
 from .common import Progress, ProgressInfo, as_evaluator, make_settings
-from .result import Budget, CurvePoint, ScoredTree, SearchResult, write_json_atomic
+from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
 __all__ = ["PpoResult", "PpoSettings", "load_ppo", "policy_tree", "train_ppo"]
 
@@ -337,9 +338,8 @@ def train_ppo(
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         model_path = str(folder / MODEL_FILE)
-        tmp = folder / f".{MODEL_FILE}.tmp.zip"
-        model.save(tmp)
-        os.replace(tmp, model_path)
+        with atomic_path(model_path, suffix=".zip") as tmp:
+            model.save(tmp)
     result = PpoResult(search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, tuple(tracker.returns))
     if out is not None:
         write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), "env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path, "policy": None if policy is None else policy.as_dict()})

@@ -9,14 +9,13 @@ text: format, system name, tree JSON, settings, seed, completeness and per-node 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..systems.problem import ControlProblem
+from ..io import atomic_path
 from ..tree import InputTree, Node, parse_tree
 from .grid import Grid
 from .policy_iteration import NodeSolution
@@ -168,18 +167,8 @@ class DecomposedPolicy:
         for i, sol in enumerate(self.solutions):
             arrays[f"policy_{i}"] = sol.policy
             arrays[f"value_{i}"] = sol.value
-        folder = path.parent if str(path.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                np.savez_compressed(handle, **arrays)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
         return path
 
     @classmethod
