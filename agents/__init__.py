@@ -45,6 +45,53 @@ def get_method(name: str) -> Callable[..., SearchResult]:
         raise ValueError(f"unknown search method {name!r}; known: {sorted(METHODS)}") from None
 
 
+def search(
+    target,
+    method: str = "ga",
+    *,
+    seconds: float | None = None,
+    evals: int | None = None,
+    seed: int = 0,
+    top: int = 10,
+    progress: Progress | None = None,
+    **options,
+) -> SearchResult:
+    """Run the search method called ``method`` on a system under a time and/or evaluation budget.
+
+    Parameters
+    ----------
+    target : ControlProblem, Evaluator or str
+        The system (a name for :func:`~decomp_gym.systems.get_system` is looked up), or an Evaluator to
+        share its fitness cache.
+    method : str
+        One of :data:`METHODS`: ``"ga"``, ``"random"``, ``"nsga2"``, ``"mcts"``.
+    seconds, evals : float or int, optional
+        The :class:`Budget`: wall-clock seconds and/or unique evaluations (at least one).
+    seed : int
+        Seed of the search's ``numpy.random.Generator``.
+    top : int
+        How many of the best trees the result keeps.
+    progress : callable, optional
+        Called with a :class:`ProgressInfo` as the search goes.
+    **options
+        Fields of the method's settings dataclass, e.g. ``population=100`` for the GA.
+
+    Returns
+    -------
+    SearchResult
+
+    Raises
+    ------
+    ValueError
+        For an unknown method or system, or a budget with neither limit.
+    """
+    if isinstance(target, str):
+        from decomp_gym.systems import get_system
+
+        target = get_system(target)
+    return get_method(method)(target, Budget(seconds=seconds, evals=evals), seed, top=top, progress=progress, **options)
+
+
 __all__ = [
     "METHODS",
     "Budget",
@@ -66,6 +113,7 @@ __all__ = [
     "make_settings",
     "nsga2_search",
     "random_search",
+    "search",
     "tqdm_progress",
     "write_json_atomic",
 ]

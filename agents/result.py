@@ -14,6 +14,8 @@ from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.io import write_json_atomic
 from decomp_gym.tree import InputTree
 
+__all__ = ["Budget", "BudgetClock", "CurvePoint", "ScoredTree", "SearchResult"]
+
 
 @dataclass(frozen=True)
 class Budget:

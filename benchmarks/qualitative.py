@@ -136,10 +136,8 @@ def _mujoco_check(system, policies: dict, x0) -> None:
     import decomp_gym.envs as envs
 
     envs.register_envs()
-    base = "manipulator" if system.name.startswith("manipulator") else system.name
-    env_id = envs.SYSTEM_ENV_IDS[base]
     for label, pol in policies.items():
-        traj = cl.rollout(pol, lambda: gym.make(env_id), x0, system)
+        traj = cl.rollout(pol, lambda: gym.make(system.env_id, **system.env_kwargs), x0, system)
         model = cl.simulate_one(pol, x0, system)
         print(f"  MuJoCo {label}: success {traj.success} (model: {model.success}), cost {traj.cost:.4g} (model: {model.cost:.4g})")
 

@@ -17,6 +17,8 @@ import numpy as np
 
 from .tree import InputTree, Node
 
+__all__ = ["TreeBlock", "build_tree", "count", "count_by_groups", "count_terms", "enumerate_all", "enumerate_blocks", "leaf_groups", "partitions_count", "prufer_to_parents", "random_labels", "random_partition", "random_shape", "sample_uniform", "set_partitions", "state_assignments", "structures", "surjections", "tree_shapes"]
+
 
 def _check_sizes(n: int, m: int) -> tuple[int, int]:
     if isinstance(n, bool) or isinstance(m, bool) or int(n) != n or int(m) != m or n < 1 or m < 1:

@@ -24,6 +24,8 @@ from .estimate import Estimate, Evaluator, Shape, reference
 from .systems.problem import ControlProblem
 from .tree import InputTree
 
+__all__ = ["Candidate", "ExhaustiveResult", "RankedTree", "exhaustive", "pareto_front", "task_masks"]
+
 Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
 # (fitness, f_err, f_comp, err_lqr, groups, parents, labels)
 

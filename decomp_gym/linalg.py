@@ -15,6 +15,8 @@ import scipy.linalg
 
 from ._kernels.care import care_gains
 
+__all__ = ["CARE_RESIDUAL_TOL", "RESIDUAL_TOL", "care", "care_batch", "care_gain_batch", "lyapunov_batch", "reachable_from_inputs", "sylvester_batch"]
+
 RESIDUAL_TOL = 1e-9
 # Riccati residuals of ill-conditioned but sound sub-problems reach 1e-5 relative; garbage is near 1.
 CARE_RESIDUAL_TOL = 1e-4

@@ -8,6 +8,8 @@ from typing import Iterator
 
 from tqdm import tqdm
 
+__all__ = ["progress_bar"]
+
 
 class _Bar(tqdm):
     def update_to(self, done: float) -> None:

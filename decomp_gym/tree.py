@@ -14,6 +14,8 @@ from typing import Iterable, Iterator, Protocol, Sequence
 
 import numpy as np
 
+__all__ = ["HasNames", "InputTree", "Names", "Node", "parse_tree"]
+
 
 class HasNames(Protocol):
     state_names: tuple[str, ...]

@@ -29,6 +29,8 @@ from gymnasium import spaces
 
 from decomp_gym.systems import ControlProblem
 
+__all__ = ["ASSETS_DIR", "ControlEnv", "EPISODE_SECONDS", "RENDER_MODES", "asset_path", "check_no_passive_terms", "set_physics_options"]
+
 #: Folder of the MJCF files, found next to this module (package data ``assets/*.xml``).
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 

@@ -11,6 +11,8 @@ from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, asset_path, set_physics_options
 
+__all__ = ["BipedEnv", "DEFAULT_FRAME_SKIP", "biped_model", "biped_spec"]
+
 #: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
 DEFAULT_FRAME_SKIP = 1
 

@@ -9,6 +9,8 @@ from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, asset_path, set_physics_options
 
+__all__ = ["CartpoleEnv", "DEFAULT_FRAME_SKIP", "cartpole_model", "cartpole_spec"]
+
 #: Default physics steps per control step: 5 x 1 ms = 5 ms control period.
 DEFAULT_FRAME_SKIP = 5
 

@@ -9,6 +9,8 @@ from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, asset_path, set_physics_options
 
+__all__ = ["DEFAULT_FRAME_SKIP", "LINK_COUNTS", "ManipulatorEnv", "manipulator_model", "manipulator_spec"]
+
 #: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
 DEFAULT_FRAME_SKIP = 1
 

@@ -12,6 +12,8 @@ from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_d
 
 from .base import ControlEnv, asset_path, set_physics_options
 
+__all__ = ["DEFAULT_FRAME_SKIP", "QuadcopterEnv", "euler_rates", "euler_to_quat", "quadcopter_model", "quadcopter_spec", "quat_to_euler"]
+
 #: Default physics steps per control step: 4 x 0.25 ms = 1 ms control period.
 DEFAULT_FRAME_SKIP = 4
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import gymnasium
 
+__all__ = ["DECOMPOSE_ENTRY_POINT", "DECOMPOSE_ENVS", "ENVS", "SYSTEM_ENV_IDS", "register_envs"]
+
 #: Env id -> (entry point, max_episode_steps). The steps give 4 s at each env's default
 #: control period: biped, manipulator and quadcopter 1 ms, cart-pole 5 ms.
 ENVS: dict[str, tuple[str, int]] = {

@@ -38,7 +38,7 @@ USER_ERRORS = {
     "rollout-system": (["rollout", "nosuch", "--policy", "lqr"], "unknown system"),
     "basin-system": (["basin", "nosuch", "--policy", "lqr"], "unknown system"),
     "show-system": (["show", "nosuch", CARTPOLE_TREE], "unknown system"),
-    "render-system": (["render", "nosuch"], "invalid choice"),
+    "render-system": (["render", "nosuch"], "unknown system"),
     "train-ppo-system": (["train-ppo", "nosuch", "--timesteps", "10", "--no-progress"], "unknown system"),
     "reproduce-system": (["reproduce", "--systems", "nosuch", "--out", "{missing}"], "unknown system"),
     # malformed trees

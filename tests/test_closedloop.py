@@ -137,7 +137,7 @@ def test_goal_tolerances_by_robot_and_overrides(cartpole):
     assert np.all(goal_tolerance(cartpole, 0.2) == 0.2)
     for name in ("biped", "manipulator", "manipulator2", "manipulator3", "quadcopter"):
         system = get_system(name)
-        assert set(closedloop.GOAL_TOLERANCES[name]) == set(system.state_names)
+        assert set(system.goal_tolerances) == set(system.state_names)
     with pytest.raises(ValueError, match="unknown state"):
         goal_tolerance(cartpole, {"phi": 0.1})
     with pytest.raises(ValueError, match="positive"):

@@ -454,3 +454,11 @@ def test_cli_render_writes_png(tmp_path):
 def test_system_names_match_problems():
     for system, env_id in SYSTEM_ENV_IDS.items():
         assert gym.make(env_id).unwrapped.problem.name == get_system(system).name
+        assert get_system(system).env_id == env_id
+
+
+@pytest.mark.parametrize("name", ["manipulator2", "manipulator3", "manipulator4"])
+def test_each_system_names_the_env_that_simulates_it(name):
+    problem = get_system(name)
+    env = gym.make(problem.env_id, **problem.env_kwargs).unwrapped
+    assert env.problem.state_names == problem.state_names and np.array_equal(env.problem.limits, problem.limits)

@@ -5,3 +5,5 @@ Evaluator call them with their fallbacks.
 Numba's cache tracks each module's own source only: after editing a kernel in :mod:`.lyapunov` that
 :mod:`.care` calls, clear ``__pycache__`` so the caller recompiles.
 """
+
+__all__ = []

@@ -6,7 +6,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import sys
 from pathlib import Path
+
+__all__ = ["CliError", "load_system", "option", "options", "positive_float", "positive_int", "read_tree", "seed"]
 
 
 class CliError(Exception):
@@ -18,11 +22,17 @@ class _Parser(argparse.ArgumentParser):
         raise CliError(message)
 
 
-def load_system(name: str):
-    """The registered system called ``name`` (errors list the known names)."""
+def load_system(name: str, **options):
+    """The system that a command names: a registered name, or ``module:attribute``.
+
+    ``module:attribute`` is a ``ControlProblem`` or a factory returning one, importable from ``PYTHONPATH``
+    or the working folder (as ``uvicorn app:app``). Errors list the known names.
+    """
     from ..systems import get_system
 
-    return get_system(name)
+    if ":" in name and os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.append(os.getcwd())  # the console script's sys.path lacks the working folder
+    return get_system(name, **options)
 
 
 def read_tree(system, text: str, *, allow_joint: bool = False):

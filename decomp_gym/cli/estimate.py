@@ -10,6 +10,8 @@ from pathlib import Path
 from .. import combinatorics
 from .common import CliError, load_system, read_tree
 
+__all__ = ["add_estimate_parsers"]
+
 
 def _cmd_count(args: argparse.Namespace) -> int:
     print(combinatorics.count(args.n, args.m))

@@ -12,8 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-#: Systems that have an env, in the CLI's order.
-RENDER_SYSTEMS = ("biped", "manipulator", "quadcopter", "cartpole")
+__all__ = ["add_render_parser", "render_command", "render_frame"]
 
 
 def add_render_parser(subparsers) -> argparse.ArgumentParser:
@@ -37,7 +36,7 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("system", choices=RENDER_SYSTEMS, help="the robot")
+    p.add_argument("system", help="a system with an env (biped, manipulator, quadcopter, cartpole, or module:attribute)")
     p.add_argument("--out", default="frame.png", help="output PNG file (default: frame.png)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--state", help="SPEC state as a JSON list, in the system's state order (default: the goal)")
@@ -69,7 +68,7 @@ def _parse_state(text: str) -> list[float]:
 
 
 def render_frame(
-    system: str,
+    system,
     *,
     state=None,
     seed: int | None = None,
@@ -80,33 +79,37 @@ def render_frame(
 ):
     """One RGB frame of ``system``'s env at ``state`` (default: the goal), shape ``(height, width, 3)``.
 
+    ``system`` is a ``ControlProblem`` or a name for :func:`~decomp_gym.cli.common.load_system`; its env is
+    ``gymnasium.make(system.env_id, **system.env_kwargs)`` (``n_links`` applies to ``"manipulator"`` only),
+    seen through ``camera`` or else ``system.camera`` or else the env's default camera.
+
     Raises
     ------
     ValueError
-        For an unknown system or an invalid state (the env's validation message).
+        For an unknown system, a system without an env, or an invalid state (the env's validation message).
     """
-    if system not in RENDER_SYSTEMS:
-        raise ValueError(f"unknown system {system!r}; known: {list(RENDER_SYSTEMS)}")
+    from .common import load_system
+
+    if isinstance(system, str):
+        system = load_system(system, n_links=n_links) if system == "manipulator" else load_system(system)
+    if system.env_id is None:
+        raise ValueError(f"system {system.name!r} has no env to render (its ControlProblem has env_id=None)")
     _default_headless_gl()
+    import gymnasium
+
     from decomp_gym import envs
 
-    cls = {
-        "biped": envs.BipedEnv,
-        "manipulator": envs.ManipulatorEnv,
-        "quadcopter": envs.QuadcopterEnv,
-        "cartpole": envs.CartpoleEnv,
-    }[system]
-    kwargs = {"render_mode": "rgb_array", "width": width, "height": height}
+    envs.register_envs()
+    kwargs = {**system.env_kwargs, "render_mode": "rgb_array", "width": width, "height": height}
+    camera = camera if camera is not None else system.camera
     if camera is not None:
         kwargs["camera"] = camera
-    if system == "manipulator":
-        kwargs["n_links"] = n_links
-    env = cls(**kwargs)
+    env = gymnasium.make(system.env_id, **kwargs)
     try:
         if state is None and seed is not None:
             env.reset(seed=seed)
         else:
-            env.reset(options={"state": env.problem.goal if state is None else state})
+            env.reset(options={"state": env.unwrapped.problem.goal if state is None else state})
         return env.render()
     finally:
         env.close()

@@ -19,6 +19,8 @@ import sys
 
 from .common import positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
+__all__ = ["add_reproduce_parser", "cmd_reproduce"]
+
 
 def add_reproduce_parser(sub) -> argparse.ArgumentParser:
     """Add ``reproduce`` to the sub-command action ``sub``; returns its parser."""

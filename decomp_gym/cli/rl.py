@@ -18,7 +18,9 @@ import json
 import math
 import sys
 
-from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import load_system, option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+
+__all__ = ["add_train_ppo_parser", "cmd_train_ppo"]
 
 
 def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
@@ -48,9 +50,8 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     from decomp_gym.agents.common import tqdm_progress
     from decomp_gym.agents.ppo import train_ppo
     from decomp_gym.agents.result import Budget
-    from decomp_gym.systems import get_system
 
-    system = get_system(args.system)
+    system = load_system(args.system)
     options = _options(args.option)
     if args.timesteps is not None:
         options["timesteps"] = args.timesteps

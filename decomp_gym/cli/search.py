@@ -25,7 +25,9 @@ import json
 import math
 import sys
 
-from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import load_system, option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+
+__all__ = ["OTHER_DEFAULT_SECONDS", "SEARCH_DEFAULT_SCALE", "add_experiment_parser", "add_search_parser", "cmd_experiment", "cmd_search", "default_search_seconds"]
 
 SEARCH_DEFAULT_SCALE = 0.1
 """Share of the paper's budget a search gets when no budget is given."""
@@ -69,9 +71,8 @@ def cmd_search(args: argparse.Namespace) -> int:
     """Handler of ``search``."""
     from decomp_gym.agents import get_method, tqdm_progress
     from decomp_gym.agents.result import Budget
-    from decomp_gym.systems import get_system
 
-    system = get_system(args.system)
+    system = load_system(args.system)
     search = get_method(args.method)
     seconds = args.seconds
     if seconds is None and args.evals is None:

@@ -19,6 +19,8 @@ import math
 
 from ..tree import InputTree
 
+__all__ = ["add_show_parser", "cmd_show", "describe", "format_text", "subproblems"]
+
 
 def add_show_parser(sub) -> argparse.ArgumentParser:
     """Add ``show`` to the sub-command action ``sub``; returns its parser."""

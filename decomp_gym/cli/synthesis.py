@@ -18,6 +18,8 @@ import numpy as np
 
 from .common import load_system, read_tree
 
+__all__ = ["add_basin_parser", "add_rollout_parser", "add_solve_parser", "cmd_basin", "cmd_rollout", "cmd_solve"]
+
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
 
@@ -171,16 +173,17 @@ def _policy(system, text: str):
 
 
 def _env_factory(system):
-    """A factory of the system's MuJoCo env, or None (with a message) when it cannot be made."""
+    """A factory of the system's control env (``system.env_id``), or None (with a message) when it cannot be made."""
+    if system.env_id is None:
+        print(f"decomp-gym: {system.name} names no env (ControlProblem.env_id); using the analytic model instead", file=sys.stderr)
+        return None
+    env_id, kwargs = system.env_id, dict(system.env_kwargs)
     try:
         import gymnasium
 
         from .. import envs as _envs
 
         _envs.register_envs()
-        base = system.name.rstrip("0123456789") if system.name.startswith("manipulator") else system.name
-        env_id = _envs.SYSTEM_ENV_IDS[base]
-        kwargs = {"n_links": system.n // 2} if base == "manipulator" else {}
         gymnasium.make(env_id, **kwargs).close()
     except Exception as exc:  # noqa: BLE001 - any failure means: no env, use the model
         print(f"decomp-gym: no MuJoCo env for {system.name} ({type(exc).__name__}: {exc}); using the analytic model instead", file=sys.stderr)

@@ -20,20 +20,19 @@ is also the discounted sum of its rewards.
 Success
 -------
 A run succeeds when it is not terminated (it stayed inside ``limits``) and its final state is within
-the goal tolerance, ``|x_T - x_d| <= tol`` for every state. :data:`GOAL_TOLERANCES` holds the per-robot
-tolerances; :func:`goal_tolerance` resolves them and takes overrides.
+the goal tolerance, ``|x_T - x_d| <= tol`` for every state. Each system carries its
+tolerances (``ControlProblem.goal_tolerances``); :func:`goal_tolerance` resolves them and takes overrides.
 """
 
 from ..plots import plot_basin, plot_trajectories
 from .basin import Basin, basin, basin_slice, sample_states
 from .compare import ValueComparison, compare_values
-from .policies import DEFAULT_TOLERANCE, GOAL_TOLERANCES, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
+from .policies import DEFAULT_TOLERANCE, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
 from .rollout import describe_env, rollout
 from .simulate import BatchRollout, Trajectory, simulate, simulate_one
 
 __all__ = [
     "DEFAULT_TOLERANCE",
-    "GOAL_TOLERANCES",
     "SECONDS",
     "Basin",
     "BatchRollout",

@@ -1,8 +1,8 @@
 """Policies and success criteria of the closed loop: the joint LQR policy and the per-robot goal tolerances.
 
 A run succeeds when it stayed inside ``limits`` and its final state is within the goal tolerance,
-``|x_T - x_d| <= tol`` for every state. :data:`GOAL_TOLERANCES` holds the per-robot tolerances;
-:func:`goal_tolerance` resolves them and takes overrides.
+``|x_T - x_d| <= tol`` for every state. Each system carries its tolerances
+(``ControlProblem.goal_tolerances``); :func:`goal_tolerance` resolves them and takes overrides.
 """
 
 from __future__ import annotations
@@ -14,29 +14,14 @@ import numpy as np
 
 from ..systems.problem import ControlProblem
 
-__all__ = ["DEFAULT_TOLERANCE", "GOAL_TOLERANCES", "SECONDS", "LinearPolicy", "Policy", "goal_tolerance", "lqr_policy"]
+__all__ = ["DEFAULT_TOLERANCE", "SECONDS", "LinearPolicy", "Policy", "goal_tolerance", "lqr_policy"]
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
 #: Default episode length in seconds (SPEC section 6).
 SECONDS = 4.0
 
-#: Per-robot goal tolerances by state name; a state missing here uses ``DEFAULT_TOLERANCE``.
-#: Angles and positions within about 0.1 (rad or m), rates within 0.2-0.3: a run inside them has
-#: settled near the goal after 4 s. The biped's task is balance: a decomposed policy may come to
-#: rest in a stance a few centimetres off the goal (its sub-policies balance each other there), so
-#: its leg length and angle get 0.05 m and 0.1 rad.
-GOAL_TOLERANCES: dict[str, dict[str, float]] = {
-    "cartpole": {"x": 0.15, "dx": 0.3, "theta": 0.1, "dtheta": 0.3},
-    "biped": {"l_r": 0.05, "alpha_r": 0.1, "dx": 0.1, "dz": 0.1, "theta": 0.1, "dtheta": 0.2},
-    "manipulator": {"theta_1": 0.1, "theta_2": 0.1, "theta_3": 0.1, "theta_4": 0.1, "dtheta_1": 0.3, "dtheta_2": 0.3, "dtheta_3": 0.3, "dtheta_4": 0.3},
-    "manipulator2": {"theta_1": 0.1, "theta_2": 0.1, "dtheta_1": 0.3, "dtheta_2": 0.3},
-    "manipulator3": {"theta_1": 0.1, "theta_2": 0.1, "theta_3": 0.1, "dtheta_1": 0.3, "dtheta_2": 0.3, "dtheta_3": 0.3},
-    "quadcopter": {"z": 0.1, "phi": 0.1, "theta": 0.1, "psi": 0.1, "dx": 0.2, "dy": 0.2, "dz": 0.2, "dphi": 0.3, "dtheta": 0.3, "dpsi": 0.3},
-}
-GOAL_TOLERANCES["manipulator4"] = GOAL_TOLERANCES["manipulator"]
-
-#: Tolerance fraction of the ``limits`` width for systems not in :data:`GOAL_TOLERANCES`.
+#: Tolerance fraction of the ``limits`` width for states missing in ``ControlProblem.goal_tolerances``.
 DEFAULT_TOLERANCE = 0.05
 
 
@@ -55,7 +40,7 @@ def goal_tolerance(system: ControlProblem, overrides: Mapping[str, float] | np.n
         On an unknown state name, a wrong length, or a tolerance that is not positive.
     """
     width = system.limits[:, 1] - system.limits[:, 0]
-    known = GOAL_TOLERANCES.get(system.name, {})
+    known = system.goal_tolerances
     tol = np.array([known.get(name, DEFAULT_TOLERANCE * w) for name, w in zip(system.state_names, width)], dtype=float)
     if overrides is not None:
         if isinstance(overrides, Mapping):

@@ -20,8 +20,8 @@ is also the discounted sum of its rewards.
 Success
 -------
 A run succeeds when it is not terminated (it stayed inside ``limits``) and its final state is within
-the goal tolerance, ``|x_T - x_d| <= tol`` for every state. :data:`GOAL_TOLERANCES` holds the per-robot
-tolerances; :func:`goal_tolerance` resolves them and takes overrides.
+the goal tolerance, ``|x_T - x_d| <= tol`` for every state. Each system carries its
+tolerances (``ControlProblem.goal_tolerances``); :func:`goal_tolerance` resolves them and takes overrides.
 """
 
 from __future__ import annotations

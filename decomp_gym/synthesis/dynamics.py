@@ -6,6 +6,8 @@ from typing import Callable
 
 import numpy as np
 
+__all__ = ["rk4_step"]
+
 
 def rk4_step(
     f: Callable[[np.ndarray, np.ndarray], np.ndarray],

@@ -14,6 +14,8 @@ import numpy as np
 
 from . import kernels
 
+__all__ = ["Grid"]
+
 
 @dataclass(frozen=True, eq=False)
 class Grid:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+__all__ = ["interpolate_t", "stencils_t", "sweep_until"]
+
 
 @njit(cache=True, error_model="numpy")
 def sweep_until(indptr, indices, data, cost, value, max_sweeps, gtol):

@@ -21,6 +21,8 @@ from .grid import Grid
 from .policy_iteration import NodeSolution
 from .settings import Settings
 
+__all__ = ["DecomposedPolicy", "FORMAT", "VERSION"]
+
 FORMAT = "decomp_gym.policy"
 VERSION = 1
 

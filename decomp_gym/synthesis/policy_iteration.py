@@ -45,6 +45,8 @@ from .grid import Grid
 from .settings import Settings
 from .sweeps import make_sweeps
 
+__all__ = ["NodeRun", "NodeSolution", "Subproblem", "solve_node"]
+
 
 @dataclass(frozen=True, eq=False)
 class NodeSolution:

@@ -9,6 +9,8 @@ import numpy as np
 
 from ..systems.problem import ControlProblem
 
+__all__ = ["Settings"]
+
 _DTYPES = ("float64", "float32")
 _BACKENDS = ("numpy", "torch")
 

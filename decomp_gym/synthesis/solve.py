@@ -15,6 +15,8 @@ from .policy import DecomposedPolicy
 from .policy_iteration import NodeRun, NodeSolution
 from .settings import Settings
 
+__all__ = ["Progress", "SolveInterrupted", "solve"]
+
 
 @dataclass(frozen=True)
 class Progress:

@@ -11,6 +11,8 @@ import numpy as np
 
 from .kernels import sweep_until
 
+__all__ = ["NumpySweeps", "make_sweeps"]
+
 
 class NumpySweeps:
     """Policy evaluation on the CPU: a compiled loop over the CSR rows (:func:`~.kernels.sweep_until`).

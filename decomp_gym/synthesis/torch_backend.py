@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["TorchSweeps"]
+
 
 class TorchSweeps:
     """Policy evaluation ``V <- c + P V`` with a gather and a row sum on a torch device.

@@ -5,7 +5,7 @@ from .cartpole import cartpole
 from .manipulator import manipulator
 from .problem import ControlProblem
 from .quadcopter import quadcopter
-from .registry import SYSTEMS, available_systems, get_system
+from .registry import SYSTEMS, available_systems, get_system, register_system
 
 __all__ = [
     "ControlProblem",
@@ -16,4 +16,5 @@ __all__ = [
     "get_system",
     "manipulator",
     "quadcopter",
+    "register_system",
 ]

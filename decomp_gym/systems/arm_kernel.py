@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+__all__ = ["BLOCK", "arm_rates"]
+
 BLOCK = 64
 # fdlibm's __kernel_sin and __kernel_cos minimax coefficients on [-pi/4, pi/4]
 _SIN = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,

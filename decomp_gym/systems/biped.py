@@ -8,6 +8,8 @@ import numpy as np
 
 from .problem import ControlProblem
 
+__all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "biped", "biped_dynamics", "left_leg"]
+
 #: Physical parameters: torso mass and inertia, hip-to-COM distance, foot spacing, rest leg length, gravity.
 PARAMETERS = {"m": 72.0, "I": 3.0, "d": 0.2, "df": 0.5, "l0": 1.15, "g": 9.81}
 
@@ -105,4 +107,8 @@ def biped() -> ControlProblem:
         max_policy_iter=100,
         gtol=2e-6,
         parameters=dict(p),
+        # The biped's task is balance: a decomposed policy may come to rest in a stance a few centimetres
+        # off the goal (its sub-policies balance each other there), so leg length and angle get 0.05 m, 0.1 rad.
+        goal_tolerances={"l_r": 0.05, "alpha_r": 0.1, "dx": 0.1, "dz": 0.1, "theta": 0.1, "dtheta": 0.2},
+        env_id="PolicyDecomp-Biped-v0",
     )

@@ -8,6 +8,8 @@ import numpy as np
 
 from .problem import ControlProblem
 
+__all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "cartpole", "cartpole_dynamics"]
+
 #: Cart mass, pole mass, pole length, gravity.
 PARAMETERS = {"mc": 5.0, "mp": 1.0, "l": 0.9, "g": 9.81}
 
@@ -59,4 +61,6 @@ def cartpole() -> ControlProblem:
         max_policy_iter=100,
         gtol=2e-6,
         parameters=dict(p),
+        goal_tolerances={"x": 0.15, "dx": 0.3, "theta": 0.1, "dtheta": 0.3},
+        env_id="PolicyDecomp-Cartpole-v0",
     )

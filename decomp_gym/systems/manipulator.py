@@ -14,6 +14,8 @@ import numpy as np
 from .arm_kernel import arm_rates
 from .problem import ControlProblem
 
+__all__ = ["ArmDynamics", "GRAVITY", "LENGTHS", "MASSES", "manipulator", "manipulator_dynamics", "manipulator_terms"]
+
 MASSES = (5.4, 1.8, 0.6, 0.2)
 LENGTHS = (0.2, 0.5, 0.25, 0.125)
 GRAVITY = 9.81
@@ -189,4 +191,7 @@ def manipulator(n_links: int = 4) -> ControlProblem:
         max_policy_iter=100,
         gtol=1e-5,
         parameters={"m": masses, "l": lengths, "g": GRAVITY, "n_links": n},
+        goal_tolerances={**{f"theta_{i + 1}": 0.1 for i in range(n)}, **{f"dtheta_{i + 1}": 0.3 for i in range(n)}},
+        env_id="PolicyDecomp-Manipulator-v0",
+        env_kwargs={} if n == 4 else {"n_links": n},
     )

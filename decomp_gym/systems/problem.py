@@ -7,6 +7,8 @@ from typing import Callable
 
 import numpy as np
 
+__all__ = ["ControlProblem", "Dynamics"]
+
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -81,6 +83,16 @@ class ControlProblem:
         Policy-evaluation tolerance; ``None`` runs every sweep.
     parameters : dict
         Physical parameters, for reference and for the MuJoCo models.
+    goal_tolerances : dict of str to float
+        Closed-loop goal tolerance by state name (a run succeeds when ``|x_T - x_d| <= tol`` for every
+        state); a state missing here gets 5 % of its ``limits`` width.
+    env_id : str or None
+        Gymnasium id of the system's control env (for ``rollout``, ``basin --env`` and ``render``);
+        ``None`` when it has none, and the closed loop then simulates ``f`` itself.
+    env_kwargs : dict
+        Keyword arguments for ``gymnasium.make(env_id, ...)``, e.g. ``{"n_links": 2}``.
+    camera : str or None
+        Model camera that ``render`` uses; ``None`` takes the env's default.
     """
 
     name: str
@@ -102,6 +114,10 @@ class ControlProblem:
     max_policy_iter: int
     gtol: float | None = None
     parameters: dict = field(default_factory=dict)
+    goal_tolerances: dict[str, float] = field(default_factory=dict)
+    env_id: str | None = None
+    env_kwargs: dict = field(default_factory=dict)
+    camera: str | None = None
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -152,6 +168,19 @@ class ControlProblem:
         if self.gtol is not None and not (self.gtol > 0):
             raise ValueError(f"gtol must be positive or None, got {self.gtol}")
         set_("parameters", dict(self.parameters))
+        tolerances = {}
+        for key, value in dict(self.goal_tolerances).items():
+            if key not in states:
+                raise ValueError(f"goal_tolerances names unknown state {key!r}; states: {list(states)}")
+            if not (float(value) > 0 and np.isfinite(float(value))):
+                raise ValueError(f"goal_tolerances[{key!r}] must be a positive number, got {value!r}")
+            tolerances[key] = float(value)
+        set_("goal_tolerances", tolerances)
+        for key in ("env_id", "camera"):
+            value = getattr(self, key)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise ValueError(f"{key} must be a non-empty string or None, got {value!r}")
+        set_("env_kwargs", dict(self.env_kwargs))
 
     @property
     def n(self) -> int:

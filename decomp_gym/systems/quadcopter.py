@@ -8,6 +8,8 @@ import numpy as np
 
 from .problem import ControlProblem
 
+__all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "euler_rate_matrix", "euler_rate_matrix_dot", "quadcopter", "quadcopter_dynamics"]
+
 #: Mass, principal inertia (diagonal), arm length, rotor moment factor, gravity.
 PARAMETERS = {"m": 0.5, "I": (4.86e-3, 4.86e-3, 8.8e-3), "l": 0.225, "k_M": 0.0382550336, "g": 9.81}
 
@@ -104,4 +106,6 @@ def quadcopter() -> ControlProblem:
         max_policy_iter=800,
         gtol=None,
         parameters=dict(p),
+        goal_tolerances={"z": 0.1, "phi": 0.1, "theta": 0.1, "psi": 0.1, "dx": 0.2, "dy": 0.2, "dz": 0.2, "dphi": 0.3, "dtheta": 0.3, "dpsi": 0.3},
+        env_id="PolicyDecomp-Quadcopter-v0",
     )
