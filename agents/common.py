@@ -70,8 +70,10 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence, TypeVa
 
 import numpy as np
 
+from decomp_gym._validate import check_int
 from decomp_gym.combinatorics import count
 from decomp_gym.estimate import Estimate, Evaluator
+from decomp_gym.pareto import pareto_front
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
@@ -185,7 +187,8 @@ class ParetoArchive:
                 merged.append((est.f_err, est.f_comp, key, tree, est))
         if len(merged) == len(self._items):
             return
-        front = _non_dominated(merged)
+        # sorted by key first, so that ties keep a fixed order (pareto_front sorts stably)
+        front = pareto_front(sorted(merged, key=lambda it: it[2]), rtol=0, keep_ties=True)
         if [it[2] for it in front] != [it[2] for it in self._items]:
             self.changes += 1
         self._items = front
@@ -193,23 +196,6 @@ class ParetoArchive:
     def front(self) -> list[tuple[InputTree, Estimate]]:
         """The archive, sorted by ``F_err`` (then ``F_comp``, then key)."""
         return [(item[3], item[4]) for item in self._items]
-
-
-def _non_dominated(items: list[tuple[float, float, bytes, InputTree, Estimate]]) -> list:
-    items = sorted(items, key=lambda it: (it[0], it[1], it[2]))
-    out = []
-    best_comp_before = math.inf  # smallest F_comp among points with a strictly smaller F_err
-    pos = 0
-    while pos < len(items):
-        end = pos
-        while end < len(items) and items[end][0] == items[pos][0]:
-            end += 1
-        group_min = items[pos][1]  # sorted: the group's first point has its smallest F_comp
-        if group_min < best_comp_before:
-            out.extend(it for it in items[pos:end] if it[1] == group_min)
-        best_comp_before = min(best_comp_before, group_min)
-        pos = end
-    return out
 
 
 class SearchRun:
@@ -240,10 +226,8 @@ class SearchRun:
     def __init__(self, target: ControlProblem | Evaluator, budget: Budget, *, method: str, seed: int, settings: dict | None = None, top: int = 10, progress: Progress | None = None, pareto: bool = False) -> None:
         if not isinstance(budget, Budget):
             raise TypeError(f"budget must be a Budget, got {type(budget).__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or top < 1:
-            raise ValueError(f"top must be a positive integer, got {top!r}")
+        check_int("seed", seed, minimum=0)
+        check_int("top", top, minimum=1)
         if progress is not None and not callable(progress):
             raise TypeError(f"progress must be callable, got {type(progress).__name__}")
         self.evaluator = as_evaluator(target)
@@ -425,18 +409,16 @@ class SearchRun:
 @contextlib.contextmanager
 def tqdm_progress(desc: str = "search", disable: bool | None = None) -> Iterator[Progress]:
     """A progress hook drawing a tqdm bar on stderr; ``disable=None`` hides it when stderr is not a TTY."""
-    from tqdm.auto import tqdm
+    from decomp_gym.progress import progress_bar
 
-    bar = tqdm(total=1000, desc=desc, unit="‰", disable=disable, leave=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}")
+    enabled = None if disable is None else not disable
+    with progress_bar(1000, desc, "‰", enabled, leave=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}") as bar:
 
-    def hook(info: ProgressInfo) -> None:
-        target = int(round(1000 * info.fraction))
-        if target > bar.n:
-            bar.update(target - bar.n)
-        best = f"{info.best_fitness:.4g}" if math.isfinite(info.best_fitness) else "-"
-        bar.set_postfix_str(f"unique={info.evals} best F={best}", refresh=False)
+        def hook(info: ProgressInfo) -> None:
+            target = int(round(1000 * info.fraction))
+            if target > bar.n:
+                bar.update_to(target)
+            best = f"{info.best_fitness:.4g}" if math.isfinite(info.best_fitness) else "-"
+            bar.set_postfix_str(f"unique={info.evals} best F={best}", refresh=False)
 
-    try:
         yield hook
-    finally:
-        bar.close()

@@ -36,6 +36,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from decomp_gym._validate import check_int, check_number
 from decomp_gym.io import write_json_atomic, write_text_atomic
 from decomp_gym.systems import available_systems, get_system
 
@@ -345,9 +346,7 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
             continue  # other entries (e.g. a "biped_tree" next to "biped") are ignored
         if isinstance(value, Mapping):
             value = value.get("fitness")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value <= 1):
-            raise ValueError(f"{where}: the optimum of {name!r} must be a number in (0, 1], got {value!r}")
-        out[str(name)] = float(value)
+        out[str(name)] = check_number(f"{where}: the optimum of {name!r}", value, minimum=0, open_minimum=True, maximum=1, rule="a number in (0, 1]")
     return out
 
 
@@ -428,10 +427,9 @@ def run_experiment(
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown search method {m!r}; known: {sorted(METHODS)}")
-    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
-        raise ValueError(f"runs must be a positive integer, got {runs!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    check_int("runs", runs, minimum=1)
+    if workers is not None:
+        check_int("workers", workers, minimum=1)
     options = {k: dict(v) for k, v in (options or {}).items()}
     unknown = sorted(set(options) - set(methods))
     if unknown:

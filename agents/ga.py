@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from decomp_gym._validate import check_int
 from decomp_gym.combinatorics import sample_uniform
 from decomp_gym.estimate import Evaluator
 from decomp_gym.moves import mutate
@@ -63,12 +64,10 @@ class GASettings:
     def __post_init__(self) -> None:
         for name in ("population", "tournament", "stall_generations"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"GASettings.{name} must be a positive integer, got {value!r}")
+            check_int(f"GASettings.{name}", value, minimum=1)
         if self.population < 2:
             raise ValueError(f"GASettings.population must be at least 2, got {self.population}")
-        if isinstance(self.mutation_retries, bool) or not isinstance(self.mutation_retries, (int, np.integer)) or self.mutation_retries < 0:
-            raise ValueError(f"GASettings.mutation_retries must be a non-negative integer, got {self.mutation_retries!r}")
+        check_int("GASettings.mutation_retries", self.mutation_retries, minimum=0)
         if not 0 <= self.elite_fraction < 1:
             raise ValueError(f"GASettings.elite_fraction must be in [0, 1), got {self.elite_fraction!r}")
 

@@ -38,6 +38,7 @@ from typing import Literal
 
 import numpy as np
 
+from decomp_gym._validate import check_number
 from decomp_gym.splitting import legal_splits, next_tree, score
 from decomp_gym.estimate import Evaluator
 from decomp_gym.systems.problem import ControlProblem
@@ -69,8 +70,7 @@ class MctsSettings:
     def __post_init__(self) -> None:
         if self.value not in VALUES:
             raise ValueError(f"MctsSettings.value must be one of {list(VALUES)}, got {self.value!r}")
-        if isinstance(self.exploration, bool) or not isinstance(self.exploration, (int, float)) or not math.isfinite(self.exploration) or self.exploration < 0:
-            raise ValueError(f"MctsSettings.exploration must be a finite number >= 0, got {self.exploration!r}")
+        check_number("MctsSettings.exploration", self.exploration, minimum=0)
 
 
 class SearchNode:

@@ -39,6 +39,7 @@ from pymoo.core.problem import Problem
 from pymoo.core.sampling import Sampling
 from pymoo.core.termination import NoTermination
 
+from decomp_gym._validate import check_int
 from decomp_gym.combinatorics import sample_uniform
 from decomp_gym.estimate import Evaluator
 from decomp_gym.moves import mutate
@@ -79,12 +80,9 @@ class NSGA2Settings:
             value = getattr(self, name)
             if value is None and name == "offspring":
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 2:
-                raise ValueError(f"NSGA2Settings.{name} must be an integer >= 2, got {value!r}")
-        if isinstance(self.stall_generations, bool) or not isinstance(self.stall_generations, (int, np.integer)) or self.stall_generations < 1:
-            raise ValueError(f"NSGA2Settings.stall_generations must be a positive integer, got {self.stall_generations!r}")
-        if isinstance(self.mutation_retries, bool) or not isinstance(self.mutation_retries, (int, np.integer)) or self.mutation_retries < 0:
-            raise ValueError(f"NSGA2Settings.mutation_retries must be a non-negative integer, got {self.mutation_retries!r}")
+            check_int(f"NSGA2Settings.{name}", value, minimum=2)
+        check_int("NSGA2Settings.stall_generations", self.stall_generations, minimum=1)
+        check_int("NSGA2Settings.mutation_retries", self.mutation_retries, minimum=0)
 
 
 def _column(trees: list[InputTree]) -> np.ndarray:

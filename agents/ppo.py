@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.envs.decomposition import DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.io import atomic_path, write_json_atomic
@@ -70,16 +71,14 @@ class PpoSettings:
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"PpoSettings.{name} must be a positive integer, got {value!r}")
+            check_int(f"PpoSettings.{name}", value, minimum=1)
         for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"PpoSettings.{name} must be a finite number >= 0, got {value!r}")
+            check_number(f"PpoSettings.{name}", value, minimum=0)
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
         arch = tuple(self.net_arch)
-        if not arch or any(isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1 for w in arch):
+        if not arch or any(not is_int(w) or w < 1 for w in arch):
             raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
         object.__setattr__(self, "net_arch", tuple(int(w) for w in arch))
 
@@ -257,8 +256,7 @@ def train_ppo(
         On Ctrl-C, the model so far (saved) with ``search.interrupted=True``.
     """
     cfg = make_settings(PpoSettings, settings, options)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    check_int("seed", seed, minimum=0)
     if budget is not None and not isinstance(budget, Budget):
         raise TypeError(f"budget must be a Budget, got {type(budget).__name__}")
     torch, MaskablePPO, BaseCallback = _import_rl()

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-import numpy as np
 
+from decomp_gym._validate import check_int
 from decomp_gym.combinatorics import sample_uniform
 from decomp_gym.estimate import Evaluator
 from decomp_gym.systems.problem import ControlProblem
@@ -30,8 +30,7 @@ class RandomSettings:
     batch: int = 200
 
     def __post_init__(self) -> None:
-        if isinstance(self.batch, bool) or not isinstance(self.batch, (int, np.integer)) or self.batch < 1:
-            raise ValueError(f"RandomSettings.batch must be a positive integer, got {self.batch!r}")
+        check_int("RandomSettings.batch", self.batch, minimum=1)
 
 
 def random_search(target: ControlProblem | Evaluator, budget: Budget, seed: int = 0, *, top: int = 10, progress: Progress | None = None, settings: RandomSettings | None = None, **options) -> SearchResult:

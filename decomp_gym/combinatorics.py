@@ -15,13 +15,14 @@ from typing import Iterator
 
 import numpy as np
 
+from ._validate import check_int, check_rng, is_int
 from .tree import InputTree, Node
 
 __all__ = ["TreeBlock", "build_tree", "count", "count_by_groups", "count_terms", "enumerate_all", "enumerate_blocks", "leaf_groups", "partitions_count", "prufer_to_parents", "random_labels", "random_partition", "random_shape", "sample_uniform", "set_partitions", "state_assignments", "structures", "surjections", "tree_shapes"]
 
 
 def _check_sizes(n: int, m: int) -> tuple[int, int]:
-    if isinstance(n, bool) or isinstance(m, bool) or int(n) != n or int(m) != m or n < 1 or m < 1:
+    if not (is_int(n, integral_float=True) and is_int(m, integral_float=True)) or n < 1 or m < 1:
         raise ValueError(f"n and m must be positive integers, got n={n!r}, m={m!r}")
     return int(n), int(m)
 
@@ -358,13 +359,10 @@ def sample_uniform(n: int, m: int, size: int, rng: np.random.Generator) -> list[
         ``size`` independent uniform draws; the same seed gives the same list.
     """
     n, m = _check_sizes(n, m)
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    check_rng(rng)
     if m < 2:
         raise ValueError(f"a system with m={m} input has no decomposition; it needs at least two inputs")
-    if isinstance(size, bool) or int(size) != size or size < 0:
-        raise ValueError(f"size must be a non-negative integer, got {size!r}")
-    size = int(size)
+    size = check_int("size", size, minimum=0, integral_float=True)
     tables = _sampler_tables(n, m)
     rs = tables.r_values[_draw_index(rng, tables.r_cdf, size)]
     out: list[InputTree | None] = [None] * size

@@ -21,6 +21,7 @@ from threadpoolctl import threadpool_limits
 
 from . import combinatorics
 from .estimate import Estimate, Evaluator, Shape, reference
+from .pareto import front_superset, pareto_front
 from .systems.problem import ControlProblem
 from .tree import InputTree
 
@@ -111,28 +112,6 @@ def _tasks(n: int, m: int) -> list[tuple[int, tuple, tuple, int]]:
     return out
 
 
-def pareto_front(points: list[tuple[float, float, object]], rtol: float = 1e-9) -> list[tuple[float, float, object]]:
-    """Non-dominated points of ``(f_err, f_comp, payload)`` (both minimised), sorted by ``f_err``.
-
-    ``f_err`` values within ``rtol`` of each other count as equal, so that two trees whose errors
-    differ only by round-off do not both appear; of such a group only the cheapest is kept.
-    """
-    ordered = sorted(points, key=lambda p: (p[0], p[1]))
-    front: list[tuple[float, float, object]] = []
-    best_comp = math.inf
-    i = 0
-    while i < len(ordered):
-        j = i + 1
-        while j < len(ordered) and ordered[j][0] <= ordered[i][0] * (1 + rtol) + 1e-300:
-            j += 1
-        cheapest = min(ordered[i:j], key=lambda p: p[1])
-        if cheapest[1] < best_comp:
-            front.append(cheapest)
-            best_comp = cheapest[1]
-        i = j
-    return front
-
-
 _WORKER: dict = {}
 
 
@@ -212,21 +191,10 @@ def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = m
         if on_floor.any():
             exact_comp = min(exact_comp, float(f_comp[on_floor].min()))
         stable_idx = np.flatnonzero(stable)
-        chunk_front = _front_indices(f_err[stable_idx], f_comp[stable_idx])
+        chunk_front = front_superset(f_err[stable_idx], f_comp[stable_idx])
         points = [(float(f_err[i]), float(f_comp[i]), candidate(i)) for i in stable_idx[chunk_front].tolist()]
         front = [p[2] for p in pareto_front([(c[1], c[2], c) for c in front] + points)]
     return len(labels), scored, unstable, [b.cand for b in best], front
-
-
-def _front_indices(f_err: np.ndarray, f_comp: np.ndarray) -> np.ndarray:
-    """Indices of a superset of the non-dominated points (exact filtering follows in :func:`pareto_front`)."""
-    if not len(f_err):
-        return np.zeros(0, dtype=np.intp)
-    order = np.lexsort((f_comp, f_err))
-    running = np.minimum.accumulate(f_comp[order])
-    keep = np.ones(len(order), dtype=bool)
-    keep[1:] = f_comp[order][1:] < running[:-1] * (1 + 1e-9)
-    return order[keep]
 
 
 class _NegKey:

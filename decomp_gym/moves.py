@@ -32,6 +32,7 @@ from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from ._validate import check_rng, check_type, unique
 from .tree import InputTree, Node
 
 __all__ = [
@@ -124,22 +125,8 @@ def _flatten(tree: InputTree) -> _Flat:
     return _Flat(tree.n, tree.m, tuple(node.inputs for node in nodes), tuple(node.states for node in nodes), tuple(parents))
 
 
-def _check_tree(tree: InputTree) -> None:
-    if not isinstance(tree, InputTree):
-        raise TypeError(f"tree must be an InputTree, got {type(tree).__name__}")
-
-
-def _check_rng(rng: np.random.Generator) -> None:
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-
-
 def _pick(rng: np.random.Generator, items: Sequence):
     return items[int(rng.integers(len(items)))]
-
-
-def _unique(trees: Iterator[InputTree]) -> tuple[InputTree, ...]:
-    return tuple(dict.fromkeys(trees))
 
 
 # ---- (i) swap the own state sets of two nodes --------------------------------------------------
@@ -182,8 +169,8 @@ def swap_states(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         The mutated tree, or ``tree`` itself when no swap is valid.
     """
-    _check_tree(tree)
-    _check_rng(rng)
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
     flat = _flatten(tree)
     moves = _swap_moves(flat)
     if not moves:
@@ -193,9 +180,9 @@ def swap_states(tree: InputTree, rng: np.random.Generator) -> InputTree:
 
 def swap_neighbours(tree: InputTree) -> tuple[InputTree, ...]:
     """Every tree that :func:`swap_states` can return other than ``tree``, in a deterministic order."""
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     flat = _flatten(tree)
-    return _unique(_do_swap(flat, a, b) for a, b in _swap_moves(flat))
+    return unique(_do_swap(flat, a, b) for a, b in _swap_moves(flat))
 
 
 # ---- (ii) move one state to another node --------------------------------------------------------
@@ -237,8 +224,8 @@ def move_state(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         The mutated tree, or ``tree`` itself when no move is valid.
     """
-    _check_tree(tree)
-    _check_rng(rng)
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
     flat = _flatten(tree)
     moves = _move_state_moves(flat)
     if not moves:
@@ -248,9 +235,9 @@ def move_state(tree: InputTree, rng: np.random.Generator) -> InputTree:
 
 def move_state_neighbours(tree: InputTree) -> tuple[InputTree, ...]:
     """Every tree that :func:`move_state` can return other than ``tree``, in a deterministic order."""
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     flat = _flatten(tree)
-    return _unique(_do_move_state(flat, *move) for move in _move_state_moves(flat))
+    return unique(_do_move_state(flat, *move) for move in _move_state_moves(flat))
 
 
 # ---- (iii) move a subtree ----------------------------------------------------------------------
@@ -294,8 +281,8 @@ def move_subtree(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         The mutated tree, or ``tree`` itself when no move is valid.
     """
-    _check_tree(tree)
-    _check_rng(rng)
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
     flat = _flatten(tree)
     moves = _move_subtree_moves(flat)
     if not moves:
@@ -305,9 +292,9 @@ def move_subtree(tree: InputTree, rng: np.random.Generator) -> InputTree:
 
 def move_subtree_neighbours(tree: InputTree) -> tuple[InputTree, ...]:
     """Every tree that :func:`move_subtree` can return other than ``tree``, in a deterministic order."""
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     flat = _flatten(tree)
-    return _unique(_do_move_subtree(flat, v, t) for v, t in _move_subtree_moves(flat))
+    return unique(_do_move_subtree(flat, v, t) for v, t in _move_subtree_moves(flat))
 
 
 # ---- (iv) couple two nodes ---------------------------------------------------------------------
@@ -391,8 +378,8 @@ def couple(tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] | 
     ValueError
         If ``inputs`` is not two distinct inputs in different nodes.
     """
-    _check_tree(tree)
-    _check_rng(rng)
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
     flat = _flatten(tree)
     if inputs is None:
         pairs = _input_pairs(flat, same_node=False)
@@ -412,7 +399,7 @@ def couple(tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] | 
 
 def couple_neighbours(tree: InputTree, inputs: tuple[int, int] | None = None) -> tuple[InputTree, ...]:
     """Every tree that :func:`couple` can return other than ``tree`` (for one pair, or for all pairs)."""
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     flat = _flatten(tree)
     if inputs is None:
         node_pairs = list(itertools.combinations(range(flat.size), 2))
@@ -422,7 +409,7 @@ def couple_neighbours(tree: InputTree, inputs: tuple[int, int] | None = None) ->
         if a == b:
             raise ValueError(f"inputs {j} and {k} are in the same node; couple needs inputs in different nodes")
         node_pairs = [(a, b)]
-    return _unique(t for a, b in node_pairs for t in _couple_outcomes(flat, a, b))
+    return unique(t for a, b in node_pairs for t in _couple_outcomes(flat, a, b))
 
 
 # ---- (v) decouple a node -----------------------------------------------------------------------
@@ -482,8 +469,8 @@ def decouple(tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] 
     ValueError
         If ``inputs`` is not two distinct inputs of the same node.
     """
-    _check_tree(tree)
-    _check_rng(rng)
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
     flat = _flatten(tree)
     if inputs is None:
         pairs = _input_pairs(flat, same_node=True)
@@ -511,7 +498,7 @@ def decouple(tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] 
 
 def decouple_neighbours(tree: InputTree, inputs: tuple[int, int] | None = None) -> tuple[InputTree, ...]:
     """Every tree that :func:`decouple` can return other than ``tree`` (for one pair, or for all pairs)."""
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     flat = _flatten(tree)
     kids = flat.children()
     if inputs is None:
@@ -536,7 +523,7 @@ def decouple_neighbours(tree: InputTree, inputs: tuple[int, int] | None = None) 
                         if _sides_valid(side_states, side_children):
                             yield _do_decouple(flat, v, side_inputs, side_states, side_children)
 
-    return _unique(generate())
+    return unique(generate())
 
 
 # ---- dispatch ------------------------------------------------------------------------------------
@@ -579,8 +566,8 @@ def mutate(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         A valid tree; ``tree`` itself when the drawn operator has no valid move.
     """
-    _check_tree(tree)
-    _check_rng(rng)
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
     choice = int(rng.integers(4))
     if choice == 0:
         return swap_states(tree, rng)
@@ -615,4 +602,4 @@ def mutation_neighbours(tree: InputTree, operators: Sequence[str] | None = None)
     unknown = [name for name in names if name not in NEIGHBOURS]
     if unknown:
         raise ValueError(f"unknown mutation operators {unknown}; known: {list(NEIGHBOURS)}")
-    return _unique(t for name in names for t in NEIGHBOURS[name](tree) if t != tree)
+    return unique(t for name in names for t in NEIGHBOURS[name](tree) if t != tree)

@@ -50,7 +50,7 @@ from typing import Final, Iterator, Literal
 import numpy as np
 
 from .estimate import Evaluator
-from .moves import _check_tree, _unique
+from ._validate import check_type, is_int, unique
 from .tree import InputTree, Node
 
 __all__ = [
@@ -159,7 +159,7 @@ def split_is_valid(tree: InputTree, split: Split) -> bool:
     ValueError
         If the split does not fit the tree (no such leaf, ``group_a`` or ``states_a`` out of it).
     """
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     _, states_b = _check_split(tree, split)
     return _halves_valid(split.states_a, states_b, split.arrangement)
 
@@ -198,7 +198,7 @@ def apply_split(tree: InputTree, split: Split) -> InputTree:
         If the split does not fit the tree, or its result would leave a leaf without a state
         (see :func:`split_is_valid`).
     """
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     leaf, states_b = _check_split(tree, split)
     if not _halves_valid(split.states_a, states_b, split.arrangement):
         raise ValueError(f"{split} leaves a leaf without a state; every leaf must own at least one state")
@@ -239,7 +239,7 @@ def split_actions(tree: InputTree) -> tuple[Split, ...]:
     -------
     tuple of Split
     """
-    _check_tree(tree)
+    check_type("tree", tree, InputTree)
     return tuple(Split(leaf.inputs, a, sa, arr) for leaf, a, _, sa, _, arr in _valid_splits(tree))  # type: ignore[arg-type]
 
 
@@ -259,8 +259,8 @@ def splits(tree: InputTree) -> tuple[InputTree, ...]:
     tuple of InputTree
         Empty when no leaf has two inputs.
     """
-    _check_tree(tree)
-    return _unique(_build_split(tree, *args) for args in _valid_splits(tree))
+    check_type("tree", tree, InputTree)
+    return unique(_build_split(tree, *args) for args in _valid_splits(tree))
 
 
 # ---- the splitting MDP --------------------------------------------------------------------------
@@ -304,7 +304,7 @@ class ActionCode:
 
 
 def _check_sizes(n: int, m: int) -> tuple[int, int]:
-    if isinstance(n, bool) or isinstance(m, bool) or int(n) != n or int(m) != m or n < 1 or m < 2:
+    if not (is_int(n, integral_float=True) and is_int(m, integral_float=True)) or n < 1 or m < 2:
         raise ValueError(f"the splitting MDP needs n >= 1 states and m >= 2 inputs, got n={n!r}, m={m!r}")
     return int(n), int(m)
 
@@ -352,10 +352,8 @@ def encode_split(tree: InputTree, split: Split) -> int:
         If the split does not fit ``tree`` (no such leaf, A or its states outside it); a split that fits
         but leaves a leaf without a state still gets its (illegal) index.
     """
-    if not isinstance(tree, InputTree):
-        raise TypeError(f"tree must be an InputTree, got {type(tree).__name__}")
-    if not isinstance(split, Split):
-        raise TypeError(f"split must be a Split, got {type(split).__name__}")
+    check_type("tree", tree, InputTree)
+    check_type("split", split, Split)
     n, m = _check_sizes(tree.n, tree.m)
     leaf = _leaf_with_inputs(tree, split.leaf_inputs)
     if not split.group_a or not set(split.group_a) < set(leaf.inputs):
@@ -459,8 +457,7 @@ def legal_splits(tree: InputTree) -> np.ndarray:
 
     One index per child in :func:`splits`. Empty when no leaf has two inputs.
     """
-    if not isinstance(tree, InputTree):
-        raise TypeError(f"tree must be an InputTree, got {type(tree).__name__}")
+    check_type("tree", tree, InputTree)
     n, m = _check_sizes(tree.n, tree.m)
     parts = []
     for leaf in tree.leaves:

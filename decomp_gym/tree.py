@@ -14,6 +14,8 @@ from typing import Iterable, Iterator, Protocol, Sequence
 
 import numpy as np
 
+from ._validate import is_int
+
 __all__ = ["HasNames", "InputTree", "Names", "Node", "parse_tree"]
 
 
@@ -122,7 +124,7 @@ class InputTree:
     roots: tuple[Node, ...]
 
     def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or isinstance(self.m, bool) or int(self.n) != self.n or self.n < 1 or int(self.m) != self.m or self.m < 1:
+        if not (is_int(self.n, integral_float=True) and is_int(self.m, integral_float=True)) or self.n < 1 or self.m < 1:
             raise ValueError(f"n and m must be positive integers, got n={self.n!r}, m={self.m!r}")
         object.__setattr__(self, "n", int(self.n))
         object.__setattr__(self, "m", int(self.m))

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from decomp_gym._validate import check_int
 from decomp_gym.systems import ControlProblem
 
 __all__ = ["ASSETS_DIR", "ControlEnv", "EPISODE_SECONDS", "RENDER_MODES", "asset_path", "check_no_passive_terms", "set_physics_options"]
@@ -76,9 +77,7 @@ def check_no_passive_terms(model: mujoco.MjModel) -> None:
 
 
 def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+    return check_int(name, value, minimum=1)
 
 
 class ControlEnv(gym.Env[np.ndarray, np.ndarray]):

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from decomp_gym._validate import check_int
 from decomp_gym.estimate import Estimate, Evaluator, combine
 from decomp_gym.splitting import (
     SCORE_DECADES,
@@ -182,8 +183,7 @@ class DecompositionEnv(gym.Env):
             raise ValueError(f"invalid_penalty must be a finite number >= 0, got {invalid_penalty!r}")
         n, m = _check_sizes(system.n, system.m)
         max_steps = 4 * m if max_steps is None else max_steps
-        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < m:
-            raise ValueError(f"max_steps must be an integer >= m = {m} (an episode can take m steps), got {max_steps!r}")
+        check_int("max_steps", max_steps, minimum=m, rule=f"an integer >= m = {m} (an episode can take m steps)")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.system = system

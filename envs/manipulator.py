@@ -5,6 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from decomp_gym._validate import is_int
 from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, asset_path, set_physics_options
@@ -168,7 +169,7 @@ class ManipulatorEnv(ControlEnv):
         height: int = 480,
         camera: str = "side",
     ) -> None:
-        if isinstance(n_links, bool) or n_links not in LINK_COUNTS:
+        if not is_int(n_links, integral_float=True) or n_links not in LINK_COUNTS:
             raise ValueError(f"n_links must be one of {list(LINK_COUNTS)}, got {n_links!r}")
         self.n_links = int(n_links)
         problem = get_system("manipulator", n_links=self.n_links)

@@ -8,7 +8,6 @@ import json
 import numpy as np
 import pytest
 
-from decomp_gym import closedloop
 from decomp_gym.closedloop import (
     LinearPolicy,
     basin,

@@ -146,9 +146,9 @@ def _experiment_option(text: str) -> tuple[str, str, object]:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     """Handler of ``experiment``."""
-    from tqdm.auto import tqdm
-
     from decomp_gym.agents.experiment import paper_seconds, run_experiment
+
+    from ..progress import progress_bar
 
     methods = args.methods if args.methods is not None else ["ga", "mcts", "random", "nsga2"]
     seconds = args.seconds
@@ -158,7 +158,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     for method, name, value in args.option or []:
         options.setdefault(method, {})[name] = value
     total = len(args.systems) * len(methods) * args.runs
-    with tqdm(total=total, desc="experiment runs", disable=True if args.no_progress else None) as bar:
+    with progress_bar(total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False) as bar:
         experiment = run_experiment(args.systems, methods, args.runs, seconds, args.evals, seed0=args.seed0, optima=args.optima, out=args.out, workers=args.workers, options=options, on_run=lambda spec, result: bar.update(1))
     print(experiment.markdown(), end="")
     print(f"wrote {args.out}/experiment.json, table.md, curves.png", file=sys.stderr)

@@ -94,9 +94,9 @@ class _Bar:
         self.running: dict[int, str] = {}
         self.last = 0.0
         if enabled:
-            from tqdm import tqdm
+            from ..progress import new_bar
 
-            self.tqdm = tqdm(total=len(tree.nodes), desc="nodes", unit="node", file=sys.stderr, dynamic_ncols=True)
+            self.tqdm = new_bar(len(tree.nodes), "nodes", "node", leave=True, unit_scale=False)
 
     def __call__(self, event) -> None:
         if self.tqdm is None:

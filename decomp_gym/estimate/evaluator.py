@@ -20,7 +20,7 @@ from .._kernels.lyapunov import value_errors
 from ..linalg import RESIDUAL_TOL, care_gain_batch, lyapunov_batch
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
-from .reference import Estimate, _check_tree, linearise_subtree, reference
+from .reference import Estimate, _check_tree, flops_formula, linearise_subtree, reference
 
 __all__ = ["Evaluator", "Shape", "tree_shape"]
 
@@ -256,7 +256,7 @@ class Evaluator:
             grid = self._mask_points[below]
             d = self._mask_size[below]
             actions = float(np.prod(system.num_action_samples[list(inputs)].astype(float)))
-            total += system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
+            total += flops_formula(system, grid, actions, d)
         return total / self.ref.joint_flops
 
     def _subtree_gains(self, blocks: list[tuple[Shape, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -39,6 +39,7 @@ __all__ = [
     "estimate",
     "f_comp",
     "fitness",
+    "flops_formula",
     "linearise_subtree",
     "node_flops",
     "reference",
@@ -118,12 +119,20 @@ def box_moments(system: ControlProblem) -> np.ndarray:
     return M
 
 
+def flops_formula(system: ControlProblem, grid, actions, d):
+    """SPEC section 2, step 5: ``M * (G*(MP*2^d + 4d) + G*NA*(1 + 4d + 2^d + 2))``, on scalars or arrays.
+
+    ``grid`` = G (grid points of the sub-problem's states), ``actions`` = NA (action samples of its inputs),
+    ``d`` = its number of states; ``M``, ``MP`` are the system's ``max_iter`` and ``max_policy_iter``.
+    """
+    return system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
+
+
 def node_flops(system: ControlProblem, states: Sequence[int], inputs: Sequence[int]) -> float:
     """Estimated policy-iteration flops of one sub-problem (SPEC section 2, step 5)."""
-    d = len(states)
     grid = float(np.prod(system.num_points[list(states)].astype(float)))
     actions = float(np.prod(system.num_action_samples[list(inputs)].astype(float)))
-    return system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
+    return flops_formula(system, grid, actions, len(states))
 
 
 def reference(system: ControlProblem) -> LqrReference:

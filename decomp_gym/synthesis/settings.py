@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .._validate import check_int
 from ..systems.problem import ControlProblem
 
 __all__ = ["Settings"]
@@ -76,8 +77,7 @@ class Settings:
             raise ValueError(f"num_action_samples must be >= 1 for every input, got {list(self.num_action_samples)}")
         for name in ("max_iter", "max_policy_iter", "stable_iterations", "chunk_bytes"):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            check_int(name, value, minimum=1, integral_float=True)
             object.__setattr__(self, name, int(value))
         if self.gtol is not None:
             if not float(self.gtol) > 0:

@@ -8,6 +8,7 @@ from typing import Callable
 
 import numpy as np
 
+from .._validate import check_int
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
 from .dynamics import rk4_step
@@ -139,8 +140,7 @@ def solve(
         if progress is not None:
             progress(Progress(node, position[id(node)], len(order), iteration, settings.max_iter, stable, finished, solution))
 
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    check_int("workers", workers, minimum=1, integral_float=True)
     try:
         if workers > 1:
             _parallel(system, order, settings, streams, done, report, int(workers))

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._validate import is_int
 from .arm_kernel import arm_rates
 from .problem import ControlProblem
 
@@ -166,7 +167,7 @@ def manipulator(n_links: int = 4) -> ControlProblem:
     ValueError
         If ``n_links`` is not 2, 3 or 4.
     """
-    if isinstance(n_links, bool) or n_links not in _N_LINKS:
+    if not is_int(n_links, integral_float=True) or n_links not in _N_LINKS:
         raise ValueError(f"n_links must be one of {list(_N_LINKS)}, got {n_links!r}")
     n = int(n_links)
     masses, lengths = MASSES[:n], LENGTHS[:n]

@@ -1,0 +1,105 @@
+"""Argument checks shared by the whole package: each names the value and the rule it breaks.
+
+Numbers from users: :func:`check_int` and :func:`check_number` raise ``ValueError``; a ``bool`` is never a
+number here (``True`` is an ``int`` to Python). Wrong types of objects (:func:`check_type`,
+:func:`check_rng`) raise ``TypeError``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, TypeVar
+
+import numpy as np
+
+__all__ = ["check_int", "check_number", "check_rng", "check_type", "is_int", "unique"]
+
+T = TypeVar("T")
+
+
+def is_int(value, *, integral_float: bool = False) -> bool:
+    """Whether ``value`` is an integer: a Python or numpy ``int`` (never a ``bool``).
+
+    With ``integral_float``, a float with an integral value (``3.0``) counts too.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, (int, np.integer)):
+        return True
+    return integral_float and isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()
+
+
+def _integer_rule(minimum: int | None) -> str:
+    if minimum == 1:
+        return "a positive integer"
+    if minimum == 0:
+        return "a non-negative integer"
+    return "an integer" if minimum is None else f"an integer >= {minimum}"
+
+
+def check_int(name: str, value, *, minimum: int | None = None, integral_float: bool = False, rule: str | None = None) -> int:
+    """``value`` as an ``int``, or ``ValueError("{name} must be {rule}, got {value!r}")``.
+
+    Parameters
+    ----------
+    name : str
+        What the value is, as the message should name it (``"GASettings.population"``).
+    value : object
+        The value to check.
+    minimum : int, optional
+        The smallest value allowed.
+    integral_float : bool
+        Accept floats with an integral value (``3.0``).
+    rule : str, optional
+        The rule as the message states it; by default "a positive integer", "an integer >= 2", ...
+
+    Returns
+    -------
+    int
+    """
+    if not is_int(value, integral_float=integral_float) or (minimum is not None and value < minimum):
+        raise ValueError(f"{name} must be {rule or _integer_rule(minimum)}, got {value!r}")
+    return int(value)
+
+
+def check_number(name: str, value, *, minimum: float | None = None, maximum: float | None = None, open_minimum: bool = False, rule: str | None = None) -> float:
+    """``value`` as a finite ``float`` within ``[minimum, maximum]`` (``(minimum, maximum]`` with ``open_minimum``).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the rule, for a ``bool``, a non-number, ``nan``/``inf`` or a value out of range.
+    """
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    if ok and minimum is not None:
+        ok = value > minimum if open_minimum else value >= minimum
+    if ok and maximum is not None:
+        ok = value <= maximum
+    if not ok:
+        if rule is None:
+            low = "" if minimum is None else (f" > {minimum:g}" if open_minimum else f" >= {minimum:g}")
+            high = "" if maximum is None else f" <= {maximum:g}"
+            rule = "a finite number" + low + ("," if low and high else "") + high
+        raise ValueError(f"{name} must be {rule}, got {value!r}")
+    return float(value)
+
+
+def check_type(name: str, value: T, cls: type | tuple[type, ...]) -> T:
+    """``value`` itself, or ``TypeError`` when it is not an instance of ``cls``."""
+    if not isinstance(value, cls):
+        expected = cls.__name__ if isinstance(cls, type) else " or ".join(c.__name__ for c in cls)
+        article = "an" if expected[0].lower() in "aeiou" else "a"
+        raise TypeError(f"{name} must be {article} {expected}, got {type(value).__name__}")
+    return value
+
+
+def check_rng(rng) -> np.random.Generator:
+    """``rng`` itself, or ``TypeError`` unless it is a ``numpy.random.Generator`` (the only source of draws)."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    return rng
+
+
+def unique(items: Iterable[T]) -> tuple[T, ...]:
+    """The distinct ``items`` in first-seen order (trees are hashable by their key)."""
+    return tuple(dict.fromkeys(items))
