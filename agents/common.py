@@ -70,7 +70,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence, TypeVa
 
 import numpy as np
 
-from decomp_gym._validate import check_int
+from decomp_gym._validate import OptionError, check_int
 from decomp_gym.combinatorics import count
 from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.pareto import pareto_front
@@ -143,7 +143,7 @@ def make_settings(cls: type[S], settings: S | None, options: dict) -> S:
     known = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     unknown = sorted(set(options) - set(known))
     if unknown:
-        raise TypeError(f"{cls.__name__} has no option(s) {unknown}; known options: {known}")
+        raise OptionError(f"{cls.__name__} has no option(s) {unknown}; known options: {known}")
     base = settings if settings is not None else cls()
     return dataclasses.replace(base, **options) if options else base  # type: ignore[type-var]
 

@@ -12,9 +12,17 @@ from typing import Iterable, TypeVar
 
 import numpy as np
 
-__all__ = ["check_int", "check_number", "check_rng", "check_type", "is_int", "unique"]
+__all__ = ["OptionError", "check_int", "check_number", "check_rng", "check_type", "is_int", "unique"]
 
 T = TypeVar("T")
+
+
+class OptionError(TypeError, ValueError):
+    """An unknown keyword option.
+
+    A ``TypeError``, as Python raises for an unknown keyword argument, and a ``ValueError``, so that the
+    CLI reports it (``-o nosuch=1``) as bad input in one line rather than as a bug.
+    """
 
 
 def is_int(value, *, integral_float: bool = False) -> bool:

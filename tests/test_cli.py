@@ -92,6 +92,36 @@ def _subcommands() -> list[str]:
     return sorted(action.choices)
 
 
+@pytest.mark.parametrize("bug", [TypeError("unsupported operand"), KeyError("x"), AttributeError("no attr"), ZeroDivisionError()])
+def test_a_bug_keeps_its_traceback(bug, monkeypatch):
+    # Only user errors (ValueError, OSError, CliError) become one line; a bug in a handler propagates.
+    from decomp_gym.cli import estimate as cli_estimate
+
+    def broken(args):
+        raise bug
+
+    monkeypatch.setattr(cli_estimate, "_cmd_count", broken)
+    with pytest.raises(type(bug)):
+        cli.main(["count", "4", "2"])
+
+
+@pytest.mark.parametrize("error", [ValueError("bad value"), FileNotFoundError("no file x"), PermissionError("denied")])
+def test_user_errors_are_one_line(error, monkeypatch, capsys):
+    from decomp_gym.cli import estimate as cli_estimate
+
+    def failing(args):
+        raise error
+
+    monkeypatch.setattr(cli_estimate, "_cmd_count", failing)
+    assert cli.main(["count", "4", "2"]) == 2
+    assert capsys.readouterr().err == f"decomp-gym: error: {error}\n"
+
+
+def test_unknown_method_option_is_a_user_error(capsys):
+    assert cli.main(["search", "cartpole", "--method", "random", "--evals", "5", "--no-progress", "-o", "nosuch=1"]) == 2
+    assert "no option" in capsys.readouterr().err
+
+
 def test_every_documented_subcommand_is_wired():
     assert {"count", "estimate", "exhaustive", "search", "experiment", "train-ppo", "solve", "rollout", "basin", "render", "show", "reproduce"} <= set(_subcommands())
 

@@ -30,22 +30,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; user errors print one line on stderr and return 2."""
+    """Run the CLI; user errors print one line on stderr and return 2.
+
+    User errors are ``CliError`` (argparse's too), ``ValueError`` (bad values; an unknown option is an
+    ``OptionError``, also a ``ValueError``) and ``OSError`` (missing or unwritable files). Any other exception
+    is a bug and keeps its traceback.
+    """
     os.environ.setdefault("MPLBACKEND", "Agg")  # figures go to files; never open a window
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
         return int(args.handler(args) or 0)
-    except (CliError, ValueError, TypeError, FileNotFoundError, KeyError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"decomp-gym: error: {message}", file=sys.stderr)
+    except BrokenPipeError:  # output piped into head or similar (an OSError: before the clause below)
+        sys.stderr.close()
+        return 0
+    except (CliError, ValueError, OSError) as exc:  # bad input or an unusable file; anything else is a bug: traceback
+        print(f"decomp-gym: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("decomp-gym: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # output piped into head or similar
-        sys.stderr.close()
-        return 0
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .._validate import check_int
+from .._validate import OptionError, check_int
 from ..systems.problem import ControlProblem
 
 __all__ = ["Settings"]
@@ -115,7 +115,7 @@ class Settings:
         """
         unknown = sorted(set(options) - set(cls.option_names()))
         if unknown:
-            raise TypeError(f"unknown solver options {unknown}; known: {cls.option_names()}")
+            raise OptionError(f"unknown solver options {unknown}; known: {cls.option_names()}")
         values = {
             "num_points": tuple(int(k) for k in system.num_points),
             "num_action_samples": tuple(int(k) for k in system.num_action_samples),
@@ -137,7 +137,7 @@ class Settings:
         """A copy with ``options`` changed; unknown options raise ``TypeError``."""
         unknown = sorted(set(options) - set(self.option_names()))
         if unknown:
-            raise TypeError(f"unknown solver options {unknown}; known: {self.option_names()}")
+            raise OptionError(f"unknown solver options {unknown}; known: {self.option_names()}")
         return dataclasses.replace(self, **options)
 
     def check(self, system: ControlProblem) -> None:
@@ -159,5 +159,5 @@ class Settings:
         """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``."""
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:
-            raise TypeError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
+            raise OptionError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
         return cls(**data)

@@ -7,6 +7,7 @@ import inspect
 from functools import partial
 from typing import Callable
 
+from .._validate import OptionError
 from .biped import biped
 from .cartpole import cartpole
 from .manipulator import manipulator
@@ -126,7 +127,7 @@ def get_system(name: str, **kwargs) -> ControlProblem:
     allowed = _options(factory)
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
-        raise TypeError(f"system {name!r} does not accept options {unknown}; it accepts {allowed}")
+        raise OptionError(f"system {name!r} does not accept options {unknown}; it accepts {allowed}")
     problem = factory(**kwargs)
     if not isinstance(problem, ControlProblem):
         raise ValueError(f"system {name!r} must build a ControlProblem, got {type(problem).__name__}")
