@@ -7,9 +7,18 @@ them; a new method registers itself here (``METHODS["mcts"] = mcts_search``).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
-from .common import ParetoArchive, Progress, ProgressInfo, SearchFunction, SearchRun, best_fitness, make_settings, tqdm_progress
+from .common import (
+    ParetoArchive,
+    Progress,
+    ProgressInfo,
+    SearchFunction,
+    SearchRun,
+    best_fitness,
+    make_settings,
+    tqdm_progress,
+)
 from .ga import GASettings, ga_search
 from .nsga2 import NSGA2Settings, nsga2_search
 from .random_search import RandomSettings, random_search

@@ -29,10 +29,10 @@ import math
 import multiprocessing
 import os
 import signal
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -178,7 +178,7 @@ class MethodStats:
     interrupted: int = 0
 
     @classmethod
-    def of(cls, system: str, method: str, results: Sequence[SearchResult], f_opt: float | None) -> "MethodStats":
+    def of(cls, system: str, method: str, results: Sequence[SearchResult], f_opt: float | None) -> MethodStats:
         """Aggregate the runs of one (system, method) pair."""
         bests = [_best_tree(r) for r in results]
         err = [b.err_lqr if b is not None else math.inf for b in bests]
@@ -435,7 +435,7 @@ def run_experiment(
     if unknown:
         raise ValueError(f"options given for methods {unknown} that are not run")
     budgets = _resolve_seconds(seconds, systems, evals)
-    for s, b in budgets.items():
+    for b in budgets.values():
         Budget(seconds=b, evals=evals)  # validates
     optimum = load_optima(optima, systems)
     specs = [RunSpec(s, m, seed0 + k, budgets[s], evals, options.get(m, {})) for s in systems for m in methods for k in range(runs)]

@@ -39,8 +39,8 @@ from typing import Literal
 import numpy as np
 
 from decomp_gym._validate import check_number
-from decomp_gym.splitting import legal_splits, next_tree, score
 from decomp_gym.estimate import Evaluator
+from decomp_gym.splitting import legal_splits, next_tree, score
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-
 from decomp_gym._validate import check_int
 from decomp_gym.combinatorics import sample_uniform
 from decomp_gym.estimate import Evaluator

@@ -86,7 +86,7 @@ class ScoredTree:
     fitness: float
 
     @classmethod
-    def of(cls, tree: InputTree, estimate: Estimate, names) -> "ScoredTree":
+    def of(cls, tree: InputTree, estimate: Estimate, names) -> ScoredTree:
         """Build from a tree, its :class:`Estimate` and the system's names."""
         return cls(tree.notation(names), tree.to_json(names), estimate.err_lqr, estimate.f_comp, estimate.fitness)
 
@@ -97,7 +97,7 @@ class ScoredTree:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ScoredTree":
+    def from_dict(cls, data: dict) -> ScoredTree:
         """Inverse of :meth:`as_dict`."""
         err = data["err_lqr"]
         return cls(str(data["tree"]), list(data["tree_json"]), math.inf if err == "inf" else float(err), float(data["f_comp"]), float(data["fitness"]))
@@ -160,7 +160,7 @@ class SearchResult:
         return write_json_atomic(path, self.as_dict())
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "SearchResult":
+    def load(cls, path: str | os.PathLike) -> SearchResult:
         """Read a file written by :meth:`save`.
 
         Raises

@@ -30,8 +30,8 @@ import numpy as np
 from decomp_gym.agents import METHODS
 from decomp_gym.agents.result import Budget, SearchResult
 from decomp_gym.combinatorics import count, enumerate_all
-from decomp_gym.splitting import score
 from decomp_gym.estimate import Evaluator
+from decomp_gym.splitting import score
 from decomp_gym.systems import get_system
 
 #: The biped's certified optimum (tests/test_mcts.py records how it was obtained).

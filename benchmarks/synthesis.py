@@ -94,7 +94,7 @@ def probe(system, tree, settings: Settings, iters: int, max_memory: int, seed: i
             descendants = [_stand_in(system, d_node, node_settings) for d_node in node.postorder() if d_node is not node]
         else:
             descendants = [done[id(c)] for c in node.postorder() if c is not node]
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0 = time.perf_counter()
         run = NodeRun(system, node, descendants, node_settings, rng)
         setup = time.perf_counter() - t0
         t1, c1 = time.perf_counter(), time.process_time()

@@ -8,7 +8,8 @@ number here (``True`` is an ``int`` to Python). Wrong types of objects (:func:`c
 from __future__ import annotations
 
 import math
-from typing import Iterable, TypeVar
+from collections.abc import Iterable
+from typing import TypeVar
 
 import numpy as np
 

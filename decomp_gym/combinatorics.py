@@ -8,10 +8,10 @@ every leaf group owns a state. Enumeration and sampling follow these steps.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from math import comb, factorial
-from typing import Iterator
 
 import numpy as np
 
@@ -27,7 +27,7 @@ def _check_sizes(n: int, m: int) -> tuple[int, int]:
     return int(n), int(m)
 
 
-@lru_cache(maxsize=None)
+@cache
 def surjections(a: int, b: int) -> int:
     """``Delta^a_b``: the number of surjections from an ``a``-set onto a ``b``-set."""
     return sum((-1) ** c * comb(b, c) * (b - c) ** a for c in range(b))
@@ -134,7 +134,7 @@ def prufer_to_parents(code: tuple[int, ...], r: int) -> tuple[int, ...]:
     return tuple(-1 if parent[g] == r else parent[g] for g in range(r))
 
 
-@lru_cache(maxsize=None)
+@cache
 def tree_shapes(r: int) -> tuple[tuple[int, ...], ...]:
     """Every rooted tree over ``r`` labelled groups, as parent tuples (``-1`` = virtual root)."""
     if r == 1:

@@ -8,13 +8,13 @@ trees, the Pareto set over ``(F_err, F_comp)`` and counts, so memory stays small
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import os
 import time
-import itertools
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -177,8 +177,8 @@ def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = m
         stable = np.isfinite(err)
         unstable += int((~stable).sum())
 
-        def candidate(i: int) -> Candidate:
-            return (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), groups, parents, tuple(block[i].tolist()))
+        def candidate(i: int) -> Candidate:  # used within this iteration only
+            return (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), groups, parents, tuple(block[i].tolist()))  # noqa: B023
 
         pick = np.argsort(fitness, kind="stable")[:top_k]
         for i in pick.tolist():
@@ -205,7 +205,7 @@ class _NegKey:
     def __init__(self, cand: Candidate) -> None:
         self.cand = cand
 
-    def __lt__(self, other: "_NegKey") -> bool:
+    def __lt__(self, other: _NegKey) -> bool:
         return self.cand[0] > other.cand[0]
 
 
@@ -215,7 +215,7 @@ def exhaustive(
     workers: int | None = None,
     prune: bool = True,
     progress: Callable[[int, int], None] | None = None,
-    checkpoint: Callable[["ExhaustiveResult"], None] | None = None,
+    checkpoint: Callable[[ExhaustiveResult], None] | None = None,
     checkpoint_seconds: float = 30.0,
 ) -> ExhaustiveResult:
     """Search every decomposition of ``system``; return the certified best ``top`` and the Pareto set.

@@ -8,7 +8,7 @@ eigenvalues, which decompositions produce often, never give a silently wrong ans
 from __future__ import annotations
 
 import warnings
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import scipy.linalg
@@ -22,7 +22,7 @@ RESIDUAL_TOL = 1e-9
 CARE_RESIDUAL_TOL = 1e-4
 
 
-@lru_cache(maxsize=None)
+@cache
 def _vech_operator_indices(n: int):
     """Index tables to assemble the symmetric-basis matrix of ``X -> A'X + XA``.
 
@@ -32,7 +32,7 @@ def _vech_operator_indices(n: int):
     pairs = [(i, j) for i in range(n) for j in range(i, n)]
     terms = []  # (row, col, flat index into A) triples, each contributing +A[flat]
     for r, (i, j) in enumerate(pairs):
-        for c, (k, l) in enumerate(pairs):
+        for c, (k, l) in enumerate(pairs):  # noqa: E741 - indices as in the docstring
             for kk, ll in ((k, l), (l, k)) if k < l else ((k, l),):
                 if ll == j:
                     terms.append((r, c, kk * n + i))

@@ -27,8 +27,8 @@ The MCTS split moves live in :mod:`decomp_gym.splitting`.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 

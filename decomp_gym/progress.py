@@ -7,8 +7,8 @@ looks and behaves alike; the search hook :func:`decomp_gym.agents.tqdm_progress`
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 from tqdm.auto import tqdm
 

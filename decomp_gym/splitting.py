@@ -44,13 +44,14 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Final, Iterator, Literal
+from typing import Final, Literal
 
 import numpy as np
 
-from .estimate import Evaluator
 from ._validate import check_type, is_int, unique
+from .estimate import Evaluator
 from .tree import InputTree, Node
 
 __all__ = [

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Iterable, Iterator, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -32,7 +33,7 @@ class Names:
     input_names: tuple[str, ...]
 
     @classmethod
-    def default(cls, n: int, m: int) -> "Names":
+    def default(cls, n: int, m: int) -> Names:
         """Names ``x0..x{n-1}`` and ``u0..u{m-1}``."""
         return cls(tuple(f"x{i}" for i in range(n)), tuple(f"u{j}" for j in range(m)))
 
@@ -53,7 +54,7 @@ class Node:
 
     inputs: tuple[int, ...]
     states: tuple[int, ...] = ()
-    children: tuple["Node", ...] = ()
+    children: tuple[Node, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inputs", tuple(sorted(int(i) for i in self.inputs)))
@@ -85,13 +86,13 @@ class Node:
         """Whether the node has no children."""
         return not self.children
 
-    def postorder(self) -> Iterator["Node"]:
+    def postorder(self) -> Iterator[Node]:
         """This subtree's nodes, children before parents."""
         for child in self.children:
             yield from child.postorder()
         yield self
 
-    def preorder(self) -> Iterator["Node"]:
+    def preorder(self) -> Iterator[Node]:
         """This subtree's nodes, parents before children."""
         yield self
         for child in self.children:
@@ -138,7 +139,7 @@ class InputTree:
         self._validate(single_allowed=False)
 
     @classmethod
-    def undecomposed(cls, n: int, m: int) -> "InputTree":
+    def undecomposed(cls, n: int, m: int) -> InputTree:
         """The single-group tree: every input and every state in one node.
 
         It is the start of MCTS and of the DecompositionEnv, and the reference; it is not a decomposition.
@@ -271,7 +272,7 @@ class InputTree:
         return self._key
 
     @classmethod
-    def from_key(cls, key: bytes) -> "InputTree":
+    def from_key(cls, key: bytes) -> InputTree:
         """Rebuild a tree from :meth:`key`."""
         if not isinstance(key, (bytes, bytearray)) or len(key) < 4:
             raise ValueError(f"a tree key is bytes with a 4-byte header, got {key!r}")
@@ -298,7 +299,7 @@ class InputTree:
     # ---- construction ------------------------------------------------------------------------------
 
     @classmethod
-    def from_node_list(cls, n: int, m: int, node_list: Sequence[tuple[Iterable[int], Iterable[int], int]]) -> "InputTree":
+    def from_node_list(cls, n: int, m: int, node_list: Sequence[tuple[Iterable[int], Iterable[int], int]]) -> InputTree:
         """Build a tree from ``(inputs, own_states, parent_index)`` triples; parent ``-1`` is the root.
 
         Raises
@@ -335,7 +336,7 @@ class InputTree:
         return cls(n, m, roots)
 
     @classmethod
-    def from_json(cls, data, names: HasNames) -> "InputTree":
+    def from_json(cls, data, names: HasNames) -> InputTree:
         """Build a tree from SPEC's JSON form (text or parsed): a list of the root's subtrees.
 
         Each node is ``{"inputs": [...], "states": [...], "children": [...]}``, with names or indices.
@@ -387,7 +388,7 @@ class InputTree:
         return "[" + ", ".join(_node_notation(node, names) for node in self.solve_order) + "]"
 
     @classmethod
-    def parse(cls, text: str, names: HasNames) -> "InputTree":
+    def parse(cls, text: str, names: HasNames) -> InputTree:
         """Parse the paper's notation (see :meth:`notation`); ``π`` may stand for ``pi``.
 
         Each entry lists the node's subtree states ``X^_v`` and references its children by their inputs.
@@ -424,7 +425,7 @@ class InputTree:
                     raise ValueError(f"node {parsed[child][3]!r} is the child of two nodes; a tree node has one parent")
                 parent[child] = idx
         own = []
-        for idx, (_, states, refs, entry) in enumerate(parsed):
+        for _, states, refs, entry in parsed:
             below: set[int] = set()
             for ref in refs:
                 below |= _subtree_state_set(by_inputs[ref], parsed, by_inputs, set())

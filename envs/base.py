@@ -140,7 +140,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         check_no_passive_terms(model)
         self.metadata = {**type(self).metadata, "render_fps": int(round(1.0 / self.dt))}
 
-        n, m = problem.n, problem.m
+        n = problem.n
         self._limits = np.array(problem.limits, dtype=np.float64)
         self._lims = np.array(problem.lims, dtype=np.float64)
         self._lo, self._hi = self._lims[:, 0].copy(), self._lims[:, 1].copy()

@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from conftest import check_drawn_png
 
 from decomp_gym import cli
 from decomp_gym import report as rep
@@ -152,6 +153,7 @@ def test_show_prints_notation_json_subproblems_and_writes_png(tmp_path):
     assert "policy parameters: 736" in text
     assert "err_lqr = 0.10179" in text
     assert out.read_bytes()[:8] == PNG_MAGIC
+    check_drawn_png(out)
 
 
 def test_show_json_object(tmp_path, capsys):
@@ -200,6 +202,7 @@ def test_reproduce_smoke(tmp_path):
     assert "fig2_counts.png" in images and "experiment/curves.png" in images
     for name in images:
         assert (out / name).read_bytes()[:8] == PNG_MAGIC, name
+        check_drawn_png(out / name)
     assert "2.589e-06" in report  # the cart-pole's certified optimum F
 
 
@@ -216,7 +219,8 @@ def test_failing_section_is_reported_and_interrupt_keeps_finished_sections(tmp_p
         rep.reproduce(config)
     report = (tmp_path / "report.md").read_text()
     assert "**This section failed:** `RuntimeError: synthetic failure`" in report
-    assert "## Counts" in report and (tmp_path / "fig2_counts.png").exists()
+    assert "## Counts" in report
+    check_drawn_png(tmp_path / "fig2_counts.png")
     assert "**Interrupted**" in report and "## Never" not in report
     assert not list(tmp_path.glob(".*.tmp"))
 

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import check_drawn_png
 
 from decomp_gym.closedloop import (
     LinearPolicy,
@@ -18,6 +19,7 @@ from decomp_gym.closedloop import (
     plot_basin,
     plot_trajectories,
     rollout,
+    sample_states,
     simulate,
     simulate_one,
 )
@@ -163,7 +165,8 @@ def test_basin_slice_and_plots(cartpole, cartpole_dp, tmp_path):
     plot_basin({"joint": sl}, cartpole, tmp_path / "basin.png")
     runs = {"dp": simulate_one(cartpole_dp, SWING_UP[0], seconds=2.0), "lqr": simulate_one(lqr_policy(cartpole), STABILISE[0], cartpole, seconds=2.0)}
     plot_trajectories(runs, cartpole, tmp_path / "traj.png")
-    assert (tmp_path / "basin.png").stat().st_size > 1000 and (tmp_path / "traj.png").stat().st_size > 1000
+    check_drawn_png(tmp_path / "basin.png")
+    check_drawn_png(tmp_path / "traj.png")
 
 
 def test_compare_values_against_the_joint_policy(cartpole, cartpole_dp):
@@ -206,12 +209,19 @@ def test_cli_solve_rollout_basin(tmp_path, capsys):
     assert _cli(["rollout", "cartpole", "--policy", str(out), "--state", "0", "0", "3.0", "0", "--seconds", "0.5", "--analytic", "--json"]) == 0
     run = json.loads(capsys.readouterr().out)
     assert set(run) >= {"success", "cost", "final_state", "seconds_simulated"} and run["seconds_simulated"] == pytest.approx(0.5)
-    assert _cli(["basin", "cartpole", "--policy", "lqr", "--samples", "8", "--seconds", "0.5", "--json"]) == 0
+    assert _cli(["basin", "cartpole", "--policy", "lqr", "--samples", "16", "--seconds", "4", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["samples"] == 8 and 0 <= res["success_rate"] <= 1 and res["seconds"] >= 0
+    # Recompute: the same 16 states (seed 0, drawn from limits), each run alone, success judged here from
+    # the final state and the goal tolerance. Two of them reach the goal, so a rate of 0 or 1 would fail.
+    system = get_system("cartpole")
+    tol = goal_tolerance(system)
+    runs = [simulate_one(lqr_policy(system), x, system, seconds=4.0) for x in sample_states(system, 16, 0, "limits")]
+    expected = [not r.terminated and bool(np.all(np.abs(r.final_state - system.goal) <= tol)) for r in runs]
+    assert res["samples"] == 16 and res["seconds"] >= 0
+    assert res["success_rate"] == pytest.approx(np.mean(expected)) and 0 < np.mean(expected) < 1
     plot = tmp_path / "b.png"
     assert _cli(["basin", "cartpole", "--policy", "lqr", "--slice", "theta", "dtheta", "--points", "3", "--seconds", "0.2", "--plot", str(plot)]) == 0
-    assert plot.exists()
+    check_drawn_png(plot)
 
 
 def test_cli_rollout_in_mujoco_with_a_plot(tmp_path, capsys):
@@ -219,7 +229,8 @@ def test_cli_rollout_in_mujoco_with_a_plot(tmp_path, capsys):
     plot = tmp_path / "run.png"
     assert _cli(["rollout", "cartpole", "--policy", "lqr", "--state", "0", "0", "3.0", "0", "--seconds", "1", "--plot", str(plot), "--json"]) == 0
     run = json.loads(capsys.readouterr().out)
-    assert run["simulator"] == "mujoco" and run["seconds_simulated"] == pytest.approx(1.0) and plot.exists()
+    assert run["simulator"] == "mujoco" and run["seconds_simulated"] == pytest.approx(1.0)
+    check_drawn_png(plot)
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

@@ -24,7 +24,7 @@ from decomp_gym.estimate import (
 )
 from decomp_gym.exhaustive import exhaustive, pareto_front
 from decomp_gym.systems import ControlProblem, get_system
-from decomp_gym.tree import InputTree, parse_tree
+from decomp_gym.tree import parse_tree
 
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
 MANIPULATOR_DECENTRALISED = "[" + ", ".join(f"pi_{{tau_{i}}}(theta_{i}, dtheta_{i})" for i in range(1, 5)) + "]"

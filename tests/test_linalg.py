@@ -5,7 +5,14 @@ import pytest
 import scipy.linalg
 
 from decomp_gym._kernels.lyapunov import lyapunov_structured, value_errors
-from decomp_gym.linalg import _care_gain_reduced, care_batch, care_gain_batch, lyapunov_batch, reachable_from_inputs, sylvester_batch
+from decomp_gym.linalg import (
+    _care_gain_reduced,
+    care_batch,
+    care_gain_batch,
+    lyapunov_batch,
+    reachable_from_inputs,
+    sylvester_batch,
+)
 
 
 def _stable(rng, count, n):

@@ -13,8 +13,8 @@ from decomp_gym.agents.common import SearchRun
 from decomp_gym.agents.mcts import MctsPlanner, MctsSettings, mcts_search
 from decomp_gym.agents.result import Budget, SearchResult
 from decomp_gym.combinatorics import count, enumerate_all
-from decomp_gym.splitting import score
 from decomp_gym.estimate import Evaluator
+from decomp_gym.splitting import score
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -26,7 +26,7 @@ BIPED_OPTIMUM = 4.077376679144666e-08
 BIPED_OPTIMUM_TREE = "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def brute_force(name: str) -> tuple[Evaluator, float]:
     """An Evaluator holding every decomposition of ``name``, and the exhaustive optimum (computed once)."""
     system = get_system(name)
@@ -113,7 +113,7 @@ def test_budget_and_shared_cache():
     assert again.unique == 60 and evaluator.unique == 60
     assert [x.tree for x in again.best] == [x.tree for x in first.best]
     timed = mcts_search(system, Budget(seconds=0.3), seed=0)
-    assert timed.seconds < 3 and timed.unique > 0
+    assert timed.seconds >= 0.3 and timed.unique > 0 and not timed.interrupted  # stopped on its budget
 
 
 def test_log_value_and_exploration_settings():

@@ -1,4 +1,4 @@
-"""Tests of the GA mutations and the MCTS splits (SPEC section 1)."""
+"""Tests of the GA mutations (SPEC section 1); the MCTS splits are in test_splitting.py."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ from collections import Counter, deque
 
 import numpy as np
 import pytest
+from conftest import BIPED, assert_valid, children_of, descendants, seeds, trees, view
 from hypothesis import given, settings
-from hypothesis import strategies as st
 from scipy.stats import chisquare
 
 from decomp_gym import moves
-from decomp_gym.combinatorics import count, enumerate_all, sample_uniform
+from decomp_gym.combinatorics import enumerate_all
 from decomp_gym.moves import (
     MUTATIONS,
     NEIGHBOURS,
@@ -26,40 +26,9 @@ from decomp_gym.moves import (
     mutation_neighbours,
     swap_states,
 )
-from decomp_gym.splitting import ARRANGEMENTS, Split, apply_split, split_actions, split_is_valid, splits
 from decomp_gym.tree import InputTree, Names
 
 # ---- helpers: an independent view of a tree ---------------------------------------------------------
-
-
-def view(tree: InputTree) -> dict[frozenset, tuple[frozenset, frozenset | None]]:
-    """Group (its inputs) -> (own states, parent group or None)."""
-    parent = {id(child): node for node in tree.nodes for child in node.children}
-    return {
-        frozenset(node.inputs): (frozenset(node.states), frozenset(parent[id(node)].inputs) if id(node) in parent else None) for node in tree.nodes
-    }
-
-
-def children_of(v: dict, group: frozenset) -> set[frozenset]:
-    return {g for g, (_, p) in v.items() if p == group}
-
-
-def descendants(v: dict, group: frozenset) -> set[frozenset]:
-    out, todo = set(), [group]
-    while todo:
-        g = todo.pop()
-        for c in children_of(v, g):
-            out.add(c)
-            todo.append(c)
-    return out
-
-
-def assert_valid(tree: InputTree) -> None:
-    assert isinstance(tree, InputTree)
-    assert tree.is_decomposition
-    rebuilt = InputTree(tree.n, tree.m, tree.roots)  # runs every rule again
-    assert rebuilt == tree
-    assert all(leaf.states for leaf in tree.leaves)
 
 
 def check_swap(before: InputTree, after: InputTree) -> None:
@@ -146,16 +115,6 @@ CHECKS = {
 }
 
 
-@st.composite
-def trees(draw, max_n: int = 6, max_m: int = 5) -> InputTree:
-    n = draw(st.integers(1, max_n))
-    m = draw(st.integers(2, max_m))
-    seed = draw(st.integers(0, 2**32 - 1))
-    return sample_uniform(n, m, 1, np.random.default_rng(seed))[0]
-
-
-seeds = st.integers(0, 2**32 - 1)
-BIPED = Names(("l_r", "alpha_r", "dx", "dz", "theta", "dtheta"), ("F_r", "F_l", "tau_r", "tau_l"))
 
 # ---- mutations --------------------------------------------------------------------------------------
 
@@ -328,103 +287,3 @@ def test_bad_arguments_are_rejected():
         couple(tree, rng, inputs=(0, 5))
     with pytest.raises(ValueError, match="unknown mutation operators"):
         mutation_neighbours(tree, ["crossover"])
-
-
-# ---- splits -------------------------------------------------------------------------------------------
-
-
-def split_trees():
-    """Sampled trees and undecomposed systems."""
-    undecomposed = st.builds(InputTree.undecomposed, st.integers(1, 6), st.integers(1, 5))
-    return st.one_of(trees(), undecomposed)
-
-
-@settings(max_examples=80, deadline=None)
-@given(tree=split_trees())
-def test_every_split_is_a_valid_child(tree):
-    actions = split_actions(tree)
-    children = splits(tree)
-    assert len(children) == len(actions) == len(set(children)) == len({c.key() for c in children})
-    v = view(tree)
-    for action, child in zip(actions, children):
-        assert_valid(child)
-        assert apply_split(tree, action) == child
-        assert split_is_valid(tree, action)
-        w = view(child)
-        # one leaf with >= 2 inputs is replaced by A and B; nothing else changes
-        leaf = frozenset(action.leaf_inputs)
-        a, b = frozenset(action.group_a), frozenset(action.group_b)
-        assert not children_of(v, leaf) and len(leaf) >= 2 and a | b == leaf and a and b and not a & b
-        assert set(w) == (set(v) - {leaf}) | {a, b}
-        assert w[a][0] | w[b][0] == v[leaf][0] and w[a][0] == frozenset(action.states_a)
-        expected_parents = {
-            "decoupled": (v[leaf][1], v[leaf][1]),
-            "a_under_b": (b, v[leaf][1]),
-            "b_under_a": (v[leaf][1], a),
-        }[action.arrangement]
-        assert (w[a][1], w[b][1]) == expected_parents
-        assert all(w[g] == v[g] for g in v if g != leaf)
-        # A and B exchanged is the same child
-        swapped = Split(action.leaf_inputs, action.group_b, tuple(sorted(w[b][0])), {"decoupled": "decoupled", "a_under_b": "b_under_a", "b_under_a": "a_under_b"}[action.arrangement])
-        assert apply_split(tree, swapped) == child
-
-
-@pytest.mark.parametrize(("n", "m"), [(1, 2), (2, 2), (6, 4), (10, 4), (3, 5)])
-def test_children_of_the_undecomposed_system_by_formula(n, m):
-    # unordered input splits x (decoupled: both state sets non-empty; cascades: the leaf half non-empty, two ways)
-    expected = (2 ** (m - 1) - 1) * ((2**n - 2) + 2 * (2**n - 1))
-    assert len(splits(InputTree.undecomposed(n, m))) == len(split_actions(InputTree.undecomposed(n, m))) == expected
-
-
-@pytest.mark.parametrize(("n", "m"), [(1, 2), (2, 2), (3, 2), (3, 3), (4, 3), (2, 4)])
-def test_split_closure_is_exactly_the_space(n, m):
-    start = InputTree.undecomposed(n, m)
-    space = set(enumerate_all(n, m))
-    assert set(splits(start)) == {t for t in space if t.num_groups == 2}
-    seen, todo = {start}, deque([start])
-    while todo:
-        for child in splits(todo.popleft()):
-            if child not in seen:
-                seen.add(child)
-                todo.append(child)
-    assert seen - {start} == space
-    assert len(seen) == count(n, m) + 1
-
-
-def test_split_order_is_deterministic_and_documented():
-    tree = InputTree.undecomposed(2, 2)
-    actions = split_actions(tree)
-    assert actions == split_actions(InputTree.undecomposed(2, 2))
-    assert [(a.group_a, a.states_a, a.arrangement) for a in actions] == [
-        ((0,), (0, 1), "a_under_b"),
-        ((0,), (0,), "decoupled"),
-        ((0,), (0,), "a_under_b"),
-        ((0,), (0,), "b_under_a"),
-        ((0,), (1,), "decoupled"),
-        ((0,), (1,), "a_under_b"),
-        ((0,), (1,), "b_under_a"),
-        ((0,), (), "b_under_a"),
-    ]
-    assert set(ARRANGEMENTS) == {"decoupled", "a_under_b", "b_under_a"}
-
-
-def test_bad_splits_are_rejected():
-    tree = InputTree.parse("[pi_{tau_l}(l_r), pi_{F_r, F_l}(alpha_r, dz, l_r, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED)
-    with pytest.raises(ValueError, match="not a leaf"):
-        apply_split(tree, Split((0, 1), (0,), (), "decoupled"))
-    with pytest.raises(ValueError, match="no node of the tree has exactly the inputs"):
-        apply_split(tree, Split((0, 2), (0,), (), "decoupled"))
-    with pytest.raises(ValueError, match="single input"):
-        apply_split(tree, Split((2,), (2,), (), "decoupled"))
-    with pytest.raises(ValueError, match="arrangement must be one of"):
-        Split((0, 1), (0,), (), "sideways")
-    two = InputTree.from_node_list(3, 3, [((0, 1), (0, 1), -1), ((2,), (2,), -1)])
-    with pytest.raises(ValueError, match="proper subset"):
-        apply_split(two, Split((0, 1), (0, 1), (0,), "decoupled"))
-    with pytest.raises(ValueError, match="subset of the leaf's own states"):
-        apply_split(two, Split((0, 1), (0,), (2,), "decoupled"))
-    bad = Split((0, 1), (0,), (0, 1), "decoupled")  # B would be a leaf without states
-    assert not split_is_valid(two, bad)
-    with pytest.raises(ValueError, match="without a state"):
-        apply_split(two, bad)
-    assert splits(InputTree.from_node_list(2, 2, [((0,), (0,), -1), ((1,), (1,), -1)])) == ()

@@ -16,7 +16,7 @@ import pytest
 from decomp_gym import cli, combinatorics
 from decomp_gym.closedloop import goal_tolerance
 from decomp_gym.estimate import Evaluator
-from decomp_gym.systems import ControlProblem, SYSTEMS, get_system, register_system
+from decomp_gym.systems import SYSTEMS, ControlProblem, get_system, register_system
 from decomp_gym.tree import parse_tree
 
 ROOT = Path(__file__).resolve().parents[1]

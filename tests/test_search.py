@@ -16,9 +16,22 @@ import threading
 
 import numpy as np
 import pytest
+from conftest import check_drawn_png
 
 from decomp_gym import cli
-from decomp_gym.agents import METHODS, Budget, GASettings, NSGA2Settings, ParetoArchive, ProgressInfo, SearchResult, best_fitness, ga_search, nsga2_search, random_search
+from decomp_gym.agents import (
+    METHODS,
+    Budget,
+    GASettings,
+    NSGA2Settings,
+    ParetoArchive,
+    ProgressInfo,
+    SearchResult,
+    best_fitness,
+    ga_search,
+    nsga2_search,
+    random_search,
+)
 from decomp_gym.agents.experiment import load_optima, run_experiment, time_to_best
 from decomp_gym.cli.search import add_experiment_parser, add_search_parser
 from decomp_gym.combinatorics import enumerate_all
@@ -172,8 +185,10 @@ def test_search_stops_when_the_space_is_exhausted(cartpole):
 
 
 def test_time_budget_is_respected(arm3):
+    # No upper bound on the time (a loaded machine may take longer per batch): the search must not stop
+    # before its budget, and it stops on the budget, not by interruption.
     result = random_search(arm3.evaluator, Budget(seconds=0.5), seed=0)
-    assert 0.5 <= result.seconds < 3.0 and result.unique > 0 and not result.interrupted
+    assert result.seconds >= 0.5 and result.unique > 0 and not result.interrupted
 
 
 def test_settings_are_validated():
@@ -338,7 +353,7 @@ def test_experiment_runs_in_parallel_and_writes_the_table(tmp_path, cartpole):
     data = json.loads((folder / "experiment.json").read_text())
     assert len(data["runs"]) == 4 and data["optima"] == {"cartpole": cartpole.f_opt}
     assert "| cartpole | ga | 2 |" in (folder / "table.md").read_text()
-    assert (folder / "curves.png").stat().st_size > 1000
+    check_drawn_png(folder / "curves.png")
     for name in seen:
         assert SearchResult.load(folder / "runs" / f"{name}.json").unique == 40
     # Runs in worker processes give what they give in this one.

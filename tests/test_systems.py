@@ -556,7 +556,7 @@ def test_quadcopter_rotation_obeys_euler_equations():
         eta, deta = x[1:4], x[7:10]
         ddeta = p.f(x, u)[7:10]
         h = 1e-4
-        omega = lambda t: _body_rate(eta + deta * t + ddeta * t**2 / 2, deta + ddeta * t)  # noqa: E731
+        omega = lambda t: _body_rate(eta + deta * t + ddeta * t**2 / 2, deta + ddeta * t)  # noqa: E731, B023 - used within this iteration
         domega = (omega(h) - omega(-h)) / (2 * h)
         w = omega(0.0)
         tau = np.array([0.225 * u[1], 0.225 * u[2], 0.0382550336 * u[3]])

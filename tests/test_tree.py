@@ -7,10 +7,11 @@ import random
 
 import numpy as np
 import pytest
+from conftest import trees
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from decomp_gym.combinatorics import enumerate_all, sample_uniform
+from decomp_gym.combinatorics import enumerate_all
 from decomp_gym.tree import InputTree, Names, Node, parse_tree
 
 BIPED = Names(("l_r", "alpha_r", "dx", "dz", "theta", "dtheta"), ("F_r", "F_l", "tau_r", "tau_l"))
@@ -23,14 +24,6 @@ SPEC_JSON = (
 # The same tree in the canonical order that `notation` prints: roots by smallest input, children first.
 CANONICAL_NOTATION = "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]"
 HEURISTIC = "[pi_{F_r,F_l}(l_r,alpha_r,dx,dz), pi_{tau_r,tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r,F_l})]"
-
-
-@st.composite
-def trees(draw, max_n: int = 6, max_m: int = 5) -> InputTree:
-    n = draw(st.integers(1, max_n))
-    m = draw(st.integers(2, max_m))
-    seed = draw(st.integers(0, 2**32 - 1))
-    return sample_uniform(n, m, 1, np.random.default_rng(seed))[0]
 
 
 def reference_key(tree: InputTree) -> tuple[np.ndarray, np.ndarray]:

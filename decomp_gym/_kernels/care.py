@@ -27,7 +27,7 @@ def _mm(A, B):
 def _hurwitz(A):
     """1 when ``A`` is Hurwitz, 0 when not, -1 when unsure; per strongly connected block of ``A``."""
     perm, starts = _block_order(A)
-    for I in range(starts.shape[0] - 1):
+    for I in range(starts.shape[0] - 1):  # noqa: E741 - block index, as in the math
         lo, hi = starts[I], starts[I + 1]
         if hi - lo == 1:
             if not A[perm[lo], perm[lo]] < 0.0:

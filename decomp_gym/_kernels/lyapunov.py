@@ -171,12 +171,12 @@ def _lyapunov_one(A0, W0, X0, tol):
     X = np.zeros((n, n))
     blocks = starts.shape[0] - 1
     size = 1
-    for I in range(blocks):
+    for I in range(blocks):  # noqa: E741 - block index, as in the math
         b = starts[I + 1] - starts[I]
         size = max(size, b * (b + 1) // 2, b * (n - starts[I + 1]))
     work_L = np.empty((size, size))
     work_c = np.empty(size)
-    for I in range(blocks):
+    for I in range(blocks):  # noqa: E741 - block index, as in the math
         lo_i, hi_i = starts[I], starts[I + 1]
         for J in range(I, blocks):
             lo_j, hi_j = starts[J], starts[J + 1]
@@ -186,7 +186,7 @@ def _lyapunov_one(A0, W0, X0, tol):
                     s = C[r, c]
                     for k in range(lo_i):
                         s -= A[k, r] * X[k, c]
-                    for l in range(lo_j):
+                    for l in range(lo_j):  # noqa: E741
                         s -= X[r, l] * A[l, c]
                     C[r, c] = s
             if hi_i - lo_i == 1 and hi_j - lo_j == 1:

@@ -20,8 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     from .render import add_render_parser
     from .reproduce import add_reproduce_parser
     from .rl import add_train_ppo_parser
-    from .show import add_show_parser
     from .search import add_experiment_parser, add_search_parser
+    from .show import add_show_parser
     from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
     for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):

@@ -60,8 +60,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
     from ..exhaustive import exhaustive
-    from ..progress import progress_bar
     from ..io import write_json_atomic
+    from ..progress import progress_bar
 
     system = load_system(args.system)
     if args.top < 1:

@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import positive_float as _positive_float
+from .common import positive_int as _positive_int
+from .common import seed as _seed
 
 __all__ = ["add_reproduce_parser", "cmd_reproduce"]
 

@@ -18,7 +18,12 @@ import json
 import math
 import sys
 
-from .common import load_system, option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import load_system
+from .common import option as _option
+from .common import options as _options
+from .common import positive_float as _positive_float
+from .common import positive_int as _positive_int
+from .common import seed as _seed
 
 __all__ = ["add_train_ppo_parser", "cmd_train_ppo"]
 

@@ -25,7 +25,12 @@ import json
 import math
 import sys
 
-from .common import load_system, option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import load_system
+from .common import option as _option
+from .common import options as _options
+from .common import positive_float as _positive_float
+from .common import positive_int as _positive_int
+from .common import seed as _seed
 
 __all__ = ["OTHER_DEFAULT_SECONDS", "SEARCH_DEFAULT_SCALE", "add_experiment_parser", "add_search_parser", "cmd_experiment", "cmd_search", "default_search_seconds"]
 

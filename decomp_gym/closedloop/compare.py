@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
 from ..systems.problem import ControlProblem
-from .policies import SECONDS, Policy
 from .basin import sample_states
+from .policies import SECONDS, Policy
 from .simulate import simulate
 
 __all__ = ["ValueComparison", "compare_values"]

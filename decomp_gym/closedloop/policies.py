@@ -7,8 +7,8 @@ A run succeeds when it stayed inside ``limits`` and its final state is within th
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 import numpy as np
 

@@ -44,7 +44,7 @@ def rollout(
     if made:
         env = env()
     try:
-        h = float(getattr(env.unwrapped, "dt"))
+        h = float(env.unwrapped.dt)
         steps = int(round(seconds / h))
         obs, _ = env.reset(options={"state": np.asarray(x0, dtype=float)})
         states = [np.asarray(obs, dtype=float)]

@@ -10,8 +10,8 @@ gains enters squared, so exact decompositions come out exact to far below the nu
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
@@ -48,7 +48,7 @@ class Shape:
     roots: tuple[int, ...]
 
     @classmethod
-    def of(cls, groups, parents) -> "Shape":
+    def of(cls, groups, parents) -> Shape:
         """Derive the sub-tree orders, structures and levels of ``(groups, parents)``."""
         groups = tuple(tuple(g) for g in groups)
         parents = tuple(int(p) for p in parents)
@@ -121,7 +121,7 @@ class _Job:
     state_masks: np.ndarray
     keys: list | None
 
-    def subset(self, pick: np.ndarray) -> "_Job":
+    def subset(self, pick: np.ndarray) -> _Job:
         return _Job(self.block, self.group, self.rows[pick], self.K[pick], self.state_masks[pick], self.keys)
 
 
@@ -350,7 +350,7 @@ class Evaluator:
             self._linear[subtree_inputs] = linearise_subtree(self.system, subtree_inputs)
         return self._linear[subtree_inputs]
 
-    def _solve_group(self, blocks, d: int, parts: list["_Job"], tables: dict) -> None:
+    def _solve_group(self, blocks, d: int, parts: list[_Job], tables: dict) -> None:
         """Assemble and solve the sub-problem CAREs of sub-trees with ``d`` states as one stack."""
         system, n = self.system, self.system.n
         K = np.concatenate([job.K for job in parts])

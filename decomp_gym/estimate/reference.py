@@ -17,8 +17,8 @@ gains enters squared, so exact decompositions come out exact to far below the nu
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import scipy.linalg

@@ -25,10 +25,10 @@ import platform
 import sys
 import time
 import traceback
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
 
 from ..io import write_text_atomic
 from .paper import PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUICK_SECONDS
@@ -106,7 +106,7 @@ class Config:
         closed_loop: bool = True,
         exhaustive: bool = True,
         progress: bool = True,
-    ) -> "Config":
+    ) -> Config:
         """Defaults for the quick or the full run, with overrides; unknown systems/methods raise ``ValueError``."""
         from decomp_gym.agents import METHODS
         from decomp_gym.agents.experiment import DEFAULT_SECONDS, PAPER_SECONDS
@@ -214,7 +214,7 @@ def _sections(config: Config) -> list[tuple[str, Callable[[Context], str]]]:
 
 
 def _preamble(config: Config) -> str:
-    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     return (
         f"Regenerated results of Khadke & Geyer, *Search Methods for Policy Decompositions*, by `decomp-gym reproduce`.\n\n"
         f"- mode: {_mode(config)}\n- seed: {config.seed}\n- systems: {', '.join(config.systems)}\n"

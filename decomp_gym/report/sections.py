@@ -10,7 +10,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import markdown as md
-from .paper import EXHAUSTIVE_FULL, EXHAUSTIVE_QUICK, MANIP_COARSE, PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUAD_COARSE, ROBOTS
+from .paper import (
+    EXHAUSTIVE_FULL,
+    EXHAUSTIVE_QUICK,
+    MANIP_COARSE,
+    PAPER_DP_SECONDS,
+    PAPER_TABLE_II,
+    PAPER_TREES,
+    QUAD_COARSE,
+    ROBOTS,
+)
 
 __all__ = ["dp_settings", "section_counts", "section_dp", "section_manipulator_loop", "section_optima", "section_quadcopter_loop", "section_search", "section_trees"]
 

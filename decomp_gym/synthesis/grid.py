@@ -56,7 +56,7 @@ class Grid:
         object.__setattr__(self, "dims", dims)
 
     @classmethod
-    def for_states(cls, limits: np.ndarray, num_points: np.ndarray, dims) -> "Grid":
+    def for_states(cls, limits: np.ndarray, num_points: np.ndarray, dims) -> Grid:
         """The grid of a system's ``limits`` (n x 2) and ``num_points`` (n,) over the states ``dims``."""
         dims = tuple(sorted(int(i) for i in dims))
         limits = np.asarray(limits, dtype=float)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..systems.problem import ControlProblem
 from ..io import atomic_path
+from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
 from .grid import Grid
 from .policy_iteration import NodeSolution
@@ -180,7 +180,7 @@ class DecomposedPolicy:
             return _parse_header(data, path)
 
     @classmethod
-    def load(cls, path, system: ControlProblem | None = None) -> "DecomposedPolicy":
+    def load(cls, path, system: ControlProblem | None = None) -> DecomposedPolicy:
         """Read a policy written by :meth:`save`.
 
         Parameters

@@ -33,8 +33,8 @@ temporaries of that order inside ``f``. Nothing else scales with ``G * prod num_
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 

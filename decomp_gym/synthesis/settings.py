@@ -100,7 +100,7 @@ class Settings:
         return [f.name for f in fields(cls)]
 
     @classmethod
-    def for_system(cls, system: ControlProblem, **options) -> "Settings":
+    def for_system(cls, system: ControlProblem, **options) -> Settings:
         """The system's defaults, with ``options`` overriding them.
 
         ``num_points`` and ``num_action_samples`` may be a single integer (the same for every
@@ -133,7 +133,7 @@ class Settings:
             values[name] = tuple(raw)
         return cls(**values)
 
-    def replace(self, **options) -> "Settings":
+    def replace(self, **options) -> Settings:
         """A copy with ``options`` changed; unknown options raise ``TypeError``."""
         unknown = sorted(set(options) - set(self.option_names()))
         if unknown:
@@ -155,7 +155,7 @@ class Settings:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Settings":
+    def from_dict(cls, data: dict) -> Settings:
         """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``."""
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import importlib
 import inspect
+from collections.abc import Callable
 from functools import partial
-from typing import Callable
 
 from .._validate import OptionError
 from .biped import biped

@@ -1,0 +1,81 @@
+"""Shared test helpers: the hypothesis strategies of trees, and a check that a figure was drawn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from hypothesis import strategies as st
+
+from decomp_gym.combinatorics import sample_uniform
+from decomp_gym.tree import InputTree, Names
+
+#: The biped's names (SPEC section 3), for trees written in the paper's notation.
+BIPED = Names(("l_r", "alpha_r", "dx", "dz", "theta", "dtheta"), ("F_r", "F_l", "tau_r", "tau_l"))
+
+#: Seeds of ``numpy.random.default_rng``.
+seeds = st.integers(0, 2**32 - 1)
+
+
+@st.composite
+def trees(draw, max_n: int = 6, max_m: int = 5) -> InputTree:
+    """Uniformly sampled decompositions of systems with ``1..max_n`` states and ``2..max_m`` inputs."""
+    n = draw(st.integers(1, max_n))
+    m = draw(st.integers(2, max_m))
+    seed = draw(seeds)
+    return sample_uniform(n, m, 1, np.random.default_rng(seed))[0]
+
+
+def split_trees():
+    """Sampled trees and undecomposed systems (the starting points of the splitting MDP)."""
+    undecomposed = st.builds(InputTree.undecomposed, st.integers(1, 6), st.integers(1, 5))
+    return st.one_of(trees(), undecomposed)
+
+
+# ---- views of a tree by input groups, straight from SPEC's definitions (shared by the moves' tests) ----
+
+
+def view(tree: InputTree) -> dict[frozenset, tuple[frozenset, frozenset | None]]:
+    """Group (its inputs) -> (own states, parent group or None)."""
+    parent = {id(child): node for node in tree.nodes for child in node.children}
+    return {
+        frozenset(node.inputs): (frozenset(node.states), frozenset(parent[id(node)].inputs) if id(node) in parent else None) for node in tree.nodes
+    }
+
+
+def children_of(v: dict, group: frozenset) -> set[frozenset]:
+    return {g for g, (_, p) in v.items() if p == group}
+
+
+def descendants(v: dict, group: frozenset) -> set[frozenset]:
+    out, todo = set(), [group]
+    while todo:
+        g = todo.pop()
+        for c in children_of(v, g):
+            out.add(c)
+            todo.append(c)
+    return out
+
+
+def assert_valid(tree: InputTree) -> None:
+    assert isinstance(tree, InputTree)
+    assert tree.is_decomposition
+    rebuilt = InputTree(tree.n, tree.m, tree.roots)  # runs every rule again
+    assert rebuilt == tree
+    assert all(leaf.states for leaf in tree.leaves)
+
+
+def check_drawn_png(path, min_side: int = 100) -> np.ndarray:
+    """Read a PNG and fail unless it is a real picture: large enough, and not one flat colour."""
+    import matplotlib.image
+
+    path = Path(path)
+    assert path.is_file() and path.stat().st_size > 1000, f"{path} is missing or tiny"
+    image = matplotlib.image.imread(path)
+    assert image.ndim == 3 and min(image.shape[:2]) >= min_side, image.shape
+    rgb = image[..., :3].reshape(-1, 3)
+    assert rgb.std(axis=0).max() > 0.02, f"{path} is blank (one flat colour)"
+    background = np.median(rgb, axis=0)
+    drawn = np.mean(np.abs(rgb - background).max(axis=1) > 0.1)
+    assert drawn > 0.005, f"{path} has almost nothing drawn on it ({drawn:.2%} of the pixels)"
+    return image
