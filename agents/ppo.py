@@ -1,6 +1,9 @@
 """A MaskablePPO baseline (sb3-contrib) on the splitting MDP :class:`~decomp_gym.envs.decomposition.DecompositionEnv`.
 
-:func:`train_ppo` trains a ``MultiInputPolicy`` on the env (masks from ``env.action_masks()``), keeps
+:func:`train_ppo` trains a ``MultiInputPolicy`` on the env (masks from ``env.action_masks()``) with the
+env's ``action`` ("flat" or "factored") and ``observation`` ("keys" or "table") options
+(:class:`PpoSettings`); with the node table the policy reads it through
+:class:`~decomp_gym.agents.table_policy.NodeTableExtractor`. It keeps
 track of every tree the env reached, and then runs the trained policy once, deterministically with
 masks, from the undecomposed system (the policy is deterministic and so is the env, so one episode
 is the policy's answer). Every split step scores one tree through the shared Evaluator, so the
@@ -13,6 +16,7 @@ trained yourself.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -22,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from decomp_gym.envs.decomposition import DecompositionEnv
+from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.io import atomic_path, write_json_atomic
 from decomp_gym.systems.problem import ControlProblem
@@ -31,10 +35,11 @@ from decomp_gym.tree import InputTree
 from .common import Progress, ProgressInfo, as_evaluator, make_settings
 from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
-__all__ = ["PpoResult", "PpoSettings", "load_ppo", "policy_tree", "train_ppo"]
+__all__ = ["PpoResult", "PpoSettings", "env_options", "load_ppo", "policy_tree", "train_ppo"]
 
 MODEL_FILE = "ppo_model.zip"
 RESULT_FILE = "ppo_result.json"
+CURVE_FILE = "learning_curve.png"
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,10 @@ class PpoSettings:
         Hidden layers of the policy and value networks.
     threads : int
         torch threads (``torch.set_num_threads``).
+    action : {"flat", "factored"}
+        The env's action option: one index per split, or a split in masked sub-steps.
+    observation : {"keys", "table"}
+        The env's observation option: the key matrices, or the node table (read by ``NodeTableExtractor``).
     """
 
     timesteps: int = 20_000
@@ -66,6 +75,8 @@ class PpoSettings:
     gamma: float = 1.0
     net_arch: tuple[int, ...] = (128, 128)
     threads: int = 1
+    action: str = "flat"
+    observation: str = "keys"
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads"):
@@ -82,6 +93,10 @@ class PpoSettings:
         if not arch or any(isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1 for w in arch):
             raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
         object.__setattr__(self, "net_arch", tuple(int(w) for w in arch))
+        if self.action not in ACTIONS:
+            raise ValueError(f"PpoSettings.action must be one of {list(ACTIONS)}, got {self.action!r}")
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"PpoSettings.observation must be one of {list(OBSERVATIONS)}, got {self.observation!r}")
 
 
 @dataclass(frozen=True)
@@ -108,6 +123,10 @@ class PpoResult:
         Where the SB3 zip was saved.
     episode_returns : tuple of float
         The return of every training episode that ended, in order (not written to JSON).
+    episode_ends : tuple of int
+        The training env step at which each of those episodes ended.
+    curve_path : str or None
+        Where the learning-curve PNG was written.
     """
 
     search: SearchResult
@@ -117,11 +136,14 @@ class PpoResult:
     unique: int
     model_path: str | None = None
     episode_returns: tuple[float, ...] = ()
+    episode_ends: tuple[int, ...] = ()
+    curve_path: str | None = None
 
     def summary(self) -> dict:
         """JSON-ready figures (what the CLI prints with ``--json``)."""
         out = self.search.summary()
         out.update(env_steps=self.env_steps, evaluations=self.evaluations, model_path=self.model_path, policy=None if self.policy is None else self.policy.as_dict())
+        out.update(action=self.search.settings.get("action"), observation=self.search.settings.get("observation"), curve_path=self.curve_path)
         return out
 
 
@@ -139,6 +161,7 @@ class _Tracker:
     env_steps: int = 0
     evaluations: int = 0
     returns: list = field(default_factory=list)
+    ends: list = field(default_factory=list)
 
     @property
     def unique(self) -> int:
@@ -164,7 +187,7 @@ class _Tracker:
 
 
 class _TrackedEnv(DecompositionEnv):
-    """The env, reporting every step to a tracker: legal splits are look-ups, stop and illegal actions are not."""
+    """The env, reporting every step to a tracker: completed splits are look-ups; stop, sub-steps and illegal actions are not."""
 
     tracker: _Tracker | None = None
     _return: float = 0.0
@@ -174,17 +197,14 @@ class _TrackedEnv(DecompositionEnv):
         return super().reset(seed=seed, options=options)
 
     def step(self, action):
-        try:
-            index = int(np.asarray(action).reshape(-1)[0])
-            split = 0 <= index < self.action_space.n - 1 and bool(self._mask[index])
-        except (TypeError, ValueError, IndexError):
-            split = False
         out = super().step(action)
         if self.tracker is not None:
-            self.tracker.observe(self.tree if split else None, out[4]["fitness"] if split else None)
+            scored = out[4]["scored"]
+            self.tracker.observe(self.tree if scored else None, out[4]["fitness"] if scored else None)
             self._return += out[1]
             if out[2] or out[3]:
                 self.tracker.returns.append(self._return)
+                self.tracker.ends.append(self.tracker.env_steps)
         return out
 
 
@@ -266,7 +286,7 @@ def train_ppo(
     evaluator = as_evaluator(target)
     system = evaluator.system
     tracker = _Tracker(evaluator, budget, evaluator.unique)
-    env = _TrackedEnv(system, evaluator=evaluator)
+    env = _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
     env.tracker = tracker
     total = cfg.timesteps
 
@@ -292,7 +312,7 @@ def train_ppo(
         gamma=cfg.gamma,
         gae_lambda=cfg.gae_lambda,
         ent_coef=cfg.ent_coef,
-        policy_kwargs={"net_arch": list(cfg.net_arch)},
+        policy_kwargs=_policy_kwargs(cfg, system.m),
         seed=int(seed),
         device="cpu",
         verbose=0,
@@ -340,14 +360,50 @@ def train_ppo(
         model_path = str(folder / MODEL_FILE)
         with atomic_path(model_path, suffix=".zip") as tmp:
             model.save(tmp)
-    result = PpoResult(search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, tuple(tracker.returns))
+    curve_path = None
     if out is not None:
-        write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), "env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path, "policy": None if policy is None else policy.as_dict()})
+        from decomp_gym.plots import plot_learning_curve
+
+        curve_path = str(Path(out) / CURVE_FILE)
+        title = f"ppo on {system.name} ({cfg.action} action, {cfg.observation} observation), seed {seed}"
+        plot_learning_curve(tracker.returns, tracker.ends, search.curve, curve_path, title=title)
+    returns, ends = tuple(tracker.returns), tuple(tracker.ends)
+    result = PpoResult(search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, returns, ends, curve_path)
+    if out is not None:
+        extra = {"env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path, "curve_path": curve_path}
+        extra.update(policy=None if policy is None else policy.as_dict(), episode_returns=list(returns), episode_ends=list(ends))
+        write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), **extra})
     return result
 
 
-def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str):
+def _policy_kwargs(cfg: PpoSettings, m: int) -> dict:
+    kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
+    if cfg.observation == "table":
+        from .table_policy import NodeTableExtractor
+
+        kwargs.update(features_extractor_class=NodeTableExtractor, features_extractor_kwargs={"rows": m})
+    return kwargs
+
+
+def env_options(path: str | os.PathLike) -> dict[str, str]:
+    """The env options (``action``, ``observation``) a model was trained with, from ``ppo_result.json`` beside it.
+
+    ``{}`` when there is no result file (a model saved before the options existed: the defaults).
+    """
+    folder = Path(path)
+    folder = folder if folder.is_dir() else folder.parent
+    try:
+        settings = json.loads((folder / RESULT_FILE).read_text())["settings"]
+    except FileNotFoundError:
+        return {}
+    return {key: settings[key] for key in ("action", "observation") if key in settings}
+
+
+def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str, *, action: str | None = None, observation: str | None = None):
     """Load a model saved by :func:`train_ppo` with an env of ``target``.
+
+    The env gets the ``action`` and ``observation`` options given, else those the model was trained with
+    (:func:`env_options`), else the defaults.
 
     Returns
     -------
@@ -365,6 +421,8 @@ def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str):
     if not path.is_file():
         raise FileNotFoundError(f"no PPO model at {path}")
     _, MaskablePPO, _ = _import_rl()
-    env = DecompositionEnv(target) if not isinstance(target, Evaluator) else DecompositionEnv(evaluator=target)
+    kwargs = env_options(path)
+    kwargs.update({k: v for k, v in (("action", action), ("observation", observation)) if v is not None})
+    env = DecompositionEnv(target, **kwargs) if not isinstance(target, Evaluator) else DecompositionEnv(evaluator=target, **kwargs)
     model = MaskablePPO.load(str(path), env=env, device="cpu")
     return model, env

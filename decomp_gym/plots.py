@@ -17,7 +17,7 @@ from .tree import InputTree, Node
 if TYPE_CHECKING:
     from .closedloop import Basin, Trajectory
 
-__all__ = ["draw_tree", "plot_basin", "plot_trajectories"]
+__all__ = ["draw_tree", "plot_basin", "plot_learning_curve", "plot_trajectories"]
 
 
 def _pyplot():
@@ -177,5 +177,56 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_learning_curve(returns: Sequence[float], ends: Sequence[int], curve, path, *, title: str | None = None, optimum: float | None = None) -> Path:
+    """A training run's learning curve: episode returns against env steps, and best ``F`` against unique evaluations.
+
+    Parameters
+    ----------
+    returns, ends : sequences
+        Each finished episode's return and the env step at which it ended.
+    curve : sequence
+        Best-so-far points with ``evals`` and ``best_fitness`` (a search result's ``curve``).
+    path : path-like
+        The PNG to write (atomically).
+    title : str, optional
+    optimum : float, optional
+        A known optimum ``F``, drawn dashed on the right panel.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from .io import atomic_path
+
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    returns, ends = np.asarray(returns, dtype=float), np.asarray(ends, dtype=float)
+    if len(returns):
+        left.plot(ends, returns, ".", ms=2, color="0.6", label="episode")
+        window = max(1, len(returns) // 20)
+        smooth = np.convolve(returns, np.ones(window) / window, mode="valid")
+        left.plot(ends[window - 1 :], smooth, color="C0", lw=1.5, label=f"mean of {window}")
+        left.legend(fontsize=7)
+    left.set_xlabel("env step")
+    left.set_ylabel("episode return = score(final F)")
+    points = [(p.evals, p.best_fitness) for p in curve if np.isfinite(p.best_fitness) and p.best_fitness > 0]
+    if points:
+        x, y = zip(*points)
+        right.step(x, y, where="post", color="C1")
+        right.set_yscale("log")
+    if optimum is not None:
+        right.axhline(optimum, color="k", ls="--", lw=0.8, label="optimum")
+        right.legend(fontsize=7)
+    right.set_xlabel("unique evaluations")
+    right.set_ylabel("best F seen")
+    fig.suptitle(title or "learning curve", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path

@@ -1,8 +1,10 @@
 """The ``train-ppo`` sub-command of ``decomp-gym``.
 
-``decomp-gym train-ppo SYSTEM [--timesteps N] [--evals N] [--seconds S] [--out DIR] [--seed K] [--json] [-o KEY=VALUE ...]``
-    Trains MaskablePPO (sb3-contrib) on the splitting MDP ``PolicyDecomp-Decompose`` of SYSTEM, saves the
-    model (``DIR/ppo_model.zip``, SB3's format) and the result (``DIR/ppo_result.json``), and prints the
+``decomp-gym train-ppo SYSTEM [--action flat|factored] [--observation keys|table] [--timesteps N] [--evals N] [--seconds S] [--out DIR] [--seed K] [--json] [-o KEY=VALUE ...]``
+    Trains MaskablePPO (sb3-contrib) on the splitting MDP ``PolicyDecomp-Decompose`` of SYSTEM with the env's
+    action and observation options, saves the model (``DIR/ppo_model.zip``, SB3's format), the result
+    (``DIR/ppo_result.json``: the best trees seen, the curves) and the learning curve
+    (``DIR/learning_curve.png``), and prints the
     best decompositions the env reached during training and the one the trained policy builds
     (deterministically, with masks), with ``F``, plus the env steps, fitness look-ups and unique
     evaluations. ``--evals``/``--seconds`` stop training early. Needs the ``rl`` extra. Ctrl-C stops
@@ -21,6 +23,10 @@ import sys
 from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
+#: The env's options (``envs.decomposition.ACTIONS`` / ``OBSERVATIONS``; written out so that building the parser stays light).
+ACTIONS, OBSERVATIONS = ("flat", "factored"), ("keys", "table")
+
+
 def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
     """Add ``train-ppo`` to the sub-command action ``sub``; returns its parser."""
     p = sub.add_parser(
@@ -30,6 +36,8 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
+    p.add_argument("--action", choices=ACTIONS, default=None, help="the env's action: one index per split (flat, default) or masked sub-steps (factored)")
+    p.add_argument("--observation", choices=OBSERVATIONS, default=None, help="the env's observation: key matrices (keys, default) or the node table (table)")
     p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
     p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
     p.add_argument("--seconds", type=_positive_float, default=None, help="stop after this many seconds of training")
@@ -52,8 +60,9 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
 
     system = get_system(args.system)
     options = _options(args.option)
-    if args.timesteps is not None:
-        options["timesteps"] = args.timesteps
+    for name in ("timesteps", "action", "observation"):
+        if getattr(args, name) is not None:
+            options[name] = getattr(args, name)
     budget = Budget(seconds=args.seconds, evals=args.evals) if args.seconds is not None or args.evals is not None else None
     with tqdm_progress(desc=f"ppo {args.system}", disable=True if args.no_progress else None) as hook:
         result = train_ppo(system, seed=args.seed, budget=budget, out=args.out, top=max(10, args.top), progress=hook, **options)
@@ -88,4 +97,6 @@ def _table(result, top: int) -> str:
         lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.tree}")
     if result.model_path:
         lines.append(f"model saved to {result.model_path}")
+    if result.curve_path:
+        lines.append(f"learning curve in {result.curve_path}")
     return "\n".join(lines)
