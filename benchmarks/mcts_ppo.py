@@ -1,22 +1,31 @@
-"""MCTS (raw and log values) and MaskablePPO against GA and random sampling, at equal unique evaluations.
+"""MCTS (raw and log values), MaskablePPO (flat and factored+table) against GA and random sampling, at equal unique evaluations.
 
 For each system every method gets the same budget of unique fitness evaluations (one shared-nothing
-Evaluator per run) and the script prints the best ``F`` after 10%, 25%, 50% and 100% of it, the ratio
-of the final best to the certified optimum where one is known (brute force for the small systems; the
-recorded biped optimum) or else to the best any method found in this run, and the wall time.
+Evaluator per run). The script prints the best ``F`` after 10%, 25%, 50% and 100% of it, the ratio of
+the final best to the certified optimum (the exhaustive searches' optima, README: biped 4.0774e-08,
+manipulator 3.3750e-11, quadcopter 2.93162e-20; brute force for the small systems), the unique
+evaluations each method needed to reach that optimum ("-": not within the budget) and the wall time.
+Then it checks the targets: PPO (factored + table) reaches the optimum within 3x the evaluations GA
+needed; a quadcopter PPO step (factored) takes under 5 ms.
 
-MCTS variants: ``raw`` (the paper's UCT on ``F``), ``log`` (``Q`` on the normalised ``log10 F``) and
-``log/c=0.1`` (log values with a tenth of the paper's exploration bonus). GA and random sampling
-score in batches of 200, so their curves have a point per batch ("-": no batch finished yet).
+Methods: ``mcts raw`` (the paper's UCT on ``F``), ``mcts log`` (``Q`` on the normalised ``log10 F``),
+``mcts log/c=0.1`` (log values with a tenth of the exploration bonus), ``ga``, ``random``,
+``ppo flat/keys`` (the flat ``Discrete`` action over every split, key-matrix observation) and
+``ppo factored/table`` (the split in exactly masked sub-steps, node-table observation). GA and random
+sampling score in batches of 200, so their curves have a point per batch ("-": no batch finished yet).
+PPO's learning curves (episode return against env steps, best ``F`` against unique evaluations, the
+optimum dashed) go to ``--out``.
+
+Step times: env steps per second with random legal actions (flat and factored, fitness cache warm, so
+this is the env's own cost) and PPO's training wall time per env step (policy, update and scoring).
 
 On the cart-pole (44 trees) it also checks that PPO learns: the mean return of its last training
-episodes and its deterministic policy's return against the expected return of random valid actions
-(the mean of ``score(F)`` over the 44 trees, since every cart-pole episode is one split).
+episodes and its deterministic policy's return against the expected return of random valid actions.
 
 Usage::
 
     python benchmarks/mcts_ppo.py                      # shrunken: small budgets, one seed
-    python benchmarks/mcts_ppo.py --evals 20000 --seeds 0 1 2 --ppo-timesteps 100000
+    python benchmarks/mcts_ppo.py --systems biped manipulator quadcopter --evals 6000 --seeds 0 1 2
 """
 
 from __future__ import annotations
@@ -24,21 +33,29 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
 from decomp_gym.agents import METHODS
 from decomp_gym.agents.result import Budget, SearchResult
 from decomp_gym.combinatorics import count, enumerate_all
-from decomp_gym.splitting import score
+from decomp_gym.envs.decomposition import DecompositionEnv
 from decomp_gym.estimate import Evaluator
+from decomp_gym.splitting import score
 from decomp_gym.systems import get_system
+from decomp_gym.tree import parse_tree
 
-#: The biped's certified optimum (tests/test_mcts.py records how it was obtained).
-BIPED_OPTIMUM = 4.077376679144666e-08
-
+#: The certified optima of the exhaustive searches (README; tests/test_mcts.py and test_estimate.py hold them).
+OPTIMUM_TREES = {
+    "biped": "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]",
+    "manipulator": "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]",
+    "quadcopter": "[pi_{T}(z, dz), pi_{F_phi}(z, phi, dy, dz, dphi, pi_{T}), pi_{F_theta}(z, phi, theta, dx, dy, dz, dphi, dtheta, pi_{F_phi}), pi_{F_psi}(psi, dpsi)]",
+}
 DEFAULT_EVALS = {"cartpole": 44, "manipulator2": 44, "biped": 2000, "manipulator": 2000, "quadcopter": 1500}
 FRACTIONS = (0.1, 0.25, 0.5, 1.0)
+PPO_VARIANTS = {"ppo flat/keys": ("flat", "keys"), "ppo factored/table": ("factored", "table")}
+REACHED = 1 + 1e-9
 
 
 def best_at(result: SearchResult, evals: float) -> float:
@@ -50,17 +67,22 @@ def best_at(result: SearchResult, evals: float) -> float:
     return best
 
 
+def evals_to(result: SearchResult, target: float) -> int | None:
+    """The unique evaluations after which the best ``F`` was within ``REACHED`` of ``target``."""
+    return next((p.evals for p in result.curve if p.best_fitness <= target * REACHED), None)
+
+
 def optimum(name: str) -> float | None:
-    """The certified optimum, where cheap or recorded."""
-    if name == "biped":
-        return BIPED_OPTIMUM
+    """The certified optimum: the exhaustive searches' trees, rescored; brute force where cheap."""
     system = get_system(name)
+    if name in OPTIMUM_TREES:
+        return Evaluator(system)(parse_tree(OPTIMUM_TREES[name], system)).fitness
     if count(system.n, system.m) <= 20_000:
         return min(e.fitness for e in Evaluator(system).evaluate(list(enumerate_all(system.n, system.m))))
     return None
 
 
-def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: int, with_ppo: bool) -> list[tuple[str, int, SearchResult, float]]:
+def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: int, ppo: list[str], out: Path | None, opt: float | None, skip: set[str]):
     system = get_system(name)
     budget = Budget(evals=evals)
     rows = []
@@ -68,25 +90,33 @@ def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: int, wit
         ("mcts raw", METHODS["mcts"], {"value": "raw"}),
         ("mcts log", METHODS["mcts"], {"value": "log"}),
         ("mcts log/c=0.1", METHODS["mcts"], {"value": "log", "exploration": 0.1}),
+        ("ga", METHODS["ga"], {}),
+        ("random", METHODS["random"], {}),
     ]
-    if "ga" in METHODS:
-        plans.append(("ga", METHODS["ga"], {}))
-    if "random" in METHODS:
-        plans.append(("random", METHODS["random"], {}))
     for label, search, options in plans:
+        if label in skip:
+            continue
         for seed in seeds:
             start = time.perf_counter()
             result = search(system, budget, seed=seed, **options)
-            rows.append((label, seed, result, time.perf_counter() - start))
-    if with_ppo:
+            rows.append((label, seed, result, time.perf_counter() - start, None))
+    for label in ppo:
         from decomp_gym.agents.ppo import train_ppo
+        from decomp_gym.plots import plot_learning_curve
 
+        action, observation = PPO_VARIANTS[label]
         for seed in seeds:
             start = time.perf_counter()
-            ppo = train_ppo(system, seed=seed, budget=budget, timesteps=ppo_timesteps)
-            rows.append(("ppo", seed, ppo.search, time.perf_counter() - start))
-            policy = ppo.policy.fitness if ppo.policy else math.nan
-            print(f"  [{name}] ppo seed {seed}: {ppo.env_steps} env steps, {ppo.evaluations} look-ups, {ppo.unique} unique; policy F = {policy:.3e}")
+            result = train_ppo(system, seed=seed, budget=budget, timesteps=ppo_timesteps, action=action, observation=observation)
+            seconds = time.perf_counter() - start
+            rows.append((label, seed, result.search, seconds, result))
+            policy = result.policy.fitness if result.policy else math.nan
+            ratio = f" ({policy / opt:.3g}x optimum)" if opt else ""
+            print(f"  [{name}] {label} seed {seed}: {result.env_steps} env steps ({seconds / max(result.env_steps, 1) * 1e3:.2f} ms each), {result.evaluations} look-ups, {result.unique} unique; policy F = {policy:.4e}{ratio}", flush=True)
+            if out is not None:
+                path = out / f"{name}_{action}_{observation}_seed{seed}.png"
+                plot_learning_curve(result.episode_returns, result.episode_ends, result.search.curve, path, title=f"{label} on {name}, seed {seed}, {evals} unique evaluations", optimum=opt)
+                print(f"  [{name}] learning curve: {path}")
     return rows
 
 
@@ -94,17 +124,64 @@ def _num(value: float) -> str:
     return "-" if math.isinf(value) else f"{value:.3e}"
 
 
-def print_table(name: str, evals: int, rows, opt: float | None) -> None:
-    reference = opt if opt is not None else min(best_at(r, math.inf) for _, _, r, _ in rows)
-    label = "optimum" if opt is not None else "best found here"
-    print(f"\n## {name}: budget {evals} unique evaluations; {label} F = {reference:.4e}")
+def print_table(name: str, evals: int, rows, opt: float | None) -> dict[str, list]:
+    reference = opt if opt is not None else min(best_at(r, math.inf) for _, _, r, _, _ in rows)
+    label = "certified optimum" if opt is not None else "best found here"
+    print(f"\n## {name}: budget {evals} unique evaluations; {label} F = {reference:.6e}")
     head = " | ".join(f"F@{int(f * 100)}%" for f in FRACTIONS)
-    print(f"| method | seed | {head} | final/ref | unique | s |")
-    print("|" + "---|" * (len(FRACTIONS) + 5))
-    for method, seed, result, seconds in rows:
+    print(f"| method | seed | {head} | final/opt | evals to opt | unique | s |")
+    print("|" + "---|" * (len(FRACTIONS) + 6))
+    reached: dict[str, list] = {}
+    for method, seed, result, seconds, _ in rows:
         figures = " | ".join(_num(best_at(result, f * evals)) for f in FRACTIONS)
         ratio = best_at(result, math.inf) / reference
-        print(f"| {method} | {seed} | {figures} | {ratio:.3g} | {result.unique} | {seconds:.1f} |")
+        hit = evals_to(result, reference)
+        reached.setdefault(method, []).append(hit)
+        print(f"| {method} | {seed} | {figures} | {ratio:.4g} | {'-' if hit is None else hit} | {result.unique} | {seconds:.1f} |")
+    return reached
+
+
+def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None:
+    ga = [h for h in reached.get("ga", []) if h is not None]
+    for label in PPO_VARIANTS:
+        if label not in reached:
+            continue
+        hits = reached[label]
+        if ga and len(ga) == len(reached["ga"]):
+            limit = 3 * max(ga)
+            ok = all(h is not None and h <= limit for h in hits)
+            print(f"target [{name}] {label} reaches the optimum within 3 x GA's evaluations ({limit}): {'met' if ok else 'MISSED'} (reached after {hits})")
+        else:
+            print(f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed ({reached.get('ga')}); PPO reached it after {hits}")
+        steps = [(r.env_steps, s) for m, _, _, s, r in rows if m == label]
+        if steps:
+            ms = 1e3 * sum(s for _, s in steps) / sum(n for n, _ in steps)
+            print(f"  [{name}] {label}: {ms:.2f} ms per training env step (all seeds)")
+
+
+def env_step_rates(names: list[str], episodes: int = 60) -> None:
+    """Env steps per second with random legal actions, cache warm (the same episodes played twice)."""
+    print(f"\n## env steps per second (random legal actions, {episodes} episodes, fitness cache warm)")
+    print("| system | action | observation | actions | steps/s | ms/step |")
+    print("|---|---|---|---|---|---|")
+    for name in names:
+        system = get_system(name)
+        evaluator = Evaluator(system)
+        for action in ("flat", "factored"):
+            for observation in ("keys", "table"):
+                env = DecompositionEnv(system, evaluator=evaluator, action=action, observation=observation)
+                for timed in (False, True):
+                    rng = np.random.default_rng(0)
+                    steps, start = 0, time.perf_counter()
+                    for _ in range(episodes):
+                        env.reset()
+                        done = False
+                        while not done:
+                            _, _, terminated, truncated, _ = env.step(int(rng.choice(np.flatnonzero(env.action_masks()))))
+                            steps += 1
+                            done = terminated or truncated
+                seconds = time.perf_counter() - start
+                print(f"| {name} | {action} | {observation} | {env.action_space.n} | {steps / seconds:,.0f} | {seconds / steps * 1e3:.3f} |")
 
 
 def cartpole_learning(timesteps: int, seeds: list[int]) -> None:
@@ -114,14 +191,15 @@ def cartpole_learning(timesteps: int, seeds: list[int]) -> None:
     scores = [score(e.fitness) for e in Evaluator(system).evaluate(list(enumerate_all(system.n, system.m)))]
     random_return = float(np.mean(scores))
     print(f"\n## cart-pole learning ({timesteps} PPO steps): random valid actions return {random_return:.4f} on average; the best tree returns {max(scores):.4f}")
-    print("| seed | mean return, first 10% | mean return, last 10% | policy return | policy F |")
-    print("|---|---|---|---|---|")
-    for seed in seeds:
-        result = train_ppo(system, seed=seed, timesteps=timesteps)
-        returns = np.array(result.episode_returns)
-        tenth = max(1, len(returns) // 10)
-        policy_return = score(result.policy.fitness)
-        print(f"| {seed} | {returns[:tenth].mean():.4f} | {returns[-tenth:].mean():.4f} | {policy_return:.4f} | {result.policy.fitness:.3e} |")
+    print("| variant | seed | mean return, first 10% | mean return, last 10% | policy return | policy F |")
+    print("|---|---|---|---|---|---|")
+    for label, (action, observation) in PPO_VARIANTS.items():
+        for seed in seeds:
+            result = train_ppo(system, seed=seed, timesteps=timesteps, action=action, observation=observation)
+            returns = np.array(result.episode_returns)
+            tenth = max(1, len(returns) // 10)
+            policy_return = score(result.policy.fitness)
+            print(f"| {label} | {seed} | {returns[:tenth].mean():.4f} | {returns[-tenth:].mean():.4f} | {policy_return:.4f} | {result.policy.fitness:.3e} |")
 
 
 def main() -> None:
@@ -129,15 +207,22 @@ def main() -> None:
     parser.add_argument("--systems", nargs="+", default=["cartpole", "biped", "manipulator", "quadcopter"])
     parser.add_argument("--evals", type=int, default=None, help="budget for every system (default: per system, small)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--ppo-timesteps", type=int, default=8000, help="PPO's step cap (the evaluation budget usually stops it first)")
-    parser.add_argument("--no-ppo", action="store_true")
+    parser.add_argument("--ppo-timesteps", type=int, default=50_000, help="PPO's step cap (the evaluation budget usually stops it first)")
+    parser.add_argument("--ppo", nargs="*", default=list(PPO_VARIANTS), choices=list(PPO_VARIANTS), help="PPO variants to run (none: skip PPO)")
+    parser.add_argument("--skip", nargs="*", default=[], help="search methods to leave out, e.g. random 'mcts log/c=0.1'")
+    parser.add_argument("--out", type=Path, default=None, help="folder for PPO's learning-curve PNGs")
     parser.add_argument("--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)")
+    parser.add_argument("--no-step-rates", action="store_true", help="skip the env steps-per-second table")
     args = parser.parse_args()
     for name in args.systems:
         evals = args.evals or DEFAULT_EVALS.get(name, 2000)
-        rows = run_methods(name, evals, args.seeds, args.ppo_timesteps, not args.no_ppo)
-        print_table(name, evals, rows, optimum(name))
-    if args.learning_timesteps and not args.no_ppo:
+        opt = optimum(name)
+        rows = run_methods(name, evals, args.seeds, args.ppo_timesteps, args.ppo, args.out, opt, set(args.skip))
+        reached = print_table(name, evals, rows, opt)
+        print_targets(name, evals, reached, rows)
+    if not args.no_step_rates:
+        env_step_rates([n for n in args.systems if n in OPTIMUM_TREES] or ["biped"])
+    if args.learning_timesteps and args.ppo:
         cartpole_learning(args.learning_timesteps, args.seeds)
 
 
