@@ -32,6 +32,7 @@ wraps them and pays the potential-based reward when a split completes (sub-steps
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Final
 
 import numpy as np
@@ -107,10 +108,14 @@ def _leaf(tree: InputTree, partial: Partial) -> Node:
     return node
 
 
+@lru_cache(maxsize=4096)
 def _submasks(mask: int) -> np.ndarray:
+    """Every submask of ``mask`` (0 and ``mask`` included), read-only."""
     bits = [i for i in range(mask.bit_length()) if mask >> i & 1]
     idx = np.arange(2 ** len(bits), dtype=np.int64)
-    return ((idx[:, None] >> np.arange(len(bits))) & 1) @ (np.int64(1) << np.array(bits, dtype=np.int64)) if bits else np.zeros(1, np.int64)
+    out = ((idx[:, None] >> np.arange(len(bits))) & 1) @ (np.int64(1) << np.array(bits, dtype=np.int64)) if bits else np.zeros(1, np.int64)
+    out.setflags(write=False)
+    return out
 
 
 def choice_mask(tree: InputTree, partial: Partial = EMPTY) -> np.ndarray:
@@ -127,6 +132,18 @@ def choice_mask(tree: InputTree, partial: Partial = EMPTY) -> np.ndarray:
         raise TypeError(f"tree must be an InputTree, got {type(tree).__name__}")
     if not isinstance(partial, Partial):
         raise TypeError(f"partial must be a Partial, got {type(partial).__name__}")
+    return _choice_mask(tree, partial).copy()
+
+
+@lru_cache(maxsize=256)
+def _choice_mask(tree: InputTree, partial: Partial) -> np.ndarray:
+    """:func:`choice_mask` without the type checks, memoised (an episode asks for each mask several times); read-only."""
+    mask = _build_mask(tree, partial)
+    mask.setflags(write=False)
+    return mask
+
+
+def _build_mask(tree: InputTree, partial: Partial) -> np.ndarray:
     n, m = _check_sizes(tree.n, tree.m)
     mask = np.zeros(factored_size(n, m), dtype=bool)
     phase = partial.phase
@@ -178,7 +195,9 @@ def choose(tree: InputTree, partial: Partial, choice: int) -> Partial | Split | 
     ValueError
         If ``choice`` is not legal after ``partial`` (see :func:`choice_mask`).
     """
-    mask = choice_mask(tree, partial)
+    if not isinstance(tree, InputTree) or not isinstance(partial, Partial):
+        raise TypeError(f"choose needs an InputTree and a Partial, got {type(tree).__name__} and {type(partial).__name__}")
+    mask = _choice_mask(tree, partial)
     if isinstance(choice, (bool, np.bool_)) or not isinstance(choice, (int, np.integer)) or not 0 <= choice < len(mask):
         raise ValueError(f"a factored choice must be an integer in 0..{len(mask) - 1}, got {choice!r}")
     choice = int(choice)
@@ -210,7 +229,7 @@ def skip_forced(tree: InputTree, partial: Partial = EMPTY) -> Partial | Split:
     Stop is never taken for the agent: where it is the only legal choice (no split left), ``partial`` is returned.
     """
     while True:
-        legal = np.flatnonzero(choice_mask(tree, partial))
+        legal = np.flatnonzero(_choice_mask(tree, partial))
         if len(legal) != 1 or (partial.phase == 0 and legal[0] == tree.m):
             return partial
         out = choose(tree, partial, int(legal[0]))
