@@ -82,7 +82,7 @@ def optimum(name: str) -> float | None:
     return None
 
 
-def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: int, ppo: list[str], out: Path | None, opt: float | None, skip: set[str]):
+def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: dict[str, int], ppo: list[str], out: Path | None, opt: float | None, skip: set[str], ppo_options: dict):
     system = get_system(name)
     budget = Budget(evals=evals)
     rows = []
@@ -107,7 +107,7 @@ def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: int, ppo
         action, observation = PPO_VARIANTS[label]
         for seed in seeds:
             start = time.perf_counter()
-            result = train_ppo(system, seed=seed, budget=budget, timesteps=ppo_timesteps, action=action, observation=observation)
+            result = train_ppo(system, seed=seed, budget=budget, timesteps=ppo_timesteps[action], action=action, observation=observation, **ppo_options)
             seconds = time.perf_counter() - start
             rows.append((label, seed, result.search, seconds, result))
             policy = result.policy.fitness if result.policy else math.nan
@@ -208,16 +208,24 @@ def main() -> None:
     parser.add_argument("--evals", type=int, default=None, help="budget for every system (default: per system, small)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--ppo-timesteps", type=int, default=50_000, help="PPO's step cap (the evaluation budget usually stops it first)")
+    parser.add_argument("--flat-timesteps", type=int, default=None, help="a lower step cap for flat PPO (its quadcopter step is slow)")
+    parser.add_argument("--ppo-option", "-o", action="append", default=[], metavar="KEY=VALUE", help="a PpoSettings field for both variants, e.g. -o ent_coef=0.05")
     parser.add_argument("--ppo", nargs="*", default=list(PPO_VARIANTS), choices=list(PPO_VARIANTS), help="PPO variants to run (none: skip PPO)")
     parser.add_argument("--skip", nargs="*", default=[], help="search methods to leave out, e.g. random 'mcts log/c=0.1'")
     parser.add_argument("--out", type=Path, default=None, help="folder for PPO's learning-curve PNGs")
     parser.add_argument("--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)")
     parser.add_argument("--no-step-rates", action="store_true", help="skip the env steps-per-second table")
     args = parser.parse_args()
+    ppo_options = {}
+    for item in args.ppo_option:
+        key, _, value = item.partition("=")
+        ppo_options[key] = float(value) if any(c in value for c in ".e") else int(value)
+    print(f"settings: systems {args.systems}, evals {args.evals or 'per system'}, seeds {args.seeds}, PPO caps {args.ppo_timesteps} / flat {args.flat_timesteps}, PPO options {ppo_options}", flush=True)
     for name in args.systems:
         evals = args.evals or DEFAULT_EVALS.get(name, 2000)
         opt = optimum(name)
-        rows = run_methods(name, evals, args.seeds, args.ppo_timesteps, args.ppo, args.out, opt, set(args.skip))
+        caps = {"factored": args.ppo_timesteps, "flat": args.flat_timesteps or args.ppo_timesteps}
+        rows = run_methods(name, evals, args.seeds, caps, args.ppo, args.out, opt, set(args.skip), ppo_options)
         reached = print_table(name, evals, rows, opt)
         print_targets(name, evals, reached, rows)
     if not args.no_step_rates:
