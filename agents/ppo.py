@@ -6,8 +6,10 @@ env's ``action`` ("flat" or "factored") and ``observation`` ("keys" or "table") 
 :class:`~decomp_gym.agents.table_policy.NodeTableExtractor`. It keeps
 track of every tree the env reached, and then runs the trained policy once, deterministically with
 masks, from the undecomposed system (the policy is deterministic and so is the env, so one episode
-is the policy's answer). Every split step scores one tree through the shared Evaluator, so the
+is the policy's answer). Every completed split scores one tree through the shared Evaluator, so the
 number of env steps bounds the number of fitness evaluations; the Evaluator counts the unique ones.
+With ``out``, the model, ``ppo_result.json`` (best trees, curves, episode returns, settings) and
+``learning_curve.png`` (:func:`decomp_gym.plots.plot_learning_curve`) are written there.
 
 torch, stable-baselines3 and sb3-contrib are imported only when a function here runs (the ``rl``
 extra). The model is saved in SB3's zip format, which holds pickled objects: load only models you
@@ -122,7 +124,7 @@ class PpoResult:
     model_path : str or None
         Where the SB3 zip was saved.
     episode_returns : tuple of float
-        The return of every training episode that ended, in order (not written to JSON).
+        The return of every training episode that ended, in order.
     episode_ends : tuple of int
         The training env step at which each of those episodes ended.
     curve_path : str or None
