@@ -12,7 +12,11 @@ from __future__ import annotations
 
 import importlib
 
-from .registration import ENVS, SYSTEM_ENV_IDS, register_envs
+from .gl import choose_gl_backend
+
+choose_gl_backend()  # before any env module imports mujoco
+
+from .registration import ENVS, SYSTEM_ENV_IDS, register_envs  # noqa: E402
 
 _LAZY = {
     "ControlEnv": "base",
@@ -22,6 +26,7 @@ _LAZY = {
     "CartpoleEnv": "cartpole",
     "DecompositionEnv": "decomposition",
 }
+
 
 __all__ = ["ENVS", "SYSTEM_ENV_IDS", "register_envs", *_LAZY]
 

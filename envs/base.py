@@ -12,13 +12,19 @@ and SPEC's inputs in physical units; the MuJoCo model is an implementation detai
   kinematics),
 - :meth:`ControlEnv._ctrl` maps SPEC's inputs to ``ctrl``,
 - :meth:`ControlEnv._terminated` decides termination.
+
+The reward, shared by every env, is in :mod:`decomp_gym.envs.reward`. Rendering never ends the process:
+``render_mode="human"`` without a display warns once and shows nothing, and ``rgb_array`` runs headless
+(:mod:`decomp_gym.envs.gl` picks EGL or OSMesa when ``MUJOCO_GL`` is unset and there is no display).
 """
 
 from __future__ import annotations
 
 import importlib
 import math
+import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +34,8 @@ import numpy as np
 from gymnasium import spaces
 
 from decomp_gym.systems import ControlProblem
+
+from .reward import cost_scale, leaving_penalty, start_box, worst_stage_cost
 
 #: Folder of the MJCF files, found next to this module (package data ``assets/*.xml``).
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
@@ -52,12 +60,43 @@ def asset_path(name: str) -> Path:
     return path
 
 
+#: Pipeline stages the models never use (no contacts, constraints, limits, sensors or damping): skipping
+#: them changes no number and saves about 10% of an ``mj_step``.
+_UNUSED_STAGES = (
+    "mjDSBL_CONTACT",
+    "mjDSBL_CONSTRAINT",
+    "mjDSBL_EQUALITY",
+    "mjDSBL_FRICTIONLOSS",
+    "mjDSBL_LIMIT",
+    "mjDSBL_WARMSTART",
+    "mjDSBL_MIDPHASE",
+    "mjDSBL_FILTERPARENT",
+    "mjDSBL_EULERDAMP",
+    "mjDSBL_SENSOR",
+)
+
+
 def set_physics_options(spec: mujoco.MjSpec, timestep: float, gravity: float) -> None:
     """Options shared by every model: RK4 at ``timestep``, gravity ``-gravity e_z``, no contacts."""
     spec.option.timestep = float(timestep)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
     spec.option.gravity = [0.0, 0.0, -float(gravity)]
-    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    for flag in _UNUSED_STAGES:
+        spec.option.disableflags |= int(getattr(mujoco.mjtDisableBit, flag))
+
+
+def display_available() -> bool:
+    """Whether a window can be opened: GLFW initialises (it fails, without ending the process, headless)."""
+    try:
+        import glfw  # a dependency of mujoco
+    except ImportError:
+        return False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # glfw reports a missing display as a GLFWError warning
+        try:
+            return bool(glfw.init())
+        except Exception:  # noqa: BLE001 - any failure means: no window
+            return False
 
 
 def check_no_passive_terms(model: mujoco.MjModel) -> None:
@@ -77,6 +116,12 @@ def _positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+def _positive_float(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not value > 0:
+        raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+    return float(value)
 
 
 class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -104,6 +149,16 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
     input_actuators : dict, optional
         For each input name, the ``(actuator name, coefficient)`` pairs it drives; by default each
         input drives the actuator of the same name with coefficient 1.
+    terminate_outside_limits : bool
+        True (default): leaving the allowed box ends the episode, with the penalty of
+        :mod:`decomp_gym.envs.reward`. False: episodes run on past it (the box then only bounds the DP
+        grid); only a non-finite state ends one. ``info["outside_limits"]`` says where the state is.
+    region : array (n, 2), optional
+        The allowed box; ``problem.limits`` by default.
+    horizon : int, optional
+        Episode length in steps for the leaving penalty; by default 4 s of control steps, the registered
+        ``max_episode_steps``. Pass the same number when you make the env with another
+        ``max_episode_steps`` (the env cannot see Gymnasium's time limit).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 50}
@@ -119,6 +174,9 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         height: int = 480,
         camera: str,
         input_actuators: dict[str, list[tuple[str, float]]] | None = None,
+        terminate_outside_limits: bool = True,
+        region=None,
+        horizon: int | None = None,
     ) -> None:
         if not isinstance(problem, ControlProblem):
             raise TypeError(f"problem must be a ControlProblem, got {type(problem).__name__}")
@@ -128,6 +186,9 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.model = model
         self.data = mujoco.MjData(model)
         self.frame_skip = _positive_int("frame_skip", frame_skip)
+        self._dt = float(model.opt.timestep) * self.frame_skip
+        default_horizon = max(1, int(round(EPISODE_SECONDS / self._dt)))
+        self._horizon = default_horizon if horizon is None else _positive_int("horizon", horizon)
         self.render_mode = render_mode
         self.width = _positive_int("width", width)
         self.height = _positive_int("height", height)
@@ -137,18 +198,38 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
             cams = [model.camera(i).name for i in range(model.ncam)]
             raise ValueError(f"unknown camera {camera!r}; the model has {cams}")
         check_no_passive_terms(model)
+        # a recorded video plays in real time: one frame per control step
         self.metadata = {**type(self).metadata, "render_fps": int(round(1.0 / self.dt))}
+        if not isinstance(terminate_outside_limits, (bool, np.bool_)):
+            raise TypeError(f"terminate_outside_limits must be a bool, got {terminate_outside_limits!r}")
+        self.terminate_outside_limits = bool(terminate_outside_limits)
 
         n, m = problem.n, problem.m
-        self._limits = np.array(problem.limits, dtype=np.float64)
+        self._limits = np.array(problem.limits if region is None else region, dtype=np.float64)
+        if self._limits.shape != (n, 2) or not np.all(self._limits[:, 0] < self._limits[:, 1]):
+            raise ValueError(f"region must be an ({n}, 2) box with lower < upper bounds, got {self._limits.tolist()}")
+        self._start_box = start_box(problem)
         self._lims = np.array(problem.lims, dtype=np.float64)
         self._lo, self._hi = self._lims[:, 0].copy(), self._lims[:, 1].copy()
         self._limits_lo, self._limits_hi = self._limits[:, 0].copy(), self._limits[:, 1].copy()
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
         self.action_space = spaces.Box(self._lims[:, 0].copy(), self._lims[:, 1].copy(), dtype=np.float64)
         self._input_matrix = self._build_input_matrix(input_actuators)
+        self._identity_input = bool(np.array_equal(self._input_matrix, np.eye(model.nu, m)))
+
+        #: ``c_ref`` and ``c_max`` of :mod:`decomp_gym.envs.reward`.
+        self.cost_scale = cost_scale(problem)
+        self.worst_cost = worst_stage_cost(problem, self._limits)
+        self._inv_scale = 1.0 / self.cost_scale
+        self._goal = np.array(problem.goal, dtype=np.float64)
+        self._u0 = np.array(problem.u0, dtype=np.float64)
+        self._Q, self._R = np.array(problem.Q, dtype=np.float64), np.array(problem.R, dtype=np.float64)
+        self._Q_diag = np.diag(self._Q).copy() if np.count_nonzero(self._Q - np.diag(np.diag(self._Q))) == 0 else None
+        self._R_diag = np.diag(self._R).copy() if np.count_nonzero(self._R - np.diag(np.diag(self._R))) == 0 else None
+        self._steps = 0
 
         self._renderer: mujoco.Renderer | None = None
+        self._no_display = False
         self._viewer: Any = None
         self._last_render_time: float | None = None
         self._x = np.array(problem.goal, dtype=np.float64)
@@ -157,7 +238,18 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def dt(self) -> float:
         """Control period in seconds: ``frame_skip * model.opt.timestep``."""
-        return float(self.model.opt.timestep) * self.frame_skip
+        return self._dt
+
+    @property
+    def horizon(self) -> int:
+        """Episode length ``H`` in steps that the leaving penalty charges for: the ``horizon`` argument,
+        by default 4 s of control steps (the registered ``max_episode_steps``)."""
+        return self._horizon
+
+    @property
+    def region(self) -> np.ndarray:
+        """The allowed box, shape (n, 2) (a copy): ``limits`` unless the env widens it."""
+        return self._limits.copy()
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -192,15 +284,28 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _simulate(self, u: np.ndarray) -> None:
         """Advance one control step with the input held (zero-order hold)."""
-        self.data.ctrl[:] = self._ctrl(self._x, u)
+        self.data.ctrl[:] = u if self._identity_input else self._ctrl(self._x, u)
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
 
     def _check_state(self, x: np.ndarray) -> None:
         """Extra validation of an initial state; raise ``ValueError`` naming the rule."""
 
-    def _terminated(self, x: np.ndarray) -> bool:
-        """True when the state has left ``limits`` (or is not finite)."""
-        return not bool(((x >= self._limits_lo) & (x <= self._limits_hi)).all())
+    def _stage_cost(self, x: np.ndarray, u: np.ndarray) -> float:
+        """SPEC's ``c(x, u)`` for one state and input (``ControlProblem.stage_cost`` without its einsums)."""
+        d = x - self._goal
+        e = u - self._u0
+        if self._Q_diag is not None and self._R_diag is not None:
+            return float(d * d @ self._Q_diag + e * e @ self._R_diag)
+        return float(d @ self._Q @ d + e @ self._R @ e)
+
+    #: Whether :meth:`_terminated` may end an episode inside the box (the biped's lift-off rule).
+    _extra_termination = False
+
+    def _terminated(self, x: np.ndarray, inside: bool) -> bool:
+        """Whether the step into ``x`` ends the episode: it left the box, or the state is not finite."""
+        if inside:
+            return False
+        return self.terminate_outside_limits or not math.isfinite(float(x.sum()))
 
     def _after_observe(self, x: np.ndarray) -> None:
         """Called with each new observed state (e.g. to keep an angle unwrapped)."""
@@ -226,6 +331,9 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return G
 
     def _check_action(self, action) -> np.ndarray:
+        if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == self._lo.shape:
+            if math.isfinite(action.sum()):  # the common case, checked in a few microseconds
+                return np.minimum(np.maximum(action, self._lo), self._hi)
         try:
             u = np.array(action, dtype=np.float64)
         except (TypeError, ValueError) as exc:
@@ -264,16 +372,13 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         out = np.flatnonzero((arr < lo) | (arr > hi))
         if out.size:
             detail = ", ".join(f"{names[i]}={arr[i]:.6g} not in [{lo[i]:.6g}, {hi[i]:.6g}]" for i in out)
-            raise ValueError(f"state must lie inside the limits box: {detail}")
+            raise ValueError(f"state must lie inside the limits box (the env's allowed region): {detail}")
         self._check_state(arr)
         return arr
 
     def _sample_state(self) -> np.ndarray:
         # state_bounds clipped to limits (the quadcopter's +-pi/4 on phi, theta exceed limits' +-0.7)
-        box = self.problem.state_bounds
-        lo = np.maximum(box[:, 0], self._limits[:, 0])
-        hi = np.minimum(box[:, 1], self._limits[:, 1])
-        return self.np_random.uniform(lo, hi)
+        return self.np_random.uniform(self._start_box[:, 0], self._start_box[:, 1])
 
     def _set_state(self, x: np.ndarray) -> None:
         mujoco.mj_resetData(self.model, self.data)
@@ -348,6 +453,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         x = options.get("state")
         x = self._sample_state() if x is None else self.validate_state(x)
         self._set_state(x)
+        self._steps = 0
         if self.render_mode == "human":
             self.render()
         return self._x.copy(), {}
@@ -360,13 +466,19 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         observation : ndarray, shape (n,)
             The SPEC state after the step.
         reward : float
-            ``-c(x, u) * dt`` with ``x`` the state at the start of the step and ``u`` the clipped action.
+            ``-c(x, u) / cost_scale`` with ``x`` the state at the start of the step and ``u`` the clipped
+            action, minus ``worst_cost / cost_scale * (horizon - k)`` on the step ``k`` (0-based) that ends
+            the episode by leaving the allowed box (see :mod:`decomp_gym.envs.reward`).
         terminated : bool
-            The new state is outside ``limits`` (systems may add rules, see the class docstring).
+            The new state is outside the allowed box (``limits``; systems may add rules, see the class
+            docstring), unless ``terminate_outside_limits=False``; always when it is not finite.
         truncated : bool
             Always False here; the registered envs add a 4 s time limit.
         info : dict
-            ``cost``: the stage cost ``c(x, u)``; ``action``: the clipped action; ``time``: simulated time.
+            ``cost``: the raw control cost of the step, ``c(x, u) * dt`` (the discounted sum of these is
+            the closed-loop cost); ``action``: the clipped action; ``time``: simulated time;
+            ``outside_limits``: whether the new state is outside the allowed box; ``penalty`` (only on
+            a terminating step): the leaving charge included in the reward.
 
         Raises
         ------
@@ -374,16 +486,25 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
             If the action has the wrong shape or a non-finite entry.
         """
         u = self._check_action(action)
-        cost = float(self.problem.stage_cost(self._x, u))
+        cost = self._stage_cost(self._x, u)
         self._simulate(u)
         x = self._read_state()
         self._x = x
         self._after_observe(x)
-        terminated = self._terminated(x)
+        inside = bool(((x >= self._limits_lo) & (x <= self._limits_hi)).all())
+        terminated = False if inside else self._terminated(x, inside)
+        if self._extra_termination and inside:
+            terminated = self._terminated(x, inside)
+        reward = -cost * self._inv_scale
+        info = {"cost": cost * self._dt, "action": u, "time": self.data.time, "outside_limits": not inside}
+        if terminated:
+            penalty = leaving_penalty(self.worst_cost * self._inv_scale, self.horizon, self._steps)
+            reward -= penalty
+            info["penalty"] = penalty
+        self._steps += 1
         if self.render_mode == "human":
             self.render()
-        info = {"cost": cost, "action": u, "time": float(self.data.time)}
-        return x.copy(), -cost * self.dt, terminated, False, info
+        return x.copy(), reward, terminated, False, info
 
     # ------------------------------------------------------------------ rendering
     def render(self):
@@ -394,27 +515,31 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         ndarray of uint8, shape (height, width, 3), or None
             The frame for ``render_mode="rgb_array"``; None for ``"human"`` (and with a warning when
             no render mode was given).
+
+        Notes
+        -----
+        ``"human"`` without a display (GLFW cannot start) warns once and shows nothing, so that
+        e.g. Gymnasium's ``check_env`` runs headless; so does a viewer that fails to launch (macOS
+        without ``mjpython``). ``rgb_array`` needs an offscreen GL context: with ``MUJOCO_GL`` unset and
+        no display, :mod:`decomp_gym.envs.gl` has chosen EGL or OSMesa; a context that cannot be made
+        raises :class:`gymnasium.error.DependencyNotInstalled`.
         """
         if self.render_mode is None:
             gym.logger.warn(
                 f"render() was called without a render mode; make the env with render_mode in {list(RENDER_MODES)}"
             )
             return None
-        mujoco.mj_forward(self.model, self.data)  # derived quantities after mj_step are one stage stale
         if self.render_mode == "rgb_array":
+            mujoco.mj_forward(self.model, self.data)  # derived quantities after mj_step are one stage stale
             if self._renderer is None:
-                vis = self.model.vis.global_
-                vis.offwidth = max(int(vis.offwidth), self.width)
-                vis.offheight = max(int(vis.offheight), self.height)
-                self._renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
+                self._renderer = self._make_renderer()
             self._renderer.update_scene(self.data, camera=self._camera_id)
             return self._renderer.render()
-        if self._viewer is None:
-            viewer = importlib.import_module("mujoco.viewer")  # lazily: it needs a display
-
-            self._viewer = viewer.launch_passive(self.model, self.data)
-            self._viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-            self._viewer.cam.fixedcamid = self._camera_id
+        if self._no_display:
+            return None
+        if self._viewer is None and not self._launch_viewer():
+            return None
+        mujoco.mj_forward(self.model, self.data)
         if self._viewer.is_running():
             self._viewer.sync()
         now = time.perf_counter()
@@ -422,6 +547,40 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
             time.sleep(max(0.0, self.dt - (now - self._last_render_time)))
         self._last_render_time = time.perf_counter()
         return None
+
+    def _make_renderer(self) -> mujoco.Renderer:
+        vis = self.model.vis.global_
+        vis.offwidth = max(int(vis.offwidth), self.width)
+        vis.offheight = max(int(vis.offheight), self.height)
+        try:
+            return mujoco.Renderer(self.model, height=self.height, width=self.width)
+        except Exception as exc:  # noqa: BLE001 - mujoco raises FatalError, ImportError or RuntimeError here
+            backend = os.environ.get("MUJOCO_GL", "") or "glfw (MUJOCO_GL unset)"
+            raise gym.error.DependencyNotInstalled(
+                f"rgb_array rendering needs an OpenGL context and none could be made with MUJOCO_GL={backend}: {exc}. "
+                "On a machine without a display set MUJOCO_GL=egl (or osmesa) before mujoco is imported."
+            ) from exc
+
+    def _launch_viewer(self) -> bool:
+        """Open the passive viewer; on failure warn once, remember it and return False."""
+        reason = None
+        if not display_available():
+            reason = "no display could be opened (GLFW failed to initialise)"
+        else:
+            try:
+                viewer = importlib.import_module("mujoco.viewer")  # lazily: it needs a display
+                self._viewer = viewer.launch_passive(self.model, self.data)
+            except Exception as exc:  # noqa: BLE001 - e.g. RuntimeError on macOS outside mjpython
+                reason = f"the MuJoCo viewer did not start ({type(exc).__name__}: {exc})"
+        if reason is not None:
+            self._no_display = True
+            gym.logger.warn(
+                f'render_mode="human": {reason}; nothing will be shown. Use render_mode="rgb_array" headless.'
+            )
+            return False
+        self._viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._viewer.cam.fixedcamid = self._camera_id
+        return True
 
     def __getstate__(self) -> dict:
         # the renderer and the viewer hold GL/GUI resources: a copy starts without them

@@ -133,6 +133,8 @@ class BipedEnv(ControlEnv):
         *,
         frame_skip: int = DEFAULT_FRAME_SKIP,
         terminate_on_liftoff: bool = True,
+        terminate_outside_limits: bool = True,
+        horizon: int | None = None,
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,
@@ -155,6 +157,8 @@ class BipedEnv(ControlEnv):
             height=height,
             camera=camera,
             input_actuators=actuators,
+            terminate_outside_limits=terminate_outside_limits,
+            horizon=horizon,
         )
         if not isinstance(terminate_on_liftoff, (bool, np.bool_)):
             raise TypeError(f"terminate_on_liftoff must be a bool, got {terminate_on_liftoff!r}")
@@ -266,7 +270,11 @@ class BipedEnv(ControlEnv):
             self.data.ctrl[:] = self._ctrl(x, u)
             mujoco.mj_step(self.model, self.data)
 
-    def _terminated(self, x: np.ndarray) -> bool:
-        if super()._terminated(x):
+    @property
+    def _extra_termination(self) -> bool:
+        return self.terminate_on_liftoff
+
+    def _terminated(self, x: np.ndarray, inside: bool) -> bool:
+        if super()._terminated(x, inside):
             return True
         return self.terminate_on_liftoff and not all(self._contact(x))

@@ -7,22 +7,26 @@ import numpy as np
 
 from decomp_gym.systems import ControlProblem, get_system
 
-from .base import ControlEnv, asset_path, set_physics_options
+from .base import ControlEnv, _positive_float, asset_path, set_physics_options
 
-#: Default physics steps per control step: 5 x 1 ms = 5 ms control period.
-DEFAULT_FRAME_SKIP = 5
+#: Default physics step: one RK4 step of 5 ms per control step (5 ms control period). Five RK4 steps
+#: of SPEC's 1 ms (``timestep=1e-3, frame_skip=5``) agree to 7e-9 over 4 s LQR episodes (tested).
+DEFAULT_TIMESTEP = 5e-3
+
+#: Default physics steps per control step.
+DEFAULT_FRAME_SKIP = 1
 
 
-def cartpole_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
+def cartpole_spec(problem: ControlProblem | None = None, timestep: float | None = None) -> mujoco.MjSpec:
     """The cart-pole's MJCF (``assets/cartpole.xml``) with ``problem``'s numbers.
 
     Cart mass ``mc``, pole mass ``mp`` (a point mass at distance ``l`` from the pivot), ``l``,
-    gravity and the timestep (``problem.dt``) are set from the problem.
+    and gravity are set from the problem, the timestep from ``timestep`` (default ``problem.dt``).
     """
     problem = get_system("cartpole") if problem is None else problem
     p = problem.parameters
     spec = mujoco.MjSpec.from_file(str(asset_path("cartpole.xml")))
-    set_physics_options(spec, problem.dt, p["g"])
+    set_physics_options(spec, problem.dt if timestep is None else timestep, p["g"])
     length = float(p["l"])
     cart = spec.body("cart")
     cart.mass = float(p["mc"])
@@ -39,9 +43,9 @@ def cartpole_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
     return spec
 
 
-def cartpole_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
+def cartpole_model(problem: ControlProblem | None = None, timestep: float | None = None) -> mujoco.MjModel:
     """The compiled cart-pole model; see :func:`cartpole_spec`."""
-    return cartpole_spec(problem).compile()
+    return cartpole_spec(problem, timestep).compile()
 
 
 class CartpoleEnv(ControlEnv):
@@ -54,8 +58,8 @@ class CartpoleEnv(ControlEnv):
     massless rod; the pole's inertia about the pivot axis is ``1e-12``). ``F`` pushes the cart and
     ``tau`` turns the pole at the pivot, reacting on the cart. ``theta = 0`` hangs down, positive
     counter-clockwise in the x-z view (the bob moves to +x); the goal is upright,
-    ``theta = pi``, which is the model's exact reference pose. RK4, timestep SPEC's
-    ``dt = 1e-3`` s, no contacts.
+    ``theta = pi``, which is the model's exact reference pose. RK4 with a 5 ms timestep
+    (``timestep=1e-3, frame_skip=5`` integrates at SPEC's ``dt`` instead), no contacts.
 
     ## Observation space
 
@@ -85,13 +89,14 @@ class CartpoleEnv(ControlEnv):
 
     ## Arguments
 
-    ``gym.make("PolicyDecomp-Cartpole-v0", frame_skip=5, render_mode=None, width=640,
-    height=480, camera="side")``
+    ``gym.make("PolicyDecomp-Cartpole-v0", frame_skip=1, timestep=5e-3,
+    terminate_outside_limits=True, render_mode=None, width=640, height=480, camera="side")``
 
-    - ``frame_skip``: physics steps (1 ms each) per control step; ``env.unwrapped.dt`` is the
-      control period, 5 ms by default (the cart-pole's LQR closed loop, fastest pole about
+    - ``frame_skip``: physics steps per control step; ``env.unwrapped.dt = frame_skip * timestep``
+      is the control period, 5 ms by default (the cart-pole's LQR closed loop, fastest pole about
       14 rad/s, is insensitive to it). Pass ``max_episode_steps`` to ``gym.make`` along with
-      another ``frame_skip`` to keep 4 s.
+      another control period to keep 4 s.
+    - ``timestep``: the RK4 physics step in seconds, 5 ms by default (SPEC's ``dt`` is 1 ms).
     - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
@@ -106,6 +111,9 @@ class CartpoleEnv(ControlEnv):
         self,
         *,
         frame_skip: int = DEFAULT_FRAME_SKIP,
+        timestep: float = DEFAULT_TIMESTEP,
+        terminate_outside_limits: bool = True,
+        horizon: int | None = None,
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,
@@ -114,12 +122,14 @@ class CartpoleEnv(ControlEnv):
         problem = get_system("cartpole")
         super().__init__(
             problem,
-            cartpole_model(problem),
+            cartpole_model(problem, _positive_float("timestep", timestep)),
             frame_skip=frame_skip,
             render_mode=render_mode,
             width=width,
             height=height,
             camera=camera,
+            terminate_outside_limits=terminate_outside_limits,
+            horizon=horizon,
         )
         jx, jt = self.model.joint("x"), self.model.joint("theta")
         self._q = (int(jx.qposadr[0]), int(jt.qposadr[0]))

@@ -10,22 +10,28 @@ import numpy as np
 from decomp_gym.systems import ControlProblem, get_system
 from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_dot
 
-from .base import ControlEnv, asset_path, set_physics_options
+from .base import ControlEnv, _positive_float, asset_path, set_physics_options
 
-#: Default physics steps per control step: 4 x 0.25 ms = 1 ms control period.
-DEFAULT_FRAME_SKIP = 4
+#: Default physics step: one RK4 step of 1 ms per control step (1 ms control period). Four RK4 steps
+#: of SPEC's 0.25 ms (``timestep=2.5e-4, frame_skip=4``) agree to 4e-11 over 4 s LQR episodes
+#: (tested) and cost four times as much.
+DEFAULT_TIMESTEP = 1e-3
+
+#: Default physics steps per control step.
+DEFAULT_FRAME_SKIP = 1
 
 
-def quadcopter_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
+def quadcopter_spec(problem: ControlProblem | None = None, timestep: float | None = None) -> mujoco.MjSpec:
     """The quadcopter's MJCF (``assets/quadcopter.xml``) with ``problem``'s numbers.
 
-    Mass, inertia, the torque gears ``l`` and ``k_M``, gravity and the timestep (``problem.dt``)
-    are set from the problem; the XML's own values are only defaults for viewing the file.
+    Mass, inertia, the torque gears ``l`` and ``k_M`` and gravity are set from the problem, the
+    timestep from ``timestep`` (default ``problem.dt``); the XML's own values are only defaults for
+    viewing the file.
     """
     problem = get_system("quadcopter") if problem is None else problem
     p = problem.parameters
     spec = mujoco.MjSpec.from_file(str(asset_path("quadcopter.xml")))
-    set_physics_options(spec, problem.dt, p["g"])
+    set_physics_options(spec, problem.dt if timestep is None else timestep, p["g"])
     body = spec.body("quad")
     body.mass = float(p["m"])
     body.ipos = [0.0, 0.0, 0.0]
@@ -41,9 +47,9 @@ def quadcopter_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
     return spec
 
 
-def quadcopter_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
+def quadcopter_model(problem: ControlProblem | None = None, timestep: float | None = None) -> mujoco.MjModel:
     """The compiled quadcopter model; see :func:`quadcopter_spec`."""
-    return quadcopter_spec(problem).compile()
+    return quadcopter_spec(problem, timestep).compile()
 
 
 def euler_to_quat(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -91,7 +97,8 @@ class QuadcopterEnv(ControlEnv):
     ``(l F_phi, l F_theta, k_M F_psi)`` with ``l = 0.225``, ``k_M = 0.0382550336``, applied by four
     motors on one site at the centre of mass (gears ``[0 0 1 0 0 0]``, ``[0 0 0 l 0 0]``, ...).
     The attitude is described by Euler angles ``R = Rz(psi) Ry(theta) Rx(phi)``. The horizontal
-    position is not a state; it starts at 0. RK4, timestep SPEC's ``dt = 2.5e-4`` s, no contacts.
+    position is not a state; it starts at 0. RK4 with a 1 ms timestep (``timestep=2.5e-4,
+    frame_skip=4`` integrates at SPEC's ``dt`` instead, and agrees to 4e-11 over 4 s), no contacts.
 
     ## Observation space
 
@@ -127,12 +134,13 @@ class QuadcopterEnv(ControlEnv):
 
     ## Arguments
 
-    ``gym.make("PolicyDecomp-Quadcopter-v0", frame_skip=4, render_mode=None, width=640,
-    height=480, camera="chase")``
+    ``gym.make("PolicyDecomp-Quadcopter-v0", frame_skip=1, timestep=1e-3,
+    terminate_outside_limits=True, render_mode=None, width=640, height=480, camera="chase")``
 
-    - ``frame_skip``: physics steps (0.25 ms each) per control step; ``env.unwrapped.dt`` is the
-      control period, 1 ms by default. Pass ``max_episode_steps`` to ``gym.make`` along with
-      another ``frame_skip`` to keep 4 s.
+    - ``frame_skip``: physics steps per control step; ``env.unwrapped.dt = frame_skip * timestep``
+      is the control period, 1 ms by default. Pass ``max_episode_steps`` to ``gym.make`` along with
+      another control period to keep 4 s.
+    - ``timestep``: the RK4 physics step in seconds, 1 ms by default (SPEC's ``dt`` is 0.25 ms).
     - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
     - ``width``, ``height``, ``camera``: frame size and model camera (``"chase"`` follows the body).
 
@@ -147,6 +155,9 @@ class QuadcopterEnv(ControlEnv):
         self,
         *,
         frame_skip: int = DEFAULT_FRAME_SKIP,
+        timestep: float = DEFAULT_TIMESTEP,
+        terminate_outside_limits: bool = True,
+        horizon: int | None = None,
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,
@@ -155,12 +166,14 @@ class QuadcopterEnv(ControlEnv):
         problem = get_system("quadcopter")
         super().__init__(
             problem,
-            quadcopter_model(problem),
+            quadcopter_model(problem, _positive_float("timestep", timestep)),
             frame_skip=frame_skip,
             render_mode=render_mode,
             width=width,
             height=height,
             camera=camera,
+            terminate_outside_limits=terminate_outside_limits,
+            horizon=horizon,
         )
         root = self.model.joint("root")
         if root.type[0] != mujoco.mjtJoint.mjJNT_FREE:
@@ -170,19 +183,20 @@ class QuadcopterEnv(ControlEnv):
         self._psi_ref = 0.0
 
     # ------------------------------------------------------------------ hooks
-    def _euler(self) -> np.ndarray:
-        q = self.data.qpos[self._qpos0 + 3 : self._qpos0 + 7]
-        eta = quat_to_euler(q)
-        # keep psi continuous: the 2 pi branch nearest to the last observed value
-        eta[2] += 2 * math.pi * round((self._psi_ref - eta[2]) / (2 * math.pi))
-        return eta
-
     def _read_state(self) -> np.ndarray:
-        v = self.data.qvel[self._qvel0 : self._qvel0 + 6]
-        eta = self._euler()
-        deta = euler_rates(eta[0], eta[1], v[3:6])  # qvel[3:6] is the body-frame angular velocity
-        z = self.data.qpos[self._qpos0 + 2]
-        return np.concatenate([[z], eta, v[0:3], deta])
+        # quat_to_euler and euler_rates fused on Python floats: this runs once per step
+        i, j = self._qpos0, self._qvel0
+        _, _, z, w, qx, qy, qz = self.data.qpos[i : i + 7].tolist()
+        vx, vy, vz, p, q, r = self.data.qvel[j : j + 6].tolist()
+        s = 2.0 / (w * w + qx * qx + qy * qy + qz * qz)
+        phi = math.atan2(s * (qy * qz + w * qx), 1.0 - s * (qx * qx + qy * qy))
+        r20 = s * (qx * qz - w * qy)
+        theta = -math.asin(1.0 if r20 > 1.0 else (-1.0 if r20 < -1.0 else r20))
+        psi = math.atan2(s * (qx * qy + w * qz), 1.0 - s * (qy * qy + qz * qz))
+        psi += 2 * math.pi * round((self._psi_ref - psi) / (2 * math.pi))  # the branch nearest the last value
+        sp, cp = math.sin(phi), math.cos(phi)
+        yaw = (sp * q + cp * r) / math.cos(theta)
+        return np.array([z, phi, theta, psi, vx, vy, vz, p + yaw * math.sin(theta), cp * q - sp * r, yaw])
 
     def _write_state(self, x: np.ndarray) -> None:
         z, phi, theta, psi = x[0:4]

@@ -344,8 +344,9 @@ def test_bad_actions_raise_and_actions_are_clipped():
     x = env.state()
     _, reward, _, _, info = env.step([100.0, -100.0])
     np.testing.assert_array_equal(info["action"], [9.0, -9.0])
-    assert reward == pytest.approx(-env.problem.stage_cost(x, np.array([9.0, -9.0])) * env.dt, rel=1e-12)
-    assert info["cost"] == pytest.approx(-reward / env.dt, rel=1e-12)
+    c = env.problem.stage_cost(x, np.array([9.0, -9.0]))
+    assert info["cost"] == pytest.approx(c * env.dt, rel=1e-12)  # the raw control cost of the step
+    assert reward == pytest.approx(-c / env.cost_scale, rel=1e-12)
 
 
 def test_constructor_arguments_are_checked():

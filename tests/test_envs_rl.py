@@ -1,0 +1,255 @@
+"""The control envs as RL users meet them: a reward under which staying beats leaving, headless rendering,
+Gymnasium's and SB3's tools, videos, and running past the limits."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; before mujoco is imported
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import decomp_gym  # noqa: F401  (registers the ids)
+from decomp_gym.closedloop import lqr_policy
+from decomp_gym.envs import SYSTEM_ENV_IDS
+from decomp_gym.envs.gl import choose_gl_backend
+from decomp_gym.envs.reward import cost_scale, start_box, worst_stage_cost
+from decomp_gym.systems import get_system
+
+ROBOTS = list(SYSTEM_ENV_IDS)
+
+
+# ---------------------------------------------------------------------------- reward
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_cost_scale_and_worst_cost_against_sampling(name):
+    """``c_ref`` is the mean stage cost at u0 over the start box; ``c_max`` bounds every sample and is attained."""
+    p = get_system(name)
+    rng = np.random.default_rng(0)
+    box = start_box(p)
+    X = rng.uniform(box[:, 0], box[:, 1], size=(200_000, p.n))
+    c = p.stage_cost(X, np.broadcast_to(p.u0, (len(X), p.m)))
+    assert cost_scale(p) == pytest.approx(c.mean(), rel=5 * c.std() / c.mean() / np.sqrt(len(X)))
+    worst = worst_stage_cost(p)
+    lo, hi = p.limits[:, 0], p.limits[:, 1]
+    X = rng.uniform(lo, hi, size=(50_000, p.n))
+    U = rng.uniform(p.lims[:, 0], p.lims[:, 1], size=(50_000, p.m))
+    assert np.all(p.stage_cost(X, U) <= worst)
+    # the worst corner, found by brute force over all corners of the box
+    corners_x = np.array(np.meshgrid(*p.limits, indexing="ij")).reshape(p.n, -1).T
+    corners_u = np.array(np.meshgrid(*p.lims, indexing="ij")).reshape(p.m, -1).T
+    best = p.stage_cost(corners_x, np.broadcast_to(p.u0, (len(corners_x), p.m))).max()
+    best += p.stage_cost(np.broadcast_to(p.goal, (len(corners_u), p.n)), corners_u).max()
+    assert worst == pytest.approx(best, rel=1e-12)
+
+
+def _episode(env, policy, seed):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    total, steps, infos = 0.0, 0, []
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs, rng))
+        total += reward
+        steps += 1
+        infos.append(info)
+        if terminated or truncated:
+            return total, steps, terminated, infos
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_joint_lqr_returns_more_than_zero_input_and_random_actions(name):
+    """On every robot and seed, the joint LQR out-returns doing nothing and acting at random.
+
+    Before the reward was normalised and leaving penalised, random actions out-returned the LQR on
+    the biped and the quadcopter (they fall within ~50 steps and stop paying).
+    """
+    env = gym.make(SYSTEM_ENV_IDS[name])
+    p = env.unwrapped.problem
+    K = lqr_policy(p)
+    policies = {
+        "lqr": lambda x, rng: K(x),
+        "zero": lambda x, rng: np.zeros(p.m),
+        "random": lambda x, rng: rng.uniform(p.lims[:, 0], p.lims[:, 1]),
+    }
+    for seed in range(5):
+        returns = {key: _episode(env, pol, seed)[0] for key, pol in policies.items()}
+        assert returns["lqr"] > max(returns["zero"], returns["random"]), (seed, returns)
+
+
+def test_leaving_costs_more_than_the_worst_stay_and_info_keeps_the_raw_cost():
+    """The step that leaves pays the worst normalised stage cost for every step left, plus one."""
+    env = gym.make("PolicyDecomp-Cartpole-v0", max_episode_steps=300, horizon=300)
+    base = env.unwrapped
+    p = base.problem
+    total, steps, terminated, infos = _episode(env, lambda x, rng: np.zeros(p.m), 0)
+    assert terminated and steps < 300
+    worst = worst_stage_cost(p) / cost_scale(p)
+    assert infos[-1]["penalty"] == pytest.approx(worst * (300 - (steps - 1)), rel=1e-12)
+    assert all("penalty" not in info for info in infos[:-1])
+    # every step inside would have paid at most `worst`: leaving loses to any stay from there
+    assert total < -worst * (300 - steps)
+    # info["cost"] is the raw c(x, u) dt, independent of the scaling
+    env.reset(seed=1)
+    x = base.state()
+    _, reward, _, _, info = env.step(p.u0 + 1.0)
+    c = p.stage_cost(x, p.u0 + 1.0)
+    assert info["cost"] == pytest.approx(c * base.dt, rel=1e-12) and reward == pytest.approx(-c / base.cost_scale)
+
+
+def test_a_typical_step_pays_the_same_order_on_every_robot():
+    """A step from a start, or at random, pays O(1) on every robot; raw costs differed ~100x between robots."""
+    first, random = {}, {}
+    for name in ROBOTS:
+        env = gym.make(SYSTEM_ENV_IDS[name])
+        p = env.unwrapped.problem
+        K = lqr_policy(p)
+        rng = np.random.default_rng(0)
+        rewards = [], []
+        for seed in range(20):
+            x, _ = env.reset(seed=seed)
+            rewards[0].append(env.step(K(x))[1])
+            rewards[1].append(env.step(rng.uniform(p.lims[:, 0], p.lims[:, 1]))[1])
+        first[name], random[name] = -np.mean(rewards[0]), -np.median(rewards[1])
+    assert all(0.3 <= v <= 3.0 for v in [*first.values(), *random.values()]), (first, random)
+    assert max(random.values()) / min(random.values()) < 3.0
+
+
+def test_episodes_run_past_the_limits_when_asked():
+    """``terminate_outside_limits=False`` keeps the episode going outside and says so in info."""
+    env = gym.make("PolicyDecomp-Cartpole-v0", terminate_outside_limits=False)
+    p = env.unwrapped.problem
+    _, steps, terminated, infos = _episode(env, lambda x, rng: np.zeros(p.m), 0)
+    assert not terminated and steps == 800
+    assert any(info["outside_limits"] for info in infos)
+    assert all("penalty" not in info for info in infos)
+    with pytest.raises(TypeError, match="terminate_outside_limits"):
+        gym.make("PolicyDecomp-Cartpole-v0", terminate_outside_limits="no")
+
+
+def test_manipulator_allows_the_rates_of_its_lqr_swing_up():
+    """The joint LQR from every seed stays in the arm's allowed region for 4 s; SPEC's +-1.5 rad/s box ends it at once."""
+    env = gym.make("PolicyDecomp-Manipulator-v0")
+    K = lqr_policy(env.unwrapped.problem)
+    for seed in range(5):
+        _, steps, terminated, _ = _episode(env, lambda x, rng: K(x), seed)
+        assert not terminated and steps == 4000
+    strict = gym.make("PolicyDecomp-Manipulator-v0", rate_limit=1.5)
+    np.testing.assert_array_equal(strict.unwrapped.region, strict.unwrapped.problem.limits)
+    lengths = [_episode(strict, lambda x, rng: K(x), seed)[1] for seed in range(5)]
+    assert max(lengths) < 50
+    with pytest.raises(ValueError, match="rate_limit"):
+        gym.make("PolicyDecomp-Manipulator-v0", rate_limit=1.0)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "fine"),
+    [("PolicyDecomp-Quadcopter-v0", {"timestep": 2.5e-4, "frame_skip": 4}), ("PolicyDecomp-Cartpole-v0", {"timestep": 1e-3, "frame_skip": 5})],
+)
+def test_one_coarse_rk4_step_per_control_step_matches_spec_dt(env_id, fine):
+    """The default physics step (the control period) tracks RK4 at SPEC's dt along LQR episodes."""
+    coarse, precise = gym.make(env_id).unwrapped, gym.make(env_id, **fine).unwrapped
+    assert coarse.dt == precise.dt
+    K = lqr_policy(coarse.problem)
+    for seed in range(2):
+        x, _ = coarse.reset(seed=seed)
+        y, _ = precise.reset(options={"state": x})
+        for _ in range(int(1.0 / coarse.dt)):
+            x, _, t1, _, _ = coarse.step(K(x))
+            y, _, t2, _, _ = precise.step(K(y))
+            assert t1 == t2
+            if t1:
+                break
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-7)
+
+
+# ---------------------------------------------------------------------------- rendering
+
+
+def test_gl_backend_is_chosen_only_when_unset_and_headless():
+    found = {"EGL": "libEGL.so.1", "OSMesa": "libOSMesa.so"}.get
+    if sys.platform != "linux":
+        pytest.skip("the choice is made on Linux only")
+    env = {}
+    assert choose_gl_backend(env, found) == "egl" and env == {"MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
+    env = {}
+    assert choose_gl_backend(env, {"OSMesa": "libOSMesa.so"}.get) == "osmesa" and env["MUJOCO_GL"] == "osmesa"
+    for env in ({"MUJOCO_GL": "glfw"}, {"DISPLAY": ":0"}, {"WAYLAND_DISPLAY": "wayland-0"}):
+        before = dict(env)
+        assert choose_gl_backend(env, found) is None and env == before
+    assert choose_gl_backend({}, lambda name: None) is None
+
+
+_HEADLESS_CHECK = r"""
+import json, warnings
+import gymnasium as gym
+import decomp_gym
+from gymnasium.utils.env_checker import check_env
+from decomp_gym.envs import ENVS
+out = {"MUJOCO_GL": __import__("os").environ.get("MUJOCO_GL")}
+for env_id in ENVS:
+    check_env(gym.make(env_id))  # default arguments: makes the env in every render mode, "human" included
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    env = gym.make("PolicyDecomp-Cartpole-v0", render_mode="human")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    out["human"] = env.render()
+out["warnings"] = [str(w.message) for w in caught]
+frame = gym.make("PolicyDecomp-Cartpole-v0", render_mode="rgb_array")
+frame.reset(seed=0)
+img = frame.render()
+out["frame"] = [list(img.shape), int(img.std() > 5)]
+print(json.dumps(out))
+"""
+
+
+def test_headless_check_env_human_and_rgb_array_in_a_fresh_process(tmp_path):
+    """No display, no MUJOCO_GL: check_env with defaults passes, "human" warns, rgb_array renders.
+
+    Before, the "human" viewer printed "could not initialize GLFW" and ended the process (rc 1).
+    """
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    run = subprocess.run(
+        [sys.executable, "-c", _HEADLESS_CHECK], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["MUJOCO_GL"] in ("egl", "osmesa")
+    assert out["human"] is None
+    assert sum("nothing will be shown" in w for w in out["warnings"]) == 1
+    assert out["frame"] == [[480, 640, 3], 1]
+
+
+def test_recorded_video_plays_in_simulated_time(tmp_path):
+    """RecordVideo (the ``video`` extra) writes a clip whose length is the simulated time."""
+    pytest.importorskip("moviepy")
+    imageio = pytest.importorskip("imageio.v3")
+    env = gym.make("PolicyDecomp-Cartpole-v0", render_mode="rgb_array", width=160, height=120, max_episode_steps=40)
+    env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda k: True, disable_logger=True)
+    env.reset(seed=0)
+    K = lqr_policy(env.unwrapped.problem)
+    done, obs = False, env.unwrapped.state()
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(K(obs))
+        done = terminated or truncated
+    env.close()
+    (clip,) = tmp_path.glob("*.mp4")
+    meta = imageio.immeta(clip, plugin="pyav") if _has_pyav() else imageio.immeta(clip)
+    frames = imageio.imread(clip, index=None)
+    assert frames.shape[0] == 41  # the reset frame and one per step
+    assert meta["fps"] == pytest.approx(1 / env.unwrapped.dt)
+
+
+def _has_pyav() -> bool:
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return False
+    return True
