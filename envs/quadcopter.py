@@ -117,12 +117,22 @@ class QuadcopterEnv(ControlEnv):
 
     ## Reward
 
-    ``-c(x, u) * dt`` with SPEC's stage cost (:meth:`ControlProblem.stage_cost`), ``x`` the state
-    at the start of the step and ``u`` the clipped action; ``info["cost"]`` holds ``c``.
+    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
+    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
+    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
+    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` (1.535), so a step from a
+    typical start pays about -1 and a step at the goal 0, on every robot alike.
+
+    The step that ends the episode by leaving the allowed region pays, in addition,
+    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
+    largest stage cost anywhere in the region with any input in ``lims`` (60.5), ``horizon`` the
+    episode length in steps (4000) and ``k`` the index of this step (0 for the first). Staying
+    inside would have cost at most that, so **staying always returns more than leaving**, for any
+    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
 
     ## Starting state
 
-    Uniform in SPEC's ``state_bounds`` (drawn with ``np_random``), or exactly
+    Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
     ``options["state"]`` (shape (10,), finite, inside ``limits``), at horizontal position 0.
 
     ## Episode end
@@ -135,20 +145,33 @@ class QuadcopterEnv(ControlEnv):
     ## Arguments
 
     ``gym.make("PolicyDecomp-Quadcopter-v0", frame_skip=1, timestep=1e-3,
-    terminate_outside_limits=True, render_mode=None, width=640, height=480, camera="chase")``
+    terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
+    camera="chase")``
 
     - ``frame_skip``: physics steps per control step; ``env.unwrapped.dt = frame_skip * timestep``
       is the control period, 1 ms by default. Pass ``max_episode_steps`` to ``gym.make`` along with
       another control period to keep 4 s.
     - ``timestep``: the RK4 physics step in seconds, 1 ms by default (SPEC's ``dt`` is 0.25 ms).
-    - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
+    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
+      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
+      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
+    - ``horizon``: the episode length in steps that the penalty counts (4000 by default, the registered
+      ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
+    - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
+      ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
+      A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
+      (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
+      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
+      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
+      simulated time.
     - ``width``, ``height``, ``camera``: frame size and model camera (``"chase"`` follows the body).
 
     Unknown keyword arguments raise ``TypeError``.
 
     ## Version history
 
-    - v0: initial version.
+    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
+      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
     """
 
     def __init__(
