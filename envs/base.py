@@ -13,7 +13,7 @@ and SPEC's inputs in physical units; the MuJoCo model is an implementation detai
 - :meth:`ControlEnv._ctrl` maps SPEC's inputs to ``ctrl``,
 - :meth:`ControlEnv._terminated` decides termination.
 
-The reward, shared by every env, is in :mod:`decomp_gym.envs.reward`. Rendering never ends the process:
+The reward, shared by every env, is in :mod:`decomp_gym.costs`. Rendering never ends the process:
 ``render_mode="human"`` without a display warns once and shows nothing, and ``rgb_array`` runs headless
 (:mod:`decomp_gym.envs.gl` picks EGL or OSMesa when ``MUJOCO_GL`` is unset and there is no display).
 """
@@ -35,7 +35,7 @@ from gymnasium import spaces
 
 from decomp_gym.systems import ControlProblem
 
-from .reward import cost_scale, leaving_penalty, start_box, worst_stage_cost
+from decomp_gym.costs import cost_scale, leaving_penalty, start_box, worst_stage_cost
 
 #: Folder of the MJCF files, found next to this module (package data ``assets/*.xml``).
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
@@ -151,7 +151,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         input drives the actuator of the same name with coefficient 1.
     terminate_outside_limits : bool
         True (default): leaving the allowed box ends the episode, with the penalty of
-        :mod:`decomp_gym.envs.reward`. False: episodes run on past it (the box then only bounds the DP
+        :mod:`decomp_gym.costs`. False: episodes run on past it (the box then only bounds the DP
         grid); only a non-finite state ends one. ``info["outside_limits"]`` says where the state is.
     region : array (n, 2), optional
         The allowed box; ``problem.limits`` by default.
@@ -217,7 +217,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._input_matrix = self._build_input_matrix(input_actuators)
         self._identity_input = bool(np.array_equal(self._input_matrix, np.eye(model.nu, m)))
 
-        #: ``c_ref`` and ``c_max`` of :mod:`decomp_gym.envs.reward`.
+        #: ``c_ref`` and ``c_max`` of :mod:`decomp_gym.costs`.
         self.cost_scale = cost_scale(problem)
         self.worst_cost = worst_stage_cost(problem, self._limits)
         self._inv_scale = 1.0 / self.cost_scale
@@ -468,7 +468,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         reward : float
             ``-c(x, u) / cost_scale`` with ``x`` the state at the start of the step and ``u`` the clipped
             action, minus ``worst_cost / cost_scale * (horizon - k)`` on the step ``k`` (0-based) that ends
-            the episode by leaving the allowed box (see :mod:`decomp_gym.envs.reward`).
+            the episode by leaving the allowed box (see :mod:`decomp_gym.costs`).
         terminated : bool
             The new state is outside the allowed box (``limits``; systems may add rules, see the class
             docstring), unless ``terminate_outside_limits=False``; always when it is not finite.

@@ -102,7 +102,7 @@ def test_lqr_policy_is_the_discounted_care_gain_and_clips(cartpole):
 
 
 def test_simulate_matches_mujoco_for_lqr(cartpole):
-    factory = _env_factory("PolicyDecomp-Cartpole-v0", frame_skip=1, max_episode_steps=1000)
+    factory = _env_factory("PolicyDecomp-Cartpole-v0", timestep=1e-3, frame_skip=1, max_episode_steps=1000)
     x0 = np.array([0.2, 0.0, np.pi + 0.2, 0.0])
     lqr = lqr_policy(cartpole)
     env_run = rollout(lqr, factory, x0, cartpole, seconds=1.0)

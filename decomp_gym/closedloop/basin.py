@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..costs import start_box
 from ..systems.problem import ControlProblem
 from .policies import SECONDS, Policy
 from .rollout import rollout
@@ -46,11 +47,15 @@ class Basin:
 
 
 def sample_states(system: ControlProblem, samples: int, rng: np.random.Generator | int | None = None, bounds: str | np.ndarray = "limits") -> np.ndarray:
-    """``samples`` initial states uniform in ``limits`` (default), ``state_bounds``, or an explicit (n, 2) box."""
+    """``samples`` initial states uniform in ``limits`` (default), ``state_bounds``, or an explicit (n, 2) box.
+
+    ``"state_bounds"`` means ``state_bounds`` clipped to ``limits``, as the envs' ``reset`` draws them (SPEC
+    section 7): the quadcopter's +-pi/4 on ``phi`` and ``theta`` exceed its limits' +-0.7.
+    """
     if isinstance(bounds, str):
         if bounds not in ("limits", "state_bounds"):
             raise ValueError(f"bounds must be 'limits', 'state_bounds' or an (n, 2) box, got {bounds!r}")
-        box = getattr(system, bounds)
+        box = start_box(system) if bounds == "state_bounds" else system.limits
     else:
         box = np.asarray(bounds, dtype=float)
         if box.shape != (system.n, 2):

@@ -31,6 +31,9 @@ class ValueComparison:
         The label the errors are measured against: the joint policy where one exists, otherwise the
         policy with the lowest mean cost.
     samples : int
+    left_limits : dict
+        Label -> share of runs that were outside ``limits`` at some step (they run on; a diverging run
+        pays its own cost, and one whose state stops being finite is charged as in :func:`simulate`).
     """
 
     mean_cost: dict
@@ -39,6 +42,7 @@ class ValueComparison:
     reference: str
     samples: int = 0
     costs: dict = field(default_factory=dict, repr=False)
+    left_limits: dict = field(default_factory=dict)
 
 
 def compare_values(
@@ -50,7 +54,7 @@ def compare_values(
     seed: int | None = 0,
     seconds: float = SECONDS,
 ) -> ValueComparison:
-    """Closed-loop value error: mean discounted cost over initial states uniform in ``state_bounds``.
+    """Closed-loop value error: mean discounted cost over initial states uniform in ``state_bounds`` clipped to ``limits``.
 
     Runs continue outside ``limits`` (``stop_outside_limits=False``) so a diverging policy is charged
     for its divergence rather than for a truncated run.
@@ -69,12 +73,13 @@ def compare_values(
     if reference is not None and reference not in policies:
         raise ValueError(f"reference {reference!r} is not among the policies {list(policies)}")
     X = sample_states(system, samples, seed, "state_bounds")
-    costs, rates = {}, {}
+    costs, rates, left = {}, {}, {}
     for label, policy in policies.items():
         run = simulate(policy, X, system, seconds=seconds, stop_outside_limits=False, record=False)
         costs[label] = run.costs
         rates[label] = float(np.mean(run.success))
+        left[label] = float(np.mean(run.left_limits))
     means = {label: float(np.mean(c)) for label, c in costs.items()}
     ref = reference if reference is not None else min(means, key=means.get)
     errors = {label: means[label] - means[ref] for label in means}
-    return ValueComparison(means, rates, errors, ref, int(samples), costs)
+    return ValueComparison(means, rates, errors, ref, int(samples), costs, left)

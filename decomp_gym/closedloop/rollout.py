@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from ..costs import terminal_charge
 from ..systems.problem import ControlProblem
 from .policies import SECONDS, Policy, goal_tolerance
 from .simulate import Trajectory, _system_of
@@ -38,6 +39,13 @@ def rollout(
         Stop after this much simulated time, or earlier on ``terminated``/``truncated``.
     tolerance : dict or array, optional
         Goal tolerance overrides.
+
+    Returns
+    -------
+    Trajectory
+        Its ``cost`` is the discounted cost recomputed from the states and actions, plus, for a run the
+        env terminated, the charge for the steps left up to ``seconds``
+        (:func:`decomp_gym.costs.terminal_charge` over the env's ``region`` when it has one, else ``limits``).
     """
     system = _system_of(policy, system)
     made = not hasattr(env, "step")
@@ -45,6 +53,7 @@ def rollout(
         env = env()
     try:
         h = float(getattr(env.unwrapped, "dt"))
+        region = getattr(env.unwrapped, "region", None)
         steps = int(round(seconds / h))
         obs, _ = env.reset(options={"state": np.asarray(x0, dtype=float)})
         states = [np.asarray(obs, dtype=float)]
@@ -69,9 +78,10 @@ def rollout(
     times = np.arange(len(X)) * h
     discount = system.gamma ** (times[:-1] / system.dt)
     cost = float(np.sum(discount * system.stage_cost(X[:-1], U)) * h) if len(U) else 0.0
+    charge = float(terminal_charge(system, h, len(U), steps, region)) if terminated else 0.0
     tol = goal_tolerance(system, tolerance)
     success = (not terminated) and bool(np.all(np.abs(X[-1] - system.goal) <= tol))
-    return Trajectory(times, X, U, cost, success, terminated)
+    return Trajectory(times, X, U, cost + charge, success, terminated, charge)
 
 
 def describe_env(env: Any) -> str:

@@ -14,8 +14,13 @@ Cost
 ----
 Both recompute the discounted cost from the recorded states and actions: with control period ``h``
 and ``t_k = k h``, ``cost = sum_k gamma^(t_k / dt) c(x_k, u_k) h``, where ``dt`` and ``gamma`` are the
-system's. With ``h = dt`` this is the DP's own objective; an env's reward is ``-c(x_k, u_k) h``, so this
-is also the discounted sum of its rewards.
+system's. With ``h = dt`` this is the DP's own objective, and the discounted sum of an env's
+``info["cost"]``.
+
+A run that stops early because it left the allowed box (or its state stopped being finite) after ``k+1``
+of ``N`` steps is charged, on top, the discounted cost of sitting at the worst state of the box for the
+``N - k - 1`` steps it did not run (:func:`decomp_gym.costs.terminal_charge`; ``charge`` holds it). A run
+that stays pays at most that over the same steps, so leaving never looks cheaper than staying.
 
 Success
 -------
@@ -30,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..costs import terminal_charge
 from ..systems.problem import ControlProblem
 from .policies import SECONDS, Policy, goal_tolerance
 
@@ -50,10 +56,12 @@ class Trajectory:
     actions : ndarray, shape (T, m)
         The (clipped) inputs applied over each step.
     cost : float
-        Discounted cost (see the module docstring).
+        Discounted cost, including ``charge`` (see the module docstring).
     success : bool
     terminated : bool
         The run left ``limits`` (the env said so, or the analytic state did) and stopped early.
+    charge : float
+        The part of ``cost`` charged for the steps a terminated run did not run (0 otherwise).
     """
 
     times: np.ndarray
@@ -62,6 +70,7 @@ class Trajectory:
     cost: float
     success: bool
     terminated: bool
+    charge: float = 0.0
 
     @property
     def final_state(self) -> np.ndarray:
@@ -74,13 +83,14 @@ class Trajectory:
         return float(self.times[-1] - self.times[0])
 
     def to_dict(self) -> dict:
-        """``success``, ``cost``, ``final_state``, ``seconds_simulated``, ``terminated`` (JSON-ready)."""
+        """``success``, ``cost``, ``final_state``, ``seconds_simulated``, ``terminated``, ``charge`` (JSON-ready)."""
         return {
             "success": bool(self.success),
             "cost": float(self.cost),
             "final_state": [float(v) for v in self.final_state],
             "seconds_simulated": self.seconds_simulated,
             "terminated": bool(self.terminated),
+            "charge": float(self.charge),
         }
 
 
@@ -94,10 +104,15 @@ class BatchRollout:
     states : ndarray, shape (B, T+1, n), or ``(B, 1, n)`` (the final states) when not recorded
     actions : ndarray, shape (B, T, m), or ``(B, 0, m)`` when not recorded
     costs : ndarray, shape (B,)
+        Discounted costs, including ``charges``.
     success : ndarray of bool, shape (B,)
     terminated : ndarray of bool, shape (B,)
     final_states : ndarray, shape (B, n)
         The state when each run ended (its last state inside the limits, for a terminated run).
+    charges : ndarray, shape (B,)
+        The part of ``costs`` charged for the steps terminated runs did not run.
+    left_limits : ndarray of bool, shape (B,)
+        Whether the run was outside ``limits`` at some step (with ``stop_outside_limits=False`` too).
     """
 
     times: np.ndarray
@@ -107,12 +122,15 @@ class BatchRollout:
     success: np.ndarray
     terminated: np.ndarray
     final_states: np.ndarray
+    charges: np.ndarray | None = None
+    left_limits: np.ndarray | None = None
 
     def trajectory(self, i: int) -> Trajectory:
         """Run ``i`` as a :class:`Trajectory` (needs recorded states)."""
         if self.states.shape[1] != len(self.times):
             raise ValueError("this batch did not record trajectories; simulate with record=True")
-        return Trajectory(self.times, self.states[i], self.actions[i], float(self.costs[i]), bool(self.success[i]), bool(self.terminated[i]))
+        charge = 0.0 if self.charges is None else float(self.charges[i])
+        return Trajectory(self.times, self.states[i], self.actions[i], float(self.costs[i]), bool(self.success[i]), bool(self.terminated[i]), charge)
 
 
 # ---- simulators ------------------------------------------------------------------------------------
@@ -177,6 +195,8 @@ def simulate(
     B = len(x)
     alive = np.ones(B, dtype=bool)
     terminated = np.zeros(B, dtype=bool)
+    left = np.zeros(B, dtype=bool)
+    paid = np.full(B, steps)
     costs = np.zeros(B)
     states = np.empty((B, steps + 1 if record else 1, system.n))
     actions = np.zeros((B, steps if record else 0, system.m))
@@ -202,18 +222,20 @@ def simulate(
             actions[idx, k] = u
             states[:, k + 1] = states[:, k]
             states[idx, k + 1] = nxt
-        bad = ~np.all(np.isfinite(nxt), axis=-1)
-        if stop_outside_limits:
-            bad |= ~np.all((nxt >= lo) & (nxt <= hi), axis=-1)
+        outside = ~np.all((nxt >= lo) & (nxt <= hi), axis=-1)  # also True for a non-finite state
+        left[idx[outside]] = True
+        bad = outside if stop_outside_limits else ~np.all(np.isfinite(nxt), axis=-1)
         if np.any(bad):
             terminated[idx[bad]] = True
             alive[idx[bad]] = False
             final[idx[bad]] = xs[bad]
+            paid[idx[bad]] = k + 1
     final[alive] = x[alive]
+    charges = np.where(terminated, terminal_charge(system, h, paid, steps), 0.0)
+    costs += charges
     success = ~terminated & np.all(np.abs(final - system.goal) <= tol, axis=-1)
     times = np.arange(steps + 1) * h
-    result = BatchRollout(times, states if record else final[:, None, :], actions, costs, success, terminated, final)
-    return result
+    return BatchRollout(times, states if record else final[:, None, :], actions, costs, success, terminated, final, charges, left)
 
 
 def simulate_one(policy: Policy, x0, system: ControlProblem | None = None, **kwargs) -> Trajectory:

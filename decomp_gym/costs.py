@@ -1,5 +1,7 @@
-"""The control envs' reward: the stage cost normalised per robot, and the price of leaving the allowed box.
+"""What leaving the allowed box costs: the control envs' reward and the closed-loop cost of a run that leaves.
 
+Envs
+----
 With ``c(x, u) = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (SPEC's stage cost), each env pays
 
 - ``r_k = -c(x_k, u_k) / c_ref`` per step, where ``c_ref`` (:func:`cost_scale`) is the mean of ``c(x, u0)``
@@ -12,6 +14,13 @@ With ``c(x, u) = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (SPEC's stage cost), each e
 
 Staying inside would have cost at most ``c_max / c_ref`` on each of the ``H - k - 1`` steps left, so
 leaving always returns less than staying, for every discount factor in ``(0, 1]``.
+
+Closed-loop costs
+-----------------
+A run that leaves the box at step ``k`` of ``N`` (control period ``h``) is charged, on top of the discounted
+cost it paid, the discounted cost of sitting at the worst state for the rest of the horizon
+(:func:`terminal_charge`): ``c_max * h * sum_{j=k+1}^{N-1} gamma^(j h / dt)``. Any run that stays pays at most
+that over the same steps, so a run that leaves never looks cheaper than one that stays.
 """
 
 from __future__ import annotations
@@ -20,9 +29,9 @@ import itertools
 
 import numpy as np
 
-from decomp_gym.systems import ControlProblem
+from .systems.problem import ControlProblem
 
-__all__ = ["start_box", "cost_scale", "worst_stage_cost", "leaving_penalty"]
+__all__ = ["start_box", "cost_scale", "worst_stage_cost", "leaving_penalty", "terminal_charge"]
 
 #: Beyond this many entries the box corners are not enumerated; the bound ``lambda_max * |d|^2`` is used.
 _MAX_CORNER_DIM = 16
@@ -78,3 +87,19 @@ def worst_stage_cost(problem: ControlProblem, region=None) -> float:
 def leaving_penalty(worst: float, horizon: int, step: int) -> float:
     """``worst * (horizon - step)``, at least ``worst``: the extra charge for leaving on step ``step`` (0-based)."""
     return worst * max(horizon - step, 1)
+
+
+def terminal_charge(system: ControlProblem, h: float, paid_steps, total_steps: int, region=None) -> np.ndarray:
+    """The closed-loop charge for leaving after ``paid_steps`` of ``total_steps`` control steps of length ``h``.
+
+    ``c_max * h * sum_{j=paid_steps}^{total_steps-1} gamma^(j h / dt)`` (0 when nothing is left), with
+    ``c_max`` = :func:`worst_stage_cost` over ``region`` (default ``limits``). ``paid_steps`` may be an array.
+    """
+    paid = np.asarray(paid_steps, dtype=np.float64)
+    left = np.maximum(total_steps - paid, 0.0)
+    decay = system.gamma ** (h / system.dt)
+    if decay == 1.0:
+        series = left
+    else:
+        series = decay**paid * (1.0 - decay**left) / (1.0 - decay)
+    return worst_stage_cost(system, region) * h * series
