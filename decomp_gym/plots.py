@@ -17,7 +17,7 @@ from .tree import InputTree, Node
 if TYPE_CHECKING:
     from .closedloop import Basin, Trajectory
 
-__all__ = ["draw_tree", "plot_basin", "plot_trajectories"]
+__all__ = ["draw_tree", "plot_basin", "plot_trajectories", "tree_image"]
 
 
 def _pyplot():
@@ -130,29 +130,17 @@ def _node_label(system, node: Node) -> str:
     return f"u: {inputs}\nx: {states}"
 
 
-def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = None) -> Path:
-    """Draw ``tree`` as a PNG: one box per node (inputs and own states), edges to the parent, the virtual root on top.
+def _tree_extent(tree: InputTree) -> tuple[float, int]:
+    """Width (leaves) and depth (levels below the virtual root) of the drawing."""
+    pos, width = _layout(tree.roots)
+    return width, max(d for _, d in pos.values())
 
-    Parameters
-    ----------
-    system : ControlProblem
-        For the names.
-    tree : InputTree
-    path : path-like
-        The PNG to write (its folder is created).
-    title : str, optional
-        Defaults to the tree's notation.
 
-    Returns
-    -------
-    pathlib.Path
-    """
-    plt = _pyplot()
-
+def _draw_tree_on(ax, system, tree: InputTree, title: str | None) -> None:
+    """The drawing of :func:`draw_tree` on the axes ``ax``."""
     pos, width = _layout(tree.roots)
     depth = max(d for _, d in pos.values())
     root_x = (min(x for x, _ in pos.values()) + max(x for x, _ in pos.values())) / 2
-    fig, ax = plt.subplots(figsize=(max(4.0, 2.4 * width), 1.0 + 1.5 * (depth + 1)))
     box = dict(boxstyle="round,pad=0.4", fc="#e8f0fe", ec="#3367d6", lw=1.2)
 
     def edges(node: Node, parent_xy: tuple[float, float]) -> None:
@@ -173,6 +161,52 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
     ax.axis("off")
     text = title if title is not None else tree.notation(system)
     ax.set_title(textwrap.fill(text, width=max(60, int(40 * width))), fontsize=8)
+
+
+def tree_image(system, tree: InputTree, width: int = 640, height: int = 480, title: str | None = None) -> np.ndarray:
+    """:func:`draw_tree`'s drawing as an RGB image of a fixed size, for ``render_mode="rgb_array"``.
+
+    Drawn on a bare :class:`matplotlib.figure.Figure` with the Agg canvas, so it never touches pyplot's
+    backend or opens a window.
+
+    Returns
+    -------
+    ndarray of uint8, shape (height, width, 3)
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    dpi = 100
+    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    _draw_tree_on(fig.add_subplot(), system, tree, title)
+    fig.tight_layout()
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    return np.ascontiguousarray(rgba[:height, :width, :3])
+
+
+def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = None) -> Path:
+    """Draw ``tree`` as a PNG: one box per node (inputs and own states), edges to the parent, the virtual root on top.
+
+    Parameters
+    ----------
+    system : ControlProblem
+        For the names.
+    tree : InputTree
+    path : path-like
+        The PNG to write (its folder is created).
+    title : str, optional
+        Defaults to the tree's notation.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    plt = _pyplot()
+    width, depth = _tree_extent(tree)
+    fig, ax = plt.subplots(figsize=(max(4.0, 2.4 * width), 1.0 + 1.5 * (depth + 1)))
+    _draw_tree_on(ax, system, tree, title)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -146,14 +146,18 @@ class DecompositionEnv(gym.Env):
     - ``evaluator``: the shared :class:`~decomp_gym.estimate.Evaluator` (default: a new one).
     - ``invalid_penalty``: the penalty of an illegal action (default 1.0, more than any return).
     - ``max_steps``: the truncation length (default ``4 m``).
-    - ``render_mode``: ``None`` or ``"ansi"`` (the tree in the paper's notation).
+    - ``render_mode``: ``None``, ``"ansi"`` (the tree in the paper's notation, with ``F``) or
+      ``"rgb_array"`` (the current tree drawn as ``decomp-gym show`` draws it, an RGB image of
+      ``height x width``, about 50-150 ms a frame). ``rgb_array`` is also what SB3's ``make_vec_env``
+      asks for.
+    - ``width``, ``height``: size of the ``rgb_array`` frames in pixels (default 640 x 480).
 
     ## Version history
 
     - v0: initial version.
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 1}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 1}
 
     def __init__(
         self,
@@ -163,6 +167,8 @@ class DecompositionEnv(gym.Env):
         invalid_penalty: float = 1.0,
         max_steps: int | None = None,
         render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
     ) -> None:
         if system is None and evaluator is None:
             raise TypeError("DecompositionEnv needs system= (a ControlProblem or a registered name) or evaluator=")
@@ -191,6 +197,10 @@ class DecompositionEnv(gym.Env):
         self.invalid_penalty = float(invalid_penalty)
         self.max_steps = int(max_steps)
         self.render_mode = render_mode
+        for name, value in (("width", width), ("height", height)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 16:
+                raise ValueError(f"{name} must be an integer >= 16 pixels, got {value!r}")
+        self.width, self.height = int(width), int(height)
         self.n, self.m = n, m
         self.action_space = spaces.Discrete(num_actions(n, m))
         self.observation_space = spaces.Dict(
@@ -265,10 +275,17 @@ class DecompositionEnv(gym.Env):
         truncated = not terminated and self._steps >= self.max_steps
         return self._obs(), float(reward), terminated, truncated, self._info(invalid=not legal)
 
-    def render(self) -> str | None:
+    def render(self) -> str | np.ndarray | None:
+        """The current tree: its notation and ``F`` (``"ansi"``), or its drawing (``"rgb_array"``)."""
+        fitness = "-" if self._estimate is None else f"{self._estimate.fitness:.3e}"
         if self.render_mode == "ansi":
-            fitness = "-" if self._estimate is None else f"{self._estimate.fitness:.3e}"
             return f"{self._tree.notation(self.system)}  F={fitness}\n"
+        if self.render_mode == "rgb_array":
+            from decomp_gym.plots import tree_image
+
+            title = f"{self._tree.notation(self.system)}   F = {fitness}"
+            return tree_image(self.system, self._tree, self.width, self.height, title)
+        gym.logger.warn("render() was called without a render mode; make the env with render_mode='ansi' or 'rgb_array'")
         return None
 
     # -- helpers --

@@ -191,10 +191,12 @@ import json, warnings
 import gymnasium as gym
 import decomp_gym
 from gymnasium.utils.env_checker import check_env
-from decomp_gym.envs import ENVS
-out = {"MUJOCO_GL": __import__("os").environ.get("MUJOCO_GL")}
-for env_id in ENVS:
-    check_env(gym.make(env_id))  # default arguments: makes the env in every render mode, "human" included
+from decomp_gym.envs import register_envs
+out = {"MUJOCO_GL": __import__("os").environ.get("MUJOCO_GL"), "checked": []}
+for env_id in register_envs():
+    kwargs = {"system": "cartpole"} if env_id == "PolicyDecomp-Decompose-v0" else {}
+    check_env(gym.make(env_id, **kwargs))  # default arguments: every render mode, "human" included
+    out["checked"].append(env_id)
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
     env = gym.make("PolicyDecomp-Cartpole-v0", render_mode="human")
@@ -211,7 +213,7 @@ print(json.dumps(out))
 
 
 def test_headless_check_env_human_and_rgb_array_in_a_fresh_process(tmp_path):
-    """No display, no MUJOCO_GL: check_env with defaults passes, "human" warns, rgb_array renders.
+    """No display, no MUJOCO_GL: check_env with defaults passes on every id, "human" warns, rgb_array renders.
 
     Before, the "human" viewer printed "could not initialize GLFW" and ended the process (rc 1).
     """
@@ -222,6 +224,7 @@ def test_headless_check_env_human_and_rgb_array_in_a_fresh_process(tmp_path):
     assert run.returncode == 0, run.stderr[-3000:]
     out = json.loads(run.stdout.strip().splitlines()[-1])
     assert out["MUJOCO_GL"] in ("egl", "osmesa")
+    assert len(out["checked"]) == 9
     assert out["human"] is None
     assert sum("nothing will be shown" in w for w in out["warnings"]) == 1
     assert out["frame"] == [[480, 640, 3], 1]
