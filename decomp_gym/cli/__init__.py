@@ -13,7 +13,10 @@ __all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
+    from .. import __version__
+
     parser = _Parser(prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions.")
+    parser.add_argument("--version", action="version", version=f"decomp-gym {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     from .estimate import add_estimate_parsers

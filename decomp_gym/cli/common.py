@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 
 
@@ -13,9 +14,22 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+#: Sphinx roles and literals in the module docstrings that the --help texts are cut from.
+_ROLE = re.compile(r":(?:mod|func|class|meth|attr|data):`~?([^`]+)`")
+_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain_text(text: str) -> str:
+    """``text`` without reStructuredText markup: ``x`` and :func:`~a.x` become x."""
+    return _LITERAL.sub(r"\1", _ROLE.sub(lambda m: m.group(1), text))
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, no usage dump
         raise CliError(message)
+
+    def format_help(self) -> str:  # the descriptions come from docstrings: show them as plain text
+        return plain_text(super().format_help())
 
 
 def load_system(name: str):
