@@ -2,6 +2,13 @@
 
 Importing this module (or :mod:`decomp_gym`, which calls :func:`register_envs`) loads neither
 MuJoCo nor torch: the env modules are imported by Gymnasium only when an env is made.
+
+The ids have no Gymnasium namespace (``gym.pprint_registry()`` groups them by their modules):
+``PolicyDecomp-{Biped,Manipulator,Quadcopter,Cartpole}-v0`` are the MuJoCo robots (:data:`ENVS`),
+``PolicyDecomp-Decompose-{Biped,Manipulator,Quadcopter,Cartpole}-v0`` and ``PolicyDecomp-Decompose-v0``
+(pass ``system=``) the splitting MDP (:data:`DECOMPOSE_ENVS`). In a process that has not imported
+:mod:`decomp_gym` (e.g. an SB3 ``SubprocVecEnv`` worker) write ``"decomp_gym:PolicyDecomp-Biped-v0"``:
+Gymnasium imports the module before it looks the id up.
 """
 
 from __future__ import annotations
@@ -9,7 +16,8 @@ from __future__ import annotations
 import gymnasium
 
 #: Env id -> (entry point, max_episode_steps). The steps give 4 s at each env's default
-#: control period: biped, manipulator and quadcopter 1 ms, cart-pole 5 ms.
+#: control period: biped, manipulator and quadcopter 1 ms, cart-pole 5 ms. The envs' leaving penalty
+#: counts the same 4 s by default (their ``horizon`` argument).
 ENVS: dict[str, tuple[str, int]] = {
     "PolicyDecomp-Biped-v0": ("decomp_gym.envs.biped:BipedEnv", 4000),
     "PolicyDecomp-Manipulator-v0": ("decomp_gym.envs.manipulator:ManipulatorEnv", 4000),
