@@ -35,7 +35,7 @@ class NearUprightStarts(gym.Wrapper):
             self.env.reset(seed=seed)
         rng = self.env.unwrapped.np_random
         goal = self.env.unwrapped.problem.goal
-        x = goal + np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1)])
+        x = goal + rng.uniform(-1.0, 1.0, size=4) * np.array([0.1, 0.1, 0.15, 0.1])
         return self.env.reset(options={"state": x})
 
 

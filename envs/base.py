@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from decomp_gym.systems import ControlProblem
+from decomp_gym.systems import ControlProblem, get_system
 
 from decomp_gym.costs import cost_scale, leaving_penalty, start_box, worst_stage_cost
 
@@ -116,6 +116,72 @@ def _positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+# ---------------------------------------------------------------------------- the envs' manual
+_REWARD_DOC = """    ## Reward
+
+    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
+    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
+    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
+    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` ({scale:.4g}), so a step
+    from a typical start pays about -1 and a step at the goal 0, on every robot alike.
+
+    The step that ends the episode by leaving the allowed region pays, in addition,
+    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
+    largest stage cost anywhere in the region with any input in ``lims`` ({worst:.4g}), ``horizon`` the
+    episode length in steps ({horizon}) and ``k`` the index of this step (0 for the first). Staying
+    inside would have cost at most that, so **staying always returns more than leaving**, for any
+    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
+
+"""
+
+_ARGUMENTS_DOC = """    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
+      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
+      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
+    - ``horizon``: the episode length in steps that the penalty counts ({horizon} by default, the
+      registered ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
+    - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
+      ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
+      A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
+      (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
+      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
+      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
+      simulated time.
+"""
+
+_VERSION_DOC = """    ## Version history
+
+    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
+      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
+"""
+
+
+def env_manual(system: str, horizon: int, region=None, **system_kwargs):
+    """Class decorator: fill an env docstring's shared sections with its problem's numbers.
+
+    The placeholders ``{reward}``, ``{common_arguments}`` and ``{version_history}`` (each alone on a
+    line) become the reward, the arguments every control env takes, and the version history.
+    ``region(problem)`` gives the allowed box when it is not ``limits``.
+    """
+
+    def decorate(cls):
+        problem = get_system(system, **system_kwargs)
+        box = problem.limits if region is None else region(problem)
+        values = {"scale": cost_scale(problem), "worst": worst_stage_cost(problem, box), "horizon": horizon}
+        doc = cls.__doc__
+        if doc is None:  # python -OO
+            return cls
+        sections = (("reward", _REWARD_DOC), ("common_arguments", _ARGUMENTS_DOC), ("version_history", _VERSION_DOC))
+        for key, text in sections:
+            placeholder = "    {" + key + "}\n"
+            if placeholder not in doc:
+                raise ValueError(f"{cls.__name__}'s docstring has no {{{key}}} line")
+            doc = doc.replace(placeholder, text.format(**values))
+        cls.__doc__ = doc
+        return cls
+
+    return decorate
 
 
 def _positive_float(name: str, value) -> float:

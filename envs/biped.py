@@ -9,7 +9,7 @@ import numpy as np
 
 from decomp_gym.systems import ControlProblem, get_system
 
-from .base import ControlEnv, asset_path, set_physics_options
+from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
 #: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
 DEFAULT_FRAME_SKIP = 1
@@ -55,6 +55,7 @@ def biped_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     return biped_spec(problem).compile()
 
 
+@env_manual("biped", horizon=4000)
 class BipedEnv(ControlEnv):
     """Planar biped in double stance: a torso on two massless telescopic legs (SPEC section 3).
 
@@ -87,21 +88,7 @@ class BipedEnv(ControlEnv):
     an agent that outputs 0 pushes the biped up and off the ground. (On the other robots the middle
     of ``lims`` is ``u0``.)
 
-    ## Reward
-
-    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
-    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
-    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
-    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` (12.76), so a step from a
-    typical start pays about -1 and a step at the goal 0, on every robot alike.
-
-    The step that ends the episode by leaving the allowed region pays, in addition,
-    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
-    largest stage cost anywhere in the region with any input in ``lims`` (214.5), ``horizon`` the
-    episode length in steps (4000) and ``k`` the index of this step (0 for the first). Staying
-    inside would have cost at most that, so **staying always returns more than leaving**, for any
-    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
-
+    {reward}
     ## Starting state
 
     Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
@@ -132,26 +119,12 @@ class BipedEnv(ControlEnv):
       (tiny ``R``) do not tolerate a zero-order hold of 5 ms: the sampled closed loop becomes
       unstable. Pass ``max_episode_steps`` to ``gym.make`` along with another ``frame_skip`` to keep 4 s.
     - ``terminate_on_liftoff``: see *Episode end*.
-    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
-      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
-      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
-    - ``horizon``: the episode length in steps that the penalty counts (4000 by default, the registered
-      ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
-    - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
-      ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
-      A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
-      (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
-      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
-      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
-      simulated time.
+    {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
     Unknown keyword arguments raise ``TypeError``.
 
-    ## Version history
-
-    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
-      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
+    {version_history}
     """
 
     def __init__(

@@ -7,7 +7,7 @@ import numpy as np
 
 from decomp_gym.systems import ControlProblem, get_system
 
-from .base import ControlEnv, _positive_float, asset_path, set_physics_options
+from .base import ControlEnv, _positive_float, asset_path, env_manual, set_physics_options
 
 #: Default physics step: one RK4 step of 5 ms per control step (5 ms control period). Five RK4 steps
 #: of SPEC's 1 ms (``timestep=1e-3, frame_skip=5``) agree to 7e-9 over 4 s LQR episodes (tested).
@@ -48,6 +48,7 @@ def cartpole_model(problem: ControlProblem | None = None, timestep: float | None
     return cartpole_spec(problem, timestep).compile()
 
 
+@env_manual("cartpole", horizon=800)
 class CartpoleEnv(ControlEnv):
     """Cart-pole with a force on the cart and a torque at the pivot (SPEC section 3).
 
@@ -71,21 +72,7 @@ class CartpoleEnv(ControlEnv):
     ``Box(lims)``, float64: ``[F, tau]`` in N and N m, each in ``[-9, 9]``. Actions are clipped
     to the box; a non-finite entry or a wrong shape raises ``ValueError``.
 
-    ## Reward
-
-    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
-    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
-    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
-    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` (11.23), so a step from a
-    typical start pays about -1 and a step at the goal 0, on every robot alike.
-
-    The step that ends the episode by leaving the allowed region pays, in addition,
-    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
-    largest stage cost anywhere in the region with any input in ``lims`` (303.5), ``horizon`` the
-    episode length in steps (800) and ``k`` the index of this step (0 for the first). Staying
-    inside would have cost at most that, so **staying always returns more than leaving**, for any
-    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
-
+    {reward}
     ## Starting state
 
     Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
@@ -108,26 +95,12 @@ class CartpoleEnv(ControlEnv):
       14 rad/s, is insensitive to it). Pass ``max_episode_steps`` to ``gym.make`` along with
       another control period to keep 4 s.
     - ``timestep``: the RK4 physics step in seconds, 5 ms by default (SPEC's ``dt`` is 1 ms).
-    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
-      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
-      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
-    - ``horizon``: the episode length in steps that the penalty counts (800 by default, the registered
-      ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
-    - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
-      ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
-      A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
-      (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
-      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
-      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
-      simulated time.
+    {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
     Unknown keyword arguments raise ``TypeError``.
 
-    ## Version history
-
-    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
-      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
+    {version_history}
     """
 
     def __init__(

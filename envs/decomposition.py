@@ -285,7 +285,7 @@ class DecompositionEnv(gym.Env):
 
             title = f"{self._tree.notation(self.system)}   F = {fitness}"
             return tree_image(self.system, self._tree, self.width, self.height, title)
-        gym.logger.warn("render() was called without a render mode; make the env with render_mode='ansi' or 'rgb_array'")
+        gym.logger.warn("render() was called without a render mode; use render_mode 'ansi' or 'rgb_array'")
         return None
 
     # -- helpers --

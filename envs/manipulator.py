@@ -7,7 +7,7 @@ import numpy as np
 
 from decomp_gym.systems import ControlProblem, get_system
 
-from .base import ControlEnv, asset_path, set_physics_options
+from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
 #: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
 DEFAULT_FRAME_SKIP = 1
@@ -96,11 +96,20 @@ def manipulator_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
     return spec
 
 
+def allowed_region(problem: ControlProblem, rate_limit: float) -> np.ndarray:
+    """SPEC's ``limits`` of an arm problem with every joint rate bounded by ``rate_limit`` instead."""
+    n = problem.m
+    region = np.array(problem.limits, dtype=np.float64)
+    region[n:] = [-rate_limit, rate_limit]
+    return region
+
+
 def manipulator_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     """The compiled arm model; see :func:`manipulator_spec`."""
     return manipulator_spec(problem).compile()
 
 
+@env_manual("manipulator", horizon=4000, region=lambda problem: allowed_region(problem, DEFAULT_RATE_LIMIT))
 class ManipulatorEnv(ControlEnv):
     """Planar n-link arm of uniform rods with joint torque motors (SPEC section 3).
 
@@ -125,21 +134,7 @@ class ManipulatorEnv(ControlEnv):
     (first ``n``). Actions are clipped to the box; a non-finite entry or a wrong shape raises
     ``ValueError``.
 
-    ## Reward
-
-    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
-    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
-    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
-    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` (5.88 for 4 links), so a step from a
-    typical start pays about -1 and a step at the goal 0, on every robot alike.
-
-    The step that ends the episode by leaving the allowed region pays, in addition,
-    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
-    largest stage cost anywhere in the region with any input in ``lims`` (68.6 for 4 links with the default ``rate_limit``), ``horizon`` the
-    episode length in steps (4000) and ``k`` the index of this step (0 for the first). Staying
-    inside would have cost at most that, so **staying always returns more than leaving**, for any
-    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
-
+    {reward}
     ## Starting state
 
     Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
@@ -175,26 +170,12 @@ class ManipulatorEnv(ControlEnv):
       (its fastest closed-loop pole is near 2000 rad/s) make the sampled closed loop unstable
       already with a 2 ms zero-order hold. Pass ``max_episode_steps`` to ``gym.make`` along with
       another ``frame_skip`` to keep 4 s.
-    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
-      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
-      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
-    - ``horizon``: the episode length in steps that the penalty counts (4000 by default, the registered
-      ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
-    - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
-      ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
-      A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
-      (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
-      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
-      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
-      simulated time.
+    {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
     Unknown keyword arguments raise ``TypeError``.
 
-    ## Version history
-
-    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
-      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
+    {version_history}
     """
 
     def __init__(
@@ -218,8 +199,7 @@ class ManipulatorEnv(ControlEnv):
         if isinstance(rate_limit, bool) or not isinstance(rate_limit, (int, float)) or not rate_limit >= spec_rate:
             raise ValueError(f"rate_limit must be a number >= SPEC's rate limit {spec_rate} rad/s, got {rate_limit!r}")
         self.rate_limit = float(rate_limit)
-        region = np.array(problem.limits, dtype=np.float64)
-        region[self.n_links :] = [-self.rate_limit, self.rate_limit]
+        region = allowed_region(problem, self.rate_limit)
         super().__init__(
             problem,
             manipulator_model(problem),

@@ -10,7 +10,7 @@ import numpy as np
 from decomp_gym.systems import ControlProblem, get_system
 from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_dot
 
-from .base import ControlEnv, _positive_float, asset_path, set_physics_options
+from .base import ControlEnv, _positive_float, asset_path, env_manual, set_physics_options
 
 #: Default physics step: one RK4 step of 1 ms per control step (1 ms control period). Four RK4 steps
 #: of SPEC's 0.25 ms (``timestep=2.5e-4, frame_skip=4``) agree to 4e-11 over 4 s LQR episodes
@@ -87,6 +87,7 @@ def euler_rates(phi: float, theta: float, omega) -> np.ndarray:
     return np.array([p + (sp * q + cp * r) * tt, cp * q - sp * r, (sp * q + cp * r) / ct])
 
 
+@env_manual("quadcopter", horizon=4000)
 class QuadcopterEnv(ControlEnv):
     """Quadcopter with thrust and three body torques, ZYX Euler angles (SPEC section 3).
 
@@ -115,21 +116,7 @@ class QuadcopterEnv(ControlEnv):
     ``F_phi, F_theta in [-0.25 m g, 0.25 m g]``, ``F_psi in [-0.125 m g, 0.125 m g]``. Actions
     are clipped to the box; a non-finite entry or a wrong shape raises ``ValueError``.
 
-    ## Reward
-
-    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
-    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
-    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
-    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` (1.535), so a step from a
-    typical start pays about -1 and a step at the goal 0, on every robot alike.
-
-    The step that ends the episode by leaving the allowed region pays, in addition,
-    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
-    largest stage cost anywhere in the region with any input in ``lims`` (60.5), ``horizon`` the
-    episode length in steps (4000) and ``k`` the index of this step (0 for the first). Staying
-    inside would have cost at most that, so **staying always returns more than leaving**, for any
-    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
-
+    {reward}
     ## Starting state
 
     Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
@@ -152,26 +139,12 @@ class QuadcopterEnv(ControlEnv):
       is the control period, 1 ms by default. Pass ``max_episode_steps`` to ``gym.make`` along with
       another control period to keep 4 s.
     - ``timestep``: the RK4 physics step in seconds, 1 ms by default (SPEC's ``dt`` is 0.25 ms).
-    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
-      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
-      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
-    - ``horizon``: the episode length in steps that the penalty counts (4000 by default, the registered
-      ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
-    - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
-      ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
-      A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
-      (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
-      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
-      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
-      simulated time.
+    {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera (``"chase"`` follows the body).
 
     Unknown keyword arguments raise ``TypeError``.
 
-    ## Version history
-
-    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
-      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
+    {version_history}
     """
 
     def __init__(

@@ -11,11 +11,15 @@ import pytest
 import decomp_gym
 from decomp_gym import cli
 
-COMMANDS = ["count", "estimate", "exhaustive", "search", "experiment", "train-ppo", "solve", "rollout", "basin", "render", "show", "reproduce"]
+COMMANDS = [
+    "count", "estimate", "exhaustive", "search", "experiment", "train-ppo",
+    "solve", "rollout", "basin", "render", "show", "reproduce",
+]
 
 
 def test_version_prints_the_package_version():
-    run = subprocess.run([sys.executable, "-m", "decomp_gym.cli", "--version"], capture_output=True, text=True, timeout=120)
+    command = [sys.executable, "-m", "decomp_gym.cli", "--version"]
+    run = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0 and run.stdout.strip() == f"decomp-gym {decomp_gym.__version__}"
 
 

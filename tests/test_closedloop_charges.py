@@ -69,7 +69,8 @@ def test_charge_equals_the_term_by_term_sum_in_simulate_and_in_the_env():
 
 def test_compare_values_reports_the_share_of_runs_that_left():
     system = get_system("cartpole")
-    result = compare_values({"lqr": lqr_policy(system), "zero": _zero(system)}, system, reference="lqr", samples=8, seconds=1.0)
+    policies = {"lqr": lqr_policy(system), "zero": _zero(system)}
+    result = compare_values(policies, system, reference="lqr", samples=8, seconds=1.0)
     assert result.left_limits["zero"] == 1.0 and 0.0 <= result.left_limits["lqr"] < 1.0
     assert result.mean_cost["zero"] > result.mean_cost["lqr"]
 
@@ -79,13 +80,15 @@ def test_starts_drawn_from_state_bounds_lie_inside_the_limits(name):
     """Seeds 0-19: the starts of rollout, basin and compare_values are valid env starts (state_bounds clipped)."""
     system = get_system(name)
     env = gym.make(SYSTEM_ENV_IDS[name]).unwrapped
-    box = np.stack([np.maximum(system.state_bounds[:, 0], system.limits[:, 0]), np.minimum(system.state_bounds[:, 1], system.limits[:, 1])], 1)
+    lo = np.maximum(system.state_bounds[:, 0], system.limits[:, 0])
+    hi = np.minimum(system.state_bounds[:, 1], system.limits[:, 1])
     for seed in range(20):
         x = sample_states(system, 1, seed, "state_bounds")[0]
-        assert np.all((x >= box[:, 0]) & (x <= box[:, 1])), (seed, x)
+        assert np.all((x >= lo) & (x <= hi)), (seed, x)
         env.validate_state(x)  # raises ValueError outside the limits
     X = sample_states(system, 2000, 0, "state_bounds")  # still uniform over the whole clipped box
-    assert np.allclose(X.min(0), box[:, 0], atol=0.01 * np.ptp(box, 1)) and np.allclose(X.max(0), box[:, 1], atol=0.01 * np.ptp(box, 1))
+    tol = 0.01 * (hi - lo)
+    assert np.allclose(X.min(0), lo, atol=tol) and np.allclose(X.max(0), hi, atol=tol)
 
 
 def test_cli_rollout_of_the_quadcopter_lqr_runs_on_its_default_seed(capsys):

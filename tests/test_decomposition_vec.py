@@ -29,7 +29,8 @@ def test_rgb_array_draws_the_current_tree():
     assert second.shape == first.shape and np.any(second != first)
     system = get_system("cartpole")
     tree = env.unwrapped.tree
-    same = tree_image(system, tree, 320, 240, title=f"{tree.notation(system)}   F = {env.unwrapped.estimate.fitness:.3e}")
+    title = f"{tree.notation(system)}   F = {env.unwrapped.estimate.fitness:.3e}"
+    same = tree_image(system, tree, 320, 240, title=title)
     np.testing.assert_array_equal(second, same)
     assert not np.array_equal(tree_image(system, InputTree.undecomposed(4, 2), 320, 240), same)
 
@@ -64,7 +65,8 @@ def test_maskable_ppo_trains_through_make_vec_env_in_subprocesses():
 
     vec = env_util.make_vec_env(f"decomp_gym:{ENV_ID}", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv)
     try:
-        model = sb3_contrib.MaskablePPO("MultiInputPolicy", vec, n_steps=64, batch_size=64, n_epochs=2, seed=0, device="cpu")
+        settings = {"n_steps": 64, "batch_size": 64, "n_epochs": 2, "seed": 0, "device": "cpu"}
+        model = sb3_contrib.MaskablePPO("MultiInputPolicy", vec, **settings)
         model.learn(total_timesteps=256)
         assert model.num_timesteps >= 256
     finally:

@@ -134,7 +134,7 @@ def test_episodes_run_past_the_limits_when_asked():
 
 
 def test_manipulator_allows_the_rates_of_its_lqr_swing_up():
-    """The joint LQR from every seed stays in the arm's allowed region for 4 s; SPEC's +-1.5 rad/s box ends it at once."""
+    """The joint LQR from every seed stays in the arm's allowed region for 4 s; SPEC's +-1.5 rad/s box ends it."""
     env = gym.make("PolicyDecomp-Manipulator-v0")
     K = lqr_policy(env.unwrapped.problem)
     for seed in range(5):
@@ -150,7 +150,10 @@ def test_manipulator_allows_the_rates_of_its_lqr_swing_up():
 
 @pytest.mark.parametrize(
     ("env_id", "fine"),
-    [("PolicyDecomp-Quadcopter-v0", {"timestep": 2.5e-4, "frame_skip": 4}), ("PolicyDecomp-Cartpole-v0", {"timestep": 1e-3, "frame_skip": 5})],
+    [
+        ("PolicyDecomp-Quadcopter-v0", {"timestep": 2.5e-4, "frame_skip": 4}),
+        ("PolicyDecomp-Cartpole-v0", {"timestep": 1e-3, "frame_skip": 5}),
+    ],
 )
 def test_one_coarse_rk4_step_per_control_step_matches_spec_dt(env_id, fine):
     """The default physics step (the control period) tracks RK4 at SPEC's dt along LQR episodes."""
@@ -217,7 +220,8 @@ def test_headless_check_env_human_and_rgb_array_in_a_fresh_process(tmp_path):
 
     Before, the "human" viewer printed "could not initialize GLFW" and ended the process (rc 1).
     """
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    dropped = ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")
+    env = {k: v for k, v in os.environ.items() if k not in dropped}
     run = subprocess.run(
         [sys.executable, "-c", _HEADLESS_CHECK], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300
     )

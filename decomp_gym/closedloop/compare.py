@@ -54,7 +54,7 @@ def compare_values(
     seed: int | None = 0,
     seconds: float = SECONDS,
 ) -> ValueComparison:
-    """Closed-loop value error: mean discounted cost over initial states uniform in ``state_bounds`` clipped to ``limits``.
+    """Closed-loop value error: mean discounted cost over starts uniform in ``state_bounds`` clipped to ``limits``.
 
     Runs continue outside ``limits`` (``stop_outside_limits=False``) so a diverging policy is charged
     for its divergence rather than for a truncated run.

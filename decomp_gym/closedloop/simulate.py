@@ -130,7 +130,8 @@ class BatchRollout:
         if self.states.shape[1] != len(self.times):
             raise ValueError("this batch did not record trajectories; simulate with record=True")
         charge = 0.0 if self.charges is None else float(self.charges[i])
-        return Trajectory(self.times, self.states[i], self.actions[i], float(self.costs[i]), bool(self.success[i]), bool(self.terminated[i]), charge)
+        cost, success, terminated = float(self.costs[i]), bool(self.success[i]), bool(self.terminated[i])
+        return Trajectory(self.times, self.states[i], self.actions[i], cost, success, terminated, charge)
 
 
 # ---- simulators ------------------------------------------------------------------------------------
@@ -235,7 +236,8 @@ def simulate(
     costs += charges
     success = ~terminated & np.all(np.abs(final - system.goal) <= tol, axis=-1)
     times = np.arange(steps + 1) * h
-    return BatchRollout(times, states if record else final[:, None, :], actions, costs, success, terminated, final, charges, left)
+    kept = states if record else final[:, None, :]
+    return BatchRollout(times, kept, actions, costs, success, terminated, final, charges, left)
 
 
 def simulate_one(policy: Policy, x0, system: ControlProblem | None = None, **kwargs) -> Trajectory:

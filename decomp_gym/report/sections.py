@@ -16,6 +16,10 @@ if TYPE_CHECKING:
     from . import Config, Context
 
 
+#: Column header of closed-loop mean costs: a run that leaves the limits is charged (decomp_gym.costs).
+CHARGED_COST = "mean cost (a run that leaves pays the worst stage cost for the time it did not run)"
+
+
 def _pyplot():
     import matplotlib.pyplot as plt
 
@@ -293,7 +297,8 @@ def section_manipulator_loop(ctx: Context) -> str:
     body = f"{_mode(cfg)}. Both decompositions solved on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
     body += "The paper: the decentralised policy swings up, the coupled one (lower err_lqr) diverges under the input limits.\n\n"
     body += md.image("manipulator_trajectories.png", "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR")
-    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)", "success if runs may leave the limits", "mean cost (a run that leaves pays the worst stage cost for the time it did not run)"], rows)
+    header = ["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)"]
+    body += "\n" + md.table(header + ["success if runs may leave the limits", CHARGED_COST], rows)
     body += "\nGA (system grid) is the policy of the compute-time section (the system's grid"
     body += ", fewer iterations in --quick)" if cfg.quick else ")"
     body += "; the joint LQR is unconstrained by the grid but clipped to the input limits.\n"
@@ -329,6 +334,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
     body = f"{_mode(cfg)}. The heuristic {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}) solved by DP with action samples 10, max_iter {options['max_iter']} on the system grid ({seconds:.1f} s); analytic model, 4 s.\n"
     body += "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest.\n\n"
     body += md.image("quadcopter_trajectories.png", "Quadcopter: the heuristic decomposition vs the joint LQR")
-    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds", "left the limits", "mean cost (a run that leaves pays the worst stage cost for the time it did not run)"], rows)
+    header = ["policy", f"success from {len(X)} states in state_bounds", "left the limits", CHARGED_COST]
+    body += "\n" + md.table(header, rows)
     body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
     return body
