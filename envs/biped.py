@@ -9,7 +9,7 @@ import numpy as np
 
 from decomp_gym.systems import ControlProblem, get_system
 
-from .base import ControlEnv, asset_path, set_physics_options
+from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
 __all__ = ["BipedEnv", "DEFAULT_FRAME_SKIP", "biped_model", "biped_spec"]
 
@@ -57,6 +57,7 @@ def biped_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     return biped_spec(problem).compile()
 
 
+@env_manual("biped", horizon=4000)
 class BipedEnv(ControlEnv):
     """Planar biped in double stance: a torso on two massless telescopic legs (SPEC section 3).
 
@@ -84,16 +85,15 @@ class BipedEnv(ControlEnv):
     ``Box(lims)``, float64: ``[F_r, F_l, tau_r, tau_l]`` in N and N m, with
     ``F in [0, 2118.96]`` (3 m g) and ``tau in [-176.58, 176.58]`` (0.25 m g / l0). Actions are
     clipped to the box; a non-finite entry or a wrong shape raises ``ValueError``.
+    Note for ``gymnasium.wrappers.RescaleAction(env, -1, 1)``: its action 0 is the middle of the
+    box, ``F = 1059.48`` N per leg, not the standing input ``u0`` (``F = 365.78`` N, ``tau = 0``);
+    an agent that outputs 0 pushes the biped up and off the ground. (On the other robots the middle
+    of ``lims`` is ``u0``.)
 
-    ## Reward
-
-    ``-c(x, u) * dt`` with SPEC's stage cost ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)``
-    (:meth:`ControlProblem.stage_cost`), ``x`` the state at the start of the step and ``u`` the
-    clipped action; ``info["cost"]`` holds ``c``.
-
+    {reward}
     ## Starting state
 
-    Uniform in SPEC's ``state_bounds`` (drawn with ``np_random``), or exactly
+    Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
     ``options["state"]``, which must have shape (6,), be finite and lie inside ``limits``.
 
     ## Episode end
@@ -113,21 +113,20 @@ class BipedEnv(ControlEnv):
     ## Arguments
 
     ``gym.make("PolicyDecomp-Biped-v0", frame_skip=1, terminate_on_liftoff=True,
-    render_mode=None, width=640, height=480, camera="side")``
+    terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
+    camera="side")``
 
     - ``frame_skip``: physics steps (1 ms each) per control step; ``env.unwrapped.dt`` is the
       control period, 1 ms by default. The default is SPEC's ``dt`` because the biped's LQR gains
       (tiny ``R``) do not tolerate a zero-order hold of 5 ms: the sampled closed loop becomes
       unstable. Pass ``max_episode_steps`` to ``gym.make`` along with another ``frame_skip`` to keep 4 s.
     - ``terminate_on_liftoff``: see *Episode end*.
-    - ``render_mode``: ``"rgb_array"`` (offscreen, ``MUJOCO_GL=egl`` for headless) or ``"human"``.
+    {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
     Unknown keyword arguments raise ``TypeError``.
 
-    ## Version history
-
-    - v0: initial version.
+    {version_history}
     """
 
     def __init__(
@@ -135,6 +134,8 @@ class BipedEnv(ControlEnv):
         *,
         frame_skip: int = DEFAULT_FRAME_SKIP,
         terminate_on_liftoff: bool = True,
+        terminate_outside_limits: bool = True,
+        horizon: int | None = None,
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,
@@ -157,6 +158,8 @@ class BipedEnv(ControlEnv):
             height=height,
             camera=camera,
             input_actuators=actuators,
+            terminate_outside_limits=terminate_outside_limits,
+            horizon=horizon,
         )
         if not isinstance(terminate_on_liftoff, (bool, np.bool_)):
             raise TypeError(f"terminate_on_liftoff must be a bool, got {terminate_on_liftoff!r}")
@@ -268,7 +271,11 @@ class BipedEnv(ControlEnv):
             self.data.ctrl[:] = self._ctrl(x, u)
             mujoco.mj_step(self.model, self.data)
 
-    def _terminated(self, x: np.ndarray) -> bool:
-        if super()._terminated(x):
+    @property
+    def _extra_termination(self) -> bool:
+        return self.terminate_on_liftoff
+
+    def _terminated(self, x: np.ndarray, inside: bool) -> bool:
+        if super()._terminated(x, inside):
             return True
         return self.terminate_on_liftoff and not all(self._contact(x))

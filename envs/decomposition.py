@@ -192,14 +192,18 @@ class DecompositionEnv(gym.Env):
     - ``max_steps``: the truncation length (default ``4 m`` flat, ``4 (4 (m - 1) + 1)`` factored).
     - ``action``: ``"flat"`` (default) or ``"factored"`` (see Action space).
     - ``observation``: ``"keys"`` (default) or ``"table"`` (see Observation space).
-    - ``render_mode``: ``None`` or ``"ansi"`` (the tree in the paper's notation).
+    - ``render_mode``: ``None``, ``"ansi"`` (the tree in the paper's notation, with ``F``) or
+      ``"rgb_array"`` (the current tree drawn as ``decomp-gym show`` draws it, an RGB image of
+      ``height x width``, about 50-150 ms a frame). ``rgb_array`` is also what SB3's ``make_vec_env``
+      asks for.
+    - ``width``, ``height``: size of the ``rgb_array`` frames in pixels (default 640 x 480).
 
     ## Version history
 
     - v0: initial version; ``action`` and ``observation`` options added (defaults unchanged).
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 1}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 1}
 
     def __init__(
         self,
@@ -211,6 +215,8 @@ class DecompositionEnv(gym.Env):
         render_mode: str | None = None,
         action: str = "flat",
         observation: str = "keys",
+        width: int = 640,
+        height: int = 480,
     ) -> None:
         if system is None and evaluator is None:
             raise TypeError("DecompositionEnv needs system= (a ControlProblem or a registered name) or evaluator=")
@@ -243,6 +249,10 @@ class DecompositionEnv(gym.Env):
         self.invalid_penalty = float(invalid_penalty)
         self.max_steps = int(max_steps)
         self.render_mode = render_mode
+        for name, value in (("width", width), ("height", height)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 16:
+                raise ValueError(f"{name} must be an integer >= 16 pixels, got {value!r}")
+        self.width, self.height = int(width), int(height)
         self.n, self.m = n, m
         self.action, self.observation = action, observation
         self._factored = action == "factored"
@@ -346,10 +356,17 @@ class DecompositionEnv(gym.Env):
         truncated = not terminated and self._steps >= self.max_steps
         return self._obs(), float(reward), terminated, truncated, self._info(invalid=not legal, scored=scored)
 
-    def render(self) -> str | None:
+    def render(self) -> str | np.ndarray | None:
+        """The current tree: its notation and ``F`` (``"ansi"``), or its drawing (``"rgb_array"``)."""
+        fitness = "-" if self._estimate is None else f"{self._estimate.fitness:.3e}"
         if self.render_mode == "ansi":
-            fitness = "-" if self._estimate is None else f"{self._estimate.fitness:.3e}"
             return f"{self._tree.notation(self.system)}  F={fitness}\n"
+        if self.render_mode == "rgb_array":
+            from decomp_gym.plots import tree_image
+
+            title = f"{self._tree.notation(self.system)}   F = {fitness}"
+            return tree_image(self.system, self._tree, self.width, self.height, title)
+        gym.logger.warn("render() was called without a render mode; use render_mode 'ansi' or 'rgb_array'")
         return None
 
     # -- helpers --
