@@ -19,7 +19,8 @@ from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree, parse_tree
 
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
-QUICK = {"num_points": 7, "max_iter": 4, "max_policy_iter": 20, "num_action_samples": 3}
+#: the paper scheme (SPEC section 4) on a coarse grid: its tables are what these tests pin down
+QUICK = {"num_points": 7, "max_iter": 4, "max_policy_iter": 20, "num_action_samples": 3, "method": "paper"}
 
 
 def linear_problem(npts: int, a=(0.5,), b=(1.0,), q=(1.0,), r=(0.1,), lam: float = 1.0, dt: float = 0.01) -> ControlProblem:
@@ -379,7 +380,7 @@ def test_solve_reports_per_node_statistics(biped_quick):
 
 def test_policy_iteration_converges_by_the_policy_change_rule():
     problem = linear_problem(9)
-    policy = solve(problem, InputTree.undecomposed(1, 1), seed=0, stable_iterations=3, u_max_tol=1.0, u_mean_tol=1.0, max_iter=50)
+    policy = solve(problem, InputTree.undecomposed(1, 1), seed=0, stable_iterations=3, u_max_tol=1.0, u_mean_tol=1.0, max_iter=50, method="paper")
     sol = policy.solutions[0]
     assert sol.converged and sol.iterations == 3
 

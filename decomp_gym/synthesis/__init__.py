@@ -1,13 +1,14 @@
 """Policy synthesis by dynamic programming on lookup tables (SPEC section 4).
 
-``solve(system, tree)`` computes one table per input over its node's states, child-first, and
-returns a :class:`DecomposedPolicy` (callable on states, saved as ``.npz`` with a JSON header).
+``solve(system, tree)`` computes one table per input over its node's states, child-first (by the
+semi-Lagrangian solver, or with ``method="paper"`` by SPEC section 4's scheme), and returns a :class:`DecomposedPolicy` (callable on states, saved as ``.npz`` with a JSON header).
 """
 
 from .grid import Grid
 from .policy import DecomposedPolicy
 from .policy_iteration import NodeSolution, solve_node
+from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
 from .solve import Progress, SolveInterrupted, solve
 
-__all__ = ["DecomposedPolicy", "Grid", "NodeSolution", "Progress", "Settings", "SolveInterrupted", "solve", "solve_node"]
+__all__ = ["DecomposedPolicy", "Grid", "InsufficientMemory", "NodeSolution", "Progress", "Settings", "SolveInterrupted", "solve", "solve_node"]

@@ -100,7 +100,8 @@ class DecomposedPolicy:
         return float(sum(sol.seconds for sol in self.solutions))
 
     def summary(self) -> list[dict]:
-        """Per solved node: inputs and states by name, grid size, iterations, sweeps, converged, seconds."""
+        """Per solved node: inputs and states by name, grid size, iterations, sweeps, converged, seconds,
+        the last policy change (fraction of the inputs' ranges) and value residual (``None`` if unknown)."""
         names_u, names_x = self.system.input_names, self.system.state_names
         return [
             {
@@ -111,6 +112,8 @@ class DecomposedPolicy:
                 "sweeps": sol.sweeps,
                 "converged": sol.converged,
                 "seconds": sol.seconds,
+                "policy_change": _finite_or_none(sol.policy_change),
+                "value_residual": _finite_or_none(sol.value_residual),
             }
             for sol in self.solutions
         ]
@@ -226,9 +229,20 @@ class DecomposedPolicy:
                         sweeps=int(info["sweeps"]),
                         converged=bool(info["converged"]),
                         seconds=float(info["seconds"]),
+                        policy_change=_float_or_nan(info.get("policy_change")),
+                        value_residual=_float_or_nan(info.get("value_residual")),
                     )
                 )
         return cls(system, tree, settings, tuple(solutions), header.get("seed"))
+
+
+def _finite_or_none(value: float) -> float | None:
+    """JSON has no NaN or infinity: an unknown figure is written as null."""
+    return float(value) if np.isfinite(value) else None
+
+
+def _float_or_nan(value) -> float:
+    return float("nan") if value is None else float(value)
 
 
 def _node_label(node: Node, system: ControlProblem) -> str:

@@ -65,9 +65,15 @@ class NodeSolution:
     sweeps : int
         Bellman sweeps run, over all evaluations.
     converged : bool
-        Whether the policy-change rule stopped the iteration before ``max_iter``.
+        Whether the node met its convergence rule before ``max_iter`` (paper scheme: the
+        policy-change rule; semi-Lagrangian: a stable policy and an evaluation within ``value_tol``).
     seconds : float
         Wall time of the node's solve.
+    policy_change : float
+        The last improvement's largest input change, as a fraction of the input's range.
+    value_residual : float
+        The last evaluation's last sweep change: relative to ``max|V|`` (semi-Lagrangian), absolute
+        (paper scheme). NaN when unknown (files written before these were recorded).
     """
 
     inputs: tuple[int, ...]
@@ -78,6 +84,8 @@ class NodeSolution:
     sweeps: int
     converged: bool
     seconds: float
+    policy_change: float = float("nan")
+    value_residual: float = float("nan")
 
     @property
     def states(self) -> tuple[int, ...]:
@@ -233,6 +241,7 @@ class NodeRun:
         self.total_sweeps = 0
         self.converged = False
         self.done = False
+        self.policy_change = float("nan")
         self._new_policy: np.ndarray | None = None
         self.seconds = time.perf_counter() - start
 
@@ -283,6 +292,7 @@ class NodeRun:
     def end_iteration(self, callback: Callable[[int, int], None] | None = None) -> bool:
         """Apply the policy-change rule; returns whether the node is done (converged or ``max_iter``)."""
         du = self._new_policy - self.policy
+        self.policy_change = float(np.max(np.abs(du).max(axis=0) / self.span))
         self.policy, self._new_policy = self._new_policy, None
         self.iteration += 1
         G = self.grid.size
@@ -311,6 +321,8 @@ class NodeRun:
         start = time.perf_counter()
         self.value, sweeps = self.sweeps.run(self.value, self.settings.max_policy_iter, self.settings.gtol)
         self.total_sweeps += sweeps
+        # the change one more sweep would make (computed aside: the tables stay the scheme's)
+        residual = float(np.max(np.abs(self.sweeps.run(self.value, 1, None)[0] - self.value)))
         self.seconds += time.perf_counter() - start
         return NodeSolution(
             inputs=tuple(self.sub.own),
@@ -321,6 +333,8 @@ class NodeRun:
             sweeps=self.total_sweeps,
             converged=self.converged,
             seconds=self.seconds,
+            policy_change=self.policy_change,
+            value_residual=residual,
         )
 
 

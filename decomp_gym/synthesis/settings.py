@@ -11,6 +11,10 @@ from ..systems.problem import ControlProblem
 
 _DTYPES = ("float64", "float32")
 _BACKENDS = ("numpy", "torch")
+METHODS = ("semi_lagrangian", "paper")
+_INTERPOLATIONS = ("auto", "simplex", "multilinear")
+_IMPROVEMENTS = ("coordinate", "random")
+_EVALUATIONS = ("gauss_seidel", "jacobi")
 
 
 @dataclass(frozen=True)
@@ -19,16 +23,27 @@ class Settings:
 
     Build it with :meth:`for_system`, which takes the defaults from the :class:`ControlProblem`.
 
+    Two solvers share these settings (``method``):
+
+    - ``"semi_lagrangian"`` (the default; :mod:`~decomp_gym.synthesis.semi_lagrangian`): a backup
+      steps about ``courant`` cells (``h`` in ``[dt, h_max]``), evaluation runs to ``value_tol``,
+      improvement minimises each input deterministically (``levels``, then ``refinements``);
+      it uses ``num_points``, ``max_iter``, ``dtype``, ``backend``, ``device`` and the settings
+      marked *semi-Lagrangian* below.
+    - ``"paper"``: SPEC section 4's scheme, unchanged (one RK4 step of ``dt``, random actions,
+      the policy-change rule); it uses the settings not marked *semi-Lagrangian*.
+
     Parameters
     ----------
     num_points : tuple of int, length n
         Grid nodes per state (the system's ``num_points``; lower it for quick runs).
     num_action_samples : tuple of int, length m
         Random actions per input and improvement; a node draws ``prod num_action_samples[U_v]``.
+        The semi-Lagrangian solver uses it only with ``improvement="random"``.
     max_iter : int
         Policy iterations (evaluate, then improve) at most.
     max_policy_iter : int
-        Bellman sweeps per policy evaluation at most.
+        Bellman sweeps per policy evaluation at most (paper scheme).
     gtol : float or None
         A policy evaluation stops once a sweep changes the value by less than this everywhere;
         ``None`` runs every sweep.
@@ -47,6 +62,44 @@ class Settings:
         Where the Bellman sweeps run; ``"torch"`` needs PyTorch and uses ``device``.
     device : str
         Torch device for the sweeps (``"cpu"``, ``"cuda"``), used only by the torch backend.
+    method : {"semi_lagrangian", "paper"}
+        Which solver runs.
+    h_max : float
+        *Semi-Lagrangian*: the longest step, in seconds.
+    courant : float
+        *Semi-Lagrangian*: cells a step moves along its fastest state, ``h = courant * min_i
+        spacing_i / |f_i(x, u)|`` clipped to ``[dt, h_max]``.
+    value_tol : float
+        *Semi-Lagrangian*: an evaluation stops after the first sweep whose largest change is below
+        ``value_tol * max|V|``.
+    max_sweeps : int
+        *Semi-Lagrangian*: sweeps per evaluation at most (a safeguard; the tolerance stops it first).
+    evaluation : {"gauss_seidel", "jacobi"}
+        *Semi-Lagrangian*: in-place sweeps of alternating direction, or Jacobi sweeps.
+    interpolation : {"auto", "simplex", "multilinear"}
+        *Semi-Lagrangian*: value interpolation at the next state; ``"auto"`` takes the simplex
+        (``d + 1`` corners) for nodes of ``simplex_from`` states or more, multilinear below.
+    simplex_from : int
+        *Semi-Lagrangian*: see ``interpolation``.
+    improvement : {"coordinate", "random"}
+        *Semi-Lagrangian*: deterministic minimisation input by input (``levels`` evenly spaced
+        values over ``lims``, then ``refinements`` rounds of the best value plus and minus a
+        halving offset), or ``prod num_action_samples[U_v]`` uniform random draws (the fallback,
+        and the baseline of the benchmark).
+    levels : int
+        *Semi-Lagrangian*: values per input on the coarse level (at least 2).
+    refinements : int
+        *Semi-Lagrangian*: offset rounds after the coarse level.
+    policy_tol : float
+        *Semi-Lagrangian*: the node has converged when an improvement changes no input by more than
+        ``policy_tol`` times its range and the evaluation met ``value_tol``.
+    exit_step : bool
+        *Semi-Lagrangian*: a step that would leave ``limits`` is shortened to where it leaves (its
+        chord cut at the box, ``h`` scaled alike, at least ``dt``) before the clip; with False the
+        whole step is taken and clipped, as the paper scheme does.
+    max_memory : int or None
+        Bytes a node may hold; ``None`` takes the memory available now. A node whose estimate
+        exceeds it is refused before it starts (``InsufficientMemory``).
     """
 
     num_points: tuple[int, ...]
@@ -61,6 +114,20 @@ class Settings:
     dtype: str = "float64"
     backend: str = "numpy"
     device: str = "cpu"
+    method: str = "semi_lagrangian"
+    h_max: float = 0.01
+    courant: float = 1.0
+    value_tol: float = 1e-6
+    max_sweeps: int = 100_000
+    evaluation: str = "gauss_seidel"
+    interpolation: str = "auto"
+    simplex_from: int = 5
+    improvement: str = "coordinate"
+    levels: int = 9
+    refinements: int = 5
+    policy_tol: float = 1e-3
+    max_memory: int | None = None
+    exit_step: bool = True
 
     def __post_init__(self) -> None:
         for name in ("num_points", "num_action_samples"):
@@ -72,7 +139,7 @@ class Settings:
             raise ValueError(f"num_points must be >= 2 for every state, got {list(self.num_points)}")
         if min(self.num_action_samples) < 1:
             raise ValueError(f"num_action_samples must be >= 1 for every input, got {list(self.num_action_samples)}")
-        for name in ("max_iter", "max_policy_iter", "stable_iterations", "chunk_bytes"):
+        for name in ("max_iter", "max_policy_iter", "stable_iterations", "chunk_bytes", "max_sweeps", "simplex_from"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -81,10 +148,23 @@ class Settings:
             if not float(self.gtol) > 0:
                 raise ValueError(f"gtol must be positive or None, got {self.gtol!r}")
             object.__setattr__(self, "gtol", float(self.gtol))
-        for name in ("u_max_tol", "u_mean_tol"):
-            if not float(getattr(self, name)) > 0:
+        for name in ("u_max_tol", "u_mean_tol", "h_max", "courant", "value_tol", "policy_tol"):
+            if isinstance(getattr(self, name), bool) or not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
             object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("levels", "refinements"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < (2 if name == "levels" else 0):
+                raise ValueError(f"{name} must be an integer >= {2 if name == 'levels' else 0}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.max_memory is not None:
+            if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
+                raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
+            object.__setattr__(self, "max_memory", int(self.max_memory))
+        for name, known in (("method", METHODS), ("interpolation", _INTERPOLATIONS),
+                            ("improvement", _IMPROVEMENTS), ("evaluation", _EVALUATIONS)):
+            if getattr(self, name) not in known:
+                raise ValueError(f"{name} must be one of {list(known)}, got {getattr(self, name)!r}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {list(_DTYPES)}, got {self.dtype!r}")
         if self.backend not in _BACKENDS:
@@ -154,8 +234,12 @@ class Settings:
 
     @classmethod
     def from_dict(cls, data: dict) -> "Settings":
-        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``.
+
+        Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
+        paper scheme's, and read as such.
+        """
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:
             raise TypeError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
-        return cls(**data)
+        return cls(**{"method": "paper", **data})

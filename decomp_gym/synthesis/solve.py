@@ -13,6 +13,7 @@ from ..tree import InputTree, Node, parse_tree
 from .dynamics import rk4_step
 from .policy import DecomposedPolicy
 from .policy_iteration import NodeRun, NodeSolution
+from .semi_lagrangian import SemiLagrangianRun, check_memory
 from .settings import Settings
 
 
@@ -69,7 +70,12 @@ def solve(
     workers: int = 1,
     **options,
 ) -> DecomposedPolicy:
-    """Compute the policies of a decomposition by modified policy iteration (SPEC section 4).
+    """Compute the policies of a decomposition by policy iteration on grids, child-first.
+
+    ``settings.method`` picks the solver: ``"semi_lagrangian"`` (the default; steps matched to the
+    grid, evaluation to a value tolerance, deterministic improvement, see
+    :mod:`~decomp_gym.synthesis.semi_lagrangian`) or ``"paper"`` (SPEC section 4's modified policy
+    iteration, unchanged).
 
     Parameters
     ----------
@@ -88,8 +94,8 @@ def solve(
         Called with a :class:`Progress` after every iteration of every node and once per finished node.
         It may raise ``KeyboardInterrupt`` to stop.
     batch_nodes : bool
-        Run the nodes whose descendants are solved in lockstep, sharing one dynamics call per
-        improvement (fewer, larger numpy calls on small grids). The result is the same either way.
+        Paper scheme: run the nodes whose descendants are solved in lockstep, sharing one dynamics
+        call per improvement (fewer, larger numpy calls on small grids). The result is the same either way.
     workers : int
         With more than 1, solve ready nodes in that many worker processes (one node per job);
         ``progress`` then hears only of finished nodes. The result is the same.
@@ -107,6 +113,9 @@ def solve(
         On ``KeyboardInterrupt``; its ``policy`` has the finished nodes (``complete`` is False).
     TypeError
         On an unknown option, or both ``seed`` and ``rng``.
+    InsufficientMemory
+        (a ``ValueError``) Before a node starts whose tables would not fit ``max_memory``; the nodes
+        finished before it are lost unless the caller solves again with a larger budget.
     """
     if isinstance(system, str):
         from ..systems import get_system
@@ -126,6 +135,8 @@ def solve(
     if rng is None:
         rng = np.random.default_rng(seed)
     order = tree.solve_order
+    if settings.method == "semi_lagrangian":
+        check_memory(system, order, settings)
     streams = dict(zip((id(n) for n in order), rng.spawn(len(order))))
     position = {id(n): i for i, n in enumerate(order)}
     done: dict[int, NodeSolution] = {}
@@ -142,11 +153,11 @@ def solve(
     try:
         if workers > 1:
             _parallel(system, order, settings, streams, done, report, int(workers))
-        elif batch_nodes:
+        elif batch_nodes and settings.method == "paper":
             _lockstep(system, order, settings, streams, done, report)
         else:
             for node in order:
-                run = NodeRun(system, node, _descendants(node, done), settings, streams[id(node)])
+                run = node_run(system, node, _descendants(node, done), settings, streams[id(node)])
                 while not run.iterate(lambda it, st, node=node: report(node, it, st, False)):
                     pass
                 done[id(node)] = sol = run.solution()
@@ -156,6 +167,12 @@ def solve(
             raise
         raise SolveInterrupted(partial()) from None
     return partial()
+
+
+def node_run(system: ControlProblem, node: Node, descendants, settings: Settings, rng: np.random.Generator):
+    """The iteration of one node by ``settings.method``: a :class:`NodeRun` or a :class:`SemiLagrangianRun`."""
+    kind = SemiLagrangianRun if settings.method == "semi_lagrangian" else NodeRun
+    return kind(system, node, descendants, settings, rng)
 
 
 def _descendants(node: Node, done: dict[int, NodeSolution]) -> list[NodeSolution]:
@@ -187,7 +204,7 @@ def _lockstep(system: ControlProblem, order, settings: Settings, streams, done: 
 
 
 def _solve_one(system: ControlProblem, node: Node, descendants, settings: Settings, rng) -> tuple[NodeSolution, int]:
-    run = NodeRun(system, node, descendants, settings, rng)
+    run = node_run(system, node, descendants, settings, rng)
     while not run.iterate():
         pass
     return run.solution(), run.stable

@@ -1,7 +1,8 @@
 """Bellman sweeps in PyTorch, for a GPU (``Settings(backend="torch", device="cuda")``).
 
-Only the policy evaluation runs here; the dynamics and the policy improvement stay in numpy (the
-systems' ``f`` is numpy code). The stencils live on the device and are updated row-wise when the
+Only the policy evaluation runs here (for either solver: :class:`TorchSweeps` for the paper scheme,
+:func:`evaluate_to_tolerance` for the semi-Lagrangian one); the dynamics and the policy improvement
+stay in numpy (the systems' ``f`` is numpy code). The stencils live on the device and are updated row-wise when the
 policy changes; the value crosses to the host once per evaluation. Same interface and, up to
 round-off, the same result as :class:`~decomp_gym.synthesis.sweeps.NumpySweeps`.
 """
@@ -66,3 +67,45 @@ class TorchSweeps:
                 break
             v = new
         return v.cpu().numpy(), done
+
+
+def evaluate_to_tolerance(index: np.ndarray, weight: np.ndarray, cost: np.ndarray, value: np.ndarray, rtol: float,
+                          max_sweeps: int, device: str = "cpu") -> tuple[np.ndarray, int, float]:
+    """Jacobi sweeps ``V <- c + P V`` on a torch device until a sweep changes no value by ``rtol * max|V|``.
+
+    The semi-Lagrangian solver's evaluation (:func:`~decomp_gym.synthesis.sl_kernels.evaluate`) on a
+    device: the stencils are copied over once per evaluation, the value comes back once.
+
+    Parameters
+    ----------
+    index : ndarray of int, shape (G, C)
+    weight : ndarray, shape (G, C)
+        Corner weights times the step's discount.
+    cost : ndarray, shape (G,)
+    value : ndarray, shape (G,)
+        Start value.
+    rtol : float
+    max_sweeps : int
+    device : str
+
+    Returns
+    -------
+    value : ndarray, shape (G,)
+        In ``weight``'s dtype.
+    sweeps : int
+    change : float
+        The last sweep's largest change relative to ``max|V|``.
+    """
+    sweeps = TorchSweeps(index, weight, cost, device=device)
+    torch = sweeps.torch
+    v = torch.as_tensor(np.ascontiguousarray(value, dtype=sweeps.dtype), device=sweeps.device)
+    change, done = float("inf"), max_sweeps
+    for sweep in range(1, max_sweeps + 1):
+        new = sweeps.apply(v)
+        scale = float(new.abs().max()) if new.numel() else 0.0
+        change = float((new - v).abs().max()) / scale if scale > 0 else 0.0
+        v = new
+        if not np.isfinite(change) or change < rtol:
+            done = sweep
+            break
+    return v.cpu().numpy(), done, change

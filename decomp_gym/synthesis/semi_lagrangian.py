@@ -1,0 +1,380 @@
+"""The scalable DP solver: semi-Lagrangian backups, evaluation to a tolerance, deterministic improvement.
+
+It approximates the same continuous-time discounted problem as SPEC section 4's scheme (a Markov
+chain approximation in the sense of Kushner & Dupuis, with the interpolation of Munos & Moore), on
+the same grids and subproblems (states outside ``X^_v`` held at the goal, inputs outside the subtree
+0, the descendants' inputs read from their tables at the grid node, the grid node nearest the goal
+fixed at value 0 and action ``u0``):
+
+- **Backup.** From grid node ``x`` with input ``u`` the state advances by one RK4 step of length
+  ``h(x, u) = courant * min_i spacing_i / |f_i(x, u)|`` (over the node's states), clipped to
+  ``[dt, h_max]``: about one cell, where the paper's step of ``dt`` moves a fraction of a percent of
+  one. The input is held over the step and the new state is clipped to ``limits``. The stage cost
+  is integrated by the trapezoid rule in the state, ``h (c_x(x) + c_x(x')) / 2 + h c_u(u)``, and
+  the value at ``x'`` is discounted by ``gamma ** (h / dt)``: the continuous rate ``-ln(gamma) / dt``
+  is unchanged, so is the problem.
+- **Evaluation.** ``V = c + P V`` with the stencils of the current policy stored (``C`` corners per
+  node), swept by Gauss-Seidel in place with alternating direction (or Jacobi) until a sweep
+  changes no value by ``value_tol * max|V|``.
+- **Improvement.** Input by input over the node's inputs, the others held: ``levels`` values evenly
+  spaced over ``lims``, then ``refinements`` rounds that try the best value plus and minus an offset
+  that halves each round (starting at half the level spacing), clipped to ``lims``. A node's action
+  changes only where the one-step value improves by more than ``value_tol * max|V|``. With
+  ``improvement="random"``, ``prod num_action_samples[U_v]`` uniform draws from the node's stream
+  replace the search (the fallback, and the benchmark's baseline).
+- **Convergence.** The node stops when an improvement moves no input by more than ``policy_tol`` of
+  its range (then ``converged`` is set if the evaluation met its tolerance), or after ``max_iter``.
+- **Interpolation.** Matrix-free (corners computed from coordinates): Kuhn-simplex (``d + 1``
+  corners) for nodes of ``simplex_from`` states or more, multilinear (``2**d``) below
+  (``interpolation`` forces either).
+
+Memory
+------
+A node of ``G`` grid nodes with ``C`` corners, ``k`` inputs and a ``w``-byte dtype holds
+``G * (C * (i + w) + 2 w + 8 k)`` bytes (``i`` = 4, or 8 for grids over 2**31 nodes: the stencils,
+cost, value and policy) plus the working chunks (about ``2 * chunk_bytes``). It is estimated before
+the node starts and refused (:class:`InsufficientMemory`) when over ``max_memory`` or, by default,
+the memory available.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..systems.problem import ControlProblem
+from ..tree import Node
+from . import sl_kernels
+from .grid import Grid
+from .policy_iteration import NodeSolution
+from .settings import Settings
+
+__all__ = ["InsufficientMemory", "SemiLagrangianRun", "available_memory", "check_memory", "node_memory"]
+
+
+class InsufficientMemory(ValueError):
+    """A node whose tables would not fit the memory budget (raised before the node starts)."""
+
+
+def available_memory() -> int:
+    """Bytes of memory available now (``MemAvailable`` of ``/proc/meminfo``, else the free pages)."""
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - platforms without sysconf
+        return 2**62
+
+
+def _simplex(settings: Settings, d: int) -> bool:
+    if settings.interpolation == "auto":
+        return d >= settings.simplex_from
+    return settings.interpolation == "simplex"
+
+
+def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
+    """Bytes a semi-Lagrangian node of ``G`` grid nodes over ``d`` states with ``k`` inputs needs."""
+    C = sl_kernels.corners(d, _simplex(settings, d))
+    w = np.dtype(settings.dtype).itemsize
+    i = 4 if G * C < 2**31 else 8
+    return int(G) * (C * (i + w) + 2 * w + 8 * k) + 2 * settings.chunk_bytes
+
+
+def check_memory(system: ControlProblem, nodes: Sequence[Node], settings: Settings, available: int | None = None) -> None:
+    """Refuse, before any node starts, a solve whose largest node would not fit.
+
+    Parameters
+    ----------
+    system : ControlProblem
+    nodes : sequence of Node
+    settings : Settings
+        Its ``max_memory`` is the budget; ``None`` takes ``available`` (by default :func:`available_memory`).
+    available : int, optional
+
+    Raises
+    ------
+    InsufficientMemory
+        Naming the first node over budget, the bytes it needs and has, and the settings to change.
+    """
+    have = settings.max_memory if settings.max_memory is not None else (available_memory() if available is None else available)
+    budget = "max_memory" if settings.max_memory is not None else "the available memory"
+    for node in nodes:
+        G = int(np.prod([settings.num_points[i] for i in node.subtree_states], dtype=np.int64))
+        need = node_memory(G, len(node.subtree_states), len(node.inputs), settings)
+        if need > have:
+            raise InsufficientMemory(
+                f"node {_label(system, node)} ({G} grid points) needs {_gb(need)} ({need} bytes), but {budget} is "
+                f"{_gb(have)} ({have} bytes); lower num_points (--num-points) or raise max_memory (--max-memory)"
+            )
+
+
+def _label(system: ControlProblem, node: Node) -> str:
+    inputs = ", ".join(system.input_names[j] for j in node.inputs)
+    states = ", ".join(system.state_names[i] for i in node.subtree_states)
+    return f"pi_{{{inputs}}}({states})"
+
+
+def _gb(size: float) -> str:
+    return f"{size / 1e9:.2f} GB"
+
+
+class SemiLagrangianRun:
+    """The semi-Lagrangian policy iteration of one node, with the interface of :class:`~.policy_iteration.NodeRun`.
+
+    Parameters
+    ----------
+    system : ControlProblem
+    node : Node
+        The node to solve; its descendants must be solved.
+    descendants : sequence of NodeSolution
+        The solutions of every strict descendant of ``node``.
+    settings : Settings
+    rng : numpy.random.Generator
+        Used only by ``improvement="random"``.
+
+    Raises
+    ------
+    InsufficientMemory
+        If the node's estimate (:func:`node_memory`) exceeds ``max_memory`` or the memory available.
+    """
+
+    def __init__(self, system: ControlProblem, node: Node, descendants: Sequence[NodeSolution], settings: Settings, rng: np.random.Generator) -> None:
+        start = time.perf_counter()
+        settings.check(system)
+        self.system, self.node, self.settings, self.rng = system, node, settings, rng
+        self.grid = grid = Grid.for_states(system.limits, np.array(settings.num_points), node.subtree_states)
+        self.dims = dims = list(grid.dims)
+        self.own = own = list(node.inputs)
+        below = sorted(set(node.subtree_inputs) - set(node.inputs))
+        covered = sorted(j for sol in descendants for j in sol.inputs)
+        if covered != below:
+            raise ValueError(f"node with inputs {own} needs solved tables for its descendants' inputs {below}, got {covered}")
+        G, d, k = grid.size, grid.ndim, len(own)
+        self.simplex = _simplex(settings, d)
+        check_memory(system, [node], settings)
+        self.dtype = dtype = np.dtype(settings.dtype)
+        self.descendants = [(sol, [dims.index(i) for i in sol.grid.dims]) for sol in descendants]
+        self.subtree_inputs = sorted(node.subtree_inputs)
+        self.free = np.zeros(system.n)
+        self.free[dims] = 1.0
+        self.Qv = system.Q[np.ix_(dims, dims)]
+        self.Rs = system.R[np.ix_(self.subtree_inputs, self.subtree_inputs)]
+        self.lo, self.hi = system.lims[own, 0], system.lims[own, 1]
+        self.span = self.hi - self.lo
+        self.u_start = np.clip(system.u0[own], self.lo, self.hi)
+        self.log_gamma = float(np.log(system.gamma))
+        self.goal = grid.nearest(system.goal[dims])
+        self.samples = int(np.prod([settings.num_action_samples[j] for j in own]))
+        width = self.samples if settings.improvement == "random" else max(settings.levels, 2)
+        n, m = system.n, system.m
+        per_sample = 8 * (20 * n + 4 * m + 4 * n * n + 16) + 16 * sl_kernels.corners(d, self.simplex)
+        self.rows_per_chunk = max(1, settings.chunk_bytes // (width * per_sample))
+        self.C = C = sl_kernels.corners(d, self.simplex)
+        itype = np.int32 if G * C < 2**31 else np.int64
+        self.index = np.empty((G, C), dtype=itype)
+        self.weight = np.empty((G, C), dtype=dtype)
+        self.cost = np.empty(G, dtype=dtype)
+        self.value = np.zeros(G, dtype=dtype)
+        self.policy = np.empty((G, k))
+        self.policy[:] = self.u_start
+        self.policy[self.goal] = system.u0[own]
+        for rows in self.chunks():
+            self._store(rows, *self._chunk(rows))
+        self.iteration = 0
+        self.stable = 0
+        self.total_sweeps = 0
+        self.converged = False
+        self.done = False
+        self.policy_change = np.inf
+        self.value_residual = np.inf
+        self.seconds = time.perf_counter() - start
+
+    # ---- the subproblem ----------------------------------------------------------------------------
+
+    def chunks(self) -> list[slice]:
+        """Row chunks of the improvement, each within ``chunk_bytes``."""
+        G, b = self.grid.size, self.rows_per_chunk
+        return [slice(s, min(G, s + b)) for s in range(0, G, b)]
+
+    def _chunk(self, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Grid coordinates ``(b, d)`` and the full input with the descendants' tables ``(b, m)`` of ``rows``."""
+        grid = self.grid
+        flat = np.arange(rows.start, rows.stop, dtype=np.int64)
+        sub = (flat[:, None] // grid.strides) % grid.num_points
+        points = grid.lower + sub * grid.spacing
+        base = np.zeros((flat.size, self.system.m))
+        for sol, pos in self.descendants:
+            base[:, list(sol.inputs)] = sol.policy[sub[:, pos] @ sol.grid.strides]
+        return points, base
+
+    def transition(self, points: np.ndarray, base: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One semi-Lagrangian backup from grid nodes ``points (b, d)`` with own actions ``(b, S, k)``.
+
+        Returns
+        -------
+        next : ndarray, shape (d, b*S)
+            The node's states after the step (clipped to ``limits``).
+        cost : ndarray, shape (b*S,)
+            The stage cost integrated over the step.
+        discount : ndarray, shape (b*S,)
+            ``gamma ** (h / dt)``.
+        """
+        system, s = self.system, self.settings
+        b, S, k = actions.shape
+        N = b * S
+        n = system.n
+        x = np.empty((n, N))
+        x[...] = system.goal[:, None]
+        x[self.dims] = np.repeat(points.T, S, axis=1)
+        u = np.repeat(base.T, S, axis=1)
+        u[self.own] = actions.reshape(N, k).T
+        X, U = x.T, u.T
+        free = self.free[:, None]
+        k1 = np.asarray(system.f(X, U)).T * free
+        speed = np.max(np.abs(k1[self.dims]) * (1.0 / self.grid.spacing)[:, None], axis=0)
+        with np.errstate(divide="ignore"):
+            h = np.clip(s.courant / speed, system.dt, s.h_max)
+        total = k1.copy()
+        stage = x + (0.5 * h) * k1
+        k = np.asarray(system.f(stage.T, U)).T * free
+        total += 2.0 * k
+        np.multiply(0.5 * h, k, out=stage)
+        stage += x
+        k = np.asarray(system.f(stage.T, U)).T * free
+        total += 2.0 * k
+        np.multiply(h, k, out=stage)
+        stage += x
+        total += np.asarray(system.f(stage.T, U)).T * free
+        total *= h / 6.0
+        total += x
+        lo, hi = system.limits[self.dims, 0][:, None], system.limits[self.dims, 1][:, None]
+        end, start = total[self.dims], x[self.dims]
+        if s.exit_step and (np.any(end < lo) or np.any(end > hi)):
+            # a step that leaves the box ends where it leaves (no less than dt), the chord shortened
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(end > hi, (hi - start) / (end - start), np.where(end < lo, (lo - start) / (end - start), 1.0))
+            share = np.clip(np.min(room, axis=0), np.minimum(1.0, system.dt / h), 1.0)
+            end = start + share * (end - start)
+            h = h * share
+        nxt = np.clip(end, lo, hi)
+        goal = system.goal[self.dims][:, None]
+        d0, d1 = x[self.dims] - goal, nxt - goal
+        du = u[self.subtree_inputs] - system.u0[self.subtree_inputs][:, None]
+        cx = 0.5 * (np.einsum("in,ij,jn->n", d0, self.Qv, d0) + np.einsum("in,ij,jn->n", d1, self.Qv, d1))
+        cost = h * (cx + np.einsum("in,ij,jn->n", du, self.Rs, du))
+        return nxt, cost, np.exp(h * (self.log_gamma / system.dt))
+
+    def q_values(self, points: np.ndarray, base: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """One-step values ``c + gamma**(h/dt) V(x')`` of own actions ``(b, S, k)``; returns ``(b, S)``."""
+        nxt, cost, disc = self.transition(points, base, actions)
+        grid = self.grid
+        out = np.empty(nxt.shape[1])
+        sl_kernels.interpolate(np.ascontiguousarray(nxt), grid.lower, 1.0 / grid.spacing, grid.num_points - 1,
+                               grid.strides, self.simplex, self.value, out)
+        return (cost + disc * out).reshape(actions.shape[:2])
+
+    def _store(self, rows: slice, points: np.ndarray, base: np.ndarray) -> None:
+        """Write the stencils and costs of the current policy at ``rows``."""
+        grid = self.grid
+        nxt, cost, disc = self.transition(points, base, self.policy[rows, None, :])
+        sl_kernels.stencils(np.ascontiguousarray(nxt), grid.lower, 1.0 / grid.spacing, grid.num_points - 1,
+                            grid.strides, self.simplex, disc, self.index[rows], self.weight[rows])
+        self.cost[rows] = cost
+        if rows.start <= self.goal < rows.stop:
+            self.weight[self.goal] = 0
+            self.cost[self.goal] = 0
+
+    # ---- policy iteration --------------------------------------------------------------------------
+
+    def evaluate(self) -> None:
+        """Evaluate the current policy to ``value_tol`` (warm-started from the last value)."""
+        start = time.perf_counter()
+        s = self.settings
+        if s.backend == "torch":
+            from .torch_backend import evaluate_to_tolerance
+
+            self.value, sweeps, change = evaluate_to_tolerance(self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device)
+        else:
+            sweeps, change = sl_kernels.evaluate(self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.evaluation == "gauss_seidel")
+        if not np.isfinite(change):
+            raise FloatingPointError(f"the value of node {_label(self.system, self.node)} is not finite; check the system's dynamics and costs")
+        self.total_sweeps += int(sweeps)
+        self.value_residual = float(change)
+        self.seconds += time.perf_counter() - start
+
+    def improve(self, rows: slice) -> float:
+        """Improve the policy at ``rows`` and store its stencils; returns the largest change relative to the range."""
+        start = time.perf_counter()
+        s = self.settings
+        points, base = self._chunk(rows)
+        old = self.policy[rows]
+        cur = old.copy()
+        q_cur = self.q_values(points, base, cur[:, None, :])[:, 0]
+        margin = s.value_tol * float(np.max(np.abs(self.value)))
+        b, k = cur.shape
+
+        def take(candidates: np.ndarray) -> None:
+            q = self.q_values(points, base, candidates)
+            best = np.argmin(q, axis=1)
+            q_best = q[np.arange(b), best]
+            better = q_best < q_cur - margin
+            cur[better] = candidates[better, best[better]]
+            q_cur[better] = q_best[better]
+
+        if s.improvement == "random":
+            take(self.lo + self.span * self.rng.random((b, self.samples, k)))
+        else:
+            for j in range(k):
+                cand = np.repeat(cur[:, None, :], s.levels, axis=1)
+                cand[:, :, j] = np.linspace(self.lo[j], self.hi[j], s.levels)
+                take(cand)
+                offset = self.span[j] / (s.levels - 1) / 2
+                for _ in range(s.refinements):
+                    cand = np.repeat(cur[:, None, :], 2, axis=1)
+                    cand[:, 0, j] = np.maximum(cur[:, j] - offset, self.lo[j])
+                    cand[:, 1, j] = np.minimum(cur[:, j] + offset, self.hi[j])
+                    take(cand)
+                    offset /= 2
+        if rows.start <= self.goal < rows.stop:
+            cur[self.goal - rows.start] = self.system.u0[self.own]
+        change = float(np.max(np.abs(cur - old) / self.span)) if b else 0.0
+        self.policy[rows] = cur
+        self._store(rows, points, base)
+        self.seconds += time.perf_counter() - start
+        return change
+
+    def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
+        """Evaluate, then improve every chunk; returns whether the node is done."""
+        self.evaluate()
+        self.policy_change = max((self.improve(rows) for rows in self.chunks()), default=0.0)
+        self.iteration += 1
+        self.stable = self.stable + 1 if self.policy_change <= self.settings.policy_tol else 0
+        self.done = self.stable > 0 or self.iteration >= self.settings.max_iter
+        if callback is not None:
+            callback(self.iteration, self.stable)
+        return self.done
+
+    def solution(self) -> NodeSolution:
+        """The tables, with the value evaluated for the final policy."""
+        self.evaluate()
+        self.converged = self.stable > 0 and self.value_residual < self.settings.value_tol
+        return NodeSolution(
+            inputs=tuple(self.own),
+            grid=self.grid,
+            policy=self.policy,
+            value=np.asarray(self.value, dtype=np.float64),
+            iterations=self.iteration,
+            sweeps=self.total_sweeps,
+            converged=self.converged,
+            seconds=self.seconds,
+            policy_change=float(self.policy_change),
+            value_residual=float(self.value_residual),
+        )
