@@ -677,3 +677,19 @@ def test_wrong_state_or_input_shape(name):
         p.f(p.goal, np.zeros((2, p.m - 1)))
     with pytest.raises(ValueError, match="x and u must have shapes"):
         p.jacobians(np.zeros(p.n - 1), p.u0)
+
+
+def test_compiled_quadcopter_matches_the_numpy_equations():
+    from decomp_gym.systems.quadcopter import PARAMETERS, quadcopter_dynamics
+
+    quad = get_system("quadcopter")
+    rng = np.random.default_rng(5)
+    wide = quad.limits * 1.5
+    x = rng.uniform(wide[:, 0], wide[:, 1], size=(2000, 10))
+    u = rng.uniform(quad.lims[:, 0], quad.lims[:, 1], size=(2000, 4))
+    ref = quadcopter_dynamics(x, u, **PARAMETERS)
+    np.testing.assert_allclose(quad.f(x, u), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    # the state-major layout of the DP, broadcasting, and complex input (the numpy equations)
+    np.testing.assert_allclose(quad.f(np.ascontiguousarray(x.T).T, u[0]), quadcopter_dynamics(x, u[0], **PARAMETERS), rtol=1e-12, atol=1e-10)
+    z = x[:5] + 1e-20j
+    assert np.iscomplexobj(quad.f(z, u[:5])) and np.allclose(quad.f(z, u[:5]).real, ref[:5])
