@@ -134,8 +134,9 @@ def test_new_solver_matches_the_paper_scheme_on_the_biped_ga_tree():
 @pytest.mark.slow
 def test_new_solver_matches_the_paper_scheme_on_the_joint_cartpole():
     cartpole = get_system("cartpole")
-    new, old = _closed_loop_agreement(cartpole, InputTree.undecomposed(4, 2), {"num_points": 13},
-                                      {"num_points": 13, "num_action_samples": 4, "max_iter": 40})
+    # 15^4: on 13^4 either solver leaves a start or so short of the cart's goal tolerance after 4 s
+    new, old = _closed_loop_agreement(cartpole, InputTree.undecomposed(4, 2), {"num_points": 15},
+                                      {"num_points": 15, "num_action_samples": 4, "max_iter": 40})
     assert new.success.sum() >= old.success.sum()
     both = new.success & old.success
     assert abs(new.costs[both].mean() / old.costs[both].mean() - 1) < 0.05

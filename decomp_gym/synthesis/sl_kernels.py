@@ -79,6 +79,15 @@ def _multilinear_row(x_t, i, lower, inv_spacing, last, strides, frac, index, wei
         size *= 2
 
 
+@njit(inline="always")
+def _row(x_t, i, lower, inv_spacing, last, strides, simplex, frac, order, index, weight):
+    """The stencil of point ``x_t[:, i]`` into row 0 of ``index`` and ``weight``."""
+    if simplex:
+        _simplex_row(x_t, i, lower, inv_spacing, last, strides, frac, order, index, weight, 0)
+    else:
+        _multilinear_row(x_t, i, lower, inv_spacing, last, strides, frac, index, weight, 0)
+
+
 @njit(cache=True, error_model="numpy")
 def stencils(x_t, lower, inv_spacing, last, strides, simplex, scale, index, weight):
     """Interpolation stencils of the points ``x_t (d, N)`` into ``index`` and ``weight`` (both ``(N, C)``).
@@ -112,10 +121,7 @@ def stencils(x_t, lower, inv_spacing, last, strides, simplex, scale, index, weig
     row_i = np.empty((1, C), dtype=np.int64)
     row_w = np.empty((1, C))
     for i in range(x_t.shape[1]):
-        if simplex:
-            _simplex_row(x_t, i, lower, inv_spacing, last, strides, frac, order, row_i, row_w, 0)
-        else:
-            _multilinear_row(x_t, i, lower, inv_spacing, last, strides, frac, row_i, row_w, 0)
+        _row(x_t, i, lower, inv_spacing, last, strides, simplex, frac, order, row_i, row_w)
         for c in range(C):
             index[i, c] = row_i[0, c]
             weight[i, c] = row_w[0, c] * scale[i]
@@ -134,10 +140,7 @@ def interpolate(x_t, lower, inv_spacing, last, strides, simplex, table, out):
     row_i = np.empty((1, C), dtype=np.int64)
     row_w = np.empty((1, C))
     for i in range(x_t.shape[1]):
-        if simplex:
-            _simplex_row(x_t, i, lower, inv_spacing, last, strides, frac, order, row_i, row_w, 0)
-        else:
-            _multilinear_row(x_t, i, lower, inv_spacing, last, strides, frac, row_i, row_w, 0)
+        _row(x_t, i, lower, inv_spacing, last, strides, simplex, frac, order, row_i, row_w)
         total = 0.0
         for c in range(C):
             total += row_w[0, c] * table[row_i[0, c]]
