@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import load_system, read_tree
+from .common import byte_size, load_system, positive_float, read_tree
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
@@ -39,10 +39,15 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
         "solve",
         help="compute a decomposition's policies by dynamic programming",
         description=(
-            "Compute the lookup-table policies of a decomposition by modified policy iteration (SPEC section 4),\n"
-            "child-first, and save them as a .npz policy file. TREE is JSON, the paper's notation, a file holding\n"
-            "either, or 'joint' for the undecomposed (joint optimal) policy. Ctrl-C saves the finished nodes in\n"
-            "a file marked incomplete.\n\n"
+            "Compute the lookup-table policies of a decomposition by policy iteration on grids, child-first,\n"
+            "and save them as a .npz policy file. TREE is JSON, the paper's notation, a file holding either, or\n"
+            "'joint' for the undecomposed (joint optimal) policy. Ctrl-C saves the finished nodes in a file\n"
+            "marked incomplete.\n\n"
+            "--method semi_lagrangian (the default) steps about one cell per backup, evaluates to --value-tol and\n"
+            "minimises each input deterministically; --method paper is SPEC section 4's scheme (--samples,\n"
+            "--max-policy-iter and --gtol apply to it). Each node reports its iterations, sweeps, last policy\n"
+            "change and value residual, and whether it converged. A node that would not fit --max-memory (by\n"
+            "default the memory available) is refused before anything starts.\n\n"
             "example: decomp-gym solve biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]'\n"
             "example: decomp-gym solve cartpole joint --num-points 17 --max-iter 100 --out cartpole.npz"
         ),
@@ -57,6 +62,12 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
     p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
     p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
+    p.add_argument("--method", choices=["semi_lagrangian", "paper"], help="DP solver (default: semi_lagrangian)")
+    p.add_argument("--max-memory", type=byte_size, metavar="SIZE", help="memory a node may use, e.g. 8G (default: the memory available)")
+    p.add_argument("--h-max", type=positive_float, metavar="SECONDS", help="semi-Lagrangian: longest backup step (default: 0.01)")
+    p.add_argument("--value-tol", type=positive_float, metavar="TOL", help="semi-Lagrangian: relative evaluation tolerance (default: 1e-6)")
+    p.add_argument("--interpolation", choices=["auto", "simplex", "multilinear"], help="semi-Lagrangian: value interpolation (default: auto)")
+    p.add_argument("--improvement", choices=["coordinate", "random"], help="semi-Lagrangian: deterministic search or random draws (default: coordinate)")
     p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
     p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
     p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
@@ -75,12 +86,21 @@ def _solve_options(args, system) -> dict:
             if len(value) not in (1, size):
                 raise ValueError(f"--{flag.replace('_', '-')} takes 1 or {size} values for {system.name}, got {len(value)}")
             options[key] = value[0] if len(value) == 1 else tuple(value)
-    for key in ("max_iter", "max_policy_iter", "dtype", "backend", "device"):
+    for key in ("max_iter", "max_policy_iter", "dtype", "backend", "device", "method", "max_memory", "h_max", "value_tol",
+                "interpolation", "improvement"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     if args.gtol is not None:
         options["gtol"] = _gtol(args.gtol)
     return options
+
+
+def _state_of(node) -> str:
+    """``converged`` or ``NOT converged``, with the last policy change and value residual where known."""
+    get = node.get if isinstance(node, dict) else lambda key: getattr(node, key)
+    figures = [f"{label} {value:.2g}" for label, value in (("policy change", get("policy_change")), ("residual", get("value_residual")))
+               if value is not None and np.isfinite(value)]
+    return ("converged" if get("converged") else "NOT converged") + (f": {', '.join(figures)}" if figures else "")
 
 
 class _Bar:
@@ -102,8 +122,8 @@ class _Bar:
         name = ",".join(self.system.input_names[j] for j in event.node.inputs)
         if event.finished:
             self.running.pop(event.index, None)
-            state = "converged" if event.solution.converged else "max_iter"
-            self.tqdm.write(f"  pi_{{{name}}}: {event.iteration} iterations, {event.solution.seconds:.2f} s ({state})", file=sys.stderr)
+            sol = event.solution
+            self.tqdm.write(f"  pi_{{{name}}}: {event.iteration} iterations, {sol.sweeps} sweeps, {sol.seconds:.2f} s ({_state_of(sol)})", file=sys.stderr)
             self.tqdm.update(1)
         else:
             self.running[event.index] = f"{name} {event.iteration}/{event.max_iter}"
@@ -146,7 +166,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     else:
         print(f"{tree.notation(system) if tree.is_decomposition else 'joint (undecomposed)'}")
         for row in policy.summary():
-            print(f"  pi_{{{', '.join(row['inputs'])}}}({', '.join(row['states'])}): {row['grid_points']} points, {row['iterations']} iterations, {row['sweeps']} sweeps, {row['seconds']:.2f} s{'' if row['converged'] else ' (max_iter)'}")
+            print(f"  pi_{{{', '.join(row['inputs'])}}}({', '.join(row['states'])}): {row['grid_points']} points, {row['iterations']} iterations, "
+                  f"{row['sweeps']} sweeps, {row['seconds']:.2f} s, {_state_of(row)}")
         print(f"total {wall:.2f} s, {policy.num_parameters} parameters -> {out}")
     return 0
 

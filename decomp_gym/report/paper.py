@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["EXHAUSTIVE_FULL", "EXHAUSTIVE_QUICK", "MANIP_COARSE", "PAPER_DP_SECONDS", "PAPER_TABLE_II", "PAPER_TREES", "QUAD_COARSE", "QUICK_SECONDS", "ROBOTS"]
+__all__ = ["EXHAUSTIVE_FULL", "EXHAUSTIVE_QUICK", "MANIP_COARSE", "PAPER_DP_SECONDS", "PAPER_TABLE_II", "PAPER_TREES", "QUAD_FULL", "QUAD_QUICK", "QUICK_SECONDS", "ROBOTS"]
 
 #: The paper's decompositions (tables III-V; SPEC section 6 for the quadcopter heuristic), by system and label.
 #: The quadcopter "Pareto" row lists ``pi_T`` under both ``F_phi`` and ``F_theta``; a tree node has one
@@ -48,4 +48,7 @@ EXHAUSTIVE_FULL = ("cartpole", "biped", "manipulator", "quadcopter")
 
 #: Coarse DP settings of the closed-loop studies (the coupled manipulator tree's 4-D nodes need them on a CPU).
 MANIP_COARSE = {"num_points": [9, 9, 9, 9, 7, 7, 7, 7], "num_action_samples": [6, 4, 3, 2], "max_policy_iter": 100, "gtol": None}
-QUAD_COARSE = {"num_action_samples": 10, "max_policy_iter": 200}
+#: The quadcopter's semi-Lagrangian DP: its cells are large against its speeds, so steps up to 50 ms;
+#: --quick solves the Pareto tree on a coarse grid (the 8-D node on 4 points per state).
+QUAD_FULL = {"h_max": 0.05}
+QUAD_QUICK = {"h_max": 0.05, "num_points": [4, 4, 4, 35, 4, 4, 4, 4, 4, 35]}

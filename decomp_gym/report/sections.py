@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import markdown as md
-from .paper import EXHAUSTIVE_FULL, EXHAUSTIVE_QUICK, MANIP_COARSE, PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUAD_COARSE, ROBOTS
+from .paper import EXHAUSTIVE_FULL, EXHAUSTIVE_QUICK, MANIP_COARSE, PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUAD_FULL, QUAD_QUICK, ROBOTS
 
 if TYPE_CHECKING:
     from . import Config, Context
@@ -219,8 +219,15 @@ def dp_settings(system, quick: bool) -> dict:
     return {"max_iter": min(200, int(system.max_iter))} if quick else {}
 
 
+def _iterations(policy) -> str:
+    return ", ".join(f"{s['iterations']}{'' if s['converged'] else '*'}" for s in policy.summary())
+
+
 def section_dp(ctx: Context) -> str:
-    """DP time on this CPU for the GA decompositions of the biped and the manipulator, beside the paper's."""
+    """DP time on this CPU for the GA decompositions of the biped and the manipulator, beside the paper's.
+
+    Both solvers run: the semi-Lagrangian one (the default) and the paper's scheme (``method="paper"``).
+    """
     try:
         from decomp_gym.synthesis import solve
     except Exception as exc:  # noqa: BLE001 - another helper's module; its absence only drops this section
@@ -230,25 +237,30 @@ def section_dp(ctx: Context) -> str:
     for name in ("biped", "manipulator"):
         system = _system(name)
         tree, _ = _score(system, PAPER_TREES[name]["GA"][0])
-        options = dp_settings(system, cfg.quick)
-        ctx.say(f"DP: {name} GA decomposition ({options or 'default settings'})")
-        start = time.perf_counter()
-        try:
-            policy = solve(system, tree, seed=cfg.seed, **options)
-        except Exception as exc:  # noqa: BLE001 - report the failure in the row
-            rows.append([name, md.code(tree.notation(system)), "-", f"failed: {type(exc).__name__}: {exc}", f"{PAPER_DP_SECONDS[name]:g}", "-"])
-            continue
-        wall = time.perf_counter() - start
-        ctx.policies[name] = policy
-        iters = ", ".join(f"{s['iterations']}{'' if s['converged'] else '*'}" for s in policy.summary())
-        grid = "system grid" + (f", max_iter {options['max_iter']} (quick: fewer iterations)" if options else f", max_iter {system.max_iter}")
-        rows.append([name, md.code(tree.notation(system)), grid, f"{wall:.2f}", f"{PAPER_DP_SECONDS[name]:g}", iters])
-    rows.append(["quadcopter", md.code(PAPER_TREES["quadcopter"]["GA"][0]), "-", "not run: 14.8 M-entry tables, hours on a CPU", f"{PAPER_DP_SECONDS['quadcopter']:g}", "-"])
-    body = f"{_mode(cfg)}. Modified policy iteration (SPEC section 4) on this machine's CPU ({os.cpu_count()} cores, numpy), one process; "
-    body += "the paper's times are MATLAB on an RTX 2080 Ti.\n\n"
-    body += md.table(["system", "GA decomposition", "settings", "our DP time (s)", "paper (s)", "iterations per node (* = not converged)"], rows)
+        for method in ("semi_lagrangian", "paper"):
+            options = {**(dp_settings(system, cfg.quick) if method == "paper" else {}), "method": method}
+            ctx.say(f"DP: {name} GA decomposition, {method} ({options})")
+            start = time.perf_counter()
+            try:
+                policy = solve(system, tree, seed=cfg.seed, **options)
+            except Exception as exc:  # noqa: BLE001 - report the failure in the row
+                rows.append([name, md.code(tree.notation(system)), method, "-", f"failed: {type(exc).__name__}: {exc}", f"{PAPER_DP_SECONDS[name]:g}", "-"])
+                continue
+            wall = time.perf_counter() - start
+            if method == "semi_lagrangian":
+                ctx.policies[name] = policy
+                grid = "system grid"
+            else:
+                cap = options.get("max_iter", system.max_iter)
+                grid = f"system grid, max_iter {cap}" + (" (quick: fewer iterations)" if "max_iter" in options else "")
+            rows.append([name, md.code(tree.notation(system)), method, grid, f"{wall:.2f}", f"{PAPER_DP_SECONDS[name]:g}", _iterations(policy)])
+    rows.append(["quadcopter", md.code(PAPER_TREES["quadcopter"]["GA"][0]), "-", "-", "see the quadcopter's closed-loop section (Pareto tree)", f"{PAPER_DP_SECONDS['quadcopter']:g}", "-"])
+    body = f"{_mode(cfg)}. On this machine's CPU ({os.cpu_count()} cores), one process: the semi-Lagrangian DP (the default: "
+    body += "steps of about one cell, evaluation to a relative value tolerance of 1e-6, deterministic minimisation per input) "
+    body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti.\n\n"
+    body += md.table(["system", "GA decomposition", "solver", "settings", "our DP time (s)", "paper (s)", "iterations per node (* = not converged)"], rows)
     if cfg.quick:
-        body += "\n**Quick run:** the iteration cap is lowered, so these times are lower bounds of a converged solve.\n"
+        body += "\n**Quick run:** the paper scheme's iteration cap is lowered, so its times are lower bounds of a converged solve.\n"
     return body
 
 
@@ -262,15 +274,17 @@ def section_manipulator_loop(ctx: Context) -> str:
 
     cfg = ctx.config
     system = _system("manipulator")
-    options = {**MANIP_COARSE, "max_iter": 40 if cfg.quick else 120}
+    # the full run solves both trees on the paper's grids; --quick on a coarse one
+    options = {"num_points": MANIP_COARSE["num_points"]} if cfg.quick else {}
+    tag = "coarse" if cfg.quick else "system grid"
     policies, times = {}, {}
     for label in ("GA", "MCTS"):
         tree, _ = _score(system, PAPER_TREES["manipulator"][label][0])
-        ctx.say(f"closed loop: solving the manipulator's {label} decomposition on a coarse grid")
+        ctx.say(f"closed loop: solving the manipulator's {label} decomposition ({tag})")
         start = time.perf_counter()
-        policies[f"{label} (coarse)"] = solve(system, tree, seed=cfg.seed, **options)
+        policies[f"{label} ({tag})"] = solve(system, tree, seed=cfg.seed, **options)
         times[label] = time.perf_counter() - start
-    if "manipulator" in ctx.policies:
+    if "manipulator" in ctx.policies and cfg.quick:
         policies["GA (system grid)"] = ctx.policies["manipulator"]
     policies["LQR (joint)"] = cl.lqr_policy(system)
     x0s = np.array([[np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0], [np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0]])
@@ -280,7 +294,7 @@ def section_manipulator_loop(ctx: Context) -> str:
         for k in range(len(x0s)):
             trajs[f"{label} #{k + 1}"] = runs.trajectory(k)
     cl.plot_trajectories(trajs, system, ctx.out / "manipulator_trajectories.png", title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)")
-    X = cl.sample_states(system, 32 if cfg.quick else 96, cfg.seed, "state_bounds")
+    X = cl.sample_states(system, 32 if cfg.quick else 200, cfg.seed, "state_bounds")
     rows = []
     for label, pol in policies.items():
         runs = cl.simulate(pol, X, system, record=False)
@@ -289,46 +303,55 @@ def section_manipulator_loop(ctx: Context) -> str:
     points = 9 if cfg.quick else 15
     slices = {label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points) for label, pol in policies.items() if "LQR" not in label}
     cl.plot_basin(slices, system, ctx.out / "manipulator_basins.png", title="manipulator: basin over (theta_1, theta_2), the rest at the goal")
-    grid = f"coarse grid (9 points per angle, 7 per rate), samples {MANIP_COARSE['num_action_samples']}, max_iter {options['max_iter']}, every sweep run"
-    body = f"{_mode(cfg)}. Both decompositions solved on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
+    grid = "coarse grid (9 points per angle, 7 per rate)" if cfg.quick else "system grid (the paper's)"
+    body = f"{_mode(cfg)}. Both decompositions solved by the semi-Lagrangian DP on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
     body += "The paper: the decentralised policy swings up, the coupled one (lower err_lqr) diverges under the input limits.\n\n"
     body += md.image("manipulator_trajectories.png", "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR")
     body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)", "success if runs may leave the limits", "mean cost"], rows)
-    body += "\nGA (system grid) is the policy of the compute-time section (the system's grid"
-    body += ", fewer iterations in --quick)" if cfg.quick else ")"
-    body += "; the joint LQR is unconstrained by the grid but clipped to the input limits.\n"
+    if cfg.quick:
+        body += "\nGA (system grid) is the policy of the compute-time section."
+    body += " The joint LQR is unconstrained by the grid but clipped to the input limits.\n"
     body += "\n" + md.image("manipulator_basins.png", f"Manipulator: basin of attraction over (theta_1, theta_2), {points}x{points} grid")
     return body
 
 
 def section_quadcopter_loop(ctx: Context) -> str:
-    """The quadcopter: the heuristic decomposition against the joint LQR, trajectories and basins."""
+    """The quadcopter: the Pareto tree (the certified optimum) and the heuristic against the joint LQR."""
     from decomp_gym import closedloop as cl
     from decomp_gym.synthesis import solve
 
     cfg = ctx.config
     system = _system("quadcopter")
-    options = {**QUAD_COARSE, "max_iter": 60 if cfg.quick else 200}
-    tree, est = _score(system, PAPER_TREES["quadcopter"]["Heuristic"][0])
-    ctx.say("closed loop: solving the quadcopter heuristic")
-    start = time.perf_counter()
-    heuristic = solve(system, tree, seed=cfg.seed, **options)
-    seconds = time.perf_counter() - start
+    policies, notes = {}, []
+    for label in ("Pareto", "Heuristic"):
+        tree, est = _score(system, PAPER_TREES["quadcopter"][label][0])
+        # the heuristic's nodes are small: the system grid always; the Pareto tree's 8-D node is coarse in --quick
+        options = dict(QUAD_QUICK) if (cfg.quick and label == "Pareto") else dict(QUAD_FULL)
+        ctx.say(f"closed loop: solving the quadcopter's {label} tree ({options})")
+        start = time.perf_counter()
+        policies[f"{label} (DP)"] = policy = solve(system, tree, seed=cfg.seed, **options)
+        seconds = time.perf_counter() - start
+        grid = "coarse grid " + str(list(options["num_points"])) if "num_points" in options else "system grid (the paper's)"
+        notes.append(f"{label} {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
+                     f"{seconds:.1f} s, iterations per node {_iterations(policy)}")
     lqr = cl.lqr_policy(system)
+    policies["LQR (joint)"] = lqr
     x0 = np.array([1.2, 0.4, -0.3, 0.3, 0.5, -0.5, 0.3, 0.2, -0.2, 0.1])
-    trajs = {"heuristic (DP)": cl.simulate_one(heuristic, x0, system, stop_outside_limits=False), "LQR (joint)": cl.simulate_one(lqr, x0, system)}
+    trajs = {label: cl.simulate_one(pol, x0, system, stop_outside_limits="LQR" in label) for label, pol in policies.items()}
     cl.plot_trajectories(trajs, system, ctx.out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start")
-    X = cl.sample_states(system, 24 if cfg.quick else 64, cfg.seed, "state_bounds")
+    X = cl.sample_states(system, 24 if cfg.quick else 200, cfg.seed, "state_bounds")
+    X = np.clip(X, system.limits[:, 0], system.limits[:, 1])
     rows = []
-    for label, pol in (("heuristic (DP)", heuristic), ("LQR (joint)", lqr)):
-        runs = cl.simulate(pol, X, system, record=False)
+    for label, pol in policies.items():
+        runs = cl.simulate(pol, X, system, record=False, dt=1e-3)
         rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{np.mean(runs.costs):.4g}"])
     points = 9 if cfg.quick else 13
-    sl = {label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]]) for label, pol in (("heuristic", heuristic), ("LQR", lqr))}
+    sl = {label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]]) for label, pol in policies.items()}
     cl.plot_basin(sl, system, ctx.out / "quadcopter_basins.png", title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal")
-    body = f"{_mode(cfg)}. The heuristic {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}) solved by DP with action samples 10, max_iter {options['max_iter']} on the system grid ({seconds:.1f} s); analytic model, 4 s.\n"
-    body += "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest.\n\n"
-    body += md.image("quadcopter_trajectories.png", "Quadcopter: the heuristic decomposition vs the joint LQR")
-    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds", "left the limits", "mean cost"], rows)
+    body = f"{_mode(cfg)}. Solved by the semi-Lagrangian DP: " + "; ".join(notes) + ". Analytic model, inputs held 1 ms, 4 s.\n"
+    body += "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest; the Pareto tree "
+    body += "(here the certified optimum, T -> F_phi -> F_theta beside F_psi) is the decomposition worth its policy.\n\n"
+    body += md.image("quadcopter_trajectories.png", "Quadcopter: the Pareto and heuristic decompositions vs the joint LQR")
+    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds (clipped to limits)", "left the limits", "mean cost"], rows)
     body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
     return body
