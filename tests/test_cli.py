@@ -54,6 +54,10 @@ USER_ERRORS = {
     "rollout-file": (["rollout", "cartpole", "--policy", "{missing}"], "no policy file"),
     "basin-file": (["basin", "cartpole", "--policy", "{missing}"], "no policy file"),
     "render-state": (["render", "cartpole", "--state", "[1, 2"], "JSON"),
+    # a node over the memory budget is refused before anything starts, naming the flag
+    "solve-memory": (["solve", "quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi, F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx)]",
+                      "--max-memory", "1G", "--quiet"], "--max-memory"),
+    "solve-memory-unit": (["solve", "cartpole", "joint", "--max-memory", "12X", "--quiet"], "memory size"),
 }
 
 

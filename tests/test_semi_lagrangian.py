@@ -230,3 +230,29 @@ def test_one_node_run_exposes_its_transition():
     assert h[0] == pytest.approx(0.05) and nxt[0, 0] == pytest.approx(0.05, rel=0.02)
     # from the goal nothing moves: the longest step, no cost
     assert h[1] == pytest.approx(0.05) and cost[1] == 0 and np.all(nxt[:, 1] == 0)
+
+
+def test_large_nodes_are_coarsened_and_read_their_descendants_by_interpolation(tmp_path):
+    biped = get_system("biped")
+    full = solve(biped, BIPED_GA, max_iter=3)
+    capped = solve(biped, BIPED_GA, max_iter=3, max_node_points=150)
+    for a, b in zip(full.solutions, capped.solutions):
+        assert b.grid.size <= 150 and b.grid.dims == a.grid.dims
+        if a.grid.size <= 150:
+            assert b.grid.size == a.grid.size
+        else:
+            # the largest count loses two points at a time: odd counts keep the middle node
+            assert b.grid.size < a.grid.size and np.all(b.grid.num_points % 2 == a.grid.num_points % 2)
+    # F_r (l_r, dz) is coarsened while its child tau_l (l_r) is not: the child's table is interpolated
+    F_r = capped.solution_for("F_r")
+    assert tuple(F_r.grid.num_points) == (11, 13) and capped.solution_for("tau_l").grid.size == 13
+    child = capped.solution_for("tau_l")
+    node = parse_tree(BIPED_GA, biped).node_of_input(biped.input_index("F_r"))
+    run = SemiLagrangianRun(biped, node, [child], capped.settings, np.random.default_rng(0))
+    points, base = run._chunk(slice(0, run.grid.size))
+    expected = np.interp(points[:, 0], child.grid.axes()[0], child.policy[:, 0])
+    assert np.allclose(base[:, biped.input_index("tau_l")], expected)
+    loaded = DecomposedPolicy.load(capped.save(tmp_path / "capped.npz"))
+    x = sample_states(biped, 50, np.random.default_rng(1))
+    assert np.array_equal(loaded(x), capped(x))
+    assert Settings.for_system(biped, method="paper", max_node_points=10).node_points((0, 1)) == (13, 13)

@@ -61,6 +61,13 @@ class Grid:
         num_points = np.asarray(num_points)
         return cls(dims, limits[list(dims), 0], limits[list(dims), 1], num_points[list(dims)])
 
+    @classmethod
+    def for_node(cls, limits: np.ndarray, settings, dims) -> "Grid":
+        """The grid of a node over the states ``dims`` under :class:`~.settings.Settings` (its :meth:`~.settings.Settings.node_points`)."""
+        dims = tuple(sorted(int(i) for i in dims))
+        limits = np.asarray(limits, dtype=float)
+        return cls(dims, limits[list(dims), 0], limits[list(dims), 1], np.array(settings.node_points(dims)))
+
     @property
     def ndim(self) -> int:
         """Number of states ``d``."""

@@ -214,7 +214,7 @@ class DecomposedPolicy:
             for i, info in enumerate(header["nodes"]):
                 inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
                 dims = tuple(sorted(system.state_index(name) for name in info["states"]))
-                grid = Grid.for_states(system.limits, np.array(settings.num_points), dims)
+                grid = Grid.for_node(system.limits, settings, dims)
                 try:
                     policy, value = data[f"policy_{i}"], data[f"value_{i}"]
                 except KeyError:

@@ -107,7 +107,7 @@ def check_memory(system: ControlProblem, nodes: Sequence[Node], settings: Settin
     have = settings.max_memory if settings.max_memory is not None else (available_memory() if available is None else available)
     budget = "max_memory" if settings.max_memory is not None else "the available memory"
     for node in nodes:
-        G = int(np.prod([settings.num_points[i] for i in node.subtree_states], dtype=np.int64))
+        G = int(np.prod(settings.node_points(node.subtree_states), dtype=np.int64))
         need = node_memory(G, len(node.subtree_states), len(node.inputs), settings)
         if need > have:
             raise InsufficientMemory(
@@ -150,7 +150,7 @@ class SemiLagrangianRun:
         start = time.perf_counter()
         settings.check(system)
         self.system, self.node, self.settings, self.rng = system, node, settings, rng
-        self.grid = grid = Grid.for_states(system.limits, np.array(settings.num_points), node.subtree_states)
+        self.grid = grid = Grid.for_node(system.limits, settings, node.subtree_states)
         self.dims = dims = list(grid.dims)
         self.own = own = list(node.inputs)
         below = sorted(set(node.subtree_inputs) - set(node.inputs))
@@ -161,10 +161,11 @@ class SemiLagrangianRun:
         self.simplex = _simplex(settings, d)
         check_memory(system, [node], settings)
         self.dtype = dtype = np.dtype(settings.dtype)
-        self.descendants = [(sol, [dims.index(i) for i in sol.grid.dims]) for sol in descendants]
+        # a descendant's table is read at the projection of each node when the grids share their axes, else interpolated
+        self.descendants = [(sol, [dims.index(i) for i in sol.grid.dims],
+                             bool(np.array_equal(sol.grid.num_points, grid.num_points[[dims.index(i) for i in sol.grid.dims]])))
+                            for sol in descendants]
         self.subtree_inputs = sorted(node.subtree_inputs)
-        self.free = np.zeros(system.n)
-        self.free[dims] = 1.0
         self.Qv = system.Q[np.ix_(dims, dims)]
         self.Rs = system.R[np.ix_(self.subtree_inputs, self.subtree_inputs)]
         self.lo, self.hi = system.lims[own, 0], system.lims[own, 1]
@@ -211,8 +212,12 @@ class SemiLagrangianRun:
         sub = (flat[:, None] // grid.strides) % grid.num_points
         points = grid.lower + sub * grid.spacing
         base = np.zeros((flat.size, self.system.m))
-        for sol, pos in self.descendants:
-            base[:, list(sol.inputs)] = sol.policy[sub[:, pos] @ sol.grid.strides]
+        for sol, pos, same in self.descendants:
+            if same:
+                base[:, list(sol.inputs)] = sol.policy[sub[:, pos] @ sol.grid.strides]
+            else:
+                lims = self.system.lims[list(sol.inputs)]
+                base[:, list(sol.inputs)] = np.clip(sol.grid.interpolate(sol.policy, points[:, pos]), lims[:, 0], lims[:, 1])
         return points, base
 
     def transition(self, points: np.ndarray, base: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,7 +232,7 @@ class SemiLagrangianRun:
         discount : ndarray, shape (b*S,)
             ``gamma ** (h / dt)``.
         """
-        system, s = self.system, self.settings
+        system, s, dims = self.system, self.settings, self.dims
         b, S, k = actions.shape
         N = b * S
         n = system.n
@@ -237,26 +242,24 @@ class SemiLagrangianRun:
         u = np.repeat(base.T, S, axis=1)
         u[self.own] = actions.reshape(N, k).T
         X, U = x.T, u.T
-        free = self.free[:, None]
-        k1 = np.asarray(system.f(X, U)).T * free
-        speed = np.max(np.abs(k1[self.dims]) * (1.0 / self.grid.spacing)[:, None], axis=0)
+        # only the node's states move: the stages update those rows, the others stay at the goal
+        start = x[dims]
+        rate = np.asarray(system.f(X, U)).T[dims]
+        speed = np.max(np.abs(rate) * (1.0 / self.grid.spacing)[:, None], axis=0)
         with np.errstate(divide="ignore"):
             h = np.clip(s.courant / speed, system.dt, s.h_max)
-        total = k1.copy()
-        stage = x + (0.5 * h) * k1
-        k = np.asarray(system.f(stage.T, U)).T * free
-        total += 2.0 * k
-        np.multiply(0.5 * h, k, out=stage)
-        stage += x
-        k = np.asarray(system.f(stage.T, U)).T * free
-        total += 2.0 * k
-        np.multiply(h, k, out=stage)
-        stage += x
-        total += np.asarray(system.f(stage.T, U)).T * free
+        stage = x.copy()
+        total = rate.copy()
+        for scale, weight in ((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+            np.multiply(scale * h, rate, out=rate)
+            rate += start
+            stage[dims] = rate
+            rate = np.asarray(system.f(stage.T, U)).T[dims]
+            total += weight * rate
         total *= h / 6.0
-        total += x
+        total += start
         lo, hi = system.limits[self.dims, 0][:, None], system.limits[self.dims, 1][:, None]
-        end, start = total[self.dims], x[self.dims]
+        end = total
         if s.exit_step and (np.any(end < lo) or np.any(end > hi)):
             # a step that leaves the box ends where it leaves (no less than dt), the chord shortened
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -97,6 +97,11 @@ class Settings:
         *Semi-Lagrangian*: a step that would leave ``limits`` is shortened to where it leaves (its
         chord cut at the box, ``h`` scaled alike, at least ``dt``) before the clip; with False the
         whole step is taken and clipped, as the paper scheme does.
+    max_node_points : int or None
+        *Semi-Lagrangian*: grid points a node may have; a larger node's grid is coarsened, the
+        largest per-state count first, two points at a time (so odd counts keep their middle node)
+        down to 3, until it fits (:meth:`node_points`). Smaller nodes keep ``num_points``; a
+        parent reads its descendants' tables by multilinear interpolation where their grids differ.
     max_memory : int or None
         Bytes a node may hold; ``None`` takes the memory available now. A node whose estimate
         exceeds it is refused before it starts (``InsufficientMemory``).
@@ -128,6 +133,7 @@ class Settings:
     policy_tol: float = 1e-3
     max_memory: int | None = None
     exit_step: bool = True
+    max_node_points: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("num_points", "num_action_samples"):
@@ -157,6 +163,10 @@ class Settings:
             if isinstance(value, bool) or int(value) != value or value < (2 if name == "levels" else 0):
                 raise ValueError(f"{name} must be an integer >= {2 if name == 'levels' else 0}, got {value!r}")
             object.__setattr__(self, name, int(value))
+        if self.max_node_points is not None:
+            if isinstance(self.max_node_points, bool) or int(self.max_node_points) != self.max_node_points or self.max_node_points < 1:
+                raise ValueError(f"max_node_points must be a positive integer or None, got {self.max_node_points!r}")
+            object.__setattr__(self, "max_node_points", int(self.max_node_points))
         if self.max_memory is not None:
             if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
                 raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
@@ -171,6 +181,16 @@ class Settings:
             raise ValueError(f"backend must be one of {list(_BACKENDS)}, got {self.backend!r}")
         if not isinstance(self.device, str) or not self.device:
             raise ValueError(f"device must be a non-empty string such as 'cpu' or 'cuda', got {self.device!r}")
+
+    def node_points(self, dims) -> tuple[int, ...]:
+        """Grid points per state of a node over the states ``dims`` (sorted): ``num_points``, coarsened
+        to ``max_node_points`` for the semi-Lagrangian solver."""
+        points = [self.num_points[i] for i in sorted(dims)]
+        cap = self.max_node_points if self.method == "semi_lagrangian" else None
+        while cap is not None and int(np.prod(points, dtype=np.int64)) > cap and max(points) > 3:
+            k = int(np.argmax(points))
+            points[k] = max(3, points[k] - 2)
+        return tuple(points)
 
     @classmethod
     def option_names(cls) -> list[str]:
