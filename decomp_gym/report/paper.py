@@ -48,7 +48,8 @@ EXHAUSTIVE_FULL = ("cartpole", "biped", "manipulator", "quadcopter")
 
 #: Coarse DP settings of the closed-loop studies (the coupled manipulator tree's 4-D nodes need them on a CPU).
 MANIP_COARSE = {"num_points": [9, 9, 9, 9, 7, 7, 7, 7], "num_action_samples": [6, 4, 3, 2], "max_policy_iter": 100, "gtol": None}
-#: The quadcopter's semi-Lagrangian DP: its cells are large against its speeds, so steps up to 50 ms;
-#: --quick solves the Pareto tree on a coarse grid (the 8-D node on 4 points per state).
+#: The quadcopter's semi-Lagrangian DP: its cells are large against its speeds, so steps up to 50 ms.
+#: The full run uses the paper's grids; --quick coarsens the Pareto tree's 8-D node to 50,625 points
+#: (3 per position and angle, 5 per rate) and keeps the paper's grid on the smaller nodes.
 QUAD_FULL = {"h_max": 0.05}
-QUAD_QUICK = {"h_max": 0.05, "num_points": [4, 4, 4, 35, 4, 4, 4, 4, 4, 35]}
+QUAD_QUICK = {"h_max": 0.05, "max_node_points": 80_000}

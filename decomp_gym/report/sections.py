@@ -331,7 +331,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
         start = time.perf_counter()
         policies[f"{label} (DP)"] = policy = solve(system, tree, seed=cfg.seed, **options)
         seconds = time.perf_counter() - start
-        grid = "coarse grid " + str(list(options["num_points"])) if "num_points" in options else "system grid (the paper's)"
+        grid = f"the paper's grid, nodes over {options['max_node_points']:,} points coarsened" if "max_node_points" in options else "the paper's grid"
         notes.append(f"{label} {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
                      f"{seconds:.1f} s, iterations per node {_iterations(policy)}")
     lqr = cl.lqr_policy(system)
