@@ -31,15 +31,29 @@ DT, GAMMA = 0.01, 0.99
 
 def lq_problem(points: int) -> ControlProblem:
     return ControlProblem(
-        name="lq2", state_names=("p", "v"), input_names=("u",), dynamics=lambda x, u: x @ A.T + u @ B.T,
-        goal=np.zeros(2), u0=np.zeros(1), Q=Q, R=R, gamma=GAMMA, dt=DT, limits=[[-1, 1], [-2, 2]],
-        state_bounds=[[-0.5, 0.5], [-1, 1]], lims=[[-40, 40]], num_points=[points, points], num_action_samples=[10],
-        max_iter=100, max_policy_iter=100, gtol=1e-8,
+        name="lq2",
+        state_names=("p", "v"),
+        input_names=("u",),
+        dynamics=lambda x, u: x @ A.T + u @ B.T,
+        goal=np.zeros(2),
+        u0=np.zeros(1),
+        Q=Q,
+        R=R,
+        gamma=GAMMA,
+        dt=DT,
+        limits=[[-1, 1], [-2, 2]],
+        state_bounds=[[-0.5, 0.5], [-1, 1]],
+        lims=[[-40, 40]],
+        num_points=[points, points],
+        num_action_samples=[10],
+        max_iter=100,
+        max_policy_iter=100,
+        gtol=1e-8,
     )
 
 
 def lq_error(points: int, **options) -> float:
-    """Largest error of the grid value against ``x' P x`` inside the state bounds, relative to its largest value there."""
+    """Largest error of the grid value against ``x' P x`` inside the state bounds, relative to its largest there."""
     lam = -np.log(GAMMA) / DT  # the continuous discount rate that gamma per dt stands for
     P = solve_continuous_are(A - lam / 2 * np.eye(2), B, Q, R)
     sol = solve(lq_problem(points), InputTree.undecomposed(2, 1), h_max=0.05, refinements=8, **options).solutions[0]
@@ -69,7 +83,17 @@ def test_simplex_weights_are_the_barycentric_coordinates_of_a_kuhn_simplex():
         x = grid.lower + (grid.upper - grid.lower) * rng.random((300, d))
         index = np.empty((300, d + 1), dtype=np.int64)
         weight = np.empty((300, d + 1))
-        sl_kernels.stencils(np.ascontiguousarray(x.T), grid.lower, 1 / grid.spacing, grid.num_points - 1, grid.strides, True, np.ones(300), index, weight)
+        sl_kernels.stencils(
+            np.ascontiguousarray(x.T),
+            grid.lower,
+            1 / grid.spacing,
+            grid.num_points - 1,
+            grid.strides,
+            True,
+            np.ones(300),
+            index,
+            weight,
+        )
         nodes = grid.points()
         assert np.all(weight >= -1e-15)
         assert np.allclose(weight.sum(axis=1), 1)
@@ -82,7 +106,16 @@ def test_simplex_weights_are_the_barycentric_coordinates_of_a_kuhn_simplex():
         # so affine functions are interpolated exactly
         a, c = rng.normal(size=d), rng.normal()
         out = np.empty(300)
-        sl_kernels.interpolate(np.ascontiguousarray(x.T), grid.lower, 1 / grid.spacing, grid.num_points - 1, grid.strides, True, nodes @ a + c, out)
+        sl_kernels.interpolate(
+            np.ascontiguousarray(x.T),
+            grid.lower,
+            1 / grid.spacing,
+            grid.num_points - 1,
+            grid.strides,
+            True,
+            nodes @ a + c,
+            out,
+        )
         assert np.allclose(out, x @ a + c)
 
 
@@ -92,7 +125,9 @@ def test_multilinear_stencils_match_the_grid_interpolation():
     table = rng.normal(size=grid.size)
     x = rng.uniform([-0.1, -1.1, 2], [1.1, 1.1, 3], size=(200, 3))
     out = np.empty(200)
-    sl_kernels.interpolate(np.ascontiguousarray(x.T), grid.lower, 1 / grid.spacing, grid.num_points - 1, grid.strides, False, table, out)
+    sl_kernels.interpolate(
+        np.ascontiguousarray(x.T), grid.lower, 1 / grid.spacing, grid.num_points - 1, grid.strides, False, table, out
+    )
     assert np.allclose(out, grid.interpolate(table, x))
 
 
@@ -106,7 +141,11 @@ def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
     weight *= rng.uniform(0.9, 0.999, G)[:, None] / weight.sum(axis=1, keepdims=True)
     weight[5] = 0
     cost = rng.random(G)
-    exact = spsolve(sp.eye(G, format="csr") - sp.csr_matrix((weight.ravel(), index.ravel(), np.arange(0, G * C + 1, C)), shape=(G, G)), cost)
+    exact = spsolve(
+        sp.eye(G, format="csr")
+        - sp.csr_matrix((weight.ravel(), index.ravel(), np.arange(0, G * C + 1, C)), shape=(G, G)),
+        cost,
+    )
     value = np.zeros(G)
     sweeps, change = sl_kernels.evaluate(index, weight, cost, value, 1e-10, 100_000, gauss_seidel)
     assert change < 1e-10 and sweeps < 100_000
@@ -135,8 +174,12 @@ def test_new_solver_matches_the_paper_scheme_on_the_biped_ga_tree():
 def test_new_solver_matches_the_paper_scheme_on_the_joint_cartpole():
     cartpole = get_system("cartpole")
     # 15^4: on 13^4 either solver leaves a start or so short of the cart's goal tolerance after 4 s
-    new, old = _closed_loop_agreement(cartpole, InputTree.undecomposed(4, 2), {"num_points": 15},
-                                      {"num_points": 15, "num_action_samples": 4, "max_iter": 40})
+    new, old = _closed_loop_agreement(
+        cartpole,
+        InputTree.undecomposed(4, 2),
+        {"num_points": 15},
+        {"num_points": 15, "num_action_samples": 4, "max_iter": 40},
+    )
     assert new.success.sum() >= old.success.sum()
     both = new.success & old.success
     assert abs(new.costs[both].mean() / old.costs[both].mean() - 1) < 0.05
@@ -187,7 +230,10 @@ def test_nodes_report_convergence_in_the_policy_header(tmp_path):
 
 def test_a_node_that_cannot_fit_is_refused_before_anything_starts():
     quad = get_system("quadcopter")
-    tree = "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi}(z, dz, phi, dphi, dy, dtheta), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{T, F_phi})]"
+    tree = (
+        "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi}(z, dz, phi, dphi, dy, dtheta), "
+        "pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{T, F_phi})]"
+    )
     with pytest.raises(InsufficientMemory, match=r"node pi_\{F_theta\}.*needs .* bytes.*max_memory is .*--max-memory"):
         solve(quad, tree, max_memory=10**9, interpolation="multilinear")
     settings = Settings.for_system(quad, max_memory=None)
@@ -222,7 +268,9 @@ def test_one_node_run_exposes_its_transition():
     """The backup: a step of about one cell, clipped to [dt, h_max], discounted by gamma**(h/dt)."""
     problem = lq_problem(11)
     tree = InputTree.undecomposed(2, 1)
-    run = SemiLagrangianRun(problem, tree.nodes[0], [], Settings.for_system(problem, h_max=0.05), np.random.default_rng(0))
+    run = SemiLagrangianRun(
+        problem, tree.nodes[0], [], Settings.for_system(problem, h_max=0.05), np.random.default_rng(0)
+    )
     points = np.array([[0.0, 1.0], [0.0, 0.0]])
     nxt, cost, disc = run.transition(points, np.zeros((2, 1)), np.zeros((2, 1, 1)))
     h = np.log(disc) / np.log(GAMMA) * DT

@@ -88,7 +88,9 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     return int(G) * (C * (i + w) + 2 * w + 8 * k) + 2 * settings.chunk_bytes
 
 
-def check_memory(system: ControlProblem, nodes: Sequence[Node], settings: Settings, available: int | None = None) -> None:
+def check_memory(
+    system: ControlProblem, nodes: Sequence[Node], settings: Settings, available: int | None = None
+) -> None:
     """Refuse, before any node starts, a solve whose largest node would not fit.
 
     Parameters
@@ -104,7 +106,11 @@ def check_memory(system: ControlProblem, nodes: Sequence[Node], settings: Settin
     InsufficientMemory
         Naming the first node over budget, the bytes it needs and has, and the settings to change.
     """
-    have = settings.max_memory if settings.max_memory is not None else (available_memory() if available is None else available)
+    have = (
+        settings.max_memory
+        if settings.max_memory is not None
+        else (available_memory() if available is None else available)
+    )
     budget = "max_memory" if settings.max_memory is not None else "the available memory"
     for node in nodes:
         G = int(np.prod(settings.node_points(node.subtree_states), dtype=np.int64))
@@ -146,7 +152,14 @@ class SemiLagrangianRun:
         If the node's estimate (:func:`node_memory`) exceeds ``max_memory`` or the memory available.
     """
 
-    def __init__(self, system: ControlProblem, node: Node, descendants: Sequence[NodeSolution], settings: Settings, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        system: ControlProblem,
+        node: Node,
+        descendants: Sequence[NodeSolution],
+        settings: Settings,
+        rng: np.random.Generator,
+    ) -> None:
         start = time.perf_counter()
         settings.check(system)
         self.system, self.node, self.settings, self.rng = system, node, settings, rng
@@ -156,15 +169,22 @@ class SemiLagrangianRun:
         below = sorted(set(node.subtree_inputs) - set(node.inputs))
         covered = sorted(j for sol in descendants for j in sol.inputs)
         if covered != below:
-            raise ValueError(f"node with inputs {own} needs solved tables for its descendants' inputs {below}, got {covered}")
+            raise ValueError(
+                f"node with inputs {own} needs solved tables for its descendants' inputs {below}, got {covered}"
+            )
         G, d, k = grid.size, grid.ndim, len(own)
         self.simplex = _simplex(settings, d)
         check_memory(system, [node], settings)
         self.dtype = dtype = np.dtype(settings.dtype)
         # a descendant's table is read at the projection of each node when the grids share their axes, else interpolated
-        self.descendants = [(sol, [dims.index(i) for i in sol.grid.dims],
-                             bool(np.array_equal(sol.grid.num_points, grid.num_points[[dims.index(i) for i in sol.grid.dims]])))
-                            for sol in descendants]
+        self.descendants = [
+            (
+                sol,
+                [dims.index(i) for i in sol.grid.dims],
+                bool(np.array_equal(sol.grid.num_points, grid.num_points[[dims.index(i) for i in sol.grid.dims]])),
+            )
+            for sol in descendants
+        ]
         self.subtree_inputs = sorted(node.subtree_inputs)
         self.Qv = system.Q[np.ix_(dims, dims)]
         self.Rs = system.R[np.ix_(self.subtree_inputs, self.subtree_inputs)]
@@ -217,10 +237,14 @@ class SemiLagrangianRun:
                 base[:, list(sol.inputs)] = sol.policy[sub[:, pos] @ sol.grid.strides]
             else:
                 lims = self.system.lims[list(sol.inputs)]
-                base[:, list(sol.inputs)] = np.clip(sol.grid.interpolate(sol.policy, points[:, pos]), lims[:, 0], lims[:, 1])
+                base[:, list(sol.inputs)] = np.clip(
+                    sol.grid.interpolate(sol.policy, points[:, pos]), lims[:, 0], lims[:, 1]
+                )
         return points, base
 
-    def transition(self, points: np.ndarray, base: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def transition(
+        self, points: np.ndarray, base: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One semi-Lagrangian backup from grid nodes ``points (b, d)`` with own actions ``(b, S, k)``.
 
         Returns
@@ -263,7 +287,9 @@ class SemiLagrangianRun:
         if s.exit_step and (np.any(end < lo) or np.any(end > hi)):
             # a step that leaves the box ends where it leaves (no less than dt), the chord shortened
             with np.errstate(divide="ignore", invalid="ignore"):
-                room = np.where(end > hi, (hi - start) / (end - start), np.where(end < lo, (lo - start) / (end - start), 1.0))
+                room = np.where(
+                    end > hi, (hi - start) / (end - start), np.where(end < lo, (lo - start) / (end - start), 1.0)
+                )
             share = np.clip(np.min(room, axis=0), np.minimum(1.0, system.dt / h), 1.0)
             end = start + share * (end - start)
             h = h * share
@@ -280,16 +306,33 @@ class SemiLagrangianRun:
         nxt, cost, disc = self.transition(points, base, actions)
         grid = self.grid
         out = np.empty(nxt.shape[1])
-        sl_kernels.interpolate(np.ascontiguousarray(nxt), grid.lower, 1.0 / grid.spacing, grid.num_points - 1,
-                               grid.strides, self.simplex, self.value, out)
+        sl_kernels.interpolate(
+            np.ascontiguousarray(nxt),
+            grid.lower,
+            1.0 / grid.spacing,
+            grid.num_points - 1,
+            grid.strides,
+            self.simplex,
+            self.value,
+            out,
+        )
         return (cost + disc * out).reshape(actions.shape[:2])
 
     def _store(self, rows: slice, points: np.ndarray, base: np.ndarray) -> None:
         """Write the stencils and costs of the current policy at ``rows``."""
         grid = self.grid
         nxt, cost, disc = self.transition(points, base, self.policy[rows, None, :])
-        sl_kernels.stencils(np.ascontiguousarray(nxt), grid.lower, 1.0 / grid.spacing, grid.num_points - 1,
-                            grid.strides, self.simplex, disc, self.index[rows], self.weight[rows])
+        sl_kernels.stencils(
+            np.ascontiguousarray(nxt),
+            grid.lower,
+            1.0 / grid.spacing,
+            grid.num_points - 1,
+            grid.strides,
+            self.simplex,
+            disc,
+            self.index[rows],
+            self.weight[rows],
+        )
         self.cost[rows] = cost
         if rows.start <= self.goal < rows.stop:
             self.weight[self.goal] = 0
@@ -304,11 +347,24 @@ class SemiLagrangianRun:
         if s.backend == "torch":
             from .torch_backend import evaluate_to_tolerance
 
-            self.value, sweeps, change = evaluate_to_tolerance(self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device)
+            self.value, sweeps, change = evaluate_to_tolerance(
+                self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device
+            )
         else:
-            sweeps, change = sl_kernels.evaluate(self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.evaluation == "gauss_seidel")
+            sweeps, change = sl_kernels.evaluate(
+                self.index,
+                self.weight,
+                self.cost,
+                self.value,
+                s.value_tol,
+                s.max_sweeps,
+                s.evaluation == "gauss_seidel",
+            )
         if not np.isfinite(change):
-            raise FloatingPointError(f"the value of node {_label(self.system, self.node)} is not finite; check the system's dynamics and costs")
+            raise FloatingPointError(
+                f"the value of node {_label(self.system, self.node)} is not finite; "
+                "check the system's dynamics and costs"
+            )
         self.total_sweeps += int(sweeps)
         self.value_residual = float(change)
         self.seconds += time.perf_counter() - start
