@@ -304,3 +304,22 @@ def test_large_nodes_are_coarsened_and_read_their_descendants_by_interpolation(t
     x = sample_states(biped, 50, np.random.default_rng(1))
     assert np.array_equal(loaded(x), capped(x))
     assert Settings.for_system(biped, method="paper", max_node_points=10).node_points((0, 1)) == (13, 13)
+
+
+def test_files_written_before_the_new_solver_still_load_as_the_paper_scheme(tmp_path):
+    policy = solve("biped", BIPED_GA, num_points=5, max_iter=2, method="paper", seed=0)
+    with np.load(policy.save(tmp_path / "new.npz"), allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    header = json.loads(str(arrays["header"]))
+    # the header as the previous version wrote it: no solver choice, no convergence figures
+    old_keys = {"num_points", "num_action_samples", "max_iter", "max_policy_iter", "gtol", "stable_iterations",
+                "u_max_tol", "u_mean_tol", "chunk_bytes", "dtype", "backend", "device"}
+    header["settings"] = {k: v for k, v in header["settings"].items() if k in old_keys}
+    for node in header["nodes"]:
+        del node["policy_change"], node["value_residual"]
+    arrays["header"] = np.array(json.dumps(header))
+    np.savez(tmp_path / "old.npz", **arrays)
+    old = DecomposedPolicy.load(tmp_path / "old.npz")
+    assert old.settings.method == "paper" and np.isnan(old.solutions[0].policy_change)
+    x = sample_states(get_system("biped"), 10, np.random.default_rng(0))
+    assert np.array_equal(old(x), policy(x))
