@@ -24,6 +24,7 @@ table is built from what finished (``interrupted`` is set).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import multiprocessing
@@ -37,6 +38,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from decomp_gym.io import write_json_atomic, write_text_atomic
+from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.systems import available_systems, get_system
 
 from .common import best_fitness
@@ -382,6 +384,8 @@ def run_experiment(
     workers: int | None = None,
     options: Mapping[str, dict] | None = None,
     on_run: Callable[[RunSpec, SearchResult], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> ExperimentResult:
     """Run every method ``runs`` times on every system and tabulate (see the module docstring).
 
@@ -409,6 +413,16 @@ def run_experiment(
         Per-method search options, e.g. ``{"ga": {"population": 100}}``.
     on_run : callable, optional
         Called with each finished run (a progress hook).
+    backend : {"local", "ray"}
+        A local process pool, or one Ray task per run (see :mod:`decomp_gym.parallel`); with the
+        same seeds and an ``evals`` budget, both give the same runs.
+    address : str, optional
+        The Ray cluster's address; default ``RAY_ADDRESS``, else a local Ray started for the run.
+
+    Raises
+    ------
+    BackendError
+        If ``backend="ray"`` and Ray is not installed or the address does not answer.
 
     Returns
     -------
@@ -432,6 +446,7 @@ def run_experiment(
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    check_backend(backend, address)
     options = {k: dict(v) for k, v in (options or {}).items()}
     unknown = sorted(set(options) - set(methods))
     if unknown:
@@ -442,14 +457,17 @@ def run_experiment(
     optimum = load_optima(optima, systems)
     specs = [RunSpec(s, m, seed0 + k, budgets[s], evals, options.get(m, {})) for s in systems for m in methods for k in range(runs)]
     out_dir = None if out is None else str(out)
-    done, interrupted = _execute(specs, out_dir, workers or os.cpu_count() or 1, on_run)
+    if backend == "ray":
+        done, interrupted = _execute_ray(specs, out_dir, workers, address, on_run)
+    else:
+        done, interrupted = _execute(specs, out_dir, workers or os.cpu_count() or 1, on_run)
     finished = [(specs[i], result) for i, result in sorted(done, key=lambda pair: pair[0])]
     rows = []
     for s in systems:
         for m in methods:
             results = [r for spec, r in finished if spec.system == s and spec.method == m]
             rows.append(MethodStats.of(s, m, results, optimum.get(s)))
-    settings = {"systems": systems, "methods": methods, "runs": runs, "seed0": seed0, "seconds": budgets, "evals": evals, "options": options, "workers": workers or os.cpu_count()}
+    settings = {"systems": systems, "methods": methods, "runs": runs, "seed0": seed0, "seconds": budgets, "evals": evals, "options": options, "workers": workers or os.cpu_count(), "backend": backend}
     experiment = ExperimentResult(tuple(rows), tuple(finished), {s: optimum[s] for s in systems if s in optimum}, settings, interrupted or any(r.interrupted for _, r in finished))
     if out_dir is not None:
         experiment.save(out_dir)
@@ -507,3 +525,20 @@ def _execute(specs: list[RunSpec], out_dir: str | None, workers: int, on_run) ->
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return done, interrupted
+
+
+def _execute_ray(specs: list[RunSpec], out_dir: str | None, workers: int | None, address: str | None, on_run) -> tuple[list[tuple[int, SearchResult]], bool]:
+    """Run ``specs`` as Ray tasks; this process saves each finished run (the cluster's disks may be others)."""
+    done: list[tuple[int, SearchResult]] = []
+    jobs = map_blocks(run_one, specs, backend="ray", address=address, workers=workers, retries=3)
+    try:
+        with contextlib.closing(jobs):
+            for index, result in jobs:
+                if out_dir is not None:
+                    result.save(Path(out_dir) / "runs" / f"{specs[index].name}.json")
+                done.append((index, result))
+                if on_run is not None:
+                    on_run(specs[index], result)
+    except KeyboardInterrupt:
+        return done, True  # the runs in flight are cancelled; what finished is kept
+    return done, False

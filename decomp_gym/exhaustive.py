@@ -3,26 +3,52 @@
 The enumeration is split into tasks, one per (input partition, tree shape); worker processes score
 their tasks with their own :class:`~decomp_gym.estimate.Evaluator` and send back only the best ``K``
 trees, the Pareto set over ``(F_err, F_comp)`` and counts, so memory stays small whatever ``N(n, m)``.
+
+The blocks run on a local process pool or, one Ray task each, on a cluster (:mod:`decomp_gym.parallel`).
+The result is built from the set of finished blocks alone, so it is the same on every backend. A
+search can be split into ``k`` shards for a batch scheduler and put back together by :func:`merge`,
+and a result file (:func:`to_file`, :func:`load`) holds its finished blocks, so an interrupted run
+resumes where it stopped.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import heapq
+import json
 import math
 import os
 import time
-import itertools
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
 from .estimate import Estimate, Evaluator, Shape, reference
+from .parallel import check_backend, map_blocks
 from .systems.problem import ControlProblem
 from .tree import InputTree
+
+__all__ = [
+    "FILE_FORMAT",
+    "ExhaustiveResult",
+    "RankedTree",
+    "exhaustive",
+    "fingerprint",
+    "from_file",
+    "load",
+    "merge",
+    "pareto_front",
+    "plan",
+    "shard_indices",
+    "task_masks",
+    "to_file",
+]
 
 Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
 # (fitness, f_err, f_comp, err_lqr, groups, parents, labels)
@@ -60,6 +86,17 @@ class ExhaustiveResult:
         The non-dominated set over ``(F_err, F_comp)``, sorted by ``F_err``.
     unstable : int
         Scored trees whose decomposed closed loop is unstable.
+    shard : (i, k) or None
+        The shard searched; ``None`` for the whole search. ``total`` and ``complete`` refer to it.
+    fingerprint : str
+        :func:`fingerprint` of the system searched.
+    top_k : int
+        The ``top`` asked for.
+    num_blocks : int
+        Blocks in the search (or shard).
+    blocks : mapping
+        Per finished block index, ``(trees, scored, unstable, best, front)``: what the tables are
+        built from, and what a resume or a merge needs.
     """
 
     system: str
@@ -70,6 +107,11 @@ class ExhaustiveResult:
     top: tuple[RankedTree, ...]
     pareto: tuple[RankedTree, ...]
     unstable: int
+    shard: tuple[int, int] | None = None
+    fingerprint: str = ""
+    top_k: int = 0
+    num_blocks: int = 0
+    blocks: Mapping[int, tuple] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def complete(self) -> bool:
@@ -91,6 +133,9 @@ class ExhaustiveResult:
             "complete": self.complete,
             "seconds": self.seconds,
             "unstable": self.unstable,
+            "shard": None if self.shard is None else f"{self.shard[0]}/{self.shard[1]}",
+            "blocks_done": len(self.blocks),
+            "num_blocks": self.num_blocks,
             "top": [t.as_dict(names) for t in self.top],
             "pareto": [t.as_dict(names) for t in self.pareto],
         }
@@ -239,6 +284,64 @@ class _NegKey:
         return self.cand[0] > other.cand[0]
 
 
+Block = tuple[int, int, int, list, list]
+# One block's outcome: (trees, scored, unstable, best candidates, Pareto candidates).
+
+
+def plan(system: ControlProblem) -> list[tuple[int, tuple, tuple, int]]:
+    """The blocks of an exhaustive search of ``system``, in search order; a block's index is its identity.
+
+    Many small groups come first: their trees are cheap, so good pruning bounds arrive early.
+    """
+    return sorted(_tasks(system.n, system.m), key=lambda t: (-t[0], -sum(p < 0 for p in t[2])))
+
+
+def shard_indices(tasks: Sequence, shard: tuple[int, int]) -> list[int]:
+    """The block indices of shard ``i`` of ``k`` (1-based): a deterministic split balanced in trees.
+
+    Blocks go, largest first, to the shard with the fewest trees so far (ties to the lowest shard),
+    so the ``k`` shards are disjoint, cover every block, and carry about ``1/k`` of the trees each.
+
+    Raises
+    ------
+    ValueError
+        If ``shard`` is not ``(i, k)`` with ``1 <= i <= k``.
+    """
+    i, k = _check_shard(shard)
+    load = [0] * k
+    owner = {}
+    for index in sorted(range(len(tasks)), key=lambda j: (-tasks[j][3], j)):
+        s = min(range(k), key=lambda j: (load[j], j))
+        owner[index] = s
+        load[s] += tasks[index][3]
+    return [j for j in range(len(tasks)) if owner[j] == i - 1]
+
+
+def _check_shard(shard) -> tuple[int, int]:
+    try:
+        i, k = (int(v) for v in shard)
+    except (TypeError, ValueError):
+        raise ValueError(f"shard must be a pair (i, k) of integers, got {shard!r}") from None
+    if not (k >= 1 and 1 <= i <= k) or (i, k) != tuple(shard):
+        raise ValueError(f"shard must be (i, k) with 1 <= i <= k, got {shard!r}")
+    return i, k
+
+
+def fingerprint(system: ControlProblem) -> str:
+    """A hash of everything that decides an exhaustive result: the system's definition and the block plan.
+
+    Parts of one search (shards, checkpoints) carry it, so results of different systems, settings or
+    versions of the enumeration are never merged. The dynamics enter through the system's name.
+    """
+    digest = hashlib.sha256()
+    digest.update(repr((FILE_FORMAT, system.name, system.state_names, system.input_names)).encode())
+    for name in ("goal", "u0", "Q", "R", "gamma", "dt", "state_bounds", "limits", "lims", "num_points", "num_action_samples", "max_iter", "max_policy_iter"):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(getattr(system, name), dtype=np.float64).tobytes())
+    digest.update(repr([(t[1], t[2]) for t in plan(system)]).encode())
+    return digest.hexdigest()[:32]
+
+
 def exhaustive(
     system: ControlProblem,
     top: int = 10,
@@ -247,6 +350,11 @@ def exhaustive(
     progress: Callable[[int, int], None] | None = None,
     checkpoint: Callable[["ExhaustiveResult"], None] | None = None,
     checkpoint_seconds: float = 30.0,
+    *,
+    backend: str = "local",
+    address: str | None = None,
+    shard: tuple[int, int] | None = None,
+    resume: "ExhaustiveResult | None" = None,
 ) -> ExhaustiveResult:
     """Search every decomposition of ``system``; return the certified best ``top`` and the Pareto set.
 
@@ -256,84 +364,106 @@ def exhaustive(
     top : int
         How many of the best trees to keep.
     workers : int, optional
-        Worker processes; all cores by default, 1 runs in this process.
+        Worker processes; all cores by default, 1 runs in this process. With ``backend="ray"``, the
+        CPUs of a Ray started for the run (a cluster's own CPUs decide otherwise).
     prune : bool
         Skip trees that provably cannot enter the best ``top`` or the Pareto set (see
         :func:`_score_task`); the result is the same, only ``scored`` is smaller.
     progress : callable, optional
-        ``progress(done, total)`` after each finished task.
+        ``progress(done, total)`` after each finished block.
     checkpoint : callable, optional
         Called with the partial result every ``checkpoint_seconds`` (for atomic saves).
+    backend : {"local", "ray"}
+        A local process pool, or one Ray task per block (see :mod:`decomp_gym.parallel`).
+    address : str, optional
+        The Ray cluster's address; default ``RAY_ADDRESS``, else a local Ray started for the run.
+    shard : (i, k), optional
+        Score only shard ``i`` of ``k`` of the blocks (:func:`shard_indices`); :func:`merge` the
+        ``k`` results for the whole search.
+    resume : ExhaustiveResult, optional
+        An earlier partial result of the same search (same system, ``top`` and ``shard``): its
+        finished blocks are kept and not scored again.
 
     Returns
     -------
     ExhaustiveResult
-        On Ctrl-C the partial result so far (``complete`` is False); nothing found is lost.
+        On Ctrl-C the partial result so far (``complete`` is False); nothing found is lost. The top
+        trees and the Pareto set are a function of the finished blocks alone, so they are the same
+        whatever the backend, the number of workers, the order in which blocks finish, or the split
+        into shards and resumed runs.
+
+    Raises
+    ------
+    BackendError
+        If ``backend="ray"`` and Ray is not installed or the address does not answer.
     """
     if not isinstance(system, ControlProblem):
         raise TypeError(f"exhaustive needs a ControlProblem, got {type(system).__name__}")
     if int(top) != top or top < 1:
         raise ValueError(f"top must be a positive integer, got {top}")
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    total = combinatorics.count(system.n, system.m)
-    # Many small groups first: their trees are cheap, so good bounds arrive early.
-    tasks = sorted(_tasks(system.n, system.m), key=lambda t: (-t[0], -sum(p < 0 for p in t[2])))
-    state = {"count": 0, "scored": 0, "unstable": 0, "best": [], "front": []}
+    check_backend(backend, address)
+    tasks = plan(system)
+    wanted = list(range(len(tasks))) if shard is None else shard_indices(tasks, shard)
+    shard = None if shard is None else _check_shard(shard)
+    ident = fingerprint(system)
+    blocks: dict[int, Block] = {}
+    if resume is not None:
+        _check_same_search(resume, ident, top, shard, "resume")
+        blocks.update(resume.blocks)
+    meta = _Meta(system, ident, top, shard, sum(tasks[i][3] for i in wanted), len(wanted))
+    todo = [i for i in wanted if i not in blocks]
     floor = -math.expm1(-reference(system).eps)
+    running = {"best": [], "exact": math.inf, "count": sum(b[0] for b in blocks.values())}
+    for block in blocks.values():
+        _tighten(running, block, top, floor)
     start = time.perf_counter()
+    earlier = resume.seconds if resume is not None else 0.0
     last_checkpoint = [start]
 
-    def absorb(result) -> None:
-        count, scored, unstable, best, front = result
-        state["count"] += count
-        state["scored"] += scored
-        state["unstable"] += unstable
-        state["best"] = sorted(state["best"] + best, key=_rank)[:top]
-        state["front"] = [p[2] for p in pareto_front([(c[1], c[2], c) for c in state["front"] + front])]
-        if progress:
-            progress(state["count"], total)
-        if checkpoint and time.perf_counter() - last_checkpoint[0] > checkpoint_seconds:
-            checkpoint(snapshot())
-            last_checkpoint[0] = time.perf_counter()
-
-    def bounds() -> tuple[float, float]:
-        kth = state["best"][-1][0] if len(state["best"]) == top else math.inf
-        exact = [c[2] for c in state["front"] if c[1] <= floor * (1 + 1e-12)]
-        return kth, min(exact, default=math.inf)
-
     def snapshot() -> ExhaustiveResult:
-        return _result(system, state, total, time.perf_counter() - start)
+        return _result(meta, blocks, earlier + time.perf_counter() - start)
 
+    def bounds(_task) -> tuple:
+        kth = running["best"][-1][0] if len(running["best"]) == top else math.inf
+        return top, kth, running["exact"], prune
+
+    jobs = map_blocks(_score_task, [tasks[i] for i in todo], args=bounds, backend=backend, address=address, workers=workers, initializer=_init_worker, initargs=(system,))
     try:
-        if workers == 1:
-            _init_worker(system)
-            for task in tasks:
-                absorb(_score_task(task, top, *bounds(), prune=prune))
-        else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(system,)) as pool:
-                pending = set()
-                queue = iter(tasks)
-                try:
-                    # Submit lazily, a few tasks per worker, so each task starts with the freshest bounds.
-                    for task in itertools.islice(queue, 2 * workers):
-                        pending.add(pool.submit(_score_task, task, top, *bounds(), prune=prune))
-                    while pending:
-                        done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for future in done:
-                            absorb(future.result())
-                            nxt = next(queue, None)
-                            if nxt is not None:
-                                pending.add(pool.submit(_score_task, nxt, top, *bounds(), prune=prune))
-                except KeyboardInterrupt:
-                    for future in pending:
-                        future.cancel()
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
+        with contextlib.closing(jobs):
+            for position, block in jobs:
+                blocks[todo[position]] = block
+                running["count"] += block[0]
+                _tighten(running, block, top, floor)
+                if progress:
+                    progress(running["count"], meta.total)
+                if checkpoint and time.perf_counter() - last_checkpoint[0] > checkpoint_seconds:
+                    checkpoint(snapshot())
+                    last_checkpoint[0] = time.perf_counter()
     except KeyboardInterrupt:
         pass
     return snapshot()
+
+
+def _tighten(running: dict, block: Block, top: int, floor: float) -> None:
+    """Fold one block into the pruning bounds: the ``top``-th best fitness and the cheapest exact tree."""
+    running["best"] = sorted(running["best"] + list(block[3]), key=_rank)[:top]
+    exact = [c[2] for c in block[4] if c[1] <= floor * (1 + 1e-12)]
+    running["exact"] = min([running["exact"], *exact])
+
+
+def _check_same_search(part: "ExhaustiveResult", ident: str, top: int, shard, what: str) -> None:
+    if part.fingerprint != ident:
+        raise ValueError(f"cannot {what}: the part is of another system or settings ({part.system}, fingerprint {part.fingerprint} != {ident})")
+    if part.top_k != top:
+        raise ValueError(f"cannot {what}: the part kept the best {part.top_k} trees, this search keeps {top}")
+    if part.shard != shard:
+        raise ValueError(f"cannot {what}: the part is shard {_shard_text(part.shard)}, this search is shard {_shard_text(shard)}")
+
+
+def _shard_text(shard) -> str:
+    return "none (the whole search)" if shard is None else f"{shard[0]}/{shard[1]}"
 
 
 def _rank(cand: Candidate) -> tuple:
@@ -341,8 +471,22 @@ def _rank(cand: Candidate) -> tuple:
     return (cand[0], cand[4], cand[5], cand[6])
 
 
-def _result(system: ControlProblem, state: dict, total: int, seconds: float) -> ExhaustiveResult:
-    n, m = system.n, system.m
+@dataclass(frozen=True)
+class _Meta:
+    system: ControlProblem
+    fingerprint: str
+    top: int
+    shard: tuple[int, int] | None
+    total: int
+    num_blocks: int
+
+
+def _result(meta: _Meta, blocks: Mapping[int, Block], seconds: float) -> ExhaustiveResult:
+    """The result held by ``blocks``: a function of the set of finished blocks, not of their order."""
+    n, m = meta.system.n, meta.system.m
+    order = sorted(blocks)
+    best = sorted((c for i in order for c in blocks[i][3]), key=_rank)[: meta.top]
+    front = [p[2] for p in pareto_front([(c[1], c[2], c) for i in order for c in blocks[i][4]])]
 
     def ranked(cand: Candidate) -> RankedTree:
         fitness, f_err, f_comp, err, groups, parents, labels = cand
@@ -350,12 +494,139 @@ def _result(system: ControlProblem, state: dict, total: int, seconds: float) -> 
         return RankedTree(tree, Estimate(err, f_comp, f_err, fitness))
 
     return ExhaustiveResult(
-        system=system.name,
-        count=state["count"],
-        scored=state["scored"],
-        total=total,
+        system=meta.system.name,
+        count=sum(blocks[i][0] for i in order),
+        scored=sum(blocks[i][1] for i in order),
+        total=meta.total,
         seconds=seconds,
-        top=tuple(ranked(c) for c in sorted(state["best"], key=_rank)),
-        pareto=tuple(ranked(c) for c in state["front"]),
-        unstable=state["unstable"],
+        top=tuple(ranked(c) for c in best),
+        pareto=tuple(ranked(c) for c in front),
+        unstable=sum(blocks[i][2] for i in order),
+        shard=meta.shard,
+        fingerprint=meta.fingerprint,
+        top_k=meta.top,
+        num_blocks=meta.num_blocks,
+        blocks=MappingProxyType({i: blocks[i] for i in order}),
     )
+
+
+def merge(parts: Sequence[ExhaustiveResult], system: ControlProblem) -> ExhaustiveResult:
+    """Combine the ``k`` shards of one search (see ``exhaustive(shard=...)``) into the whole result.
+
+    The top trees and the Pareto set equal those of one unsharded run.
+
+    Raises
+    ------
+    ValueError
+        If the parts are of different systems or settings (``top``, ``k``), a shard is missing or
+        given twice, a part is not a shard of ``system``, or a part is incomplete.
+    """
+    if not parts:
+        raise ValueError("merge needs at least one part")
+    ident = fingerprint(system)
+    k = None
+    seen: dict[int, int] = {}
+    for number, part in enumerate(parts, 1):
+        if part.fingerprint != ident:
+            raise ValueError(f"part {number} is of another system or settings than {system.name!r} (fingerprint {part.fingerprint} != {ident})")
+        if part.top_k != parts[0].top_k:
+            raise ValueError(f"part {number} kept the best {part.top_k} trees, part 1 kept {parts[0].top_k}")
+        shard = part.shard or (1, 1)
+        if k is not None and shard[1] != k:
+            raise ValueError(f"part {number} is shard {shard[0]}/{shard[1]}, but part 1 is of {k} shards")
+        k = shard[1]
+        if shard[0] in seen:
+            raise ValueError(f"shard {shard[0]}/{k} is given twice (parts {seen[shard[0]]} and {number})")
+        seen[shard[0]] = number
+        if not part.complete:
+            raise ValueError(f"part {number} (shard {shard[0]}/{k}) is incomplete: {part.count:,} of {part.total:,} trees; finish it with --resume")
+    missing = sorted(set(range(1, k + 1)) - set(seen))
+    if missing:
+        raise ValueError(f"shards {', '.join(f'{i}/{k}' for i in missing)} are missing")
+    blocks: dict[int, Block] = {}
+    for part in parts:
+        blocks.update(part.blocks)
+    tasks = plan(system)
+    meta = _Meta(system, ident, parts[0].top_k, None, sum(t[3] for t in tasks), len(tasks))
+    if len(blocks) != len(tasks):
+        raise ValueError(f"the parts hold {len(blocks)} of the search's {len(tasks)} blocks")
+    return _result(meta, blocks, sum(part.seconds for part in parts))
+
+
+FILE_FORMAT = "decomp_gym.exhaustive/1"
+"""The ``format`` of an exhaustive result file (a checkpoint, a shard or a whole search)."""
+
+
+def _number(value: float):
+    return value if math.isfinite(value) else str(value)
+
+
+def _encode(cand: Candidate) -> list:
+    fitness, f_err, f_comp, err, groups, parents, labels = cand
+    return [_number(fitness), _number(f_err), _number(f_comp), _number(err), [list(g) for g in groups], list(parents), list(labels)]
+
+
+def _decode(item: list) -> Candidate:
+    fitness, f_err, f_comp, err, groups, parents, labels = item
+    return (float(fitness), float(f_err), float(f_comp), float(err), tuple(tuple(int(v) for v in g) for g in groups), tuple(int(p) for p in parents), tuple(int(v) for v in labels))
+
+
+def to_file(result: ExhaustiveResult, names) -> dict:
+    """The JSON object of an exhaustive result file: ``result.as_dict(names)`` plus what a resume or merge needs.
+
+    Floats are written exactly (shortest repr); non-finite ones as strings (``"inf"``).
+    """
+    blocks = {str(i): [b[0], b[1], b[2], [_encode(c) for c in b[3]], [_encode(c) for c in b[4]]] for i, b in result.blocks.items()}
+    extra = {"format": FILE_FORMAT, "fingerprint": result.fingerprint, "top_k": result.top_k, "num_blocks": result.num_blocks}
+    return {**result.as_dict(names), **extra, "shard": None if result.shard is None else list(result.shard), "blocks": blocks}
+
+
+def from_file(data: Mapping, system: ControlProblem, where: str = "the file") -> ExhaustiveResult:
+    """An :class:`ExhaustiveResult` from :func:`to_file`'s object; the tables are rebuilt from its blocks.
+
+    Raises
+    ------
+    ValueError
+        If ``data`` is not such an object, or is of another system or version of the search.
+    """
+    if not isinstance(data, Mapping) or data.get("format") != FILE_FORMAT:
+        raise ValueError(f"{where} is not an exhaustive result file (no \"format\": \"{FILE_FORMAT}\")")
+    if data.get("fingerprint") != fingerprint(system):
+        raise ValueError(f"{where} is of another system or settings than {system.name!r} (its system: {data.get('system')!r})")
+    try:
+        tasks = plan(system)
+        shard = None if data["shard"] is None else _check_shard(tuple(data["shard"]))
+        wanted = range(len(tasks)) if shard is None else shard_indices(tasks, shard)
+        blocks = {int(i): (int(b[0]), int(b[1]), int(b[2]), [_decode(c) for c in b[3]], [_decode(c) for c in b[4]]) for i, b in data["blocks"].items()}
+        top = int(data["top_k"])
+        seconds = float(data["seconds"])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ValueError(f"{where} is a damaged exhaustive result file ({type(exc).__name__}: {exc})") from None
+    stray = sorted(set(blocks) - set(wanted))
+    if stray:
+        raise ValueError(f"{where} holds blocks {stray[:5]} that are not in shard {_shard_text(shard)}")
+    for i, b in blocks.items():
+        if b[0] != tasks[i][3]:
+            raise ValueError(f"{where}: block {i} covers {b[0]} trees, the search's block has {tasks[i][3]}")
+    meta = _Meta(system, data["fingerprint"], top, shard, sum(tasks[i][3] for i in wanted), len(wanted))
+    return _result(meta, blocks, seconds)
+
+
+def load(path: str | os.PathLike, system: ControlProblem) -> ExhaustiveResult:
+    """Read an exhaustive result file (see :func:`to_file`) of ``system``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no file at ``path``.
+    ValueError
+        If it is not valid JSON or not an exhaustive result file of ``system``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no exhaustive result file at {path}")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not valid JSON: {exc}") from None
+    return from_file(data, system, str(path))

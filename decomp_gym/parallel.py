@@ -1,0 +1,228 @@
+"""Blocks of work on a local process pool or a Ray cluster, behind one function.
+
+:func:`map_blocks` runs ``fn(task, *args(task))`` for every task and yields ``(index, result)`` pairs
+in completion order. The ``"local"`` backend is a :class:`concurrent.futures.ProcessPoolExecutor`
+(or this process when ``workers == 1``); the ``"ray"`` backend sends one Ray task per block to a
+cluster, where a task whose worker or node dies is retried. Either way each worker process runs
+``initializer(*initargs)`` once before its first block, and tasks are submitted lazily (``ahead``
+per worker), so ``args`` can hand each block the freshest shared state (e.g. pruning bounds).
+
+Ray is optional (``pip install "decomp_gym[ray]"``). A missing engine or a cluster that cannot be
+reached raises :class:`BackendError` with one line that names the extra or the address tried; the
+connection is bounded by :data:`CONNECT_TIMEOUT` seconds, so it never hangs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import socket
+import uuid
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, Callable, Iterator, Sequence
+
+__all__ = ["BACKENDS", "CONNECT_TIMEOUT", "RAY_EXTRA", "BackendError", "check_backend", "map_blocks", "ray_session"]
+
+BACKENDS = ("local", "ray")
+"""The engines :func:`map_blocks` knows."""
+
+RAY_EXTRA = 'pip install "decomp_gym[ray]"'
+"""What a user runs to get the Ray backend."""
+
+CONNECT_TIMEOUT = 10.0
+"""Seconds to wait for a Ray cluster's address to answer before giving up."""
+
+
+class BackendError(ValueError):
+    """The execution engine is not installed, or its cluster cannot be reached (a one-line message)."""
+
+
+def check_backend(backend: str, address: str | None = None) -> None:
+    """Reject an unknown ``backend``, or an ``address`` given with the local one.
+
+    Raises
+    ------
+    ValueError
+        Naming the value and the backends known.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "local" and address is not None:
+        raise ValueError(f"an address ({address!r}) is only meaningful with backend='ray'")
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise BackendError(f"backend 'ray' needs Ray, which is not installed: {RAY_EXTRA}") from None
+    return ray
+
+
+def _probe(address: str, timeout: float) -> None:
+    """Fail fast, with the address in the message, when nothing listens at ``host:port``."""
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto" and other forms Ray resolves itself, quickly
+    try:
+        with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise BackendError(f"cannot reach a Ray cluster at {address} ({exc}); start one with `ray start --head` or pass another --address") from None
+
+
+@contextlib.contextmanager
+def ray_session(address: str | None = None, workers: int | None = None, timeout: float = CONNECT_TIMEOUT):
+    """Connect to Ray for the duration of a ``with`` block; yields the ``ray`` module.
+
+    ``address`` is a cluster address (``host:port``, ``ray://host:port`` or ``"auto"``); without one,
+    ``RAY_ADDRESS`` is used, and without that a local Ray with ``workers`` CPUs is started for the
+    block and stopped after it. A session already open in this process is reused and left open.
+
+    Raises
+    ------
+    BackendError
+        If Ray is not installed or the address does not answer within ``timeout`` seconds.
+    """
+    ray = _import_ray()
+    if ray.is_initialized():
+        yield ray
+        return
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    if address is None:
+        kwargs.update(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False)
+    else:
+        _probe(address, timeout)
+    try:
+        ray.init(address=address, **kwargs)
+    except (ConnectionError, RuntimeError, TimeoutError, ValueError) as exc:
+        where = f"at {address}" if address else "locally"
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise BackendError(f"cannot start or join a Ray cluster {where}: {first}") from None
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+_INITIALISED: set[str] = set()
+
+
+def _ray_call(token: str, setup, fn, task, *args):
+    """Body of a Ray task: run the block's initializer once per worker process and session, then ``fn``."""
+    if token not in _INITIALISED:
+        initializer, initargs = setup
+        if initializer is not None:
+            initializer(*initargs)
+        _INITIALISED.clear()  # one session's state at a time, as in a pool's worker
+        _INITIALISED.add(token)
+    return fn(task, *args)
+
+
+def map_blocks(
+    fn: Callable,
+    tasks: Sequence,
+    *,
+    args: Callable[[Any], tuple] | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    initializer: Callable | None = None,
+    initargs: tuple = (),
+    ahead: int = 2,
+    retries: int = 3,
+) -> Iterator[tuple[int, Any]]:
+    """Yield ``(index, fn(tasks[index], *args(tasks[index])))`` for every task, in completion order.
+
+    Parameters
+    ----------
+    fn, initializer : callable
+        Module-level functions (they are pickled by reference); ``initializer(*initargs)`` runs once
+        in each worker process before its first task.
+    tasks : sequence
+        The blocks; each is submitted as one pool job or one Ray task.
+    args : callable, optional
+        Extra arguments of a task, computed when it is submitted.
+    backend : {"local", "ray"}
+    address : str, optional
+        Ray cluster address; see :func:`ray_session`.
+    workers : int, optional
+        Local processes (all cores by default; 1 runs in this process), or the CPUs of a Ray started
+        for the run. On a cluster, its CPUs decide.
+    ahead : int
+        Tasks in flight per worker.
+    retries : int
+        Times Ray resubmits a task whose worker or node died.
+
+    Notes
+    -----
+    Close the generator (or let ``KeyboardInterrupt`` leave the loop) to cancel the pending tasks.
+
+    Raises
+    ------
+    BackendError
+        If the Ray backend is asked for and is not installed or not reachable.
+    """
+    check_backend(backend, address)
+    args = args or (lambda task: ())
+    if backend == "ray":
+        yield from _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries)
+        return
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers == 1:
+        if initializer is not None:
+            initializer(*initargs)
+        for index, task in enumerate(tasks):
+            yield index, fn(task, *args(task))
+        return
+    with ProcessPoolExecutor(max_workers=workers, initializer=initializer, initargs=initargs) as pool:
+        queue = iter(enumerate(tasks))
+        pending: dict = {}
+
+        def submit(n: int) -> None:
+            for index, task in itertools.islice(queue, n):
+                pending[pool.submit(fn, task, *args(task))] = index
+
+        try:
+            submit(ahead * workers)
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    index = pending.pop(future)
+                    yield index, future.result()
+                    submit(1)
+        finally:
+            if pending:  # interrupted or closed early: drop the rest without waiting for it
+                for future in pending:
+                    future.cancel()
+                pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries):
+    with ray_session(address, workers) as ray:
+        remote = ray.remote(_ray_call).options(num_cpus=1, max_retries=retries, retry_exceptions=False)
+        setup = ray.put((initializer, initargs))
+        token = uuid.uuid4().hex
+        slots = max(1, int(ray.cluster_resources().get("CPU", 1))) * ahead
+        queue = iter(enumerate(tasks))
+        pending: dict = {}
+
+        def submit(n: int) -> None:
+            for index, task in itertools.islice(queue, n):
+                pending[remote.remote(token, setup, fn, task, *args(task))] = index
+
+        try:
+            submit(slots)
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                index = pending.pop(done[0])
+                yield index, ray.get(done[0])
+                submit(1)
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
