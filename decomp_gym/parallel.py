@@ -18,6 +18,8 @@ import contextlib
 import itertools
 import os
 import socket
+import subprocess
+import sys
 import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable, Iterator, Sequence
@@ -30,8 +32,8 @@ BACKENDS = ("local", "ray")
 RAY_EXTRA = 'pip install "decomp_gym[ray]"'
 """What a user runs to get the Ray backend."""
 
-CONNECT_TIMEOUT = 10.0
-"""Seconds to wait for a Ray cluster's address to answer before giving up."""
+CONNECT_TIMEOUT = 30.0
+"""Seconds to wait for a Ray cluster's address to answer, and to join it, before giving up."""
 
 
 class BackendError(ValueError):
@@ -73,8 +75,27 @@ def _probe(address: str, timeout: float) -> None:
         raise BackendError(f"cannot reach a Ray cluster at {address} ({exc}); start one with `ray start --head` or pass another --address") from None
 
 
+_JOIN = "import sys, ray; ray.init(address=sys.argv[1], log_to_driver=False, configure_logging=False); ray.shutdown()"
+
+
+def _try_join(address: str, timeout: float) -> None:
+    """Join and leave the cluster in a child process, which is killed after ``timeout`` seconds.
+
+    Ray's own client waits for minutes on a port that answers but is not a Ray cluster, and cannot
+    be stopped from inside this process; a child can.
+    """
+    try:
+        done = subprocess.run([sys.executable, "-c", _JOIN, address], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise BackendError(f"no Ray cluster answered at {address} within {timeout:g} s") from None
+    if done.returncode != 0:
+        lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith((" ", "Traceback", "["))]
+        reason = lines[-1] if lines else f"exit status {done.returncode}"
+        raise BackendError(f"cannot join the Ray cluster at {address}: {reason}")
+
+
 @contextlib.contextmanager
-def ray_session(address: str | None = None, workers: int | None = None, timeout: float = CONNECT_TIMEOUT):
+def ray_session(address: str | None = None, workers: int | None = None, timeout: float | None = None):
     """Connect to Ray for the duration of a ``with`` block; yields the ``ray`` module.
 
     ``address`` is a cluster address (``host:port``, ``ray://host:port`` or ``"auto"``); without one,
@@ -84,9 +105,12 @@ def ray_session(address: str | None = None, workers: int | None = None, timeout:
     Raises
     ------
     BackendError
-        If Ray is not installed or the address does not answer within ``timeout`` seconds.
+        If Ray is not installed, or nothing listens at the address, or no Ray cluster there can be
+        joined within ``timeout`` seconds (default :data:`CONNECT_TIMEOUT`; checked in a child
+        process, so that it cannot hang).
     """
     ray = _import_ray()
+    timeout = CONNECT_TIMEOUT if timeout is None else timeout
     if ray.is_initialized():
         yield ray
         return
@@ -96,6 +120,7 @@ def ray_session(address: str | None = None, workers: int | None = None, timeout:
         kwargs.update(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False)
     else:
         _probe(address, timeout)
+        _try_join(address, timeout)
     try:
         ray.init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, TimeoutError, ValueError) as exc:
