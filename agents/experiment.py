@@ -19,7 +19,8 @@ Output (:meth:`ExperimentResult.save`): ``experiment.json`` (the table and every
 result file per run under ``runs/``.
 
 Ctrl-C: the running searches stop and keep what they found, runs not started are dropped, and the
-table is built from what finished (``interrupted`` is set).
+table is built from what finished (``interrupted`` is set). With ``backend="ray"`` every run is one
+Ray task (retried if its node dies); on Ctrl-C the runs in flight are cancelled.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    from .cluster import add_merge_parser, add_solve_batch_parser
     from .estimate import add_estimate_parsers
     from .render import add_render_parser
     from .reproduce import add_reproduce_parser
@@ -24,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .search import add_experiment_parser, add_search_parser
     from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
-    for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):
+    for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_solve_batch_parser, add_merge_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):
         add(sub)
     return parser
 

@@ -86,3 +86,17 @@ def option(text: str) -> tuple[str, object]:
 
 def options(pairs) -> dict:
     return dict(pairs or [])
+
+
+def shard(text: str) -> tuple[int, int]:
+    """``i/k`` -> ``(i, k)`` with ``1 <= i <= k``."""
+    i, sep, k = text.partition("/")
+    if not sep or not i.strip().isdigit() or not k.strip().isdigit() or not 1 <= int(i) <= int(k):
+        raise argparse.ArgumentTypeError(f"expected i/k with 1 <= i <= k (e.g. 3/8), got {text!r}")
+    return int(i), int(k)
+
+
+def add_backend_arguments(p: argparse.ArgumentParser, what: str) -> None:
+    """``--backend local|ray`` and ``--address``: where ``what`` (one job each) run."""
+    p.add_argument("--backend", dest="engine", choices=["local", "ray"], default="local", help=f"run the {what} in local processes (default) or as Ray tasks")
+    p.add_argument("--address", default=None, help="Ray cluster address host:port (default: $RAY_ADDRESS, else a local Ray started for the run)")

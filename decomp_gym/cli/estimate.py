@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from .. import combinatorics
-from .common import CliError, load_system, read_tree
+from .common import CliError, add_backend_arguments, load_system, read_tree, shard
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
@@ -57,30 +57,54 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
-    from ..exhaustive import exhaustive
-    from ..progress import progress_bar
+    from .. import exhaustive as ex
     from ..io import write_json_atomic
+    from ..progress import progress_bar
 
     system = load_system(args.system)
     if args.top < 1:
         raise CliError(f"--top must be >= 1, got {args.top}")
-    total = combinatorics.count(system.n, system.m)
-    save = (lambda result: write_json_atomic(args.out, result.as_dict(system))) if args.out else None
+    if args.resume and not args.out:
+        raise CliError("--resume continues the run saved in --out; give --out FILE")
+    tasks = ex.plan(system)
+    wanted = range(len(tasks)) if args.shard is None else ex.shard_indices(tasks, args.shard)
+    total = sum(tasks[i][3] for i in wanted)
+    resume = ex.load(args.out, system) if args.resume and Path(args.out).is_file() else None
+    save = (lambda result: write_json_atomic(args.out, ex.to_file(result, system))) if args.out else None
     with progress_bar(total, f"exhaustive {system.name}", unit="tree", enabled=not args.quiet) as bar:
-        result = exhaustive(system, top=args.top, workers=args.workers, progress=lambda done, _: bar.update_to(done), checkpoint=save)
-    if args.out:
-        write_json_atomic(args.out, result.as_dict(system))
-    if args.json:
-        print(json.dumps(result.as_dict(system)))
-    else:
-        state = "certified optimum" if result.complete else f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
-        print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")
-        for rank, item in enumerate(result.top, 1):
-            e = item.estimate
-            err = "inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}"
-            print(f"{rank:3d}. F = {e.fitness:.4e}  err = {err}  F_comp = {e.f_comp:.3e}  {item.tree.notation(system)}")
-        print(f"Pareto set over (F_err, F_comp): {len(result.pareto)} trees")
+        result = ex.exhaustive(
+            system,
+            top=args.top,
+            workers=args.workers,
+            progress=lambda done, _: bar.update_to(done),
+            checkpoint=save,
+            backend=args.engine,
+            address=args.address,
+            shard=args.shard,
+            resume=resume,
+        )
+    if save:
+        save(result)
+    _print_exhaustive(system, result, args.json)
     return 0 if result.complete else 130
+
+
+def _print_exhaustive(system, result, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result.as_dict(system)))
+        return
+    if not result.complete:
+        state = f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
+    elif result.shard is not None:
+        state = f"shard {result.shard[0]}/{result.shard[1]} done; its best (merge all {result.shard[1]} parts for the certified optimum)"
+    else:
+        state = "certified optimum"
+    print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")
+    for rank, item in enumerate(result.top, 1):
+        e = item.estimate
+        err = "inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}"
+        print(f"{rank:3d}. F = {e.fitness:.4e}  err = {err}  F_comp = {e.f_comp:.3e}  {item.tree.notation(system)}")
+    print(f"Pareto set over (F_err, F_comp): {len(result.pareto)} trees")
 
 
 def add_estimate_parsers(sub) -> None:
@@ -107,14 +131,21 @@ def add_estimate_parsers(sub) -> None:
     p = sub.add_parser(
         "exhaustive",
         help="score every decomposition and certify the optimum",
-        description="Score every decomposition across all cores; print the best and the Pareto set size.\n"
-        "Ctrl-C stops and keeps what was found.\n\nexample:\n  decomp-gym exhaustive biped --top 5 --out biped_exhaustive.json",
+        description="Score every decomposition across all cores, or on a Ray cluster; print the best and the Pareto set size.\n"
+        "Ctrl-C stops and keeps what was found; --resume continues it. --shard i/k scores a deterministic 1/k of the\n"
+        "blocks (e.g. one Slurm array task each); `decomp-gym merge` combines the k parts.\n\nexamples:\n"
+        "  decomp-gym exhaustive biped --top 5 --out biped_exhaustive.json\n"
+        "  decomp-gym exhaustive quadcopter --backend ray --address head:6379 --out quad.json --resume\n"
+        "  decomp-gym exhaustive quadcopter --shard 3/8 --out part_3.json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("system")
     p.add_argument("--top", type=int, default=10, help="how many best trees to keep (default 10)")
-    p.add_argument("--out", help="write the result JSON here (atomically, also during the run)")
+    p.add_argument("--out", help="write the result JSON here (atomically, also during the run: a checkpoint)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    add_backend_arguments(p, "blocks")
+    p.add_argument("--shard", type=shard, default=None, metavar="I/K", help="score only shard I of K of the blocks")
+    p.add_argument("--resume", action="store_true", help="keep the finished blocks saved in --out and score only the rest")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_exhaustive)

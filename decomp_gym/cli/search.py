@@ -11,7 +11,7 @@
     bar goes to stderr when it is a terminal. Ctrl-C stops the search, saves and prints what it found,
     and exits with 130.
 
-``decomp-gym experiment [--systems ...] [--methods ...] [--runs 5] [--seconds S ...] [--evals N] [--scale F] [--optima FILE|exhaustive] [--out DIR] [--workers N]``
+``decomp-gym experiment [--systems ...] [--methods ...] [--runs 5] [--seconds S ...] [--evals N] [--scale F] [--optima FILE|exhaustive] [--out DIR] [--workers N] [--backend local|ray] [--address ADDR]``
     The paper's table II (see :mod:`decomp_gym.agents.experiment`): prints the Markdown table and
     writes ``experiment.json``, ``table.md``, ``curves.png`` and ``runs/*.json`` into ``DIR``.
 
@@ -25,7 +25,7 @@ import json
 import math
 import sys
 
-from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import add_backend_arguments, option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 SEARCH_DEFAULT_SCALE = 0.1
 """Share of the paper's budget a search gets when no budget is given."""
@@ -129,6 +129,7 @@ def add_experiment_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--optima", default=None, metavar="FILE", help='JSON {"biped": F_opt, ...} of certified optima, or "exhaustive"')
     p.add_argument("--out", default="experiment_results", metavar="DIR", help="output folder (default experiment_results)")
     p.add_argument("--workers", type=_positive_int, default=None, help="processes (default: the number of cores)")
+    add_backend_arguments(p, "runs")
     p.add_argument("--option", "-o", type=_experiment_option, action="append", metavar="METHOD.KEY=VALUE", help="a method setting, e.g. -o ga.population=100 (repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_experiment)
@@ -158,7 +159,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         options.setdefault(method, {})[name] = value
     total = len(args.systems) * len(methods) * args.runs
     with tqdm(total=total, desc="experiment runs", disable=True if args.no_progress else None) as bar:
-        experiment = run_experiment(args.systems, methods, args.runs, seconds, args.evals, seed0=args.seed0, optima=args.optima, out=args.out, workers=args.workers, options=options, on_run=lambda spec, result: bar.update(1))
+        experiment = run_experiment(args.systems, methods, args.runs, seconds, args.evals, seed0=args.seed0, optima=args.optima, out=args.out, workers=args.workers, options=options, on_run=lambda spec, result: bar.update(1), backend=args.engine, address=args.address)
     print(experiment.markdown(), end="")
     print(f"wrote {args.out}/experiment.json, table.md, curves.png", file=sys.stderr)
     if experiment.interrupted:

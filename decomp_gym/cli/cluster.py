@@ -1,0 +1,140 @@
+"""The ``merge`` and ``solve-batch`` sub-commands of ``decomp-gym``: work spread over a cluster or a scheduler.
+
+``decomp-gym merge PART.json ... --out ALL.json``
+    Combine the ``k`` shards of an exhaustive search (``exhaustive --shard i/k --out part_i.json``) into
+    the one-run result: the same certified top trees and Pareto set.
+``decomp-gym solve-batch SYSTEM TREES.txt --out DIR [--backend local|ray] [--address ADDR]``
+    The DP policies of several decompositions (one per line of ``TREES.txt``), one job per tree,
+    saved as ``DIR/tree_NNN.npz`` with ``DIR/summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .common import add_backend_arguments, load_system, positive_int, read_tree
+
+__all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
+
+_FORMATTER = argparse.RawDescriptionHelpFormatter
+
+
+def add_merge_parser(sub) -> argparse.ArgumentParser:
+    """Add ``merge PARTS... --out FILE`` to the sub-command action ``sub``."""
+    p = sub.add_parser(
+        "merge",
+        help="combine the shards of an exhaustive search into one result",
+        description="Combine the k parts of `decomp-gym exhaustive SYSTEM --shard i/k --out part_i.json` into the result\n"
+        "of one run. Refuses parts of different systems or settings, and missing, repeated or unfinished shards.\n\n"
+        "example:\n  decomp-gym merge part_*.json --out quadcopter.json",
+        formatter_class=_FORMATTER,
+    )
+    p.add_argument("parts", nargs="+", metavar="PART.json", help="the shards' result files")
+    p.add_argument("--out", required=True, help="the merged result file (written atomically)")
+    p.add_argument("--json", action="store_true", help="print the merged result as JSON")
+    p.set_defaults(handler=cmd_merge)
+    return p
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    """Handler of ``merge``."""
+    from .. import exhaustive as ex
+    from ..io import write_json_atomic
+    from .estimate import _print_exhaustive
+
+    names = []
+    for path in args.parts:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no part file at {path}")
+        try:
+            names.append(json.loads(Path(path).read_text()).get("system"))
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as exc:
+            raise ValueError(f"{path} is not an exhaustive result file ({exc})") from None
+    if len(set(names)) > 1:
+        raise ValueError(f"the parts are of different systems: {sorted(set(map(str, names)))}")
+    if not isinstance(names[0], str):
+        raise ValueError(f"{args.parts[0]} is not an exhaustive result file (no system name)")
+    system = load_system(names[0])
+    merged = ex.merge([ex.load(path, system) for path in args.parts], system)
+    write_json_atomic(args.out, ex.to_file(merged, system))
+    _print_exhaustive(system, merged, args.json)
+    return 0
+
+
+def add_solve_batch_parser(sub) -> argparse.ArgumentParser:
+    """Add ``solve-batch SYSTEM TREES --out DIR`` to the sub-command action ``sub``."""
+    p = sub.add_parser(
+        "solve-batch",
+        help="compute several decompositions' DP policies, one job per tree (local or Ray)",
+        description="Solve every decomposition in TREES (one per line: JSON or the paper's notation; blank lines skipped)\n"
+        "by dynamic programming, one job per tree, on local processes or a Ray cluster. Each policy equals\n"
+        "`decomp-gym solve` of that tree with the same seed and settings. Writes DIR/tree_NNN.npz as each finishes\n"
+        "and DIR/summary.json at the end; Ctrl-C keeps the finished ones.\n\n"
+        "example:\n  decomp-gym solve-batch biped shortlist.txt --out policies --backend ray --address head:6379",
+        formatter_class=_FORMATTER,
+    )
+    p.add_argument("system")
+    p.add_argument("trees", metavar="TREES", help="file with one decomposition per line")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the policy files and summary.json")
+    p.add_argument("--seed", type=int, default=0, help="random seed of every solve (default: 0)")
+    p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
+    p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
+    p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
+    p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
+    p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
+    p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+    p.add_argument("--workers", type=positive_int, default=None, help="local processes (default: all cores)")
+    add_backend_arguments(p, "solves")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(handler=cmd_solve_batch, backend=None, device=None)  # the sweeps run on numpy
+    return p
+
+
+def cmd_solve_batch(args: argparse.Namespace) -> int:
+    """Handler of ``solve-batch``."""
+    from ..io import write_json_atomic
+    from ..solve_batch import solve_batch
+    from .synthesis import _solve_options
+
+    system = load_system(args.system)
+    path = Path(args.trees)
+    if not path.is_file():
+        raise FileNotFoundError(f"no trees file at {path}")
+    trees = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                trees.append(read_tree(system, line.strip()))
+            except (ValueError, FileNotFoundError) as exc:
+                raise ValueError(f"{path}:{number}: {exc}") from None
+    if not trees:
+        raise ValueError(f"{path} holds no decomposition")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {}
+
+    def save(index: int, policy) -> None:
+        files[index] = out / f"tree_{index + 1:03d}.npz"
+        policy.save(files[index])
+        print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {files[index]}", file=sys.stderr)
+
+    policies = solve_batch(system, trees, seed=args.seed, backend=args.engine, address=args.address, workers=args.workers, on_policy=save, **_solve_options(args, system))
+    rows = [
+        {"index": i + 1, "tree": tree.notation(system), "policy": str(files[i]), "seconds": policy.seconds, "parameters": policy.num_parameters}
+        for i, (tree, policy) in enumerate(zip(trees, policies))
+        if policy is not None
+    ]
+    summary = {"system": system.name, "seed": args.seed, "backend": args.engine, "trees": len(trees), "solved": len(rows), "policies": rows}
+    write_json_atomic(out / "summary.json", summary)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for row in rows:
+            print(f"{row['index']:3d}. {row['seconds']:8.2f} s  {row['parameters']:>10,} parameters  {row['tree']}")
+    if len(rows) < len(trees):
+        print(f"decomp-gym: interrupted; {len(rows)} of {len(trees)} policies solved and saved in {out}", file=sys.stderr)
+        return 130
+    return 0
