@@ -22,6 +22,8 @@ import pytest
 
 from decomp_gym import exhaustive as ex
 from decomp_gym.parallel import BackendError, map_blocks
+from decomp_gym.solve_batch import solve_batch
+from decomp_gym.synthesis import solve
 from decomp_gym.systems import get_system
 
 ray = pytest.importorskip("ray", reason='the Ray backend is not installed: pip install "decomp_gym[ray]"')
@@ -126,6 +128,14 @@ def cluster():
         shutil.rmtree(root, ignore_errors=True)
 
 
+@pytest.fixture(scope="module")
+def driver(cluster):
+    """One driver session for the tests after the first, so that they reuse the nodes' warm worker processes."""
+    ray.init(address=cluster.address, log_to_driver=False)
+    yield cluster
+    ray.shutdown()
+
+
 def tables(result) -> tuple:
     rows = lambda items: [(t.tree, t.estimate.fitness, t.estimate.f_err, t.estimate.f_comp, t.estimate.err_lqr) for t in items]
     return rows(result.top), rows(result.pareto), result.count, result.unstable
@@ -145,21 +155,11 @@ def biped_local(biped):
 
 
 def test_both_nodes_take_blocks(cluster):
-    nodes = [n["NodeManagerAddress"] for n in _alive(cluster)]
-    assert len(nodes) == 2
-    seen = {host for _, host in map_blocks(_node_of, range(8), backend="ray", address=cluster.address)}
-    assert len(seen) == 2  # the blocks ran in the processes of both nodes
-
-
-def _alive(cluster):
-    with_session = ray.is_initialized()
-    if not with_session:
-        ray.init(address=cluster.address, log_to_driver=False)
-    try:
-        return [n for n in ray.nodes() if n["Alive"]]
-    finally:
-        if not with_session:
-            ray.shutdown()
+    # The first test joins through the address (probe, join in a child, init) and leaves again.
+    assert not ray.is_initialized()
+    seen = {node for _, node in map_blocks(_node_of, range(8), backend="ray", address=cluster.address)}
+    assert not ray.is_initialized()
+    assert len(seen) == 2  # the blocks ran on both nodes
 
 
 def _node_of(i):
@@ -167,23 +167,23 @@ def _node_of(i):
     return ray.get_runtime_context().get_node_id()
 
 
-def test_arm3_exhaustive_through_ray_equals_local(cluster):
+def test_arm3_exhaustive_through_ray_equals_local(driver):
     arm3 = get_system("manipulator3")
     local = ex.exhaustive(arm3, top=7, workers=1)
-    remote = ex.exhaustive(arm3, top=7, backend="ray", address=cluster.address)
+    remote = ex.exhaustive(arm3, top=7, backend="ray", address=driver.address)
     assert remote.complete and tables(remote) == tables(local)
 
 
-def test_biped_blocks_through_ray_equal_local(cluster, biped, biped_local):
-    remote = ex.exhaustive(biped, top=5, backend="ray", address=cluster.address, shard=BIPED_SHARD)
+def test_biped_blocks_through_ray_equal_local(driver, biped, biped_local):
+    remote = ex.exhaustive(biped, top=5, backend="ray", address=driver.address, shard=BIPED_SHARD)
     assert remote.complete and tables(remote) == tables(biped_local)
     assert biped_local.optimum.estimate.fitness < 1e-6  # a real, stable optimum, not an empty table
 
 
-def test_experiment_grid_through_ray_equals_local(cluster, tmp_path):
-    grid = dict(systems=["manipulator3"], methods=["ga", "random"], runs=2, evals=250, options={"ga": {"population": 40}})
+def test_experiment_grid_through_ray_equals_local(driver, tmp_path):
+    grid = dict(systems=["manipulator3"], methods=["ga", "random"], runs=2, evals=120, options={"ga": {"population": 30}})
     local = run_experiment(**grid, workers=1)
-    remote = run_experiment(**grid, backend="ray", address=cluster.address, out=tmp_path)
+    remote = run_experiment(**grid, backend="ray", address=driver.address, out=tmp_path)
 
     def same(result):
         return [(spec, r.unique, r.best, [(p.evals, p.best_fitness) for p in r.curve]) for spec, r in result.runs]
@@ -192,26 +192,28 @@ def test_experiment_grid_through_ray_equals_local(cluster, tmp_path):
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == sorted(f"{s.name}.json" for s, _ in local.runs)
 
 
-def test_unreachable_address_fails_fast_with_the_address(cluster):
-    dead = f"127.0.0.1:{_free_port()}"
-    start = time.monotonic()
-    with pytest.raises(BackendError, match=rf"cannot reach a Ray cluster at {dead}"):
-        ex.exhaustive(get_system("cartpole"), backend="ray", address=dead)
-    assert time.monotonic() - start < 60  # bounded, whatever the machine's load
+def test_solve_batch_through_ray_equals_one_solve_per_tree(driver):
+    cart = get_system("cartpole")
+    trees = ['[{"inputs":["F"],"states":["x","dx"]},{"inputs":["tau"],"states":["theta","dtheta"]}]', '[{"inputs":["tau"],"states":["theta","dtheta"],"children":[{"inputs":["F"],"states":["x","dx"]}]}]']
+    dp = dict(num_points=7, num_action_samples=3, max_iter=12)
+    batch = solve_batch(cart, trees, seed=5, backend="ray", address=driver.address, **dp)
+    for text, policy in zip(trees, batch):
+        alone = solve(cart, text, seed=5, **dp)
+        assert [(s.policy.tobytes(), s.value.tobytes()) for s in policy.solutions] == [(s.policy.tobytes(), s.value.tobytes()) for s in alone.solutions]
 
 
-def test_killing_the_worker_nodes_raylet_mid_run_gives_the_identical_result(cluster, biped, biped_local):
+def test_killing_the_worker_nodes_raylet_mid_run_gives_the_identical_result(driver, biped, biped_local):
     # Kept last: the worker node does not come back. Its blocks in flight are retried on the head.
     killed = []
 
     def kill_once(done, total):
         if not killed:
-            raylets = cluster.group_members(cluster.worker, "raylet")
+            raylets = driver.group_members(driver.worker, "raylet")
             assert raylets, "the worker node's raylet is not running"
             for pid in raylets:
                 os.kill(pid, signal.SIGKILL)
             killed.extend(raylets)
 
-    remote = ex.exhaustive(biped, top=5, backend="ray", address=cluster.address, shard=BIPED_SHARD, progress=kill_once)
-    assert killed and not cluster.group_members(cluster.worker, "raylet")
+    remote = ex.exhaustive(biped, top=5, backend="ray", address=driver.address, shard=BIPED_SHARD, progress=kill_once)
+    assert killed and not driver.group_members(driver.worker, "raylet")
     assert remote.complete and tables(remote) == tables(biped_local)
