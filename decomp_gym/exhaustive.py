@@ -395,7 +395,9 @@ def exhaustive(
     Raises
     ------
     BackendError
-        If ``backend="ray"`` and Ray is not installed or the address does not answer.
+        If ``backend="ray"`` and Ray is not installed, the address does not answer, or a block is
+        lost on the cluster after its retries; ``checkpoint`` has then been called with the
+        finished blocks, so that a resumed run scores only the rest.
     """
     if not isinstance(system, ControlProblem):
         raise TypeError(f"exhaustive needs a ControlProblem, got {type(system).__name__}")
@@ -429,6 +431,8 @@ def exhaustive(
         kth = running["best"][-1][0] if len(running["best"]) == top else math.inf
         return top, kth, running["exact"], prune
 
+    if not todo:
+        return snapshot()
     jobs = map_blocks(_score_task, [tasks[i] for i in todo], args=bounds, backend=backend, address=address, workers=workers, initializer=_init_worker, initargs=(system,))
     try:
         with contextlib.closing(jobs):
@@ -443,6 +447,10 @@ def exhaustive(
                     last_checkpoint[0] = time.perf_counter()
     except KeyboardInterrupt:
         pass
+    except Exception:
+        if checkpoint and blocks:
+            checkpoint(snapshot())  # what finished is kept for a resume
+        raise
     return snapshot()
 
 

@@ -246,8 +246,19 @@ def _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, re
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 index = pending.pop(done[0])
-                yield index, ray.get(done[0])
+                yield index, _get(ray, done[0], retries)
                 submit(1)
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
+
+
+def _get(ray, ref, retries: int):
+    """A task's value; an error of the task itself is raised as it is, a lost node or worker as :class:`BackendError`."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError:
+        raise
+    except ray.exceptions.RayError as exc:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        raise BackendError(f"a Ray task failed after {retries} retries ({type(exc).__name__}: {first})") from None

@@ -136,11 +136,6 @@ def driver(cluster):
     ray.shutdown()
 
 
-def tables(result) -> tuple:
-    rows = lambda items: [(t.tree, t.estimate.fitness, t.estimate.f_err, t.estimate.f_comp, t.estimate.err_lqr) for t in items]
-    return rows(result.top), rows(result.pareto), result.count, result.unstable
-
-
 @pytest.fixture(scope="module")
 def biped():
     return get_system("biped")
@@ -167,14 +162,14 @@ def _node_of(i):
     return ray.get_runtime_context().get_node_id()
 
 
-def test_arm3_exhaustive_through_ray_equals_local(driver):
+def test_arm3_exhaustive_through_ray_equals_local(driver, tables):
     arm3 = get_system("manipulator3")
     local = ex.exhaustive(arm3, top=7, workers=1)
     remote = ex.exhaustive(arm3, top=7, backend="ray", address=driver.address)
     assert remote.complete and tables(remote) == tables(local)
 
 
-def test_biped_blocks_through_ray_equal_local(driver, biped, biped_local):
+def test_biped_blocks_through_ray_equal_local(driver, biped, biped_local, tables):
     remote = ex.exhaustive(biped, top=5, backend="ray", address=driver.address, shard=BIPED_SHARD)
     assert remote.complete and tables(remote) == tables(biped_local)
     assert biped_local.optimum.estimate.fitness < 1e-6  # a real, stable optimum, not an empty table
@@ -202,7 +197,7 @@ def test_solve_batch_through_ray_equals_one_solve_per_tree(driver):
         assert [(s.policy.tobytes(), s.value.tobytes()) for s in policy.solutions] == [(s.policy.tobytes(), s.value.tobytes()) for s in alone.solutions]
 
 
-def test_killing_the_worker_nodes_raylet_mid_run_gives_the_identical_result(driver, biped, biped_local):
+def test_killing_the_worker_nodes_raylet_mid_run_gives_the_identical_result(driver, biped, biped_local, tables):
     # Kept last: the worker node does not come back. Its blocks in flight are retried on the head.
     killed = []
 

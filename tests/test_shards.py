@@ -14,12 +14,6 @@ from decomp_gym.estimate import estimate, reference
 from decomp_gym.systems import get_system
 
 
-def tables(result) -> tuple:
-    """What must be bit-identical: every figure of the top trees and of the Pareto set, and the trees."""
-    rows = lambda items: [(t.tree, t.estimate.fitness, t.estimate.f_err, t.estimate.f_comp, t.estimate.err_lqr) for t in items]
-    return rows(result.top), rows(result.pareto), result.count, result.unstable
-
-
 @pytest.fixture(scope="module")
 def arm3():
     return get_system("manipulator3")
@@ -40,7 +34,7 @@ def test_whole_arm3_search_is_the_brute_force_optimum(arm3, arm3_whole):
 
 
 @pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
-def test_shards_cover_every_block_once_and_merge_to_the_single_run(arm3, arm3_whole, k, tmp_path):
+def test_shards_cover_every_block_once_and_merge_to_the_single_run(arm3, arm3_whole, k, tmp_path, tables):
     tasks = ex.plan(arm3)
     owned = [ex.shard_indices(tasks, (i, k)) for i in range(1, k + 1)]
     assert sorted(j for part in owned for j in part) == list(range(len(tasks)))
@@ -61,7 +55,7 @@ def test_shards_cover_every_block_once_and_merge_to_the_single_run(arm3, arm3_wh
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("DECOMP_GYM_SLOW"), reason="slow (about a minute on 2 cores): set DECOMP_GYM_SLOW=1")
-def test_sharded_biped_equals_the_single_run(tmp_path):
+def test_sharded_biped_equals_the_single_run(tmp_path, tables):
     # The biped's 242 blocks in 3 shards; compared with a whole run that is itself checked against
     # the paper's GA optimum (F = 4.0774e-08, SPEC section 2).
     biped = get_system("biped")
@@ -71,7 +65,7 @@ def test_sharded_biped_equals_the_single_run(tmp_path):
     assert tables(ex.merge(parts, biped)) == tables(whole)
 
 
-def test_file_round_trip_is_exact_including_unstable_trees(arm3):
+def test_file_round_trip_is_exact_including_unstable_trees(arm3, tables):
     # top=400 keeps unstable trees (err = inf) in the blocks' lists, so non-finite numbers travel too.
     result = ex.exhaustive(arm3, top=400, workers=1, shard=(2, 5))
     assert any(np.isinf(c[3]) for b in result.blocks.values() for c in b[3])
@@ -79,7 +73,7 @@ def test_file_round_trip_is_exact_including_unstable_trees(arm3):
     assert tables(back) == tables(result) and dict(back.blocks) == dict(result.blocks)
 
 
-def test_resume_skips_finished_blocks_and_gives_the_identical_result(arm3, arm3_whole):
+def test_resume_skips_finished_blocks_and_gives_the_identical_result(arm3, arm3_whole, tables):
     stop_after = 9
     seen = []
 
@@ -171,3 +165,17 @@ def test_every_tree_is_in_exactly_one_block(arm3):
     tasks = ex.plan(arm3)
     assert len({(t[1], t[2]) for t in tasks}) == len(tasks)
     assert sum(t[3] for t in tasks) == sum(1 for _ in enumerate_all(6, 3))
+
+
+def test_a_failure_mid_run_checkpoints_the_finished_blocks(arm3, arm3_whole, tables):
+    saved = []
+
+    def fail(done, total):
+        if len(saved) == 0 and done > 3000:
+            raise RuntimeError("the machine went away")
+
+    with pytest.raises(RuntimeError, match="went away"):
+        ex.exhaustive(arm3, top=7, workers=1, progress=fail, checkpoint=saved.append, checkpoint_seconds=1e9)
+    assert len(saved) == 1 and 0 < len(saved[0].blocks) < len(ex.plan(arm3))
+    resumed = ex.exhaustive(arm3, top=7, workers=1, resume=saved[0])
+    assert tables(resumed) == tables(arm3_whole)

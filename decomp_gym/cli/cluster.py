@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from .common import add_backend_arguments, load_system, positive_int, read_tree
+from .synthesis import add_dp_arguments, solve_options
 
 __all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
 
@@ -80,12 +81,7 @@ def add_solve_batch_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("trees", metavar="TREES", help="file with one decomposition per line")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the policy files and summary.json")
     p.add_argument("--seed", type=int, default=0, help="random seed of every solve (default: 0)")
-    p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
-    p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
-    p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
-    p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
-    p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
-    p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+    add_dp_arguments(p)
     p.add_argument("--workers", type=positive_int, default=None, help="local processes (default: all cores)")
     add_backend_arguments(p, "solves")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -97,7 +93,6 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
     """Handler of ``solve-batch``."""
     from ..io import write_json_atomic
     from ..solve_batch import solve_batch
-    from .synthesis import _solve_options
 
     system = load_system(args.system)
     path = Path(args.trees)
@@ -121,7 +116,7 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         policy.save(files[index])
         print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {files[index]}", file=sys.stderr)
 
-    policies = solve_batch(system, trees, seed=args.seed, backend=args.engine, address=args.address, workers=args.workers, on_policy=save, **_solve_options(args, system))
+    policies = solve_batch(system, trees, seed=args.seed, backend=args.engine, address=args.address, workers=args.workers, on_policy=save, **solve_options(args, system))
     rows = [
         {"index": i + 1, "tree": tree.notation(system), "policy": str(files[i]), "seconds": policy.seconds, "parameters": policy.num_parameters}
         for i, (tree, policy) in enumerate(zip(trees, policies))

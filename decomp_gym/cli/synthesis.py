@@ -52,12 +52,7 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("tree", help="decomposition: JSON, paper notation, a file, or 'joint'")
     p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
-    p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
-    p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
-    p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
-    p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
-    p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+    add_dp_arguments(p)
     p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
     p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
     p.add_argument("--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)")
@@ -67,7 +62,18 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def _solve_options(args, system) -> dict:
+def add_dp_arguments(p: argparse.ArgumentParser) -> None:
+    """The DP settings shared by ``solve`` and ``solve-batch`` (read back by :func:`solve_options`)."""
+    p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
+    p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
+    p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
+    p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
+    p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
+    p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+
+
+def solve_options(args, system) -> dict:
+    """The :func:`~decomp_gym.synthesis.solve` settings given on the command line."""
     options = {}
     for flag, key, size in (("num_points", "num_points", system.n), ("samples", "num_action_samples", system.m)):
         value = getattr(args, flag)
@@ -123,7 +129,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
     system = load_system(args.system)
     tree = read_tree(system, args.tree, allow_joint=True)
-    options = _solve_options(args, system)
+    options = solve_options(args, system)
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         raise ValueError(f"--out folder {out.parent} does not exist")
