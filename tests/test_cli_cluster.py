@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -108,3 +112,23 @@ def test_solve_batch_cli_writes_every_policy(tmp_path, capsys):
     trees.write_text(CART_TREES[0] + "\n[pi_{F}(x)]\n")
     code, _, err = run(capsys, "solve-batch", "cartpole", str(trees), "--out", str(tmp_path / "pol2"))
     assert code == 2 and f"{trees}:2:" in err
+
+
+def test_ctrl_c_keeps_a_resumable_partial_result(tmp_path):
+    # The 4-link arm's 7,147,628 trees take minutes: a real SIGINT after a few seconds interrupts it.
+    out = tmp_path / "arm.json"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "decomp_gym.cli", "exhaustive", "manipulator", "--workers", "1", "--quiet", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # Python's Ctrl-C handler, even if started in the background
+    )
+    time.sleep(10)
+    child.send_signal(signal.SIGINT)
+    stdout, _ = child.communicate(timeout=120)
+    assert child.returncode == 130 and "INTERRUPTED after" in stdout
+    arm = get_system("manipulator")
+    partial = ex.load(out, arm)
+    assert 0 < len(partial.blocks) < len(ex.plan(arm)) and not partial.complete
+    assert partial.count == sum(ex.plan(arm)[i][3] for i in partial.blocks)
