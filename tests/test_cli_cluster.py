@@ -32,12 +32,12 @@ def run(capsys, *argv) -> tuple[int, str, str]:
 
 
 def test_shards_through_the_cli_merge_to_the_single_run(tmp_path, capsys):
-    code, whole, _ = run(capsys, "exhaustive", "manipulator3", "--top", "4", "--quiet", "--json")
+    code, whole, _ = run(capsys, "exhaustive", "cartpole", "--top", "4", "--quiet", "--json")
     assert code == 0
     parts = []
     for i in (1, 2, 3):
         parts.append(str(tmp_path / f"part_{i}.json"))
-        code, _, _ = run(capsys, "exhaustive", "manipulator3", "--top", "4", "--quiet", "--shard", f"{i}/3", "--out", parts[-1])
+        code, _, _ = run(capsys, "exhaustive", "cartpole", "--top", "4", "--quiet", "--shard", f"{i}/3", "--out", parts[-1])
         assert code == 0
     code, merged, _ = run(capsys, "merge", *parts[::-1], "--out", str(tmp_path / "all.json"), "--json")
     assert code == 0
