@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import strategies as st
 
 from decomp_gym.combinatorics import sample_uniform
@@ -79,3 +80,19 @@ def check_drawn_png(path, min_side: int = 100) -> np.ndarray:
     drawn = np.mean(np.abs(rgb - background).max(axis=1) > 0.1)
     assert drawn > 0.005, f"{path} has almost nothing drawn on it ({drawn:.2%} of the pixels)"
     return image
+
+
+def _exhaustive_tables(result) -> tuple:
+    """What must be bit-identical between two exhaustive runs: the trees and every figure of the top
+    trees and of the Pareto set, and the trees covered and found unstable."""
+
+    def rows(items):
+        return [(t.tree, t.estimate.fitness, t.estimate.f_err, t.estimate.f_comp, t.estimate.err_lqr) for t in items]
+
+    return rows(result.top), rows(result.pareto), result.count, result.unstable
+
+
+@pytest.fixture(scope="session")
+def tables():
+    """:func:`_exhaustive_tables`, for comparing exhaustive results."""
+    return _exhaustive_tables

@@ -59,6 +59,18 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("tree", help="decomposition: JSON, paper notation, a file, or 'joint'")
     p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    add_dp_arguments(p)
+    p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
+    p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_solve)
+    return p
+
+
+def add_dp_arguments(p: argparse.ArgumentParser) -> None:
+    """The DP settings shared by ``solve`` and ``solve-batch`` (read back by :func:`solve_options`)."""
     p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
     p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
     p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
@@ -71,16 +83,10 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--interpolation", choices=["auto", "simplex", "multilinear"], help="semi-Lagrangian: value interpolation (default: auto)")
     p.add_argument("--improvement", choices=["coordinate", "random"], help="semi-Lagrangian: deterministic search or random draws (default: coordinate)")
     p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
-    p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
-    p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)")
-    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(handler=cmd_solve)
-    return p
 
 
-def _solve_options(args, system) -> dict:
+def solve_options(args, system) -> dict:
+    """The :func:`~decomp_gym.synthesis.solve` settings given on the command line."""
     options = {}
     for flag, key, size in (("num_points", "num_points", system.n), ("samples", "num_action_samples", system.m)):
         value = getattr(args, flag)
@@ -90,7 +96,7 @@ def _solve_options(args, system) -> dict:
             options[key] = value[0] if len(value) == 1 else tuple(value)
     for key in ("max_iter", "max_policy_iter", "dtype", "backend", "device", "method", "max_memory", "h_max", "value_tol",
                 "interpolation", "improvement"):
-        if getattr(args, key) is not None:
+        if getattr(args, key, None) is not None:
             options[key] = getattr(args, key)
     if args.gtol is not None:
         options["gtol"] = _gtol(args.gtol)
@@ -145,7 +151,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
     system = load_system(args.system)
     tree = read_tree(system, args.tree, allow_joint=True)
-    options = _solve_options(args, system)
+    options = solve_options(args, system)
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         raise ValueError(f"--out folder {out.parent} does not exist")
