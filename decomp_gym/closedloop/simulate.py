@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..systems.problem import ControlProblem
-from .policies import SECONDS, Policy, goal_tolerance
+from .policies import SECONDS, LinearPolicy, Policy, goal_tolerance
 
 __all__ = ["BatchRollout", "Trajectory", "simulate", "simulate_one"]
 
@@ -174,6 +174,12 @@ def simulate(
     tol = goal_tolerance(system, tolerance)
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     lims = system.lims
+    if not record:
+        fast = _fused(policy, x, system, seconds, h, stop_outside_limits)
+        if fast is not None:
+            costs, terminated, final = fast
+            success = ~terminated & np.all(np.abs(final - system.goal) <= tol, axis=-1)
+            return BatchRollout(np.arange(steps + 1) * h, final[:, None, :], np.zeros((len(x), 0, system.m)), costs, success, terminated, final)
     B = len(x)
     alive = np.ones(B, dtype=bool)
     terminated = np.zeros(B, dtype=bool)
@@ -214,6 +220,19 @@ def simulate(
     times = np.arange(steps + 1) * h
     result = BatchRollout(times, states if record else final[:, None, :], actions, costs, success, terminated, final)
     return result
+
+
+def _fused(policy, x, system, seconds, h, stop_outside_limits):
+    """The same runs by :func:`~decomp_gym.closedloop.linear.run_linear`'s compiled kernel, for a
+    :class:`LinearPolicy` at the system's goal, ``u0`` and ``lims`` on dynamics that have one; else ``None``."""
+    from .linear import compiled_rates, run_linear
+
+    if not isinstance(policy, LinearPolicy) or compiled_rates(system) is None:
+        return None
+    if not all(np.array_equal(a, b) for a, b in ((policy.goal, system.goal), (policy.u0, system.u0), (policy.lims, system.lims))):
+        return None
+    runs = run_linear(system, policy.K[None], x, seconds=seconds, dt=h, stop_box=system.limits if stop_outside_limits else None)
+    return runs.costs[0], ~runs.completed[0], runs.final_states[0]
 
 
 def simulate_one(policy: Policy, x0, system: ControlProblem | None = None, **kwargs) -> Trajectory:

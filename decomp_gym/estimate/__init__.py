@@ -3,8 +3,12 @@
 - :mod:`~decomp_gym.estimate.reference`: :func:`estimate` scores one tree the straightforward way, one scipy
   call per node and per tree. It is the reference and the benchmarks' baseline.
 - :mod:`~decomp_gym.estimate.evaluator`: :class:`Evaluator` scores batches with caches; every search uses it.
+- :mod:`~decomp_gym.estimate.closed_loop` and :mod:`~decomp_gym.estimate.ddp`: the second-stage estimates of
+  SPEC section 7 (``err_cl``, ``err_ddp``), which see ``lims`` and the nonlinear model;
+  :mod:`~decomp_gym.estimate.filter` re-ranks a shortlist by either.
 """
 
+from .closed_loop import ClosedLoopEstimate, closed_loop_estimates, cost_bound, draw_starts
 from .evaluator import Evaluator, Shape, tree_shape
 from .reference import (
     FLOOR_RELATIVE,
@@ -24,6 +28,10 @@ from .reference import (
 )
 
 __all__ = [
+    "ClosedLoopEstimate",
+    "closed_loop_estimates",
+    "cost_bound",
+    "draw_starts",
     "FLOOR_RELATIVE",
     "Estimate",
     "Evaluator",

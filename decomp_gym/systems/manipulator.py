@@ -132,6 +132,11 @@ class ArmDynamics:
         arm_rates(xt, ut, self.H, self.w, self.g, out)
         return out.T.reshape(shape + (2 * n,))
 
+    def compiled(self) -> tuple[str, np.ndarray]:
+        """``("arm", params)``: the name of the compiled kernel and ``[H.ravel(), w, g]``, for the fused
+        closed-loop runner (:mod:`decomp_gym.closedloop.linear`)."""
+        return "arm", np.concatenate([self.H.ravel(), self.w, [self.g]])
+
 
 def _samples_last(a: np.ndarray, shape: tuple[int, ...], width: int) -> np.ndarray:
     """``a`` broadcast to ``shape + (width,)`` as a C-contiguous float64 ``(width, N)`` array.

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from functools import partial
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .problem import ControlProblem
+from .quadcopter_kernel import quadcopter_rates
 
 #: Mass, principal inertia (diagonal), arm length, rotor moment factor, gravity.
 PARAMETERS = {"m": 0.5, "I": (4.86e-3, 4.86e-3, 8.8e-3), "l": 0.225, "k_M": 0.0382550336, "g": 9.81}
@@ -68,6 +69,48 @@ def quadcopter_dynamics(x, u, m: float, I, l: float, k_M: float, g: float) -> np
     return np.stack(parts, axis=-1)
 
 
+@dataclass(frozen=True, eq=False)
+class QuadcopterDynamics:
+    """``f(x, u)`` of the quadcopter: the compiled kernel on real input, :func:`quadcopter_dynamics` on complex.
+
+    Parameters
+    ----------
+    m, I, l, k_M, g
+        As in :data:`PARAMETERS` (``I`` the diagonal inertia).
+    """
+
+    m: float
+    I: tuple[float, float, float]  # noqa: E741
+    l: float  # noqa: E741
+    k_M: float
+    g: float
+    params: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "I", tuple(float(v) for v in self.I))
+        params = np.array([self.m, *self.I, self.l, self.k_M, self.g], dtype=float)
+        params.setflags(write=False)
+        object.__setattr__(self, "params", params)
+
+    def __call__(self, x, u) -> np.ndarray:
+        """State derivatives for batches ``x (..., 10)`` and ``u (..., 4)`` (broadcast against each other)."""
+        x = np.asarray(x)
+        u = np.asarray(u)
+        if np.iscomplexobj(x) or np.iscomplexobj(u):
+            return quadcopter_dynamics(x, u, self.m, self.I, self.l, self.k_M, self.g)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        xt = np.require(np.broadcast_to(x, shape + (10,)).reshape(-1, 10).T, dtype=np.float64, requirements=["C", "W"])
+        ut = np.require(np.broadcast_to(u, shape + (4,)).reshape(-1, 4).T, dtype=np.float64, requirements=["C", "W"])
+        out = np.empty((10, xt.shape[1]))
+        quadcopter_rates(xt, ut, np.array(self.params), out)
+        return out.T.reshape(shape + (10,))
+
+    def compiled(self) -> tuple[str, np.ndarray]:
+        """``("quadcopter", params)``: the name of the compiled kernel and its parameter vector, for the
+        fused closed-loop runner (:mod:`decomp_gym.closedloop.linear`)."""
+        return "quadcopter", np.array(self.params)
+
+
 def quadcopter() -> ControlProblem:
     """The quadcopter of the paper, with SPEC section 3's costs, boxes and grids.
 
@@ -86,7 +129,7 @@ def quadcopter() -> ControlProblem:
         name="quadcopter",
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
-        dynamics=partial(quadcopter_dynamics, **p),
+        dynamics=QuadcopterDynamics(**p),
         goal=[1, 0, 0, 0, 0, 0, 0, 0, 0, 0],
         u0=[mg, 0, 0, 0],
         Q=np.diag([5, 0.001, 0.001, 5, 0.5, 0.5, 0.05, 0.075, 0.075, 0.05]),
