@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     from .estimate import add_estimate_parsers
+    from .filter import add_filter_parsers
     from .render import add_render_parser
     from .reproduce import add_reproduce_parser
     from .rl import add_train_ppo_parser
@@ -24,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .search import add_experiment_parser, add_search_parser
     from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
-    for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser):
+    for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser, add_filter_parsers):
         add(sub)
     return parser
 

@@ -9,7 +9,10 @@
 """
 
 from .closed_loop import ClosedLoopEstimate, closed_loop_estimates, cost_bound, draw_starts
+from .ddp import DdpEstimate, LocalPolicy, box_qp, ddp_estimates, solve_ddp
 from .evaluator import Evaluator, Shape, tree_shape
+from .filter import ESTIMATES, FilteredTree, FilterResult, rerank
+from .pick import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
 from .reference import (
     FLOOR_RELATIVE,
     Estimate,
@@ -28,6 +31,20 @@ from .reference import (
 )
 
 __all__ = [
+    "DP_TIME_MODEL",
+    "ESTIMATES",
+    "Budget",
+    "DdpEstimate",
+    "FilterResult",
+    "FilteredTree",
+    "LocalPolicy",
+    "PickResult",
+    "box_qp",
+    "ddp_estimates",
+    "dp_seconds",
+    "pick",
+    "rerank",
+    "solve_ddp",
     "ClosedLoopEstimate",
     "closed_loop_estimates",
     "cost_bound",

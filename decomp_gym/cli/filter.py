@@ -1,0 +1,184 @@
+"""The ``filter`` and ``pick`` sub-commands of ``decomp-gym``.
+
+``decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] [--json] [--out FILE]``
+    Re-ranks a shortlist by a second-stage estimate (SPEC section 7) that sees ``lims`` and the
+    nonlinear model: ``err_cl`` (closed-loop LQR) or ``err_ddp`` (box-constrained DDP). FILE is a
+    result of ``search``, ``exhaustive`` (its top list) or ``filter``, or a JSON-lines file of trees
+    (one per line, as ``estimate --batch`` reads); ``--top K`` keeps its first K trees. Prints
+    ``err_lqr``, the new estimate, the success rate and the rank change per tree; ``--json`` prints
+    ``{"system", "estimate", "trees": [{"tree", "err_lqr", "estimate", "success_rate", "rank_lqr", "rank", ...}]}``
+    sorted by the new rank. ``--out`` writes that object with the best tree's JSON under ``"tree"``,
+    so ``solve`` and ``show`` accept the file as that tree, and ``filter`` and ``pick`` read it back.
+
+``decomp-gym pick SYSTEM --front FILE (--max-params N | --max-dp-seconds S | --max-node-states D) [--json]``
+    The lowest-error tree of a Pareto front (``exhaustive``'s Pareto set, an NSGA-II ``search``
+    result) or any result file above that fits the budget, with the runner-up and why
+    (:func:`decomp_gym.estimate.pick.pick`).
+
+User errors (a file of another system, an empty front, an impossible budget) print one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from .common import CliError, load_system, positive_float, positive_int, read_tree, seed as _seed
+
+_FORMATTER = argparse.RawDescriptionHelpFormatter
+
+
+def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, list | None]:
+    """Trees of a result file or a JSON-lines file, in the file's order, and the file's own second-stage
+    estimates (a ``filter`` result's) or ``None``.
+
+    With ``front``, an ``exhaustive`` result gives its Pareto set instead of its top list.
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        A missing file, a file of another system, a file with no trees, a line that is not a tree.
+    """
+    file = Path(path)
+    if not file.is_file():
+        raise FileNotFoundError(f"no result file at {file}")
+    text = file.read_text()
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError:
+        data = None
+    if isinstance(data, dict):
+        if "system" in data and data["system"] != system.name:
+            raise ValueError(f"{file} is a result for system {data['system']!r}, not {system.name!r}")
+        key = next((k for k in (("pareto", "top") if front else ("top", "pareto")) + ("trees", "best") if isinstance(data.get(k), list)), None)
+        if key is None:
+            raise ValueError(f"{file} is not a result of search, exhaustive or filter (no 'best', 'top', 'pareto' or 'trees' list)")
+        entries = data[key]
+        if not entries:
+            raise ValueError(f"{file} holds no trees (its '{key}' list is empty)")
+        trees = []
+        for i, entry in enumerate(entries):
+            try:
+                trees.append(read_tree(system, json.dumps(entry["tree_json"]) if "tree_json" in entry else entry["tree"]))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{file}: entry {i} of '{key}' is not a tree: {exc}") from None
+        estimates = [e.get("estimate") for e in entries] if key == "trees" else None
+        return trees, estimates
+    lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
+    if not lines:
+        raise ValueError(f"{file} holds no trees")
+    trees = []
+    for number, line in lines:
+        try:
+            trees.append(read_tree(system, line))
+        except (ValueError, FileNotFoundError) as exc:
+            raise ValueError(f"{file}:{number}: {exc}") from None
+    return trees, None
+
+
+def _num(value) -> str:
+    return "inf" if value == "inf" or (isinstance(value, float) and math.isinf(value)) else f"{value:.4g}"
+
+
+# ---- filter ----------------------------------------------------------------------------------------
+
+
+def cmd_filter(args: argparse.Namespace) -> int:
+    """Handler of ``filter``."""
+    from ..estimate.filter import rerank
+    from ..io import write_json_atomic
+
+    system = load_system(args.system)
+    trees, _ = read_shortlist(system, args.source)
+    trees = trees[: args.top] if args.top else trees
+    options = {"seconds": args.seconds, "seed": args.seed}
+    if args.starts is not None:
+        options["starts"] = args.starts
+    result = rerank(system, trees, args.estimate, **options)
+    data = result.as_dict(system)
+    if args.out:
+        write_json_atomic(args.out, data)
+    if args.json:
+        print(json.dumps({"system": data["system"], "estimate": data["estimate"], "trees": data["trees"]}))
+        return 0
+    name = "err_cl" if args.estimate == "closed-loop" else "err_ddp"
+    print(f"{system.name}: {len(trees)} trees re-ranked by {name} ({args.estimate})")
+    print(f"{'rank':>4} {'was':>4} {'change':>6}  {'err_lqr':>10} {name:>10} {'success':>8}  decomposition")
+    for t in result.trees:
+        change = t.rank_lqr - t.rank
+        note = f"   [{t.status}: {t.reason}]" if t.reason else ""
+        print(f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {_num(t.err_lqr):>10} {_num(t.estimate):>10} {t.success_rate:>8.0%}  {t.tree.notation(system)}{note}")
+    if args.out:
+        print(f"wrote {args.out} (solve and show read it as the rank-1 tree)")
+    return 0
+
+
+def add_filter_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "filter",
+        help="re-rank a shortlist by the closed-loop LQR or the DDP estimate (sees input limits)",
+        description=__doc__.split("\n\n")[1].strip()
+        + "\n\nexamples:\n  decomp-gym filter manipulator --from search.json --top 10 --estimate closed-loop\n"
+        "  decomp-gym filter quadcopter --from exhaustive.json --estimate ddp --starts 8 --json --out filtered.json",
+        formatter_class=_FORMATTER,
+    )
+    p.add_argument("system", help="registered system name")
+    p.add_argument("--from", dest="source", required=True, metavar="FILE", help="result of search, exhaustive or filter, or a JSON-lines file of trees")
+    p.add_argument("--top", type=positive_int, default=None, help="keep the file's first K trees")
+    p.add_argument("--estimate", choices=["closed-loop", "ddp"], default="closed-loop", help="the second-stage estimate (default closed-loop)")
+    p.add_argument("--starts", type=positive_int, default=None, help="seeded starts in state_bounds (default 64 closed-loop, 16 ddp)")
+    p.add_argument("--seconds", type=positive_float, default=4.0, help="horizon in seconds (default 4)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the starts (default 0)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--out", default=None, metavar="FILE", help="write the result JSON (atomically)")
+    p.set_defaults(handler=cmd_filter)
+    return p
+
+
+# ---- pick ------------------------------------------------------------------------------------------
+
+
+def cmd_pick(args: argparse.Namespace) -> int:
+    """Handler of ``pick``."""
+    from ..estimate.pick import Budget, pick
+
+    system = load_system(args.system)
+    trees, estimates = read_shortlist(system, args.front, front=True)
+    chosen = [(flag, value) for flag, value in (("params", args.max_params), ("dp_seconds", args.max_dp_seconds), ("node_states", args.max_node_states)) if value is not None]
+    if len(chosen) != 1:
+        raise CliError("give exactly one budget: --max-params N, --max-dp-seconds S or --max-node-states D")
+    errors = None if estimates is None else [math.inf if e == "inf" else float(e) for e in estimates]
+    result = pick(system, trees, Budget(*chosen[0]), errors=errors)
+    if args.json:
+        print(json.dumps(result.as_dict(system)))
+    else:
+        print(result.explain(system))
+    return 0
+
+
+def add_pick_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "pick",
+        help="the lowest-error tree of a Pareto front within a compute budget, with the runner-up",
+        description=__doc__.split("\n\n")[2].strip()
+        + "\n\nexamples:\n  decomp-gym pick quadcopter --front nsga2.json --max-params 15000000\n"
+        "  decomp-gym pick biped --front exhaustive.json --max-dp-seconds 60",
+        formatter_class=_FORMATTER,
+    )
+    p.add_argument("system", help="registered system name")
+    p.add_argument("--front", required=True, metavar="FILE", help="a Pareto front or any result file (search, exhaustive, filter) or JSON lines")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--max-params", type=positive_int, default=None, metavar="N", help="at most N policy parameters (sum_v |U_v| prod num_points[X^_v])")
+    group.add_argument("--max-dp-seconds", type=positive_float, default=None, metavar="S", help="at most S seconds of DP by the fitted per-node time model")
+    group.add_argument("--max-node-states", type=positive_int, default=None, metavar="D", help="no node with more than D subtree states")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(handler=cmd_pick)
+    return p
+
+
+def add_filter_parsers(sub) -> None:
+    """Add ``filter`` and ``pick`` to the sub-command action ``sub``."""
+    add_filter_parser(sub)
+    add_pick_parser(sub)

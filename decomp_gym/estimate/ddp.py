@@ -1,0 +1,431 @@
+"""The DDP estimate ``err_ddp`` (SPEC section 7): box-constrained iLQR, joint and child-first over the tree.
+
+The problem
+-----------
+Discrete time with step ``h`` (:data:`STEP` = 20 ms, rounded to a whole multiple of the system's
+``dt``), ``N = seconds / h`` steps, the classic RK4 step of ``f`` with the input held over the step,
+and the discounted cost ``sum_k h gamma^(k h / dt) c(x_k, u_k)`` with no terminal term (the same sum
+as :func:`~decomp_gym.closedloop.simulate`'s, on the coarser step). Inputs stay in ``lims``.
+
+The solver
+----------
+iLQR (Gauss-Newton DDP) whose backward pass solves, per step, the box QP
+``min 1/2 du' Q_uu du + Q_u' du`` over ``lims - u_bar`` by projected Newton (Tassa, Mansard & Todorov
+2014, "Control-limited differential dynamic programming"): the feedback gain acts on the free
+inputs only. Levenberg-Marquardt regularisation of ``Q_uu``, a backtracking line search on the
+true cost, per start. The dynamics' Jacobians are central differences of the RK4 step (so any
+``ControlProblem`` works, and compiled dynamics are used where they exist); the cost's derivatives
+are exact.
+
+Joint and decomposed
+--------------------
+- Joint: every input over all states, seeded with the joint LQR rollout; its cost is ``J*(x0)``.
+- Decomposed, child-first: node ``v`` optimises its inputs ``U_v`` over ``X^_v`` (the other states held
+  at the goal, their rates zeroed; the start projected the same way), the inputs outside its subtree
+  are 0, its descendants' inputs come from their local policies ``clip(u_bar_t + K_t (x - x_bar_t), lims)``
+  from the same start, and its cost counts the states ``X^_v`` and the subtree's inputs. It is seeded
+  with its own LQR gain (the rows ``U_v`` of ``K_delta``).
+- Then one forward pass on the full system, every input from its node's local policy, gives
+  ``J_delta(x0)``; ``err_ddp = (mean J_delta - mean J*) / mean J*``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..closedloop.policies import SECONDS
+from ..systems.problem import ControlProblem
+from ..tree import InputTree
+from .closed_loop import draw_starts
+from .reference import decomposed_gain, reference
+
+__all__ = ["STEP", "DdpEstimate", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp"]
+
+#: The DDP's step in seconds (rounded to a whole multiple of the system's ``dt``).
+STEP = 0.02
+#: Default number of starts (DDP is far costlier per start than the closed-loop estimate).
+STARTS = 16
+
+
+@dataclass(frozen=True, eq=False)
+class LocalPolicy:
+    """A node's (or the joint problem's) local policies, one per start.
+
+    Attributes
+    ----------
+    inputs : tuple of int
+        The inputs the policy sets.
+    x_bar : ndarray, shape (S, N+1, n)
+    u_bar : ndarray, shape (S, N, len(inputs))
+    K : ndarray, shape (S, N, len(inputs), n)
+    cost : ndarray, shape (S,)
+        Cost of the optimised trajectory on the problem it was solved on.
+    iterations : int
+    """
+
+    inputs: tuple[int, ...]
+    x_bar: np.ndarray
+    u_bar: np.ndarray
+    K: np.ndarray
+    cost: np.ndarray
+    iterations: int
+
+    def __call__(self, k: int, x: np.ndarray, lims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(u, free)`` at step ``k`` for states ``x (S, n)``: the clipped input and where it is not clipped."""
+        raw = self.u_bar[:, k] + np.einsum("sjn,sn->sj", self.K[:, k], x - self.x_bar[:, k])
+        lo, hi = lims[list(self.inputs), 0], lims[list(self.inputs), 1]
+        return np.clip(raw, lo, hi), (raw > lo) & (raw < hi)
+
+
+@dataclass(frozen=True)
+class DdpEstimate:
+    """The DDP estimate of one tree.
+
+    Attributes
+    ----------
+    err_ddp : float
+        ``(mean J_delta - mean J*) / mean J*``; ``inf`` when the tree has no LQR gain to seed it.
+    cost, joint_cost : float
+        ``mean J_delta`` and ``mean J*``.
+    success_rate : float
+        Share of final forward passes that end within the goal tolerance.
+    status : str
+        ``"ok"``, ``"diverged"`` (a forward pass was not finite) or ``"no gain"``.
+    reason : str or None
+    """
+
+    err_ddp: float
+    cost: float
+    joint_cost: float
+    success_rate: float
+    status: str = "ok"
+    reason: str | None = None
+
+    @property
+    def value(self) -> float:
+        """The estimate (``err_ddp``), for the filter."""
+        return self.err_ddp
+
+    def as_dict(self) -> dict:
+        """JSON-ready figures; infinite values as the string ``"inf"``."""
+        out = {k: getattr(self, k) for k in ("err_ddp", "cost", "joint_cost", "success_rate", "status", "reason")}
+        for key in ("err_ddp", "cost"):
+            if not math.isfinite(out[key]):
+                out[key] = "inf"
+        return out
+
+
+# ---- the box QP ------------------------------------------------------------------------------------
+
+
+def box_qp(H, g, lo, hi, x0=None, iterations: int = 30, tol: float = 1e-12):
+    """Batched ``min 1/2 x' H x + g' x`` subject to ``lo <= x <= hi``, by projected Newton.
+
+    Parameters
+    ----------
+    H : array (B, k, k), symmetric positive definite
+    g, lo, hi : arrays (B, k)
+    x0 : array (B, k), optional
+        Warm start (clipped into the box); 0 clipped by default.
+
+    Returns
+    -------
+    x : ndarray (B, k)
+    free : ndarray of bool (B, k)
+        Coordinates not held at a bound by a gradient pointing out of the box.
+    """
+    H, g = np.asarray(H, dtype=float), np.asarray(g, dtype=float)
+    x = np.clip(np.zeros_like(g) if x0 is None else np.asarray(x0, dtype=float), lo, hi)
+    eye = np.eye(g.shape[-1])
+
+    def value(z):
+        return 0.5 * np.einsum("bi,bij,bj->b", z, H, z) + np.einsum("bi,bi->b", g, z)
+
+    free = np.ones(g.shape, dtype=bool)
+    for _ in range(iterations):
+        grad = g + np.einsum("bij,bj->bi", H, x)
+        free = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
+        gf = np.where(free, grad, 0.0)
+        if np.all(np.abs(gf) <= tol * (1 + np.abs(g))):
+            break
+        both = free[:, :, None] & free[:, None, :]
+        Hf = np.where(both, H, eye)
+        step = -np.linalg.solve(Hf, gf[..., None])[..., 0]
+        f0 = value(x)
+        alpha = np.ones(len(x))
+        new = x
+        for _ in range(30):
+            new = np.clip(x + alpha[:, None] * step, lo, hi)
+            ok = value(new) <= f0 + 1e-4 * alpha * np.einsum("bi,bi->b", gf, step)
+            if np.all(ok):
+                break
+            alpha = np.where(ok, alpha, 0.5 * alpha)
+        ok = value(new) <= f0
+        x = np.where(ok[:, None], new, x)
+    grad = g + np.einsum("bij,bj->bi", H, x)
+    free = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
+    return x, free
+
+
+# ---- one problem: the joint one or a node's --------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Problem:
+    system: ControlProblem
+    h: float
+    steps: int
+    weights: np.ndarray  # (N,) h gamma^(k h / dt)
+    free: np.ndarray  # (n,) bool: the states that move
+    inputs: tuple[int, ...]  # optimised
+    Q: np.ndarray  # (n, n), zero outside the moving states
+    R: np.ndarray  # (m, m), zero outside the subtree's inputs
+    fixed: tuple[LocalPolicy, ...]  # the descendants'
+
+    def inputs_at(self, k: int, x: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """All inputs ``(S, m)`` and ``D = d u / d x`` ``(S, m, n)`` (the descendants' unclipped gains)."""
+        S, (m, n) = len(x), (self.system.m, self.system.n)
+        u = np.zeros((S, m))
+        D = np.zeros((S, m, n))
+        for policy in self.fixed:
+            idx = list(policy.inputs)
+            u[:, idx], unclipped = policy(k, x, self.system.lims)
+            D[:, idx] = policy.K[:, k] * unclipped[..., None]
+        u[:, list(self.inputs)] = own
+        return u, D
+
+    def stage(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        e, du = x - self.system.goal, u - self.system.u0
+        return np.einsum("si,ij,sj->s", e, self.Q, e) + np.einsum("si,ij,sj->s", du, self.R, du)
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        from ..synthesis.dynamics import rk4_step
+
+        return rk4_step(self.system.f, x, u, self.h, free=None if self.free.all() else self.free)
+
+    def forward(self, x0: np.ndarray, control) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Roll ``control(k, x) -> own inputs`` out: states, own inputs, all inputs, ``D``, costs."""
+        S, N, n = len(x0), self.steps, self.system.n
+        X = np.empty((S, N + 1, n))
+        X[:, 0] = x0
+        own = np.empty((S, N, len(self.inputs)))
+        U = np.empty((S, N, self.system.m))
+        D = np.empty((S, N, self.system.m, n))
+        cost = np.zeros(S)
+        for k in range(N):
+            own[:, k] = control(k, X[:, k])
+            U[:, k], D[:, k] = self.inputs_at(k, X[:, k], own[:, k])
+            cost += self.weights[k] * self.stage(X[:, k], U[:, k])
+            X[:, k + 1] = self.step(X[:, k], U[:, k])
+        return X, own, U, D, cost
+
+    def jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Central differences of the RK4 step at ``(X (P, n), U (P, m))``: ``F_x (P, n, n)``, ``F_u (P, n, m)``."""
+        P, n, m = len(X), self.system.n, self.system.m
+        ex = 1e-6 * (1 + np.abs(X))
+        eu = 1e-6 * (1 + np.abs(U))
+        eyes_x, eyes_u = np.eye(n), np.eye(m)
+        xs = np.concatenate([X[:, None] + ex[:, None] * eyes_x, X[:, None] - ex[:, None] * eyes_x,
+                             np.repeat(X[:, None], 2 * m, axis=1)], axis=1)
+        us = np.concatenate([np.repeat(U[:, None], 2 * n, axis=1), U[:, None] + eu[:, None] * eyes_u, U[:, None] - eu[:, None] * eyes_u], axis=1)
+        out = self.step(xs.reshape(-1, n), us.reshape(-1, m)).reshape(P, 2 * (n + m), n)
+        Fx = ((out[:, :n] - out[:, n : 2 * n]) / (2 * ex[:, :, None])).transpose(0, 2, 1)
+        Fu = ((out[:, 2 * n : 2 * n + m] - out[:, 2 * n + m :]) / (2 * eu[:, :, None])).transpose(0, 2, 1)
+        return Fx, Fu
+
+
+def _backward(prob: _Problem, X, own, U, D, mu):
+    """One backward pass with box QPs; ``(k_ff, K, expected decrease, ok per start)``."""
+    system = prob.system
+    S, N, n = X.shape[0], prob.steps, system.n
+    idx = list(prob.inputs)
+    kv = len(idx)
+    Fx, Fu = prob.jacobians(X[:, :N].reshape(-1, n), U.reshape(-1, system.m))
+    Fx, Fu = Fx.reshape(S, N, n, n), Fu.reshape(S, N, n, system.m)
+    A = Fx + np.einsum("sknm,skmj->sknj", Fu, D)
+    B = Fu[..., idx]
+    E = np.zeros((system.m, kv))
+    E[idx, np.arange(kv)] = 1.0
+    RD = np.einsum("ij,skjn->skin", prob.R, D)
+    e, du = X[:, :N] - system.goal, U - system.u0
+    Rdu = du @ prob.R
+    w = prob.weights[None, :, None]
+    lx = 2 * w * (e @ prob.Q + np.einsum("skmn,skm->skn", D, Rdu))
+    lu = 2 * w * Rdu[..., idx]
+    lxx = 2 * w[..., None] * (prob.Q + np.einsum("skmn,skmj->sknj", D, RD))
+    luu = 2 * prob.weights[:, None, None] * (E.T @ prob.R @ E)
+    lux = 2 * w[..., None] * RD[:, :, idx]
+    lo, hi = system.lims[idx, 0], system.lims[idx, 1]
+    k_ff = np.zeros((S, N, kv))
+    K = np.zeros((S, N, kv, n))
+    Vx, Vxx = np.zeros((S, n)), np.zeros((S, n, n))
+    decrease = np.zeros(S)
+    ok = np.ones(S, dtype=bool)
+    moving = prob.free.astype(float)
+    for k in range(N - 1, -1, -1):
+        Ak, Bk = A[:, k], B[:, k]
+        Qx = lx[:, k] + np.einsum("sni,sn->si", Ak, Vx)
+        Qu = lu[:, k] + np.einsum("snj,sn->sj", Bk, Vx)
+        Qxx = lxx[:, k] + np.einsum("sni,snj->sij", Ak, np.einsum("snm,smj->snj", Vxx, Ak))
+        VB = np.einsum("snm,smj->snj", Vxx, Bk)
+        Quu = luu[k] + np.einsum("sni,snj->sij", Bk, VB) + mu[:, None, None] * np.eye(kv)
+        Qux = lux[:, k] + np.einsum("sni,snj->sij", VB, Ak)
+        pd = np.all(np.linalg.eigvalsh(0.5 * (Quu + Quu.transpose(0, 2, 1))) > 0, axis=-1)
+        ok &= pd
+        Quu = np.where(pd[:, None, None], Quu, np.eye(kv))
+        ubar = own[:, k]
+        step, free = box_qp(Quu, Qu, lo - ubar, hi - ubar, x0=k_ff[:, min(k + 1, N - 1)])
+        both = free[:, :, None] & free[:, None, :]
+        Hf = np.where(both, Quu, np.eye(kv))
+        gain = -np.linalg.solve(Hf, np.where(free[..., None], Qux, 0.0))
+        gain *= moving
+        k_ff[:, k], K[:, k] = step, gain
+        decrease += np.einsum("si,si->s", step, Qu) + 0.5 * np.einsum("si,sij,sj->s", step, Quu, step)
+        Vx = Qx + np.einsum("sui,suv,sv->si", gain, Quu, step) + np.einsum("sui,su->si", gain, Qu) + np.einsum("sui,su->si", Qux, step)
+        Vxx = Qxx + np.einsum("sui,suv,svj->sij", gain, Quu, gain) + np.einsum("sui,suj->sij", gain, Qux) + np.einsum("sui,suj->sij", Qux, gain)
+        Vxx = 0.5 * (Vxx + Vxx.transpose(0, 2, 1))
+    return k_ff, K, decrease, ok
+
+
+def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: int, tol: float) -> LocalPolicy:
+    """iLQR from the rollout of ``u = clip(u0 - seed_gain (x - x_d))`` on the problem's inputs."""
+    system = prob.system
+    idx = list(prob.inputs)
+    lo, hi = system.lims[idx, 0], system.lims[idx, 1]
+    u0 = system.u0[idx]
+    X, own, U, D, cost = prob.forward(x0, lambda k, x: np.clip(u0 - (x - system.goal) @ seed_gain.T, lo, hi))
+    S = len(x0)
+    # the seed's own feedback until an iteration replaces it (u = u_bar - G (x - x_bar) around the seed)
+    K = np.broadcast_to(-seed_gain * prob.free, (S, prob.steps) + seed_gain.shape).copy()
+    mu = np.full(S, 1e-6 * max(1.0, float(np.max(np.abs(prob.R)))) * prob.h)
+    done = ~np.isfinite(cost)
+    iteration = 0
+    for iteration in range(1, max_iter + 1):
+        k_ff, K_new, decrease, ok = _backward(prob, X, own, U, D, mu)
+        mu = np.where(ok, mu, mu * 10)
+        best = cost.copy()
+        accepted = np.zeros(S, dtype=bool)
+        trial = (X, own, U, D, cost)
+        for alpha in (1.0, 0.5, 0.25, 0.1, 0.03, 0.01):
+            todo = ~accepted & ~done & ok
+            if not todo.any():
+                break
+
+            def control(k, x, alpha=alpha):
+                return np.clip(own[:, k] + alpha * k_ff[:, k] + np.einsum("sjn,sn->sj", K_new[:, k], x - X[:, k]), lo, hi)
+
+            Xt, ot, Ut, Dt, ct = prob.forward(x0, control)
+            better = todo & np.isfinite(ct) & (ct < best)
+            if better.any():
+                trial = tuple(np.where(better.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(trial, (Xt, ot, Ut, Dt, ct)))
+                K = np.where(better[:, None, None, None], K_new, K)
+                gain = best - ct
+                accepted |= better
+                best = np.where(better, ct, best)
+                done |= better & (gain <= tol * np.abs(cost))
+        X, own, U, D, cost = trial
+        mu = np.where(accepted, np.maximum(mu / 3, 1e-12), mu * 10)
+        done |= ~accepted & ok & (np.abs(decrease) <= tol * np.abs(cost) + 1e-300)
+        done |= mu > 1e8
+        if done.all():
+            break
+    return LocalPolicy(tuple(idx), X, own, K, cost, iteration)
+
+
+# ---- public ----------------------------------------------------------------------------------------
+
+
+def _steps(system: ControlProblem, seconds: float, step: float) -> tuple[float, int, np.ndarray]:
+    mult = max(1, int(round(step / system.dt)))
+    h = mult * system.dt
+    N = int(round(seconds / h))
+    if N < 1:
+        raise ValueError(f"the horizon {seconds} s is shorter than one DDP step of {h} s")
+    return h, N, h * system.gamma ** (mult * np.arange(N))
+
+
+def solve_ddp(system: ControlProblem, x0, *, seconds: float = SECONDS, step: float = STEP, max_iter: int = 50, tol: float = 1e-9) -> LocalPolicy:
+    """The joint box-constrained DDP from every start in ``x0 (S, n)``, seeded with the joint LQR rollout."""
+    h, N, weights = _steps(system, seconds, step)
+    x0 = np.atleast_2d(np.asarray(x0, dtype=float))
+    prob = _Problem(system, h, N, weights, np.ones(system.n, dtype=bool), tuple(range(system.m)), np.array(system.Q), np.array(system.R), ())
+    return _optimise(prob, x0, reference(system).K, max_iter, tol)
+
+
+def _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol) -> tuple[LocalPolicy, ...]:
+    solved: dict[int, LocalPolicy] = {}
+    below: dict[int, tuple[LocalPolicy, ...]] = {}
+    for node in tree.solve_order:
+        fixed = tuple(p for c in node.children for p in (solved[id(c)],) + below[id(c)])
+        states = np.zeros(system.n, dtype=bool)
+        states[list(node.subtree_states)] = True
+        sub_inputs = list(node.subtree_inputs)
+        Q = np.where(states[:, None] & states[None, :], system.Q, 0.0)
+        keep = np.zeros(system.m, dtype=bool)
+        keep[sub_inputs] = True
+        R = np.where(keep[:, None] & keep[None, :], system.R, 0.0)
+        start = np.where(states, x0, system.goal)
+        prob = _Problem(system, h, N, weights, states, tuple(node.inputs), Q, R, fixed)
+        seed = K_delta[list(node.inputs)] * states
+        solved[id(node)] = _optimise(prob, start, seed, max_iter, tol)
+        below[id(node)] = fixed
+    return tuple(solved.values())
+
+
+def ddp_estimates(
+    system: ControlProblem,
+    trees: Sequence[InputTree],
+    *,
+    starts: int | np.ndarray = STARTS,
+    seconds: float = SECONDS,
+    seed: int = 0,
+    step: float = STEP,
+    max_iter: int = 50,
+    tol: float = 1e-9,
+    tolerance=None,
+) -> list[DdpEstimate]:
+    """``err_ddp`` of every tree (module docstring); the joint DDP is solved once for all of them.
+
+    Parameters
+    ----------
+    system : ControlProblem
+    trees : sequence of InputTree
+    starts : int or array (S, n)
+        How many seeded starts (:func:`~decomp_gym.estimate.closed_loop.draw_starts`), or the starts.
+    seconds, step : float
+        Horizon and DDP step (rounded to a multiple of ``dt``).
+    max_iter, tol
+        iLQR iterations and relative cost decrease at which a start has converged.
+    tolerance : dict or array, optional
+        Goal tolerance overrides for the success rate.
+    """
+    from ..closedloop.policies import goal_tolerance
+
+    x0 = draw_starts(system, starts, seed) if np.ndim(starts) == 0 else np.atleast_2d(np.asarray(starts, dtype=float))
+    h, N, weights = _steps(system, seconds, step)
+    joint = solve_ddp(system, x0, seconds=seconds, step=step, max_iter=max_iter, tol=tol)
+    J_star = float(np.mean(joint.cost))
+    tol_goal = goal_tolerance(system, tolerance)
+    full = _Problem(system, h, N, weights, np.ones(system.n, dtype=bool), (), np.array(system.Q), np.array(system.R), ())
+    out = []
+    for tree in trees:
+        K_delta = decomposed_gain(system, tree)
+        if K_delta is None:
+            out.append(DdpEstimate(math.inf, math.inf, J_star, 0.0, "no gain", "a sub-problem's Riccati equation has no stabilising solution"))
+            continue
+        policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol)
+        final = _Problem(system, h, N, weights, full.free, (), full.Q, full.R, policies)
+        with np.errstate(all="ignore"):
+            X, _, _, _, cost = final.forward(x0, lambda k, x: np.zeros((len(x), 0)))
+        finite = np.isfinite(cost)
+        if not finite.all():
+            out.append(DdpEstimate(math.inf, math.inf, J_star, 0.0, "diverged", f"{int(np.sum(~finite))} of {len(x0)} forward passes diverged"))
+            continue
+        mean = float(np.mean(cost))
+        success = float(np.mean(np.all(np.abs(X[:, -1] - system.goal) <= tol_goal, axis=-1)))
+        out.append(DdpEstimate((mean - J_star) / J_star, mean, J_star, success))
+    return out

@@ -1,0 +1,214 @@
+"""Pick a decomposition from a Pareto front (or any shortlist) under a compute budget.
+
+The pick is the tree of lowest error among those within the budget. Errors are compared on the
+numerical floor ``eps = 1e-12 Vbar*`` of SPEC section 2 (``max(|err|, eps)``), so exact
+decompositions tie (second-stage estimates given as ``errors`` are compared as they are), and ties go to the cheaper tree by the budget's own measure, then by ``F_comp``.
+
+Budgets
+-------
+- ``params``: policy parameters, ``sum_v |U_v| prod num_points[X^_v]`` (SPEC section 2.6).
+- ``node_states``: the largest sub-problem, ``max_v |X^_v|``.
+- ``dp_seconds``: DP time predicted by :data:`DP_TIME_MODEL`, a per-node model fitted to
+  ``benchmarks/synthesis.py`` (see there).
+
+The DP time model
+-----------------
+``seconds(node) = c_node + c_flop * node_flops(node)``, with ``node_flops`` the SPEC section 2.5 count
+(it holds ``max_iter``, the grid, the sweeps and the action samples). The coefficients were fitted by
+:func:`fit_dp_time_model` (least squares on log-time residuals: ``c_flop`` is the median ratio) to the
+per-node projections ``benchmarks/synthesis.py --budget 0 --probe-iters 2 --json FILE`` printed on
+this project's shared 2-core CPU with the DP solver of December 2026. The DP is being rewritten
+(issue 13): refit by running that command and ``fit_dp_time_model(json.load(open(FILE)))``, then
+replace the table. It predicts this solver at its ``max_iter`` (an upper bound: nodes that meet the
+policy-change rule stop early), so it is a budget, not a promise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..systems.problem import ControlProblem
+from ..tree import InputTree
+from .evaluator import Evaluator
+from .reference import node_flops, reference
+
+__all__ = ["BUDGETS", "DP_TIME_MODEL", "Budget", "PickResult", "dp_seconds", "fit_dp_time_model", "pick", "tree_cost"]
+
+#: The budget measures by name.
+BUDGETS = ("params", "dp_seconds", "node_states")
+
+#: Per-node DP time model ``c_node + c_flop * node_flops`` (module docstring), fitted to benchmarks/synthesis.py.
+DP_TIME_MODEL: dict[str, float] = {"c_node": 0.05, "c_flop": 1.0e-09}
+
+
+def dp_seconds(system: ControlProblem, tree: InputTree, model: dict[str, float] | None = None) -> float:
+    """Predicted DP seconds of ``tree``: the sum over its nodes of :data:`DP_TIME_MODEL`."""
+    model = DP_TIME_MODEL if model is None else model
+    return sum(model["c_node"] + model["c_flop"] * node_flops(system, node.subtree_states, node.inputs) for node in tree.nodes)
+
+
+def fit_dp_time_model(benchmark: dict, systems: dict[str, ControlProblem] | None = None) -> dict[str, float]:
+    """Fit ``c_node`` and ``c_flop`` to ``benchmarks/synthesis.py --json`` output (its per-node ``probe`` rows).
+
+    ``c_node`` is the smallest per-node projection (the fixed cost a node pays however small);
+    ``c_flop`` the median of ``(seconds - c_node) / flops`` over the nodes, robust to the probes'
+    noise on a shared machine.
+    """
+    from ..systems import get_system
+    from ..tree import parse_tree
+
+    rows = []
+    for case in benchmark.values():
+        tree_text = case["tree"]
+        for name in ("biped", "manipulator", "quadcopter", "cartpole"):
+            system = (systems or {}).get(name) or get_system(name)
+            try:
+                tree = parse_tree(tree_text, system)
+            except ValueError:
+                continue
+            nodes = {tuple(system.input_names[j] for j in node.inputs): node for node in tree.nodes}
+            for probe in case["probe"]:
+                node = next((v for k, v in nodes.items() if ",".join(k) in probe["node"] or ", ".join(k) in probe["node"]), None)
+                if node is not None:
+                    rows.append((probe["projected_seconds"], node_flops(system, node.subtree_states, node.inputs)))
+            break
+    if not rows:
+        raise ValueError("no per-node probe rows found in the benchmark output")
+    seconds, flops = np.array(rows).T
+    c_node = float(np.min(seconds))
+    return {"c_node": c_node, "c_flop": float(np.median(np.maximum(seconds - c_node, 0) / flops))}
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A compute budget: ``kind`` in :data:`BUDGETS` and its upper limit."""
+
+    kind: str
+    limit: float
+
+    def __post_init__(self) -> None:
+        if self.kind not in BUDGETS:
+            raise ValueError(f"unknown budget {self.kind!r}; choose one of {', '.join(BUDGETS)}")
+        if not (self.limit > 0) or not math.isfinite(self.limit):
+            raise ValueError(f"a budget must be a positive number, got {self.limit}")
+
+
+def tree_cost(system: ControlProblem, tree: InputTree, kind: str) -> float:
+    """``tree``'s measure for a budget of ``kind``."""
+    if kind == "params":
+        return float(tree.num_policy_parameters(system.num_points))
+    if kind == "node_states":
+        return float(max(len(node.subtree_states) for node in tree.nodes))
+    if kind == "dp_seconds":
+        return dp_seconds(system, tree)
+    raise ValueError(f"unknown budget {kind!r}; choose one of {', '.join(BUDGETS)}")
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    tree: InputTree
+    error: float
+    cost: float
+    f_comp: float
+
+    def as_dict(self, names, kind: str) -> dict:
+        return {"tree": self.tree.notation(names), "tree_json": self.tree.to_json(names), "error": self.error if math.isfinite(self.error) else "inf", kind: self.cost, "f_comp": self.f_comp}
+
+
+@dataclass(frozen=True)
+class PickResult:
+    """The pick, the runner-up and the reason.
+
+    Attributes
+    ----------
+    budget : Budget
+    chosen, runner_up : candidate or None
+        Tree, error, cost under the budget's measure, ``F_comp``.
+    best_overall : candidate
+        The lowest-error tree of the whole front (it may lie outside the budget).
+    floor : float
+        The error floor ``eps``.
+    within : int
+        How many trees fit the budget.
+    """
+
+    budget: Budget
+    chosen: _Candidate
+    runner_up: _Candidate | None
+    best_overall: _Candidate
+    floor: float
+    within: int
+    total: int
+
+    def reason(self) -> str:
+        """Why the chosen tree beat the runner-up."""
+        kind = self.budget.kind
+        if self.runner_up is None:
+            return "it is the only tree within the budget"
+        a, b = self.chosen, self.runner_up
+        if max(a.error, self.floor) < max(b.error, self.floor):
+            return f"lower error ({a.error:.4g} against {b.error:.4g})"
+        return f"the same error on the floor ({self.floor:.3g}) and cheaper by {kind} ({a.cost:.6g} against {b.cost:.6g})" if a.cost < b.cost else \
+            f"the same error and {kind}, lower F_comp ({a.f_comp:.4g} against {b.f_comp:.4g})"
+
+    def explain(self, names) -> str:
+        """The chosen tree, the runner-up and why, in words."""
+        kind, limit = self.budget.kind, self.budget.limit
+        lines = [f"budget: {kind} <= {limit:.6g}; {self.within} of {self.total} trees fit",
+                 f"pick:      {self.chosen.tree.notation(names)}", f"           error {self.chosen.error:.4g}, {kind} {self.chosen.cost:.6g}, F_comp {self.chosen.f_comp:.4g}"]
+        if self.runner_up is not None:
+            lines += [f"runner-up: {self.runner_up.tree.notation(names)}", f"           error {self.runner_up.error:.4g}, {kind} {self.runner_up.cost:.6g}, F_comp {self.runner_up.f_comp:.4g}"]
+        lines.append(f"why: {self.reason()}")
+        if self.best_overall.tree != self.chosen.tree and max(self.best_overall.error, self.floor) < max(self.chosen.error, self.floor):
+            lines.append(f"the front's lowest error, {self.best_overall.error:.4g}, needs {kind} {self.best_overall.cost:.6g}: over the budget")
+        return "\n".join(lines)
+
+    def as_dict(self, names) -> dict:
+        """JSON form (``"tree"`` is the chosen tree's JSON, so ``solve`` and ``show`` read it)."""
+        kind = self.budget.kind
+        return {"budget": {"kind": kind, "limit": self.budget.limit}, "within": self.within, "total": self.total,
+                "tree": self.chosen.tree.to_json(names), "chosen": self.chosen.as_dict(names, kind),
+                "runner_up": None if self.runner_up is None else self.runner_up.as_dict(names, kind), "reason": self.reason()}
+
+
+def pick(system: ControlProblem, trees: Sequence[InputTree], budget: Budget, errors: Sequence[float] | None = None) -> PickResult:
+    """The lowest-error tree of ``trees`` within ``budget`` (module docstring).
+
+    Parameters
+    ----------
+    system : ControlProblem
+    trees : sequence of InputTree
+    budget : Budget
+    errors : sequence of float, optional
+        Each tree's error (a second-stage estimate, say); ``err_lqr`` by default.
+
+    Raises
+    ------
+    ValueError
+        On an empty front, or a budget no tree fits (naming the cheapest tree's measure).
+    """
+    trees = list(trees)
+    if not trees:
+        raise ValueError("the front is empty: nothing to pick from")
+    estimates = Evaluator(system).evaluate(trees)
+    errs = [e.err_lqr for e in estimates] if errors is None else [float(e) for e in errors]
+    if len(errs) != len(trees):
+        raise ValueError(f"got {len(errs)} errors for {len(trees)} trees")
+    floor = reference(system).eps
+    cands = [_Candidate(t, err, tree_cost(system, t, budget.kind), est.f_comp) for t, err, est in zip(trees, errs, estimates)]
+
+    # err_lqr on SPEC's floor; a second-stage estimate as it is (a negative err_cl beats the clipped joint LQR)
+    level = (lambda e: max(abs(e), floor)) if errors is None else (lambda e: e)
+
+    def key(c: _Candidate):
+        return (level(c.error) if math.isfinite(c.error) else math.inf, c.cost, c.f_comp, c.tree.notation(system))
+
+    fits = sorted((c for c in cands if c.cost <= budget.limit), key=key)
+    if not fits:
+        cheapest = min(c.cost for c in cands)
+        raise ValueError(f"impossible budget: {budget.kind} <= {budget.limit:.6g}, but the cheapest of the {len(cands)} trees needs {cheapest:.6g}")
+    return PickResult(budget, fits[0], fits[1] if len(fits) > 1 else None, min(cands, key=key), floor if errors is None else -math.inf, len(fits), len(cands))

@@ -1,0 +1,90 @@
+"""Tests of the box-constrained DDP estimate against the discrete Riccati recursion, the CARE and brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from decomp_gym.estimate import box_qp, ddp_estimates, draw_starts, reference, solve_ddp
+from decomp_gym.estimate.ddp import _steps
+from decomp_gym.systems import ControlProblem
+from decomp_gym.tree import parse_tree
+
+A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [-0.5, 0, 0, 0]], dtype=float)
+B = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
+
+
+def _toy(limit: float = 50.0, dt: float = 1e-2) -> ControlProblem:
+    """Two double integrators, the second pushed by the first's position: linear, inputs in +-limit."""
+    return ControlProblem(
+        name="toy", state_names=("p", "v", "q", "w"), input_names=("a", "b"), dynamics=lambda x, u: x @ A.T + u @ B.T,
+        goal=np.zeros(4), u0=np.zeros(2), Q=np.diag([1.0, 0.1, 1.0, 0.1]), R=np.diag([0.01, 0.01]), gamma=0.999, dt=dt,
+        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]], state_bounds=[[-0.5, 0.5]] * 4, lims=[[-limit, limit]] * 2,
+        num_points=[5, 5, 5, 5], num_action_samples=[4, 4], max_iter=10, max_policy_iter=5,
+    )
+
+
+def _riccati_value(system, x0, seconds, step):
+    """``x0' P_0 x0`` of the finite-horizon discounted discrete Riccati recursion on RK4's exact linear map."""
+    h, N, w = _steps(system, seconds, step)
+    M = h * A
+    Ad = np.eye(4) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
+    Bd = h * (np.eye(4) + M / 2 + M @ M / 6 + M @ M @ M / 24) @ B
+    P = np.zeros((4, 4))
+    for k in range(N - 1, -1, -1):
+        Rk = w[k] * np.asarray(system.R)
+        G = np.linalg.solve(Rk + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        P = w[k] * np.asarray(system.Q) + Ad.T @ P @ Ad - Ad.T @ P @ Bd @ G
+    return np.einsum("si,ij,sj->s", x0, P, x0)
+
+
+def test_box_qp_matches_a_bounded_minimiser():
+    rng = np.random.default_rng(0)
+    k, count = 3, 40
+    L = rng.normal(size=(count, k, k))
+    H = L @ L.transpose(0, 2, 1) + 0.1 * np.eye(k)
+    g = rng.normal(size=(count, k)) * 3
+    lo, hi = -rng.uniform(0.1, 1, (count, k)), rng.uniform(0.1, 1, (count, k))
+    x, free = box_qp(H, g, lo, hi)
+    assert np.all((x >= lo - 1e-15) & (x <= hi + 1e-15))
+    clamped_somewhere = 0
+    for i in range(count):
+        f = lambda z, i=i: 0.5 * z @ H[i] @ z + g[i] @ z  # noqa: E731
+        ref = scipy.optimize.minimize(f, np.zeros(k), jac=lambda z, i=i: H[i] @ z + g[i], bounds=list(zip(lo[i], hi[i])), method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12})
+        assert f(x[i]) <= ref.fun + 1e-9
+        clamped_somewhere += int((~free[i]).any())
+    assert clamped_somewhere > 5  # the bounds were active in many of them
+
+
+def test_joint_ddp_with_inactive_bounds_is_the_discrete_riccati_value_and_near_the_care():
+    system = _toy()
+    x0 = draw_starts(system, 4, 0)
+    policy = solve_ddp(system, x0, seconds=3.0, step=0.02)
+    assert np.allclose(policy.cost, _riccati_value(system, x0, 3.0, 0.02), rtol=1e-8)
+    assert np.all(np.abs(policy.u_bar) < 50)  # the bounds stayed inactive
+    # with h = dt and a long horizon, the value tends to x0' P* x0 of the discounted CARE (2% here, O(h))
+    fine = solve_ddp(system, x0, seconds=15.0, step=system.dt)
+    care = np.einsum("si,ij,sj->s", x0, reference(system).P, x0)
+    assert np.allclose(fine.cost, care, rtol=2e-2)
+
+
+def test_active_bounds_never_beat_the_unconstrained_value_and_keep_the_inputs_inside():
+    tight = _toy(limit=0.6)
+    x0 = draw_starts(tight, 6, 1)
+    free = _riccati_value(tight, x0, 3.0, 0.02)
+    policy = solve_ddp(tight, x0, seconds=3.0, step=0.02)
+    assert np.all(policy.cost >= free * (1 - 1e-9))
+    assert np.any(policy.cost > free * 1.01)  # the bounds bind
+    assert np.all(np.abs(policy.u_bar) <= 0.6 + 1e-12)
+
+
+@pytest.mark.parametrize("limit", [50.0, 0.6])
+def test_decomposed_value_is_never_below_the_joint_one(limit):
+    system = _toy(limit=limit)
+    trees = [parse_tree(text, system) for text in ("[pi_{a}(p, v), pi_{b}(q, w)]", "[pi_{a}(p, v), pi_{b}(p, v, q, w, pi_{a})]", "[pi_{b}(q, w), pi_{a}(p, v, q, w, pi_{b})]")]
+    est = ddp_estimates(system, trees, starts=6, seconds=3.0)
+    for e in est:
+        assert e.status == "ok" and e.err_ddp >= -1e-6
+    # the decoupled tree ignores the coupling of q to p; the cascade that solves a first and b over all states sees it
+    assert est[0].err_ddp > 1e-4 and est[1].err_ddp < est[0].err_ddp
