@@ -2,10 +2,13 @@
 
 The problem
 -----------
-Discrete time with step ``h`` (:data:`STEP` = 20 ms, rounded to a whole multiple of the system's
-``dt``), ``N = seconds / h`` steps, the classic RK4 step of ``f`` with the input held over the step,
+Discrete time with step ``h``, ``N = seconds / h`` steps, the classic RK4 step of ``f`` with the input held over the step,
 and the discounted cost ``sum_k h gamma^(k h / dt) c(x_k, u_k)`` with no terminal term (the same sum
 as :func:`~decomp_gym.closedloop.simulate`'s, on the coarser step). Inputs stay in ``lims``.
+By default ``h`` is the largest whole multiple of the system's ``dt`` that is at most :data:`STEP`
+(20 ms) and resolves the joint LQR's fastest closed-loop pole, ``h |lambda_max(A - B K*)| <= 1``
+(held inputs over a longer step change the closed loop the DDP is seeded with): the quadcopter
+gets 7.75 ms (31 dt), the manipulator, whose fastest pole is 1990 rad/s, its own 1 ms.
 
 The solver
 ----------
@@ -43,7 +46,7 @@ from ..tree import InputTree
 from .closed_loop import draw_starts
 from .reference import decomposed_gain, reference
 
-__all__ = ["STEP", "DdpEstimate", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp"]
+__all__ = ["STEP", "DdpEstimate", "default_step", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp"]
 
 #: The DDP's step in seconds (rounded to a whole multiple of the system's ``dt``).
 STEP = 0.02
@@ -339,8 +342,18 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
 # ---- public ----------------------------------------------------------------------------------------
 
 
-def _steps(system: ControlProblem, seconds: float, step: float) -> tuple[float, int, np.ndarray]:
-    mult = max(1, int(round(step / system.dt)))
+def default_step(system: ControlProblem) -> float:
+    """The default DDP step (module docstring)."""
+    ref = reference(system)
+    fastest = float(np.max(np.abs(np.linalg.eigvals(ref.A - ref.B @ ref.K))))
+    return min(STEP, 1.0 / fastest) if fastest > 0 else STEP
+
+
+def _steps(system: ControlProblem, seconds: float, step: float | None) -> tuple[float, int, np.ndarray]:
+    step = default_step(system) if step is None else float(step)
+    if not step > 0:
+        raise ValueError(f"the DDP step must be positive, got {step}")
+    mult = max(1, int(math.floor(step / system.dt + 1e-9)))
     h = mult * system.dt
     N = int(round(seconds / h))
     if N < 1:
@@ -348,7 +361,7 @@ def _steps(system: ControlProblem, seconds: float, step: float) -> tuple[float, 
     return h, N, h * system.gamma ** (mult * np.arange(N))
 
 
-def solve_ddp(system: ControlProblem, x0, *, seconds: float = SECONDS, step: float = STEP, max_iter: int = 50, tol: float = 1e-9) -> LocalPolicy:
+def solve_ddp(system: ControlProblem, x0, *, seconds: float = SECONDS, step: float | None = None, max_iter: int = 50, tol: float = 1e-9) -> LocalPolicy:
     """The joint box-constrained DDP from every start in ``x0 (S, n)``, seeded with the joint LQR rollout."""
     h, N, weights = _steps(system, seconds, step)
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
@@ -383,7 +396,7 @@ def ddp_estimates(
     starts: int | np.ndarray = STARTS,
     seconds: float = SECONDS,
     seed: int = 0,
-    step: float = STEP,
+    step: float | None = None,
     max_iter: int = 50,
     tol: float = 1e-9,
     tolerance=None,
@@ -397,7 +410,7 @@ def ddp_estimates(
     starts : int or array (S, n)
         How many seeded starts (:func:`~decomp_gym.estimate.closed_loop.draw_starts`), or the starts.
     seconds, step : float
-        Horizon and DDP step (rounded to a multiple of ``dt``).
+        Horizon and DDP step (rounded down to a multiple of ``dt``; by default :func:`default_step`).
     max_iter, tol
         iLQR iterations and relative cost decrease at which a start has converged.
     tolerance : dict or array, optional

@@ -1,0 +1,127 @@
+"""Tests of ``decomp-gym filter`` and ``decomp-gym pick`` and of the pick's budget arithmetic."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from decomp_gym import cli
+from decomp_gym.estimate import Budget, Evaluator, dp_seconds, estimate, pick, rerank
+from decomp_gym.estimate.pick import DP_TIME_MODEL
+from decomp_gym.estimate.reference import node_flops
+from decomp_gym.report.paper import PAPER_TREES
+from decomp_gym.systems import get_system
+from decomp_gym.tree import parse_tree
+
+FAST = ["--starts", "8", "--seconds", "1"]
+
+
+def _run(argv, capsys):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def manipulator():
+    return get_system("manipulator")
+
+
+@pytest.fixture()
+def shortlist(tmp_path):
+    path = tmp_path / "trees.jsonl"
+    path.write_text("\n".join(text for text, _ in PAPER_TREES["manipulator"].values()) + "\n")
+    return path
+
+
+def test_filter_json_ranks_a_diverging_tree_last_and_writes_a_file_solve_and_show_read(shortlist, tmp_path, capsys, manipulator):
+    out_file = tmp_path / "filtered.json"
+    code, out, err = _run(["filter", "manipulator", "--from", str(shortlist), "--estimate", "closed-loop", *FAST, "--json", "--out", str(out_file)], capsys)
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["system"] == "manipulator" and data["estimate"] == "closed-loop"
+    trees = data["trees"]
+    assert [t["rank"] for t in trees] == [1, 2, 3]
+    assert {"tree", "err_lqr", "estimate", "success_rate", "rank_lqr", "rank"} <= set(trees[0])
+    # the paper's "Random" tree diverges: last, with its reason, not dropped
+    random_tree = parse_tree(PAPER_TREES["manipulator"]["Random"][0], manipulator).notation(manipulator)
+    assert trees[-1]["tree"] == random_tree and trees[-1]["status"] == "charged" and trees[-1]["reason"]
+    # err_lqr is the Evaluator's, and rank_lqr its order
+    for t in trees:
+        assert t["err_lqr"] == pytest.approx(estimate(manipulator, parse_tree(t["tree"], manipulator)).err_lqr, rel=1e-6)
+    assert sorted(trees, key=lambda t: t["err_lqr"]) == sorted(trees, key=lambda t: t["rank_lqr"])
+    # show reads the written file as the rank-1 tree; filter reads it back as a shortlist
+    code, out, _ = _run(["show", "manipulator", str(out_file), "--json"], capsys)
+    assert code == 0 and json.loads(out)["tree"] == trees[0]["tree"]
+    code, out, _ = _run(["filter", "manipulator", "--from", str(out_file), "--top", "2", *FAST], capsys)
+    assert code == 0 and "err_cl" in out and out.count("%") == 2
+
+
+def test_filter_reads_search_and_exhaustive_results(tmp_path, capsys):
+    found = tmp_path / "search.json"
+    assert _run(["search", "cartpole", "--method", "random", "--evals", "30", "--out", str(found), "--no-progress"], capsys)[0] == 0
+    code, out, err = _run(["filter", "cartpole", "--from", str(found), "--top", "3", *FAST, "--json"], capsys)
+    assert code == 0, err
+    assert len(json.loads(out)["trees"]) == 3
+    full = tmp_path / "exhaustive.json"
+    assert _run(["exhaustive", "cartpole", "--top", "4", "--workers", "1", "--quiet", "--out", str(full)], capsys)[0] == 0
+    code, out, err = _run(["filter", "cartpole", "--from", str(full), *FAST, "--json"], capsys)
+    assert code == 0, err
+    assert len(json.loads(out)["trees"]) == 4
+
+
+def test_bad_input_is_one_line_and_exit_2(shortlist, tmp_path, capsys):
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"system": "biped", "trees": [{"tree": "x"}]}))
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"system": "manipulator", "pareto": [], "top": []}))
+    cases = [
+        (["filter", "manipulator", "--from", str(other)], "system 'biped'"),
+        (["filter", "manipulator", "--from", str(empty)], "no trees"),
+        (["filter", "manipulator", "--from", str(tmp_path / "missing.json")], "no result file"),
+        (["pick", "manipulator", "--front", str(empty), "--max-params", "10"], "no trees"),
+        (["pick", "manipulator", "--front", str(shortlist), "--max-params", "10"], "impossible budget"),
+        (["pick", "manipulator", "--front", str(shortlist)], "exactly one budget"),
+        (["filter", "manipulator", "--from", str(shortlist), "--estimate", "mpc"], "invalid choice"),
+    ]
+    for argv, message in cases:
+        code, out, err = _run(argv, capsys)
+        assert code == 2 and err.count("\n") == 1 and err.startswith("decomp-gym: error:") and message in err, (argv, err)
+
+
+def test_pick_takes_the_lowest_error_within_the_budget_and_says_why(manipulator, shortlist, capsys):
+    trees = [parse_tree(text, manipulator) for text, _ in PAPER_TREES["manipulator"].values()]
+    ga, mcts, random_tree = trees
+    # 884 parameters for the decentralised and the Random tree, 97,682 for MCTS (paper table IV)
+    result = pick(manipulator, trees, Budget("params", 1000))
+    assert result.chosen.tree == ga and result.runner_up.tree == random_tree and "lower error" in result.reason()
+    assert pick(manipulator, trees, Budget("params", 10**6)).chosen.tree == mcts  # its err_lqr 0.0122 < 0.0357
+    assert pick(manipulator, trees, Budget("node_states", 2)).chosen.tree == ga
+    code, out, _ = _run(["pick", "manipulator", "--front", str(shortlist), "--max-node-states", "3", "--json"], capsys)
+    data = json.loads(out)
+    assert code == 0 and data["chosen"]["tree"] == ga.notation(manipulator) and data["runner_up"]["node_states"] == 2.0
+    # the DP time model is the documented per-node sum
+    expected = sum(DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_flop"] * node_flops(manipulator, n.subtree_states, n.inputs) for n in ga.nodes)
+    assert dp_seconds(manipulator, ga) == pytest.approx(expected)
+    assert pick(manipulator, trees, Budget("dp_seconds", dp_seconds(manipulator, ga) * 1.01)).chosen.tree == ga
+
+
+def test_pick_breaks_ties_on_the_error_floor_by_cost():
+    """Exact quadcopter trees tie on the floor; the cheaper one by the budget's measure wins."""
+    quad = get_system("quadcopter")
+    trees = [parse_tree(PAPER_TREES["quadcopter"][label][0], quad) for label in ("GA", "MCTS", "Pareto", "Heuristic")]
+    errs = [e.err_lqr for e in Evaluator(quad).evaluate(trees)]
+    assert max(abs(e) for e in errs[:3]) < 1e-12  # all three exact
+    result = pick(quad, trees, Budget("params", 5e7))
+    # Pareto 14,263,214 < GA 14,817,796 < MCTS 42,707,812 parameters
+    assert result.chosen.tree == trees[2] and result.runner_up.tree == trees[0] and "floor" in result.reason()
+
+
+def test_rerank_api_rejects_bad_input(manipulator):
+    with pytest.raises(ValueError, match="unknown estimate"):
+        rerank(manipulator, [], "mpc")
+    with pytest.raises(ValueError, match="empty"):
+        rerank(manipulator, [], "closed-loop")
+    with pytest.raises(ValueError, match="positive"):
+        Budget("params", 0)
