@@ -21,6 +21,12 @@ this project's shared 2-core CPU with the DP solver of December 2026. The DP is 
 (issue 13): refit by running that command and ``fit_dp_time_model(json.load(open(FILE)))``, then
 replace the table. It predicts this solver at its ``max_iter`` (an upper bound: nodes that meet the
 policy-change rule stop early), so it is a budget, not a promise.
+
+Fit (18 nodes of the biped GA and MCTS trees, the manipulator GA and MCTS trees and the quadcopter
+heuristic; probes of 0.6 s to 18,300 s): ``c_node = 0.6 s``, ``c_flop = 3.85e-8 s``. The model is within
+a factor of 1.5 of the probes on the biped's 2-D nodes, the manipulator's coupled 4-D node and the
+quadcopter's ``pi_T``, and up to 8x high on the manipulator's small decentralised nodes (their
+probes are dominated by fixed costs) and 3-4x high on the quadcopter's 3-D nodes: a coarse model.
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ __all__ = ["BUDGETS", "DP_TIME_MODEL", "Budget", "PickResult", "dp_seconds", "fi
 BUDGETS = ("params", "dp_seconds", "node_states")
 
 #: Per-node DP time model ``c_node + c_flop * node_flops`` (module docstring), fitted to benchmarks/synthesis.py.
-DP_TIME_MODEL: dict[str, float] = {"c_node": 0.05, "c_flop": 1.0e-09}
+DP_TIME_MODEL: dict[str, float] = {"c_node": 0.6, "c_flop": 3.85e-08}
 
 
 def dp_seconds(system: ControlProblem, tree: InputTree, model: dict[str, float] | None = None) -> float:
@@ -51,31 +57,25 @@ def dp_seconds(system: ControlProblem, tree: InputTree, model: dict[str, float] 
     return sum(model["c_node"] + model["c_flop"] * node_flops(system, node.subtree_states, node.inputs) for node in tree.nodes)
 
 
-def fit_dp_time_model(benchmark: dict, systems: dict[str, ControlProblem] | None = None) -> dict[str, float]:
+def fit_dp_time_model(benchmark: dict) -> dict[str, float]:
     """Fit ``c_node`` and ``c_flop`` to ``benchmarks/synthesis.py --json`` output (its per-node ``probe`` rows).
 
-    ``c_node`` is the smallest per-node projection (the fixed cost a node pays however small);
-    ``c_flop`` the median of ``(seconds - c_node) / flops`` over the nodes, robust to the probes'
-    noise on a shared machine.
+    Each row's flops use the SPEC section 2.5 count with the row's own grid size and action samples
+    (the benchmark's quadcopter cases run 10 samples per input). ``c_node`` is the smallest per-node
+    projection (the fixed cost of a node however small); ``c_flop`` the median of
+    ``(seconds - c_node) / flops`` over the rows, robust to the probes' noise on a shared machine
+    (the first probe of a fresh process includes the kernels' compilation).
     """
     from ..systems import get_system
-    from ..tree import parse_tree
 
     rows = []
-    for case in benchmark.values():
-        tree_text = case["tree"]
-        for name in ("biped", "manipulator", "quadcopter", "cartpole"):
-            system = (systems or {}).get(name) or get_system(name)
-            try:
-                tree = parse_tree(tree_text, system)
-            except ValueError:
-                continue
-            nodes = {tuple(system.input_names[j] for j in node.inputs): node for node in tree.nodes}
-            for probe in case["probe"]:
-                node = next((v for k, v in nodes.items() if ",".join(k) in probe["node"] or ", ".join(k) in probe["node"]), None)
-                if node is not None:
-                    rows.append((probe["projected_seconds"], node_flops(system, node.subtree_states, node.inputs)))
-            break
+    for name, case in benchmark.items():
+        system = get_system(name.split("-")[0])
+        for probe in case["probe"]:
+            d = len(probe["node"].split("(", 1)[1].rstrip(")").split(","))
+            G, NA = float(probe["grid_points"]), float(probe["samples"])
+            flops = system.max_iter * (G * (system.max_policy_iter * 2.0**d + 4 * d) + G * NA * (1 + 4 * d + 2.0**d + 2))
+            rows.append((float(probe["projected_seconds"]), flops))
     if not rows:
         raise ValueError("no per-node probe rows found in the benchmark output")
     seconds, flops = np.array(rows).T
@@ -152,8 +152,11 @@ class PickResult:
         a, b = self.chosen, self.runner_up
         if max(a.error, self.floor) < max(b.error, self.floor):
             return f"lower error ({a.error:.4g} against {b.error:.4g})"
-        return f"the same error on the floor ({self.floor:.3g}) and cheaper by {kind} ({a.cost:.6g} against {b.cost:.6g})" if a.cost < b.cost else \
-            f"the same error and {kind}, lower F_comp ({a.f_comp:.4g} against {b.f_comp:.4g})"
+        if a.cost < b.cost:
+            return f"the same error on the floor ({self.floor:.3g}) and cheaper by {kind} ({a.cost:.6g} against {b.cost:.6g})"
+        if a.f_comp < b.f_comp:
+            return f"the same error and {kind}, lower F_comp ({a.f_comp:.6g} against {b.f_comp:.6g})"
+        return f"an exact tie (same error, {kind} and F_comp: a mirror image, say); the notation's order decides"
 
     def explain(self, names) -> str:
         """The chosen tree, the runner-up and why, in words."""
