@@ -89,12 +89,16 @@ class ClosedLoopEstimate:
         return self.err_cl
 
     def as_dict(self) -> dict:
-        """JSON-ready figures; ``err_cl`` is the string ``"inf"`` when it is infinite."""
-        out = {k: getattr(self, k) for k in ("err_cl", "cost", "joint_cost", "success_rate", "left_limits", "charged", "status", "reason")}
-        for key in ("err_cl", "cost"):
-            if not math.isfinite(out[key]):
-                out[key] = "inf"
-        return out
+        """JSON-ready figures; infinite values as the string ``"inf"``."""
+        return json_figures(self)
+
+
+def json_figures(estimate) -> dict:
+    """The fields of a frozen estimate dataclass as JSON-ready values (infinite floats as ``"inf"``)."""
+    from dataclasses import fields
+
+    out = {f.name: getattr(estimate, f.name) for f in fields(estimate)}
+    return {k: "inf" if isinstance(v, float) and math.isinf(v) else v for k, v in out.items()}
 
 
 def draw_starts(system: ControlProblem, count: int = STARTS, seed: int | np.random.Generator | None = 0) -> np.ndarray:

@@ -43,7 +43,7 @@ import numpy as np
 from ..closedloop.policies import SECONDS
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
-from .closed_loop import draw_starts
+from .closed_loop import draw_starts, json_figures
 from .reference import decomposed_gain, reference
 
 __all__ = ["STEP", "DdpEstimate", "default_step", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp"]
@@ -115,11 +115,7 @@ class DdpEstimate:
 
     def as_dict(self) -> dict:
         """JSON-ready figures; infinite values as the string ``"inf"``."""
-        out = {k: getattr(self, k) for k in ("err_ddp", "cost", "joint_cost", "success_rate", "status", "reason")}
-        for key in ("err_ddp", "cost"):
-            if not math.isfinite(out[key]):
-                out[key] = "inf"
-        return out
+        return json_figures(self)
 
 
 # ---- the box QP ------------------------------------------------------------------------------------
