@@ -29,7 +29,7 @@ from decomp_gym.estimate.closed_loop import closed_loop_estimates, draw_starts
 from decomp_gym.systems import get_system
 
 
-def _trees(system, count: int, seed: int, max_err: float = 0.5):
+def _trees(system, count: int, seed: int, max_err: float = 0.1):
     """Random trees with ``err_lqr < max_err`` (a shortlist's kind: their runs mostly last the horizon,
     where diverging runs would stop early and flatter the timing)."""
     rng = np.random.default_rng(seed)
@@ -60,7 +60,9 @@ def bench_filter(name: str, trees: int, baseline_trees: int, starts: int, second
     agree = [abs(f.cost - b) / b for f, b in zip(fused, base) if f.charged == 0]
     fused_rate, base_rate = trees / fused_s, baseline_trees / base_s
     print(f"{name}: {starts} starts x {seconds:g} s, RK4 step {dt_multiple} x dt = {dt_multiple * system.dt:g} s, one core")
-    print(f"  batched err_cl: {trees} trees (+ the joint LQR) in {fused_s:.2f} s = {fused_rate:.1f} trees/s")
+    charged = float(np.mean([f.charged for f in fused]))
+    print(f"  batched err_cl: {trees} trees (+ the joint LQR) in {fused_s:.2f} s = {fused_rate:.1f} trees/s"
+          f" ({charged:.0%} of the runs charged; diverging runs stop early, so this share flatters the rate)")
     print(f"  per-tree loop:  {baseline_trees} trees in {base_s:.2f} s = {base_rate:.2f} trees/s")
     print(f"  ratio {fused_rate / base_rate:.1f}x; mean cost agreement on uncharged trees: max rel diff {max(agree, default=float('nan')):.1e}")
 
