@@ -14,6 +14,8 @@ from decomp_gym.estimate import closed_loop_estimates, cost_bound, decomposed_ga
 from decomp_gym.estimate.closed_loop import stop_box
 from decomp_gym.report.paper import PAPER_TREES
 from decomp_gym.systems import ControlProblem, get_system
+from decomp_gym.systems.biped import PARAMETERS as BIPED, biped_dynamics
+from decomp_gym.systems.biped_kernel import biped_rates
 from decomp_gym.systems.quadcopter import PARAMETERS, quadcopter_dynamics
 from decomp_gym.tree import parse_tree
 
@@ -47,7 +49,23 @@ def test_compiled_quadcopter_matches_the_numpy_reference():
     assert np.array_equal(system.f(z, u[0]), quadcopter_dynamics(z, u[0], **PARAMETERS))
 
 
-@pytest.mark.parametrize("name", ["manipulator3", "quadcopter"])
+def test_compiled_biped_matches_the_numpy_reference():
+    system = get_system("biped")
+    rng = np.random.default_rng(4)
+    # a box wide enough that either leg loses contact (l > l0) in part of the samples
+    x = rng.uniform([0.8, 1.3, -1, -1, -0.6, -3], [1.3, 2.4, 1, 1, 0.6, 3], size=(4000, 6))
+    u = rng.uniform(system.lims[:, 0], system.lims[:, 1], size=(4000, 4))
+    kind, params = system.dynamics.compiled()
+    out = np.empty((6, len(x)))
+    biped_rates(np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), params, out)
+    ref = biped_dynamics(x, u, **BIPED)
+    l_l = np.hypot(x[:, 0] * np.cos(x[:, 1]) + BIPED["df"], x[:, 0] * np.sin(x[:, 1]))
+    assert kind == "biped" and 0.1 < np.mean((x[:, 0] > BIPED["l0"]) | (l_l > BIPED["l0"])) < 0.9
+    assert np.max(np.abs(out.T - ref) / (1 + np.abs(ref))) < 1e-12
+    assert np.array_equal(system.f(x, u), ref)  # the numpy path is still the system's f
+
+
+@pytest.mark.parametrize("name", ["manipulator3", "quadcopter", "biped"])
 def test_fused_runner_matches_the_numpy_runner_and_simulate(name):
     system = get_system(name)
     assert compiled_rates(system) is not None

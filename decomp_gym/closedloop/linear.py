@@ -9,8 +9,8 @@ not finite or leaves ``stop_box``, and then keeps its last state and its cost so
 Two implementations of the same loop:
 
 - a fused numba kernel, used when the system's dynamics expose a compiled kernel (``dynamics.compiled()``
-  returning ``("arm", params)`` or ``("quadcopter", params)``): policy, cost, RK4 stages and checks run
-  per block of :data:`BLOCK` samples, state-major, with no Python in the time loop;
+  returning ``("arm", params)``, ``("quadcopter", params)`` or ``("biped", params)``): policy, cost,
+  RK4 stages and checks run per block of :data:`BLOCK` samples, state-major, with no Python in the time loop;
 - batched numpy on ``system.f`` otherwise (any :class:`~decomp_gym.systems.ControlProblem`).
 """
 
@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from ..systems.arm_kernel import arm_rates
+from ..systems.biped_kernel import biped_rates
 from ..systems.problem import ControlProblem
 from ..systems.quadcopter_kernel import quadcopter_rates
 
@@ -29,7 +30,7 @@ __all__ = ["BLOCK", "KERNELS", "LinearRuns", "compiled_rates", "run_linear"]
 
 BLOCK = 64
 #: The compiled kernels the fused runner knows, by the name ``dynamics.compiled()`` returns.
-KERNELS = {"arm": 0, "quadcopter": 1}
+KERNELS = {"arm": 0, "quadcopter": 1, "biped": 2}
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,8 +189,10 @@ def _rates(kind, params, xt, ut, out):
     if kind == 0:
         n = ut.shape[0]
         arm_rates(xt, ut, params[: n * n].reshape((n, n)), params[n * n : n * n + n], params[n * n + n], out)
-    else:
+    elif kind == 1:
         quadcopter_rates(xt, ut, params, out)
+    else:
+        biped_rates(xt, ut, params, out)
 
 
 @njit(cache=True, error_model="numpy")

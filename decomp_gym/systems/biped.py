@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import partial
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -71,6 +71,34 @@ def biped_dynamics(x, u, m: float, I: float, d: float, df: float, l0: float, g: 
     return np.stack(np.broadcast_arrays(dl_r, da, ddx, ddz, dth, ddth), axis=-1)
 
 
+@dataclass(frozen=True, eq=False)
+class BipedDynamics:
+    """``f(x, u)`` of the biped: :func:`biped_dynamics` (numpy, complex-safe) everywhere, and a compiled twin
+    (:func:`~decomp_gym.systems.biped_kernel.biped_rates`) that the fused closed-loop runner uses.
+
+    Parameters
+    ----------
+    m, I, d, df, l0, g
+        As in :data:`PARAMETERS`.
+    """
+
+    m: float
+    I: float  # noqa: E741
+    d: float
+    df: float
+    l0: float
+    g: float
+
+    def __call__(self, x, u) -> np.ndarray:
+        """State derivatives for batches ``x (..., 6)`` and ``u (..., 4)``."""
+        return biped_dynamics(x, u, self.m, self.I, self.d, self.df, self.l0, self.g)
+
+    def compiled(self) -> tuple[str, np.ndarray]:
+        """``("biped", params)``: the compiled kernel's name and ``[m, I, d, df, l0, g]``, for
+        :mod:`decomp_gym.closedloop.linear`."""
+        return "biped", np.array([self.m, self.I, self.d, self.df, self.l0, self.g])
+
+
 def biped() -> ControlProblem:
     """The biped of the paper, with SPEC section 3's costs, boxes and grids.
 
@@ -88,7 +116,7 @@ def biped() -> ControlProblem:
         name="biped",
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
-        dynamics=partial(biped_dynamics, **p),
+        dynamics=BipedDynamics(**p),
         goal=[0.96, alpha_goal, 0, 0, 0, 0],
         u0=[365.7807799922, 365.7807799922, 0, 0],
         Q=np.diag([350, 700, 1.5, 1.5, 500, 5]),
