@@ -48,23 +48,46 @@ def bench_filter(name: str, trees: int, baseline_trees: int, starts: int, second
     X0 = draw_starts(system, starts, 0)
     closed_loop_estimates(system, [t for t, _ in picked[:1]], starts=X0, seconds=0.01)  # compile or load the kernel
     t = time.perf_counter()
-    fused = closed_loop_estimates(system, [t for t, _ in picked], starts=X0, seconds=seconds, gains=[K for _, K in picked], dt_multiple=dt_multiple)
+    fused = closed_loop_estimates(
+        system,
+        [t for t, _ in picked],
+        starts=X0,
+        seconds=seconds,
+        gains=[K for _, K in picked],
+        dt_multiple=dt_multiple,
+    )
     fused_s = time.perf_counter() - t
     t = time.perf_counter()
     base = []
     for _, K in picked[:baseline_trees]:
-        run = simulate(lambda x, K=K: system.u0 - (x - system.goal) @ K.T, X0, system, seconds=seconds, dt=dt_multiple * system.dt, stop_outside_limits=False, record=False)
+        run = simulate(
+            lambda x, K=K: system.u0 - (x - system.goal) @ K.T,
+            X0,
+            system,
+            seconds=seconds,
+            dt=dt_multiple * system.dt,
+            stop_outside_limits=False,
+            record=False,
+        )
         base.append(float(np.mean(run.costs)))
     base_s = time.perf_counter() - t
     # the gains' own runs agree with the loop wherever no run was charged (the loop does not charge)
     agree = [abs(f.cost - b) / b for f, b in zip(fused, base) if f.charged == 0]
     fused_rate, base_rate = trees / fused_s, baseline_trees / base_s
-    print(f"{name}: {starts} starts x {seconds:g} s, RK4 step {dt_multiple} x dt = {dt_multiple * system.dt:g} s, one core")
+    print(
+        f"{name}: {starts} starts x {seconds:g} s, RK4 step {dt_multiple} x dt = {dt_multiple * system.dt:g} s,"
+        " one core"
+    )
     charged = float(np.mean([f.charged for f in fused]))
-    print(f"  batched err_cl: {trees} trees (+ the joint LQR) in {fused_s:.2f} s = {fused_rate:.1f} trees/s"
-          f" ({charged:.0%} of the runs charged; diverging runs stop early, so this share flatters the rate)")
+    print(
+        f"  batched err_cl: {trees} trees (+ the joint LQR) in {fused_s:.2f} s = {fused_rate:.1f} trees/s"
+        f" ({charged:.0%} of the runs charged; diverging runs stop early, so this share flatters the rate)"
+    )
     print(f"  per-tree loop:  {baseline_trees} trees in {base_s:.2f} s = {base_rate:.2f} trees/s")
-    print(f"  ratio {fused_rate / base_rate:.1f}x; mean cost agreement on uncharged trees: max rel diff {max(agree, default=float('nan')):.1e}")
+    print(
+        f"  ratio {fused_rate / base_rate:.1f}x; mean cost agreement on uncharged trees:"
+        f" max rel diff {max(agree, default=float('nan')):.1e}"
+    )
 
 
 def bench_basin(name: str, samples: int, seconds: float) -> None:
@@ -81,8 +104,12 @@ def bench_basin(name: str, samples: int, seconds: float) -> None:
     slow = basin(lambda x: policy(x), system, samples=few, seconds=seconds, bounds="state_bounds")
     slow_s = (time.perf_counter() - t) * samples / few
     same = np.array_equal(slow.success, fast.success[:few])
-    print(f"basin {name} --policy lqr, {samples} samples x {seconds:g} s: fused {fast_s:.1f} s (success {fast.success_rate:.3f});"
-          f" numpy path projected from {few} samples {slow_s:.0f} s; ratio {slow_s / fast_s:.1f}x; same outcomes on the first {few}: {same}")
+    print(
+        f"basin {name} --policy lqr, {samples} samples x {seconds:g} s:"
+        f" fused {fast_s:.1f} s (success {fast.success_rate:.3f});"
+        f" numpy path projected from {few} samples {slow_s:.0f} s; ratio {slow_s / fast_s:.1f}x;"
+        f" same outcomes on the first {few}: {same}"
+    )
 
 
 def main() -> None:
@@ -92,7 +119,12 @@ def main() -> None:
     parser.add_argument("--baseline-trees", type=int, default=3)
     parser.add_argument("--starts", type=int, default=64)
     parser.add_argument("--seconds", type=float, default=4.0)
-    parser.add_argument("--dt-multiple", type=int, default=1, help="RK4 step in units of the system's dt (SPEC section 7 allows a documented multiple)")
+    parser.add_argument(
+        "--dt-multiple",
+        type=int,
+        default=1,
+        help="RK4 step in units of the system's dt (SPEC section 7 allows a documented multiple)",
+    )
     parser.add_argument("--basin", default=None, metavar="SYSTEM", help="time a basin of the joint LQR instead")
     parser.add_argument("--samples", type=int, default=10000)
     args = parser.parse_args()

@@ -24,12 +24,29 @@ def _toy() -> ControlProblem:
     """Two damped double integrators, coupled through the position: linear, no compiled kernel."""
     A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [-0.1, 0, 0, 0]], dtype=float)
     B = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
-    return ControlProblem(
-        name="toy", state_names=("p", "v", "q", "w"), input_names=("a", "b"), dynamics=lambda x, u: x @ A.T + u @ B.T,
-        goal=np.zeros(4), u0=np.zeros(2), Q=np.diag([1.0, 0.1, 1.0, 0.1]), R=np.diag([0.01, 0.01]), gamma=0.999, dt=1e-2,
-        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]], state_bounds=[[-0.5, 0.5]] * 4, lims=[[-50, 50], [-50, 50]],
-        num_points=[5, 5, 5, 5], num_action_samples=[4, 4], max_iter=10, max_policy_iter=5,
-    ), A, B
+    return (
+        ControlProblem(
+            name="toy",
+            state_names=("p", "v", "q", "w"),
+            input_names=("a", "b"),
+            dynamics=lambda x, u: x @ A.T + u @ B.T,
+            goal=np.zeros(4),
+            u0=np.zeros(2),
+            Q=np.diag([1.0, 0.1, 1.0, 0.1]),
+            R=np.diag([0.01, 0.01]),
+            gamma=0.999,
+            dt=1e-2,
+            limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
+            state_bounds=[[-0.5, 0.5]] * 4,
+            lims=[[-50, 50], [-50, 50]],
+            num_points=[5, 5, 5, 5],
+            num_action_samples=[4, 4],
+            max_iter=10,
+            max_policy_iter=5,
+        ),
+        A,
+        B,
+    )
 
 
 def test_compiled_quadcopter_matches_the_numpy_reference():
@@ -143,7 +160,9 @@ def test_charged_runs_cost_more_than_any_uncharged_run():
 
 def test_a_tree_without_gain_is_ranked_last_with_its_reason():
     system = get_system("biped")
-    bad = parse_tree("[pi_{F_r}(alpha_r, dx, dz, theta), pi_{F_l}(dtheta), pi_{tau_r}(l_r), pi_{tau_l}(l_r, pi_{tau_r})]", system)
+    bad = parse_tree(
+        "[pi_{F_r}(alpha_r, dx, dz, theta), pi_{F_l}(dtheta), pi_{tau_r}(l_r), pi_{tau_l}(l_r, pi_{tau_r})]", system
+    )
     good = parse_tree(PAPER_TREES["biped"]["GA"][0], system)
     assert decomposed_gain(system, bad) is None
     est = closed_loop_estimates(system, [bad, good], starts=4, seconds=0.05)

@@ -18,10 +18,23 @@ B = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
 def _toy(limit: float = 50.0, dt: float = 1e-2) -> ControlProblem:
     """Two double integrators, the second pushed by the first's position: linear, inputs in +-limit."""
     return ControlProblem(
-        name="toy", state_names=("p", "v", "q", "w"), input_names=("a", "b"), dynamics=lambda x, u: x @ A.T + u @ B.T,
-        goal=np.zeros(4), u0=np.zeros(2), Q=np.diag([1.0, 0.1, 1.0, 0.1]), R=np.diag([0.01, 0.01]), gamma=0.999, dt=dt,
-        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]], state_bounds=[[-0.5, 0.5]] * 4, lims=[[-limit, limit]] * 2,
-        num_points=[5, 5, 5, 5], num_action_samples=[4, 4], max_iter=10, max_policy_iter=5,
+        name="toy",
+        state_names=("p", "v", "q", "w"),
+        input_names=("a", "b"),
+        dynamics=lambda x, u: x @ A.T + u @ B.T,
+        goal=np.zeros(4),
+        u0=np.zeros(2),
+        Q=np.diag([1.0, 0.1, 1.0, 0.1]),
+        R=np.diag([0.01, 0.01]),
+        gamma=0.999,
+        dt=dt,
+        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
+        state_bounds=[[-0.5, 0.5]] * 4,
+        lims=[[-limit, limit]] * 2,
+        num_points=[5, 5, 5, 5],
+        num_action_samples=[4, 4],
+        max_iter=10,
+        max_policy_iter=5,
     )
 
 
@@ -51,7 +64,14 @@ def test_box_qp_matches_a_bounded_minimiser():
     clamped_somewhere = 0
     for i in range(count):
         f = lambda z, i=i: 0.5 * z @ H[i] @ z + g[i] @ z  # noqa: E731
-        ref = scipy.optimize.minimize(f, np.zeros(k), jac=lambda z, i=i: H[i] @ z + g[i], bounds=list(zip(lo[i], hi[i])), method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12})
+        ref = scipy.optimize.minimize(
+            f,
+            np.zeros(k),
+            jac=lambda z, i=i: H[i] @ z + g[i],
+            bounds=list(zip(lo[i], hi[i])),
+            method="L-BFGS-B",
+            options={"ftol": 1e-15, "gtol": 1e-12},
+        )
         assert f(x[i]) <= ref.fun + 1e-9
         clamped_somewhere += int((~free[i]).any())
     assert clamped_somewhere > 5  # the bounds were active in many of them
@@ -82,7 +102,14 @@ def test_active_bounds_never_beat_the_unconstrained_value_and_keep_the_inputs_in
 @pytest.mark.parametrize("limit", [50.0, 0.6])
 def test_decomposed_value_is_never_below_the_joint_one(limit):
     system = _toy(limit=limit)
-    trees = [parse_tree(text, system) for text in ("[pi_{a}(p, v), pi_{b}(q, w)]", "[pi_{a}(p, v), pi_{b}(p, v, q, w, pi_{a})]", "[pi_{b}(q, w), pi_{a}(p, v, q, w, pi_{b})]")]
+    trees = [
+        parse_tree(text, system)
+        for text in (
+            "[pi_{a}(p, v), pi_{b}(q, w)]",
+            "[pi_{a}(p, v), pi_{b}(p, v, q, w, pi_{a})]",
+            "[pi_{b}(q, w), pi_{a}(p, v, q, w, pi_{b})]",
+        )
+    ]
     est = ddp_estimates(system, trees, starts=6, seconds=3.0)
     for e in est:
         assert e.status == "ok" and e.err_ddp >= -1e-6

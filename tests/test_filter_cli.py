@@ -35,9 +35,25 @@ def shortlist(tmp_path):
     return path
 
 
-def test_filter_json_ranks_a_diverging_tree_last_and_writes_a_file_solve_and_show_read(shortlist, tmp_path, capsys, manipulator):
+def test_filter_json_ranks_a_diverging_tree_last_and_writes_a_file_solve_and_show_read(
+    shortlist, tmp_path, capsys, manipulator
+):
     out_file = tmp_path / "filtered.json"
-    code, out, err = _run(["filter", "manipulator", "--from", str(shortlist), "--estimate", "closed-loop", *FAST, "--json", "--out", str(out_file)], capsys)
+    code, out, err = _run(
+        [
+            "filter",
+            "manipulator",
+            "--from",
+            str(shortlist),
+            "--estimate",
+            "closed-loop",
+            *FAST,
+            "--json",
+            "--out",
+            str(out_file),
+        ],
+        capsys,
+    )
     assert code == 0, err
     data = json.loads(out)
     assert data["system"] == "manipulator" and data["estimate"] == "closed-loop"
@@ -49,7 +65,9 @@ def test_filter_json_ranks_a_diverging_tree_last_and_writes_a_file_solve_and_sho
     assert trees[-1]["tree"] == random_tree and trees[-1]["status"] == "charged" and trees[-1]["reason"]
     # err_lqr is the Evaluator's, and rank_lqr its order
     for t in trees:
-        assert t["err_lqr"] == pytest.approx(estimate(manipulator, parse_tree(t["tree"], manipulator)).err_lqr, rel=1e-6)
+        assert t["err_lqr"] == pytest.approx(
+            estimate(manipulator, parse_tree(t["tree"], manipulator)).err_lqr, rel=1e-6
+        )
     assert sorted(trees, key=lambda t: t["err_lqr"]) == sorted(trees, key=lambda t: t["rank_lqr"])
     # show reads the written file as the rank-1 tree; filter reads it back as a shortlist
     code, out, _ = _run(["show", "manipulator", str(out_file), "--json"], capsys)
@@ -60,12 +78,19 @@ def test_filter_json_ranks_a_diverging_tree_last_and_writes_a_file_solve_and_sho
 
 def test_filter_reads_search_and_exhaustive_results(tmp_path, capsys):
     found = tmp_path / "search.json"
-    assert _run(["search", "cartpole", "--method", "random", "--evals", "30", "--out", str(found), "--no-progress"], capsys)[0] == 0
+    assert (
+        _run(
+            ["search", "cartpole", "--method", "random", "--evals", "30", "--out", str(found), "--no-progress"], capsys
+        )[0]
+        == 0
+    )
     code, out, err = _run(["filter", "cartpole", "--from", str(found), "--top", "3", *FAST, "--json"], capsys)
     assert code == 0, err
     assert len(json.loads(out)["trees"]) == 3
     full = tmp_path / "exhaustive.json"
-    assert _run(["exhaustive", "cartpole", "--top", "4", "--workers", "1", "--quiet", "--out", str(full)], capsys)[0] == 0
+    assert (
+        _run(["exhaustive", "cartpole", "--top", "4", "--workers", "1", "--quiet", "--out", str(full)], capsys)[0] == 0
+    )
     code, out, err = _run(["filter", "cartpole", "--from", str(full), *FAST, "--json"], capsys)
     assert code == 0, err
     assert len(json.loads(out)["trees"]) == 4
@@ -87,7 +112,10 @@ def test_bad_input_is_one_line_and_exit_2(shortlist, tmp_path, capsys):
     ]
     for argv, message in cases:
         code, out, err = _run(argv, capsys)
-        assert code == 2 and err.count("\n") == 1 and err.startswith("decomp-gym: error:") and message in err, (argv, err)
+        assert code == 2 and err.count("\n") == 1 and err.startswith("decomp-gym: error:") and message in err, (
+            argv,
+            err,
+        )
 
 
 def test_pick_takes_the_lowest_error_within_the_budget_and_says_why(manipulator, shortlist, capsys):
@@ -102,7 +130,10 @@ def test_pick_takes_the_lowest_error_within_the_budget_and_says_why(manipulator,
     data = json.loads(out)
     assert code == 0 and data["chosen"]["tree"] == ga.notation(manipulator) and data["runner_up"]["node_states"] == 2.0
     # the DP time model is the documented per-node sum
-    expected = sum(DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_flop"] * node_flops(manipulator, n.subtree_states, n.inputs) for n in ga.nodes)
+    expected = sum(
+        DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_flop"] * node_flops(manipulator, n.subtree_states, n.inputs)
+        for n in ga.nodes
+    )
     assert dp_seconds(manipulator, ga) == pytest.approx(expected)
     assert pick(manipulator, trees, Budget("dp_seconds", dp_seconds(manipulator, ga) * 1.01)).chosen.tree == ga
 

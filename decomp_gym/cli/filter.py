@@ -1,6 +1,6 @@
 """The ``filter`` and ``pick`` sub-commands of ``decomp-gym``.
 
-``decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] [--json] [--out FILE]``
+``decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] ...``
     Re-ranks a shortlist by a second-stage estimate (SPEC section 7) that sees ``lims`` and the
     nonlinear model: ``err_cl`` (closed-loop LQR) or ``err_ddp`` (box-constrained DDP). FILE is a
     result of ``search``, ``exhaustive`` (its top list) or ``filter``, or a JSON-lines file of trees
@@ -52,16 +52,27 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
     if isinstance(data, dict):
         if "system" in data and data["system"] != system.name:
             raise ValueError(f"{file} is a result for system {data['system']!r}, not {system.name!r}")
-        key = next((k for k in (("pareto", "top") if front else ("top", "pareto")) + ("trees", "best") if isinstance(data.get(k), list)), None)
+        key = next(
+            (
+                k
+                for k in (("pareto", "top") if front else ("top", "pareto")) + ("trees", "best")
+                if isinstance(data.get(k), list)
+            ),
+            None,
+        )
         if key is None:
-            raise ValueError(f"{file} is not a result of search, exhaustive or filter (no 'best', 'top', 'pareto' or 'trees' list)")
+            raise ValueError(
+                f"{file} is not a result of search, exhaustive or filter (no 'best', 'top', 'pareto' or 'trees' list)"
+            )
         entries = data[key]
         if not entries:
             raise ValueError(f"{file} holds no trees (its '{key}' list is empty)")
         trees = []
         for i, entry in enumerate(entries):
             try:
-                trees.append(read_tree(system, json.dumps(entry["tree_json"]) if "tree_json" in entry else entry["tree"]))
+                trees.append(
+                    read_tree(system, json.dumps(entry["tree_json"]) if "tree_json" in entry else entry["tree"])
+                )
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"{file}: entry {i} of '{key}' is not a tree: {exc}") from None
         estimates = [e.get("estimate") for e in entries] if key == "trees" else None
@@ -109,7 +120,10 @@ def cmd_filter(args: argparse.Namespace) -> int:
     for t in result.trees:
         change = t.rank_lqr - t.rank
         note = f"   [{t.status}: {t.reason}]" if t.reason else ""
-        print(f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {_num(t.err_lqr):>10} {_num(t.estimate):>10} {t.success_rate:>8.0%}  {t.tree.notation(system)}{note}")
+        print(
+            f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {_num(t.err_lqr):>10} {_num(t.estimate):>10}"
+            f" {t.success_rate:>8.0%}  {t.tree.notation(system)}{note}"
+        )
     if args.out:
         print(f"wrote {args.out} (solve and show read it as the rank-1 tree)")
     return 0
@@ -125,10 +139,26 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
         formatter_class=_FORMATTER,
     )
     p.add_argument("system", help="registered system name")
-    p.add_argument("--from", dest="source", required=True, metavar="FILE", help="result of search, exhaustive or filter, or a JSON-lines file of trees")
+    p.add_argument(
+        "--from",
+        dest="source",
+        required=True,
+        metavar="FILE",
+        help="result of search, exhaustive or filter, or a JSON-lines file of trees",
+    )
     p.add_argument("--top", type=positive_int, default=None, help="keep the file's first K trees")
-    p.add_argument("--estimate", choices=["closed-loop", "ddp"], default="closed-loop", help="the second-stage estimate (default closed-loop)")
-    p.add_argument("--starts", type=positive_int, default=None, help="seeded starts in state_bounds (default 64 closed-loop, 16 ddp)")
+    p.add_argument(
+        "--estimate",
+        choices=["closed-loop", "ddp"],
+        default="closed-loop",
+        help="the second-stage estimate (default closed-loop)",
+    )
+    p.add_argument(
+        "--starts",
+        type=positive_int,
+        default=None,
+        help="seeded starts in state_bounds (default 64 closed-loop, 16 ddp)",
+    )
     p.add_argument("--seconds", type=positive_float, default=4.0, help="horizon in seconds (default 4)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the starts (default 0)")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -146,7 +176,15 @@ def cmd_pick(args: argparse.Namespace) -> int:
 
     system = load_system(args.system)
     trees, estimates = read_shortlist(system, args.front, front=True)
-    chosen = [(flag, value) for flag, value in (("params", args.max_params), ("dp_seconds", args.max_dp_seconds), ("node_states", args.max_node_states)) if value is not None]
+    chosen = [
+        (flag, value)
+        for flag, value in (
+            ("params", args.max_params),
+            ("dp_seconds", args.max_dp_seconds),
+            ("node_states", args.max_node_states),
+        )
+        if value is not None
+    ]
     if len(chosen) != 1:
         raise CliError("give exactly one budget: --max-params N, --max-dp-seconds S or --max-node-states D")
     errors = None if estimates is None else [math.inf if e == "inf" else float(e) for e in estimates]
@@ -168,11 +206,34 @@ def add_pick_parser(sub) -> argparse.ArgumentParser:
         formatter_class=_FORMATTER,
     )
     p.add_argument("system", help="registered system name")
-    p.add_argument("--front", required=True, metavar="FILE", help="a Pareto front or any result file (search, exhaustive, filter) or JSON lines")
+    p.add_argument(
+        "--front",
+        required=True,
+        metavar="FILE",
+        help="a Pareto front or any result file (search, exhaustive, filter) or JSON lines",
+    )
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--max-params", type=positive_int, default=None, metavar="N", help="at most N policy parameters (sum_v |U_v| prod num_points[X^_v])")
-    group.add_argument("--max-dp-seconds", type=positive_float, default=None, metavar="S", help="at most S seconds of DP by the fitted per-node time model")
-    group.add_argument("--max-node-states", type=positive_int, default=None, metavar="D", help="no node with more than D subtree states")
+    group.add_argument(
+        "--max-params",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="at most N policy parameters (sum_v |U_v| prod num_points[X^_v])",
+    )
+    group.add_argument(
+        "--max-dp-seconds",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="at most S seconds of DP by the fitted per-node time model",
+    )
+    group.add_argument(
+        "--max-node-states",
+        type=positive_int,
+        default=None,
+        metavar="D",
+        help="no node with more than D subtree states",
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(handler=cmd_pick)
     return p

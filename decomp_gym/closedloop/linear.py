@@ -116,7 +116,11 @@ def run_linear(
     steps = int(round(seconds / h))
     decay = system.gamma ** (h / system.dt)
     weight = float(h * np.sum(decay ** np.arange(steps)))
-    box = np.column_stack([np.full(n, -np.inf), np.full(n, np.inf)]) if stop_box is None else np.asarray(stop_box, dtype=float)
+    box = (
+        np.column_stack([np.full(n, -np.inf), np.full(n, np.inf)])
+        if stop_box is None
+        else np.asarray(stop_box, dtype=float)
+    )
     if box.shape != (n, 2):
         raise ValueError(f"stop_box must have shape ({n}, 2), got {box.shape}")
     T, S = len(K), len(X0)
@@ -143,9 +147,28 @@ def _compiled_runs(system, kernel, K, which, x0, h, decay, steps, box):
     # fresh writable copies: numba compiles read-only arrays (the system's frozen ones) separately
     f64 = lambda a: np.array(a, dtype=np.float64, order="C")  # noqa: E731
     _linear_runs(
-        kind, f64(params), x0t, f64(K), which, f64(system.goal), f64(system.u0), f64(system.lims[:, 0]), f64(system.lims[:, 1]),
-        f64(system.limits[:, 0]), f64(system.limits[:, 1]), f64(box[:, 0]), f64(box[:, 1]), f64(system.Q), f64(system.R),
-        h, decay, steps, cost, left, stop, final,
+        kind,
+        f64(params),
+        x0t,
+        f64(K),
+        which,
+        f64(system.goal),
+        f64(system.u0),
+        f64(system.lims[:, 0]),
+        f64(system.lims[:, 1]),
+        f64(system.limits[:, 0]),
+        f64(system.limits[:, 1]),
+        f64(box[:, 0]),
+        f64(box[:, 1]),
+        f64(system.Q),
+        f64(system.R),
+        h,
+        decay,
+        steps,
+        cost,
+        left,
+        stop,
+        final,
     )
     return cost[:B], left[:B], stop[:B], final.T[:B]
 
@@ -196,8 +219,30 @@ def _rates(kind, params, xt, ut, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _linear_runs(kind, params, x0t, gains, which, goal, u0, ulo, uhi, lo, hi, slo, shi, Q, R, h, decay, steps,
-                 cost, left, stop, final):  # pragma: no cover - compiled
+def _linear_runs(
+    kind,
+    params,
+    x0t,
+    gains,
+    which,
+    goal,
+    u0,
+    ulo,
+    uhi,
+    lo,
+    hi,
+    slo,
+    shi,
+    Q,
+    R,
+    h,
+    decay,
+    steps,
+    cost,
+    left,
+    stop,
+    final,
+):  # pragma: no cover - compiled
     """The loop of :func:`run_linear` over blocks of ``BLOCK`` samples (``x0t`` state-major, padded)."""
     n, B = x0t.shape
     m = u0.shape[0]

@@ -41,7 +41,15 @@ from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .reference import decomposed_gain, reference
 
-__all__ = ["DIVERGENCE_WIDTHS", "STARTS", "ClosedLoopEstimate", "cost_bound", "closed_loop_estimates", "draw_starts", "stop_box"]
+__all__ = [
+    "DIVERGENCE_WIDTHS",
+    "STARTS",
+    "ClosedLoopEstimate",
+    "cost_bound",
+    "closed_loop_estimates",
+    "draw_starts",
+    "stop_box",
+]
 
 #: Default number of starts.
 STARTS = 64
@@ -108,7 +116,9 @@ def draw_starts(system: ControlProblem, count: int = STARTS, seed: int | np.rand
     lo = np.maximum(system.state_bounds[:, 0], system.limits[:, 0])
     hi = np.minimum(system.state_bounds[:, 1], system.limits[:, 1])
     if np.any(lo > hi):
-        raise ValueError(f"state_bounds and limits of {system.name} do not overlap in states {np.flatnonzero(lo > hi).tolist()}")
+        raise ValueError(
+            f"state_bounds and limits of {system.name} do not overlap in states {np.flatnonzero(lo > hi).tolist()}"
+        )
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     return rng.uniform(lo, hi, size=(int(count), system.n))
 
@@ -116,7 +126,9 @@ def draw_starts(system: ControlProblem, count: int = STARTS, seed: int | np.rand
 def stop_box(system: ControlProblem) -> np.ndarray:
     """The divergence box: ``limits`` widened by :data:`DIVERGENCE_WIDTHS` widths on each side."""
     width = system.limits[:, 1] - system.limits[:, 0]
-    return np.column_stack([system.limits[:, 0] - DIVERGENCE_WIDTHS * width, system.limits[:, 1] + DIVERGENCE_WIDTHS * width])
+    return np.column_stack(
+        [system.limits[:, 0] - DIVERGENCE_WIDTHS * width, system.limits[:, 1] + DIVERGENCE_WIDTHS * width]
+    )
 
 
 def cost_bound(system: ControlProblem, box: np.ndarray | None = None) -> float:
@@ -187,12 +199,28 @@ def closed_loop_estimates(
         reason = None
         if share > 0:
             diverged = int(np.sum(~runs.completed[row]))
-            reason = f"{int(np.sum(charged[row]))} of {len(X0)} runs charged ({diverged} diverged, {int(np.sum(charged[row])) - diverged} ended outside limits)"
+            count = int(np.sum(charged[row]))
+            reason = f"{count} of {len(X0)} runs charged ({diverged} diverged, {count - diverged} ended outside limits)"
         out[i] = ClosedLoopEstimate(
-            (mean - J_star) / J_star, mean, J_star, float(np.mean(success[row])), float(np.mean(left[row])), share,
-            "charged" if share > 0 else "ok", reason,
+            (mean - J_star) / J_star,
+            mean,
+            J_star,
+            float(np.mean(success[row])),
+            float(np.mean(left[row])),
+            share,
+            "charged" if share > 0 else "ok",
+            reason,
         )
     for i, K in enumerate(gains):
         if K is None:
-            out[i] = ClosedLoopEstimate(math.inf, math.inf, J_star, 0.0, 1.0, 1.0, "no gain", "a sub-problem's Riccati equation has no stabilising solution")
+            out[i] = ClosedLoopEstimate(
+                math.inf,
+                math.inf,
+                J_star,
+                0.0,
+                1.0,
+                1.0,
+                "no gain",
+                "a sub-problem's Riccati equation has no stabilising solution",
+            )
     return out

@@ -2,7 +2,8 @@
 
 The problem
 -----------
-Discrete time with step ``h``, ``N = seconds / h`` steps, the classic RK4 step of ``f`` with the input held over the step,
+Discrete time with step ``h``, ``N = seconds / h`` steps, the classic RK4 step of ``f`` with the input
+held over the step,
 and the discounted cost ``sum_k h gamma^(k h / dt) c(x_k, u_k)`` with no terminal term (the same sum
 as :func:`~decomp_gym.closedloop.simulate`'s, on the coarser step). Inputs stay in ``lims``.
 By default ``h`` is the largest whole multiple of the system's ``dt`` that is at most :data:`STEP`
@@ -228,9 +229,22 @@ class _Problem:
         ex = 1e-6 * (1 + np.abs(X))
         eu = 1e-6 * (1 + np.abs(U))
         eyes_x, eyes_u = np.eye(n), np.eye(m)
-        xs = np.concatenate([X[:, None] + ex[:, None] * eyes_x, X[:, None] - ex[:, None] * eyes_x,
-                             np.repeat(X[:, None], 2 * m, axis=1)], axis=1)
-        us = np.concatenate([np.repeat(U[:, None], 2 * n, axis=1), U[:, None] + eu[:, None] * eyes_u, U[:, None] - eu[:, None] * eyes_u], axis=1)
+        xs = np.concatenate(
+            [
+                X[:, None] + ex[:, None] * eyes_x,
+                X[:, None] - ex[:, None] * eyes_x,
+                np.repeat(X[:, None], 2 * m, axis=1),
+            ],
+            axis=1,
+        )
+        us = np.concatenate(
+            [
+                np.repeat(U[:, None], 2 * n, axis=1),
+                U[:, None] + eu[:, None] * eyes_u,
+                U[:, None] - eu[:, None] * eyes_u,
+            ],
+            axis=1,
+        )
         out = self.step(xs.reshape(-1, n), us.reshape(-1, m)).reshape(P, 2 * (n + m), n)
         Fx = ((out[:, :n] - out[:, n : 2 * n]) / (2 * ex[:, :, None])).transpose(0, 2, 1)
         Fu = ((out[:, 2 * n : 2 * n + m] - out[:, 2 * n + m :]) / (2 * eu[:, :, None])).transpose(0, 2, 1)
@@ -284,8 +298,18 @@ def _backward(prob: _Problem, X, own, U, D, mu):
         gain *= moving
         k_ff[:, k], K[:, k] = step, gain
         decrease += np.einsum("si,si->s", step, Qu) + 0.5 * np.einsum("si,sij,sj->s", step, Quu, step)
-        Vx = Qx + np.einsum("sui,suv,sv->si", gain, Quu, step) + np.einsum("sui,su->si", gain, Qu) + np.einsum("sui,su->si", Qux, step)
-        Vxx = Qxx + np.einsum("sui,suv,svj->sij", gain, Quu, gain) + np.einsum("sui,suj->sij", gain, Qux) + np.einsum("sui,suj->sij", Qux, gain)
+        Vx = (
+            Qx
+            + np.einsum("sui,suv,sv->si", gain, Quu, step)
+            + np.einsum("sui,su->si", gain, Qu)
+            + np.einsum("sui,su->si", Qux, step)
+        )
+        Vxx = (
+            Qxx
+            + np.einsum("sui,suv,svj->sij", gain, Quu, gain)
+            + np.einsum("sui,suj->sij", gain, Qux)
+            + np.einsum("sui,suj->sij", Qux, gain)
+        )
         Vxx = 0.5 * (Vxx + Vxx.transpose(0, 2, 1))
     return k_ff, K, decrease, ok
 
@@ -315,12 +339,17 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
                 break
 
             def control(k, x, alpha=alpha):
-                return np.clip(own[:, k] + alpha * k_ff[:, k] + np.einsum("sjn,sn->sj", K_new[:, k], x - X[:, k]), lo, hi)
+                return np.clip(
+                    own[:, k] + alpha * k_ff[:, k] + np.einsum("sjn,sn->sj", K_new[:, k], x - X[:, k]), lo, hi
+                )
 
             Xt, ot, Ut, Dt, ct = prob.forward(x0, control)
             better = todo & np.isfinite(ct) & (ct < best)
             if better.any():
-                trial = tuple(np.where(better.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(trial, (Xt, ot, Ut, Dt, ct)))
+                trial = tuple(
+                    np.where(better.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
+                    for a, b in zip(trial, (Xt, ot, Ut, Dt, ct))
+                )
                 K = np.where(better[:, None, None, None], K_new, K)
                 gain = best - ct
                 accepted |= better
@@ -357,11 +386,29 @@ def _steps(system: ControlProblem, seconds: float, step: float | None) -> tuple[
     return h, N, h * system.gamma ** (mult * np.arange(N))
 
 
-def solve_ddp(system: ControlProblem, x0, *, seconds: float = SECONDS, step: float | None = None, max_iter: int = 50, tol: float = 1e-9) -> LocalPolicy:
+def solve_ddp(
+    system: ControlProblem,
+    x0,
+    *,
+    seconds: float = SECONDS,
+    step: float | None = None,
+    max_iter: int = 50,
+    tol: float = 1e-9,
+) -> LocalPolicy:
     """The joint box-constrained DDP from every start in ``x0 (S, n)``, seeded with the joint LQR rollout."""
     h, N, weights = _steps(system, seconds, step)
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
-    prob = _Problem(system, h, N, weights, np.ones(system.n, dtype=bool), tuple(range(system.m)), np.array(system.Q), np.array(system.R), ())
+    prob = _Problem(
+        system,
+        h,
+        N,
+        weights,
+        np.ones(system.n, dtype=bool),
+        tuple(range(system.m)),
+        np.array(system.Q),
+        np.array(system.R),
+        (),
+    )
     return _optimise(prob, x0, reference(system).K, max_iter, tol)
 
 
@@ -419,12 +466,23 @@ def ddp_estimates(
     joint = solve_ddp(system, x0, seconds=seconds, step=step, max_iter=max_iter, tol=tol)
     J_star = float(np.mean(joint.cost))
     tol_goal = goal_tolerance(system, tolerance)
-    full = _Problem(system, h, N, weights, np.ones(system.n, dtype=bool), (), np.array(system.Q), np.array(system.R), ())
+    full = _Problem(
+        system, h, N, weights, np.ones(system.n, dtype=bool), (), np.array(system.Q), np.array(system.R), ()
+    )
     out = []
     for tree in trees:
         K_delta = decomposed_gain(system, tree)
         if K_delta is None:
-            out.append(DdpEstimate(math.inf, math.inf, J_star, 0.0, "no gain", "a sub-problem's Riccati equation has no stabilising solution"))
+            out.append(
+                DdpEstimate(
+                    math.inf,
+                    math.inf,
+                    J_star,
+                    0.0,
+                    "no gain",
+                    "a sub-problem's Riccati equation has no stabilising solution",
+                )
+            )
             continue
         policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol)
         final = _Problem(system, h, N, weights, full.free, (), full.Q, full.R, policies)
@@ -432,7 +490,16 @@ def ddp_estimates(
             X, _, _, _, cost = final.forward(x0, lambda k, x: np.zeros((len(x), 0)))
         finite = np.isfinite(cost)
         if not finite.all():
-            out.append(DdpEstimate(math.inf, math.inf, J_star, 0.0, "diverged", f"{int(np.sum(~finite))} of {len(x0)} forward passes diverged"))
+            out.append(
+                DdpEstimate(
+                    math.inf,
+                    math.inf,
+                    J_star,
+                    0.0,
+                    "diverged",
+                    f"{int(np.sum(~finite))} of {len(x0)} forward passes diverged",
+                )
+            )
             continue
         mean = float(np.mean(cost))
         success = float(np.mean(np.all(np.abs(X[:, -1] - system.goal) <= tol_goal, axis=-1)))

@@ -58,11 +58,19 @@ class FilteredTree:
     details: dict = field(default_factory=dict)
 
     def as_dict(self, names) -> dict:
-        """``{"tree", "tree_json", "err_lqr", "estimate", "success_rate", "rank_lqr", "rank", "status", "reason", ...}``."""
+        """``{"tree", "tree_json", "err_lqr", "estimate", "success_rate", "rank_lqr", "rank", "status", "reason"}``
+        and the estimate's other figures."""
         return {
-            "tree": self.tree.notation(names), "tree_json": self.tree.to_json(names), "err_lqr": _number(self.err_lqr),
-            "estimate": _number(self.estimate), "success_rate": self.success_rate, "rank_lqr": self.rank_lqr, "rank": self.rank,
-            "status": self.status, "reason": self.reason, **self.details,
+            "tree": self.tree.notation(names),
+            "tree_json": self.tree.to_json(names),
+            "err_lqr": _number(self.err_lqr),
+            "estimate": _number(self.estimate),
+            "success_rate": self.success_rate,
+            "rank_lqr": self.rank_lqr,
+            "rank": self.rank,
+            "status": self.status,
+            "reason": self.reason,
+            **self.details,
         }
 
 
@@ -93,12 +101,17 @@ class FilterResult:
         """JSON form: ``{"system", "estimate", "settings", "tree", "trees"}``. ``"tree"`` is the best tree's JSON,
         so ``solve`` and ``show`` read the file as that tree."""
         return {
-            "system": self.system, "estimate": self.estimate, "settings": self.settings,
-            "tree": self.best.tree.to_json(names), "trees": [t.as_dict(names) for t in self.trees],
+            "system": self.system,
+            "estimate": self.estimate,
+            "settings": self.settings,
+            "tree": self.best.tree.to_json(names),
+            "trees": [t.as_dict(names) for t in self.trees],
         }
 
 
-def rerank(system: ControlProblem, trees: Sequence[InputTree], estimate: str = "closed-loop", **options) -> FilterResult:
+def rerank(
+    system: ControlProblem, trees: Sequence[InputTree], estimate: str = "closed-loop", **options
+) -> FilterResult:
     """Score ``trees`` by ``err_lqr`` and by ``estimate`` and rank them by the latter (module docstring).
 
     Parameters
@@ -135,6 +148,18 @@ def rerank(system: ControlProblem, trees: Sequence[InputTree], estimate: str = "
     for r, i in enumerate(order, 1):
         s = scores[i].as_dict()
         details = {k: v for k, v in s.items() if k not in ("err_cl", "err_ddp", "success_rate", "status", "reason")}
-        items.append(FilteredTree(trees[i], lqr[i], scores[i].value, scores[i].success_rate, rank_lqr[i], r, scores[i].status, scores[i].reason, details))
+        items.append(
+            FilteredTree(
+                trees[i],
+                lqr[i],
+                scores[i].value,
+                scores[i].success_rate,
+                rank_lqr[i],
+                r,
+                scores[i].status,
+                scores[i].reason,
+                details,
+            )
+        )
     settings = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in options.items()}
     return FilterResult(system.name, estimate, tuple(items), settings)

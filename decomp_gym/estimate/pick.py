@@ -2,7 +2,8 @@
 
 The pick is the tree of lowest error among those within the budget. Errors are compared on the
 numerical floor ``eps = 1e-12 Vbar*`` of SPEC section 2 (``max(|err|, eps)``), so exact
-decompositions tie (second-stage estimates given as ``errors`` are compared as they are), and ties go to the cheaper tree by the budget's own measure, then by ``F_comp``.
+decompositions tie (second-stage estimates given as ``errors`` are compared as they are), and ties go
+to the cheaper tree by the budget's own measure, then by ``F_comp``.
 
 Budgets
 -------
@@ -54,7 +55,9 @@ DP_TIME_MODEL: dict[str, float] = {"c_node": 0.6, "c_flop": 3.85e-08}
 def dp_seconds(system: ControlProblem, tree: InputTree, model: dict[str, float] | None = None) -> float:
     """Predicted DP seconds of ``tree``: the sum over its nodes of :data:`DP_TIME_MODEL`."""
     model = DP_TIME_MODEL if model is None else model
-    return sum(model["c_node"] + model["c_flop"] * node_flops(system, node.subtree_states, node.inputs) for node in tree.nodes)
+    return sum(
+        model["c_node"] + model["c_flop"] * node_flops(system, node.subtree_states, node.inputs) for node in tree.nodes
+    )
 
 
 def fit_dp_time_model(benchmark: dict) -> dict[str, float]:
@@ -74,7 +77,9 @@ def fit_dp_time_model(benchmark: dict) -> dict[str, float]:
         for probe in case["probe"]:
             d = len(probe["node"].split("(", 1)[1].rstrip(")").split(","))
             G, NA = float(probe["grid_points"]), float(probe["samples"])
-            flops = system.max_iter * (G * (system.max_policy_iter * 2.0**d + 4 * d) + G * NA * (1 + 4 * d + 2.0**d + 2))
+            flops = system.max_iter * (
+                G * (system.max_policy_iter * 2.0**d + 4 * d) + G * NA * (1 + 4 * d + 2.0**d + 2)
+            )
             rows.append((float(probe["projected_seconds"]), flops))
     if not rows:
         raise ValueError("no per-node probe rows found in the benchmark output")
@@ -116,7 +121,13 @@ class _Candidate:
     f_comp: float
 
     def as_dict(self, names, kind: str) -> dict:
-        return {"tree": self.tree.notation(names), "tree_json": self.tree.to_json(names), "error": self.error if math.isfinite(self.error) else "inf", kind: self.cost, "f_comp": self.f_comp}
+        return {
+            "tree": self.tree.notation(names),
+            "tree_json": self.tree.to_json(names),
+            "error": self.error if math.isfinite(self.error) else "inf",
+            kind: self.cost,
+            "f_comp": self.f_comp,
+        }
 
 
 @dataclass(frozen=True)
@@ -153,7 +164,7 @@ class PickResult:
         if max(a.error, self.floor) < max(b.error, self.floor):
             return f"lower error ({a.error:.4g} against {b.error:.4g})"
         if a.cost < b.cost:
-            return f"the same error on the floor ({self.floor:.3g}) and cheaper by {kind} ({a.cost:.6g} against {b.cost:.6g})"
+            return f"same error on the floor ({self.floor:.3g}), cheaper by {kind}: {a.cost:.6g} against {b.cost:.6g}"
         if a.f_comp < b.f_comp:
             return f"the same error and {kind}, lower F_comp ({a.f_comp:.6g} against {b.f_comp:.6g})"
         return f"an exact tie (same error, {kind} and F_comp: a mirror image, say); the notation's order decides"
@@ -161,24 +172,44 @@ class PickResult:
     def explain(self, names) -> str:
         """The chosen tree, the runner-up and why, in words."""
         kind, limit = self.budget.kind, self.budget.limit
-        lines = [f"budget: {kind} <= {limit:.6g}; {self.within} of {self.total} trees fit",
-                 f"pick:      {self.chosen.tree.notation(names)}", f"           error {self.chosen.error:.4g}, {kind} {self.chosen.cost:.6g}, F_comp {self.chosen.f_comp:.4g}"]
+        lines = [
+            f"budget: {kind} <= {limit:.6g}; {self.within} of {self.total} trees fit",
+            f"pick:      {self.chosen.tree.notation(names)}",
+            f"           error {self.chosen.error:.4g}, {kind} {self.chosen.cost:.6g}, F_comp {self.chosen.f_comp:.4g}",
+        ]
         if self.runner_up is not None:
-            lines += [f"runner-up: {self.runner_up.tree.notation(names)}", f"           error {self.runner_up.error:.4g}, {kind} {self.runner_up.cost:.6g}, F_comp {self.runner_up.f_comp:.4g}"]
+            lines += [
+                f"runner-up: {self.runner_up.tree.notation(names)}",
+                f"           error {self.runner_up.error:.4g}, {kind} {self.runner_up.cost:.6g},"
+                f" F_comp {self.runner_up.f_comp:.4g}",
+            ]
         lines.append(f"why: {self.reason()}")
-        if self.best_overall.tree != self.chosen.tree and max(self.best_overall.error, self.floor) < max(self.chosen.error, self.floor):
-            lines.append(f"the front's lowest error, {self.best_overall.error:.4g}, needs {kind} {self.best_overall.cost:.6g}: over the budget")
+        if self.best_overall.tree != self.chosen.tree and max(self.best_overall.error, self.floor) < max(
+            self.chosen.error, self.floor
+        ):
+            lines.append(
+                f"the front's lowest error, {self.best_overall.error:.4g}, needs {kind}"
+                f" {self.best_overall.cost:.6g}: over the budget"
+            )
         return "\n".join(lines)
 
     def as_dict(self, names) -> dict:
         """JSON form (``"tree"`` is the chosen tree's JSON, so ``solve`` and ``show`` read it)."""
         kind = self.budget.kind
-        return {"budget": {"kind": kind, "limit": self.budget.limit}, "within": self.within, "total": self.total,
-                "tree": self.chosen.tree.to_json(names), "chosen": self.chosen.as_dict(names, kind),
-                "runner_up": None if self.runner_up is None else self.runner_up.as_dict(names, kind), "reason": self.reason()}
+        return {
+            "budget": {"kind": kind, "limit": self.budget.limit},
+            "within": self.within,
+            "total": self.total,
+            "tree": self.chosen.tree.to_json(names),
+            "chosen": self.chosen.as_dict(names, kind),
+            "runner_up": None if self.runner_up is None else self.runner_up.as_dict(names, kind),
+            "reason": self.reason(),
+        }
 
 
-def pick(system: ControlProblem, trees: Sequence[InputTree], budget: Budget, errors: Sequence[float] | None = None) -> PickResult:
+def pick(
+    system: ControlProblem, trees: Sequence[InputTree], budget: Budget, errors: Sequence[float] | None = None
+) -> PickResult:
     """The lowest-error tree of ``trees`` within ``budget`` (module docstring).
 
     Parameters
@@ -202,7 +233,9 @@ def pick(system: ControlProblem, trees: Sequence[InputTree], budget: Budget, err
     if len(errs) != len(trees):
         raise ValueError(f"got {len(errs)} errors for {len(trees)} trees")
     floor = reference(system).eps
-    cands = [_Candidate(t, err, tree_cost(system, t, budget.kind), est.f_comp) for t, err, est in zip(trees, errs, estimates)]
+    cands = [
+        _Candidate(t, err, tree_cost(system, t, budget.kind), est.f_comp) for t, err, est in zip(trees, errs, estimates)
+    ]
 
     # err_lqr on SPEC's floor; a second-stage estimate as it is (a negative err_cl beats the clipped joint LQR)
     level = (lambda e: max(abs(e), floor)) if errors is None else (lambda e: e)
@@ -213,5 +246,16 @@ def pick(system: ControlProblem, trees: Sequence[InputTree], budget: Budget, err
     fits = sorted((c for c in cands if c.cost <= budget.limit), key=key)
     if not fits:
         cheapest = min(c.cost for c in cands)
-        raise ValueError(f"impossible budget: {budget.kind} <= {budget.limit:.6g}, but the cheapest of the {len(cands)} trees needs {cheapest:.6g}")
-    return PickResult(budget, fits[0], fits[1] if len(fits) > 1 else None, min(cands, key=key), floor if errors is None else -math.inf, len(fits), len(cands))
+        raise ValueError(
+            f"impossible budget: {budget.kind} <= {budget.limit:.6g},"
+            f" but the cheapest of the {len(cands)} trees needs {cheapest:.6g}"
+        )
+    return PickResult(
+        budget,
+        fits[0],
+        fits[1] if len(fits) > 1 else None,
+        min(cands, key=key),
+        floor if errors is None else -math.inf,
+        len(fits),
+        len(cands),
+    )
