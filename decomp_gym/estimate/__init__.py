@@ -3,9 +3,16 @@
 - :mod:`~decomp_gym.estimate.reference`: :func:`estimate` scores one tree the straightforward way, one scipy
   call per node and per tree. It is the reference and the benchmarks' baseline.
 - :mod:`~decomp_gym.estimate.evaluator`: :class:`Evaluator` scores batches with caches; every search uses it.
+- :mod:`~decomp_gym.estimate.closed_loop` and :mod:`~decomp_gym.estimate.ddp`: the second-stage estimates of
+  SPEC section 7 (``err_cl``, ``err_ddp``), which see ``lims`` and the nonlinear model;
+  :mod:`~decomp_gym.estimate.filter` re-ranks a shortlist by either.
 """
 
+from .closed_loop import ClosedLoopEstimate, closed_loop_estimates, cost_bound, draw_starts
+from .ddp import DdpEstimate, LocalPolicy, box_qp, ddp_estimates, solve_ddp
 from .evaluator import Evaluator, Shape, tree_shape
+from .filter import ESTIMATES, FilteredTree, FilterResult, rerank
+from .pick import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
 from .reference import (
     FLOOR_RELATIVE,
     Estimate,
@@ -24,6 +31,24 @@ from .reference import (
 )
 
 __all__ = [
+    "DP_TIME_MODEL",
+    "ESTIMATES",
+    "Budget",
+    "DdpEstimate",
+    "FilterResult",
+    "FilteredTree",
+    "LocalPolicy",
+    "PickResult",
+    "box_qp",
+    "ddp_estimates",
+    "dp_seconds",
+    "pick",
+    "rerank",
+    "solve_ddp",
+    "ClosedLoopEstimate",
+    "closed_loop_estimates",
+    "cost_bound",
+    "draw_starts",
     "FLOOR_RELATIVE",
     "Estimate",
     "Evaluator",

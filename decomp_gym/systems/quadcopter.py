@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from .manipulator import _samples_last
 from .problem import ControlProblem
-from .quad_kernel import quadcopter_rates
+from .quadcopter_kernel import quadcopter_rates
 
 __all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "euler_rate_matrix", "euler_rate_matrix_dot", "quadcopter", "quadcopter_dynamics"]
 
@@ -72,21 +71,28 @@ def quadcopter_dynamics(x, u, m: float, I, l: float, k_M: float, g: float) -> np
     return np.stack(parts, axis=-1)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class QuadcopterDynamics:
     """``f(x, u)`` of the quadcopter: the compiled kernel on real input, :func:`quadcopter_dynamics` on complex.
 
     Parameters
     ----------
-    m, I, l, k_M, g : float (``I`` a triple: the diagonal inertia)
-        As in :data:`PARAMETERS`.
+    m, I, l, k_M, g
+        As in :data:`PARAMETERS` (``I`` the diagonal inertia).
     """
 
     m: float
-    I: tuple  # noqa: E741
+    I: tuple[float, float, float]  # noqa: E741
     l: float  # noqa: E741
     k_M: float
     g: float
+    params: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "I", tuple(float(v) for v in self.I))
+        params = np.array([self.m, *self.I, self.l, self.k_M, self.g], dtype=float)
+        params.setflags(write=False)
+        object.__setattr__(self, "params", params)
 
     def __call__(self, x, u) -> np.ndarray:
         """State derivatives for batches ``x (..., 10)`` and ``u (..., 4)`` (broadcast against each other)."""
@@ -95,10 +101,16 @@ class QuadcopterDynamics:
         if np.iscomplexobj(x) or np.iscomplexobj(u):
             return quadcopter_dynamics(x, u, self.m, self.I, self.l, self.k_M, self.g)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        xt, ut = _samples_last(x, shape, 10), _samples_last(u, shape, 4)
+        xt = np.require(np.broadcast_to(x, shape + (10,)).reshape(-1, 10).T, dtype=np.float64, requirements=["C", "W"])
+        ut = np.require(np.broadcast_to(u, shape + (4,)).reshape(-1, 4).T, dtype=np.float64, requirements=["C", "W"])
         out = np.empty((10, xt.shape[1]))
-        quadcopter_rates(xt, ut, float(self.m), np.asarray(self.I, dtype=float), float(self.l), float(self.k_M), float(self.g), out)
+        quadcopter_rates(xt, ut, np.array(self.params), out)
         return out.T.reshape(shape + (10,))
+
+    def compiled(self) -> tuple[str, np.ndarray]:
+        """``("quadcopter", params)``: the name of the compiled kernel and its parameter vector, for the
+        fused closed-loop runner (:mod:`decomp_gym.closedloop.linear`)."""
+        return "quadcopter", np.array(self.params)
 
 
 def quadcopter() -> ControlProblem:
