@@ -99,8 +99,11 @@ def test_fused_runner_matches_the_numpy_runner_and_simulate(name):
     assert 0 < np.mean(fused.completed) < 1
     # the joint LQR's row is what simulate's own loop gives with a plain callable policy
     run = simulate(lambda x: lqr(x), X0, system, seconds=seconds, record=False)
-    assert np.allclose(fused.costs[0], run.costs, rtol=1e-12, atol=0)
+    assert np.allclose(fused.costs[0], run.costs - run.charges, rtol=1e-12, atol=0)  # simulate also charges leaving
     assert np.array_equal(~fused.completed[0], run.terminated)
+    stopped = simulate(lqr, X0, system, seconds=seconds, record=False)  # the fused path charges it the same way
+    assert np.allclose(stopped.costs, run.costs, rtol=1e-12, atol=0) and np.array_equal(stopped.charges, run.charges)
+    assert np.array_equal(stopped.left_limits, run.left_limits)
     # and simulate's fused path for a LinearPolicy gives the same as its loop
     fast = simulate(lqr, X0, system, seconds=seconds, record=False, stop_outside_limits=False)
     slow = simulate(lambda x: lqr(x), X0, system, seconds=seconds, record=False, stop_outside_limits=False)

@@ -196,9 +196,12 @@ def simulate(
     if not record:
         fast = _fused(policy, x, system, seconds, h, stop_outside_limits)
         if fast is not None:
-            costs, terminated, final = fast
+            costs, terminated, final, paid, left = fast
+            charges = np.where(terminated, terminal_charge(system, h, paid, steps), 0.0)
+            costs = costs + charges
             success = ~terminated & np.all(np.abs(final - system.goal) <= tol, axis=-1)
-            return BatchRollout(np.arange(steps + 1) * h, final[:, None, :], np.zeros((len(x), 0, system.m)), costs, success, terminated, final)
+            empty = np.zeros((len(x), 0, system.m))
+            return BatchRollout(np.arange(steps + 1) * h, final[:, None, :], empty, costs, success, terminated, final, charges, left)
     B = len(x)
     alive = np.ones(B, dtype=bool)
     terminated = np.zeros(B, dtype=bool)
@@ -248,7 +251,9 @@ def simulate(
 
 def _fused(policy, x, system, seconds, h, stop_outside_limits):
     """The same runs by :func:`~decomp_gym.closedloop.linear.run_linear`'s compiled kernel, for a
-    :class:`LinearPolicy` at the system's goal, ``u0`` and ``lims`` on dynamics that have one; else ``None``."""
+    :class:`LinearPolicy` at the system's goal, ``u0`` and ``lims`` on dynamics that have one; else ``None``.
+
+    Returns ``(costs, terminated, final states, paid steps, left)``, the costs not yet charged."""
     from .linear import compiled_rates, run_linear
 
     if not isinstance(policy, LinearPolicy) or compiled_rates(system) is None:
@@ -256,7 +261,8 @@ def _fused(policy, x, system, seconds, h, stop_outside_limits):
     if not all(np.array_equal(a, b) for a, b in ((policy.goal, system.goal), (policy.u0, system.u0), (policy.lims, system.lims))):
         return None
     runs = run_linear(system, policy.K[None], x, seconds=seconds, dt=h, stop_box=system.limits if stop_outside_limits else None)
-    return runs.costs[0], ~runs.completed[0], runs.final_states[0]
+    stopped = ~runs.completed[0]  # its next state left stop_box or was not finite: outside limits either way
+    return runs.costs[0], stopped, runs.final_states[0], runs.stopped[0], runs.left[0] | stopped
 
 
 def simulate_one(policy: Policy, x0, system: ControlProblem | None = None, **kwargs) -> Trajectory:
