@@ -7,15 +7,21 @@ is the policy's answer). Every split step scores one tree through the shared Eva
 number of env steps bounds the number of fitness evaluations; the Evaluator counts the unique ones.
 
 torch, stable-baselines3 and sb3-contrib are imported only when a function here runs (the ``rl``
-extra). The model is saved in SB3's zip format, which holds pickled objects: load only models you
-trained yourself.
+extra). The model is saved in SB3's zip format, which holds pickled objects; :func:`load_ppo` therefore
+never lets SB3 unpickle it: it checks the SHA-256 manifest that :func:`train_ppo` writes beside the zip
+(``ppo_model.manifest.json``, see :func:`write_manifest`), builds a fresh model from the manifest's
+settings and reads only the policy's weights with ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 import math
 import os
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,10 +37,14 @@ from decomp_gym.tree import InputTree
 from .common import Progress, ProgressInfo, as_evaluator, make_settings
 from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
-__all__ = ["PpoResult", "PpoSettings", "load_ppo", "policy_tree", "train_ppo"]
+__all__ = ["PpoResult", "PpoSettings", "load_ppo", "manifest_path", "policy_tree", "train_ppo", "write_manifest"]
 
 MODEL_FILE = "ppo_model.zip"
 RESULT_FILE = "ppo_result.json"
+MANIFEST_FORMAT = "decomp_gym.ppo_model"
+MANIFEST_VERSION = 1
+_MAX_MANIFEST_BYTES = 1 << 20
+_MAX_WEIGHTS_BYTES = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -340,14 +350,92 @@ def train_ppo(
         model_path = str(folder / MODEL_FILE)
         with atomic_path(model_path, suffix=".zip") as tmp:
             model.save(tmp)
+        write_manifest(model_path, system.name, cfg)
     result = PpoResult(search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, tuple(tracker.returns))
     if out is not None:
         write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), "env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path, "policy": None if policy is None else policy.as_dict()})
     return result
 
 
+def manifest_path(model: str | os.PathLike) -> Path:
+    """The manifest beside a model zip: ``ppo_model.zip`` -> ``ppo_model.manifest.json``."""
+    model = Path(model)
+    return model.with_name(model.stem + ".manifest.json")
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_manifest(model: str | os.PathLike, system: str, settings: PpoSettings) -> Path:
+    """Write the manifest of a model zip saved by :func:`train_ppo`: its SHA-256, the system and the settings.
+
+    :func:`load_ppo` loads a zip only when it matches its manifest, and then reads only the policy's
+    weights from it; the manifest is what makes a zip "one this project wrote".
+
+    Returns
+    -------
+    pathlib.Path
+        The manifest's path (:func:`manifest_path`).
+    """
+    settings_dict = asdict(settings)
+    settings_dict["net_arch"] = list(settings.net_arch)
+    manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "model": Path(model).name, "sha256": _sha256(Path(model)), "system": system, "settings": settings_dict}
+    return write_json_atomic(manifest_path(model), manifest)
+
+
+def _read_manifest(path: Path) -> dict:
+    where = manifest_path(path)
+    rule = "load_ppo only loads zips that train_ppo wrote, with the SHA-256 manifest it writes beside them"
+    if not where.is_file():
+        raise ValueError(f"refusing to load {path}: no manifest {where.name} beside it ({rule}; an SB3 zip can run code when unpickled)")
+    if where.stat().st_size > _MAX_MANIFEST_BYTES:
+        raise ValueError(f"refusing to load {path}: its manifest {where} is larger than {_MAX_MANIFEST_BYTES} bytes")
+    try:
+        manifest = json.loads(where.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"refusing to load {path}: its manifest {where} is not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT or manifest.get("version") != MANIFEST_VERSION:
+        raise ValueError(f"refusing to load {path}: {where} is not a {MANIFEST_FORMAT} manifest of version {MANIFEST_VERSION}")
+    if not isinstance(manifest.get("settings"), dict) or not isinstance(manifest.get("sha256"), str):
+        raise ValueError(f"refusing to load {path}: its manifest {where} lacks the settings or the SHA-256")
+    if _sha256(path) != manifest["sha256"]:
+        raise ValueError(f"refusing to load {path}: its SHA-256 does not match the manifest {where.name} ({rule}); the file changed after training")
+    return manifest
+
+
+def _read_weights(path: Path, torch) -> dict:
+    """The policy's state dict from the zip's ``policy.pth``, with ``torch.load(weights_only=True)``."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            info = archive.getinfo("policy.pth")
+            if info.file_size > _MAX_WEIGHTS_BYTES:
+                raise ValueError(f"refusing to load {path}: policy.pth unpacks to {info.file_size} bytes (limit {_MAX_WEIGHTS_BYTES})")
+            raw = archive.read(info)
+    except (zipfile.BadZipFile, KeyError, EOFError) as exc:
+        raise ValueError(f"{path} is not an SB3 model zip with a policy.pth entry ({exc})") from None
+    try:
+        state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, ... for a file it refuses
+        raise ValueError(f"refusing to load {path}: policy.pth is not plain tensor weights (torch.load with weights_only=True: {type(exc).__name__})") from None
+    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise ValueError(f"refusing to load {path}: policy.pth is not a state dict of tensors")
+    return state
+
+
 def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str):
     """Load a model saved by :func:`train_ppo` with an env of ``target``.
+
+    Trust boundary: SB3's own loader unpickles parts of the zip, which can run any code the file's
+    author chose. This function never calls it. It loads only a zip whose SHA-256 matches the manifest
+    :func:`train_ppo` wrote beside it (:func:`write_manifest`), builds a fresh ``MaskablePPO`` from the
+    manifest's settings (JSON), and reads only the policy's weights, with ``torch.load(weights_only=True)``,
+    which refuses pickled code. Optimizer state and SB3's other pickled attributes are not restored,
+    so the model is for prediction (:func:`policy_tree`) or for training afresh from these weights.
 
     Returns
     -------
@@ -358,13 +446,41 @@ def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str):
     ------
     FileNotFoundError
         If there is no file at ``path``.
+    ValueError
+        If the manifest is missing or does not match the zip, or the weights are not plain tensors
+        that fit the manifest's network.
     """
     path = Path(path)
     if path.is_dir():
         path = path / MODEL_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no PPO model at {path}")
-    _, MaskablePPO, _ = _import_rl()
+    manifest = _read_manifest(path)
+    torch, MaskablePPO, _ = _import_rl()
+    state = _read_weights(path, torch)
+    try:
+        cfg = PpoSettings(**{k: v for k, v in manifest["settings"].items() if k in PpoSettings.__dataclass_fields__})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"refusing to load {path}: the manifest's settings are invalid ({exc})") from None
     env = DecompositionEnv(target) if not isinstance(target, Evaluator) else DecompositionEnv(evaluator=target)
-    model = MaskablePPO.load(str(path), env=env, device="cpu")
+    if manifest.get("system") != env.system.name:
+        raise ValueError(f"{path} was trained on system {manifest.get('system')!r}, not {env.system.name!r}")
+    model = MaskablePPO(
+        "MultiInputPolicy",
+        env,
+        learning_rate=cfg.learning_rate,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        ent_coef=cfg.ent_coef,
+        policy_kwargs={"net_arch": list(cfg.net_arch)},
+        device="cpu",
+        verbose=0,
+    )
+    try:
+        model.policy.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: the weights do not fit the manifest's network ({str(exc).splitlines()[0]})") from None
     return model, env

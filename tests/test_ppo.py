@@ -86,3 +86,85 @@ def test_cli_train_ppo(tmp_path, capsys):
     printed = json.loads(capsys.readouterr().out)
     assert printed["env_steps"] == 64 and printed["method"] == "ppo" and printed["policy"]["tree"]
     assert (tmp_path / MODEL_FILE).is_file()
+
+
+class _WritesMarker:
+    """A pickle payload: unpickling it creates the file ``path`` (as hostile code would do worse)."""
+
+    def __init__(self, path) -> None:
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _crafted(model_zip, folder, marker, *, poison_weights: bool = False):
+    """A copy of a real model zip whose pickled ``data`` entry (and optionally ``policy.pth``) creates ``marker``."""
+    import base64
+    import pickle
+    import zipfile
+
+    import torch
+
+    with zipfile.ZipFile(model_zip) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    data["policy_class"] = {":type:": "<class 'type'>", ":serialized:": base64.b64encode(pickle.dumps(_WritesMarker(marker))).decode()}
+    entries["data"] = json.dumps(data).encode()
+    if poison_weights:
+        import io
+
+        buffer = io.BytesIO()
+        torch.save({"weights": _WritesMarker(marker)}, buffer)
+        entries["policy.pth"] = buffer.getvalue()
+    path = folder / MODEL_FILE
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, blob in entries.items():
+            archive.writestr(name, blob)
+    return path
+
+
+def test_train_writes_a_manifest_with_the_zip_hash(trained):
+    import hashlib
+
+    from decomp_gym.agents.ppo import manifest_path
+
+    _, _, out, _ = trained
+    manifest = json.loads(manifest_path(out / MODEL_FILE).read_text())
+    assert manifest["sha256"] == hashlib.sha256((out / MODEL_FILE).read_bytes()).hexdigest()
+    assert manifest["system"] == "cartpole" and manifest["settings"]["n_steps"] == SHORT["n_steps"]
+
+
+def test_load_refuses_a_zip_without_manifest_and_runs_none_of_its_code(trained, tmp_path):
+    system, _, out, _ = trained
+    marker = tmp_path / "pwned"
+    crafted = _crafted(out / MODEL_FILE, tmp_path, marker)
+    with pytest.raises(ValueError, match="no manifest.*only loads zips that train_ppo wrote"):
+        load_ppo(crafted, system)
+    assert not marker.exists()
+
+
+def test_load_refuses_a_zip_changed_after_training(trained, tmp_path):
+    import shutil
+
+    from decomp_gym.agents.ppo import manifest_path
+
+    system, _, out, _ = trained
+    marker = tmp_path / "pwned"
+    crafted = _crafted(out / MODEL_FILE, tmp_path, marker)
+    shutil.copy(manifest_path(out / MODEL_FILE), manifest_path(crafted))
+    with pytest.raises(ValueError, match="SHA-256 does not match"):
+        load_ppo(crafted, system)
+    assert not marker.exists()
+
+
+def test_load_with_a_forged_manifest_still_runs_no_pickled_code(trained, tmp_path):
+    from decomp_gym.agents.ppo import PpoSettings, write_manifest
+
+    system, _, out, _ = trained
+    marker = tmp_path / "pwned"
+    crafted = _crafted(out / MODEL_FILE, tmp_path, marker, poison_weights=True)
+    write_manifest(crafted, "cartpole", PpoSettings(**SHORT))  # an attacker can write a matching hash too
+    with pytest.raises(ValueError, match="weights_only"):
+        load_ppo(crafted, system)
+    assert not marker.exists()
