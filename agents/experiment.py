@@ -29,13 +29,14 @@ import math
 import multiprocessing
 import os
 import signal
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from decomp_gym._workers import worker_pool
 from decomp_gym.io import write_json_atomic, write_text_atomic
 from decomp_gym.systems import available_systems, get_system
 
@@ -477,7 +478,7 @@ def _execute(specs: list[RunSpec], out_dir: str | None, workers: int, on_run) ->
         return done, False
     interrupted = False
     stop = multiprocessing.Event()
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), initializer=_worker_init, initargs=(stop,))
+    pool = worker_pool(min(workers, len(specs)), _worker_init, (stop,))
     futures: dict[Future, int] = {pool.submit(_worker_run, spec, out_dir): i for i, spec in enumerate(specs)}
     pending = set(futures)
 

@@ -12,7 +12,7 @@ import math
 import os
 import time
 import itertools
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from typing import Callable
 
@@ -20,6 +20,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
+from ._workers import stop_pool, worker_pool
 from .estimate import Estimate, Evaluator, Shape, reference
 from .systems.problem import ControlProblem
 from .tree import InputTree
@@ -312,7 +313,7 @@ def exhaustive(
             for task in tasks:
                 absorb(_score_task(task, top, *bounds(), prune=prune))
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(system,)) as pool:
+            with worker_pool(workers, _init_worker, (system,)) as pool:
                 pending = set()
                 queue = iter(tasks)
                 try:
@@ -327,9 +328,7 @@ def exhaustive(
                             if nxt is not None:
                                 pending.add(pool.submit(_score_task, nxt, top, *bounds(), prune=prune))
                 except KeyboardInterrupt:
-                    for future in pending:
-                        future.cancel()
-                    pool.shutdown(wait=False, cancel_futures=True)
+                    stop_pool(pool)  # running tasks' partial counts are dropped; the snapshot stays exact
                     raise
     except KeyboardInterrupt:
         pass

@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from .common import CliError, _Parser, load_system, read_tree
+from .common import CliError, _Parser, load_system, read_tree, sigterm_as_interrupt
 
 __all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
 
@@ -30,22 +30,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; user errors print one line on stderr and return 2."""
+    """Run the CLI; user errors and failed writes print one line on stderr and return 2.
+
+    Ctrl-C and SIGTERM stop a long command, which keeps what it found; the exit status is then 130
+    (SIGINT) or 143 (SIGTERM).
+    """
+    with sigterm_as_interrupt() as stopped:
+        code = _main(argv)
+    return 143 if code == 130 and stopped.signum is not None else code
+
+
+def _main(argv: list[str] | None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")  # figures go to files; never open a window
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
         return int(args.handler(args) or 0)
-    except (CliError, ValueError, TypeError, FileNotFoundError, KeyError) as exc:
+    except BrokenPipeError:  # output piped into head or similar
+        sys.stderr.close()
+        return 0
+    except (CliError, ValueError, TypeError, OSError, KeyError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"decomp-gym: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("decomp-gym: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # output piped into head or similar
-        sys.stderr.close()
-        return 0
 
 
 if __name__ == "__main__":

@@ -1,12 +1,21 @@
 """What the sub-commands share: the user-error type, the parser class, the system and tree readers and the
-argparse value types (each rejects bad text with a message naming it)."""
+argparse value types (each rejects bad text with a message naming it), the output-path check run before
+any work (:func:`output_path`), the fallback save for a late write failure (:func:`save_or_fallback`) and
+SIGTERM handled as Ctrl-C (:func:`sigterm_as_interrupt`)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
+import signal
+import sys
+import tempfile
+import threading
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable, Iterator
 
 
 class CliError(Exception):
@@ -86,3 +95,113 @@ def option(text: str) -> tuple[str, object]:
 
 def options(pairs) -> dict:
     return dict(pairs or [])
+
+
+def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
+    """Check an output path before any work starts; returns it as a :class:`~pathlib.Path`.
+
+    Parameters
+    ----------
+    text : str
+        The path as given.
+    kind : {"file", "dir", "figure"}
+        ``"file"``: a file to write (not a folder); ``"dir"``: a folder to write into (made if missing);
+        ``"figure"``: a file whose suffix picks matplotlib's format, ``.png`` added when it has none.
+    flag : str
+        The option's name, for the messages.
+
+    Raises
+    ------
+    CliError
+        If the path is empty, the target is a folder (a file for ``"dir"``), an existing part of its
+        folder is not a folder, or the nearest existing folder is not writable. Missing folders are
+        made when the result is written.
+    """
+    if kind not in ("file", "dir", "figure"):
+        raise ValueError(f"kind must be 'file', 'dir' or 'figure', got {kind!r}")
+    if not text or not text.strip():
+        raise CliError(f"{flag} must name a {'folder' if kind == 'dir' else 'file'}, got an empty path")
+    path = Path(text)
+    try:
+        if kind == "dir" and path.exists() and not path.is_dir():
+            raise CliError(f"{flag} {str(path)!r} is a file, not a folder")
+        if kind != "dir" and path.is_dir():
+            raise CliError(f"{flag} {str(path)!r} is a folder; name a file inside it")
+        if kind == "figure" and not path.suffix:
+            path = path.with_name(path.name + ".png")
+            if path.is_dir():
+                raise CliError(f"{flag} {str(path)!r} is a folder; name a file inside it")
+        folder = path if kind == "dir" else path.parent
+        while not folder.exists():
+            if folder.is_symlink():  # a dangling link: makedirs would fail late
+                raise CliError(f"{flag} {str(path)!r}: {str(folder)!r} is a broken symbolic link")
+            folder = folder.parent
+        if not folder.is_dir():
+            raise CliError(f"{flag} {str(path)!r}: {str(folder)!r} is a file, not a folder")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise CliError(f"{flag} {str(path)!r}: folder {str(folder)!r} is not writable")
+    except OSError as exc:  # a name too long for the file system, a loop of links, ...
+        raise CliError(f"{flag} {str(path)!r} cannot be used: {exc.strerror or exc}") from None
+    return path
+
+
+def save_or_fallback(path: str | os.PathLike, write: Callable[[Path], object], what: str, *, replaced: bool | None = None) -> Path:
+    """``write(path)``; if that fails with ``OSError``, write to a fallback file and raise a one-line :class:`CliError`.
+
+    After a successful write over an existing file (``replaced``; by default: whether ``path`` is a file
+    now), ``decomp-gym: replaced PATH`` goes to stderr.
+
+    The fallback is ``decomp-gym-<what>-<pid><suffix>`` in the current folder, or in the system's
+    temporary folder when the current one is not writable; the message names it, so that a long
+    computation is not lost to a full disk or a folder removed during the run.
+    """
+    path = Path(path)
+    replaced = path.is_file() if replaced is None else replaced
+    try:
+        write(path)
+    except OSError as exc:
+        reason = f"{exc.strerror or exc}"
+    else:
+        if replaced:
+            print(f"decomp-gym: replaced {path}", file=sys.stderr)
+        return path
+    name = f"decomp-gym-{what}-{os.getpid()}{''.join(path.suffixes[-1:]) or ''}"
+    for folder in (Path.cwd(), Path(tempfile.gettempdir())):
+        fallback = folder / name
+        try:
+            write(fallback)
+        except OSError:
+            continue
+        raise CliError(f"could not write {str(path)!r} ({reason}); the {what} is saved in {str(fallback)!r} instead")
+    raise CliError(f"could not write {str(path)!r} ({reason}), nor a fallback copy in {str(Path.cwd())!r} or {tempfile.gettempdir()!r}")
+
+
+class _Signalled:
+    """Which signal stopped the command (``signum`` is None while none did)."""
+
+    signum: int | None = None
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[_Signalled]:
+    """Within the block, SIGTERM raises ``KeyboardInterrupt`` as Ctrl-C does, so long commands save and stop.
+
+    A batch scheduler's time limit sends SIGTERM; every command that keeps its results on Ctrl-C keeps
+    them on SIGTERM too. The yielded object's ``signum`` tells which signal came (the CLI then exits
+    with 143 = 128 + SIGTERM instead of 130). Off the main thread (where Python cannot set handlers),
+    nothing changes.
+    """
+    seen = _Signalled()
+    if threading.current_thread() is not threading.main_thread():
+        yield seen
+        return
+
+    def handler(signum, frame):
+        seen.signum = signum
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from .. import combinatorics
-from .common import CliError, load_system, read_tree
+from .common import CliError, load_system, output_path, read_tree, save_or_fallback
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
@@ -56,20 +57,40 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _checkpoint(out, system):
+    """The periodic save of a partial result: a failed write warns once and the run goes on."""
+    if out is None:
+        return None
+    from ..io import write_json_atomic
+
+    warned = []
+
+    def save(result) -> None:
+        try:
+            write_json_atomic(out, result.as_dict(system))
+        except OSError as exc:
+            if not warned:
+                warned.append(exc)
+                print(f"decomp-gym: warning: cannot write the checkpoint {out} ({exc.strerror or exc}); the run goes on", file=sys.stderr)
+
+    return save
+
+
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
     from ..exhaustive import exhaustive
     from ..progress import progress_bar
     from ..io import write_json_atomic
 
+    out = None if args.out is None else output_path(args.out)
     system = load_system(args.system)
     if args.top < 1:
         raise CliError(f"--top must be >= 1, got {args.top}")
     total = combinatorics.count(system.n, system.m)
-    save = (lambda result: write_json_atomic(args.out, result.as_dict(system))) if args.out else None
+    existed = out is not None and out.is_file()
     with progress_bar(total, f"exhaustive {system.name}", unit="tree", enabled=not args.quiet) as bar:
-        result = exhaustive(system, top=args.top, workers=args.workers, progress=lambda done, _: bar.update_to(done), checkpoint=save)
-    if args.out:
-        write_json_atomic(args.out, result.as_dict(system))
+        result = exhaustive(system, top=args.top, workers=args.workers, progress=lambda done, _: bar.update_to(done), checkpoint=_checkpoint(out, system))
+    if out is not None:
+        save_or_fallback(out, lambda path: write_json_atomic(path, result.as_dict(system)), "exhaustive result", replaced=existed)
     if args.json:
         print(json.dumps(result.as_dict(system)))
     else:

@@ -10,7 +10,6 @@ import argparse
 import json
 import os
 import sys
-from pathlib import Path
 
 #: Systems that have an env, in the CLI's order.
 RENDER_SYSTEMS = ("biped", "manipulator", "quadcopter", "cartpole")
@@ -114,7 +113,9 @@ def render_frame(
 
 def render_command(args: argparse.Namespace) -> int:
     """Handler of ``decomp-gym render``: write the PNG atomically and print its path."""
-    out = Path(args.out)
+    from .common import output_path
+
+    out = output_path(args.out)
     if out.suffix.lower() != ".png":
         raise ValueError(f"--out must name a .png file, got {str(out)!r}")
     if not out.parent.is_dir():

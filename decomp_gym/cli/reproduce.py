@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import positive_float as _positive_float, positive_int as _positive_int, seed as _seed
+from .common import output_path, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
 def add_reproduce_parser(sub) -> argparse.ArgumentParser:
@@ -50,6 +50,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """Handler of ``reproduce``."""
     from ..report import Config, reproduce
 
+    output_path(args.out, "dir")
     config = Config.make(
         args.out,
         args.quick,

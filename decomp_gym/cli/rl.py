@@ -18,6 +18,7 @@ import json
 import math
 import sys
 
+from .common import output_path
 from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
@@ -50,6 +51,8 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     from decomp_gym.agents.result import Budget
     from decomp_gym.systems import get_system
 
+    if args.out is not None:
+        output_path(args.out, "dir")
     system = get_system(args.system)
     options = _options(args.option)
     if args.timesteps is not None:

@@ -25,6 +25,7 @@ import json
 import math
 import sys
 
+from .common import output_path, save_or_fallback
 from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 SEARCH_DEFAULT_SCALE = 0.1
@@ -71,6 +72,7 @@ def cmd_search(args: argparse.Namespace) -> int:
     from decomp_gym.agents.result import Budget
     from decomp_gym.systems import get_system
 
+    out = None if args.out is None else output_path(args.out)
     system = get_system(args.system)
     search = get_method(args.method)
     seconds = args.seconds
@@ -81,8 +83,8 @@ def cmd_search(args: argparse.Namespace) -> int:
     keep = max(10, shown or 0)
     with tqdm_progress(desc=f"{args.method} {args.system}", disable=True if args.no_progress else None) as hook:
         result = search(system, budget, seed=args.seed, top=keep, progress=hook, **_options(args.option))
-    if args.out:
-        result.save(args.out)
+    if out is not None:
+        save_or_fallback(out, result.save, "search result")
     best = list(result.best if shown is None else result.best[:shown])
     if args.json:
         summary = result.summary()
@@ -149,6 +151,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from decomp_gym.agents.experiment import paper_seconds, run_experiment
 
+    output_path(args.out, "dir")
     methods = args.methods if args.methods is not None else ["ga", "mcts", "random", "nsga2"]
     seconds = args.seconds
     if seconds is None and args.evals is None:

@@ -109,13 +109,14 @@ def format_text(info: dict) -> str:
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``show``."""
     from ..plots import draw_tree
-    from .common import load_system, read_tree
+    from .common import load_system, output_path, read_tree
 
+    out = None if args.out is None else output_path(args.out, "figure")
     system = load_system(args.system)
     tree = read_tree(system, args.tree)
     info = describe(system, tree)
-    if args.out:
-        info["picture"] = str(draw_tree(system, tree, args.out))
+    if out is not None:
+        info["picture"] = str(draw_tree(system, tree, out))
     if args.json:
         print(json.dumps(info))
     else:

@@ -12,11 +12,10 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-from .common import load_system, read_tree
+from .common import load_system, output_path, read_tree, save_or_fallback
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
@@ -121,12 +120,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     """Handler of ``solve``."""
     from ..synthesis import SolveInterrupted, solve
 
+    out = output_path(args.out)
     system = load_system(args.system)
     tree = read_tree(system, args.tree, allow_joint=True)
     options = _solve_options(args, system)
-    out = Path(args.out)
-    if out.parent and not out.parent.exists():
-        raise ValueError(f"--out folder {out.parent} does not exist")
     bar = _Bar(tree, system, enabled=not args.quiet)
     start = time.perf_counter()
     try:
@@ -134,12 +131,12 @@ def cmd_solve(args: argparse.Namespace) -> int:
     except SolveInterrupted as stop:
         bar.close()
         partial = stop.policy
-        partial.save(out)
+        out = save_or_fallback(out, partial.save, "partial policy")
         done = len(partial.solutions)
         print(f"decomp-gym: interrupted; saved {done} of {len(tree.nodes)} finished nodes to {out} (incomplete)", file=sys.stderr)
         return 130
     bar.close()
-    policy.save(out)
+    save_or_fallback(out, policy.save, "policy")
     wall = time.perf_counter() - start
     if args.json:
         print(json.dumps({"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}))
@@ -238,6 +235,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     """Handler of ``rollout``."""
     from ..closedloop import plot_trajectories, rollout, simulate_one
 
+    plot = None if args.plot is None else output_path(args.plot, "figure", flag="--plot")
     system = load_system(args.system)
     policy = _policy(system, args.policy)
     x0 = _state(system, args.state, args.seed)
@@ -250,8 +248,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     else:
         traj = rollout(policy, factory, x0, system, seconds=args.seconds)
         source = "mujoco"
-    if args.plot:
-        plot_trajectories({args.policy: traj}, system, args.plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}")
+    if plot is not None:
+        plot_trajectories({args.policy: traj}, system, plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}")
     if args.json:
         print(json.dumps({**traj.to_dict(), "simulator": source}))
     else:
@@ -293,6 +291,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
     """Handler of ``basin``."""
     from ..closedloop import basin, basin_slice, plot_basin
 
+    plot = None if args.plot is None else output_path(args.plot, "figure", flag="--plot")
     system = load_system(args.system)
     policy = _policy(system, args.policy)
     if args.samples < 1:
@@ -306,8 +305,8 @@ def cmd_basin(args: argparse.Namespace) -> int:
         if args.points < 2:
             raise ValueError(f"--points must be at least 2, got {args.points}")
         result = basin_slice(policy, system, states=tuple(args.slice), points=args.points, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
-        if args.plot:
-            plot_basin({args.policy: result}, system, args.plot)
+        if plot is not None:
+            plot_basin({args.policy: result}, system, plot)
     else:
         result = basin(policy, system, samples=args.samples, seed=args.seed, bounds=args.bounds, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
     if args.json:

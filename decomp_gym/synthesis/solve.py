@@ -197,7 +197,9 @@ def _parallel(system: ControlProblem, order, settings: Settings, streams, done: 
     """Solve ready nodes in worker processes; a parent is submitted once its children are back."""
     import multiprocessing as mp
     import pickle
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from .._workers import stop_pool, worker_pool
 
     try:
         pickle.dumps(system)
@@ -205,7 +207,7 @@ def _parallel(system: ControlProblem, order, settings: Settings, streams, done: 
         raise ValueError(f"workers > 1 sends the system to worker processes, but {system.name!r} does not pickle ({exc}); use workers=1") from None
 
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method))
+    pool = worker_pool(workers, mp_context=mp.get_context(method))
     pending: dict = {}
     submitted: set[int] = set()
     try:
@@ -221,6 +223,9 @@ def _parallel(system: ControlProblem, order, settings: Settings, streams, done: 
                 sol, stable = job.result()
                 done[id(node)] = sol
                 report(node, sol.iterations, stable, True, sol)
+    except KeyboardInterrupt:
+        stop_pool(pool)  # the finished nodes are in done; running ones would only be waited for
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

@@ -1,0 +1,90 @@
+"""Worker processes that do not outlive their parent.
+
+Every process pool of the project starts its workers through :func:`worker_pool` (or passes
+:func:`init_worker` as, or inside, its initializer). A worker then exits when the process that
+started it dies, even by ``SIGKILL``: on Linux the kernel sends it ``SIGKILL``
+(``prctl(PR_SET_PDEATHSIG)``, set through ctypes); elsewhere, or if that call fails, a daemon thread
+polls the parent's process id and ends the worker once the parent is gone. Workers also restore the
+default ``SIGTERM`` action, so that :func:`stop_pool` can end them at once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, Callable
+
+__all__ = ["init_worker", "stop_pool", "worker_pool"]
+
+_PR_SET_PDEATHSIG = 1
+POLL_SECONDS = 0.5
+"""How often the portable fallback checks that the parent is alive."""
+
+
+def _set_parent_death_signal() -> bool:
+    """Ask Linux to send this process SIGKILL when its parent dies; whether that worked."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(POLL_SECONDS)
+    os._exit(1)  # the parent is gone: nobody will read this worker's results
+
+
+def init_worker(parent: int | None = None, *, watch_thread: bool | None = None) -> None:
+    """Make this (worker) process exit when its parent dies.
+
+    Parameters
+    ----------
+    parent : int, optional
+        The parent's process id, as the parent saw itself (``os.getpid()`` there); by default this
+        process's current parent.
+    watch_thread : bool, optional
+        Start the polling thread; by default only where the kernel's parent-death signal is not available.
+    """
+    parent = os.getppid() if parent is None else int(parent)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    kernel = _set_parent_death_signal()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    if watch_thread if watch_thread is not None else not kernel:
+        threading.Thread(target=_watch_parent, args=(parent,), name="parent-watch", daemon=True).start()
+
+
+def _init(parent: int, initializer: Callable | None, initargs: tuple) -> None:
+    init_worker(parent)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def worker_pool(max_workers: int, initializer: Callable | None = None, initargs: tuple = (), **kwargs: Any) -> ProcessPoolExecutor:
+    """A :class:`ProcessPoolExecutor` whose workers run :func:`init_worker`, then ``initializer(*initargs)``."""
+    return ProcessPoolExecutor(max_workers=max_workers, initializer=_init, initargs=(os.getpid(), initializer, tuple(initargs)), **kwargs)
+
+
+def stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel queued work, end the running workers now (SIGTERM) and shut the pool down.
+
+    For an interrupted run: ``shutdown(wait=True)`` alone would wait for every running task, and a
+    worker never sees a SIGTERM sent to its parent only.
+    """
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5)
