@@ -9,11 +9,16 @@ text: format, system name, tree JSON, settings, seed, completeness and per-node 
 from __future__ import annotations
 
 import json
+import math
+import zipfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
+from .._memory import check_memory
 from ..systems.problem import ControlProblem
 from ..io import atomic_path
 from ..tree import InputTree, Node, parse_tree
@@ -51,10 +56,14 @@ class DecomposedPolicy:
     def __post_init__(self) -> None:
         object.__setattr__(self, "solutions", tuple(self.solutions))
         by_inputs = {node.inputs: node for node in self.tree.nodes}
+        seen: set[tuple[int, ...]] = set()
         for sol in self.solutions:
             node = by_inputs.get(sol.inputs)
             if node is None:
                 raise ValueError(f"solution for inputs {list(sol.inputs)} matches no node of the tree")
+            if sol.inputs in seen:
+                raise ValueError(f"two solutions for the node with inputs {list(sol.inputs)}: each node is solved at most once")
+            seen.add(sol.inputs)
             if sol.grid.dims != node.subtree_states:
                 raise ValueError(f"solution for inputs {list(sol.inputs)} is over states {list(sol.grid.dims)}; its node's subtree has {list(node.subtree_states)}")
             if sol.policy.shape != (sol.grid.size, len(sol.inputs)) or sol.value.shape != (sol.grid.size,):
@@ -64,8 +73,8 @@ class DecomposedPolicy:
 
     @property
     def complete(self) -> bool:
-        """Whether every node of the tree is solved."""
-        return len(self.solutions) == len(self.tree.nodes)
+        """Whether every node of the tree is solved, each exactly once."""
+        return {sol.inputs for sol in self.solutions} == {node.inputs for node in self.tree.nodes}
 
     def finished_nodes(self) -> list[Node]:
         """The solved nodes, in solve order."""
@@ -131,7 +140,7 @@ class DecomposedPolicy:
         x = np.asarray(x, dtype=float)
         if x.shape[-1:] != (self.system.n,):
             raise ValueError(f"states must have trailing dimension n={self.system.n}, got shape {x.shape}")
-        u = np.empty(x.shape[:-1] + (self.system.m,))
+        u = np.full(x.shape[:-1] + (self.system.m,), np.nan)  # every input is written below (complete)
         for sol in self.solutions:
             u[..., list(sol.inputs)] = sol.actions(x)
         return np.clip(u, self.system.lims[:, 0], self.system.lims[:, 1])
@@ -174,7 +183,7 @@ class DecomposedPolicy:
     @classmethod
     def read_header(cls, path) -> dict:
         """The JSON header of a policy file, without building the policy."""
-        with np.load(path, allow_pickle=False) as data:
+        with _open(path) as data:
             return _parse_header(data, path)
 
     @classmethod
@@ -193,41 +202,46 @@ class DecomposedPolicy:
         ValueError
             If the file is not a policy file, names another system, or its tables do not fit the grids.
         """
-        with np.load(path, allow_pickle=False) as data:
+        with _open(path) as data:
             header = _parse_header(data, path)
-            if system is None:
-                from ..systems import get_system
+            try:
+                return cls._from(data, header, path, system)
+            except (KeyError, TypeError, AttributeError, IndexError) as exc:
+                raise ValueError(f"{path} is not a valid policy file: its header is malformed ({type(exc).__name__}: {exc})") from None
 
-                system = get_system(header["system"])
-            elif system.name != header["system"]:
-                raise ValueError(f"policy file {path} is for system {header['system']!r}, not {system.name!r}")
-            if header.get("undecomposed"):
-                tree = InputTree.undecomposed(system.n, system.m)
-            else:
-                tree = parse_tree(header["tree"], system)
-            settings = Settings.from_dict(header["settings"])
-            settings.check(system)
-            solutions = []
-            for i, info in enumerate(header["nodes"]):
-                inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
-                dims = tuple(sorted(system.state_index(name) for name in info["states"]))
-                grid = Grid.for_states(system.limits, np.array(settings.num_points), dims)
-                try:
-                    policy, value = data[f"policy_{i}"], data[f"value_{i}"]
-                except KeyError:
-                    raise ValueError(f"policy file {path} lacks the tables of node {i} ({info['inputs']})") from None
-                solutions.append(
-                    NodeSolution(
-                        inputs=inputs,
-                        grid=grid,
-                        policy=np.asarray(policy, dtype=float),
-                        value=np.asarray(value, dtype=float),
-                        iterations=int(info["iterations"]),
-                        sweeps=int(info["sweeps"]),
-                        converged=bool(info["converged"]),
-                        seconds=float(info["seconds"]),
-                    )
+    @classmethod
+    def _from(cls, data, header: dict, path, system: ControlProblem | None) -> "DecomposedPolicy":
+        if system is None:
+            from ..systems import get_system
+
+            system = get_system(header["system"])
+        elif system.name != header["system"]:
+            raise ValueError(f"policy file {path} is for system {header['system']!r}, not {system.name!r}")
+        if header.get("undecomposed"):
+            tree = InputTree.undecomposed(system.n, system.m)
+        else:
+            tree = parse_tree(header["tree"], system)
+        settings = Settings.from_dict(header["settings"])
+        settings.check(system)
+        solutions = []
+        for i, info in enumerate(header["nodes"]):
+            inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
+            dims = tuple(sorted(system.state_index(name) for name in info["states"]))
+            grid = Grid.for_states(system.limits, np.array(settings.num_points), dims)
+            policy = _table(data, f"policy_{i}", (grid.size, len(inputs)), path)
+            value = _table(data, f"value_{i}", (grid.size,), path)
+            solutions.append(
+                NodeSolution(
+                    inputs=inputs,
+                    grid=grid,
+                    policy=np.asarray(policy, dtype=float),
+                    value=np.asarray(value, dtype=float),
+                    iterations=int(info["iterations"]),
+                    sweeps=int(info["sweeps"]),
+                    converged=bool(info["converged"]),
+                    seconds=float(info["seconds"]),
                 )
+            )
         return cls(system, tree, settings, tuple(solutions), header.get("seed"))
 
 
@@ -237,13 +251,71 @@ def _node_label(node: Node, system: ControlProblem) -> str:
     return f"pi_{{{label}}}({args})"
 
 
+MAX_HEADER_BYTES = 16 << 20
+"""Largest header entry read (uncompressed)."""
+
+
+@contextmanager
+def _open(path) -> Iterator[np.lib.npyio.NpzFile]:
+    """``np.load(path, allow_pickle=False)``, with a damaged or non-zip file reported as ``ValueError``."""
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise
+        raise ValueError(f"{path} is not a policy file (.npz): {type(exc).__name__}: {exc}") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path} is not a policy file: it holds one array, not an .npz archive")
+    with data:
+        yield data
+
+
+def _entry(data, name: str, path, limit: int) -> np.ndarray:
+    """One array of the archive, read only if its uncompressed size is at most ``limit`` bytes."""
+    key = name if name in data.files else None
+    if key is None:
+        raise ValueError(f"policy file {path} lacks the entry {name!r}")
+    try:
+        size = data.zip.getinfo(f"{key}.npy").file_size
+        if size > limit:
+            raise ValueError(f"policy file {path}: entry {name!r} unpacks to {size} bytes, more than the {limit} its header allows")
+        with data.zip.open(f"{key}.npy") as handle:  # the array's own header, before numpy allocates its shape
+            version = np.lib.format.read_magic(handle)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read(handle)
+        if dtype.hasobject or math.prod(shape) * dtype.itemsize > limit:
+            raise ValueError(f"policy file {path}: entry {name!r} declares shape {shape} of {dtype}, more than the {limit} bytes its header allows")
+        return data[key]
+    except (ValueError, EOFError, zipfile.BadZipFile, OSError, MemoryError) as exc:
+        if isinstance(exc, ValueError) and str(exc).startswith("policy file"):
+            raise
+        raise ValueError(f"policy file {path}: entry {name!r} is damaged ({type(exc).__name__}: {exc})") from None
+
+
+def _table(data, name: str, shape: tuple[int, ...], path) -> np.ndarray:
+    """A float table of the given shape, finite everywhere (checked before it is unpacked)."""
+    check_memory(8 * math.prod(shape), f"table {name} of policy file {path}", "re-solve on a coarser grid (--num-points)")
+    table = _entry(data, name, path, 1024 + 8 * math.prod(shape))
+    if table.shape != shape or table.dtype.kind not in "fiu":
+        raise ValueError(f"policy file {path}: {name} has shape {table.shape} and dtype {table.dtype}; its grid needs a float table of shape {shape}")
+    table = np.asarray(table, dtype=float)
+    if not np.all(np.isfinite(table)):
+        raise ValueError(f"policy file {path}: {name} holds NaN or infinite entries")
+    return table
+
+
 def _parse_header(data, path) -> dict:
     if "header" not in data.files:
         raise ValueError(f"{path} is not a decomp_gym policy file: it has no header entry")
+    raw = _entry(data, "header", path, MAX_HEADER_BYTES)
+    if raw.shape != () or raw.dtype.kind != "U":
+        raise ValueError(f"{path} is not a decomp_gym policy file: its header is not one string")
     try:
-        header = json.loads(str(data["header"]))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path} has a header that is not JSON: {exc}") from None
+        header = json.loads(str(raw))
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"{path} has a header that is not JSON: {type(exc).__name__}") from None
+    if not isinstance(header, dict):
+        raise ValueError(f"{path} is not a decomp_gym policy file: its header is {type(header).__name__}, not an object")
     if header.get("format") != FORMAT:
         raise ValueError(f"{path} is not a decomp_gym policy file (format {header.get('format')!r}, expected {FORMAT!r})")
     if header.get("version") != VERSION:
