@@ -96,9 +96,37 @@ class ScoredTree:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ScoredTree":
-        """Inverse of :meth:`as_dict`."""
+        """Inverse of :meth:`as_dict`; every field's type is checked (``ValueError`` names the first wrong one)."""
+        data = _typed(data, dict, "a best entry")
         err = data["err_lqr"]
-        return cls(str(data["tree"]), list(data["tree_json"]), math.inf if err == "inf" else float(err), float(data["f_comp"]), float(data["fitness"]))
+        return cls(
+            _typed(data["tree"], str, "tree"),
+            _typed(data["tree_json"], list, "tree_json"),
+            math.inf if err == "inf" else _number(err, "err_lqr"),
+            _number(data["f_comp"], "f_comp"),
+            _number(data["fitness"], "fitness"),
+        )
+
+
+def _typed(value, kind: type, name: str):
+    """``value`` if it is a ``kind`` (a bool is not an int), else ``ValueError`` naming the field."""
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ValueError(f"{name} must be {kind.__name__}, got {value!r:.60}")
+    return value
+
+
+def _number(value, name: str) -> float:
+    """A finite JSON number (int or float, not a bool or a string)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r:.60}")
+    return float(value)
+
+
+def _curve_best(value) -> float:
+    # A curve's best fitness is inf until a stable tree is found; the file holds it as a number or "inf".
+    if value == "inf" or (isinstance(value, float) and math.isinf(value) and value > 0):
+        return math.inf
+    return _number(value, "curve best_fitness")
 
 
 @dataclass(frozen=True)
@@ -172,17 +200,21 @@ class SearchResult:
         if not path.exists():
             raise FileNotFoundError(f"no search result at {path}")
         try:
-            data = json.loads(path.read_text())
+            data = _typed(json.loads(path.read_text(encoding="utf-8")), dict, "the file's content")
+            curve = _typed(data["curve"], list, "curve")
             return cls(
-                method=str(data["method"]),
-                system=str(data["system"]),
-                seed=int(data["seed"]),
-                seconds=float(data["seconds"]),
-                unique=int(data["unique"]),
-                best=tuple(ScoredTree.from_dict(b) for b in data["best"]),
-                curve=tuple(CurvePoint(float(p["seconds"]), int(p["evals"]), float(p["best_fitness"])) for p in data["curve"]),
-                settings=dict(data["settings"]),
-                interrupted=bool(data.get("interrupted", False)),
+                method=_typed(data["method"], str, "method"),
+                system=_typed(data["system"], str, "system"),
+                seed=_typed(data["seed"], int, "seed"),
+                seconds=_number(data["seconds"], "seconds"),
+                unique=_typed(data["unique"], int, "unique"),
+                best=tuple(ScoredTree.from_dict(b) for b in _typed(data["best"], list, "best")),
+                curve=tuple(CurvePoint(_number(p["seconds"], "curve seconds"), _typed(p["evals"], int, "curve evals"), _curve_best(p["best_fitness"])) for p in (_typed(q, dict, "a curve point") for q in curve)),
+                settings=_typed(data["settings"], dict, "settings"),
+                interrupted=_typed(data.get("interrupted", False), bool, "interrupted"),
             )
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise ValueError(f"{path} is not a valid search result file ({type(exc).__name__}: {exc})") from None
+        except KeyError as exc:
+            raise ValueError(f"{path} is not a valid search result file (missing field {exc.args[0]!r})") from None
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError, TypeError, ValueError) as exc:
+            reason = "nested too deeply" if isinstance(exc, RecursionError) else f"{type(exc).__name__}: {exc}"
+            raise ValueError(f"{path} is not a valid search result file ({reason})") from None

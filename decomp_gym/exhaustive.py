@@ -12,6 +12,7 @@ import math
 import os
 import time
 import itertools
+import warnings
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from typing import Callable
@@ -20,6 +21,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
+from ._memory import check_memory
 from ._workers import stop_pool, worker_pool
 from .estimate import Estimate, Evaluator, Shape, reference
 from .systems.problem import ControlProblem
@@ -130,6 +132,18 @@ def pareto_front(points: list[tuple[float, float, object]], rtol: float = 1e-9) 
             best_comp = cheapest[1]
         i = j
     return front
+
+
+LARGE_SEARCH = 10**10
+"""More trees than this and :func:`exhaustive` warns (days of work on a workstation)."""
+
+TREES_PER_SECOND = 50_000
+"""A worker's throughput for time estimates (measured: 50-100k trees/s per core on pruned searches)."""
+
+
+def task_bytes(n: int, m: int) -> int:
+    """Bytes a worker holds for the largest task of ``N(n, m)``: ``r**n`` state labelings and their masks and scores."""
+    return max(r**n * (2 * n + 8 * r + 49) for r in range(2, m + 1)) if m >= 2 else 0
 
 
 _WORKER: dict = {}
@@ -275,10 +289,14 @@ def exhaustive(
         raise TypeError(f"exhaustive needs a ControlProblem, got {type(system).__name__}")
     if int(top) != top or top < 1:
         raise ValueError(f"top must be a positive integer, got {top}")
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive integer (or None for all cores), got {workers!r}")
     total = combinatorics.count(system.n, system.m)
+    check_memory(workers * task_bytes(system.n, system.m), f"exhaustive search of {system.name} (n={system.n}, m={system.m}; {workers} worker(s) holding a task's label arrays)", "use fewer workers, or a system with fewer states and inputs")
+    if total > LARGE_SEARCH:
+        warnings.warn(f"exhaustive search of {system.name} scores up to {total:.3g} trees (about {total / TREES_PER_SECOND / workers / 3600:.3g} hours on {workers} worker(s)); Ctrl-C keeps the best so far", stacklevel=2)
     # Many small groups first: their trees are cheap, so good bounds arrive early.
     tasks = sorted(_tasks(system.n, system.m), key=lambda t: (-t[0], -sum(p < 0 for p in t[2])))
     state = {"count": 0, "scored": 0, "unstable": 0, "best": [], "front": []}

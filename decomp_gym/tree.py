@@ -33,6 +33,13 @@ class Names:
         return cls(tuple(f"x{i}" for i in range(n)), tuple(f"u{j}" for j in range(m)))
 
 
+def _index(value, kind: str) -> int:
+    """An input or state index: an integer (not a bool, not a float such as 0.7 that ``int`` would truncate)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{kind} indices must be integers, got {value!r}")
+    return int(value)
+
+
 @dataclass(frozen=True)
 class Node:
     """One node of an input-tree.
@@ -52,8 +59,8 @@ class Node:
     children: tuple["Node", ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "inputs", tuple(sorted(int(i) for i in self.inputs)))
-        object.__setattr__(self, "states", tuple(sorted(int(i) for i in self.states)))
+        object.__setattr__(self, "inputs", tuple(sorted(_index(i, "input") for i in self.inputs)))
+        object.__setattr__(self, "states", tuple(sorted(_index(i, "state") for i in self.states)))
         children = tuple(self.children)
         for child in children:
             if not isinstance(child, Node):

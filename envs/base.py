@@ -226,6 +226,8 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return G
 
     def _check_action(self, action) -> np.ndarray:
+        if np.iscomplexobj(action):
+            raise ValueError(f"action must be real, got a complex value {action!r}")
         try:
             u = np.array(action, dtype=np.float64)
         except (TypeError, ValueError) as exc:

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
 from .. import combinatorics
-from .common import CliError, load_system, output_path, read_tree, save_or_fallback
+from .common import CliError, load_system, output_path, positive_int, read_tree, save_or_fallback
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
@@ -57,6 +58,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+LONG_RUN_TREES = 10**7
+"""``exhaustive`` says how long it will take above this many trees."""
+
+
 def _checkpoint(out, system):
     """The periodic save of a partial result: a failed write warns once and the run goes on."""
     if out is None:
@@ -87,6 +92,11 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
         raise CliError(f"--top must be >= 1, got {args.top}")
     total = combinatorics.count(system.n, system.m)
     existed = out is not None and out.is_file()
+    if total > LONG_RUN_TREES and not args.quiet:
+        from ..exhaustive import TREES_PER_SECOND
+
+        cores = args.workers or os.cpu_count() or 1
+        print(f"decomp-gym: {total:,} trees, about {total / TREES_PER_SECOND / cores / 60:.0f} min on {cores} core(s); Ctrl-C or SIGTERM keeps the best so far", file=sys.stderr)
     with progress_bar(total, f"exhaustive {system.name}", unit="tree", enabled=not args.quiet) as bar:
         result = exhaustive(system, top=args.top, workers=args.workers, progress=lambda done, _: bar.update_to(done), checkpoint=_checkpoint(out, system))
     if out is not None:
@@ -135,7 +145,7 @@ def add_estimate_parsers(sub) -> None:
     p.add_argument("system")
     p.add_argument("--top", type=int, default=10, help="how many best trees to keep (default 10)")
     p.add_argument("--out", help="write the result JSON here (atomically, also during the run)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_exhaustive)

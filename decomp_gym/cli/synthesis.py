@@ -79,6 +79,8 @@ def _solve_options(args, system) -> dict:
             options[key] = getattr(args, key)
     if args.gtol is not None:
         options["gtol"] = _gtol(args.gtol)
+    if args.device is not None and args.backend != "torch":
+        raise ValueError(f"--device {args.device} needs --backend torch (the numpy backend runs on the CPU)")
     return options
 
 

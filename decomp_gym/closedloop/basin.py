@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._memory import check_memory
 from ..systems.problem import ControlProblem
 from .policies import SECONDS, Policy
 from .rollout import rollout
@@ -57,6 +58,7 @@ def sample_states(system: ControlProblem, samples: int, rng: np.random.Generator
             raise ValueError(f"bounds box must have shape ({system.n}, 2), got {box.shape}")
     if int(samples) != samples or samples < 1:
         raise ValueError(f"samples must be a positive integer, got {samples}")
+    check_memory(4 * 8 * int(samples) * system.n, f"{int(samples):,} initial states", "draw fewer states (--samples)")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     return rng.uniform(box[:, 0], box[:, 1], size=(int(samples), system.n))
 
@@ -146,6 +148,7 @@ def basin_slice(
     if i == j:
         raise ValueError(f"basin_slice needs two different states, got {states}")
     pi, pj = (points, points) if np.ndim(points) == 0 else points
+    check_memory(4 * 8 * int(pi) * int(pj) * system.n, f"a {int(pi)} x {int(pj)} slice of initial states", "use fewer grid points (--points)")
     rng_box = system.limits[[i, j]] if box is None else np.asarray(box, dtype=float)
     vi = np.linspace(rng_box[0, 0], rng_box[0, 1], int(pi))
     vj = np.linspace(rng_box[1, 0], rng_box[1, 1], int(pj))

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
+from .._memory import check_memory
 from ..systems.problem import ControlProblem
 from .policies import SECONDS, Policy, goal_tolerance
 from .simulate import Trajectory, _system_of
@@ -40,12 +42,15 @@ def rollout(
         Goal tolerance overrides.
     """
     system = _system_of(policy, system)
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be a finite positive number, got {seconds}")
     made = not hasattr(env, "step")
     if made:
         env = env()
     try:
         h = float(getattr(env.unwrapped, "dt"))
         steps = int(round(seconds / h))
+        check_memory(steps * 8 * (system.n + system.m) * 2, f"a rollout of {steps:,} steps", "simulate fewer seconds (--seconds)")
         obs, _ = env.reset(options={"state": np.asarray(x0, dtype=float)})
         states = [np.asarray(obs, dtype=float)]
         actions = []

@@ -26,10 +26,12 @@ tolerances; :func:`goal_tolerance` resolves them and takes overrides.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from .._memory import check_memory
 from ..systems.problem import ControlProblem
 from .policies import SECONDS, Policy, goal_tolerance
 
@@ -165,12 +167,17 @@ def simulate(
     x = np.atleast_2d(x)
     if x.shape[-1] != system.n:
         raise ValueError(f"initial states must have {system.n} entries (states of {system.name}), got shape {np.shape(x0)}")
+    bad = np.flatnonzero(~np.all(np.isfinite(x), axis=-1))
+    if bad.size:
+        raise ValueError(f"initial states must be finite; state {int(bad[0])} is {x[bad[0]].tolist()}")
     h = system.dt if dt is None else float(dt)
-    if not h > 0:
-        raise ValueError(f"dt must be positive, got {dt}")
-    if not seconds > 0:
-        raise ValueError(f"seconds must be positive, got {seconds}")
+    if not (math.isfinite(h) and h > 0):
+        raise ValueError(f"dt must be a finite positive number, got {dt}")
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be a finite positive number, got {seconds}")
     steps = int(round(seconds / h))
+    per_step = len(x) * (system.n + system.m) * 8 if record else 0
+    check_memory(per_step * (steps + 1) + 8 * len(x) * system.n * 4, f"simulating {len(x):,} run(s) of {steps:,} steps", "simulate fewer seconds (--seconds) or states")
     tol = goal_tolerance(system, tolerance)
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     lims = system.lims

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -78,8 +79,8 @@ class Settings:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
             object.__setattr__(self, name, int(value))
         if self.gtol is not None:
-            if not float(self.gtol) > 0:
-                raise ValueError(f"gtol must be positive or None, got {self.gtol!r}")
+            if not (math.isfinite(float(self.gtol)) and float(self.gtol) > 0):
+                raise ValueError(f"gtol must be a finite positive number or None, got {self.gtol!r}")
             object.__setattr__(self, "gtol", float(self.gtol))
         for name in ("u_max_tol", "u_mean_tol"):
             if not float(getattr(self, name)) > 0:

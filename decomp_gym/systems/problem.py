@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -135,7 +136,7 @@ class ControlProblem:
         set_("R", R)
         if not (0 < float(self.gamma) <= 1):
             raise ValueError(f"gamma must lie in (0, 1], got {self.gamma}")
-        if not (float(self.dt) > 0):
+        if not (math.isfinite(float(self.dt)) and float(self.dt) > 0):
             raise ValueError(f"dt must be positive, got {self.dt}")
         set_("gamma", float(self.gamma))
         set_("dt", float(self.dt))

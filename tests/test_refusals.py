@@ -1,0 +1,199 @@
+"""Values and sizes that must be refused with a ValueError/TypeError naming them (the CLI: one line, exit 2),
+instead of being truncated, ignored, or ending in a MemoryError or a traceback (issue 17, items 6-8)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from decomp_gym import cli
+from decomp_gym._memory import InsufficientMemory, check_memory
+from decomp_gym.systems import get_system
+from decomp_gym.tree import Node
+
+CARTPOLE = get_system("cartpole")
+
+
+def _cli(args, capsys) -> tuple[int, str, str]:
+    code = cli.main(args)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _one_line(err: str, *words: str) -> None:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("decomp-gym: error:"), err
+    for word in words:
+        assert word in lines[0], err
+
+
+# ---- values ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [0.7, 1.0, True, "0"])
+def test_node_indices_must_be_integers(bad):
+    with pytest.raises(TypeError, match="integers"):
+        Node((bad,))
+    assert Node((np.int64(1),), (0,)).inputs == (1,)
+
+
+@pytest.mark.parametrize("dt", [math.inf, math.nan, 0.0])
+def test_control_problem_dt_must_be_finite_and_positive(dt):
+    with pytest.raises(ValueError, match="dt"):
+        dataclasses.replace(CARTPOLE, dt=dt)
+
+
+def test_exhaustive_workers_zero_is_refused(capsys):
+    from decomp_gym.exhaustive import exhaustive
+
+    with pytest.raises(ValueError, match="workers"):
+        exhaustive(CARTPOLE, workers=0)
+    code, _, err = _cli(["exhaustive", "cartpole", "--workers", "0", "--quiet"], capsys)
+    assert code == 2 and "positive integer" in err
+
+
+@pytest.mark.parametrize(("args", "word"), [(["--gtol", "inf"], "gtol"), (["--device", "cuda"], "--backend torch")])
+def test_solve_refuses_meaningless_settings(capsys, tmp_path, args, word):
+    code, _, err = _cli(["solve", "cartpole", "joint", "--num-points", "5", "--quiet", "--out", str(tmp_path / "p.npz"), *args], capsys)
+    assert code == 2
+    _one_line(err, word)
+    assert not (tmp_path / "p.npz").exists()
+
+
+def test_nan_initial_state_is_refused(capsys):
+    from decomp_gym.closedloop import lqr_policy, simulate
+
+    with pytest.raises(ValueError, match="finite"):
+        simulate(lqr_policy(CARTPOLE), np.array([[0.0, math.nan, 0.0, 0.0]]), CARTPOLE)
+    code, out, err = _cli(["rollout", "cartpole", "--policy", "lqr", "--analytic", "--state", "0", "nan", "0", "0", "--json"], capsys)
+    assert code == 2 and "NaN" not in out
+    _one_line(err, "finite")
+
+
+def test_complex_env_action_is_refused():
+    from decomp_gym.envs import CartpoleEnv
+
+    env = CartpoleEnv()
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="real"):
+            env.step(np.array([1.0 + 2.0j, 0.0]))
+    finally:
+        env.close()
+
+
+# ---- search results: strict types ------------------------------------------------------------------
+
+
+@pytest.fixture
+def result_file(tmp_path):
+    from decomp_gym.agents.result import CurvePoint, ScoredTree, SearchResult
+
+    best = ScoredTree("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", [{"inputs": ["F"], "states": ["x", "dx"], "children": []}], 0.1, 0.5, 0.05)
+    result = SearchResult("ga", "cartpole", 3, 1.5, 12, (best,), (CurvePoint(0.1, 1, 0.05),), {"population": 8}, False)
+    path = tmp_path / "r.json"
+    result.save(path)
+    return path
+
+
+def test_a_saved_result_loads(result_file):
+    from decomp_gym.agents.result import SearchResult
+
+    loaded = SearchResult.load(result_file)
+    assert loaded.seed == 3 and loaded.interrupted is False and loaded.best[0].tree_json[0]["inputs"] == ["F"]
+
+
+def _set_best(field, value):
+    def change(data):
+        data["best"][0][field] = value
+
+    return change
+
+
+MUTATIONS = {
+    "interrupted a string": lambda data: data.update(interrupted="false"),
+    "seed a float": lambda data: data.update(seed=1.7),
+    "seed a bool": lambda data: data.update(seed=True),
+    "unique a string": lambda data: data.update(unique="12"),
+    "tree_json a string": _set_best("tree_json", "[]"),
+    "fitness NaN": _set_best("fitness", math.nan),
+    "fitness a string": _set_best("fitness", "0.05"),
+    "best an object": lambda data: data.update(best={"a": 1}),
+    "settings a list": lambda data: data.update(settings=[1]),
+    "curve point a list": lambda data: data.update(curve=[[0.1, 1, 0.05]]),
+    "missing method": lambda data: data.pop("method"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MUTATIONS))
+def test_result_load_checks_types_strictly(result_file, case):
+    from decomp_gym.agents.result import SearchResult
+
+    data = json.loads(result_file.read_text())
+    MUTATIONS[case](data)
+    result_file.write_text(json.dumps(data))  # json writes NaN as the (invalid JSON) literal NaN, as a careless writer would
+    with pytest.raises(ValueError, match="not a valid search result"):
+        SearchResult.load(result_file)
+
+
+def test_result_load_refuses_deep_nesting(tmp_path):
+    from decomp_gym.agents.result import SearchResult
+
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 50_000 + "]" * 50_000)
+    with pytest.raises(ValueError, match="not a valid search result"):
+        SearchResult.load(path)
+
+
+# ---- memory and size guards ------------------------------------------------------------------------
+
+
+def test_check_memory_names_the_need_the_supply_and_the_setting():
+    check_memory(10, "a small thing", "make it smaller", available=100)
+    with pytest.raises(InsufficientMemory, match=r"a huge thing needs about 1\.0 GiB of memory, but 1\.0 MiB is available; lower --size"):
+        check_memory(2**30, "a huge thing", "lower --size", available=2**20)
+    assert issubclass(InsufficientMemory, ValueError)
+
+
+@pytest.mark.parametrize(
+    ("args", "word"),
+    [
+        (["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "1e9"], "--seconds"),
+        (["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "inf"], "finite"),
+        (["basin", "cartpole", "--policy", "lqr", "--slice", "x", "theta", "--points", "100000"], "--points"),
+        (["basin", "cartpole", "--policy", "lqr", "--samples", "100000000000"], "--samples"),
+    ],
+)
+def test_oversized_work_is_refused_before_allocating(capsys, args, word):
+    code, _, err = _cli(args, capsys)
+    assert code == 2
+    _one_line(err, word)
+
+
+def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
+    from decomp_gym.exhaustive import exhaustive, task_bytes
+
+    n, m = 14, 6
+    big = dataclasses.replace(
+        CARTPOLE,
+        name="big",
+        state_names=tuple(f"x{i}" for i in range(n)),
+        input_names=tuple(f"u{j}" for j in range(m)),
+        dynamics=lambda x, u: -x + np.concatenate([u, u, u[..., :2]], axis=-1),
+        goal=np.zeros(n),
+        u0=np.zeros(m),
+        Q=np.eye(n),
+        R=np.eye(m),
+        limits=[[-1, 1]] * n,
+        state_bounds=[[-0.5, 0.5]] * n,
+        lims=[[-1, 1]] * m,
+        num_points=[3] * n,
+        num_action_samples=[2] * m,
+    )
+    assert task_bytes(n, m) > 2**40  # 6**14 labelings of 14 states: terabytes
+    with pytest.raises(InsufficientMemory, match="exhaustive search of big.*fewer workers"):
+        exhaustive(big, workers=1)
