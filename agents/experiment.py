@@ -330,10 +330,12 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
         path = Path(source)
         if not path.exists():
             raise FileNotFoundError(f"no optima file at {path}")
+        if not path.is_file():
+            raise ValueError(f"optima {path} is a folder; pass a JSON file {{\"biped\": F_opt, ...}} or 'exhaustive'")
         try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"optima file {path} is not valid JSON: {exc}") from None
+            data = json.loads(path.read_text(encoding="utf-8-sig"))
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"optima file {path} is not valid JSON: {type(exc).__name__}") from None
         where = str(path)
     else:
         data, where = source, "optima"

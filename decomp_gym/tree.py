@@ -520,15 +520,25 @@ def _indices(items, known: tuple[str, ...], kind: str, where: str) -> list[int]:
 def parse_tree(text_or_data, names: HasNames) -> InputTree:
     """Parse a tree given as JSON text, parsed JSON, or the paper's notation.
 
+    A leading UTF-8 byte-order mark (as some editors write) is ignored.
+
     Raises
     ------
     ValueError
-        If the text is neither, or the tree breaks a rule.
+        If the text is neither, or the tree breaks a rule (nesting deeper than Python's recursion limit
+        included: a tree is at most ``m`` levels deep).
     """
+    try:
+        return _parse_tree(text_or_data, names)
+    except RecursionError:
+        raise ValueError("tree nests too deeply to be a decomposition (a tree has at most one level per input)") from None
+
+
+def _parse_tree(text_or_data, names: HasNames) -> InputTree:
     if isinstance(text_or_data, InputTree):
         return text_or_data
     if isinstance(text_or_data, str):
-        stripped = text_or_data.strip()
+        stripped = text_or_data.lstrip("\ufeff").strip()
         if stripped.startswith("[") and "pi_" in stripped.replace("π", "pi_") and not stripped.startswith("[{"):
             return InputTree.parse(stripped, names)
         if stripped.startswith(("[", "{")):

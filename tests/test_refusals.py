@@ -197,3 +197,31 @@ def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
     assert task_bytes(n, m) > 2**40  # 6**14 labelings of 14 states: terabytes
     with pytest.raises(InsufficientMemory, match="exhaustive search of big.*fewer workers"):
         exhaustive(big, workers=1)
+
+
+# ---- one line where a traceback was ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "word"),
+    [
+        (["estimate", "cartpole", "y" * 300], "neither a tree"),  # errno 36 from Path.is_file before
+        (["show", "cartpole", "[" * 30_000 + "]" * 30_000], "nests too deeply"),
+        (["render", "cartpole", "--width", "100000", "--height", "100000", "--out", "{tmp}/f.png"], "width"),
+        (["render", "cartpole", "--state", "[" * 30_000, "--out", "{tmp}/f.png"], "--state"),
+        (["experiment", "--systems", "cartpole", "--methods", "random", "--runs", "1", "--evals", "2", "--optima", "{tmp}", "--out", "{tmp}/e", "--no-progress"], "folder"),
+    ],
+)
+def test_bad_arguments_are_one_line(capsys, tmp_path, args, word):
+    code, _, err = _cli([a.replace("{tmp}", str(tmp_path)) for a in args], capsys)
+    assert code == 2
+    _one_line(err, word)
+
+
+def test_a_tree_file_with_a_utf8_bom_is_accepted(capsys, tmp_path):
+    path = tmp_path / "tree.json"
+    path.write_text('[{"inputs": ["F"], "states": ["x", "dx"]}, {"inputs": ["tau"], "states": ["theta", "dtheta"]}]', encoding="utf-8-sig")
+    assert path.read_bytes().startswith(b"\xef\xbb\xbf")
+    code, out, err = _cli(["estimate", "cartpole", str(path), "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["tree"] == "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"

@@ -38,17 +38,22 @@ def read_tree(system, text: str, *, allow_joint: bool = False):
     """A tree from JSON text, a JSON file, or the paper's notation.
 
     With ``allow_joint``, ``"joint"`` or ``"undecomposed"`` stands for the single-group tree (the joint
-    problem), which is not a decomposition but can be solved and rolled out.
+    problem), which is not a decomposition but can be solved and rolled out. A file is read as UTF-8;
+    a leading byte-order mark is accepted and ignored.
     """
     from ..tree import InputTree, parse_tree
 
     if allow_joint and text.strip().lower() in ("joint", "undecomposed"):
         return InputTree.undecomposed(system.n, system.m)
     candidate = Path(text)
-    if len(text) < 4096 and not text.lstrip().startswith(("[", "{", "pi_", "π")):
-        if candidate.is_file():
-            return parse_tree(candidate.read_text(), system)
-        raise FileNotFoundError(f"tree {text!r} is neither a tree (JSON or paper notation) nor an existing file")
+    if len(text) < 4096 and not text.lstrip("\ufeff").lstrip().startswith(("[", "{", "pi_", "π")):
+        try:
+            is_file = candidate.is_file()
+        except OSError:  # a name too long for the file system, ...: not a file
+            is_file = False
+        if is_file:
+            return parse_tree(candidate.read_text(encoding="utf-8-sig"), system)
+        raise FileNotFoundError(f"tree {text[:80]!r}{'...' if len(text) > 80 else ''} is neither a tree (JSON or paper notation) nor an existing file")
     return parse_tree(text, system)
 
 

@@ -41,7 +41,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         path = Path(args.batch)
         if not path.is_file():
             raise FileNotFoundError(f"no batch file at {path}")
-        lines = [(i + 1, line) for i, line in enumerate(path.read_text().splitlines()) if line.strip()]
+        lines = [(i + 1, line) for i, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines()) if line.strip()]
         trees = []
         for number, line in lines:
             try:

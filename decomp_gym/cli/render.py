@@ -11,6 +11,9 @@ import json
 import os
 import sys
 
+#: Largest frame side in pixels (an offscreen buffer of 8192 x 8192 RGB is 200 MB).
+MAX_PIXELS = 8192
+
 #: Systems that have an env, in the CLI's order.
 RENDER_SYSTEMS = ("biped", "manipulator", "quadcopter", "cartpole")
 
@@ -61,7 +64,9 @@ def _parse_state(text: str) -> list[float]:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"--state must be a JSON list of numbers, got {text!r}: {exc.msg}") from None
+        raise ValueError(f"--state must be a JSON list of numbers, got {text[:80]!r}: {exc.msg}") from None
+    except RecursionError:
+        raise ValueError("--state must be a JSON list of numbers; got one nested too deeply") from None
     if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         raise ValueError(f"--state must be a JSON list of numbers, got {text!r}")
     return [float(v) for v in value]
@@ -86,6 +91,9 @@ def render_frame(
     """
     if system not in RENDER_SYSTEMS:
         raise ValueError(f"unknown system {system!r}; known: {list(RENDER_SYSTEMS)}")
+    for name, size in (("width", width), ("height", height)):
+        if isinstance(size, bool) or not isinstance(size, int) or not 1 <= size <= MAX_PIXELS:
+            raise ValueError(f"{name} must be an integer from 1 to {MAX_PIXELS} pixels, got {size!r}")
     _default_headless_gl()
     from decomp_gym import envs
 
