@@ -4,7 +4,9 @@ A file is written to a temporary file beside its target (a name unique to the pr
 :func:`tempfile.mkstemp`), flushed to disk, given the mode the user's umask asks for (as a plain
 ``open`` would; ``mkstemp`` alone gives 0600) and then moved over the target with :func:`os.replace`.
 A reader therefore sees either the old file or the whole new one, and a failure leaves no temporary
-file behind.
+file behind. A process killed outright (``kill -9``) cannot clean up, so the temporary name holds the
+writer's process id (``.<name>.<pid>.<random><suffix>``) and the next write of the same target removes
+the temporary files of writers that are no longer running.
 """
 
 from __future__ import annotations
@@ -23,6 +25,29 @@ def _umask_mode() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return 0o666 & ~mask
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True  # someone else's process, or not a pid: leave its file alone
+    return True
+
+
+def _remove_stale(folder: Path, name: str, suffix: str) -> None:
+    """Remove ``.<name>.<pid>.*<suffix>`` files left by writers of ``name`` that are no longer running."""
+    prefix = f".{name}."
+    try:
+        candidates = [p for p in folder.iterdir() if p.name.startswith(prefix) and p.name.endswith(suffix)]
+    except OSError:
+        return
+    for candidate in candidates:
+        pid = candidate.name[len(prefix) :].split(".", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            candidate.unlink(missing_ok=True)
 
 
 @contextmanager
@@ -45,7 +70,8 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp") -> Iterator[Pa
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=folder)
+    _remove_stale(folder, target.name, suffix)
+    fd, name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=suffix, dir=folder)
     os.close(fd)
     tmp = Path(name)
     try:

@@ -60,3 +60,18 @@ def test_temporary_names_are_unique(tmp_path):
         one.write_text("1")
         two.write_text("2")
     assert (tmp_path / "a").read_text() == "1"
+
+
+def test_stale_temporary_files_of_dead_writers_are_removed(tmp_path):
+    import subprocess
+    import sys
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
+    stale = tmp_path / f".r.json.{dead}.abc123.tmp"  # what a writer killed with kill -9 leaves
+    stale.write_text("half")
+    live = tmp_path / f".r.json.{os.getppid()}.def456.tmp"  # a running writer's: kept
+    live.write_text("in progress")
+    other = tmp_path / f".other.json.{dead}.x.tmp"  # another target's: not ours to judge now
+    other.write_text("half")
+    write_json_atomic(tmp_path / "r.json", {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r.json", live.name, other.name])
