@@ -225,3 +225,10 @@ def test_a_tree_file_with_a_utf8_bom_is_accepted(capsys, tmp_path):
     code, out, err = _cli(["estimate", "cartpole", str(path), "--json"], capsys)
     assert code == 0, err
     assert json.loads(out)["tree"] == "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
+
+
+def test_count_refuses_a_number_too_long_to_print(capsys):
+    code, _, err = _cli(["count", "100000000", "2"], capsys)
+    assert code == 2
+    _one_line(err, "digits")
+    assert _cli(["count", "10", "4"], capsys)[1].strip() == "121645676"

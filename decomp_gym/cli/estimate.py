@@ -14,6 +14,11 @@ from .common import CliError, load_system, output_path, positive_int, read_tree,
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
+    # N(n, m) grows like m**n; refuse before minutes of big-integer arithmetic for a number Python will not print.
+    digits = args.n * math.log10(max(args.m, 2)) if args.n > 0 else 0
+    limit = sys.get_int_max_str_digits() if hasattr(sys, "get_int_max_str_digits") else 4300
+    if limit and digits > limit:
+        raise CliError(f"N({args.n}, {args.m}) has about {digits:,.0f} digits; count prints at most {limit:,} (Python's int_max_str_digits)")
     print(combinatorics.count(args.n, args.m))
     return 0
 
