@@ -210,3 +210,18 @@ def sigterm_as_interrupt() -> Iterator[_Signalled]:
         yield seen
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def _finite(value):
+    if isinstance(value, float) and not math.isfinite(value):  # numpy floats are floats too
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def json_text(value, **kwargs) -> str:
+    """``json.dumps`` for ``--json`` output: valid JSON always, NaN and infinities written as ``"nan"``, ``"inf"``, ``"-inf"``."""
+    return json.dumps(_finite(value), allow_nan=False, **kwargs)

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
 from pathlib import Path
 
 from .. import combinatorics
-from .common import CliError, load_system, output_path, positive_int, read_tree, save_or_fallback
+from .common import CliError, json_text, load_system, output_path, positive_int, read_tree, save_or_fallback
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
@@ -29,7 +28,7 @@ def _estimate_object(system, tree, estimate) -> dict:
 
 def _print_estimate(system, tree, estimate, as_json: bool) -> None:
     if as_json:
-        print(json.dumps(_estimate_object(system, tree, estimate)))
+        print(json_text(_estimate_object(system, tree, estimate)))
         return
     err = "inf (unstable)" if not estimate.stable else f"{estimate.err_lqr:.6g}"
     print(f"{tree.notation(system)}\n  err_lqr = {err}   F_comp = {estimate.f_comp:.6g}   F = {estimate.fitness:.6g}")
@@ -107,7 +106,7 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
     if out is not None:
         save_or_fallback(out, lambda path: write_json_atomic(path, result.as_dict(system)), "exhaustive result", replaced=existed)
     if args.json:
-        print(json.dumps(result.as_dict(system)))
+        print(json_text(result.as_dict(system)))
     else:
         state = "certified optimum" if result.complete else f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
         print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")

@@ -14,11 +14,10 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
-from .common import output_path
+from .common import json_text, output_path
 from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
@@ -63,7 +62,7 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     if args.json:
         summary = result.summary()
         summary["best"] = summary["best"][: args.top]
-        print(json.dumps(summary, indent=1))
+        print(json_text(summary, indent=1))
     else:
         print(_table(result, args.top))
     if result.search.interrupted:

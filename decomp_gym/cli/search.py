@@ -21,11 +21,10 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
-from .common import output_path, save_or_fallback
+from .common import json_text, output_path, save_or_fallback
 from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 SEARCH_DEFAULT_SCALE = 0.1
@@ -89,7 +88,7 @@ def cmd_search(args: argparse.Namespace) -> int:
     if args.json:
         summary = result.summary()
         summary["best"] = [b.as_dict() for b in best]
-        print(json.dumps(summary, indent=1))
+        print(json_text(summary, indent=1))
     else:
         print(_table(result, best))
     if result.interrupted:

@@ -109,7 +109,7 @@ def format_text(info: dict) -> str:
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``show``."""
     from ..plots import draw_tree
-    from .common import load_system, output_path, read_tree
+    from .common import json_text, load_system, output_path, read_tree
 
     out = None if args.out is None else output_path(args.out, "figure")
     system = load_system(args.system)
@@ -118,7 +118,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     if out is not None:
         info["picture"] = str(draw_tree(system, tree, out))
     if args.json:
-        print(json.dumps(info))
+        print(json_text(info))
     else:
         print(format_text(info))
         if args.out:

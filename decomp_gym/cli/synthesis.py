@@ -8,14 +8,13 @@ raise ``ValueError``; the main CLI prints them as one line with exit status 2.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 
 import numpy as np
 
-from .common import load_system, output_path, read_tree, save_or_fallback
+from .common import json_text, load_system, output_path, read_tree, save_or_fallback
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
@@ -141,7 +140,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     save_or_fallback(out, policy.save, "policy")
     wall = time.perf_counter() - start
     if args.json:
-        print(json.dumps({"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}))
+        print(json_text({"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}))
     else:
         print(f"{tree.notation(system) if tree.is_decomposition else 'joint (undecomposed)'}")
         for row in policy.summary():
@@ -253,7 +252,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     if plot is not None:
         plot_trajectories({args.policy: traj}, system, plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}")
     if args.json:
-        print(json.dumps({**traj.to_dict(), "simulator": source}))
+        print(json_text({**traj.to_dict(), "simulator": source}))
     else:
         print(f"{'success' if traj.success else 'failure'}{' (left the limits)' if traj.terminated else ''}: cost {traj.cost:.6g} over {traj.seconds_simulated:.3f} s ({source})")
         print("final state: " + ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, traj.final_state)))
@@ -312,7 +311,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
     else:
         result = basin(policy, system, samples=args.samples, seed=args.seed, bounds=args.bounds, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(json_text(result.to_dict()))
     else:
         print(f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})")
     return 0
