@@ -384,7 +384,14 @@ def write_manifest(model: str | os.PathLike, system: str, settings: PpoSettings)
     """
     settings_dict = asdict(settings)
     settings_dict["net_arch"] = list(settings.net_arch)
-    manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "model": Path(model).name, "sha256": _sha256(Path(model)), "system": system, "settings": settings_dict}
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "version": MANIFEST_VERSION,
+        "model": Path(model).name,
+        "sha256": _sha256(Path(model)),
+        "system": system,
+        "settings": settings_dict,
+    }
     return write_json_atomic(manifest_path(model), manifest)
 
 
@@ -392,19 +399,31 @@ def _read_manifest(path: Path) -> dict:
     where = manifest_path(path)
     rule = "load_ppo only loads zips that train_ppo wrote, with the SHA-256 manifest it writes beside them"
     if not where.is_file():
-        raise ValueError(f"refusing to load {path}: no manifest {where.name} beside it ({rule}; an SB3 zip can run code when unpickled)")
+        raise ValueError(
+            f"refusing to load {path}: no manifest {where.name} beside it ({rule}; an SB3 zip can run code when "
+            "unpickled)"
+        )
     if where.stat().st_size > _MAX_MANIFEST_BYTES:
         raise ValueError(f"refusing to load {path}: its manifest {where} is larger than {_MAX_MANIFEST_BYTES} bytes")
     try:
         manifest = json.loads(where.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise ValueError(f"refusing to load {path}: its manifest {where} is not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT or manifest.get("version") != MANIFEST_VERSION:
-        raise ValueError(f"refusing to load {path}: {where} is not a {MANIFEST_FORMAT} manifest of version {MANIFEST_VERSION}")
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("format") != MANIFEST_FORMAT
+        or manifest.get("version") != MANIFEST_VERSION
+    ):
+        raise ValueError(
+            f"refusing to load {path}: {where} is not a {MANIFEST_FORMAT} manifest of version {MANIFEST_VERSION}"
+        )
     if not isinstance(manifest.get("settings"), dict) or not isinstance(manifest.get("sha256"), str):
         raise ValueError(f"refusing to load {path}: its manifest {where} lacks the settings or the SHA-256")
     if _sha256(path) != manifest["sha256"]:
-        raise ValueError(f"refusing to load {path}: its SHA-256 does not match the manifest {where.name} ({rule}); the file changed after training")
+        raise ValueError(
+            f"refusing to load {path}: its SHA-256 does not match the manifest {where.name} ({rule}); the file "
+            "changed after training"
+        )
     return manifest
 
 
@@ -414,15 +433,23 @@ def _read_weights(path: Path, torch) -> dict:
         with zipfile.ZipFile(path) as archive:
             info = archive.getinfo("policy.pth")
             if info.file_size > _MAX_WEIGHTS_BYTES:
-                raise ValueError(f"refusing to load {path}: policy.pth unpacks to {info.file_size} bytes (limit {_MAX_WEIGHTS_BYTES})")
+                raise ValueError(
+                    f"refusing to load {path}: policy.pth unpacks to {info.file_size} bytes (limit "
+                    f"{_MAX_WEIGHTS_BYTES})"
+                )
             raw = archive.read(info)
     except (zipfile.BadZipFile, KeyError, EOFError) as exc:
         raise ValueError(f"{path} is not an SB3 model zip with a policy.pth entry ({exc})") from None
     try:
         state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, ... for a file it refuses
-        raise ValueError(f"refusing to load {path}: policy.pth is not plain tensor weights (torch.load with weights_only=True: {type(exc).__name__})") from None
-    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise ValueError(
+            f"refusing to load {path}: policy.pth is not plain tensor weights (torch.load with weights_only=True: "
+            f"{type(exc).__name__})"
+        ) from None
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
+    ):
         raise ValueError(f"refusing to load {path}: policy.pth is not a state dict of tensors")
     return state
 
@@ -482,5 +509,7 @@ def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str):
     try:
         model.policy.load_state_dict(state)
     except RuntimeError as exc:
-        raise ValueError(f"{path}: the weights do not fit the manifest's network ({str(exc).splitlines()[0]})") from None
+        raise ValueError(
+            f"{path}: the weights do not fit the manifest's network ({str(exc).splitlines()[0]})"
+        ) from None
     return model, env

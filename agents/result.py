@@ -209,7 +209,14 @@ class SearchResult:
                 seconds=_number(data["seconds"], "seconds"),
                 unique=_typed(data["unique"], int, "unique"),
                 best=tuple(ScoredTree.from_dict(b) for b in _typed(data["best"], list, "best")),
-                curve=tuple(CurvePoint(_number(p["seconds"], "curve seconds"), _typed(p["evals"], int, "curve evals"), _curve_best(p["best_fitness"])) for p in (_typed(q, dict, "a curve point") for q in curve)),
+                curve=tuple(
+                    CurvePoint(
+                        _number(p["seconds"], "curve seconds"),
+                        _typed(p["evals"], int, "curve evals"),
+                        _curve_best(p["best_fitness"]),
+                    )
+                    for p in (_typed(q, dict, "a curve point") for q in curve)
+                ),
                 settings=_typed(data["settings"], dict, "settings"),
                 interrupted=_typed(data.get("interrupted", False), bool, "interrupted"),
             )

@@ -61,4 +61,6 @@ def check_memory(needed: float, what: str, change: str, *, available: int | None
     """
     available = available_bytes() if available is None else available
     if available is not None and needed > available:
-        raise InsufficientMemory(f"{what} needs about {format_bytes(needed)} of memory, but {format_bytes(available)} is available; {change}")
+        raise InsufficientMemory(
+            f"{what} needs about {format_bytes(needed)} of memory, but {format_bytes(available)} is available; {change}"
+        )

@@ -70,9 +70,13 @@ def _init(parent: int, initializer: Callable | None, initargs: tuple) -> None:
         initializer(*initargs)
 
 
-def worker_pool(max_workers: int, initializer: Callable | None = None, initargs: tuple = (), **kwargs: Any) -> ProcessPoolExecutor:
+def worker_pool(
+    max_workers: int, initializer: Callable | None = None, initargs: tuple = (), **kwargs: Any
+) -> ProcessPoolExecutor:
     """A :class:`ProcessPoolExecutor` whose workers run :func:`init_worker`, then ``initializer(*initargs)``."""
-    return ProcessPoolExecutor(max_workers=max_workers, initializer=_init, initargs=(os.getpid(), initializer, tuple(initargs)), **kwargs)
+    return ProcessPoolExecutor(
+        max_workers=max_workers, initializer=_init, initargs=(os.getpid(), initializer, tuple(initargs)), **kwargs
+    )
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:

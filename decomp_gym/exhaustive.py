@@ -294,9 +294,19 @@ def exhaustive(
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive integer (or None for all cores), got {workers!r}")
     total = combinatorics.count(system.n, system.m)
-    check_memory(workers * task_bytes(system.n, system.m), f"exhaustive search of {system.name} (n={system.n}, m={system.m}; {workers} worker(s) holding a task's label arrays)", "use fewer workers, or a system with fewer states and inputs")
+    check_memory(
+        workers * task_bytes(system.n, system.m),
+        f"exhaustive search of {system.name} (n={system.n}, m={system.m}; {workers} worker(s) holding a task's label "
+        "arrays)",
+        "use fewer workers, or a system with fewer states and inputs",
+    )
     if total > LARGE_SEARCH:
-        warnings.warn(f"exhaustive search of {system.name} scores up to {total:.3g} trees (about {total / TREES_PER_SECOND / workers / 3600:.3g} hours on {workers} worker(s)); Ctrl-C keeps the best so far", stacklevel=2)
+        warnings.warn(
+            f"exhaustive search of {system.name} scores up to {total:.3g} trees (about "
+            f"{total / TREES_PER_SECOND / workers / 3600:.3g} hours on {workers} worker(s)); "
+            "Ctrl-C keeps the best so far",
+            stacklevel=2,
+        )
     # Many small groups first: their trees are cheap, so good bounds arrive early.
     tasks = sorted(_tasks(system.n, system.m), key=lambda t: (-t[0], -sum(p < 0 for p in t[2])))
     state = {"count": 0, "scored": 0, "unstable": 0, "best": [], "front": []}

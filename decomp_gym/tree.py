@@ -531,7 +531,9 @@ def parse_tree(text_or_data, names: HasNames) -> InputTree:
     try:
         return _parse_tree(text_or_data, names)
     except RecursionError:
-        raise ValueError("tree nests too deeply to be a decomposition (a tree has at most one level per input)") from None
+        raise ValueError(
+            "tree nests too deeply to be a decomposition (a tree has at most one level per input)"
+        ) from None
 
 
 def _parse_tree(text_or_data, names: HasNames) -> InputTree:

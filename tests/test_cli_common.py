@@ -36,15 +36,54 @@ def places(tmp_path, monkeypatch):
 COMMANDS = {
     "exhaustive": (["exhaustive", "cartpole", "--quiet", "--out", "{bad}"], "--out"),
     "search": (["search", "cartpole", "--evals", "5", "--no-progress", "--out", "{bad}"], "--out"),
-    "solve": (["solve", "cartpole", "joint", "--num-points", "5", "--max-iter", "2", "--quiet", "--out", "{bad}"], "--out"),
+    "solve": (
+        ["solve", "cartpole", "joint", "--num-points", "5", "--max-iter", "2", "--quiet", "--out", "{bad}"],
+        "--out",
+    ),
     "show": (["show", "cartpole", CARTPOLE_TREE, "--out", "{bad}"], "--out"),
     "render": (["render", "cartpole", "--out", "{bad}"], "--out"),
-    "rollout": (["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--plot", "{bad}"], "--plot"),
-    "basin": (["basin", "cartpole", "--policy", "lqr", "--samples", "2", "--seconds", "0.1", "--slice", "x", "theta", "--plot", "{bad}"], "--plot"),
+    "rollout": (
+        ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--plot", "{bad}"],
+        "--plot",
+    ),
+    "basin": (
+        [
+            "basin",
+            "cartpole",
+            "--policy",
+            "lqr",
+            "--samples",
+            "2",
+            "--seconds",
+            "0.1",
+            "--slice",
+            "x",
+            "theta",
+            "--plot",
+            "{bad}",
+        ],
+        "--plot",
+    ),
 }
 DIR_COMMANDS = {
     "train-ppo": (["train-ppo", "cartpole", "--timesteps", "8", "--no-progress", "--out", "{bad}"], "--out"),
-    "experiment": (["experiment", "--systems", "cartpole", "--methods", "random", "--runs", "1", "--evals", "3", "--no-progress", "--out", "{bad}"], "--out"),
+    "experiment": (
+        [
+            "experiment",
+            "--systems",
+            "cartpole",
+            "--methods",
+            "random",
+            "--runs",
+            "1",
+            "--evals",
+            "3",
+            "--no-progress",
+            "--out",
+            "{bad}",
+        ],
+        "--out",
+    ),
     "reproduce": (["reproduce", "--quick", "--systems", "cartpole", "--quiet", "--out", "{bad}"], "--out"),
 }
 
@@ -55,7 +94,9 @@ def _main(args, bad, capsys) -> tuple[int, str]:
     return code, err
 
 
-CASES = [(c, bad) for c in sorted(COMMANDS) for bad in ("afile/x.png", "adir", "")] + [(c, bad) for c in sorted(DIR_COMMANDS) for bad in ("afile", "afile/sub", "")]
+CASES = [(c, bad) for c in sorted(COMMANDS) for bad in ("afile/x.png", "adir", "")] + [
+    (c, bad) for c in sorted(DIR_COMMANDS) for bad in ("afile", "afile/sub", "")
+]
 
 
 @pytest.mark.parametrize(("command", "bad"), CASES)
@@ -117,7 +158,25 @@ def test_sigterm_stops_a_search_which_saves_and_exits_143(tmp_path):
     master, slave = pty.openpty()
     termios.tcsetwinsize(slave, (24, 160))  # tqdm draws nothing on a terminal 0 columns wide
     out = tmp_path / "search.json"
-    proc = subprocess.Popen([sys.executable, "-m", "decomp_gym.cli", "search", "manipulator", "--method", "random", "--seconds", "60", "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=slave, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "decomp_gym.cli",
+            "search",
+            "manipulator",
+            "--method",
+            "random",
+            "--seconds",
+            "60",
+            "--out",
+            str(out),
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=slave,
+        text=True,
+    )
     os.close(slave)
     seen = b""
     try:
@@ -151,7 +210,13 @@ def test_sigterm_stops_an_exhaustive_run_which_saves_and_leaves_no_worker(tmp_pa
     from test_workers import alive, children, kill_all, wait_for
 
     out = tmp_path / "biped.json"
-    proc = subprocess.Popen([sys.executable, "-m", "decomp_gym.cli", "exhaustive", "biped", "--workers", "2", "--quiet", "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "decomp_gym.cli", "exhaustive", "biped", "--workers", "2", "--quiet", "--out", str(out)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     workers: list[int] = []
     try:
         assert wait_for(lambda: len(children(proc.pid)) >= 2, 120)  # the pool runs

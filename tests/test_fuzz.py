@@ -24,11 +24,28 @@ from decomp_gym.systems import get_system  # noqa: E402
 from decomp_gym.tree import parse_tree  # noqa: E402
 
 CARTPOLE = get_system("cartpole")
-FUZZ = settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=12) | st.sampled_from(["F", "tau", "x", "dx", "theta", "dtheta", "inputs", "states", "children", "pi_{F}(x)"]),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(["inputs", "states", "children", "tree", "format", "nodes", "x"]) | st.text(max_size=6), inner, max_size=4),
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.floats(allow_nan=True)
+    | st.text(max_size=12)
+    | st.sampled_from(["F", "tau", "x", "dx", "theta", "dtheta", "inputs", "states", "children", "pi_{F}(x)"]),
+    lambda inner: (
+        st.lists(inner, max_size=4)
+        | st.dictionaries(
+            st.sampled_from(["inputs", "states", "children", "tree", "format", "nodes", "x"]) | st.text(max_size=6),
+            inner,
+            max_size=4,
+        )
+    ),
     max_leaves=20,
 )
 
@@ -41,7 +58,9 @@ def deep(draw) -> str:
     return opener * depth + ("" if draw(st.booleans()) else closer * depth)
 
 
-texts = st.one_of(st.text(max_size=80), st.binary(max_size=80).map(lambda b: b.decode("latin-1")), json_values.map(json.dumps), deep())
+texts = st.one_of(
+    st.text(max_size=80), st.binary(max_size=80).map(lambda b: b.decode("latin-1")), json_values.map(json.dumps), deep()
+)
 
 TRIED: dict[str, int] = {}
 
@@ -71,7 +90,13 @@ def test_parse_tree_on_parsed_json_raises_only_value_errors(data):
 
 
 @FUZZ
-@given(st.one_of(st.binary(max_size=200).map(lambda b: ("raw", b)), texts.map(lambda t: ("json", t)), json_values.map(lambda v: ("value", v))))
+@given(
+    st.one_of(
+        st.binary(max_size=200).map(lambda b: ("raw", b)),
+        texts.map(lambda t: ("json", t)),
+        json_values.map(lambda v: ("value", v)),
+    )
+)
 def test_search_result_load_raises_only_value_errors(tmp_path, made):
     _count("SearchResult.load")
     kind, payload = made
@@ -81,7 +106,20 @@ def test_search_result_load_raises_only_value_errors(tmp_path, made):
     elif kind == "json":
         path.write_text(payload, encoding="utf-8", errors="surrogatepass")
     else:
-        path.write_text(json.dumps({"method": "ga", "system": "cartpole", "seed": 0, "seconds": 1.0, "unique": 1, "best": payload, "curve": [], "settings": {}}))
+        path.write_text(
+            json.dumps(
+                {
+                    "method": "ga",
+                    "system": "cartpole",
+                    "seed": 0,
+                    "seconds": 1.0,
+                    "unique": 1,
+                    "best": payload,
+                    "curve": [],
+                    "settings": {},
+                }
+            )
+        )
     try:
         SearchResult.load(path)
     except ValueError:
@@ -93,7 +131,13 @@ def policy_entries(tmp_path_factory) -> dict[str, bytes]:
     from decomp_gym.synthesis import solve
 
     path = tmp_path_factory.mktemp("fuzz") / "p.npz"
-    solve(CARTPOLE, parse_tree("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", CARTPOLE), num_points=5, max_iter=2, num_action_samples=2).save(path)
+    solve(
+        CARTPOLE,
+        parse_tree("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", CARTPOLE),
+        num_points=5,
+        max_iter=2,
+        num_action_samples=2,
+    ).save(path)
     with zipfile.ZipFile(path) as archive:
         return {name: archive.read(name) for name in archive.namelist()}
 
@@ -111,7 +155,9 @@ def _npy(array) -> bytes:
         st.integers(0, 4000).map(lambda cut: ("truncated", cut)),
         texts.map(lambda t: ("header", t)),
         json_values.map(lambda v: ("nodes", v)),
-        st.tuples(st.sampled_from(["policy_0", "value_0", "policy_1", "value_1"]), st.binary(max_size=200)).map(lambda e: ("entry", e)),
+        st.tuples(st.sampled_from(["policy_0", "value_0", "policy_1", "value_1"]), st.binary(max_size=200)).map(
+            lambda e: ("entry", e)
+        ),
     )
 )
 def test_policy_load_raises_only_value_errors(tmp_path, policy_entries, made):
@@ -135,14 +181,19 @@ def test_policy_load_raises_only_value_errors(tmp_path, policy_entries, made):
             for name, blob in entries.items():
                 archive.writestr(name, blob)
         data = buffer.getvalue()
-        path.write_bytes(data[: payload] if kind == "truncated" else data)
+        path.write_bytes(data[:payload] if kind == "truncated" else data)
     try:
         DecomposedPolicy.load(path, CARTPOLE)
     except ValueError:
         pass
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(st.lists(texts, min_size=1, max_size=3))
 def test_cli_batch_and_tree_arguments_print_one_line(tmp_path, capsys, lines):
     _count("cli estimate --batch / TREE")
@@ -159,6 +210,6 @@ def test_cli_batch_and_tree_arguments_print_one_line(tmp_path, capsys, lines):
 
 
 def test_report_fuzz_counts():
-    """Prints how many inputs each reader got (run with -s to see): every one raised only ValueError or printed one line."""
+    """Prints how many inputs each reader got (run with -s to see); each raised only ValueError or printed one line."""
     print("fuzz inputs tried per reader (all passed):", TRIED)
     assert all(v > 0 for v in TRIED.values()) or not TRIED

@@ -66,7 +66,9 @@ def test_stale_temporary_files_of_dead_writers_are_removed(tmp_path):
     import subprocess
     import sys
 
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
     stale = tmp_path / f".r.json.{dead}.abc123.tmp"  # what a writer killed with kill -9 leaves
     stale.write_text("half")
     live = tmp_path / f".r.json.{os.getppid()}.def456.tmp"  # a running writer's: kept

@@ -104,7 +104,10 @@ CORRUPT = {
     "header null": lambda entries: {**entries, "header.npy": _npy(np.array("null"))},
     "header a number array": lambda entries: {**entries, "header.npy": _npy(np.arange(3))},
     "header deep": lambda entries: {**entries, "header.npy": _npy(np.array("[" * 100000 + "]" * 100000))},
-    "nodes a string": lambda entries: {**entries, "header.npy": _npy(np.array(json.dumps({**_header_of(entries), "nodes": "abc"})))},
+    "nodes a string": lambda entries: {
+        **entries,
+        "header.npy": _npy(np.array(json.dumps({**_header_of(entries), "nodes": "abc"}))),
+    },
     "no tables": lambda entries: {"header.npy": entries["header.npy"]},
     "lying shape": _lying_shape,
     "zip bomb": _bomb,

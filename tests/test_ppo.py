@@ -109,7 +109,10 @@ def _crafted(model_zip, folder, marker, *, poison_weights: bool = False):
     with zipfile.ZipFile(model_zip) as archive:
         entries = {name: archive.read(name) for name in archive.namelist()}
     data = json.loads(entries["data"])
-    data["policy_class"] = {":type:": "<class 'type'>", ":serialized:": base64.b64encode(pickle.dumps(_WritesMarker(marker))).decode()}
+    data["policy_class"] = {
+        ":type:": "<class 'type'>",
+        ":serialized:": base64.b64encode(pickle.dumps(_WritesMarker(marker))).decode(),
+    }
     entries["data"] = json.dumps(data).encode()
     if poison_weights:
         import io

@@ -58,7 +58,9 @@ def test_exhaustive_workers_zero_is_refused(capsys):
 
 @pytest.mark.parametrize(("args", "word"), [(["--gtol", "inf"], "gtol"), (["--device", "cuda"], "--backend torch")])
 def test_solve_refuses_meaningless_settings(capsys, tmp_path, args, word):
-    code, _, err = _cli(["solve", "cartpole", "joint", "--num-points", "5", "--quiet", "--out", str(tmp_path / "p.npz"), *args], capsys)
+    code, _, err = _cli(
+        ["solve", "cartpole", "joint", "--num-points", "5", "--quiet", "--out", str(tmp_path / "p.npz"), *args], capsys
+    )
     assert code == 2
     _one_line(err, word)
     assert not (tmp_path / "p.npz").exists()
@@ -69,7 +71,9 @@ def test_nan_initial_state_is_refused(capsys):
 
     with pytest.raises(ValueError, match="finite"):
         simulate(lqr_policy(CARTPOLE), np.array([[0.0, math.nan, 0.0, 0.0]]), CARTPOLE)
-    code, out, err = _cli(["rollout", "cartpole", "--policy", "lqr", "--analytic", "--state", "0", "nan", "0", "0", "--json"], capsys)
+    code, out, err = _cli(
+        ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--state", "0", "nan", "0", "0", "--json"], capsys
+    )
     assert code == 2 and "NaN" not in out
     _one_line(err, "finite")
 
@@ -93,7 +97,13 @@ def test_complex_env_action_is_refused():
 def result_file(tmp_path):
     from decomp_gym.agents.result import CurvePoint, ScoredTree, SearchResult
 
-    best = ScoredTree("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", [{"inputs": ["F"], "states": ["x", "dx"], "children": []}], 0.1, 0.5, 0.05)
+    best = ScoredTree(
+        "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]",
+        [{"inputs": ["F"], "states": ["x", "dx"], "children": []}],
+        0.1,
+        0.5,
+        0.05,
+    )
     result = SearchResult("ga", "cartpole", 3, 1.5, 12, (best,), (CurvePoint(0.1, 1, 0.05),), {"population": 8}, False)
     path = tmp_path / "r.json"
     result.save(path)
@@ -135,7 +145,9 @@ def test_result_load_checks_types_strictly(result_file, case):
 
     data = json.loads(result_file.read_text())
     MUTATIONS[case](data)
-    result_file.write_text(json.dumps(data))  # json writes NaN as the (invalid JSON) literal NaN, as a careless writer would
+    result_file.write_text(
+        json.dumps(data)
+    )  # json writes NaN as the (invalid JSON) literal NaN, as a careless writer would
     with pytest.raises(ValueError, match="not a valid search result"):
         SearchResult.load(result_file)
 
@@ -154,7 +166,10 @@ def test_result_load_refuses_deep_nesting(tmp_path):
 
 def test_check_memory_names_the_need_the_supply_and_the_setting():
     check_memory(10, "a small thing", "make it smaller", available=100)
-    with pytest.raises(InsufficientMemory, match=r"a huge thing needs about 1\.0 GiB of memory, but 1\.0 MiB is available; lower --size"):
+    with pytest.raises(
+        InsufficientMemory,
+        match=r"a huge thing needs about 1\.0 GiB of memory, but 1\.0 MiB is available; lower --size",
+    ):
         check_memory(2**30, "a huge thing", "lower --size", available=2**20)
     assert issubclass(InsufficientMemory, ValueError)
 
@@ -209,7 +224,25 @@ def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
         (["show", "cartpole", "[" * 30_000 + "]" * 30_000], "nests too deeply"),
         (["render", "cartpole", "--width", "100000", "--height", "100000", "--out", "{tmp}/f.png"], "width"),
         (["render", "cartpole", "--state", "[" * 30_000, "--out", "{tmp}/f.png"], "--state"),
-        (["experiment", "--systems", "cartpole", "--methods", "random", "--runs", "1", "--evals", "2", "--optima", "{tmp}", "--out", "{tmp}/e", "--no-progress"], "folder"),
+        (
+            [
+                "experiment",
+                "--systems",
+                "cartpole",
+                "--methods",
+                "random",
+                "--runs",
+                "1",
+                "--evals",
+                "2",
+                "--optima",
+                "{tmp}",
+                "--out",
+                "{tmp}/e",
+                "--no-progress",
+            ],
+            "folder",
+        ),
     ],
 )
 def test_bad_arguments_are_one_line(capsys, tmp_path, args, word):
@@ -220,7 +253,10 @@ def test_bad_arguments_are_one_line(capsys, tmp_path, args, word):
 
 def test_a_tree_file_with_a_utf8_bom_is_accepted(capsys, tmp_path):
     path = tmp_path / "tree.json"
-    path.write_text('[{"inputs": ["F"], "states": ["x", "dx"]}, {"inputs": ["tau"], "states": ["theta", "dtheta"]}]', encoding="utf-8-sig")
+    path.write_text(
+        '[{"inputs": ["F"], "states": ["x", "dx"]}, {"inputs": ["tau"], "states": ["theta", "dtheta"]}]',
+        encoding="utf-8-sig",
+    )
     assert path.read_bytes().startswith(b"\xef\xbb\xbf")
     code, out, err = _cli(["estimate", "cartpole", str(path), "--json"], capsys)
     assert code == 0, err

@@ -58,14 +58,21 @@ def kill_all(pids) -> None:
 
 
 def test_exhaustive_workers_exit_when_the_parent_is_killed(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "decomp_gym.cli", "exhaustive", "biped", "--workers", "2", "--quiet"], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "decomp_gym.cli", "exhaustive", "biped", "--workers", "2", "--quiet"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     workers: list[int] = []
     try:
         assert wait_for(lambda: len(children(proc.pid)) >= 2, 120), "the pool never started"
         workers = children(proc.pid)
         proc.kill()
         proc.wait()
-        assert wait_for(lambda: not any(alive(w) for w in workers), 5), f"workers {[w for w in workers if alive(w)]} outlived their parent"
+        assert wait_for(lambda: not any(alive(w) for w in workers), 5), (
+            f"workers {[w for w in workers if alive(w)]} outlived their parent"
+        )
     finally:
         proc.kill()
         kill_all(workers)
@@ -74,7 +81,11 @@ def test_exhaustive_workers_exit_when_the_parent_is_killed(tmp_path):
 @pytest.mark.parametrize("how", ["kernel", "thread"])
 def test_a_worker_exits_when_its_parent_dies(tmp_path, how):
     # The parent forks one worker (as a pool does) and prints its pid; the worker arms one mechanism only.
-    arm = "_workers.init_worker(parent)" if how == "kernel" else "threading.Thread(target=_workers._watch_parent, args=(parent,), daemon=True).start()"
+    arm = (
+        "_workers.init_worker(parent)"
+        if how == "kernel"
+        else "threading.Thread(target=_workers._watch_parent, args=(parent,), daemon=True).start()"
+    )
     script = textwrap.dedent(
         f"""
         import os, sys, threading, time

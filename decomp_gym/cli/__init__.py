@@ -57,7 +57,11 @@ def _main(argv: list[str] | None) -> int:
         print("decomp-gym: interrupted", file=sys.stderr)
         return 130
     except MemoryError as exc:  # what no estimate caught: still one line
-        print(f"decomp-gym: error: out of memory ({exc or 'MemoryError'}); use smaller sizes (grid points, samples, seconds)", file=sys.stderr)
+        print(
+            f"decomp-gym: error: out of memory ({exc or 'MemoryError'}); use smaller sizes (grid points, samples, "
+            "seconds)",
+            file=sys.stderr,
+        )
         return 2
 
 

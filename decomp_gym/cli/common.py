@@ -53,7 +53,10 @@ def read_tree(system, text: str, *, allow_joint: bool = False):
             is_file = False
         if is_file:
             return parse_tree(candidate.read_text(encoding="utf-8-sig"), system)
-        raise FileNotFoundError(f"tree {text[:80]!r}{'...' if len(text) > 80 else ''} is neither a tree (JSON or paper notation) nor an existing file")
+        raise FileNotFoundError(
+            f"tree {text[:80]!r}{'...' if len(text) > 80 else ''} is neither a tree (JSON or paper notation) nor an "
+            "existing file"
+        )
     return parse_tree(text, system)
 
 
@@ -150,7 +153,9 @@ def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
     return path
 
 
-def save_or_fallback(path: str | os.PathLike, write: Callable[[Path], object], what: str, *, replaced: bool | None = None) -> Path:
+def save_or_fallback(
+    path: str | os.PathLike, write: Callable[[Path], object], what: str, *, replaced: bool | None = None
+) -> Path:
     """``write(path)``; if that fails with ``OSError``, write to a fallback file and raise a one-line :class:`CliError`.
 
     After a successful write over an existing file (``replaced``; by default: whether ``path`` is a file
@@ -178,7 +183,10 @@ def save_or_fallback(path: str | os.PathLike, write: Callable[[Path], object], w
         except OSError:
             continue
         raise CliError(f"could not write {str(path)!r} ({reason}); the {what} is saved in {str(fallback)!r} instead")
-    raise CliError(f"could not write {str(path)!r} ({reason}), nor a fallback copy in {str(Path.cwd())!r} or {tempfile.gettempdir()!r}")
+    raise CliError(
+        f"could not write {str(path)!r} ({reason}), nor a fallback copy in {str(Path.cwd())!r} or "
+        f"{tempfile.gettempdir()!r}"
+    )
 
 
 class _Signalled:
@@ -223,5 +231,9 @@ def _finite(value):
 
 
 def json_text(value, **kwargs) -> str:
-    """``json.dumps`` for ``--json`` output: valid JSON always, NaN and infinities written as ``"nan"``, ``"inf"``, ``"-inf"``."""
+    """``json.dumps`` for ``--json`` output: always valid JSON.
+
+    NaN and infinities (which ``json.dumps`` would print as the invalid ``NaN``/``Infinity``) are written
+    as the strings ``"nan"``, ``"inf"`` and ``"-inf"``.
+    """
     return json.dumps(_finite(value), allow_nan=False, **kwargs)

@@ -17,7 +17,10 @@ def _cmd_count(args: argparse.Namespace) -> int:
     digits = args.n * math.log10(max(args.m, 2)) if args.n > 0 else 0
     limit = sys.get_int_max_str_digits() if hasattr(sys, "get_int_max_str_digits") else 4300
     if limit and digits > limit:
-        raise CliError(f"N({args.n}, {args.m}) has about {digits:,.0f} digits; count prints at most {limit:,} (Python's int_max_str_digits)")
+        raise CliError(
+            f"N({args.n}, {args.m}) has about {digits:,.0f} digits; count prints at most {limit:,} (Python's "
+            "int_max_str_digits)"
+        )
     print(combinatorics.count(args.n, args.m))
     return 0
 
@@ -45,7 +48,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         path = Path(args.batch)
         if not path.is_file():
             raise FileNotFoundError(f"no batch file at {path}")
-        lines = [(i + 1, line) for i, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines()) if line.strip()]
+        lines = [
+            (i + 1, line) for i, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines()) if line.strip()
+        ]
         trees = []
         for number, line in lines:
             try:
@@ -80,7 +85,10 @@ def _checkpoint(out, system):
         except OSError as exc:
             if not warned:
                 warned.append(exc)
-                print(f"decomp-gym: warning: cannot write the checkpoint {out} ({exc.strerror or exc}); the run goes on", file=sys.stderr)
+                print(
+                    f"decomp-gym: warning: cannot write the checkpoint {out} ({exc.strerror or exc}); the run goes on",
+                    file=sys.stderr,
+                )
 
     return save
 
@@ -100,11 +108,23 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
         from ..exhaustive import TREES_PER_SECOND
 
         cores = args.workers or os.cpu_count() or 1
-        print(f"decomp-gym: {total:,} trees, about {total / TREES_PER_SECOND / cores / 60:.0f} min on {cores} core(s); Ctrl-C or SIGTERM keeps the best so far", file=sys.stderr)
+        print(
+            f"decomp-gym: {total:,} trees, about {total / TREES_PER_SECOND / cores / 60:.0f} min on {cores} core(s); "
+            "Ctrl-C or SIGTERM keeps the best so far",
+            file=sys.stderr,
+        )
     with progress_bar(total, f"exhaustive {system.name}", unit="tree", enabled=not args.quiet) as bar:
-        result = exhaustive(system, top=args.top, workers=args.workers, progress=lambda done, _: bar.update_to(done), checkpoint=_checkpoint(out, system))
+        result = exhaustive(
+            system,
+            top=args.top,
+            workers=args.workers,
+            progress=lambda done, _: bar.update_to(done),
+            checkpoint=_checkpoint(out, system),
+        )
     if out is not None:
-        save_or_fallback(out, lambda path: write_json_atomic(path, result.as_dict(system)), "exhaustive result", replaced=existed)
+        save_or_fallback(
+            out, lambda path: write_json_atomic(path, result.as_dict(system)), "exhaustive result", replaced=existed
+        )
     if args.json:
         print(json_text(result.as_dict(system)))
     else:

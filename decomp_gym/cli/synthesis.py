@@ -140,7 +140,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
     save_or_fallback(out, policy.save, "policy")
     wall = time.perf_counter() - start
     if args.json:
-        print(json_text({"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}))
+        print(
+            json_text(
+                {"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}
+            )
+        )
     else:
         print(f"{tree.notation(system) if tree.is_decomposition else 'joint (undecomposed)'}")
         for row in policy.summary():
@@ -250,7 +254,9 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         traj = rollout(policy, factory, x0, system, seconds=args.seconds)
         source = "mujoco"
     if plot is not None:
-        plot_trajectories({args.policy: traj}, system, plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}")
+        plot_trajectories(
+            {args.policy: traj}, system, plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}"
+        )
     if args.json:
         print(json_text({**traj.to_dict(), "simulator": source}))
     else:

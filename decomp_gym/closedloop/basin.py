@@ -148,7 +148,11 @@ def basin_slice(
     if i == j:
         raise ValueError(f"basin_slice needs two different states, got {states}")
     pi, pj = (points, points) if np.ndim(points) == 0 else points
-    check_memory(4 * 8 * int(pi) * int(pj) * system.n, f"a {int(pi)} x {int(pj)} slice of initial states", "use fewer grid points (--points)")
+    check_memory(
+        4 * 8 * int(pi) * int(pj) * system.n,
+        f"a {int(pi)} x {int(pj)} slice of initial states",
+        "use fewer grid points (--points)",
+    )
     rng_box = system.limits[[i, j]] if box is None else np.asarray(box, dtype=float)
     vi = np.linspace(rng_box[0, 0], rng_box[0, 1], int(pi))
     vj = np.linspace(rng_box[1, 0], rng_box[1, 1], int(pj))

@@ -50,7 +50,9 @@ def rollout(
     try:
         h = float(getattr(env.unwrapped, "dt"))
         steps = int(round(seconds / h))
-        check_memory(steps * 8 * (system.n + system.m) * 2, f"a rollout of {steps:,} steps", "simulate fewer seconds (--seconds)")
+        check_memory(
+            steps * 8 * (system.n + system.m) * 2, f"a rollout of {steps:,} steps", "simulate fewer seconds (--seconds)"
+        )
         obs, _ = env.reset(options={"state": np.asarray(x0, dtype=float)})
         states = [np.asarray(obs, dtype=float)]
         actions = []

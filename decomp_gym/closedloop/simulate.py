@@ -177,7 +177,11 @@ def simulate(
         raise ValueError(f"seconds must be a finite positive number, got {seconds}")
     steps = int(round(seconds / h))
     per_step = len(x) * (system.n + system.m) * 8 if record else 0
-    check_memory(per_step * (steps + 1) + 8 * len(x) * system.n * 4, f"simulating {len(x):,} run(s) of {steps:,} steps", "simulate fewer seconds (--seconds) or states")
+    check_memory(
+        per_step * (steps + 1) + 8 * len(x) * system.n * 4,
+        f"simulating {len(x):,} run(s) of {steps:,} steps",
+        "simulate fewer seconds (--seconds) or states",
+    )
     tol = goal_tolerance(system, tolerance)
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     lims = system.lims

@@ -62,7 +62,9 @@ class DecomposedPolicy:
             if node is None:
                 raise ValueError(f"solution for inputs {list(sol.inputs)} matches no node of the tree")
             if sol.inputs in seen:
-                raise ValueError(f"two solutions for the node with inputs {list(sol.inputs)}: each node is solved at most once")
+                raise ValueError(
+                    f"two solutions for the node with inputs {list(sol.inputs)}: each node is solved at most once"
+                )
             seen.add(sol.inputs)
             if sol.grid.dims != node.subtree_states:
                 raise ValueError(f"solution for inputs {list(sol.inputs)} is over states {list(sol.grid.dims)}; its node's subtree has {list(node.subtree_states)}")
@@ -207,7 +209,9 @@ class DecomposedPolicy:
             try:
                 return cls._from(data, header, path, system)
             except (KeyError, TypeError, AttributeError, IndexError) as exc:
-                raise ValueError(f"{path} is not a valid policy file: its header is malformed ({type(exc).__name__}: {exc})") from None
+                raise ValueError(
+                    f"{path} is not a valid policy file: its header is malformed ({type(exc).__name__}: {exc})"
+                ) from None
 
     @classmethod
     def _from(cls, data, header: dict, path, system: ControlProblem | None) -> "DecomposedPolicy":
@@ -278,13 +282,18 @@ def _entry(data, name: str, path, limit: int) -> np.ndarray:
     try:
         size = data.zip.getinfo(f"{key}.npy").file_size
         if size > limit:
-            raise ValueError(f"policy file {path}: entry {name!r} unpacks to {size} bytes, more than the {limit} its header allows")
+            raise ValueError(
+                f"policy file {path}: entry {name!r} unpacks to {size} bytes, more than the {limit} its header allows"
+            )
         with data.zip.open(f"{key}.npy") as handle:  # the array's own header, before numpy allocates its shape
             version = np.lib.format.read_magic(handle)
             read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
             shape, _, dtype = read(handle)
         if dtype.hasobject or math.prod(shape) * dtype.itemsize > limit:
-            raise ValueError(f"policy file {path}: entry {name!r} declares shape {shape} of {dtype}, more than the {limit} bytes its header allows")
+            raise ValueError(
+                f"policy file {path}: entry {name!r} declares shape {shape} of {dtype}, more than the {limit} bytes "
+                "its header allows"
+            )
         return data[key]
     except (ValueError, EOFError, zipfile.BadZipFile, OSError, MemoryError) as exc:
         if isinstance(exc, ValueError) and str(exc).startswith("policy file"):
@@ -294,10 +303,15 @@ def _entry(data, name: str, path, limit: int) -> np.ndarray:
 
 def _table(data, name: str, shape: tuple[int, ...], path) -> np.ndarray:
     """A float table of the given shape, finite everywhere (checked before it is unpacked)."""
-    check_memory(8 * math.prod(shape), f"table {name} of policy file {path}", "re-solve on a coarser grid (--num-points)")
+    check_memory(
+        8 * math.prod(shape), f"table {name} of policy file {path}", "re-solve on a coarser grid (--num-points)"
+    )
     table = _entry(data, name, path, 1024 + 8 * math.prod(shape))
     if table.shape != shape or table.dtype.kind not in "fiu":
-        raise ValueError(f"policy file {path}: {name} has shape {table.shape} and dtype {table.dtype}; its grid needs a float table of shape {shape}")
+        raise ValueError(
+            f"policy file {path}: {name} has shape {table.shape} and dtype {table.dtype}; its grid needs a float "
+            f"table of shape {shape}"
+        )
     table = np.asarray(table, dtype=float)
     if not np.all(np.isfinite(table)):
         raise ValueError(f"policy file {path}: {name} holds NaN or infinite entries")
@@ -315,7 +329,9 @@ def _parse_header(data, path) -> dict:
     except (json.JSONDecodeError, RecursionError) as exc:
         raise ValueError(f"{path} has a header that is not JSON: {type(exc).__name__}") from None
     if not isinstance(header, dict):
-        raise ValueError(f"{path} is not a decomp_gym policy file: its header is {type(header).__name__}, not an object")
+        raise ValueError(
+            f"{path} is not a decomp_gym policy file: its header is {type(header).__name__}, not an object"
+        )
     if header.get("format") != FORMAT:
         raise ValueError(f"{path} is not a decomp_gym policy file (format {header.get('format')!r}, expected {FORMAT!r})")
     if header.get("version") != VERSION:
