@@ -34,62 +34,26 @@ def places(tmp_path, monkeypatch):
 
 #: ``(arguments, flag)``; ``{bad}`` is the bad output path.
 COMMANDS = {
-    "exhaustive": (["exhaustive", "cartpole", "--quiet", "--out", "{bad}"], "--out"),
-    "search": (["search", "cartpole", "--evals", "5", "--no-progress", "--out", "{bad}"], "--out"),
-    "solve": (
-        ["solve", "cartpole", "joint", "--num-points", "5", "--max-iter", "2", "--quiet", "--out", "{bad}"],
-        "--out",
-    ),
-    "show": (["show", "cartpole", CARTPOLE_TREE, "--out", "{bad}"], "--out"),
-    "render": (["render", "cartpole", "--out", "{bad}"], "--out"),
-    "rollout": (
-        ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--plot", "{bad}"],
-        "--plot",
-    ),
-    "basin": (
-        [
-            "basin",
-            "cartpole",
-            "--policy",
-            "lqr",
-            "--samples",
-            "2",
-            "--seconds",
-            "0.1",
-            "--slice",
-            "x",
-            "theta",
-            "--plot",
-            "{bad}",
-        ],
-        "--plot",
-    ),
+    "exhaustive": ("exhaustive cartpole --quiet --out {bad}", "--out"),
+    "search": ("search cartpole --evals 5 --no-progress --out {bad}", "--out"),
+    "solve": ("solve cartpole joint --num-points 5 --max-iter 2 --quiet --out {bad}", "--out"),
+    "show": (f"show cartpole {CARTPOLE_TREE.replace(' ', '')} --out {{bad}}", "--out"),
+    "render": ("render cartpole --out {bad}", "--out"),
+    "rollout": ("rollout cartpole --policy lqr --analytic --seconds 0.1 --plot {bad}", "--plot"),
+    "basin": ("basin cartpole --policy lqr --samples 2 --seconds 0.1 --slice x theta --plot {bad}", "--plot"),
 }
 DIR_COMMANDS = {
-    "train-ppo": (["train-ppo", "cartpole", "--timesteps", "8", "--no-progress", "--out", "{bad}"], "--out"),
+    "train-ppo": ("train-ppo cartpole --timesteps 8 --no-progress --out {bad}", "--out"),
     "experiment": (
-        [
-            "experiment",
-            "--systems",
-            "cartpole",
-            "--methods",
-            "random",
-            "--runs",
-            "1",
-            "--evals",
-            "3",
-            "--no-progress",
-            "--out",
-            "{bad}",
-        ],
+        "experiment --systems cartpole --methods random --runs 1 --evals 3 --no-progress --out {bad}",
         "--out",
     ),
-    "reproduce": (["reproduce", "--quick", "--systems", "cartpole", "--quiet", "--out", "{bad}"], "--out"),
+    "reproduce": ("reproduce --quick --systems cartpole --quiet --out {bad}", "--out"),
 }
 
 
-def _main(args, bad, capsys) -> tuple[int, str]:
-    code = cli.main([a.replace("{bad}", bad) for a in args])
+def _main(args: str, bad, capsys) -> tuple[int, str]:
+    code = cli.main([a.replace("{bad}", bad) for a in args.split(" ")])
     err = capsys.readouterr().err
     return code, err
 
