@@ -225,7 +225,10 @@ def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
         (["render", "cartpole", "--width", "100000", "--height", "100000", "--out", "{tmp}/f.png"], "width"),
         (["render", "cartpole", "--state", "[" * 30_000, "--out", "{tmp}/f.png"], "--state"),
         (
-            "experiment --systems cartpole --methods random --runs 1 --evals 2 --optima {tmp} --out {tmp}/e --no-progress".split(),
+            (
+                "experiment --systems cartpole --methods random --runs 1 --evals 2 "
+                "--optima {tmp} --out {tmp}/e --no-progress"
+            ).split(),
             "folder",
         ),
     ],
