@@ -32,13 +32,14 @@ import multiprocessing
 import os
 import signal
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from decomp_gym._validate import check_int, check_number
+from decomp_gym._workers import worker_pool
 from decomp_gym.io import write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.systems import available_systems, get_system
@@ -333,10 +334,12 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
         path = Path(source)
         if not path.exists():
             raise FileNotFoundError(f"no optima file at {path}")
+        if not path.is_file():
+            raise ValueError(f"optima {path} is a folder; pass a JSON file {{\"biped\": F_opt, ...}} or 'exhaustive'")
         try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"optima file {path} is not valid JSON: {exc}") from None
+            data = json.loads(path.read_text(encoding="utf-8-sig"))
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"optima file {path} is not valid JSON: {type(exc).__name__}") from None
         where = str(path)
     else:
         data, where = source, "optima"
@@ -494,7 +497,7 @@ def _execute(specs: list[RunSpec], out_dir: str | None, workers: int, on_run) ->
         return done, False
     interrupted = False
     stop = multiprocessing.Event()
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), initializer=_worker_init, initargs=(stop,))
+    pool = worker_pool(min(workers, len(specs)), _worker_init, (stop,))
     futures: dict[Future, int] = {pool.submit(_worker_run, spec, out_dir): i for i, spec in enumerate(specs)}
     pending = set(futures)
 

@@ -24,11 +24,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Callable, Mapping, Sequence
+import warnings
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
+from ._memory import check_memory
 from .estimate import Estimate, Evaluator, Shape, reference
 from .parallel import check_backend, map_blocks
 from .pareto import front_superset, pareto_front
@@ -153,6 +155,18 @@ def _tasks(n: int, m: int) -> list[tuple[int, tuple, tuple, int]]:
                 out.append((r, groups, parents, combinatorics.state_assignments(n, r, k)))
     out.sort(key=lambda t: -t[3])
     return out
+
+
+LARGE_SEARCH = 10**10
+"""More trees than this and :func:`exhaustive` warns (days of work on a workstation)."""
+
+TREES_PER_SECOND = 50_000
+"""A worker's throughput for time estimates (measured: 50-100k trees/s per core on pruned searches)."""
+
+
+def task_bytes(n: int, m: int) -> int:
+    """Bytes a worker holds for the largest task of ``N(n, m)``: ``r**n`` state labelings and their masks and scores."""
+    return max(r**n * (2 * n + 8 * r + 49) for r in range(2, m + 1)) if m >= 2 else 0
 
 
 _WORKER: dict = {}
@@ -371,9 +385,24 @@ def exhaustive(
         raise TypeError(f"exhaustive needs a ControlProblem, got {type(system).__name__}")
     if int(top) != top or top < 1:
         raise ValueError(f"top must be a positive integer, got {top}")
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise ValueError(f"workers must be a positive integer (or None for all cores), got {workers!r}")
     check_backend(backend, address)
+    total = combinatorics.count(system.n, system.m)
+    cores = workers or os.cpu_count() or 1
+    if backend == "local":
+        check_memory(
+            cores * task_bytes(system.n, system.m),
+            f"exhaustive search of {system.name} (n={system.n}, m={system.m}; {cores} worker(s) holding a task's label "
+            "arrays)",
+            "use fewer workers, or a system with fewer states and inputs",
+        )
+    if total > LARGE_SEARCH:
+        warnings.warn(
+            f"exhaustive search of {system.name} scores up to {total:.3g} trees (about "
+            f"{total / TREES_PER_SECOND / cores / 3600:.3g} hours on {cores} worker(s)); Ctrl-C keeps the best so far",
+            stacklevel=2,
+        )
     tasks = plan(system)
     wanted = list(range(len(tasks))) if shard is None else shard_indices(tasks, shard)
     shard = None if shard is None else _check_shard(shard)

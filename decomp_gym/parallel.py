@@ -21,8 +21,10 @@ import socket
 import subprocess
 import sys
 import uuid
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from typing import Any, Callable, Iterator, Sequence
+
+from ._workers import stop_pool, worker_pool
 
 __all__ = ["BACKENDS", "CONNECT_TIMEOUT", "RAY_EXTRA", "BackendError", "check_backend", "map_blocks", "ray_session"]
 
@@ -205,7 +207,7 @@ def map_blocks(
         for index, task in enumerate(tasks):
             yield index, fn(task, *args(task))
         return
-    with ProcessPoolExecutor(max_workers=workers, initializer=initializer, initargs=initargs) as pool:
+    with worker_pool(workers, initializer, initargs) as pool:
         queue = iter(enumerate(tasks))
         pending: dict = {}
 
@@ -222,10 +224,8 @@ def map_blocks(
                     yield index, future.result()
                     submit(1)
         finally:
-            if pending:  # interrupted or closed early: drop the rest without waiting for it
-                for future in pending:
-                    future.cancel()
-                pool.shutdown(wait=False, cancel_futures=True)
+            if pending:  # interrupted or closed early: drop the rest and end the running workers now
+                stop_pool(pool)
 
 
 def _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries):

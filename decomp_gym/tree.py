@@ -38,6 +38,13 @@ class Names:
         return cls(tuple(f"x{i}" for i in range(n)), tuple(f"u{j}" for j in range(m)))
 
 
+def _index(value, kind: str) -> int:
+    """An input or state index: an integer (not a bool, not a float such as 0.7 that ``int`` would truncate)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{kind} indices must be integers, got {value!r}")
+    return int(value)
+
+
 @dataclass(frozen=True)
 class Node:
     """One node of an input-tree.
@@ -57,8 +64,8 @@ class Node:
     children: tuple[Node, ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "inputs", tuple(sorted(int(i) for i in self.inputs)))
-        object.__setattr__(self, "states", tuple(sorted(int(i) for i in self.states)))
+        object.__setattr__(self, "inputs", tuple(sorted(_index(i, "input") for i in self.inputs)))
+        object.__setattr__(self, "states", tuple(sorted(_index(i, "state") for i in self.states)))
         children = tuple(self.children)
         for child in children:
             if not isinstance(child, Node):
@@ -518,15 +525,27 @@ def _indices(items, known: tuple[str, ...], kind: str, where: str) -> list[int]:
 def parse_tree(text_or_data, names: HasNames) -> InputTree:
     """Parse a tree given as JSON text, parsed JSON, or the paper's notation.
 
+    A leading UTF-8 byte-order mark (as some editors write) is ignored.
+
     Raises
     ------
     ValueError
-        If the text is neither, or the tree breaks a rule.
+        If the text is neither, or the tree breaks a rule (nesting deeper than Python's recursion limit
+        included: a tree is at most ``m`` levels deep).
     """
+    try:
+        return _parse_tree(text_or_data, names)
+    except RecursionError:
+        raise ValueError(
+            "tree nests too deeply to be a decomposition (a tree has at most one level per input)"
+        ) from None
+
+
+def _parse_tree(text_or_data, names: HasNames) -> InputTree:
     if isinstance(text_or_data, InputTree):
         return text_or_data
     if isinstance(text_or_data, str):
-        stripped = text_or_data.strip()
+        stripped = text_or_data.lstrip("\ufeff").strip()
         if stripped.startswith("[") and "pi_" in stripped.replace("π", "pi_") and not stripped.startswith("[{"):
             return InputTree.parse(stripped, names)
         if stripped.startswith(("[", "{")):

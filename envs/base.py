@@ -400,6 +400,8 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == self._lo.shape:
             if math.isfinite(action.sum()):  # the common case, checked in a few microseconds
                 return np.minimum(np.maximum(action, self._lo), self._hi)
+        if np.iscomplexobj(action):
+            raise ValueError(f"action must be real, got a complex value {action!r}")
         try:
             u = np.array(action, dtype=np.float64)
         except (TypeError, ValueError) as exc:

@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from .common import CliError, _Parser, load_system, read_tree
+from .common import CliError, _Parser, load_system, read_tree, sigterm_as_interrupt
 
 __all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
 
@@ -35,12 +35,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; user errors print one line on stderr and return 2.
+    """Run the CLI; user errors and failed writes print one line on stderr and return 2.
 
     User errors are ``CliError`` (argparse's too), ``ValueError`` (bad values; an unknown option is an
     ``OptionError``, also a ``ValueError``) and ``OSError`` (missing or unwritable files). Any other exception
-    is a bug and keeps its traceback.
+    is a bug and keeps its traceback. Ctrl-C and SIGTERM stop a long command, which keeps what it found; the
+    exit status is then 130 (SIGINT) or 143 (SIGTERM).
     """
+    with sigterm_as_interrupt() as stopped:
+        code = _main(argv)
+    return 143 if code == 130 and stopped.signum is not None else code
+
+
+def _main(argv: list[str] | None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")  # figures go to files; never open a window
     parser = build_parser()
     try:
@@ -55,6 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("decomp-gym: interrupted", file=sys.stderr)
         return 130
+    except MemoryError as exc:  # what no estimate caught: still one line
+        print(
+            f"decomp-gym: error: out of memory ({exc or 'MemoryError'}); use smaller sizes (grid points, samples, "
+            "seconds)",
+            file=sys.stderr,
+        )
+        return 2
 
 
 if __name__ == "__main__":

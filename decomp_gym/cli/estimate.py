@@ -3,17 +3,36 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
+import sys
 from pathlib import Path
 
 from .. import combinatorics
-from .common import CliError, add_backend_arguments, load_system, read_tree, shard
+from .common import (
+    CliError,
+    add_backend_arguments,
+    json_text,
+    load_system,
+    output_path,
+    positive_int,
+    read_tree,
+    save_or_fallback,
+    shard,
+)
 
 __all__ = ["add_estimate_parsers"]
 
 
 def _cmd_count(args: argparse.Namespace) -> int:
+    # N(n, m) grows like m**n; refuse before minutes of big-integer arithmetic for a number Python will not print.
+    digits = args.n * math.log10(max(args.m, 2)) if args.n > 0 else 0
+    limit = sys.get_int_max_str_digits() if hasattr(sys, "get_int_max_str_digits") else 4300
+    if limit and digits > limit:
+        raise CliError(
+            f"N({args.n}, {args.m}) has about {digits:,.0f} digits; count prints at most {limit:,} (Python's "
+            "int_max_str_digits)"
+        )
     print(combinatorics.count(args.n, args.m))
     return 0
 
@@ -24,7 +43,7 @@ def _estimate_object(system, tree, estimate) -> dict:
 
 def _print_estimate(system, tree, estimate, as_json: bool) -> None:
     if as_json:
-        print(json.dumps(_estimate_object(system, tree, estimate)))
+        print(json_text(_estimate_object(system, tree, estimate)))
         return
     err = "inf (unstable)" if not estimate.stable else f"{estimate.err_lqr:.6g}"
     print(f"{tree.notation(system)}\n  err_lqr = {err}   F_comp = {estimate.f_comp:.6g}   F = {estimate.fitness:.6g}")
@@ -41,7 +60,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         path = Path(args.batch)
         if not path.is_file():
             raise FileNotFoundError(f"no batch file at {path}")
-        lines = [(i + 1, line) for i, line in enumerate(path.read_text().splitlines()) if line.strip()]
+        lines = [
+            (i + 1, line) for i, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines()) if line.strip()
+        ]
         trees = []
         for number, line in lines:
             try:
@@ -58,42 +79,77 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+LONG_RUN_TREES = 10**7
+"""``exhaustive`` says how long it will take above this many trees."""
+
+
+def _checkpoint(out, system):
+    """The periodic save of a partial result (a resumable file): a failed write warns once and the run goes on."""
+    if out is None:
+        return None
+    from .. import exhaustive as ex
+    from ..io import write_json_atomic
+
+    warned = []
+
+    def save(result) -> None:
+        try:
+            write_json_atomic(out, ex.to_file(result, system))
+        except OSError as exc:
+            if not warned:
+                warned.append(exc)
+                print(
+                    f"decomp-gym: warning: cannot write the checkpoint {out} ({exc.strerror or exc}); the run goes on",
+                    file=sys.stderr,
+                )
+
+    return save
+
+
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
     from .. import exhaustive as ex
     from ..io import write_json_atomic
     from ..progress import progress_bar
 
+    out = None if args.out is None else output_path(args.out)
     system = load_system(args.system)
     if args.top < 1:
         raise CliError(f"--top must be >= 1, got {args.top}")
-    if args.resume and not args.out:
+    if args.resume and out is None:
         raise CliError("--resume continues the run saved in --out; give --out FILE")
     tasks = ex.plan(system)
     wanted = range(len(tasks)) if args.shard is None else ex.shard_indices(tasks, args.shard)
     total = sum(tasks[i][3] for i in wanted)
-    resume = ex.load(args.out, system) if args.resume and Path(args.out).is_file() else None
-    save = (lambda result: write_json_atomic(args.out, ex.to_file(result, system))) if args.out else None
+    existed = out is not None and out.is_file()
+    resume = ex.load(out, system) if args.resume and existed else None
+    if total > LONG_RUN_TREES and not args.quiet:
+        cores = args.workers or os.cpu_count() or 1
+        print(
+            f"decomp-gym: {total:,} trees, about {total / ex.TREES_PER_SECOND / cores / 60:.0f} min on {cores} core(s); "
+            "Ctrl-C or SIGTERM keeps the best so far",
+            file=sys.stderr,
+        )
     with progress_bar(total, f"exhaustive {system.name}", unit="tree", enabled=not args.quiet) as bar:
         result = ex.exhaustive(
             system,
             top=args.top,
             workers=args.workers,
             progress=lambda done, _: bar.update_to(done),
-            checkpoint=save,
+            checkpoint=_checkpoint(out, system),
             backend=args.engine,
             address=args.address,
             shard=args.shard,
             resume=resume,
         )
-    if save:
-        save(result)
+    if out is not None:
+        save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(result, system)), "exhaustive result", replaced=existed)
     _print_exhaustive(system, result, args.json)
     return 0 if result.complete else 130
 
 
 def _print_exhaustive(system, result, as_json: bool) -> None:
     if as_json:
-        print(json.dumps(result.as_dict(system)))
+        print(json_text(result.as_dict(system)))
         return
     if not result.complete:
         state = f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
@@ -144,7 +200,7 @@ def add_estimate_parsers(sub) -> None:
     p.add_argument("system")
     p.add_argument("--top", type=int, default=10, help="how many best trees to keep (default 10)")
     p.add_argument("--out", help="write the result JSON here (atomically, also during the run: a checkpoint)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
     add_backend_arguments(p, "blocks")
     p.add_argument("--shard", type=shard, default=None, metavar="I/K", help="score only shard I of K of the blocks")
     p.add_argument("--resume", action="store_true", help="keep the finished blocks saved in --out and score only the rest")

@@ -10,7 +10,9 @@ import argparse
 import json
 import os
 import sys
-from pathlib import Path
+
+#: Largest frame side in pixels (an offscreen buffer of 8192 x 8192 RGB is 200 MB).
+MAX_PIXELS = 8192
 
 __all__ = ["add_render_parser", "render_command", "render_frame"]
 
@@ -61,7 +63,9 @@ def _parse_state(text: str) -> list[float]:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"--state must be a JSON list of numbers, got {text!r}: {exc.msg}") from None
+        raise ValueError(f"--state must be a JSON list of numbers, got {text[:80]!r}: {exc.msg}") from None
+    except RecursionError:
+        raise ValueError("--state must be a JSON list of numbers; got one nested too deeply") from None
     if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         raise ValueError(f"--state must be a JSON list of numbers, got {text!r}")
     return [float(v) for v in value]
@@ -94,6 +98,9 @@ def render_frame(
         system = load_system(system, n_links=n_links) if system == "manipulator" else load_system(system)
     if system.env_id is None:
         raise ValueError(f"system {system.name!r} has no env to render (its ControlProblem has env_id=None)")
+    for name, size in (("width", width), ("height", height)):
+        if isinstance(size, bool) or not isinstance(size, int) or not 1 <= size <= MAX_PIXELS:
+            raise ValueError(f"{name} must be an integer from 1 to {MAX_PIXELS} pixels, got {size!r}")
     _default_headless_gl()
     import gymnasium
 
@@ -117,7 +124,9 @@ def render_frame(
 
 def render_command(args: argparse.Namespace) -> int:
     """Handler of ``decomp-gym render``: write the PNG atomically and print its path."""
-    out = Path(args.out)
+    from .common import output_path
+
+    out = output_path(args.out)
     if out.suffix.lower() != ".png":
         raise ValueError(f"--out must name a .png file, got {str(out)!r}")
     if not out.parent.is_dir():

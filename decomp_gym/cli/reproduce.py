@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .common import output_path
 from .common import positive_float as _positive_float
 from .common import positive_int as _positive_int
 from .common import seed as _seed
@@ -54,6 +55,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """Handler of ``reproduce``."""
     from ..report import Config, reproduce
 
+    output_path(args.out, "dir")
     config = Config.make(
         args.out,
         args.quick,

@@ -16,11 +16,10 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
-from .common import load_system
+from .common import json_text, load_system, output_path
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -64,6 +63,8 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     from decomp_gym.agents.ppo import train_ppo
     from decomp_gym.agents.result import Budget
 
+    if args.out is not None:
+        output_path(args.out, "dir")
     system = load_system(args.system)
     options = _options(args.option)
     for name in ("timesteps", "action", "observation"):
@@ -75,7 +76,7 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     if args.json:
         summary = result.summary()
         summary["best"] = summary["best"][: args.top]
-        print(json.dumps(summary, indent=1))
+        print(json_text(summary, indent=1))
     else:
         print(_table(result, args.top))
     if result.search.interrupted:

@@ -21,11 +21,10 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
-from .common import add_backend_arguments, load_system
+from .common import add_backend_arguments, json_text, load_system, output_path, save_or_fallback
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -77,6 +76,7 @@ def cmd_search(args: argparse.Namespace) -> int:
     from decomp_gym.agents import get_method, tqdm_progress
     from decomp_gym.agents.result import Budget
 
+    out = None if args.out is None else output_path(args.out)
     system = load_system(args.system)
     search = get_method(args.method)
     seconds = args.seconds
@@ -87,13 +87,13 @@ def cmd_search(args: argparse.Namespace) -> int:
     keep = max(10, shown or 0)
     with tqdm_progress(desc=f"{args.method} {args.system}", disable=True if args.no_progress else None) as hook:
         result = search(system, budget, seed=args.seed, top=keep, progress=hook, **_options(args.option))
-    if args.out:
-        result.save(args.out)
+    if out is not None:
+        save_or_fallback(out, result.save, "search result")
     best = list(result.best if shown is None else result.best[:shown])
     if args.json:
         summary = result.summary()
         summary["best"] = [b.as_dict() for b in best]
-        print(json.dumps(summary, indent=1))
+        print(json_text(summary, indent=1))
     else:
         print(_table(result, best))
     if result.interrupted:
@@ -156,6 +156,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from ..progress import progress_bar
 
+    output_path(args.out, "dir")
     methods = args.methods if args.methods is not None else ["ga", "mcts", "random", "nsga2"]
     seconds = args.seconds
     if seconds is None and args.evals is None:

@@ -8,15 +8,13 @@ raise ``ValueError``; the main CLI prints them as one line with exit status 2.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-from .common import byte_size, load_system, positive_float, read_tree
+from .common import byte_size, json_text, load_system, output_path, positive_float, read_tree, save_or_fallback
 
 __all__ = ["add_basin_parser", "add_rollout_parser", "add_solve_parser", "cmd_basin", "cmd_rollout", "cmd_solve"]
 
@@ -100,6 +98,8 @@ def solve_options(args, system) -> dict:
             options[key] = getattr(args, key)
     if args.gtol is not None:
         options["gtol"] = _gtol(args.gtol)
+    if args.device is not None and args.backend != "torch":
+        raise ValueError(f"--device {args.device} needs --backend torch (the numpy backend runs on the CPU)")
     return options
 
 
@@ -149,12 +149,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     """Handler of ``solve``."""
     from ..synthesis import SolveInterrupted, solve
 
+    out = output_path(args.out)
     system = load_system(args.system)
     tree = read_tree(system, args.tree, allow_joint=True)
     options = solve_options(args, system)
-    out = Path(args.out)
-    if out.parent and not out.parent.exists():
-        raise ValueError(f"--out folder {out.parent} does not exist")
     bar = _Bar(tree, system, enabled=not args.quiet)
     start = time.perf_counter()
     try:
@@ -162,15 +160,19 @@ def cmd_solve(args: argparse.Namespace) -> int:
     except SolveInterrupted as stop:
         bar.close()
         partial = stop.policy
-        partial.save(out)
+        out = save_or_fallback(out, partial.save, "partial policy")
         done = len(partial.solutions)
         print(f"decomp-gym: interrupted; saved {done} of {len(tree.nodes)} finished nodes to {out} (incomplete)", file=sys.stderr)
         return 130
     bar.close()
-    policy.save(out)
+    save_or_fallback(out, policy.save, "policy")
     wall = time.perf_counter() - start
     if args.json:
-        print(json.dumps({"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}))
+        print(
+            json_text(
+                {"policy": str(out), "seconds": wall, "parameters": policy.num_parameters, "nodes": policy.summary()}
+            )
+        )
     else:
         print(f"{tree.notation(system) if tree.is_decomposition else 'joint (undecomposed)'}")
         for row in policy.summary():
@@ -268,6 +270,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     """Handler of ``rollout``."""
     from ..closedloop import plot_trajectories, rollout, simulate_one
 
+    plot = None if args.plot is None else output_path(args.plot, "figure", flag="--plot")
     system = load_system(args.system)
     policy = _policy(system, args.policy)
     x0 = _state(system, args.state, args.seed)
@@ -280,10 +283,12 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     else:
         traj = rollout(policy, factory, x0, system, seconds=args.seconds)
         source = "mujoco"
-    if args.plot:
-        plot_trajectories({args.policy: traj}, system, args.plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}")
+    if plot is not None:
+        plot_trajectories(
+            {args.policy: traj}, system, plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}"
+        )
     if args.json:
-        print(json.dumps({**traj.to_dict(), "simulator": source}))
+        print(json_text({**traj.to_dict(), "simulator": source}))
     else:
         print(f"{'success' if traj.success else 'failure'}{' (left the limits)' if traj.terminated else ''}: cost {traj.cost:.6g} over {traj.seconds_simulated:.3f} s ({source})")
         print("final state: " + ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, traj.final_state)))
@@ -323,6 +328,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
     """Handler of ``basin``."""
     from ..closedloop import basin, basin_slice, plot_basin
 
+    plot = None if args.plot is None else output_path(args.plot, "figure", flag="--plot")
     system = load_system(args.system)
     policy = _policy(system, args.policy)
     if args.samples < 1:
@@ -336,12 +342,12 @@ def cmd_basin(args: argparse.Namespace) -> int:
         if args.points < 2:
             raise ValueError(f"--points must be at least 2, got {args.points}")
         result = basin_slice(policy, system, states=tuple(args.slice), points=args.points, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
-        if args.plot:
-            plot_basin({args.policy: result}, system, args.plot)
+        if plot is not None:
+            plot_basin({args.policy: result}, system, plot)
     else:
         result = basin(policy, system, samples=args.samples, seed=args.seed, bounds=args.bounds, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(json_text(result.to_dict()))
     else:
         print(f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})")
     return 0
