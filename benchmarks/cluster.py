@@ -12,12 +12,15 @@ that every run gives the identical top trees and Pareto set, and prints Ray's ti
 
 from __future__ import annotations
 
+import importlib
+
 import argparse
 import time
 
-from decomp_gym import exhaustive as ex
 from decomp_gym.parallel import ray_session
 from decomp_gym.systems import get_system
+
+ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.exhaustive is the function)
 
 
 def tables(result) -> tuple:

@@ -7,6 +7,8 @@ their own, and torn down after the module by killing exactly those groups.
 
 from __future__ import annotations
 
+import importlib
+
 import os
 import secrets
 import shutil
@@ -20,7 +22,6 @@ from pathlib import Path
 
 import pytest
 
-from decomp_gym import exhaustive as ex
 from decomp_gym.parallel import BackendError, map_blocks
 from decomp_gym.solve_batch import solve_batch
 from decomp_gym.synthesis import solve
@@ -29,6 +30,8 @@ from decomp_gym.systems import get_system
 ray = pytest.importorskip("ray", reason='the Ray backend is not installed: pip install "decomp_gym[ray]"')
 
 from decomp_gym.agents.experiment import run_experiment  # noqa: E402
+
+ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.exhaustive is the function)
 
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # this module is not importable on the nodes
 

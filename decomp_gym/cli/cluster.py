@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -42,7 +43,7 @@ def add_merge_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_merge(args: argparse.Namespace) -> int:
     """Handler of ``merge``."""
-    from .. import exhaustive as ex
+    ex = importlib.import_module("decomp_gym.exhaustive")  # the module; decomp_gym.exhaustive is the function
     from ..io import write_json_atomic
     from .estimate import _print_exhaustive
 

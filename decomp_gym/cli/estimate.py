@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import os
 import sys
@@ -87,7 +88,7 @@ def _checkpoint(out, system):
     """The periodic save of a partial result (a resumable file): a failed write warns once and the run goes on."""
     if out is None:
         return None
-    from .. import exhaustive as ex
+    ex = importlib.import_module("decomp_gym.exhaustive")  # the module; decomp_gym.exhaustive is the function
     from ..io import write_json_atomic
 
     warned = []
@@ -107,7 +108,7 @@ def _checkpoint(out, system):
 
 
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
-    from .. import exhaustive as ex
+    ex = importlib.import_module("decomp_gym.exhaustive")  # the module; decomp_gym.exhaustive is the function
     from ..io import write_json_atomic
     from ..progress import progress_bar
 
