@@ -154,6 +154,14 @@ class ManipulatorEnv(ControlEnv):
     allows 8 rad/s and the +-1.5 box only bounds the DP grid (a policy table is read clipped to it).
     ``rate_limit=1.5`` gives SPEC's box exactly.
 
+    DP policies leave even 8 rad/s: the decentralised GA tree solved on the system grid (300
+    iterations) swings up from all of 50 such starts on the analytic model, but its light fourth link
+    chatters at up to 55 rad/s (joints 1-3: 2.1 / 4.0 / 9.6 rad/s), and 36 of the 50 runs pass 8 rad/s.
+    SPEC's DP clips every next state to ``limits``, so the policy never learns what happens beyond
+    1.5 rad/s. To judge such a policy by where it ends up, make the env with
+    ``terminate_outside_limits=False`` (the report's closed-loop checks run the analytic model with
+    ``stop_outside_limits=False`` for the same reason).
+
     Truncated after 4 s (``max_episode_steps = 4000`` at the default ``frame_skip``).
 
     ## Arguments

@@ -239,7 +239,8 @@ def test_recorded_video_plays_in_simulated_time(tmp_path):
     pytest.importorskip("moviepy")
     imageio = pytest.importorskip("imageio.v3")
     env = gym.make("PolicyDecomp-Cartpole-v0", render_mode="rgb_array", width=160, height=120, max_episode_steps=40)
-    env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda k: True, disable_logger=True)
+    folder = tmp_path / "videos"  # RecordVideo warns when its folder exists already
+    env = gym.wrappers.RecordVideo(env, str(folder), episode_trigger=lambda k: True, disable_logger=True)
     env.reset(seed=0)
     K = lqr_policy(env.unwrapped.problem)
     done, obs = False, env.unwrapped.state()
@@ -247,7 +248,7 @@ def test_recorded_video_plays_in_simulated_time(tmp_path):
         obs, _, terminated, truncated, _ = env.step(K(obs))
         done = terminated or truncated
     env.close()
-    (clip,) = tmp_path.glob("*.mp4")
+    (clip,) = folder.glob("*.mp4")
     meta = imageio.immeta(clip, plugin="pyav") if _has_pyav() else imageio.immeta(clip)
     frames = imageio.imread(clip, index=None)
     assert frames.shape[0] == 41  # the reset frame and one per step
