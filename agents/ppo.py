@@ -145,7 +145,8 @@ class PpoResult:
         """JSON-ready figures (what the CLI prints with ``--json``)."""
         out = self.search.summary()
         out.update(env_steps=self.env_steps, evaluations=self.evaluations, model_path=self.model_path, policy=None if self.policy is None else self.policy.as_dict())
-        out.update(action=self.search.settings.get("action"), observation=self.search.settings.get("observation"), curve_path=self.curve_path)
+        settings = self.search.settings
+        out.update(action=settings.get("action"), observation=settings.get("observation"), curve_path=self.curve_path)
         return out
 
 
@@ -189,7 +190,7 @@ class _Tracker:
 
 
 class _TrackedEnv(DecompositionEnv):
-    """The env, reporting every step to a tracker: completed splits are look-ups; stop, sub-steps and illegal actions are not."""
+    """The env, reporting every step to a tracker: completed splits are look-ups; stop, sub-steps, bad actions not."""
 
     tracker: _Tracker | None = None
     _return: float = 0.0
@@ -370,10 +371,13 @@ def train_ppo(
         title = f"ppo on {system.name} ({cfg.action} action, {cfg.observation} observation), seed {seed}"
         plot_learning_curve(tracker.returns, tracker.ends, search.curve, curve_path, title=title)
     returns, ends = tuple(tracker.returns), tuple(tracker.ends)
-    result = PpoResult(search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, returns, ends, curve_path)
+    result = PpoResult(
+        search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, returns, ends, curve_path
+    )
     if out is not None:
-        extra = {"env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path, "curve_path": curve_path}
-        extra.update(policy=None if policy is None else policy.as_dict(), episode_returns=list(returns), episode_ends=list(ends))
+        extra = {"env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path}
+        extra.update(curve_path=curve_path, policy=None if policy is None else policy.as_dict())
+        extra.update(episode_returns=list(returns), episode_ends=list(ends))
         write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), **extra})
     return result
 
@@ -401,7 +405,13 @@ def env_options(path: str | os.PathLike) -> dict[str, str]:
     return {key: settings[key] for key in ("action", "observation") if key in settings}
 
 
-def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str, *, action: str | None = None, observation: str | None = None):
+def load_ppo(
+    path: str | os.PathLike,
+    target: ControlProblem | Evaluator | str,
+    *,
+    action: str | None = None,
+    observation: str | None = None,
+):
     """Load a model saved by :func:`train_ppo` with an env of ``target``.
 
     The env gets the ``action`` and ``observation`` options given, else those the model was trained with
@@ -425,6 +435,9 @@ def load_ppo(path: str | os.PathLike, target: ControlProblem | Evaluator | str, 
     _, MaskablePPO, _ = _import_rl()
     kwargs = env_options(path)
     kwargs.update({k: v for k, v in (("action", action), ("observation", observation)) if v is not None})
-    env = DecompositionEnv(target, **kwargs) if not isinstance(target, Evaluator) else DecompositionEnv(evaluator=target, **kwargs)
+    if isinstance(target, Evaluator):
+        env = DecompositionEnv(evaluator=target, **kwargs)
+    else:
+        env = DecompositionEnv(target, **kwargs)
     model = MaskablePPO.load(str(path), env=env, device="cpu")
     return model, env

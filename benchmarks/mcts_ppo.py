@@ -82,7 +82,17 @@ def optimum(name: str) -> float | None:
     return None
 
 
-def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: dict[str, int], ppo: list[str], out: Path | None, opt: float | None, skip: set[str], ppo_options: dict):
+def run_methods(
+    name: str,
+    evals: int,
+    seeds: list[int],
+    ppo_timesteps: dict[str, int],
+    ppo: list[str],
+    out: Path | None,
+    opt: float | None,
+    skip: set[str],
+    ppo_options: dict,
+):
     system = get_system(name)
     budget = Budget(evals=evals)
     rows = []
@@ -107,15 +117,33 @@ def run_methods(name: str, evals: int, seeds: list[int], ppo_timesteps: dict[str
         action, observation = PPO_VARIANTS[label]
         for seed in seeds:
             start = time.perf_counter()
-            result = train_ppo(system, seed=seed, budget=budget, timesteps=ppo_timesteps[action], action=action, observation=observation, **ppo_options)
+            result = train_ppo(
+                system,
+                seed=seed,
+                budget=budget,
+                timesteps=ppo_timesteps[action],
+                action=action,
+                observation=observation,
+                **ppo_options,
+            )
             seconds = time.perf_counter() - start
             rows.append((label, seed, result.search, seconds, result))
             policy = result.policy.fitness if result.policy else math.nan
             ratio = f" ({policy / opt:.3g}x optimum)" if opt else ""
-            print(f"  [{name}] {label} seed {seed}: {result.env_steps} env steps ({seconds / max(result.env_steps, 1) * 1e3:.2f} ms each), {result.evaluations} look-ups, {result.unique} unique; policy F = {policy:.4e}{ratio}", flush=True)
+            print(
+                f"  [{name}] {label} seed {seed}: {result.env_steps} env steps ({seconds / max(result.env_steps, 1) * 1e3:.2f} ms each), {result.evaluations} look-ups, {result.unique} unique; policy F = {policy:.4e}{ratio}",
+                flush=True,
+            )
             if out is not None:
                 path = out / f"{name}_{action}_{observation}_seed{seed}.png"
-                plot_learning_curve(result.episode_returns, result.episode_ends, result.search.curve, path, title=f"{label} on {name}, seed {seed}, {evals} unique evaluations", optimum=opt)
+                plot_learning_curve(
+                    result.episode_returns,
+                    result.episode_ends,
+                    result.search.curve,
+                    path,
+                    title=f"{label} on {name}, seed {seed}, {evals} unique evaluations",
+                    optimum=opt,
+                )
                 print(f"  [{name}] learning curve: {path}")
     return rows
 
@@ -137,7 +165,9 @@ def print_table(name: str, evals: int, rows, opt: float | None) -> dict[str, lis
         ratio = best_at(result, math.inf) / reference
         hit = evals_to(result, reference)
         reached.setdefault(method, []).append(hit)
-        print(f"| {method} | {seed} | {figures} | {ratio:.4g} | {'-' if hit is None else hit} | {result.unique} | {seconds:.1f} |")
+        print(
+            f"| {method} | {seed} | {figures} | {ratio:.4g} | {'-' if hit is None else hit} | {result.unique} | {seconds:.1f} |"
+        )
     return reached
 
 
@@ -150,9 +180,13 @@ def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None
         if ga and len(ga) == len(reached["ga"]):
             limit = 3 * max(ga)
             ok = all(h is not None and h <= limit for h in hits)
-            print(f"target [{name}] {label} reaches the optimum within 3 x GA's evaluations ({limit}): {'met' if ok else 'MISSED'} (reached after {hits})")
+            print(
+                f"target [{name}] {label} reaches the optimum within 3 x GA's evaluations ({limit}): {'met' if ok else 'MISSED'} (reached after {hits})"
+            )
         else:
-            print(f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed ({reached.get('ga')}); PPO reached it after {hits}")
+            print(
+                f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed ({reached.get('ga')}); PPO reached it after {hits}"
+            )
         steps = [(r.env_steps, s) for m, _, _, s, r in rows if m == label]
         if steps:
             ms = 1e3 * sum(s for _, s in steps) / sum(n for n, _ in steps)
@@ -177,11 +211,15 @@ def env_step_rates(names: list[str], episodes: int = 60) -> None:
                         env.reset()
                         done = False
                         while not done:
-                            _, _, terminated, truncated, _ = env.step(int(rng.choice(np.flatnonzero(env.action_masks()))))
+                            _, _, terminated, truncated, _ = env.step(
+                                int(rng.choice(np.flatnonzero(env.action_masks())))
+                            )
                             steps += 1
                             done = terminated or truncated
                 seconds = time.perf_counter() - start
-                print(f"| {name} | {action} | {observation} | {env.action_space.n} | {steps / seconds:,.0f} | {seconds / steps * 1e3:.3f} |")
+                print(
+                    f"| {name} | {action} | {observation} | {env.action_space.n} | {steps / seconds:,.0f} | {seconds / steps * 1e3:.3f} |"
+                )
 
 
 def cartpole_learning(timesteps: int, seeds: list[int]) -> None:
@@ -190,7 +228,9 @@ def cartpole_learning(timesteps: int, seeds: list[int]) -> None:
     system = get_system("cartpole")
     scores = [score(e.fitness) for e in Evaluator(system).evaluate(list(enumerate_all(system.n, system.m)))]
     random_return = float(np.mean(scores))
-    print(f"\n## cart-pole learning ({timesteps} PPO steps): random valid actions return {random_return:.4f} on average; the best tree returns {max(scores):.4f}")
+    print(
+        f"\n## cart-pole learning ({timesteps} PPO steps): random valid actions return {random_return:.4f} on average; the best tree returns {max(scores):.4f}"
+    )
     print("| variant | seed | mean return, first 10% | mean return, last 10% | policy return | policy F |")
     print("|---|---|---|---|---|---|")
     for label, (action, observation) in PPO_VARIANTS.items():
@@ -199,7 +239,9 @@ def cartpole_learning(timesteps: int, seeds: list[int]) -> None:
             returns = np.array(result.episode_returns)
             tenth = max(1, len(returns) // 10)
             policy_return = score(result.policy.fitness)
-            print(f"| {label} | {seed} | {returns[:tenth].mean():.4f} | {returns[-tenth:].mean():.4f} | {policy_return:.4f} | {result.policy.fitness:.3e} |")
+            print(
+                f"| {label} | {seed} | {returns[:tenth].mean():.4f} | {returns[-tenth:].mean():.4f} | {policy_return:.4f} | {result.policy.fitness:.3e} |"
+            )
 
 
 def main() -> None:
@@ -207,20 +249,47 @@ def main() -> None:
     parser.add_argument("--systems", nargs="+", default=["cartpole", "biped", "manipulator", "quadcopter"])
     parser.add_argument("--evals", type=int, default=None, help="budget for every system (default: per system, small)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--ppo-timesteps", type=int, default=50_000, help="PPO's step cap (the evaluation budget usually stops it first)")
-    parser.add_argument("--flat-timesteps", type=int, default=None, help="a lower step cap for flat PPO (its quadcopter step is slow)")
-    parser.add_argument("--ppo-option", "-o", action="append", default=[], metavar="KEY=VALUE", help="a PpoSettings field for both variants, e.g. -o ent_coef=0.05")
-    parser.add_argument("--ppo", nargs="*", default=list(PPO_VARIANTS), choices=list(PPO_VARIANTS), help="PPO variants to run (none: skip PPO)")
-    parser.add_argument("--skip", nargs="*", default=[], help="search methods to leave out, e.g. random 'mcts log/c=0.1'")
+    parser.add_argument(
+        "--ppo-timesteps",
+        type=int,
+        default=50_000,
+        help="PPO's step cap (the evaluation budget usually stops it first)",
+    )
+    parser.add_argument(
+        "--flat-timesteps", type=int, default=None, help="a lower step cap for flat PPO (its quadcopter step is slow)"
+    )
+    parser.add_argument(
+        "--ppo-option",
+        "-o",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a PpoSettings field for both variants, e.g. -o ent_coef=0.05",
+    )
+    parser.add_argument(
+        "--ppo",
+        nargs="*",
+        default=list(PPO_VARIANTS),
+        choices=list(PPO_VARIANTS),
+        help="PPO variants to run (none: skip PPO)",
+    )
+    parser.add_argument(
+        "--skip", nargs="*", default=[], help="search methods to leave out, e.g. random 'mcts log/c=0.1'"
+    )
     parser.add_argument("--out", type=Path, default=None, help="folder for PPO's learning-curve PNGs")
-    parser.add_argument("--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)")
+    parser.add_argument(
+        "--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)"
+    )
     parser.add_argument("--no-step-rates", action="store_true", help="skip the env steps-per-second table")
     args = parser.parse_args()
     ppo_options = {}
     for item in args.ppo_option:
         key, _, value = item.partition("=")
         ppo_options[key] = float(value) if any(c in value for c in ".e") else int(value)
-    print(f"settings: systems {args.systems}, evals {args.evals or 'per system'}, seeds {args.seeds}, PPO caps {args.ppo_timesteps} / flat {args.flat_timesteps}, PPO options {ppo_options}", flush=True)
+    print(
+        f"settings: systems {args.systems}, evals {args.evals or 'per system'}, seeds {args.seeds}, PPO caps {args.ppo_timesteps} / flat {args.flat_timesteps}, PPO options {ppo_options}",
+        flush=True,
+    )
     for name in args.systems:
         evals = args.evals or DEFAULT_EVALS.get(name, 2000)
         opt = optimum(name)

@@ -46,7 +46,11 @@ def table_width(n: int, m: int) -> int:
 def table_columns(n: int, m: int) -> tuple[str, ...]:
     """The name of every column, e.g. ``"inputs[2]"``; ``len(table_columns(n, m)) == table_width(n, m)``."""
     cols = ["present", *(f"inputs[{j}]" for j in range(m)), *(f"own_states[{i}]" for i in range(n))]
-    cols += [f"subtree_states[{i}]" for i in range(n)] + [f"parent[{j}]" for j in range(m)] + [f"depth[{d}]" for d in range(m)]
+    cols += (
+        [f"subtree_states[{i}]" for i in range(n)]
+        + [f"parent[{j}]" for j in range(m)]
+        + [f"depth[{d}]" for d in range(m)]
+    )
     return tuple(cols + ["leaf", "splittable", "compute", "gain_lost"])
 
 

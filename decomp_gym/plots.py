@@ -181,7 +181,9 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
     return path
 
 
-def plot_learning_curve(returns: Sequence[float], ends: Sequence[int], curve, path, *, title: str | None = None, optimum: float | None = None) -> Path:
+def plot_learning_curve(
+    returns: Sequence[float], ends: Sequence[int], curve, path, *, title: str | None = None, optimum: float | None = None
+) -> Path:
     """A training run's learning curve: episode returns against env steps, and best ``F`` against unique evaluations.
 
     Parameters

@@ -104,7 +104,9 @@ def _mask(items) -> int:
 def _leaf(tree: InputTree, partial: Partial) -> Node:
     node = tree.node_of_input(partial.leaf)
     if not node.is_leaf or node.inputs[0] != partial.leaf or len(node.inputs) < 2:
-        raise ValueError(f"partial choice {partial} names no splittable leaf of the tree (smallest input {partial.leaf})")
+        raise ValueError(
+            f"partial choice {partial} names no splittable leaf of the tree (smallest input {partial.leaf})"
+        )
     return node
 
 
@@ -113,7 +115,11 @@ def _submasks(mask: int) -> np.ndarray:
     """Every submask of ``mask`` (0 and ``mask`` included), read-only."""
     bits = [i for i in range(mask.bit_length()) if mask >> i & 1]
     idx = np.arange(2 ** len(bits), dtype=np.int64)
-    out = ((idx[:, None] >> np.arange(len(bits))) & 1) @ (np.int64(1) << np.array(bits, dtype=np.int64)) if bits else np.zeros(1, np.int64)
+    out = (
+        ((idx[:, None] >> np.arange(len(bits))) & 1) @ (np.int64(1) << np.array(bits, dtype=np.int64))
+        if bits
+        else np.zeros(1, np.int64)
+    )
     out.setflags(write=False)
     return out
 
@@ -137,7 +143,7 @@ def choice_mask(tree: InputTree, partial: Partial = EMPTY) -> np.ndarray:
 
 @lru_cache(maxsize=256)
 def _choice_mask(tree: InputTree, partial: Partial) -> np.ndarray:
-    """:func:`choice_mask` without the type checks, memoised (an episode asks for each mask several times); read-only."""
+    """:func:`choice_mask` without the type checks, memoised (an episode asks for a mask several times); read-only."""
     mask = _build_mask(tree, partial)
     mask.setflags(write=False)
     return mask
@@ -175,7 +181,10 @@ def _check_a(leaf: Node, partial: Partial) -> None:
     inputs = _mask(leaf.inputs)
     a = partial.a_mask
     if a & ~inputs or a == inputs or not a >> leaf.inputs[0] & 1:
-        raise ValueError(f"a_mask {a:#b} must be a proper subset of the leaf's inputs {list(leaf.inputs)} holding input {leaf.inputs[0]}")
+        raise ValueError(
+            f"a_mask {a:#b} must be a proper subset of the leaf's inputs {list(leaf.inputs)}"
+            f" holding input {leaf.inputs[0]}"
+        )
 
 
 def _check_s(leaf: Node, partial: Partial) -> None:
@@ -196,7 +205,9 @@ def choose(tree: InputTree, partial: Partial, choice: int) -> Partial | Split | 
         If ``choice`` is not legal after ``partial`` (see :func:`choice_mask`).
     """
     if not isinstance(tree, InputTree) or not isinstance(partial, Partial):
-        raise TypeError(f"choose needs an InputTree and a Partial, got {type(tree).__name__} and {type(partial).__name__}")
+        raise TypeError(
+            f"choose needs an InputTree and a Partial, got {type(tree).__name__} and {type(partial).__name__}"
+        )
     mask = _choice_mask(tree, partial)
     if isinstance(choice, (bool, np.bool_)) or not isinstance(choice, (int, np.integer)) or not 0 <= choice < len(mask):
         raise ValueError(f"a factored choice must be an integer in 0..{len(mask) - 1}, got {choice!r}")
@@ -211,7 +222,8 @@ def choose(tree: InputTree, partial: Partial, choice: int) -> Partial | Split | 
     if phase == 2:
         return Partial(partial.leaf, partial.a_mask, choice)
     leaf = _leaf(tree, partial)
-    return Split(leaf.inputs, _bits(partial.a_mask), _bits(partial.s_mask), ARRANGEMENTS[choice])  # type: ignore[arg-type]
+    arrangement = ARRANGEMENTS[choice]
+    return Split(leaf.inputs, _bits(partial.a_mask), _bits(partial.s_mask), arrangement)  # type: ignore[arg-type]
 
 
 def advance(tree: InputTree, partial: Partial, choice: int) -> Partial | Split | Stop:

@@ -124,7 +124,8 @@ class DecompositionEnv(gym.Env):
 
     - ``"nodes"``: ``Box(0, 1, (m * W,), float32)``, the node table of
       :class:`decomp_gym.node_table.NodeFeatures` row-major (``obs["nodes"].reshape(m, W)``, with
-      ``W = node_table.table_width(n, m)``; 1-D because SB3 wants vectors): row ``j`` is the node whose smallest input is ``j``
+      ``W = node_table.table_width(n, m)``; 1-D because SB3 wants vectors): row ``j`` is the node whose
+      smallest input is ``j``
       (zero rows where no node starts), with its inputs, own and sub-tree states, parent (one-hot row),
       depth (one-hot), leaf and splittable flags, and two cheap LQR sub-scores from the joint solution
       alone: the node's compute share (log-scaled like :func:`score`) and the share of the joint LQR
@@ -235,7 +236,10 @@ class DecompositionEnv(gym.Env):
         longest = m if action == "flat" else 4 * (m - 1) + 1  # the longest episode of legal actions
         max_steps = 4 * longest if max_steps is None else max_steps
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < longest:
-            raise ValueError(f"max_steps must be an integer >= {longest} (an episode of {action} actions can take {longest} steps), got {max_steps!r}")
+            raise ValueError(
+                f"max_steps must be an integer >= {longest} (an episode of {action} actions can take {longest} steps),"
+                f" got {max_steps!r}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.system = system
@@ -260,7 +264,10 @@ class DecompositionEnv(gym.Env):
         else:
             self._features = NodeFeatures(system, evaluator.ref)
             width = m * table_width(n, m)
-            obs_spaces = {"nodes": spaces.Box(0.0, 1.0, (width,), np.float32), "globals": spaces.Box(0.0, 1.0, (3 + choice,), np.float32)}
+            obs_spaces = {
+                "nodes": spaces.Box(0.0, 1.0, (width,), np.float32),
+                "globals": spaces.Box(0.0, 1.0, (3 + choice,), np.float32),
+            }
         self.observation_space = spaces.Dict(obs_spaces)
         self._partial = EMPTY
         self._undecomposed = InputTree.undecomposed(n, m)
@@ -372,7 +379,8 @@ class DecompositionEnv(gym.Env):
         if self.observation == "table":
             fitness = [score(est.f_err), score(est.f_comp), score(est.fitness) if self._estimate else 0.0]
             extra = self._choice() if self._factored else np.zeros(0)
-            return {"nodes": self._features.table(self._tree).reshape(-1), "globals": np.concatenate([fitness, extra]).astype(np.float32)}
+            table = self._features.table(self._tree).reshape(-1)
+            return {"nodes": table, "globals": np.concatenate([fitness, extra]).astype(np.float32)}
         C, S = self._tree.key_matrices()
         leaf = np.array([self._tree.node_of_input(j).is_leaf for j in range(self.m)], dtype=np.int8)
         obs = {

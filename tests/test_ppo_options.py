@@ -22,20 +22,25 @@ import json, sys
 from decomp_gym.agents.ppo import load_ppo, policy_tree
 model, env = load_ppo(sys.argv[1], sys.argv[2])
 tree, estimate, steps = policy_tree(model, env)
-print(json.dumps({"tree": tree.notation(env.system), "fitness": estimate.fitness, "action": env.action, "observation": env.observation}))
+out = {"tree": tree.notation(env.system), "fitness": estimate.fitness}
+print(json.dumps({**out, "action": env.action, "observation": env.observation}))
 """
 
 
 def test_factored_table_model_reloads_in_a_fresh_process_and_rebuilds_its_tree(tmp_path):
     name = "biped"  # episodes of several splits, each made in sub-steps
     result = train_ppo(get_system(name), seed=3, out=tmp_path, action="factored", observation="table", **TINY)
-    assert result.env_steps == TINY["timesteps"] and 0 < result.evaluations < result.env_steps  # sub-steps score nothing
+    assert (
+        result.env_steps == TINY["timesteps"] and 0 < result.evaluations < result.env_steps
+    )  # sub-steps score nothing
     assert (tmp_path / MODEL_FILE).is_file() and env_options(tmp_path) == {"action": "factored", "observation": "table"}
     assert (tmp_path / CURVE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     saved = json.loads((tmp_path / RESULT_FILE).read_text())
     assert saved["best"] and saved["best"][0]["fitness"] == min(b["fitness"] for b in saved["best"])
     assert len(saved["episode_returns"]) == len(saved["episode_ends"]) == len(result.episode_returns) > 0
-    done = subprocess.run([sys.executable, "-c", RELOAD, str(tmp_path), name], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", RELOAD, str(tmp_path), name], capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     again = json.loads(done.stdout.strip().splitlines()[-1])
     assert (again["action"], again["observation"]) == ("factored", "table")
@@ -56,7 +61,18 @@ def test_cli_train_ppo_takes_the_options(tmp_path, capsys):
     assert (rl.ACTIONS, rl.OBSERVATIONS) == (ACTIONS, OBSERVATIONS)
     parser = cli._Parser(prog="decomp-gym")
     rl.add_train_ppo_parser(parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser))
-    argv = ["train-ppo", "cartpole", "--action", "factored", "--observation", "keys", "--timesteps", "64", "-o", "n_steps=32"]
+    argv = [
+        "train-ppo",
+        "cartpole",
+        "--action",
+        "factored",
+        "--observation",
+        "keys",
+        "--timesteps",
+        "64",
+        "-o",
+        "n_steps=32",
+    ]
     args = parser.parse_args(argv + ["-o", "batch_size=32", "--out", str(tmp_path), "--json", "--no-progress"])
     assert args.handler(args) == 0
     printed = json.loads(capsys.readouterr().out)

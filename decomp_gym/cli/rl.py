@@ -1,6 +1,7 @@
 """The ``train-ppo`` sub-command of ``decomp-gym``.
 
-``decomp-gym train-ppo SYSTEM [--action flat|factored] [--observation keys|table] [--timesteps N] [--evals N] [--seconds S] [--out DIR] [--seed K] [--json] [-o KEY=VALUE ...]``
+``decomp-gym train-ppo SYSTEM [--action flat|factored] [--observation keys|table] [--timesteps N] [--evals N]
+[--seconds S] [--out DIR] [--seed K] [--json] [-o KEY=VALUE ...]``
     Trains MaskablePPO (sb3-contrib) on the splitting MDP ``PolicyDecomp-Decompose`` of SYSTEM with the env's
     action and observation options, saves the model (``DIR/ppo_model.zip``, SB3's format), the result
     (``DIR/ppo_result.json``: the best trees seen, the curves) and the learning curve
@@ -23,7 +24,7 @@ import sys
 from .common import option as _option, options as _options, positive_float as _positive_float, positive_int as _positive_int, seed as _seed
 
 
-#: The env's options (``envs.decomposition.ACTIONS`` / ``OBSERVATIONS``; written out so that building the parser stays light).
+#: The env's options (``envs.decomposition.ACTIONS`` / ``OBSERVATIONS``, written out: the parser stays light).
 ACTIONS, OBSERVATIONS = ("flat", "factored"), ("keys", "table")
 
 
@@ -36,8 +37,12 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
-    p.add_argument("--action", choices=ACTIONS, default=None, help="the env's action: one index per split (flat, default) or masked sub-steps (factored)")
-    p.add_argument("--observation", choices=OBSERVATIONS, default=None, help="the env's observation: key matrices (keys, default) or the node table (table)")
+    p.add_argument(
+        "--action", choices=ACTIONS, default=None, help="one index per split (flat, default) or masked sub-steps (factored)"
+    )
+    p.add_argument(
+        "--observation", choices=OBSERVATIONS, default=None, help="key matrices (keys, default) or the node table (table)"
+    )
     p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
     p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
     p.add_argument("--seconds", type=_positive_float, default=None, help="stop after this many seconds of training")
