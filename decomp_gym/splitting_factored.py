@@ -37,7 +37,7 @@ from typing import Final
 
 import numpy as np
 
-from .splitting import ARRANGEMENTS, STOP, Split, Stop, _check_sizes, _halves_valid
+from .splitting import ARRANGEMENTS, STOP, Split, Stop, _check_sizes
 from .tree import InputTree, Node
 
 __all__ = [

@@ -20,7 +20,7 @@ from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEn
 from decomp_gym.envs.registration import DECOMPOSE_ENVS, register_envs
 from decomp_gym.estimate import Evaluator, box_moments, f_comp
 from decomp_gym.node_table import NodeFeatures, table_columns, table_width
-from decomp_gym.splitting import ARRANGEMENTS, Split, apply_split, legal_splits, score, split_actions, splits
+from decomp_gym.splitting import Split, apply_split, legal_splits, score, split_actions, splits
 from decomp_gym.splitting_factored import (
     EMPTY,
     Partial,
