@@ -183,9 +183,12 @@ def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None
             print(
                 f"target [{name}] {label} reaches the optimum within 3 x GA's evaluations ({limit}): {'met' if ok else 'MISSED'} (reached after {hits})"
             )
+        elif "ga" not in reached:
+            print(f"target [{name}] {label}: GA not run (--skip), so no 3 x GA limit; PPO reached the optimum after {hits}")
         else:
             print(
-                f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed ({reached.get('ga')}); PPO reached it after {hits}"
+                f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed"
+                f" ({reached['ga']}); PPO reached it after {hits}"
             )
         steps = [(r.env_steps, s) for m, _, _, s, r in rows if m == label]
         if steps:
