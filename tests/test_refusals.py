@@ -208,6 +208,10 @@ def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
         lims=[[-1, 1]] * m,
         num_points=[3] * n,
         num_action_samples=[2] * m,
+        goal_tolerances={},
+        env_id=None,
+        env_kwargs={},
+        camera=None,
     )
     assert task_bytes(n, m) > 2**40  # 6**14 labelings of 14 states: terabytes
     with pytest.raises(InsufficientMemory, match="exhaustive search of big.*fewer workers"):
