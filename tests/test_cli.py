@@ -76,6 +76,7 @@ def error_runs(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess,
         return dict(pool.map(one, USER_ERRORS.items()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(USER_ERRORS))
 def test_user_error_is_one_line_and_exit_2(error_runs, case):
     proc, word = error_runs[case]
@@ -138,6 +139,7 @@ def test_help_exits_0_with_an_example(command, capsys):
 # ---- show ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_show_prints_notation_json_subproblems_and_writes_png(tmp_path):
     out = tmp_path / "tree.png"
     proc = _run(["show", "biped", BIPED_GA, "--out", str(out)], tmp_path)
@@ -189,6 +191,7 @@ def test_paper_trees_parse_and_match_the_paper():
     assert abs(estimate(get_system("quadcopter"), parse_tree(rep.PAPER_TREES["quadcopter"]["GA"][0], get_system("quadcopter"))).err_lqr) < 1e-12
 
 
+@pytest.mark.slow
 def test_reproduce_smoke(tmp_path):
     out = tmp_path / "repro"
     args = ["reproduce", "--quick", "--out", str(out), "--systems", "cartpole", "--methods", "ga", "random", "--seconds", "1", "--runs", "1", "--skip-dp", "--skip-closedloop", "--workers", "2"]

@@ -60,6 +60,7 @@ def _env_factory(name: str, **kwargs):
 # ---- the joint DP of the cart-pole -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cartpole_joint_dp_swings_up_and_stabilises_in_the_model(cartpole, cartpole_dp):
     runs = simulate(cartpole_dp, np.vstack([SWING_UP, STABILISE]), cartpole)
     assert runs.success.all(), runs.final_states
@@ -69,6 +70,7 @@ def test_cartpole_joint_dp_swings_up_and_stabilises_in_the_model(cartpole, cartp
     assert runs.costs[: len(SWING_UP)].min() > runs.costs[len(SWING_UP) :].max()
 
 
+@pytest.mark.slow
 def test_cartpole_joint_dp_swings_up_in_mujoco(cartpole, cartpole_dp):
     factory = _env_factory("PolicyDecomp-Cartpole-v0")
     for x0 in (SWING_UP[0], STABILISE[0]):
@@ -80,6 +82,7 @@ def test_cartpole_joint_dp_swings_up_in_mujoco(cartpole, cartpole_dp):
         assert traj.cost == pytest.approx(model.cost, rel=0.05)
 
 
+@pytest.mark.slow
 def test_lqr_fails_where_the_dp_swings_up(cartpole, cartpole_dp):
     lqr = lqr_policy(cartpole)
     assert not simulate(lqr, SWING_UP[:1], cartpole).success[0]
@@ -148,6 +151,7 @@ def test_goal_tolerances_by_robot_and_overrides(cartpole):
 # ---- basins, costs, plots --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_basin_of_lqr_and_dp(cartpole, cartpole_dp):
     near = basin(lqr_policy(cartpole), cartpole, samples=40, seed=1, bounds="state_bounds", seconds=3.0)
     assert near.success.shape == (40,) and 0.0 <= near.success_rate <= 1.0
@@ -157,6 +161,7 @@ def test_basin_of_lqr_and_dp(cartpole, cartpole_dp):
     assert basin(cartpole_dp, samples=40, seed=1, seconds=3.0).success.tolist() == wide.success.tolist()
 
 
+@pytest.mark.slow
 def test_basin_slice_and_plots(cartpole, cartpole_dp, tmp_path):
     sl = basin_slice(cartpole_dp, states=("theta", "dtheta"), points=(5, 4), seconds=2.0)
     i, j, vi, vj = sl.axes
@@ -169,6 +174,7 @@ def test_basin_slice_and_plots(cartpole, cartpole_dp, tmp_path):
     check_drawn_png(tmp_path / "traj.png")
 
 
+@pytest.mark.slow
 def test_compare_values_against_the_joint_policy(cartpole, cartpole_dp):
     result = compare_values({"joint": cartpole_dp, "lqr": lqr_policy(cartpole)}, cartpole, reference="joint", samples=16, seed=0, seconds=2.0)
     assert result.reference == "joint" and result.value_error["joint"] == 0
@@ -200,6 +206,7 @@ def _cli(argv: list[str]) -> int:
         cli.build_parser = original
 
 
+@pytest.mark.slow
 def test_cli_solve_rollout_basin(tmp_path, capsys):
     out = tmp_path / "cp.npz"
     tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"

@@ -151,6 +151,7 @@ def test_err_is_non_negative(systems, name):
     assert errs and min(errs) >= -1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["biped", "manipulator", "quadcopter", "cartpole"])
 def test_evaluator_equals_reference(systems, name):
     system = systems[name]
@@ -234,6 +235,7 @@ def test_f_comp_formula(systems):
 # ---- exhaustive search --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["cartpole", "manipulator3"])
 def test_exhaustive_equals_brute_force(systems, name):
     system = systems[name]
@@ -299,6 +301,7 @@ def _cli(*args, stdin=None):
     return subprocess.run([sys.executable, "-m", "decomp_gym.cli", *args], capture_output=True, text=True, input=stdin, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_estimate_json_and_batch(tmp_path):
     out = _cli("estimate", "biped", BIPED_GA, "--json")
     assert out.returncode == 0, out.stderr

@@ -38,6 +38,7 @@ def wheel(tmp_path_factory) -> Path:
     return wheels[0]
 
 
+@pytest.mark.slow
 def test_wheel_carries_the_env_assets(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     expected = {f"decomp_gym/envs/assets/{p.name}" for p in (ROOT / "envs" / "assets").glob("*.xml")}
@@ -47,6 +48,7 @@ def test_wheel_carries_the_env_assets(wheel):
     assert not any(n.startswith(("envs/", "agents/", "tests/")) for n in names), "generic top-level packages leaked into the wheel"
 
 
+@pytest.mark.slow
 def test_installed_wheel_makes_an_env_from_another_directory(wheel, tmp_path):
     site = tmp_path / "site"
     proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-compile", "-q", "--target", str(site), str(wheel)], capture_output=True, text=True, timeout=300)
