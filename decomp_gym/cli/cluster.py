@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from .common import add_backend_arguments, load_system, positive_int, read_tree
+from .common import add_backend_arguments, json_text, load_system, output_path, positive_int, read_tree, save_or_fallback
 from .synthesis import add_dp_arguments, solve_options
 
 __all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
@@ -47,6 +47,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
     from ..io import write_json_atomic
     from .estimate import _print_exhaustive
 
+    out = output_path(args.out)
     names = []
     for path in args.parts:
         if not Path(path).is_file():
@@ -61,7 +62,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.parts[0]} is not an exhaustive result file (no system name)")
     system = load_system(names[0])
     merged = ex.merge([ex.load(path, system) for path in args.parts], system)
-    write_json_atomic(args.out, ex.to_file(merged, system))
+    save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(merged, system)), "merged result")
     _print_exhaustive(system, merged, args.json)
     return 0
 
@@ -95,6 +96,7 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
     from ..io import write_json_atomic
     from ..solve_batch import solve_batch
 
+    out = output_path(args.out, "dir")
     system = load_system(args.system)
     path = Path(args.trees)
     if not path.is_file():
@@ -108,7 +110,6 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
                 raise ValueError(f"{path}:{number}: {exc}") from None
     if not trees:
         raise ValueError(f"{path} holds no decomposition")
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = {}
 
@@ -126,7 +127,7 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
     summary = {"system": system.name, "seed": args.seed, "backend": args.engine, "trees": len(trees), "solved": len(rows), "policies": rows}
     write_json_atomic(out / "summary.json", summary)
     if args.json:
-        print(json.dumps(summary))
+        print(json_text(summary))
     else:
         for row in rows:
             print(f"{row['index']:3d}. {row['seconds']:8.2f} s  {row['parameters']:>10,} parameters  {row['tree']}")

@@ -25,7 +25,10 @@ import json
 import math
 from pathlib import Path
 
-from .common import CliError, load_system, positive_float, positive_int, read_tree, seed as _seed
+from .common import CliError, json_text, load_system, output_path, positive_float, positive_int, read_tree, save_or_fallback
+from .common import seed as _seed
+
+__all__ = ["add_filter_parser", "add_filter_parsers", "add_pick_parser", "cmd_filter", "cmd_pick", "read_shortlist"]
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
@@ -101,6 +104,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
     from ..estimate.filter import rerank
     from ..io import write_json_atomic
 
+    out = None if args.out is None else output_path(args.out)
     system = load_system(args.system)
     trees, _ = read_shortlist(system, args.source)
     trees = trees[: args.top] if args.top else trees
@@ -109,10 +113,10 @@ def cmd_filter(args: argparse.Namespace) -> int:
         options["starts"] = args.starts
     result = rerank(system, trees, args.estimate, **options)
     data = result.as_dict(system)
-    if args.out:
-        write_json_atomic(args.out, data)
+    if out is not None:
+        save_or_fallback(out, lambda path: write_json_atomic(path, data), "filter result")
     if args.json:
-        print(json.dumps({"system": data["system"], "estimate": data["estimate"], "trees": data["trees"]}))
+        print(json_text({"system": data["system"], "estimate": data["estimate"], "trees": data["trees"]}))
         return 0
     name = "err_cl" if args.estimate == "closed-loop" else "err_ddp"
     print(f"{system.name}: {len(trees)} trees re-ranked by {name} ({args.estimate})")
@@ -124,8 +128,8 @@ def cmd_filter(args: argparse.Namespace) -> int:
             f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {_num(t.err_lqr):>10} {_num(t.estimate):>10}"
             f" {t.success_rate:>8.0%}  {t.tree.notation(system)}{note}"
         )
-    if args.out:
-        print(f"wrote {args.out} (solve and show read it as the rank-1 tree)")
+    if out is not None:
+        print(f"wrote {out} (solve and show read it as the rank-1 tree)")
     return 0
 
 
