@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import byte_size, load_system, positive_float, read_tree
+from .common import byte_size, load_system, positive_float, positive_int, read_tree
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
@@ -64,6 +64,7 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
     p.add_argument("--method", choices=["semi_lagrangian", "paper"], help="DP solver (default: semi_lagrangian)")
     p.add_argument("--max-memory", type=byte_size, metavar="SIZE", help="memory a node may use, e.g. 8G (default: the memory available)")
+    p.add_argument("--max-node-points", type=positive_int, metavar="G", help="semi-Lagrangian: coarsen nodes over G grid points (default: none)")
     p.add_argument("--h-max", type=positive_float, metavar="SECONDS", help="semi-Lagrangian: longest backup step (default: 0.01)")
     p.add_argument("--value-tol", type=positive_float, metavar="TOL", help="semi-Lagrangian: relative evaluation tolerance (default: 1e-6)")
     p.add_argument("--interpolation", choices=["auto", "simplex", "multilinear"], help="semi-Lagrangian: value interpolation (default: auto)")
@@ -87,7 +88,7 @@ def _solve_options(args, system) -> dict:
                 raise ValueError(f"--{flag.replace('_', '-')} takes 1 or {size} values for {system.name}, got {len(value)}")
             options[key] = value[0] if len(value) == 1 else tuple(value)
     for key in ("max_iter", "max_policy_iter", "dtype", "backend", "device", "method", "max_memory", "h_max", "value_tol",
-                "interpolation", "improvement"):
+                "interpolation", "improvement", "max_node_points"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     if args.gtol is not None:
