@@ -304,35 +304,19 @@ class SemiLagrangianRun:
     def q_values(self, points: np.ndarray, base: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """One-step values ``c + gamma**(h/dt) V(x')`` of own actions ``(b, S, k)``; returns ``(b, S)``."""
         nxt, cost, disc = self.transition(points, base, actions)
-        grid = self.grid
         out = np.empty(nxt.shape[1])
-        sl_kernels.interpolate(
-            np.ascontiguousarray(nxt),
-            grid.lower,
-            1.0 / grid.spacing,
-            grid.num_points - 1,
-            grid.strides,
-            self.simplex,
-            self.value,
-            out,
-        )
+        sl_kernels.interpolate(np.ascontiguousarray(nxt), *self._grid_args(), self.value, out)
         return (cost + disc * out).reshape(actions.shape[:2])
+
+    def _grid_args(self) -> tuple:
+        """The interpolation kernels' grid arguments: lower corner, inverse spacing, last index, strides, simplex."""
+        grid = self.grid
+        return grid.lower, 1.0 / grid.spacing, grid.num_points - 1, grid.strides, self.simplex
 
     def _store(self, rows: slice, points: np.ndarray, base: np.ndarray) -> None:
         """Write the stencils and costs of the current policy at ``rows``."""
-        grid = self.grid
         nxt, cost, disc = self.transition(points, base, self.policy[rows, None, :])
-        sl_kernels.stencils(
-            np.ascontiguousarray(nxt),
-            grid.lower,
-            1.0 / grid.spacing,
-            grid.num_points - 1,
-            grid.strides,
-            self.simplex,
-            disc,
-            self.index[rows],
-            self.weight[rows],
-        )
+        sl_kernels.stencils(np.ascontiguousarray(nxt), *self._grid_args(), disc, self.index[rows], self.weight[rows])
         self.cost[rows] = cost
         if rows.start <= self.goal < rows.stop:
             self.weight[self.goal] = 0
