@@ -125,7 +125,17 @@ Progress = Callable[[ProgressInfo], None]
 class SearchFunction(Protocol):
     """The signature every search in :data:`decomp_gym.agents.METHODS` has."""
 
-    def __call__(self, target: ControlProblem | Evaluator, budget: Budget, seed: int = 0, *, top: int = 10, progress: Progress | None = None, settings: Any = None, **options: Any) -> SearchResult: ...
+    def __call__(
+        self,
+        target: ControlProblem | Evaluator,
+        budget: Budget,
+        seed: int = 0,
+        *,
+        top: int = 10,
+        progress: Progress | None = None,
+        settings: Any = None,
+        **options: Any,
+    ) -> SearchResult: ...
 
 
 S = TypeVar("S")
@@ -172,7 +182,6 @@ class ParetoArchive:
     def __init__(self) -> None:
         self._items: list[tuple[float, float, bytes, InputTree, Estimate]] = []
         self.changes = 0  # how many times add() changed the front
-
 
     def __len__(self) -> int:
         return len(self._items)
@@ -224,7 +233,18 @@ class SearchRun:
 
     progress_interval: float = 0.1
 
-    def __init__(self, target: ControlProblem | Evaluator, budget: Budget, *, method: str, seed: int, settings: dict | None = None, top: int = 10, progress: Progress | None = None, pareto: bool = False) -> None:
+    def __init__(
+        self,
+        target: ControlProblem | Evaluator,
+        budget: Budget,
+        *,
+        method: str,
+        seed: int,
+        settings: dict | None = None,
+        top: int = 10,
+        progress: Progress | None = None,
+        pareto: bool = False,
+    ) -> None:
         if not isinstance(budget, Budget):
             raise TypeError(f"budget must be a Budget, got {type(budget).__name__}")
         check_int("seed", seed, minimum=0)
@@ -413,7 +433,14 @@ def tqdm_progress(desc: str = "search", disable: bool | None = None) -> Iterator
     from decomp_gym.progress import progress_bar
 
     enabled = None if disable is None else not disable
-    with progress_bar(1000, desc, "‰", enabled, leave=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}") as bar:
+    with progress_bar(
+        1000,
+        desc,
+        "‰",
+        enabled,
+        leave=True,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}",
+    ) as bar:
 
         def hook(info: ProgressInfo) -> None:
             target = int(round(1000 * info.fraction))

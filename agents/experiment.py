@@ -105,7 +105,9 @@ def run_one(spec: RunSpec, out_dir: str | os.PathLike | None = None, progress=No
     search = get_method(spec.method)
     system = get_system(spec.system)
     with threadpool_limits(1):
-        result = search(system, Budget(seconds=spec.seconds, evals=spec.evals), seed=spec.seed, progress=progress, **spec.options)
+        result = search(
+            system, Budget(seconds=spec.seconds, evals=spec.evals), seed=spec.seed, progress=progress, **spec.options
+        )
     if out_dir is not None:
         result.save(Path(out_dir) / "runs" / f"{spec.name}.json")
     return result
@@ -245,7 +247,9 @@ class ExperimentResult:
         for row in self.rows:
             hit = "-" if row.hit_share is None else f"{row.hit_share:.0%}"
             unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
-            lines.append(f"| {row.system} | {row.method} | {row.runs} | {_fmt(row.err_lqr)} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |")
+            lines.append(
+                f"| {row.system} | {row.method} | {row.runs} | {_fmt(row.err_lqr)} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |"
+            )
         return "\n".join(lines) + "\n"
 
     def as_dict(self) -> dict:
@@ -352,7 +356,14 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
             continue  # other entries (e.g. a "biped_tree" next to "biped") are ignored
         if isinstance(value, Mapping):
             value = value.get("fitness")
-        out[str(name)] = check_number(f"{where}: the optimum of {name!r}", value, minimum=0, open_minimum=True, maximum=1, rule="a number in (0, 1]")
+        out[str(name)] = check_number(
+            f"{where}: the optimum of {name!r}",
+            value,
+            minimum=0,
+            open_minimum=True,
+            maximum=1,
+            rule="a number in (0, 1]",
+        )
     return out
 
 
@@ -457,7 +468,12 @@ def run_experiment(
     for b in budgets.values():
         Budget(seconds=b, evals=evals)  # validates
     optimum = load_optima(optima, systems)
-    specs = [RunSpec(s, m, seed0 + k, budgets[s], evals, options.get(m, {})) for s in systems for m in methods for k in range(runs)]
+    specs = [
+        RunSpec(s, m, seed0 + k, budgets[s], evals, options.get(m, {}))
+        for s in systems
+        for m in methods
+        for k in range(runs)
+    ]
     out_dir = None if out is None else str(out)
     if backend == "ray":
         done, interrupted = _execute_ray(specs, out_dir, workers, address, on_run)
@@ -469,14 +485,32 @@ def run_experiment(
         for m in methods:
             results = [r for spec, r in finished if spec.system == s and spec.method == m]
             rows.append(MethodStats.of(s, m, results, optimum.get(s)))
-    settings = {"systems": systems, "methods": methods, "runs": runs, "seed0": seed0, "seconds": budgets, "evals": evals, "options": options, "workers": workers or os.cpu_count(), "backend": backend}
-    experiment = ExperimentResult(tuple(rows), tuple(finished), {s: optimum[s] for s in systems if s in optimum}, settings, interrupted or any(r.interrupted for _, r in finished))
+    settings = {
+        "systems": systems,
+        "methods": methods,
+        "runs": runs,
+        "seed0": seed0,
+        "seconds": budgets,
+        "evals": evals,
+        "options": options,
+        "workers": workers or os.cpu_count(),
+        "backend": backend,
+    }
+    experiment = ExperimentResult(
+        tuple(rows),
+        tuple(finished),
+        {s: optimum[s] for s in systems if s in optimum},
+        settings,
+        interrupted or any(r.interrupted for _, r in finished),
+    )
     if out_dir is not None:
         experiment.save(out_dir)
     return experiment
 
 
-def _execute(specs: list[RunSpec], out_dir: str | None, workers: int, on_run) -> tuple[list[tuple[int, SearchResult]], bool]:
+def _execute(
+    specs: list[RunSpec], out_dir: str | None, workers: int, on_run
+) -> tuple[list[tuple[int, SearchResult]], bool]:
     """Run ``specs``; returns ``(index, result)`` pairs in completion order and whether Ctrl-C came."""
     done: list[tuple[int, SearchResult]] = []
 
@@ -529,7 +563,9 @@ def _execute(specs: list[RunSpec], out_dir: str | None, workers: int, on_run) ->
     return done, interrupted
 
 
-def _execute_ray(specs: list[RunSpec], out_dir: str | None, workers: int | None, address: str | None, on_run) -> tuple[list[tuple[int, SearchResult]], bool]:
+def _execute_ray(
+    specs: list[RunSpec], out_dir: str | None, workers: int | None, address: str | None, on_run
+) -> tuple[list[tuple[int, SearchResult]], bool]:
     """Run ``specs`` as Ray tasks; this process saves each finished run (the cluster's disks may be others)."""
     done: list[tuple[int, SearchResult]] = []
     jobs = map_blocks(run_one, specs, backend="ray", address=address, workers=workers, retries=3)

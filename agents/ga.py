@@ -149,7 +149,16 @@ class _GA:
                 self.trees = []  # restart at the next step
 
 
-def ga_search(target: ControlProblem | Evaluator, budget: Budget, seed: int = 0, *, top: int = 10, progress: Progress | None = None, settings: GASettings | None = None, **options) -> SearchResult:
+def ga_search(
+    target: ControlProblem | Evaluator,
+    budget: Budget,
+    seed: int = 0,
+    *,
+    top: int = 10,
+    progress: Progress | None = None,
+    settings: GASettings | None = None,
+    **options,
+) -> SearchResult:
     """Search decompositions with the paper's GA until ``budget`` is spent.
 
     Parameters

@@ -96,7 +96,19 @@ class SearchNode:
         Whether every node below is expanded, so selection skips it.
     """
 
-    __slots__ = ("tree", "fitness", "q", "visits", "children", "parents", "actions", "num_actions", "expanded", "done_children", "done")
+    __slots__ = (
+        "tree",
+        "fitness",
+        "q",
+        "visits",
+        "children",
+        "parents",
+        "actions",
+        "num_actions",
+        "expanded",
+        "done_children",
+        "done",
+    )
 
     def __init__(self, tree: InputTree, fitness: float, q: float) -> None:
         self.tree = tree
@@ -230,7 +242,9 @@ class MctsPlanner:
             return
         estimates = self.run.evaluate([node.tree for node in fresh])
         if len(estimates) != len(fresh):  # the budget was checked when they were made
-            raise RuntimeError(f"scored {len(estimates)} of {len(fresh)} new trees; the evaluation budget changed during a rollout")
+            raise RuntimeError(
+                f"scored {len(estimates)} of {len(fresh)} new trees; the evaluation budget changed during a rollout"
+            )
         for node, est in zip(fresh, estimates):
             node.fitness = est.fitness
             self._improve(node, self.value(est.fitness))

@@ -49,7 +49,15 @@ from decomp_gym.tree import InputTree
 from .common import Progress, SearchRun, make_settings
 from .result import Budget, SearchResult
 
-__all__ = ["CopyCrossover", "DecompositionProblem", "KeyDuplicateElimination", "NSGA2Settings", "TreeMutation", "UniformTreeSampling", "nsga2_search"]
+__all__ = [
+    "CopyCrossover",
+    "DecompositionProblem",
+    "KeyDuplicateElimination",
+    "NSGA2Settings",
+    "TreeMutation",
+    "UniformTreeSampling",
+    "nsga2_search",
+]
 
 
 @dataclass(frozen=True)
@@ -206,7 +214,16 @@ class _Runner:
                 self.algorithm = None
 
 
-def nsga2_search(target: ControlProblem | Evaluator, budget: Budget, seed: int = 0, *, top: int = 10, progress: Progress | None = None, settings: NSGA2Settings | None = None, **options) -> SearchResult:
+def nsga2_search(
+    target: ControlProblem | Evaluator,
+    budget: Budget,
+    seed: int = 0,
+    *,
+    top: int = 10,
+    progress: Progress | None = None,
+    settings: NSGA2Settings | None = None,
+    **options,
+) -> SearchResult:
     """Search the Pareto front of ``(F_err, F_comp)`` with pymoo's NSGA-II until ``budget`` is spent.
 
     Parameters
@@ -233,7 +250,9 @@ def nsga2_search(target: ControlProblem | Evaluator, budget: Budget, seed: int =
         the curve tracks the best ``F``; ``settings`` also records generations and restarts.
     """
     cfg = make_settings(NSGA2Settings, settings, options)
-    run = SearchRun(target, budget, method="nsga2", seed=seed, settings=asdict(cfg), top=top, progress=progress, pareto=True)
+    run = SearchRun(
+        target, budget, method="nsga2", seed=seed, settings=asdict(cfg), top=top, progress=progress, pareto=True
+    )
     runner = _Runner(run, cfg, seed)
     run.loop(runner.step)
     run.settings.update(generations=runner.generations, restarts=max(runner.restarts, 0))

@@ -31,7 +31,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-
 from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
@@ -106,7 +105,9 @@ class PpoSettings:
             value = getattr(self, name)
             check_number(f"PpoSettings.{name}", value, minimum=0)
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError(f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+            raise ValueError(
+                f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}"
+            )
         arch = tuple(self.net_arch)
         if not arch or any(not is_int(w) or w < 1 for w in arch):
             raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
@@ -160,7 +161,12 @@ class PpoResult:
     def summary(self) -> dict:
         """JSON-ready figures (what the CLI prints with ``--json``)."""
         out = self.search.summary()
-        out.update(env_steps=self.env_steps, evaluations=self.evaluations, model_path=self.model_path, policy=None if self.policy is None else self.policy.as_dict())
+        out.update(
+            env_steps=self.env_steps,
+            evaluations=self.evaluations,
+            model_path=self.model_path,
+            policy=None if self.policy is None else self.policy.as_dict(),
+        )
         settings = self.search.settings
         out.update(action=settings.get("action"), observation=settings.get("observation"), curve_path=self.curve_path)
         return out
@@ -317,7 +323,11 @@ def train_ppo(
                 fraction = tracker.env_steps / total
                 if budget is not None and budget.evals is not None:
                     fraction = max(fraction, tracker.unique / budget.evals)
-                progress(ProgressInfo(time.perf_counter() - tracker.start_time, tracker.unique, tracker.best, min(1.0, fraction)))
+                progress(
+                    ProgressInfo(
+                        time.perf_counter() - tracker.start_time, tracker.unique, tracker.best, min(1.0, fraction)
+                    )
+                )
             return not tracker.spent()
 
     model = MaskablePPO(
@@ -563,7 +573,11 @@ def load_ppo(
     except (TypeError, ValueError) as exc:
         raise ValueError(f"refusing to load {path}: the manifest's settings are invalid ({exc})") from None
     kwargs = {"action": action or cfg.action, "observation": observation or cfg.observation}
-    env = DecompositionEnv(target, **kwargs) if not isinstance(target, Evaluator) else DecompositionEnv(evaluator=target, **kwargs)
+    env = (
+        DecompositionEnv(target, **kwargs)
+        if not isinstance(target, Evaluator)
+        else DecompositionEnv(evaluator=target, **kwargs)
+    )
     if manifest.get("system") != env.system.name:
         raise ValueError(f"{path} was trained on system {manifest.get('system')!r}, not {env.system.name!r}")
     model = MaskablePPO(

@@ -32,7 +32,16 @@ class RandomSettings:
         check_int("RandomSettings.batch", self.batch, minimum=1)
 
 
-def random_search(target: ControlProblem | Evaluator, budget: Budget, seed: int = 0, *, top: int = 10, progress: Progress | None = None, settings: RandomSettings | None = None, **options) -> SearchResult:
+def random_search(
+    target: ControlProblem | Evaluator,
+    budget: Budget,
+    seed: int = 0,
+    *,
+    top: int = 10,
+    progress: Progress | None = None,
+    settings: RandomSettings | None = None,
+    **options,
+) -> SearchResult:
     """Score uniform samples until ``budget`` is spent.
 
     Parameters

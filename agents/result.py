@@ -174,7 +174,15 @@ class SearchResult:
 
     def summary(self) -> dict:
         """The CLI's ``--json`` object (no curve)."""
-        return {"method": self.method, "system": self.system, "seed": self.seed, "seconds": self.seconds, "unique": self.unique, "interrupted": self.interrupted, "best": [b.as_dict() for b in self.best]}
+        return {
+            "method": self.method,
+            "system": self.system,
+            "seed": self.seed,
+            "seconds": self.seconds,
+            "unique": self.unique,
+            "interrupted": self.interrupted,
+            "best": [b.as_dict() for b in self.best],
+        }
 
     def as_dict(self) -> dict:
         """Everything, the curve included: what ``save`` writes."""

@@ -12,9 +12,8 @@ that every run gives the identical top trees and Pareto set, and prints Ray's ti
 
 from __future__ import annotations
 
-import importlib
-
 import argparse
+import importlib
 import time
 
 from decomp_gym.parallel import ray_session
@@ -24,7 +23,9 @@ ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.
 
 
 def tables(result) -> tuple:
-    rows = lambda items: [(t.tree, t.estimate.fitness, t.estimate.f_err, t.estimate.f_comp) for t in items]
+    def rows(items):
+        return [(t.tree, t.estimate.fitness, t.estimate.f_err, t.estimate.f_comp) for t in items]
+
     return rows(result.top), rows(result.pareto), result.count
 
 
@@ -39,11 +40,17 @@ def main() -> None:
     parser.add_argument("--systems", nargs="+", default=["biped"])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--shard", default=None, metavar="I/K", help="time only this fixed shard of the blocks")
-    parser.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray with --workers CPUs)")
+    parser.add_argument(
+        "--address", default=None, help="Ray cluster address (default: a local Ray with --workers CPUs)"
+    )
     args = parser.parse_args()
     shard = None if args.shard is None else tuple(int(v) for v in args.shard.split("/"))
-    print(f"workers={args.workers} shard={args.shard or 'all'} ray={'local, started here' if args.address is None else args.address}")
-    print(f"{'system':12s} {'trees':>10s} {'pool s':>8s} {'ray cold s':>10s} {'ray warm s':>10s} {'pool again s':>12s} {'cold/pool':>9s} {'warm/pool':>9s} identical")
+    print(
+        f"workers={args.workers} shard={args.shard or 'all'} ray={'local, started here' if args.address is None else args.address}"
+    )
+    print(
+        f"{'system':12s} {'trees':>10s} {'pool s':>8s} {'ray cold s':>10s} {'ray warm s':>10s} {'pool again s':>12s} {'cold/pool':>9s} {'warm/pool':>9s} identical"
+    )
     for name in args.systems:
         system = get_system(name)
         ex.exhaustive(get_system("cartpole"), workers=1)  # compiled kernels loaded before any timing
@@ -56,7 +63,9 @@ def main() -> None:
         again, again_result = timed(system, workers=args.workers, shard=shard)
         same = all(tables(r) == tables(base) for r in (cold_result, warm_result, again_result))
         ref = min(pool, again)
-        print(f"{name:12s} {base.count:>10,} {pool:8.1f} {cold:10.1f} {warm:10.1f} {again:12.1f} {cold / ref:9.3f} {warm / ref:9.3f} {same}")
+        print(
+            f"{name:12s} {base.count:>10,} {pool:8.1f} {cold:10.1f} {warm:10.1f} {again:12.1f} {cold / ref:9.3f} {warm / ref:9.3f} {same}"
+        )
 
 
 if __name__ == "__main__":

@@ -74,7 +74,9 @@ def reference_sample(n: int, m: int, rng: np.random.Generator) -> object:
     r = rs[int(rng.choice(len(rs), p=np.array([by_r[r] / sum(by_r.values()) for r in rs])))]
     groups = random_partition(m, r, rng)
     ks = [k for k in range(1, r + 1) if terms[(r, k)]]
-    k = ks[int(rng.choice(len(ks), p=np.array([terms[(r, k)] for k in ks], dtype=float) / sum(terms[(r, k)] for k in ks)))]
+    k = ks[
+        int(rng.choice(len(ks), p=np.array([terms[(r, k)] for k in ks], dtype=float) / sum(terms[(r, k)] for k in ks)))
+    ]
     parents = random_shape(r, k, rng)
     return build_tree(n, m, groups, parents, random_labels(n, r, leaf_groups(parents), rng))
 

@@ -24,7 +24,6 @@ import numpy as np
 
 from decomp_gym.envs import ENVS, register_envs
 
-
 #: Steps per second per env that the envs are meant to reach (issue 14).
 TARGET = 20_000
 

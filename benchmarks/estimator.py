@@ -90,7 +90,9 @@ def main() -> None:
     start = time.perf_counter()
     Evaluator(get_system("cartpole")).evaluate(combinatorics.enumerate_all(4, 2))
     print(f"first call, loading the compiled kernels (numba cache): {time.perf_counter() - start:.2f} s")
-    print(f"{'system':12s} {'baseline/s':>11s} {'Evaluator/s':>12s} {'ratio':>7s} {'blocks/s':>10s} {'ratio':>7s}  {'N(n,m)':>12s} {'projected exhaustive, 2 cores':>30s}")
+    print(
+        f"{'system':12s} {'baseline/s':>11s} {'Evaluator/s':>12s} {'ratio':>7s} {'blocks/s':>10s} {'ratio':>7s}  {'N(n,m)':>12s} {'projected exhaustive, 2 cores':>30s}"
+    )
     with threadpool_limits(1):
         for name in args.systems:
             system = get_system(name)
@@ -100,13 +102,17 @@ def main() -> None:
             blocks = time_blocks(system, args.block_trees, args.seed)
             total = combinatorics.count(system.n, system.m)
             projected = total / (2 * blocks)
-            print(f"{name:12s} {base:11.0f} {fast:12.0f} {fast / base:7.1f} {blocks:10.0f} {blocks / base:7.1f}  {total:12,d} {projected / 60:27.1f} min")
+            print(
+                f"{name:12s} {base:11.0f} {fast:12.0f} {fast / base:7.1f} {blocks:10.0f} {blocks / base:7.1f}  {total:12,d} {projected / 60:27.1f} min"
+            )
     for name in args.exhaustive:
         system = get_system(name)
         result = exhaustive_module.exhaustive(system, top=3)
         best = result.optimum
-        print(f"exhaustive {name}: {result.count:,} trees in {result.seconds:.1f} s ({result.count / result.seconds:,.0f} trees/s), "
-              f"optimum F = {best.estimate.fitness:.4e}, err = {best.estimate.err_lqr:.4g}: {best.tree.notation(system)}")
+        print(
+            f"exhaustive {name}: {result.count:,} trees in {result.seconds:.1f} s ({result.count / result.seconds:,.0f} trees/s), "
+            f"optimum F = {best.estimate.fitness:.4e}, err = {best.estimate.err_lqr:.4g}: {best.tree.notation(system)}"
+        )
 
 
 if __name__ == "__main__":

@@ -184,7 +184,9 @@ def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None
                 f"target [{name}] {label} reaches the optimum within 3 x GA's evaluations ({limit}): {'met' if ok else 'MISSED'} (reached after {hits})"
             )
         elif "ga" not in reached:
-            print(f"target [{name}] {label}: GA not run (--skip), so no 3 x GA limit; PPO reached the optimum after {hits}")
+            print(
+                f"target [{name}] {label}: GA not run (--skip), so no 3 x GA limit; PPO reached the optimum after {hits}"
+            )
         else:
             print(
                 f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed"
@@ -207,7 +209,7 @@ def env_step_rates(names: list[str], episodes: int = 60) -> None:
         for action in ("flat", "factored"):
             for observation in ("keys", "table"):
                 env = DecompositionEnv(system, evaluator=evaluator, action=action, observation=observation)
-                for timed in (False, True):
+                for _timed in (False, True):
                     rng = np.random.default_rng(0)
                     steps, start = 0, time.perf_counter()
                     for _ in range(episodes):

@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
     model = PPO("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0)
     chunk = max(1, args.timesteps // args.evals)
     start = time.perf_counter()
-    for k in range(1, args.evals + 1):
+    for _ in range(1, args.evals + 1):
         model.learn(total_timesteps=chunk, reset_num_timesteps=False)
         length, ret = evaluate(lambda obs, rng: model.predict(obs, deterministic=True)[0], args.episodes, args.seed)
         label = f"PPO @ {model.num_timesteps} steps"

@@ -36,7 +36,9 @@ from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
 MANIP_GA = "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]"
-MANIP_MCTS = "[pi_{tau_1, tau_2}(theta_1, theta_2, dtheta_1, dtheta_2), pi_{tau_3, tau_4}(theta_3, theta_4, dtheta_3, dtheta_4)]"
+MANIP_MCTS = (
+    "[pi_{tau_1, tau_2}(theta_1, theta_2, dtheta_1, dtheta_2), pi_{tau_3, tau_4}(theta_3, theta_4, dtheta_3, dtheta_4)]"
+)
 QUAD_HEURISTIC = "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]"
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
 
@@ -50,7 +52,10 @@ def _solve(system, text: str, out: Path, tag: str, reuse: bool, **options) -> De
     start = time.perf_counter()
     policy = solve(system, parse_tree(text, system), seed=0, **options)
     policy.save(path)
-    print(f"  {tag}: solved in {time.perf_counter() - start:.1f} s ({policy.num_parameters:,} parameters) -> {path}", flush=True)
+    print(
+        f"  {tag}: solved in {time.perf_counter() - start:.1f} s ({policy.num_parameters:,} parameters) -> {path}",
+        flush=True,
+    )
     return policy
 
 
@@ -64,18 +69,31 @@ def _lqr_error(system, text: str) -> str:
 
 
 def _report(label: str, runs) -> None:
-    print(f"  {label}: {100 * np.mean(runs.success):.0f}% succeed, {100 * np.mean(runs.terminated):.0f}% leave the limits, mean cost {np.mean(runs.costs):.4g}")
+    print(
+        f"  {label}: {100 * np.mean(runs.success):.0f}% succeed, {100 * np.mean(runs.terminated):.0f}% leave the limits, mean cost {np.mean(runs.costs):.4g}"
+    )
 
 
 def manipulator(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
     system = get_system("manipulator")
     print("manipulator: decentralised (GA) vs joints 1-2 / 3-4 coupled (MCTS)")
-    coarse = dict(num_points=[9, 9, 9, 9, 7, 7, 7, 7], num_action_samples=[6, 4, 3, 2], max_iter=40 if quick else 120, max_policy_iter=100, gtol=None)
+    coarse = dict(
+        num_points=[9, 9, 9, 9, 7, 7, 7, 7],
+        num_action_samples=[6, 4, 3, 2],
+        max_iter=40 if quick else 120,
+        max_policy_iter=100,
+        gtol=None,
+    )
     ga_full = _solve(system, MANIP_GA, out, "manipulator_ga", reuse, **({"max_iter": 300} if quick else {}))
     ga = _solve(system, MANIP_GA, out, "manipulator_ga_coarse", reuse, **coarse)
     mcts = _solve(system, MANIP_MCTS, out, "manipulator_mcts_coarse", reuse, **coarse)
     print(f"  err_lqr: GA {_lqr_error(system, MANIP_GA)}, MCTS {_lqr_error(system, MANIP_MCTS)}")
-    policies = {"GA, full grid": ga_full, "GA, coarse grid": ga, "MCTS, coarse grid": mcts, "LQR (joint)": cl.lqr_policy(system)}
+    policies = {
+        "GA, full grid": ga_full,
+        "GA, coarse grid": ga,
+        "MCTS, coarse grid": mcts,
+        "LQR (joint)": cl.lqr_policy(system),
+    }
     x0s = np.array([[np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0], [np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0]])
     trajs = {}
     for label, pol in policies.items():
@@ -83,13 +101,27 @@ def manipulator(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
         for k in range(len(x0s)):
             trajs[f"{label} #{k}"] = runs.trajectory(k)
         _report(label + " from the two starts", runs)
-    cl.plot_trajectories(trajs, system, out / "manipulator_trajectories.png", title="manipulator: swing-up (dashed: not at the goal after 4 s)")
+    cl.plot_trajectories(
+        trajs,
+        system,
+        out / "manipulator_trajectories.png",
+        title="manipulator: swing-up (dashed: not at the goal after 4 s)",
+    )
     X = cl.sample_states(system, 32 if quick else 96, 0, "state_bounds")
     for label, pol in policies.items():
         _report(label + " from state_bounds", cl.simulate(pol, X, system, record=False))
     points = 9 if quick else 15
-    slices = {label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points) for label, pol in policies.items() if "LQR" not in label}
-    cl.plot_basin(slices, system, out / "manipulator_basins.png", title="manipulator: basin over (theta_1, theta_2), the rest at the goal")
+    slices = {
+        label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points)
+        for label, pol in policies.items()
+        if "LQR" not in label
+    }
+    cl.plot_basin(
+        slices,
+        system,
+        out / "manipulator_basins.png",
+        title="manipulator: basin over (theta_1, theta_2), the rest at the goal",
+    )
     for label, res in slices.items():
         print(f"  basin slice {label}: {100 * res.success_rate:.0f}% of {res.success.size}")
     if mujoco:
@@ -99,17 +131,41 @@ def manipulator(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
 def quadcopter(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
     system = get_system("quadcopter")
     print("quadcopter: the heuristic decomposition vs the joint LQR")
-    heuristic = _solve(system, QUAD_HEURISTIC, out, "quadcopter_heuristic", reuse, num_action_samples=10, max_iter=60 if quick else 200, max_policy_iter=200)
+    heuristic = _solve(
+        system,
+        QUAD_HEURISTIC,
+        out,
+        "quadcopter_heuristic",
+        reuse,
+        num_action_samples=10,
+        max_iter=60 if quick else 200,
+        max_policy_iter=200,
+    )
     print(f"  err_lqr heuristic: {_lqr_error(system, QUAD_HEURISTIC)}")
     lqr = cl.lqr_policy(system)
     X = cl.sample_states(system, 24 if quick else 64, 0, "state_bounds")
     for label, pol in (("heuristic", heuristic), ("LQR", lqr)):
         _report(label + " from state_bounds", cl.simulate(pol, X, system, record=False))
     x0 = np.array([1.2, 0.4, -0.3, 0.3, 0.5, -0.5, 0.3, 0.2, -0.2, 0.1])
-    trajs = {"heuristic": cl.simulate_one(heuristic, x0, system, stop_outside_limits=False), "LQR (joint)": cl.simulate_one(lqr, x0, system)}
-    cl.plot_trajectories(trajs, system, out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start")
-    sl = {label: cl.basin_slice(pol, system, states=("phi", "dy"), points=9 if quick else 13, box=system.state_bounds[[1, 5]]) for label, pol in (("heuristic", heuristic), ("LQR", lqr))}
-    cl.plot_basin(sl, system, out / "quadcopter_basins.png", title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal")
+    trajs = {
+        "heuristic": cl.simulate_one(heuristic, x0, system, stop_outside_limits=False),
+        "LQR (joint)": cl.simulate_one(lqr, x0, system),
+    }
+    cl.plot_trajectories(
+        trajs, system, out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start"
+    )
+    sl = {
+        label: cl.basin_slice(
+            pol, system, states=("phi", "dy"), points=9 if quick else 13, box=system.state_bounds[[1, 5]]
+        )
+        for label, pol in (("heuristic", heuristic), ("LQR", lqr))
+    }
+    cl.plot_basin(
+        sl,
+        system,
+        out / "quadcopter_basins.png",
+        title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal",
+    )
     if mujoco:
         _mujoco_check(system, {"heuristic": heuristic}, x0)
 
@@ -123,8 +179,15 @@ def biped(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
     for label, pol in (("GA", ga), ("LQR", lqr)):
         _report(label + " from state_bounds", cl.simulate(pol, X, system, record=False))
     x0 = np.array([0.98, system.goal[1] + 0.08, 0.1, -0.2, 0.15, 0.1])
-    cl.plot_trajectories({"GA": cl.simulate_one(ga, x0, system), "LQR (joint)": cl.simulate_one(lqr, x0, system)}, system, out / "biped_trajectories.png")
-    sl = {label: cl.basin_slice(pol, system, states=("dx", "dz"), points=9 if quick else 13) for label, pol in (("GA", ga), ("LQR", lqr))}
+    cl.plot_trajectories(
+        {"GA": cl.simulate_one(ga, x0, system), "LQR (joint)": cl.simulate_one(lqr, x0, system)},
+        system,
+        out / "biped_trajectories.png",
+    )
+    sl = {
+        label: cl.basin_slice(pol, system, states=("dx", "dz"), points=9 if quick else 13)
+        for label, pol in (("GA", ga), ("LQR", lqr))
+    }
     cl.plot_basin(sl, system, out / "biped_basins.png", title="biped: basin over (dx, dz), the rest at the goal")
     if mujoco:
         _mujoco_check(system, {"GA": ga}, x0)
@@ -139,7 +202,9 @@ def _mujoco_check(system, policies: dict, x0) -> None:
     for label, pol in policies.items():
         traj = cl.rollout(pol, lambda: gym.make(system.env_id, **system.env_kwargs), x0, system)
         model = cl.simulate_one(pol, x0, system)
-        print(f"  MuJoCo {label}: success {traj.success} (model: {model.success}), cost {traj.cost:.4g} (model: {model.cost:.4g})")
+        print(
+            f"  MuJoCo {label}: success {traj.success} (model: {model.success}), cost {traj.cost:.4g} (model: {model.cost:.4g})"
+        )
 
 
 STUDIES = {"manipulator": manipulator, "quadcopter": quadcopter, "biped": biped}

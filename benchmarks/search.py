@@ -39,7 +39,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=["ga", "random", "nsga2"])
     parser.add_argument("--seeds", type=int, default=5, help="runs per system and method (default 5)")
     parser.add_argument("--scale", type=float, default=0.1, help="share of the paper's budgets (default 0.1)")
-    parser.add_argument("--seconds", type=float, nargs="+", default=None, help="explicit budgets (one, or one per system); overrides --scale")
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        nargs="+",
+        default=None,
+        help="explicit budgets (one, or one per system); overrides --scale",
+    )
     parser.add_argument("--optima", default=None, help='JSON {"biped": F_opt, ...} of certified optima')
     parser.add_argument("--out", default="benchmark_search", help="output folder (default benchmark_search)")
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
@@ -47,18 +53,25 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.seconds is not None:
         seconds = args.seconds
-        scale = {s: (args.seconds[0] if len(args.seconds) == 1 else args.seconds[i]) / paper_seconds(s) for i, s in enumerate(args.systems)}
+        scale = {
+            s: (args.seconds[0] if len(args.seconds) == 1 else args.seconds[i]) / paper_seconds(s)
+            for i, s in enumerate(args.systems)
+        }
     else:
         seconds = {s: paper_seconds(s, args.scale) for s in args.systems}
         scale = {s: args.scale for s in args.systems}
     total = len(args.systems) * len(args.methods) * args.seeds
     print(f"{total} runs on {args.workers or 'all'} workers; budgets {seconds} s", file=sys.stderr)
     start = time.perf_counter()
-    experiment = run_experiment(args.systems, args.methods, args.seeds, seconds, seed0=0, optima=args.optima, out=args.out, workers=args.workers)
+    experiment = run_experiment(
+        args.systems, args.methods, args.seeds, seconds, seed0=0, optima=args.optima, out=args.out, workers=args.workers
+    )
     wall = time.perf_counter() - start
 
     print(f"search benchmark: {args.seeds} seeds, {wall:.0f} s wall clock")
-    print("| system | method | budget (s) | unique (ours) | paper (full budget) | ours / paper pro rata | best F (mean) | time to best (s) | hit optimum |")
+    print(
+        "| system | method | budget (s) | unique (ours) | paper (full budget) | ours / paper pro rata | best F (mean) | time to best (s) | hit optimum |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for row in experiment.rows:
         paper = PAPER_UNIQUE.get(row.method, {}).get(row.system)
@@ -66,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
         ratio = f"{row.unique[0] / (paper * scale[row.system]):.2f}" if paper else "-"
         hit = "-" if row.hit_share is None else f"{row.hit_share:.0%} ({round(row.hit_share * row.runs)}/{row.runs})"
         paper_text = f"{paper:,}" if paper else "-"
-        print(f"| {row.system} | {row.method} | {budget:g} | {row.unique[0]:,.0f} ± {row.unique[1]:,.0f} | {paper_text} | {ratio} | {row.fitness[0]:.4g} | {row.time_to_best[0]:.3g} | {hit} |")
+        print(
+            f"| {row.system} | {row.method} | {budget:g} | {row.unique[0]:,.0f} ± {row.unique[1]:,.0f} | {paper_text} | {ratio} | {row.fitness[0]:.4g} | {row.time_to_best[0]:.3g} | {hit} |"
+        )
     print(f"\nfiles in {args.out}/ (experiment.json, table.md, curves.png)")
     return 130 if experiment.interrupted else 0
 

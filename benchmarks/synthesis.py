@@ -58,16 +58,71 @@ class Case:
 
 
 CASES: dict[str, Case] = {
-    "biped-ga": Case("biped", "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]", 7.35, "paper table III row GA"),
-    "biped-mcts": Case("biped", "[pi_{tau_r}(l_r), pi_{tau_l}(theta, dtheta), pi_{F_r}(l_r, dz, pi_{tau_r}), pi_{F_l}(alpha_r, dx)]", 23.0, "paper table III row MCTS; 23 s is the mean over MCTS runs"),
-    "biped-heuristic": Case("biped", "[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]", None, "paper table III row Heuristic; the paper gives no time"),
-    "manipulator-ga": Case("manipulator", "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]", 14.94, "decentralised; samples [12,8,3,2]"),
-    "manipulator-mcts": Case("manipulator", "[pi_{tau_1, tau_2}(theta_1, theta_2, dtheta_1, dtheta_2), pi_{tau_3, tau_4}(theta_3, theta_4, dtheta_3, dtheta_4)]", 821.0, "joints 1-2 and 3-4 coupled; 821 s is the paper's MCTS mean"),
-    "quadcopter-ga": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi}(z, dz, phi, dphi, dy, dtheta), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{T, F_phi})]", 9534.5, "paper table V row GA; samples 10 per input", (("num_action_samples", 10),)),
-    "quadcopter-pareto": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(z, dz, phi, dphi, dy, pi_{T}), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{F_phi})]", None, "paper table V row Pareto = the certified optimum (T -> F_phi -> F_theta beside F_psi)", (("num_action_samples", 10),)),
-    "quadcopter-mirror": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_theta}(z, dz, theta, dtheta, dx, pi_{T}), pi_{F_phi}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{F_theta})]", None, "the Pareto tree with F_phi and F_theta swapped; ties it as the certified optimum", (("num_action_samples", 10),)),
-    "quadcopter-mcts": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi, F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx)]", None, "paper table V row MCTS: 3 inputs on the 8-D node", (("num_action_samples", 10),)),
-    "quadcopter-heuristic": Case("quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]", None, "samples 10 per input (SPEC: DP may use 10); the paper's 9534 s is its GA tree", (("num_action_samples", 10),)),
+    "biped-ga": Case(
+        "biped",
+        "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]",
+        7.35,
+        "paper table III row GA",
+    ),
+    "biped-mcts": Case(
+        "biped",
+        "[pi_{tau_r}(l_r), pi_{tau_l}(theta, dtheta), pi_{F_r}(l_r, dz, pi_{tau_r}), pi_{F_l}(alpha_r, dx)]",
+        23.0,
+        "paper table III row MCTS; 23 s is the mean over MCTS runs",
+    ),
+    "biped-heuristic": Case(
+        "biped",
+        "[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]",
+        None,
+        "paper table III row Heuristic; the paper gives no time",
+    ),
+    "manipulator-ga": Case(
+        "manipulator",
+        "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]",
+        14.94,
+        "decentralised; samples [12,8,3,2]",
+    ),
+    "manipulator-mcts": Case(
+        "manipulator",
+        "[pi_{tau_1, tau_2}(theta_1, theta_2, dtheta_1, dtheta_2), pi_{tau_3, tau_4}(theta_3, theta_4, dtheta_3, dtheta_4)]",
+        821.0,
+        "joints 1-2 and 3-4 coupled; 821 s is the paper's MCTS mean",
+    ),
+    "quadcopter-ga": Case(
+        "quadcopter",
+        "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi}(z, dz, phi, dphi, dy, dtheta), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{T, F_phi})]",
+        9534.5,
+        "paper table V row GA; samples 10 per input",
+        (("num_action_samples", 10),),
+    ),
+    "quadcopter-pareto": Case(
+        "quadcopter",
+        "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(z, dz, phi, dphi, dy, pi_{T}), pi_{F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{F_phi})]",
+        None,
+        "paper table V row Pareto = the certified optimum (T -> F_phi -> F_theta beside F_psi)",
+        (("num_action_samples", 10),),
+    ),
+    "quadcopter-mirror": Case(
+        "quadcopter",
+        "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_theta}(z, dz, theta, dtheta, dx, pi_{T}), pi_{F_phi}(z, dz, phi, dphi, dy, theta, dtheta, dx, pi_{F_theta})]",
+        None,
+        "the Pareto tree with F_phi and F_theta swapped; ties it as the certified optimum",
+        (("num_action_samples", 10),),
+    ),
+    "quadcopter-mcts": Case(
+        "quadcopter",
+        "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi, F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx)]",
+        None,
+        "paper table V row MCTS: 3 inputs on the 8-D node",
+        (("num_action_samples", 10),),
+    ),
+    "quadcopter-heuristic": Case(
+        "quadcopter",
+        "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]",
+        None,
+        "samples 10 per input (SPEC: DP may use 10); the paper's 9534 s is its GA tree",
+        (("num_action_samples", 10),),
+    ),
 }
 
 
@@ -100,7 +155,9 @@ def probe(system, tree, settings: Settings, iters: int, max_memory: int, seed: i
             scale = G_full / float(np.prod(coarse))
         node_settings = settings.replace(num_points=tuple(int(p) for p in points), max_iter=iters)
         if scale != 1.0:
-            descendants = [_stand_in(system, d_node, node_settings) for d_node in node.postorder() if d_node is not node]
+            descendants = [
+                _stand_in(system, d_node, node_settings) for d_node in node.postorder() if d_node is not node
+            ]
         else:
             descendants = [done[id(c)] for c in node.postorder() if c is not node]
         t0 = time.perf_counter()
@@ -117,7 +174,11 @@ def probe(system, tree, settings: Settings, iters: int, max_memory: int, seed: i
         per_iter = wall / run.iteration
         rows.append(
             {
-                "node": "pi_{" + ", ".join(system.input_names[j] for j in node.inputs) + "}(" + ", ".join(system.state_names[i] for i in dims) + ")",
+                "node": "pi_{"
+                + ", ".join(system.input_names[j] for j in node.inputs)
+                + "}("
+                + ", ".join(system.state_names[i] for i in dims)
+                + ")",
                 "grid_points": G_full,
                 "samples": samples,
                 "probe_grid": int(np.prod(points[dims])),
@@ -153,7 +214,13 @@ def run_full(system, tree, settings: Settings, workers: int, seed: int = 0) -> d
     policy = solve(system, tree, settings, seed=seed, workers=workers)
     wall, (own1, kids1) = time.perf_counter() - t0, _cpu_seconds()
     cpu = {"cpu": own1 - own0 + kids1 - kids0, "cpu_workers": kids1 - kids0}
-    return {"wall": wall, **cpu, "load": os.getloadavg()[0], "nodes": policy.summary(), "parameters": policy.num_parameters}
+    return {
+        "wall": wall,
+        **cpu,
+        "load": os.getloadavg()[0],
+        "nodes": policy.summary(),
+        "parameters": policy.num_parameters,
+    }
 
 
 def _parse_value(text: str):
@@ -180,9 +247,15 @@ def _measure_child(system, tree, settings: Settings, pipe) -> None:
     try:
         policy = solve(system, tree, settings, seed=0)
         c1 = os.times()
-        pipe.send({"wall": time.perf_counter() - t0, "cpu": c1.user + c1.system - c0.user - c0.system,
-                   "peak_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
-                   "nodes": policy.summary(), "parameters": policy.num_parameters})
+        pipe.send(
+            {
+                "wall": time.perf_counter() - t0,
+                "cpu": c1.user + c1.system - c0.user - c0.system,
+                "peak_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                "nodes": policy.summary(),
+                "parameters": policy.num_parameters,
+            }
+        )
     except Exception as exc:  # noqa: BLE001 - reported to the parent as the case's outcome
         pipe.send({"error": f"{type(exc).__name__}: {exc}"})
 
@@ -211,20 +284,41 @@ def _print_nodes(nodes) -> None:
         extra = ""
         if row.get("policy_change") is not None and row.get("value_residual") is not None:
             extra = f", change {row['policy_change']:.2g}, residual {row['value_residual']:.2g}"
-        print(f"     {row['inputs']}({', '.join(row['states'])}): G={row['grid_points']:,}, {row['iterations']} it, {row['sweeps']} sweeps, {row['seconds']:.2f} s, {state}{extra}")
+        print(
+            f"     {row['inputs']}({', '.join(row['states'])}): G={row['grid_points']:,}, {row['iterations']} it, {row['sweeps']} sweeps, {row['seconds']:.2f} s, {state}{extra}"
+        )
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
-    parser.add_argument("--set", nargs="+", metavar="KEY=VALUE", help="settings of the semi-Lagrangian runs (e.g. num_points=5 h_max=0.05)")
-    parser.add_argument("--variants", nargs="+", metavar="KEY=VALUE", default=[],
-                        help="extra semi-Lagrangian runs, each with these changes (e.g. evaluation=jacobi improvement=random interpolation=simplex)")
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        metavar="KEY=VALUE",
+        help="settings of the semi-Lagrangian runs (e.g. num_points=5 h_max=0.05)",
+    )
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        metavar="KEY=VALUE",
+        default=[],
+        help="extra semi-Lagrangian runs, each with these changes (e.g. evaluation=jacobi improvement=random interpolation=simplex)",
+    )
     parser.add_argument("--no-new", action="store_true", help="skip the semi-Lagrangian solver")
     parser.add_argument("--no-paper", action="store_true", help="skip the paper scheme (its probe and full run)")
-    parser.add_argument("--probe-iters", type=int, default=20, help="iterations per node in the paper scheme's probe (default 20)")
-    parser.add_argument("--budget", type=float, default=300.0, help="run the paper scheme's full solve when its projection is below this many seconds")
-    parser.add_argument("--max-memory", type=float, default=4.0, help="GiB per node before the paper probe uses a coarser grid")
+    parser.add_argument(
+        "--probe-iters", type=int, default=20, help="iterations per node in the paper scheme's probe (default 20)"
+    )
+    parser.add_argument(
+        "--budget",
+        type=float,
+        default=300.0,
+        help="run the paper scheme's full solve when its projection is below this many seconds",
+    )
+    parser.add_argument(
+        "--max-memory", type=float, default=4.0, help="GiB per node before the paper probe uses a coarser grid"
+    )
     parser.add_argument("--workers", type=int, default=1, help="worker processes of the paper scheme's full solve")
     parser.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     parser.add_argument("--no-full", action="store_true", help="probe only (paper scheme)")
@@ -248,33 +342,45 @@ def main(argv=None) -> int:
                     print(f"   {label}: {got['error']}", flush=True)
                     continue
                 ratio = f", {case.paper_seconds / got['wall']:.1f}x the paper's GPU speed" if case.paper_seconds else ""
-                print(f"   {label} {common or ''}: {got['wall']:.2f} s wall, {got['cpu']:.2f} s CPU, peak {got['peak_bytes'] / 2**30:.2f} GiB "
-                      f"(load {got['load']:.2f}); paper GPU: {case.paper_seconds} s{ratio}", flush=True)
+                print(
+                    f"   {label} {common or ''}: {got['wall']:.2f} s wall, {got['cpu']:.2f} s CPU, peak {got['peak_bytes'] / 2**30:.2f} GiB "
+                    f"(load {got['load']:.2f}); paper GPU: {case.paper_seconds} s{ratio}",
+                    flush=True,
+                )
                 _print_nodes(got["nodes"])
             entry["semi_lagrangian"] = runs
         if args.no_paper:
             results[name] = entry
             continue
         settings = Settings.for_system(system, dtype=args.dtype, method="paper", **dict(case.options))
-        print(f"   paper scheme: {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.max_policy_iter}, gtol {settings.gtol}")
+        print(
+            f"   paper scheme: {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.max_policy_iter}, gtol {settings.gtol}"
+        )
         rows = probe(system, tree, settings, args.probe_iters, int(args.max_memory * 2**30))
         for r in rows:
             coarse = "" if r["probe_grid"] == r["grid_points"] else f" (probed on {r['probe_grid']} points, scaled)"
-            print(f"   {r['node']}: G={r['grid_points']:,} x {r['samples']} samples, {r['sweeps_per_iter']:.1f} sweeps/iter, {1e3 * r['seconds_per_iter']:.2f} ms/iter -> {r['projected_seconds']:.1f} s projected{coarse}", flush=True)
+            print(
+                f"   {r['node']}: G={r['grid_points']:,} x {r['samples']} samples, {r['sweeps_per_iter']:.1f} sweeps/iter, {1e3 * r['seconds_per_iter']:.2f} ms/iter -> {r['projected_seconds']:.1f} s projected{coarse}",
+                flush=True,
+            )
         projected = sum(r["projected_seconds"] for r in rows)
         entry.update({"projected_seconds": projected, "probe": rows})
         if not args.no_full and projected <= args.budget:
             full = run_full(system, tree, settings, args.workers)
             entry["measured"] = full
             ratio = f", {case.paper_seconds / full['wall']:.2f}x the paper's GPU speed" if case.paper_seconds else ""
-            print(f"   paper scheme measured: {full['wall']:.2f} s wall, {full['cpu']:.2f} s CPU with the workers' (workers={args.workers}, load {full['load']:.2f}); paper GPU: {case.paper_seconds} s{ratio}")
+            print(
+                f"   paper scheme measured: {full['wall']:.2f} s wall, {full['cpu']:.2f} s CPU with the workers' (workers={args.workers}, load {full['load']:.2f}); paper GPU: {case.paper_seconds} s{ratio}"
+            )
             _print_nodes(full["nodes"])
             new = entry.get("semi_lagrangian", {}).get("semi_lagrangian", {})
             if "wall" in new:
                 print(f"   semi-Lagrangian / paper scheme, same run: {new['wall'] / full['wall']:.3f} of the wall time")
         else:
             hours = projected / 3600
-            print(f"   paper scheme projected: {projected:.1f} s ({hours:.2f} h) on this CPU; paper GPU: {case.paper_seconds} s; full run skipped (budget {args.budget:.0f} s)")
+            print(
+                f"   paper scheme projected: {projected:.1f} s ({hours:.2f} h) on this CPU; paper GPU: {case.paper_seconds} s; full run skipped (budget {args.budget:.0f} s)"
+            )
         results[name] = entry
     if args.json:
         with open(args.json, "w") as handle:

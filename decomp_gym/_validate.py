@@ -35,7 +35,12 @@ def is_int(value, *, integral_float: bool = False) -> bool:
         return False
     if isinstance(value, (int, np.integer)):
         return True
-    return integral_float and isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()
+    return (
+        integral_float
+        and isinstance(value, (float, np.floating))
+        and math.isfinite(value)
+        and float(value).is_integer()
+    )
 
 
 def _integer_rule(minimum: int | None) -> str:
@@ -46,7 +51,9 @@ def _integer_rule(minimum: int | None) -> str:
     return "an integer" if minimum is None else f"an integer >= {minimum}"
 
 
-def check_int(name: str, value, *, minimum: int | None = None, integral_float: bool = False, rule: str | None = None) -> int:
+def check_int(
+    name: str, value, *, minimum: int | None = None, integral_float: bool = False, rule: str | None = None
+) -> int:
     """``value`` as an ``int``, or ``ValueError("{name} must be {rule}, got {value!r}")``.
 
     Parameters
@@ -71,7 +78,15 @@ def check_int(name: str, value, *, minimum: int | None = None, integral_float: b
     return int(value)
 
 
-def check_number(name: str, value, *, minimum: float | None = None, maximum: float | None = None, open_minimum: bool = False, rule: str | None = None) -> float:
+def check_number(
+    name: str,
+    value,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    open_minimum: bool = False,
+    rule: str | None = None,
+) -> float:
     """``value`` as a finite ``float`` within ``[minimum, maximum]`` (``(minimum, maximum]`` with ``open_minimum``).
 
     Raises

@@ -18,7 +18,27 @@ import numpy as np
 from ._validate import check_int, check_rng, is_int
 from .tree import InputTree, Node
 
-__all__ = ["TreeBlock", "build_tree", "count", "count_by_groups", "count_terms", "enumerate_all", "enumerate_blocks", "leaf_groups", "partitions_count", "prufer_to_parents", "random_labels", "random_partition", "random_shape", "sample_uniform", "set_partitions", "state_assignments", "structures", "surjections", "tree_shapes"]
+__all__ = [
+    "TreeBlock",
+    "build_tree",
+    "count",
+    "count_by_groups",
+    "count_terms",
+    "enumerate_all",
+    "enumerate_blocks",
+    "leaf_groups",
+    "partitions_count",
+    "prufer_to_parents",
+    "random_labels",
+    "random_partition",
+    "random_shape",
+    "sample_uniform",
+    "set_partitions",
+    "state_assignments",
+    "structures",
+    "surjections",
+    "tree_shapes",
+]
 
 
 def _check_sizes(n: int, m: int) -> tuple[int, int]:
@@ -51,7 +71,11 @@ def partitions_count(m: int, r: int) -> int:
 def count_terms(n: int, m: int) -> dict[tuple[int, int], int]:
     """Trees with ``r`` groups and ``k`` leaves, keyed by ``(r, k)``, for ``r = 2..m``."""
     n, m = _check_sizes(n, m)
-    return {(r, k): partitions_count(m, r) * structures(r, k) * state_assignments(n, r, k) for r in range(2, m + 1) for k in range(1, r + 1)}
+    return {
+        (r, k): partitions_count(m, r) * structures(r, k) * state_assignments(n, r, k)
+        for r in range(2, m + 1)
+        for k in range(1, r + 1)
+    }
 
 
 def count_by_groups(n: int, m: int) -> dict[int, int]:

@@ -20,11 +20,11 @@ import json
 import math
 import os
 import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Callable, Mapping, Sequence
-import warnings
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -189,7 +189,9 @@ def task_masks(task, n: int) -> tuple[Shape, np.ndarray, np.ndarray]:
     return Shape.of(groups, parents), labels, np.stack([(labels == g) @ weights for g in range(r)], axis=1)
 
 
-def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = math.inf, prune: bool = True, chunk: int = 8192):
+def _score_task(
+    task, top_k: int, bound: float = math.inf, exact_comp: float = math.inf, prune: bool = True, chunk: int = 8192
+):
     """Score one (partition, shape) task.
 
     With ``prune``, a tree is scored only if it could still matter: its fitness lower bound
@@ -234,8 +236,16 @@ def _score_task(task, top_k: int, bound: float = math.inf, exact_comp: float = m
         stable = np.isfinite(err)
         unstable += int((~stable).sum())
 
-        def candidate(i: int) -> Candidate:
-            return (float(fitness[i]), float(f_err[i]), float(f_comp[i]), float(err[i]), groups, parents, tuple(block[i].tolist()))
+        def candidate(i: int, fitness=fitness, f_err=f_err, f_comp=f_comp, err=err, block=block) -> Candidate:
+            return (
+                float(fitness[i]),
+                float(f_err[i]),
+                float(f_comp[i]),
+                float(err[i]),
+                groups,
+                parents,
+                tuple(block[i].tolist()),
+            )
 
         pick = np.argsort(fitness, kind="stable")[:top_k]
         for i in pick.tolist():
@@ -317,7 +327,21 @@ def fingerprint(system: ControlProblem) -> str:
     """
     digest = hashlib.sha256()
     digest.update(repr((FILE_FORMAT, system.name, system.state_names, system.input_names)).encode())
-    for name in ("goal", "u0", "Q", "R", "gamma", "dt", "state_bounds", "limits", "lims", "num_points", "num_action_samples", "max_iter", "max_policy_iter"):
+    for name in (
+        "goal",
+        "u0",
+        "Q",
+        "R",
+        "gamma",
+        "dt",
+        "state_bounds",
+        "limits",
+        "lims",
+        "num_points",
+        "num_action_samples",
+        "max_iter",
+        "max_policy_iter",
+    ):
         digest.update(name.encode())
         digest.update(np.ascontiguousarray(getattr(system, name), dtype=np.float64).tobytes())
     digest.update(repr([(t[1], t[2]) for t in plan(system)]).encode())
@@ -330,13 +354,13 @@ def exhaustive(
     workers: int | None = None,
     prune: bool = True,
     progress: Callable[[int, int], None] | None = None,
-    checkpoint: Callable[["ExhaustiveResult"], None] | None = None,
+    checkpoint: Callable[[ExhaustiveResult], None] | None = None,
     checkpoint_seconds: float = 30.0,
     *,
     backend: str = "local",
     address: str | None = None,
     shard: tuple[int, int] | None = None,
-    resume: "ExhaustiveResult | None" = None,
+    resume: ExhaustiveResult | None = None,
 ) -> ExhaustiveResult:
     """Search every decomposition of ``system``; return the certified best ``top`` and the Pareto set.
 
@@ -430,7 +454,16 @@ def exhaustive(
 
     if not todo:
         return snapshot()
-    jobs = map_blocks(_score_task, [tasks[i] for i in todo], args=bounds, backend=backend, address=address, workers=workers, initializer=_init_worker, initargs=(system,))
+    jobs = map_blocks(
+        _score_task,
+        [tasks[i] for i in todo],
+        args=bounds,
+        backend=backend,
+        address=address,
+        workers=workers,
+        initializer=_init_worker,
+        initargs=(system,),
+    )
     try:
         with contextlib.closing(jobs):
             for position, block in jobs:
@@ -458,13 +491,17 @@ def _tighten(running: dict, block: Block, top: int, floor: float) -> None:
     running["exact"] = min([running["exact"], *exact])
 
 
-def _check_same_search(part: "ExhaustiveResult", ident: str, top: int, shard, what: str) -> None:
+def _check_same_search(part: ExhaustiveResult, ident: str, top: int, shard, what: str) -> None:
     if part.fingerprint != ident:
-        raise ValueError(f"cannot {what}: the part is of another system or settings ({part.system}, fingerprint {part.fingerprint} != {ident})")
+        raise ValueError(
+            f"cannot {what}: the part is of another system or settings ({part.system}, fingerprint {part.fingerprint} != {ident})"
+        )
     if part.top_k != top:
         raise ValueError(f"cannot {what}: the part kept the best {part.top_k} trees, this search keeps {top}")
     if part.shard != shard:
-        raise ValueError(f"cannot {what}: the part is shard {_shard_text(part.shard)}, this search is shard {_shard_text(shard)}")
+        raise ValueError(
+            f"cannot {what}: the part is shard {_shard_text(part.shard)}, this search is shard {_shard_text(shard)}"
+        )
 
 
 def _shard_text(shard) -> str:
@@ -533,7 +570,9 @@ def merge(parts: Sequence[ExhaustiveResult], system: ControlProblem) -> Exhausti
     seen: dict[int, int] = {}
     for number, part in enumerate(parts, 1):
         if part.fingerprint != ident:
-            raise ValueError(f"part {number} is of another system or settings than {system.name!r} (fingerprint {part.fingerprint} != {ident})")
+            raise ValueError(
+                f"part {number} is of another system or settings than {system.name!r} (fingerprint {part.fingerprint} != {ident})"
+            )
         if part.top_k != parts[0].top_k:
             raise ValueError(f"part {number} kept the best {part.top_k} trees, part 1 kept {parts[0].top_k}")
         shard = part.shard or (1, 1)
@@ -544,7 +583,9 @@ def merge(parts: Sequence[ExhaustiveResult], system: ControlProblem) -> Exhausti
             raise ValueError(f"shard {shard[0]}/{k} is given twice (parts {seen[shard[0]]} and {number})")
         seen[shard[0]] = number
         if not part.complete:
-            raise ValueError(f"part {number} (shard {shard[0]}/{k}) is incomplete: {part.count:,} of {part.total:,} trees; finish it with --resume")
+            raise ValueError(
+                f"part {number} (shard {shard[0]}/{k}) is incomplete: {part.count:,} of {part.total:,} trees; finish it with --resume"
+            )
     missing = sorted(set(range(1, k + 1)) - set(seen))
     if missing:
         raise ValueError(f"shards {', '.join(f'{i}/{k}' for i in missing)} are missing")
@@ -568,12 +609,28 @@ def _number(value: float):
 
 def _encode(cand: Candidate) -> list:
     fitness, f_err, f_comp, err, groups, parents, labels = cand
-    return [_number(fitness), _number(f_err), _number(f_comp), _number(err), [list(g) for g in groups], list(parents), list(labels)]
+    return [
+        _number(fitness),
+        _number(f_err),
+        _number(f_comp),
+        _number(err),
+        [list(g) for g in groups],
+        list(parents),
+        list(labels),
+    ]
 
 
 def _decode(item: list) -> Candidate:
     fitness, f_err, f_comp, err, groups, parents, labels = item
-    return (float(fitness), float(f_err), float(f_comp), float(err), tuple(tuple(int(v) for v in g) for g in groups), tuple(int(p) for p in parents), tuple(int(v) for v in labels))
+    return (
+        float(fitness),
+        float(f_err),
+        float(f_comp),
+        float(err),
+        tuple(tuple(int(v) for v in g) for g in groups),
+        tuple(int(p) for p in parents),
+        tuple(int(v) for v in labels),
+    )
 
 
 def to_file(result: ExhaustiveResult, names) -> dict:
@@ -581,9 +638,22 @@ def to_file(result: ExhaustiveResult, names) -> dict:
 
     Floats are written exactly (shortest repr); non-finite ones as strings (``"inf"``).
     """
-    blocks = {str(i): [b[0], b[1], b[2], [_encode(c) for c in b[3]], [_encode(c) for c in b[4]]] for i, b in result.blocks.items()}
-    extra = {"format": FILE_FORMAT, "fingerprint": result.fingerprint, "top_k": result.top_k, "num_blocks": result.num_blocks}
-    return {**result.as_dict(names), **extra, "shard": None if result.shard is None else list(result.shard), "blocks": blocks}
+    blocks = {
+        str(i): [b[0], b[1], b[2], [_encode(c) for c in b[3]], [_encode(c) for c in b[4]]]
+        for i, b in result.blocks.items()
+    }
+    extra = {
+        "format": FILE_FORMAT,
+        "fingerprint": result.fingerprint,
+        "top_k": result.top_k,
+        "num_blocks": result.num_blocks,
+    }
+    return {
+        **result.as_dict(names),
+        **extra,
+        "shard": None if result.shard is None else list(result.shard),
+        "blocks": blocks,
+    }
 
 
 def from_file(data: Mapping, system: ControlProblem, where: str = "the file") -> ExhaustiveResult:
@@ -595,14 +665,19 @@ def from_file(data: Mapping, system: ControlProblem, where: str = "the file") ->
         If ``data`` is not such an object, or is of another system or version of the search.
     """
     if not isinstance(data, Mapping) or data.get("format") != FILE_FORMAT:
-        raise ValueError(f"{where} is not an exhaustive result file (no \"format\": \"{FILE_FORMAT}\")")
+        raise ValueError(f'{where} is not an exhaustive result file (no "format": "{FILE_FORMAT}")')
     if data.get("fingerprint") != fingerprint(system):
-        raise ValueError(f"{where} is of another system or settings than {system.name!r} (its system: {data.get('system')!r})")
+        raise ValueError(
+            f"{where} is of another system or settings than {system.name!r} (its system: {data.get('system')!r})"
+        )
     try:
         tasks = plan(system)
         shard = None if data["shard"] is None else _check_shard(tuple(data["shard"]))
         wanted = range(len(tasks)) if shard is None else shard_indices(tasks, shard)
-        blocks = {int(i): (int(b[0]), int(b[1]), int(b[2]), [_decode(c) for c in b[3]], [_decode(c) for c in b[4]]) for i, b in data["blocks"].items()}
+        blocks = {
+            int(i): (int(b[0]), int(b[1]), int(b[2]), [_decode(c) for c in b[3]], [_decode(c) for c in b[4]])
+            for i, b in data["blocks"].items()
+        }
         top = int(data["top_k"])
         seconds = float(data["seconds"])
     except (KeyError, TypeError, ValueError, IndexError) as exc:

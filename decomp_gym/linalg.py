@@ -15,7 +15,16 @@ import scipy.linalg
 
 from ._kernels.care import care_gains
 
-__all__ = ["CARE_RESIDUAL_TOL", "RESIDUAL_TOL", "care", "care_batch", "care_gain_batch", "lyapunov_batch", "reachable_from_inputs", "sylvester_batch"]
+__all__ = [
+    "CARE_RESIDUAL_TOL",
+    "RESIDUAL_TOL",
+    "care",
+    "care_batch",
+    "care_gain_batch",
+    "lyapunov_batch",
+    "reachable_from_inputs",
+    "sylvester_batch",
+]
 
 RESIDUAL_TOL = 1e-9
 # Riccati residuals of ill-conditioned but sound sub-problems reach 1e-5 relative; garbage is near 1.
@@ -120,7 +129,9 @@ def _lyapunov_scipy(A: np.ndarray, W: np.ndarray, tol: float) -> tuple[np.ndarra
     return (X if good else np.full_like(A, np.nan)), good
 
 
-def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = CARE_RESIDUAL_TOL, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def care_batch(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = CARE_RESIDUAL_TOL, slow_pole: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
     """Stabilising solutions of ``A'P + PA - P B R^-1 B' P + Q = 0`` for stacks.
 
     The structure-preserving doubling algorithm (SDA) solves the whole stack at once. It converges
@@ -169,7 +180,9 @@ def care_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: 
     return P, ok
 
 
-def _care_sda(A: np.ndarray, G: np.ndarray, H: np.ndarray, slow_pole: float = 0.5, max_iter: int = 60) -> tuple[np.ndarray, np.ndarray]:
+def _care_sda(
+    A: np.ndarray, G: np.ndarray, H: np.ndarray, slow_pole: float = 0.5, max_iter: int = 60
+) -> tuple[np.ndarray, np.ndarray]:
     """Doubling for ``A'X + XA - XGX + H = 0`` after a Cayley transform with shift ``gamma``.
 
     With ``A_g = A - gamma I`` and ``W = A_g + G A_g^-T H``, the symplectic pencil starts at
@@ -199,7 +212,9 @@ def _care_sda(A: np.ndarray, G: np.ndarray, H: np.ndarray, slow_pole: float = 0.
         E = EM @ E
         change = np.abs(H_next - Hk).max(axis=(1, 2))
         Hk = H_next
-        done = np.isfinite(change) & (change <= 1e-14 * np.abs(Hk).max(axis=(1, 2))) & (np.abs(E).max(axis=(1, 2)) < 1e-8)
+        done = (
+            np.isfinite(change) & (change <= 1e-14 * np.abs(Hk).max(axis=(1, 2))) & (np.abs(E).max(axis=(1, 2)) < 1e-8)
+        )
         dead = ~np.isfinite(change)
         if done.any():
             converged[active[done]] = True
@@ -266,7 +281,9 @@ def _care_scipy(A, B, Q, R, tol) -> tuple[np.ndarray, bool]:
 
 def care(A, B, Q, R) -> tuple[np.ndarray, bool]:
     """Stabilising CARE solution for one problem (scipy), with a success flag."""
-    return _care_scipy(np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float), np.asarray(R, float), CARE_RESIDUAL_TOL)
+    return _care_scipy(
+        np.asarray(A, float), np.asarray(B, float), np.asarray(Q, float), np.asarray(R, float), CARE_RESIDUAL_TOL
+    )
 
 
 def reachable_from_inputs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -293,7 +310,9 @@ def reachable_from_inputs(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return reach
 
 
-def sylvester_batch(F: np.ndarray, G: np.ndarray, C: np.ndarray, tol: float = RESIDUAL_TOL) -> tuple[np.ndarray, np.ndarray]:
+def sylvester_batch(
+    F: np.ndarray, G: np.ndarray, C: np.ndarray, tol: float = RESIDUAL_TOL
+) -> tuple[np.ndarray, np.ndarray]:
     """Solve ``F X + X G = C`` for stacks ``F`` (B, p, p), ``G`` (B, q, q), ``C`` (B, p, q).
 
     Solved through the Kronecker form (``p q`` unknowns), with a residual check.
@@ -305,14 +324,21 @@ def sylvester_batch(F: np.ndarray, G: np.ndarray, C: np.ndarray, tol: float = RE
     """
     count, p, q = C.shape
     eye_p, eye_q = np.eye(p), np.eye(q)
-    L = F[:, :, None, :, None] * eye_q[None, None, :, None, :] + eye_p[None, :, None, :, None] * np.swapaxes(G, 1, 2)[:, None, :, None, :]
+    L = (
+        F[:, :, None, :, None] * eye_q[None, None, :, None, :]
+        + eye_p[None, :, None, :, None] * np.swapaxes(G, 1, 2)[:, None, :, None, :]
+    )
     with np.errstate(all="ignore"):
         try:
             X = np.linalg.solve(L.reshape(count, p * q, p * q), C.reshape(count, p * q, 1)).reshape(count, p, q)
         except np.linalg.LinAlgError:
-            X = np.stack([_solve_or_nan(L[b].reshape(p * q, p * q), C[b].reshape(p * q)) for b in range(count)]).reshape(count, p, q)
+            X = np.stack(
+                [_solve_or_nan(L[b].reshape(p * q, p * q), C[b].reshape(p * q)) for b in range(count)]
+            ).reshape(count, p, q)
         resid = np.abs(F @ X + X @ G - C).max(axis=(1, 2))
-        scale = (np.abs(F).max(axis=(1, 2)) + np.abs(G).max(axis=(1, 2))) * np.abs(X).max(axis=(1, 2)) + np.abs(C).max(axis=(1, 2))
+        scale = (np.abs(F).max(axis=(1, 2)) + np.abs(G).max(axis=(1, 2))) * np.abs(X).max(axis=(1, 2)) + np.abs(C).max(
+            axis=(1, 2)
+        )
         ok = np.isfinite(resid) & (resid <= tol * np.maximum(scale, 1e-300))
     return X, ok
 
@@ -324,7 +350,9 @@ def _solve_or_nan(L: np.ndarray, c: np.ndarray) -> np.ndarray:
         return np.full_like(c, np.nan)
 
 
-def care_gain_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def care_gain_batch(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
     """Optimal gains ``K = R^-1 B' P`` of stabilising CARE solutions, solved on the reachable part.
 
     The compiled kernel :func:`~decomp_gym.kernels.care_gains` solves each item; the items it cannot
@@ -349,13 +377,17 @@ def care_gain_batch(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, 
         care_gains(A, B, Q, Rinv, float(slow_pole), CARE_RESIDUAL_TOL, K, status)
     retry = np.flatnonzero(status < 0)
     if retry.size:
-        K[retry], solved = _care_gain_reduced(A[retry], B[retry], Q[retry], np.broadcast_to(R, (count, p, p))[retry], slow_pole)
+        K[retry], solved = _care_gain_reduced(
+            A[retry], B[retry], Q[retry], np.broadcast_to(R, (count, p, p))[retry], slow_pole
+        )
         status[retry] = solved
     K[status != 1] = 0.0
     return K, status == 1
 
 
-def _care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def _care_gain_reduced(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, slow_pole: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`care_gain_batch`'s reduction in batched numpy, for the items its kernel could not certify.
 
     With the states the inputs reach first (:func:`reachable_from_inputs`), ``A = [[A11, A12],
@@ -395,7 +427,9 @@ def _care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarra
             Kp[:, :, :d] = RB @ P11
             if d < n:
                 closed = Ap[:, :d, :d] - B1 @ Kp[:, :, :d]
-                P12, fine = sylvester_batch(np.swapaxes(closed, 1, 2), Ap[:, d:, d:], -(P11 @ Ap[:, :d, d:] + Qp[:, :d, d:]))
+                P12, fine = sylvester_batch(
+                    np.swapaxes(closed, 1, 2), Ap[:, d:, d:], -(P11 @ Ap[:, :d, d:] + Qp[:, :d, d:])
+                )
                 Kp[:, :, d:] = RB @ np.where(fine[:, None, None], P12, 0.0)
                 retry[idx[good & ~fine]] = True
                 good &= fine
@@ -405,6 +439,8 @@ def _care_gain_reduced(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarra
     if retry.any():
         idx = np.flatnonzero(retry)
         P, solved = care_batch(A[idx], B[idx], Q[idx], R[idx], slow_pole=slow_pole)
-        K[idx] = np.where(solved[:, None, None], Rinv[idx] @ np.swapaxes(B[idx], 1, 2) @ np.where(solved[:, None, None], P, 0.0), 0.0)
+        K[idx] = np.where(
+            solved[:, None, None], Rinv[idx] @ np.swapaxes(B[idx], 1, 2) @ np.where(solved[:, None, None], P, 0.0), 0.0
+        )
         ok[idx] = solved
     return K, ok

@@ -122,7 +122,9 @@ def _flatten(tree: InputTree) -> _Flat:
     for v, node in enumerate(nodes):
         for child in node.children:
             parents[index[id(child)]] = v
-    return _Flat(tree.n, tree.m, tuple(node.inputs for node in nodes), tuple(node.states for node in nodes), tuple(parents))
+    return _Flat(
+        tree.n, tree.m, tuple(node.inputs for node in nodes), tuple(node.states for node in nodes), tuple(parents)
+    )
 
 
 def _pick(rng: np.random.Generator, items: Sequence):
@@ -390,7 +392,9 @@ def couple(tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] | 
         j, k = _check_pair(tree, inputs)
     a, b = flat.node_of_input(j), flat.node_of_input(k)
     if a == b:
-        raise ValueError(f"inputs {j} and {k} are in the same node; couple needs inputs in different nodes (use decouple)")
+        raise ValueError(
+            f"inputs {j} and {k} are in the same node; couple needs inputs in different nodes (use decouple)"
+        )
     outcomes = _couple_outcomes(flat, a, b)
     if not outcomes:
         return tree
@@ -437,7 +441,9 @@ def _sides_valid(side_states, side_children) -> bool:
     return all(any(s == side for s in side_states) or any(c == side for c in side_children) for side in (False, True))
 
 
-def decouple(tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] | None = None, max_tries: int = 64) -> InputTree:
+def decouple(
+    tree: InputTree, rng: np.random.Generator, inputs: tuple[int, int] | None = None, max_tries: int = 64
+) -> InputTree:
     """Mutation (v): split the node of two inputs into two sibling nodes that separate them.
 
     The node's other inputs, its own states and its children are each sent to one of the two new

@@ -21,8 +21,9 @@ import socket
 import subprocess
 import sys
 import uuid
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 from ._workers import stop_pool, worker_pool
 
@@ -74,7 +75,9 @@ def _probe(address: str, timeout: float) -> None:
         with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=timeout):
             pass
     except OSError as exc:
-        raise BackendError(f"cannot reach a Ray cluster at {address} ({exc}); start one with `ray start --head` or pass another --address") from None
+        raise BackendError(
+            f"cannot reach a Ray cluster at {address} ({exc}); start one with `ray start --head` or pass another --address"
+        ) from None
 
 
 _JOIN = "import sys, ray; ray.init(address=sys.argv[1], log_to_driver=False, configure_logging=False); ray.shutdown()"
@@ -91,7 +94,9 @@ def _try_join(address: str, timeout: float) -> None:
     except subprocess.TimeoutExpired:
         raise BackendError(f"no Ray cluster answered at {address} within {timeout:g} s") from None
     if done.returncode != 0:
-        lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith((" ", "Traceback", "["))]
+        lines = [
+            line for line in done.stderr.splitlines() if line.strip() and not line.startswith((" ", "Traceback", "["))
+        ]
         reason = lines[-1] if lines else f"exit status {done.returncode}"
         raise BackendError(f"cannot join the Ray cluster at {address}: {reason}")
 

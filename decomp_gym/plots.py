@@ -27,7 +27,14 @@ def _pyplot():
     return plt
 
 
-def plot_trajectories(trajectories: Mapping[str, Trajectory] | list, system: ControlProblem, path=None, *, states=None, title: str | None = None):
+def plot_trajectories(
+    trajectories: Mapping[str, Trajectory] | list,
+    system: ControlProblem,
+    path=None,
+    *,
+    states=None,
+    title: str | None = None,
+):
     """State trajectories against time, one panel per state, one line per run (panel (b) of the paper's figures).
 
     Parameters
@@ -47,7 +54,11 @@ def plot_trajectories(trajectories: Mapping[str, Trajectory] | list, system: Con
     plt = _pyplot()
     if not isinstance(trajectories, Mapping):
         trajectories = {f"run {i}": t for i, t in enumerate(trajectories)}
-    chosen = list(range(system.n)) if states is None else [system.state_index(s) if isinstance(s, str) else int(s) for s in states]
+    chosen = (
+        list(range(system.n))
+        if states is None
+        else [system.state_index(s) if isinstance(s, str) else int(s) for s in states]
+    )
     cols = min(4, len(chosen))
     rows = int(np.ceil(len(chosen) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
@@ -92,7 +103,15 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
             raise ValueError("plot_basin needs a 2-D slice from basin_slice")
         i, j, vi, vj = res.axes
         grid = res.success.reshape(len(vi), len(vj)).astype(float)
-        ax.imshow(grid.T, origin="lower", extent=(vi[0], vi[-1], vj[0], vj[-1]), aspect="auto", cmap="Greens", vmin=0, vmax=1.3)
+        ax.imshow(
+            grid.T,
+            origin="lower",
+            extent=(vi[0], vi[-1], vj[0], vj[-1]),
+            aspect="auto",
+            cmap="Greens",
+            vmin=0,
+            vmax=1.3,
+        )
         ax.plot(system.goal[i], system.goal[j], "r+", ms=10)
         ax.set_xlabel(system.state_names[i])
         ax.set_ylabel(system.state_names[j])
@@ -152,11 +171,30 @@ def _draw_tree_on(ax, system, tree: InputTree, title: str | None) -> None:
 
     for root in tree.roots:
         edges(root, (root_x, 0.0))
-    ax.text(root_x, 0.0, "root", ha="center", va="center", fontsize=9, bbox=dict(boxstyle="round,pad=0.4", fc="0.9", ec="0.3", ls="--"), zorder=2)
+    ax.text(
+        root_x,
+        0.0,
+        "root",
+        ha="center",
+        va="center",
+        fontsize=9,
+        bbox=dict(boxstyle="round,pad=0.4", fc="0.9", ec="0.3", ls="--"),
+        zorder=2,
+    )
     for root in tree.roots:
         for node in root.preorder():
             x, d = pos[id(node)]
-            ax.text(x, -d, _node_label(system, node), ha="center", va="center", fontsize=8, family="monospace", bbox=box, zorder=2)
+            ax.text(
+                x,
+                -d,
+                _node_label(system, node),
+                ha="center",
+                va="center",
+                fontsize=8,
+                family="monospace",
+                bbox=box,
+                zorder=2,
+            )
     ax.set_xlim(-0.7, width - 0.3)
     ax.set_ylim(-depth - 0.6, 0.6)
     ax.axis("off")
@@ -217,7 +255,13 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
 
 
 def plot_learning_curve(
-    returns: Sequence[float], ends: Sequence[int], curve, path, *, title: str | None = None, optimum: float | None = None
+    returns: Sequence[float],
+    ends: Sequence[int],
+    curve,
+    path,
+    *,
+    title: str | None = None,
+    optimum: float | None = None,
 ) -> Path:
     """A training run's learning curve: episode returns against env steps, and best ``F`` against unique evaluations.
 

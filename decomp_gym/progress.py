@@ -39,11 +39,20 @@ def new_bar(total: float | None, description: str, unit: str = "it", enabled: bo
         ``unit_scale=True, dynamic_ncols=True, leave=False``.
     """
     settings = {"unit_scale": True, "dynamic_ncols": True, "leave": False, **options}
-    return _Bar(total=total, desc=description, unit=unit, file=sys.stderr, disable=None if enabled is None else not enabled, **settings)
+    return _Bar(
+        total=total,
+        desc=description,
+        unit=unit,
+        file=sys.stderr,
+        disable=None if enabled is None else not enabled,
+        **settings,
+    )
 
 
 @contextmanager
-def progress_bar(total: float | None, description: str, unit: str = "it", enabled: bool | None = True, **options) -> Iterator[_Bar]:
+def progress_bar(
+    total: float | None, description: str, unit: str = "it", enabled: bool | None = True, **options
+) -> Iterator[_Bar]:
     """:func:`new_bar` as a context manager that closes the bar."""
     bar = new_bar(total, description, unit, enabled, **options)
     try:

@@ -8,7 +8,7 @@ a single ``solve(system, tree, seed=seed, **options)`` gives, whatever the backe
 from __future__ import annotations
 
 import contextlib
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from .parallel import check_backend, map_blocks
 from .systems.problem import ControlProblem
@@ -85,7 +85,15 @@ def solve_batch(
 
     Settings.for_system(system, **options).check(system)  # bad settings fail here, not in a worker
     policies: list = [None] * len(parsed)
-    jobs = map_blocks(_solve_one, [(system, t, seed, dict(options)) for t in parsed], backend=backend, address=address, workers=workers, initializer=_init_worker, ahead=1)
+    jobs = map_blocks(
+        _solve_one,
+        [(system, t, seed, dict(options)) for t in parsed],
+        backend=backend,
+        address=address,
+        workers=workers,
+        initializer=_init_worker,
+        ahead=1,
+    )
     try:
         with contextlib.closing(jobs):
             for index, policy in jobs:

@@ -146,9 +146,13 @@ def _check_split(tree: InputTree, split: Split) -> tuple[Node, tuple[int, ...]]:
     if len(leaf.inputs) < 2:
         raise ValueError(f"leaf with inputs {list(leaf.inputs)} has a single input and cannot be split")
     if not split.group_a or not set(split.group_a) < set(leaf.inputs):
-        raise ValueError(f"group_a {list(split.group_a)} must be a non-empty proper subset of the leaf's inputs {list(leaf.inputs)}")
+        raise ValueError(
+            f"group_a {list(split.group_a)} must be a non-empty proper subset of the leaf's inputs {list(leaf.inputs)}"
+        )
     if not set(split.states_a) <= set(leaf.states):
-        raise ValueError(f"states_a {list(split.states_a)} must be a subset of the leaf's own states {list(leaf.states)}")
+        raise ValueError(
+            f"states_a {list(split.states_a)} must be a subset of the leaf's own states {list(leaf.states)}"
+        )
     return leaf, tuple(i for i in leaf.states if i not in split.states_a)
 
 
@@ -206,7 +210,9 @@ def apply_split(tree: InputTree, split: Split) -> InputTree:
     return _build_split(tree, leaf, split.group_a, split.group_b, split.states_a, states_b, split.arrangement)
 
 
-def _valid_splits(tree: InputTree) -> Iterator[tuple[Node, tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...], str]]:
+def _valid_splits(
+    tree: InputTree,
+) -> Iterator[tuple[Node, tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...], str]]:
     for leaf in tree.nodes:
         if not leaf.is_leaf or len(leaf.inputs) < 2:
             continue
@@ -358,9 +364,13 @@ def encode_split(tree: InputTree, split: Split) -> int:
     n, m = _check_sizes(tree.n, tree.m)
     leaf = _leaf_with_inputs(tree, split.leaf_inputs)
     if not split.group_a or not set(split.group_a) < set(leaf.inputs):
-        raise ValueError(f"group_a {list(split.group_a)} must be a non-empty proper subset of the leaf's inputs {list(leaf.inputs)}")
+        raise ValueError(
+            f"group_a {list(split.group_a)} must be a non-empty proper subset of the leaf's inputs {list(leaf.inputs)}"
+        )
     if not set(split.states_a) <= set(leaf.states):
-        raise ValueError(f"states_a {list(split.states_a)} must be a subset of the leaf's own states {list(leaf.states)}")
+        raise ValueError(
+            f"states_a {list(split.states_a)} must be a subset of the leaf's own states {list(leaf.states)}"
+        )
     group_a, states_a, arrangement = split.group_a, split.states_a, split.arrangement
     if leaf.inputs[0] not in group_a:
         group_a = split.group_b
@@ -450,7 +460,11 @@ def _submasks(mask: int) -> np.ndarray:
     """Every submask of ``mask`` (including 0 and ``mask``), ascending."""
     bits = np.array(_bits(mask), dtype=np.int64)
     idx = np.arange(2 ** len(bits), dtype=np.int64)
-    return np.sort(((idx[:, None] >> np.arange(len(bits))) & 1) @ (np.int64(1) << bits)) if len(bits) else np.zeros(1, np.int64)
+    return (
+        np.sort(((idx[:, None] >> np.arange(len(bits))) & 1) @ (np.int64(1) << bits))
+        if len(bits)
+        else np.zeros(1, np.int64)
+    )
 
 
 def legal_splits(tree: InputTree) -> np.ndarray:
@@ -471,7 +485,14 @@ def legal_splits(tree: InputTree) -> np.ndarray:
         s = _submasks(full_states)
         base = ((a_masks[:, None] - 1) * 2**n + s[None, :]) * 3
         has_a, has_b = s != 0, s != full_states
-        valid = np.stack([np.broadcast_to(has_a & has_b, base.shape), np.broadcast_to(has_a, base.shape), np.broadcast_to(has_b, base.shape)], axis=-1)
+        valid = np.stack(
+            [
+                np.broadcast_to(has_a & has_b, base.shape),
+                np.broadcast_to(has_a, base.shape),
+                np.broadcast_to(has_b, base.shape),
+            ],
+            axis=-1,
+        )
         parts.append((base[..., None] + np.arange(3))[valid])
     if not parts:
         return np.zeros(0, dtype=_index_dtype(n, m))

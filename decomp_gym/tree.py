@@ -132,7 +132,11 @@ class InputTree:
     roots: tuple[Node, ...]
 
     def __post_init__(self) -> None:
-        if not (is_int(self.n, integral_float=True) and is_int(self.m, integral_float=True)) or self.n < 1 or self.m < 1:
+        if (
+            not (is_int(self.n, integral_float=True) and is_int(self.m, integral_float=True))
+            or self.n < 1
+            or self.m < 1
+        ):
             raise ValueError(f"n and m must be positive integers, got n={self.n!r}, m={self.m!r}")
         object.__setattr__(self, "n", int(self.n))
         object.__setattr__(self, "m", int(self.m))
@@ -164,21 +168,29 @@ class InputTree:
             if not isinstance(node, Node):
                 raise TypeError(f"tree nodes must be Node objects, got {type(node).__name__}")
             if not node.inputs:
-                raise ValueError(f"node with states {list(node.states)} has no inputs; every node needs at least one input")
+                raise ValueError(
+                    f"node with states {list(node.states)} has no inputs; every node needs at least one input"
+                )
             for kind, items in (("input", node.inputs), ("state", node.states)):
                 if len(set(items)) != len(items):
-                    raise ValueError(f"node {_describe(node)} repeats a {kind}; each {kind} belongs to exactly one node, once")
+                    raise ValueError(
+                        f"node {_describe(node)} repeats a {kind}; each {kind} belongs to exactly one node, once"
+                    )
             for j in node.inputs:
                 if not 0 <= j < self.m:
                     raise ValueError(f"input index {j} in node {_describe(node)} is out of range 0..{self.m - 1}")
                 if j in seen_inputs:
-                    raise ValueError(f"input {j} appears in two nodes, {_describe(seen_inputs[j])} and {_describe(node)}; input sets must partition the inputs")
+                    raise ValueError(
+                        f"input {j} appears in two nodes, {_describe(seen_inputs[j])} and {_describe(node)}; input sets must partition the inputs"
+                    )
                 seen_inputs[j] = node
             for i in node.states:
                 if not 0 <= i < self.n:
                     raise ValueError(f"state index {i} in node {_describe(node)} is out of range 0..{self.n - 1}")
                 if i in seen_states:
-                    raise ValueError(f"state {i} appears in two nodes, {_describe(seen_states[i])} and {_describe(node)}; state sets must partition the states")
+                    raise ValueError(
+                        f"state {i} appears in two nodes, {_describe(seen_states[i])} and {_describe(node)}; state sets must partition the states"
+                    )
                 seen_states[i] = node
             if node.is_leaf and not node.states:
                 raise ValueError(f"leaf {_describe(node)} owns no state; every leaf must own at least one state")
@@ -189,7 +201,9 @@ class InputTree:
         if missing_states:
             raise ValueError(f"states {missing_states} belong to no node; state sets must partition the states")
         if not single_allowed and len(self.nodes) < 2:
-            raise ValueError("a tree with a single input group is the undecomposed system, not a decomposition; it needs at least two groups")
+            raise ValueError(
+                "a tree with a single input group is the undecomposed system, not a decomposition; it needs at least two groups"
+            )
 
     # ---- structure -------------------------------------------------------------------------------
 
@@ -298,7 +312,11 @@ class InputTree:
             outside = [k for k in range(m) if C[j, k] and group_of[k] != g]
             parent_of[g] = group_of[outside[0]] if outside else -1
         node_list = [
-            (members[g], tuple(int(i) for i in np.flatnonzero(S[members[g][0]])), groups.index(parent_of[g]) if parent_of[g] >= 0 else -1)
+            (
+                members[g],
+                tuple(int(i) for i in np.flatnonzero(S[members[g][0]])),
+                groups.index(parent_of[g]) if parent_of[g] >= 0 else -1,
+            )
             for g in groups
         ]
         return cls.from_node_list(n, m, node_list)
@@ -338,8 +356,15 @@ class InputTree:
             return built[idx]
 
         roots = tuple(build(idx) for idx, e in enumerate(entries) if e[2] == -1)
-        if len(entries) == 1 and roots and set(roots[0].inputs) == set(range(m)) and set(roots[0].states) == set(range(n)):
-            raise ValueError("a tree with a single input group is the undecomposed system, not a decomposition; use InputTree.undecomposed")
+        if (
+            len(entries) == 1
+            and roots
+            and set(roots[0].inputs) == set(range(m))
+            and set(roots[0].states) == set(range(n))
+        ):
+            raise ValueError(
+                "a tree with a single input group is the undecomposed system, not a decomposition; use InputTree.undecomposed"
+            )
         return cls(n, m, roots)
 
     @classmethod
@@ -364,7 +389,9 @@ class InputTree:
                 raise ValueError(f"tree node at {path} must be an object with 'inputs' and 'states', got {obj!r}")
             unknown = set(obj) - {"inputs", "states", "children"}
             if unknown:
-                raise ValueError(f"tree node at {path} has unknown keys {sorted(unknown)}; allowed: inputs, states, children")
+                raise ValueError(
+                    f"tree node at {path} has unknown keys {sorted(unknown)}; allowed: inputs, states, children"
+                )
             if "inputs" not in obj:
                 raise ValueError(f"tree node at {path} has no 'inputs'")
             inputs = _indices(obj["inputs"], names.input_names, "input", path)
@@ -381,7 +408,10 @@ class InputTree:
         """SPEC's JSON form with names (a list; ``json.dumps`` it for text)."""
 
         def dump(node: Node) -> dict:
-            out: dict = {"inputs": [names.input_names[j] for j in node.inputs], "states": [names.state_names[i] for i in node.states]}
+            out: dict = {
+                "inputs": [names.input_names[j] for j in node.inputs],
+                "states": [names.state_names[i] for i in node.states],
+            }
             if node.children:
                 out["children"] = [dump(c) for c in node.children]
             return out
@@ -413,20 +443,28 @@ class InputTree:
                 raise ValueError(f"cannot parse {entry.strip()!r} as a node 'pi_{{inputs}}(states, pi_{{child}}...)'")
             inputs = _indices(_split_names(match.group(1)), names.input_names, "input", entry.strip())
             args = _split_names(match.group(2) or "")
-            child_refs = [tuple(_indices(_split_names(_REF_RE.fullmatch(a).group(1)), names.input_names, "input", entry.strip())) for a in args if _REF_RE.fullmatch(a)]
+            child_refs = [
+                tuple(_indices(_split_names(_REF_RE.fullmatch(a).group(1)), names.input_names, "input", entry.strip()))
+                for a in args
+                if _REF_RE.fullmatch(a)
+            ]
             state_args = [a for a in args if not _REF_RE.fullmatch(a)]
             states = _indices(state_args, names.state_names, "state", entry.strip())
             parsed.append((tuple(sorted(inputs)), set(states), [tuple(sorted(r)) for r in child_refs], entry.strip()))
         by_inputs: dict[tuple[int, ...], int] = {}
         for idx, (inputs, _, _, entry) in enumerate(parsed):
             if inputs in by_inputs:
-                raise ValueError(f"two nodes have inputs {list(inputs)}: {parsed[by_inputs[inputs]][3]!r} and {entry!r}")
+                raise ValueError(
+                    f"two nodes have inputs {list(inputs)}: {parsed[by_inputs[inputs]][3]!r} and {entry!r}"
+                )
             by_inputs[inputs] = idx
         parent = [-1] * len(parsed)
         for idx, (_, _, refs, entry) in enumerate(parsed):
             for ref in refs:
                 if ref not in by_inputs:
-                    raise ValueError(f"{entry!r} refers to a child policy pi_{{{', '.join(names.input_names[j] for j in ref)}}} that is not in the list")
+                    raise ValueError(
+                        f"{entry!r} refers to a child policy pi_{{{', '.join(names.input_names[j] for j in ref)}}} that is not in the list"
+                    )
                 child = by_inputs[ref]
                 if parent[child] != -1:
                     raise ValueError(f"node {parsed[child][3]!r} is the child of two nodes; a tree node has one parent")
@@ -438,15 +476,22 @@ class InputTree:
                 below |= _subtree_state_set(by_inputs[ref], parsed, by_inputs, set())
             if not below <= states:
                 lost = sorted(below - states)
-                raise ValueError(f"{entry!r} omits states {[names.state_names[i] for i in lost]} of its children; a node lists its whole subtree's states")
+                raise ValueError(
+                    f"{entry!r} omits states {[names.state_names[i] for i in lost]} of its children; a node lists its whole subtree's states"
+                )
             own.append(sorted(states - below))
-        return cls.from_node_list(len(names.state_names), len(names.input_names), [(p[0], own[i], parent[i]) for i, p in enumerate(parsed)])
+        return cls.from_node_list(
+            len(names.state_names), len(names.input_names), [(p[0], own[i], parent[i]) for i, p in enumerate(parsed)]
+        )
 
     # ---- parameters --------------------------------------------------------------------------------
 
     def num_policy_parameters(self, num_points: Sequence[int]) -> int:
         """``sum_v |U_v| * prod num_points[X^_v]`` (tables III-V of the paper)."""
-        return sum(len(node.inputs) * int(np.prod([int(num_points[i]) for i in node.subtree_states], dtype=object)) for node in self.nodes)
+        return sum(
+            len(node.inputs) * int(np.prod([int(num_points[i]) for i in node.subtree_states], dtype=object))
+            for node in self.nodes
+        )
 
 
 def _describe(node: Node) -> str:
@@ -552,5 +597,7 @@ def _parse_tree(text_or_data, names: HasNames) -> InputTree:
             return InputTree.from_json(stripped, names)
         if stripped.startswith(("pi_", "π")):
             return InputTree.parse(stripped, names)
-        raise ValueError(f"tree {text_or_data[:60]!r} is neither JSON (a list of nodes) nor paper notation ('[pi_{{...}}(...), ...]')")
+        raise ValueError(
+            f"tree {text_or_data[:60]!r} is neither JSON (a list of nodes) nor paper notation ('[pi_{{...}}(...), ...]')"
+        )
     return InputTree.from_json(text_or_data, names)

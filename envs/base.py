@@ -37,7 +37,15 @@ from decomp_gym._validate import check_int
 from decomp_gym.costs import cost_scale, leaving_penalty, start_box, worst_stage_cost
 from decomp_gym.systems import ControlProblem, get_system
 
-__all__ = ["ASSETS_DIR", "ControlEnv", "EPISODE_SECONDS", "RENDER_MODES", "asset_path", "check_no_passive_terms", "set_physics_options"]
+__all__ = [
+    "ASSETS_DIR",
+    "ControlEnv",
+    "EPISODE_SECONDS",
+    "RENDER_MODES",
+    "asset_path",
+    "check_no_passive_terms",
+    "set_physics_options",
+]
 
 #: Folder of the MJCF files, found next to this module (package data ``assets/*.xml``).
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
@@ -435,7 +443,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"state must have shape ({len(names)},) for states {list(names)}, got shape {arr.shape}")
         bad = ~np.isfinite(arr)
         if np.any(bad):
-            raise ValueError(f"state must be finite; got {({names[i]: float(arr[i]) for i in np.flatnonzero(bad)})}")
+            raise ValueError(f"state must be finite; got { ({names[i]: float(arr[i]) for i in np.flatnonzero(bad)}) }")
         lo, hi = self._limits[:, 0], self._limits[:, 1]
         out = np.flatnonzero((arr < lo) | (arr > hi))
         if out.size:
@@ -478,7 +486,9 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         x = np.array(x, dtype=np.float64)
         u = np.array(u, dtype=np.float64)
         if x.shape != (self.problem.n,) or u.shape != (self.problem.m,):
-            raise ValueError(f"x and u must have shapes ({self.problem.n},) and ({self.problem.m},), got {x.shape} and {u.shape}")
+            raise ValueError(
+                f"x and u must have shapes ({self.problem.n},) and ({self.problem.m},), got {x.shape} and {u.shape}"
+            )
         mujoco.mj_resetData(self.model, self.data)
         self._write_state(x)
         self.data.ctrl[:] = self._ctrl(x, u)

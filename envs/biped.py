@@ -222,7 +222,9 @@ class BipedEnv(ControlEnv):
         a, c = self._hip_local
         hx = q[self._iq_x] + a * ct - c * st - self._foot_r[0]
         hz = q[self._iq_z] + a * st + c * ct - self._foot_r[1]
-        return np.array([math.hypot(hx, hz), math.atan2(hz, hx), v[self._iv_x], v[self._iv_z], theta, v[self._iv_theta]])
+        return np.array(
+            [math.hypot(hx, hz), math.atan2(hz, hx), v[self._iv_x], v[self._iv_z], theta, v[self._iv_theta]]
+        )
 
     def _write_state(self, x: np.ndarray) -> None:
         l_r, alpha_r, dx, dz, theta, dtheta = x

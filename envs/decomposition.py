@@ -231,7 +231,11 @@ class DecompositionEnv(gym.Env):
             evaluator = Evaluator(system)
         if not isinstance(evaluator, Evaluator):
             raise TypeError(f"evaluator must be an Evaluator, got {type(evaluator).__name__}")
-        if evaluator.system is not system and (evaluator.system.name, evaluator.system.n, evaluator.system.m) != (system.name, system.n, system.m):
+        if evaluator.system is not system and (evaluator.system.name, evaluator.system.n, evaluator.system.m) != (
+            system.name,
+            system.n,
+            system.m,
+        ):
             raise ValueError(f"evaluator scores system {evaluator.system.name!r}, not {system.name!r}")
         if not (isinstance(invalid_penalty, (int, float)) and math.isfinite(invalid_penalty) and invalid_penalty >= 0):
             raise ValueError(f"invalid_penalty must be a finite number >= 0, got {invalid_penalty!r}")
@@ -242,7 +246,12 @@ class DecompositionEnv(gym.Env):
         n, m = _check_sizes(system.n, system.m)
         longest = m if action == "flat" else 4 * (m - 1) + 1  # the longest episode of legal actions
         max_steps = 4 * longest if max_steps is None else max_steps
-        check_int("max_steps", max_steps, minimum=longest, rule=f"an integer >= {longest} (an episode of {action} actions can take {longest} steps)")
+        check_int(
+            "max_steps",
+            max_steps,
+            minimum=longest,
+            rule=f"an integer >= {longest} (an episode of {action} actions can take {longest} steps)",
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.system = system
@@ -332,7 +341,9 @@ class DecompositionEnv(gym.Env):
         elif not isinstance(start, InputTree):
             start = parse_tree(start, self.system)
         if (start.n, start.m) != (self.n, self.m):
-            raise ValueError(f"options['tree'] is for n={start.n}, m={start.m}, not this system's n={self.n}, m={self.m}")
+            raise ValueError(
+                f"options['tree'] is for n={start.n}, m={start.m}, not this system's n={self.n}, m={self.m}"
+            )
         self._set_tree(start)
         self._steps = 0
         return self._obs(), self._info(invalid=False, scored=False)

@@ -61,5 +61,7 @@ def register_envs() -> list[str]:
             gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
     for env_id, system in DECOMPOSE_ENVS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=DECOMPOSE_ENTRY_POINT, kwargs={} if system is None else {"system": system})
+            gymnasium.register(
+                id=env_id, entry_point=DECOMPOSE_ENTRY_POINT, kwargs={} if system is None else {"system": system}
+            )
     return list(ENVS) + list(DECOMPOSE_ENVS)

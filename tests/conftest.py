@@ -40,7 +40,11 @@ def view(tree: InputTree) -> dict[frozenset, tuple[frozenset, frozenset | None]]
     """Group (its inputs) -> (own states, parent group or None)."""
     parent = {id(child): node for node in tree.nodes for child in node.children}
     return {
-        frozenset(node.inputs): (frozenset(node.states), frozenset(parent[id(node)].inputs) if id(node) in parent else None) for node in tree.nodes
+        frozenset(node.inputs): (
+            frozenset(node.states),
+            frozenset(parent[id(node)].inputs) if id(node) in parent else None,
+        )
+        for node in tree.nodes
     }
 
 

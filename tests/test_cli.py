@@ -56,14 +56,25 @@ USER_ERRORS = {
     "basin-file": (["basin", "cartpole", "--policy", "{missing}"], "no policy file"),
     "render-state": (["render", "cartpole", "--state", "[1, 2"], "JSON"),
     # a node over the memory budget is refused before anything starts, naming the flag
-    "solve-memory": (["solve", "quadcopter", "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi, F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx)]",
-                      "--max-memory", "1G", "--quiet"], "--max-memory"),
+    "solve-memory": (
+        [
+            "solve",
+            "quadcopter",
+            "[pi_{F_psi}(psi, dpsi), pi_{T, F_phi, F_theta}(z, dz, phi, dphi, dy, theta, dtheta, dx)]",
+            "--max-memory",
+            "1G",
+            "--quiet",
+        ],
+        "--max-memory",
+    ),
     "solve-memory-unit": (["solve", "cartpole", "joint", "--max-memory", "12X", "--quiet"], "memory size"),
 }
 
 
 def _run(args: list[str], cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "decomp_gym.cli", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "decomp_gym.cli", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +109,9 @@ def _subcommands() -> list[str]:
     return sorted(action.choices)
 
 
-@pytest.mark.parametrize("bug", [TypeError("unsupported operand"), KeyError("x"), AttributeError("no attr"), ZeroDivisionError()])
+@pytest.mark.parametrize(
+    "bug", [TypeError("unsupported operand"), KeyError("x"), AttributeError("no attr"), ZeroDivisionError()]
+)
 def test_a_bug_keeps_its_traceback(bug, monkeypatch):
     # Only user errors (ValueError, OSError, CliError) become one line; a bug in a handler propagates.
     from decomp_gym.cli import estimate as cli_estimate
@@ -124,12 +137,27 @@ def test_user_errors_are_one_line(error, monkeypatch, capsys):
 
 
 def test_unknown_method_option_is_a_user_error(capsys):
-    assert cli.main(["search", "cartpole", "--method", "random", "--evals", "5", "--no-progress", "-o", "nosuch=1"]) == 2
+    assert (
+        cli.main(["search", "cartpole", "--method", "random", "--evals", "5", "--no-progress", "-o", "nosuch=1"]) == 2
+    )
     assert "no option" in capsys.readouterr().err
 
 
 def test_every_documented_subcommand_is_wired():
-    assert {"count", "estimate", "exhaustive", "search", "experiment", "train-ppo", "solve", "rollout", "basin", "render", "show", "reproduce"} <= set(_subcommands())
+    assert {
+        "count",
+        "estimate",
+        "exhaustive",
+        "search",
+        "experiment",
+        "train-ppo",
+        "solve",
+        "rollout",
+        "basin",
+        "render",
+        "show",
+        "reproduce",
+    } <= set(_subcommands())
 
 
 @pytest.mark.parametrize("command", _subcommands())
@@ -163,7 +191,9 @@ def test_show_prints_notation_json_subproblems_and_writes_png(tmp_path):
 
 
 def test_show_json_object(tmp_path, capsys):
-    (tmp_path / "tree.json").write_text(json.dumps(parse_tree(CARTPOLE_TREE, get_system("cartpole")).to_json(get_system("cartpole"))))
+    (tmp_path / "tree.json").write_text(
+        json.dumps(parse_tree(CARTPOLE_TREE, get_system("cartpole")).to_json(get_system("cartpole")))
+    )
     assert cli.main(["show", "cartpole", str(tmp_path / "tree.json"), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["tree"] == CARTPOLE_TREE
@@ -190,15 +220,50 @@ def test_paper_trees_parse_and_match_the_paper():
             tree = parse_tree(text, system)
             factor = 2 if (name, label) == ("manipulator", "MCTS") else 1
             assert tree.num_policy_parameters(system.num_points) == factor * int(params.replace(",", "")), (name, label)
-    assert math.isclose(estimate(get_system("biped"), parse_tree(rep.PAPER_TREES["biped"]["GA"][0], get_system("biped"))).err_lqr, 0.1018, abs_tol=5e-5)
-    assert math.isclose(estimate(get_system("manipulator"), parse_tree(rep.PAPER_TREES["manipulator"]["GA"][0], get_system("manipulator"))).err_lqr, 0.0357, abs_tol=5e-5)
-    assert abs(estimate(get_system("quadcopter"), parse_tree(rep.PAPER_TREES["quadcopter"]["GA"][0], get_system("quadcopter"))).err_lqr) < 1e-12
+    assert math.isclose(
+        estimate(get_system("biped"), parse_tree(rep.PAPER_TREES["biped"]["GA"][0], get_system("biped"))).err_lqr,
+        0.1018,
+        abs_tol=5e-5,
+    )
+    assert math.isclose(
+        estimate(
+            get_system("manipulator"), parse_tree(rep.PAPER_TREES["manipulator"]["GA"][0], get_system("manipulator"))
+        ).err_lqr,
+        0.0357,
+        abs_tol=5e-5,
+    )
+    assert (
+        abs(
+            estimate(
+                get_system("quadcopter"), parse_tree(rep.PAPER_TREES["quadcopter"]["GA"][0], get_system("quadcopter"))
+            ).err_lqr
+        )
+        < 1e-12
+    )
 
 
 @pytest.mark.slow
 def test_reproduce_smoke(tmp_path):
     out = tmp_path / "repro"
-    args = ["reproduce", "--quick", "--out", str(out), "--systems", "cartpole", "--methods", "ga", "random", "--seconds", "1", "--runs", "1", "--skip-dp", "--skip-closedloop", "--workers", "2"]
+    args = [
+        "reproduce",
+        "--quick",
+        "--out",
+        str(out),
+        "--systems",
+        "cartpole",
+        "--methods",
+        "ga",
+        "random",
+        "--seconds",
+        "1",
+        "--runs",
+        "1",
+        "--skip-dp",
+        "--skip-closedloop",
+        "--workers",
+        "2",
+    ]
     proc = _run(args, tmp_path)
     assert proc.returncode == 0, proc.stderr
     report = (out / "report.md").read_text()
@@ -220,7 +285,16 @@ def test_failing_section_is_reported_and_interrupt_keeps_finished_sections(tmp_p
     def stop(ctx):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(rep, "_sections", lambda config: [("Broken", boom), ("Counts", rep_sections.section_counts), ("Stopped", stop), ("Never", rep_sections.section_counts)])
+    monkeypatch.setattr(
+        rep,
+        "_sections",
+        lambda config: [
+            ("Broken", boom),
+            ("Counts", rep_sections.section_counts),
+            ("Stopped", stop),
+            ("Never", rep_sections.section_counts),
+        ],
+    )
     config = rep.Config.make(tmp_path, quick=True, systems=["cartpole"], progress=False)
     with pytest.raises(KeyboardInterrupt):
         rep.reproduce(config)

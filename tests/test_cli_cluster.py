@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-
 import json
 import signal
 import subprocess
@@ -40,7 +39,9 @@ def test_shards_through_the_cli_merge_to_the_single_run(tmp_path, capsys):
     parts = []
     for i in (1, 2, 3):
         parts.append(str(tmp_path / f"part_{i}.json"))
-        code, _, _ = run(capsys, "exhaustive", "cartpole", "--top", "4", "--quiet", "--shard", f"{i}/3", "--out", parts[-1])
+        code, _, _ = run(
+            capsys, "exhaustive", "cartpole", "--top", "4", "--quiet", "--shard", f"{i}/3", "--out", parts[-1]
+        )
         assert code == 0
     code, merged, _ = run(capsys, "merge", *parts[::-1], "--out", str(tmp_path / "all.json"), "--json")
     assert code == 0
@@ -64,11 +65,17 @@ def test_resume_finishes_an_interrupted_run(tmp_path, capsys):
     partial = ex.exhaustive(arm3, top=4, workers=1, progress=interrupt)
     path = tmp_path / "run.json"
     write_json_atomic(path, ex.to_file(partial, arm3))
-    code, resumed, _ = run(capsys, "exhaustive", "manipulator3", "--top", "4", "--quiet", "--json", "--out", str(path), "--resume")
+    code, resumed, _ = run(
+        capsys, "exhaustive", "manipulator3", "--top", "4", "--quiet", "--json", "--out", str(path), "--resume"
+    )
     assert code == 0
     whole = ex.exhaustive(arm3, top=4, workers=1)
     resumed = json.loads(resumed)
-    assert resumed["complete"] and resumed["top"] == whole.as_dict(arm3)["top"] and resumed["pareto"] == whole.as_dict(arm3)["pareto"]
+    assert (
+        resumed["complete"]
+        and resumed["top"] == whole.as_dict(arm3)["top"]
+        and resumed["pareto"] == whole.as_dict(arm3)["pareto"]
+    )
     assert ex.load(path, arm3).complete
     code, _, err = run(capsys, "exhaustive", "manipulator3", "--top", "5", "--quiet", "--out", str(path), "--resume")
     assert code == 2 and "kept the best 4 trees, this search keeps 5" in err
@@ -77,16 +84,36 @@ def test_resume_finishes_an_interrupted_run(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["exhaustive", "cartpole", "--backend", "ray", "--address", "127.0.0.1:1"], "cannot reach a Ray cluster at 127.0.0.1:1"),
+        (
+            ["exhaustive", "cartpole", "--backend", "ray", "--address", "127.0.0.1:1"],
+            "cannot reach a Ray cluster at 127.0.0.1:1",
+        ),
         (["exhaustive", "cartpole", "--address", "127.0.0.1:1"], "only meaningful with backend='ray'"),
         (["exhaustive", "cartpole", "--shard", "0/3"], "expected i/k with 1 <= i <= k"),
         (["exhaustive", "cartpole", "--resume"], "--resume continues the run saved in --out"),
-        (["experiment", "--systems", "cartpole", "--methods", "random", "--evals", "10", "--backend", "ray", "--address", "127.0.0.1:1"], "cannot reach a Ray cluster at 127.0.0.1:1"),
+        (
+            [
+                "experiment",
+                "--systems",
+                "cartpole",
+                "--methods",
+                "random",
+                "--evals",
+                "10",
+                "--backend",
+                "ray",
+                "--address",
+                "127.0.0.1:1",
+            ],
+            "cannot reach a Ray cluster at 127.0.0.1:1",
+        ),
         (["merge", "nowhere.json", "--out", "x.json"], "no part file at nowhere.json"),
     ],
 )
 def test_cluster_errors_are_one_line_with_exit_2(argv, message, capsys, tmp_path, monkeypatch):
-    pytest.importorskip("ray", reason='the Ray backend is not installed: pip install "decomp_gym[ray]"') if "ray" in argv else None
+    pytest.importorskip(
+        "ray", reason='the Ray backend is not installed: pip install "decomp_gym[ray]"'
+    ) if "ray" in argv else None
     monkeypatch.chdir(tmp_path)
     code, _, err = run(capsys, *argv, *([] if argv[0] == "merge" or "experiment" in argv else ["--quiet"]))
     lines = [line for line in err.splitlines() if line.startswith("decomp-gym")]
@@ -100,13 +127,31 @@ def test_solve_batch_equals_one_solve_per_tree():
         alone = solve(cart, text, seed=3, **DP)
         assert policy.tree == alone.tree and len(policy.solutions) == len(alone.solutions) == 2
         for a, b in zip(policy.solutions, alone.solutions):
-            assert np.array_equal(a.value, b.value) and np.array_equal(a.policy, b.policy) and a.iterations == b.iterations
+            assert (
+                np.array_equal(a.value, b.value) and np.array_equal(a.policy, b.policy) and a.iterations == b.iterations
+            )
 
 
 def test_solve_batch_cli_writes_every_policy(tmp_path, capsys):
     trees = tmp_path / "trees.txt"
     trees.write_text(CART_TREES[0] + "\n\n" + CART_TREES[1] + "\n")
-    code, out, _ = run(capsys, "solve-batch", "cartpole", str(trees), "--out", str(tmp_path / "pol"), "--num-points", "7", "--samples", "3", "--max-iter", "12", "--workers", "1", "--json")
+    code, out, _ = run(
+        capsys,
+        "solve-batch",
+        "cartpole",
+        str(trees),
+        "--out",
+        str(tmp_path / "pol"),
+        "--num-points",
+        "7",
+        "--samples",
+        "3",
+        "--max-iter",
+        "12",
+        "--workers",
+        "1",
+        "--json",
+    )
     assert code == 0
     summary = json.loads(out)
     assert summary["solved"] == 2 and [p["index"] for p in summary["policies"]] == [1, 2]
@@ -121,11 +166,24 @@ def test_ctrl_c_keeps_a_resumable_partial_result(tmp_path):
     # The 4-link arm's 7,147,628 trees take minutes: a real SIGINT after a few seconds interrupts it.
     out = tmp_path / "arm.json"
     child = subprocess.Popen(
-        [sys.executable, "-m", "decomp_gym.cli", "exhaustive", "manipulator", "--workers", "1", "--quiet", "--out", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "decomp_gym.cli",
+            "exhaustive",
+            "manipulator",
+            "--workers",
+            "1",
+            "--quiet",
+            "--out",
+            str(out),
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # Python's Ctrl-C handler, even if started in the background
+        preexec_fn=lambda: signal.signal(
+            signal.SIGINT, signal.SIG_DFL
+        ),  # Python's Ctrl-C handler, even if started in the background
     )
     time.sleep(10)
     child.send_signal(signal.SIGINT)

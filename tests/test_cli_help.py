@@ -12,8 +12,18 @@ import decomp_gym
 from decomp_gym import cli
 
 COMMANDS = [
-    "count", "estimate", "exhaustive", "search", "experiment", "train-ppo",
-    "solve", "rollout", "basin", "render", "show", "reproduce",
+    "count",
+    "estimate",
+    "exhaustive",
+    "search",
+    "experiment",
+    "train-ppo",
+    "solve",
+    "rollout",
+    "basin",
+    "render",
+    "show",
+    "reproduce",
 ]
 
 

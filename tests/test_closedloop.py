@@ -121,9 +121,13 @@ def test_cost_is_discounted_sum_of_stage_costs(cartpole):
     x0 = cartpole.goal + np.array([0.1, 0.0, 0.0, 0.0])
     run = simulate_one(policy, x0, cartpole, seconds=0.5)
     t = run.times[:-1]
-    expected = np.sum(cartpole.gamma ** (t / cartpole.dt) * cartpole.stage_cost(run.states[:-1], run.actions)) * cartpole.dt
+    expected = (
+        np.sum(cartpole.gamma ** (t / cartpole.dt) * cartpole.stage_cost(run.states[:-1], run.actions)) * cartpole.dt
+    )
     assert run.cost == pytest.approx(expected)
-    assert run.cost == pytest.approx(25 * 0.01 * (1 - cartpole.gamma**500) / (1 - cartpole.gamma) * cartpole.dt, rel=1e-9)
+    assert run.cost == pytest.approx(
+        25 * 0.01 * (1 - cartpole.gamma**500) / (1 - cartpole.gamma) * cartpole.dt, rel=1e-9
+    )
 
 
 def test_leaving_the_limits_terminates_and_fails(cartpole):
@@ -168,7 +172,10 @@ def test_basin_slice_and_plots(cartpole, cartpole_dp, tmp_path):
     assert (i, j) == (2, 3) and len(vi) == 5 and len(vj) == 4 and sl.success.shape == (20,)
     assert np.all(sl.states[:, [0, 1]] == 0)
     plot_basin({"joint": sl}, cartpole, tmp_path / "basin.png")
-    runs = {"dp": simulate_one(cartpole_dp, SWING_UP[0], seconds=2.0), "lqr": simulate_one(lqr_policy(cartpole), STABILISE[0], cartpole, seconds=2.0)}
+    runs = {
+        "dp": simulate_one(cartpole_dp, SWING_UP[0], seconds=2.0),
+        "lqr": simulate_one(lqr_policy(cartpole), STABILISE[0], cartpole, seconds=2.0),
+    }
     plot_trajectories(runs, cartpole, tmp_path / "traj.png")
     check_drawn_png(tmp_path / "basin.png")
     check_drawn_png(tmp_path / "traj.png")
@@ -176,10 +183,19 @@ def test_basin_slice_and_plots(cartpole, cartpole_dp, tmp_path):
 
 @pytest.mark.slow
 def test_compare_values_against_the_joint_policy(cartpole, cartpole_dp):
-    result = compare_values({"joint": cartpole_dp, "lqr": lqr_policy(cartpole)}, cartpole, reference="joint", samples=16, seed=0, seconds=2.0)
+    result = compare_values(
+        {"joint": cartpole_dp, "lqr": lqr_policy(cartpole)},
+        cartpole,
+        reference="joint",
+        samples=16,
+        seed=0,
+        seconds=2.0,
+    )
     assert result.reference == "joint" and result.value_error["joint"] == 0
     assert set(result.mean_cost) == {"joint", "lqr"}
-    auto = compare_values({"joint": cartpole_dp, "lqr": lqr_policy(cartpole)}, cartpole, samples=16, seed=0, seconds=2.0)
+    auto = compare_values(
+        {"joint": cartpole_dp, "lqr": lqr_policy(cartpole)}, cartpole, samples=16, seed=0, seconds=2.0
+    )
     assert auto.value_error[auto.reference] == 0 and min(auto.value_error.values()) == 0
     with pytest.raises(ValueError, match="reference"):
         compare_values({"a": cartpole_dp}, cartpole, reference="b")
@@ -210,12 +226,52 @@ def _cli(argv: list[str]) -> int:
 def test_cli_solve_rollout_basin(tmp_path, capsys):
     out = tmp_path / "cp.npz"
     tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
-    assert _cli(["solve", "cartpole", tree, "--out", str(out), "--num-points", "7", "--max-iter", "3", "--samples", "2", "--quiet", "--json"]) == 0
+    assert (
+        _cli(
+            [
+                "solve",
+                "cartpole",
+                tree,
+                "--out",
+                str(out),
+                "--num-points",
+                "7",
+                "--max-iter",
+                "3",
+                "--samples",
+                "2",
+                "--quiet",
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["policy"] == str(out) and len(summary["nodes"]) == 2
-    assert _cli(["rollout", "cartpole", "--policy", str(out), "--state", "0", "0", "3.0", "0", "--seconds", "0.5", "--analytic", "--json"]) == 0
+    assert (
+        _cli(
+            [
+                "rollout",
+                "cartpole",
+                "--policy",
+                str(out),
+                "--state",
+                "0",
+                "0",
+                "3.0",
+                "0",
+                "--seconds",
+                "0.5",
+                "--analytic",
+                "--json",
+            ]
+        )
+        == 0
+    )
     run = json.loads(capsys.readouterr().out)
-    assert set(run) >= {"success", "cost", "final_state", "seconds_simulated"} and run["seconds_simulated"] == pytest.approx(0.5)
+    assert set(run) >= {"success", "cost", "final_state", "seconds_simulated"} and run[
+        "seconds_simulated"
+    ] == pytest.approx(0.5)
     assert _cli(["basin", "cartpole", "--policy", "lqr", "--samples", "16", "--seconds", "4", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     # Recompute: the same 16 states (seed 0, drawn from limits), each run alone, success judged here from
@@ -227,14 +283,53 @@ def test_cli_solve_rollout_basin(tmp_path, capsys):
     assert res["samples"] == 16 and res["seconds"] >= 0
     assert res["success_rate"] == pytest.approx(np.mean(expected)) and 0 < np.mean(expected) < 1
     plot = tmp_path / "b.png"
-    assert _cli(["basin", "cartpole", "--policy", "lqr", "--slice", "theta", "dtheta", "--points", "3", "--seconds", "0.2", "--plot", str(plot)]) == 0
+    assert (
+        _cli(
+            [
+                "basin",
+                "cartpole",
+                "--policy",
+                "lqr",
+                "--slice",
+                "theta",
+                "dtheta",
+                "--points",
+                "3",
+                "--seconds",
+                "0.2",
+                "--plot",
+                str(plot),
+            ]
+        )
+        == 0
+    )
     check_drawn_png(plot)
 
 
 def test_cli_rollout_in_mujoco_with_a_plot(tmp_path, capsys):
     _env_factory("PolicyDecomp-Cartpole-v0")
     plot = tmp_path / "run.png"
-    assert _cli(["rollout", "cartpole", "--policy", "lqr", "--state", "0", "0", "3.0", "0", "--seconds", "1", "--plot", str(plot), "--json"]) == 0
+    assert (
+        _cli(
+            [
+                "rollout",
+                "cartpole",
+                "--policy",
+                "lqr",
+                "--state",
+                "0",
+                "0",
+                "3.0",
+                "0",
+                "--seconds",
+                "1",
+                "--plot",
+                str(plot),
+                "--json",
+            ]
+        )
+        == 0
+    )
     run = json.loads(capsys.readouterr().out)
     assert run["simulator"] == "mujoco" and run["seconds_simulated"] == pytest.approx(1.0)
     check_drawn_png(plot)
@@ -265,7 +360,10 @@ def test_cli_interrupt_saves_finished_nodes(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(synthesis, "solve", interrupted)
     out = tmp_path / "partial.npz"
     tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
-    assert _cli(["solve", "cartpole", tree, "--out", str(out), "--num-points", "5", "--max-iter", "2", "--samples", "2"]) == 130
+    assert (
+        _cli(["solve", "cartpole", tree, "--out", str(out), "--num-points", "5", "--max-iter", "2", "--samples", "2"])
+        == 130
+    )
     assert "incomplete" in capsys.readouterr().err
     from decomp_gym.synthesis import DecomposedPolicy
 

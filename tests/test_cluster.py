@@ -8,7 +8,6 @@ their own, and torn down after the module by killing exactly those groups.
 from __future__ import annotations
 
 import importlib
-
 import os
 import secrets
 import shutil
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from decomp_gym.parallel import BackendError, map_blocks
+from decomp_gym.parallel import map_blocks
 from decomp_gym.solve_batch import solve_batch
 from decomp_gym.synthesis import solve
 from decomp_gym.systems import get_system
@@ -54,16 +53,36 @@ class LoopbackCluster:
         token = root / "token"
         token.write_text(secrets.token_hex(32))
         # Fast health checks, so that the GCS declares a killed node dead within seconds.
-        checks = {"RAY_health_check_initial_delay_ms": "1000", "RAY_health_check_period_ms": "1000", "RAY_health_check_timeout_ms": "1000", "RAY_health_check_failure_threshold": "2"}
+        checks = {
+            "RAY_health_check_initial_delay_ms": "1000",
+            "RAY_health_check_period_ms": "1000",
+            "RAY_health_check_timeout_ms": "1000",
+            "RAY_health_check_failure_threshold": "2",
+        }
         self.env = {**os.environ, **checks, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"}
         self.env.pop("RAY_ADDRESS", None)
         self.nodes: list[subprocess.Popen] = []
 
     def _start(self, name: str, *args: str) -> subprocess.Popen:
         ray_bin = str(Path(sys.executable).with_name("ray"))
-        common = ["--block", "--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--disable-usage-stats", "--object-store-memory", str(STORE_BYTES)]
+        common = [
+            "--block",
+            "--num-cpus",
+            "1",
+            "--node-ip-address",
+            "127.0.0.1",
+            "--disable-usage-stats",
+            "--object-store-memory",
+            str(STORE_BYTES),
+        ]
         log = open(self.root / f"{name}.log", "w")
-        proc = subprocess.Popen([ray_bin, "start", *args, *common], env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [ray_bin, "start", *args, *common],
+            env=self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         self.nodes.append(proc)
         deadline = time.monotonic() + 90
         while "Ray runtime started" not in (self.root / f"{name}.log").read_text():
@@ -73,7 +92,9 @@ class LoopbackCluster:
         return proc
 
     def start(self) -> None:
-        self._start("head", "--head", "--port", str(self.port), "--include-dashboard=false", "--temp-dir", str(self.root / "t"))
+        self._start(
+            "head", "--head", "--port", str(self.port), "--include-dashboard=false", "--temp-dir", str(self.root / "t")
+        )
         self.worker = self._start("worker", "--address", self.address)
 
     def group_members(self, proc: subprocess.Popen, name: str) -> list[int]:
@@ -100,7 +121,10 @@ class LoopbackCluster:
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + grace
-            while any(self.group_members(p, n) for p in self.nodes for n in ("raylet", "gcs_server")) and time.monotonic() < deadline:
+            while (
+                any(self.group_members(p, n) for p in self.nodes for n in ("raylet", "gcs_server"))
+                and time.monotonic() < deadline
+            ):
                 time.sleep(0.2)
         for proc in self.nodes:
             try:
@@ -179,7 +203,9 @@ def test_biped_blocks_through_ray_equal_local(driver, biped, biped_local, tables
 
 
 def test_experiment_grid_through_ray_equals_local(driver, tmp_path):
-    grid = dict(systems=["manipulator3"], methods=["ga", "random"], runs=2, evals=120, options={"ga": {"population": 30}})
+    grid = dict(
+        systems=["manipulator3"], methods=["ga", "random"], runs=2, evals=120, options={"ga": {"population": 30}}
+    )
     local = run_experiment(**grid, workers=1)
     remote = run_experiment(**grid, backend="ray", address=driver.address, out=tmp_path)
 
@@ -192,12 +218,17 @@ def test_experiment_grid_through_ray_equals_local(driver, tmp_path):
 
 def test_solve_batch_through_ray_equals_one_solve_per_tree(driver):
     cart = get_system("cartpole")
-    trees = ['[{"inputs":["F"],"states":["x","dx"]},{"inputs":["tau"],"states":["theta","dtheta"]}]', '[{"inputs":["tau"],"states":["theta","dtheta"],"children":[{"inputs":["F"],"states":["x","dx"]}]}]']
+    trees = [
+        '[{"inputs":["F"],"states":["x","dx"]},{"inputs":["tau"],"states":["theta","dtheta"]}]',
+        '[{"inputs":["tau"],"states":["theta","dtheta"],"children":[{"inputs":["F"],"states":["x","dx"]}]}]',
+    ]
     dp = dict(num_points=7, num_action_samples=3, max_iter=12)
     batch = solve_batch(cart, trees, seed=5, backend="ray", address=driver.address, **dp)
     for text, policy in zip(trees, batch):
         alone = solve(cart, text, seed=5, **dp)
-        assert [(s.policy.tobytes(), s.value.tobytes()) for s in policy.solutions] == [(s.policy.tobytes(), s.value.tobytes()) for s in alone.solutions]
+        assert [(s.policy.tobytes(), s.value.tobytes()) for s in policy.solutions] == [
+            (s.policy.tobytes(), s.value.tobytes()) for s in alone.solutions
+        ]
 
 
 def test_killing_the_worker_nodes_raylet_mid_run_gives_the_identical_result(driver, biped, biped_local, tables):

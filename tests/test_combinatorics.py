@@ -35,7 +35,12 @@ def canonical(tree: InputTree) -> frozenset:
     """A tree as a set of (inputs, own states, parent's inputs) triples."""
     parent = {id(child): node for node in tree.nodes for child in node.children}
     return frozenset(
-        (frozenset(node.inputs), frozenset(node.states), frozenset(parent[id(node)].inputs) if id(node) in parent else None) for node in tree.nodes
+        (
+            frozenset(node.inputs),
+            frozenset(node.states),
+            frozenset(parent[id(node)].inputs) if id(node) in parent else None,
+        )
+        for node in tree.nodes
     )
 
 
@@ -66,7 +71,11 @@ def brute_force(n: int, m: int) -> set[frozenset]:
                 if all(leaf in state_labels for leaf in leaves):
                     out.add(
                         frozenset(
-                            (groups[g], frozenset(i for i in range(n) if state_labels[i] == g), groups[parent[g]] if parent[g] >= 0 else None)
+                            (
+                                groups[g],
+                                frozenset(i for i in range(n) if state_labels[i] == g),
+                                groups[parent[g]] if parent[g] >= 0 else None,
+                            )
                             for g in range(r)
                         )
                     )
@@ -156,7 +165,9 @@ def test_building_blocks():
     assert [len(list(set_partitions(5, r))) for r in range(1, 6)] == [1, 15, 25, 10, 1]
     for r in range(1, 6):
         shapes = tree_shapes(r)
-        assert len(shapes) == len(set(shapes)) == (r + 1) ** (r - 1)  # Cayley: rooted trees on r labelled nodes under a root
+        assert (
+            len(shapes) == len(set(shapes)) == (r + 1) ** (r - 1)
+        )  # Cayley: rooted trees on r labelled nodes under a root
     # code (3, 3) over 0..3 with root 3: 0, 1 and 2 all hang under the root
     assert prufer_to_parents((3, 3), 3) == (-1, -1, -1)
     assert prufer_to_parents((1, 3), 3) == (1, -1, -1)
@@ -183,7 +194,11 @@ def _biased(n: int, m: int, size: int, rng: np.random.Generator, bias: str) -> l
     rs = [r for r in sorted(by_r) if by_r[r]]
     out = []
     for _ in range(size):
-        r = int(rng.choice(rs)) if bias == "uniform_r" else rs[int(rng.choice(len(rs), p=np.array([by_r[r] for r in rs]) / sum(by_r.values())))]
+        r = (
+            int(rng.choice(rs))
+            if bias == "uniform_r"
+            else rs[int(rng.choice(len(rs), p=np.array([by_r[r] for r in rs]) / sum(by_r.values())))]
+        )
         groups = random_partition(m, r, rng)
         if bias == "uniform_shape":
             parents = tree_shapes(r)[int(rng.integers(len(tree_shapes(r))))]
@@ -216,7 +231,14 @@ def test_sampler_is_uniform(n, m):
 
 @pytest.mark.parametrize(
     ("n", "m", "bias"),
-    [(2, 2, "uniform_shape"), (3, 3, "uniform_shape"), (2, 2, "uniform_k"), (4, 2, "uniform_k"), (3, 3, "uniform_k"), (3, 3, "uniform_r")],
+    [
+        (2, 2, "uniform_shape"),
+        (3, 3, "uniform_shape"),
+        (2, 2, "uniform_k"),
+        (4, 2, "uniform_k"),
+        (3, 3, "uniform_k"),
+        (3, 3, "uniform_r"),
+    ],
 )
 def test_chi_square_catches_a_biased_sampler(n, m, bias):
     rng = np.random.default_rng(2024)

@@ -41,7 +41,9 @@ SYSTEM_IDS = [env_id for env_id, system in DECOMPOSE_ENVS.items() if system is n
 def mirrored(tree: InputTree, split: Split) -> Split:
     leaf = next(node for node in tree.leaves if node.inputs == split.leaf_inputs)
     arrangement = {"decoupled": "decoupled", "a_under_b": "b_under_a", "b_under_a": "a_under_b"}[split.arrangement]
-    return Split(split.leaf_inputs, split.group_b, tuple(i for i in leaf.states if i not in split.states_a), arrangement)
+    return Split(
+        split.leaf_inputs, split.group_b, tuple(i for i in leaf.states if i not in split.states_a), arrangement
+    )
 
 
 # ---- encoding and masks ---------------------------------------------------------------------------
@@ -278,7 +280,9 @@ def test_stop_after_a_split_ends_the_episode_and_only_stop_at_the_end():
     _, r2, terminated, _, info = env.step(stop_index(6, 4))
     assert terminated and r2 == 0.0
     # A fully split tree: no split is left, only stop is legal.
-    leaves = InputTree.from_node_list(6, 4, [((0,), (0, 1), -1), ((1,), (2,), -1), ((2,), (3,), -1), ((3,), (4, 5), -1)])
+    leaves = InputTree.from_node_list(
+        6, 4, [((0,), (0, 1), -1), ((1,), (2,), -1), ((2,), (3,), -1), ((3,), (4, 5), -1)]
+    )
     env.reset(options={"tree": leaves})
     assert np.flatnonzero(env.action_masks()).tolist() == [stop_index(6, 4)]
 

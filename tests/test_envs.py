@@ -293,7 +293,10 @@ def test_reset_state_round_trips(name):
     env = FACTORIES[name]()
     p = env.problem
     rng = np.random.default_rng(2)
-    states = [rng.uniform(p.limits[:, 0], p.limits[:, 1]) for _ in range(20)] + [p.limits[:, 0].copy(), p.limits[:, 1].copy()]
+    states = [rng.uniform(p.limits[:, 0], p.limits[:, 1]) for _ in range(20)] + [
+        p.limits[:, 0].copy(),
+        p.limits[:, 1].copy(),
+    ]
     for x in states:
         obs, info = env.reset(options={"state": x})
         np.testing.assert_allclose(obs, x, rtol=0, atol=1e-9)
@@ -383,7 +386,9 @@ def test_termination_rules():
     # the leg out of contact exerts nothing, as in SPEC's f (gravity and leg l only)
     u = np.array([1000.0, 300.0, 50.0, -20.0])
     np.testing.assert_allclose(free.state_derivative(x, u), free.problem.f(x, u), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(free.state_derivative(x, u), free.state_derivative(x, u * [0, 1, 0, 1]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        free.state_derivative(x, u), free.state_derivative(x, u * [0, 1, 0, 1]), rtol=0, atol=1e-12
+    )
 
 
 def test_quadcopter_yaw_is_unwrapped_and_ends_the_episode_past_pi():

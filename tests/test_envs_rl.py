@@ -17,9 +17,9 @@ import pytest
 
 import decomp_gym  # noqa: F401  (registers the ids)
 from decomp_gym.closedloop import lqr_policy
+from decomp_gym.costs import cost_scale, start_box, worst_stage_cost
 from decomp_gym.envs import SYSTEM_ENV_IDS
 from decomp_gym.envs.gl import choose_gl_backend
-from decomp_gym.costs import cost_scale, start_box, worst_stage_cost
 from decomp_gym.systems import get_system
 
 ROBOTS = list(SYSTEM_ENV_IDS)

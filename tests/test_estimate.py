@@ -118,7 +118,7 @@ def test_value_equals_simulated_discounted_cost(systems, name):
     """``x0' P_delta x0`` equals the discounted cost of the linear closed loop, integrated in time."""
     system = systems[name]
     ref = reference(system)
-    (tree, K), = _random_stable_trees(system, 1, seed=3)
+    ((tree, K),) = _random_stable_trees(system, 1, seed=3)
     P = decomposed_value(system, K, ref)
     A_cl = ref.A - ref.B @ K
     W = system.Q + K.T @ system.R @ K
@@ -222,11 +222,13 @@ def test_f_comp_formula(systems):
     system = systems["biped"]
     tree = parse_tree(BIPED_GA, system)
     n_points = system.num_points
+
     def flops(states, inputs):
         d = len(states)
         G = np.prod([float(n_points[i]) for i in states])
         NA = np.prod([float(system.num_action_samples[j]) for j in inputs])
         return system.max_iter * (G * (system.max_policy_iter * 2**d + 4 * d) + G * NA * (1 + 4 * d + 2**d + 2))
+
     want = sum(flops(node.subtree_states, node.inputs) for node in tree.nodes) / flops(range(6), range(4))
     assert f_comp(system, tree) == pytest.approx(want, rel=1e-12)
     assert node_flops(system, range(6), range(4)) == pytest.approx(flops(range(6), range(4)))
@@ -282,9 +284,23 @@ def test_bad_inputs(systems):
     with pytest.raises(TypeError, match="ControlProblem"):
         Evaluator("biped")
     base = dict(
-        name="toy", state_names=("a", "b"), input_names=("u",), dynamics=lambda x, u: x, goal=[0, 0], u0=[0], Q=np.eye(2), R=[[1.0]],
-        gamma=0.99, dt=0.01, limits=[[-1, 1], [-1, 1]], state_bounds=[[-1, 1], [-1, 1]], lims=[[-1, 1]], num_points=[3, 3],
-        num_action_samples=[2], max_iter=10, max_policy_iter=10,
+        name="toy",
+        state_names=("a", "b"),
+        input_names=("u",),
+        dynamics=lambda x, u: x,
+        goal=[0, 0],
+        u0=[0],
+        Q=np.eye(2),
+        R=[[1.0]],
+        gamma=0.99,
+        dt=0.01,
+        limits=[[-1, 1], [-1, 1]],
+        state_bounds=[[-1, 1], [-1, 1]],
+        lims=[[-1, 1]],
+        num_points=[3, 3],
+        num_action_samples=[2],
+        max_iter=10,
+        max_policy_iter=10,
     )
     with pytest.raises(ValueError, match="Q must have shape"):
         ControlProblem(**{**base, "Q": np.eye(3)})
@@ -298,7 +314,9 @@ def test_bad_inputs(systems):
 
 
 def _cli(*args, stdin=None):
-    return subprocess.run([sys.executable, "-m", "decomp_gym.cli", *args], capture_output=True, text=True, input=stdin, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "decomp_gym.cli", *args], capture_output=True, text=True, input=stdin, timeout=120
+    )
 
 
 @pytest.mark.slow

@@ -205,7 +205,7 @@ def test_factored_returns_rank_every_cartpole_tree_like_f():
     env = DecompositionEnv(system, action="factored")
     returns, fitness = {}, {}
     env.reset()
-    for path, split in complete_sequences(env.tree, advance, env.partial):
+    for path, _split in complete_sequences(env.tree, advance, env.partial):
         env.reset()
         total = 0.0
         for choice in path:

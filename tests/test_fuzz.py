@@ -13,15 +13,14 @@ import zipfile
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
-
-from decomp_gym import cli  # noqa: E402
-from decomp_gym.agents.result import SearchResult  # noqa: E402
-from decomp_gym.synthesis import DecomposedPolicy  # noqa: E402
-from decomp_gym.systems import get_system  # noqa: E402
-from decomp_gym.tree import parse_tree  # noqa: E402
+from decomp_gym import cli
+from decomp_gym.agents.result import SearchResult
+from decomp_gym.synthesis import DecomposedPolicy
+from decomp_gym.systems import get_system
+from decomp_gym.tree import parse_tree
 
 CARTPOLE = get_system("cartpole")
 FUZZ = settings(

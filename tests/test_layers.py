@@ -122,7 +122,9 @@ def test_the_parser_sees_the_known_edges():
     assert any(m == "decomp_gym.envs.registration" for m, _ in imports_of("decomp_gym"))
     assert any(m == "decomp_gym.estimate.reference" for m, _ in imports_of("decomp_gym.estimate.evaluator"))
     assert any(_in(m, "decomp_gym.agents") for m, _ in imports_of("decomp_gym.cli.search"))
-    assert "decomp_gym.cli.common" in MODULES and "decomp_gym.envs.base" in MODULES and "decomp_gym.agents.mcts" in MODULES
+    assert (
+        "decomp_gym.cli.common" in MODULES and "decomp_gym.envs.base" in MODULES and "decomp_gym.agents.mcts" in MODULES
+    )
 
 
 def test_core_imports_no_outer_layer():
@@ -144,7 +146,11 @@ def test_no_import_cycles():
 
 @pytest.mark.parametrize(
     "graph, cyclic",
-    [({"a": {"b"}, "b": {"c"}, "c": {"a"}}, True), ({"a": {"b", "c"}, "b": {"c"}, "c": set()}, False), ({"a": {"a"}}, True)],
+    [
+        ({"a": {"b"}, "b": {"c"}, "c": {"a"}}, True),
+        ({"a": {"b", "c"}, "b": {"c"}, "c": set()}, False),
+        ({"a": {"a"}}, True),
+    ],
 )
 def test_cycle_finder(graph, cyclic):
     cycle = _find_cycle(graph)

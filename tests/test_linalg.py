@@ -113,7 +113,10 @@ def test_reachable_from_inputs_hand_example():
     assert reachable_from_inputs(A, B)[0].tolist() == [True, False, True, False]
 
 
-@pytest.mark.parametrize("n, p, density, partial", [(3, 1, 0.3, True), (6, 2, 0.2, True), (10, 1, 0.15, True), (10, 4, 0.1, True), (8, 3, 0.5, False)])
+@pytest.mark.parametrize(
+    "n, p, density, partial",
+    [(3, 1, 0.3, True), (6, 2, 0.2, True), (10, 1, 0.15, True), (10, 4, 0.1, True), (8, 3, 0.5, False)],
+)
 def test_care_gain_batch_matches_scipy_on_partly_reachable_systems(n, p, density, partial):
     rng = np.random.default_rng(100 * n + 10 * p)
     count = 120
@@ -170,8 +173,12 @@ def _block_triangular(rng, count, n):
         start = 0
         for size in sizes:
             block = rng.standard_normal((size, size))
-            M[start : start + size, start : start + size] = block - (np.abs(np.linalg.eigvals(block).real).max() + 0.5) * np.eye(size)
-            M[start : start + size, start + size :] = rng.standard_normal((size, n - start - size)) * (rng.random((size, n - start - size)) < 0.4)
+            M[start : start + size, start : start + size] = block - (
+                np.abs(np.linalg.eigvals(block).real).max() + 0.5
+            ) * np.eye(size)
+            M[start : start + size, start + size :] = rng.standard_normal((size, n - start - size)) * (
+                rng.random((size, n - start - size)) < 0.4
+            )
             start += size
         if rng.random() < 0.3:
             M[np.arange(n - 1), np.arange(1, n)] = 1.0  # a chain over equal diagonal entries: defective

@@ -23,7 +23,9 @@ from decomp_gym.tree import parse_tree
 #: The tree is the GA's best of the paper (err_lqr 0.10179, F_comp 4.2129e-7):
 #: [pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)].
 BIPED_OPTIMUM = 4.077376679144666e-08
-BIPED_OPTIMUM_TREE = "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]"
+BIPED_OPTIMUM_TREE = (
+    "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]"
+)
 
 
 @functools.cache
@@ -117,7 +119,9 @@ def test_budget_and_shared_cache():
 
 
 def test_log_value_and_exploration_settings():
-    planner = MctsPlanner(SearchRun(get_system("cartpole"), Budget(evals=5), method="mcts", seed=0), MctsSettings(value="log"))
+    planner = MctsPlanner(
+        SearchRun(get_system("cartpole"), Budget(evals=5), method="mcts", seed=0), MctsSettings(value="log")
+    )
     assert planner.value(1.0) == 1.0 and planner.value(1e-25) == 0.0
     assert planner.value(1e-5) == pytest.approx(1 - score(1e-5))
     with pytest.raises(ValueError, match="value"):
@@ -180,7 +184,22 @@ def test_registered_for_the_cli_and_the_experiment(tmp_path, capsys):
     parser = cli._Parser(prog="decomp-gym")
     add_search_parser(parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser))
     out = tmp_path / "mcts.json"
-    args = parser.parse_args(["search", "cartpole", "--method", "mcts", "--evals", "44", "--json", "--no-progress", "--out", str(out), "-o", "value=log"])
+    args = parser.parse_args(
+        [
+            "search",
+            "cartpole",
+            "--method",
+            "mcts",
+            "--evals",
+            "44",
+            "--json",
+            "--no-progress",
+            "--out",
+            str(out),
+            "-o",
+            "value=log",
+        ]
+    )
     assert args.handler(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["method"] == "mcts" and printed["unique"] == 44

@@ -115,7 +115,6 @@ CHECKS = {
 }
 
 
-
 # ---- mutations --------------------------------------------------------------------------------------
 
 
@@ -173,7 +172,9 @@ def test_mutate_is_valid_and_one_move_away(tree, seed):
 
 def test_random_operators_draw_uniformly_over_their_outcomes():
     """Each outcome of swap, move_state, move_subtree and decouple(pair) is one move: frequencies are uniform."""
-    tree = InputTree.parse("[pi_{tau_l}(l_r), pi_{F_r, F_l}(l_r, alpha_r, dz, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED)
+    tree = InputTree.parse(
+        "[pi_{tau_l}(l_r), pi_{F_r, F_l}(l_r, alpha_r, dz, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED
+    )
     rng = np.random.default_rng(11)
     ops = {
         "swap_states": (swap_states, NEIGHBOURS["swap_states"](tree)),
@@ -189,7 +190,9 @@ def test_random_operators_draw_uniformly_over_their_outcomes():
 
 
 def test_mutate_uses_the_paper_probabilities(monkeypatch):
-    tree = InputTree.parse("[pi_{tau_l}(l_r), pi_{F_r, F_l}(l_r, alpha_r, dz, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED)
+    tree = InputTree.parse(
+        "[pi_{tau_l}(l_r), pi_{F_r, F_l}(l_r, alpha_r, dz, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED
+    )
     calls = Counter()
     for name in MUTATIONS:
         monkeypatch.setattr(moves, name, lambda t, rng, inputs=None, _name=name: calls.update([_name]) or t)
@@ -198,7 +201,13 @@ def test_mutate_uses_the_paper_probabilities(monkeypatch):
     for _ in range(draws):
         mutate(tree, rng)
     # 6 input pairs; only (F_r, F_l) shares a node
-    expected = {"swap_states": 0.25, "move_state": 0.25, "move_subtree": 0.25, "couple": 0.25 * 5 / 6, "decouple": 0.25 / 6}
+    expected = {
+        "swap_states": 0.25,
+        "move_state": 0.25,
+        "move_subtree": 0.25,
+        "couple": 0.25 * 5 / 6,
+        "decouple": 0.25 / 6,
+    }
     assert sum(calls.values()) == draws
     assert chisquare([calls[k] for k in expected], [expected[k] * draws for k in expected]).pvalue > 1e-3
 
@@ -238,7 +247,9 @@ def test_couple_places_the_merged_node():
     assert couple_neighbours(chain, inputs=(0, 2)) == ()
     # u1 owns a state: merging u0 and u2 works, at u0's place, with u1 as the merged node's leaf child
     chain = InputTree.from_node_list(3, 3, [((0,), (0,), -1), ((1,), (1,), 0), ((2,), (2,), 1)])
-    assert couple_neighbours(chain, inputs=(0, 2)) == (InputTree.parse("[pi_{u1}(x1), pi_{u0, u2}(x0, x1, x2, pi_{u1})]", names),)
+    assert couple_neighbours(chain, inputs=(0, 2)) == (
+        InputTree.parse("[pi_{u1}(x1), pi_{u0, u2}(x0, x1, x2, pi_{u1})]", names),
+    )
     # two root leaves and an inner node: merging siblings may take either place (same result)
     siblings = InputTree.from_node_list(3, 3, [((0,), (0,), -1), ((1,), (1,), -1), ((2,), (2,), 1)])
     assert set(couple_neighbours(siblings, inputs=(0, 2))) == {

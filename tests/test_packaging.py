@@ -31,7 +31,13 @@ def wheel(tmp_path_factory) -> Path:
         elif path.exists():
             shutil.copy2(path, src / name)
     dist = tmp_path_factory.mktemp("dist")
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-w", str(dist), "-q"], cwd=src, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-w", str(dist), "-q"],
+        cwd=src,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     wheels = list(dist.glob("decomp_gym-*.whl"))
     assert len(wheels) == 1, wheels
@@ -44,14 +50,27 @@ def test_wheel_carries_the_env_assets(wheel):
     expected = {f"decomp_gym/envs/assets/{p.name}" for p in (ROOT / "envs" / "assets").glob("*.xml")}
     assert expected, "no envs/assets/*.xml in the source tree"
     assert expected <= names, sorted(expected - names)
-    assert {"decomp_gym/__init__.py", "decomp_gym/envs/__init__.py", "decomp_gym/agents/__init__.py", "decomp_gym/systems/__init__.py", "decomp_gym/synthesis/__init__.py"} <= names
-    assert not any(n.startswith(("envs/", "agents/", "tests/")) for n in names), "generic top-level packages leaked into the wheel"
+    assert {
+        "decomp_gym/__init__.py",
+        "decomp_gym/envs/__init__.py",
+        "decomp_gym/agents/__init__.py",
+        "decomp_gym/systems/__init__.py",
+        "decomp_gym/synthesis/__init__.py",
+    } <= names
+    assert not any(n.startswith(("envs/", "agents/", "tests/")) for n in names), (
+        "generic top-level packages leaked into the wheel"
+    )
 
 
 @pytest.mark.slow
 def test_installed_wheel_makes_an_env_from_another_directory(wheel, tmp_path):
     site = tmp_path / "site"
-    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-compile", "-q", "--target", str(site), str(wheel)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-compile", "-q", "--target", str(site), str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     work = tmp_path / "elsewhere"
     work.mkdir()

@@ -39,7 +39,13 @@ def test_closing_early_drops_the_rest():
     assert first[1] == first[0] ** 2
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [({"backend": "dask"}, r"backend must be one of \('local', 'ray'\), got 'dask'"), ({"address": "127.0.0.1:6379"}, r"only meaningful with backend='ray'")])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"backend": "dask"}, r"backend must be one of \('local', 'ray'\), got 'dask'"),
+        ({"address": "127.0.0.1:6379"}, r"only meaningful with backend='ray'"),
+    ],
+)
 def test_bad_backend(kwargs, message):
     with pytest.raises(ValueError, match=message):
         list(map_blocks(_square_plus, [1], **kwargs))

@@ -10,7 +10,9 @@ from decomp_gym.pareto import front_superset, pareto_front
 
 def brute_force(points):
     """Every point that no other point dominates (<= in both, < in one)."""
-    return [p for p in points if not any(q[0] <= p[0] and q[1] <= p[1] and (q[0], q[1]) != (p[0], p[1]) for q in points)]
+    return [
+        p for p in points if not any(q[0] <= p[0] and q[1] <= p[1] and (q[0], q[1]) != (p[0], p[1]) for q in points)
+    ]
 
 
 @pytest.mark.parametrize("seed", range(5))

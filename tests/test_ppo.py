@@ -61,7 +61,15 @@ def test_saves_and_reloads(trained):
 
 
 def test_evaluation_budget_stops_training_early():
-    result = train_ppo(get_system("manipulator2"), seed=1, budget=Budget(evals=12), timesteps=4096, n_steps=64, batch_size=32, n_epochs=1)
+    result = train_ppo(
+        get_system("manipulator2"),
+        seed=1,
+        budget=Budget(evals=12),
+        timesteps=4096,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=1,
+    )
     assert result.env_steps < 4096
     assert 12 <= result.unique <= 12 + 1  # the policy's one-split episode may add one tree
 
@@ -81,7 +89,22 @@ def test_cli_train_ppo(tmp_path, capsys):
 
     parser = cli._Parser(prog="decomp-gym")
     add_train_ppo_parser(parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser))
-    args = parser.parse_args(["train-ppo", "cartpole", "--timesteps", "64", "-o", "n_steps=32", "-o", "batch_size=32", "--out", str(tmp_path), "--json", "--no-progress"])
+    args = parser.parse_args(
+        [
+            "train-ppo",
+            "cartpole",
+            "--timesteps",
+            "64",
+            "-o",
+            "n_steps=32",
+            "-o",
+            "batch_size=32",
+            "--out",
+            str(tmp_path),
+            "--json",
+            "--no-progress",
+        ]
+    )
     assert args.handler(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["env_steps"] == 64 and printed["method"] == "ppo" and printed["policy"]["tree"]

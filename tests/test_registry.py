@@ -129,7 +129,9 @@ def test_cli_estimate_exhaustive_search_on_module_attribute(mymod, capsys):
     assert json.loads(out)["fitness"] == pytest.approx(expected.fitness, rel=1e-12)
     code, out, _ = run_cli(capsys, "exhaustive", "mymod:make_toy", "--top", "1", "--workers", "1", "--quiet", "--json")
     assert code == 0 and json.loads(out)["count"] == 44
-    code, out, _ = run_cli(capsys, "search", "mymod:toy", "--method", "random", "--evals", "10", "--no-progress", "--json")
+    code, out, _ = run_cli(
+        capsys, "search", "mymod:toy", "--method", "random", "--evals", "10", "--no-progress", "--json"
+    )
     assert code == 0 and json.loads(out)["unique"] == 10
 
 
@@ -138,10 +140,27 @@ def test_cli_solve_and_rollout_use_the_analytic_model_and_the_systems_tolerance(
     code, out, _ = run_cli(capsys, "solve", "mymod:toy", TREE, "--out", str(policy), "--quiet", "--json")
     assert code == 0 and policy.is_file()
     # No env_id: rollout falls back to the analytic model and says so.
-    code, out, err = run_cli(capsys, "rollout", "mymod:toy", "--policy", str(policy), "--state", "0.2", "0", "-0.2", "0", "--json")
+    code, out, err = run_cli(
+        capsys, "rollout", "mymod:toy", "--policy", str(policy), "--state", "0.2", "0", "-0.2", "0", "--json"
+    )
     assert code == 0 and "analytic" in err and json.loads(out)["simulator"] == "analytic"
     # One step from p = 0.05: p stays near 0.05, outside the toy's 0.02 but inside the default 5 % (0.1).
-    code, out, _ = run_cli(capsys, "rollout", "mymod:toy", "--policy", "lqr", "--analytic", "--seconds", "0.001", "--state", "0.05", "0", "0", "0", "--json")
+    code, out, _ = run_cli(
+        capsys,
+        "rollout",
+        "mymod:toy",
+        "--policy",
+        "lqr",
+        "--analytic",
+        "--seconds",
+        "0.001",
+        "--state",
+        "0.05",
+        "0",
+        "0",
+        "0",
+        "--json",
+    )
     run = json.loads(out)
     assert code == 0 and not run["terminated"]
     assert abs(run["final_state"][0] - 0.05) < 0.01
@@ -152,12 +171,24 @@ def test_cli_solve_and_rollout_use_the_analytic_model_and_the_systems_tolerance(
 
 def test_cli_errors_on_a_bad_reference_are_one_line(mymod, capsys):
     code, _, err = run_cli(capsys, "estimate", "mymod:nosuch", TREE)
-    assert code == 2 and err.startswith("decomp-gym: error: ") and "no attribute" in err and len(err.strip().splitlines()) == 1
+    assert (
+        code == 2
+        and err.startswith("decomp-gym: error: ")
+        and "no attribute" in err
+        and len(err.strip().splitlines()) == 1
+    )
 
 
 def test_console_finds_the_module_on_pythonpath(mymod, tmp_path_factory):
     elsewhere = tmp_path_factory.mktemp("elsewhere")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(mymod), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.run([sys.executable, "-m", "decomp_gym.cli", "estimate", "mymod:toy", TREE, "--json"], cwd=elsewhere, env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "decomp_gym.cli", "estimate", "mymod:toy", TREE, "--json"],
+        cwd=elsewhere,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["fitness"] > 0

@@ -67,7 +67,16 @@ def arm3() -> Truth:
 
 def _comparable(result: SearchResult):
     """Everything but wall-clock times."""
-    return (result.method, result.system, result.seed, result.unique, result.best, [(p.evals, p.best_fitness) for p in result.curve], {k: v for k, v in result.settings.items()}, result.interrupted)
+    return (
+        result.method,
+        result.system,
+        result.seed,
+        result.unique,
+        result.best,
+        [(p.evals, p.best_fitness) for p in result.curve],
+        {k: v for k, v in result.settings.items()},
+        result.interrupted,
+    )
 
 
 # ---- finding the optimum ---------------------------------------------------------------------------
@@ -116,7 +125,10 @@ def test_nsga2_front_is_non_dominated_and_holds_the_extreme_points(arm3):
     lo = min(arm3.front, key=lambda e: (e.f_err, e.f_comp))
     hi = min(arm3.front, key=lambda e: (e.f_comp, e.f_err))
     for extreme in (lo, hi):
-        assert any(math.isclose(p[0], extreme.f_err, rel_tol=1e-9) and math.isclose(p[1], extreme.f_comp, rel_tol=1e-9) for p in points), extreme
+        assert any(
+            math.isclose(p[0], extreme.f_err, rel_tol=1e-9) and math.isclose(p[1], extreme.f_comp, rel_tol=1e-9)
+            for p in points
+        ), extreme
     # The best-by-F tree scored lies on the front.
     assert best_fitness(result) == result.curve[-1].best_fitness
 
@@ -178,7 +190,12 @@ def test_result_fields_curve_and_progress(arm3):
 
 def test_search_stops_when_the_space_is_exhausted(cartpole):
     for search in (ga_search, random_search, nsga2_search):
-        result = search(cartpole.evaluator, Budget(evals=10_000), seed=0, **({"population": 20} if search is not random_search else {}))
+        result = search(
+            cartpole.evaluator,
+            Budget(evals=10_000),
+            seed=0,
+            **({"population": 20} if search is not random_search else {}),
+        )
         assert result.unique == 44
         assert result.best[0].fitness <= cartpole.f_opt * HIT or search is nsga2_search
         assert best_fitness(result) <= cartpole.f_opt * HIT
@@ -277,7 +294,30 @@ def _main(monkeypatch, argv: list[str]) -> int:
 
 def test_cli_search_json_and_out(tmp_path, monkeypatch, capsys):
     out = tmp_path / "res.json"
-    assert _main(monkeypatch, ["search", "cartpole", "--method", "ga", "--evals", "20", "--seed", "3", "--json", "--top", "2", "--out", str(out), "--no-progress", "-o", "population=8"]) == 0
+    assert (
+        _main(
+            monkeypatch,
+            [
+                "search",
+                "cartpole",
+                "--method",
+                "ga",
+                "--evals",
+                "20",
+                "--seed",
+                "3",
+                "--json",
+                "--top",
+                "2",
+                "--out",
+                str(out),
+                "--no-progress",
+                "-o",
+                "population=8",
+            ],
+        )
+        == 0
+    )
     data = json.loads(capsys.readouterr().out)
     assert data["method"] == "ga" and data["seed"] == 3 and data["unique"] == 20 and data["seconds"] > 0
     assert len(data["best"]) == 2 and {"tree", "err_lqr", "f_comp", "fitness"} <= set(data["best"][0])
@@ -288,7 +328,13 @@ def test_cli_search_json_and_out(tmp_path, monkeypatch, capsys):
 
 
 def test_cli_search_table(monkeypatch, capsys):
-    assert _main(monkeypatch, ["search", "cartpole", "--method", "nsga2", "--evals", "20", "--no-progress", "-o", "population=8"]) == 0
+    assert (
+        _main(
+            monkeypatch,
+            ["search", "cartpole", "--method", "nsga2", "--evals", "20", "--no-progress", "-o", "population=8"],
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "Pareto front" in text and "pi_{" in text
 
@@ -318,7 +364,10 @@ def test_cli_ctrl_c_saves_the_result(tmp_path, monkeypatch, capsys):
     out = tmp_path / "res.json"
     # The 4-link arm: a random search could exhaust manipulator3's 10,512 trees before the interrupt.
     with _ctrl_c_after(1.5):
-        code = _main(monkeypatch, ["search", "manipulator", "--method", "random", "--seconds", "60", "--out", str(out), "--no-progress"])
+        code = _main(
+            monkeypatch,
+            ["search", "manipulator", "--method", "random", "--seconds", "60", "--out", str(out), "--no-progress"],
+        )
     assert code == 130
     result = SearchResult.load(out)
     assert result.interrupted and result.unique > 0
@@ -328,7 +377,9 @@ def test_cli_ctrl_c_saves_the_result(tmp_path, monkeypatch, capsys):
 def test_cli_knows_mcts_when_registered(monkeypatch, capsys):
     if "mcts" not in METHODS:
         pytest.skip("no MCTS registered")
-    assert _main(monkeypatch, ["search", "cartpole", "--method", "mcts", "--evals", "10", "--json", "--no-progress"]) == 0
+    assert (
+        _main(monkeypatch, ["search", "cartpole", "--method", "mcts", "--evals", "10", "--json", "--no-progress"]) == 0
+    )
     assert json.loads(capsys.readouterr().out)["method"] == "mcts"
 
 
@@ -339,7 +390,17 @@ def test_experiment_runs_in_parallel_and_writes_the_table(tmp_path, cartpole):
     optima = tmp_path / "optima.json"
     optima.write_text(json.dumps({"cartpole": cartpole.f_opt, "cartpole_tree": "ignored"}))
     seen = []
-    experiment = run_experiment(["cartpole"], ["ga", "random"], runs=2, evals=40, optima=optima, out=tmp_path / "exp", workers=2, options={"ga": {"population": 10}}, on_run=lambda spec, result: seen.append(spec.name))
+    experiment = run_experiment(
+        ["cartpole"],
+        ["ga", "random"],
+        runs=2,
+        evals=40,
+        optima=optima,
+        out=tmp_path / "exp",
+        workers=2,
+        options={"ga": {"population": 10}},
+        on_run=lambda spec, result: seen.append(spec.name),
+    )
     assert sorted(seen) == ["cartpole-ga-seed0", "cartpole-ga-seed1", "cartpole-random-seed0", "cartpole-random-seed1"]
     assert [(r.system, r.method, r.runs) for r in experiment.rows] == [("cartpole", "ga", 2), ("cartpole", "random", 2)]
     for row in experiment.rows:
@@ -357,7 +418,9 @@ def test_experiment_runs_in_parallel_and_writes_the_table(tmp_path, cartpole):
     for name in seen:
         assert SearchResult.load(folder / "runs" / f"{name}.json").unique == 40
     # Runs in worker processes give what they give in this one.
-    inline = run_experiment(["cartpole"], ["ga", "random"], runs=2, evals=40, workers=1, options={"ga": {"population": 10}})
+    inline = run_experiment(
+        ["cartpole"], ["ga", "random"], runs=2, evals=40, workers=1, options={"ga": {"population": 10}}
+    )
     assert [_comparable(r) for _, r in inline.runs] == [_comparable(r) for _, r in experiment.runs]
 
 

@@ -12,8 +12,15 @@ from scipy.linalg import solve_continuous_are
 from scipy.sparse.linalg import spsolve
 
 from decomp_gym.closedloop import sample_states, simulate
-from decomp_gym.synthesis import DecomposedPolicy, Grid, InsufficientMemory, Settings, SolveInterrupted, solve
-from decomp_gym.synthesis import sl_kernels
+from decomp_gym.synthesis import (
+    DecomposedPolicy,
+    Grid,
+    InsufficientMemory,
+    Settings,
+    SolveInterrupted,
+    sl_kernels,
+    solve,
+)
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun, check_memory
 from decomp_gym.systems import get_system
 from decomp_gym.systems.problem import ControlProblem
@@ -312,8 +319,20 @@ def test_files_written_before_the_new_solver_still_load_as_the_paper_scheme(tmp_
         arrays = {k: data[k] for k in data.files}
     header = json.loads(str(arrays["header"]))
     # the header as the previous version wrote it: no solver choice, no convergence figures
-    old_keys = {"num_points", "num_action_samples", "max_iter", "max_policy_iter", "gtol", "stable_iterations",
-                "u_max_tol", "u_mean_tol", "chunk_bytes", "dtype", "backend", "device"}
+    old_keys = {
+        "num_points",
+        "num_action_samples",
+        "max_iter",
+        "max_policy_iter",
+        "gtol",
+        "stable_iterations",
+        "u_max_tol",
+        "u_mean_tol",
+        "chunk_bytes",
+        "dtype",
+        "backend",
+        "device",
+    }
     header["settings"] = {k: v for k, v in header["settings"].items() if k in old_keys}
     for node in header["nodes"]:
         del node["policy_change"], node["value_residual"]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-
 import json
 import os
 
@@ -57,14 +56,21 @@ def test_shards_cover_every_block_once_and_merge_to_the_single_run(arm3, arm3_wh
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("DECOMP_GYM_SLOW"), reason="slow (about a minute on 2 cores): set DECOMP_GYM_SLOW=1")
+@pytest.mark.skipif(
+    not os.environ.get("DECOMP_GYM_SLOW"), reason="slow (about a minute on 2 cores): set DECOMP_GYM_SLOW=1"
+)
 def test_sharded_biped_equals_the_single_run(tmp_path, tables):
     # The biped's 242 blocks in 3 shards; compared with a whole run that is itself checked against
     # the paper's GA optimum (F = 4.0774e-08, SPEC section 2).
     biped = get_system("biped")
     whole = ex.exhaustive(biped, top=3, workers=2)
     assert whole.optimum.estimate.fitness == pytest.approx(4.0774e-08, rel=1e-4)
-    parts = [ex.from_file(json.loads(json.dumps(ex.to_file(ex.exhaustive(biped, top=3, workers=2, shard=(i, 3)), biped))), biped) for i in (1, 2, 3)]
+    parts = [
+        ex.from_file(
+            json.loads(json.dumps(ex.to_file(ex.exhaustive(biped, top=3, workers=2, shard=(i, 3)), biped))), biped
+        )
+        for i in (1, 2, 3)
+    ]
     assert tables(ex.merge(parts, biped)) == tables(whole)
 
 
@@ -89,7 +95,9 @@ def test_resume_skips_finished_blocks_and_gives_the_identical_result(arm3, arm3_
     assert not partial.complete and len(partial.blocks) == stop_after and partial.count == seen[-1]
     saved = ex.from_file(json.loads(json.dumps(ex.to_file(partial, arm3))), arm3)
     scored_again = []
-    resumed = ex.exhaustive(arm3, top=7, workers=1, resume=saved, progress=lambda done, total: scored_again.append(done))
+    resumed = ex.exhaustive(
+        arm3, top=7, workers=1, resume=saved, progress=lambda done, total: scored_again.append(done)
+    )
     assert len(scored_again) == len(ex.plan(arm3)) - stop_after  # only the unfinished blocks ran
     assert resumed.complete and tables(resumed) == tables(arm3_whole)
 

@@ -15,8 +15,6 @@ from decomp_gym.tree import InputTree
 # ---- splits -------------------------------------------------------------------------------------------
 
 
-
-
 @settings(max_examples=80, deadline=None)
 @given(tree=split_trees())
 def test_every_split_is_a_valid_child(tree):
@@ -43,7 +41,12 @@ def test_every_split_is_a_valid_child(tree):
         assert (w[a][1], w[b][1]) == expected_parents
         assert all(w[g] == v[g] for g in v if g != leaf)
         # A and B exchanged is the same child
-        swapped = Split(action.leaf_inputs, action.group_b, tuple(sorted(w[b][0])), {"decoupled": "decoupled", "a_under_b": "b_under_a", "b_under_a": "a_under_b"}[action.arrangement])
+        swapped = Split(
+            action.leaf_inputs,
+            action.group_b,
+            tuple(sorted(w[b][0])),
+            {"decoupled": "decoupled", "a_under_b": "b_under_a", "b_under_a": "a_under_b"}[action.arrangement],
+        )
         assert apply_split(tree, swapped) == child
 
 
@@ -87,7 +90,9 @@ def test_split_order_is_deterministic_and_documented():
 
 
 def test_bad_splits_are_rejected():
-    tree = InputTree.parse("[pi_{tau_l}(l_r), pi_{F_r, F_l}(alpha_r, dz, l_r, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED)
+    tree = InputTree.parse(
+        "[pi_{tau_l}(l_r), pi_{F_r, F_l}(alpha_r, dz, l_r, pi_{tau_l}), pi_{tau_r}(dx, theta, dtheta)]", BIPED
+    )
     with pytest.raises(ValueError, match="not a leaf"):
         apply_split(tree, Split((0, 1), (0,), (), "decoupled"))
     with pytest.raises(ValueError, match="no node of the tree has exactly the inputs"):

@@ -23,7 +23,9 @@ BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{t
 QUICK = {"num_points": 7, "max_iter": 4, "max_policy_iter": 20, "num_action_samples": 3, "method": "paper"}
 
 
-def linear_problem(npts: int, a=(0.5,), b=(1.0,), q=(1.0,), r=(0.1,), lam: float = 1.0, dt: float = 0.01) -> ControlProblem:
+def linear_problem(
+    npts: int, a=(0.5,), b=(1.0,), q=(1.0,), r=(0.1,), lam: float = 1.0, dt: float = 0.01
+) -> ControlProblem:
     """Decoupled scalar systems ``x_i' = a_i x_i + b_i u_i`` with a diagonal quadratic cost and wide input limits."""
     a, b = np.array(a, float), np.array(b, float)
     k = a.size
@@ -51,7 +53,9 @@ def linear_problem(npts: int, a=(0.5,), b=(1.0,), q=(1.0,), r=(0.1,), lam: float
 
 def riccati(a: float, b: float, q: float, r: float, lam: float = 1.0) -> float:
     """Scalar discounted CARE with ``A - lambda/2``."""
-    return float(solve_continuous_are(np.array([[a - lam / 2]]), np.array([[b]]), np.array([[q]]), np.array([[r]]))[0, 0])
+    return float(
+        solve_continuous_are(np.array([[a - lam / 2]]), np.array([[b]]), np.array([[q]]), np.array([[r]]))[0, 0]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +100,9 @@ def test_rk4_is_fourth_order_and_holds_masked_states():
     assert np.allclose(step, np.exp(-0.2), atol=1e-5)
     held = rk4_step(f, x0, np.zeros((1, 2)), 0.1, free=np.array([True, False]))
     assert held[0, 1] == 1.0 and held[0, 0] == pytest.approx(step[0, 0])
-    clipped = rk4_step(lambda x, u: np.ones_like(x) * 100, x0, np.zeros((1, 2)), 0.1, limits=np.array([[-2, 2], [-2, 2]]))
+    clipped = rk4_step(
+        lambda x, u: np.ones_like(x) * 100, x0, np.zeros((1, 2)), 0.1, limits=np.array([[-2, 2], [-2, 2]])
+    )
     assert np.all(clipped == 2)
 
 
@@ -122,7 +128,9 @@ def test_rk4_gives_the_textbook_numbers_in_either_layout(name):
         expected = _textbook_rk4(system.f, x, u, system.dt, system.limits, free)
         for order in ("C", "F"):
             mask = None if free is None else np.asarray(free, order=order)
-            got = rk4_step(system.f, np.asarray(x, order=order), np.asarray(u, order=order), system.dt, system.limits, mask)
+            got = rk4_step(
+                system.f, np.asarray(x, order=order), np.asarray(u, order=order), system.dt, system.limits, mask
+            )
             assert np.array_equal(got, expected)
 
 
@@ -168,7 +176,12 @@ def test_compiled_stencils_and_interpolation_match_numpy(dtype):
         table = rng.normal(size=grid.size).astype(dtype)
         got = grid.interpolate_t(table, x_t)
         assert got.dtype == dtype
-        np.testing.assert_allclose(got, np.einsum("kn,kn->n", table[ref_index], ref_weight), rtol=8 * np.finfo(dtype).eps, atol=8 * np.finfo(dtype).eps)
+        np.testing.assert_allclose(
+            got,
+            np.einsum("kn,kn->n", table[ref_index], ref_weight),
+            rtol=8 * np.finfo(dtype).eps,
+            atol=8 * np.finfo(dtype).eps,
+        )
     with pytest.raises(ValueError, match="NaN"):
         grid.weights_t(np.full((d, 1), np.nan))
 
@@ -318,7 +331,10 @@ def test_manipulator_tables_do_not_depend_on_scheduling():
     tree = "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3)]"
     quick = {"num_points": 5, "max_iter": 3, "max_policy_iter": 10, "num_action_samples": 3}
     lockstep = solve("manipulator3", tree, seed=2, **quick)
-    for other in (solve("manipulator3", tree, seed=2, batch_nodes=False, **quick), solve("manipulator3", tree, seed=2, workers=2, **quick)):
+    for other in (
+        solve("manipulator3", tree, seed=2, batch_nodes=False, **quick),
+        solve("manipulator3", tree, seed=2, workers=2, **quick),
+    ):
         for s1, s2 in zip(lockstep.solutions, other.solutions):
             assert np.array_equal(s1.policy, s2.policy) and np.array_equal(s1.value, s2.value)
 
@@ -373,14 +389,25 @@ def test_solve_reports_per_node_statistics(biped_quick):
     rows = biped_quick.summary()
     assert [r["inputs"] for r in rows] == [["tau_l"], ["F_r"], ["F_l"], ["tau_r"]]
     assert rows[1]["states"] == ["l_r", "dz"] and rows[1]["grid_points"] == 49
-    assert all(r["iterations"] == QUICK["max_iter"] and r["seconds"] > 0 and r["sweeps"] >= r["iterations"] for r in rows)
+    assert all(
+        r["iterations"] == QUICK["max_iter"] and r["seconds"] > 0 and r["sweeps"] >= r["iterations"] for r in rows
+    )
     assert biped_quick.num_parameters == 7 + 49 + 49 + 49
     assert biped_quick.complete
 
 
 def test_policy_iteration_converges_by_the_policy_change_rule():
     problem = linear_problem(9)
-    policy = solve(problem, InputTree.undecomposed(1, 1), seed=0, stable_iterations=3, u_max_tol=1.0, u_mean_tol=1.0, max_iter=50, method="paper")
+    policy = solve(
+        problem,
+        InputTree.undecomposed(1, 1),
+        seed=0,
+        stable_iterations=3,
+        u_max_tol=1.0,
+        u_mean_tol=1.0,
+        max_iter=50,
+        method="paper",
+    )
     sol = policy.solutions[0]
     assert sol.converged and sol.iterations == 3
 
@@ -411,7 +438,9 @@ def test_torch_backend_matches_numpy_on_cpu():
         op.set_rows(rows, index[rows][:, ::-1], weight[rows], cost[rows] * 2)
     assert np.allclose(ref.run(v0, 7, None)[0], dev.run(v0, 7, None)[0], rtol=1e-13)
     quick_np = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", seed=0, **QUICK)
-    quick_t = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", seed=0, backend="torch", device="cpu", **QUICK)
+    quick_t = solve(
+        "cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", seed=0, backend="torch", device="cpu", **QUICK
+    )
     for s1, s2 in zip(quick_np.solutions, quick_t.solutions):
         assert np.allclose(s1.value, s2.value, rtol=1e-9, atol=1e-12)
     assert torch.get_num_threads() >= 1

@@ -343,12 +343,17 @@ def _arm_acceleration_from_energy(theta, dtheta, tau, masses, lengths, g=9.81):
 
     def mass(th):
         diag = [kinetic(th, eye[i]) for i in range(n)]
-        return np.array([[kinetic(th, eye[i] + eye[j]) - diag[i] - diag[j] if i != j else 2 * diag[i]
-                          for j in range(n)] for i in range(n)])
+        return np.array(
+            [
+                [kinetic(th, eye[i] + eye[j]) - diag[i] - diag[j] if i != j else 2 * diag[i] for j in range(n)]
+                for i in range(n)
+            ]
+        )
 
     M = mass(theta).real
-    N = np.array([np.imag(_arm_energy_terms(theta + 1j * cs * eye[a], dtheta, masses, lengths, g)[1]) / cs
-                  for a in range(n)])
+    N = np.array(
+        [np.imag(_arm_energy_terms(theta + 1j * cs * eye[a], dtheta, masses, lengths, g)[1]) / cs for a in range(n)]
+    )
     Mdot = np.imag(mass(theta + 1j * cs * dtheta)) / cs
     dT = np.array([np.imag(kinetic(theta + 1j * cs * eye[a], dtheta)) / cs for a in range(n)])
     c = Mdot @ dtheta - dT
@@ -380,8 +385,9 @@ def test_two_link_closed_form():
         x, u = _sample(p, rng)
         t1, t2, d1, d2 = x
         M12 = I2 + m2 * (c2**2 + l1 * c2 * np.cos(t2))
-        M = np.array([[I1 + I2 + m1 * c1**2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * np.cos(t2)), M12],
-                      [M12, I2 + m2 * c2**2]])
+        M = np.array(
+            [[I1 + I2 + m1 * c1**2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * np.cos(t2)), M12], [M12, I2 + m2 * c2**2]]
+        )
         h = m2 * l1 * c2 * np.sin(t2)
         C = np.array([-h * (2 * d1 * d2 + d2**2), h * d1**2])
         N2 = m2 * c2 * g * np.sin(t1 + t2)
@@ -439,7 +445,9 @@ def test_compiled_arm_agrees_with_its_complex_path():
 def test_kernel_sin_cos_match_the_c_library():
     rng = np.random.default_rng(3)
     near_quadrants = np.arange(-40, 41)[:, None] * (np.pi / 2) + np.array([-1e-9, 0.0, 1e-12, 1e-6])
-    points = np.concatenate([rng.uniform(-10, 10, 4000), near_quadrants.ravel(), rng.uniform(-1e5, 1e5, 2000), [0.0, -0.0]])
+    points = np.concatenate(
+        [rng.uniform(-10, 10, 4000), near_quadrants.ravel(), rng.uniform(-1e5, 1e5, 2000), [0.0, -0.0]]
+    )
     got = np.array([_sincos(v) for v in points])
     small = np.abs(points) < 10
     assert np.abs(got[small, 0] - np.sin(points[small])).max() <= 2.3e-16
@@ -639,10 +647,23 @@ def test_models_reproduce_paper_value_errors():
 
 def _kwargs(**over):
     base = dict(
-        name="toy", state_names=("a", "b"), input_names=("u",), dynamics=lambda x, u: x,
-        goal=[0, 0], u0=[0], Q=np.eye(2), R=np.eye(1), gamma=0.99, dt=0.01,
-        limits=[[-1, 1], [-1, 1]], state_bounds=[[-1, 1], [-1, 1]], lims=[[-1, 1]],
-        num_points=[3, 3], num_action_samples=[2], max_iter=10, max_policy_iter=5,
+        name="toy",
+        state_names=("a", "b"),
+        input_names=("u",),
+        dynamics=lambda x, u: x,
+        goal=[0, 0],
+        u0=[0],
+        Q=np.eye(2),
+        R=np.eye(1),
+        gamma=0.99,
+        dt=0.01,
+        limits=[[-1, 1], [-1, 1]],
+        state_bounds=[[-1, 1], [-1, 1]],
+        lims=[[-1, 1]],
+        num_points=[3, 3],
+        num_action_samples=[2],
+        max_iter=10,
+        max_policy_iter=5,
     )
     base.update(over)
     return base
@@ -690,6 +711,8 @@ def test_compiled_quadcopter_matches_the_numpy_equations():
     ref = quadcopter_dynamics(x, u, **PARAMETERS)
     np.testing.assert_allclose(quad.f(x, u), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
     # the state-major layout of the DP, broadcasting, and complex input (the numpy equations)
-    np.testing.assert_allclose(quad.f(np.ascontiguousarray(x.T).T, u[0]), quadcopter_dynamics(x, u[0], **PARAMETERS), rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(
+        quad.f(np.ascontiguousarray(x.T).T, u[0]), quadcopter_dynamics(x, u[0], **PARAMETERS), rtol=1e-12, atol=1e-10
+    )
     z = x[:5] + 1e-20j
     assert np.iscomplexobj(quad.f(z, u[:5])) and np.allclose(quad.f(z, u[:5]).real, ref[:5])

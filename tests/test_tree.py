@@ -22,7 +22,9 @@ SPEC_JSON = (
     '"children":[{"inputs":["tau_l"],"states":["l_r"]}]}, {"inputs":["F_l"],"states":["alpha_r","dx"]}]'
 )
 # The same tree in the canonical order that `notation` prints: roots by smallest input, children first.
-CANONICAL_NOTATION = "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]"
+CANONICAL_NOTATION = (
+    "[pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]"
+)
 HEURISTIC = "[pi_{F_r,F_l}(l_r,alpha_r,dx,dz), pi_{tau_r,tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r,F_l})]"
 
 
@@ -90,7 +92,9 @@ def test_spec_notation_round_trips():
 
 def test_spec_json_round_trips():
     tree = InputTree.from_json(SPEC_JSON, BIPED)
-    assert tree.to_json(BIPED) == sorted(json.loads(SPEC_JSON), key=lambda node: BIPED.input_names.index(node["inputs"][0]))
+    assert tree.to_json(BIPED) == sorted(
+        json.loads(SPEC_JSON), key=lambda node: BIPED.input_names.index(node["inputs"][0])
+    )
     assert InputTree.from_json(json.dumps(tree.to_json(BIPED)), BIPED) == tree
 
 
@@ -182,7 +186,9 @@ def test_rebuilt_trees_are_equal_and_share_the_key(tree, rnd: random.Random):
     order = list(range(len(entries)))
     rnd.shuffle(order)
     position = {old: new for new, old in enumerate(order)}
-    shuffled = [(entries[old][0], entries[old][1], position[entries[old][2]] if entries[old][2] >= 0 else -1) for old in order]
+    shuffled = [
+        (entries[old][0], entries[old][1], position[entries[old][2]] if entries[old][2] >= 0 else -1) for old in order
+    ]
     from_list = InputTree.from_node_list(tree.n, tree.m, shuffled)
     from_key = InputTree.from_key(tree.key())
     for other in (reordered, from_list, from_key):
@@ -218,7 +224,10 @@ def test_leaf_without_states_is_rejected():
     with pytest.raises(ValueError, match="leaf .* owns no state"):
         InputTree(2, 2, (Node((0,), (0, 1)), Node((1,), ())))
     with pytest.raises(ValueError, match="owns no state"):
-        InputTree.from_json('[{"inputs": ["F_r"], "states": []}, {"inputs": ["F_l", "tau_r", "tau_l"], "states": ["l_r", "alpha_r", "dx", "dz", "theta", "dtheta"]}]', BIPED)
+        InputTree.from_json(
+            '[{"inputs": ["F_r"], "states": []}, {"inputs": ["F_l", "tau_r", "tau_l"], "states": ["l_r", "alpha_r", "dx", "dz", "theta", "dtheta"]}]',
+            BIPED,
+        )
 
 
 def test_repeated_input_is_rejected():
@@ -256,7 +265,10 @@ def test_cycles_are_rejected():
     with pytest.raises(ValueError, match="its own parent"):
         InputTree.from_node_list(2, 2, [((0,), (0,), -1), ((1,), (1,), 1)])
     with pytest.raises(ValueError, match="cycle"):
-        InputTree.parse("[pi_{F_r}(l_r, alpha_r, pi_{F_l}), pi_{F_l}(l_r, alpha_r, pi_{F_r}), pi_{tau_r, tau_l}(dx, dz, theta, dtheta)]", BIPED)
+        InputTree.parse(
+            "[pi_{F_r}(l_r, alpha_r, pi_{F_l}), pi_{F_l}(l_r, alpha_r, pi_{F_r}), pi_{tau_r, tau_l}(dx, dz, theta, dtheta)]",
+            BIPED,
+        )
     with pytest.raises(ValueError, match="cycle"):
         InputTree.parse("[pi_{F_r}(l_r, pi_{F_r}), pi_{F_l, tau_r, tau_l}(alpha_r, dx, dz, theta, dtheta)]", BIPED)
 
@@ -274,7 +286,9 @@ def test_other_malformed_input_is_rejected():
     with pytest.raises(ValueError, match="out of range"):
         InputTree(2, 2, (Node((0,), (0,)), Node((1,), (1, 2))))
     with pytest.raises(ValueError, match="omits states"):
-        InputTree.parse("[pi_{tau_l}(l_r), pi_{F_r}(dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]", BIPED)
+        InputTree.parse(
+            "[pi_{tau_l}(l_r), pi_{F_r}(dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx), pi_{tau_r}(theta, dtheta)]", BIPED
+        )
     with pytest.raises(ValueError, match="not in the list"):
         InputTree.parse("[pi_{F_r}(l_r, pi_{tau_l}), pi_{F_l, tau_r}(alpha_r, dx, dz, theta, dtheta)]", BIPED)
     with pytest.raises(ValueError, match="neither JSON"):

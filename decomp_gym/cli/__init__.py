@@ -15,7 +15,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     from .. import __version__
 
-    parser = _Parser(prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions.")
+    parser = _Parser(
+        prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions."
+    )
     parser.add_argument("--version", action="version", version=f"decomp-gym {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -29,7 +31,21 @@ def build_parser() -> argparse.ArgumentParser:
     from .show import add_show_parser
     from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
 
-    for add in (add_estimate_parsers, add_search_parser, add_experiment_parser, add_train_ppo_parser, add_solve_parser, add_solve_batch_parser, add_merge_parser, add_rollout_parser, add_basin_parser, add_render_parser, add_show_parser, add_reproduce_parser, add_filter_parsers):
+    for add in (
+        add_estimate_parsers,
+        add_search_parser,
+        add_experiment_parser,
+        add_train_ppo_parser,
+        add_solve_parser,
+        add_solve_batch_parser,
+        add_merge_parser,
+        add_rollout_parser,
+        add_basin_parser,
+        add_render_parser,
+        add_show_parser,
+        add_reproduce_parser,
+        add_filter_parsers,
+    ):
         add(sub)
     return parser
 

@@ -16,7 +16,15 @@ import json
 import sys
 from pathlib import Path
 
-from .common import add_backend_arguments, json_text, load_system, output_path, positive_int, read_tree, save_or_fallback
+from .common import (
+    add_backend_arguments,
+    json_text,
+    load_system,
+    output_path,
+    positive_int,
+    read_tree,
+    save_or_fallback,
+)
 from .synthesis import add_dp_arguments, solve_options
 
 __all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
@@ -118,13 +126,35 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         policy.save(files[index])
         print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {files[index]}", file=sys.stderr)
 
-    policies = solve_batch(system, trees, seed=args.seed, backend=args.engine, address=args.address, workers=args.workers, on_policy=save, **solve_options(args, system))
+    policies = solve_batch(
+        system,
+        trees,
+        seed=args.seed,
+        backend=args.engine,
+        address=args.address,
+        workers=args.workers,
+        on_policy=save,
+        **solve_options(args, system),
+    )
     rows = [
-        {"index": i + 1, "tree": tree.notation(system), "policy": str(files[i]), "seconds": policy.seconds, "parameters": policy.num_parameters}
+        {
+            "index": i + 1,
+            "tree": tree.notation(system),
+            "policy": str(files[i]),
+            "seconds": policy.seconds,
+            "parameters": policy.num_parameters,
+        }
         for i, (tree, policy) in enumerate(zip(trees, policies))
         if policy is not None
     ]
-    summary = {"system": system.name, "seed": args.seed, "backend": args.engine, "trees": len(trees), "solved": len(rows), "policies": rows}
+    summary = {
+        "system": system.name,
+        "seed": args.seed,
+        "backend": args.engine,
+        "trees": len(trees),
+        "solved": len(rows),
+        "policies": rows,
+    }
     write_json_atomic(out / "summary.json", summary)
     if args.json:
         print(json_text(summary))
@@ -132,6 +162,8 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         for row in rows:
             print(f"{row['index']:3d}. {row['seconds']:8.2f} s  {row['parameters']:>10,} parameters  {row['tree']}")
     if len(rows) < len(trees):
-        print(f"decomp-gym: interrupted; {len(rows)} of {len(trees)} policies solved and saved in {out}", file=sys.stderr)
+        print(
+            f"decomp-gym: interrupted; {len(rows)} of {len(trees)} policies solved and saved in {out}", file=sys.stderr
+        )
         return 130
     return 0

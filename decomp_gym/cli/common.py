@@ -14,9 +14,9 @@ import signal
 import sys
 import tempfile
 import threading
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator
 
 __all__ = ["CliError", "load_system", "option", "options", "positive_float", "positive_int", "read_tree", "seed"]
 
@@ -102,8 +102,22 @@ def positive_int(text: str) -> int:
     return value
 
 
-_UNITS = {"": 1, "b": 1, "k": 2**10, "kb": 10**3, "kib": 2**10, "m": 2**20, "mb": 10**6, "mib": 2**20,
-          "g": 2**30, "gb": 10**9, "gib": 2**30, "t": 2**40, "tb": 10**12, "tib": 2**40}
+_UNITS = {
+    "": 1,
+    "b": 1,
+    "k": 2**10,
+    "kb": 10**3,
+    "kib": 2**10,
+    "m": 2**20,
+    "mb": 10**6,
+    "mib": 2**20,
+    "g": 2**30,
+    "gb": 10**9,
+    "gib": 2**30,
+    "t": 2**40,
+    "tb": 10**12,
+    "tib": 2**40,
+}
 
 
 def byte_size(text: str) -> int:
@@ -150,8 +164,18 @@ def shard(text: str) -> tuple[int, int]:
 
 def add_backend_arguments(p: argparse.ArgumentParser, what: str) -> None:
     """``--backend local|ray`` and ``--address``: where ``what`` (one job each) run."""
-    p.add_argument("--backend", dest="engine", choices=["local", "ray"], default="local", help=f"run the {what} in local processes (default) or as Ray tasks")
-    p.add_argument("--address", default=None, help="Ray cluster address host:port (default: $RAY_ADDRESS, else a local Ray started for the run)")
+    p.add_argument(
+        "--backend",
+        dest="engine",
+        choices=["local", "ray"],
+        default="local",
+        help=f"run the {what} in local processes (default) or as Ray tasks",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address host:port (default: $RAY_ADDRESS, else a local Ray started for the run)",
+    )
 
 
 def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:

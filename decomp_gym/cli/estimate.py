@@ -143,7 +143,9 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
             resume=resume,
         )
     if out is not None:
-        save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(result, system)), "exhaustive result", replaced=existed)
+        save_or_fallback(
+            out, lambda path: write_json_atomic(path, ex.to_file(result, system)), "exhaustive result", replaced=existed
+        )
     _print_exhaustive(system, result, args.json)
     return 0 if result.complete else 130
 
@@ -168,7 +170,12 @@ def _print_exhaustive(system, result, as_json: bool) -> None:
 
 def add_estimate_parsers(sub) -> None:
     """Add ``count``, ``estimate`` and ``exhaustive`` to the sub-command action ``sub``."""
-    p = sub.add_parser("count", help="print N(n, m), the number of decompositions", description="Print N(n, m) exactly.\n\nexample: decomp-gym count 10 4", formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "count",
+        help="print N(n, m), the number of decompositions",
+        description="Print N(n, m) exactly.\n\nexample: decomp-gym count 10 4",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("n", type=int, help="number of states")
     p.add_argument("m", type=int, help="number of inputs")
     p.set_defaults(handler=_cmd_count)
@@ -204,7 +211,9 @@ def add_estimate_parsers(sub) -> None:
     p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
     add_backend_arguments(p, "blocks")
     p.add_argument("--shard", type=shard, default=None, metavar="I/K", help="score only shard I of K of the blocks")
-    p.add_argument("--resume", action="store_true", help="keep the finished blocks saved in --out and score only the rest")
+    p.add_argument(
+        "--resume", action="store_true", help="keep the finished blocks saved in --out and score only the rest"
+    )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_exhaustive)

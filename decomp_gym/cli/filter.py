@@ -25,7 +25,16 @@ import json
 import math
 from pathlib import Path
 
-from .common import CliError, json_text, load_system, output_path, positive_float, positive_int, read_tree, save_or_fallback
+from .common import (
+    CliError,
+    json_text,
+    load_system,
+    output_path,
+    positive_float,
+    positive_int,
+    read_tree,
+    save_or_fallback,
+)
 from .common import seed as _seed
 
 __all__ = ["add_filter_parser", "add_filter_parsers", "add_pick_parser", "cmd_filter", "cmd_pick", "read_shortlist"]

@@ -38,7 +38,9 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("system", help="a system with an env (biped, manipulator, quadcopter, cartpole, or module:attribute)")
+    p.add_argument(
+        "system", help="a system with an env (biped, manipulator, quadcopter, cartpole, or module:attribute)"
+    )
     p.add_argument("--out", default="frame.png", help="output PNG file (default: frame.png)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--state", help="SPEC state as a JSON list, in the system's state order (default: the goal)")

@@ -35,15 +35,31 @@ def add_reproduce_parser(sub) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--quick", action="store_true", help="short budgets and coarse grids (minutes, not hours)")
-    p.add_argument("--out", default="reproduce_results", metavar="DIR", help="output folder (default reproduce_results)")
+    p.add_argument(
+        "--out", default="reproduce_results", metavar="DIR", help="output folder (default reproduce_results)"
+    )
     p.add_argument("--seed", type=_seed, default=0, help="first seed of every random choice (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     g = p.add_argument_group("partial runs (smaller reports, e.g. for tests)")
-    g.add_argument("--systems", nargs="+", default=None, help="systems of the search sections (default: cartpole biped manipulator quadcopter)")
+    g.add_argument(
+        "--systems",
+        nargs="+",
+        default=None,
+        help="systems of the search sections (default: cartpole biped manipulator quadcopter)",
+    )
     g.add_argument("--methods", nargs="+", default=None, help="search methods (default: ga mcts random nsga2)")
-    g.add_argument("--runs", type=_positive_int, default=None, help="runs per system and method (default 2 with --quick, else 5)")
-    g.add_argument("--seconds", type=_positive_float, default=None, help="search budget per run, all systems (default: by mode and system)")
-    g.add_argument("--workers", type=_positive_int, default=None, help="processes for the searches (default: all cores)")
+    g.add_argument(
+        "--runs", type=_positive_int, default=None, help="runs per system and method (default 2 with --quick, else 5)"
+    )
+    g.add_argument(
+        "--seconds",
+        type=_positive_float,
+        default=None,
+        help="search budget per run, all systems (default: by mode and system)",
+    )
+    g.add_argument(
+        "--workers", type=_positive_int, default=None, help="processes for the searches (default: all cores)"
+    )
     g.add_argument("--skip-exhaustive", action="store_true", help="no exhaustive search (no certified optima)")
     g.add_argument("--skip-dp", action="store_true", help="no policy compute times")
     g.add_argument("--skip-closedloop", action="store_true", help="no closed-loop figures")

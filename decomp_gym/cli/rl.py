@@ -39,15 +39,22 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "train-ppo",
         help="train a MaskablePPO baseline on the splitting MDP and report its decompositions",
-        description=__doc__.split("\n\n")[1].strip() + "\n\nexamples:\n  decomp-gym train-ppo cartpole --timesteps 4000 --out ppo_cartpole\n  decomp-gym train-ppo biped --evals 2000 --seed 1 --json",
+        description=__doc__.split("\n\n")[1].strip()
+        + "\n\nexamples:\n  decomp-gym train-ppo cartpole --timesteps 4000 --out ppo_cartpole\n  decomp-gym train-ppo biped --evals 2000 --seed 1 --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
     p.add_argument(
-        "--action", choices=ACTIONS, default=None, help="one index per split (flat, default) or masked sub-steps (factored)"
+        "--action",
+        choices=ACTIONS,
+        default=None,
+        help="one index per split (flat, default) or masked sub-steps (factored)",
     )
     p.add_argument(
-        "--observation", choices=OBSERVATIONS, default=None, help="key matrices (keys, default) or the node table (table)"
+        "--observation",
+        choices=OBSERVATIONS,
+        default=None,
+        help="key matrices (keys, default) or the node table (table)",
     )
     p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
     p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
@@ -56,7 +63,14 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="folder for ppo_model.zip and ppo_result.json")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     p.add_argument("--top", type=_positive_int, default=5, help="how many trees to print (default 5)")
-    p.add_argument("--option", "-o", type=_option, action="append", metavar="KEY=VALUE", help="a PPO setting, e.g. -o n_steps=128 (repeatable)")
+    p.add_argument(
+        "--option",
+        "-o",
+        type=_option,
+        action="append",
+        metavar="KEY=VALUE",
+        help="a PPO setting, e.g. -o n_steps=128 (repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_train_ppo)
     return p
@@ -75,9 +89,13 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     for name in ("timesteps", "action", "observation"):
         if getattr(args, name) is not None:
             options[name] = getattr(args, name)
-    budget = Budget(seconds=args.seconds, evals=args.evals) if args.seconds is not None or args.evals is not None else None
+    budget = (
+        Budget(seconds=args.seconds, evals=args.evals) if args.seconds is not None or args.evals is not None else None
+    )
     with tqdm_progress(desc=f"ppo {args.system}", disable=True if args.no_progress else None) as hook:
-        result = train_ppo(system, seed=args.seed, budget=budget, out=args.out, top=max(10, args.top), progress=hook, **options)
+        result = train_ppo(
+            system, seed=args.seed, budget=budget, out=args.out, top=max(10, args.top), progress=hook, **options
+        )
     if args.json:
         summary = result.summary()
         summary["best"] = summary["best"][: args.top]
@@ -85,7 +103,10 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     else:
         print(_table(result, args.top))
     if result.search.interrupted:
-        print(f"decomp-gym: training interrupted; kept the model so far{' in ' + str(args.out) if args.out else ''}", file=sys.stderr)
+        print(
+            f"decomp-gym: training interrupted; kept the model so far{' in ' + str(args.out) if args.out else ''}",
+            file=sys.stderr,
+        )
         return 130
     return 0
 
@@ -102,7 +123,9 @@ def _table(result, top: int) -> str:
     ]
     if result.policy is not None:
         p = result.policy
-        lines.append(f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.tree}")
+        lines.append(
+            f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.tree}"
+        )
     lines.append("best decompositions reached in training:")
     lines.append(f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition")
     for rank, b in enumerate(s.best[:top], 1):

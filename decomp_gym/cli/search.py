@@ -31,15 +31,21 @@ from .common import positive_float as _positive_float
 from .common import positive_int as _positive_int
 from .common import seed as _seed
 
-__all__ = ["OTHER_DEFAULT_SECONDS", "SEARCH_DEFAULT_SCALE", "add_experiment_parser", "add_search_parser", "cmd_experiment", "cmd_search", "default_search_seconds"]
+__all__ = [
+    "OTHER_DEFAULT_SECONDS",
+    "SEARCH_DEFAULT_SCALE",
+    "add_experiment_parser",
+    "add_search_parser",
+    "cmd_experiment",
+    "cmd_search",
+    "default_search_seconds",
+]
 
 SEARCH_DEFAULT_SCALE = 0.1
 """Share of the paper's budget a search gets when no budget is given."""
 
 OTHER_DEFAULT_SECONDS = 1.0
 """Default ``search`` budget for systems the paper did not run (10% of the experiment's 10 s)."""
-
-
 
 
 def default_search_seconds(system: str) -> float:
@@ -54,18 +60,30 @@ def add_search_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "search",
         help="search decompositions with GA, random sampling, NSGA-II or MCTS",
-        description=__doc__.split("\n\n")[1].strip() + "\n\nexamples:\n  decomp-gym search biped --method ga --seconds 30\n  decomp-gym search cartpole --method nsga2 --evals 40 --seed 1 --json",
+        description=__doc__.split("\n\n")[1].strip()
+        + "\n\nexamples:\n  decomp-gym search biped --method ga --seconds 30\n  decomp-gym search cartpole --method nsga2 --evals 40 --seed 1 --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
     p.add_argument("--method", default="ga", help="search method: ga, random, nsga2 or mcts (default ga)")
     p.add_argument("--seconds", type=_positive_float, default=None, help="wall-clock budget in seconds")
-    p.add_argument("--evals", type=_positive_int, default=None, help="budget of unique evaluations (deterministic with --seed)")
+    p.add_argument(
+        "--evals", type=_positive_int, default=None, help="budget of unique evaluations (deterministic with --seed)"
+    )
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--out", default=None, metavar="FILE", help="write the result (with the best-so-far curve) as JSON")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
-    p.add_argument("--top", type=_positive_int, default=None, help="how many trees to print (default 5; NSGA-II: the whole front)")
-    p.add_argument("--option", "-o", type=_option, action="append", metavar="KEY=VALUE", help="a method setting, e.g. -o population=100 (repeatable)")
+    p.add_argument(
+        "--top", type=_positive_int, default=None, help="how many trees to print (default 5; NSGA-II: the whole front)"
+    )
+    p.add_argument(
+        "--option",
+        "-o",
+        type=_option,
+        action="append",
+        metavar="KEY=VALUE",
+        help="a method setting, e.g. -o population=100 (repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_search)
     return p
@@ -97,7 +115,10 @@ def cmd_search(args: argparse.Namespace) -> int:
     else:
         print(_table(result, best))
     if result.interrupted:
-        print(f"decomp-gym: search interrupted; kept what it found{' in ' + str(args.out) if args.out else ''}", file=sys.stderr)
+        print(
+            f"decomp-gym: search interrupted; kept what it found{' in ' + str(args.out) if args.out else ''}",
+            file=sys.stderr,
+        )
         return 130
     return 0
 
@@ -110,7 +131,9 @@ def _table(result, best) -> str:
     head = f"{result.method} on {result.system}, seed {result.seed}: {result.unique:,} unique decompositions in {result.seconds:.1f} s"
     if result.interrupted:
         head += " (interrupted)"
-    title = "Pareto front over (F_err, F_comp), sorted by F_err:" if result.method == "nsga2" else "best decompositions:"
+    title = (
+        "Pareto front over (F_err, F_comp), sorted by F_err:" if result.method == "nsga2" else "best decompositions:"
+    )
     lines = [head, title, f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition"]
     for rank, b in enumerate(best, 1):
         lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.tree}")
@@ -122,21 +145,46 @@ def add_experiment_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "experiment",
         help="the paper's table II: every method, several runs per system, in parallel",
-        description=__doc__.split("\n\n")[2].strip() + "\n\nexample:\n  decomp-gym experiment --systems biped --methods ga random --runs 5 --scale 0.1 --optima optima.json",
+        description=__doc__.split("\n\n")[2].strip()
+        + "\n\nexample:\n  decomp-gym experiment --systems biped --methods ga random --runs 5 --scale 0.1 --optima optima.json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--systems", nargs="+", default=["biped", "manipulator", "quadcopter"], help="systems (default: the paper's three)")
+    p.add_argument(
+        "--systems",
+        nargs="+",
+        default=["biped", "manipulator", "quadcopter"],
+        help="systems (default: the paper's three)",
+    )
     p.add_argument("--methods", nargs="+", default=None, help="methods (default: ga mcts random nsga2)")
     p.add_argument("--runs", type=_positive_int, default=5, help="runs (seeds) per system and method (default 5)")
-    p.add_argument("--seconds", type=_positive_float, nargs="+", default=None, help="time budget: one for all systems or one per system (default: the paper's, times --scale)")
-    p.add_argument("--scale", type=_positive_float, default=1.0, help="factor on the paper's default budgets (default 1)")
+    p.add_argument(
+        "--seconds",
+        type=_positive_float,
+        nargs="+",
+        default=None,
+        help="time budget: one for all systems or one per system (default: the paper's, times --scale)",
+    )
+    p.add_argument(
+        "--scale", type=_positive_float, default=1.0, help="factor on the paper's default budgets (default 1)"
+    )
     p.add_argument("--evals", type=_positive_int, default=None, help="budget of unique evaluations per run")
     p.add_argument("--seed0", type=_seed, default=0, help="first seed (default 0)")
-    p.add_argument("--optima", default=None, metavar="FILE", help='JSON {"biped": F_opt, ...} of certified optima, or "exhaustive"')
-    p.add_argument("--out", default="experiment_results", metavar="DIR", help="output folder (default experiment_results)")
+    p.add_argument(
+        "--optima", default=None, metavar="FILE", help='JSON {"biped": F_opt, ...} of certified optima, or "exhaustive"'
+    )
+    p.add_argument(
+        "--out", default="experiment_results", metavar="DIR", help="output folder (default experiment_results)"
+    )
     p.add_argument("--workers", type=_positive_int, default=None, help="processes (default: the number of cores)")
     add_backend_arguments(p, "runs")
-    p.add_argument("--option", "-o", type=_experiment_option, action="append", metavar="METHOD.KEY=VALUE", help="a method setting, e.g. -o ga.population=100 (repeatable)")
+    p.add_argument(
+        "--option",
+        "-o",
+        type=_experiment_option,
+        action="append",
+        metavar="METHOD.KEY=VALUE",
+        help="a method setting, e.g. -o ga.population=100 (repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_experiment)
     return p
@@ -165,8 +213,24 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     for method, name, value in args.option or []:
         options.setdefault(method, {})[name] = value
     total = len(args.systems) * len(methods) * args.runs
-    with progress_bar(total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False) as bar:
-        experiment = run_experiment(args.systems, methods, args.runs, seconds, args.evals, seed0=args.seed0, optima=args.optima, out=args.out, workers=args.workers, options=options, on_run=lambda spec, result: bar.update(1), backend=args.engine, address=args.address)
+    with progress_bar(
+        total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False
+    ) as bar:
+        experiment = run_experiment(
+            args.systems,
+            methods,
+            args.runs,
+            seconds,
+            args.evals,
+            seed0=args.seed0,
+            optima=args.optima,
+            out=args.out,
+            workers=args.workers,
+            options=options,
+            on_run=lambda spec, result: bar.update(1),
+            backend=args.engine,
+            address=args.address,
+        )
     print(experiment.markdown(), end="")
     print(f"wrote {args.out}/experiment.json, table.md, curves.png", file=sys.stderr)
     if experiment.interrupted:

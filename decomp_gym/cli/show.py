@@ -27,8 +27,7 @@ def add_show_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "show",
         help="print a decomposition's notation, JSON, sub-problems and estimate; draw it as a PNG",
-        description=__doc__.split("\n\n")[1].strip()
-        + "\n\nexamples:\n"
+        description=__doc__.split("\n\n")[1].strip() + "\n\nexamples:\n"
         "  decomp-gym show biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]' --out tree.png\n"
         "  decomp-gym show quadcopter tree.json --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -90,7 +89,14 @@ def describe(system, tree: InputTree) -> dict:
 
 def format_text(info: dict) -> str:
     """The human-readable form of :func:`describe`'s object."""
-    lines = [f"{info['system']}: {info['tree']}", "", "JSON:", "  " + json.dumps(info["tree_json"]), "", "sub-problems (solved in this order):"]
+    lines = [
+        f"{info['system']}: {info['tree']}",
+        "",
+        "JSON:",
+        "  " + json.dumps(info["tree_json"]),
+        "",
+        "sub-problems (solved in this order):",
+    ]
     header = f"  {'#':>2}  {'inputs':<16} {'own states':<24} {'subtree states X^_v':<34} {'grid':>12} {'samples':>9}"
     lines.append(header)
     for k, sp in enumerate(info["subproblems"], 1):
@@ -98,7 +104,9 @@ def format_text(info: dict) -> str:
             f"  {k:>2}  {', '.join(sp['inputs']):<16} {', '.join(sp['states']) or '-':<24} {', '.join(sp['subtree_states']):<34} {sp['grid']:>12,} {sp['action_samples']:>9,}"
         )
     lines.append("")
-    lines.append(f"policy parameters: {info['policy_parameters']:,} (undecomposed: {info['joint_policy_parameters']:,})")
+    lines.append(
+        f"policy parameters: {info['policy_parameters']:,} (undecomposed: {info['joint_policy_parameters']:,})"
+    )
     err = info["err_lqr"]
     err_text = "inf (unstable)" if err == "inf" else f"{err:.6g}"
     lines.append(f"LQR estimate: err_lqr = {err_text}   F_comp = {info['f_comp']:.6g}   F = {info['fitness']:.6g}")

@@ -14,7 +14,16 @@ import time
 
 import numpy as np
 
-from .common import byte_size, json_text, load_system, output_path, positive_float, positive_int, read_tree, save_or_fallback
+from .common import (
+    byte_size,
+    json_text,
+    load_system,
+    output_path,
+    positive_float,
+    positive_int,
+    read_tree,
+    save_or_fallback,
+)
 
 __all__ = ["add_basin_parser", "add_rollout_parser", "add_solve_parser", "cmd_basin", "cmd_rollout", "cmd_solve"]
 
@@ -60,7 +69,9 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     add_dp_arguments(p)
     p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
     p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)")
+    p.add_argument(
+        "--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)"
+    )
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_solve)
@@ -69,18 +80,55 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
 
 def add_dp_arguments(p: argparse.ArgumentParser) -> None:
     """The DP settings shared by ``solve`` and ``solve-batch`` (read back by :func:`solve_options`)."""
-    p.add_argument("--num-points", type=int, nargs="+", metavar="K", help="grid points per state: one value for all, or one per state")
-    p.add_argument("--samples", type=int, nargs="+", metavar="K", help="action samples per input: one value for all, or one per input")
+    p.add_argument(
+        "--num-points",
+        type=int,
+        nargs="+",
+        metavar="K",
+        help="grid points per state: one value for all, or one per state",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        nargs="+",
+        metavar="K",
+        help="action samples per input: one value for all, or one per input",
+    )
     p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
     p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
     p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
     p.add_argument("--method", choices=["semi_lagrangian", "paper"], help="DP solver (default: semi_lagrangian)")
-    p.add_argument("--max-memory", type=byte_size, metavar="SIZE", help="memory a node may use, e.g. 8G (default: the memory available)")
-    p.add_argument("--max-node-points", type=positive_int, metavar="G", help="semi-Lagrangian: coarsen nodes over G grid points (default: none)")
-    p.add_argument("--h-max", type=positive_float, metavar="SECONDS", help="semi-Lagrangian: longest backup step (default: 0.01)")
-    p.add_argument("--value-tol", type=positive_float, metavar="TOL", help="semi-Lagrangian: relative evaluation tolerance (default: 1e-6)")
-    p.add_argument("--interpolation", choices=["auto", "simplex", "multilinear"], help="semi-Lagrangian: value interpolation (default: auto)")
-    p.add_argument("--improvement", choices=["coordinate", "random"], help="semi-Lagrangian: deterministic search or random draws (default: coordinate)")
+    p.add_argument(
+        "--max-memory",
+        type=byte_size,
+        metavar="SIZE",
+        help="memory a node may use, e.g. 8G (default: the memory available)",
+    )
+    p.add_argument(
+        "--max-node-points",
+        type=positive_int,
+        metavar="G",
+        help="semi-Lagrangian: coarsen nodes over G grid points (default: none)",
+    )
+    p.add_argument(
+        "--h-max", type=positive_float, metavar="SECONDS", help="semi-Lagrangian: longest backup step (default: 0.01)"
+    )
+    p.add_argument(
+        "--value-tol",
+        type=positive_float,
+        metavar="TOL",
+        help="semi-Lagrangian: relative evaluation tolerance (default: 1e-6)",
+    )
+    p.add_argument(
+        "--interpolation",
+        choices=["auto", "simplex", "multilinear"],
+        help="semi-Lagrangian: value interpolation (default: auto)",
+    )
+    p.add_argument(
+        "--improvement",
+        choices=["coordinate", "random"],
+        help="semi-Lagrangian: deterministic search or random draws (default: coordinate)",
+    )
     p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
 
 
@@ -91,10 +139,24 @@ def solve_options(args, system) -> dict:
         value = getattr(args, flag)
         if value is not None:
             if len(value) not in (1, size):
-                raise ValueError(f"--{flag.replace('_', '-')} takes 1 or {size} values for {system.name}, got {len(value)}")
+                raise ValueError(
+                    f"--{flag.replace('_', '-')} takes 1 or {size} values for {system.name}, got {len(value)}"
+                )
             options[key] = value[0] if len(value) == 1 else tuple(value)
-    for key in ("max_iter", "max_policy_iter", "dtype", "backend", "device", "method", "max_memory", "h_max", "value_tol",
-                "interpolation", "improvement", "max_node_points"):
+    for key in (
+        "max_iter",
+        "max_policy_iter",
+        "dtype",
+        "backend",
+        "device",
+        "method",
+        "max_memory",
+        "h_max",
+        "value_tol",
+        "interpolation",
+        "improvement",
+        "max_node_points",
+    ):
         if getattr(args, key, None) is not None:
             options[key] = getattr(args, key)
     if args.gtol is not None:
@@ -107,8 +169,11 @@ def solve_options(args, system) -> dict:
 def _state_of(node) -> str:
     """``converged`` or ``NOT converged``, with the last policy change and value residual where known."""
     get = node.get if isinstance(node, dict) else lambda key: getattr(node, key)
-    figures = [f"{label} {value:.2g}" for label, value in (("policy change", get("policy_change")), ("residual", get("value_residual")))
-               if value is not None and np.isfinite(value)]
+    figures = [
+        f"{label} {value:.2g}"
+        for label, value in (("policy change", get("policy_change")), ("residual", get("value_residual")))
+        if value is not None and np.isfinite(value)
+    ]
     return ("converged" if get("converged") else "NOT converged") + (f": {', '.join(figures)}" if figures else "")
 
 
@@ -132,7 +197,10 @@ class _Bar:
         if event.finished:
             self.running.pop(event.index, None)
             sol = event.solution
-            self.tqdm.write(f"  pi_{{{name}}}: {event.iteration} iterations, {sol.sweeps} sweeps, {sol.seconds:.2f} s ({_state_of(sol)})", file=sys.stderr)
+            self.tqdm.write(
+                f"  pi_{{{name}}}: {event.iteration} iterations, {sol.sweeps} sweeps, {sol.seconds:.2f} s ({_state_of(sol)})",
+                file=sys.stderr,
+            )
             self.tqdm.update(1)
         else:
             self.running[event.index] = f"{name} {event.iteration}/{event.max_iter}"
@@ -163,7 +231,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
         partial = stop.policy
         out = save_or_fallback(out, partial.save, "partial policy")
         done = len(partial.solutions)
-        print(f"decomp-gym: interrupted; saved {done} of {len(tree.nodes)} finished nodes to {out} (incomplete)", file=sys.stderr)
+        print(
+            f"decomp-gym: interrupted; saved {done} of {len(tree.nodes)} finished nodes to {out} (incomplete)",
+            file=sys.stderr,
+        )
         return 130
     bar.close()
     save_or_fallback(out, policy.save, "policy")
@@ -177,8 +248,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     else:
         print(f"{tree.notation(system) if tree.is_decomposition else 'joint (undecomposed)'}")
         for row in policy.summary():
-            print(f"  pi_{{{', '.join(row['inputs'])}}}({', '.join(row['states'])}): {row['grid_points']} points, {row['iterations']} iterations, "
-                  f"{row['sweeps']} sweeps, {row['seconds']:.2f} s, {_state_of(row)}")
+            print(
+                f"  pi_{{{', '.join(row['inputs'])}}}({', '.join(row['states'])}): {row['grid_points']} points, {row['iterations']} iterations, "
+                f"{row['sweeps']} sweeps, {row['seconds']:.2f} s, {_state_of(row)}"
+            )
         print(f"total {wall:.2f} s, {policy.num_parameters} parameters -> {out}")
     return 0
 
@@ -198,14 +271,19 @@ def _policy(system, text: str):
     policy = DecomposedPolicy.load(text, system)
     if not policy.complete:
         names = [[system.input_names[j] for j in n.inputs] for n in policy.missing_nodes()]
-        raise ValueError(f"policy file {text} is incomplete (an interrupted solve); nodes with inputs {names} have no tables")
+        raise ValueError(
+            f"policy file {text} is incomplete (an interrupted solve); nodes with inputs {names} have no tables"
+        )
     return policy
 
 
 def _env_factory(system):
     """A factory of the system's control env (``system.env_id``), or None (with a message) when it cannot be made."""
     if system.env_id is None:
-        print(f"decomp-gym: {system.name} names no env (ControlProblem.env_id); using the analytic model instead", file=sys.stderr)
+        print(
+            f"decomp-gym: {system.name} names no env (ControlProblem.env_id); using the analytic model instead",
+            file=sys.stderr,
+        )
         return None
     env_id, kwargs = system.env_id, dict(system.env_kwargs)
     try:
@@ -216,7 +294,10 @@ def _env_factory(system):
         _envs.register_envs()
         gymnasium.make(env_id, **kwargs).close()
     except Exception as exc:  # noqa: BLE001 - any failure means: no env, use the model
-        print(f"decomp-gym: no MuJoCo env for {system.name} ({type(exc).__name__}: {exc}); using the analytic model instead", file=sys.stderr)
+        print(
+            f"decomp-gym: no MuJoCo env for {system.name} ({type(exc).__name__}: {exc}); using the analytic model instead",
+            file=sys.stderr,
+        )
         return None
     return lambda: gymnasium.make(env_id, **kwargs)
 
@@ -232,13 +313,18 @@ def _state(system, values, seed: int) -> np.ndarray:
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     bad = np.flatnonzero((x < lo) | (x > hi))
     if bad.size:
-        raise ValueError("--state must lie inside limits: " + ", ".join(f"{system.state_names[i]}={x[i]:g} not in [{lo[i]:g}, {hi[i]:g}]" for i in bad))
+        raise ValueError(
+            "--state must lie inside limits: "
+            + ", ".join(f"{system.state_names[i]}={x[i]:g} not in [{lo[i]:g}, {hi[i]:g}]" for i in bad)
+        )
     return x
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("system", help="system name")
-    p.add_argument("--policy", required=True, help="policy file from 'decomp-gym solve', or 'lqr' for the joint LQR gain")
+    p.add_argument(
+        "--policy", required=True, help="policy file from 'decomp-gym solve', or 'lqr' for the joint LQR gain"
+    )
     p.add_argument("--seconds", type=float, default=4.0, help="simulated time (default: 4)")
     p.add_argument("--seed", type=int, default=0, help="seed of sampled initial states (default: 0)")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -291,7 +377,9 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     if args.json:
         print(json_text({**traj.to_dict(), "simulator": source}))
     else:
-        print(f"{'success' if traj.success else 'failure'}{' (left the limits)' if traj.terminated else ''}: cost {traj.cost:.6g} over {traj.seconds_simulated:.3f} s ({source})")
+        print(
+            f"{'success' if traj.success else 'failure'}{' (left the limits)' if traj.terminated else ''}: cost {traj.cost:.6g} over {traj.seconds_simulated:.3f} s ({source})"
+        )
         print("final state: " + ", ".join(f"{n}={v:.4g}" for n, v in zip(system.state_names, traj.final_state)))
     return 0
 
@@ -315,9 +403,15 @@ def add_basin_parser(sub) -> argparse.ArgumentParser:
     )
     _common(p)
     p.add_argument("--samples", type=int, default=200, help="initial states (default: 200)")
-    p.add_argument("--bounds", choices=["limits", "state_bounds"], default="limits", help="box the initial states are drawn from")
+    p.add_argument(
+        "--bounds", choices=["limits", "state_bounds"], default="limits", help="box the initial states are drawn from"
+    )
     p.add_argument("--env", action="store_true", help="run each state in the MuJoCo env (slower)")
-    p.add_argument("--through-limits", action="store_true", help="analytic runs may leave limits on the way and still succeed (the envs stop there)")
+    p.add_argument(
+        "--through-limits",
+        action="store_true",
+        help="analytic runs may leave limits on the way and still succeed (the envs stop there)",
+    )
     p.add_argument("--slice", nargs=2, metavar=("A", "B"), help="a 2-D map over states A and B")
     p.add_argument("--points", type=int, default=21, help="grid points per state of --slice (default: 21)")
     p.add_argument("--plot", help="write the --slice map as a PNG")
@@ -342,13 +436,32 @@ def cmd_basin(args: argparse.Namespace) -> int:
     if args.slice:
         if args.points < 2:
             raise ValueError(f"--points must be at least 2, got {args.points}")
-        result = basin_slice(policy, system, states=tuple(args.slice), points=args.points, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
+        result = basin_slice(
+            policy,
+            system,
+            states=tuple(args.slice),
+            points=args.points,
+            env=env,
+            seconds=args.seconds,
+            stop_outside_limits=not args.through_limits,
+        )
         if plot is not None:
             plot_basin({args.policy: result}, system, plot)
     else:
-        result = basin(policy, system, samples=args.samples, seed=args.seed, bounds=args.bounds, env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
+        result = basin(
+            policy,
+            system,
+            samples=args.samples,
+            seed=args.seed,
+            bounds=args.bounds,
+            env=env,
+            seconds=args.seconds,
+            stop_outside_limits=not args.through_limits,
+        )
     if args.json:
         print(json_text(result.to_dict()))
     else:
-        print(f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})")
+        print(
+            f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})"
+        )
     return 0

@@ -47,7 +47,12 @@ class Basin:
         return {"samples": int(self.success.size), "success_rate": self.success_rate, "seconds": float(self.seconds)}
 
 
-def sample_states(system: ControlProblem, samples: int, rng: np.random.Generator | int | None = None, bounds: str | np.ndarray = "limits") -> np.ndarray:
+def sample_states(
+    system: ControlProblem,
+    samples: int,
+    rng: np.random.Generator | int | None = None,
+    bounds: str | np.ndarray = "limits",
+) -> np.ndarray:
     """``samples`` initial states uniform in ``limits`` (default), ``state_bounds``, or an explicit (n, 2) box.
 
     ``"state_bounds"`` means ``state_bounds`` clipped to ``limits``, as the envs' ``reset`` draws them (SPEC
@@ -102,11 +107,23 @@ def basin(
     """
     system = _system_of(policy, system)
     start = time.perf_counter()
-    X = sample_states(system, samples, seed, bounds) if states is None else np.atleast_2d(np.asarray(states, dtype=float))
+    X = (
+        sample_states(system, samples, seed, bounds)
+        if states is None
+        else np.atleast_2d(np.asarray(states, dtype=float))
+    )
     if env is None:
         ok = np.concatenate(
             [
-                simulate(policy, X[i : i + batch], system, seconds=seconds, tolerance=tolerance, stop_outside_limits=stop_outside_limits, record=False).success
+                simulate(
+                    policy,
+                    X[i : i + batch],
+                    system,
+                    seconds=seconds,
+                    tolerance=tolerance,
+                    stop_outside_limits=stop_outside_limits,
+                    record=False,
+                ).success
                 for i in range(0, len(X), batch)
             ]
         )
@@ -116,7 +133,9 @@ def basin(
         factory = env if not hasattr(env, "step") else None
         live = env() if factory is not None else env
         try:
-            ok = np.array([rollout(policy, live, x, system, seconds=seconds, tolerance=tolerance).success for x in X], dtype=bool)
+            ok = np.array(
+                [rollout(policy, live, x, system, seconds=seconds, tolerance=tolerance).success for x in X], dtype=bool
+            )
         finally:
             if factory is not None:
                 live.close()

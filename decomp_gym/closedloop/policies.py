@@ -51,7 +51,9 @@ def goal_tolerance(system: ControlProblem, overrides: Mapping[str, float] | np.n
             if arr.size == 1:
                 arr = np.full(system.n, arr[0])
             if arr.shape != (system.n,):
-                raise ValueError(f"tolerance must have {system.n} entries (one per state of {system.name}), got {arr.size}")
+                raise ValueError(
+                    f"tolerance must have {system.n} entries (one per state of {system.name}), got {arr.size}"
+                )
             tol = arr
     if np.any(~(tol > 0)):
         raise ValueError(f"goal tolerances must be positive, got {tol.tolist()}")

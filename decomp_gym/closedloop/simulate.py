@@ -185,7 +185,9 @@ def simulate(
     x = np.array(x0, dtype=float)
     x = np.atleast_2d(x)
     if x.shape[-1] != system.n:
-        raise ValueError(f"initial states must have {system.n} entries (states of {system.name}), got shape {np.shape(x0)}")
+        raise ValueError(
+            f"initial states must have {system.n} entries (states of {system.name}), got shape {np.shape(x0)}"
+        )
     bad = np.flatnonzero(~np.all(np.isfinite(x), axis=-1))
     if bad.size:
         raise ValueError(f"initial states must be finite; state {int(bad[0])} is {x[bad[0]].tolist()}")
@@ -212,7 +214,9 @@ def simulate(
             costs = costs + charges
             success = ~terminated & np.all(np.abs(final - system.goal) <= tol, axis=-1)
             empty = np.zeros((len(x), 0, system.m))
-            return BatchRollout(np.arange(steps + 1) * h, final[:, None, :], empty, costs, success, terminated, final, charges, left)
+            return BatchRollout(
+                np.arange(steps + 1) * h, final[:, None, :], empty, costs, success, terminated, final, charges, left
+            )
     B = len(x)
     alive = np.ones(B, dtype=bool)
     terminated = np.zeros(B, dtype=bool)
@@ -269,9 +273,14 @@ def _fused(policy, x, system, seconds, h, stop_outside_limits):
 
     if not isinstance(policy, LinearPolicy) or compiled_rates(system) is None:
         return None
-    if not all(np.array_equal(a, b) for a, b in ((policy.goal, system.goal), (policy.u0, system.u0), (policy.lims, system.lims))):
+    if not all(
+        np.array_equal(a, b)
+        for a, b in ((policy.goal, system.goal), (policy.u0, system.u0), (policy.lims, system.lims))
+    ):
         return None
-    runs = run_linear(system, policy.K[None], x, seconds=seconds, dt=h, stop_box=system.limits if stop_outside_limits else None)
+    runs = run_linear(
+        system, policy.K[None], x, seconds=seconds, dt=h, stop_box=system.limits if stop_outside_limits else None
+    )
     stopped = ~runs.completed[0]  # its next state left stop_box or was not finite: outside limits either way
     return runs.costs[0], stopped, runs.final_states[0], runs.stopped[0], runs.left[0] | stopped
 

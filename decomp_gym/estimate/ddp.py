@@ -36,8 +36,8 @@ Joint and decomposed
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -327,7 +327,7 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
     mu = np.full(S, 1e-6 * max(1.0, float(np.max(np.abs(prob.R)))) * prob.h)
     done = ~np.isfinite(cost)
     iteration = 0
-    for iteration in range(1, max_iter + 1):
+    for iteration in range(1, max_iter + 1):  # noqa: B007 - the count is returned
         k_ff, K_new, decrease, ok = _backward(prob, X, own, U, D, mu)
         mu = np.where(ok, mu, mu * 10)
         best = cost.copy()
@@ -338,7 +338,7 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
             if not todo.any():
                 break
 
-            def control(k, x, alpha=alpha):
+            def control(k, x, alpha=alpha, own=own, k_ff=k_ff, K_new=K_new, X=X):
                 return np.clip(
                     own[:, k] + alpha * k_ff[:, k] + np.einsum("sjn,sn->sj", K_new[:, k], x - X[:, k]), lo, hi
                 )

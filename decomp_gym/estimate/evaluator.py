@@ -75,7 +75,16 @@ class Shape:
             below.append(tuple(sorted(j for h in sub for j in groups[h])))
         heights = [height(g) for g in range(r)]
         levels = tuple(tuple(g for g in range(r) if heights[g] == h) for h in range(max(heights) + 1))
-        return cls(groups, parents, tuple(order), tuple(structure), tuple(tuple(c) for c in children), tuple(below), levels, tuple(g for g in range(r) if parents[g] < 0))
+        return cls(
+            groups,
+            parents,
+            tuple(order),
+            tuple(structure),
+            tuple(tuple(c) for c in children),
+            tuple(below),
+            levels,
+            tuple(g for g in range(r) if parents[g] < 0),
+        )
 
 
 def tree_shape(tree: InputTree) -> tuple[Shape, tuple[int, ...]]:
@@ -204,7 +213,9 @@ class Evaluator:
             blocks = [(shape, np.array([m for _, m in items], dtype=np.int64)) for shape, items in by_shape.items()]
             scores = self.evaluate_blocks(blocks)
             for items, (fitness, f_err, f_comp, err) in zip(by_shape.values(), scores):
-                for (key, _), values in zip(items, zip(err.tolist(), f_comp.tolist(), f_err.tolist(), fitness.tolist())):
+                for (key, _), values in zip(
+                    items, zip(err.tolist(), f_comp.tolist(), f_err.tolist(), fitness.tolist())
+                ):
                     self.cache[key] = Estimate(*values)
         return [self.cache[k] for k in keys]
 
@@ -218,7 +229,9 @@ class Evaluator:
         """
         return self.evaluate_blocks([(shape, masks)])[0]
 
-    def evaluate_blocks(self, blocks: Sequence[tuple[Shape, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    def evaluate_blocks(
+        self, blocks: Sequence[tuple[Shape, np.ndarray]]
+    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         """Score several shape blocks at once: sub-problems of equal size are solved as one stack across blocks."""
         checked = []
         for shape, masks in blocks:
@@ -318,7 +331,9 @@ class Evaluator:
             out.append((K, ok))
         return out
 
-    def _cached(self, structure: tuple, unique: np.ndarray, gains: np.ndarray, ok: np.ndarray) -> tuple[list, np.ndarray]:
+    def _cached(
+        self, structure: tuple, unique: np.ndarray, gains: np.ndarray, ok: np.ndarray
+    ) -> tuple[list, np.ndarray]:
         """Fill ``gains``/``ok`` of the distinct sub-trees found in the cache; return all keys and the misses."""
         raw = unique.tobytes()
         width = unique.shape[1] * unique.itemsize
@@ -358,7 +373,9 @@ class Evaluator:
         masks = np.concatenate([job.state_masks for job in parts])
         X = np.flatnonzero(((masks[:, None] >> np.arange(n)) & 1).ravel()).reshape(bits[0], d) % n
         counts = [len(job.rows) for job in parts]
-        U = np.repeat(np.array([blocks[job.block][0].groups[job.group] for job in parts], dtype=np.intp), counts, axis=0)
+        U = np.repeat(
+            np.array([blocks[job.block][0].groups[job.group] for job in parts], dtype=np.intp), counts, axis=0
+        )
         linear = [self._linearised(blocks[job.block][0].below[job.group]) for job in parts]
         A_v = np.repeat(np.stack([pair[0] for pair in linear]), counts, axis=0)
         B_v = np.repeat(np.stack([pair[1] for pair in linear]), counts, axis=0)
@@ -379,7 +396,9 @@ class Evaluator:
             table_K[job.rows] = K[offset : offset + size]
             table_ok[job.rows] = ok[offset : offset + size]
             if job.keys is not None:
-                self._store([job.keys[i] for i in job.rows.tolist()], K[offset : offset + size], ok[offset : offset + size])
+                self._store(
+                    [job.keys[i] for i in job.rows.tolist()], K[offset : offset + size], ok[offset : offset + size]
+                )
             offset += size
 
     def _final_errors(self, K: np.ndarray, solved: np.ndarray) -> np.ndarray:

@@ -10,8 +10,8 @@ diverge ranks behind every tree whose runs do not, and keeps its reason; none is
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from ..systems.problem import ControlProblem
 from ..tree import InputTree

@@ -33,8 +33,8 @@ probes are dominated by fixed costs) and 3-4x high on the quadcopter's 3-D nodes
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

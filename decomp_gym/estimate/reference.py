@@ -76,7 +76,12 @@ class Estimate:
 
     def as_dict(self) -> dict:
         """JSON-ready figures; ``err_lqr`` is the string ``"inf"`` when unstable."""
-        return {"err_lqr": self.err_lqr if self.stable else "inf", "f_comp": self.f_comp, "f_err": self.f_err, "fitness": self.fitness}
+        return {
+            "err_lqr": self.err_lqr if self.stable else "inf",
+            "f_comp": self.f_comp,
+            "f_err": self.f_err,
+            "fitness": self.fitness,
+        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,7 +130,9 @@ def flops_formula(system: ControlProblem, grid, actions, d):
     ``grid`` = G (grid points of the sub-problem's states), ``actions`` = NA (action samples of its inputs),
     ``d`` = its number of states; ``M``, ``MP`` are the system's ``max_iter`` and ``max_policy_iter``.
     """
-    return system.max_iter * (grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2))
+    return system.max_iter * (
+        grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2)
+    )
 
 
 def node_flops(system: ControlProblem, states: Sequence[int], inputs: Sequence[int]) -> float:
@@ -175,7 +182,9 @@ def _check_tree(system: ControlProblem, tree: InputTree) -> None:
     if not isinstance(tree, InputTree):
         raise TypeError(f"expected an InputTree, got {type(tree).__name__}")
     if (tree.n, tree.m) != (system.n, system.m):
-        raise ValueError(f"tree is for n={tree.n}, m={tree.m} but system {system.name!r} has n={system.n}, m={system.m}")
+        raise ValueError(
+            f"tree is for n={tree.n}, m={tree.m} but system {system.name!r} has n={system.n}, m={system.m}"
+        )
 
 
 def linearise_subtree(system: ControlProblem, subtree_inputs: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:

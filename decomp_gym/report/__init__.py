@@ -130,7 +130,20 @@ class Config:
             budget = {s: QUICK_SECONDS.get(s, 3.0) for s in systems}
         else:
             budget = {s: PAPER_SECONDS.get(s, DEFAULT_SECONDS) for s in systems}
-        return cls(Path(out), quick, seed, systems, tuple(methods) if methods else None, runs or (2 if quick else 5), budget, workers, dp, closed_loop, exhaustive, progress)
+        return cls(
+            Path(out),
+            quick,
+            seed,
+            systems,
+            tuple(methods) if methods else None,
+            runs or (2 if quick else 5),
+            budget,
+            workers,
+            dp,
+            closed_loop,
+            exhaustive,
+            progress,
+        )
 
     def search_methods(self) -> tuple[str, ...]:
         """The methods to run: the given ones, or every registered one of ga, mcts, random, nsga2."""

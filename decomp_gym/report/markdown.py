@@ -37,4 +37,3 @@ def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 def image(name: str, caption: str) -> str:
     return f"![{caption}]({name})\n\n*{caption}*\n"
-

@@ -22,7 +22,16 @@ from .paper import (
     ROBOTS,
 )
 
-__all__ = ["dp_settings", "section_counts", "section_dp", "section_manipulator_loop", "section_optima", "section_quadcopter_loop", "section_search", "section_trees"]
+__all__ = [
+    "dp_settings",
+    "section_counts",
+    "section_dp",
+    "section_manipulator_loop",
+    "section_optima",
+    "section_quadcopter_loop",
+    "section_search",
+    "section_trees",
+]
 
 if TYPE_CHECKING:
     from . import Config, Context
@@ -48,8 +57,6 @@ def _mode(config: Config) -> str:
     return "**quick run** (short budgets, coarse grids)" if config.quick else "full run (the paper's budgets)"
 
 
-
-
 # ---- section 1: Fig. 2 -----------------------------------------------------------------------------
 
 
@@ -65,7 +72,9 @@ def section_counts(ctx: Context) -> str:
         ax.semilogy(list(ns), [max(values[n, m], 1) for n in ns], "o-", ms=3, label=f"m = {m} inputs")
     for name, (n, m) in ROBOTS.items():
         ax.semilogy([n], [values[n, m]], "k*", ms=12)
-        ax.annotate(f"{name}\n{values[n, m]:,}", (n, values[n, m]), textcoords="offset points", xytext=(8, -24), fontsize=8)
+        ax.annotate(
+            f"{name}\n{values[n, m]:,}", (n, values[n, m]), textcoords="offset points", xytext=(8, -24), fontsize=8
+        )
     ax.set_xlabel("n (state variables)")
     ax.set_ylabel("N(n, m) decompositions")
     ax.set_title("Number of decompositions (exact counts)")
@@ -77,7 +86,9 @@ def section_counts(ctx: Context) -> str:
     rows = [[str(n)] + [f"{values[n, m]:,}" for m in ms] for n in ns]
     robots = ", ".join(f"{k} (n={n}, m={m}): {values[n, m]:,}" for k, (n, m) in ROBOTS.items())
     return (
-        md.image("fig2_counts.png", "Fig. 2: N(n, m), the number of decompositions, log scale; stars mark the three robots")
+        md.image(
+            "fig2_counts.png", "Fig. 2: N(n, m), the number of decompositions, log scale; stars mark the three robots"
+        )
         + f"\nThe robots: {robots}.\n\n"
         + md.table(["n \\ m"] + [str(m) for m in ms], rows)
     )
@@ -99,7 +110,11 @@ def section_optima(ctx: Context) -> str:
         system = _system(name)
         total = count(system.n, system.m)
         if name not in wanted:
-            why = f"skipped in --quick ({total:,} trees, minutes on two cores); run without --quick" if cfg.quick else "not certified in this run"
+            why = (
+                f"skipped in --quick ({total:,} trees, minutes on two cores); run without --quick"
+                if cfg.quick
+                else "not certified in this run"
+            )
             rows.append([name, f"{total:,}", "no", "-", "-", "-", why])
             continue
         ctx.say(f"exhaustive {name}: {total:,} trees")
@@ -107,12 +122,29 @@ def section_optima(ctx: Context) -> str:
         if not result.complete:
             ctx.interrupted = True
         best = result.optimum
-        ctx.optima[name] = {"fitness": best.estimate.fitness, "err_lqr": best.estimate.err_lqr, "tree": best.tree.notation(system), "complete": result.complete}
-        rows.append([name, f"{total:,}", "yes" if result.complete else "INCOMPLETE", md.num(best.estimate.fitness), md.num(best.estimate.err_lqr), md.code(best.tree.notation(system)), f"{result.seconds:.1f} s"])
+        ctx.optima[name] = {
+            "fitness": best.estimate.fitness,
+            "err_lqr": best.estimate.err_lqr,
+            "tree": best.tree.notation(system),
+            "complete": result.complete,
+        }
+        rows.append(
+            [
+                name,
+                f"{total:,}",
+                "yes" if result.complete else "INCOMPLETE",
+                md.num(best.estimate.fitness),
+                md.num(best.estimate.err_lqr),
+                md.code(best.tree.notation(system)),
+                f"{result.seconds:.1f} s",
+            ]
+        )
     if not cfg.exhaustive:
         notes.append("The exhaustive search was switched off for this run; no optimum is certified.")
     body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F.\n\n"
-    body += md.table(["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows)
+    body += md.table(
+        ["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows
+    )
     return body + ("\n" + "\n".join(notes) + "\n" if notes else "")
 
 
@@ -131,10 +163,22 @@ def section_search(ctx: Context) -> str:
 
     def on_run(spec, result) -> None:
         done[0] += 1
-        ctx.say(f"search run {done[0]}/{total}: {spec.method} on {spec.system}, seed {spec.seed}: {result.unique:,} unique")
+        ctx.say(
+            f"search run {done[0]}/{total}: {spec.method} on {spec.system}, seed {spec.seed}: {result.unique:,} unique"
+        )
 
     ctx.say(f"search: {total} runs of {', '.join(f'{s} {cfg.seconds[s]:g} s' for s in cfg.systems)}")
-    experiment = run_experiment(cfg.systems, methods, cfg.runs, dict(cfg.seconds), seed0=cfg.seed, optima=optima, out=ctx.out / "experiment", workers=cfg.workers, on_run=on_run)
+    experiment = run_experiment(
+        cfg.systems,
+        methods,
+        cfg.runs,
+        dict(cfg.seconds),
+        seed0=cfg.seed,
+        optima=optima,
+        out=ctx.out / "experiment",
+        workers=cfg.workers,
+        on_run=on_run,
+    )
     ctx.experiment = experiment
     rows = []
     for row in experiment.rows:
@@ -146,12 +190,41 @@ def section_search(ctx: Context) -> str:
         else:
             f_opt, hit = "not certified", "-"
         unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
-        rows.append([row.system, row.method, str(row.runs), md.pair(row.err_lqr), md.pair(row.fitness), unique, md.pair(row.time_to_best, 3), f_opt, hit, paper[0], paper[2]])
+        rows.append(
+            [
+                row.system,
+                row.method,
+                str(row.runs),
+                md.pair(row.err_lqr),
+                md.pair(row.fitness),
+                unique,
+                md.pair(row.time_to_best, 3),
+                f_opt,
+                hit,
+                paper[0],
+                paper[2],
+            ]
+        )
     budgets = ", ".join(f"{s}: {cfg.seconds[s]:g} s" for s in cfg.systems)
     body = f"{_mode(cfg)}: {cfg.runs} runs per system and method (seeds {cfg.seed}..{cfg.seed + cfg.runs - 1}), budgets per run {budgets}.\n\n"
     body += "Mean ± std over the runs of the best tree's err_lqr and F, the unique decompositions evaluated and the time to the best. "
     body += "F_opt is the certified optimum from the exhaustive search; hit share = runs that reached it. The last two columns are the paper's (5 runs of 300/600/1200 s).\n\n"
-    body += md.table(["system", "method", "runs", "err_lqr", "F", "unique", "time to best (s)", "F_opt", "hit share", "paper err_lqr", "paper unique"], rows)
+    body += md.table(
+        [
+            "system",
+            "method",
+            "runs",
+            "err_lqr",
+            "F",
+            "unique",
+            "time to best (s)",
+            "F_opt",
+            "hit share",
+            "paper err_lqr",
+            "paper unique",
+        ],
+        rows,
+    )
     uncertified = [s for s in cfg.systems if not ctx.optima.get(s, {}).get("complete")]
     for s in uncertified:
         best = _best_found(experiment, s)
@@ -160,7 +233,9 @@ def section_search(ctx: Context) -> str:
     if experiment.interrupted:
         ctx.interrupted = True
         body += "\n**Interrupted**: the table holds the runs that finished.\n"
-    body += "\n" + md.image("experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)")
+    body += "\n" + md.image(
+        "experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)"
+    )
     body += "\nAll runs, curves included: `experiment/experiment.json`; per run: `experiment/runs/`.\n"
     return body
 
@@ -199,12 +274,26 @@ def section_trees(ctx: Context) -> str:
         rows = [["optimal (undecomposed)", "pi*", f"{joint:,}", "0", "1", "-"]]
         if ctx.experiment is not None:
             for method in cfg.search_methods():
-                found = [(spec, t) for spec, r in ctx.experiment.runs if spec.system == name and spec.method == method for t in r.best]
+                found = [
+                    (spec, t)
+                    for spec, r in ctx.experiment.runs
+                    if spec.system == name and spec.method == method
+                    for t in r.best
+                ]
                 if not found:
                     continue
                 spec, best = min(found, key=lambda p: p[1].fitness)
                 tree, _ = _score(system, best.tree_json)
-                rows.append([f"{method} (ours, seed {spec.seed})", md.code(best.tree), f"{tree.num_policy_parameters(system.num_points):,}", md.num(best.err_lqr), md.num(best.f_comp), md.num(best.fitness)])
+                rows.append(
+                    [
+                        f"{method} (ours, seed {spec.seed})",
+                        md.code(best.tree),
+                        f"{tree.num_policy_parameters(system.num_points):,}",
+                        md.num(best.err_lqr),
+                        md.num(best.f_comp),
+                        md.num(best.fitness),
+                    ]
+                )
         paper_key = "manipulator" if name.startswith("manipulator") else name
         for label, (text, params) in PAPER_TREES.get(paper_key, {}).items():
             try:
@@ -213,13 +302,41 @@ def section_trees(ctx: Context) -> str:
                 rows.append([f"{label} (paper)", md.code(text), f"paper: {params}", f"does not parse: {exc}", "-", "-"])
                 continue
             ours = tree.num_policy_parameters(system.num_points)
-            rows.append([f"{label} (paper)", md.code(tree.notation(system)), f"{ours:,} (paper: {params})", md.num(est.err_lqr), md.num(est.f_comp), md.num(est.fitness)])
+            rows.append(
+                [
+                    f"{label} (paper)",
+                    md.code(tree.notation(system)),
+                    f"{ours:,} (paper: {params})",
+                    md.num(est.err_lqr),
+                    md.num(est.f_comp),
+                    md.num(est.fitness),
+                ]
+            )
         opt = ctx.optima.get(name)
         if opt and opt.get("complete"):
             tree, est = _score(system, opt["tree"])
-            rows.append(["certified optimum", md.code(opt["tree"]), f"{tree.num_policy_parameters(system.num_points):,}", md.num(est.err_lqr), md.num(est.f_comp), md.num(est.fitness)])
-        table = {"biped": "Table III", "manipulator": "Table IV", "manipulator4": "Table IV", "quadcopter": "Table V"}.get(name, "Extra (not in the paper)")
-        parts.append(f"### {table}: {name}\n\n" + md.table(["decomposition from", "delta (paper notation)", "# policy parameters", "err_lqr", "F_comp", "F"], rows))
+            rows.append(
+                [
+                    "certified optimum",
+                    md.code(opt["tree"]),
+                    f"{tree.num_policy_parameters(system.num_points):,}",
+                    md.num(est.err_lqr),
+                    md.num(est.f_comp),
+                    md.num(est.fitness),
+                ]
+            )
+        table = {
+            "biped": "Table III",
+            "manipulator": "Table IV",
+            "manipulator4": "Table IV",
+            "quadcopter": "Table V",
+        }.get(name, "Extra (not in the paper)")
+        parts.append(
+            f"### {table}: {name}\n\n"
+            + md.table(
+                ["decomposition from", "delta (paper notation)", "# policy parameters", "err_lqr", "F_comp", "F"], rows
+            )
+        )
     note = "Each search row is the tree of lowest F over that method's runs. The paper's trees are scored by our estimator (SPEC section 2).\n"
     note += "The quadcopter's Pareto tree of the paper lists pi_T under two nodes; it is transcribed with pi_T under F_phi only (this gives the paper's 14,263,214 parameters). "
     note += "Our parameter counts follow SPEC (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
@@ -260,7 +377,17 @@ def section_dp(ctx: Context) -> str:
             try:
                 policy = solve(system, tree, seed=cfg.seed, **options)
             except Exception as exc:  # noqa: BLE001 - report the failure in the row
-                rows.append([name, md.code(tree.notation(system)), method, "-", f"failed: {type(exc).__name__}: {exc}", f"{PAPER_DP_SECONDS[name]:g}", "-"])
+                rows.append(
+                    [
+                        name,
+                        md.code(tree.notation(system)),
+                        method,
+                        "-",
+                        f"failed: {type(exc).__name__}: {exc}",
+                        f"{PAPER_DP_SECONDS[name]:g}",
+                        "-",
+                    ]
+                )
                 continue
             wall = time.perf_counter() - start
             if method == "semi_lagrangian":
@@ -269,12 +396,43 @@ def section_dp(ctx: Context) -> str:
             else:
                 cap = options.get("max_iter", system.max_iter)
                 grid = f"system grid, max_iter {cap}" + (" (quick: fewer iterations)" if "max_iter" in options else "")
-            rows.append([name, md.code(tree.notation(system)), method, grid, f"{wall:.2f}", f"{PAPER_DP_SECONDS[name]:g}", _iterations(policy)])
-    rows.append(["quadcopter", md.code(PAPER_TREES["quadcopter"]["GA"][0]), "-", "-", "see the quadcopter's closed-loop section (Pareto tree)", f"{PAPER_DP_SECONDS['quadcopter']:g}", "-"])
+            rows.append(
+                [
+                    name,
+                    md.code(tree.notation(system)),
+                    method,
+                    grid,
+                    f"{wall:.2f}",
+                    f"{PAPER_DP_SECONDS[name]:g}",
+                    _iterations(policy),
+                ]
+            )
+    rows.append(
+        [
+            "quadcopter",
+            md.code(PAPER_TREES["quadcopter"]["GA"][0]),
+            "-",
+            "-",
+            "see the quadcopter's closed-loop section (Pareto tree)",
+            f"{PAPER_DP_SECONDS['quadcopter']:g}",
+            "-",
+        ]
+    )
     body = f"{_mode(cfg)}. On this machine's CPU ({os.cpu_count()} cores), one process: the semi-Lagrangian DP (the default: "
     body += "steps of about one cell, evaluation to a relative value tolerance of 1e-6, deterministic minimisation per input) "
     body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti.\n\n"
-    body += md.table(["system", "GA decomposition", "solver", "settings", "our DP time (s)", "paper (s)", "iterations per node (* = not converged)"], rows)
+    body += md.table(
+        [
+            "system",
+            "GA decomposition",
+            "solver",
+            "settings",
+            "our DP time (s)",
+            "paper (s)",
+            "iterations per node (* = not converged)",
+        ],
+        rows,
+    )
     if cfg.quick:
         body += "\n**Quick run:** the paper scheme's iteration cap is lowered, so its times are lower bounds of a converged solve.\n"
     return body
@@ -309,26 +467,53 @@ def section_manipulator_loop(ctx: Context) -> str:
         runs = cl.simulate(pol, x0s, system, stop_outside_limits=False)
         for k in range(len(x0s)):
             trajs[f"{label} #{k + 1}"] = runs.trajectory(k)
-    cl.plot_trajectories(trajs, system, ctx.out / "manipulator_trajectories.png", title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)")
+    cl.plot_trajectories(
+        trajs,
+        system,
+        ctx.out / "manipulator_trajectories.png",
+        title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)",
+    )
     X = cl.sample_states(system, 32 if cfg.quick else 200, cfg.seed, "state_bounds")
     rows = []
     for label, pol in policies.items():
         runs = cl.simulate(pol, X, system, record=False)
         free = cl.simulate(pol, X, system, record=False, stop_outside_limits=False)
-        rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{100 * np.mean(free.success):.0f}%", f"{np.mean(runs.costs):.4g}"])
+        rows.append(
+            [
+                label,
+                f"{100 * np.mean(runs.success):.0f}%",
+                f"{100 * np.mean(runs.terminated):.0f}%",
+                f"{100 * np.mean(free.success):.0f}%",
+                f"{np.mean(runs.costs):.4g}",
+            ]
+        )
     points = 9 if cfg.quick else 15
-    slices = {label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points) for label, pol in policies.items() if "LQR" not in label}
-    cl.plot_basin(slices, system, ctx.out / "manipulator_basins.png", title="manipulator: basin over (theta_1, theta_2), the rest at the goal")
+    slices = {
+        label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points)
+        for label, pol in policies.items()
+        if "LQR" not in label
+    }
+    cl.plot_basin(
+        slices,
+        system,
+        ctx.out / "manipulator_basins.png",
+        title="manipulator: basin over (theta_1, theta_2), the rest at the goal",
+    )
     grid = "coarse grid (9 points per angle, 7 per rate)" if cfg.quick else "system grid (the paper's)"
     body = f"{_mode(cfg)}. Both decompositions solved by the semi-Lagrangian DP on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
     body += "The paper: the decentralised policy swings up, the coupled one (lower err_lqr) diverges under the input limits.\n\n"
-    body += md.image("manipulator_trajectories.png", "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR")
+    body += md.image(
+        "manipulator_trajectories.png",
+        "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR",
+    )
     header = ["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)"]
     body += "\n" + md.table(header + ["success if runs may leave the limits", CHARGED_COST], rows)
     if cfg.quick:
         body += "\nGA (system grid) is the policy of the compute-time section."
     body += " The joint LQR is unconstrained by the grid but clipped to the input limits.\n"
-    body += "\n" + md.image("manipulator_basins.png", f"Manipulator: basin of attraction over (theta_1, theta_2), {points}x{points} grid")
+    body += "\n" + md.image(
+        "manipulator_basins.png", f"Manipulator: basin of attraction over (theta_1, theta_2), {points}x{points} grid"
+    )
     return body
 
 
@@ -348,27 +533,70 @@ def section_quadcopter_loop(ctx: Context) -> str:
         start = time.perf_counter()
         policies[f"{label} (DP)"] = policy = solve(system, tree, seed=cfg.seed, **options)
         seconds = time.perf_counter() - start
-        grid = f"the paper's grid, nodes over {options['max_node_points']:,} points coarsened" if "max_node_points" in options else "the paper's grid"
-        notes.append(f"{label} {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
-                     f"{seconds:.1f} s, iterations per node {_iterations(policy)}")
+        grid = (
+            f"the paper's grid, nodes over {options['max_node_points']:,} points coarsened"
+            if "max_node_points" in options
+            else "the paper's grid"
+        )
+        notes.append(
+            f"{label} {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
+            f"{seconds:.1f} s, iterations per node {_iterations(policy)}"
+        )
     lqr = cl.lqr_policy(system)
     policies["LQR (joint)"] = lqr
     x0 = np.array([1.2, 0.4, -0.3, 0.3, 0.5, -0.5, 0.3, 0.2, -0.2, 0.1])
-    trajs = {label: cl.simulate_one(pol, x0, system, stop_outside_limits="LQR" in label) for label, pol in policies.items()}
-    cl.plot_trajectories(trajs, system, ctx.out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start")
+    trajs = {
+        label: cl.simulate_one(pol, x0, system, stop_outside_limits="LQR" in label) for label, pol in policies.items()
+    }
+    cl.plot_trajectories(
+        trajs, system, ctx.out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start"
+    )
     X = cl.sample_states(system, 24 if cfg.quick else 200, cfg.seed, "state_bounds")
     X = np.clip(X, system.limits[:, 0], system.limits[:, 1])
     rows = []
     for label, pol in policies.items():
         runs = cl.simulate(pol, X, system, record=False, dt=1e-3)
-        rows.append([label, f"{100 * np.mean(runs.success):.0f}%", f"{100 * np.mean(runs.terminated):.0f}%", f"{np.mean(runs.costs):.4g}"])
+        rows.append(
+            [
+                label,
+                f"{100 * np.mean(runs.success):.0f}%",
+                f"{100 * np.mean(runs.terminated):.0f}%",
+                f"{np.mean(runs.costs):.4g}",
+            ]
+        )
     points = 9 if cfg.quick else 13
-    sl = {label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]]) for label, pol in policies.items()}
-    cl.plot_basin(sl, system, ctx.out / "quadcopter_basins.png", title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal")
-    body = f"{_mode(cfg)}. Solved by the semi-Lagrangian DP: " + "; ".join(notes) + ". Analytic model, inputs held 1 ms, 4 s.\n"
-    body += "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest; the Pareto tree "
-    body += "(here the certified optimum, T -> F_phi -> F_theta beside F_psi) is the decomposition worth its policy.\n\n"
-    body += md.image("quadcopter_trajectories.png", "Quadcopter: the Pareto and heuristic decompositions vs the joint LQR")
-    body += "\n" + md.table(["policy", f"success from {len(X)} states in state_bounds (clipped to limits)", "left the limits", CHARGED_COST], rows)
+    sl = {
+        label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]])
+        for label, pol in policies.items()
+    }
+    cl.plot_basin(
+        sl,
+        system,
+        ctx.out / "quadcopter_basins.png",
+        title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal",
+    )
+    body = (
+        f"{_mode(cfg)}. Solved by the semi-Lagrangian DP: "
+        + "; ".join(notes)
+        + ". Analytic model, inputs held 1 ms, 4 s.\n"
+    )
+    body += (
+        "The paper: the heuristic fails to stabilise the attitude and bring the quadcopter to rest; the Pareto tree "
+    )
+    body += (
+        "(here the certified optimum, T -> F_phi -> F_theta beside F_psi) is the decomposition worth its policy.\n\n"
+    )
+    body += md.image(
+        "quadcopter_trajectories.png", "Quadcopter: the Pareto and heuristic decompositions vs the joint LQR"
+    )
+    body += "\n" + md.table(
+        [
+            "policy",
+            f"success from {len(X)} states in state_bounds (clipped to limits)",
+            "left the limits",
+            CHARGED_COST,
+        ],
+        rows,
+    )
     body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
     return body

@@ -11,4 +11,14 @@ from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
 from .solve import Progress, SolveInterrupted, solve
 
-__all__ = ["DecomposedPolicy", "Grid", "InsufficientMemory", "NodeSolution", "Progress", "Settings", "SolveInterrupted", "solve", "solve_node"]
+__all__ = [
+    "DecomposedPolicy",
+    "Grid",
+    "InsufficientMemory",
+    "NodeSolution",
+    "Progress",
+    "Settings",
+    "SolveInterrupted",
+    "solve",
+    "solve_node",
+]

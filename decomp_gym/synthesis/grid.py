@@ -45,7 +45,9 @@ class Grid:
         upper = np.asarray(self.upper, dtype=float).reshape(-1)
         num = np.asarray(self.num_points).reshape(-1)
         if lower.shape != (d,) or upper.shape != (d,) or num.shape != (d,):
-            raise ValueError(f"grid over {d} states needs {d} lower, upper and num_points, got {lower.size}, {upper.size}, {num.size}")
+            raise ValueError(
+                f"grid over {d} states needs {d} lower, upper and num_points, got {lower.size}, {upper.size}, {num.size}"
+            )
         if np.any(lower >= upper):
             raise ValueError(f"grid needs lower < upper, got lower={lower.tolist()} upper={upper.tolist()}")
         if np.any(num < 2) or np.any(num != np.round(num)):
@@ -64,7 +66,7 @@ class Grid:
         return cls(dims, limits[list(dims), 0], limits[list(dims), 1], num_points[list(dims)])
 
     @classmethod
-    def for_node(cls, limits: np.ndarray, settings, dims) -> "Grid":
+    def for_node(cls, limits: np.ndarray, settings, dims) -> Grid:
         """The grid of a node over the states ``dims`` under :class:`~.settings.Settings` (its :meth:`~.settings.Settings.node_points`)."""
         dims = tuple(sorted(int(i) for i in dims))
         limits = np.asarray(limits, dtype=float)
@@ -126,7 +128,9 @@ class Grid:
         sub_dims = tuple(sorted(int(i) for i in sub_dims))
         missing = sorted(set(sub_dims) - set(self.dims))
         if missing:
-            raise ValueError(f"states {missing} are not on this grid (dims {list(self.dims)}); a projection needs a subset")
+            raise ValueError(
+                f"states {missing} are not on this grid (dims {list(self.dims)}); a projection needs a subset"
+            )
         pos = [self.dims.index(i) for i in sub_dims]
         sub_num = self.num_points[pos]
         sub_strides = np.ones(len(pos), dtype=np.int64)

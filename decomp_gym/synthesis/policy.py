@@ -11,10 +11,10 @@ from __future__ import annotations
 import json
 import math
 import zipfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -69,9 +69,13 @@ class DecomposedPolicy:
                 )
             seen.add(sol.inputs)
             if sol.grid.dims != node.subtree_states:
-                raise ValueError(f"solution for inputs {list(sol.inputs)} is over states {list(sol.grid.dims)}; its node's subtree has {list(node.subtree_states)}")
+                raise ValueError(
+                    f"solution for inputs {list(sol.inputs)} is over states {list(sol.grid.dims)}; its node's subtree has {list(node.subtree_states)}"
+                )
             if sol.policy.shape != (sol.grid.size, len(sol.inputs)) or sol.value.shape != (sol.grid.size,):
-                raise ValueError(f"solution for inputs {list(sol.inputs)} has tables of shapes {sol.policy.shape} and {sol.value.shape}; the grid has {sol.grid.size} nodes")
+                raise ValueError(
+                    f"solution for inputs {list(sol.inputs)} has tables of shapes {sol.policy.shape} and {sol.value.shape}; the grid has {sol.grid.size} nodes"
+                )
 
     # ---- structure ---------------------------------------------------------------------------------
 
@@ -349,7 +353,9 @@ def _parse_header(data, path) -> dict:
             f"{path} is not a decomp_gym policy file: its header is {type(header).__name__}, not an object"
         )
     if header.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a decomp_gym policy file (format {header.get('format')!r}, expected {FORMAT!r})")
+        raise ValueError(
+            f"{path} is not a decomp_gym policy file (format {header.get('format')!r}, expected {FORMAT!r})"
+        )
     if header.get("version") != VERSION:
         raise ValueError(f"{path} has policy format version {header.get('version')!r}; this version reads {VERSION}")
     return header

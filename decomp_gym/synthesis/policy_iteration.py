@@ -123,7 +123,9 @@ class Subproblem:
     settings : Settings
     """
 
-    def __init__(self, system: ControlProblem, node: Node, descendants: Sequence[NodeSolution], settings: Settings) -> None:
+    def __init__(
+        self, system: ControlProblem, node: Node, descendants: Sequence[NodeSolution], settings: Settings
+    ) -> None:
         self.system = system
         self.node = node
         self.grid = Grid.for_states(system.limits, np.array(settings.num_points), node.subtree_states)
@@ -132,7 +134,9 @@ class Subproblem:
         below = sorted(set(node.subtree_inputs) - set(node.inputs))
         covered = sorted(j for sol in descendants for j in sol.inputs)
         if covered != below:
-            raise ValueError(f"node with inputs {self.own} needs solved tables for its descendants' inputs {below}, got {covered}")
+            raise ValueError(
+                f"node with inputs {self.own} needs solved tables for its descendants' inputs {below}, got {covered}"
+            )
         G, n, m = self.grid.size, system.n, system.m
         self.points = self.grid.points()
         self.free = np.zeros(n, dtype=bool)
@@ -162,7 +166,9 @@ class Subproblem:
         quad = np.einsum("bsi,ij,bsj->bs", du, self.R_own, du)
         return self.fixed_cost[rows, None] + quad + np.einsum("bsi,bi->bs", du, self.cross[rows])
 
-    def batch(self, rows: slice, actions: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def batch(
+        self, rows: slice, actions: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Full states and inputs ``(b*S, n)``, ``(b*S, m)`` at grid nodes ``rows`` with own actions ``(b, S, k)``.
 
         Both are state-major in memory (their transposes are C-contiguous): every numpy operation of
@@ -203,7 +209,14 @@ class NodeRun:
         the result does not depend on the chunk size or on which nodes run alongside.
     """
 
-    def __init__(self, system: ControlProblem, node: Node, descendants: Sequence[NodeSolution], settings: Settings, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        system: ControlProblem,
+        node: Node,
+        descendants: Sequence[NodeSolution],
+        settings: Settings,
+        rng: np.random.Generator,
+    ) -> None:
         start = time.perf_counter()
         settings.check(system)
         self.system, self.node, self.settings, self.rng = system, node, settings, rng
@@ -298,7 +311,9 @@ class NodeRun:
         self.policy, self._new_policy = self._new_policy, None
         self.iteration += 1
         G = self.grid.size
-        small = np.all(np.abs(du).max(axis=0) < self.max_tol) and np.all(np.sqrt((du * du).sum(axis=0)) / G < self.mean_tol)
+        small = np.all(np.abs(du).max(axis=0) < self.max_tol) and np.all(
+            np.sqrt((du * du).sum(axis=0)) / G < self.mean_tol
+        )
         self.stable = self.stable + 1 if small else 0
         self.converged = self.stable >= self.settings.stable_iterations
         self.done = self.converged or self.iteration >= self.settings.max_iter

@@ -167,15 +167,23 @@ class Settings:
                 raise ValueError(f"{name} must be an integer >= {2 if name == 'levels' else 0}, got {value!r}")
             object.__setattr__(self, name, int(value))
         if self.max_node_points is not None:
-            if isinstance(self.max_node_points, bool) or int(self.max_node_points) != self.max_node_points or self.max_node_points < 1:
+            if (
+                isinstance(self.max_node_points, bool)
+                or int(self.max_node_points) != self.max_node_points
+                or self.max_node_points < 1
+            ):
                 raise ValueError(f"max_node_points must be a positive integer or None, got {self.max_node_points!r}")
             object.__setattr__(self, "max_node_points", int(self.max_node_points))
         if self.max_memory is not None:
             if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
                 raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
             object.__setattr__(self, "max_memory", int(self.max_memory))
-        for name, known in (("method", METHODS), ("interpolation", _INTERPOLATIONS),
-                            ("improvement", _IMPROVEMENTS), ("evaluation", _EVALUATIONS)):
+        for name, known in (
+            ("method", METHODS),
+            ("interpolation", _INTERPOLATIONS),
+            ("improvement", _IMPROVEMENTS),
+            ("evaluation", _EVALUATIONS),
+        ):
             if getattr(self, name) not in known:
                 raise ValueError(f"{name} must be one of {list(known)}, got {getattr(self, name)!r}")
         if self.dtype not in _DTYPES:
@@ -246,7 +254,9 @@ class Settings:
         if len(self.num_points) != system.n:
             raise ValueError(f"num_points has {len(self.num_points)} entries; {system.name} has {system.n} states")
         if len(self.num_action_samples) != system.m:
-            raise ValueError(f"num_action_samples has {len(self.num_action_samples)} entries; {system.name} has {system.m} inputs")
+            raise ValueError(
+                f"num_action_samples has {len(self.num_action_samples)} entries; {system.name} has {system.m} inputs"
+            )
 
     def to_dict(self) -> dict:
         """A JSON-ready dict."""

@@ -127,7 +127,9 @@ def solve(
     if not isinstance(tree, InputTree):
         tree = parse_tree(tree, system)
     if tree.n != system.n or tree.m != system.m:
-        raise ValueError(f"tree is over {tree.n} states and {tree.m} inputs; {system.name} has {system.n} and {system.m}")
+        raise ValueError(
+            f"tree is over {tree.n} states and {tree.m} inputs; {system.name} has {system.n} and {system.m}"
+        )
     if settings is None:
         settings = Settings.for_system(system, **options)
     elif options:
@@ -149,7 +151,9 @@ def solve(
 
     def report(node: Node, iteration: int, stable: int, finished: bool, solution: NodeSolution | None = None) -> None:
         if progress is not None:
-            progress(Progress(node, position[id(node)], len(order), iteration, settings.max_iter, stable, finished, solution))
+            progress(
+                Progress(node, position[id(node)], len(order), iteration, settings.max_iter, stable, finished, solution)
+            )
 
     check_int("workers", workers, minimum=1, integral_float=True)
     try:
@@ -223,7 +227,9 @@ def _parallel(system: ControlProblem, order, settings: Settings, streams, done: 
     try:
         pickle.dumps(system)
     except Exception as exc:  # noqa: BLE001 - any pickling failure means the same thing here
-        raise ValueError(f"workers > 1 sends the system to worker processes, but {system.name!r} does not pickle ({exc}); use workers=1") from None
+        raise ValueError(
+            f"workers > 1 sends the system to worker processes, but {system.name!r} does not pickle ({exc}); use workers=1"
+        ) from None
 
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
     pool = worker_pool(workers, mp_context=mp.get_context(method))

@@ -61,10 +61,25 @@ class NumpySweeps:
             Sweeps done.
         """
         value = np.ascontiguousarray(value, dtype=self.dtype)
-        return sweep_until(self.indptr, self.indices, self.data, self.cost, value, int(max_sweeps), -1.0 if gtol is None else float(gtol))
+        return sweep_until(
+            self.indptr,
+            self.indices,
+            self.data,
+            self.cost,
+            value,
+            int(max_sweeps),
+            -1.0 if gtol is None else float(gtol),
+        )
 
 
-def make_sweeps(index: np.ndarray, weight: np.ndarray, cost: np.ndarray, backend: str = "numpy", device: str = "cpu", copy: bool = True):
+def make_sweeps(
+    index: np.ndarray,
+    weight: np.ndarray,
+    cost: np.ndarray,
+    backend: str = "numpy",
+    device: str = "cpu",
+    copy: bool = True,
+):
     """The sweep operator of ``backend`` (``"numpy"`` or ``"torch"``), with the interface of :class:`NumpySweeps`."""
     if backend == "numpy":
         return NumpySweeps(index, weight, cost, copy=copy)

@@ -71,8 +71,15 @@ class TorchSweeps:
         return v.cpu().numpy(), done
 
 
-def evaluate_to_tolerance(index: np.ndarray, weight: np.ndarray, cost: np.ndarray, value: np.ndarray, rtol: float,
-                          max_sweeps: int, device: str = "cpu") -> tuple[np.ndarray, int, float]:
+def evaluate_to_tolerance(
+    index: np.ndarray,
+    weight: np.ndarray,
+    cost: np.ndarray,
+    value: np.ndarray,
+    rtol: float,
+    max_sweeps: int,
+    device: str = "cpu",
+) -> tuple[np.ndarray, int, float]:
     """Jacobi sweeps ``V <- c + P V`` on a torch device until a sweep changes no value by ``rtol * max|V|``.
 
     The semi-Lagrangian solver's evaluation (:func:`~decomp_gym.synthesis.sl_kernels.evaluate`) on a

@@ -9,7 +9,15 @@ import numpy as np
 from .problem import ControlProblem
 from .quadcopter_kernel import quadcopter_rates
 
-__all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "euler_rate_matrix", "euler_rate_matrix_dot", "quadcopter", "quadcopter_dynamics"]
+__all__ = [
+    "INPUT_NAMES",
+    "PARAMETERS",
+    "STATE_NAMES",
+    "euler_rate_matrix",
+    "euler_rate_matrix_dot",
+    "quadcopter",
+    "quadcopter_dynamics",
+]
 
 #: Mass, principal inertia (diagonal), arm length, rotor moment factor, gravity.
 PARAMETERS = {"m": 0.5, "I": (4.86e-3, 4.86e-3, 8.8e-3), "l": 0.225, "k_M": 0.0382550336, "g": 9.81}
@@ -66,8 +74,9 @@ def quadcopter_dynamics(x, u, m: float, I, l: float, k_M: float, g: float) -> np
     rhs = domega - np.einsum("...ij,...j->...i", dW, deta)
     shape = np.broadcast_shapes(W.shape[:-2], rhs.shape[:-1])
     ddeta = np.linalg.solve(np.broadcast_to(W, shape + (3, 3)), np.broadcast_to(rhs, shape + (3,))[..., None])[..., 0]
-    parts = np.broadcast_arrays(x[..., 6], deta[..., 0], deta[..., 1], deta[..., 2], ddx, ddy, ddz,
-                                ddeta[..., 0], ddeta[..., 1], ddeta[..., 2])
+    parts = np.broadcast_arrays(
+        x[..., 6], deta[..., 0], deta[..., 1], deta[..., 2], ddx, ddy, ddz, ddeta[..., 0], ddeta[..., 1], ddeta[..., 2]
+    )
     return np.stack(parts, axis=-1)
 
 
@@ -138,10 +147,30 @@ def quadcopter() -> ControlProblem:
         R=np.diag([0.002, 0.01, 0.01, 0.004]),
         gamma=0.99975,
         dt=2.5e-4,
-        limits=[[0.5, 1.5], [-0.7, 0.7], [-0.7, 0.7], [-np.pi, np.pi], [-2, 2], [-2, 2], [-1.5, 1.5],
-                [-6, 6], [-6, 6], [-2.5, 2.5]],
-        state_bounds=[[0.7, 1.3], [-q4, q4], [-q4, q4], [-q4, q4], [-1, 1], [-1, 1], [-0.75, 0.75],
-                      [-0.5, 0.5], [-0.5, 0.5], [-0.25, 0.25]],
+        limits=[
+            [0.5, 1.5],
+            [-0.7, 0.7],
+            [-0.7, 0.7],
+            [-np.pi, np.pi],
+            [-2, 2],
+            [-2, 2],
+            [-1.5, 1.5],
+            [-6, 6],
+            [-6, 6],
+            [-2.5, 2.5],
+        ],
+        state_bounds=[
+            [0.7, 1.3],
+            [-q4, q4],
+            [-q4, q4],
+            [-q4, q4],
+            [-1, 1],
+            [-1, 1],
+            [-0.75, 0.75],
+            [-0.5, 0.5],
+            [-0.5, 0.5],
+            [-0.25, 0.25],
+        ],
         lims=[[0, 2 * mg], [-0.25 * mg, 0.25 * mg], [-0.25 * mg, 0.25 * mg], [-0.125 * mg, 0.125 * mg]],
         num_points=[7, 7, 7, 35, 7, 7, 7, 11, 11, 35],
         num_action_samples=[40, 40, 40, 40],
@@ -149,6 +178,17 @@ def quadcopter() -> ControlProblem:
         max_policy_iter=800,
         gtol=None,
         parameters=dict(p),
-        goal_tolerances={"z": 0.1, "phi": 0.1, "theta": 0.1, "psi": 0.1, "dx": 0.2, "dy": 0.2, "dz": 0.2, "dphi": 0.3, "dtheta": 0.3, "dpsi": 0.3},
+        goal_tolerances={
+            "z": 0.1,
+            "phi": 0.1,
+            "theta": 0.1,
+            "psi": 0.1,
+            "dx": 0.2,
+            "dy": 0.2,
+            "dz": 0.2,
+            "dphi": 0.3,
+            "dtheta": 0.3,
+            "dpsi": 0.3,
+        },
         env_id="PolicyDecomp-Quadcopter-v0",
     )

@@ -64,7 +64,9 @@ def register_system(name: str, factory: Callable[..., ControlProblem], *, replac
         problem = factory
         factory = lambda: problem  # noqa: E731
     if not callable(factory):
-        raise ValueError(f"factory of system {name!r} must be callable or a ControlProblem, got {type(factory).__name__}")
+        raise ValueError(
+            f"factory of system {name!r} must be callable or a ControlProblem, got {type(factory).__name__}"
+        )
     if name in SYSTEMS and not replace:
         raise ValueError(f"system {name!r} is registered already; pass replace=True to replace it")
     SYSTEMS[name] = factory
@@ -80,7 +82,9 @@ def _import_reference(reference: str) -> Callable[..., ControlProblem]:
     except ModuleNotFoundError as exc:
         if exc.name is None or not module_name.startswith(exc.name):
             raise  # the module exists but an import inside it failed: show that traceback
-        raise ValueError(f"cannot import module {module_name!r} of system {reference!r} (is it on PYTHONPATH?)") from None
+        raise ValueError(
+            f"cannot import module {module_name!r} of system {reference!r} (is it on PYTHONPATH?)"
+        ) from None
     value = module
     for part in attribute.split("."):
         try:
@@ -90,7 +94,9 @@ def _import_reference(reference: str) -> Callable[..., ControlProblem]:
     if isinstance(value, ControlProblem):
         return lambda: value
     if not callable(value):
-        raise ValueError(f"{reference!r} must be a ControlProblem or a factory returning one, got {type(value).__name__}")
+        raise ValueError(
+            f"{reference!r} must be a ControlProblem or a factory returning one, got {type(value).__name__}"
+        )
     return value
 
 
