@@ -93,3 +93,8 @@ def stop_pool(pool: ProcessPoolExecutor) -> None:
             process.terminate()
     for process in processes:
         process.join(timeout=5)
+        if (
+            process.is_alive()
+        ):  # e.g. hit before its initializer reset SIGTERM, and stuck in an inherited handler's exit
+            process.kill()
+            process.join(timeout=5)

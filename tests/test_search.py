@@ -256,12 +256,23 @@ def _ctrl_c_after(seconds: float):
     """Send this process SIGINT after ``seconds``, with Python's handler installed meanwhile: a runner
     started in the background inherits SIGINT as ignored, and Ctrl-C must reach Python here."""
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    timer = threading.Timer(seconds, os.kill, args=(os.getpid(), signal.SIGINT))
-    timer.start()
+    done = threading.Event()
+
+    def interrupt() -> None:
+        # again every 2 s: a KeyboardInterrupt raised inside a finalizer (an old tqdm bar's __del__) is
+        # swallowed as "unraisable", and the run under test never sees it
+        if not done.wait(seconds):
+            os.kill(os.getpid(), signal.SIGINT)
+            while not done.wait(2.0):
+                os.kill(os.getpid(), signal.SIGINT)
+
+    thread = threading.Thread(target=interrupt, daemon=True)
+    thread.start()
     try:
         yield
     finally:
-        timer.cancel()
+        done.set()
+        thread.join()
         signal.signal(signal.SIGINT, previous)
 
 
