@@ -330,21 +330,7 @@ def train_ppo(
                 )
             return not tracker.spent()
 
-    model = MaskablePPO(
-        "MultiInputPolicy",
-        env,
-        learning_rate=cfg.learning_rate,
-        n_steps=cfg.n_steps,
-        batch_size=cfg.batch_size,
-        n_epochs=cfg.n_epochs,
-        gamma=cfg.gamma,
-        gae_lambda=cfg.gae_lambda,
-        ent_coef=cfg.ent_coef,
-        policy_kwargs=_policy_kwargs(cfg, system.m),
-        seed=int(seed),
-        device="cpu",
-        verbose=0,
-    )
+    model = _new_model(MaskablePPO, cfg, env, seed=int(seed))
     interrupted = False
     try:
         model.learn(total_timesteps=total, callback=_Callback())
@@ -406,6 +392,25 @@ def train_ppo(
         extra.update(episode_returns=list(returns), episode_ends=list(ends))
         write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), **extra})
     return result
+
+
+def _new_model(MaskablePPO, cfg: PpoSettings, env, seed: int | None = None):
+    """A fresh MaskablePPO for ``env`` with ``cfg``'s hyper-parameters and network (training and loading alike)."""
+    return MaskablePPO(
+        "MultiInputPolicy",
+        env,
+        learning_rate=cfg.learning_rate,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        ent_coef=cfg.ent_coef,
+        policy_kwargs=_policy_kwargs(cfg, env.system.m),
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
 
 
 def _policy_kwargs(cfg: PpoSettings, m: int) -> dict:
@@ -580,20 +585,7 @@ def load_ppo(
     )
     if manifest.get("system") != env.system.name:
         raise ValueError(f"{path} was trained on system {manifest.get('system')!r}, not {env.system.name!r}")
-    model = MaskablePPO(
-        "MultiInputPolicy",
-        env,
-        learning_rate=cfg.learning_rate,
-        n_steps=cfg.n_steps,
-        batch_size=cfg.batch_size,
-        n_epochs=cfg.n_epochs,
-        gamma=cfg.gamma,
-        gae_lambda=cfg.gae_lambda,
-        ent_coef=cfg.ent_coef,
-        policy_kwargs=_policy_kwargs(cfg, env.system.m),
-        device="cpu",
-        verbose=0,
-    )
+    model = _new_model(MaskablePPO, cfg, env)
     try:
         model.policy.load_state_dict(state)
     except RuntimeError as exc:
