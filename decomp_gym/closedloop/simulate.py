@@ -1,14 +1,9 @@
 """The analytic closed loop: batched RK4 on ``ControlProblem.f``, and the records of runs.
 
-Two simulators, one interface:
-
-- :func:`rollout` runs a policy in a Gymnasium env handed in (an env or an env factory). It knows only
-  Gymnasium's API: ``reset(options={"state": x})`` starts at a state, observations are the system's
-  state vector, actions are inputs in physical units, ``env.unwrapped.dt`` is the control period and
-  ``terminated`` means the state left the allowed region.
-- :func:`simulate` runs the analytic model ``ControlProblem.f`` with RK4 on a batch of initial
-  states at once (the same step as the DP, without its clipping), which makes basins cheap and
-  shows the DP against the model it was solved on.
+:func:`simulate` runs the analytic model ``ControlProblem.f`` with RK4 on a batch of initial states at
+once (the same step as the DP, without its clipping), which makes basins cheap and shows the DP against
+the model it was solved on; :func:`~decomp_gym.closedloop.rollout` runs the same policies in an env and
+keeps the same records and cost rules.
 
 Cost
 ----
