@@ -45,7 +45,7 @@ from .grid import Grid
 from .settings import Settings
 from .sweeps import make_sweeps
 
-__all__ = ["NodeRun", "NodeSolution", "Subproblem", "solve_node"]
+__all__ = ["NodeRun", "NodeSolution", "Subproblem", "descendant_inputs", "solve_node"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +111,24 @@ def _chunks(total: int, rows: int):
         yield slice(start, min(total, start + rows))
 
 
+def descendant_inputs(node: Node, descendants: Sequence[NodeSolution]) -> list[int]:
+    """The inputs of ``node``'s strict descendants, sorted; checks that ``descendants`` solve exactly those.
+
+    Raises
+    ------
+    ValueError
+        If the solved tables cover other inputs than the descendants' (a missing or extra solution).
+    """
+    below = sorted(set(node.subtree_inputs) - set(node.inputs))
+    covered = sorted(j for sol in descendants for j in sol.inputs)
+    if covered != below:
+        raise ValueError(
+            f"node with inputs {list(node.inputs)} needs solved tables for its descendants' inputs {below}, "
+            f"got {covered}"
+        )
+    return below
+
+
 class Subproblem:
     """Node ``v``'s subsystem on its grid: next states and stage costs of candidate actions.
 
@@ -131,12 +149,7 @@ class Subproblem:
         self.grid = Grid.for_states(system.limits, np.array(settings.num_points), node.subtree_states)
         self.dims = list(self.grid.dims)
         self.own = list(node.inputs)
-        below = sorted(set(node.subtree_inputs) - set(node.inputs))
-        covered = sorted(j for sol in descendants for j in sol.inputs)
-        if covered != below:
-            raise ValueError(
-                f"node with inputs {self.own} needs solved tables for its descendants' inputs {below}, got {covered}"
-            )
+        below = descendant_inputs(node, descendants)
         G, n, m = self.grid.size, system.n, system.m
         self.points = self.grid.points()
         self.free = np.zeros(n, dtype=bool)

@@ -49,7 +49,7 @@ from ..systems.problem import ControlProblem
 from ..tree import Node
 from . import sl_kernels
 from .grid import Grid
-from .policy_iteration import NodeSolution
+from .policy_iteration import NodeSolution, descendant_inputs
 from .settings import Settings
 
 __all__ = ["InsufficientMemory", "SemiLagrangianRun", "available_memory", "check_memory", "node_memory"]
@@ -166,12 +166,7 @@ class SemiLagrangianRun:
         self.grid = grid = Grid.for_node(system.limits, settings, node.subtree_states)
         self.dims = dims = list(grid.dims)
         self.own = own = list(node.inputs)
-        below = sorted(set(node.subtree_inputs) - set(node.inputs))
-        covered = sorted(j for sol in descendants for j in sol.inputs)
-        if covered != below:
-            raise ValueError(
-                f"node with inputs {own} needs solved tables for its descendants' inputs {below}, got {covered}"
-            )
+        descendant_inputs(node, descendants)
         G, d, k = grid.size, grid.ndim, len(own)
         self.simplex = _simplex(settings, d)
         check_memory(system, [node], settings)
