@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from decomp_gym.estimate.scored import ScoredTree
+
 from .common import (
     ParetoArchive,
     Progress,
@@ -22,7 +24,7 @@ from .common import (
 from .ga import GASettings, ga_search
 from .nsga2 import NSGA2Settings, nsga2_search
 from .random_search import RandomSettings, random_search
-from .result import Budget, BudgetClock, CurvePoint, ScoredTree, SearchResult, write_json_atomic
+from .result import Budget, BudgetClock, CurvePoint, SearchResult, write_json_atomic
 
 METHODS: dict[str, Callable[..., SearchResult]] = {
     "ga": ga_search,

@@ -10,11 +10,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from decomp_gym.estimate import Estimate, Evaluator
+from decomp_gym._validate import check_field, field_number
+from decomp_gym.estimate import Evaluator
+from decomp_gym.estimate.scored import ScoredTree
 from decomp_gym.io import write_json_atomic
-from decomp_gym.tree import InputTree
+from decomp_gym.tree import HasNames, Names
 
-__all__ = ["Budget", "BudgetClock", "CurvePoint", "ScoredTree", "SearchResult"]
+__all__ = ["Budget", "BudgetClock", "CurvePoint", "SearchResult"]
 
 
 @dataclass(frozen=True)
@@ -75,60 +77,11 @@ class BudgetClock:
         return self.budget.seconds is not None and self.elapsed >= self.budget.seconds
 
 
-@dataclass(frozen=True)
-class ScoredTree:
-    """A tree in the paper's notation with its figures."""
-
-    tree: str
-    tree_json: list
-    err_lqr: float
-    f_comp: float
-    fitness: float
-
-    @classmethod
-    def of(cls, tree: InputTree, estimate: Estimate, names) -> ScoredTree:
-        """Build from a tree, its :class:`Estimate` and the system's names."""
-        return cls(tree.notation(names), tree.to_json(names), estimate.err_lqr, estimate.f_comp, estimate.fitness)
-
-    def as_dict(self) -> dict:
-        """JSON form; ``err_lqr`` is ``"inf"`` when unstable."""
-        out = asdict(self)
-        out["err_lqr"] = "inf" if math.isinf(self.err_lqr) else self.err_lqr
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict) -> ScoredTree:
-        """Inverse of :meth:`as_dict`; every field's type is checked (``ValueError`` names the first wrong one)."""
-        data = _typed(data, dict, "a best entry")
-        err = data["err_lqr"]
-        return cls(
-            _typed(data["tree"], str, "tree"),
-            _typed(data["tree_json"], list, "tree_json"),
-            math.inf if err == "inf" else _number(err, "err_lqr"),
-            _number(data["f_comp"], "f_comp"),
-            _number(data["fitness"], "fitness"),
-        )
-
-
-def _typed(value, kind: type, name: str):
-    """``value`` if it is a ``kind`` (a bool is not an int), else ``ValueError`` naming the field."""
-    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-        raise ValueError(f"{name} must be {kind.__name__}, got {value!r:.60}")
-    return value
-
-
-def _number(value, name: str) -> float:
-    """A finite JSON number (int or float, not a bool or a string)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r:.60}")
-    return float(value)
-
-
 def _curve_best(value) -> float:
     # A curve's best fitness is inf until a stable tree is found; the file holds it as a number or "inf".
     if value == "inf" or (isinstance(value, float) and math.isinf(value) and value > 0):
         return math.inf
-    return _number(value, "curve best_fitness")
+    return field_number("curve best_fitness", value)
 
 
 @dataclass(frozen=True)
@@ -187,6 +140,9 @@ class SearchResult:
     def as_dict(self) -> dict:
         """Everything, the curve included: what ``save`` writes."""
         out = self.summary()
+        if self.best:  # the names the trees are written with, so that load() needs no registry
+            out["state_names"] = list(self.best[0].names.state_names)
+            out["input_names"] = list(self.best[0].names.input_names)
         out["curve"] = [asdict(p) for p in self.curve]
         out["settings"] = self.settings
         return out
@@ -196,8 +152,16 @@ class SearchResult:
         return write_json_atomic(path, self.as_dict())
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> SearchResult:
+    def load(cls, path: str | os.PathLike, names: HasNames | None = None) -> SearchResult:
         """Read a file written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : path-like
+        names : ControlProblem or Names, optional
+            The system's names, to read the trees with. By default the names the file holds; a file of an
+            earlier version holds none, and its ``system`` is then looked up among the registered systems
+            (never imported as ``module:attribute``: files are data).
 
         Raises
         ------
@@ -210,28 +174,51 @@ class SearchResult:
         if not path.exists():
             raise FileNotFoundError(f"no search result at {path}")
         try:
-            data = _typed(json.loads(path.read_text(encoding="utf-8")), dict, "the file's content")
-            curve = _typed(data["curve"], list, "curve")
+            data = check_field("the file's content", json.loads(path.read_text(encoding="utf-8")), dict)
+            curve = check_field("curve", data["curve"], list)
+            best = check_field("best", data["best"], list)
+            if names is None and best:
+                names = _file_names(data)
             return cls(
-                method=_typed(data["method"], str, "method"),
-                system=_typed(data["system"], str, "system"),
-                seed=_typed(data["seed"], int, "seed"),
-                seconds=_number(data["seconds"], "seconds"),
-                unique=_typed(data["unique"], int, "unique"),
-                best=tuple(ScoredTree.from_dict(b) for b in _typed(data["best"], list, "best")),
+                method=check_field("method", data["method"], str),
+                system=check_field("system", data["system"], str),
+                seed=check_field("seed", data["seed"], int),
+                seconds=field_number("seconds", data["seconds"]),
+                unique=check_field("unique", data["unique"], int),
+                best=tuple(ScoredTree.from_dict(b, names) for b in best),
                 curve=tuple(
                     CurvePoint(
-                        _number(p["seconds"], "curve seconds"),
-                        _typed(p["evals"], int, "curve evals"),
+                        field_number("curve seconds", p["seconds"]),
+                        check_field("curve evals", p["evals"], int),
                         _curve_best(p["best_fitness"]),
                     )
-                    for p in (_typed(q, dict, "a curve point") for q in curve)
+                    for p in (check_field("a curve point", q, dict) for q in curve)
                 ),
-                settings=_typed(data["settings"], dict, "settings"),
-                interrupted=_typed(data.get("interrupted", False), bool, "interrupted"),
+                settings=check_field("settings", data["settings"], dict),
+                interrupted=check_field("interrupted", data.get("interrupted", False), bool),
             )
         except KeyError as exc:
             raise ValueError(f"{path} is not a valid search result file (missing field {exc.args[0]!r})") from None
         except (json.JSONDecodeError, UnicodeDecodeError, RecursionError, TypeError, ValueError) as exc:
             reason = "nested too deeply" if isinstance(exc, RecursionError) else f"{type(exc).__name__}: {exc}"
             raise ValueError(f"{path} is not a valid search result file ({reason})") from None
+
+
+def _file_names(data: dict) -> Names:
+    """The names a search result file's trees are written with: its own, else its registered system's."""
+    if "state_names" in data or "input_names" in data:
+        states = check_field("state_names", data.get("state_names"), list)
+        inputs = check_field("input_names", data.get("input_names"), list)
+        return Names(
+            tuple(check_field("a state name", s, str) for s in states),
+            tuple(check_field("an input name", u, str) for u in inputs),
+        )
+    from decomp_gym.systems import available_systems, get_system
+
+    system = check_field("system", data["system"], str)
+    if system not in available_systems():
+        raise ValueError(
+            f"the file names no state and input names (an earlier version's file) and its system {system!r:.60} is "
+            "not registered; pass names= (the ControlProblem)"
+        )
+    return get_system(system)

@@ -8,7 +8,7 @@ env is made. The curated API below loads on first use (a module ``__getattr__``)
 - systems: :func:`get_system`, :func:`register_system`, :func:`available_systems`, :class:`ControlProblem`
 - trees: :class:`InputTree`, :class:`Node`, :func:`parse_tree`, :func:`count`, :func:`enumerate_all`,
   :func:`sample_uniform`
-- estimate: :class:`Evaluator`, :class:`Estimate`, :func:`exhaustive`
+- estimate: :class:`Evaluator`, :class:`Estimate`, :class:`ScoredTree`, :func:`exhaustive`
 - search: :func:`search` (a named method: ``"ga"``, ``"random"``, ``"nsga2"``, ``"mcts"``)
 - synthesis and closed loop: :func:`solve`, :class:`DecomposedPolicy`, :func:`rollout`, :func:`simulate_one`,
   :func:`lqr_policy`
@@ -39,6 +39,7 @@ _LAZY: dict[str, str] = {
     "sample_uniform": "decomp_gym.combinatorics",
     "Estimate": "decomp_gym.estimate",
     "Evaluator": "decomp_gym.estimate",
+    "ScoredTree": "decomp_gym.estimate",
     "exhaustive": "decomp_gym.exhaustive",
     "search": "decomp_gym.agents",
     "DecomposedPolicy": "decomp_gym.synthesis",

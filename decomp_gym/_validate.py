@@ -13,9 +13,19 @@ from typing import TypeVar
 
 import numpy as np
 
-__all__ = ["OptionError", "check_int", "check_number", "check_rng", "check_type", "is_int", "unique"]
+__all__ = [
+    "OptionError",
+    "check_field",
+    "check_int",
+    "check_number",
+    "check_rng",
+    "check_type",
+    "field_number",
+    "is_int",
+    "unique",
+]
 
-T = TypeVar("T")
+_T = TypeVar("_T")
 
 
 class OptionError(TypeError, ValueError):
@@ -108,13 +118,30 @@ def check_number(
     return float(value)
 
 
-def check_type(name: str, value: T, cls: type | tuple[type, ...]) -> T:
+def check_type(name: str, value: _T, cls: type | tuple[type, ...]) -> _T:
     """``value`` itself, or ``TypeError`` when it is not an instance of ``cls``."""
     if not isinstance(value, cls):
         expected = cls.__name__ if isinstance(cls, type) else " or ".join(c.__name__ for c in cls)
         article = "an" if expected[0].lower() in "aeiou" else "a"
         raise TypeError(f"{name} must be {article} {expected}, got {type(value).__name__}")
     return value
+
+
+def check_field(name: str, value: _T, cls: type) -> _T:
+    """``value`` itself, or ``ValueError`` naming the field when it is not a ``cls`` (a ``bool`` is not an ``int``).
+
+    For values read from files: a wrong type there is bad data (``ValueError``), not a bug (``TypeError``).
+    """
+    if not isinstance(value, cls) or (cls is int and isinstance(value, bool)):
+        raise ValueError(f"{name} must be {cls.__name__}, got {value!r:.60}")
+    return value
+
+
+def field_number(name: str, value) -> float:
+    """A finite number read from a file (an ``int`` or ``float``, not a ``bool`` or a string), else ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r:.60}")
+    return float(value)
 
 
 def check_rng(rng) -> np.random.Generator:
@@ -124,6 +151,6 @@ def check_rng(rng) -> np.random.Generator:
     return rng
 
 
-def unique(items: Iterable[T]) -> tuple[T, ...]:
+def unique(items: Iterable[_T]) -> tuple[_T, ...]:
     """The distinct ``items`` in first-seen order (trees are hashable by their key)."""
     return tuple(dict.fromkeys(items))

@@ -32,15 +32,14 @@ from threadpoolctl import threadpool_limits
 from . import combinatorics
 from ._memory import check_memory
 from .estimate import Estimate, Evaluator, Shape, reference
+from .estimate.scored import ScoredTree
 from .parallel import check_backend, map_blocks
 from .pareto import front_superset, pareto_front
 from .systems.problem import ControlProblem
-from .tree import InputTree
 
 __all__ = [
     "FILE_FORMAT",
     "ExhaustiveResult",
-    "RankedTree",
     "exhaustive",
     "fingerprint",
     "from_file",
@@ -58,18 +57,6 @@ Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
 
 
 @dataclass(frozen=True)
-class RankedTree:
-    """One tree of an exhaustive result, with its figures."""
-
-    tree: InputTree
-    estimate: Estimate
-
-    def as_dict(self, names) -> dict:
-        """JSON object ``{"tree": notation, "tree_json": ..., "err_lqr", "f_comp", "f_err", "fitness"}``."""
-        return {"tree": self.tree.notation(names), "tree_json": self.tree.to_json(names), **self.estimate.as_dict()}
-
-
-@dataclass(frozen=True)
 class ExhaustiveResult:
     """The outcome of :func:`exhaustive`.
 
@@ -83,9 +70,9 @@ class ExhaustiveResult:
     total : int
         ``N(n, m)``; ``count == total`` when the search completed.
     seconds : float
-    top : tuple of RankedTree
+    top : tuple of ScoredTree
         The best trees by fitness, best first; ``top[0]`` is the certified optimum when complete.
-    pareto : tuple of RankedTree
+    pareto : tuple of ScoredTree
         The non-dominated set over ``(F_err, F_comp)``, sorted by ``F_err``.
     unstable : int
         Scored trees whose decomposed closed loop is unstable.
@@ -107,8 +94,8 @@ class ExhaustiveResult:
     scored: int
     total: int
     seconds: float
-    top: tuple[RankedTree, ...]
-    pareto: tuple[RankedTree, ...]
+    top: tuple[ScoredTree, ...]
+    pareto: tuple[ScoredTree, ...]
     unstable: int
     shard: tuple[int, int] | None = None
     fingerprint: str = ""
@@ -122,11 +109,11 @@ class ExhaustiveResult:
         return self.count == self.total
 
     @property
-    def optimum(self) -> RankedTree:
+    def optimum(self) -> ScoredTree:
         """The best tree found (certified when :attr:`complete`)."""
         return self.top[0]
 
-    def as_dict(self, names) -> dict:
+    def as_dict(self) -> dict:
         """The CLI's ``--json`` object."""
         return {
             "system": self.system,
@@ -139,8 +126,8 @@ class ExhaustiveResult:
             "shard": None if self.shard is None else f"{self.shard[0]}/{self.shard[1]}",
             "blocks_done": len(self.blocks),
             "num_blocks": self.num_blocks,
-            "top": [t.as_dict(names) for t in self.top],
-            "pareto": [t.as_dict(names) for t in self.pareto],
+            "top": [t.as_dict() for t in self.top],
+            "pareto": [t.as_dict() for t in self.pareto],
         }
 
 
@@ -530,10 +517,10 @@ def _result(meta: _Meta, blocks: Mapping[int, Block], seconds: float) -> Exhaust
     best = sorted((c for i in order for c in blocks[i][3]), key=_rank)[: meta.top]
     front = [p[2] for p in pareto_front([(c[1], c[2], c) for i in order for c in blocks[i][4]])]
 
-    def ranked(cand: Candidate) -> RankedTree:
+    def ranked(cand: Candidate) -> ScoredTree:
         fitness, f_err, f_comp, err, groups, parents, labels = cand
         tree = combinatorics.build_tree(n, m, groups, parents, labels)
-        return RankedTree(tree, Estimate(err, f_comp, f_err, fitness))
+        return ScoredTree.of(tree, Estimate(err, f_comp, f_err, fitness), meta.system)
 
     return ExhaustiveResult(
         system=meta.system.name,
@@ -633,8 +620,8 @@ def _decode(item: list) -> Candidate:
     )
 
 
-def to_file(result: ExhaustiveResult, names) -> dict:
-    """The JSON object of an exhaustive result file: ``result.as_dict(names)`` plus what a resume or merge needs.
+def to_file(result: ExhaustiveResult) -> dict:
+    """The JSON object of an exhaustive result file: ``result.as_dict()`` plus what a resume or merge needs.
 
     Floats are written exactly (shortest repr); non-finite ones as strings (``"inf"``).
     """
@@ -649,7 +636,7 @@ def to_file(result: ExhaustiveResult, names) -> dict:
         "num_blocks": result.num_blocks,
     }
     return {
-        **result.as_dict(names),
+        **result.as_dict(),
         **extra,
         "shard": None if result.shard is None else list(result.shard),
         "blocks": blocks,

@@ -64,7 +64,7 @@ def test_resume_finishes_an_interrupted_run(tmp_path, capsys):
 
     partial = ex.exhaustive(arm3, top=4, workers=1, progress=interrupt)
     path = tmp_path / "run.json"
-    write_json_atomic(path, ex.to_file(partial, arm3))
+    write_json_atomic(path, ex.to_file(partial))
     code, resumed, _ = run(
         capsys, "exhaustive", "manipulator3", "--top", "4", "--quiet", "--json", "--out", str(path), "--resume"
     )
@@ -73,8 +73,8 @@ def test_resume_finishes_an_interrupted_run(tmp_path, capsys):
     resumed = json.loads(resumed)
     assert (
         resumed["complete"]
-        and resumed["top"] == whole.as_dict(arm3)["top"]
-        and resumed["pareto"] == whole.as_dict(arm3)["pareto"]
+        and resumed["top"] == whole.as_dict()["top"]
+        and resumed["pareto"] == whole.as_dict()["pareto"]
     )
     assert ex.load(path, arm3).complete
     code, _, err = run(capsys, "exhaustive", "manipulator3", "--top", "5", "--quiet", "--out", str(path), "--resume")

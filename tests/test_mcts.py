@@ -205,4 +205,4 @@ def test_registered_for_the_cli_and_the_experiment(tmp_path, capsys):
     assert printed["method"] == "mcts" and printed["unique"] == 44
     saved = SearchResult.load(out)
     assert saved.settings["value"] == "log" and saved.settings["complete"]
-    assert parse_tree(saved.best[0].tree, get_system("cartpole")).is_decomposition
+    assert saved.best[0].tree.is_decomposition and saved.best[0].names.input_names == ("F", "tau")

@@ -41,8 +41,8 @@ def test_training_completes_and_counts_steps_and_evaluations(trained):
 
 def test_policy_tree_is_valid_and_scored(trained):
     system, evaluator, _, result = trained
-    tree = parse_tree(result.policy.tree, system)
-    assert tree.is_decomposition
+    tree = result.policy.tree
+    assert tree.is_decomposition and parse_tree(result.policy.notation, system) == tree
     assert result.policy.fitness == evaluator(tree).fitness
 
 
@@ -52,10 +52,10 @@ def test_saves_and_reloads(trained):
     saved = SearchResult.load(out / RESULT_FILE)
     assert saved.method == "ppo" and saved.unique == result.unique
     data = json.loads((out / RESULT_FILE).read_text())
-    assert data["env_steps"] == result.env_steps and data["policy"]["tree"] == result.policy.tree
+    assert data["env_steps"] == result.env_steps and data["policy"]["tree"] == result.policy.notation
     model, env = load_ppo(out, evaluator)
     tree, estimate, steps = policy_tree(model, env)
-    assert tree.notation(system) == result.policy.tree and estimate.fitness == result.policy.fitness and steps == 1
+    assert tree == result.policy.tree and estimate.fitness == result.policy.fitness and steps == 1
     with pytest.raises(FileNotFoundError):
         load_ppo(out / "missing.zip", system)
 

@@ -44,7 +44,7 @@ def test_factored_table_model_reloads_in_a_fresh_process_and_rebuilds_its_tree(t
     assert done.returncode == 0, done.stderr[-2000:]
     again = json.loads(done.stdout.strip().splitlines()[-1])
     assert (again["action"], again["observation"]) == ("factored", "table")
-    assert again["tree"] == result.policy.tree and again["fitness"] == result.policy.fitness
+    assert again["tree"] == result.policy.notation and again["fitness"] == result.policy.fitness
 
 
 def test_settings_check_the_options():

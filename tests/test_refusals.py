@@ -13,7 +13,7 @@ import pytest
 from decomp_gym import cli
 from decomp_gym._memory import InsufficientMemory, check_memory
 from decomp_gym.systems import get_system
-from decomp_gym.tree import Node
+from decomp_gym.tree import Node, parse_tree
 
 CARTPOLE = get_system("cartpole")
 
@@ -95,15 +95,12 @@ def test_complex_env_action_is_refused():
 
 @pytest.fixture
 def result_file(tmp_path):
-    from decomp_gym.agents.result import CurvePoint, ScoredTree, SearchResult
+    from decomp_gym.agents.result import CurvePoint, SearchResult
+    from decomp_gym.estimate import Estimate, ScoredTree
 
-    best = ScoredTree(
-        "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]",
-        [{"inputs": ["F"], "states": ["x", "dx"], "children": []}],
-        0.1,
-        0.5,
-        0.05,
-    )
+    cartpole = get_system("cartpole")
+    tree = parse_tree("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", cartpole)
+    best = ScoredTree.of(tree, Estimate(0.1, 0.5, 0.1, 0.05), cartpole)
     result = SearchResult("ga", "cartpole", 3, 1.5, 12, (best,), (CurvePoint(0.1, 1, 0.05),), {"population": 8}, False)
     path = tmp_path / "r.json"
     result.save(path)
@@ -132,6 +129,9 @@ MUTATIONS = {
     "tree_json a string": _set_best("tree_json", "[]"),
     "fitness NaN": _set_best("fitness", math.nan),
     "fitness a string": _set_best("fitness", "0.05"),
+    "f_err a string": _set_best("f_err", "0.1"),
+    "tree_json of another system": _set_best("tree_json", [{"inputs": ["T"], "states": ["z"], "children": []}]),
+    "state names not a list": lambda data: data.update(state_names="x"),
     "best an object": lambda data: data.update(best={"a": 1}),
     "settings a list": lambda data: data.update(settings=[1]),
     "curve point a list": lambda data: data.update(curve=[[0.1, 1, 0.05]]),

@@ -47,7 +47,7 @@ def test_shards_cover_every_block_once_and_merge_to_the_single_run(arm3, arm3_wh
         part = ex.exhaustive(arm3, top=7, workers=1, shard=(i, k))
         assert part.complete and part.count == trees[i - 1] and part.shard == (i, k)
         path = tmp_path / f"part_{i}.json"
-        path.write_text(json.dumps(ex.to_file(part, arm3)))
+        path.write_text(json.dumps(ex.to_file(part)))
         paths.append(path)
     # Reversed order on purpose: the merge must not depend on it.
     merged = ex.merge([ex.load(p, arm3) for p in reversed(paths)], arm3)
@@ -66,9 +66,7 @@ def test_sharded_biped_equals_the_single_run(tmp_path, tables):
     whole = ex.exhaustive(biped, top=3, workers=2)
     assert whole.optimum.estimate.fitness == pytest.approx(4.0774e-08, rel=1e-4)
     parts = [
-        ex.from_file(
-            json.loads(json.dumps(ex.to_file(ex.exhaustive(biped, top=3, workers=2, shard=(i, 3)), biped))), biped
-        )
+        ex.from_file(json.loads(json.dumps(ex.to_file(ex.exhaustive(biped, top=3, workers=2, shard=(i, 3))))), biped)
         for i in (1, 2, 3)
     ]
     assert tables(ex.merge(parts, biped)) == tables(whole)
@@ -78,7 +76,7 @@ def test_file_round_trip_is_exact_including_unstable_trees(arm3, tables):
     # top=400 keeps unstable trees (err = inf) in the blocks' lists, so non-finite numbers travel too.
     result = ex.exhaustive(arm3, top=400, workers=1, shard=(2, 5))
     assert any(np.isinf(c[3]) for b in result.blocks.values() for c in b[3])
-    back = ex.from_file(json.loads(json.dumps(ex.to_file(result, arm3), allow_nan=False)), arm3)
+    back = ex.from_file(json.loads(json.dumps(ex.to_file(result), allow_nan=False)), arm3)
     assert tables(back) == tables(result) and dict(back.blocks) == dict(result.blocks)
 
 
@@ -93,7 +91,7 @@ def test_resume_skips_finished_blocks_and_gives_the_identical_result(arm3, arm3_
 
     partial = ex.exhaustive(arm3, top=7, workers=1, progress=interrupt)
     assert not partial.complete and len(partial.blocks) == stop_after and partial.count == seen[-1]
-    saved = ex.from_file(json.loads(json.dumps(ex.to_file(partial, arm3))), arm3)
+    saved = ex.from_file(json.loads(json.dumps(ex.to_file(partial))), arm3)
     scored_again = []
     resumed = ex.exhaustive(
         arm3, top=7, workers=1, resume=saved, progress=lambda done, total: scored_again.append(done)
@@ -125,7 +123,7 @@ def test_merge_refuses_parts_that_do_not_make_one_search(arm3, tmp_path):
     with pytest.raises(ValueError, match=r"another system or settings"):
         ex.merge([ex.exhaustive(cart, top=7, workers=1)], arm3)
     path = tmp_path / "cart.json"
-    path.write_text(json.dumps(ex.to_file(ex.exhaustive(cart, top=7, workers=1), cart)))
+    path.write_text(json.dumps(ex.to_file(ex.exhaustive(cart, top=7, workers=1))))
     with pytest.raises(ValueError, match=r"another system or settings than 'manipulator3'"):
         ex.load(path, arm3)
     seen = []
@@ -162,7 +160,7 @@ def test_damaged_files_are_refused(arm3, tmp_path):
     path.write_text(json.dumps({"system": "manipulator3"}))
     with pytest.raises(ValueError, match=r"not an exhaustive result file"):
         ex.load(path, arm3)
-    data = ex.to_file(ex.exhaustive(arm3, top=2, workers=1, shard=(1, 4)), arm3)
+    data = ex.to_file(ex.exhaustive(arm3, top=2, workers=1, shard=(1, 4)))
     data["blocks"][next(iter(data["blocks"]))][0] += 1
     path.write_text(json.dumps(data))
     with pytest.raises(ValueError, match=r"covers \d+ trees, the search's block has"):

@@ -70,7 +70,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.parts[0]} is not an exhaustive result file (no system name)")
     system = load_system(names[0])
     merged = ex.merge([ex.load(path, system) for path in args.parts], system)
-    save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(merged, system)), "merged result")
+    save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(merged)), "merged result")
     _print_exhaustive(system, merged, args.json)
     return 0
 

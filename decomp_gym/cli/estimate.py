@@ -95,7 +95,7 @@ def _checkpoint(out, system):
 
     def save(result) -> None:
         try:
-            write_json_atomic(out, ex.to_file(result, system))
+            write_json_atomic(out, ex.to_file(result))
         except OSError as exc:
             if not warned:
                 warned.append(exc)
@@ -144,7 +144,7 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
         )
     if out is not None:
         save_or_fallback(
-            out, lambda path: write_json_atomic(path, ex.to_file(result, system)), "exhaustive result", replaced=existed
+            out, lambda path: write_json_atomic(path, ex.to_file(result)), "exhaustive result", replaced=existed
         )
     _print_exhaustive(system, result, args.json)
     return 0 if result.complete else 130
@@ -152,7 +152,7 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
 
 def _print_exhaustive(system, result, as_json: bool) -> None:
     if as_json:
-        print(json_text(result.as_dict(system)))
+        print(json_text(result.as_dict()))
         return
     if not result.complete:
         state = f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"

@@ -124,12 +124,12 @@ def _table(result, top: int) -> str:
     if result.policy is not None:
         p = result.policy
         lines.append(
-            f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.tree}"
+            f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.notation}"
         )
     lines.append("best decompositions reached in training:")
     lines.append(f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition")
     for rank, b in enumerate(s.best[:top], 1):
-        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.tree}")
+        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.notation}")
     if result.model_path:
         lines.append(f"model saved to {result.model_path}")
     if result.curve_path:

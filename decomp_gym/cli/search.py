@@ -136,7 +136,7 @@ def _table(result, best) -> str:
     )
     lines = [head, title, f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition"]
     for rank, b in enumerate(best, 1):
-        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.tree}")
+        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.notation}")
     return "\n".join(lines)
 
 

@@ -3,6 +3,8 @@
 - :mod:`~decomp_gym.estimate.reference`: :func:`estimate` scores one tree the straightforward way, one scipy
   call per node and per tree. It is the reference and the benchmarks' baseline.
 - :mod:`~decomp_gym.estimate.evaluator`: :class:`Evaluator` scores batches with caches; every search uses it.
+- :mod:`~decomp_gym.estimate.scored`: :class:`ScoredTree`, the one record of a tree with its figures that
+  every search and the exhaustive search return.
 - :mod:`~decomp_gym.estimate.closed_loop` and :mod:`~decomp_gym.estimate.ddp`: the second-stage estimates of
   SPEC section 7 (``err_cl``, ``err_ddp``), which see ``lims`` and the nonlinear model;
   :mod:`~decomp_gym.estimate.filter` re-ranks a shortlist by either.
@@ -29,6 +31,7 @@ from .reference import (
     node_flops,
     reference,
 )
+from .scored import ScoredTree
 
 __all__ = [
     "DP_TIME_MODEL",
@@ -53,6 +56,7 @@ __all__ = [
     "Estimate",
     "Evaluator",
     "LqrReference",
+    "ScoredTree",
     "Shape",
     "box_moments",
     "combine",

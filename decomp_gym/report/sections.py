@@ -229,7 +229,7 @@ def section_search(ctx: Context) -> str:
     for s in uncertified:
         best = _best_found(experiment, s)
         if best is not None:
-            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.num(best[1].err_lqr)}: {md.code(best[1].tree)} ({best[0]}).\n"
+            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.num(best[1].err_lqr)}: {md.code(best[1].notation)} ({best[0]}).\n"
     if experiment.interrupted:
         ctx.interrupted = True
         body += "\n**Interrupted**: the table holds the runs that finished.\n"
@@ -283,12 +283,11 @@ def section_trees(ctx: Context) -> str:
                 if not found:
                     continue
                 spec, best = min(found, key=lambda p: p[1].fitness)
-                tree, _ = _score(system, best.tree_json)
                 rows.append(
                     [
                         f"{method} (ours, seed {spec.seed})",
-                        md.code(best.tree),
-                        f"{tree.num_policy_parameters(system.num_points):,}",
+                        md.code(best.notation),
+                        f"{best.tree.num_policy_parameters(system.num_points):,}",
                         md.num(best.err_lqr),
                         md.num(best.f_comp),
                         md.num(best.fitness),
