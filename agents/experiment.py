@@ -12,7 +12,7 @@ runs:
   with ``F_best <= F_opt * (1 + 1e-9)``.
 
 Optima come from a mapping ``{system: F_opt}``, a JSON file holding one (values may also be objects
-with a ``"fitness"`` key), or ``"exhaustive"``, which asks :mod:`decomp_gym.exhaustive` for them.
+with a ``"fitness"`` key), or ``"exhaustive"``, which asks :mod:`decomp_gym.exhaustive_search` for them.
 
 Output (:meth:`ExperimentResult.save`): ``experiment.json`` (the table and every run, curves included),
 ``table.md`` (the Markdown table), ``curves.png`` (best ``F`` against time per method, log y) and one
@@ -319,15 +319,15 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
     ValueError
         If it is not a JSON object, a registered system's value is not a number in (0, 1] (or an
         object with such a ``"fitness"``), or ``"exhaustive"`` is asked for without
-        :mod:`decomp_gym.exhaustive`. Entries for names that are not registered systems are ignored.
+        :mod:`decomp_gym.exhaustive_search`. Entries for names that are not registered systems are ignored.
     """
     if source is None:
         return {}
     if isinstance(source, str) and source == "exhaustive":
         try:
-            from decomp_gym.exhaustive import exhaustive
+            from decomp_gym.exhaustive_search import exhaustive
         except ImportError:
-            raise ValueError("optima='exhaustive' needs decomp_gym.exhaustive, which is not installed") from None
+            raise ValueError("optima='exhaustive' needs decomp_gym.exhaustive_search, which is not installed") from None
         out = {}
         for s in systems:
             result = exhaustive(get_system(s), top=1)

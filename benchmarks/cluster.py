@@ -13,13 +13,11 @@ that every run gives the identical top trees and Pareto set, and prints Ray's ti
 from __future__ import annotations
 
 import argparse
-import importlib
 import time
 
+from decomp_gym import exhaustive_search as ex
 from decomp_gym.parallel import ray_session
 from decomp_gym.systems import get_system
-
-ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.exhaustive is the function)
 
 
 def tables(result) -> tuple:

@@ -10,18 +10,17 @@ Then the exhaustive block path is timed on a sample of its tasks, and optionally
 from __future__ import annotations
 
 import argparse
-import importlib
 import time
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from decomp_gym import combinatorics
-from decomp_gym.estimate import Evaluator, estimate, reference
-from decomp_gym.systems import get_system
 
 # The module itself: the package's name ``decomp_gym.exhaustive`` is the function of the curated API.
-exhaustive_module = importlib.import_module("decomp_gym.exhaustive")
+from decomp_gym import exhaustive_search as exhaustive_module
+from decomp_gym.estimate import Evaluator, estimate, reference
+from decomp_gym.systems import get_system
 
 
 def random_unique(system, count: int, seed: int):

@@ -17,8 +17,6 @@ env is made. The curated API below loads on first use (a module ``__getattr__``)
 from __future__ import annotations
 
 import importlib
-import sys
-import types
 
 from .envs.registration import register_envs
 
@@ -40,7 +38,7 @@ _LAZY: dict[str, str] = {
     "Estimate": "decomp_gym.estimate",
     "Evaluator": "decomp_gym.estimate",
     "ScoredTree": "decomp_gym.estimate",
-    "exhaustive": "decomp_gym.exhaustive",
+    "exhaustive": "decomp_gym.exhaustive_search",
     "search": "decomp_gym.agents",
     "DecomposedPolicy": "decomp_gym.synthesis",
     "solve": "decomp_gym.synthesis",
@@ -51,22 +49,6 @@ _LAZY: dict[str, str] = {
 
 __all__ = sorted(_LAZY)
 __version__ = "0.1.0"
-
-
-class _Package(types.ModuleType):
-    """The package module: a curated name wins over a submodule of the same name.
-
-    ``decomp_gym.exhaustive`` is the function; importing the submodule (``from decomp_gym.exhaustive
-    import ...``, or ``importlib.import_module("decomp_gym.exhaustive")``) would otherwise rebind it.
-    """
-
-    def __setattr__(self, name: str, value) -> None:
-        if name in _LAZY and isinstance(value, types.ModuleType):
-            return  # the import system binding a submodule over a curated name: keep the name
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str):

@@ -37,7 +37,7 @@ def test_curated_names_are_the_implementations():
     from decomp_gym.synthesis import solve
     from decomp_gym.systems import get_system
 
-    exhaustive_module = importlib.import_module("decomp_gym.exhaustive")
+    exhaustive_module = importlib.import_module("decomp_gym.exhaustive_search")
     assert decomp_gym.exhaustive is exhaustive_module.exhaustive  # the function, not the submodule
     assert isinstance(exhaustive_module, types.ModuleType) and hasattr(exhaustive_module, "pareto_front")
     for name, value in zip(CURATED, (get_system, Evaluator, exhaustive_module.exhaustive, solve, rollout, search)):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import signal
 import subprocess
@@ -13,12 +12,11 @@ import numpy as np
 import pytest
 
 from decomp_gym import cli
+from decomp_gym import exhaustive_search as ex
 from decomp_gym.io import write_json_atomic
 from decomp_gym.solve_batch import solve_batch
 from decomp_gym.synthesis import solve
 from decomp_gym.systems import get_system
-
-ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.exhaustive is the function)
 
 DP = dict(num_points=7, num_action_samples=3, max_iter=12)  # a tiny grid: the tables, not their quality, are compared
 CART_TREES = [

@@ -7,7 +7,6 @@ their own, and torn down after the module by killing exactly those groups.
 
 from __future__ import annotations
 
-import importlib
 import os
 import secrets
 import shutil
@@ -28,9 +27,8 @@ from decomp_gym.systems import get_system
 
 ray = pytest.importorskip("ray", reason='the Ray backend is not installed: pip install "decomp_gym[ray]"')
 
+from decomp_gym import exhaustive_search as ex  # noqa: E402
 from decomp_gym.agents.experiment import run_experiment  # noqa: E402
-
-ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.exhaustive is the function)
 
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # this module is not importable on the nodes
 

@@ -22,7 +22,7 @@ from decomp_gym.estimate import (
     node_flops,
     reference,
 )
-from decomp_gym.exhaustive import exhaustive, pareto_front
+from decomp_gym.exhaustive_search import exhaustive, pareto_front
 from decomp_gym.systems import ControlProblem, get_system
 from decomp_gym.tree import parse_tree
 

@@ -82,7 +82,7 @@ def test_biped_within_10x_of_the_certified_optimum():
 def test_biped_optimum_recomputed():
     system = get_system("biped")
     try:
-        from decomp_gym.exhaustive import exhaustive
+        from decomp_gym.exhaustive_search import exhaustive
     except ImportError:
         evaluator, optimum = brute_force("biped")
         best_tree = None

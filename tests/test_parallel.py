@@ -9,7 +9,7 @@ import threading
 import pytest
 
 from decomp_gym import parallel
-from decomp_gym.exhaustive import exhaustive
+from decomp_gym.exhaustive_search import exhaustive
 from decomp_gym.parallel import BackendError, map_blocks
 from decomp_gym.systems import get_system
 

@@ -48,7 +48,7 @@ def test_control_problem_dt_must_be_finite_and_positive(dt):
 
 
 def test_exhaustive_workers_zero_is_refused(capsys):
-    from decomp_gym.exhaustive import exhaustive
+    from decomp_gym.exhaustive_search import exhaustive
 
     with pytest.raises(ValueError, match="workers"):
         exhaustive(CARTPOLE, workers=0)
@@ -190,7 +190,7 @@ def test_oversized_work_is_refused_before_allocating(capsys, args, word):
 
 
 def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
-    from decomp_gym.exhaustive import exhaustive, task_bytes
+    from decomp_gym.exhaustive_search import exhaustive, task_bytes
 
     n, m = 14, 6
     big = dataclasses.replace(

@@ -3,18 +3,17 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 from pathlib import Path
 
 import pytest
 
+from decomp_gym import exhaustive_search as ex
 from decomp_gym.agents import SearchResult, search
 from decomp_gym.estimate import Estimate, Evaluator, ScoredTree
 from decomp_gym.systems import get_system
 from decomp_gym.tree import Names, parse_tree
 
-ex = importlib.import_module("decomp_gym.exhaustive")
 DATA = Path(__file__).parent / "data"
 
 

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 
 import numpy as np
 import pytest
 
+from decomp_gym import exhaustive_search as ex
 from decomp_gym.combinatorics import count, enumerate_all
 from decomp_gym.estimate import estimate, reference
 from decomp_gym.systems import get_system
-
-ex = importlib.import_module("decomp_gym.exhaustive")  # the module (decomp_gym.exhaustive is the function)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from pathlib import Path
@@ -51,7 +50,7 @@ def add_merge_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_merge(args: argparse.Namespace) -> int:
     """Handler of ``merge``."""
-    ex = importlib.import_module("decomp_gym.exhaustive")  # the module; decomp_gym.exhaustive is the function
+    from .. import exhaustive_search as ex
     from ..io import write_json_atomic
     from .estimate import _print_exhaustive
 

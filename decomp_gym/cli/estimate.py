@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import os
 import sys
@@ -88,7 +87,7 @@ def _checkpoint(out, system):
     """The periodic save of a partial result (a resumable file): a failed write warns once and the run goes on."""
     if out is None:
         return None
-    ex = importlib.import_module("decomp_gym.exhaustive")  # the module; decomp_gym.exhaustive is the function
+    from .. import exhaustive_search as ex
     from ..io import write_json_atomic
 
     warned = []
@@ -108,7 +107,7 @@ def _checkpoint(out, system):
 
 
 def _cmd_exhaustive(args: argparse.Namespace) -> int:
-    ex = importlib.import_module("decomp_gym.exhaustive")  # the module; decomp_gym.exhaustive is the function
+    from .. import exhaustive_search as ex
     from ..io import write_json_atomic
     from ..progress import progress_bar
 

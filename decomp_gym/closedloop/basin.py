@@ -10,9 +10,9 @@ import numpy as np
 from .._memory import check_memory
 from ..costs import start_box
 from ..systems.problem import ControlProblem
+from .analytic import _system_of, simulate
 from .policies import SECONDS, Policy
 from .rollout import rollout
-from .simulate import _system_of, simulate
 
 __all__ = ["Basin", "basin", "basin_slice", "sample_states"]
 

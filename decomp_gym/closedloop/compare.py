@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..systems.problem import ControlProblem
+from .analytic import simulate
 from .basin import sample_states
 from .policies import SECONDS, Policy
-from .simulate import simulate
 
 __all__ = ["ValueComparison", "compare_values"]
 

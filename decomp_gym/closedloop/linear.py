@@ -3,7 +3,7 @@
 Every run applies ``u = clip(u0 - K (x - x_d), lims)`` with its own gain ``K`` (one per tree of a
 shortlist, say) and integrates ``ControlProblem.f`` with classic RK4, the input held over each step.
 The stage cost ``c(x, u) h`` is summed with the discount ``gamma^(t / dt)``, exactly as
-:func:`~decomp_gym.closedloop.simulate.simulate` sums it; a run is *stopped* when its next state is
+:func:`~decomp_gym.closedloop.analytic.simulate` sums it; a run is *stopped* when its next state is
 not finite or leaves ``stop_box``, and then keeps its last state and its cost so far.
 
 Two implementations of the same loop:

@@ -10,8 +10,8 @@ import numpy as np
 from .._memory import check_memory
 from ..costs import terminal_charge
 from ..systems.problem import ControlProblem
+from .analytic import Trajectory, _system_of
 from .policies import SECONDS, Policy, goal_tolerance
-from .simulate import Trajectory, _system_of
 
 __all__ = ["describe_env", "rollout"]
 

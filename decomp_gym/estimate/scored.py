@@ -1,7 +1,7 @@
 """The one record of a scored tree: a decomposition, its LQR figures and the names it is printed with.
 
 Every search (:class:`~decomp_gym.agents.SearchResult`'s ``best``), the exhaustive search
-(:class:`~decomp_gym.exhaustive.ExhaustiveResult`'s ``top`` and ``pareto``) and the PPO agent's
+(:class:`~decomp_gym.exhaustive_search.ExhaustiveResult`'s ``top`` and ``pareto``) and the PPO agent's
 trained policy list their trees as :class:`ScoredTree`. Its JSON object (:meth:`ScoredTree.as_dict`) is
 ``{"tree": notation, "tree_json": [...], "err_lqr", "f_comp", "f_err", "fitness"}``;
 :meth:`ScoredTree.from_dict` reads it back, and also the objects that search results held before

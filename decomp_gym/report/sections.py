@@ -100,7 +100,7 @@ def section_counts(ctx: Context) -> str:
 def section_optima(ctx: Context) -> str:
     """The exhaustive search of the small systems: the certified optimum per system."""
     from decomp_gym.combinatorics import count
-    from decomp_gym.exhaustive import exhaustive
+    from decomp_gym.exhaustive_search import exhaustive
 
     cfg = ctx.config
     wanted = EXHAUSTIVE_QUICK if cfg.quick else EXHAUSTIVE_FULL
