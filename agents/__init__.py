@@ -23,7 +23,7 @@ from .common import (
 )
 from .ga import GASettings, ga_search
 from .nsga2 import NSGA2Settings, nsga2_search
-from .random_search import RandomSettings, random_search
+from .random_sampling import RandomSettings, random_search
 from .result import Budget, BudgetClock, CurvePoint, SearchResult, write_json_atomic
 
 METHODS: dict[str, Callable[..., SearchResult]] = {

@@ -139,10 +139,10 @@ class SearchFunction(Protocol):
     ) -> SearchResult: ...
 
 
-S = TypeVar("S")
+_S = TypeVar("_S")
 
 
-def make_settings(cls: type[S], settings: S | None, options: dict) -> S:
+def make_settings(cls: type[_S], settings: _S | None, options: dict) -> _S:
     """Build a frozen settings dataclass ``cls`` from a base ``settings`` and keyword overrides.
 
     Raises

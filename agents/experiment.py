@@ -60,6 +60,7 @@ __all__ = [
     "run_experiment",
     "run_one",
     "time_to_best",
+    "HIT_TOLERANCE",
 ]
 
 PAPER_SECONDS: dict[str, float] = {"biped": 300.0, "manipulator": 600.0, "manipulator4": 600.0, "quadcopter": 1200.0}

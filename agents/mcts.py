@@ -47,7 +47,7 @@ from decomp_gym.tree import InputTree
 from .common import Progress, SearchRun, make_settings
 from .result import Budget, SearchResult
 
-__all__ = ["MctsSettings", "MctsPlanner", "SearchNode", "mcts_search"]
+__all__ = ["MctsSettings", "MctsPlanner", "SearchNode", "mcts_search", "VALUES"]
 
 VALUES = ("raw", "log")
 

@@ -51,6 +51,11 @@ __all__ = [
     "policy_tree",
     "train_ppo",
     "write_manifest",
+    "MODEL_FILE",
+    "RESULT_FILE",
+    "CURVE_FILE",
+    "MANIFEST_FORMAT",
+    "MANIFEST_VERSION",
 ]
 
 MODEL_FILE = "ppo_model.zip"

@@ -50,9 +50,12 @@ __all__ = [
     "shard_indices",
     "task_masks",
     "to_file",
+    "LARGE_SEARCH",
+    "TREES_PER_SECOND",
+    "task_bytes",
 ]
 
-Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
+_Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
 # (fitness, f_err, f_comp, err_lqr, groups, parents, labels)
 
 
@@ -203,7 +206,7 @@ def _score_task(
         comp_all = np.zeros(len(labels))
         order = np.arange(len(labels))
     best: list = []
-    front: list[Candidate] = []
+    front: list[_Candidate] = []
     scored = unstable = 0
     position = 0
     while position < len(order):
@@ -223,7 +226,7 @@ def _score_task(
         stable = np.isfinite(err)
         unstable += int((~stable).sum())
 
-        def candidate(i: int, fitness=fitness, f_err=f_err, f_comp=f_comp, err=err, block=block) -> Candidate:
+        def candidate(i: int, fitness=fitness, f_err=f_err, f_comp=f_comp, err=err, block=block) -> _Candidate:
             return (
                 float(fitness[i]),
                 float(f_err[i]),
@@ -256,14 +259,14 @@ class _NegKey:
 
     __slots__ = ("cand",)
 
-    def __init__(self, cand: Candidate) -> None:
+    def __init__(self, cand: _Candidate) -> None:
         self.cand = cand
 
     def __lt__(self, other: _NegKey) -> bool:
         return self.cand[0] > other.cand[0]
 
 
-Block = tuple[int, int, int, list, list]
+_Block = tuple[int, int, int, list, list]
 # One block's outcome: (trees, scored, unstable, best candidates, Pareto candidates).
 
 
@@ -418,7 +421,7 @@ def exhaustive(
     wanted = list(range(len(tasks))) if shard is None else shard_indices(tasks, shard)
     shard = None if shard is None else _check_shard(shard)
     ident = fingerprint(system)
-    blocks: dict[int, Block] = {}
+    blocks: dict[int, _Block] = {}
     if resume is not None:
         _check_same_search(resume, ident, top, shard, "resume")
         blocks.update(resume.blocks)
@@ -471,7 +474,7 @@ def exhaustive(
     return snapshot()
 
 
-def _tighten(running: dict, block: Block, top: int, floor: float) -> None:
+def _tighten(running: dict, block: _Block, top: int, floor: float) -> None:
     """Fold one block into the pruning bounds: the ``top``-th best fitness and the cheapest exact tree."""
     running["best"] = sorted(running["best"] + list(block[3]), key=_rank)[:top]
     exact = [c[2] for c in block[4] if c[1] <= floor * (1 + 1e-12)]
@@ -495,7 +498,7 @@ def _shard_text(shard) -> str:
     return "none (the whole search)" if shard is None else f"{shard[0]}/{shard[1]}"
 
 
-def _rank(cand: Candidate) -> tuple:
+def _rank(cand: _Candidate) -> tuple:
     # Ties in F (exact decompositions at the floor with equal F_comp) break by structure, deterministically.
     return (cand[0], cand[4], cand[5], cand[6])
 
@@ -510,14 +513,14 @@ class _Meta:
     num_blocks: int
 
 
-def _result(meta: _Meta, blocks: Mapping[int, Block], seconds: float) -> ExhaustiveResult:
+def _result(meta: _Meta, blocks: Mapping[int, _Block], seconds: float) -> ExhaustiveResult:
     """The result held by ``blocks``: a function of the set of finished blocks, not of their order."""
     n, m = meta.system.n, meta.system.m
     order = sorted(blocks)
     best = sorted((c for i in order for c in blocks[i][3]), key=_rank)[: meta.top]
     front = [p[2] for p in pareto_front([(c[1], c[2], c) for i in order for c in blocks[i][4]])]
 
-    def ranked(cand: Candidate) -> ScoredTree:
+    def ranked(cand: _Candidate) -> ScoredTree:
         fitness, f_err, f_comp, err, groups, parents, labels = cand
         tree = combinatorics.build_tree(n, m, groups, parents, labels)
         return ScoredTree.of(tree, Estimate(err, f_comp, f_err, fitness), meta.system)
@@ -576,7 +579,7 @@ def merge(parts: Sequence[ExhaustiveResult], system: ControlProblem) -> Exhausti
     missing = sorted(set(range(1, k + 1)) - set(seen))
     if missing:
         raise ValueError(f"shards {', '.join(f'{i}/{k}' for i in missing)} are missing")
-    blocks: dict[int, Block] = {}
+    blocks: dict[int, _Block] = {}
     for part in parts:
         blocks.update(part.blocks)
     tasks = plan(system)
@@ -594,7 +597,7 @@ def _number(value: float):
     return value if math.isfinite(value) else str(value)
 
 
-def _encode(cand: Candidate) -> list:
+def _encode(cand: _Candidate) -> list:
     fitness, f_err, f_comp, err, groups, parents, labels = cand
     return [
         _number(fitness),
@@ -607,7 +610,7 @@ def _encode(cand: Candidate) -> list:
     ]
 
 
-def _decode(item: list) -> Candidate:
+def _decode(item: list) -> _Candidate:
     fitness, f_err, f_comp, err, groups, parents, labels = item
     return (
         float(fitness),

@@ -10,10 +10,10 @@ import numpy as np
 
 __all__ = ["front_superset", "pareto_front"]
 
-P = TypeVar("P", bound=Sequence)
+_P = TypeVar("_P", bound=Sequence)
 
 
-def pareto_front(points: Sequence[P], rtol: float = 1e-9, *, keep_ties: bool = False) -> list[P]:
+def pareto_front(points: Sequence[_P], rtol: float = 1e-9, *, keep_ties: bool = False) -> list[_P]:
     """Non-dominated points of ``(f_err, f_comp, ...)`` tuples, sorted by ``f_err`` (then ``f_comp``).
 
     Parameters
@@ -34,7 +34,7 @@ def pareto_front(points: Sequence[P], rtol: float = 1e-9, *, keep_ties: bool = F
         The front, each point as given.
     """
     ordered = sorted(points, key=lambda p: (p[0], p[1]))
-    front: list[P] = []
+    front: list[_P] = []
     best_comp = math.inf  # lowest f_comp among the groups of smaller f_err
     i = 0
     while i < len(ordered):

@@ -45,6 +45,8 @@ __all__ = [
     "asset_path",
     "check_no_passive_terms",
     "set_physics_options",
+    "display_available",
+    "env_manual",
 ]
 
 #: Folder of the MJCF files, found next to this module (package data ``assets/*.xml``).

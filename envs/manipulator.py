@@ -10,7 +10,14 @@ from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
-__all__ = ["DEFAULT_FRAME_SKIP", "LINK_COUNTS", "ManipulatorEnv", "manipulator_model", "manipulator_spec"]
+__all__ = [
+    "DEFAULT_FRAME_SKIP",
+    "LINK_COUNTS",
+    "ManipulatorEnv",
+    "manipulator_model",
+    "manipulator_spec",
+    "DEFAULT_RATE_LIMIT",
+]
 
 #: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
 DEFAULT_FRAME_SKIP = 1
@@ -99,7 +106,7 @@ def manipulator_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
     return spec
 
 
-def allowed_region(problem: ControlProblem, rate_limit: float) -> np.ndarray:
+def _allowed_region(problem: ControlProblem, rate_limit: float) -> np.ndarray:
     """SPEC's ``limits`` of an arm problem with every joint rate bounded by ``rate_limit`` instead."""
     n = problem.m
     region = np.array(problem.limits, dtype=np.float64)
@@ -112,7 +119,7 @@ def manipulator_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     return manipulator_spec(problem).compile()
 
 
-@env_manual("manipulator", horizon=4000, region=lambda problem: allowed_region(problem, DEFAULT_RATE_LIMIT))
+@env_manual("manipulator", horizon=4000, region=lambda problem: _allowed_region(problem, DEFAULT_RATE_LIMIT))
 class ManipulatorEnv(ControlEnv):
     """Planar n-link arm of uniform rods with joint torque motors (SPEC section 3).
 
@@ -210,7 +217,7 @@ class ManipulatorEnv(ControlEnv):
         if isinstance(rate_limit, bool) or not isinstance(rate_limit, (int, float)) or not rate_limit >= spec_rate:
             raise ValueError(f"rate_limit must be a number >= SPEC's rate limit {spec_rate} rad/s, got {rate_limit!r}")
         self.rate_limit = float(rate_limit)
-        region = allowed_region(problem, self.rate_limit)
+        region = _allowed_region(problem, self.rate_limit)
         super().__init__(
             problem,
             manipulator_model(problem),

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 
 from decomp_gym.systems import ControlProblem, get_system
-from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_dot
+from decomp_gym.systems.quadcopter_model import euler_rate_matrix, euler_rate_matrix_dot
 
 from .base import ControlEnv, _positive_float, asset_path, env_manual, set_physics_options
 

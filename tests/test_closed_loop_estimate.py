@@ -14,10 +14,10 @@ from decomp_gym.estimate import closed_loop_estimates, cost_bound, decomposed_ga
 from decomp_gym.estimate.closed_loop import stop_box
 from decomp_gym.report.paper import PAPER_TREES
 from decomp_gym.systems import ControlProblem, get_system
-from decomp_gym.systems.biped import PARAMETERS as BIPED
-from decomp_gym.systems.biped import biped_dynamics
 from decomp_gym.systems.biped_kernel import biped_rates
-from decomp_gym.systems.quadcopter import PARAMETERS, quadcopter_dynamics
+from decomp_gym.systems.biped_model import PARAMETERS as BIPED
+from decomp_gym.systems.biped_model import biped_dynamics
+from decomp_gym.systems.quadcopter_model import PARAMETERS, quadcopter_dynamics
 from decomp_gym.tree import parse_tree
 
 

@@ -21,7 +21,7 @@ from decomp_gym.envs.cartpole import CartpoleEnv
 from decomp_gym.envs.manipulator import ManipulatorEnv
 from decomp_gym.envs.quadcopter import QuadcopterEnv, euler_to_quat, quat_to_euler
 from decomp_gym.systems import get_system
-from decomp_gym.systems.biped import left_leg
+from decomp_gym.systems.biped_model import left_leg
 
 register_envs()
 

@@ -8,8 +8,8 @@ import pytest
 
 from decomp_gym import cli
 from decomp_gym.estimate import Budget, Evaluator, dp_seconds, estimate, pick, rerank
-from decomp_gym.estimate.pick import DP_TIME_MODEL
-from decomp_gym.estimate.reference import node_flops
+from decomp_gym.estimate.lqr import node_flops
+from decomp_gym.estimate.picking import DP_TIME_MODEL
 from decomp_gym.report.paper import PAPER_TREES
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree

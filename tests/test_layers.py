@@ -120,7 +120,7 @@ def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_the_parser_sees_the_known_edges():
     # Guards the test itself: a parser that found nothing would pass every rule below.
     assert any(m == "decomp_gym.envs.registration" for m, _ in imports_of("decomp_gym"))
-    assert any(m == "decomp_gym.estimate.reference" for m, _ in imports_of("decomp_gym.estimate.evaluator"))
+    assert any(m == "decomp_gym.estimate.lqr" for m, _ in imports_of("decomp_gym.estimate.evaluator"))
     assert any(_in(m, "decomp_gym.agents") for m, _ in imports_of("decomp_gym.cli.search"))
     assert (
         "decomp_gym.cli.common" in MODULES and "decomp_gym.envs.base" in MODULES and "decomp_gym.agents.mcts" in MODULES

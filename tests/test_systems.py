@@ -17,8 +17,8 @@ from decomp_gym.systems import (
     quadcopter,
 )
 from decomp_gym.systems.arm_kernel import _sincos
-from decomp_gym.systems.manipulator import manipulator_dynamics
-from decomp_gym.systems.quadcopter import euler_rate_matrix, euler_rate_matrix_dot
+from decomp_gym.systems.manipulator_model import manipulator_dynamics
+from decomp_gym.systems.quadcopter_model import euler_rate_matrix, euler_rate_matrix_dot
 
 ALL = available_systems()
 
@@ -701,7 +701,7 @@ def test_wrong_state_or_input_shape(name):
 
 
 def test_compiled_quadcopter_matches_the_numpy_equations():
-    from decomp_gym.systems.quadcopter import PARAMETERS, quadcopter_dynamics
+    from decomp_gym.systems.quadcopter_model import PARAMETERS, quadcopter_dynamics
 
     quad = get_system("quadcopter")
     rng = np.random.default_rng(5)

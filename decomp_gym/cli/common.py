@@ -18,7 +18,23 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["CliError", "load_system", "option", "options", "positive_float", "positive_int", "read_tree", "seed"]
+__all__ = [
+    "CliError",
+    "load_system",
+    "option",
+    "options",
+    "positive_float",
+    "positive_int",
+    "read_tree",
+    "seed",
+    "add_backend_arguments",
+    "byte_size",
+    "json_text",
+    "output_path",
+    "save_or_fallback",
+    "shard",
+    "sigterm_as_interrupt",
+]
 
 
 class CliError(Exception):
@@ -30,7 +46,7 @@ _ROLE = re.compile(r":(?:mod|func|class|meth|attr|data):`~?([^`]+)`")
 _LITERAL = re.compile(r"``([^`]+)``")
 
 
-def plain_text(text: str) -> str:
+def _plain_text(text: str) -> str:
     """``text`` without reStructuredText markup: ``x`` and :func:`~a.x` become x."""
     return _LITERAL.sub(r"\1", _ROLE.sub(lambda m: m.group(1), text))
 
@@ -40,7 +56,7 @@ class _Parser(argparse.ArgumentParser):
         raise CliError(message)
 
     def format_help(self) -> str:  # the descriptions come from docstrings: show them as plain text
-        return plain_text(super().format_help())
+        return _plain_text(super().format_help())
 
 
 def load_system(name: str, **options):

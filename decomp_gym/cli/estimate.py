@@ -21,7 +21,7 @@ from .common import (
     shard,
 )
 
-__all__ = ["add_estimate_parsers"]
+__all__ = ["add_estimate_parsers", "LONG_RUN_TREES"]
 
 
 def _cmd_count(args: argparse.Namespace) -> int:

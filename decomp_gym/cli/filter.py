@@ -13,7 +13,7 @@
 ``decomp-gym pick SYSTEM --front FILE (--max-params N | --max-dp-seconds S | --max-node-states D) [--json]``
     The lowest-error tree of a Pareto front (``exhaustive``'s Pareto set, an NSGA-II ``search``
     result) or any result file above that fits the budget, with the runner-up and why
-    (:func:`decomp_gym.estimate.pick.pick`).
+    (:func:`decomp_gym.estimate.picking.pick`).
 
 User errors (a file of another system, an empty front, an impossible budget) print one line and exit 2.
 """
@@ -185,7 +185,7 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_pick(args: argparse.Namespace) -> int:
     """Handler of ``pick``."""
-    from ..estimate.pick import Budget, pick
+    from ..estimate.picking import Budget, pick
 
     system = load_system(args.system)
     trees, estimates = read_shortlist(system, args.front, front=True)

@@ -14,7 +14,7 @@ import sys
 #: Largest frame side in pixels (an offscreen buffer of 8192 x 8192 RGB is 200 MB).
 MAX_PIXELS = 8192
 
-__all__ = ["add_render_parser", "render_command", "render_frame"]
+__all__ = ["add_render_parser", "render_command", "render_frame", "MAX_PIXELS"]
 
 
 def add_render_parser(subparsers) -> argparse.ArgumentParser:

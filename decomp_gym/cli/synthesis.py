@@ -25,7 +25,16 @@ from .common import (
     save_or_fallback,
 )
 
-__all__ = ["add_basin_parser", "add_rollout_parser", "add_solve_parser", "cmd_basin", "cmd_rollout", "cmd_solve"]
+__all__ = [
+    "add_basin_parser",
+    "add_rollout_parser",
+    "add_solve_parser",
+    "cmd_basin",
+    "cmd_rollout",
+    "cmd_solve",
+    "add_dp_arguments",
+    "solve_options",
+]
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 

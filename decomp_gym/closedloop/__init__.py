@@ -26,10 +26,10 @@ tolerances (``ControlProblem.goal_tolerances``); :func:`goal_tolerance` resolves
 
 from ..plots import plot_basin, plot_trajectories
 from .analytic import BatchRollout, Trajectory, simulate, simulate_one
-from .basin import Basin, basin, basin_slice, sample_states
+from .basins import Basin, basin, basin_slice, sample_states
 from .compare import ValueComparison, compare_values
+from .env_rollout import describe_env, rollout
 from .policies import DEFAULT_TOLERANCE, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
-from .rollout import describe_env, rollout
 
 __all__ = [
     "DEFAULT_TOLERANCE",

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..systems.problem import ControlProblem
 from .analytic import simulate
-from .basin import sample_states
+from .basins import sample_states
 from .policies import SECONDS, Policy
 
 __all__ = ["ValueComparison", "compare_values"]

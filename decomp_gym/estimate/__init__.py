@@ -1,6 +1,6 @@
 """Scores of decompositions: the LQR value-error estimate, the compute fraction and the fitness (SPEC section 2).
 
-- :mod:`~decomp_gym.estimate.reference`: :func:`estimate` scores one tree the straightforward way, one scipy
+- :mod:`~decomp_gym.estimate.lqr`: :func:`estimate` scores one tree the straightforward way, one scipy
   call per node and per tree. It is the reference and the benchmarks' baseline.
 - :mod:`~decomp_gym.estimate.evaluator`: :class:`Evaluator` scores batches with caches; every search uses it.
 - :mod:`~decomp_gym.estimate.scored`: :class:`ScoredTree`, the one record of a tree with its figures that
@@ -14,8 +14,7 @@ from .closed_loop import ClosedLoopEstimate, closed_loop_estimates, cost_bound, 
 from .ddp import DdpEstimate, LocalPolicy, box_qp, ddp_estimates, solve_ddp
 from .evaluator import Evaluator, Shape, tree_shape
 from .filter import ESTIMATES, FilteredTree, FilterResult, rerank
-from .pick import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
-from .reference import (
+from .lqr import (
     FLOOR_RELATIVE,
     Estimate,
     LqrReference,
@@ -31,6 +30,7 @@ from .reference import (
     node_flops,
     reference,
 )
+from .picking import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
 from .scored import ScoredTree
 
 __all__ = [

@@ -39,7 +39,7 @@ from ..closedloop.linear import run_linear
 from ..closedloop.policies import SECONDS, goal_tolerance
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
-from .reference import decomposed_gain, reference
+from .lqr import decomposed_gain, reference
 
 __all__ = [
     "DIVERGENCE_WIDTHS",
@@ -49,6 +49,8 @@ __all__ = [
     "closed_loop_estimates",
     "draw_starts",
     "stop_box",
+    "STATUSES",
+    "json_figures",
 ]
 
 #: Default number of starts.

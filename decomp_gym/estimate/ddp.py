@@ -45,9 +45,9 @@ from ..closedloop.policies import SECONDS
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .closed_loop import draw_starts, json_figures
-from .reference import decomposed_gain, reference
+from .lqr import decomposed_gain, reference
 
-__all__ = ["STEP", "DdpEstimate", "default_step", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp"]
+__all__ = ["STEP", "DdpEstimate", "default_step", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp", "STARTS"]
 
 #: The DDP's step in seconds (rounded to a whole multiple of the system's ``dt``).
 STEP = 0.02

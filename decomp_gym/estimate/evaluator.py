@@ -20,7 +20,7 @@ from .._kernels.lyapunov import value_errors
 from ..linalg import RESIDUAL_TOL, care_gain_batch, lyapunov_batch
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
-from .reference import Estimate, _check_tree, flops_formula, linearise_subtree, reference
+from .lqr import Estimate, _check_tree, flops_formula, linearise_subtree, reference
 
 __all__ = ["Evaluator", "Shape", "tree_shape"]
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from .._validate import check_field, field_number
 from ..tree import HasNames, InputTree, Names, parse_tree
-from .reference import Estimate
+from .lqr import Estimate
 
 __all__ = ["ScoredTree"]
 

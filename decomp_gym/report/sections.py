@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
 
 #: Column header of closed-loop mean costs: a run that leaves the limits is charged (decomp_gym.costs).
-CHARGED_COST = "mean cost (a run that leaves pays the worst stage cost for the time it did not run)"
+_CHARGED_COST = "mean cost (a run that leaves pays the worst stage cost for the time it did not run)"
 
 
 def _pyplot():
@@ -506,7 +506,7 @@ def section_manipulator_loop(ctx: Context) -> str:
         "Manipulator: closed-loop trajectories, GA (decentralised) vs MCTS (1-2/3-4 coupled) vs joint LQR",
     )
     header = ["policy", f"success from {len(X)} states in state_bounds", "left the limits (run stopped)"]
-    body += "\n" + md.table(header + ["success if runs may leave the limits", CHARGED_COST], rows)
+    body += "\n" + md.table(header + ["success if runs may leave the limits", _CHARGED_COST], rows)
     if cfg.quick:
         body += "\nGA (system grid) is the policy of the compute-time section."
     body += " The joint LQR is unconstrained by the grid but clipped to the input limits.\n"
@@ -593,7 +593,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
             "policy",
             f"success from {len(X)} states in state_bounds (clipped to limits)",
             "left the limits",
-            CHARGED_COST,
+            _CHARGED_COST,
         ],
         rows,
     )

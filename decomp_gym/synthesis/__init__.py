@@ -9,7 +9,7 @@ from .policy import DecomposedPolicy
 from .policy_iteration import NodeSolution, solve_node
 from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
-from .solve import Progress, SolveInterrupted, solve
+from .solver import Progress, SolveInterrupted, solve
 
 __all__ = [
     "DecomposedPolicy",

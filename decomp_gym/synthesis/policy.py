@@ -26,7 +26,7 @@ from .grid import Grid
 from .policy_iteration import NodeSolution
 from .settings import Settings
 
-__all__ = ["DecomposedPolicy", "FORMAT", "VERSION"]
+__all__ = ["DecomposedPolicy", "FORMAT", "VERSION", "MAX_HEADER_BYTES"]
 
 FORMAT = "decomp_gym.policy"
 VERSION = 1

@@ -11,7 +11,7 @@ import numpy as np
 from .._validate import OptionError, check_int
 from ..systems.problem import ControlProblem
 
-__all__ = ["Settings"]
+__all__ = ["Settings", "METHODS"]
 
 _DTYPES = ("float64", "float32")
 _BACKENDS = ("numpy", "torch")

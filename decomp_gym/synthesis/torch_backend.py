@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["TorchSweeps"]
+__all__ = ["TorchSweeps", "evaluate_to_tolerance"]
 
 
 class TorchSweeps:

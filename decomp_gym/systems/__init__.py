@@ -1,10 +1,10 @@
 """The robots: one :class:`ControlProblem` factory per system, and a registry by name."""
 
-from .biped import biped
-from .cartpole import cartpole
-from .manipulator import manipulator
+from .biped_model import biped
+from .cartpole_model import cartpole
+from .manipulator_model import manipulator
 from .problem import ControlProblem
-from .quadcopter import quadcopter
+from .quadcopter_model import quadcopter
 from .registry import SYSTEMS, available_systems, get_system, register_system
 
 __all__ = [

@@ -1,7 +1,7 @@
 """Compiled (numba) state derivative of the planar arm on real batches.
 
 The arm's equations are solved in absolute link angles ``q = cumsum(theta) - pi/2``, where the mass
-matrix is ``H_ab cos(q_a - q_b)`` (see :func:`~decomp_gym.systems.manipulator._chain_constants`):
+matrix is ``H_ab cos(q_a - q_b)`` (see :func:`~decomp_gym.systems.manipulator_model._chain_constants`):
 
     sum_b H_ab cos(q_a - q_b) ddq_b = (tau_a - tau_{a+1}) - sum_b H_ab sin(q_a - q_b) dq_b^2 - g w_a cos(q_a)
 

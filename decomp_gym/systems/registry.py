@@ -8,11 +8,11 @@ from collections.abc import Callable
 from functools import partial
 
 from .._validate import OptionError
-from .biped import biped
-from .cartpole import cartpole
-from .manipulator import manipulator
+from .biped_model import biped
+from .cartpole_model import cartpole
+from .manipulator_model import manipulator
 from .problem import ControlProblem
-from .quadcopter import quadcopter
+from .quadcopter_model import quadcopter
 
 __all__ = ["SYSTEMS", "available_systems", "get_system", "register_system"]
 

@@ -41,7 +41,7 @@ import numpy as np
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .evaluator import Evaluator
-from .reference import node_flops, reference
+from .lqr import node_flops, reference
 
 __all__ = ["BUDGETS", "DP_TIME_MODEL", "Budget", "PickResult", "dp_seconds", "fit_dp_time_model", "pick", "tree_cost"]
 

@@ -17,6 +17,7 @@ __all__ = [
     "euler_rate_matrix_dot",
     "quadcopter",
     "quadcopter_dynamics",
+    "QuadcopterDynamics",
 ]
 
 #: Mass, principal inertia (diagonal), arm length, rotor moment factor, gravity.

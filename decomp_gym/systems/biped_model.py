@@ -8,7 +8,7 @@ import numpy as np
 
 from .problem import ControlProblem
 
-__all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "biped", "biped_dynamics", "left_leg"]
+__all__ = ["INPUT_NAMES", "PARAMETERS", "STATE_NAMES", "biped", "biped_dynamics", "left_leg", "BipedDynamics"]
 
 #: Physical parameters: torso mass and inertia, hip-to-COM distance, foot spacing, rest leg length, gravity.
 PARAMETERS = {"m": 72.0, "I": 3.0, "d": 0.2, "df": 0.5, "l0": 1.15, "g": 9.81}

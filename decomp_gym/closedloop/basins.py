@@ -11,8 +11,8 @@ from .._memory import check_memory
 from ..costs import start_box
 from ..systems.problem import ControlProblem
 from .analytic import _system_of, simulate
+from .env_rollout import rollout
 from .policies import SECONDS, Policy
-from .rollout import rollout
 
 __all__ = ["Basin", "basin", "basin_slice", "sample_states"]
 

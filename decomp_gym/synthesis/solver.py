@@ -163,7 +163,7 @@ def solve(
             _lockstep(system, order, settings, streams, done, report)
         else:
             for node in order:
-                run = node_run(system, node, _descendants(node, done), settings, streams[id(node)])
+                run = _node_run(system, node, _descendants(node, done), settings, streams[id(node)])
                 while not run.iterate(lambda it, st, node=node: report(node, it, st, False)):
                     pass
                 done[id(node)] = sol = run.solution()
@@ -175,7 +175,7 @@ def solve(
     return partial()
 
 
-def node_run(system: ControlProblem, node: Node, descendants, settings: Settings, rng: np.random.Generator):
+def _node_run(system: ControlProblem, node: Node, descendants, settings: Settings, rng: np.random.Generator):
     """The iteration of one node by ``settings.method``: a :class:`NodeRun` or a :class:`SemiLagrangianRun`."""
     kind = SemiLagrangianRun if settings.method == "semi_lagrangian" else NodeRun
     return kind(system, node, descendants, settings, rng)
@@ -210,7 +210,7 @@ def _lockstep(system: ControlProblem, order, settings: Settings, streams, done: 
 
 
 def _solve_one(system: ControlProblem, node: Node, descendants, settings: Settings, rng) -> tuple[NodeSolution, int]:
-    run = node_run(system, node, descendants, settings, rng)
+    run = _node_run(system, node, descendants, settings, rng)
     while not run.iterate():
         pass
     return run.solution(), run.stable
