@@ -196,3 +196,135 @@ def test_sigterm_stops_an_exhaustive_run_which_saves_and_leaves_no_worker(tmp_pa
     assert "Traceback" not in stderr and "INTERRUPTED" in stdout
     saved = json.loads(out.read_text())
     assert saved["complete"] is False and saved["total"] == 396716 and saved["count"] < saved["total"]
+
+
+# ---- the shared argument block and the one JSON-lines tree reader -----------------------------------
+
+DATA = Path(__file__).parent / "data"
+
+
+def _option_rows(name: str) -> list[dict]:
+    import argparse
+
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return [
+        {
+            "flags": list(a.option_strings) or [a.dest],
+            "dest": a.dest,
+            "default": repr(a.default),
+            "type": getattr(a.type, "__name__", repr(a.type)),
+            "choices": None if a.choices is None else list(a.choices),
+            "nargs": a.nargs,
+            "required": a.required,
+            "action": type(a).__name__,
+            "metavar": a.metavar,
+            "help": a.help,
+        }
+        for a in sub.choices[name]._actions
+    ]
+
+
+@pytest.mark.parametrize("command", ["search", "train-ppo", "filter", "pick"])
+def test_commands_built_with_add_run_arguments_accept_the_options_of_0_1_0(command):
+    # tests/data/cli_options_0.1.0.json: every argument of these commands as main at 6709070 defined them
+    # (flags, type, default, action, metavar, help), before they shared add_run_arguments. New options may come.
+    before = json.loads((DATA / "cli_options_0.1.0.json").read_text())[command]
+    now = _option_rows(command)
+    assert [row for row in now if row in before] == before, [row for row in before if row not in now]
+
+
+def test_add_run_arguments_refuses_names_it_does_not_know():
+    from decomp_gym.cli.common import add_run_arguments
+
+    with pytest.raises(ValueError, match="unknown or unused run arguments"):
+        add_run_arguments(cli._Parser(), "seed", "verbose")
+    with pytest.raises(ValueError, match="unknown or unused run arguments"):
+        add_run_arguments(cli._Parser(), "seed", top={"default": 3})  # a change for an argument not added
+
+
+@pytest.fixture
+def cartpole():
+    from decomp_gym.systems import get_system
+
+    return get_system("cartpole")
+
+
+TREES = [
+    "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]",
+    '[{"inputs": ["F"], "states": ["x", "dx"], "children": [{"inputs": ["tau"], "states": ["theta", "dtheta"]}]}]',
+]
+
+
+def test_read_tree_lines_drops_a_bom_and_skips_blank_lines(tmp_path, cartpole):
+    from decomp_gym.cli.common import read_tree_lines
+    from decomp_gym.tree import parse_tree
+
+    path = tmp_path / "trees.jsonl"
+    path.write_bytes(b"\xef\xbb\xbf" + f"{TREES[0]}\n\n   \n{TREES[1]}\r\n\n".encode())
+    assert read_tree_lines(cartpole, path) == [parse_tree(t, cartpole) for t in TREES]
+    path.write_text("\n \n")
+    assert read_tree_lines(cartpole, path) == []
+
+
+def test_filter_reads_a_result_file_that_starts_with_a_bom(tmp_path, capsys, cartpole):
+    from decomp_gym.agents import search
+
+    path = search(cartpole, "random", evals=6, seed=0).save(tmp_path / "search.json")
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert (
+        cli.main(
+            ["filter", "cartpole", "--from", str(path), "--top", "2", "--starts", "2", "--seconds", "0.2", "--json"]
+        )
+        == 0
+    )
+    assert len(json.loads(capsys.readouterr().out)["trees"]) == 2
+
+
+def test_read_tree_lines_names_the_file_and_the_line(tmp_path, cartpole):
+    from decomp_gym.cli.common import read_tree_lines
+
+    path = tmp_path / "trees.jsonl"
+    path.write_text(f"{TREES[0]}\n\n[pi_{{F}}(x, nosuch)]\n")
+    with pytest.raises(ValueError, match=r"trees\.jsonl:3: ") as info:
+        read_tree_lines(cartpole, path)
+    assert "\n" not in str(info.value) and "nosuch" in str(info.value)
+    path.write_bytes(b"\xff\xfe[pi")
+    with pytest.raises(ValueError, match="is not UTF-8 text"):
+        read_tree_lines(cartpole, path)
+    with pytest.raises(FileNotFoundError, match="no batch file at"):
+        read_tree_lines(cartpole, tmp_path / "missing.jsonl", "batch file")
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["estimate", "cartpole", "--batch", "{path}", "--json"],
+        ["filter", "cartpole", "--from", "{path}", "--starts", "2", "--seconds", "0.2", "--json"],
+        [
+            "solve-batch",
+            "cartpole",
+            "{path}",
+            "--out",
+            "{out}",
+            "--num-points",
+            "3",
+            "--samples",
+            "3",
+            "--max-iter",
+            "2",
+            "--workers",
+            "1",
+        ],
+    ],
+    ids=["estimate--batch", "filter", "solve-batch"],
+)
+def test_every_reader_of_tree_lines_takes_a_bom_and_names_a_bad_line(tmp_path, capsys, command):
+    path = tmp_path / "trees.jsonl"
+    fill = {"path": str(path), "out": str(tmp_path / "out")}
+    path.write_bytes(b"\xef\xbb\xbf" + f"{TREES[1]}\n\n{TREES[0]}\n".encode())  # JSON right after the mark
+    assert cli.main([a.format(**fill) for a in command]) == 0
+    capsys.readouterr()
+    path.write_bytes(b"\xef\xbb\xbf" + f"{TREES[1]}\n\nnot a tree\n".encode())
+    assert cli.main([a.format(**fill) for a in command]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("decomp-gym: error: ") and f"{path}:3: " in err and "\n" not in err

@@ -21,7 +21,7 @@ from .common import (
     load_system,
     output_path,
     positive_int,
-    read_tree,
+    read_tree_lines,
     save_or_fallback,
 )
 from .synthesis import add_dp_arguments, solve_options
@@ -105,18 +105,9 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
 
     out = output_path(args.out, "dir")
     system = load_system(args.system)
-    path = Path(args.trees)
-    if not path.is_file():
-        raise FileNotFoundError(f"no trees file at {path}")
-    trees = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                trees.append(read_tree(system, line.strip()))
-            except (ValueError, FileNotFoundError) as exc:
-                raise ValueError(f"{path}:{number}: {exc}") from None
+    trees = read_tree_lines(system, args.trees, "trees file")
     if not trees:
-        raise ValueError(f"{path} holds no decomposition")
+        raise ValueError(f"{args.trees} holds no decomposition")
     out.mkdir(parents=True, exist_ok=True)
     files = {}
 

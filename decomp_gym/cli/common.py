@@ -20,12 +20,15 @@ from pathlib import Path
 
 __all__ = [
     "CliError",
+    "add_run_arguments",
     "load_system",
     "option",
     "options",
     "positive_float",
     "positive_int",
+    "read_text_file",
     "read_tree",
+    "read_tree_lines",
     "seed",
     "add_backend_arguments",
     "byte_size",
@@ -96,6 +99,49 @@ def read_tree(system, text: str, *, allow_joint: bool = False):
             "existing file"
         )
     return parse_tree(text, system)
+
+
+def read_text_file(path: str | os.PathLike, what: str = "file") -> str:
+    """The UTF-8 text of a file the user names; a leading byte-order mark is dropped.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``no {what} at PATH`` when it is not a file.
+    ValueError
+        When it is not UTF-8 text (naming the file and the byte).
+    """
+    file = Path(path)
+    if not file.is_file():
+        raise FileNotFoundError(f"no {what} at {file}")
+    try:
+        return file.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{file} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+def read_tree_lines(system, path: str | os.PathLike, what: str = "file of trees") -> list:
+    """The trees of a JSON-lines file, one per non-blank line (JSON, paper notation or a tree file's name).
+
+    A leading UTF-8 byte-order mark is dropped and blank lines are skipped; an empty file gives ``[]``.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``no {what} at PATH`` when it is not a file.
+    ValueError
+        One line, ``PATH:LINE: why``, for the first line that is not a tree of ``system``.
+    """
+    text = read_text_file(path, what)
+    trees = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if line.strip():
+            try:
+                trees.append(read_tree(system, line.strip()))
+            except (ValueError, FileNotFoundError) as exc:
+                reason = str(exc).replace("\n", " ")
+                raise ValueError(f"{path}:{number}: {reason}") from None
+    return trees
 
 
 def positive_float(text: str) -> float:
@@ -176,6 +222,36 @@ def shard(text: str) -> tuple[int, int]:
     if not sep or not i.strip().isdigit() or not k.strip().isdigit() or not 1 <= int(i) <= int(k):
         raise argparse.ArgumentTypeError(f"expected i/k with 1 <= i <= k (e.g. 3/8), got {text!r}")
     return int(i), int(k)
+
+
+#: The arguments that several commands share: name -> (flags, ``add_argument`` keywords).
+_RUN_ARGUMENTS: dict[str, tuple[tuple[str, ...], dict]] = {
+    "system": (("system",), {"help": "registered system name (biped, manipulator, quadcopter, cartpole, ...)"}),
+    "seed": (("--seed",), {"type": seed, "default": 0, "help": "random seed (default 0)"}),
+    "out": (("--out",), {"default": None, "metavar": "FILE", "help": "write the result as JSON"}),
+    "json": (("--json",), {"action": "store_true", "help": "print the result as JSON instead of a table"}),
+    "top": (("--top",), {"type": positive_int, "default": None, "help": "how many trees to print"}),
+    "option": (
+        ("--option", "-o"),
+        {"type": option, "action": "append", "metavar": "KEY=VALUE", "help": "a method setting (repeatable)"},
+    ),
+    "no-progress": (("--no-progress",), {"action": "store_true", "help": "no progress bar on stderr"}),
+}
+
+
+def add_run_arguments(p: argparse.ArgumentParser, *names: str, **changes: dict) -> None:
+    """Add the shared arguments ``names`` (of ``system``, ``seed``, ``out``, ``json``, ``top``, ``option``,
+    ``no-progress``) to ``p``, in the order given.
+
+    Each has one definition (flags, type, action); ``changes`` replaces keywords per argument, keyed by
+    its name with ``_`` for ``-`` (``no_progress={"help": ...}``), e.g. ``top={"default": 5, "help": ...}``.
+    """
+    unknown = sorted(set(names) - set(_RUN_ARGUMENTS)) + sorted(k for k in changes if k.replace("_", "-") not in names)
+    if unknown:
+        raise ValueError(f"unknown or unused run arguments {unknown}; known: {list(_RUN_ARGUMENTS)}")
+    for name in names:
+        flags, keywords = _RUN_ARGUMENTS[name]
+        p.add_argument(*flags, **{**keywords, **changes.get(name.replace("-", "_"), {})})
 
 
 def add_backend_arguments(p: argparse.ArgumentParser, what: str) -> None:

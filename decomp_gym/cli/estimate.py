@@ -6,7 +6,6 @@ import argparse
 import math
 import os
 import sys
-from pathlib import Path
 
 from .. import combinatorics
 from .common import (
@@ -17,6 +16,7 @@ from .common import (
     output_path,
     positive_int,
     read_tree,
+    read_tree_lines,
     save_or_fallback,
     shard,
 )
@@ -57,18 +57,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     if args.batch is not None:
         if args.tree is not None:
             raise CliError("give either TREE or --batch FILE, not both")
-        path = Path(args.batch)
-        if not path.is_file():
-            raise FileNotFoundError(f"no batch file at {path}")
-        lines = [
-            (i + 1, line) for i, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines()) if line.strip()
-        ]
-        trees = []
-        for number, line in lines:
-            try:
-                trees.append(read_tree(system, line))
-            except (ValueError, FileNotFoundError) as exc:
-                raise ValueError(f"{path}:{number}: {exc}") from None
+        trees = read_tree_lines(system, args.batch, "batch file")
         for tree, estimate in zip(trees, evaluator.evaluate(trees)):
             _print_estimate(system, tree, estimate, args.json)
         return 0

@@ -13,7 +13,7 @@
 ``decomp-gym pick SYSTEM --front FILE (--max-params N | --max-dp-seconds S | --max-node-states D) [--json]``
     The lowest-error tree of a Pareto front (``exhaustive``'s Pareto set, an NSGA-II ``search``
     result) or any result file above that fits the budget, with the runner-up and why
-    (:func:`decomp_gym.estimate.picking.pick`).
+    (:func:`decomp_gym.estimate.pick`).
 
 User errors (a file of another system, an empty front, an impossible budget) print one line and exit 2.
 """
@@ -27,15 +27,17 @@ from pathlib import Path
 
 from .common import (
     CliError,
+    add_run_arguments,
     json_text,
     load_system,
     output_path,
     positive_float,
     positive_int,
+    read_text_file,
     read_tree,
+    read_tree_lines,
     save_or_fallback,
 )
-from .common import seed as _seed
 
 __all__ = ["add_filter_parser", "add_filter_parsers", "add_pick_parser", "cmd_filter", "cmd_pick", "read_shortlist"]
 
@@ -54,9 +56,7 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
         A missing file, a file of another system, a file with no trees, a line that is not a tree.
     """
     file = Path(path)
-    if not file.is_file():
-        raise FileNotFoundError(f"no result file at {file}")
-    text = file.read_text()
+    text = read_text_file(file, "result file")
     try:
         data = json.loads(text)
     except json.JSONDecodeError:
@@ -89,15 +89,9 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
                 raise ValueError(f"{file}: entry {i} of '{key}' is not a tree: {exc}") from None
         estimates = [e.get("estimate") for e in entries] if key == "trees" else None
         return trees, estimates
-    lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
-    if not lines:
+    trees = read_tree_lines(system, file, "result file")
+    if not trees:
         raise ValueError(f"{file} holds no trees")
-    trees = []
-    for number, line in lines:
-        try:
-            trees.append(read_tree(system, line))
-        except (ValueError, FileNotFoundError) as exc:
-            raise ValueError(f"{file}:{number}: {exc}") from None
     return trees, None
 
 
@@ -151,7 +145,7 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
         "  decomp-gym filter quadcopter --from exhaustive.json --estimate ddp --starts 8 --json --out filtered.json",
         formatter_class=_FORMATTER,
     )
-    p.add_argument("system", help="registered system name")
+    add_run_arguments(p, "system", system={"help": "registered system name"})
     p.add_argument(
         "--from",
         dest="source",
@@ -173,9 +167,13 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
         help="seeded starts in state_bounds (default 64 closed-loop, 16 ddp)",
     )
     p.add_argument("--seconds", type=positive_float, default=4.0, help="horizon in seconds (default 4)")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the starts (default 0)")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.add_argument("--out", default=None, metavar="FILE", help="write the result JSON (atomically)")
+    add_run_arguments(
+        p,
+        *("seed", "json", "out"),
+        seed={"help": "seed of the starts (default 0)"},
+        json={"help": "print JSON"},
+        out={"help": "write the result JSON (atomically)"},
+    )
     p.set_defaults(handler=cmd_filter)
     return p
 
@@ -218,7 +216,7 @@ def add_pick_parser(sub) -> argparse.ArgumentParser:
         "  decomp-gym pick biped --front exhaustive.json --max-dp-seconds 60",
         formatter_class=_FORMATTER,
     )
-    p.add_argument("system", help="registered system name")
+    add_run_arguments(p, "system", system={"help": "registered system name"})
     p.add_argument(
         "--front",
         required=True,
@@ -247,7 +245,7 @@ def add_pick_parser(sub) -> argparse.ArgumentParser:
         metavar="D",
         help="no node with more than D subtree states",
     )
-    p.add_argument("--json", action="store_true", help="print JSON")
+    add_run_arguments(p, "json", json={"help": "print JSON"})
     p.set_defaults(handler=cmd_pick)
     return p
 

@@ -20,12 +20,10 @@ import argparse
 import math
 import sys
 
-from .common import json_text, load_system, output_path
-from .common import option as _option
+from .common import add_run_arguments, json_text, load_system, output_path
 from .common import options as _options
 from .common import positive_float as _positive_float
 from .common import positive_int as _positive_int
-from .common import seed as _seed
 
 __all__ = ["add_train_ppo_parser", "cmd_train_ppo"]
 
@@ -43,7 +41,7 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
         + "\n\nexamples:\n  decomp-gym train-ppo cartpole --timesteps 4000 --out ppo_cartpole\n  decomp-gym train-ppo biped --evals 2000 --seed 1 --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
+    add_run_arguments(p, "system")
     p.add_argument(
         "--action",
         choices=ACTIONS,
@@ -59,19 +57,13 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
     p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
     p.add_argument("--seconds", type=_positive_float, default=None, help="stop after this many seconds of training")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--out", default=None, metavar="DIR", help="folder for ppo_model.zip and ppo_result.json")
-    p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
-    p.add_argument("--top", type=_positive_int, default=5, help="how many trees to print (default 5)")
-    p.add_argument(
-        "--option",
-        "-o",
-        type=_option,
-        action="append",
-        metavar="KEY=VALUE",
-        help="a PPO setting, e.g. -o n_steps=128 (repeatable)",
+    add_run_arguments(
+        p,
+        *("seed", "out", "json", "top", "option", "no-progress"),
+        out={"metavar": "DIR", "help": "folder for ppo_model.zip and ppo_result.json"},
+        top={"default": 5, "help": "how many trees to print (default 5)"},
+        option={"help": "a PPO setting, e.g. -o n_steps=128 (repeatable)"},
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_train_ppo)
     return p
 

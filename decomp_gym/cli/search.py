@@ -24,7 +24,7 @@ import argparse
 import math
 import sys
 
-from .common import add_backend_arguments, json_text, load_system, output_path, save_or_fallback
+from .common import add_backend_arguments, add_run_arguments, json_text, load_system, output_path, save_or_fallback
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -64,27 +64,19 @@ def add_search_parser(sub) -> argparse.ArgumentParser:
         + "\n\nexamples:\n  decomp-gym search biped --method ga --seconds 30\n  decomp-gym search cartpole --method nsga2 --evals 40 --seed 1 --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
+    add_run_arguments(p, "system")
     p.add_argument("--method", default="ga", help="search method: ga, random, nsga2 or mcts (default ga)")
     p.add_argument("--seconds", type=_positive_float, default=None, help="wall-clock budget in seconds")
     p.add_argument(
         "--evals", type=_positive_int, default=None, help="budget of unique evaluations (deterministic with --seed)"
     )
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--out", default=None, metavar="FILE", help="write the result (with the best-so-far curve) as JSON")
-    p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
-    p.add_argument(
-        "--top", type=_positive_int, default=None, help="how many trees to print (default 5; NSGA-II: the whole front)"
+    add_run_arguments(
+        p,
+        *("seed", "out", "json", "top", "option", "no-progress"),
+        out={"help": "write the result (with the best-so-far curve) as JSON"},
+        top={"help": "how many trees to print (default 5; NSGA-II: the whole front)"},
+        option={"help": "a method setting, e.g. -o population=100 (repeatable)"},
     )
-    p.add_argument(
-        "--option",
-        "-o",
-        type=_option,
-        action="append",
-        metavar="KEY=VALUE",
-        help="a method setting, e.g. -o population=100 (repeatable)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_search)
     return p
 
