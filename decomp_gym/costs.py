@@ -38,10 +38,20 @@ _MAX_CORNER_DIM = 16
 
 
 def start_box(problem: ControlProblem) -> np.ndarray:
-    """``state_bounds`` clipped to ``limits``, shape (n, 2): where the envs draw their starts."""
+    """``state_bounds`` clipped to ``limits``, shape (n, 2): the box where the two overlap, where every start is drawn.
+
+    Raises
+    ------
+    ValueError
+        If they do not overlap in some state (naming them).
+    """
     box = np.asarray(problem.state_bounds, dtype=np.float64)
     limits = np.asarray(problem.limits, dtype=np.float64)
-    return np.stack([np.maximum(box[:, 0], limits[:, 0]), np.minimum(box[:, 1], limits[:, 1])], axis=1)
+    out = np.stack([np.maximum(box[:, 0], limits[:, 0]), np.minimum(box[:, 1], limits[:, 1])], axis=1)
+    empty = np.flatnonzero(out[:, 0] > out[:, 1])
+    if empty.size:
+        raise ValueError(f"state_bounds and limits of {problem.name} do not overlap in states {empty.tolist()}")
+    return out
 
 
 def cost_scale(problem: ControlProblem) -> float:

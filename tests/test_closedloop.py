@@ -370,3 +370,41 @@ def test_cli_interrupt_saves_finished_nodes(tmp_path, capsys, monkeypatch):
     header = DecomposedPolicy.read_header(out)
     assert header["complete"] is False and len(header["finished_nodes"]) == 1
     assert _cli(["rollout", "cartpole", "--policy", str(out), "--analytic"]) == 2
+
+
+# ---- starts: one rule, uniform in the box where state_bounds and limits overlap -------------------------
+
+
+@pytest.mark.parametrize("name", ["quadcopter", "biped", "manipulator", "cartpole"])
+def test_starts_are_uniform_in_state_bounds_clipped_to_limits(name):
+    """Kolmogorov-Smirnov and chi-square per state against the uniform law on the intersection box. The
+    quadcopter's state_bounds exceed its limits on phi and theta: clipping uniform samples instead would
+    put about 11 % of them exactly on +-0.7, which both tests reject."""
+    import scipy.stats
+
+    from decomp_gym.estimate import draw_starts
+
+    system = get_system(name)
+    lo = np.maximum(system.state_bounds[:, 0], system.limits[:, 0])  # the box, from SPEC's two boxes directly
+    hi = np.minimum(system.state_bounds[:, 1], system.limits[:, 1])
+    X = sample_states(system, 4000, np.random.default_rng(7), "state_bounds")
+    assert np.array_equal(draw_starts(system, 4000, np.random.default_rng(7)), X)  # draw_starts is this rule
+    assert np.all((X >= lo) & (X <= hi))
+    U = (X - lo) / (hi - lo)
+    for i in range(system.n):
+        assert scipy.stats.kstest(U[:, i], "uniform").pvalue > 1e-4, system.state_names[i]
+        counts = np.histogram(U[:, i], bins=20, range=(0, 1))[0]
+        assert scipy.stats.chisquare(counts).pvalue > 1e-4, system.state_names[i]
+        assert not np.any((X[:, i] == lo[i]) | (X[:, i] == hi[i]))  # no mass on the edges
+
+
+def test_start_box_refuses_boxes_that_do_not_overlap():
+    import dataclasses
+
+    from decomp_gym.costs import start_box
+
+    system = get_system("cartpole")
+    limits = system.limits.copy()
+    limits[2] = [system.state_bounds[2, 1] + 1.0, system.state_bounds[2, 1] + 2.0]
+    with pytest.raises(ValueError, match=r"do not overlap in states \[2\]"):
+        start_box(dataclasses.replace(system, limits=limits))

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..closedloop.basins import sample_states
 from ..closedloop.linear import run_linear
 from ..closedloop.policies import SECONDS, goal_tolerance
 from ..systems.problem import ControlProblem
@@ -112,17 +113,11 @@ def json_figures(estimate) -> dict:
 
 
 def draw_starts(system: ControlProblem, count: int = STARTS, seed: int | np.random.Generator | None = 0) -> np.ndarray:
-    """``count`` states uniform in ``state_bounds`` clipped to ``limits``, from a seeded generator."""
+    """``count`` states uniform in ``state_bounds`` clipped to ``limits`` (the box where the two overlap), from a
+    seeded generator: :func:`~decomp_gym.closedloop.sample_states` with ``bounds="state_bounds"``."""
     if int(count) != count or count < 1:
         raise ValueError(f"the number of starts must be a positive integer, got {count}")
-    lo = np.maximum(system.state_bounds[:, 0], system.limits[:, 0])
-    hi = np.minimum(system.state_bounds[:, 1], system.limits[:, 1])
-    if np.any(lo > hi):
-        raise ValueError(
-            f"state_bounds and limits of {system.name} do not overlap in states {np.flatnonzero(lo > hi).tolist()}"
-        )
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    return rng.uniform(lo, hi, size=(int(count), system.n))
+    return sample_states(system, int(count), seed, "state_bounds")
 
 
 def stop_box(system: ControlProblem) -> np.ndarray:

@@ -550,8 +550,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
     cl.plot_trajectories(
         trajs, system, ctx.out / "quadcopter_trajectories.png", title="quadcopter: hover from a tilted, moving start"
     )
-    X = cl.sample_states(system, 24 if cfg.quick else 200, cfg.seed, "state_bounds")
-    X = np.clip(X, system.limits[:, 0], system.limits[:, 1])
+    X = cl.sample_states(system, 24 if cfg.quick else 200, cfg.seed, "state_bounds")  # already inside limits
     rows = []
     for label, pol in policies.items():
         runs = cl.simulate(pol, X, system, record=False, dt=1e-3)
