@@ -1,4 +1,5 @@
-"""Shared test helpers: the hypothesis strategies of trees, and a check that a figure was drawn."""
+"""Shared test helpers: the hypothesis strategies of trees, a toy ``ControlProblem`` to break, and a check that a
+figure was drawn."""
 
 from __future__ import annotations
 
@@ -13,6 +14,38 @@ from decomp_gym.tree import InputTree, Names
 
 #: The biped's names (SPEC section 3), for trees written in the paper's notation.
 BIPED = Names(("l_r", "alpha_r", "dx", "dz", "theta", "dtheta"), ("F_r", "F_l", "tau_r", "tau_l"))
+
+
+@pytest.fixture
+def toy_problem():
+    """``toy_problem(**over)``: a valid two-state, one-input ``ControlProblem``, its fields replaced by ``over``
+    (the constructor's checks raise inside the call)."""
+    from decomp_gym.systems import ControlProblem
+
+    def make(**over):
+        fields = dict(
+            name="toy",
+            state_names=("a", "b"),
+            input_names=("u",),
+            dynamics=lambda x, u: x,
+            goal=[0, 0],
+            u0=[0],
+            Q=np.eye(2),
+            R=np.eye(1),
+            gamma=0.99,
+            dt=0.01,
+            limits=[[-1, 1], [-1, 1]],
+            state_bounds=[[-1, 1], [-1, 1]],
+            lims=[[-1, 1]],
+            num_points=[3, 3],
+            num_action_samples=[2],
+            max_iter=10,
+            max_policy_iter=5,
+        )
+        return ControlProblem(**{**fields, **over})
+
+    return make
+
 
 #: Seeds of ``numpy.random.default_rng``.
 seeds = st.integers(0, 2**32 - 1)

@@ -23,7 +23,7 @@ from decomp_gym.estimate import (
     reference,
 )
 from decomp_gym.exhaustive_search import exhaustive, pareto_front
-from decomp_gym.systems import ControlProblem, get_system
+from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
@@ -274,7 +274,7 @@ def test_pareto_front_is_non_dominated():
 # ---- bad input ----------------------------------------------------------------------------------
 
 
-def test_bad_inputs(systems):
+def test_bad_inputs(systems, toy_problem):
     biped = systems["biped"]
     cart_tree = next(iter(enumerate_all(4, 2)))
     with pytest.raises(ValueError, match="n=4, m=2"):
@@ -283,31 +283,13 @@ def test_bad_inputs(systems):
         Evaluator(biped)(cart_tree)
     with pytest.raises(TypeError, match="ControlProblem"):
         Evaluator("biped")
-    base = dict(
-        name="toy",
-        state_names=("a", "b"),
-        input_names=("u",),
-        dynamics=lambda x, u: x,
-        goal=[0, 0],
-        u0=[0],
-        Q=np.eye(2),
-        R=[[1.0]],
-        gamma=0.99,
-        dt=0.01,
-        limits=[[-1, 1], [-1, 1]],
-        state_bounds=[[-1, 1], [-1, 1]],
-        lims=[[-1, 1]],
-        num_points=[3, 3],
-        num_action_samples=[2],
-        max_iter=10,
-        max_policy_iter=10,
-    )
+    assert toy_problem().n == 2  # the toy itself is valid: each refusal below is its one changed field
     with pytest.raises(ValueError, match="Q must have shape"):
-        ControlProblem(**{**base, "Q": np.eye(3)})
+        toy_problem(Q=np.eye(3))
     with pytest.raises(ValueError, match="Q must be symmetric"):
-        ControlProblem(**{**base, "Q": [[1, 0.5], [0, 1]]})
+        toy_problem(Q=[[1, 0.5], [0, 1]])
     with pytest.raises(ValueError, match="R must be positive definite"):
-        ControlProblem(**{**base, "R": [[0.0]]})
+        toy_problem(R=[[0.0]])
 
 
 # ---- CLI ----------------------------------------------------------------------------------------

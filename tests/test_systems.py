@@ -645,30 +645,6 @@ def test_models_reproduce_paper_value_errors():
 # ---------------------------------------------------------------- bad input
 
 
-def _kwargs(**over):
-    base = dict(
-        name="toy",
-        state_names=("a", "b"),
-        input_names=("u",),
-        dynamics=lambda x, u: x,
-        goal=[0, 0],
-        u0=[0],
-        Q=np.eye(2),
-        R=np.eye(1),
-        gamma=0.99,
-        dt=0.01,
-        limits=[[-1, 1], [-1, 1]],
-        state_bounds=[[-1, 1], [-1, 1]],
-        lims=[[-1, 1]],
-        num_points=[3, 3],
-        num_action_samples=[2],
-        max_iter=10,
-        max_policy_iter=5,
-    )
-    base.update(over)
-    return base
-
-
 @pytest.mark.parametrize(
     "over, message",
     [
@@ -684,9 +660,10 @@ def _kwargs(**over):
         (dict(num_points=[3, 1.5]), "num_points must be 2 integers"),
     ],
 )
-def test_control_problem_rejects_bad_input(over, message):
+def test_control_problem_rejects_bad_input(toy_problem, over, message):
+    toy_problem()  # valid as it is
     with pytest.raises(ValueError, match=message):
-        ControlProblem(**_kwargs(**over))
+        toy_problem(**over)
 
 
 @pytest.mark.parametrize("name", ["biped", "quadcopter", "manipulator3"])
