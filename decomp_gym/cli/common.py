@@ -33,10 +33,12 @@ __all__ = [
     "add_backend_arguments",
     "byte_size",
     "json_text",
+    "number_text",
     "output_path",
     "save_or_fallback",
     "shard",
     "sigterm_as_interrupt",
+    "tree_table",
 ]
 
 
@@ -383,6 +385,20 @@ def sigterm_as_interrupt() -> Iterator[_Signalled]:
         yield seen
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def number_text(value) -> str:
+    """A figure for a table: 4 significant digits, ``inf`` for an infinity (or the string ``"inf"`` of a JSON file)."""
+    return "inf" if value == "inf" or (isinstance(value, float) and math.isinf(value)) else f"{value:.4g}"
+
+
+def tree_table(trees) -> list[str]:
+    """The lines of a ranked table of :class:`~decomp_gym.estimate.ScoredTree`: ``#, F, err_lqr, F_comp``, notation."""
+    lines = [f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition"]
+    for rank, t in enumerate(trees, 1):
+        figures = "  ".join(f"{number_text(v):>10}" for v in (t.fitness, t.err_lqr, t.f_comp))
+        lines.append(f"{rank:>3}  {figures}  {t.notation}")
+    return lines
 
 
 def _finite(value):

@@ -38,6 +38,7 @@ from .common import (
     read_tree_lines,
     save_or_fallback,
 )
+from .common import number_text as _num
 
 __all__ = ["add_filter_parser", "add_filter_parsers", "add_pick_parser", "cmd_filter", "cmd_pick", "read_shortlist"]
 
@@ -93,10 +94,6 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
     if not trees:
         raise ValueError(f"{file} holds no trees")
     return trees, None
-
-
-def _num(value) -> str:
-    return "inf" if value == "inf" or (isinstance(value, float) and math.isinf(value)) else f"{value:.4g}"
 
 
 # ---- filter ----------------------------------------------------------------------------------------

@@ -17,10 +17,10 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
-from .common import add_run_arguments, json_text, load_system, output_path
+from .common import add_run_arguments, json_text, load_system, output_path, tree_table
+from .common import number_text as _num
 from .common import options as _options
 from .common import positive_float as _positive_float
 from .common import positive_int as _positive_int
@@ -103,10 +103,6 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _num(value: float) -> str:
-    return "inf" if math.isinf(value) else f"{value:.4g}"
-
-
 def _table(result, top: int) -> str:
     s = result.search
     lines = [
@@ -119,9 +115,7 @@ def _table(result, top: int) -> str:
             f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.notation}"
         )
     lines.append("best decompositions reached in training:")
-    lines.append(f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition")
-    for rank, b in enumerate(s.best[:top], 1):
-        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.notation}")
+    lines += tree_table(s.best[:top])
     if result.model_path:
         lines.append(f"model saved to {result.model_path}")
     if result.curve_path:

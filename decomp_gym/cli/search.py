@@ -6,7 +6,7 @@
     ``--evals`` the budget is 10% of the paper's (biped 30 s, manipulator 60 s, quadcopter 120 s;
     other systems 1 s). With both, the search stops at whichever comes first. ``--json`` prints
     ``{"method", "system", "seed", "seconds", "unique", "interrupted", "best": [{"tree", "tree_json",
-    "err_lqr", "f_comp", "fitness"}, ...]}``; ``--out`` writes the whole result (every kept tree, the
+    "err_lqr", "f_comp", "f_err", "fitness"}, ...]}``; ``--out`` writes the whole result (every kept tree, the
     best-so-far curve and the settings), atomically, loadable with ``SearchResult.load``. A progress
     bar goes to stderr when it is a terminal. Ctrl-C stops the search, saves and prints what it found,
     and exits with 130.
@@ -21,10 +21,17 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
-from .common import add_backend_arguments, add_run_arguments, json_text, load_system, output_path, save_or_fallback
+from .common import (
+    add_backend_arguments,
+    add_run_arguments,
+    json_text,
+    load_system,
+    output_path,
+    save_or_fallback,
+    tree_table,
+)
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -115,10 +122,6 @@ def cmd_search(args: argparse.Namespace) -> int:
     return 0
 
 
-def _num(value: float) -> str:
-    return "inf" if math.isinf(value) else f"{value:.4g}"
-
-
 def _table(result, best) -> str:
     head = f"{result.method} on {result.system}, seed {result.seed}: {result.unique:,} unique decompositions in {result.seconds:.1f} s"
     if result.interrupted:
@@ -126,10 +129,7 @@ def _table(result, best) -> str:
     title = (
         "Pareto front over (F_err, F_comp), sorted by F_err:" if result.method == "nsga2" else "best decompositions:"
     )
-    lines = [head, title, f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition"]
-    for rank, b in enumerate(best, 1):
-        lines.append(f"{rank:>3}  {_num(b.fitness):>10}  {_num(b.err_lqr):>10}  {_num(b.f_comp):>10}  {b.notation}")
-    return "\n".join(lines)
+    return "\n".join([head, title, *tree_table(best)])
 
 
 def add_experiment_parser(sub) -> argparse.ArgumentParser:
