@@ -97,9 +97,9 @@ class ScoredTree:
     def from_dict(cls, data: dict, names: HasNames) -> ScoredTree:
         """Inverse of :meth:`as_dict`; every field's type is checked.
 
-        The tree is read from ``tree_json`` (from ``tree``, the notation, when there is none). Objects
-        written before ``f_err`` was stored (search results of decomp_gym 0.1.0) lack it; it is then
-        ``fitness / f_comp`` (1 when unstable), which agrees with the stored value to rounding.
+        The tree is read from ``tree_json`` (from ``tree``, the notation, when there is none). Search result
+        files written before the record was one (before ``f_err`` was stored) lack it; it is then
+        ``fitness / f_comp`` (1 when unstable), which agrees with the value the tree scores to rounding.
 
         Raises
         ------
