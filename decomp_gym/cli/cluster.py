@@ -105,9 +105,10 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
 
     out = output_path(args.out, "dir")
     system = load_system(args.system)
-    trees = read_tree_lines(system, args.trees, "trees file")
+    path = Path(args.trees)
+    trees = read_tree_lines(system, path, "trees file")
     if not trees:
-        raise ValueError(f"{args.trees} holds no decomposition")
+        raise ValueError(f"{path} holds no decomposition")
     out.mkdir(parents=True, exist_ok=True)
     files = {}
 

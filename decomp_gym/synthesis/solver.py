@@ -17,7 +17,7 @@ from .policy_iteration import NodeRun, NodeSolution
 from .semi_lagrangian import SemiLagrangianRun, check_memory
 from .settings import Settings
 
-__all__ = ["Progress", "SolveInterrupted", "solve"]
+__all__ = ["Progress", "SolveInterrupted", "solve", "node_run"]
 
 
 @dataclass(frozen=True)
@@ -163,7 +163,7 @@ def solve(
             _lockstep(system, order, settings, streams, done, report)
         else:
             for node in order:
-                run = _node_run(system, node, _descendants(node, done), settings, streams[id(node)])
+                run = node_run(system, node, _descendants(node, done), settings, streams[id(node)])
                 while not run.iterate(lambda it, st, node=node: report(node, it, st, False)):
                     pass
                 done[id(node)] = sol = run.solution()
@@ -175,7 +175,7 @@ def solve(
     return partial()
 
 
-def _node_run(system: ControlProblem, node: Node, descendants, settings: Settings, rng: np.random.Generator):
+def node_run(system: ControlProblem, node: Node, descendants, settings: Settings, rng: np.random.Generator):
     """The iteration of one node by ``settings.method``: a :class:`NodeRun` or a :class:`SemiLagrangianRun`."""
     kind = SemiLagrangianRun if settings.method == "semi_lagrangian" else NodeRun
     return kind(system, node, descendants, settings, rng)
@@ -210,7 +210,7 @@ def _lockstep(system: ControlProblem, order, settings: Settings, streams, done: 
 
 
 def _solve_one(system: ControlProblem, node: Node, descendants, settings: Settings, rng) -> tuple[NodeSolution, int]:
-    run = _node_run(system, node, descendants, settings, rng)
+    run = node_run(system, node, descendants, settings, rng)
     while not run.iterate():
         pass
     return run.solution(), run.stable
