@@ -74,12 +74,11 @@ import numpy as np
 from decomp_gym._validate import OptionError, check_int
 from decomp_gym.combinatorics import count
 from decomp_gym.estimate import Estimate, Evaluator
-from decomp_gym.estimate.scored import ScoredTree
 from decomp_gym.pareto import pareto_front
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
-from .result import Budget, BudgetClock, CurvePoint, SearchResult
+from .result import Budget, BudgetClock, CurvePoint, ScoredTree, SearchResult
 
 __all__ = [
     "ParetoArchive",

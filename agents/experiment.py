@@ -40,13 +40,12 @@ import numpy as np
 
 from decomp_gym._validate import check_int, check_number
 from decomp_gym._workers import worker_pool
-from decomp_gym.estimate.scored import ScoredTree
 from decomp_gym.io import write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.systems import available_systems, get_system
 
 from .common import best_fitness
-from .result import Budget, SearchResult
+from .result import Budget, ScoredTree, SearchResult
 
 __all__ = [
     "PAPER_SECONDS",

@@ -34,13 +34,12 @@ from typing import Any
 from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
-from decomp_gym.estimate.scored import ScoredTree
 from decomp_gym.io import atomic_path, write_json_atomic
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
 from .common import Progress, ProgressInfo, as_evaluator, make_settings
-from .result import Budget, CurvePoint, SearchResult
+from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
 __all__ = [
     "PpoResult",

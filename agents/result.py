@@ -16,7 +16,7 @@ from decomp_gym.estimate.scored import ScoredTree
 from decomp_gym.io import write_json_atomic
 from decomp_gym.tree import HasNames, Names
 
-__all__ = ["Budget", "BudgetClock", "CurvePoint", "SearchResult"]
+__all__ = ["Budget", "BudgetClock", "CurvePoint", "ScoredTree", "SearchResult"]  # ScoredTree: estimate.scored's
 
 
 @dataclass(frozen=True)
