@@ -31,6 +31,7 @@ import math
 import multiprocessing
 import os
 import signal
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
@@ -40,8 +41,9 @@ import numpy as np
 
 from decomp_gym._validate import check_int, check_number
 from decomp_gym._workers import worker_pool
-from decomp_gym.io import write_json_atomic, write_text_atomic
+from decomp_gym.io import UnsavedResult, write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
+from decomp_gym.plots import save_figure
 from decomp_gym.systems import available_systems, get_system
 
 from .common import best_fitness
@@ -109,8 +111,16 @@ def run_one(spec: RunSpec, out_dir: str | os.PathLike | None = None, progress=No
             system, Budget(seconds=spec.seconds, evals=spec.evals), seed=spec.seed, progress=progress, **spec.options
         )
     if out_dir is not None:
-        result.save(Path(out_dir) / "runs" / f"{spec.name}.json")
+        _checkpoint(result, Path(out_dir) / "runs" / f"{spec.name}.json")
     return result
+
+
+def _checkpoint(result: SearchResult, path: Path) -> None:
+    """Save one finished run as it finishes; a failed write warns and the run is kept (the final save retries)."""
+    try:
+        result.save(path)
+    except OSError as exc:
+        warnings.warn(f"could not write {path} ({exc.strerror or exc}); the run is kept in memory", stacklevel=2)
 
 
 _STOP = None  # a worker's multiprocessing.Event: set by the parent on Ctrl-C
@@ -263,8 +273,10 @@ class ExperimentResult:
         }
 
     def save(self, out_dir: str | os.PathLike) -> Path:
-        """Write ``experiment.json``, ``table.md`` and ``curves.png`` into ``out_dir``; returns the JSON path."""
+        """Write ``experiment.json``, ``table.md``, ``curves.png`` and ``runs/*.json`` into ``out_dir``; returns the JSON path."""
         out = Path(out_dir)
+        for spec, result in self.runs:
+            result.save(out / "runs" / f"{spec.name}.json")
         path = write_json_atomic(out / "experiment.json", self.as_dict())
         write_text_atomic(out / "table.md", self.markdown())
         plot_curves(self, out / "curves.png")
@@ -301,11 +313,10 @@ def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[str] = ()) -> dict[str, float]:
@@ -437,6 +448,10 @@ def run_experiment(
     ------
     BackendError
         If ``backend="ray"`` and Ray is not installed or the address does not answer.
+    decomp_gym.io.UnsavedResult
+        If the runs finished but the files could not be written into ``out``: its ``save(folder)`` writes
+        them elsewhere and its ``result`` is the :class:`ExperimentResult`. A run's own file that cannot be
+        written as it finishes only warns.
 
     Returns
     -------
@@ -504,7 +519,10 @@ def run_experiment(
         interrupted or any(r.interrupted for _, r in finished),
     )
     if out_dir is not None:
-        experiment.save(out_dir)
+        try:
+            experiment.save(out_dir)
+        except OSError as exc:  # the runs are done: let the caller save them elsewhere
+            raise UnsavedResult(exc, experiment.save, experiment) from exc
     return experiment
 
 
@@ -573,7 +591,7 @@ def _execute_ray(
         with contextlib.closing(jobs):
             for index, result in jobs:
                 if out_dir is not None:
-                    result.save(Path(out_dir) / "runs" / f"{specs[index].name}.json")
+                    _checkpoint(result, Path(out_dir) / "runs" / f"{specs[index].name}.json")
                 done.append((index, result))
                 if on_run is not None:
                     on_run(specs[index], result)

@@ -34,7 +34,7 @@ from typing import Any
 from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
-from decomp_gym.io import atomic_path, write_json_atomic
+from decomp_gym.io import UnsavedResult, atomic_path, write_json_atomic
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
@@ -300,6 +300,12 @@ def train_ppo(
     -------
     PpoResult
         On Ctrl-C, the model so far (saved) with ``search.interrupted=True``.
+
+    Raises
+    ------
+    decomp_gym.io.UnsavedResult
+        If training finished but the files could not be written into ``out``: its ``save(folder)``
+        writes them elsewhere and its ``result`` is the :class:`PpoResult` (without paths).
     """
     cfg = make_settings(PpoSettings, settings, options)
     check_int("seed", seed, minimum=0)
@@ -367,31 +373,37 @@ def train_ppo(
         settings=run_settings,
         interrupted=interrupted,
     )
-    model_path = None
-    if out is not None:
-        folder = Path(out)
+
+    def save(folder) -> tuple[str, str]:
+        """Write the model (with its manifest), the learning curve and the result into ``folder``."""
+        folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        model_path = str(folder / MODEL_FILE)
+        model_path, curve_path = str(folder / MODEL_FILE), str(folder / CURVE_FILE)
         with atomic_path(model_path, suffix=".zip") as tmp:
             model.save(tmp)
         write_manifest(model_path, system.name, cfg)
-    curve_path = None
-    if out is not None:
         from decomp_gym.plots import plot_learning_curve
 
-        curve_path = str(Path(out) / CURVE_FILE)
         title = f"ppo on {system.name} ({cfg.action} action, {cfg.observation} observation), seed {seed}"
         plot_learning_curve(tracker.returns, tracker.ends, search.curve, curve_path, title=title)
-    returns, ends = tuple(tracker.returns), tuple(tracker.ends)
-    result = PpoResult(
-        search, policy, tracker.env_steps, tracker.evaluations, tracker.unique, model_path, returns, ends, curve_path
-    )
-    if out is not None:
-        extra = {"env_steps": result.env_steps, "evaluations": result.evaluations, "model_path": model_path}
+        extra = {"env_steps": tracker.env_steps, "evaluations": tracker.evaluations, "model_path": model_path}
         extra.update(curve_path=curve_path, policy=None if policy is None else policy.as_dict())
-        extra.update(episode_returns=list(returns), episode_ends=list(ends))
-        write_json_atomic(Path(out) / RESULT_FILE, {**search.as_dict(), **extra})
-    return result
+        extra.update(episode_returns=list(tracker.returns), episode_ends=list(tracker.ends))
+        write_json_atomic(folder / RESULT_FILE, {**search.as_dict(), **extra})
+        return model_path, curve_path
+
+    returns, ends = tuple(tracker.returns), tuple(tracker.ends)
+
+    def result_in(model_path: str | None = None, curve_path: str | None = None) -> PpoResult:
+        steps, evaluations = tracker.env_steps, tracker.evaluations
+        return PpoResult(search, policy, steps, evaluations, tracker.unique, model_path, returns, ends, curve_path)
+
+    if out is None:
+        return result_in()
+    try:
+        return result_in(*save(out))
+    except OSError as exc:  # training is done: let the caller save the model elsewhere
+        raise UnsavedResult(exc, save, result_in()) from exc
 
 
 def _new_model(MaskablePPO, cfg: PpoSettings, env, seed: int | None = None):

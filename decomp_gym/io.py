@@ -14,12 +14,38 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+__all__ = ["UnsavedResult", "atomic_path", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+
+
+class UnsavedResult(OSError):
+    """A computation finished (or was interrupted) but writing its files failed; nothing is lost yet.
+
+    Raised by functions that write their results at the end of a long run (``run_experiment``,
+    ``train_ppo``, ``reproduce``) in place of the bare ``OSError``, so that the caller can still save
+    the result elsewhere: ``exc.save(path)`` writes the same files to ``path`` (a file or a folder, as
+    the function's output was), and ``exc.result`` is the result itself.
+
+    Attributes
+    ----------
+    error : OSError
+        The failure.
+    save : callable
+        ``save(path)`` writes the result to ``path``.
+    result : object
+        The result (what the function would have returned).
+    """
+
+    def __init__(self, error: OSError, save: Callable[[Path], object], result: Any = None) -> None:
+        super().__init__(error.errno, error.strerror or str(error), error.filename)
+        self.error, self.save, self.result = error, save, result
+
+    def __str__(self) -> str:
+        return f"the result was computed but not written: {self.error}"
 
 
 def _umask_mode() -> int:

@@ -18,13 +18,27 @@ from .tree import InputTree, Node
 if TYPE_CHECKING:
     from .closedloop import Basin, Trajectory
 
-__all__ = ["draw_tree", "plot_basin", "plot_learning_curve", "plot_trajectories", "tree_image"]
+__all__ = ["draw_tree", "plot_basin", "plot_learning_curve", "plot_trajectories", "save_figure", "tree_image"]
 
 
 def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path, *, dpi: int = 110) -> Path:
+    """Write the matplotlib figure ``fig`` to ``path`` atomically, in the format its suffix names (PNG without one).
+
+    The figure stays open, so that a failed write can be retried elsewhere; returns the path.
+    """
+    from .io import atomic_path
+
+    path = Path(path)
+    fmt = path.suffix[1:].lower() or "png"
+    with atomic_path(path, suffix=path.suffix or ".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, format=fmt)
+    return path
 
 
 def plot_trajectories(

@@ -118,13 +118,22 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
                 raise ValueError(f"{path}:{number}: {exc}") from None
     if not trees:
         raise ValueError(f"{path} holds no decomposition")
-    out.mkdir(parents=True, exist_ok=True)
-    files = {}
+    written: set[int] = set()  # the policies saved in out as they finished
+    unsaved: list[OSError] = []
+
+    def name(index: int) -> str:
+        return f"tree_{index + 1:03d}.npz"
 
     def save(index: int, policy) -> None:
-        files[index] = out / f"tree_{index + 1:03d}.npz"
-        policy.save(files[index])
-        print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {files[index]}", file=sys.stderr)
+        try:
+            policy.save(out / name(index))
+        except OSError as exc:  # kept in memory; written with the summary, or to the fallback folder
+            if not unsaved:
+                print(f"decomp-gym: warning: cannot write {out / name(index)} ({exc.strerror or exc})", file=sys.stderr)
+            unsaved.append(exc)
+            return
+        written.add(index)
+        print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {out / name(index)}", file=sys.stderr)
 
     policies = solve_batch(
         system,
@@ -136,26 +145,39 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         on_policy=save,
         **solve_options(args, system),
     )
-    rows = [
-        {
-            "index": i + 1,
-            "tree": tree.notation(system),
-            "policy": str(files[i]),
-            "seconds": policy.seconds,
-            "parameters": policy.num_parameters,
+
+    def summary_in(folder: Path) -> dict:
+        rows = [
+            {
+                "index": i + 1,
+                "tree": tree.notation(system),
+                "policy": str(folder / name(i)),
+                "seconds": policy.seconds,
+                "parameters": policy.num_parameters,
+            }
+            for i, (tree, policy) in enumerate(zip(trees, policies))
+            if policy is not None
+        ]
+        return {
+            "system": system.name,
+            "seed": args.seed,
+            "backend": args.engine,
+            "trees": len(trees),
+            "solved": len(rows),
+            "policies": rows,
         }
-        for i, (tree, policy) in enumerate(zip(trees, policies))
-        if policy is not None
-    ]
-    summary = {
-        "system": system.name,
-        "seed": args.seed,
-        "backend": args.engine,
-        "trees": len(trees),
-        "solved": len(rows),
-        "policies": rows,
-    }
-    write_json_atomic(out / "summary.json", summary)
+
+    def write_all(folder: Path) -> None:  # what is not in folder yet, then the summary
+        folder.mkdir(parents=True, exist_ok=True)
+        for i, policy in enumerate(policies):
+            if policy is not None and not (folder == out and i in written):
+                policy.save(folder / name(i))
+        write_json_atomic(folder / "summary.json", summary_in(folder))
+
+    existed = (out / "summary.json").is_file()
+    folder = save_or_fallback(out, write_all, "policies", replaced=existed and out / "summary.json")
+    summary = summary_in(folder)
+    rows = summary["policies"]
     if args.json:
         print(json_text(summary))
     else:

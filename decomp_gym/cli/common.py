@@ -227,28 +227,46 @@ def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
 
 
 def save_or_fallback(
-    path: str | os.PathLike, write: Callable[[Path], object], what: str, *, replaced: bool | None = None
+    path: str | os.PathLike,
+    write: Callable[[Path], object],
+    what: str,
+    *,
+    replaced: bool | str | os.PathLike | None = None,
 ) -> Path:
-    """``write(path)``; if that fails with ``OSError``, write to a fallback file and raise a one-line :class:`CliError`.
+    """``write(path)``; if that fails with ``OSError``, write to a fallback and raise a one-line :class:`CliError`.
 
-    After a successful write over an existing file (``replaced``; by default: whether ``path`` is a file
-    now), ``decomp-gym: replaced PATH`` goes to stderr.
+    After a successful write over an existing result, ``decomp-gym: replaced FILE`` goes to stderr.
+    ``replaced`` says whether it did (by default: whether ``path`` is a file before the write), or names
+    the file that was replaced (a folder's main file, e.g. ``DIR/experiment.json``).
 
-    The fallback is ``decomp-gym-<what>-<pid><suffix>`` in the current folder, or in the system's
-    temporary folder when the current one is not writable; the message names it, so that a long
-    computation is not lost to a full disk or a folder removed during the run.
+    The fallback is ``decomp-gym-<what>-<pid><suffix>`` (a file or a folder, as ``write`` makes) in the
+    current folder, or in the system's temporary folder when the current one is not writable; the message
+    names it, so that a long computation is not lost to a full disk or a folder removed during the run.
     """
     path = Path(path)
-    replaced = path.is_file() if replaced is None else replaced
+    if replaced is None:
+        replaced = path.is_file()
     try:
         write(path)
     except OSError as exc:
-        reason = f"{exc.strerror or exc}"
-    else:
-        if replaced:
-            print(f"decomp-gym: replaced {path}", file=sys.stderr)
-        return path
-    name = f"decomp-gym-{what}-{os.getpid()}{''.join(path.suffixes[-1:]) or ''}"
+        fallback_save(path, write, what, exc)
+    if replaced:
+        shown = path if isinstance(replaced, bool) else replaced
+        print(f"decomp-gym: replaced {shown}", file=sys.stderr)
+    return path
+
+
+def fallback_save(path: str | os.PathLike, write: Callable[[Path], object], what: str, error: OSError):
+    """After ``error`` stopped the write of ``path``: ``write`` to a fallback path, then raise :class:`CliError`.
+
+    Always raises; the message names the fallback (see :func:`save_or_fallback`), or says that none could
+    be written either. An :class:`~decomp_gym.io.UnsavedResult` is unwrapped to the failure it carries.
+    """
+    path = Path(path)
+    error = getattr(error, "error", error)
+    reason = f"{error.strerror or error}"
+    slug = re.sub(r"[^A-Za-z0-9_.]+", "-", what).strip("-")
+    name = f"decomp-gym-{slug}-{os.getpid()}{''.join(path.suffixes[-1:])}"
     for folder in (Path.cwd(), Path(tempfile.gettempdir())):
         fallback = folder / name
         try:
@@ -260,6 +278,17 @@ def save_or_fallback(
         f"could not write {str(path)!r} ({reason}), nor a fallback copy in {str(Path.cwd())!r} or "
         f"{tempfile.gettempdir()!r}"
     )
+
+
+def unsaved_to_fallback(path: str | os.PathLike, what: str, run: Callable, *args, **kwargs):
+    """``run(*args, **kwargs)``, whose result files go to ``path``; if it raises :class:`~decomp_gym.io.UnsavedResult`
+    (the work is done but its files could not be written), the result goes to a fallback (:func:`fallback_save`)."""
+    from ..io import UnsavedResult
+
+    try:
+        return run(*args, **kwargs)
+    except UnsavedResult as exc:
+        fallback_save(path, exc.save, what, exc)
 
 
 class _Signalled:

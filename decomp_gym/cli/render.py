@@ -126,13 +126,11 @@ def render_frame(
 
 def render_command(args: argparse.Namespace) -> int:
     """Handler of ``decomp-gym render``: write the PNG atomically and print its path."""
-    from .common import output_path
+    from .common import output_path, save_or_fallback
 
     out = output_path(args.out)
     if out.suffix.lower() != ".png":
         raise ValueError(f"--out must name a .png file, got {str(out)!r}")
-    if not out.parent.is_dir():
-        raise FileNotFoundError(f"the folder of --out does not exist: {str(out.parent)!r}")
     state = None if args.state is None else _parse_state(args.state)
     frame = render_frame(
         args.system,
@@ -147,7 +145,10 @@ def render_command(args: argparse.Namespace) -> int:
 
     from ..io import atomic_path
 
-    with atomic_path(out) as tmp:
-        matplotlib.image.imsave(tmp, frame, format="png")
+    def write(path) -> None:
+        with atomic_path(path, suffix=".png") as tmp:
+            matplotlib.image.imsave(tmp, frame, format="png")
+
+    save_or_fallback(out, write, "frame")
     print(out)
     return 0

@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import output_path
+from .common import output_path, unsaved_to_fallback
 from .common import positive_float as _positive_float
 from .common import positive_int as _positive_int
 from .common import seed as _seed
@@ -71,7 +71,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """Handler of ``reproduce``."""
     from ..report import Config, reproduce
 
-    output_path(args.out, "dir")
+    out = output_path(args.out, "dir")
+    existed = (out / "report.md").is_file()
     config = Config.make(
         args.out,
         args.quick,
@@ -87,9 +88,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         progress=not args.quiet,
     )
     try:
-        path = reproduce(config)
+        path = unsaved_to_fallback(out, "report", reproduce, config)
     except KeyboardInterrupt:
         print(f"decomp-gym: interrupted; the finished sections are in {config.out / 'report.md'}", file=sys.stderr)
         return 130
+    if existed:
+        print(f"decomp-gym: replaced {path}", file=sys.stderr)
     print(path)
     return 0

@@ -20,7 +20,7 @@ import argparse
 import math
 import sys
 
-from .common import json_text, load_system, output_path
+from .common import json_text, load_system, output_path, unsaved_to_fallback
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -82,8 +82,8 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     from decomp_gym.agents.ppo import train_ppo
     from decomp_gym.agents.result import Budget
 
-    if args.out is not None:
-        output_path(args.out, "dir")
+    out = None if args.out is None else output_path(args.out, "dir")
+    existed = out is not None and (out / "ppo_model.zip").is_file()
     system = load_system(args.system)
     options = _options(args.option)
     for name in ("timesteps", "action", "observation"):
@@ -93,9 +93,20 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
         Budget(seconds=args.seconds, evals=args.evals) if args.seconds is not None or args.evals is not None else None
     )
     with tqdm_progress(desc=f"ppo {args.system}", disable=True if args.no_progress else None) as hook:
-        result = train_ppo(
-            system, seed=args.seed, budget=budget, out=args.out, top=max(10, args.top), progress=hook, **options
+        result = unsaved_to_fallback(
+            out,
+            "ppo run",
+            train_ppo,
+            system,
+            seed=args.seed,
+            budget=budget,
+            out=out,
+            top=max(10, args.top),
+            progress=hook,
+            **options,
         )
+    if existed:
+        print(f"decomp-gym: replaced {result.model_path}", file=sys.stderr)
     if args.json:
         summary = result.summary()
         summary["best"] = summary["best"][: args.top]

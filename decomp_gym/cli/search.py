@@ -24,7 +24,7 @@ import argparse
 import math
 import sys
 
-from .common import add_backend_arguments, json_text, load_system, output_path, save_or_fallback
+from .common import add_backend_arguments, json_text, load_system, output_path, save_or_fallback, unsaved_to_fallback
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -204,7 +204,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from ..progress import progress_bar
 
-    output_path(args.out, "dir")
+    out = output_path(args.out, "dir")
+    existed = (out / "experiment.json").is_file()
     methods = args.methods if args.methods is not None else ["ga", "mcts", "random", "nsga2"]
     seconds = args.seconds
     if seconds is None and args.evals is None:
@@ -216,7 +217,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     with progress_bar(
         total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False
     ) as bar:
-        experiment = run_experiment(
+        experiment = unsaved_to_fallback(
+            out,
+            "experiment",
+            run_experiment,
             args.systems,
             methods,
             args.runs,
@@ -231,6 +235,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             backend=args.engine,
             address=args.address,
         )
+    if existed:
+        print(f"decomp-gym: replaced {out / 'experiment.json'}", file=sys.stderr)
     print(experiment.markdown(), end="")
     print(f"wrote {args.out}/experiment.json, table.md, curves.png", file=sys.stderr)
     if experiment.interrupted:

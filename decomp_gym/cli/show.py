@@ -119,14 +119,14 @@ def format_text(info: dict) -> str:
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``show``."""
     from ..plots import draw_tree
-    from .common import json_text, load_system, output_path, read_tree
+    from .common import json_text, load_system, output_path, read_tree, save_or_fallback
 
     out = None if args.out is None else output_path(args.out, "figure")
     system = load_system(args.system)
     tree = read_tree(system, args.tree)
     info = describe(system, tree)
     if out is not None:
-        info["picture"] = str(draw_tree(system, tree, out))
+        info["picture"] = str(save_or_fallback(out, lambda path: draw_tree(system, tree, path), "tree picture"))
     if args.json:
         print(json_text(info))
     else:

@@ -330,6 +330,18 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
+def _save_figure(fig, path, what: str) -> None:
+    """Write ``fig`` to ``path`` (to a named fallback file if that fails late) and close it."""
+    import matplotlib.pyplot as plt
+
+    from ..plots import save_figure
+
+    try:
+        save_or_fallback(path, lambda target: save_figure(fig, target), what)
+    finally:
+        plt.close(fig)
+
+
 # ---- rollout ---------------------------------------------------------------------------------------
 
 
@@ -371,9 +383,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         traj = rollout(policy, factory, x0, system, seconds=args.seconds)
         source = "mujoco"
     if plot is not None:
-        plot_trajectories(
-            {args.policy: traj}, system, plot, title=f"{system.name} ({source}) from {np.array2string(x0, precision=3)}"
-        )
+        title = f"{system.name} ({source}) from {np.array2string(x0, precision=3)}"
+        _save_figure(plot_trajectories({args.policy: traj}, system, None, title=title), plot, "trajectory plot")
     if args.json:
         print(json_text({**traj.to_dict(), "simulator": source}))
     else:
@@ -446,7 +457,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
             stop_outside_limits=not args.through_limits,
         )
         if plot is not None:
-            plot_basin({args.policy: result}, system, plot)
+            _save_figure(plot_basin({args.policy: result}, system, None), plot, "basin map")
     else:
         result = basin(
             policy,

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import platform
+import shutil
 import sys
 import time
 import traceback
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from ..io import write_text_atomic
+from ..io import UnsavedResult, write_text_atomic
 from .paper import PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUICK_SECONDS
 from .sections import (
     _mode,
@@ -235,6 +236,14 @@ def _preamble(config: Config) -> str:
     )
 
 
+def _save_copy(report: Report, source: Path, folder) -> Path:
+    """The report and whatever figures of ``source`` still exist, written into ``folder``."""
+    folder = Path(folder)
+    if source.is_dir() and folder.resolve() != source.resolve():
+        shutil.copytree(source, folder, dirs_exist_ok=True)
+    return write_text_atomic(folder / "report.md", report.text())
+
+
 def reproduce(config: Config) -> Path:
     """Run every section of ``config`` and write ``config.out / "report.md"`` (see the module docstring).
 
@@ -243,6 +252,12 @@ def reproduce(config: Config) -> Path:
     pathlib.Path
         The report. On ``KeyboardInterrupt`` the finished sections are kept, the report says so,
         and the interrupt is raised again.
+
+    Raises
+    ------
+    decomp_gym.io.UnsavedResult
+        If ``report.md`` could not be written (the run goes on regardless, and the last write is
+        retried at the end): its ``save(folder)`` writes the report and the figures that exist there.
     """
     config.out.mkdir(parents=True, exist_ok=True)
 
@@ -251,7 +266,23 @@ def reproduce(config: Config) -> Path:
             print(f"[reproduce {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
 
     report = Report(config.out / "report.md", "decomp_gym: the paper's results, regenerated", _preamble(config))
-    report.write()
+    unsaved: list[OSError] = []  # the last failed write of report.md, until one succeeds
+
+    def write(section: tuple[str, str] | None = None) -> None:
+        try:
+            report.add(*section) if section else report.write()
+        except OSError as exc:  # the run goes on; the report stays in memory
+            if not unsaved:
+                say(f"cannot write {report.path} ({exc.strerror or exc}); the report is kept in memory")
+            unsaved[:] = [exc]
+        else:
+            unsaved.clear()
+
+    def saved_or_raise() -> None:
+        if unsaved:
+            raise UnsavedResult(unsaved[0], lambda folder: _save_copy(report, config.out, folder), report)
+
+    write()
     ctx = Context(config, say)
     start = time.perf_counter()
     for title, fn in _sections(config):
@@ -260,17 +291,20 @@ def reproduce(config: Config) -> Path:
         try:
             body = fn(ctx)
         except KeyboardInterrupt:
-            report.add(title, "**Interrupted** (Ctrl-C) during this section; the sections above are complete.")
+            write((title, "**Interrupted** (Ctrl-C) during this section; the sections above are complete."))
+            saved_or_raise()
             raise
         except Exception as exc:  # noqa: BLE001 - a failing section is reported, not fatal
             say(f"section {title!r} failed: {type(exc).__name__}: {exc}")
             body = _failure(exc)
-        report.add(title, body + f"\n<sub>section time: {time.perf_counter() - t0:.1f} s</sub>\n")
+        write((title, body + f"\n<sub>section time: {time.perf_counter() - t0:.1f} s</sub>\n"))
         say(f"wrote {report.path} ({title}, {time.perf_counter() - t0:.1f} s)")
         if ctx.interrupted:
             report.preamble += "- **interrupted** (Ctrl-C): the sections below the last one were not run\n"
-            report.write()
+            write()
+            saved_or_raise()
             raise KeyboardInterrupt
     report.preamble += f"- total time: {time.perf_counter() - start:.0f} s\n"
-    report.write()
+    write()
+    saved_or_raise()
     return report.path

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..io import UnsavedResult
 from . import markdown as md
 from .paper import (
     EXHAUSTIVE_FULL,
@@ -168,17 +169,21 @@ def section_search(ctx: Context) -> str:
         )
 
     ctx.say(f"search: {total} runs of {', '.join(f'{s} {cfg.seconds[s]:g} s' for s in cfg.systems)}")
-    experiment = run_experiment(
-        cfg.systems,
-        methods,
-        cfg.runs,
-        dict(cfg.seconds),
-        seed0=cfg.seed,
-        optima=optima,
-        out=ctx.out / "experiment",
-        workers=cfg.workers,
-        on_run=on_run,
-    )
+    try:
+        experiment = run_experiment(
+            cfg.systems,
+            methods,
+            cfg.runs,
+            dict(cfg.seconds),
+            seed0=cfg.seed,
+            optima=optima,
+            out=ctx.out / "experiment",
+            workers=cfg.workers,
+            on_run=on_run,
+        )
+    except UnsavedResult as exc:  # the runs are done; the table below still shows them
+        ctx.say(f"search: {exc}")
+        experiment = exc.result
     ctx.experiment = experiment
     rows = []
     for row in experiment.rows:
