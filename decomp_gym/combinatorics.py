@@ -59,8 +59,13 @@ def structures(r: int, k: int) -> int:
 
 
 def state_assignments(n: int, r: int, k: int) -> int:
-    """Labellings of ``n`` states onto ``r`` groups in which each of the ``k`` leaves owns a state."""
-    return sum(comb(n, i) * surjections(n - i, k) * (r - k) ** i for i in range(n - k + 1))
+    """Labellings of ``n`` states onto ``r`` groups in which each of the ``k`` leaves owns a state.
+
+    The paper's sum ``sum_i C(n, i) Delta^(n-i)_k (r-k)^i`` (``i`` states on inner groups) has ``n``
+    terms; by inclusion-exclusion over the leaves left empty it equals ``sum_j (-1)^j C(k, j) (r-j)^n``,
+    ``k + 1`` terms, which keeps ``count`` fast for large ``n``.
+    """
+    return sum((-1) ** j * comb(k, j) * (r - j) ** n for j in range(k + 1))
 
 
 def partitions_count(m: int, r: int) -> int:

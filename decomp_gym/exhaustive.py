@@ -20,7 +20,6 @@ import json
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from threadpoolctl import threadpool_limits
 
 from . import combinatorics
 from ._memory import check_memory
+from ._validate import is_int
 from .estimate import Estimate, Evaluator, Shape, reference
 from .parallel import check_backend, map_blocks
 from .pareto import front_superset, pareto_front
@@ -158,7 +158,8 @@ def _tasks(n: int, m: int) -> list[tuple[int, tuple, tuple, int]]:
 
 
 LARGE_SEARCH = 10**10
-"""More trees than this and :func:`exhaustive` warns (days of work on a workstation)."""
+"""The default ``max_trees`` of :func:`exhaustive`: a larger search (days of work on a workstation, e.g.
+``N(12, 5)`` = 2.9e11 trees) is refused unless asked for with a larger ``max_trees`` or ``None``."""
 
 TREES_PER_SECOND = 50_000
 """A worker's throughput for time estimates (measured: 50-100k trees/s per core on pruned searches)."""
@@ -361,6 +362,7 @@ def exhaustive(
     address: str | None = None,
     shard: tuple[int, int] | None = None,
     resume: ExhaustiveResult | None = None,
+    max_trees: int | None = LARGE_SEARCH,
 ) -> ExhaustiveResult:
     """Search every decomposition of ``system``; return the certified best ``top`` and the Pareto set.
 
@@ -389,6 +391,10 @@ def exhaustive(
     resume : ExhaustiveResult, optional
         An earlier partial result of the same search (same system, ``top`` and ``shard``): its
         finished blocks are kept and not scored again.
+    max_trees : int or None
+        Refuse a search (this shard's share, less the resumed blocks) of more trees than this; default
+        :data:`LARGE_SEARCH` (1e10 trees, about 55 core-hours at :data:`TREES_PER_SECOND`). ``None`` runs
+        any size.
 
     Returns
     -------
@@ -421,14 +427,17 @@ def exhaustive(
             "arrays)",
             "use fewer workers, or a system with fewer states and inputs",
         )
-    if total > LARGE_SEARCH:
-        warnings.warn(
-            f"exhaustive search of {system.name} scores up to {total:.3g} trees (about "
-            f"{total / TREES_PER_SECOND / cores / 3600:.3g} hours on {cores} worker(s)); Ctrl-C keeps the best so far",
-            stacklevel=2,
-        )
+    if max_trees is not None and (not is_int(max_trees) or max_trees < 1):
+        raise ValueError(f"max_trees must be a positive integer or None, got {max_trees!r}")
     tasks = plan(system)
     wanted = list(range(len(tasks))) if shard is None else shard_indices(tasks, shard)
+    todo_trees = sum(tasks[i][3] for i in wanted if resume is None or i not in resume.blocks)
+    if max_trees is not None and todo_trees > max_trees:
+        raise ValueError(
+            f"exhaustive search of {system.name} would score {todo_trees:.3g} of its {total:.3g} trees, more than "
+            f"max_trees={max_trees:.3g} (about {todo_trees / TREES_PER_SECOND / cores / 3600:.3g} hours on {cores} "
+            "worker(s)); pass max_trees=None (or a larger number) to run it, or split it with shard=(i, k)"
+        )
     shard = None if shard is None else _check_shard(shard)
     ident = fingerprint(system)
     blocks: dict[int, Block] = {}

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from .common import (
     read_tree,
     save_or_fallback,
 )
-from .synthesis import add_dp_arguments, solve_options
+from .synthesis import _confirm_dp, add_dp_arguments, solve_options
 
 __all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
 
@@ -118,6 +119,9 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
                 raise ValueError(f"{path}:{number}: {exc}") from None
     if not trees:
         raise ValueError(f"{path} holds no decomposition")
+    options = solve_options(args, system)
+    if args.engine == "local":
+        _confirm_dp(args, system, trees, options, workers=min(len(trees), args.workers or os.cpu_count() or 1))
     written: set[int] = set()  # the policies saved in out as they finished
     unsaved: list[OSError] = []
 
@@ -143,7 +147,7 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         address=args.address,
         workers=args.workers,
         on_policy=save,
-        **solve_options(args, system),
+        **options,
     )
 
     def summary_in(folder: Path) -> dict:

@@ -178,6 +178,39 @@ def add_backend_arguments(p: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+LONG_WORK_SECONDS = 600.0
+"""Work a command projects beyond this many seconds (10 minutes) needs ``--yes``; without it the command
+refuses with one line naming the projection."""
+
+
+def add_yes_argument(p: argparse.ArgumentParser, what: str) -> None:
+    """``--yes``: run ``what`` even when it is projected to take longer than :data:`LONG_WORK_SECONDS`."""
+    p.add_argument(
+        "--yes",
+        action="store_true",
+        help=f"run {what} even when it is projected to take more than {LONG_WORK_SECONDS / 60:.0f} minutes",
+    )
+
+
+def duration(seconds: float) -> str:
+    """``seconds`` in words: ``40 s``, ``12 min``, ``3.2 h``, ``5.1 days``, ``2.3e+04 years``."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    if seconds < 365 * 86400:
+        return f"{seconds / 86400:.1f} days"
+    return f"{seconds / (365.25 * 86400):.2g} years"
+
+
+def confirm_long(seconds: float, what: str, yes: bool, hint: str = "") -> None:
+    """Refuse ``what`` (one line, exit 2) when projected beyond :data:`LONG_WORK_SECONDS`, unless ``yes``."""
+    if seconds > LONG_WORK_SECONDS and not yes:
+        raise CliError(f"{what}: projected {duration(seconds)}; pass --yes to run it{hint}")
+
+
 def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
     """Check an output path before any work starts; returns it as a :class:`~pathlib.Path`.
 
@@ -297,6 +330,11 @@ class _Signalled:
     signum: int | None = None
 
 
+def _in_numba(frame) -> bool:
+    """Whether ``frame`` is numba's own Python code, run inside a compiled call (e.g. its unpickling of globals)."""
+    return frame is not None and f"{os.sep}numba{os.sep}" in frame.f_code.co_filename
+
+
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[_Signalled]:
     """Within the block, SIGTERM raises ``KeyboardInterrupt`` as Ctrl-C does, so long commands save and stop.
@@ -305,6 +343,10 @@ def sigterm_as_interrupt() -> Iterator[_Signalled]:
     them on SIGTERM too. The yielded object's ``signum`` tells which signal came (the CLI then exits
     with 143 = 128 + SIGTERM instead of 130). Off the main thread (where Python cannot set handlers),
     nothing changes.
+
+    A signal that lands in numba's own Python code, which a compiled function calls back into, is
+    delivered again 20 ms later: raised there, the ``KeyboardInterrupt`` would come out of the compiled
+    call as a ``SystemError`` ("returned a result with an exception set") and skip every save.
     """
     seen = _Signalled()
     if threading.current_thread() is not threading.main_thread():
@@ -312,14 +354,20 @@ def sigterm_as_interrupt() -> Iterator[_Signalled]:
         return
 
     def handler(signum, frame):
-        seen.signum = signum
+        if _in_numba(frame):
+            threading.Timer(0.02, os.kill, (os.getpid(), signum)).start()
+            return
+        if signum == signal.SIGTERM:
+            seen.signum = signum
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    wanted = [signal.SIGTERM] + [signal.SIGINT] * (signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+    previous = {sig: signal.signal(sig, handler) for sig in wanted}  # an ignored SIGINT (nohup, &) stays ignored
     try:
         yield seen
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def _finite(value):

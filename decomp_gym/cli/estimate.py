@@ -13,6 +13,9 @@ from .. import combinatorics
 from .common import (
     CliError,
     add_backend_arguments,
+    add_yes_argument,
+    confirm_long,
+    duration,
     json_text,
     load_system,
     output_path,
@@ -25,16 +28,25 @@ from .common import (
 __all__ = ["add_estimate_parsers"]
 
 
+def count_seconds(n: int, m: int) -> float:
+    """Projected seconds of ``count n m``: the ``m**3 / 6`` big-integer powers of the sum (each about
+    ``(n + m) log2 m`` bits long) and the decimal conversion of its ``n log10 m`` digits, quadratic in
+    Python before 3.12 (fitted on this project's machine: 3 s for 300,000 digits, 30 s for ``count 10 300``)."""
+    bits = (n + m) * math.log2(max(m, 2))
+    digits = n * math.log10(max(m, 2))
+    return 2e-7 * m**3 / 6 * max(1.0, bits / 64) + 3e-11 * digits**2
+
+
 def _cmd_count(args: argparse.Namespace) -> int:
-    # N(n, m) grows like m**n; refuse before minutes of big-integer arithmetic for a number Python will not print.
-    digits = args.n * math.log10(max(args.m, 2)) if args.n > 0 else 0
-    limit = sys.get_int_max_str_digits() if hasattr(sys, "get_int_max_str_digits") else 4300
-    if limit and digits > limit:
-        raise CliError(
-            f"N({args.n}, {args.m}) has about {digits:,.0f} digits; count prints at most {limit:,} (Python's "
-            "int_max_str_digits)"
-        )
-    print(combinatorics.count(args.n, args.m))
+    digits = max(args.n, 0) * math.log10(max(args.m, 2))
+    confirm_long(count_seconds(args.n, args.m), f"N({args.n}, {args.m}) has about {digits:,.0f} digits", args.yes)
+    value = combinatorics.count(args.n, args.m)
+    limit = sys.get_int_max_str_digits()
+    sys.set_int_max_str_digits(0)  # Python prints at most 4,300 digits unless told
+    try:
+        print(value)
+    finally:
+        sys.set_int_max_str_digits(limit)
     return 0
 
 
@@ -123,10 +135,19 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
     total = sum(tasks[i][3] for i in wanted)
     existed = out is not None and out.is_file()
     resume = ex.load(out, system) if args.resume and existed else None
-    if total > LONG_RUN_TREES and not args.quiet:
-        cores = args.workers or os.cpu_count() or 1
+    todo = sum(tasks[i][3] for i in wanted if resume is None or i not in resume.blocks)
+    cores = args.workers or os.cpu_count() or 1
+    projected = todo / ex.TREES_PER_SECOND / cores
+    if args.engine == "local":  # a cluster's size is not known here
+        confirm_long(
+            projected,
+            f"exhaustive search of {system.name}: {todo:,} trees on {cores} core(s)",
+            args.yes,
+            " (or split it with --shard i/k, or run it on a cluster with --backend ray)",
+        )
+    if todo > LONG_RUN_TREES and not args.quiet:
         print(
-            f"decomp-gym: {total:,} trees, about {total / ex.TREES_PER_SECOND / cores / 60:.0f} min on {cores} core(s); "
+            f"decomp-gym: {todo:,} trees, about {duration(projected)} on {cores} core(s); "
             "Ctrl-C or SIGTERM keeps the best so far",
             file=sys.stderr,
         )
@@ -141,6 +162,7 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
             address=args.address,
             shard=args.shard,
             resume=resume,
+            max_trees=None,  # the size was confirmed above
         )
     if out is not None:
         save_or_fallback(
@@ -178,6 +200,7 @@ def add_estimate_parsers(sub) -> None:
     )
     p.add_argument("n", type=int, help="number of states")
     p.add_argument("m", type=int, help="number of inputs")
+    add_yes_argument(p, "the count")
     p.set_defaults(handler=_cmd_count)
 
     p = sub.add_parser(
@@ -216,4 +239,5 @@ def add_estimate_parsers(sub) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_yes_argument(p, "a search")
     p.set_defaults(handler=_cmd_exhaustive)

@@ -15,9 +15,10 @@ User errors raise ``ValueError`` (one line and exit status 2 through ``cli.main`
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
-from .common import output_path, unsaved_to_fallback
+from .common import add_yes_argument, confirm_long, output_path, unsaved_to_fallback
 from .common import positive_float as _positive_float
 from .common import positive_int as _positive_int
 from .common import seed as _seed
@@ -40,6 +41,7 @@ def add_reproduce_parser(sub) -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=_seed, default=0, help="first seed of every random choice (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    add_yes_argument(p, "the full run (not --quick)")
     g = p.add_argument_group("partial runs (smaller reports, e.g. for tests)")
     g.add_argument(
         "--systems",
@@ -87,6 +89,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         exhaustive=not args.skip_exhaustive,
         progress=not args.quiet,
     )
+    if not config.quick:  # --quick is minutes by design
+        workers = config.workers or os.cpu_count() or 1
+        runs = sum(config.seconds.values()) * config.runs * len(config.search_methods())
+        what = f"the full reproduce's searches alone, on {workers} core(s)"
+        confirm_long(runs / workers, what, args.yes, " (or --quick)")
     try:
         path = unsaved_to_fallback(out, "report", reproduce, config)
     except KeyboardInterrupt:

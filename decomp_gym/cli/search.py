@@ -22,9 +22,19 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
-from .common import add_backend_arguments, json_text, load_system, output_path, save_or_fallback, unsaved_to_fallback
+from .common import (
+    add_backend_arguments,
+    add_yes_argument,
+    confirm_long,
+    json_text,
+    load_system,
+    output_path,
+    save_or_fallback,
+    unsaved_to_fallback,
+)
 from .common import option as _option
 from .common import options as _options
 from .common import positive_float as _positive_float
@@ -186,6 +196,7 @@ def add_experiment_parser(sub) -> argparse.ArgumentParser:
         help="a method setting, e.g. -o ga.population=100 (repeatable)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_yes_argument(p, "the runs")
     p.set_defaults(handler=cmd_experiment)
     return p
 
@@ -214,6 +225,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     for method, name, value in args.option or []:
         options.setdefault(method, {})[name] = value
     total = len(args.systems) * len(methods) * args.runs
+    if args.engine == "local" and seconds is not None:  # an evaluation budget alone has no time to project
+        per_run = list(seconds.values()) if isinstance(seconds, dict) else seconds * (len(args.systems) // len(seconds))
+        workers = min(total, args.workers or os.cpu_count() or 1)
+        projected = sum(per_run[: len(args.systems)]) * len(methods) * args.runs / workers
+        confirm_long(projected, f"the experiment's {total} runs on {workers} core(s)", args.yes, " (or lower --scale)")
     with progress_bar(
         total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False
     ) as bar:

@@ -15,7 +15,9 @@ import time
 import numpy as np
 
 from .common import (
+    add_yes_argument,
     byte_size,
+    confirm_long,
     json_text,
     load_system,
     output_path,
@@ -25,7 +27,15 @@ from .common import (
     save_or_fallback,
 )
 
-__all__ = ["add_basin_parser", "add_rollout_parser", "add_solve_parser", "cmd_basin", "cmd_rollout", "cmd_solve"]
+__all__ = [
+    "add_basin_parser",
+    "add_rollout_parser",
+    "add_solve_parser",
+    "cmd_basin",
+    "cmd_rollout",
+    "cmd_solve",
+    "projected_dp_seconds",
+]
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
 
@@ -130,6 +140,7 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
         help="semi-Lagrangian: deterministic search or random draws (default: coordinate)",
     )
     p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+    add_yes_argument(p, "a DP")
 
 
 def solve_options(args, system) -> dict:
@@ -164,6 +175,61 @@ def solve_options(args, system) -> dict:
     if args.device is not None and args.backend != "torch":
         raise ValueError(f"--device {args.device} needs --backend torch (the numpy backend runs on the CPU)")
     return options
+
+
+SL_SECONDS_PER_POINT_STATE = 5e-5
+"""CPU seconds per grid point and node state of a semi-Lagrangian node, for :func:`projected_dp_seconds`: fitted
+to ``solve cartpole joint`` on 9, 13 and 17 points per state (1.8, 5.4 and 18 s of CPU on this project's
+2-core machine); issue 13's quadcopter 8-state node on 5^8 points took 354 s wall at load 11-14, 2.2x the
+model. A coarse model, used as a budget."""
+
+
+def projected_dp_seconds(system, tree, options: dict) -> float:
+    """Projected seconds of ``solve(system, tree, **options)`` on one core.
+
+    The semi-Lagrangian solver: ``1 s + SL_SECONDS_PER_POINT_STATE * G_v * |X^_v|`` per node (``G_v`` its grid
+    points after ``max_node_points``); the paper scheme: :func:`decomp_gym.estimate.dp_seconds` at the settings
+    given.
+    """
+    import dataclasses
+
+    from ..synthesis import Settings
+
+    settings = Settings.for_system(system, **options)
+    if settings.method == "paper":
+        from ..estimate import dp_seconds
+
+        sized = dataclasses.replace(
+            system,
+            num_points=np.array(settings.num_points),
+            num_action_samples=np.array(settings.num_action_samples),
+            max_iter=settings.max_iter,
+            max_policy_iter=settings.max_policy_iter,
+        )
+        return dp_seconds(sized, tree)
+    return sum(
+        1.0
+        + SL_SECONDS_PER_POINT_STATE
+        * float(np.prod(settings.node_points(node.subtree_states), dtype=float))
+        * len(node.subtree_states)
+        for node in tree.nodes
+    )
+
+
+def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
+    """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
+    from ..synthesis import Settings
+    from ..synthesis.semi_lagrangian import check_memory
+
+    settings = Settings.for_system(system, **options)
+    if settings.method == "semi_lagrangian":  # what cannot fit is refused first, whatever --yes says
+        for tree in trees:
+            check_memory(system, tree.solve_order, settings)
+    if settings.backend == "torch":
+        return  # an accelerator's speed is not modelled
+    seconds = sum(projected_dp_seconds(system, tree, options) for tree in trees) / max(1, workers)
+    what = f"the DP of {len(trees)} trees" if len(trees) > 1 else "the DP"
+    confirm_long(seconds, f"{what} on {system.name}", args.yes, " (or coarsen it: --num-points, --max-node-points)")
 
 
 def _state_of(node) -> str:
@@ -222,6 +288,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     tree = read_tree(system, args.tree, allow_joint=True)
     options = solve_options(args, system)
+    _confirm_dp(args, system, [tree], options, workers=args.workers)
     bar = _Bar(tree, system, enabled=not args.quiet)
     start = time.perf_counter()
     try:
