@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from .common import (
     read_tree_lines,
     save_or_fallback,
 )
-from .synthesis import add_dp_arguments, solve_options
+from .synthesis import _confirm_dp, add_dp_arguments, solve_options
 
 __all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
 
@@ -109,13 +110,25 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
     trees = read_tree_lines(system, path, "trees file")
     if not trees:
         raise ValueError(f"{path} holds no decomposition")
-    out.mkdir(parents=True, exist_ok=True)
-    files = {}
+    options = solve_options(args, system)
+    if args.engine == "local":
+        _confirm_dp(args, system, trees, options, workers=min(len(trees), args.workers or os.cpu_count() or 1))
+    written: set[int] = set()  # the policies saved in out as they finished
+    unsaved: list[OSError] = []
+
+    def name(index: int) -> str:
+        return f"tree_{index + 1:03d}.npz"
 
     def save(index: int, policy) -> None:
-        files[index] = out / f"tree_{index + 1:03d}.npz"
-        policy.save(files[index])
-        print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {files[index]}", file=sys.stderr)
+        try:
+            policy.save(out / name(index))
+        except OSError as exc:  # kept in memory; written with the summary, or to the fallback folder
+            if not unsaved:
+                print(f"decomp-gym: warning: cannot write {out / name(index)} ({exc.strerror or exc})", file=sys.stderr)
+            unsaved.append(exc)
+            return
+        written.add(index)
+        print(f"  {index + 1}/{len(trees)} {policy.seconds:.2f} s -> {out / name(index)}", file=sys.stderr)
 
     policies = solve_batch(
         system,
@@ -125,28 +138,41 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         address=args.address,
         workers=args.workers,
         on_policy=save,
-        **solve_options(args, system),
+        **options,
     )
-    rows = [
-        {
-            "index": i + 1,
-            "tree": tree.notation(system),
-            "policy": str(files[i]),
-            "seconds": policy.seconds,
-            "parameters": policy.num_parameters,
+
+    def summary_in(folder: Path) -> dict:
+        rows = [
+            {
+                "index": i + 1,
+                "tree": tree.notation(system),
+                "policy": str(folder / name(i)),
+                "seconds": policy.seconds,
+                "parameters": policy.num_parameters,
+            }
+            for i, (tree, policy) in enumerate(zip(trees, policies))
+            if policy is not None
+        ]
+        return {
+            "system": system.name,
+            "seed": args.seed,
+            "backend": args.engine,
+            "trees": len(trees),
+            "solved": len(rows),
+            "policies": rows,
         }
-        for i, (tree, policy) in enumerate(zip(trees, policies))
-        if policy is not None
-    ]
-    summary = {
-        "system": system.name,
-        "seed": args.seed,
-        "backend": args.engine,
-        "trees": len(trees),
-        "solved": len(rows),
-        "policies": rows,
-    }
-    write_json_atomic(out / "summary.json", summary)
+
+    def write_all(folder: Path) -> None:  # what is not in folder yet, then the summary
+        folder.mkdir(parents=True, exist_ok=True)
+        for i, policy in enumerate(policies):
+            if policy is not None and not (folder == out and i in written):
+                policy.save(folder / name(i))
+        write_json_atomic(folder / "summary.json", summary_in(folder))
+
+    existed = (out / "summary.json").is_file()
+    folder = save_or_fallback(out, write_all, "policies", replaced=existed and out / "summary.json")
+    summary = summary_in(folder)
+    rows = summary["policies"]
     if args.json:
         print(json_text(summary))
     else:

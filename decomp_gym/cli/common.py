@@ -19,6 +19,12 @@ from contextlib import contextmanager
 from pathlib import Path
 
 __all__ = [
+    "LONG_WORK_SECONDS",
+    "add_yes_argument",
+    "confirm_long",
+    "duration",
+    "fallback_save",
+    "unsaved_to_fallback",
     "CliError",
     "add_run_arguments",
     "load_system",
@@ -272,6 +278,39 @@ def add_backend_arguments(p: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+LONG_WORK_SECONDS = 600.0
+"""Work a command projects beyond this many seconds (10 minutes) needs ``--yes``; without it the command
+refuses with one line naming the projection."""
+
+
+def add_yes_argument(p: argparse.ArgumentParser, what: str) -> None:
+    """``--yes``: run ``what`` even when it is projected to take longer than :data:`LONG_WORK_SECONDS`."""
+    p.add_argument(
+        "--yes",
+        action="store_true",
+        help=f"run {what} even when it is projected to take more than {LONG_WORK_SECONDS / 60:.0f} minutes",
+    )
+
+
+def duration(seconds: float) -> str:
+    """``seconds`` in words: ``40 s``, ``12 min``, ``3.2 h``, ``5.1 days``, ``2.3e+04 years``."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    if seconds < 365 * 86400:
+        return f"{seconds / 86400:.1f} days"
+    return f"{seconds / (365.25 * 86400):.2g} years"
+
+
+def confirm_long(seconds: float, what: str, yes: bool, hint: str = "") -> None:
+    """Refuse ``what`` (one line, exit 2) when projected beyond :data:`LONG_WORK_SECONDS`, unless ``yes``."""
+    if seconds > LONG_WORK_SECONDS and not yes:
+        raise CliError(f"{what}: projected {duration(seconds)}; pass --yes to run it{hint}")
+
+
 def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
     """Check an output path before any work starts; returns it as a :class:`~pathlib.Path`.
 
@@ -321,28 +360,46 @@ def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
 
 
 def save_or_fallback(
-    path: str | os.PathLike, write: Callable[[Path], object], what: str, *, replaced: bool | None = None
+    path: str | os.PathLike,
+    write: Callable[[Path], object],
+    what: str,
+    *,
+    replaced: bool | str | os.PathLike | None = None,
 ) -> Path:
-    """``write(path)``; if that fails with ``OSError``, write to a fallback file and raise a one-line :class:`CliError`.
+    """``write(path)``; if that fails with ``OSError``, write to a fallback and raise a one-line :class:`CliError`.
 
-    After a successful write over an existing file (``replaced``; by default: whether ``path`` is a file
-    now), ``decomp-gym: replaced PATH`` goes to stderr.
+    After a successful write over an existing result, ``decomp-gym: replaced FILE`` goes to stderr.
+    ``replaced`` says whether it did (by default: whether ``path`` is a file before the write), or names
+    the file that was replaced (a folder's main file, e.g. ``DIR/experiment.json``).
 
-    The fallback is ``decomp-gym-<what>-<pid><suffix>`` in the current folder, or in the system's
-    temporary folder when the current one is not writable; the message names it, so that a long
-    computation is not lost to a full disk or a folder removed during the run.
+    The fallback is ``decomp-gym-<what>-<pid><suffix>`` (a file or a folder, as ``write`` makes) in the
+    current folder, or in the system's temporary folder when the current one is not writable; the message
+    names it, so that a long computation is not lost to a full disk or a folder removed during the run.
     """
     path = Path(path)
-    replaced = path.is_file() if replaced is None else replaced
+    if replaced is None:
+        replaced = path.is_file()
     try:
         write(path)
     except OSError as exc:
-        reason = f"{exc.strerror or exc}"
-    else:
-        if replaced:
-            print(f"decomp-gym: replaced {path}", file=sys.stderr)
-        return path
-    name = f"decomp-gym-{what}-{os.getpid()}{''.join(path.suffixes[-1:]) or ''}"
+        fallback_save(path, write, what, exc)
+    if replaced:
+        shown = path if isinstance(replaced, bool) else replaced
+        print(f"decomp-gym: replaced {shown}", file=sys.stderr)
+    return path
+
+
+def fallback_save(path: str | os.PathLike, write: Callable[[Path], object], what: str, error: OSError):
+    """After ``error`` stopped the write of ``path``: ``write`` to a fallback path, then raise :class:`CliError`.
+
+    Always raises; the message names the fallback (see :func:`save_or_fallback`), or says that none could
+    be written either. An :class:`~decomp_gym.io.UnsavedResult` is unwrapped to the failure it carries.
+    """
+    path = Path(path)
+    error = getattr(error, "error", error)
+    reason = f"{error.strerror or error}"
+    slug = re.sub(r"[^A-Za-z0-9_.]+", "-", what).strip("-")
+    name = f"decomp-gym-{slug}-{os.getpid()}{''.join(path.suffixes[-1:])}"
     for folder in (Path.cwd(), Path(tempfile.gettempdir())):
         fallback = folder / name
         try:
@@ -356,10 +413,26 @@ def save_or_fallback(
     )
 
 
+def unsaved_to_fallback(path: str | os.PathLike, what: str, run: Callable, *args, **kwargs):
+    """``run(*args, **kwargs)``, whose result files go to ``path``; if it raises :class:`~decomp_gym.io.UnsavedResult`
+    (the work is done but its files could not be written), the result goes to a fallback (:func:`fallback_save`)."""
+    from ..io import UnsavedResult
+
+    try:
+        return run(*args, **kwargs)
+    except UnsavedResult as exc:
+        fallback_save(path, exc.save, what, exc)
+
+
 class _Signalled:
     """Which signal stopped the command (``signum`` is None while none did)."""
 
     signum: int | None = None
+
+
+def _in_numba(frame) -> bool:
+    """Whether ``frame`` is numba's own Python code, run inside a compiled call (e.g. its unpickling of globals)."""
+    return frame is not None and f"{os.sep}numba{os.sep}" in frame.f_code.co_filename
 
 
 @contextmanager
@@ -370,6 +443,10 @@ def sigterm_as_interrupt() -> Iterator[_Signalled]:
     them on SIGTERM too. The yielded object's ``signum`` tells which signal came (the CLI then exits
     with 143 = 128 + SIGTERM instead of 130). Off the main thread (where Python cannot set handlers),
     nothing changes.
+
+    A signal that lands in numba's own Python code, which a compiled function calls back into, is
+    delivered again 20 ms later: raised there, the ``KeyboardInterrupt`` would come out of the compiled
+    call as a ``SystemError`` ("returned a result with an exception set") and skip every save.
     """
     seen = _Signalled()
     if threading.current_thread() is not threading.main_thread():
@@ -377,14 +454,20 @@ def sigterm_as_interrupt() -> Iterator[_Signalled]:
         return
 
     def handler(signum, frame):
-        seen.signum = signum
+        if _in_numba(frame):
+            threading.Timer(0.02, os.kill, (os.getpid(), signum)).start()
+            return
+        if signum == signal.SIGTERM:
+            seen.signum = signum
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    wanted = [signal.SIGTERM] + [signal.SIGINT] * (signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+    previous = {sig: signal.signal(sig, handler) for sig in wanted}  # an ignored SIGINT (nohup, &) stays ignored
     try:
         yield seen
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def number_text(value) -> str:

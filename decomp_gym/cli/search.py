@@ -21,16 +21,20 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .common import (
     add_backend_arguments,
     add_run_arguments,
+    add_yes_argument,
+    confirm_long,
     json_text,
     load_system,
     output_path,
     save_or_fallback,
     tree_table,
+    unsaved_to_fallback,
 )
 from .common import option as _option
 from .common import options as _options
@@ -178,6 +182,7 @@ def add_experiment_parser(sub) -> argparse.ArgumentParser:
         help="a method setting, e.g. -o ga.population=100 (repeatable)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_yes_argument(p, "the runs")
     p.set_defaults(handler=cmd_experiment)
     return p
 
@@ -196,7 +201,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from ..progress import progress_bar
 
-    output_path(args.out, "dir")
+    out = output_path(args.out, "dir")
+    existed = (out / "experiment.json").is_file()
     methods = args.methods if args.methods is not None else ["ga", "mcts", "random", "nsga2"]
     seconds = args.seconds
     if seconds is None and args.evals is None:
@@ -205,10 +211,18 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     for method, name, value in args.option or []:
         options.setdefault(method, {})[name] = value
     total = len(args.systems) * len(methods) * args.runs
+    if args.engine == "local" and seconds is not None:  # an evaluation budget alone has no time to project
+        per_run = list(seconds.values()) if isinstance(seconds, dict) else seconds * (len(args.systems) // len(seconds))
+        workers = min(total, args.workers or os.cpu_count() or 1)
+        projected = sum(per_run[: len(args.systems)]) * len(methods) * args.runs / workers
+        confirm_long(projected, f"the experiment's {total} runs on {workers} core(s)", args.yes, " (or lower --scale)")
     with progress_bar(
         total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False
     ) as bar:
-        experiment = run_experiment(
+        experiment = unsaved_to_fallback(
+            out,
+            "experiment",
+            run_experiment,
             args.systems,
             methods,
             args.runs,
@@ -223,6 +237,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             backend=args.engine,
             address=args.address,
         )
+    if existed:
+        print(f"decomp-gym: replaced {out / 'experiment.json'}", file=sys.stderr)
     print(experiment.markdown(), end="")
     print(f"wrote {args.out}/experiment.json, table.md, curves.png", file=sys.stderr)
     if experiment.interrupted:
