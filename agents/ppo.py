@@ -78,6 +78,10 @@ class PpoSettings:
         Hidden layers of the policy and value networks.
     threads : int
         torch threads (``torch.set_num_threads``).
+    n_envs : int
+        Envs stepped side by side (SB3's ``DummyVecEnv``, one process, one shared Evaluator and fitness
+        cache); a rollout holds ``n_steps * n_envs`` steps and the policy's forward pass is batched over
+        the envs, which amortises its fixed per-call cost.
     action : {"flat", "factored"}
         The env's action option: one index per split, or a split in masked sub-steps.
     observation : {"keys", "table"}
@@ -94,11 +98,12 @@ class PpoSettings:
     gamma: float = 1.0
     net_arch: tuple[int, ...] = (128, 128)
     threads: int = 1
+    n_envs: int = 1
     action: str = "flat"
     observation: str = "keys"
 
     def __post_init__(self) -> None:
-        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads"):
+        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs"):
             value = getattr(self, name)
             check_int(f"PpoSettings.{name}", value, minimum=1)
         for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma"):
@@ -310,8 +315,13 @@ def train_ppo(
     evaluator = as_evaluator(target)
     system = evaluator.system
     tracker = _Tracker(evaluator, budget, evaluator.unique)
-    env = _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
-    env.tracker = tracker
+    envs = [
+        _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
+        for _ in range(cfg.n_envs)
+    ]
+    for one in envs:
+        one.tracker = tracker
+    env = envs[0]
     total = cfg.timesteps
 
     class _Callback(BaseCallback):
@@ -330,13 +340,14 @@ def train_ppo(
                 )
             return not tracker.spent()
 
-    model = _new_model(MaskablePPO, cfg, env, seed=int(seed))
+    model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
     interrupted = False
     try:
         model.learn(total_timesteps=total, callback=_Callback())
     except KeyboardInterrupt:
         interrupted = True
-    env.tracker = None
+    for one in envs:
+        one.tracker = None
     seconds = time.perf_counter() - tracker.start_time
     tree, estimate, _ = policy_tree(model, env)
     policy = None if estimate is None else ScoredTree.of(tree, estimate, system)
@@ -394,7 +405,15 @@ def train_ppo(
     return result
 
 
-def _new_model(MaskablePPO, cfg: PpoSettings, env, seed: int | None = None):
+def _vectorised(envs: list[DecompositionEnv]):
+    """SB3's ``DummyVecEnv`` over ``envs`` (each in a ``Monitor``, as SB3 wraps a single env)."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return DummyVecEnv([lambda e=e: Monitor(e) for e in envs])
+
+
+def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = None):
     """A fresh MaskablePPO for ``env`` with ``cfg``'s hyper-parameters and network (training and loading alike)."""
     return MaskablePPO(
         "MultiInputPolicy",
@@ -406,7 +425,7 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, seed: int | None = None):
         gamma=cfg.gamma,
         gae_lambda=cfg.gae_lambda,
         ent_coef=cfg.ent_coef,
-        policy_kwargs=_policy_kwargs(cfg, env.system.m),
+        policy_kwargs=_policy_kwargs(cfg, m),
         seed=seed,
         device="cpu",
         verbose=0,
@@ -585,7 +604,7 @@ def load_ppo(
     )
     if manifest.get("system") != env.system.name:
         raise ValueError(f"{path} was trained on system {manifest.get('system')!r}, not {env.system.name!r}")
-    model = _new_model(MaskablePPO, cfg, env)
+    model = _new_model(MaskablePPO, cfg, env, env.system.m)
     try:
         model.policy.load_state_dict(state)
     except RuntimeError as exc:

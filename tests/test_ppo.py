@@ -194,3 +194,20 @@ def test_load_with_a_forged_manifest_still_runs_no_pickled_code(trained, tmp_pat
     with pytest.raises(ValueError, match="weights_only"):
         load_ppo(crafted, system)
     assert not marker.exists()
+
+
+def test_vectorised_envs_share_the_tracker_and_every_return_is_a_final_trees_score():
+    from decomp_gym.combinatorics import enumerate_all
+    from decomp_gym.splitting import score
+
+    system = get_system("cartpole")
+    evaluator = Evaluator(system)
+    result = train_ppo(evaluator, seed=2, timesteps=512, n_envs=4, n_steps=32, batch_size=64, n_epochs=1)
+    assert result.env_steps == 512 and result.search.settings["n_envs"] == 4
+    # One split per cart-pole episode: 512 episodes over the four envs, each returning score(F) of its tree.
+    assert len(result.episode_returns) == 512 and result.episode_ends[-1] == 512
+    scores = {score(e.fitness) for e in Evaluator(system).evaluate(list(enumerate_all(4, 2)))}
+    assert all(min(abs(r - s) for s in scores) < 1e-12 for r in result.episode_returns)
+    assert result.unique == evaluator.unique <= count(4, 2)
+    with pytest.raises(ValueError, match="n_envs"):
+        PpoSettings(n_envs=0)
