@@ -82,6 +82,11 @@ class PpoSettings:
         Envs stepped side by side (SB3's ``DummyVecEnv``, one process, one shared Evaluator and fitness
         cache); a rollout holds ``n_steps * n_envs`` steps and the policy's forward pass is batched over
         the envs, which amortises its fixed per-call cost.
+    elite : float or None
+        ``None``: plain PPO (advantages from GAE, normalised). A fraction in (0, 1]: the risk-seeking
+        policy gradient of :mod:`decomp_gym.agents.risk_seeking`, which learns only from the episodes
+        whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
+        the mean one).
     action : {"flat", "factored"}
         The env's action option: one index per split, or a split in masked sub-steps.
     observation : {"keys", "table"}
@@ -99,6 +104,7 @@ class PpoSettings:
     net_arch: tuple[int, ...] = (128, 128)
     threads: int = 1
     n_envs: int = 1
+    elite: float | None = None
     action: str = "flat"
     observation: str = "keys"
 
@@ -113,6 +119,9 @@ class PpoSettings:
             raise ValueError(
                 f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}"
             )
+        if self.elite is not None:
+            rule = "None or a fraction in (0, 1]"
+            check_number("PpoSettings.elite", self.elite, minimum=0, maximum=1, open_minimum=True, rule=rule)
         arch = tuple(self.net_arch)
         if not arch or any(not is_int(w) or w < 1 for w in arch):
             raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
@@ -415,9 +424,19 @@ def _vectorised(envs: list[DecompositionEnv]):
 
 def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = None):
     """A fresh MaskablePPO for ``env`` with ``cfg``'s hyper-parameters and network (training and loading alike)."""
-    return MaskablePPO(
-        "MultiInputPolicy",
-        env,
+    if cfg.elite is not None:
+        from .risk_seeking import risk_seeking_class
+
+        model = risk_seeking_class(MaskablePPO)(
+            "MultiInputPolicy", env, normalize_advantage=False, **_model_kwargs(cfg, m, seed)
+        )
+        model.elite = cfg.elite
+        return model
+    return MaskablePPO("MultiInputPolicy", env, **_model_kwargs(cfg, m, seed))
+
+
+def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None) -> dict:
+    return dict(
         learning_rate=cfg.learning_rate,
         n_steps=cfg.n_steps,
         batch_size=cfg.batch_size,

@@ -1,0 +1,95 @@
+"""Risk-seeking policy gradient for PPO: learn only from the best episodes of each rollout.
+
+A search for the best tree is judged by the best tree it finds, not by the mean return of its
+episodes; plain PPO maximises the mean and settles on a policy whose typical tree is good. The
+risk-seeking policy gradient (Petersen et al., "Deep symbolic regression", ICLR 2021) maximises the
+mean of the top ``fraction`` of returns instead: in each rollout only the complete episodes whose
+return ``G`` is at least the ``1 - fraction`` quantile ``q`` of the rollout's returns are pushed up,
+each of their steps with advantage ``G - q``; every other step gets advantage 0 (it still counts
+for the entropy bonus and the value loss). The env and its potential-based return are unchanged:
+``G`` is ``score(F)`` of the episode's final tree.
+
+:func:`elite_advantages` computes these advantages from SB3's rollout-buffer arrays (pure numpy);
+:func:`risk_seeking_class` makes the MaskablePPO subclass that uses them (``PpoSettings.elite``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["elite_advantages", "episode_returns", "risk_seeking_class"]
+
+
+def episode_returns(rewards: np.ndarray, episode_starts: np.ndarray, last_dones: np.ndarray) -> list[tuple]:
+    """The complete episodes of a rollout: ``(env, first step, end step, return)`` each.
+
+    Parameters
+    ----------
+    rewards, episode_starts : ndarray, shape (steps, envs)
+        SB3's rollout-buffer arrays (``episode_starts[t, e]`` is 1 when step ``t`` of env ``e`` begins
+        an episode).
+    last_dones : ndarray, shape (envs,)
+        Whether the rollout's last step of each env ended its episode.
+
+    An episode is complete when the rollout holds its first and its last step; the one running into
+    the rollout from before and the one still running at its end are left out.
+    """
+    rewards, starts = np.asarray(rewards, dtype=float), np.asarray(episode_starts, dtype=bool)
+    steps, envs = rewards.shape
+    out = []
+    for env in range(envs):
+        begins = [int(t) for t in np.flatnonzero(starts[:, env])]
+        for k, first in enumerate(begins):
+            end = begins[k + 1] if k + 1 < len(begins) else steps
+            if end == steps and not bool(last_dones[env]):
+                continue
+            out.append((env, first, end, float(rewards[first:end, env].sum())))
+    return out
+
+
+def elite_advantages(
+    rewards: np.ndarray, episode_starts: np.ndarray, last_dones: np.ndarray, fraction: float
+) -> np.ndarray:
+    """Risk-seeking advantages: ``(G - q) / std(G)`` on every step of an episode with ``G >= q``, else 0.
+
+    ``q`` is the ``1 - fraction`` quantile of the returns ``G`` of the rollout's complete episodes
+    (:func:`episode_returns`) and ``std(G)`` their spread (1 when they are all equal), so the scale does
+    not depend on the system's range of ``F``.
+
+    Returns
+    -------
+    ndarray, shape (steps, envs), float32
+        All zero when the rollout holds no complete episode.
+    """
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
+    episodes = episode_returns(rewards, episode_starts, last_dones)
+    out = np.zeros(np.shape(rewards), dtype=np.float32)
+    if not episodes:
+        return out
+    returns = np.array([g for *_, g in episodes])
+    q = float(np.quantile(returns, 1 - fraction))
+    spread = float(returns.std()) or 1.0
+    for env, first, end, g in episodes:
+        if g >= q:
+            out[first:end, env] = (g - q) / spread
+    return out
+
+
+def risk_seeking_class(MaskablePPO):
+    """A subclass of ``MaskablePPO`` whose update uses :func:`elite_advantages` with ``elite`` (a fraction).
+
+    Built on demand so that this module imports without torch. ``normalize_advantage`` should be off:
+    the advantages are already scaled, and centring them would push down the steps set to 0.
+    """
+
+    class RiskSeekingMaskablePPO(MaskablePPO):
+        elite: float = 0.1
+
+        def train(self) -> None:
+            buffer = self.rollout_buffer
+            advantages = elite_advantages(buffer.rewards, buffer.episode_starts, self._last_episode_starts, self.elite)
+            buffer.advantages[...] = advantages
+            super().train()
+
+    return RiskSeekingMaskablePPO
