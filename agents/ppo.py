@@ -59,6 +59,7 @@ MANIFEST_FORMAT = "decomp_gym.ppo_model"
 MANIFEST_VERSION = 1
 _MAX_MANIFEST_BYTES = 1 << 20
 _MAX_WEIGHTS_BYTES = 1 << 30
+HEADS = ("auto", "plain", "bits")
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,10 @@ class PpoSettings:
         policy gradient of :mod:`decomp_gym.agents.risk_seeking`, which learns only from the episodes
         whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
         the mean one).
+    head : {"auto", "plain", "bits"}
+        The policy's action head: ``"plain"`` one logit per choice (SB3's), ``"bits"``
+        :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
+        action only), ``"auto"`` bits with the factored action and plain with the flat one.
     action : {"flat", "factored"}
         The env's action option: one index per split, or a split in masked sub-steps.
     observation : {"keys", "table"}
@@ -105,6 +110,7 @@ class PpoSettings:
     threads: int = 1
     n_envs: int = 1
     elite: float | None = None
+    head: str = "auto"
     action: str = "flat"
     observation: str = "keys"
 
@@ -122,6 +128,10 @@ class PpoSettings:
         if self.elite is not None:
             rule = "None or a fraction in (0, 1]"
             check_number("PpoSettings.elite", self.elite, minimum=0, maximum=1, open_minimum=True, rule=rule)
+        if self.head not in HEADS or (self.head == "bits" and self.action != "factored"):
+            raise ValueError(
+                f"PpoSettings.head must be one of {list(HEADS)} ('bits' only with action='factored'), got {self.head!r}"
+            )
         arch = tuple(self.net_arch)
         if not arch or any(not is_int(w) or w < 1 for w in arch):
             raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
@@ -424,15 +434,18 @@ def _vectorised(envs: list[DecompositionEnv]):
 
 def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = None):
     """A fresh MaskablePPO for ``env`` with ``cfg``'s hyper-parameters and network (training and loading alike)."""
+    policy = "MultiInputPolicy"
+    if cfg.head == "bits" or (cfg.head == "auto" and cfg.action == "factored"):
+        from .table_policy import BitmaskPolicy
+
+        policy = BitmaskPolicy
     if cfg.elite is not None:
         from .risk_seeking import risk_seeking_class
 
-        model = risk_seeking_class(MaskablePPO)(
-            "MultiInputPolicy", env, normalize_advantage=False, **_model_kwargs(cfg, m, seed)
-        )
+        model = risk_seeking_class(MaskablePPO)(policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed))
         model.elite = cfg.elite
         return model
-    return MaskablePPO("MultiInputPolicy", env, **_model_kwargs(cfg, m, seed))
+    return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed))
 
 
 def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None) -> dict:
@@ -612,7 +625,8 @@ def load_ppo(
     torch, MaskablePPO, _ = _import_rl()
     state = _read_weights(path, torch)
     try:
-        cfg = PpoSettings(**{k: v for k, v in manifest["settings"].items() if k in PpoSettings.__dataclass_fields__})
+        saved = {"head": "plain", **manifest["settings"]}  # a model saved before the bitmask head had SB3's
+        cfg = PpoSettings(**{k: v for k, v in saved.items() if k in PpoSettings.__dataclass_fields__})
     except (TypeError, ValueError) as exc:
         raise ValueError(f"refusing to load {path}: the manifest's settings are invalid ({exc})") from None
     kwargs = {"action": action or cfg.action, "observation": observation or cfg.observation}

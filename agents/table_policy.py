@@ -5,19 +5,23 @@
 node, so what it learns about a node's inputs, states, depth and LQR sub-scores carries over between
 rows), and concatenates the ``m`` row codes, their sum over present rows (an order-free summary of the
 tree) and ``obs["globals"]`` (the tree's scores and, with the factored action, the sub-step and the
-choices made so far). PPO's policy and value MLPs (``net_arch``) sit on top.
+choices made so far). PPO's policy and value MLPs (``net_arch``) sit on top. :class:`BitmaskPolicy` swaps the policy's
+last layer for :class:`BitmaskLogits`, which scores a bitmask choice of the factored action bit by bit.
 
 Imports torch: load it only with the ``rl`` extra.
 """
 
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from gymnasium import spaces
+from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-__all__ = ["NodeTableExtractor"]
+__all__ = ["BitmaskLogits", "BitmaskPolicy", "NodeTableExtractor"]
 
 
 class NodeTableExtractor(BaseFeaturesExtractor):
@@ -46,3 +50,44 @@ class NodeTableExtractor(BaseFeaturesExtractor):
         table = observations["nodes"].reshape(-1, self.rows, self.width)
         codes = self.row_net(table) * table[..., :1]  # column 0 is "present": empty rows give zero codes
         return torch.cat([codes.flatten(1), codes.sum(dim=1), observations["globals"]], dim=1)
+
+
+class BitmaskLogits(nn.Module):
+    """An action head for the factored action: a free logit per choice plus a sum of per-bit scores.
+
+    The factored action's choices at the inputs and states sub-steps are bitmasks (group A's inputs, the
+    states that go to A), so a plain ``Linear(latent, choices)`` head learns every subset's logit on its
+    own and cannot carry "state 3 belongs with A" from one subset to the next. Here the logit of choice
+    ``c`` is ``free(latent)_c + sum_i bit_i(c) * bits(latent)_i``: under the env's mask this makes each bit
+    an independent Bernoulli (the free term keeps the leaf and arrangement sub-steps, whose choices are
+    not bitmasks, fully general).
+
+    Parameters
+    ----------
+    latent_dim : int
+        Width of the policy's latent code.
+    choices : int
+        The action space's size (``splitting_factored.factored_size``).
+    """
+
+    def __init__(self, latent_dim: int, choices: int) -> None:
+        super().__init__()
+        width = max(1, (int(choices) - 1).bit_length())
+        self.free = nn.Linear(latent_dim, choices)
+        self.bits = nn.Linear(latent_dim, width)
+        codes = torch.arange(choices)[:, None]
+        self.register_buffer("code_bits", ((codes >> torch.arange(width)) & 1).float(), persistent=False)
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        return self.free(latent) + self.bits(latent) @ self.code_bits.T
+
+
+class BitmaskPolicy(MaskableMultiInputActorCriticPolicy):
+    """MaskablePPO's ``MultiInputPolicy`` with :class:`BitmaskLogits` as its action head (``PpoSettings.head="bits"``)."""
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self.action_net = BitmaskLogits(self.mlp_extractor.latent_dim_pi, int(self.action_space.n))
+        if self.ortho_init:
+            self.action_net.apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)

@@ -52,7 +52,7 @@ OPTIMUM_TREES = {
     "manipulator": "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]",
     "quadcopter": "[pi_{T}(z, dz), pi_{F_phi}(z, phi, dy, dz, dphi, pi_{T}), pi_{F_theta}(z, phi, theta, dx, dy, dz, dphi, dtheta, pi_{F_phi}), pi_{F_psi}(psi, dpsi)]",
 }
-DEFAULT_EVALS = {"cartpole": 44, "manipulator2": 44, "biped": 2000, "manipulator": 2000, "quadcopter": 1500}
+DEFAULT_EVALS = {"cartpole": 44, "manipulator2": 44, "biped": 10000, "manipulator": 10000, "quadcopter": 10000}
 FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 PPO_VARIANTS = {"ppo flat/keys": ("flat", "keys"), "ppo factored/table": ("factored", "table")}
 REACHED = 1 + 1e-9
@@ -172,30 +172,92 @@ def print_table(name: str, evals: int, rows, opt: float | None) -> dict[str, lis
 
 
 def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None:
-    ga = [h for h in reached.get("ga", []) if h is not None]
+    """PPO against 3 x the unique evaluations GA needed to reach the optimum (its median over the same seeds)."""
+    ga = reached.get("ga", [])
     for label in PPO_VARIANTS:
         if label not in reached:
             continue
         hits = reached[label]
-        if ga and len(ga) == len(reached["ga"]):
-            limit = 3 * max(ga)
+        if ga and all(h is not None for h in ga):
+            limit = 3 * float(np.median(ga))
             ok = all(h is not None and h <= limit for h in hits)
             print(
-                f"target [{name}] {label} reaches the optimum within 3 x GA's evaluations ({limit}): {'met' if ok else 'MISSED'} (reached after {hits})"
+                f"target [{name}] {label} reaches the optimum within 3 x GA's median evaluations ({limit:.0f}; GA per"
+                f" seed {ga}): {'met' if ok else 'MISSED'} (PPO per seed {hits})"
             )
-        elif "ga" not in reached:
-            print(
-                f"target [{name}] {label}: GA not run (--skip), so no 3 x GA limit; PPO reached the optimum after {hits}"
-            )
+        elif not ga:
+            print(f"target [{name}] {label}: GA not run (--skip); PPO reached the optimum after {hits}")
         else:
             print(
                 f"target [{name}] {label}: GA did not reach the optimum within {evals} evaluations in every seed"
-                f" ({reached['ga']}); PPO reached it after {hits}"
+                f" ({ga}); PPO reached it after {hits}"
             )
         steps = [(r.env_steps, s) for m, _, _, s, r in rows if m == label]
         if steps:
             ms = 1e3 * sum(s for _, s in steps) / sum(n for n, _ in steps)
-            print(f"  [{name}] {label}: {ms:.2f} ms per training env step (all seeds)")
+            print(f"  [{name}] {label}: {ms:.2f} ms per training env step, {1e3 / ms:,.0f} steps/s (all seeds)")
+
+
+def plot_ratios(name: str, evals: int, rows, reference: float, path: Path) -> None:
+    """Best ``F`` / optimum against unique evaluations, one line per method and seed (log axes)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    colours = {}
+    for method, _seed, result, _, _ in rows:
+        if not result.curve:
+            continue
+        first = method not in colours
+        colour = colours.setdefault(method, f"C{len(colours)}")
+        xs = [max(p.evals, 1) for p in result.curve] + [max(result.unique, 1)]
+        ys = [p.best_fitness / reference for p in result.curve] + [result.curve[-1].best_fitness / reference]
+        ax.step(
+            xs,
+            ys,
+            where="post",
+            color=colour,
+            alpha=0.8,
+            label=method if first else None,
+        )
+    ax.set(
+        xscale="log",
+        yscale="log",
+        xlabel="unique evaluations",
+        ylabel="best F / certified optimum",
+        title=f"{name}: best tree so far, {evals} unique evaluations",
+    )
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"  [{name}] ratio curves: {path}")
+
+
+def training_step_times(name: str, timesteps: int) -> None:
+    """PPO (factored + table) wall time per training env step: one env (stop 19's settings) against the defaults."""
+    from decomp_gym.agents.ppo import PpoSettings, train_ppo
+
+    system = get_system(name)
+    before = {"n_envs": 1, "n_steps": 256, "batch_size": 64, "gae_lambda": 0.95, "elite": None}
+    configs = {"one env (before)": before, "defaults (after)": {}}
+    print(f"\n## {name}: PPO (factored + table) training time per env step, {timesteps} steps, cold fitness cache")
+    print("| settings | n_envs | rollout | ms per env step | steps/s |")
+    print("|---|---|---|---|---|")
+    times = {}
+    train_ppo(system, seed=0, timesteps=256, n_steps=128, action="factored", observation="table")  # warm-up
+    for label, options in configs.items():
+        cfg = PpoSettings(**{**options, "action": "factored", "observation": "table", "timesteps": timesteps})
+        start = time.perf_counter()
+        result = train_ppo(Evaluator(system), seed=0, settings=cfg)
+        times[label] = (time.perf_counter() - start) / result.env_steps
+        print(
+            f"| {label} | {cfg.n_envs} | {cfg.n_envs * cfg.n_steps} | {times[label] * 1e3:.3f} | {1 / times[label]:,.0f} |"
+        )
+    print(
+        f"speed-up of the defaults: {times['one env (before)'] / times['defaults (after)']:.2f}x; target < 5 ms: "
+        f"{'met' if times['defaults (after)'] < 5e-3 else 'MISSED'}"
+    )
 
 
 def env_step_rates(names: list[str], episodes: int = 60) -> None:
@@ -286,6 +348,12 @@ def main() -> None:
         "--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)"
     )
     parser.add_argument("--no-step-rates", action="store_true", help="skip the env steps-per-second table")
+    parser.add_argument(
+        "--step-time-steps",
+        type=int,
+        default=4096,
+        help="env steps of the quadcopter training-time comparison, one env against the defaults (0: skip)",
+    )
     args = parser.parse_args()
     ppo_options = {}
     for item in args.ppo_option:
@@ -295,6 +363,8 @@ def main() -> None:
         f"settings: systems {args.systems}, evals {args.evals or 'per system'}, seeds {args.seeds}, PPO caps {args.ppo_timesteps} / flat {args.flat_timesteps}, PPO options {ppo_options}",
         flush=True,
     )
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
     for name in args.systems:
         evals = args.evals or DEFAULT_EVALS.get(name, 2000)
         opt = optimum(name)
@@ -302,6 +372,11 @@ def main() -> None:
         rows = run_methods(name, evals, args.seeds, caps, args.ppo, args.out, opt, set(args.skip), ppo_options)
         reached = print_table(name, evals, rows, opt)
         print_targets(name, evals, reached, rows)
+        if args.out is not None and rows:
+            reference = opt if opt is not None else min(best_at(r, math.inf) for _, _, r, _, _ in rows)
+            plot_ratios(name, evals, rows, reference, args.out / f"{name}_ratio.png")
+    if args.step_time_steps and "quadcopter" in args.systems:
+        training_step_times("quadcopter", args.step_time_steps)
     if not args.no_step_rates:
         env_step_rates([n for n in args.systems if n in OPTIMUM_TREES] or ["biped"])
     if args.learning_timesteps and args.ppo:
