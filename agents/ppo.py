@@ -59,12 +59,17 @@ MANIFEST_FORMAT = "decomp_gym.ppo_model"
 MANIFEST_VERSION = 1
 _MAX_MANIFEST_BYTES = 1 << 20
 _MAX_WEIGHTS_BYTES = 1 << 30
-HEADS = ("auto", "plain", "bits")
+HEADS = ("plain", "bits")
 
 
 @dataclass(frozen=True)
 class PpoSettings:
-    """Settings of :func:`train_ppo` (SB3's names; the defaults suit episodes of at most ``m`` steps).
+    """Settings of :func:`train_ppo` (SB3's names), one default configuration for every system.
+
+    The defaults (8 envs of 128 steps, so rollouts of 1,024 steps, minibatches of 256, Monte Carlo returns with
+    ``gae_lambda=1``, the risk-seeking update on the top quarter of episodes) came from a few runs on the biped
+    and the manipulator (``benchmarks/mcts_ppo.py``); ``elite=None, gae_lambda=0.95, n_envs=1, n_steps=256,
+    batch_size=64`` is the plain PPO of before, which settles early on a mediocre tree.
 
     Attributes
     ----------
@@ -89,9 +94,9 @@ class PpoSettings:
         whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
         the mean one).
     head : {"auto", "plain", "bits"}
-        The policy's action head: ``"plain"`` one logit per choice (SB3's), ``"bits"``
+        The policy's action head: ``"plain"`` one logit per choice (SB3's), or ``"bits"``
         :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
-        action only), ``"auto"`` bits with the factored action and plain with the flat one.
+        action only).
     action : {"flat", "factored"}
         The env's action option: one index per split, or a split in masked sub-steps.
     observation : {"keys", "table"}
@@ -99,18 +104,18 @@ class PpoSettings:
     """
 
     timesteps: int = 20_000
-    n_steps: int = 256
-    batch_size: int = 64
+    n_steps: int = 128
+    batch_size: int = 256
     n_epochs: int = 4
     learning_rate: float = 3e-4
     ent_coef: float = 0.01
-    gae_lambda: float = 0.95
+    gae_lambda: float = 1.0
     gamma: float = 1.0
     net_arch: tuple[int, ...] = (128, 128)
     threads: int = 1
-    n_envs: int = 1
-    elite: float | None = None
-    head: str = "auto"
+    n_envs: int = 8
+    elite: float | None = 0.25
+    head: str = "plain"
     action: str = "flat"
     observation: str = "keys"
 
@@ -309,7 +314,8 @@ def train_ppo(
     seed : int
         Seeds SB3 (torch, numpy) and the env.
     budget : Budget, optional
-        Stop training early once this many unique evaluations (or seconds) are used; checked every step.
+        Stop training early once this many unique evaluations (or seconds) are used; checked after every
+        step of the ``n_envs`` envs, so training may score up to ``n_envs - 1`` trees beyond it.
         The policy's episode after training may score up to ``m - 1`` more trees.
     out : path, optional
         Folder for ``ppo_model.zip`` (SB3) and ``ppo_result.json`` (written atomically).
@@ -435,7 +441,7 @@ def _vectorised(envs: list[DecompositionEnv]):
 def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = None):
     """A fresh MaskablePPO for ``env`` with ``cfg``'s hyper-parameters and network (training and loading alike)."""
     policy = "MultiInputPolicy"
-    if cfg.head == "bits" or (cfg.head == "auto" and cfg.action == "factored"):
+    if cfg.head == "bits":
         from .table_policy import BitmaskPolicy
 
         policy = BitmaskPolicy
@@ -625,8 +631,7 @@ def load_ppo(
     torch, MaskablePPO, _ = _import_rl()
     state = _read_weights(path, torch)
     try:
-        saved = {"head": "plain", **manifest["settings"]}  # a model saved before the bitmask head had SB3's
-        cfg = PpoSettings(**{k: v for k, v in saved.items() if k in PpoSettings.__dataclass_fields__})
+        cfg = PpoSettings(**{k: v for k, v in manifest["settings"].items() if k in PpoSettings.__dataclass_fields__})
     except (TypeError, ValueError) as exc:
         raise ValueError(f"refusing to load {path}: the manifest's settings are invalid ({exc})") from None
     kwargs = {"action": action or cfg.action, "observation": observation or cfg.observation}

@@ -71,7 +71,10 @@ def test_evaluation_budget_stops_training_early():
         n_epochs=1,
     )
     assert result.env_steps < 4096
-    assert 12 <= result.unique <= 12 + 1  # the policy's one-split episode may add one tree
+    # The budget is checked after every vectorised step of the n_envs envs (each may score one new tree), and the
+    # policy's one-split episode may add one more.
+    n_envs = result.search.settings["n_envs"]
+    assert 12 <= result.unique <= 12 + (n_envs - 1) + 1
 
 
 def test_settings_are_checked():
@@ -99,6 +102,8 @@ def test_cli_train_ppo(tmp_path, capsys):
             "n_steps=32",
             "-o",
             "batch_size=32",
+            "-o",
+            "n_envs=2",
             "--out",
             str(tmp_path),
             "--json",

@@ -15,7 +15,7 @@ from decomp_gym.agents.ppo import CURVE_FILE, MODEL_FILE, RESULT_FILE, PpoSettin
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS  # noqa: E402
 from decomp_gym.systems import get_system  # noqa: E402
 
-TINY = {"timesteps": 256, "n_steps": 64, "batch_size": 32, "n_epochs": 1, "net_arch": (32,)}
+TINY = {"timesteps": 256, "n_steps": 64, "n_envs": 2, "batch_size": 32, "n_epochs": 1, "net_arch": (32,)}
 
 RELOAD = """
 import json, sys
@@ -73,7 +73,9 @@ def test_cli_train_ppo_takes_the_options(tmp_path, capsys):
         "-o",
         "n_steps=32",
     ]
-    args = parser.parse_args(argv + ["-o", "batch_size=32", "--out", str(tmp_path), "--json", "--no-progress"])
+    args = parser.parse_args(
+        argv + ["-o", "batch_size=32", "-o", "n_envs=2", "--out", str(tmp_path), "--json", "--no-progress"]
+    )
     assert args.handler(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert (printed["action"], printed["observation"]) == ("factored", "keys")
