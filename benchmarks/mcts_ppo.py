@@ -6,7 +6,11 @@ the final best to the certified optimum (the exhaustive searches' optima, README
 manipulator 3.3750e-11, quadcopter 2.93162e-20; brute force for the small systems), the unique
 evaluations each method needed to reach that optimum ("-": not within the budget) and the wall time.
 Then it checks the targets: PPO (factored + table) reaches the optimum within 3x the evaluations GA
-needed; a quadcopter PPO step (factored) takes under 5 ms.
+needed (the median over the same seeds); a quadcopter PPO training step (factored + table) takes under
+5 ms, timed for stop 19's settings (one env) and the defaults (8 envs) in the same run. Both PPO
+variants run :class:`~decomp_gym.agents.ppo.PpoSettings`' defaults (risk-seeking, 8 envs).
+With ``--out``, ``<system>_ratio.png`` draws best ``F`` / optimum against unique evaluations for every
+method and seed.
 
 Methods: ``mcts raw`` (the paper's UCT on ``F``), ``mcts log`` (``Q`` on the normalised ``log10 F``),
 ``mcts log/c=0.1`` (log values with a tenth of the exploration bonus), ``ga``, ``random``,
@@ -25,7 +29,8 @@ episodes and its deterministic policy's return against the expected return of ra
 Usage::
 
     python benchmarks/mcts_ppo.py                      # shrunken: small budgets, one seed
-    python benchmarks/mcts_ppo.py --systems biped manipulator quadcopter --evals 6000 --seeds 0 1 2
+    python benchmarks/mcts_ppo.py --systems biped manipulator --seeds 0 1 2 --ppo-timesteps 100000 \
+        --flat-timesteps 20000 --out runs/mcts_ppo
 """
 
 from __future__ import annotations
