@@ -64,11 +64,17 @@ MANIFEST_FORMAT = "decomp_gym.ppo_model"
 MANIFEST_VERSION = 1
 _MAX_MANIFEST_BYTES = 1 << 20
 _MAX_WEIGHTS_BYTES = 1 << 30
+HEADS = ("plain", "bits")
 
 
 @dataclass(frozen=True)
 class PpoSettings:
-    """Settings of :func:`train_ppo` (SB3's names; the defaults suit episodes of at most ``m`` steps).
+    """Settings of :func:`train_ppo` (SB3's names), one default configuration for every system.
+
+    The defaults (8 envs of 128 steps, so rollouts of 1,024 steps, minibatches of 256, Monte Carlo returns with
+    ``gae_lambda=1``, the risk-seeking update on the top quarter of episodes) came from a few runs on the biped
+    and the manipulator (``benchmarks/mcts_ppo.py``); ``elite=None, gae_lambda=0.95, n_envs=1, n_steps=256,
+    batch_size=64`` is the plain PPO of before, which settles early on a mediocre tree.
 
     Attributes
     ----------
@@ -83,6 +89,19 @@ class PpoSettings:
         Hidden layers of the policy and value networks.
     threads : int
         torch threads (``torch.set_num_threads``).
+    n_envs : int
+        Envs stepped side by side (SB3's ``DummyVecEnv``, one process, one shared Evaluator and fitness
+        cache); a rollout holds ``n_steps * n_envs`` steps and the policy's forward pass is batched over
+        the envs, which amortises its fixed per-call cost.
+    elite : float or None
+        ``None``: plain PPO (advantages from GAE, normalised). A fraction in (0, 1]: the risk-seeking
+        policy gradient of :mod:`decomp_gym.agents.risk_seeking`, which learns only from the episodes
+        whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
+        the mean one).
+    head : {"auto", "plain", "bits"}
+        The policy's action head: ``"plain"`` one logit per choice (SB3's), or ``"bits"``
+        :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
+        action only).
     action : {"flat", "factored"}
         The env's action option: one index per split, or a split in masked sub-steps.
     observation : {"keys", "table"}
@@ -90,20 +109,23 @@ class PpoSettings:
     """
 
     timesteps: int = 20_000
-    n_steps: int = 256
-    batch_size: int = 64
+    n_steps: int = 128
+    batch_size: int = 256
     n_epochs: int = 4
     learning_rate: float = 3e-4
     ent_coef: float = 0.01
-    gae_lambda: float = 0.95
+    gae_lambda: float = 1.0
     gamma: float = 1.0
     net_arch: tuple[int, ...] = (128, 128)
     threads: int = 1
+    n_envs: int = 8
+    elite: float | None = 0.25
+    head: str = "plain"
     action: str = "flat"
     observation: str = "keys"
 
     def __post_init__(self) -> None:
-        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads"):
+        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs"):
             value = getattr(self, name)
             check_int(f"PpoSettings.{name}", value, minimum=1)
         for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma"):
@@ -112,6 +134,13 @@ class PpoSettings:
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(
                 f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}"
+            )
+        if self.elite is not None:
+            rule = "None or a fraction in (0, 1]"
+            check_number("PpoSettings.elite", self.elite, minimum=0, maximum=1, open_minimum=True, rule=rule)
+        if self.head not in HEADS or (self.head == "bits" and self.action != "factored"):
+            raise ValueError(
+                f"PpoSettings.head must be one of {list(HEADS)} ('bits' only with action='factored'), got {self.head!r}"
             )
         arch = tuple(self.net_arch)
         if not arch or any(not is_int(w) or w < 1 for w in arch):
@@ -290,7 +319,8 @@ def train_ppo(
     seed : int
         Seeds SB3 (torch, numpy) and the env.
     budget : Budget, optional
-        Stop training early once this many unique evaluations (or seconds) are used; checked every step.
+        Stop training early once this many unique evaluations (or seconds) are used; checked after every
+        step of the ``n_envs`` envs, so training may score up to ``n_envs - 1`` trees beyond it.
         The policy's episode after training may score up to ``m - 1`` more trees.
     out : path, optional
         Folder for ``ppo_model.zip`` (SB3) and ``ppo_result.json`` (written atomically).
@@ -321,8 +351,13 @@ def train_ppo(
     evaluator = as_evaluator(target)
     system = evaluator.system
     tracker = _Tracker(evaluator, budget, evaluator.unique)
-    env = _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
-    env.tracker = tracker
+    envs = [
+        _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
+        for _ in range(cfg.n_envs)
+    ]
+    for one in envs:
+        one.tracker = tracker
+    env = envs[0]
     total = cfg.timesteps
 
     class _Callback(BaseCallback):
@@ -341,13 +376,14 @@ def train_ppo(
                 )
             return not tracker.spent()
 
-    model = _new_model(MaskablePPO, cfg, env, seed=int(seed))
+    model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
     interrupted = False
     try:
         model.learn(total_timesteps=total, callback=_Callback())
     except KeyboardInterrupt:
         interrupted = True
-    env.tracker = None
+    for one in envs:
+        one.tracker = None
     seconds = time.perf_counter() - tracker.start_time
     tree, estimate, _ = policy_tree(model, env)
     policy = None if estimate is None else ScoredTree.of(tree, estimate, system)
@@ -411,11 +447,32 @@ def train_ppo(
         raise UnsavedResult(exc, save, result_in()) from exc
 
 
-def _new_model(MaskablePPO, cfg: PpoSettings, env, seed: int | None = None):
+def _vectorised(envs: list[DecompositionEnv]):
+    """SB3's ``DummyVecEnv`` over ``envs`` (each in a ``Monitor``, as SB3 wraps a single env)."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return DummyVecEnv([lambda e=e: Monitor(e) for e in envs])
+
+
+def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = None):
     """A fresh MaskablePPO for ``env`` with ``cfg``'s hyper-parameters and network (training and loading alike)."""
-    return MaskablePPO(
-        "MultiInputPolicy",
-        env,
+    policy = "MultiInputPolicy"
+    if cfg.head == "bits":
+        from .table_policy import BitmaskPolicy
+
+        policy = BitmaskPolicy
+    if cfg.elite is not None:
+        from .risk_seeking import risk_seeking_class
+
+        model = risk_seeking_class(MaskablePPO)(policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed))
+        model.elite = cfg.elite
+        return model
+    return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed))
+
+
+def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None) -> dict:
+    return dict(
         learning_rate=cfg.learning_rate,
         n_steps=cfg.n_steps,
         batch_size=cfg.batch_size,
@@ -423,7 +480,7 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, seed: int | None = None):
         gamma=cfg.gamma,
         gae_lambda=cfg.gae_lambda,
         ent_coef=cfg.ent_coef,
-        policy_kwargs=_policy_kwargs(cfg, env.system.m),
+        policy_kwargs=_policy_kwargs(cfg, m),
         seed=seed,
         device="cpu",
         verbose=0,
@@ -602,7 +659,7 @@ def load_ppo(
     )
     if manifest.get("system") != env.system.name:
         raise ValueError(f"{path} was trained on system {manifest.get('system')!r}, not {env.system.name!r}")
-    model = _new_model(MaskablePPO, cfg, env)
+    model = _new_model(MaskablePPO, cfg, env, env.system.m)
     try:
         model.policy.load_state_dict(state)
     except RuntimeError as exc:
