@@ -23,6 +23,7 @@ from decomp_gym.synthesis import (
 )
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun, check_memory
 from decomp_gym.systems import get_system
+from decomp_gym.systems.linear_kernel import LinearDynamics
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree, parse_tree
 
@@ -41,7 +42,7 @@ def lq_problem(points: int) -> ControlProblem:
         name="lq2",
         state_names=("p", "v"),
         input_names=("u",),
-        dynamics=lambda x, u: x @ A.T + u @ B.T,
+        dynamics=LinearDynamics(A, B),  # compiled: the solver's fused backup runs
         goal=np.zeros(2),
         u0=np.zeros(1),
         Q=Q,

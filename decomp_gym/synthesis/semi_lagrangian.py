@@ -46,8 +46,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..systems.problem import ControlProblem
+from ..systems.rates_kernel import kernel_of
 from ..tree import Node
-from . import sl_kernels
+from . import sl_backup, sl_kernels
 from .grid import Grid
 from .policy_iteration import NodeSolution, descendant_inputs
 from .settings import Settings
@@ -191,9 +192,15 @@ class SemiLagrangianRun:
         self.samples = int(np.prod([settings.num_action_samples[j] for j in own]))
         width = self.samples if settings.improvement == "random" else max(settings.levels, 2)
         n, m = system.n, system.m
-        per_sample = 8 * (20 * n + 4 * m + 4 * n * n + 16) + 16 * sl_kernels.corners(d, self.simplex)
-        self.rows_per_chunk = max(1, settings.chunk_bytes // (width * per_sample))
         self.C = C = sl_kernels.corners(d, self.simplex)
+        # the fused compiled backup where the dynamics have a compiled twin (the random draws stay in numpy)
+        fused = settings.fused and settings.improvement == "coordinate"
+        self.kernel = kernel_of(system.dynamics) if fused else None
+        if self.kernel is not None:
+            self.rows_per_chunk = max(sl_backup.BLOCK, settings.chunk_bytes // (8 * (d + 2 * m + 2 * k) + 16 * C))
+        else:
+            per_sample = 8 * (20 * n + 4 * m + 4 * n * n + 16) + 16 * C
+            self.rows_per_chunk = max(1, settings.chunk_bytes // (width * per_sample))
         itype = np.int32 if G * C < 2**31 else np.int64
         self.index = np.empty((G, C), dtype=itype)
         self.weight = np.empty((G, C), dtype=dtype)
@@ -203,7 +210,10 @@ class SemiLagrangianRun:
         self.policy[:] = self.u_start
         self.policy[self.goal] = system.u0[own]
         for rows in self.chunks():
-            self._store(rows, *self._chunk(rows))
+            if self.kernel is not None:
+                self._backup(rows, search=False)
+            else:
+                self._store(rows, *self._chunk(rows))
         self.iteration = 0
         self.stable = 0
         self.total_sweeps = 0
@@ -308,6 +318,53 @@ class SemiLagrangianRun:
         grid = self.grid
         return grid.lower, 1.0 / grid.spacing, grid.num_points - 1, grid.strides, self.simplex
 
+    def _backup(self, rows: slice, search: bool) -> None:
+        """The fused compiled backup of ``rows`` (:func:`~.sl_backup.backup`): improve the policy there when
+        ``search``, then store its stencils and costs."""
+        system, s = self.system, self.settings
+        points, base = self._chunk(rows)
+        kind, params = self.kernel
+        dims = np.asarray(self.dims, dtype=np.int64)
+        step = np.array([system.dt, s.h_max, s.courant, self.log_gamma, float(s.exit_step)])
+        goal_row = self.goal - rows.start if rows.start <= self.goal < rows.stop else -1
+        bad = np.zeros(rows.stop - rows.start, dtype=bool)
+        sl_backup.backup(
+            kind,
+            params,
+            np.ascontiguousarray(points.T),
+            np.ascontiguousarray(base.T),
+            self.policy[rows],
+            self.value,
+            *self._grid_args(),
+            dims,
+            np.asarray(self.own, dtype=np.int64),
+            np.asarray(self.subtree_inputs, dtype=np.int64),
+            np.ascontiguousarray(system.goal, dtype=np.float64),
+            np.ascontiguousarray(system.u0, dtype=np.float64),
+            np.ascontiguousarray(self.Qv),
+            np.ascontiguousarray(self.Rs),
+            np.ascontiguousarray(system.limits[dims, 0]),
+            np.ascontiguousarray(system.limits[dims, 1]),
+            np.ascontiguousarray(self.lo, dtype=np.float64),
+            np.ascontiguousarray(self.hi, dtype=np.float64),
+            step,
+            search,
+            s.levels,
+            s.refinements,
+            s.value_tol * float(np.max(np.abs(self.value))),
+            goal_row,
+            self.index[rows],
+            self.weight[rows],
+            self.cost[rows],
+            bad,
+        )
+        if bad.any():
+            state = points[int(np.argmax(bad))]
+            raise FloatingPointError(
+                f"node {_label(system, self.node)}: a backup from grid node {state.tolist()} is not finite; "
+                "check the system's dynamics and costs"
+            )
+
     def _store(self, rows: slice, points: np.ndarray, base: np.ndarray) -> None:
         """Write the stencils and costs of the current policy at ``rows``."""
         nxt, cost, disc = self.transition(points, base, self.policy[rows, None, :])
@@ -352,6 +409,11 @@ class SemiLagrangianRun:
         """Improve the policy at ``rows`` and store its stencils; returns the largest change relative to the range."""
         start = time.perf_counter()
         s = self.settings
+        if self.kernel is not None:
+            old = self.policy[rows].copy()
+            self._backup(rows, search=True)
+            self.seconds += time.perf_counter() - start
+            return float(np.max(np.abs(self.policy[rows] - old) / self.span)) if len(old) else 0.0
         points, base = self._chunk(rows)
         old = self.policy[rows]
         cur = old.copy()

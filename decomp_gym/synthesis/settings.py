@@ -106,6 +106,11 @@ class Settings:
         largest per-state count first, two points at a time (so odd counts keep their middle node)
         down to 3, until it fits (:meth:`node_points`). Smaller nodes keep ``num_points``; a
         parent reads its descendants' tables by multilinear interpolation where their grids differ.
+    fused : bool
+        *Semi-Lagrangian*: where the system's dynamics have a compiled twin (``dynamics.compiled()``,
+        see :mod:`~decomp_gym.systems.rates_kernel`), run each backup, with the input search, in one
+        compiled pass per grid node (:mod:`~.sl_backup`), in parallel over numba's threads; False
+        (or no compiled twin) takes the numpy path. Both give the same numbers up to round-off.
     max_memory : int or None
         Bytes a node may hold; ``None`` takes the memory available now. A node whose estimate
         exceeds it is refused before it starts (``InsufficientMemory``).
@@ -138,6 +143,7 @@ class Settings:
     max_memory: int | None = None
     exit_step: bool = True
     max_node_points: int | None = None
+    fused: bool = True
 
     def __post_init__(self) -> None:
         for name in ("num_points", "num_action_samples"):
@@ -178,6 +184,9 @@ class Settings:
             if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
                 raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
             object.__setattr__(self, "max_memory", int(self.max_memory))
+        if not isinstance(self.fused, (bool, np.bool_)):
+            raise ValueError(f"fused must be True or False, got {self.fused!r}")
+        object.__setattr__(self, "fused", bool(self.fused))
         for name, known in (
             ("method", METHODS),
             ("interpolation", _INTERPOLATIONS),

@@ -27,17 +27,26 @@ def corners(d: int, simplex: bool) -> int:
 
 @njit(inline="always")
 def _cell(x_t, i, lower, inv_spacing, last, frac, base_index):
-    """Cell coordinates of point ``x_t[:, i]``: fractions into ``frac``; returns the base node's flat index."""
+    """Cell coordinates of point ``x_t[:, i]``: fractions into ``frac``; returns the base node's flat index.
+
+    A NaN coordinate is read as the lower bound (callers check for NaN: :func:`_nan_column`)."""
     base = 0
     for k in range(x_t.shape[0]):
         t = (x_t[k, i] - lower[k]) * inv_spacing[k]
-        if t != t:
-            raise ValueError("interpolation at a NaN state")
-        t = min(max(t, 0.0), float(last[k]))
+        t = min(max(t, 0.0), float(last[k])) if t == t else 0.0
         i0 = min(np.int64(t), last[k] - 1)
         frac[k] = t - i0
         base += i0 * base_index[k]
     return base
+
+
+@njit(inline="always")
+def _nan_column(x_t, i):
+    """Whether point ``x_t[:, i]`` has a NaN coordinate."""
+    for k in range(x_t.shape[0]):
+        if x_t[k, i] != x_t[k, i]:
+            return True
+    return False
 
 
 @njit(inline="always")
@@ -121,6 +130,8 @@ def stencils(x_t, lower, inv_spacing, last, strides, simplex, scale, index, weig
     row_i = np.empty((1, C), dtype=np.int64)
     row_w = np.empty((1, C))
     for i in range(x_t.shape[1]):
+        if _nan_column(x_t, i):
+            raise ValueError("interpolation at a NaN state")
         _row(x_t, i, lower, inv_spacing, last, strides, simplex, frac, order, row_i, row_w)
         for c in range(C):
             index[i, c] = row_i[0, c]
@@ -140,6 +151,8 @@ def interpolate(x_t, lower, inv_spacing, last, strides, simplex, table, out):
     row_i = np.empty((1, C), dtype=np.int64)
     row_w = np.empty((1, C))
     for i in range(x_t.shape[1]):
+        if _nan_column(x_t, i):
+            raise ValueError("interpolation at a NaN state")
         _row(x_t, i, lower, inv_spacing, last, strides, simplex, frac, order, row_i, row_w)
         total = 0.0
         for c in range(C):
