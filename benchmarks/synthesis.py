@@ -7,6 +7,8 @@ Usage::
     python benchmarks/synthesis.py --cases biped-ga --variants evaluation=jacobi improvement=random interpolation=simplex
     python benchmarks/synthesis.py --cases quadcopter-pareto --set num_points=5 h_max=0.05 --no-paper
     python benchmarks/synthesis.py --cases biped-heuristic --probe-iters 3
+    python benchmarks/synthesis.py --cases biped-ga manipulator-ga manipulator-mcts --no-paper --variants fused=false
+    python benchmarks/synthesis.py --cases quadcopter-pareto quadcopter-mcts --profile --set h_max=0.05
 
 Each case runs the semi-Lagrangian solver (the default; ``--set`` changes its settings, ``--variants``
 adds runs with one choice changed: Jacobi against Gauss-Seidel, random draws against the deterministic
@@ -289,6 +291,88 @@ def _print_nodes(nodes) -> None:
         )
 
 
+def profile_node(system, tree, settings: Settings, numpy_rows: int, fused_rows: int, sweeps: int = 3) -> dict:
+    """Time the largest node of ``tree`` on its full grid: setup, evaluation sweeps, and the improvement per grid
+    point by the numpy path (``numpy_rows`` rows) and by the fused kernel (``fused_rows`` rows), in this process.
+
+    The descendants are solved first (fused). CPU seconds by ``time.process_time``; the peak resident memory is
+    the process's so far.
+    """
+    import resource
+
+    from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
+    from decomp_gym.synthesis.solve import node_run
+
+    def clock():
+        return time.perf_counter(), time.process_time()
+
+    def since(t):
+        return time.perf_counter() - t[0], time.process_time() - t[1]
+
+    node = max(tree.solve_order, key=lambda v: int(np.prod(settings.node_points(v.subtree_states))))
+    below = [v for v in tree.solve_order if v is not node and v in list(node.postorder())]
+    done: list[NodeSolution] = []
+    t = clock()
+    for v in below:
+        run = node_run(system, v, list(done), settings, np.random.default_rng(0))
+        while not run.iterate():
+            pass
+        done.append(run.solution())
+    out = {"descendants": since(t)}
+    t = clock()
+    run = SemiLagrangianRun(system, node, done, settings, np.random.default_rng(0))
+    out.update(G=run.grid.size, inputs=len(node.inputs), corners=run.C, setup=since(t))
+    run.settings = settings.replace(max_sweeps=sweeps, value_tol=1e-300)
+    t = clock()
+    run.evaluate()
+    out["sweep"] = tuple(v / sweeps for v in since(t))
+    run.settings = settings
+    for label, rows in (("numpy", numpy_rows), ("fused", fused_rows)):
+        kernel, chunk = run.kernel, run.rows_per_chunk
+        if label == "numpy":
+            run.kernel = None
+            run.rows_per_chunk = max(
+                1,
+                settings.chunk_bytes
+                // (settings.levels * (8 * (20 * system.n + 4 * system.m + 4 * system.n**2 + 16) + 16 * run.C)),
+            )
+        pieces = [r for r in run.chunks() if r.start < rows]
+        run.improve(slice(0, 64))  # loads (or compiles) the path's kernels outside the timing
+        t = clock()
+        for r in pieces:
+            run.improve(r)
+        wall, cpu = since(t)
+        points = pieces[-1].stop
+        out[label] = (wall / points, cpu / points)
+        run.kernel, run.rows_per_chunk = kernel, chunk
+    out["peak_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return out
+
+
+def _profile(name, system, tree, settings, args) -> dict:
+    got = profile_node(system, tree, settings, args.profile_rows[0], args.profile_rows[1])
+    G = got["G"]
+    (nw, nc), (fw, fc) = got["numpy"], got["fused"]
+    print(
+        f"   largest node: G={G:,}, {got['inputs']} input(s), {got['corners']} corners; setup {got['setup'][0]:.1f} s wall / "
+        f"{got['setup'][1]:.1f} s CPU; a sweep {got['sweep'][0]:.2f} s / {got['sweep'][1]:.2f} s CPU; peak {got['peak_bytes'] / 2**30:.2f} GiB",
+        flush=True,
+    )
+    print(
+        f"   improvement per grid point: numpy {1e6 * nw:.1f} us wall / {1e6 * nc:.1f} us CPU, fused {1e6 * fw:.2f} / {1e6 * fc:.2f}: "
+        f"{nc / fc:.1f}x less CPU (same run); per iteration over the node {G * nc:.0f} s -> {G * fc:.0f} s CPU",
+        flush=True,
+    )
+    iters, sweeps = args.project
+    cpu = got["setup"][1] + iters * G * fc + sweeps * got["sweep"][1]
+    print(
+        f"   projected node ({iters} iterations, {sweeps} sweeps): {cpu:.0f} s CPU fused, "
+        f"{got['setup'][1] + iters * G * nc + sweeps * got['sweep'][1]:.0f} s on the numpy path",
+        flush=True,
+    )
+    return {**got, "projected_cpu_fused": cpu}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
@@ -322,6 +406,27 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="worker processes of the paper scheme's full solve")
     parser.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     parser.add_argument("--no-full", action="store_true", help="probe only (paper scheme)")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="time the largest node on its full grid instead: numpy path against the fused kernel, per grid point",
+    )
+    parser.add_argument(
+        "--profile-rows",
+        type=int,
+        nargs=2,
+        default=(4000, 1_000_000),
+        metavar=("NUMPY", "FUSED"),
+        help="grid rows the profile improves by each path (default 4000 1000000)",
+    )
+    parser.add_argument(
+        "--project",
+        type=int,
+        nargs=2,
+        default=(10, 500),
+        metavar=("ITERATIONS", "SWEEPS"),
+        help="the profile's projection of the node: policy iterations and evaluation sweeps (default 10 500)",
+    )
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     results = {}
@@ -332,6 +437,11 @@ def main(argv=None) -> int:
         tree = parse_tree(case.tree, system)
         print(f"\n== {name}: {tree.notation(system)}", flush=True)
         entry = {"tree": tree.notation(system), "paper_gpu_seconds": case.paper_seconds}
+        if args.profile:
+            settings = Settings.for_system(system, dtype=args.dtype, **common)
+            entry["profile"] = _profile(name, system, tree, settings, args)
+            results[name] = entry
+            continue
         if not args.no_new:
             runs = {}
             for label, change in [("semi_lagrangian", {})] + [(v, _options([v])) for v in args.variants]:
