@@ -109,7 +109,7 @@ class Settings:
     fused : bool
         *Semi-Lagrangian*: where the system's dynamics have a compiled twin (``dynamics.compiled()``,
         see :mod:`~decomp_gym.systems.rates_kernel`), run each backup, with the input search, in one
-        compiled pass per grid node (:mod:`~.sl_backup`), in parallel over numba's threads; False
+        compiled pass per block of grid nodes (:mod:`~.sl_backup`); False
         (or no compiled twin) takes the numpy path. Both give the same numbers up to round-off.
     max_memory : int or None
         Bytes a node may hold; ``None`` takes the memory available now. A node whose estimate

@@ -5,7 +5,8 @@ For systems whose dynamics have a compiled twin (:func:`~decomp_gym.systems.rate
 does in numpy over chunks: the one-step values of the current action, the coordinate search over each
 own input (``levels`` values over ``lims``, then ``refinements`` rounds of a halving offset, an action
 kept only where it improves by more than ``margin``), and the stencil, cost and discount of the chosen
-action. Nothing per candidate is stored; the blocks run in parallel (``prange``) over numba's threads.
+action. Nothing per candidate is stored. The loop is serial: numba's ``prange`` gained nothing on the loaded
+2-core machine, and its OpenMP layer makes a later ``fork`` (``solve(workers=...)``) abort.
 The numbers are those of the numpy path up to round-off (a step cut at the box is cut only for the
 nodes that leave).
 """
@@ -15,7 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..systems.rates_kernel import rates
 from .sl_kernels import _nan_column, _row
@@ -142,7 +143,7 @@ def _q_values(
         q[r] = out[0, r] + out[1, r] * total
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy")
 def backup(
     kind,
     params,
@@ -221,7 +222,7 @@ def backup(
     n, m, k = goal_x.shape[0], u0.shape[0], own.shape[0]
     C = index.shape[1]
     grid = (lower, inv_spacing, last, strides, simplex)
-    for block in prange((b + BLOCK - 1) // BLOCK):
+    for block in range((b + BLOCK - 1) // BLOCK):
         r0 = block * BLOCK
         nb = min(BLOCK, b - r0)
         x, st = np.empty((n, nb)), np.empty((n, nb))
