@@ -31,6 +31,12 @@ Measured here (2 shared Xeon cores, another process busy on one of them, load ab
 biped GA 5.0 s wall with ``--workers 1``, 4.4 s with ``--workers 2``; manipulator GA 10.2 s and
 7.9 s. CPU seconds include the worker processes'. The first solve after installing compiles the
 numba kernels (about 6 s, cached on disk afterwards; loading them takes about 0.5 s per process).
+
+``--profile`` times the largest node of each case on its full grid instead, the numpy path (``fused=False``) and
+the fused kernel in the same process, per grid point, and projects the node from ``--project`` iterations and
+sweeps. Measured (load 7-10, CPU seconds): the quadcopter Pareto tree's 8-D node (14,235,529 points) 44.2 us per
+point and iteration on the numpy path against 8.1 us fused (5.5x; 629 s -> 115 s per iteration), a sweep 0.38 s;
+the biped heuristic's 6-D node (13,216,476 points, 2 inputs) 55.0 against 12.6 us (4.4x), a sweep 0.30 s.
 """
 
 from __future__ import annotations
