@@ -42,6 +42,7 @@ from .common import Progress, ProgressInfo, as_evaluator, make_settings
 from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
 __all__ = [
+    "HEADS",
     "PpoResult",
     "PpoSettings",
     "env_options",
