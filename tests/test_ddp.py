@@ -115,3 +115,50 @@ def test_decomposed_value_is_never_below_the_joint_one(limit):
         assert e.status == "ok" and e.err_ddp >= -1e-6
     # the decoupled tree ignores the coupling of q to p; the cascade that solves a first and b over all states sees it
     assert est[0].err_ddp > 1e-4 and est[1].err_ddp < est[0].err_ddp
+
+
+def _plain_rollout(system, policies, x0, seconds, step):
+    """Cost of the combined local policies on the full (unclipped) linear system, by a loop of its own."""
+    h, N, w = _steps(system, seconds, step)
+    M = h * A
+    Ad = np.eye(4) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
+    Bd = h * (np.eye(4) + M / 2 + M @ M / 6 + M @ M @ M / 24) @ B
+    lo, hi = system.lims[:, 0], system.lims[:, 1]
+    x, cost = x0.copy(), np.zeros(len(x0))
+    for k in range(N):
+        u = np.zeros((len(x), 2))
+        for p in policies:
+            idx = list(p.inputs)
+            u[:, idx] = np.clip(p.u_bar[:, k] + np.einsum("sjn,sn->sj", p.K[:, k], x - p.x_bar[:, k]), lo[idx], hi[idx])
+        cost += w[k] * (np.einsum("si,ij,sj->s", x, system.Q, x) + np.einsum("si,ij,sj->s", u, system.R, u))
+        x = x @ Ad.T + u @ Bd.T
+    return cost
+
+
+def test_node_subsystems_are_clipped_to_limits_as_the_dps_and_the_final_pass_is_not():
+    from dataclasses import replace
+
+    from decomp_gym.estimate.ddp import _decomposed
+    from decomp_gym.estimate.reference import decomposed_gain
+
+    tree_text = "[pi_{a}(p, v), pi_{b}(q, w)]"
+    wide = _toy(limit=0.6)
+    narrow = replace(wide, limits=np.array([[-1, 1], [-0.25, 0.25], [-1, 1], [-0.25, 0.25]], dtype=float))
+    x0 = draw_starts(narrow, 6, 2)
+    h, N, w = _steps(narrow, 3.0, 0.02)
+    for system, binds in ((wide, False), (narrow, True)):
+        tree = parse_tree(tree_text, system)
+        K = decomposed_gain(system, tree)
+        clipped = _decomposed(system, tree, K, x0, h, N, w, 50, 1e-9, True)
+        free = _decomposed(system, tree, K, x0, h, N, w, 50, 1e-9, False)
+        bound = system.limits[1, 1]
+        rates = np.concatenate([np.abs(p.x_bar[..., [1, 3]]).ravel() for p in clipped])
+        unclipped_rates = np.concatenate([np.abs(p.x_bar[..., [1, 3]]).ravel() for p in free])
+        assert rates.max() <= bound + 1e-12
+        assert (unclipped_rates.max() > bound) == binds  # the rate box binds only on the narrow system
+        est = ddp_estimates(system, [tree], starts=x0, seconds=3.0, step=0.02)[0]
+        assert np.isclose(est.cost, np.mean(_plain_rollout(system, clipped, x0, 3.0, 0.02)), rtol=1e-10)
+        off = ddp_estimates(system, [tree], starts=x0, seconds=3.0, step=0.02, subsystem_limits=False)[0]
+        assert np.isclose(off.cost, np.mean(_plain_rollout(system, free, x0, 3.0, 0.02)), rtol=1e-10)
+        if not binds:
+            assert off.cost == est.cost

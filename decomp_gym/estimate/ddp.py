@@ -29,7 +29,12 @@ Joint and decomposed
   are 0, its descendants' inputs come from their local policies ``clip(u_bar_t + K_t (x - x_bar_t), lims)``
   from the same start, and its cost counts the states ``X^_v`` and the subtree's inputs. It is seeded
   with its own LQR gain (the rows ``U_v`` of ``K_delta``).
-- Then one forward pass on the full system, every input from its node's local policy, gives
+- A node's subsystem is the DP's (SPEC section 4) in one more respect: every new state is clipped to
+  ``limits``. The DP's policies are optimal for that model, in which ``limits`` is a wall that stops a
+  rate at its bound for free; a policy that leans on the wall fails on the real system, which has
+  none. Solving the nodes on the same model lets the final forward pass see that failure
+  (``subsystem_limits=False`` solves them unclipped, as the joint problem always is).
+- Then one forward pass on the full system (never clipped), every input from its node's local policy, gives
   ``J_delta(x0)``; ``err_ddp = (mean J_delta - mean J*) / mean J*``.
 """
 
@@ -185,6 +190,7 @@ class _Problem:
     Q: np.ndarray  # (n, n), zero outside the moving states
     R: np.ndarray  # (m, m), zero outside the subtree's inputs
     fixed: tuple[LocalPolicy, ...]  # the descendants'
+    limits: np.ndarray | None = None  # clip every new state to this box (a node's subsystem, as the DP's)
 
     def inputs_at(self, k: int, x: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """All inputs ``(S, m)`` and ``D = d u / d x`` ``(S, m, n)`` (the descendants' unclipped gains)."""
@@ -205,7 +211,8 @@ class _Problem:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         from ..synthesis.dynamics import rk4_step
 
-        return rk4_step(self.system.f, x, u, self.h, free=None if self.free.all() else self.free)
+        free = None if self.free.all() else self.free
+        return rk4_step(self.system.f, x, u, self.h, limits=self.limits, free=free)
 
     def forward(self, x0: np.ndarray, control) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Roll ``control(k, x) -> own inputs`` out: states, own inputs, all inputs, ``D``, costs."""
@@ -412,7 +419,7 @@ def solve_ddp(
     return _optimise(prob, x0, reference(system).K, max_iter, tol)
 
 
-def _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol) -> tuple[LocalPolicy, ...]:
+def _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip) -> tuple[LocalPolicy, ...]:
     solved: dict[int, LocalPolicy] = {}
     below: dict[int, tuple[LocalPolicy, ...]] = {}
     for node in tree.solve_order:
@@ -425,7 +432,8 @@ def _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol) -> tupl
         keep[sub_inputs] = True
         R = np.where(keep[:, None] & keep[None, :], system.R, 0.0)
         start = np.where(states, x0, system.goal)
-        prob = _Problem(system, h, N, weights, states, tuple(node.inputs), Q, R, fixed)
+        limits = np.asarray(system.limits, dtype=float) if clip else None
+        prob = _Problem(system, h, N, weights, states, tuple(node.inputs), Q, R, fixed, limits)
         seed = K_delta[list(node.inputs)] * states
         solved[id(node)] = _optimise(prob, start, seed, max_iter, tol)
         below[id(node)] = fixed
@@ -443,6 +451,7 @@ def ddp_estimates(
     max_iter: int = 50,
     tol: float = 1e-9,
     tolerance=None,
+    subsystem_limits: bool = True,
 ) -> list[DdpEstimate]:
     """``err_ddp`` of every tree (module docstring); the joint DDP is solved once for all of them.
 
@@ -458,6 +467,9 @@ def ddp_estimates(
         iLQR iterations and relative cost decrease at which a start has converged.
     tolerance : dict or array, optional
         Goal tolerance overrides for the success rate.
+    subsystem_limits : bool
+        Clip each node's subsystem state to ``limits`` after every step, as the DP's subsystem does
+        (SPEC section 4; module docstring). The joint problem and the final forward pass never clip.
     """
     from ..closedloop.policies import goal_tolerance
 
@@ -484,7 +496,7 @@ def ddp_estimates(
                 )
             )
             continue
-        policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol)
+        policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, subsystem_limits)
         final = _Problem(system, h, N, weights, full.free, (), full.Q, full.R, policies)
         with np.errstate(all="ignore"):
             X, _, _, _, cost = final.forward(x0, lambda k, x: np.zeros((len(x), 0)))
