@@ -129,7 +129,14 @@ def _plain_rollout(system, policies, x0, seconds, step):
         u = np.zeros((len(x), 2))
         for p in policies:
             idx = list(p.inputs)
-            u[:, idx] = np.clip(p.u_bar[:, k] + np.einsum("sjn,sn->sj", p.K[:, k], x - p.x_bar[:, k]), lo[idx], hi[idx])
+            for s in range(len(x)):
+                j = k
+                if p.states is not None:  # the nearest point of the start's own trajectory, in the node's states
+                    dims = list(p.states)
+                    width = system.limits[dims, 1] - system.limits[dims, 0]
+                    j = int(np.argmin([np.sum(((x[s, dims] - p.x_bar[s, t, dims]) / width) ** 2) for t in range(N)]))
+                law = p.u_bar[s, j] + p.K[s, j] @ (x[s] - p.x_bar[s, j])
+                u[s, idx] = np.clip(law, lo[idx], hi[idx])
         cost += w[k] * (np.einsum("si,ij,sj->s", x, system.Q, x) + np.einsum("si,ij,sj->s", u, system.R, u))
         x = x @ Ad.T + u @ Bd.T
     return cost
@@ -162,3 +169,29 @@ def test_node_subsystems_are_clipped_to_limits_as_the_dps_and_the_final_pass_is_
         assert np.isclose(off.cost, np.mean(_plain_rollout(system, free, x0, 3.0, 0.02)), rtol=1e-10)
         if not binds:
             assert off.cost == est.cost
+
+
+def test_a_stationary_local_policy_depends_on_its_states_not_on_time():
+    from decomp_gym.estimate.ddp import _decomposed
+    from decomp_gym.estimate.reference import decomposed_gain
+
+    system = _toy(limit=0.6)
+    tree = parse_tree("[pi_{a}(p, v), pi_{b}(p, v, q, w, pi_{a})]", system)
+    x0 = draw_starts(system, 3, 4)
+    h, N, w = _steps(system, 2.0, 0.02)
+    K = decomposed_gain(system, tree)
+    for policy in _decomposed(system, tree, K, x0, h, N, w, 20, 1e-9, True):
+        assert policy.states is not None
+        for j in (0, N // 3, N - 1):
+            on = policy.x_bar[:, j].copy()
+            u_here, _, _ = policy(0, on, system.lims)
+            u_late, _, _ = policy(N - 1, on, system.lims)
+            assert np.allclose(u_here, u_late)  # the same states give the same input at any time
+            # the point found lies on the trajectory at these states (j itself or one where they repeat)
+            found = policy.index(0, on)
+            dims = list(policy.states)
+            assert np.allclose(policy.x_bar[np.arange(3), found][:, dims], on[:, dims])
+            off = on.copy()
+            outside = [i for i in range(4) if i not in policy.states]
+            off[:, outside] += 0.3  # states outside the node's do not change its input
+            assert np.array_equal(policy(5, off, system.lims)[2], policy(5, on, system.lims)[2])

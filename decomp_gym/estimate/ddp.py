@@ -34,6 +34,11 @@ Joint and decomposed
   rate at its bound for free; a policy that leans on the wall fails on the real system, which has
   none. Solving the nodes on the same model lets the final forward pass see that failure
   (``subsystem_limits=False`` solves them unclipped, as the joint problem always is).
+- A node's local policy, as its ancestors and the final pass use it, is *stationary*, a function of
+  its subsystem's states only, as a DP table is: the affine law ``u_bar_j + K_j (x - x_bar_j)`` of
+  the point ``j`` of its start's trajectory nearest ``x`` in ``X^_v`` (distances in units of the width
+  of ``limits``). Indexed by time instead (``stationary=False``), it would replay the subsystem's
+  trajectory whatever the rest of the system does.
 - Then one forward pass on the full system (never clipped), every input from its node's local policy, gives
   ``J_delta(x0)``; ``err_ddp = (mean J_delta - mean J*) / mean J*``.
 """
@@ -42,7 +47,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -74,6 +79,13 @@ class LocalPolicy:
     cost : ndarray, shape (S,)
         Cost of the optimised trajectory on the problem it was solved on.
     iterations : int
+    states : tuple of int or None
+        With states, the policy is *stationary*: at any time it applies the affine law
+        ``u_bar_j + K_j (x - x_bar_j)`` of the point ``j`` of its start's trajectory nearest ``x`` in
+        these states (distances scaled by ``scale``), so it is a function of those states alone, as a
+        DP table is. Without, it is time-indexed: step ``k`` applies the law of point ``k``.
+    scale : ndarray, shape (n,), optional
+        Per-state weights of the distance (one over the width of ``limits``).
     """
 
     inputs: tuple[int, ...]
@@ -82,12 +94,31 @@ class LocalPolicy:
     K: np.ndarray
     cost: np.ndarray
     iterations: int
+    states: tuple[int, ...] | None = None
+    scale: np.ndarray | None = None
 
-    def __call__(self, k: int, x: np.ndarray, lims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(u, free)`` at step ``k`` for states ``x (S, n)``: the clipped input and where it is not clipped."""
-        raw = self.u_bar[:, k] + np.einsum("sjn,sn->sj", self.K[:, k], x - self.x_bar[:, k])
+    def __post_init__(self) -> None:
+        if self.states is not None:
+            idx = list(self.states)
+            library = self.x_bar[:, :-1][:, :, idx] * self.scale[idx]
+            object.__setattr__(self, "_library", np.ascontiguousarray(library))
+
+    def index(self, k: int, x: np.ndarray) -> np.ndarray:
+        """The trajectory point ``(S,)`` whose law applies at step ``k`` in states ``x (S, n)``."""
+        if self.states is None:
+            return np.full(len(x), k)
+        here = x[:, list(self.states)] * self.scale[list(self.states)]
+        gap = self._library - here[:, None, :]
+        return np.argmin(np.einsum("sti,sti->st", gap, gap), axis=1)
+
+    def __call__(self, k: int, x: np.ndarray, lims: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(u, free, K)`` at step ``k`` for states ``x (S, n)``: the clipped input, where it is not
+        clipped, and the gain ``d u / d x`` that applies there (before clipping)."""
+        j, rows = self.index(k, x), np.arange(len(x))
+        K = self.K[rows, j]
+        raw = self.u_bar[rows, j] + np.einsum("sjn,sn->sj", K, x - self.x_bar[rows, j])
         lo, hi = lims[list(self.inputs), 0], lims[list(self.inputs), 1]
-        return np.clip(raw, lo, hi), (raw > lo) & (raw < hi)
+        return np.clip(raw, lo, hi), (raw > lo) & (raw < hi), K
 
 
 @dataclass(frozen=True)
@@ -199,8 +230,8 @@ class _Problem:
         D = np.zeros((S, m, n))
         for policy in self.fixed:
             idx = list(policy.inputs)
-            u[:, idx], unclipped = policy(k, x, self.system.lims)
-            D[:, idx] = policy.K[:, k] * unclipped[..., None]
+            u[:, idx], unclipped, gain = policy(k, x, self.system.lims)
+            D[:, idx] = gain * unclipped[..., None]
         u[:, list(self.inputs)] = own
         return u, D
 
@@ -419,9 +450,12 @@ def solve_ddp(
     return _optimise(prob, x0, reference(system).K, max_iter, tol)
 
 
-def _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip) -> tuple[LocalPolicy, ...]:
+def _decomposed(
+    system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip, stationary=True
+) -> tuple[LocalPolicy, ...]:
     solved: dict[int, LocalPolicy] = {}
     below: dict[int, tuple[LocalPolicy, ...]] = {}
+    scale = 1.0 / np.diff(np.asarray(system.limits, dtype=float), axis=1)[:, 0]
     for node in tree.solve_order:
         fixed = tuple(p for c in node.children for p in (solved[id(c)],) + below[id(c)])
         states = np.zeros(system.n, dtype=bool)
@@ -435,7 +469,10 @@ def _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip) -
         limits = np.asarray(system.limits, dtype=float) if clip else None
         prob = _Problem(system, h, N, weights, states, tuple(node.inputs), Q, R, fixed, limits)
         seed = K_delta[list(node.inputs)] * states
-        solved[id(node)] = _optimise(prob, start, seed, max_iter, tol)
+        policy = _optimise(prob, start, seed, max_iter, tol)
+        if stationary:
+            policy = replace(policy, states=tuple(node.subtree_states), scale=scale)
+        solved[id(node)] = policy
         below[id(node)] = fixed
     return tuple(solved.values())
 
@@ -452,6 +489,7 @@ def ddp_estimates(
     tol: float = 1e-9,
     tolerance=None,
     subsystem_limits: bool = True,
+    stationary: bool = True,
 ) -> list[DdpEstimate]:
     """``err_ddp`` of every tree (module docstring); the joint DDP is solved once for all of them.
 
@@ -470,6 +508,10 @@ def ddp_estimates(
     subsystem_limits : bool
         Clip each node's subsystem state to ``limits`` after every step, as the DP's subsystem does
         (SPEC section 4; module docstring). The joint problem and the final forward pass never clip.
+    stationary : bool
+        Each node's local policy is a function of its subsystem's states only (the law of its
+        trajectory's nearest point, :class:`LocalPolicy`), as a DP table is; with False it is indexed
+        by time.
     """
     from ..closedloop.policies import goal_tolerance
 
@@ -496,7 +538,7 @@ def ddp_estimates(
                 )
             )
             continue
-        policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, subsystem_limits)
+        policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, subsystem_limits, stationary)
         final = _Problem(system, h, N, weights, full.free, (), full.Q, full.R, policies)
         with np.errstate(all="ignore"):
             X, _, _, _, cost = final.forward(x0, lambda k, x: np.zeros((len(x), 0)))

@@ -1,0 +1,201 @@
+"""Rank correlation of ``err_lqr``, ``err_cl`` and ``err_ddp`` with the closed-loop cost of the DP policies in MuJoCo.
+
+Usage::
+
+    python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json --out /tmp/estimates
+    python benchmarks/estimates.py --system manipulator --top-from manip_exhaustive.json \\
+        --ddp-starts 4 --ddp-seconds 2 --out /tmp/estimates
+    python benchmarks/estimates.py --system quadcopter --trees Pareto GA --set num_points=5 h_max=0.05
+
+The trees are the paper's (tables III-V, :data:`decomp_gym.report.paper.PAPER_TREES`) and the top
+list of an ``exhaustive`` result (``--top-from``; ``decomp-gym exhaustive SYSTEM --top 10``, the
+certified ranking), without repeats. Per tree:
+
+- ``err_lqr`` (:class:`~decomp_gym.estimate.Evaluator`);
+- ``err_cl`` over ``--cl-starts`` seeded starts x 4 s (:func:`~decomp_gym.estimate.closed_loop_estimates`);
+- ``err_ddp`` over ``--ddp-starts`` starts x ``--ddp-seconds`` (:func:`~decomp_gym.estimate.ddp_estimates`;
+  skipped with ``--ddp-starts 0``);
+- the DP policy (the semi-Lagrangian solver, the system's settings changed by ``--set``; each node's
+  grid is written to the output), rolled out in the system's MuJoCo env
+  (:func:`~decomp_gym.closedloop.rollout`) from ``--starts`` seeded starts (seed 1, so not the
+  estimates' own starts) for 4 s: its mean discounted cost and success rate.
+
+Then the Spearman rank correlation of each estimate with the mean MuJoCo cost over the trees whose
+DP finished. An estimate that is infinite (no gain, a diverged run) ranks last, as ``filter`` ranks it.
+Rows are written to ``--out/SYSTEM.json`` after every tree (atomically); a rerun with the same
+``--out`` reuses the rows it finds for the same settings, so an interrupted run continues.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from decomp_gym.cli.filter import read_shortlist
+from decomp_gym.closedloop import rollout
+from decomp_gym.estimate import Evaluator, closed_loop_estimates, ddp_estimates, draw_starts
+from decomp_gym.io import write_json_atomic
+from decomp_gym.report.paper import PAPER_TREES
+from decomp_gym.synthesis import InsufficientMemory, Settings, solve
+from decomp_gym.systems import get_system
+from decomp_gym.tree import parse_tree
+
+ESTIMATES = ("err_lqr", "err_cl", "err_ddp")
+
+
+def _value(text: str) -> object:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def tree_list(system, labels, top_from: str | None, top: int) -> list[tuple[str, object]]:
+    """``(label, tree)`` pairs: the paper's trees named in ``labels``, then the top of ``top_from``, no repeats."""
+    out, seen = [], set()
+    paper = PAPER_TREES.get(system.name, {})
+    for label in labels if labels is not None else list(paper):
+        tree = parse_tree(paper[label][0], system)
+        if tree.key() not in seen:
+            seen.add(tree.key())
+            out.append((f"paper {label}", tree))
+    if top_from:
+        trees, _ = read_shortlist(system, top_from)
+        for rank, tree in enumerate(trees[:top], start=1):
+            if tree.key() in seen:
+                i = [t.key() for _, t in out].index(tree.key())
+                out[i] = (f"{out[i][0]} = top {rank}", tree)
+                continue
+            seen.add(tree.key())
+            out.append((f"top {rank}", tree))
+    return out
+
+
+def mujoco_cost(system, policy, starts: np.ndarray, seconds: float) -> tuple[float, float]:
+    """Mean discounted cost and success rate of ``policy`` rolled out in the system's MuJoCo env."""
+    import gymnasium as gym
+
+    import decomp_gym.envs as envs
+
+    envs.register_envs()
+    env = gym.make(system.env_id, **system.env_kwargs)
+    try:
+        runs = [rollout(policy, env, x0, system, seconds=seconds) for x0 in starts]
+    finally:
+        env.close()
+    return float(np.mean([r.cost for r in runs])), float(np.mean([r.success for r in runs]))
+
+
+def _finite(x: float) -> float | str:
+    return x if math.isfinite(x) else "inf"
+
+
+def spearman(rows: list[dict]) -> dict:
+    """Spearman's rho (and p) of each estimate with the MuJoCo cost, over the rows that have one."""
+    from scipy.stats import spearmanr
+
+    done = [r for r in rows if isinstance(r.get("dp_cost"), float)]
+    out = {}
+    for name in ESTIMATES:
+        have = [r for r in done if name in r]
+        if len(have) < 3:
+            continue
+        est = [math.inf if r[name] == "inf" else r[name] for r in have]
+        res = spearmanr(est, [r["dp_cost"] for r in have])
+        out[name] = {"rho": float(res.statistic), "p": float(res.pvalue), "trees": len(have)}
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--system", default="biped")
+    parser.add_argument("--trees", nargs="*", default=None, help="the paper's tree labels to use (default: all)")
+    parser.add_argument("--top-from", default=None, help="an exhaustive (or search/filter) result: its top list")
+    parser.add_argument("--top", type=int, default=10)
+    parser.add_argument("--starts", type=int, default=16, help="MuJoCo starts per DP policy")
+    parser.add_argument("--seconds", type=float, default=4.0)
+    parser.add_argument("--cl-starts", type=int, default=64)
+    parser.add_argument("--ddp-starts", type=int, default=8)
+    parser.add_argument("--ddp-seconds", type=float, default=4.0)
+    parser.add_argument("--ddp-iter", type=int, default=50, help="iLQR iterations per node (ddp_estimates' max_iter)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="DP settings (Settings fields)")
+    parser.add_argument("--no-dp", action="store_true", help="estimates only")
+    parser.add_argument("--out", default="/tmp/decomp_gym_estimates")
+    args = parser.parse_args(argv)
+
+    system = get_system(args.system)
+    changes = dict(item.split("=", 1) for item in args.set)
+    settings = Settings.for_system(system).replace(**{k: _value(v) for k, v in changes.items()})
+    config = {
+        "starts": args.starts,
+        "seconds": args.seconds,
+        "cl_starts": args.cl_starts,
+        "ddp_starts": args.ddp_starts,
+        "ddp_seconds": args.ddp_seconds,
+        "ddp_iter": args.ddp_iter,
+        "settings": changes,
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{system.name}.json"
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    cached = {r["tree"]: r for r in old.get("rows", [])} if old.get("config") == config else {}
+
+    trees = tree_list(system, args.trees, args.top_from, args.top)
+    evaluator = Evaluator(system)
+    with threadpool_limits(1):
+        t = time.perf_counter()
+        cl = closed_loop_estimates(system, [tr for _, tr in trees], starts=args.cl_starts)
+        print(f"{system.name}: {len(trees)} trees; err_cl in {time.perf_counter() - t:.1f} s", flush=True)
+        starts = draw_starts(system, args.starts, 1)
+        rows = []
+        for (label, tree), est_cl in zip(trees, cl):
+            notation = tree.notation(system)
+            row = dict(cached.get(notation, {}))
+            row.update(
+                label=label,
+                tree=notation,
+                err_lqr=_finite(float(evaluator(tree).err_lqr)),
+                err_cl=_finite(est_cl.err_cl),
+                cl_success=est_cl.success_rate,
+            )
+            if args.ddp_starts and "err_ddp" not in row:
+                t = time.perf_counter()
+                d = ddp_estimates(
+                    system, [tree], starts=args.ddp_starts, seconds=args.ddp_seconds, max_iter=args.ddp_iter
+                )[0]
+                row.update(err_ddp=_finite(d.err_ddp), ddp_success=d.success_rate, ddp_s=time.perf_counter() - t)
+            if not args.no_dp and "dp_cost" not in row:
+                t = time.perf_counter()
+                try:
+                    policy = solve(system, tree, settings, seed=0)
+                except InsufficientMemory as exc:
+                    row.update(dp_cost=None, dp_reason=str(exc))
+                else:
+                    row["dp_s"] = time.perf_counter() - t
+                    row["dp_grids"] = [n["grid_points"] for n in policy.summary()]
+                    row["dp_converged"] = all(n["converged"] for n in policy.summary())
+                    row["dp_cost"], row["dp_success"] = mujoco_cost(system, policy, starts, args.seconds)
+            rows.append(row)
+            print(
+                f"  {label}: err_lqr {row['err_lqr']:.4g}, err_cl {row['err_cl']}, err_ddp {row.get('err_ddp')},"
+                f" DP MuJoCo cost {row.get('dp_cost')} (success {row.get('dp_success')})",
+                flush=True,
+            )
+            write_json_atomic(path, {"system": system.name, "config": config, "rows": rows})
+        result = {"system": system.name, "config": config, "rows": rows, "spearman": spearman(rows)}
+        write_json_atomic(path, result)
+    for name, s in result["spearman"].items():
+        print(f"  Spearman {name} vs DP MuJoCo cost: {s['rho']:.2f} (p = {s['p']:.2g}, {s['trees']} trees)")
+    print(f"rows in {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
