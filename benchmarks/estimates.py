@@ -23,7 +23,8 @@ certified ranking), without repeats. Per tree:
 Then the Spearman rank correlation of each estimate with the mean MuJoCo cost over the trees whose
 DP finished. An estimate that is infinite (no gain, a diverged run) ranks last, as ``filter`` ranks it.
 Rows are written to ``--out/SYSTEM.json`` after every tree (atomically); a rerun with the same
-``--out`` reuses the rows it finds for the same settings, so an interrupted run continues.
+``--out`` reuses what its rows hold for the same settings (and so do the files named by ``--reuse``),
+so an interrupted run continues and runs of the DP and of the DDP made apart can be joined.
 """
 
 from __future__ import annotations
@@ -112,6 +113,25 @@ def spearman(rows: list[dict]) -> dict:
     return out
 
 
+#: The row fields each part of the configuration decides.
+PARTS = {
+    "dp": ("dp_s", "dp_grids", "dp_converged", "dp_cost", "dp_success", "dp_reason"),
+    "ddp": ("err_ddp", "ddp_success", "ddp_s"),
+}
+
+
+def reusable(result: dict, config: dict) -> dict[str, dict]:
+    """Per tree, the fields of ``result``'s rows computed under the same settings as ``config``'s."""
+    out = {}
+    for row in result.get("rows", []):
+        keep = {}
+        for part, names in PARTS.items():
+            if result.get("config", {}).get(part) == config[part]:
+                keep.update({k: row[k] for k in names if k in row})
+        out[row["tree"]] = keep
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--system", default="biped")
@@ -127,25 +147,30 @@ def main(argv=None) -> int:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="DP settings (Settings fields)")
     parser.add_argument("--no-dp", action="store_true", help="estimates only")
     parser.add_argument("--out", default="/tmp/decomp_gym_estimates")
+    parser.add_argument(
+        "--reuse",
+        nargs="*",
+        default=[],
+        metavar="FILE",
+        help="earlier outputs whose rows to reuse where settings match",
+    )
     args = parser.parse_args(argv)
 
     system = get_system(args.system)
     changes = dict(item.split("=", 1) for item in args.set)
     settings = Settings.for_system(system).replace(**{k: _value(v) for k, v in changes.items()})
     config = {
-        "starts": args.starts,
-        "seconds": args.seconds,
-        "cl_starts": args.cl_starts,
-        "ddp_starts": args.ddp_starts,
-        "ddp_seconds": args.ddp_seconds,
-        "ddp_iter": args.ddp_iter,
-        "settings": changes,
+        "dp": {"starts": args.starts, "seconds": args.seconds, "settings": changes},
+        "ddp": {"starts": args.ddp_starts, "seconds": args.ddp_seconds, "iter": args.ddp_iter},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{system.name}.json"
-    old = json.loads(path.read_text()) if path.is_file() else {}
-    cached = {r["tree"]: r for r in old.get("rows", [])} if old.get("config") == config else {}
+    cached: dict[str, dict] = {}
+    for file in [path, *map(Path, args.reuse)]:
+        if file.is_file():
+            for notation, row in reusable(json.loads(file.read_text()), config).items():
+                cached.setdefault(notation, {}).update(row)
 
     trees = tree_list(system, args.trees, args.top_from, args.top)
     evaluator = Evaluator(system)
