@@ -1,10 +1,15 @@
 """Rank correlation of ``err_lqr``, ``err_cl`` and ``err_ddp`` with the closed-loop cost of the DP policies in MuJoCo.
 
-Usage::
+Usage (the README's figures; the DP runs and the DDP runs were made apart and joined)::
 
-    python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json --out /tmp/estimates
-    python benchmarks/estimates.py --system manipulator --top-from manip_exhaustive.json \\
-        --ddp-starts 4 --ddp-seconds 2 --out /tmp/estimates
+    decomp-gym exhaustive biped --top 10 --out biped_exhaustive.json
+    python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json \
+        --set max_node_points=20000 --ddp-starts 0 --out dp
+    python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json \
+        --set max_node_points=20000 --ddp-starts 4 --ddp-seconds 2 --ddp-iter 10 --no-dp --out ddp
+    python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json \
+        --set max_node_points=20000 --ddp-starts 4 --ddp-seconds 2 --ddp-iter 10 \
+        --reuse dp/biped.json ddp/biped.json --out joined
     python benchmarks/estimates.py --system quadcopter --trees Pareto GA --set num_points=5 h_max=0.05
 
 The trees are the paper's (tables III-V, :data:`decomp_gym.report.paper.PAPER_TREES`) and the top
@@ -158,7 +163,7 @@ def main(argv=None) -> int:
 
     system = get_system(args.system)
     changes = dict(item.split("=", 1) for item in args.set)
-    settings = Settings.for_system(system).replace(**{k: _value(v) for k, v in changes.items()})
+    settings = Settings.for_system(system, **{k: _value(v) for k, v in changes.items()})
     config = {
         "dp": {"starts": args.starts, "seconds": args.seconds, "settings": changes},
         "ddp": {"starts": args.ddp_starts, "seconds": args.ddp_seconds, "iter": args.ddp_iter},
