@@ -28,9 +28,12 @@ episodes and its deterministic policy's return against the expected return of ra
 
 Usage::
 
-    python benchmarks/mcts_ppo.py                      # shrunken: small budgets, one seed
+    python benchmarks/mcts_ppo.py                      # 10,000 evaluations a robot (44 on the small ones), one seed
+    # README's figures (about 35 minutes at load 10 on 2 cores):
     python benchmarks/mcts_ppo.py --systems biped manipulator --seeds 0 1 2 --ppo-timesteps 100000 \
-        --flat-timesteps 20000 --out runs/mcts_ppo
+        --flat-timesteps 5000 --learning-timesteps 0 --no-step-rates --out runs/mcts_ppo
+    python benchmarks/mcts_ppo.py --systems quadcopter --seeds 0 1 --ppo-timesteps 100000 --flat-timesteps 1000 \
+        --out runs/mcts_ppo
 """
 
 from __future__ import annotations
