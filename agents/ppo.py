@@ -3,7 +3,9 @@
 :func:`train_ppo` trains a ``MultiInputPolicy`` on the env (masks from ``env.action_masks()``) with the
 env's ``action`` ("flat" or "factored") and ``observation`` ("keys" or "table") options
 (:class:`PpoSettings`); with the node table the policy reads it through
-:class:`~decomp_gym.agents.table_policy.NodeTableExtractor`. It keeps
+:class:`~decomp_gym.agents.table_policy.NodeTableExtractor`. By default it steps ``n_envs=8`` envs
+side by side and updates with the risk-seeking policy gradient (:mod:`decomp_gym.agents.risk_seeking`,
+``elite=0.25``), which learns from the best quarter of each rollout's episodes. It keeps
 track of every tree the env reached, and then runs the trained policy once, deterministically with
 masks, from the undecomposed system (the policy is deterministic and so is the env, so one episode
 is the policy's answer). Every completed split scores one tree through the shared Evaluator, so the
