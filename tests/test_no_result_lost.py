@@ -140,7 +140,7 @@ def test_train_ppo_model_reloads_from_the_fallback(place, capsys, monkeypatch):
     import decomp_gym.agents.ppo as ppo
 
     sabotage_after(monkeypatch, place, ppo, "_new_model")  # breaks the folder as training starts
-    args = "train-ppo cartpole --timesteps 64 -o n_steps=32 -o batch_size=32 -o n_epochs=1 --no-progress --out gone"
+    args = "train-ppo cartpole --timesteps 64 -o n_envs=2 -o n_steps=32 -o batch_size=32 -o n_epochs=1 --no-progress --out gone"
     fallback = run_and_find_fallback(args.split(), capsys)
     result = json.loads((fallback / "ppo_result.json").read_text())
     assert result["env_steps"] == 64 and result["model_path"] == str(fallback / "ppo_model.zip")
