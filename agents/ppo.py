@@ -108,7 +108,7 @@ class PpoSettings:
             raise ValueError(
                 f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}"
             )
-        arch = tuple(self.net_arch)
+        arch = tuple(self.net_arch) if isinstance(self.net_arch, (list, tuple)) else ()
         if not arch or any(not is_int(w) or w < 1 for w in arch):
             raise ValueError(f"PpoSettings.net_arch must be positive layer widths, got {self.net_arch!r}")
         object.__setattr__(self, "net_arch", tuple(int(w) for w in arch))

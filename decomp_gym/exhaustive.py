@@ -679,18 +679,36 @@ def from_file(data: Mapping, system: ControlProblem, where: str = "the file") ->
         raise ValueError(
             f"{where} is of another system or settings than {system.name!r} (its system: {data.get('system')!r})"
         )
+    missing = [key for key in ("shard", "blocks", "top_k", "seconds") if key not in data]
+    if missing:
+        raise ValueError(f"{where} is a damaged exhaustive result file: it lacks the field(s) {missing}")
+    damaged = f"{where} is a damaged exhaustive result file:"
+    if not isinstance(data["blocks"], Mapping):
+        raise ValueError(f'{damaged} "blocks" must map block numbers to blocks, got {type(data["blocks"]).__name__}')
+    top, seconds = data["top_k"], data["seconds"]
+    if not is_int(top) or top < 1:
+        raise ValueError(f'{damaged} "top_k" must be a positive integer, got {top!r}')
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < math.inf:
+        raise ValueError(f'{damaged} "seconds" must be a finite number >= 0, got {seconds!r}')
     try:
-        tasks = plan(system)
         shard = None if data["shard"] is None else _check_shard(tuple(data["shard"]))
-        wanted = range(len(tasks)) if shard is None else shard_indices(tasks, shard)
-        blocks = {
-            int(i): (int(b[0]), int(b[1]), int(b[2]), [_decode(c) for c in b[3]], [_decode(c) for c in b[4]])
-            for i, b in data["blocks"].items()
-        }
-        top = int(data["top_k"])
-        seconds = float(data["seconds"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ValueError(f"{where} is a damaged exhaustive result file ({type(exc).__name__}: {exc})") from None
+    except (TypeError, ValueError):
+        raise ValueError(f'{damaged} "shard" must be null or [i, k] with 1 <= i <= k, got {data["shard"]!r}') from None
+    tasks = plan(system)
+    wanted = range(len(tasks)) if shard is None else shard_indices(tasks, shard)
+    blocks = {}
+    for i, b in data["blocks"].items():
+        try:
+            number = int(i)
+            if number < 0 or number >= len(tasks):
+                raise ValueError(f"there are {len(tasks)} blocks")
+            blocks[number] = (int(b[0]), int(b[1]), int(b[2]), [_decode(c) for c in b[3]], [_decode(c) for c in b[4]])
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise ValueError(
+                f"{damaged} block {i!r} must be a block number mapped to [trees, scored, unstable, top, pareto], each "
+                f"candidate [fitness, f_err, f_comp, err, groups, parents, labels] ({exc})"
+            ) from None
+    seconds, top = float(seconds), int(top)
     stray = sorted(set(blocks) - set(wanted))
     if stray:
         raise ValueError(f"{where} holds blocks {stray[:5]} that are not in shard {_shard_text(shard)}")
@@ -718,4 +736,6 @@ def load(path: str | os.PathLike, system: ControlProblem) -> ExhaustiveResult:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path} is nested too deeply to be an exhaustive result file") from None
     return from_file(data, system, str(path))

@@ -208,6 +208,101 @@ def test_cli_batch_and_tree_arguments_print_one_line(tmp_path, capsys, lines):
             assert code == 2 and len(err.strip().splitlines()) == 1 and err.startswith("decomp-gym: error:"), err[-300:]
 
 
+# ---- result files with a field dropped or of the wrong type ------------------------------------------
+
+
+def _variants(data, path=()):
+    """Every (path, how) that drops a field, or makes it a string, null, a number or a list, at any depth."""
+    if isinstance(data, dict):
+        for key, value in data.items():
+            for how in ("drop", "str", "null", "number", "list"):
+                yield path + (key,), how
+            yield from _variants(value, path + (key,))
+    elif isinstance(data, list) and data:
+        for how in ("null", "str", "number"):
+            yield path + (0,), how
+        yield from _variants(data[0], path + (0,))
+
+
+def _mutated(data, path, how):
+    data = json.loads(json.dumps(data))
+    cur = data
+    for key in path[:-1]:
+        cur = cur[key]
+    if how == "drop":
+        del cur[path[-1]]
+    else:
+        cur[path[-1]] = {"str": "x", "null": None, "number": 7.5, "list": [1, "x"]}[how]
+    return data
+
+
+def _a_rule_not_a_key(message: str) -> None:
+    """A message that names the value and the rule: never a bare key (``'sweeps'``) or a Python exception name."""
+    assert len(message.split()) >= 4, message
+    assert "KeyError" not in message and "AttributeError" not in message and "TypeError" not in message, message
+
+
+@pytest.fixture(scope="module")
+def result_files() -> dict[str, dict]:
+    """Valid results of this project's commands, as JSON objects: exhaustive, search and filter."""
+    from decomp_gym.agents.random_search import random_search
+    from decomp_gym.agents.result import Budget
+    from decomp_gym.estimate.filter import rerank
+    from decomp_gym.exhaustive import exhaustive, to_file
+
+    ex = to_file(exhaustive(CARTPOLE, top=3, workers=1), CARTPOLE)
+    found = random_search(CARTPOLE, Budget(evals=8), seed=0, top=3)
+    trees = [parse_tree(b.tree_json, CARTPOLE) for b in found.best[:2]]
+    filtered = rerank(CARTPOLE, trees, "closed-loop", seconds=0.2, starts=2).as_dict(CARTPOLE)
+    return {"exhaustive": ex, "search": found.as_dict(), "filter": filtered}
+
+
+EXHAUSTIVE_KEYS = ("format", "fingerprint", "shard", "blocks", "top_k", "seconds")
+
+
+@FUZZ
+@given(st.data())
+def test_exhaustive_result_fields_are_checked(result_files, data):
+    from decomp_gym.exhaustive import from_file
+
+    _count("exhaustive result fields")
+    valid = result_files["exhaustive"]
+    path, how = data.draw(st.sampled_from([v for v in _variants(valid) if v[0][0] in EXHAUSTIVE_KEYS]))
+    try:
+        from_file(_mutated(valid, path, how), CARTPOLE)
+    except ValueError as exc:
+        _a_rule_not_a_key(str(exc))
+
+
+@FUZZ
+@given(st.data())
+def test_shortlist_fields_are_checked_through_pick(tmp_path, capsys, result_files, data):
+    _count("pick --front fields")
+    kind = data.draw(st.sampled_from(["search", "filter", "exhaustive"]))
+    valid = result_files[kind]
+    path, how = data.draw(st.sampled_from(list(_variants(valid))))
+    file = tmp_path / "front.json"
+    file.write_text(json.dumps(_mutated(valid, path, how)))
+    code = cli.main(["pick", "cartpole", "--front", str(file), "--max-params", "100000"])
+    err = capsys.readouterr().err.strip().splitlines()
+    if code != 0:
+        assert code == 2 and len(err) == 1 and err[0].startswith("decomp-gym: error:"), err
+        _a_rule_not_a_key(err[0])
+
+
+@FUZZ
+@given(json_values)
+def test_settings_refuse_bad_values_with_value_errors(value):
+    from decomp_gym.agents.ppo import PpoSettings
+
+    _count("PpoSettings / Settings fields")
+    for make in (lambda: PpoSettings(net_arch=value), lambda: PpoSettings(n_steps=value)):
+        try:
+            make()
+        except ValueError as exc:  # OptionError is one too
+            _a_rule_not_a_key(str(exc))
+
+
 def test_report_fuzz_counts():
     """Prints how many inputs each reader got (run with -s to see); each raised only ValueError or printed one line."""
     print("fuzz inputs tried per reader (all passed):", TRIED)

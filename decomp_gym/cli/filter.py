@@ -61,6 +61,8 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
         data = json.loads(text)
     except json.JSONDecodeError:
         data = None
+    except RecursionError:
+        raise ValueError(f"{file} is nested too deeply to be a result file") from None
     if isinstance(data, dict):
         if "system" in data and data["system"] != system.name:
             raise ValueError(f"{file} is a result for system {data['system']!r}, not {system.name!r}")
@@ -85,9 +87,16 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
                 trees.append(
                     read_tree(system, json.dumps(entry["tree_json"]) if "tree_json" in entry else entry["tree"])
                 )
-            except (KeyError, TypeError, ValueError) as exc:
+            except KeyError:
+                raise ValueError(
+                    f"{file}: entry {i} of '{key}' names no tree (no 'tree_json' or 'tree' field)"
+                ) from None
+            except (TypeError, ValueError) as exc:
                 raise ValueError(f"{file}: entry {i} of '{key}' is not a tree: {exc}") from None
         estimates = [e.get("estimate") for e in entries] if key == "trees" else None
+        for i, value in enumerate(estimates or ()):
+            if value != "inf" and (isinstance(value, bool) or not isinstance(value, (int, float))):
+                raise ValueError(f"{file}: entry {i} of 'trees' has estimate {value!r}; it must be a number or \"inf\"")
         return trees, estimates
     lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
     if not lines:
