@@ -290,6 +290,17 @@ def test_shortlist_fields_are_checked_through_pick(tmp_path, capsys, result_file
         _a_rule_not_a_key(err[0])
 
 
+@pytest.mark.parametrize("estimate", [None, "x", [1], True])
+def test_a_filter_result_with_a_bad_estimate_is_one_line(tmp_path, capsys, result_files, estimate):
+    damaged = json.loads(json.dumps(result_files["filter"]))
+    damaged["trees"][0]["estimate"] = estimate
+    (tmp_path / "f.json").write_text(json.dumps(damaged))
+    assert cli.main(["pick", "cartpole", "--front", str(tmp_path / "f.json"), "--max-params", "100000"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "entry 0 of 'trees' has estimate" in err[0] and "a number" in err[0], err
+    _a_rule_not_a_key(err[0])
+
+
 @FUZZ
 @given(json_values)
 def test_settings_refuse_bad_values_with_value_errors(value):
