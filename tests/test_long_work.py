@@ -185,6 +185,18 @@ def test_experiment_and_reproduce_at_the_papers_budgets_need_yes(capsys, tmp_pat
     assert not (tmp_path / "e").exists() and not (tmp_path / "r").exists()
 
 
+def test_a_basin_of_a_hundred_million_starts_needs_yes(capsys, low_threshold):
+    common.LONG_WORK_SECONDS = 600.0  # the real threshold for the refusal, then a low one for --yes
+    code, _, err = _run(["basin", "cartpole", "--policy", "lqr", "--samples", "100000000"], capsys)
+    _refused(code, err, "100,000,000 closed-loop runs", "--samples")
+    common.LONG_WORK_SECONDS = 1e-9
+    args = ["basin", "cartpole", "--policy", "lqr", "--samples", "4", "--seconds", "0.1", "--json"]
+    code, _, err = _run(args, capsys)
+    _refused(code, err, "4 closed-loop runs")
+    code, out, _ = _run([*args, "--yes"], capsys)
+    assert code == 0 and json.loads(out)["samples"] == 4
+
+
 def test_an_evaluation_budget_is_not_gated(capsys, low_threshold, tmp_path):
     args = "experiment --systems cartpole --methods random --runs 1 --evals 3 --workers 1 --no-progress --out"
     assert _run([*args.split(), str(tmp_path / "e")], capsys)[0] == 0

@@ -216,6 +216,11 @@ def projected_dp_seconds(system, tree, options: dict) -> float:
     )
 
 
+BASIN_STEPS_PER_SECOND = {"analytic": 4e5, "env": 2e4}
+"""Closed-loop steps a second for ``basin``'s projection: batched RK4 on ``f`` (measured 4.5e5-7e5 on the
+cart-pole, DP and LQR policies, at load) and one MuJoCo env stepped run after run (6k-30k, benchmarks/envs.py)."""
+
+
 def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
     """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
     from ..synthesis import Settings
@@ -493,6 +498,7 @@ def add_basin_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--slice", nargs=2, metavar=("A", "B"), help="a 2-D map over states A and B")
     p.add_argument("--points", type=int, default=21, help="grid points per state of --slice (default: 21)")
     p.add_argument("--plot", help="write the --slice map as a PNG")
+    add_yes_argument(p, "the runs")
     p.set_defaults(handler=cmd_basin)
     return p
 
@@ -510,6 +516,16 @@ def cmd_basin(args: argparse.Namespace) -> int:
         raise ValueError("--plot draws a --slice map; pass --slice A B")
     if args.env and args.through_limits:
         raise ValueError("--through-limits needs the analytic model; the MuJoCo envs stop at the limits")
+    if not 0 < args.seconds < float("inf"):
+        raise ValueError(f"--seconds must be a finite positive number, got {args.seconds}")
+    runs = args.points**2 if args.slice else args.samples
+    rate = BASIN_STEPS_PER_SECOND["env" if args.env else "analytic"]
+    confirm_long(
+        runs * args.seconds / system.dt / rate,
+        f"{runs:,} closed-loop runs of {args.seconds:g} s ({'MuJoCo' if args.env else 'analytic'})",
+        args.yes,
+        " (or fewer --samples / --points)",
+    )
     env = _env_factory(system) if args.env else None
     if args.slice:
         if args.points < 2:
