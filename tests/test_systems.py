@@ -16,7 +16,7 @@ from decomp_gym.systems import (
     manipulator,
     quadcopter,
 )
-from decomp_gym.systems.arm_kernel import _sincos
+from decomp_gym.systems.arm_kernel import BLOCK, _sincos, arm_block, arm_workspace
 from decomp_gym.systems.manipulator_model import manipulator_dynamics
 from decomp_gym.systems.quadcopter_model import euler_rate_matrix, euler_rate_matrix_dot
 
@@ -420,6 +420,27 @@ def test_compiled_arm_matches_the_numpy_reference(n):
     got = p.f(x[:12].reshape(3, 4, 2 * n), u[0])
     np.testing.assert_allclose(got, ref(x[:12], u[0]).reshape(3, 4, 2 * n), rtol=1e-12, atol=1e-12 * scale.max())
     np.testing.assert_allclose(p.f(p.goal, p.u0), ref(p.goal, p.u0), atol=1e-12)
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_fused_runner_arm_block_matches_the_reference_dynamics(n):
+    """The allocation-free block kernel of the fused closed-loop runner against the numpy reference (to 1e-12
+    of each derivative's magnitude) and, bit for bit, against the problem's own ``f``."""
+    p = manipulator(n)
+    rng = np.random.default_rng(40 + n)
+    wide = p.limits + np.array([-2.0, 2.0]) * (p.limits[:, 1:] - p.limits[:, :1])
+    x = rng.uniform(wide[:, 0], wide[:, 1], size=(BLOCK, 2 * n))
+    u = rng.uniform(2 * p.lims[:, 0], 2 * p.lims[:, 1], size=(BLOCK, n))
+    _, params = p.dynamics.compiled()
+    H, w, g = params[: n * n].reshape(n, n).copy(), params[n * n : n * n + n].copy(), float(params[-1])
+    out = np.full((2 * n, BLOCK), np.nan)
+    work, L = arm_workspace(n)
+    work[:] = np.nan  # scratch left over from an earlier call must not matter
+    arm_block(np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), H, w, g, out, work, L)
+    expected = _reference_arm(p)(x, u)
+    worst = (np.abs(out.T - expected) / np.abs(expected).max(axis=0)).max()
+    assert worst < 1e-12, worst
+    np.testing.assert_array_equal(out.T, p.f(x, u))
 
 
 def test_compiled_arm_far_angles_and_non_finite_states():

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..systems.arm_kernel import arm_rates
+from ..systems.arm_kernel import arm_block, arm_workspace
 from ..systems.biped_kernel import biped_rates
 from ..systems.problem import ControlProblem
 from ..systems.quadcopter_kernel import quadcopter_rates
@@ -208,10 +208,10 @@ def _numpy_runs(system, K, which, x0, h, decay, steps, box):
 
 
 @njit(inline="always")
-def _rates(kind, params, xt, ut, out):
+def _rates(kind, params, arm, work, L, xt, ut, out):
     if kind == 0:
-        n = ut.shape[0]
-        arm_rates(xt, ut, params[: n * n].reshape((n, n)), params[n * n : n * n + n], params[n * n + n], out)
+        H, w, g = arm
+        arm_block(xt, ut, H, w, g, out, work, L)
     elif kind == 1:
         quadcopter_rates(xt, ut, params, out)
     else:
@@ -251,6 +251,11 @@ def _linear_runs(
     G = np.empty((m, n, BLOCK))
     k1, k2, k3, k4 = np.empty((n, BLOCK)), np.empty((n, BLOCK)), np.empty((n, BLOCK)), np.empty((n, BLOCK))
     alive = np.empty(BLOCK, dtype=np.bool_)
+    if kind == 0:  # the arm's constants, sliced once
+        arm = (params[: m * m].reshape((m, m)), params[m * m : m * m + m], params[m * m + m])
+    else:
+        arm = (np.zeros((m, m)), np.zeros(m), 0.0)
+    work, L = arm_workspace(m)
     half, sixth = 0.5 * h, h / 6.0
     for start in range(0, B, BLOCK):
         for r in range(BLOCK):
@@ -295,19 +300,19 @@ def _linear_runs(
                 if alive[r]:
                     cost[start + r] += w * c[r]
             w *= decay
-            _rates(kind, params, x, u, k1)
+            _rates(kind, params, arm, work, L, x, u, k1)
             for i in range(n):
                 for r in range(BLOCK):
                     st[i, r] = x[i, r] + half * k1[i, r]
-            _rates(kind, params, st, u, k2)
+            _rates(kind, params, arm, work, L, st, u, k2)
             for i in range(n):
                 for r in range(BLOCK):
                     st[i, r] = x[i, r] + half * k2[i, r]
-            _rates(kind, params, st, u, k3)
+            _rates(kind, params, arm, work, L, st, u, k3)
             for i in range(n):
                 for r in range(BLOCK):
                     st[i, r] = x[i, r] + h * k3[i, r]
-            _rates(kind, params, st, u, k4)
+            _rates(kind, params, arm, work, L, st, u, k4)
             # x + (h / 6) (k1 + 2 (k2 + k3) + k4), the order of operations of synthesis.dynamics.rk4_step
             for i in range(n):
                 for r in range(BLOCK):

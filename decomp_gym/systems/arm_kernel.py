@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["BLOCK", "arm_rates"]
+__all__ = ["BLOCK", "arm_block", "arm_rates", "arm_workspace"]
 
 BLOCK = 64
 # fdlibm's __kernel_sin and __kernel_cos minimax coefficients on [-pi/4, pi/4]
@@ -85,24 +85,34 @@ def arm_rates(xt, ut, H, w, g, out):
     out : ndarray of float64, shape (2n, N), C-contiguous
         Written with ``(dtheta, ddtheta)``; returned.
     """
-    n = H.shape[0]
-    q = np.empty((n, BLOCK))
-    dq2 = np.empty((n, BLOCK))
-    s = np.empty((n, BLOCK))
-    c = np.empty((n, BLOCK))
-    y = np.empty((n, BLOCK))
-    inv = np.empty((n, BLOCK))
-    L = np.empty((n, n, BLOCK))
-    acc = np.empty(BLOCK)
+    work, L = arm_workspace(H.shape[0])
     for start in range(0, xt.shape[1], BLOCK):
-        nb = min(BLOCK, xt.shape[1] - start)
-        _absolute_angles(xt, start, nb, q, dq2, acc)
-        _sin_cos(q, nb, s, c)
-        _torques(ut, start, nb, H, w, g, s, c, dq2, y)
-        _cholesky(H, s, c, nb, L, inv, acc)
-        _solve(L, inv, nb, y)
-        _relative_rates(xt, y, start, nb, out)
+        _arm_rates_block(xt, ut, H, w, g, out, work, L, start, min(BLOCK, xt.shape[1] - start))
     return out
+
+
+@njit(inline="always")
+def arm_workspace(n):
+    """Scratch for :func:`arm_block` on an ``n``-link arm: ``(work (7, n, BLOCK), L (n, n, BLOCK))``."""
+    return np.empty((7, n, BLOCK)), np.empty((n, n, BLOCK))
+
+
+@njit(inline="always")
+def arm_block(xt, ut, H, w, g, out, work, L):
+    """:func:`arm_rates` on exactly :data:`BLOCK` samples (``xt``, ``ut``, ``out`` of ``BLOCK`` columns), with the
+    scratch of :func:`arm_workspace`: no allocation, and loops of a length known at compile time."""
+    _arm_rates_block(xt, ut, H, w, g, out, work, L, 0, BLOCK)
+
+
+@njit(inline="always")
+def _arm_rates_block(xt, ut, H, w, g, out, work, L, start, nb):
+    q, dq2, s, c, y, inv, acc = work[0], work[1], work[2], work[3], work[4], work[5], work[6, 0]
+    _absolute_angles(xt, start, nb, q, dq2, acc)
+    _sin_cos(q, nb, s, c)
+    _torques(ut, start, nb, H, w, g, s, c, dq2, y)
+    _cholesky(H, s, c, nb, L, inv, acc)
+    _solve(L, inv, nb, y)
+    _relative_rates(xt, y, start, nb, out)
 
 
 @njit(inline="always")
@@ -135,7 +145,10 @@ def _sin_cos(q, nb, s, c):
 
 @njit(inline="always")
 def _torques(ut, start, nb, H, w, g, s, c, dq2, y):
-    """The right-hand side per link: joint torques, minus centrifugal and gravity terms."""
+    """The right-hand side per link: joint torques, minus centrifugal and gravity terms.
+
+    ``sin(q_a - q_b)`` is formed once per pair and negated for ``(b, a)`` (exact); every row still
+    subtracts its terms in the order of ``b``."""
     n = H.shape[0]
     for a in range(n):
         gw = g * w[a]
@@ -145,11 +158,13 @@ def _torques(ut, start, nb, H, w, g, s, c, dq2, y):
         else:
             for r in range(nb):
                 y[a, r] = ut[a, start + r] - gw * c[a, r]
-        for b in range(n):
-            if b != a:
-                hab = H[a, b]
-                for r in range(nb):
-                    y[a, r] -= hab * (s[a, r] * c[b, r] - c[a, r] * s[b, r]) * dq2[b, r]
+    for a in range(n):
+        for b in range(a + 1, n):
+            hab, hba = H[a, b], H[b, a]
+            for r in range(nb):
+                sab = s[a, r] * c[b, r] - c[a, r] * s[b, r]
+                y[a, r] -= hab * sab * dq2[b, r]
+                y[b, r] += hba * sab * dq2[a, r]
 
 
 @njit(inline="always")
