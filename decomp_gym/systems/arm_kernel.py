@@ -172,13 +172,18 @@ def _cholesky(H, s, c, nb, L, inv, acc):
     """The strictly lower Cholesky factor ``L`` of ``H_ab cos(q_a - q_b)`` and ``1 / diag(L)``."""
     n = H.shape[0]
     for j in range(n):
-        for r in range(nb):
-            acc[r] = H[j, j]
-        for k in range(j):
+        if j == 0:  # the first pivot is H_00 for every sample: one square root, not one per sample
+            pivot = 1.0 / math.sqrt(H[0, 0])
             for r in range(nb):
-                acc[r] -= L[j, k, r] * L[j, k, r]
-        for r in range(nb):
-            inv[j, r] = 1.0 / math.sqrt(acc[r])
+                inv[0, r] = pivot
+        else:
+            for r in range(nb):
+                acc[r] = H[j, j]
+            for k in range(j):
+                for r in range(nb):
+                    acc[r] -= L[j, k, r] * L[j, k, r]
+            for r in range(nb):
+                inv[j, r] = 1.0 / math.sqrt(acc[r])
         for i in range(j + 1, n):
             hij = H[i, j]
             for r in range(nb):
