@@ -133,14 +133,17 @@ def _absolute_angles(xt, start, nb, q, dq2, dq):
 @njit(inline="always")
 def _sin_cos(q, nb, s, c):
     for a in range(q.shape[0]):
+        far = 0  # counted in the vectorised loop, so that the scalar fallback loop runs only when needed
         for r in range(nb):
             sa, ca = _sincos(q[a, r])
             s[a, r] = sa
             c[a, r] = ca
-        for r in range(nb):
-            if not abs(q[a, r]) <= _REDUCTION_RANGE:
-                s[a, r] = math.sin(q[a, r])
-                c[a, r] = math.cos(q[a, r])
+            far += not abs(q[a, r]) <= _REDUCTION_RANGE
+        if far:
+            for r in range(nb):
+                if not abs(q[a, r]) <= _REDUCTION_RANGE:
+                    s[a, r] = math.sin(q[a, r])
+                    c[a, r] = math.cos(q[a, r])
 
 
 @njit(inline="always")
