@@ -251,6 +251,7 @@ def _linear_runs(
     G = np.empty((m, n, BLOCK))
     k1, k2, k3, k4 = np.empty((n, BLOCK)), np.empty((n, BLOCK)), np.empty((n, BLOCK)), np.empty((n, BLOCK))
     alive = np.empty(BLOCK, dtype=np.bool_)
+    inside, kept = np.empty(BLOCK, dtype=np.bool_), np.empty(BLOCK, dtype=np.bool_)
     if kind == 0:  # the arm's constants, sliced once
         arm = (params[: m * m].reshape((m, m)), params[m * m : m * m + m], params[m * m + m])
     else:
@@ -317,25 +318,25 @@ def _linear_runs(
             for i in range(n):
                 for r in range(BLOCK):
                     st[i, r] = x[i, r] + (((k2[i, r] + k3[i, r]) * 2.0 + k1[i, r]) + k4[i, r]) * sixth
-            for r in range(BLOCK):
-                if not alive[r]:
-                    continue
-                inside, kept = True, True
-                for i in range(n):
+            # the checks run along the samples (vectorised); NaN fails every comparison
+            inside[:] = True
+            kept[:] = True
+            for i in range(n):
+                for r in range(BLOCK):
                     v = st[i, r]
-                    if not (v >= lo[i] and v <= hi[i]):
-                        inside = False
-                    if not (v >= slo[i] and v <= shi[i]):
-                        kept = False
-                if not kept:
+                    inside[r] &= (v >= lo[i]) & (v <= hi[i])
+                    kept[r] &= (v >= slo[i]) & (v <= shi[i])
+            for r in range(BLOCK):
+                if alive[r] and not kept[r]:
                     alive[r] = False
                     stop[start + r] = k + 1
                     live -= 1
-                    continue
-                if not inside:
+                elif alive[r] and not inside[r]:
                     left[start + r] = True
-                for i in range(n):
-                    x[i, r] = st[i, r]
+            for i in range(n):
+                for r in range(BLOCK):
+                    if alive[r]:
+                        x[i, r] = st[i, r]
             if live == 0:
                 break
         for r in range(BLOCK):
