@@ -28,6 +28,24 @@ Values (``value=``):
 - ``"log"``: ``Q = 1 - score(F) = clip(1 + log10(F) / 25, 0, 1)``. ``F`` spans ``1e-25 .. 1`` while the
   exploration bonus is of order 1, so raw values barely separate good subtrees from poor ones; the
   log scale spreads them over ``[0, 1]``.
+
+When the values matter: ``value`` and ``exploration`` are read only by selection (step 3), which
+happens only at a node whose children are all expanded, while the expansion draws (step 2) never look at
+values. The root's children are the two-leaf trees, reachable from the root alone, so until the root is
+fully expanded every rollout expands a new one, scores at least one new tree and never selects there.
+The robots' roots have 1,316 / 5,348 / 21,476 children (biped / manipulator / quadcopter). On the
+manipulator a rollout scores about 2.2 new trees (seed 0: 4,565 rollouts in 10,000 unique evaluations),
+so a 10,000-evaluation search expands 4,565 of the root's 5,348 children, selects nowhere, and ``raw``,
+``log`` and any ``exploration`` draw the same random numbers and return the same trees; on the
+quadcopter no budget below 21,476 evaluations can select at the root. The biped's root is full after
+1,316 rollouts (2,861 evaluations, seed 0), and from there the settings diverge. Once the root is full,
+its children all have one visit and the bonus gap between one and two visits,
+``sqrt(2 ln(N + 1)) (1 - 1/sqrt 2)``, is 1.21 at ``N = 5,349``: more than the whole range of either value
+scale, so with ``exploration=1`` every root selection goes to a least-visited child and the values only
+order a breadth sweep (raw and log order it alike, the log being monotone, up to ties). On the
+manipulator at 20,000 evaluations (seed 0) all 5,741 raw and 5,754 log root selections were such, and both
+end at the same best ``F`` (7.47e-9); with ``exploration=0.1`` 942 of 5,356 were not, and it ends at
+4.82e-9. ``selections`` in :func:`mcts_search`'s settings counts the UCT decisions a search took.
 """
 
 from __future__ import annotations
@@ -139,6 +157,8 @@ class MctsPlanner:
         The undecomposed system.
     table : dict
         Transposition table ``tree.key() -> SearchNode``; the root included.
+    selections : int
+        UCT decisions taken so far (the only place ``value`` and ``exploration`` act).
     """
 
     def __init__(self, run: SearchRun, settings: MctsSettings) -> None:
@@ -148,6 +168,7 @@ class MctsPlanner:
         system = run.system
         self.root = SearchNode(InputTree.undecomposed(system.n, system.m), math.nan, math.inf)
         self.table: dict[bytes, SearchNode] = {self.root.tree.key(): self.root}
+        self.selections = 0
 
     @property
     def complete(self) -> bool:
@@ -254,6 +275,7 @@ class MctsPlanner:
         candidates = [c for c in node.children if not c.done]
         if not candidates:
             return None
+        self.selections += 1
         q = np.fromiter((c.q for c in candidates), float, len(candidates))
         visits = np.fromiter((c.visits for c in candidates), float, len(candidates))
         bonus = self.settings.exploration * np.sqrt(2.0 * math.log(node.visits + 1) / np.maximum(visits, 1.0))
@@ -329,8 +351,9 @@ def mcts_search(
     Returns
     -------
     SearchResult
-        ``method="mcts"``; ``settings`` also records ``rollouts``, ``nodes`` (decompositions in the graph)
-        and ``complete`` (every decomposition scored). On Ctrl-C, what was found so far, with ``interrupted=True``.
+        ``method="mcts"``; ``settings`` also records ``rollouts``, ``selections`` (UCT decisions: the only
+        steps that read ``value`` and ``exploration``), ``nodes`` (decompositions in the graph) and
+        ``complete`` (every decomposition scored). On Ctrl-C, what was found so far, with ``interrupted=True``.
     """
     cfg = make_settings(MctsSettings, settings, options)
     run = SearchRun(target, budget, method="mcts", seed=seed, settings=asdict(cfg), top=top, progress=progress)
@@ -343,5 +366,10 @@ def mcts_search(
         return planner.rollout()
 
     run.loop(step)
-    run.settings.update(rollouts=rollouts, nodes=planner.decompositions, complete=planner.complete or run.exhausted)
+    run.settings.update(
+        rollouts=rollouts,
+        selections=planner.selections,
+        nodes=planner.decompositions,
+        complete=planner.complete or run.exhausted,
+    )
     return run.result()

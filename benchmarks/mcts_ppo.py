@@ -13,7 +13,10 @@ With ``--out``, ``<system>_ratio.png`` draws best ``F`` / optimum against unique
 method and seed.
 
 Methods: ``mcts raw`` (the paper's UCT on ``F``), ``mcts log`` (``Q`` on the normalised ``log10 F``),
-``mcts log/c=0.1`` (log values with a tenth of the exploration bonus), ``ga``, ``random``,
+``mcts log/c=0.1`` (log values with a tenth of the exploration bonus; the three MCTS rows print their
+rollouts and UCT selections: with no selection they are the same search, which is what 10,000 evaluations
+give on the manipulator and the quadcopter, whose roots have 5,348 and 21,476 children to expand first,
+see :mod:`decomp_gym.agents.mcts`), ``ga``, ``random``,
 ``ppo flat/keys`` (the flat ``Discrete`` action over every split, key-matrix observation) and
 ``ppo factored/table`` (the split in exactly masked sub-steps, node-table observation). GA and random
 sampling score in batches of 200, so their curves have a point per batch ("-": no batch finished yet).
@@ -118,6 +121,12 @@ def run_methods(
             start = time.perf_counter()
             result = search(system, budget, seed=seed, **options)
             rows.append((label, seed, result, time.perf_counter() - start, None))
+            if "selections" in result.settings:  # value and exploration act only in selection (agents.mcts)
+                print(
+                    f"  [{name}] {label} seed {seed}: {result.settings['rollouts']} rollouts, "
+                    f"{result.settings['selections']} UCT selections",
+                    flush=True,
+                )
     for label in ppo:
         from decomp_gym.agents.ppo import train_ppo
         from decomp_gym.plots import plot_learning_curve

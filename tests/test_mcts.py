@@ -6,6 +6,7 @@ import functools
 import json
 import os
 
+import numpy as np
 import pytest
 
 from decomp_gym.agents import METHODS, get_method
@@ -14,9 +15,9 @@ from decomp_gym.agents.mcts import MctsPlanner, MctsSettings, mcts_search
 from decomp_gym.agents.result import Budget, SearchResult
 from decomp_gym.combinatorics import count, enumerate_all
 from decomp_gym.estimate import Evaluator
-from decomp_gym.splitting import score
+from decomp_gym.splitting import legal_splits, score
 from decomp_gym.systems import get_system
-from decomp_gym.tree import parse_tree
+from decomp_gym.tree import InputTree, parse_tree
 
 #: The biped's certified optimum F. Obtained by scoring all N(6, 4) = 396,716 decompositions with the
 #: Evaluator over ``enumerate_all`` (155 s on one core); ``test_biped_optimum_recomputed`` redoes it.
@@ -155,6 +156,54 @@ def test_selection_is_uct_with_random_ties():
     for kid in kids[2:]:
         kid.done = True
     assert {id(planner._select(planner.root)) for _ in range(40)} == {id(kids[0]), id(kids[1])}
+
+
+def test_value_and_exploration_act_only_once_the_root_is_fully_expanded():
+    """Why the three benchmark variants coincide on the manipulator and the quadcopter (issue 18).
+
+    Selection, the only step that reads ``value`` and ``exploration``, waits for a node's children to be
+    expanded; every rollout before the root is full expands a new root child and scores it. Below that
+    budget the searches are the same random rollouts; above it they diverge.
+    """
+    evaluator, _ = brute_force("manipulator3")  # warm cache: each run still counts its own trees
+    system = evaluator.system
+    children = len(legal_splits(InputTree.undecomposed(system.n, system.m)))  # 564
+    variants = [{"value": "raw"}, {"value": "log"}, {"value": "log", "exploration": 0.1}]
+
+    def trace(result):
+        return [(p.evals, p.best_fitness) for p in result.curve], [(s.tree.key(), s.fitness) for s in result.best]
+
+    small = [mcts_search(evaluator, Budget(evals=children), seed=0, **v) for v in variants]
+    for result in small:
+        assert result.settings["selections"] == 0 and result.settings["rollouts"] <= children
+        assert result.unique == children
+    assert trace(small[0]) == trace(small[1]) == trace(small[2])
+    large = [mcts_search(evaluator, Budget(evals=4 * children), seed=0, **v) for v in variants]
+    assert all(result.settings["selections"] > 0 for result in large)
+    assert trace(large[0]) != trace(large[1]) != trace(large[2]) != trace(large[0])
+
+
+def test_raw_and_log_values_select_differently_where_their_ucb_orderings_differ():
+    """A good, well-visited child against a poor, rarely visited one: raw values are all below 1e-3,
+    so the bonus decides (the rare child); on the log scale the good child's lead outweighs a tenth of it."""
+    run = SearchRun(get_system("cartpole"), Budget(evals=10**6), method="mcts", seed=0)
+    planner = MctsPlanner(run, MctsSettings(value="raw", exploration=0.1))
+    while planner.root.num_actions < 0 or planner.root.expanded < planner.root.num_actions:
+        planner.rollout()
+    good, poor, *rest = planner.root.children
+    for kid in rest:
+        kid.done = True
+    good.done = poor.done = False
+    planner.root.visits, good.visits, poor.visits = 11, 10, 1
+    bonus = 0.1 * np.sqrt(2 * np.log(12) / np.array([10, 1]))  # 0.0705, 0.2229
+    choices = {}
+    for value in ("raw", "log"):
+        planner.settings = MctsSettings(value=value, exploration=0.1)
+        good.q, poor.q = planner.value(1e-10), planner.value(1e-3)  # log: 0.6 and 0.88
+        scores = np.array([good.q, poor.q]) - bonus
+        choices[value] = planner._select(planner.root)
+        assert choices[value] is (good, poor)[int(np.argmin(scores))]
+    assert choices["raw"] is poor and choices["log"] is good
 
 
 def test_interrupt_keeps_what_was_found():
