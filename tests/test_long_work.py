@@ -157,16 +157,20 @@ def test_paper_grid_quadcopter_dp_needs_yes(capsys, tmp_path):
     _refused(code, err, "quadcopter", "--num-points")
 
 
-def test_dp_model_matches_the_paper_scheme_model():
-    from decomp_gym.cli.synthesis import SL_SECONDS_PER_POINT_STATE, projected_dp_seconds
-    from decomp_gym.estimate import dp_seconds
+def test_dp_projection_uses_each_solvers_time_model():
+    from decomp_gym.cli.synthesis import PAPER_SCHEME_TIME_MODEL, projected_dp_seconds
+    from decomp_gym.estimate import DP_TIME_MODEL, node_flops
     from decomp_gym.tree import InputTree
 
     joint = InputTree.undecomposed(4, 2)
-    assert projected_dp_seconds(CARTPOLE, joint, {"num_points": 9}) == pytest.approx(
-        1 + SL_SECONDS_PER_POINT_STATE * 9**4 * 4
+    sl = DP_TIME_MODEL["c_solve"] + DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_point"] * 9**4
+    assert projected_dp_seconds(CARTPOLE, joint, {"num_points": 9}) == pytest.approx(sl)
+    capped = DP_TIME_MODEL["c_solve"] + DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_point"] * 5**4
+    assert projected_dp_seconds(CARTPOLE, joint, {"num_points": 9, "max_node_points": 5**4}) == pytest.approx(capped)
+    paper = PAPER_SCHEME_TIME_MODEL["c_node"] + PAPER_SCHEME_TIME_MODEL["c_flop"] * node_flops(
+        CARTPOLE, (0, 1, 2, 3), (0, 1)
     )
-    assert projected_dp_seconds(CARTPOLE, joint, {"method": "paper"}) == pytest.approx(dp_seconds(CARTPOLE, joint))
+    assert projected_dp_seconds(CARTPOLE, joint, {"method": "paper"}) == pytest.approx(paper)
 
 
 def test_solve_with_yes_runs(capsys, low_threshold, tmp_path):

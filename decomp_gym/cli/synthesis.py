@@ -29,7 +29,7 @@ from .common import (
 
 __all__ = [
     "BASIN_STEPS_PER_SECOND",
-    "SL_SECONDS_PER_POINT_STATE",
+    "PAPER_SCHEME_TIME_MODEL",
     "add_basin_parser",
     "add_rollout_parser",
     "add_solve_parser",
@@ -181,41 +181,39 @@ def solve_options(args, system) -> dict:
     return options
 
 
-SL_SECONDS_PER_POINT_STATE = 5e-5
-"""CPU seconds per grid point and node state of a semi-Lagrangian node, for :func:`projected_dp_seconds`: fitted
-to ``solve cartpole joint`` on 9, 13 and 17 points per state (1.8, 5.4 and 18 s of CPU on this project's
-2-core machine); issue 13's quadcopter 8-state node on 5^8 points took 354 s wall at load 11-14, 2.2x the
-model. A coarse model, used as a budget."""
+PAPER_SCHEME_TIME_MODEL = {"c_node": 0.6, "c_flop": 3.85e-08}
+"""Seconds per node of the paper-scheme DP (``method="paper"``), for :func:`projected_dp_seconds`:
+``c_node + c_flop * node_flops`` (SPEC section 2.5's count), fitted to probes of that solver on this project's
+2-core machine (coarse, 1.5-8x). The semi-Lagrangian solver's model is :data:`decomp_gym.estimate.DP_TIME_MODEL`."""
 
 
 def projected_dp_seconds(system, tree, options: dict) -> float:
     """Projected seconds of ``solve(system, tree, **options)`` on one core.
 
-    The semi-Lagrangian solver: ``1 s + SL_SECONDS_PER_POINT_STATE * G_v * |X^_v|`` per node (``G_v`` its grid
-    points after ``max_node_points``); the paper scheme: :func:`decomp_gym.estimate.dp_seconds` at the settings
-    given.
+    The semi-Lagrangian solver: :data:`decomp_gym.estimate.DP_TIME_MODEL` (the model ``pick --max-dp-seconds``
+    uses), ``c_solve + sum_v (c_node + c_point * G_v)`` with ``G_v`` a node's grid points after
+    ``max_node_points``; the paper scheme: :data:`PAPER_SCHEME_TIME_MODEL` at the settings given.
     """
     import dataclasses
 
+    from ..estimate import DP_TIME_MODEL, node_flops
     from ..synthesis import Settings
 
     settings = Settings.for_system(system, **options)
     if settings.method == "paper":
-        from ..estimate import dp_seconds
-
         sized = dataclasses.replace(
             system,
             num_points=np.array(settings.num_points),
             num_action_samples=np.array(settings.num_action_samples),
-            max_iter=settings.max_iter,
-            max_policy_iter=settings.max_policy_iter,
         )
-        return dp_seconds(sized, tree)
-    return sum(
-        1.0
-        + SL_SECONDS_PER_POINT_STATE
-        * float(np.prod(settings.node_points(node.subtree_states), dtype=float))
-        * len(node.subtree_states)
+        model = PAPER_SCHEME_TIME_MODEL
+        return sum(
+            model["c_node"] + model["c_flop"] * node_flops(sized, node.subtree_states, node.inputs)
+            for node in tree.nodes
+        )
+    model = DP_TIME_MODEL
+    return model["c_solve"] + sum(
+        model["c_node"] + model["c_point"] * float(np.prod(settings.node_points(node.subtree_states), dtype=float))
         for node in tree.nodes
     )
 
