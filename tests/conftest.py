@@ -47,6 +47,39 @@ def toy_problem():
     return make
 
 
+@pytest.fixture
+def linear_problem():
+    """``linear_problem(n, m, name=None)``: the cart-pole's settings on ``x' = -x + (u, u, ...)`` with ``n`` states
+    and ``m`` inputs, a cheap system of any size for the size refusals."""
+    import dataclasses
+
+    from decomp_gym.systems import get_system
+
+    def make(n: int, m: int, name: str | None = None):
+        return dataclasses.replace(
+            get_system("cartpole"),
+            name=name or f"linear{n}x{m}",
+            state_names=tuple(f"x{i}" for i in range(n)),
+            input_names=tuple(f"u{j}" for j in range(m)),
+            dynamics=lambda x, u: -x + np.concatenate([u] * (n // m) + [u[..., : n % m]], axis=-1),
+            goal=np.zeros(n),
+            u0=np.zeros(m),
+            Q=np.eye(n),
+            R=np.eye(m),
+            limits=[[-1, 1]] * n,
+            state_bounds=[[-0.5, 0.5]] * n,
+            lims=[[-1, 1]] * m,
+            num_points=[3] * n,
+            num_action_samples=[2] * m,
+            goal_tolerances={},
+            env_id=None,
+            env_kwargs={},
+            camera=None,
+        )
+
+    return make
+
+
 #: Seeds of ``numpy.random.default_rng``.
 seeds = st.integers(0, 2**32 - 1)
 

@@ -8,7 +8,6 @@ to show that ``--yes`` runs the work and gives the right answer.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -16,7 +15,6 @@ import signal
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from decomp_gym import cli, combinatorics
@@ -110,33 +108,10 @@ def test_exhaustive_with_yes_runs(capsys, low_threshold):
     assert code == 0 and json.loads(out)["count"] == combinatorics.count(4, 2)
 
 
-def _linear_system(n: int, m: int):
-    return dataclasses.replace(
-        CARTPOLE,
-        name=f"linear{n}x{m}",
-        state_names=tuple(f"x{i}" for i in range(n)),
-        input_names=tuple(f"u{j}" for j in range(m)),
-        dynamics=lambda x, u: -x + np.concatenate([u] * (n // m) + [u[..., : n % m]], axis=-1),
-        goal=np.zeros(n),
-        u0=np.zeros(m),
-        Q=np.eye(n),
-        R=np.eye(m),
-        limits=[[-1, 1]] * n,
-        state_bounds=[[-0.5, 0.5]] * n,
-        lims=[[-1, 1]] * m,
-        num_points=[3] * n,
-        num_action_samples=[2] * m,
-        goal_tolerances={},
-        env_id=None,
-        env_kwargs={},
-        camera=None,
-    )
-
-
-def test_api_exhaustive_refuses_beyond_max_trees():
+def test_api_exhaustive_refuses_beyond_max_trees(linear_problem):
     from decomp_gym.exhaustive_search import LARGE_SEARCH, exhaustive
 
-    big = _linear_system(8, 6)  # N(8, 6) = 1.8e10 trees, 0.2 GB a worker: memory is not what stops it
+    big = linear_problem(8, 6)  # N(8, 6) = 1.8e10 trees, 0.2 GB a worker: memory is not what stops it
     assert combinatorics.count(8, 6) > LARGE_SEARCH
     with pytest.raises(ValueError, match=r"1\.81e\+10 .*max_trees=1e\+10.*max_trees=None"):
         exhaustive(big, workers=1)

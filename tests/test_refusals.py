@@ -189,30 +189,11 @@ def test_oversized_work_is_refused_before_allocating(capsys, args, word):
     _one_line(err, word)
 
 
-def test_exhaustive_of_a_system_too_large_for_memory_is_refused():
+def test_exhaustive_of_a_system_too_large_for_memory_is_refused(linear_problem):
     from decomp_gym.exhaustive_search import exhaustive, task_bytes
 
     n, m = 14, 6
-    big = dataclasses.replace(
-        CARTPOLE,
-        name="big",
-        state_names=tuple(f"x{i}" for i in range(n)),
-        input_names=tuple(f"u{j}" for j in range(m)),
-        dynamics=lambda x, u: -x + np.concatenate([u, u, u[..., :2]], axis=-1),
-        goal=np.zeros(n),
-        u0=np.zeros(m),
-        Q=np.eye(n),
-        R=np.eye(m),
-        limits=[[-1, 1]] * n,
-        state_bounds=[[-0.5, 0.5]] * n,
-        lims=[[-1, 1]] * m,
-        num_points=[3] * n,
-        num_action_samples=[2] * m,
-        goal_tolerances={},
-        env_id=None,
-        env_kwargs={},
-        camera=None,
-    )
+    big = linear_problem(n, m, name="big")
     assert task_bytes(n, m) > 2**40  # 6**14 labelings of 14 states: terabytes
     with pytest.raises(InsufficientMemory, match="exhaustive search of big.*fewer workers"):
         exhaustive(big, workers=1)
