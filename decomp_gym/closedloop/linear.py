@@ -25,12 +25,15 @@ from ..systems.arm_kernel import arm_block, arm_workspace
 from ..systems.biped_kernel import biped_rates
 from ..systems.problem import ControlProblem
 from ..systems.quadcopter_kernel import quadcopter_rates
+from ..systems.rates_kernel import KERNELS as _ALL_KERNELS
+from ..systems.rates_kernel import kernel_of
 
 __all__ = ["BLOCK", "KERNELS", "LinearRuns", "compiled_rates", "run_linear"]
 
 BLOCK = 64
-#: The compiled kernels the fused runner knows, by the name ``dynamics.compiled()`` returns.
-KERNELS = {"arm": 0, "quadcopter": 1, "biped": 2}
+#: The compiled kernels the fused runner knows, by the name ``dynamics.compiled()`` returns (the ids of
+#: :data:`decomp_gym.systems.rates_kernel.KERNELS`; the linear kernel is the DP's only).
+KERNELS = {name: kind for name, kind in _ALL_KERNELS.items() if name in ("arm", "quadcopter", "biped")}
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,13 +70,8 @@ class LinearRuns:
 
 def compiled_rates(system: ControlProblem) -> tuple[int, np.ndarray] | None:
     """``(kernel id, params)`` when ``system.dynamics`` has a compiled kernel the fused runner knows."""
-    probe = getattr(system.dynamics, "compiled", None)
-    if probe is None:
-        return None
-    name, params = probe()
-    if name not in KERNELS:
-        return None
-    return KERNELS[name], np.ascontiguousarray(params, dtype=np.float64)
+    kernel = kernel_of(system.dynamics)
+    return kernel if kernel is not None and kernel[0] in KERNELS.values() else None
 
 
 def run_linear(
