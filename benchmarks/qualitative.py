@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from decomp_gym import closedloop as cl
+from decomp_gym.report import sections
+from decomp_gym.report.paper import MANIP_COARSE
 from decomp_gym.synthesis import DecomposedPolicy, solve
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
@@ -77,13 +79,7 @@ def _report(label: str, runs) -> None:
 def manipulator(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
     system = get_system("manipulator")
     print("manipulator: decentralised (GA) vs joints 1-2 / 3-4 coupled (MCTS)")
-    coarse = dict(
-        num_points=[9, 9, 9, 9, 7, 7, 7, 7],
-        num_action_samples=[6, 4, 3, 2],
-        max_iter=40 if quick else 120,
-        max_policy_iter=100,
-        gtol=None,
-    )
+    coarse = {**MANIP_COARSE, "max_iter": 40 if quick else 120}
     ga_full = _solve(system, MANIP_GA, out, "manipulator_ga", reuse, **({"max_iter": 300} if quick else {}))
     ga = _solve(system, MANIP_GA, out, "manipulator_ga_coarse", reuse, **coarse)
     mcts = _solve(system, MANIP_MCTS, out, "manipulator_mcts_coarse", reuse, **coarse)
@@ -94,38 +90,16 @@ def manipulator(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
         "MCTS, coarse grid": mcts,
         "LQR (joint)": cl.lqr_policy(system),
     }
-    x0s = np.array([[np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0], [np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0]])
-    trajs = {}
-    for label, pol in policies.items():
-        runs = cl.simulate(pol, x0s, system, stop_outside_limits=False)
-        for k in range(len(x0s)):
-            trajs[f"{label} #{k}"] = runs.trajectory(k)
+    for label, runs in sections.manipulator_trajectories(policies, system, out).items():
         _report(label + " from the two starts", runs)
-    cl.plot_trajectories(
-        trajs,
-        system,
-        out / "manipulator_trajectories.png",
-        title="manipulator: swing-up (dashed: not at the goal after 4 s)",
-    )
     X = cl.sample_states(system, 32 if quick else 96, 0, "state_bounds")
     for label, pol in policies.items():
         _report(label + " from state_bounds", cl.simulate(pol, X, system, record=False))
-    points = 9 if quick else 15
-    slices = {
-        label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points)
-        for label, pol in policies.items()
-        if "LQR" not in label
-    }
-    cl.plot_basin(
-        slices,
-        system,
-        out / "manipulator_basins.png",
-        title="manipulator: basin over (theta_1, theta_2), the rest at the goal",
-    )
+    slices = sections.manipulator_basins(policies, system, out, 9 if quick else 15)
     for label, res in slices.items():
         print(f"  basin slice {label}: {100 * res.success_rate:.0f}% of {res.success.size}")
     if mujoco:
-        _mujoco_check(system, {"GA": ga_full, "MCTS": mcts}, x0s[0])
+        _mujoco_check(system, {"GA": ga_full, "MCTS": mcts}, np.array(sections.MANIP_STARTS[0]))
 
 
 def quadcopter(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:

@@ -24,7 +24,10 @@ from .paper import (
 )
 
 __all__ = [
+    "MANIP_STARTS",
     "dp_settings",
+    "manipulator_basins",
+    "manipulator_trajectories",
     "section_counts",
     "section_dp",
     "section_manipulator_loop",
@@ -445,6 +448,79 @@ def section_dp(ctx: Context) -> str:
 # ---- section 6: closed loop ------------------------------------------------------------------------
 
 
+#: The manipulator's two swing-up starts of its trajectory figure.
+MANIP_STARTS = ((np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0), (np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0))
+
+
+def manipulator_trajectories(policies: dict, system, out) -> dict:
+    """Roll each policy out from :data:`MANIP_STARTS` and plot them to ``out/manipulator_trajectories.png``.
+
+    Parameters
+    ----------
+    policies : dict
+        Label -> policy (anything :func:`decomp_gym.closedloop.simulate` takes).
+    system : System
+        The manipulator.
+    out : pathlib.Path
+        Folder of the figure.
+
+    Returns
+    -------
+    dict
+        Label -> the :class:`~decomp_gym.closedloop.BatchRollout` from the starts (runs may leave the limits).
+    """
+    from decomp_gym import closedloop as cl
+
+    x0s = np.array(MANIP_STARTS)
+    trajs, runs = {}, {}
+    for label, pol in policies.items():
+        runs[label] = cl.simulate(pol, x0s, system, stop_outside_limits=False)
+        for k in range(len(x0s)):
+            trajs[f"{label} #{k + 1}"] = runs[label].trajectory(k)
+    cl.plot_trajectories(
+        trajs,
+        system,
+        out / "manipulator_trajectories.png",
+        title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)",
+    )
+    return runs
+
+
+def manipulator_basins(policies: dict, system, out, points: int) -> dict:
+    """Basin slices over ``(theta_1, theta_2)`` of every policy but the LQR, plotted to ``out/manipulator_basins.png``.
+
+    Parameters
+    ----------
+    policies : dict
+        Label -> policy; labels containing ``"LQR"`` are left out.
+    system : System
+        The manipulator.
+    out : pathlib.Path
+        Folder of the figure.
+    points : int
+        Grid points per axis of the slice.
+
+    Returns
+    -------
+    dict
+        Label -> :class:`~decomp_gym.closedloop.Basin`.
+    """
+    from decomp_gym import closedloop as cl
+
+    slices = {
+        label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points)
+        for label, pol in policies.items()
+        if "LQR" not in label
+    }
+    cl.plot_basin(
+        slices,
+        system,
+        out / "manipulator_basins.png",
+        title="manipulator: basin over (theta_1, theta_2), the rest at the goal",
+    )
+    return slices
+
+
 def section_manipulator_loop(ctx: Context) -> str:
     """The manipulator: decentralised (GA) against joints 1-2 / 3-4 coupled (MCTS), trajectories and basins."""
     from decomp_gym import closedloop as cl
@@ -465,18 +541,7 @@ def section_manipulator_loop(ctx: Context) -> str:
     if "manipulator" in ctx.policies and cfg.quick:
         policies["GA (system grid)"] = ctx.policies["manipulator"]
     policies["LQR (joint)"] = cl.lqr_policy(system)
-    x0s = np.array([[np.pi - 0.8, 0.5, -0.5, 0.4, 0, 0, 0, 0], [np.pi + 0.9, -0.6, 0.3, 0.0, 0.3, 0, 0, 0]])
-    trajs = {}
-    for label, pol in policies.items():
-        runs = cl.simulate(pol, x0s, system, stop_outside_limits=False)
-        for k in range(len(x0s)):
-            trajs[f"{label} #{k + 1}"] = runs.trajectory(k)
-    cl.plot_trajectories(
-        trajs,
-        system,
-        ctx.out / "manipulator_trajectories.png",
-        title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)",
-    )
+    manipulator_trajectories(policies, system, ctx.out)
     X = cl.sample_states(system, 32 if cfg.quick else 200, cfg.seed, "state_bounds")
     rows = []
     for label, pol in policies.items():
@@ -492,17 +557,7 @@ def section_manipulator_loop(ctx: Context) -> str:
             ]
         )
     points = 9 if cfg.quick else 15
-    slices = {
-        label: cl.basin_slice(pol, system, states=("theta_1", "theta_2"), points=points)
-        for label, pol in policies.items()
-        if "LQR" not in label
-    }
-    cl.plot_basin(
-        slices,
-        system,
-        ctx.out / "manipulator_basins.png",
-        title="manipulator: basin over (theta_1, theta_2), the rest at the goal",
-    )
+    manipulator_basins(policies, system, ctx.out, points)
     grid = "coarse grid (9 points per angle, 7 per rate)" if cfg.quick else "system grid (the paper's)"
     body = f"{_mode(cfg)}. Both decompositions solved by the semi-Lagrangian DP on the same {grid} (GA {times['GA']:.1f} s, MCTS {times['MCTS']:.1f} s); analytic model, 4 s.\n"
     body += "The paper: the decentralised policy swings up, the coupled one (lower err_lqr) diverges under the input limits.\n\n"
