@@ -1,5 +1,5 @@
-"""Shared test helpers: the hypothesis strategies of trees, a toy ``ControlProblem`` to break, and a check that a
-figure was drawn."""
+"""Shared test helpers: the hypothesis strategies of trees, toy ``ControlProblem``s (one to break, linear ones of
+any size, two coupled double integrators) and a check that a figure was drawn."""
 
 from __future__ import annotations
 
@@ -78,6 +78,50 @@ def linear_problem():
         )
 
     return make
+
+
+def double_integrator_matrices(coupling: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of two double integrators ``p'' = a`` and ``q'' = b + coupling * p``, states ``(p, v, q, w)``."""
+    A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [coupling, 0, 0, 0]], dtype=float)
+    B = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
+    return A, B
+
+
+def rk4_linear_map(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """RK4's step on ``x' = A x + B u``, the input held over the step, as the exact linear map ``(Ad, Bd)``:
+    ``Ad = T4(hA)`` (the Taylor polynomial of exp to degree 4), ``Bd = h S3(hA) B`` (that of ``(exp(z) - 1) / z``
+    to degree 3)."""
+    M = h * A
+    Ad = np.eye(len(A)) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
+    Bd = h * (np.eye(len(A)) + M / 2 + M @ M / 6 + M @ M @ M / 24) @ B
+    return Ad, Bd
+
+
+def double_integrators(coupling: float, limit: float = 50.0, dt: float = 1e-2):
+    """The linear ``ControlProblem`` of :func:`double_integrator_matrices` (no compiled kernel), inputs ``a, b`` in
+    ``+-limit`` (a plain function, not a fixture: module-level helpers of the tests call it)."""
+    from decomp_gym.systems import ControlProblem
+
+    A, B = double_integrator_matrices(coupling)
+    return ControlProblem(
+        name="toy",
+        state_names=("p", "v", "q", "w"),
+        input_names=("a", "b"),
+        dynamics=lambda x, u: x @ A.T + u @ B.T,
+        goal=np.zeros(4),
+        u0=np.zeros(2),
+        Q=np.diag([1.0, 0.1, 1.0, 0.1]),
+        R=np.diag([0.01, 0.01]),
+        gamma=0.999,
+        dt=dt,
+        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
+        state_bounds=[[-0.5, 0.5]] * 4,
+        lims=[[-limit, limit]] * 2,
+        num_points=[5, 5, 5, 5],
+        num_action_samples=[4, 4],
+        max_iter=10,
+        max_policy_iter=5,
+    )
 
 
 #: Seeds of ``numpy.random.default_rng``.

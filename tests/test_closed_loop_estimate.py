@@ -7,47 +7,19 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import double_integrator_matrices, double_integrators, rk4_linear_map
 
 from decomp_gym.closedloop import lqr_policy, simulate
 from decomp_gym.closedloop.linear import compiled_rates, run_linear
 from decomp_gym.estimate import closed_loop_estimates, cost_bound, decomposed_gain, draw_starts, reference
 from decomp_gym.estimate.closed_loop import stop_box
 from decomp_gym.report.paper import PAPER_TREES
-from decomp_gym.systems import ControlProblem, get_system
+from decomp_gym.systems import get_system
 from decomp_gym.systems.biped_kernel import biped_rates
 from decomp_gym.systems.biped_model import PARAMETERS as BIPED
 from decomp_gym.systems.biped_model import biped_dynamics
 from decomp_gym.systems.quadcopter_model import PARAMETERS, quadcopter_dynamics
 from decomp_gym.tree import parse_tree
-
-
-def _toy() -> ControlProblem:
-    """Two damped double integrators, coupled through the position: linear, no compiled kernel."""
-    A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [-0.1, 0, 0, 0]], dtype=float)
-    B = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
-    return (
-        ControlProblem(
-            name="toy",
-            state_names=("p", "v", "q", "w"),
-            input_names=("a", "b"),
-            dynamics=lambda x, u: x @ A.T + u @ B.T,
-            goal=np.zeros(4),
-            u0=np.zeros(2),
-            Q=np.diag([1.0, 0.1, 1.0, 0.1]),
-            R=np.diag([0.01, 0.01]),
-            gamma=0.999,
-            dt=1e-2,
-            limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
-            state_bounds=[[-0.5, 0.5]] * 4,
-            lims=[[-50, 50], [-50, 50]],
-            num_points=[5, 5, 5, 5],
-            num_action_samples=[4, 4],
-            max_iter=10,
-            max_policy_iter=5,
-        ),
-        A,
-        B,
-    )
 
 
 def test_compiled_quadcopter_matches_the_numpy_reference():
@@ -115,15 +87,14 @@ def test_linear_runs_equal_the_discrete_discounted_lyapunov_value():
     """On a linear system with inactive bounds, RK4 with the input held over the step is the linear map
     ``x+ = T4(hA) x + h S(hA) B u`` (``T4`` the Taylor polynomial of exp to degree 4, ``S`` that of
     ``(exp(z) - 1) / z`` to degree 3), so the discounted cost is ``x0' P_N x0`` from a discrete Lyapunov sum."""
-    system, A, B = _toy()
+    system = double_integrators(-0.1)
+    A, B = double_integrator_matrices(-0.1)
     K = reference(system).K
     X0 = draw_starts(system, 5, 2)
     h, steps = system.dt, 300
     runs = run_linear(system, K[None], X0, seconds=steps * h)
-    M = h * A
-    T4 = np.eye(4) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
-    S3 = np.eye(4) + M / 2 + M @ M / 6 + M @ M @ M / 24
-    Phi = T4 - h * S3 @ B @ K
+    Ad, Bd = rk4_linear_map(A, B, h)
+    Phi = Ad - Bd @ K
     Qc = system.Q + K.T @ system.R @ K
     P = scipy.linalg.solve_discrete_lyapunov(np.sqrt(system.gamma) * Phi.T, h * Qc)
     tail = np.linalg.matrix_power(Phi, steps)

@@ -5,45 +5,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.optimize
+from conftest import double_integrator_matrices, double_integrators, rk4_linear_map
 
 from decomp_gym.estimate import box_qp, ddp_estimates, draw_starts, reference, solve_ddp
 from decomp_gym.estimate.ddp import _steps
 from decomp_gym.systems import ControlProblem
 from decomp_gym.tree import parse_tree
 
-A = np.array([[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [-0.5, 0, 0, 0]], dtype=float)
-B = np.array([[0, 0], [1, 0], [0, 0], [0, 1]], dtype=float)
+COUPLING = -0.5  # q'' = b - 0.5 p
+A, B = double_integrator_matrices(COUPLING)
 
 
 def _toy(limit: float = 50.0, dt: float = 1e-2) -> ControlProblem:
     """Two double integrators, the second pushed by the first's position: linear, inputs in +-limit."""
-    return ControlProblem(
-        name="toy",
-        state_names=("p", "v", "q", "w"),
-        input_names=("a", "b"),
-        dynamics=lambda x, u: x @ A.T + u @ B.T,
-        goal=np.zeros(4),
-        u0=np.zeros(2),
-        Q=np.diag([1.0, 0.1, 1.0, 0.1]),
-        R=np.diag([0.01, 0.01]),
-        gamma=0.999,
-        dt=dt,
-        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
-        state_bounds=[[-0.5, 0.5]] * 4,
-        lims=[[-limit, limit]] * 2,
-        num_points=[5, 5, 5, 5],
-        num_action_samples=[4, 4],
-        max_iter=10,
-        max_policy_iter=5,
-    )
+    return double_integrators(COUPLING, limit, dt)
 
 
 def _riccati_value(system, x0, seconds, step):
     """``x0' P_0 x0`` of the finite-horizon discounted discrete Riccati recursion on RK4's exact linear map."""
     h, N, w = _steps(system, seconds, step)
-    M = h * A
-    Ad = np.eye(4) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
-    Bd = h * (np.eye(4) + M / 2 + M @ M / 6 + M @ M @ M / 24) @ B
+    Ad, Bd = rk4_linear_map(A, B, h)
     P = np.zeros((4, 4))
     for k in range(N - 1, -1, -1):
         Rk = w[k] * np.asarray(system.R)
@@ -120,9 +101,7 @@ def test_decomposed_value_is_never_below_the_joint_one(limit):
 def _plain_rollout(system, policies, x0, seconds, step):
     """Cost of the combined local policies on the full (unclipped) linear system, by a loop of its own."""
     h, N, w = _steps(system, seconds, step)
-    M = h * A
-    Ad = np.eye(4) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
-    Bd = h * (np.eye(4) + M / 2 + M @ M / 6 + M @ M @ M / 24) @ B
+    Ad, Bd = rk4_linear_map(A, B, h)
     lo, hi = system.lims[:, 0], system.lims[:, 1]
     x, cost = x0.copy(), np.zeros(len(x0))
     for k in range(N):
