@@ -45,7 +45,7 @@ from .grid import Grid
 from .settings import Settings
 from .sweeps import make_sweeps
 
-__all__ = ["NodeRun", "NodeSolution", "Subproblem", "descendant_inputs", "solve_node"]
+__all__ = ["NodeRun", "NodeRunBase", "NodeSolution", "Subproblem", "descendant_inputs", "solve_node"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,7 +206,33 @@ class Subproblem:
         return out[:, self.dims].reshape(b, S, len(self.dims))
 
 
-class NodeRun:
+class NodeRunBase:
+    """What the node runs of both solvers share: their checked arguments and the counters of the iteration.
+
+    :class:`NodeRun` (SPEC section 4's scheme) and :class:`~.semi_lagrangian.SemiLagrangianRun` (the default
+    solver) call it first; each then builds its own grid, tables and stencils.
+
+    Parameters
+    ----------
+    system : ControlProblem
+    node : Node
+    settings : Settings
+        Checked against ``system`` (:meth:`Settings.check`).
+    rng : numpy.random.Generator
+        The node's own stream.
+    """
+
+    def __init__(self, system: ControlProblem, node: Node, settings: Settings, rng: np.random.Generator) -> None:
+        settings.check(system)
+        self.system, self.node, self.settings, self.rng = system, node, settings, rng
+        self.iteration = 0
+        self.stable = 0
+        self.total_sweeps = 0
+        self.converged = False
+        self.done = False
+
+
+class NodeRun(NodeRunBase):
     """The policy iteration of one node, step by step, so that a scheduler can run several nodes at once.
 
     One iteration is :meth:`evaluate`, then for each chunk of :meth:`chunks`: :meth:`draw`, the RK4
@@ -231,8 +257,7 @@ class NodeRun:
         rng: np.random.Generator,
     ) -> None:
         start = time.perf_counter()
-        settings.check(system)
-        self.system, self.node, self.settings, self.rng = system, node, settings, rng
+        super().__init__(system, node, settings, rng)
         self.sub = sub = Subproblem(system, node, descendants, settings)
         self.grid = grid = sub.grid
         G, d, k = grid.size, grid.ndim, len(sub.own)
@@ -264,11 +289,6 @@ class NodeRun:
         # the stencil matrix of the current policy; improve() rewrites the rows whose action changed
         self.sweeps = make_sweeps(index, weight, cost, settings.backend, settings.device, copy=False)
         self.value = np.zeros(G, dtype=dtype)
-        self.iteration = 0
-        self.stable = 0
-        self.total_sweeps = 0
-        self.converged = False
-        self.done = False
         self.policy_change = float("nan")
         self._new_policy: np.ndarray | None = None
         self.seconds = time.perf_counter() - start

@@ -50,7 +50,7 @@ from ..systems.rates_kernel import kernel_of
 from ..tree import Node
 from . import sl_backup, sl_kernels
 from .grid import Grid
-from .policy_iteration import NodeSolution, descendant_inputs
+from .policy_iteration import NodeRunBase, NodeSolution, descendant_inputs
 from .settings import Settings
 
 __all__ = ["InsufficientMemory", "SemiLagrangianRun", "available_memory", "check_memory", "node_memory"]
@@ -133,7 +133,7 @@ def _gb(size: float) -> str:
     return f"{size / 1e9:.2f} GB"
 
 
-class SemiLagrangianRun:
+class SemiLagrangianRun(NodeRunBase):
     """The semi-Lagrangian policy iteration of one node, with the interface of :class:`~.policy_iteration.NodeRun`.
 
     Parameters
@@ -162,8 +162,7 @@ class SemiLagrangianRun:
         rng: np.random.Generator,
     ) -> None:
         start = time.perf_counter()
-        settings.check(system)
-        self.system, self.node, self.settings, self.rng = system, node, settings, rng
+        super().__init__(system, node, settings, rng)
         self.grid = grid = Grid.for_node(system.limits, settings, node.subtree_states)
         self.dims = dims = list(grid.dims)
         self.own = own = list(node.inputs)
@@ -214,11 +213,6 @@ class SemiLagrangianRun:
                 self._backup(rows, search=False)
             else:
                 self._store(rows, *self._chunk(rows))
-        self.iteration = 0
-        self.stable = 0
-        self.total_sweeps = 0
-        self.converged = False
-        self.done = False
         self.policy_change = np.inf
         self.value_residual = np.inf
         self.seconds = time.perf_counter() - start
