@@ -30,8 +30,7 @@ from decomp_gym.systems import get_system
 
 
 def _trees(system, count: int, seed: int, max_err: float = 0.1):
-    """Random trees with ``err_lqr < max_err`` (a shortlist's kind: their runs mostly last the horizon,
-    where diverging runs would stop early and flatter the timing)."""
+    """Random trees with ``err_lqr < max_err``: a shortlist's kind, whose runs mostly last the horizon."""
     rng = np.random.default_rng(seed)
     evaluator = Evaluator(system)
     out = []
@@ -79,9 +78,11 @@ def bench_filter(name: str, trees: int, baseline_trees: int, starts: int, second
         " one core"
     )
     charged = float(np.mean([f.charged for f in fused]))
+    # only a run that diverges stops early, and it is charged: the steps it skips are at most this share of all
+    bound = 1 / (1 - charged) if charged < 1 else float("inf")
     print(
         f"  batched err_cl: {trees} trees (+ the joint LQR) in {fused_s:.2f} s = {fused_rate:.1f} trees/s"
-        f" ({charged:.0%} of the runs charged; diverging runs stop early, so this share flatters the rate)"
+        f" ({charged:.0%} of the runs charged; the runs that stopped early raise this rate by at most {bound:.2f}x)"
     )
     print(f"  per-tree loop:  {baseline_trees} trees in {base_s:.2f} s = {base_rate:.2f} trees/s")
     print(
