@@ -131,6 +131,24 @@ def _pick(rng: np.random.Generator, items: Sequence):
     return items[int(rng.integers(len(items)))]
 
 
+def _random_move(tree: InputTree, rng: np.random.Generator, moves_of, do) -> InputTree:
+    """``do(flat, *move)`` for one move of ``moves_of(flat)`` drawn uniformly, or ``tree`` when there is none."""
+    check_type("tree", tree, InputTree)
+    check_rng(rng)
+    flat = _flatten(tree)
+    moves = moves_of(flat)
+    if not moves:
+        return tree
+    return do(flat, *_pick(rng, moves))
+
+
+def _every_move(tree: InputTree, moves_of, do) -> tuple[InputTree, ...]:
+    """The distinct trees ``do(flat, *move)`` over every move of ``moves_of(flat)``, in their order."""
+    check_type("tree", tree, InputTree)
+    flat = _flatten(tree)
+    return unique(do(flat, *move) for move in moves_of(flat))
+
+
 # ---- (i) swap the own state sets of two nodes --------------------------------------------------
 
 
@@ -171,20 +189,12 @@ def swap_states(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         The mutated tree, or ``tree`` itself when no swap is valid.
     """
-    check_type("tree", tree, InputTree)
-    check_rng(rng)
-    flat = _flatten(tree)
-    moves = _swap_moves(flat)
-    if not moves:
-        return tree
-    return _do_swap(flat, *_pick(rng, moves))
+    return _random_move(tree, rng, _swap_moves, _do_swap)
 
 
 def swap_neighbours(tree: InputTree) -> tuple[InputTree, ...]:
     """Every tree that :func:`swap_states` can return other than ``tree``, in a deterministic order."""
-    check_type("tree", tree, InputTree)
-    flat = _flatten(tree)
-    return unique(_do_swap(flat, a, b) for a, b in _swap_moves(flat))
+    return _every_move(tree, _swap_moves, _do_swap)
 
 
 # ---- (ii) move one state to another node --------------------------------------------------------
@@ -226,20 +236,12 @@ def move_state(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         The mutated tree, or ``tree`` itself when no move is valid.
     """
-    check_type("tree", tree, InputTree)
-    check_rng(rng)
-    flat = _flatten(tree)
-    moves = _move_state_moves(flat)
-    if not moves:
-        return tree
-    return _do_move_state(flat, *_pick(rng, moves))
+    return _random_move(tree, rng, _move_state_moves, _do_move_state)
 
 
 def move_state_neighbours(tree: InputTree) -> tuple[InputTree, ...]:
     """Every tree that :func:`move_state` can return other than ``tree``, in a deterministic order."""
-    check_type("tree", tree, InputTree)
-    flat = _flatten(tree)
-    return unique(_do_move_state(flat, *move) for move in _move_state_moves(flat))
+    return _every_move(tree, _move_state_moves, _do_move_state)
 
 
 # ---- (iii) move a subtree ----------------------------------------------------------------------
@@ -283,20 +285,12 @@ def move_subtree(tree: InputTree, rng: np.random.Generator) -> InputTree:
     InputTree
         The mutated tree, or ``tree`` itself when no move is valid.
     """
-    check_type("tree", tree, InputTree)
-    check_rng(rng)
-    flat = _flatten(tree)
-    moves = _move_subtree_moves(flat)
-    if not moves:
-        return tree
-    return _do_move_subtree(flat, *_pick(rng, moves))
+    return _random_move(tree, rng, _move_subtree_moves, _do_move_subtree)
 
 
 def move_subtree_neighbours(tree: InputTree) -> tuple[InputTree, ...]:
     """Every tree that :func:`move_subtree` can return other than ``tree``, in a deterministic order."""
-    check_type("tree", tree, InputTree)
-    flat = _flatten(tree)
-    return unique(_do_move_subtree(flat, v, t) for v, t in _move_subtree_moves(flat))
+    return _every_move(tree, _move_subtree_moves, _do_move_subtree)
 
 
 # ---- (iv) couple two nodes ---------------------------------------------------------------------
