@@ -207,7 +207,8 @@ class Subproblem:
 
 
 class NodeRunBase:
-    """What the node runs of both solvers share: their checked arguments and the counters of the iteration.
+    """What the node runs of both solvers share: their checked arguments, the counters of the iteration and the
+    :class:`NodeSolution` they end with.
 
     :class:`NodeRun` (SPEC section 4's scheme) and :class:`~.semi_lagrangian.SemiLagrangianRun` (the default
     solver) call it first; each then builds its own grid, tables and stencils.
@@ -230,6 +231,21 @@ class NodeRunBase:
         self.total_sweeps = 0
         self.converged = False
         self.done = False
+
+    def _solution(self, value_residual: float) -> NodeSolution:
+        """The :class:`NodeSolution` of the run's ``grid``, ``policy`` and ``value`` and of its counters."""
+        return NodeSolution(
+            inputs=tuple(self.node.inputs),
+            grid=self.grid,
+            policy=self.policy,
+            value=np.asarray(self.value, dtype=np.float64),
+            iterations=self.iteration,
+            sweeps=self.total_sweeps,
+            converged=self.converged,
+            seconds=self.seconds,
+            policy_change=float(self.policy_change),
+            value_residual=float(value_residual),
+        )
 
 
 class NodeRun(NodeRunBase):
@@ -374,18 +390,7 @@ class NodeRun(NodeRunBase):
         # the change one more sweep would make (computed aside: the tables stay the scheme's)
         residual = float(np.max(np.abs(self.sweeps.run(self.value, 1, None)[0] - self.value)))
         self.seconds += time.perf_counter() - start
-        return NodeSolution(
-            inputs=tuple(self.sub.own),
-            grid=self.grid,
-            policy=self.policy,
-            value=np.asarray(self.value, dtype=np.float64),
-            iterations=self.iteration,
-            sweeps=self.total_sweeps,
-            converged=self.converged,
-            seconds=self.seconds,
-            policy_change=self.policy_change,
-            value_residual=residual,
-        )
+        return self._solution(residual)
 
 
 def solve_node(

@@ -460,15 +460,4 @@ class SemiLagrangianRun(NodeRunBase):
         """The tables, with the value evaluated for the final policy."""
         self.evaluate()
         self.converged = self.stable > 0 and self.value_residual < self.settings.value_tol
-        return NodeSolution(
-            inputs=tuple(self.own),
-            grid=self.grid,
-            policy=self.policy,
-            value=np.asarray(self.value, dtype=np.float64),
-            iterations=self.iteration,
-            sweeps=self.total_sweeps,
-            converged=self.converged,
-            seconds=self.seconds,
-            policy_change=float(self.policy_change),
-            value_residual=float(self.value_residual),
-        )
+        return self._solution(self.value_residual)
