@@ -41,6 +41,15 @@ def save_figure(fig, path, *, dpi: int = 110) -> Path:
     return path
 
 
+def _finish(fig, path):
+    """Lay ``fig`` out; with a ``path``, write it there and close it. Returns ``fig``."""
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        _pyplot().close(fig)
+    return fig
+
+
 def plot_trajectories(
     trajectories: Mapping[str, Trajectory] | list,
     system: ControlProblem,
@@ -88,11 +97,7 @@ def plot_trajectories(
         ax.axis("off")
     axes.ravel()[0].legend(fontsize=6, loc="best")
     fig.suptitle(title or f"{system.name}: closed loop (dashed: not settled at the goal)", fontsize=10)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-    return fig
+    return _finish(fig, path)
 
 
 def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path=None, *, title: str | None = None):
@@ -131,11 +136,7 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
         ax.set_ylabel(system.state_names[j])
         ax.set_title(f"{label} ({100 * res.success_rate:.0f}% succeed)".strip(), fontsize=9)
     fig.suptitle(title or f"{system.name}: basin of attraction", fontsize=10)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-    return fig
+    return _finish(fig, path)
 
 
 def _layout(roots: Sequence[Node]) -> tuple[dict[int, tuple[float, int]], float]:
