@@ -192,12 +192,16 @@ def test_a_signal_inside_numba_code_is_delivered_again_outside_it():
         "os.kill(os.getpid(), signal.SIGTERM)\n"
         "start = time.monotonic()\n"
         "while time.monotonic() - start < 0.3:\n"
-        "    pass\n",
+        "    pass\n"
+        "finished = True\n",
         os.path.join(os.sep, "site-packages", "numba", "core", "serialize.py"),
         "exec",
     )
+    scope = {"finished": False}
     with common.sigterm_as_interrupt() as seen:
-        exec(inside, {})  # no KeyboardInterrupt while "in numba", though the signal came at once
+        # One block: the signal delivered again may land at any line after the "numba" code returns.
         with pytest.raises(KeyboardInterrupt):
+            exec(inside, scope)
             time.sleep(5)
+    assert scope["finished"], "the KeyboardInterrupt was raised inside the numba-named code"
     assert seen.signum == signal.SIGTERM
