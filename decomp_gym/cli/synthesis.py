@@ -143,6 +143,12 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
         choices=["coordinate", "random"],
         help="semi-Lagrangian: deterministic search or random draws (default: coordinate)",
     )
+    p.add_argument(
+        "--boundary",
+        choices=["clip", "exit"],
+        help="semi-Lagrangian: a step that leaves the limits is clipped back (clip, SPEC section 4) or ends the run "
+        "at the exit value (exit) (default: clip)",
+    )
     p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
     add_yes_argument(p, "a DP")
 
@@ -171,6 +177,7 @@ def solve_options(args, system) -> dict:
         "interpolation",
         "improvement",
         "max_node_points",
+        "boundary",
     ):
         if getattr(args, key, None) is not None:
             options[key] = getattr(args, key)

@@ -9,7 +9,9 @@ fixed at value 0 and action ``u0``):
 - **Backup.** From grid node ``x`` with input ``u`` the state advances by one RK4 step of length
   ``h(x, u) = courant * min_i spacing_i / |f_i(x, u)|`` (over the node's states), clipped to
   ``[dt, h_max]``: about one cell, where the paper's step of ``dt`` moves a fraction of a percent of
-  one. The input is held over the step and the new state is clipped to ``limits``. The stage cost
+  one. The input is held over the step and the new state is clipped to ``limits`` (``boundary="clip"``),
+  or a step that leaves ``limits`` ends in an absorbing exit of value :func:`exit_value`
+  (``boundary="exit"``). The stage cost
   is integrated by the trapezoid rule in the state, ``h (c_x(x) + c_x(x')) / 2 + h c_u(u)``, and
   the value at ``x'`` is discounted by ``gamma ** (h / dt)``: the continuous rate ``-ln(gamma) / dt``
   is unchanged, so is the problem.
@@ -53,7 +55,14 @@ from .grid import Grid
 from .policy_iteration import NodeSolution, descendant_inputs
 from .settings import Settings
 
-__all__ = ["InsufficientMemory", "SemiLagrangianRun", "available_memory", "check_memory", "node_memory"]
+__all__ = [
+    "InsufficientMemory",
+    "SemiLagrangianRun",
+    "available_memory",
+    "check_memory",
+    "exit_value",
+    "node_memory",
+]
 
 
 class InsufficientMemory(ValueError):
@@ -87,6 +96,34 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
     return int(G) * (C * (i + w) + 2 * w + 8 * k) + 2 * settings.chunk_bytes
+
+
+def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float) -> float:
+    """The value of leaving ``limits`` under ``boundary="exit"``, for a node over the states ``dims`` whose
+    subtree has the inputs ``inputs``.
+
+    It is ``c_max * h_max / (1 - gamma ** (h_max / dt))``: the largest stage cost rate on the node's box,
+    ``c_max = max (x - x_d)' Q (x - x_d) + max (u - u0)' R (u - u0)`` over the corners of ``limits[dims]``
+    and of ``lims[inputs]`` (both forms are convex, so their maxima are at corners), held for ever in steps
+    of ``h_max``. A backup of step ``h <= h_max`` adds at most ``c_max * h`` and discounts by
+    ``gamma ** (h / dt)``, and ``h / (1 - gamma ** (h / dt))`` grows with ``h``, so no run that stays in the box
+    is worth more: leaving is never cheaper than staying. At ``h_max = dt`` it is ``c_max * dt / (1 - gamma)``.
+    """
+    dims, inputs = list(dims), list(inputs)
+
+    def corner_max(center: np.ndarray, box: np.ndarray, weight: np.ndarray) -> float:
+        if not len(center):
+            return 0.0
+        lo, hi = box[:, 0] - center, box[:, 1] - center
+        if np.count_nonzero(weight - np.diag(np.diag(weight))) == 0:  # diagonal: axis by axis
+            return float(np.sum(np.diag(weight) * np.maximum(lo**2, hi**2)))
+        corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(len(center), -1)
+        return float(np.max(np.einsum("in,ij,jn->n", corners, weight, corners)))
+
+    c_max = corner_max(system.goal[dims], system.limits[dims], system.Q[np.ix_(dims, dims)]) + corner_max(
+        system.u0[inputs], system.lims[inputs], system.R[np.ix_(inputs, inputs)]
+    )
+    return c_max * h_max / -np.expm1((h_max / system.dt) * np.log(system.gamma))
 
 
 def check_memory(
@@ -189,6 +226,8 @@ class SemiLagrangianRun:
         self.u_start = np.clip(system.u0[own], self.lo, self.hi)
         self.log_gamma = float(np.log(system.gamma))
         self.goal = grid.nearest(system.goal[dims])
+        self.exit = settings.boundary == "exit"
+        self.exit_value = exit_value(system, dims, self.subtree_inputs, settings.h_max) if self.exit else 0.0
         self.samples = int(np.prod([settings.num_action_samples[j] for j in own]))
         width = self.samples if settings.improvement == "random" else max(settings.levels, 2)
         n, m = system.n, system.m
@@ -257,9 +296,10 @@ class SemiLagrangianRun:
         next : ndarray, shape (d, b*S)
             The node's states after the step (clipped to ``limits``).
         cost : ndarray, shape (b*S,)
-            The stage cost integrated over the step.
+            The stage cost integrated over the step; with ``boundary="exit"``, on a step that leaves
+            ``limits``, plus the discounted exit value.
         discount : ndarray, shape (b*S,)
-            ``gamma ** (h / dt)``.
+            ``gamma ** (h / dt)``; 0 on a step that exits.
         """
         system, s, dims = self.system, self.settings, self.dims
         b, S, k = actions.shape
@@ -289,7 +329,8 @@ class SemiLagrangianRun:
         total += start
         lo, hi = system.limits[self.dims, 0][:, None], system.limits[self.dims, 1][:, None]
         end = total
-        if s.exit_step and (np.any(end < lo) or np.any(end > hi)):
+        leaves = np.any((end < lo) | (end > hi), axis=0)
+        if s.exit_step and np.any(leaves):
             # a step that leaves the box ends where it leaves (no less than dt), the chord shortened
             with np.errstate(divide="ignore", invalid="ignore"):
                 room = np.where(
@@ -304,7 +345,11 @@ class SemiLagrangianRun:
         du = u[self.subtree_inputs] - system.u0[self.subtree_inputs][:, None]
         cx = 0.5 * (np.einsum("in,ij,jn->n", d0, self.Qv, d0) + np.einsum("in,ij,jn->n", d1, self.Qv, d1))
         cost = h * (cx + np.einsum("in,ij,jn->n", du, self.Rs, du))
-        return nxt, cost, np.exp(h * (self.log_gamma / system.dt))
+        discount = np.exp(h * (self.log_gamma / system.dt))
+        if self.exit:
+            cost = np.where(leaves, cost + discount * self.exit_value, cost)
+            discount = np.where(leaves, 0.0, discount)
+        return nxt, cost, discount
 
     def q_values(self, points: np.ndarray, base: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """One-step values ``c + gamma**(h/dt) V(x')`` of own actions ``(b, S, k)``; returns ``(b, S)``."""
@@ -325,7 +370,9 @@ class SemiLagrangianRun:
         points, base = self._chunk(rows)
         kind, params = self.kernel
         dims = np.asarray(self.dims, dtype=np.int64)
-        step = np.array([system.dt, s.h_max, s.courant, self.log_gamma, float(s.exit_step)])
+        step = np.array(
+            [system.dt, s.h_max, s.courant, self.log_gamma, float(s.exit_step), float(self.exit), self.exit_value]
+        )
         goal_row = self.goal - rows.start if rows.start <= self.goal < rows.stop else -1
         bad = np.zeros(rows.stop - rows.start, dtype=bool)
         sl_backup.backup(

@@ -11,7 +11,7 @@ import numpy as np
 from .._validate import OptionError, check_int
 from ..systems.problem import ControlProblem
 
-__all__ = ["Settings", "METHODS"]
+__all__ = ["BOUNDARIES", "Settings", "METHODS"]
 
 _DTYPES = ("float64", "float32")
 _BACKENDS = ("numpy", "torch")
@@ -19,6 +19,7 @@ METHODS = ("semi_lagrangian", "paper")
 _INTERPOLATIONS = ("auto", "simplex", "multilinear")
 _IMPROVEMENTS = ("coordinate", "random")
 _EVALUATIONS = ("gauss_seidel", "jacobi")
+BOUNDARIES = ("clip", "exit")
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,17 @@ class Settings:
         *Semi-Lagrangian*: a step that would leave ``limits`` is shortened to where it leaves (its
         chord cut at the box, ``h`` scaled alike, at least ``dt``) before the clip; with False the
         whole step is taken and clipped, as the paper scheme does.
+    boundary : {"clip", "exit"}
+        *Semi-Lagrangian*: what a backup whose step leaves ``limits`` (over the node's states) leads to.
+        ``"clip"``: the next state is clipped to ``limits`` and its value read there (SPEC section 4's
+        rule, which makes the box a wall that stops a state at no cost). ``"exit"``: the step ends the
+        run, as the envs and ``closedloop.simulate`` end one that leaves ``limits`` (a
+        failure): the backup is the stage cost up to the exit (with ``exit_step``, to where it leaves)
+        plus, discounted, the exit value ``c_max * h_max / (1 - gamma ** (h_max / dt))``, where
+        ``c_max`` is the largest stage cost rate on the node's box (states at a corner of ``limits``,
+        inputs at a corner of ``lims``); no value of a run that stays exceeds it, so leaving is never
+        cheaper than staying (at ``h_max = dt`` it is ``c_max * dt / (1 - gamma)``). The paper scheme
+        always clips. Files written without it load as ``"clip"``.
     max_node_points : int or None
         *Semi-Lagrangian*: grid points a node may have; a larger node's grid is coarsened, the
         largest per-state count first, two points at a time (so odd counts keep their middle node)
@@ -142,6 +154,7 @@ class Settings:
     policy_tol: float = 1e-3
     max_memory: int | None = None
     exit_step: bool = True
+    boundary: str = "clip"
     max_node_points: int | None = None
     fused: bool = True
 
@@ -192,6 +205,7 @@ class Settings:
             ("interpolation", _INTERPOLATIONS),
             ("improvement", _IMPROVEMENTS),
             ("evaluation", _EVALUATIONS),
+            ("boundary", BOUNDARIES),
         ):
             if getattr(self, name) not in known:
                 raise ValueError(f"{name} must be one of {list(known)}, got {getattr(self, name)!r}")
@@ -279,9 +293,10 @@ class Settings:
         """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``.
 
         Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
-        paper scheme's, and read as such.
+        paper scheme's, and read as such; those written before ``boundary`` existed clipped, and read as
+        ``"clip"``.
         """
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:
             raise OptionError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
-        return cls(**{"method": "paper", **data})
+        return cls(**{"method": "paper", "boundary": "clip", **data})

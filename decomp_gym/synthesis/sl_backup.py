@@ -8,7 +8,7 @@ kept only where it improves by more than ``margin``), and the stencil, cost and 
 action. Nothing per candidate is stored. The loop is serial: numba's ``prange`` gained nothing on the loaded
 2-core machine, and its OpenMP layer makes a later ``fork`` (``solve(workers=...)``) abort.
 The numbers are those of the numpy path up to round-off (a step cut at the box is cut only for the
-nodes that leave).
+nodes that leave; with ``boundary="exit"`` such a step ends in the exit value, its stencil weights 0).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ def _transition(
     """The backup of every column of ``x`` with inputs ``u``: next states into ``nxt (d, nb)``, and into
     ``out (3, nb)`` the cost, the discount and ``h``. ``st`` holds ``x`` in the rows outside ``dims``."""
     dt, h_max, courant, log_gamma, exit_step = step[0], step[1], step[2], step[3], step[4] != 0.0
+    absorb, exit_value = step[5] != 0.0, step[6]
     d, nb = nxt.shape
     rates(kind, params, x, u, k1)
     for r in range(nb):
@@ -65,7 +66,11 @@ def _transition(
             nxt[a, r] = (((k1[i, r] + 2.0 * k2[i, r]) + 2.0 * k3[i, r]) + k4[i, r]) * (out[2, r] / 6.0) + x[i, r]
     for r in range(nb):
         h = out[2, r]
-        if exit_step:
+        leaves = False
+        for a in range(d):
+            if nxt[a, r] > hi[a] or nxt[a, r] < lo[a]:
+                leaves = True
+        if exit_step and leaves:
             share = 1.0
             for a in range(d):
                 start, end = x[dims[a], r], nxt[a, r]
@@ -99,6 +104,9 @@ def _transition(
                     cu += e * q * (u[sub_inputs[b], r] - u0[sub_inputs[b]])
         out[0, r] = h * (0.5 * (c0 + c1) + cu)
         out[1, r] = math.exp(h * (log_gamma / dt))
+        if absorb and leaves:  # an absorbing exit: no next value to read
+            out[0, r] += out[1, r] * exit_value
+            out[1, r] = 0.0
         out[2, r] = h
 
 
@@ -203,8 +211,9 @@ def backup(
         ``limits`` over ``dims``.
     ulo, uhi : ndarray, shape (k,)
         ``lims`` of the own inputs.
-    step : ndarray, shape (5,)
-        ``dt, h_max, courant, log(gamma), exit_step``.
+    step : ndarray, shape (7,)
+        ``dt, h_max, courant, log(gamma), exit_step``, then ``boundary == "exit"`` and the exit value
+        (:func:`~.semi_lagrangian.exit_value`) as floats.
     search : bool
         Run the coordinate search before storing (else store the backups of ``policy``).
     levels, refinements : int
