@@ -191,3 +191,14 @@ def test_solve_takes_the_boundary_flag(tmp_path, capsys):
     )
     assert code == 0
     assert DecomposedPolicy.read_header(out)["settings"]["boundary"] == "exit"
+
+
+def test_the_torch_backend_evaluates_exits_like_numpy():
+    pytest.importorskip("torch")
+    problem = wall_problem(points=21)
+    options = {"boundary": "exit", "value_tol": 1e-9}
+    ref = solve(problem, InputTree.undecomposed(2, 1), **options)
+    dev = solve(problem, InputTree.undecomposed(2, 1), backend="torch", device="cpu", **options)
+    a, b = ref.solutions[0], dev.solutions[0]
+    assert np.allclose(a.value, b.value, rtol=1e-6, atol=1e-6 * np.abs(a.value).max())
+    assert np.allclose(a.policy, b.policy, atol=1e-9)
