@@ -11,7 +11,9 @@ residual and ``converged``; then the closed loop from ``--starts`` seeded starts
 ``limits`` (analytic RK4 at the system's ``dt``, 4 s, a run that leaves ``limits`` stopped as a failure): the
 success rate, the share that left, the mean charged cost, and the success rate when runs may leave. Manipulator
 cases also run the first ``--mujoco`` starts in ``PolicyDecomp-Manipulator-v0``, with its default 8 rad/s rate box
-and with SPEC's 1.5 (``rate_limit=1.5``). ``*-lqr`` cases run the joint LQR instead of a DP policy.
+and with SPEC's 1.5 (``rate_limit=1.5``). ``manipulator-lqr`` runs the joint LQR instead of a DP policy, and
+``manipulator-hold`` / ``manipulator-swing`` two computed-torque references that show whether the rate box can be
+kept at all (:func:`computed_torque`).
 
 Measured (December 2026, 2 shared cores at load 4-8, nice 10; CPU seconds by ``process_time``): see the README's
 manipulator rows and ``Settings.boundary``.
@@ -39,15 +41,33 @@ from decomp_gym.tree import InputTree
 @dataclass(frozen=True)
 class Case:
     system: str
-    tree: str | None  # None: the joint LQR
+    tree: str | None  # None: the joint LQR; "hold" / "swing": the computed-torque references
     options: tuple = ()
     starts: int | None = None  # None: --starts
+
+
+def computed_torque(system, kp: float, kd: float, rate: float):
+    """``u`` with ``qdd = kd (clip(-kp (q - q_d), +-rate) - qd)`` on the arm's model (clipped to ``lims`` by the
+    closed loop): a rate-limited swing-up, or with ``kp = 0`` a hold that damps the rates."""
+    n = system.n // 2
+
+    def policy(x):
+        x = np.atleast_2d(x)
+        free = system.f(x, np.zeros((len(x), n)))[:, n:]
+        gain = np.stack([system.f(x, np.tile(np.eye(n)[j], (len(x), 1)))[:, n:] - free for j in range(n)], axis=-1)
+        wanted = kd * (np.clip(-kp * (x[:, :n] - system.goal[:n]), -rate, rate) - x[:, n:])
+        return np.linalg.solve(gain, (wanted - free)[..., None])[..., 0]
+
+    return policy
 
 
 CASES = {
     "manipulator-ga": Case("manipulator", PAPER_TREES["manipulator"]["GA"][0]),
     "manipulator-mcts": Case("manipulator", PAPER_TREES["manipulator"]["MCTS"][0]),
     "manipulator-lqr": Case("manipulator", None),
+    # can a policy stay inside the +-1.5 rad/s box? a hold that damps the rates, and a slow swing-up
+    "manipulator-hold": Case("manipulator", "hold"),
+    "manipulator-swing": Case("manipulator", "swing"),
     "biped-ga": Case("biped", PAPER_TREES["biped"]["GA"][0]),
     # the joint swing-up on 15^4 points, as tests/test_semi_lagrangian.py's agreement test
     "cartpole-joint": Case("cartpole", "joint", (("num_points", 15),)),
@@ -62,12 +82,23 @@ CASES = {
 def _closed_loop(policy, system, x0: np.ndarray) -> dict:
     runs = cl.simulate(policy, x0, system, record=False)
     free = cl.simulate(policy, x0, system, record=False, stop_outside_limits=False)
+    stalled = ~runs.success & ~runs.terminated
     return {
         "starts": len(x0),
         "success": float(runs.success.mean()),
         "left_limits": float(runs.terminated.mean()),
         "mean_cost": float(runs.costs.mean()),
         "success_if_may_leave": float(free.success.mean()),
+        # the runs that neither leave nor arrive: where they end, state by state
+        "stalled": float(stalled.mean()),
+        "stalled_median_error": dict(
+            zip(
+                system.state_names,
+                np.median(np.abs(runs.final_states[stalled] - system.goal), axis=0).round(3).tolist(),
+            )
+        )
+        if stalled.any()
+        else {},
     }
 
 
@@ -93,8 +124,12 @@ def run_case(name: str, boundary: str, starts: int, mujoco: int) -> dict:
     system = get_system(case.system)
     x0 = cl.sample_states(system, case.starts or starts, np.random.default_rng(0), bounds="state_bounds")
     row: dict = {"case": name, "boundary": boundary}
-    if case.tree is None:
-        policy = cl.lqr_policy(system)
+    if case.tree in (None, "hold", "swing"):
+        policy = (
+            cl.lqr_policy(system)
+            if case.tree is None
+            else computed_torque(system, 0.0 if case.tree == "hold" else 2.0, 20.0, 1.0)
+        )
         row["boundary"] = None
     else:
         tree = InputTree.undecomposed(system.n, system.m) if case.tree == "joint" else case.tree
@@ -111,6 +146,8 @@ def run_case(name: str, boundary: str, starts: int, mujoco: int) -> dict:
                 "policy_change": sol.policy_change,
                 "value_residual": sol.value_residual,
                 "converged": sol.converged,
+                "value_mean": float(sol.value.mean()),
+                "value_max": float(sol.value.max()),
             }
             for sol in policy.solutions
         ]
@@ -130,7 +167,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rows = []
     for name in args.cases:
-        for boundary in args.boundaries if CASES[name].tree is not None else ["clip"]:
+        for boundary in args.boundaries if CASES[name].tree not in (None, "hold", "swing") else ["clip"]:
             rows.append(run_case(name, boundary, args.starts, args.mujoco))
             print(json.dumps(rows[-1]), flush=True)
             if args.out:

@@ -111,8 +111,12 @@ class Settings:
         plus, discounted, the exit value ``c_max * h_max / (1 - gamma ** (h_max / dt))``, where
         ``c_max`` is the largest stage cost rate on the node's box (states at a corner of ``limits``,
         inputs at a corner of ``lims``); no value of a run that stays exceeds it, so leaving is never
-        cheaper than staying (at ``h_max = dt`` it is ``c_max * dt / (1 - gamma)``). The paper scheme
-        always clips. Files written without it load as ``"clip"``.
+        cheaper than staying (at ``h_max = dt`` it is ``c_max * dt / (1 - gamma)``). ``"exit"`` needs grids
+        that resolve the box's edge: a step moves about one cell, so on few points per axis nearly every
+        backup reads a node beside the edge, and the table flattens towards the exit value (the quadcopter's
+        8-D node on 3-5 points per axis: 13-23% success against 97% with ``"clip"``; the coupled manipulator
+        tree on its system grid: 26.5% against 0%; ``benchmarks/boundary.py``). So ``"clip"`` is the default.
+        The paper scheme always clips. Files written without it load as ``"clip"``.
     max_node_points : int or None
         *Semi-Lagrangian*: grid points a node may have; a larger node's grid is coarsened, the
         largest per-state count first, two points at a time (so odd counts keep their middle node)
