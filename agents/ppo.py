@@ -22,6 +22,7 @@ settings and reads only the policy's weights with ``torch.load(weights_only=True
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import io
 import json
@@ -32,6 +33,8 @@ import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
@@ -101,6 +104,11 @@ class PpoSettings:
         policy gradient of :mod:`decomp_gym.agents.risk_seeking`, which learns only from the episodes
         whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
         the mean one).
+    novelty : float
+        With ``elite``: a bonus, in units of the return (``score``, 1/25 per decade of ``F``), that an
+        episode earns for the elite ranking for every tree it scored that had never been scored before
+        (:func:`~decomp_gym.agents.risk_seeking.elite_advantages`' ``bonus``); 0 turns it off. The env's
+        return is unchanged.
     head : {"auto", "plain", "bits"}
         The policy's action head: ``"plain"`` one logit per choice (SB3's), or ``"bits"``
         :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
@@ -123,6 +131,7 @@ class PpoSettings:
     threads: int = 1
     n_envs: int = 8
     elite: float | None = 0.25
+    novelty: float = 0.0
     head: str = "plain"
     action: str = "flat"
     observation: str = "keys"
@@ -131,13 +140,15 @@ class PpoSettings:
         for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs"):
             value = getattr(self, name)
             check_int(f"PpoSettings.{name}", value, minimum=1)
-        for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma"):
+        for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma", "novelty"):
             value = getattr(self, name)
             check_number(f"PpoSettings.{name}", value, minimum=0)
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(
                 f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}"
             )
+        if self.novelty and self.elite is None:
+            raise ValueError(f"PpoSettings.novelty needs the risk-seeking update (elite), got novelty={self.novelty}")
         if self.elite is not None:
             rule = "None or a fraction in (0, 1]"
             check_number("PpoSettings.elite", self.elite, minimum=0, maximum=1, open_minimum=True, rule=rule)
@@ -253,13 +264,17 @@ class _TrackedEnv(DecompositionEnv):
 
     tracker: _Tracker | None = None
     _return: float = 0.0
+    novel: collections.deque | None = None  # per step: did it score a tree the Evaluator had not scored before
 
     def reset(self, *, seed=None, options=None):
         self._return = 0.0
         return super().reset(seed=seed, options=options)
 
     def step(self, action):
+        before = self.evaluator.unique
         out = super().step(action)
+        if self.novel is not None:
+            self.novel.append(self.evaluator.unique > before)
         if self.tracker is not None:
             scored = out[4]["scored"]
             self.tracker.observe(self.tree if scored else None, out[4]["fitness"] if scored else None)
@@ -360,6 +375,7 @@ def train_ppo(
     ]
     for one in envs:
         one.tracker = tracker
+        one.novel = collections.deque(maxlen=cfg.n_steps)
     env = envs[0]
     total = cfg.timesteps
 
@@ -380,13 +396,14 @@ def train_ppo(
             return not tracker.spent()
 
     model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
+    model.novel_steps = lambda: np.array([list(one.novel) for one in envs], dtype=bool).T
     interrupted = False
     try:
         model.learn(total_timesteps=total, callback=_Callback())
     except KeyboardInterrupt:
         interrupted = True
     for one in envs:
-        one.tracker = None
+        one.tracker, one.novel = None, None
     seconds = time.perf_counter() - tracker.start_time
     tree, estimate, _ = policy_tree(model, env)
     policy = None if estimate is None else ScoredTree.of(tree, estimate, system)
@@ -469,7 +486,7 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = No
         from .risk_seeking import risk_seeking_class
 
         model = risk_seeking_class(MaskablePPO)(policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed))
-        model.elite = cfg.elite
+        model.elite, model.novelty = cfg.elite, cfg.novelty
         return model
     return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed))
 

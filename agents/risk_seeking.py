@@ -48,13 +48,21 @@ def episode_returns(rewards: np.ndarray, episode_starts: np.ndarray, last_dones:
 
 
 def elite_advantages(
-    rewards: np.ndarray, episode_starts: np.ndarray, last_dones: np.ndarray, fraction: float
+    rewards: np.ndarray,
+    episode_starts: np.ndarray,
+    last_dones: np.ndarray,
+    fraction: float,
+    bonus: np.ndarray | None = None,
 ) -> np.ndarray:
     """Risk-seeking advantages: ``(G - q) / std(G)`` on every step of an episode with ``G >= q``, else 0.
 
     ``q`` is the ``1 - fraction`` quantile of the returns ``G`` of the rollout's complete episodes
     (:func:`episode_returns`) and ``std(G)`` their spread (1 when they are all equal), so the scale does
     not depend on the system's range of ``F``.
+
+    ``bonus`` (same shape as ``rewards``, optional) is added to the rewards for this ranking only: an
+    episode's ``G`` becomes its return plus the sum of its steps' bonuses (``PpoSettings.novelty`` puts one
+    on every step that scored a tree never scored before). The env's return is unchanged.
 
     Returns
     -------
@@ -63,6 +71,8 @@ def elite_advantages(
     """
     if not 0 < fraction <= 1:
         raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
+    if bonus is not None:
+        rewards = np.asarray(rewards, dtype=float) + np.asarray(bonus, dtype=float)
     episodes = episode_returns(rewards, episode_starts, last_dones)
     out = np.zeros(np.shape(rewards), dtype=np.float32)
     if not episodes:
@@ -85,10 +95,16 @@ def risk_seeking_class(MaskablePPO):
 
     class RiskSeekingMaskablePPO(MaskablePPO):
         elite: float = 0.1
+        novelty: float = 0.0
+        novel_steps = None  # a callable giving the rollout's (steps, envs) flags of steps that scored a new tree
 
         def train(self) -> None:
             buffer = self.rollout_buffer
-            advantages = elite_advantages(buffer.rewards, buffer.episode_starts, self._last_episode_starts, self.elite)
+            dones = self._last_episode_starts
+            bonus = None
+            if self.novelty and self.novel_steps is not None:
+                bonus = self.novelty * np.asarray(self.novel_steps(), dtype=float)
+            advantages = elite_advantages(buffer.rewards, buffer.episode_starts, dones, self.elite, bonus)
             buffer.advantages[...] = advantages
             super().train()
 

@@ -83,3 +83,40 @@ def test_cli_train_ppo_takes_the_options(tmp_path, capsys):
     assert printed["env_steps"] == 64 and (tmp_path / CURVE_FILE).is_file()
     with pytest.raises(cli.CliError, match="multidiscrete"):
         parser.parse_args(["train-ppo", "cartpole", "--action", "multidiscrete"])
+
+
+def test_novelty_flags_mark_exactly_the_steps_that_scored_a_tree_never_scored_before():
+    import collections
+
+    import numpy as np
+
+    from decomp_gym.agents.ppo import _TrackedEnv
+    from decomp_gym.estimate import Evaluator
+
+    system = get_system("manipulator2")
+    evaluator = Evaluator(system)
+    envs = [_TrackedEnv(system, evaluator=evaluator, action="factored", observation="table") for _ in range(2)]
+    rng = np.random.default_rng(0)
+    expected = [[], []]
+    for env in envs:
+        env.novel = collections.deque(maxlen=10_000)
+        env.reset()
+    for _ in range(300):  # the two envs step in turn and share the cache, as in DummyVecEnv
+        for e, env in enumerate(envs):
+            seen = set(evaluator.cache)
+            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(env.action_masks()))))
+            expected[e].append(bool(info["scored"]) and env.tree.key() not in seen)
+            if terminated or truncated:
+                env.reset()
+    assert [list(env.novel) for env in envs] == expected
+    assert 0 < sum(map(sum, expected)) == evaluator.unique < sum(1 for flags in expected for _ in flags)
+
+
+def test_novelty_is_checked_and_trains():
+    with pytest.raises(ValueError, match="novelty"):
+        PpoSettings(novelty=-0.1)
+    with pytest.raises(ValueError, match="novelty needs the risk-seeking update"):
+        PpoSettings(novelty=0.01, elite=None)
+    result = train_ppo(get_system("manipulator2"), seed=0, novelty=0.05, action="factored", observation="table", **TINY)
+    assert result.env_steps == TINY["timesteps"] and result.search.settings["novelty"] == 0.05
+    assert result.policy is not None

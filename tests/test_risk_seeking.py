@@ -65,3 +65,19 @@ def test_against_a_step_by_step_walk(fraction):
 def test_fraction_is_checked():
     with pytest.raises(ValueError, match="fraction"):
         elite_advantages(np.zeros((2, 1)), np.ones((2, 1)), np.ones(1, bool), 0.0)
+
+
+def test_a_bonus_changes_the_ranking_not_the_rewards():
+    # Three one-env episodes of returns 0.1, 0.3, 0.5; a bonus of 0.5 on the first one's last step lifts it to 0.6,
+    # above the others: with the top half (q = the median of 0.6, 0.3, 0.5 = 0.5) only it is pushed, by 0.1 / std.
+    rewards = np.array([[0.0], [0.1], [0.3], [0.2], [0.3]])
+    starts = np.array([[1], [0], [1], [1], [0]])
+    bonus = np.zeros_like(rewards)
+    bonus[1, 0] = 0.5
+    adv = elite_advantages(rewards, starts, np.array([True]), 0.5, bonus=bonus)
+    expected = np.zeros_like(rewards)
+    expected[0:2, 0] = 0.1 / np.std([0.6, 0.3, 0.5])
+    assert adv == pytest.approx(expected, abs=1e-6)
+    assert rewards[1, 0] == 0.1  # the caller's rewards are untouched
+    plain = elite_advantages(rewards, starts, np.array([True]), 0.5)  # without it, the 0.5 episode is the elite
+    assert plain[0:2, 0].tolist() == [0.0, 0.0] and plain[3:5, 0] == pytest.approx(0.2 / np.std([0.1, 0.3, 0.5]))
