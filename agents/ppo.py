@@ -5,7 +5,8 @@ env's ``action`` ("flat" or "factored") and ``observation`` ("keys" or "table") 
 (:class:`PpoSettings`); with the node table the policy reads it through
 :class:`~decomp_gym.agents.table_policy.NodeTableExtractor`. By default it steps ``n_envs=8`` envs
 side by side and updates with the risk-seeking policy gradient (:mod:`decomp_gym.agents.risk_seeking`,
-``elite=0.25``), which learns from the best quarter of each rollout's episodes. It keeps
+``elite=0.25``), which learns from the best quarter of each rollout's episodes (``novelty`` adds a bonus
+for trees never scored before to that ranking). It keeps
 track of every tree the env reached, and then runs the trained policy once, deterministically with
 masks, from the undecomposed system (the policy is deterministic and so is the env, so one episode
 is the policy's answer). Every completed split scores one tree through the shared Evaluator, so the
@@ -80,7 +81,11 @@ class PpoSettings:
     The defaults (8 envs of 128 steps, so rollouts of 1,024 steps, minibatches of 256, Monte Carlo returns with
     ``gae_lambda=1``, the risk-seeking update on the top quarter of episodes) came from a few runs on the biped
     and the manipulator (``benchmarks/mcts_ppo.py``); ``elite=None, gae_lambda=0.95, n_envs=1, n_steps=256,
-    batch_size=64`` is the plain PPO of before, which settles early on a mediocre tree.
+    batch_size=64`` is the plain PPO of before, which settles early on a mediocre tree. On the manipulator's
+    seed 1 the defaults settle on the two-pair tree ``[pi_{tau_1, tau_2}, pi_{tau_3, tau_4}]``: the trees one
+    split further are barely better (0.005 in return) and the optimum is two splits further, so the elite ties
+    on that tree and gets no push. ``novelty=0.01`` gets that seed to the optimum but loses two others (biped
+    and manipulator seed 2; README), so it is an option, not the default.
 
     Attributes
     ----------
@@ -105,10 +110,11 @@ class PpoSettings:
         whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
         the mean one).
     novelty : float
-        With ``elite``: a bonus, in units of the return (``score``, 1/25 per decade of ``F``), that an
-        episode earns for the elite ranking for every tree it scored that had never been scored before
-        (:func:`~decomp_gym.agents.risk_seeking.elite_advantages`' ``bonus``); 0 turns it off. The env's
-        return is unchanged.
+        An exploration bonus for trees never scored before, in units of the return (``score``: 1/25 per
+        decade of ``F``, so 0.01 is a quarter of a decade): for the risk-seeking update's ranking only, an
+        episode's return counts this much more for every tree it scored that the Evaluator had not scored
+        before (:func:`~decomp_gym.agents.risk_seeking.elite_advantages`' ``bonus``). The env's return is
+        unchanged, and plain PPO (``elite=None``) ignores it; 0 turns it off.
     head : {"auto", "plain", "bits"}
         The policy's action head: ``"plain"`` one logit per choice (SB3's), or ``"bits"``
         :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
@@ -147,8 +153,6 @@ class PpoSettings:
             raise ValueError(
                 f"PpoSettings.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}"
             )
-        if self.novelty and self.elite is None:
-            raise ValueError(f"PpoSettings.novelty needs the risk-seeking update (elite), got novelty={self.novelty}")
         if self.elite is not None:
             rule = "None or a fraction in (0, 1]"
             check_number("PpoSettings.elite", self.elite, minimum=0, maximum=1, open_minimum=True, rule=rule)
@@ -404,6 +408,7 @@ def train_ppo(
         interrupted = True
     for one in envs:
         one.tracker, one.novel = None, None
+    model.novel_steps = None  # it holds the envs, which SB3's save cannot pickle
     seconds = time.perf_counter() - tracker.start_time
     tree, estimate, _ = policy_tree(model, env)
     policy = None if estimate is None else ScoredTree.of(tree, estimate, system)

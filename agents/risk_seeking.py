@@ -9,6 +9,11 @@ each of their steps with advantage ``G - q``; every other step gets advantage 0 
 for the entropy bonus and the value loss). The env and its potential-based return are unchanged:
 ``G`` is ``score(F)`` of the episode's final tree.
 
+An optional exploration bonus (``PpoSettings.novelty``) is added to the returns for this ranking only:
+an episode counts as better by the bonus for every tree it scored that had never been scored before, so on
+a plateau, where most elite episodes end in one tree and tie at ``q``, the episodes that try new trees
+near it are the ones pushed up (a count-based exploration bonus that pays only for a count of zero).
+
 :func:`elite_advantages` computes these advantages from SB3's rollout-buffer arrays (pure numpy);
 :func:`risk_seeking_class` makes the MaskablePPO subclass that uses them (``PpoSettings.elite``).
 """

@@ -67,6 +67,7 @@ DEFAULT_EVALS = {"cartpole": 44, "manipulator2": 44, "biped": 10000, "manipulato
 FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 PPO_VARIANTS = {"ppo flat/keys": ("flat", "keys"), "ppo factored/table": ("factored", "table")}
 REACHED = 1 + 1e-9
+REFERENCE = "ga (reference budget)"
 
 
 def best_at(result: SearchResult, evals: float) -> float:
@@ -103,23 +104,26 @@ def run_methods(
     opt: float | None,
     skip: set[str],
     ppo_options: dict,
+    reference_evals: int | None = None,
 ):
     system = get_system(name)
     budget = Budget(evals=evals)
     rows = []
-    plans: list[tuple[str, object, dict]] = [
-        ("mcts raw", METHODS["mcts"], {"value": "raw"}),
-        ("mcts log", METHODS["mcts"], {"value": "log"}),
-        ("mcts log/c=0.1", METHODS["mcts"], {"value": "log", "exploration": 0.1}),
-        ("ga", METHODS["ga"], {}),
-        ("random", METHODS["random"], {}),
+    plans: list[tuple[str, object, dict, int]] = [
+        ("mcts raw", METHODS["mcts"], {"value": "raw"}, evals),
+        ("mcts log", METHODS["mcts"], {"value": "log"}, evals),
+        ("mcts log/c=0.1", METHODS["mcts"], {"value": "log", "exploration": 0.1}, evals),
+        ("ga", METHODS["ga"], {}, evals),
+        ("random", METHODS["random"], {}, evals),
     ]
-    for label, search, options in plans:
+    if reference_evals:
+        plans.append((REFERENCE, METHODS["ga"], {}, reference_evals))
+    for label, search, options, limit in plans:
         if label in skip:
             continue
         for seed in seeds:
             start = time.perf_counter()
-            result = search(system, budget, seed=seed, **options)
+            result = search(system, Budget(evals=limit), seed=seed, **options)
             rows.append((label, seed, result, time.perf_counter() - start, None))
             if "selections" in result.settings:  # value and exploration act only in selection (agents.mcts)
                 print(
@@ -189,8 +193,13 @@ def print_table(name: str, evals: int, rows, opt: float | None) -> dict[str, lis
 
 
 def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None:
-    """PPO against 3 x the unique evaluations GA needed to reach the optimum (its median over the same seeds)."""
+    """PPO against 3 x the unique evaluations GA needed to reach the optimum (its median over the same seeds).
+
+    GA's run at ``--reference-evals`` gives the figure when GA at the common budget misses the optimum in a seed.
+    """
     ga = reached.get("ga", [])
+    if not (ga and all(h is not None for h in ga)) and reached.get(REFERENCE):
+        ga = reached[REFERENCE]
     for label in PPO_VARIANTS:
         if label not in reached:
             continue
@@ -364,6 +373,13 @@ def main() -> None:
     parser.add_argument(
         "--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)"
     )
+    parser.add_argument(
+        "--reference-evals",
+        type=int,
+        default=None,
+        help=f"also run GA with this budget ({REFERENCE!r}); its evaluations to the optimum set PPO's target when GA"
+        " misses it within the common budget",
+    )
     parser.add_argument("--no-step-rates", action="store_true", help="skip the env steps-per-second table")
     parser.add_argument(
         "--step-time-steps",
@@ -386,7 +402,9 @@ def main() -> None:
         evals = args.evals or DEFAULT_EVALS.get(name, 2000)
         opt = optimum(name)
         caps = {"factored": args.ppo_timesteps, "flat": args.flat_timesteps or args.ppo_timesteps}
-        rows = run_methods(name, evals, args.seeds, caps, args.ppo, args.out, opt, set(args.skip), ppo_options)
+        rows = run_methods(
+            name, evals, args.seeds, caps, args.ppo, args.out, opt, set(args.skip), ppo_options, args.reference_evals
+        )
         reached = print_table(name, evals, rows, opt)
         print_targets(name, evals, reached, rows)
         if args.out is not None and rows:

@@ -115,8 +115,6 @@ def test_novelty_flags_mark_exactly_the_steps_that_scored_a_tree_never_scored_be
 def test_novelty_is_checked_and_trains():
     with pytest.raises(ValueError, match="novelty"):
         PpoSettings(novelty=-0.1)
-    with pytest.raises(ValueError, match="novelty needs the risk-seeking update"):
-        PpoSettings(novelty=0.01, elite=None)
     result = train_ppo(get_system("manipulator2"), seed=0, novelty=0.05, action="factored", observation="table", **TINY)
     assert result.env_steps == TINY["timesteps"] and result.search.settings["novelty"] == 0.05
     assert result.policy is not None
