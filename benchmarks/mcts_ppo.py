@@ -8,7 +8,11 @@ evaluations each method needed to reach that optimum ("-": not within the budget
 Then it checks the targets: PPO (factored + table) reaches the optimum within 3x the evaluations GA
 needed (the median over the same seeds); a quadcopter PPO training step (factored + table) takes under
 5 ms, timed for stop 19's settings (one env) and the defaults (8 envs) in the same run. Both PPO
-variants run :class:`~decomp_gym.agents.ppo.PpoSettings`' defaults (risk-seeking, 8 envs).
+variants run :class:`~decomp_gym.agents.ppo.PpoSettings`' defaults (risk-seeking, 8 envs; ``-o KEY=VALUE``
+changes one, e.g. ``-o novelty=0.01``). ``--reference-evals N`` also runs GA with a budget of ``N`` (the row
+``ga (reference budget)``; its ``F@`` columns are at fractions of the common budget, its final ratio at ``N``);
+where GA misses the optimum within the common budget in a seed, its evaluations to the optimum in that run set
+PPO's target instead.
 With ``--out``, ``<system>_ratio.png`` draws best ``F`` / optimum against unique evaluations for every
 method and seed.
 
@@ -35,8 +39,23 @@ Usage::
     # README's figures (about 35 minutes at load 10 on 2 cores):
     python benchmarks/mcts_ppo.py --systems biped manipulator --seeds 0 1 2 --ppo-timesteps 100000 \
         --flat-timesteps 5000 --learning-timesteps 0 --no-step-rates --out runs/mcts_ppo
-    python benchmarks/mcts_ppo.py --systems quadcopter --seeds 0 1 --ppo-timesteps 100000 --flat-timesteps 1000 \
-        --out runs/mcts_ppo
+    python benchmarks/mcts_ppo.py --systems quadcopter --seeds 0 1 2 --ppo-timesteps 100000 --flat-timesteps 1000 \
+        --reference-evals 50000 --out runs/mcts_ppo
+
+README's figures, 10,000 unique evaluations (best ``F`` seen / certified optimum; "after N": the unique
+evaluations to the optimum; target: 3 x GA's median of those):
+
+- biped, seeds 0-2: factored PPO the optimum after 3,118 / 3,120 / 3,613 (target 6,393: met); GA after
+  1,385 / 2,694 / 2,131.
+- manipulator, seeds 0-2: factored PPO after 4,345 / - (136x) / 5,840 (target 6,339: missed in seed 1); GA
+  after 2,113 / 1,868 / 3,253. Seed 1 settles on ``[pi_{tau_1, tau_2}, pi_{tau_3, tau_4}]`` (return 0.3224,
+  258x): one split further is worth 0.005, the optimum (0.4189) is two splits further, and the elite ties on
+  that tree. ``-o novelty=0.01`` reaches the optimum there after 3,781, and in seed 0 after 4,014, but not in
+  seed 2 (192x), and on the biped after 2,830 / 1,984 / - (1.24x): 4 of 6 against the defaults' 5 of 6.
+- quadcopter, seeds 0-2: GA 1.000 / 6.3e6 / 1.001x at 10,000; at 50,000 (``--reference-evals``) GA reaches
+  the optimum after 10,827 / 38,534 / 34,159, so PPO's target is 102,477. Factored PPO: 4.1 / 87 / 1.4e4x
+  at 10,000, so it is behind GA there; MCTS 4,880 / 87 / 87x, random 5,225 / 4,954 / 4,876x, flat PPO (1k
+  steps) 1.4e4x in all three.
 """
 
 from __future__ import annotations
