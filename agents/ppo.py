@@ -85,7 +85,8 @@ class PpoSettings:
     seed 1 the defaults settle on the two-pair tree ``[pi_{tau_1, tau_2}, pi_{tau_3, tau_4}]``: the trees one
     split further are barely better (0.005 in return) and the optimum is two splits further, so the elite ties
     on that tree and gets no push. ``novelty=0.01`` gets that seed to the optimum but loses two others (biped
-    and manipulator seed 2; README), so it is an option, not the default.
+    and manipulator seed 2), ``novelty=0.005`` every manipulator seed (README), so it is an option, not the
+    default.
 
     Attributes
     ----------

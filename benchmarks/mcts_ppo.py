@@ -51,7 +51,8 @@ evaluations to the optimum; target: 3 x GA's median of those):
   after 2,113 / 1,868 / 3,253. Seed 1 settles on ``[pi_{tau_1, tau_2}, pi_{tau_3, tau_4}]`` (return 0.3224,
   258x): one split further is worth 0.005, the optimum (0.4189) is two splits further, and the elite ties on
   that tree. ``-o novelty=0.01`` reaches the optimum there after 3,781, and in seed 0 after 4,014, but not in
-  seed 2 (192x), and on the biped after 2,830 / 1,984 / - (1.24x): 4 of 6 against the defaults' 5 of 6.
+  seed 2 (192x), and on the biped after 2,830 / 1,984 / - (1.24x): 4 of 6 against the defaults' 5 of 6;
+  ``-o novelty=0.005`` the biped after 2,888 / 2,702 / 3,989 but no manipulator seed (375 / 177 / 177x).
 - quadcopter, seeds 0-2: GA 1.000 / 6.3e6 / 1.001x at 10,000; at 50,000 (``--reference-evals``) GA reaches
   the optimum after 10,827 / 38,534 / 34,159, so PPO's target is 102,477. Factored PPO: 4.1 / 87 / 1.4e4x
   at 10,000, so it is behind GA there; MCTS 4,880 / 87 / 87x, random 5,225 / 4,954 / 4,876x, flat PPO (1k
