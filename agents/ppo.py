@@ -5,7 +5,8 @@ env's ``action`` ("flat" or "factored") and ``observation`` ("keys" or "table") 
 (:class:`PpoSettings`); with the node table the policy reads it through
 :class:`~decomp_gym.agents.table_policy.NodeTableExtractor`. By default it steps ``n_envs=8`` envs
 side by side and updates with the risk-seeking policy gradient (:mod:`decomp_gym.agents.risk_seeking`,
-``elite=0.25``), which learns from the best quarter of each rollout's episodes. It keeps
+``elite=0.25``), which learns from the best quarter of each rollout's episodes (``novelty`` adds a bonus
+for trees never scored before to that ranking). It keeps
 track of every tree the env reached, and then runs the trained policy once, deterministically with
 masks, from the undecomposed system (the policy is deterministic and so is the env, so one episode
 is the policy's answer). Every completed split scores one tree through the shared Evaluator, so the
@@ -22,6 +23,7 @@ settings and reads only the policy's weights with ``torch.load(weights_only=True
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import io
 import json
@@ -32,6 +34,8 @@ import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
@@ -77,7 +81,12 @@ class PpoSettings:
     The defaults (8 envs of 128 steps, so rollouts of 1,024 steps, minibatches of 256, Monte Carlo returns with
     ``gae_lambda=1``, the risk-seeking update on the top quarter of episodes) came from a few runs on the biped
     and the manipulator (``benchmarks/mcts_ppo.py``); ``elite=None, gae_lambda=0.95, n_envs=1, n_steps=256,
-    batch_size=64`` is the plain PPO of before, which settles early on a mediocre tree.
+    batch_size=64`` is the plain PPO of before, which settles early on a mediocre tree. On the manipulator's
+    seed 1 the defaults settle on the two-pair tree ``[pi_{tau_1, tau_2}, pi_{tau_3, tau_4}]``: the trees one
+    split further are barely better (0.005 in return) and the optimum is two splits further, so the elite ties
+    on that tree and gets no push. ``novelty=0.01`` gets that seed to the optimum but loses two others (biped
+    and manipulator seed 2), ``novelty=0.005`` every manipulator seed (README), so it is an option, not the
+    default.
 
     Attributes
     ----------
@@ -101,6 +110,12 @@ class PpoSettings:
         policy gradient of :mod:`decomp_gym.agents.risk_seeking`, which learns only from the episodes
         whose return is in the top ``elite`` fraction of each rollout (it maximises the best trees, not
         the mean one).
+    novelty : float
+        An exploration bonus for trees never scored before, in units of the return (``score``: 1/25 per
+        decade of ``F``, so 0.01 is a quarter of a decade): for the risk-seeking update's ranking only, an
+        episode's return counts this much more for every tree it scored that the Evaluator had not scored
+        before (:func:`~decomp_gym.agents.risk_seeking.elite_advantages`' ``bonus``). The env's return is
+        unchanged, and plain PPO (``elite=None``) ignores it; 0 turns it off.
     head : {"auto", "plain", "bits"}
         The policy's action head: ``"plain"`` one logit per choice (SB3's), or ``"bits"``
         :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
@@ -123,6 +138,7 @@ class PpoSettings:
     threads: int = 1
     n_envs: int = 8
     elite: float | None = 0.25
+    novelty: float = 0.0
     head: str = "plain"
     action: str = "flat"
     observation: str = "keys"
@@ -131,7 +147,7 @@ class PpoSettings:
         for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs"):
             value = getattr(self, name)
             check_int(f"PpoSettings.{name}", value, minimum=1)
-        for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma"):
+        for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma", "novelty"):
             value = getattr(self, name)
             check_number(f"PpoSettings.{name}", value, minimum=0)
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
@@ -253,13 +269,17 @@ class _TrackedEnv(DecompositionEnv):
 
     tracker: _Tracker | None = None
     _return: float = 0.0
+    novel: collections.deque | None = None  # per step: did it score a tree the Evaluator had not scored before
 
     def reset(self, *, seed=None, options=None):
         self._return = 0.0
         return super().reset(seed=seed, options=options)
 
     def step(self, action):
+        before = self.evaluator.unique
         out = super().step(action)
+        if self.novel is not None:
+            self.novel.append(self.evaluator.unique > before)
         if self.tracker is not None:
             scored = out[4]["scored"]
             self.tracker.observe(self.tree if scored else None, out[4]["fitness"] if scored else None)
@@ -360,6 +380,7 @@ def train_ppo(
     ]
     for one in envs:
         one.tracker = tracker
+        one.novel = collections.deque(maxlen=cfg.n_steps)
     env = envs[0]
     total = cfg.timesteps
 
@@ -380,13 +401,15 @@ def train_ppo(
             return not tracker.spent()
 
     model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
+    model.novel_steps = lambda: np.array([list(one.novel) for one in envs], dtype=bool).T
     interrupted = False
     try:
         model.learn(total_timesteps=total, callback=_Callback())
     except KeyboardInterrupt:
         interrupted = True
     for one in envs:
-        one.tracker = None
+        one.tracker, one.novel = None, None
+    model.novel_steps = None  # it holds the envs, which SB3's save cannot pickle
     seconds = time.perf_counter() - tracker.start_time
     tree, estimate, _ = policy_tree(model, env)
     policy = None if estimate is None else ScoredTree.of(tree, estimate, system)
@@ -469,7 +492,7 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = No
         from .risk_seeking import risk_seeking_class
 
         model = risk_seeking_class(MaskablePPO)(policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed))
-        model.elite = cfg.elite
+        model.elite, model.novelty = cfg.elite, cfg.novelty
         return model
     return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed))
 

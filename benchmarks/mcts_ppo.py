@@ -8,7 +8,11 @@ evaluations each method needed to reach that optimum ("-": not within the budget
 Then it checks the targets: PPO (factored + table) reaches the optimum within 3x the evaluations GA
 needed (the median over the same seeds); a quadcopter PPO training step (factored + table) takes under
 5 ms, timed for stop 19's settings (one env) and the defaults (8 envs) in the same run. Both PPO
-variants run :class:`~decomp_gym.agents.ppo.PpoSettings`' defaults (risk-seeking, 8 envs).
+variants run :class:`~decomp_gym.agents.ppo.PpoSettings`' defaults (risk-seeking, 8 envs; ``-o KEY=VALUE``
+changes one, e.g. ``-o novelty=0.01``). ``--reference-evals N`` also runs GA with a budget of ``N`` (the row
+``ga (reference budget)``; its ``F@`` columns are at fractions of the common budget, its final ratio at ``N``);
+where GA misses the optimum within the common budget in a seed, its evaluations to the optimum in that run set
+PPO's target instead.
 With ``--out``, ``<system>_ratio.png`` draws best ``F`` / optimum against unique evaluations for every
 method and seed.
 
@@ -35,8 +39,24 @@ Usage::
     # README's figures (about 35 minutes at load 10 on 2 cores):
     python benchmarks/mcts_ppo.py --systems biped manipulator --seeds 0 1 2 --ppo-timesteps 100000 \
         --flat-timesteps 5000 --learning-timesteps 0 --no-step-rates --out runs/mcts_ppo
-    python benchmarks/mcts_ppo.py --systems quadcopter --seeds 0 1 --ppo-timesteps 100000 --flat-timesteps 1000 \
-        --out runs/mcts_ppo
+    python benchmarks/mcts_ppo.py --systems quadcopter --seeds 0 1 2 --ppo-timesteps 100000 --flat-timesteps 1000 \
+        --reference-evals 50000 --out runs/mcts_ppo
+
+README's figures, 10,000 unique evaluations (best ``F`` seen / certified optimum; "after N": the unique
+evaluations to the optimum; target: 3 x GA's median of those):
+
+- biped, seeds 0-2: factored PPO the optimum after 3,118 / 3,120 / 3,613 (target 6,393: met); GA after
+  1,385 / 2,694 / 2,131.
+- manipulator, seeds 0-2: factored PPO after 4,345 / - (136x) / 5,840 (target 6,339: missed in seed 1); GA
+  after 2,113 / 1,868 / 3,253. Seed 1 settles on ``[pi_{tau_1, tau_2}, pi_{tau_3, tau_4}]`` (return 0.3224,
+  258x): one split further is worth 0.005, the optimum (0.4189) is two splits further, and the elite ties on
+  that tree. ``-o novelty=0.01`` reaches the optimum there after 3,781, and in seed 0 after 4,014, but not in
+  seed 2 (192x), and on the biped after 2,830 / 1,984 / - (1.24x): 4 of 6 against the defaults' 5 of 6;
+  ``-o novelty=0.005`` the biped after 2,888 / 2,702 / 3,989 but no manipulator seed (375 / 177 / 177x).
+- quadcopter, seeds 0-2: GA 1.000 / 6.3e6 / 1.001x at 10,000; at 50,000 (``--reference-evals``) GA reaches
+  the optimum after 10,827 / 38,534 / 34,159, so PPO's target is 102,477. Factored PPO: 4.1 / 87 / 1.4e4x
+  at 10,000, so it is behind GA there; MCTS 4,880 / 87 / 87x, random 5,225 / 4,954 / 4,876x, flat PPO (1k
+  steps) 1.4e4x in all three.
 """
 
 from __future__ import annotations
@@ -67,6 +87,7 @@ DEFAULT_EVALS = {"cartpole": 44, "manipulator2": 44, "biped": 10000, "manipulato
 FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 PPO_VARIANTS = {"ppo flat/keys": ("flat", "keys"), "ppo factored/table": ("factored", "table")}
 REACHED = 1 + 1e-9
+REFERENCE = "ga (reference budget)"
 
 
 def best_at(result: SearchResult, evals: float) -> float:
@@ -103,23 +124,26 @@ def run_methods(
     opt: float | None,
     skip: set[str],
     ppo_options: dict,
+    reference_evals: int | None = None,
 ):
     system = get_system(name)
     budget = Budget(evals=evals)
     rows = []
-    plans: list[tuple[str, object, dict]] = [
-        ("mcts raw", METHODS["mcts"], {"value": "raw"}),
-        ("mcts log", METHODS["mcts"], {"value": "log"}),
-        ("mcts log/c=0.1", METHODS["mcts"], {"value": "log", "exploration": 0.1}),
-        ("ga", METHODS["ga"], {}),
-        ("random", METHODS["random"], {}),
+    plans: list[tuple[str, object, dict, int]] = [
+        ("mcts raw", METHODS["mcts"], {"value": "raw"}, evals),
+        ("mcts log", METHODS["mcts"], {"value": "log"}, evals),
+        ("mcts log/c=0.1", METHODS["mcts"], {"value": "log", "exploration": 0.1}, evals),
+        ("ga", METHODS["ga"], {}, evals),
+        ("random", METHODS["random"], {}, evals),
     ]
-    for label, search, options in plans:
+    if reference_evals:
+        plans.append((REFERENCE, METHODS["ga"], {}, reference_evals))
+    for label, search, options, limit in plans:
         if label in skip:
             continue
         for seed in seeds:
             start = time.perf_counter()
-            result = search(system, budget, seed=seed, **options)
+            result = search(system, Budget(evals=limit), seed=seed, **options)
             rows.append((label, seed, result, time.perf_counter() - start, None))
             if "selections" in result.settings:  # value and exploration act only in selection (agents.mcts)
                 print(
@@ -189,8 +213,13 @@ def print_table(name: str, evals: int, rows, opt: float | None) -> dict[str, lis
 
 
 def print_targets(name: str, evals: int, reached: dict[str, list], rows) -> None:
-    """PPO against 3 x the unique evaluations GA needed to reach the optimum (its median over the same seeds)."""
+    """PPO against 3 x the unique evaluations GA needed to reach the optimum (its median over the same seeds).
+
+    GA's run at ``--reference-evals`` gives the figure when GA at the common budget misses the optimum in a seed.
+    """
     ga = reached.get("ga", [])
+    if not (ga and all(h is not None for h in ga)) and reached.get(REFERENCE):
+        ga = reached[REFERENCE]
     for label in PPO_VARIANTS:
         if label not in reached:
             continue
@@ -364,6 +393,13 @@ def main() -> None:
     parser.add_argument(
         "--learning-timesteps", type=int, default=4000, help="PPO steps of the cart-pole learning check (0: skip)"
     )
+    parser.add_argument(
+        "--reference-evals",
+        type=int,
+        default=None,
+        help=f"also run GA with this budget ({REFERENCE!r}); its evaluations to the optimum set PPO's target when GA"
+        " misses it within the common budget",
+    )
     parser.add_argument("--no-step-rates", action="store_true", help="skip the env steps-per-second table")
     parser.add_argument(
         "--step-time-steps",
@@ -386,7 +422,9 @@ def main() -> None:
         evals = args.evals or DEFAULT_EVALS.get(name, 2000)
         opt = optimum(name)
         caps = {"factored": args.ppo_timesteps, "flat": args.flat_timesteps or args.ppo_timesteps}
-        rows = run_methods(name, evals, args.seeds, caps, args.ppo, args.out, opt, set(args.skip), ppo_options)
+        rows = run_methods(
+            name, evals, args.seeds, caps, args.ppo, args.out, opt, set(args.skip), ppo_options, args.reference_evals
+        )
         reached = print_table(name, evals, rows, opt)
         print_targets(name, evals, reached, rows)
         if args.out is not None and rows:
