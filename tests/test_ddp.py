@@ -195,3 +195,53 @@ def test_a_stationary_local_policy_depends_on_its_states_not_on_time():
             outside = [i for i in range(4) if i not in policy.states]
             off[:, outside] += 0.3  # states outside the node's do not change its input
             assert np.array_equal(policy(5, off, system.lims)[2], policy(5, on, system.lims)[2])
+
+
+def test_a_clamped_input_keeps_the_unconstrained_newton_gain_in_its_local_law():
+    # two steps of the linear toy with bounds so tight that both inputs sit at a bound at step 0: the box QP's gain
+    # is zero there, the policy's is the unconstrained two-step Riccati gain (P_1 = w_1 Q: no terminal cost)
+    tight = _toy(limit=1e-3)
+    x0 = np.array([[0.4, 0.3, -0.4, 0.2], [-0.3, -0.4, 0.45, -0.1]])
+    policy = solve_ddp(tight, x0, seconds=0.04, step=0.02)
+    assert np.all(np.isclose(np.abs(policy.u_bar[:, 0]), 1e-3))  # clamped at step 0
+    h, N, w = _steps(tight, 0.04, 0.02)
+    assert N == 2
+    M = h * A
+    Ad = np.eye(4) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
+    Bd = h * (np.eye(4) + M / 2 + M @ M / 6 + M @ M @ M / 24) @ B
+    P1 = w[1] * np.asarray(tight.Q)
+    G0 = np.linalg.solve(w[0] * np.asarray(tight.R) + Bd.T @ P1 @ Bd, Bd.T @ P1 @ Ad)
+    assert np.allclose(policy.K[:, 0], -G0, rtol=1e-3)  # up to the Levenberg-Marquardt term
+    zero = _zero_gain_policy(tight, x0)
+    assert np.all(zero.K[:, 0] == 0)  # the solver's own gain (the old policy)
+
+
+def _zero_gain_policy(system, x0):
+    from decomp_gym.estimate.ddp import _optimise, _Problem
+
+    h, N, w = _steps(system, 0.04, 0.02)
+    prob = _Problem(system, h, N, w, np.ones(4, dtype=bool), (0, 1), np.asarray(system.Q), np.asarray(system.R), ())
+    return _optimise(prob, x0, reference(system).K, 50, 1e-9, policy_gain=False)
+
+
+def test_starts_the_joint_ddp_fails_are_left_out_of_both_means_for_every_tree():
+    from decomp_gym.closedloop import goal_tolerance
+
+    system = _toy(limit=0.6)
+    trees = [
+        parse_tree("[pi_{a}(p, v), pi_{b}(q, w)]", system),
+        parse_tree("[pi_{b}(q, w), pi_{a}(p, v, q, w, pi_{b})]", system),
+    ]
+    good = draw_starts(system, 3, 5)
+    # at 1.9 length units a second with 0.6 of thrust, p cannot be brought back within 3 s
+    hopeless = np.array([[0.9, 1.9, 0.0, 0.0]])
+    joint = solve_ddp(system, np.vstack([good, hopeless]), seconds=3.0, step=0.02)
+    tol = goal_tolerance(system)
+    assert np.any(np.abs(joint.x_bar[-1, -1]) > tol) and np.all(np.abs(joint.x_bar[:3, -1]) <= tol)
+    mixed = ddp_estimates(system, trees, starts=np.vstack([good[:2], hopeless, good[2:]]), seconds=3.0, step=0.02)
+    alone = ddp_estimates(system, trees, starts=good, seconds=3.0, step=0.02)
+    for m, a in zip(mixed, alone):
+        assert m.dropped_starts == 1 and a.dropped_starts == 0
+        assert np.isclose(m.err_ddp, a.err_ddp, rtol=1e-12) and np.isclose(m.joint_cost, a.joint_cost, rtol=1e-12)
+    with pytest.raises(ValueError, match="none of the 1 starts"):
+        ddp_estimates(system, trees, starts=hopeless, seconds=3.0, step=0.02)

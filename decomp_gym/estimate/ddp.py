@@ -41,6 +41,28 @@ Joint and decomposed
   trajectory whatever the rest of the system does.
 - Then one forward pass on the full system (never clipped), every input from its node's local policy, gives
   ``J_delta(x0)``; ``err_ddp = (mean J_delta - mean J*) / mean J*``.
+
+Clamped inputs
+--------------
+Where the box QP holds an input at a bound, the solver's gain for it is zero (Tassa et al.): near the
+trajectory the input stays at the bound whatever the state. As a *policy* that is open loop: on the
+biped (4 starts x 2 s), the left leg's force ``F_l`` of the node ``pi_{F_l}(alpha_r, dx)`` sits at 0 at
+the start of its trajectory with no feedback, the full system drifts to ``dx = -0.26`` (outside that
+node's tube), the law there still says 0, and the run diverges (``l_r`` reaches 11 m; cost 2,831 against 1.44 for the joint
+DDP and 1.53 for the same tree's clipped LQR gain from that start). That one start put ``err_ddp`` of
+every biped tree but the heuristic at 369-375. So a node's local law keeps, for a clamped input, the
+row of the unconstrained Newton gain ``-Q_uu^-1 Q_ux`` (then clips to ``lims`` as every law does): on
+the trajectory it is still at the bound, and off it it pulls back where the bound stops binding, as a
+DP table's policy does (``clamped_feedback=False`` gives the solver's zero gain). The solver's own
+line search keeps Tassa's gain.
+
+Starts the joint solve fails
+----------------------------
+A start from which the joint DDP does not reach the goal (its cost is not finite or its final state is
+outside the goal tolerance) has no optimum to compare with, and one such start can dominate both
+means. Such starts are left out of both means, for every tree alike, and counted
+(``DdpEstimate.dropped_starts``); when the joint DDP reaches the goal from none, no estimate is defined
+(ValueError).
 """
 
 from __future__ import annotations
@@ -130,12 +152,15 @@ class DdpEstimate:
     err_ddp : float
         ``(mean J_delta - mean J*) / mean J*``; ``inf`` when the tree has no LQR gain to seed it.
     cost, joint_cost : float
-        ``mean J_delta`` and ``mean J*``.
+        ``mean J_delta`` and ``mean J*`` over the starts kept.
     success_rate : float
         Share of final forward passes that end within the goal tolerance.
     status : str
         ``"ok"``, ``"diverged"`` (a forward pass was not finite) or ``"no gain"``.
     reason : str or None
+    dropped_starts : int
+        Starts left out of both means because the joint DDP did not reach the goal from them (module
+        docstring, "Starts the joint solve fails"); the same for every tree of one call.
     """
 
     err_ddp: float
@@ -144,6 +169,7 @@ class DdpEstimate:
     success_rate: float
     status: str = "ok"
     reason: str | None = None
+    dropped_starts: int = 0
 
     @property
     def value(self) -> float:
@@ -290,7 +316,12 @@ class _Problem:
 
 
 def _backward(prob: _Problem, X, own, U, D, mu):
-    """One backward pass with box QPs; ``(k_ff, K, expected decrease, ok per start)``."""
+    """One backward pass with box QPs; ``(k_ff, K, K_policy, expected decrease, ok per start)``.
+
+    ``K`` is the solver's gain (Tassa et al.: zero rows for the inputs the box QP holds at a bound);
+    ``K_policy`` is the local law's (:class:`LocalPolicy`): the same rows for the free inputs, and for a
+    clamped input the row of the unconstrained Newton gain ``-Q_uu^-1 Q_ux``.
+    """
     system = prob.system
     S, N, n = X.shape[0], prob.steps, system.n
     idx = list(prob.inputs)
@@ -313,6 +344,7 @@ def _backward(prob: _Problem, X, own, U, D, mu):
     lo, hi = system.lims[idx, 0], system.lims[idx, 1]
     k_ff = np.zeros((S, N, kv))
     K = np.zeros((S, N, kv, n))
+    K_policy = np.zeros((S, N, kv, n))
     Vx, Vxx = np.zeros((S, n)), np.zeros((S, n, n))
     decrease = np.zeros(S)
     ok = np.ones(S, dtype=bool)
@@ -335,6 +367,9 @@ def _backward(prob: _Problem, X, own, U, D, mu):
         gain = -np.linalg.solve(Hf, np.where(free[..., None], Qux, 0.0))
         gain *= moving
         k_ff[:, k], K[:, k] = step, gain
+        # a clamped input keeps the unconstrained Newton gain in the policy (its law is clipped to lims anyway)
+        newton = -np.linalg.solve(Quu, Qux) * moving
+        K_policy[:, k] = np.where(free[..., None], gain, newton)
         decrease += np.einsum("si,si->s", step, Qu) + 0.5 * np.einsum("si,sij,sj->s", step, Quu, step)
         Vx = (
             Qx
@@ -349,11 +384,17 @@ def _backward(prob: _Problem, X, own, U, D, mu):
             + np.einsum("sui,suj->sij", Qux, gain)
         )
         Vxx = 0.5 * (Vxx + Vxx.transpose(0, 2, 1))
-    return k_ff, K, decrease, ok
+    return k_ff, K, K_policy, decrease, ok
 
 
-def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: int, tol: float) -> LocalPolicy:
-    """iLQR from the rollout of ``u = clip(u0 - seed_gain (x - x_d))`` on the problem's inputs."""
+def _optimise(
+    prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: int, tol: float, policy_gain: bool = True
+) -> LocalPolicy:
+    """iLQR from the rollout of ``u = clip(u0 - seed_gain (x - x_d))`` on the problem's inputs.
+
+    The returned policy's gains are the backward pass's ``K_policy`` (``policy_gain``) or the solver's own
+    ``K`` (clamped inputs without feedback).
+    """
     system = prob.system
     idx = list(prob.inputs)
     lo, hi = system.lims[idx, 0], system.lims[idx, 1]
@@ -361,12 +402,12 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
     X, own, U, D, cost = prob.forward(x0, lambda k, x: np.clip(u0 - (x - system.goal) @ seed_gain.T, lo, hi))
     S = len(x0)
     # the seed's own feedback until an iteration replaces it (u = u_bar - G (x - x_bar) around the seed)
-    K = np.broadcast_to(-seed_gain * prob.free, (S, prob.steps) + seed_gain.shape).copy()
+    K_policy = np.broadcast_to(-seed_gain * prob.free, (S, prob.steps) + seed_gain.shape).copy()
     mu = np.full(S, 1e-6 * max(1.0, float(np.max(np.abs(prob.R)))) * prob.h)
     done = ~np.isfinite(cost)
     iteration = 0
     for iteration in range(1, max_iter + 1):  # noqa: B007 - the count is returned
-        k_ff, K_new, decrease, ok = _backward(prob, X, own, U, D, mu)
+        k_ff, K_new, K_policy_new, decrease, ok = _backward(prob, X, own, U, D, mu)
         mu = np.where(ok, mu, mu * 10)
         best = cost.copy()
         accepted = np.zeros(S, dtype=bool)
@@ -388,7 +429,7 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
                     np.where(better.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
                     for a, b in zip(trial, (Xt, ot, Ut, Dt, ct))
                 )
-                K = np.where(better[:, None, None, None], K_new, K)
+                K_policy = np.where(better[:, None, None, None], K_policy_new if policy_gain else K_new, K_policy)
                 gain = best - ct
                 accepted |= better
                 best = np.where(better, ct, best)
@@ -399,7 +440,7 @@ def _optimise(prob: _Problem, x0: np.ndarray, seed_gain: np.ndarray, max_iter: i
         done |= mu > 1e8
         if done.all():
             break
-    return LocalPolicy(tuple(idx), X, own, K, cost, iteration)
+    return LocalPolicy(tuple(idx), X, own, K_policy, cost, iteration)
 
 
 # ---- public ----------------------------------------------------------------------------------------
@@ -451,7 +492,7 @@ def solve_ddp(
 
 
 def _decomposed(
-    system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip, stationary=True
+    system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip, stationary=True, clamped_feedback=True
 ) -> tuple[LocalPolicy, ...]:
     solved: dict[int, LocalPolicy] = {}
     below: dict[int, tuple[LocalPolicy, ...]] = {}
@@ -469,7 +510,7 @@ def _decomposed(
         limits = np.asarray(system.limits, dtype=float) if clip else None
         prob = _Problem(system, h, N, weights, states, tuple(node.inputs), Q, R, fixed, limits)
         seed = K_delta[list(node.inputs)] * states
-        policy = _optimise(prob, start, seed, max_iter, tol)
+        policy = _optimise(prob, start, seed, max_iter, tol, clamped_feedback)
         if stationary:
             policy = replace(policy, states=tuple(node.subtree_states), scale=scale)
         solved[id(node)] = policy
@@ -490,6 +531,7 @@ def ddp_estimates(
     tolerance=None,
     subsystem_limits: bool = True,
     stationary: bool = True,
+    clamped_feedback: bool = True,
 ) -> list[DdpEstimate]:
     """``err_ddp`` of every tree (module docstring); the joint DDP is solved once for all of them.
 
@@ -512,14 +554,27 @@ def ddp_estimates(
         Each node's local policy is a function of its subsystem's states only (the law of its
         trajectory's nearest point, :class:`LocalPolicy`), as a DP table is; with False it is indexed
         by time.
+    clamped_feedback : bool
+        Where the box QP holds a node's input at a bound, its local law keeps the unconstrained Newton
+        gain (clipped to ``lims`` as always), so that it corrects a state that moves to where the bound
+        is no longer active, as a DP table does; with False it has the solver's zero gain there
+        (module docstring, "Clamped inputs").
     """
     from ..closedloop.policies import goal_tolerance
 
     x0 = draw_starts(system, starts, seed) if np.ndim(starts) == 0 else np.atleast_2d(np.asarray(starts, dtype=float))
     h, N, weights = _steps(system, seconds, step)
     joint = solve_ddp(system, x0, seconds=seconds, step=step, max_iter=max_iter, tol=tol)
-    J_star = float(np.mean(joint.cost))
     tol_goal = goal_tolerance(system, tolerance)
+    reached = np.isfinite(joint.cost) & np.all(np.abs(joint.x_bar[:, -1] - system.goal) <= tol_goal, axis=-1)
+    if not reached.any():
+        raise ValueError(
+            f"the joint DDP reached the goal from none of the {len(x0)} starts in {seconds} s, so no value error "
+            "is defined; use a longer horizon (seconds) or more iterations (max_iter)"
+        )
+    dropped = int(np.sum(~reached))
+    x0 = x0[reached]
+    J_star = float(np.mean(joint.cost[reached]))
     full = _Problem(
         system, h, N, weights, np.ones(system.n, dtype=bool), (), np.array(system.Q), np.array(system.R), ()
     )
@@ -535,10 +590,13 @@ def ddp_estimates(
                     0.0,
                     "no gain",
                     "a sub-problem's Riccati equation has no stabilising solution",
+                    dropped,
                 )
             )
             continue
-        policies = _decomposed(system, tree, K_delta, x0, h, N, weights, max_iter, tol, subsystem_limits, stationary)
+        policies = _decomposed(
+            system, tree, K_delta, x0, h, N, weights, max_iter, tol, subsystem_limits, stationary, clamped_feedback
+        )
         final = _Problem(system, h, N, weights, full.free, (), full.Q, full.R, policies)
         with np.errstate(all="ignore"):
             X, _, _, _, cost = final.forward(x0, lambda k, x: np.zeros((len(x), 0)))
@@ -552,10 +610,11 @@ def ddp_estimates(
                     0.0,
                     "diverged",
                     f"{int(np.sum(~finite))} of {len(x0)} forward passes diverged",
+                    dropped,
                 )
             )
             continue
         mean = float(np.mean(cost))
         success = float(np.mean(np.all(np.abs(X[:, -1] - system.goal) <= tol_goal, axis=-1)))
-        out.append(DdpEstimate((mean - J_star) / J_star, mean, J_star, success))
+        out.append(DdpEstimate((mean - J_star) / J_star, mean, J_star, success, dropped_starts=dropped))
     return out
