@@ -53,6 +53,9 @@ from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
 ESTIMATES = ("err_lqr", "err_cl", "err_ddp")
+#: The DDP estimator's version in a row's settings, so that rows of an older estimator are not reused: clamped
+#: inputs keep a Newton gain, starts the joint DDP fails are dropped (:mod:`decomp_gym.estimate.ddp`).
+DDP_RULE = "clamped-newton/joint-dropped"
 
 
 def _value(text: str) -> object:
@@ -102,8 +105,14 @@ def _finite(x: float) -> float | str:
     return x if math.isfinite(x) else "inf"
 
 
+#: Estimates within this of 0 are numerical zeros (exact decompositions: ``err_lqr`` 1e-29, ``err_cl`` 1e-16 on
+#: the quadcopter): ``rho_tied`` ranks them as ties.
+ZERO = 1e-9
+
+
 def spearman(rows: list[dict]) -> dict:
-    """Spearman's rho (and p) of each estimate with the MuJoCo cost, over the rows that have one."""
+    """Spearman's rho (and p) of each estimate with the MuJoCo cost, over the rows that have one; ``rho_tied``
+    with the estimates within :data:`ZERO` of 0 tied (``None`` when that leaves them all equal)."""
     from scipy.stats import spearmanr
 
     done = [r for r in rows if isinstance(r.get("dp_cost"), float)]
@@ -113,15 +122,25 @@ def spearman(rows: list[dict]) -> dict:
         if len(have) < 3:
             continue
         est = [math.inf if r[name] == "inf" else r[name] for r in have]
-        res = spearmanr(est, [r["dp_cost"] for r in have])
-        out[name] = {"rho": float(res.statistic), "p": float(res.pvalue), "trees": len(have)}
+        cost = [r["dp_cost"] for r in have]
+        res = spearmanr(est, cost)
+        tied = [0.0 if abs(e) <= ZERO else e for e in est]
+        res_tied = spearmanr(tied, cost) if len(set(tied)) > 1 else None
+        out[name] = {
+            "rho": float(res.statistic),
+            "p": float(res.pvalue),
+            "rho_tied": None if res_tied is None else float(res_tied.statistic),
+            "p_tied": None if res_tied is None else float(res_tied.pvalue),
+            "zeros": sum(e == 0.0 for e in tied),
+            "trees": len(have),
+        }
     return out
 
 
 #: The row fields each part of the configuration decides.
 PARTS = {
     "dp": ("dp_s", "dp_grids", "dp_converged", "dp_cost", "dp_success", "dp_reason"),
-    "ddp": ("err_ddp", "ddp_success", "ddp_s"),
+    "ddp": ("err_ddp", "ddp_success", "ddp_dropped", "ddp_status", "ddp_s"),
 }
 
 
@@ -166,7 +185,7 @@ def main(argv=None) -> int:
     settings = Settings.for_system(system, **{k: _value(v) for k, v in changes.items()})
     config = {
         "dp": {"starts": args.starts, "seconds": args.seconds, "settings": changes},
-        "ddp": {"starts": args.ddp_starts, "seconds": args.ddp_seconds, "iter": args.ddp_iter},
+        "ddp": {"starts": args.ddp_starts, "seconds": args.ddp_seconds, "iter": args.ddp_iter, "rule": DDP_RULE},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -184,6 +203,22 @@ def main(argv=None) -> int:
         cl = closed_loop_estimates(system, [tr for _, tr in trees], starts=args.cl_starts)
         print(f"{system.name}: {len(trees)} trees; err_cl in {time.perf_counter() - t:.1f} s", flush=True)
         starts = draw_starts(system, args.starts, 1)
+        todo = [tr for _, tr in trees if "err_ddp" not in cached.get(tr.notation(system), {})]
+        if args.ddp_starts and todo:  # one call: the joint DDP is solved once for all trees
+            t = time.perf_counter()
+            found = ddp_estimates(
+                system, todo, starts=args.ddp_starts, seconds=args.ddp_seconds, max_iter=args.ddp_iter
+            )
+            took = (time.perf_counter() - t) / len(todo)
+            print(f"  err_ddp of {len(todo)} trees in {took * len(todo):.1f} s", flush=True)
+            for tree, d in zip(todo, found):
+                cached.setdefault(tree.notation(system), {}).update(
+                    err_ddp=_finite(d.err_ddp),
+                    ddp_success=d.success_rate,
+                    ddp_dropped=d.dropped_starts,
+                    ddp_status=d.status,
+                    ddp_s=took,
+                )
         rows = []
         for (label, tree), est_cl in zip(trees, cl):
             notation = tree.notation(system)
@@ -195,12 +230,6 @@ def main(argv=None) -> int:
                 err_cl=_finite(est_cl.err_cl),
                 cl_success=est_cl.success_rate,
             )
-            if args.ddp_starts and "err_ddp" not in row:
-                t = time.perf_counter()
-                d = ddp_estimates(
-                    system, [tree], starts=args.ddp_starts, seconds=args.ddp_seconds, max_iter=args.ddp_iter
-                )[0]
-                row.update(err_ddp=_finite(d.err_ddp), ddp_success=d.success_rate, ddp_s=time.perf_counter() - t)
             if not args.no_dp and "dp_cost" not in row:
                 t = time.perf_counter()
                 try:
@@ -222,7 +251,11 @@ def main(argv=None) -> int:
         result = {"system": system.name, "config": config, "rows": rows, "spearman": spearman(rows)}
         write_json_atomic(path, result)
     for name, s in result["spearman"].items():
-        print(f"  Spearman {name} vs DP MuJoCo cost: {s['rho']:.2f} (p = {s['p']:.2g}, {s['trees']} trees)")
+        tied = "all tied" if s["rho_tied"] is None else f"{s['rho_tied']:.2f} (p = {s['p_tied']:.2g})"
+        print(
+            f"  Spearman {name} vs DP MuJoCo cost: {s['rho']:.2f} (p = {s['p']:.2g}, {s['trees']} trees);"
+            f" with the {s['zeros']} numerical zeros tied: {tied}"
+        )
     print(f"rows in {path}")
     return 0
 
