@@ -10,7 +10,16 @@ Usage (the README's figures; the DP runs and the DDP runs were made apart and jo
     python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json \
         --set max_node_points=20000 --ddp-starts 4 --ddp-seconds 2 --ddp-iter 10 \
         --reuse dp/biped.json ddp/biped.json --out joined
-    python benchmarks/estimates.py --system quadcopter --trees Pareto GA --set num_points=5 h_max=0.05
+    decomp-gym search quadcopter --method ga --evals 10000 --seed 0 --top 10 --out quad_ga.json
+    python benchmarks/estimates.py --system quadcopter --top-from quad_ga.json \
+        --set h_max=0.05 max_node_points=80000 --ddp-starts 0 --out dp
+    python benchmarks/estimates.py --system quadcopter --top-from quad_ga.json \
+        --set h_max=0.05 max_node_points=80000 --ddp-starts 4 --ddp-seconds 4 --ddp-iter 10 --no-dp \
+        --reuse dp/quadcopter.json --out joined
+
+The quadcopter's top 10 is a seeded GA run's (10,000 evaluations, seed 0), not the certified ranking:
+``exhaustive quadcopter`` takes about 20 min on 2 quiet cores. Its DP runs on ``QUAD_QUICK``'s grid
+(:data:`decomp_gym.report.paper.QUAD_QUICK`), about 1 min a tree.
 
 The trees are the paper's (tables III-V, :data:`decomp_gym.report.paper.PAPER_TREES`) and the top
 list of an ``exhaustive`` result (``--top-from``; ``decomp-gym exhaustive SYSTEM --top 10``, the
@@ -27,6 +36,14 @@ certified ranking), without repeats. Per tree:
 
 Then the Spearman rank correlation of each estimate with the mean MuJoCo cost over the trees whose
 DP finished. An estimate that is infinite (no gain, a diverged run) ranks last, as ``filter`` ranks it.
+``rho_tied`` ties the estimates within :data:`ZERO` of 0: on the quadcopter 13 of the 14 trees are
+exact (``err_lqr`` about 1e-29, ``err_cl`` 1e-16), and ``rho`` then ranks rounding noise.
+
+Where each estimate misleads (the README has the figures): all three rank only what the
+linearisation and the chosen starts see, not the DP's grid. On the quadcopter every exact tree has
+``err_lqr`` and ``err_cl`` zero, yet their DP policies' MuJoCo costs span 0.74-7.2 (the coarse grid,
+not the decomposition, decides); on the manipulator no DP policy succeeds (SPEC's rate box, which the
+DP clips to), so the costs rank failures no estimate models.
 Rows are written to ``--out/SYSTEM.json`` after every tree (atomically); a rerun with the same
 ``--out`` reuses what its rows hold for the same settings (and so do the files named by ``--reuse``),
 so an interrupted run continues and runs of the DP and of the DDP made apart can be joined.
@@ -54,8 +71,8 @@ from decomp_gym.tree import parse_tree
 
 ESTIMATES = ("err_lqr", "err_cl", "err_ddp")
 #: The DDP estimator's version in a row's settings, so that rows of an older estimator are not reused: clamped
-#: inputs keep a Newton gain, starts the joint DDP fails are dropped (:mod:`decomp_gym.estimate.ddp`).
-DDP_RULE = "clamped-newton/joint-dropped"
+#: inputs keep a Newton gain, starts from which the joint DDP ends outside limits are dropped (:mod:`decomp_gym.estimate.ddp`).
+DDP_RULE = "clamped-newton/joint-outside-limits-dropped"
 
 
 def _value(text: str) -> object:

@@ -236,12 +236,14 @@ def test_starts_the_joint_ddp_fails_are_left_out_of_both_means_for_every_tree():
     # at 1.9 length units a second with 0.6 of thrust, p cannot be brought back within 3 s
     hopeless = np.array([[0.9, 1.9, 0.0, 0.0]])
     joint = solve_ddp(system, np.vstack([good, hopeless]), seconds=3.0, step=0.02)
-    tol = goal_tolerance(system)
-    assert np.any(np.abs(joint.x_bar[-1, -1]) > tol) and np.all(np.abs(joint.x_bar[:3, -1]) <= tol)
+    lo, hi = system.limits[:, 0], system.limits[:, 1]
+    assert joint.x_bar[-1, -1, 0] > hi[0]  # the hopeless start ends outside limits, the others at the goal
+    assert np.all(np.abs(joint.x_bar[:3, -1]) <= goal_tolerance(system))
+    assert np.all((joint.x_bar[:3, -1] >= lo) & (joint.x_bar[:3, -1] <= hi))
     mixed = ddp_estimates(system, trees, starts=np.vstack([good[:2], hopeless, good[2:]]), seconds=3.0, step=0.02)
     alone = ddp_estimates(system, trees, starts=good, seconds=3.0, step=0.02)
     for m, a in zip(mixed, alone):
         assert m.dropped_starts == 1 and a.dropped_starts == 0
         assert np.isclose(m.err_ddp, a.err_ddp, rtol=1e-12) and np.isclose(m.joint_cost, a.joint_cost, rtol=1e-12)
-    with pytest.raises(ValueError, match="none of the 1 starts"):
+    with pytest.raises(ValueError, match="from all 1 starts"):
         ddp_estimates(system, trees, starts=hopeless, seconds=3.0, step=0.02)

@@ -58,11 +58,14 @@ line search keeps Tassa's gain.
 
 Starts the joint solve fails
 ----------------------------
-A start from which the joint DDP does not reach the goal (its cost is not finite or its final state is
-outside the goal tolerance) has no optimum to compare with, and one such start can dominate both
-means. Such starts are left out of both means, for every tree alike, and counted
-(``DdpEstimate.dropped_starts``); when the joint DDP reaches the goal from none, no estimate is defined
-(ValueError).
+A start from which the joint DDP fails (its cost is not finite or its final state is outside
+``limits``) has no optimum to compare with, and one such start can dominate both means. Such starts
+are left out of both means, for every tree alike, and counted (``DdpEstimate.dropped_starts``); when
+the joint DDP fails from every start, no estimate is defined (ValueError). The goal tolerance would be
+the wrong test: with no terminal cost, the end of the horizon is cheap, and on the quadcopter the
+joint DDP (4 s, 10 iterations) reaches the goal from 4 of 4 starts and then lets the yaw drift out of
+its tolerance (``dpsi`` 1 rad/s) in the last 0.4-1.2 s from 2 of them. (The success rates, here as
+before, are final states within the goal tolerance, so they share that end effect.)
 """
 
 from __future__ import annotations
@@ -159,8 +162,8 @@ class DdpEstimate:
         ``"ok"``, ``"diverged"`` (a forward pass was not finite) or ``"no gain"``.
     reason : str or None
     dropped_starts : int
-        Starts left out of both means because the joint DDP did not reach the goal from them (module
-        docstring, "Starts the joint solve fails"); the same for every tree of one call.
+        Starts left out of both means because the joint DDP failed from them (module docstring, "Starts
+        the joint solve fails"); the same for every tree of one call.
     """
 
     err_ddp: float
@@ -566,11 +569,13 @@ def ddp_estimates(
     h, N, weights = _steps(system, seconds, step)
     joint = solve_ddp(system, x0, seconds=seconds, step=step, max_iter=max_iter, tol=tol)
     tol_goal = goal_tolerance(system, tolerance)
-    reached = np.isfinite(joint.cost) & np.all(np.abs(joint.x_bar[:, -1] - system.goal) <= tol_goal, axis=-1)
+    lo, hi = system.limits[:, 0], system.limits[:, 1]
+    end = joint.x_bar[:, -1]
+    reached = np.isfinite(joint.cost) & np.all((end >= lo) & (end <= hi), axis=-1)
     if not reached.any():
         raise ValueError(
-            f"the joint DDP reached the goal from none of the {len(x0)} starts in {seconds} s, so no value error "
-            "is defined; use a longer horizon (seconds) or more iterations (max_iter)"
+            f"the joint DDP ends outside limits (or diverges) from all {len(x0)} starts in {seconds} s, so no "
+            "value error is defined; use a longer horizon (seconds) or more iterations (max_iter)"
         )
     dropped = int(np.sum(~reached))
     x0 = x0[reached]
