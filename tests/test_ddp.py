@@ -225,6 +225,8 @@ def _zero_gain_policy(system, x0):
 
 
 def test_starts_the_joint_ddp_fails_are_left_out_of_both_means_for_every_tree():
+    from decomp_gym.estimate import rerank
+
     system = _toy(limit=0.6)
     trees = [
         parse_tree("[pi_{a}(p, v), pi_{b}(q, w)]", system),
@@ -237,10 +239,12 @@ def test_starts_the_joint_ddp_fails_are_left_out_of_both_means_for_every_tree():
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     assert joint.x_bar[-1, -1, 0] > hi[0]  # the hopeless start ends outside limits, the others inside
     assert np.all((joint.x_bar[:3, -1] >= lo) & (joint.x_bar[:3, -1] <= hi))
-    mixed = ddp_estimates(system, trees, starts=np.vstack([good[:2], hopeless, good[2:]]), seconds=1.5, step=0.02)
+    mixed = rerank(system, trees, "ddp", starts=np.vstack([good[:2], hopeless, good[2:]]), seconds=1.5, step=0.02)
     alone = ddp_estimates(system, trees, starts=good, seconds=1.5, step=0.02)
-    for m, a in zip(mixed, alone):
-        assert m.dropped_starts == 1 and a.dropped_starts == 0
-        assert np.isclose(m.err_ddp, a.err_ddp, rtol=1e-12) and np.isclose(m.joint_cost, a.joint_cost, rtol=1e-12)
+    for m in mixed.trees:
+        a = alone[[t.key() for t in trees].index(m.tree.key())]
+        assert m.details["dropped_starts"] == 1 and a.dropped_starts == 0  # reported, not dropped silently
+        assert np.isclose(m.estimate, a.err_ddp, rtol=1e-12)
+        assert np.isclose(m.details["joint_cost"], a.joint_cost, rtol=1e-12)
     with pytest.raises(ValueError, match="from all 1 starts"):
         ddp_estimates(system, trees, starts=hopeless, seconds=1.5, step=0.02)

@@ -137,6 +137,9 @@ def cmd_filter(args: argparse.Namespace) -> int:
             f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {_num(t.err_lqr):>10} {_num(t.estimate):>10}"
             f" {t.success_rate:>8.0%}  {t.tree.notation(system)}{note}"
         )
+    dropped = max(t.details.get("dropped_starts", 0) for t in result.trees)
+    if dropped:
+        print(f"{dropped} start(s) left out of every tree's means: the joint DDP diverges or ends outside limits there")
     if out is not None:
         print(f"wrote {out} (solve and show read it as the rank-1 tree)")
     return 0
