@@ -10,10 +10,10 @@ Usage (the README's figures; the DP runs and the DDP runs were made apart and jo
     python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json \
         --set max_node_points=20000 --ddp-starts 8 --ddp-seconds 2 --ddp-iter 10 \
         --reuse dp/biped.json ddp/biped.json --out joined
-    decomp-gym search quadcopter --method ga --evals 10000 --seed 0 --top 10 --out quad_ga.json
     decomp-gym exhaustive manipulator --top 10 --workers 1 --yes --out manipulator_exhaustive.json  # 17 min
     python benchmarks/estimates.py --system manipulator --top-from manipulator_exhaustive.json \
         --ddp-starts 4 --ddp-seconds 2 --ddp-iter 10 --out manipulator
+    decomp-gym search quadcopter --method ga --evals 10000 --seed 0 --top 10 --out quad_ga.json
     python benchmarks/estimates.py --system quadcopter --top-from quad_ga.json \
         --set h_max=0.05 max_node_points=80000 --ddp-starts 0 --out dp
     python benchmarks/estimates.py --system quadcopter --top-from quad_ga.json \
