@@ -118,7 +118,8 @@ class DecomposedPolicy:
 
     def summary(self) -> list[dict]:
         """Per solved node: inputs and states by name, grid size, iterations, sweeps, converged, seconds,
-        the last policy change (fraction of the inputs' ranges) and value residual (``None`` if unknown)."""
+        the last policy change (fraction of the inputs' ranges), value residual and improvements in whole-grid
+        searches (``None`` if unknown)."""
         names_u, names_x = self.system.input_names, self.system.state_names
         return [
             {
@@ -131,6 +132,7 @@ class DecomposedPolicy:
                 "seconds": sol.seconds,
                 "policy_change": _finite_or_none(sol.policy_change),
                 "value_residual": _finite_or_none(sol.value_residual),
+                "improvements": _finite_or_none(sol.improvements),
             }
             for sol in self.solutions
         ]
@@ -255,6 +257,7 @@ class DecomposedPolicy:
                     seconds=float(info["seconds"]),
                     policy_change=_float_or_nan(info.get("policy_change")),
                     value_residual=_float_or_nan(info.get("value_residual")),
+                    improvements=_float_or_nan(info.get("improvements")),
                 )
             )
         return cls(system, tree, settings, tuple(solutions), header.get("seed"))

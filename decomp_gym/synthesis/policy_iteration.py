@@ -76,6 +76,10 @@ class NodeSolution:
     value_residual : float
         The last evaluation's last sweep change: relative to ``max|V|`` (semi-Lagrangian), absolute
         (paper scheme). NaN when unknown (files written before these were recorded).
+    improvements : float
+        Semi-Lagrangian: the improvements' work in whole-grid searches (grid nodes searched over every
+        improvement, divided by the grid size): ``iterations`` without ``lazy_search``, fewer with it. NaN for the
+        paper scheme and files written before it was recorded.
     """
 
     inputs: tuple[int, ...]
@@ -88,6 +92,7 @@ class NodeSolution:
     seconds: float
     policy_change: float = float("nan")
     value_residual: float = float("nan")
+    improvements: float = float("nan")
 
     @property
     def states(self) -> tuple[int, ...]:
@@ -232,7 +237,7 @@ class NodeRunBase:
         self.converged = False
         self.done = False
 
-    def _solution(self, value_residual: float) -> NodeSolution:
+    def _solution(self, value_residual: float, improvements: float = float("nan")) -> NodeSolution:
         """The :class:`NodeSolution` of the run's ``grid``, ``policy`` and ``value`` and of its counters."""
         return NodeSolution(
             inputs=tuple(self.node.inputs),
@@ -245,6 +250,7 @@ class NodeRunBase:
             seconds=self.seconds,
             policy_change=float(self.policy_change),
             value_residual=float(value_residual),
+            improvements=float(improvements),
         )
 
 

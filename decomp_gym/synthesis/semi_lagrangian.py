@@ -21,11 +21,15 @@ fixed at value 0 and action ``u0``):
 - **Improvement.** Input by input over the node's inputs, the others held: ``levels`` values evenly
   spaced over ``lims``, then ``refinements`` rounds that try the best value plus and minus an offset
   that halves each round (starting at half the level spacing), clipped to ``lims``. A node's action
-  changes only where the one-step value improves by more than ``value_tol * max|V|``. With
+  changes only where the one-step value improves by more than ``search_margin * max|V|``. With
   ``improvement="random"``, ``prod num_action_samples[U_v]`` uniform draws from the node's stream
   replace the search (the fallback, and the benchmark's baseline).
-- **Convergence.** The node stops when an improvement moves no input by more than ``policy_tol`` of
-  its range (then ``converged`` is set if the evaluation met its tolerance), or after ``max_iter``.
+- **Lazy search** (``lazy_search``). After an improvement over every node, the next ones search only the
+  nodes near a change (an action that moved, or a value that moved by more than the margin within
+  ``ceil(courant)`` cells); once such a partial improvement is stable, a full one decides.
+- **Convergence.** The node stops when an improvement over every node moves no input by more than
+  ``policy_tol`` of its range (then ``converged`` is set if the evaluation met its tolerance), or after
+  ``max_iter``.
 - **Interpolation.** Matrix-free (corners computed from coordinates): Kuhn-simplex (``d + 1``
   corners) for nodes of ``simplex_from`` states or more, multilinear (``2**d``) below
   (``interpolation`` forces either).
@@ -34,7 +38,8 @@ Memory
 ------
 A node of ``G`` grid nodes with ``C`` corners, ``k`` inputs and a ``w``-byte dtype holds
 ``G * (C * (i + w) + 2 w + 8 k)`` bytes (``i`` = 4, or 8 for grids over 2**31 nodes: the stencils,
-cost, value and policy) plus the working chunks (about ``2 * chunk_bytes``). It is estimated before
+cost, value and policy) plus the working chunks (about ``2 * chunk_bytes``); ``lazy_search`` adds
+``G * (w + 11)`` (the value before an evaluation, the nodes to search, their indices). It is estimated before
 the node starts and refused (:class:`InsufficientMemory`) when over ``max_memory`` or, by default,
 the memory available.
 """
@@ -46,6 +51,7 @@ import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from scipy import ndimage
 
 from ..systems.problem import ControlProblem
 from ..systems.rates_kernel import kernel_of
@@ -95,7 +101,8 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     C = sl_kernels.corners(d, _simplex(settings, d))
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
-    return int(G) * (C * (i + w) + 2 * w + 8 * k) + 2 * settings.chunk_bytes
+    lazy = w + 11 if settings.lazy_search else 0
+    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy) + 2 * settings.chunk_bytes
 
 
 def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float) -> float:
@@ -254,19 +261,35 @@ class SemiLagrangianRun(NodeRunBase):
                 self._store(rows, *self._chunk(rows))
         self.policy_change = np.inf
         self.value_residual = np.inf
+        # lazy search: the next improvement searches every node while this is set; `moved` marks the nodes whose
+        # action the last improvement changed; `searched` counts the nodes searched, over all improvements
+        self.search_all = True
+        self.moved = np.zeros(G, dtype=bool) if settings.lazy_search else None
+        self.searched = 0
         self.seconds = time.perf_counter() - start
 
     # ---- the subproblem ----------------------------------------------------------------------------
 
-    def chunks(self) -> list[slice]:
-        """Row chunks of the improvement, each within ``chunk_bytes``."""
-        G, b = self.grid.size, self.rows_per_chunk
+    def chunks(self, nodes: np.ndarray | None = None) -> list[slice] | list[np.ndarray]:
+        """Row chunks of the improvement, each within ``chunk_bytes``: slices of the grid, or pieces of the sorted
+        flat indices ``nodes``."""
+        b = self.rows_per_chunk
+        if nodes is not None:
+            return [nodes[s : s + b] for s in range(0, len(nodes), b)]
+        G = self.grid.size
         return [slice(s, min(G, s + b)) for s in range(0, G, b)]
 
-    def _chunk(self, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+    def _goal_row(self, rows: slice | np.ndarray) -> int:
+        """The position of the goal node among ``rows`` (a slice or sorted flat indices), or -1."""
+        if isinstance(rows, slice):
+            return self.goal - rows.start if rows.start <= self.goal < rows.stop else -1
+        at = int(np.searchsorted(rows, self.goal))
+        return at if at < len(rows) and rows[at] == self.goal else -1
+
+    def _chunk(self, rows: slice | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Grid coordinates ``(b, d)`` and the full input with the descendants' tables ``(b, m)`` of ``rows``."""
         grid = self.grid
-        flat = np.arange(rows.start, rows.stop, dtype=np.int64)
+        flat = np.arange(rows.start, rows.stop, dtype=np.int64) if isinstance(rows, slice) else rows
         sub = (flat[:, None] // grid.strides) % grid.num_points
         points = grid.lower + sub * grid.spacing
         base = np.zeros((flat.size, self.system.m))
@@ -357,9 +380,9 @@ class SemiLagrangianRun(NodeRunBase):
         grid = self.grid
         return grid.lower, 1.0 / grid.spacing, grid.num_points - 1, grid.strides, self.simplex
 
-    def _backup(self, rows: slice, search: bool) -> None:
-        """The fused compiled backup of ``rows`` (:func:`~.sl_backup.backup`): improve the policy there when
-        ``search``, then store its stencils and costs."""
+    def _backup(self, rows: slice | np.ndarray, search: bool) -> None:
+        """The fused compiled backup of ``rows`` (a slice, or sorted flat indices): improve the policy there when
+        ``search``, then store its stencils and costs (:func:`~.sl_backup.backup`)."""
         system, s = self.system, self.settings
         points, base = self._chunk(rows)
         kind, params = self.kernel
@@ -367,14 +390,17 @@ class SemiLagrangianRun(NodeRunBase):
         step = np.array(
             [system.dt, s.h_max, s.courant, self.log_gamma, float(s.exit_step), float(self.exit), self.exit_value]
         )
-        goal_row = self.goal - rows.start if rows.start <= self.goal < rows.stop else -1
-        bad = np.zeros(rows.stop - rows.start, dtype=bool)
+        goal_row = self._goal_row(rows)
+        sliced = isinstance(rows, slice)
+        # an index array gathers copies, written back below; a slice writes in place
+        policy, index, weight, cost = (table[rows] for table in (self.policy, self.index, self.weight, self.cost))
+        bad = np.zeros(len(cost), dtype=bool)
         sl_backup.backup(
             kind,
             params,
             np.ascontiguousarray(points.T),
             np.ascontiguousarray(base.T),
-            self.policy[rows],
+            policy,
             self.value,
             *self._grid_args(),
             dims,
@@ -392,13 +418,15 @@ class SemiLagrangianRun(NodeRunBase):
             search,
             s.levels,
             s.refinements,
-            s.value_tol * float(np.max(np.abs(self.value))),
+            self._margin(),
             goal_row,
-            self.index[rows],
-            self.weight[rows],
-            self.cost[rows],
+            index,
+            weight,
+            cost,
             bad,
         )
+        if not sliced:
+            self.policy[rows], self.index[rows], self.weight[rows], self.cost[rows] = policy, index, weight, cost
         if bad.any():
             state = points[int(np.argmax(bad))]
             raise FloatingPointError(
@@ -406,12 +434,15 @@ class SemiLagrangianRun(NodeRunBase):
                 "check the system's dynamics and costs"
             )
 
-    def _store(self, rows: slice, points: np.ndarray, base: np.ndarray) -> None:
-        """Write the stencils and costs of the current policy at ``rows``."""
-        nxt, cost, disc = self.transition(points, base, self.policy[rows, None, :])
-        sl_kernels.stencils(np.ascontiguousarray(nxt), *self._grid_args(), disc, self.index[rows], self.weight[rows])
+    def _store(self, rows: slice | np.ndarray, points: np.ndarray, base: np.ndarray) -> None:
+        """Write the stencils and costs of the current policy at ``rows`` (a slice, or sorted flat indices)."""
+        nxt, cost, disc = self.transition(points, base, self.policy[rows][:, None, :])
+        index, weight = self.index[rows], self.weight[rows]
+        sl_kernels.stencils(np.ascontiguousarray(nxt), *self._grid_args(), disc, index, weight)
+        if not isinstance(rows, slice):
+            self.index[rows], self.weight[rows] = index, weight
         self.cost[rows] = cost
-        if rows.start <= self.goal < rows.stop:
+        if self._goal_row(rows) >= 0:
             self.weight[self.goal] = 0
             self.cost[self.goal] = 0
 
@@ -446,20 +477,21 @@ class SemiLagrangianRun(NodeRunBase):
         self.value_residual = float(change)
         self.seconds += time.perf_counter() - start
 
-    def improve(self, rows: slice) -> float:
-        """Improve the policy at ``rows`` and store its stencils; returns the largest change relative to the range."""
+    def improve(self, rows: slice | np.ndarray) -> float:
+        """Improve the policy at ``rows`` (a slice, or sorted flat indices) and store its stencils; returns the
+        largest change relative to the range (and marks the nodes that moved, for the lazy search)."""
         start = time.perf_counter()
         s = self.settings
         if self.kernel is not None:
             old = self.policy[rows].copy()
             self._backup(rows, search=True)
             self.seconds += time.perf_counter() - start
-            return float(np.max(np.abs(self.policy[rows] - old) / self.span)) if len(old) else 0.0
+            return self._moves(rows, old)
         points, base = self._chunk(rows)
-        old = self.policy[rows]
+        old = self.policy[rows].copy()
         cur = old.copy()
         q_cur = self.q_values(points, base, cur[:, None, :])[:, 0]
-        margin = s.value_tol * float(np.max(np.abs(self.value)))
+        margin = self._margin()
         b, k = cur.shape
 
         def take(candidates: np.ndarray) -> None:
@@ -484,21 +516,60 @@ class SemiLagrangianRun(NodeRunBase):
                     cand[:, 1, j] = np.minimum(cur[:, j] + offset, self.hi[j])
                     take(cand)
                     offset /= 2
-        if rows.start <= self.goal < rows.stop:
-            cur[self.goal - rows.start] = self.system.u0[self.own]
-        change = float(np.max(np.abs(cur - old) / self.span)) if b else 0.0
+        if self._goal_row(rows) >= 0:
+            cur[self._goal_row(rows)] = self.system.u0[self.own]
         self.policy[rows] = cur
         self._store(rows, points, base)
         self.seconds += time.perf_counter() - start
-        return change
+        return self._moves(rows, old)
+
+    def _margin(self) -> float:
+        """How much lower a candidate's one-step value must be to replace the current action: ``search_margin * max|V|``."""
+        return self.settings.search_margin * float(np.max(np.abs(self.value)))
+
+    def _moves(self, rows: slice | np.ndarray, old: np.ndarray) -> float:
+        """The largest input change at ``rows`` from ``old``, relative to the range; marks the nodes that moved."""
+        self.searched += len(old)
+        if not len(old):
+            return 0.0
+        change = np.max(np.abs(self.policy[rows] - old) / self.span, axis=1)
+        if self.moved is not None:
+            self.moved[rows] = change > 0
+        return float(np.max(change))
+
+    def _near_changes(self, before: np.ndarray) -> np.ndarray | None:
+        """The lazy search's nodes (sorted flat indices) after an evaluation from ``before``; None for every node.
+
+        A node is searched if its action moved in the last improvement or a node within ``ceil(courant)`` cells
+        along every state moved its value by more than the improvement margin: a step moves about ``courant`` cells
+        along its fastest state, so the corners its one-step value reads lie that close. Over half the grid, every
+        node is searched."""
+        grid = self.grid
+        margin = self._margin()
+        changed = np.abs(self.value - before) > margin
+        changed |= self.moved
+        reach = 2 * int(np.ceil(self.settings.courant)) + 1
+        near = ndimage.maximum_filter(changed.reshape(grid.shape).view(np.uint8), size=reach, mode="constant")
+        nodes = np.flatnonzero(near.reshape(-1))
+        return None if len(nodes) > grid.size // 2 else nodes
 
     def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
-        """Evaluate, then improve every chunk; returns whether the node is done."""
+        """Evaluate, then improve every chunk (with ``lazy_search``, those near a change); returns whether the
+        node is done."""
+        s = self.settings
+        lazy = self.moved is not None and not self.search_all
+        before = self.value.copy() if lazy else None
         self.evaluate()
-        self.policy_change = max((self.improve(rows) for rows in self.chunks()), default=0.0)
+        nodes = self._near_changes(before) if lazy else None
+        if self.moved is not None:
+            self.moved[:] = False
+        self.policy_change = max((self.improve(rows) for rows in self.chunks(nodes)), default=0.0)
         self.iteration += 1
-        self.stable = self.stable + 1 if self.policy_change <= self.settings.policy_tol else 0
-        self.done = self.stable > 0 or self.iteration >= self.settings.max_iter
+        still = self.policy_change <= s.policy_tol
+        # a stable partial improvement only schedules a full one; a full one decides
+        self.stable = self.stable + 1 if still and nodes is None else 0
+        self.search_all = still and nodes is not None
+        self.done = self.stable > 0 or self.iteration >= s.max_iter
         if callback is not None:
             callback(self.iteration, self.stable)
         return self.done
@@ -507,4 +578,4 @@ class SemiLagrangianRun(NodeRunBase):
         """The tables, with the value evaluated for the final policy."""
         self.evaluate()
         self.converged = self.stable > 0 and self.value_residual < self.settings.value_tol
-        return self._solution(self.value_residual)
+        return self._solution(self.value_residual, self.searched / self.grid.size)

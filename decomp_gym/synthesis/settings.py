@@ -95,6 +95,13 @@ class Settings:
         *Semi-Lagrangian*: values per input on the coarse level (at least 2).
     refinements : int
         *Semi-Lagrangian*: offset rounds after the coarse level.
+    search_margin : float
+        *Semi-Lagrangian*: a candidate replaces a node's action only where its one-step value is lower by more
+        than ``search_margin * max|V|``: the policy is then optimal to that margin per step. A smaller margin
+        chases ever smaller gains: on the biped heuristic's 6-D node at 344,960 points, 1e-6 took 65 iterations
+        (the last 40 each moving a few dozen nodes, with the value no more accurate to ``value_tol=1e-7``), 1e-5
+        27, for a mean value 0.6% higher and the same closed loop (97% success from 200 starts either way, mean
+        cost 9.61 against 9.65). Files written before it existed used ``value_tol``, and load so.
     policy_tol : float
         *Semi-Lagrangian*: the node has converged when an improvement changes no input by more than
         ``policy_tol`` times its range and the evaluation met ``value_tol``.
@@ -122,6 +129,17 @@ class Settings:
         largest per-state count first, two points at a time (so odd counts keep their middle node)
         down to 3, until it fits (:meth:`node_points`). Smaller nodes keep ``num_points``; a
         parent reads its descendants' tables by multilinear interpolation where their grids differ.
+    lazy_search : bool
+        *Semi-Lagrangian*: after an improvement over every grid node, search only the nodes near a change: those
+        whose action moved in the last improvement, and those within ``ceil(courant)`` cells (per state) of a
+        node whose value moved by more than the improvement margin (``search_margin * max|V|``) in the last evaluation.
+        A step moves about ``courant`` cells along its fastest state, so a one-step value reads corners only that
+        far away, and elsewhere the search would find what it found before. When such a partial improvement moves no input by more than ``policy_tol``, the
+        next improvement searches every node again, and only a full one that moves none ends the node: the
+        convergence rule is the one without ``lazy_search``, on a full improvement. The search is the cost of an
+        iteration, and late in a solve the policy changes at a few thousandths of the nodes (the biped heuristic's
+        6-D node), so this cuts the work, not the answer (``benchmarks/synthesis.py --variants lazy_search=false``).
+        Files written before it existed load as False.
     fused : bool
         *Semi-Lagrangian*: where the system's dynamics have a compiled twin (``dynamics.compiled()``,
         see :mod:`~decomp_gym.systems.rates_kernel`), run each backup, with the input search, in one
@@ -155,11 +173,13 @@ class Settings:
     improvement: str = "coordinate"
     levels: int = 9
     refinements: int = 5
+    search_margin: float = 1e-5
     policy_tol: float = 1e-3
     max_memory: int | None = None
     exit_step: bool = True
     boundary: str = "clip"
     max_node_points: int | None = None
+    lazy_search: bool = True
     fused: bool = True
 
     def __post_init__(self) -> None:
@@ -180,7 +200,7 @@ class Settings:
             if not (math.isfinite(float(self.gtol)) and float(self.gtol) > 0):
                 raise ValueError(f"gtol must be a finite positive number or None, got {self.gtol!r}")
             object.__setattr__(self, "gtol", float(self.gtol))
-        for name in ("u_max_tol", "u_mean_tol", "h_max", "courant", "value_tol", "policy_tol"):
+        for name in ("u_max_tol", "u_mean_tol", "h_max", "courant", "value_tol", "search_margin", "policy_tol"):
             if isinstance(getattr(self, name), bool) or not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
             object.__setattr__(self, name, float(getattr(self, name)))
@@ -201,9 +221,10 @@ class Settings:
             if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
                 raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
             object.__setattr__(self, "max_memory", int(self.max_memory))
-        if not isinstance(self.fused, (bool, np.bool_)):
-            raise ValueError(f"fused must be True or False, got {self.fused!r}")
-        object.__setattr__(self, "fused", bool(self.fused))
+        for name in ("fused", "lazy_search"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         for name, known in (
             ("method", METHODS),
             ("interpolation", _INTERPOLATIONS),
@@ -298,9 +319,16 @@ class Settings:
 
         Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
         paper scheme's, and read as such; those written before ``boundary`` existed clipped, and read as
-        ``"clip"``.
+        ``"clip"``; those written before ``lazy_search`` existed searched every node, and read as False; and those
+        written before ``search_margin`` existed used ``value_tol`` as the margin, and read so.
         """
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:
             raise OptionError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
-        return cls(**{"method": "paper", "boundary": "clip", **data})
+        old = {
+            "method": "paper",
+            "boundary": "clip",
+            "lazy_search": False,
+            "search_margin": data.get("value_tol", 1e-6),
+        }
+        return cls(**{**old, **data})

@@ -1,0 +1,92 @@
+"""The semi-Lagrangian solver's lazy search: the nodes it searches, and that it changes the work, not the answer.
+
+Truth here is the full search (every node, every improvement) and a brute-force neighbourhood on the grid."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from test_semi_lagrangian import lq_problem
+
+from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
+from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
+from decomp_gym.systems import get_system
+from decomp_gym.tree import InputTree
+
+
+def _lq_run(points: int, **options) -> SemiLagrangianRun:
+    system = lq_problem(points)
+    settings = Settings.for_system(system, h_max=0.05, refinements=8, **options)
+    node = InputTree.undecomposed(2, 1).solve_order[0]
+    return SemiLagrangianRun(system, node, [], settings, np.random.default_rng(0))
+
+
+def _run_to_the_end(run: SemiLagrangianRun) -> SemiLagrangianRun:
+    while not run.iterate():
+        pass
+    return run
+
+
+def test_a_lazy_solve_ends_only_on_a_full_improvement_that_moves_nothing():
+    run = _run_to_the_end(_lq_run(61))
+    assert run.stable == 1 and run.search_all is False
+    policy = run.policy.copy()
+    # an independent full improvement of the final policy moves no input by more than policy_tol
+    change = max(run.improve(rows) for rows in run.chunks())
+    assert change <= run.settings.policy_tol
+    assert np.max(np.abs(run.policy - policy)) <= run.settings.policy_tol * run.span.max()
+
+
+def test_the_searched_nodes_are_those_within_reach_of_a_change():
+    run = _lq_run(41, courant=1.0)  # reach: ceil(courant) = 1 cell along each state
+    run.moved[:] = False
+    before = run.value.copy()
+    shape = tuple(run.grid.shape)
+    changed_value, moved_action = (5, 30), (40, 0)  # the second at the box's corner: its box is cut
+    run.value[np.ravel_multi_index(changed_value, shape)] += 1.0
+    run.moved[np.ravel_multi_index(moved_action, shape)] = True
+    nodes = run._near_changes(before)
+    expected = {
+        (i, j)
+        for i, j in itertools.product(range(shape[0]), range(shape[1]))
+        for ci, cj in (changed_value, moved_action)
+        if abs(i - ci) <= 1 and abs(j - cj) <= 1
+    }
+    assert {tuple(int(v) for v in np.unravel_index(k, shape)) for k in nodes} == expected
+    assert list(nodes) == sorted(nodes)
+    # a change below the improvement margin is not a change
+    run.moved[:] = False
+    run.value[:] = before + 0.5 * run.settings.value_tol * np.max(np.abs(before))
+    assert len(run._near_changes(before)) == 0
+    # near more than half the grid, every node is searched
+    run.value[:] = before + 1.0
+    assert run._near_changes(before) is None
+
+
+def test_lazy_search_reaches_the_full_searchs_values_with_fewer_searches(tmp_path):
+    tree = (
+        "[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]"
+    )
+    options = dict(num_points=[5, 5, 6, 7, 5, 5])
+    lazy, full = solve("biped", tree, **options), solve("biped", tree, lazy_search=False, **options)
+    for a, b in zip(lazy.solutions, full.solutions):
+        assert a.converged and b.converged
+        assert b.improvements == b.iterations and 0 < a.improvements <= a.iterations
+        # both policies meet the same rule on a full improvement: their values agree to the tolerances' order
+        assert np.max(np.abs(a.value - b.value)) < 1e-4 * np.max(np.abs(b.value))
+    parent_lazy, parent_full = lazy.solutions[-1], full.solutions[-1]
+    assert parent_lazy.improvements < parent_full.improvements, (parent_lazy, parent_full)
+    loaded = DecomposedPolicy.load(lazy.save(tmp_path / "p.npz"))
+    assert [s.improvements for s in loaded.solutions] == [s.improvements for s in lazy.solutions]
+
+
+def test_lazy_search_setting_is_checked_and_old_files_read_as_the_full_search():
+    biped = get_system("biped")
+    assert Settings.for_system(biped).lazy_search is True
+    old = Settings.for_system(biped).to_dict()
+    del old["lazy_search"]
+    assert Settings.from_dict(old).lazy_search is False
+    with pytest.raises(ValueError, match="lazy_search must be True or False, got 'yes'"):
+        Settings.for_system(biped, lazy_search="yes")
