@@ -134,6 +134,21 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
         help="semi-Lagrangian: relative evaluation tolerance (default: 1e-6)",
     )
     p.add_argument(
+        "--search-margin",
+        type=positive_float,
+        metavar="TOL",
+        help="semi-Lagrangian: an action is replaced only where a candidate's one-step value is lower by more than "
+        "TOL times max|V| (default: 1e-5)",
+    )
+    p.add_argument(
+        "--full-search",
+        dest="lazy_search",
+        action="store_false",
+        default=None,
+        help="semi-Lagrangian: search every grid node in every improvement (default: after a full improvement, only "
+        "the nodes near a change, until a full one decides)",
+    )
+    p.add_argument(
         "--interpolation",
         choices=["auto", "simplex", "multilinear"],
         help="semi-Lagrangian: value interpolation (default: auto)",
@@ -174,6 +189,8 @@ def solve_options(args, system) -> dict:
         "max_memory",
         "h_max",
         "value_tol",
+        "search_margin",
+        "lazy_search",
         "interpolation",
         "improvement",
         "max_node_points",
@@ -331,10 +348,16 @@ def cmd_solve(args: argparse.Namespace) -> int:
         for row in policy.summary():
             print(
                 f"  pi_{{{', '.join(row['inputs'])}}}({', '.join(row['states'])}): {row['grid_points']} points, {row['iterations']} iterations, "
-                f"{row['sweeps']} sweeps, {row['seconds']:.2f} s, {_state_of(row)}"
+                f"{row['sweeps']} sweeps{_searches(row)}, {row['seconds']:.2f} s, {_state_of(row)}"
             )
         print(f"total {wall:.2f} s, {policy.num_parameters} parameters -> {out}")
     return 0
+
+
+def _searches(row: dict) -> str:
+    """The lazy search's work, where it searched fewer nodes than every node in every iteration."""
+    work = row.get("improvements")
+    return "" if work is None or work >= row["iterations"] else f" (searches worth {work:.1f} full improvements)"
 
 
 # ---- shared by rollout and basin -------------------------------------------------------------------
