@@ -90,3 +90,20 @@ def test_lazy_search_setting_is_checked_and_old_files_read_as_the_full_search():
     assert Settings.from_dict(old).lazy_search is False
     with pytest.raises(ValueError, match="lazy_search must be True or False, got 'yes'"):
         Settings.for_system(biped, lazy_search="yes")
+
+
+def test_solve_takes_the_search_flags_and_refuses_a_bad_margin(tmp_path, capsys):
+    from decomp_gym import cli
+
+    out = tmp_path / "p.npz"
+    argv = ["solve", "cartpole", "joint", "--num-points", "5", "--max-iter", "2", "--quiet", "--out", str(out)]
+    assert cli.main(argv + ["--search-margin", "1e-4", "--full-search"]) == 0
+    settings = DecomposedPolicy.read_header(out)["settings"]
+    assert settings["search_margin"] == 1e-4 and settings["lazy_search"] is False
+    assert cli.main(argv) == 0
+    settings = DecomposedPolicy.read_header(out)["settings"]
+    assert settings["search_margin"] == 1e-5 and settings["lazy_search"] is True
+    capsys.readouterr()
+    assert cli.main(argv + ["--search-margin", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "-1" in err[0]
