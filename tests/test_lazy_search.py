@@ -107,3 +107,17 @@ def test_solve_takes_the_search_flags_and_refuses_a_bad_margin(tmp_path, capsys)
     assert cli.main(argv + ["--search-margin", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "-1" in err[0]
+
+
+def test_threads_give_the_single_threads_policy_bit_for_bit():
+    tree = (
+        "[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]"
+    )
+    # small chunks, so that the 6-D node's improvement has many chunks to share out
+    options = dict(num_points=[5, 5, 5, 6, 5, 5], chunk_bytes=2**16, max_iter=4)
+    one, two = solve("biped", tree, **options), solve("biped", tree, threads=2, **options)
+    for a, b in zip(one.solutions, two.solutions):
+        assert np.array_equal(a.policy, b.policy) and np.array_equal(a.value, b.value)
+        assert (a.iterations, a.sweeps, a.improvements) == (b.iterations, b.sweeps, b.improvements)
+    with pytest.raises(ValueError, match="threads"):
+        Settings.for_system(get_system("biped"), threads=0)

@@ -149,6 +149,11 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
         "the nodes near a change, until a full one decides)",
     )
     p.add_argument(
+        "--threads",
+        type=positive_int,
+        help="semi-Lagrangian: threads that run the improvement's chunks at once (default: 1); the result is the same",
+    )
+    p.add_argument(
         "--interpolation",
         choices=["auto", "simplex", "multilinear"],
         help="semi-Lagrangian: value interpolation (default: auto)",
@@ -191,6 +196,7 @@ def solve_options(args, system) -> dict:
         "value_tol",
         "search_margin",
         "lazy_search",
+        "threads",
         "interpolation",
         "improvement",
         "max_node_points",

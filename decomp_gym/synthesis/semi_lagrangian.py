@@ -38,7 +38,7 @@ Memory
 ------
 A node of ``G`` grid nodes with ``C`` corners, ``k`` inputs and a ``w``-byte dtype holds
 ``G * (C * (i + w) + 2 w + 8 k)`` bytes (``i`` = 4, or 8 for grids over 2**31 nodes: the stencils,
-cost, value and policy) plus the working chunks (about ``2 * chunk_bytes``); ``lazy_search`` adds
+cost, value and policy) plus the working chunks (about ``(1 + threads) * chunk_bytes``); ``lazy_search`` adds
 ``G * (w + 11)`` (the value before an evaluation, the nodes to search, their indices). It is estimated before
 the node starts and refused (:class:`InsufficientMemory`) when over ``max_memory`` or, by default,
 the memory available.
@@ -47,6 +47,7 @@ the memory available.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 
@@ -102,7 +103,7 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
     lazy = w + 11 if settings.lazy_search else 0
-    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy) + 2 * settings.chunk_bytes
+    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy) + (1 + settings.threads) * settings.chunk_bytes
 
 
 def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float) -> float:
@@ -266,6 +267,7 @@ class SemiLagrangianRun(NodeRunBase):
         self.search_all = True
         self.moved = np.zeros(G, dtype=bool) if settings.lazy_search else None
         self.searched = 0
+        self._count_lock = threading.Lock()
         self.seconds = time.perf_counter() - start
 
     # ---- the subproblem ----------------------------------------------------------------------------
@@ -529,7 +531,8 @@ class SemiLagrangianRun(NodeRunBase):
 
     def _moves(self, rows: slice | np.ndarray, old: np.ndarray) -> float:
         """The largest input change at ``rows`` from ``old``, relative to the range; marks the nodes that moved."""
-        self.searched += len(old)
+        with self._count_lock:
+            self.searched += len(old)
         if not len(old):
             return 0.0
         change = np.max(np.abs(self.policy[rows] - old) / self.span, axis=1)
@@ -553,6 +556,20 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = np.flatnonzero(near.reshape(-1))
         return None if len(nodes) > grid.size // 2 else nodes
 
+    def _improve_chunks(self, chunks: list) -> float:
+        """:meth:`improve` every chunk, over ``threads`` threads where the fused kernel runs (the chunks are
+        independent: each writes its own rows and reads the value table); returns the largest change."""
+        threads = min(self.settings.threads, len(chunks))
+        if threads <= 1 or self.kernel is None:
+            return max((self.improve(rows) for rows in chunks), default=0.0)
+        from concurrent.futures import ThreadPoolExecutor
+
+        start, seconds = time.perf_counter(), self.seconds
+        with ThreadPoolExecutor(threads) as pool:
+            changes = list(pool.map(self.improve, chunks))
+        self.seconds = seconds + time.perf_counter() - start  # wall time, not the threads' sum
+        return max(changes, default=0.0)
+
     def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
         """Evaluate, then improve every chunk (with ``lazy_search``, those near a change); returns whether the
         node is done."""
@@ -563,7 +580,7 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = self._near_changes(before) if lazy else None
         if self.moved is not None:
             self.moved[:] = False
-        self.policy_change = max((self.improve(rows) for rows in self.chunks(nodes)), default=0.0)
+        self.policy_change = self._improve_chunks(self.chunks(nodes))
         self.iteration += 1
         still = self.policy_change <= s.policy_tol
         # a stable partial improvement only schedules a full one; a full one decides

@@ -140,6 +140,10 @@ class Settings:
         iteration, and late in a solve the policy changes at a few thousandths of the nodes (the biped heuristic's
         6-D node), so this cuts the work, not the answer (``benchmarks/synthesis.py --variants lazy_search=false``).
         Files written before it existed load as False.
+    threads : int
+        *Semi-Lagrangian*: threads that run the fused kernel's improvement chunks at once (the kernel releases the
+        GIL; each chunk writes only its own rows, so the result is the same for any count). The evaluation's
+        Gauss-Seidel sweeps stay serial. Mind ``solve(workers=...)``: each worker process runs this many.
     fused : bool
         *Semi-Lagrangian*: where the system's dynamics have a compiled twin (``dynamics.compiled()``,
         see :mod:`~decomp_gym.systems.rates_kernel`), run each backup, with the input search, in one
@@ -180,6 +184,7 @@ class Settings:
     boundary: str = "clip"
     max_node_points: int | None = None
     lazy_search: bool = True
+    threads: int = 1
     fused: bool = True
 
     def __post_init__(self) -> None:
@@ -192,7 +197,15 @@ class Settings:
             raise ValueError(f"num_points must be >= 2 for every state, got {list(self.num_points)}")
         if min(self.num_action_samples) < 1:
             raise ValueError(f"num_action_samples must be >= 1 for every input, got {list(self.num_action_samples)}")
-        for name in ("max_iter", "max_policy_iter", "stable_iterations", "chunk_bytes", "max_sweeps", "simplex_from"):
+        for name in (
+            "max_iter",
+            "max_policy_iter",
+            "stable_iterations",
+            "chunk_bytes",
+            "max_sweeps",
+            "simplex_from",
+            "threads",
+        ):
             value = getattr(self, name)
             check_int(name, value, minimum=1, integral_float=True)
             object.__setattr__(self, name, int(value))

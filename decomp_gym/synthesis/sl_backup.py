@@ -6,7 +6,8 @@ does in numpy over chunks: the one-step values of the current action, the coordi
 own input (``levels`` values over ``lims``, then ``refinements`` rounds of a halving offset, an action
 kept only where it improves by more than ``margin``), and the stencil, cost and discount of the chosen
 action. Nothing per candidate is stored. The loop is serial: numba's ``prange`` gained nothing on the loaded
-2-core machine, and its OpenMP layer makes a later ``fork`` (``solve(workers=...)``) abort.
+2-core machine, and its OpenMP layer makes a later ``fork`` (``solve(workers=...)``) abort. It releases the GIL
+instead (``nogil``), so that ``Settings.threads`` Python threads run independent chunks at once.
 The numbers are those of the numpy path up to round-off (a step cut at the box is cut only for the
 nodes that leave; with ``boundary="exit"`` such a step ends in the exit value, its stencil weights 0).
 """
@@ -151,7 +152,7 @@ def _q_values(
         q[r] = out[0, r] + out[1, r] * total
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def backup(
     kind,
     params,
