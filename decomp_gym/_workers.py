@@ -5,7 +5,11 @@ Every process pool of the project starts its workers through :func:`worker_pool`
 started it dies, even by ``SIGKILL``: on Linux the kernel sends it ``SIGKILL``
 (``prctl(PR_SET_PDEATHSIG)``, set through ctypes); elsewhere, or if that call fails, a daemon thread
 polls the parent's process id and ends the worker once the parent is gone. Workers also restore the
-default ``SIGTERM`` action, so that :func:`stop_pool` can end them at once.
+default ``SIGTERM`` action, so that :func:`stop_pool` can end them at once: already inside ``fork``, before
+any Python code runs in the child (an at-fork hook, armed only while one of these pools starts workers). Without
+that, a ``SIGTERM`` that hit a new worker before its initializer ran went to a handler inherited from the parent
+(Ray installs one that raises ``SystemExit``), and the exception unwound the parent's copied stack in the child,
+which then ran on as a second copy of the parent program.
 """
 
 from __future__ import annotations
@@ -71,11 +75,40 @@ def _init(parent: int, initializer: Callable | None, initargs: tuple) -> None:
         initializer(*initargs)
 
 
+_starting_workers = 0
+"""Pools of :func:`worker_pool` inside ``submit`` now (where ``ProcessPoolExecutor`` forks its workers)."""
+
+
+def _default_sigterm_in_new_worker() -> None:
+    """The at-fork hook: in a child forked while one of our pools starts workers, the default ``SIGTERM``."""
+    if _starting_workers:
+        try:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        except ValueError:  # pragma: no cover - not the main thread (the forking thread is main in the child)
+            pass
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_default_sigterm_in_new_worker)
+
+
+class _WorkerPool(ProcessPoolExecutor):
+    """A pool that arms :func:`_default_sigterm_in_new_worker` while it may fork (in ``submit``)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        global _starting_workers
+        _starting_workers += 1
+        try:
+            return super().submit(fn, *args, **kwargs)
+        finally:
+            _starting_workers -= 1
+
+
 def worker_pool(
     max_workers: int, initializer: Callable | None = None, initargs: tuple = (), **kwargs: Any
 ) -> ProcessPoolExecutor:
     """A :class:`ProcessPoolExecutor` whose workers run :func:`init_worker`, then ``initializer(*initargs)``."""
-    return ProcessPoolExecutor(
+    return _WorkerPool(
         max_workers=max_workers, initializer=_init, initargs=(os.getpid(), initializer, tuple(initargs)), **kwargs
     )
 

@@ -35,7 +35,9 @@ def test_a_search_result_file_of_0_1_0_loads_with_its_trees_and_figures(cartpole
             cartpole
         )
         fresh = score(item.tree)  # independent truth: the tree scored again
-        assert (item.err_lqr, item.f_comp, item.fitness) == (fresh.err_lqr, fresh.f_comp, fresh.fitness)
+        # to round-off: the file was written under other numpy / LAPACK builds than the one installed now
+        assert item.f_comp == fresh.f_comp
+        assert (item.err_lqr, item.fitness) == pytest.approx((fresh.err_lqr, fresh.fitness), rel=1e-12, abs=0)
         assert item.f_err == pytest.approx(fresh.f_err, rel=1e-12)  # derived as fitness / f_comp
 
 

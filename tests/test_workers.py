@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -113,3 +114,25 @@ def test_a_worker_exits_when_its_parent_dies(tmp_path, how):
         proc.kill()
         if worker is not None:
             kill_all([worker])
+
+
+def _sigterm_is_default() -> bool:
+    return signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_a_new_worker_has_the_default_sigterm_before_its_initializer_runs(monkeypatch):
+    import multiprocessing as mp
+
+    from decomp_gym import _workers
+
+    # the parent's handler raises, as Ray's does; the initializer no longer resets it, so only the at-fork hook can
+    monkeypatch.setattr(_workers, "init_worker", lambda parent=None, **_: None)
+    previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit(15))
+    try:
+        with _workers.worker_pool(1, mp_context=mp.get_context("fork")) as pool:
+            assert pool.submit(_sigterm_is_default).result(timeout=60) is True
+        # a plain fork (not one of our pools starting a worker) keeps the parent's handler
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:
+            assert pool.submit(_sigterm_is_default).result(timeout=60) is False
+    finally:
+        signal.signal(signal.SIGTERM, previous)
