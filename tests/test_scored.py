@@ -46,8 +46,12 @@ def test_an_exhaustive_file_of_0_1_0_loads_and_equals_a_fresh_search(cartpole):
     loaded = ex.load(DATA / "exhaustive_result_0.1.0.json", cartpole)
     fresh = ex.exhaustive(cartpole, top=3, workers=1)
     assert loaded.complete and loaded.count == fresh.count == 44
-    assert [(t.tree, t.estimate) for t in loaded.top] == [(t.tree, t.estimate) for t in fresh.top]
-    assert [(t.tree, t.estimate) for t in loaded.pareto] == [(t.tree, t.estimate) for t in fresh.pareto]
+    for kept, now in ((loaded.top, fresh.top), (loaded.pareto, fresh.pareto)):
+        assert [t.tree for t in kept] == [t.tree for t in now]
+        # to round-off: the file was written under other numpy / LAPACK builds than the one installed now
+        for a, b in zip(kept, now, strict=True):
+            assert a.f_comp == b.f_comp
+            assert (a.err_lqr, a.f_err, a.fitness) == pytest.approx((b.err_lqr, b.f_err, b.fitness), rel=1e-12, abs=0)
     again = ex.to_file(loaded)
     assert again["top"] == raw["top"] and again["pareto"] == raw["pareto"]  # the same JSON as 0.1.0 wrote
 
