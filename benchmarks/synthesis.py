@@ -9,6 +9,7 @@ Usage::
     python benchmarks/synthesis.py --cases biped-heuristic --probe-iters 3
     python benchmarks/synthesis.py --cases biped-ga manipulator-ga manipulator-mcts --no-paper --variants fused=false
     python benchmarks/synthesis.py --cases quadcopter-pareto quadcopter-mcts --profile --set h_max=0.05
+    python benchmarks/synthesis.py --cases manipulator-mcts --no-paper --variants lazy_search=false,search_margin=1e-6
 
 Each case runs the semi-Lagrangian solver (the default; ``--set`` changes its settings, ``--variants``
 adds runs with one choice changed: Jacobi against Gauss-Seidel, random draws against the deterministic
@@ -31,6 +32,11 @@ Measured here (2 shared Xeon cores, another process busy on one of them, load ab
 biped GA 5.0 s wall with ``--workers 1``, 4.4 s with ``--workers 2``; manipulator GA 10.2 s and
 7.9 s. CPU seconds include the worker processes'. The first solve after installing compiles the
 numba kernels (about 6 s, cached on disk afterwards; loading them takes about 0.5 s per process).
+
+The lazy search and the 1e-5 search margin (the defaults) against the old rule (every node searched each
+iteration, margin 1e-6), same run, load 1.9: manipulator MCTS 25.1 s CPU (30 and 25 iterations, 16.9 and 15.6 grids
+searched) against 48.0 s (32 and 35, all searched); biped GA and manipulator GA unchanged (0.4 s). A solve prints a
+line to stderr per finished node, and per iteration once 10 s have passed since the last line.
 
 ``--profile`` times the largest node of each case on its full grid instead, the numpy path (``fused=False``) and
 the fused kernel in the same process, per grid point, and projects the node from ``--project`` iterations and
@@ -248,12 +254,34 @@ def _options(items) -> dict:
     return out
 
 
+def _progress_lines(t0: float, c0, every: float = 10.0):
+    """A ``solve`` progress callback that prints to stderr each finished node, and each iteration once ``every``
+    seconds have passed since the last line, so that a run stopped by hand still says how far it got."""
+    last = [t0]
+
+    def report(p) -> None:
+        now = time.perf_counter()
+        if not p.finished and now - last[0] < every:
+            return
+        last[0] = now
+        c1 = os.times()
+        what = "finished" if p.finished else f"iteration {p.iteration} (stable {p.stable})"
+        print(
+            f"       node {p.index + 1}/{p.num_nodes} {what}: {now - t0:.0f} s wall, "
+            f"{c1.user + c1.system - c0.user - c0.system:.0f} s CPU",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return report
+
+
 def _measure_child(system, tree, settings: Settings, pipe) -> None:
     import resource
 
     t0, c0 = time.perf_counter(), os.times()
     try:
-        policy = solve(system, tree, settings, seed=0)
+        policy = solve(system, tree, settings, seed=0, progress=_progress_lines(t0, c0))
         c1 = os.times()
         pipe.send(
             {
@@ -292,6 +320,8 @@ def _print_nodes(nodes) -> None:
         extra = ""
         if row.get("policy_change") is not None and row.get("value_residual") is not None:
             extra = f", change {row['policy_change']:.2g}, residual {row['value_residual']:.2g}"
+        if row.get("improvements") is not None:
+            extra += f", searches worth {row['improvements']:.1f} full improvements"
         print(
             f"     {row['inputs']}({', '.join(row['states'])}): G={row['grid_points']:,}, {row['iterations']} it, {row['sweeps']} sweeps, {row['seconds']:.2f} s, {state}{extra}"
         )
