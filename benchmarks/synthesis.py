@@ -266,6 +266,10 @@ def _progress_lines(t0: float, c0, every: float = 10.0):
         last[0] = now
         c1 = os.times()
         what = "finished" if p.finished else f"iteration {p.iteration} (stable {p.stable})"
+        if not p.finished and np.isfinite(p.policy_change):
+            what += f", change {p.policy_change:.2g}"
+        if not p.finished and np.isfinite(p.searched):
+            what += f", searched {p.searched:.1%} of the grid"
         print(
             f"       node {p.index + 1}/{p.num_nodes} {what}: {now - t0:.0f} s wall, "
             f"{c1.user + c1.system - c0.user - c0.system:.0f} s CPU",

@@ -121,3 +121,24 @@ def test_threads_give_the_single_threads_policy_bit_for_bit():
         assert (a.iterations, a.sweeps, a.improvements) == (b.iterations, b.sweeps, b.improvements)
     with pytest.raises(ValueError, match="threads"):
         Settings.for_system(get_system("biped"), threads=0)
+
+
+def test_progress_reports_each_iterations_change_and_searched_share():
+    tree = "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]"
+    seen: dict = {}
+    policy = solve("manipulator", tree, progress=lambda p: seen.setdefault(p.index, []).append(p))
+    lazy_nodes = 0
+    for index, sol in enumerate(policy.solutions):
+        steps = [p for p in seen[index] if not p.finished]
+        assert [p.iteration for p in steps] == list(range(1, sol.iterations + 1))
+        assert steps[0].searched == 1.0 and all(0 <= p.searched <= 1 for p in steps)
+        # the shares add up to the node's searches in whole grids, and the last change is the node's
+        assert sum(p.searched for p in steps) == pytest.approx(sol.improvements, rel=1e-12)
+        assert steps[-1].policy_change == sol.policy_change
+        lazy_nodes += any(p.searched < 1 for p in steps)
+        done = seen[index][-1]
+        assert done.finished and np.isnan(done.searched)
+    assert lazy_nodes > 0
+    paper = []
+    solve("manipulator", tree, method="paper", max_iter=2, progress=paper.append)
+    assert all(np.isnan(p.searched) for p in paper) and np.isfinite(paper[0].policy_change)

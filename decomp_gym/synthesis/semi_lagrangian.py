@@ -267,6 +267,7 @@ class SemiLagrangianRun(NodeRunBase):
         self.search_all = True
         self.moved = np.zeros(G, dtype=bool) if settings.lazy_search else None
         self.searched = 0
+        self.last_searched = float("nan")
         self._count_lock = threading.Lock()
         self.seconds = time.perf_counter() - start
 
@@ -580,7 +581,9 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = self._near_changes(before) if lazy else None
         if self.moved is not None:
             self.moved[:] = False
+        searched = self.searched
         self.policy_change = self._improve_chunks(self.chunks(nodes))
+        self.last_searched = (self.searched - searched) / self.grid.size
         self.iteration += 1
         still = self.policy_change <= s.policy_tol
         # a stable partial improvement only schedules a full one; a full one decides

@@ -41,6 +41,12 @@ class Progress:
     finished : bool
         True once, when the node's tables are stored (``solution`` is then set).
     solution : NodeSolution or None
+    policy_change : float
+        The iteration's largest input change, as a fraction of the input's range (NaN on a finished node's
+        report and from worker processes).
+    searched : float
+        Semi-Lagrangian: the share of the node's grid its improvement searched (1 for a full one, less for a
+        lazy one); NaN for the paper scheme, a finished node's report and worker processes.
     """
 
     node: Node
@@ -51,6 +57,8 @@ class Progress:
     stable: int
     finished: bool
     solution: NodeSolution | None = None
+    policy_change: float = float("nan")
+    searched: float = float("nan")
 
 
 class SolveInterrupted(KeyboardInterrupt):
@@ -149,10 +157,27 @@ def solve(
     def partial() -> DecomposedPolicy:
         return DecomposedPolicy(system, tree, settings, tuple(done[id(n)] for n in order if id(n) in done), seed)
 
-    def report(node: Node, iteration: int, stable: int, finished: bool, solution: NodeSolution | None = None) -> None:
+    def report(
+        node: Node, iteration: int, stable: int, finished: bool, solution: NodeSolution | None = None, run=None
+    ) -> None:
         if progress is not None:
+            figures = (
+                (float(run.policy_change), float(getattr(run, "last_searched", float("nan"))))
+                if run is not None
+                else ()
+            )
             progress(
-                Progress(node, position[id(node)], len(order), iteration, settings.max_iter, stable, finished, solution)
+                Progress(
+                    node,
+                    position[id(node)],
+                    len(order),
+                    iteration,
+                    settings.max_iter,
+                    stable,
+                    finished,
+                    solution,
+                    *figures,
+                )
             )
 
     check_int("workers", workers, minimum=1, integral_float=True)
@@ -164,7 +189,7 @@ def solve(
         else:
             for node in order:
                 run = node_run(system, node, _descendants(node, done), settings, streams[id(node)])
-                while not run.iterate(lambda it, st, node=node: report(node, it, st, False)):
+                while not run.iterate(lambda it, st, node=node, run=run: report(node, it, st, False, run=run)):
                     pass
                 done[id(node)] = sol = run.solution()
                 report(node, run.iteration, run.stable, True, sol)
@@ -201,7 +226,7 @@ def _lockstep(system: ControlProblem, order, settings: Settings, streams, done: 
             _step_batch(system, batch)
         still: list[tuple[Node, NodeRun]] = []
         for node, run in active:
-            if run.end_iteration(lambda it, st, node=node: report(node, it, st, False)):
+            if run.end_iteration(lambda it, st, node=node, run=run: report(node, it, st, False, run=run)):
                 done[id(node)] = sol = run.solution()
                 report(node, run.iteration, run.stable, True, sol)
             else:
