@@ -13,7 +13,7 @@ from test_semi_lagrangian import lq_problem
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
 from decomp_gym.systems import get_system
-from decomp_gym.tree import InputTree
+from decomp_gym.tree import InputTree, parse_tree
 
 
 def _lq_run(points: int, **options) -> SemiLagrangianRun:
@@ -30,7 +30,15 @@ def _run_to_the_end(run: SemiLagrangianRun) -> SemiLagrangianRun:
 
 
 def test_a_lazy_solve_ends_only_on_a_full_improvement_that_moves_nothing():
-    run = _run_to_the_end(_lq_run(61))
+    # the manipulator's first joint: a node where the lazy search does skip nodes (the LQ problem's do not)
+    system = get_system("manipulator")
+    node = parse_tree(
+        "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]",
+        system,
+    ).solve_order[0]
+    run = SemiLagrangianRun(system, node, [], Settings.for_system(system), np.random.default_rng(0))
+    run = _run_to_the_end(run)
+    assert run.searched < run.iteration * run.grid.size  # some improvement was a partial one
     assert run.stable == 1 and run.search_all is False
     policy = run.policy.copy()
     # an independent full improvement of the final policy moves no input by more than policy_tol

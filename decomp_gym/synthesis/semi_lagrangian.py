@@ -519,8 +519,9 @@ class SemiLagrangianRun(NodeRunBase):
                     cand[:, 1, j] = np.minimum(cur[:, j] + offset, self.hi[j])
                     take(cand)
                     offset /= 2
-        if self._goal_row(rows) >= 0:
-            cur[self._goal_row(rows)] = self.system.u0[self.own]
+        goal_row = self._goal_row(rows)
+        if goal_row >= 0:
+            cur[goal_row] = self.system.u0[self.own]
         self.policy[rows] = cur
         self._store(rows, points, base)
         self.seconds += time.perf_counter() - start
