@@ -12,6 +12,7 @@ from test_semi_lagrangian import lq_problem
 
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
+from decomp_gym.synthesis.sl_backup import BLOCK
 from decomp_gym.systems import get_system
 from decomp_gym.tree import InputTree, parse_tree
 
@@ -129,6 +130,32 @@ def test_threads_give_the_single_threads_policy_bit_for_bit():
         assert (a.iterations, a.sweeps, a.improvements) == (b.iterations, b.sweeps, b.improvements)
     with pytest.raises(ValueError, match="threads"):
         Settings.for_system(get_system("biped"), threads=0)
+
+
+def test_threads_get_enough_chunks_to_stay_busy_and_the_chunks_cover_every_row_once():
+    system = get_system("biped")
+    node = parse_tree(  # its first node: 4 states on the system grid, 44,954 points
+        "[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]",
+        system,
+    ).solve_order[0]
+
+    def run(threads: int) -> SemiLagrangianRun:
+        settings = Settings.for_system(system, threads=threads)
+        return SemiLagrangianRun(system, node, [], settings, np.random.default_rng(0))
+
+    one, three = run(1), run(3)
+    G = one.grid.size
+    assert G >= 12 * BLOCK and one.rows_per_chunk >= G  # one chunk_bytes chunk would hold the whole grid
+    assert one.chunks() == [slice(0, G)]
+    slices = three.chunks()
+    assert len(slices) == 12 and [(c.start, c.stop) for c in slices] == [
+        (s, min(G, s + -(-G // 12))) for s in range(0, G, -(-G // 12))
+    ]
+    nodes = np.arange(0, G, 7)
+    pieces = three.chunks(nodes)
+    assert len(pieces) == 12 and np.array_equal(np.concatenate(pieces), nodes)
+    few = nodes[:100]  # fewer than 12 blocks: chunks of one block each
+    assert [len(c) for c in three.chunks(few)] == [BLOCK, 100 - BLOCK]
 
 
 def test_progress_reports_each_iterations_change_and_searched_share():

@@ -71,6 +71,8 @@ __all__ = [
     "node_memory",
 ]
 
+CHUNKS_PER_THREAD = 4
+
 
 class InsufficientMemory(ValueError):
     """A node whose tables would not fit the memory budget (raised before the node starts)."""
@@ -275,12 +277,16 @@ class SemiLagrangianRun(NodeRunBase):
 
     def chunks(self, nodes: np.ndarray | None = None) -> list[slice] | list[np.ndarray]:
         """Row chunks of the improvement, each within ``chunk_bytes``: slices of the grid, or pieces of the sorted
-        flat indices ``nodes``."""
+        flat indices ``nodes``. With ``threads`` over 1 (and the fused kernel), there are at least
+        ``CHUNKS_PER_THREAD * threads`` chunks of at least :data:`~.sl_backup.BLOCK` rows, so that the threads
+        stay busy to the end."""
+        total = self.grid.size if nodes is None else len(nodes)
         b = self.rows_per_chunk
+        if self.settings.threads > 1 and self.kernel is not None:
+            b = min(b, max(sl_backup.BLOCK, -(-total // (CHUNKS_PER_THREAD * self.settings.threads))))
         if nodes is not None:
-            return [nodes[s : s + b] for s in range(0, len(nodes), b)]
-        G = self.grid.size
-        return [slice(s, min(G, s + b)) for s in range(0, G, b)]
+            return [nodes[s : s + b] for s in range(0, total, b)]
+        return [slice(s, min(total, s + b)) for s in range(0, total, b)]
 
     def _goal_row(self, rows: slice | np.ndarray) -> int:
         """The position of the goal node among ``rows`` (a slice or sorted flat indices), or -1."""
