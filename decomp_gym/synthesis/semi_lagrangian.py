@@ -389,9 +389,10 @@ class SemiLagrangianRun(NodeRunBase):
         grid = self.grid
         return grid.lower, 1.0 / grid.spacing, grid.num_points - 1, grid.strides, self.simplex
 
-    def _backup(self, rows: slice | np.ndarray, search: bool) -> None:
+    def _backup(self, rows: slice | np.ndarray, search: bool, margin: float = 0.0) -> None:
         """The fused compiled backup of ``rows`` (a slice, or sorted flat indices): improve the policy there when
-        ``search``, then store its stencils and costs (:func:`~.sl_backup.backup`)."""
+        ``search`` (a candidate must beat the current action by ``margin``), then store its stencils and costs
+        (:func:`~.sl_backup.backup`)."""
         system, s = self.system, self.settings
         points, base = self._chunk(rows)
         kind, params = self.kernel
@@ -427,7 +428,7 @@ class SemiLagrangianRun(NodeRunBase):
             search,
             s.levels,
             s.refinements,
-            self._margin(),
+            margin,
             goal_row,
             index,
             weight,
@@ -490,17 +491,21 @@ class SemiLagrangianRun(NodeRunBase):
         """Improve the policy at ``rows`` (a slice, or sorted flat indices) and store its stencils; returns the
         largest change relative to the range (and marks the nodes that moved, for the lazy search)."""
         start = time.perf_counter()
+        change = self._improve(rows, self._margin())
+        self.seconds += time.perf_counter() - start
+        return change
+
+    def _improve(self, rows: slice | np.ndarray, margin: float) -> float:
+        """:meth:`improve`, with the margin given and untimed (threads run it at once)."""
         s = self.settings
         if self.kernel is not None:
             old = self.policy[rows].copy()
-            self._backup(rows, search=True)
-            self.seconds += time.perf_counter() - start
+            self._backup(rows, search=True, margin=margin)
             return self._moves(rows, old)
         points, base = self._chunk(rows)
         old = self.policy[rows].copy()
         cur = old.copy()
         q_cur = self.q_values(points, base, cur[:, None, :])[:, 0]
-        margin = self._margin()
         b, k = cur.shape
 
         def take(candidates: np.ndarray) -> None:
@@ -530,7 +535,6 @@ class SemiLagrangianRun(NodeRunBase):
             cur[goal_row] = self.system.u0[self.own]
         self.policy[rows] = cur
         self._store(rows, points, base)
-        self.seconds += time.perf_counter() - start
         return self._moves(rows, old)
 
     def _margin(self) -> float:
@@ -567,15 +571,17 @@ class SemiLagrangianRun(NodeRunBase):
     def _improve_chunks(self, chunks: list) -> float:
         """:meth:`improve` every chunk, over ``threads`` threads where the fused kernel runs (the chunks are
         independent: each writes its own rows and reads the value table); returns the largest change."""
+        start = time.perf_counter()
+        margin = self._margin()
         threads = min(self.settings.threads, len(chunks))
         if threads <= 1 or self.kernel is None:
-            return max((self.improve(rows) for rows in chunks), default=0.0)
-        from concurrent.futures import ThreadPoolExecutor
+            changes = [self._improve(rows, margin) for rows in chunks]
+        else:
+            from concurrent.futures import ThreadPoolExecutor
 
-        start, seconds = time.perf_counter(), self.seconds
-        with ThreadPoolExecutor(threads) as pool:
-            changes = list(pool.map(self.improve, chunks))
-        self.seconds = seconds + time.perf_counter() - start  # wall time, not the threads' sum
+            with ThreadPoolExecutor(threads) as pool:
+                changes = list(pool.map(lambda rows: self._improve(rows, margin), chunks))
+        self.seconds += time.perf_counter() - start
         return max(changes, default=0.0)
 
     def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
