@@ -45,7 +45,7 @@ def _finish(fig, path):
     """Lay ``fig`` out; with a ``path``, write it there and close it. Returns ``fig``."""
     fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path)
         _pyplot().close(fig)
     return fig
 
@@ -262,9 +262,7 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
     fig, ax = plt.subplots(figsize=(max(4.0, 2.4 * width), 1.0 + 1.5 * (depth + 1)))
     _draw_tree_on(ax, system, tree, title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    path = save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -296,8 +294,6 @@ def plot_learning_curve(
     -------
     pathlib.Path
     """
-    from .io import atomic_path
-
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
     returns, ends = np.asarray(returns, dtype=float), np.asarray(ends, dtype=float)
@@ -321,8 +317,6 @@ def plot_learning_curve(
     right.set_ylabel("best F seen")
     fig.suptitle(title or "learning curve", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    path = save_figure(fig, path)
     plt.close(fig)
     return path
