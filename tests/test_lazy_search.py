@@ -106,16 +106,23 @@ def test_solve_takes_the_search_flags_and_refuses_a_bad_margin(tmp_path, capsys)
 
     out = tmp_path / "p.npz"
     argv = ["solve", "cartpole", "joint", "--num-points", "5", "--max-iter", "2", "--quiet", "--out", str(out)]
-    assert cli.main(argv + ["--search-margin", "1e-4", "--full-search"]) == 0
+    assert (
+        cli.main(argv + ["--search-margin", "1e-4", "--full-search", "--threads", "2", "--evaluation-blocks", "3"]) == 0
+    )
     settings = DecomposedPolicy.read_header(out)["settings"]
     assert settings["search_margin"] == 1e-4 and settings["lazy_search"] is False
+    assert settings["threads"] == 2 and settings["evaluation_blocks"] == 3
     assert cli.main(argv) == 0
     settings = DecomposedPolicy.read_header(out)["settings"]
     assert settings["search_margin"] == 1e-5 and settings["lazy_search"] is True
+    assert settings["threads"] == 1 and settings["evaluation_blocks"] is None
     capsys.readouterr()
     assert cli.main(argv + ["--search-margin", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "-1" in err[0]
+    assert cli.main(argv + ["--evaluation-blocks", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "0" in err[0]
 
 
 def test_threads_give_the_single_threads_policy_bit_for_bit():
@@ -124,7 +131,8 @@ def test_threads_give_the_single_threads_policy_bit_for_bit():
     )
     # small chunks, so that the 6-D node's improvement has many chunks to share out
     options = dict(num_points=[5, 5, 5, 6, 5, 5], chunk_bytes=2**16, max_iter=4)
-    one, two = solve("biped", tree, **options), solve("biped", tree, threads=2, **options)
+    # one evaluation block: the threads share only the improvement, whose chunks are independent
+    one, two = solve("biped", tree, **options), solve("biped", tree, threads=2, evaluation_blocks=1, **options)
     for a, b in zip(one.solutions, two.solutions):
         assert np.array_equal(a.policy, b.policy) and np.array_equal(a.value, b.value)
         assert (a.iterations, a.sweeps, a.improvements) == (b.iterations, b.sweeps, b.improvements)

@@ -139,10 +139,9 @@ def test_multilinear_stencils_match_the_grid_interpolation():
     assert np.allclose(out, grid.interpolate(table, x))
 
 
-@pytest.mark.parametrize("gauss_seidel", [True, False])
-def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
+def _random_chain(G: int = 400, C: int = 4):
+    """A random discounted chain (stencils, weights, cost) and its exact value by a sparse solve."""
     rng = np.random.default_rng(2)
-    G, C = 400, 4
     index = rng.integers(0, G, size=(G, C))
     index[::7, 0] = np.arange(G)[::7]  # some self-loops, which the sweeps solve for
     weight = rng.random((G, C))
@@ -154,10 +153,75 @@ def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
         - sp.csr_matrix((weight.ravel(), index.ravel(), np.arange(0, G * C + 1, C)), shape=(G, G)),
         cost,
     )
-    value = np.zeros(G)
+    return index, weight, cost, exact
+
+
+@pytest.mark.parametrize("gauss_seidel", [True, False])
+def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
+    index, weight, cost, exact = _random_chain()
+    value = np.zeros(len(cost))
     sweeps, change = sl_kernels.evaluate(index, weight, cost, value, 1e-10, 100_000, gauss_seidel)
     assert change < 1e-10 and sweeps < 100_000
     assert np.allclose(value, exact, rtol=1e-7)
+
+
+@pytest.mark.parametrize("gauss_seidel", [True, False])
+def test_block_evaluation_solves_the_system_and_depends_on_the_blocks_not_the_threads(gauss_seidel):
+    index, weight, cost, exact = _random_chain()
+    serial = np.zeros(len(cost))
+    serial_sweeps, _ = sl_kernels.evaluate(index, weight, cost, serial, 1e-10, 100_000, gauss_seidel)
+    runs = {}
+    for blocks, threads in ((1, 1), (1, 3), (5, 1), (5, 3)):
+        value = np.zeros(len(cost))
+        sweeps, change = sl_kernels.evaluate_blocks(
+            index, weight, cost, value, 1e-10, 100_000, gauss_seidel, blocks, threads
+        )
+        assert change < 1e-10 and sweeps < 100_000
+        assert np.allclose(value, exact, rtol=1e-7)
+        runs[blocks, threads] = (sweeps, value)
+    # one block is the serial sweep value for value, and so is Jacobi in any blocks
+    assert runs[1, 1][0] == serial_sweeps and np.array_equal(runs[1, 1][1], serial)
+    if not gauss_seidel:
+        assert runs[5, 1][0] == serial_sweeps and np.array_equal(runs[5, 1][1], serial)
+    for blocks in (1, 5):
+        assert runs[blocks, 1][0] == runs[blocks, 3][0] and np.array_equal(runs[blocks, 1][1], runs[blocks, 3][1])
+
+
+def test_block_evaluation_carries_values_across_a_blocks_edge_one_sweep_late():
+    # a chain 0 <- 1 <- 2 <- 3 (each row reads the next): a forward Gauss-Seidel sweep in one block takes the
+    # first values as they were; cut into blocks {0, 1} and {2, 3}, row 1 reads row 2 from before the sweep
+    index = np.array([[1], [2], [3], [3]])
+    weight = np.array([[0.5], [0.5], [0.5], [0.0]])
+    cost = np.ones(4)
+    for blocks, expected in ((1, [1.0, 1.0, 1.0, 1.0]), (2, [1.0, 1.0, 1.0, 1.0])):
+        value = np.zeros(4)
+        sl_kernels.evaluate_blocks(index, weight, cost, value, 0.0, 1, True, blocks, 1)
+        assert value.tolist() == expected
+    value = np.zeros(4)
+    sl_kernels.evaluate_blocks(index, weight, cost, value, 0.0, 2, True, 2, 1)  # the second sweep runs backward
+    one = np.zeros(4)
+    sl_kernels.evaluate_blocks(index, weight, cost, one, 0.0, 2, True, 1, 1)
+    # backward in one block, row 2 reads the new row 3 (1.0) and so on down: 1.5, 1.75, 1.875
+    assert one.tolist() == [1.875, 1.75, 1.5, 1.0]
+    # in two blocks, row 1 reads row 2 from before the sweep (1.0), so the lower block lags by one step
+    assert value.tolist() == [1.75, 1.5, 1.5, 1.0]
+
+
+def test_solve_in_evaluation_blocks_is_the_same_for_any_thread_count_and_close_to_serial():
+    tree = "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3), pi_{tau_4}(theta_4, dtheta_4)]"
+    serial = solve("manipulator", tree, seed=0)
+    one, two = (solve("manipulator", tree, seed=0, evaluation_blocks=3, threads=t) for t in (1, 2))
+    for a, b, c in zip(serial.solutions, one.solutions, two.solutions):
+        assert np.array_equal(b.value, c.value) and np.array_equal(b.policy, c.policy)
+        assert (b.iterations, b.sweeps) == (c.iterations, c.sweeps)
+        assert b.converged and a.converged
+        assert np.max(np.abs(b.value - a.value)) <= 1e-3 * np.max(np.abs(a.value))
+    assert Settings.for_system(get_system("biped"), threads=2).evaluation_blocks is None
+    old = Settings.for_system(get_system("biped")).to_dict()
+    del old["evaluation_blocks"]
+    assert Settings.from_dict(old).evaluation_blocks == 1
+    with pytest.raises(ValueError, match="evaluation_blocks"):
+        Settings.for_system(get_system("biped"), evaluation_blocks=0)
 
 
 # ---- the paper scheme against the new one in closed loop --------------------------------------------

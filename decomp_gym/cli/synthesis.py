@@ -151,7 +151,15 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threads",
         type=positive_int,
-        help="semi-Lagrangian: threads that run the improvement's chunks at once (default: 1); the result is the same",
+        help="semi-Lagrangian: threads that run the improvement's chunks, and the evaluation's blocks, at once "
+        "(default: 1)",
+    )
+    p.add_argument(
+        "--evaluation-blocks",
+        type=positive_int,
+        metavar="N",
+        help="semi-Lagrangian: sweep the evaluation in N blocks at once (default: --threads); the result depends on N, "
+        "not on --threads",
     )
     p.add_argument(
         "--interpolation",
@@ -197,6 +205,7 @@ def solve_options(args, system) -> dict:
         "search_margin",
         "lazy_search",
         "threads",
+        "evaluation_blocks",
         "interpolation",
         "improvement",
         "max_node_points",

@@ -17,7 +17,8 @@ fixed at value 0 and action ``u0``):
   is unchanged, so is the problem.
 - **Evaluation.** ``V = c + P V`` with the stencils of the current policy stored (``C`` corners per
   node), swept by Gauss-Seidel in place with alternating direction (or Jacobi) until a sweep
-  changes no value by ``value_tol * max|V|``.
+  changes no value by ``value_tol * max|V|``; with ``evaluation_blocks`` (by default ``threads``) over 1,
+  in that many blocks at once, each reading the others' values from before the sweep.
 - **Improvement.** Input by input over the node's inputs, the others held: ``levels`` values evenly
   spaced over ``lims``, then ``refinements`` rounds that try the best value plus and minus an offset
   that halves each round (starting at half the level spacing), clipped to ``lims``. A node's action
@@ -39,7 +40,8 @@ Memory
 A node of ``G`` grid nodes with ``C`` corners, ``k`` inputs and a ``w``-byte dtype holds
 ``G * (C * (i + w) + 2 w + 8 k)`` bytes (``i`` = 4, or 8 for grids over 2**31 nodes: the stencils,
 cost, value and policy) plus the working chunks (about ``(1 + threads) * chunk_bytes``); ``lazy_search`` adds
-``G * (w + 11)`` (the value before an evaluation, the nodes to search, their indices). It is estimated before
+``G * (w + 11)`` (the value before an evaluation, the nodes to search, their indices), and an evaluation in
+blocks (``evaluation_blocks``, or ``threads``, over 1) ``G * w`` (the value before a sweep). It is estimated before
 the node starts and refused (:class:`InsufficientMemory`) when over ``max_memory`` or, by default,
 the memory available.
 """
@@ -105,7 +107,13 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
     lazy = w + 11 if settings.lazy_search else 0
-    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy) + (1 + settings.threads) * settings.chunk_bytes
+    blocks = w if evaluation_blocks(settings) > 1 else 0
+    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy + blocks) + (1 + settings.threads) * settings.chunk_bytes
+
+
+def evaluation_blocks(settings: Settings) -> int:
+    """The blocks the numpy backend's evaluation sweeps at once: ``evaluation_blocks``, else ``threads``."""
+    return settings.evaluation_blocks if settings.evaluation_blocks is not None else settings.threads
 
 
 def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float) -> float:
@@ -467,6 +475,18 @@ class SemiLagrangianRun(NodeRunBase):
 
             self.value, sweeps, change = evaluate_to_tolerance(
                 self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device
+            )
+        elif evaluation_blocks(s) > 1:
+            sweeps, change = sl_kernels.evaluate_blocks(
+                self.index,
+                self.weight,
+                self.cost,
+                self.value,
+                s.value_tol,
+                s.max_sweeps,
+                s.evaluation == "gauss_seidel",
+                evaluation_blocks(s),
+                s.threads,
             )
         else:
             sweeps, change = sl_kernels.evaluate(

@@ -142,8 +142,15 @@ class Settings:
         Files written before it existed load as False.
     threads : int
         *Semi-Lagrangian*: threads that run the fused kernel's improvement chunks at once (the kernel releases the
-        GIL; each chunk writes only its own rows, so the result is the same for any count). The evaluation's
-        Gauss-Seidel sweeps stay serial. Mind ``solve(workers=...)``: each worker process runs this many.
+        GIL; each chunk writes only its own rows, so the result is the same for any count), and the evaluation's
+        ``evaluation_blocks``. Mind ``solve(workers=...)``: each worker process runs this many.
+    evaluation_blocks : int or None
+        *Semi-Lagrangian*, numpy backend: the evaluation cuts the grid's rows into this many contiguous blocks and
+        sweeps them at once, one per thread; a block reads the other blocks' values from before the sweep
+        (:func:`~.sl_kernels.evaluate_blocks`). One block is the serial Gauss-Seidel sweep. ``None`` takes
+        ``threads``, so ``threads`` alone makes the evaluation parallel too; the values then differ from one
+        thread's within ``value_tol`` (a value crosses a block's edge one sweep late), and are the same for any
+        thread count once ``evaluation_blocks`` is fixed. Files written before it existed load as 1.
     fused : bool
         *Semi-Lagrangian*: where the system's dynamics have a compiled twin (``dynamics.compiled()``,
         see :mod:`~decomp_gym.systems.rates_kernel`), run each backup, with the input search, in one
@@ -185,6 +192,7 @@ class Settings:
     max_node_points: int | None = None
     lazy_search: bool = True
     threads: int = 1
+    evaluation_blocks: int | None = None
     fused: bool = True
 
     def __post_init__(self) -> None:
@@ -222,6 +230,9 @@ class Settings:
             if isinstance(value, bool) or int(value) != value or value < (2 if name == "levels" else 0):
                 raise ValueError(f"{name} must be an integer >= {2 if name == 'levels' else 0}, got {value!r}")
             object.__setattr__(self, name, int(value))
+        if self.evaluation_blocks is not None:
+            check_int("evaluation_blocks", self.evaluation_blocks, minimum=1, integral_float=True)
+            object.__setattr__(self, "evaluation_blocks", int(self.evaluation_blocks))
         if self.max_node_points is not None:
             if (
                 isinstance(self.max_node_points, bool)
@@ -332,7 +343,8 @@ class Settings:
 
         Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
         paper scheme's, and read as such; those written before ``boundary`` existed clipped, and read as
-        ``"clip"``; those written before ``lazy_search`` existed searched every node, and read as False; and those
+        ``"clip"``; those written before ``lazy_search`` existed searched every node, and read as False; those
+        written before ``evaluation_blocks`` existed evaluated serially, and read as 1; and those
         written before ``search_margin`` existed used ``value_tol`` as the margin, and read so.
         """
         unknown = sorted(set(data) - set(cls.option_names()))
@@ -342,6 +354,7 @@ class Settings:
             "method": "paper",
             "boundary": "clip",
             "lazy_search": False,
+            "evaluation_blocks": 1,
             "search_margin": data.get("value_tol", 1e-6),
         }
         return cls(**{**old, **data})
