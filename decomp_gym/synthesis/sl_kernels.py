@@ -265,7 +265,7 @@ def sweep_block(index, weight, cost, value, previous, start, stop, forward, gaus
                 total += weight[i, c] * previous[j]
         if diagonal != 0.0:
             total /= 1.0 - diagonal
-        diff = abs(total - previous[i])
+        diff = abs(total - value[i])
         if diff > largest:
             largest = diff
         elif diff != diff:
