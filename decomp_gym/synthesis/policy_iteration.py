@@ -312,6 +312,7 @@ class NodeRun(NodeRunBase):
         self.sweeps = make_sweeps(index, weight, cost, settings.backend, settings.device, copy=False)
         self.value = np.zeros(G, dtype=dtype)
         self.policy_change = float("nan")
+        self.last_searched = float("nan")  # the semi-Lagrangian run's figure; the paper scheme has no lazy search
         self._new_policy: np.ndarray | None = None
         self.seconds = time.perf_counter() - start
 

@@ -161,11 +161,7 @@ def solve(
         node: Node, iteration: int, stable: int, finished: bool, solution: NodeSolution | None = None, run=None
     ) -> None:
         if progress is not None:
-            figures = (
-                (float(run.policy_change), float(getattr(run, "last_searched", float("nan"))))
-                if run is not None
-                else ()
-            )
+            figures = (float(run.policy_change), float(run.last_searched)) if run is not None else ()
             progress(
                 Progress(
                     node,
