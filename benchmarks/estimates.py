@@ -13,16 +13,17 @@ Usage (the README's figures; the DP runs and the DDP runs were made apart and jo
     decomp-gym exhaustive manipulator --top 10 --workers 1 --yes --out manipulator_exhaustive.json  # 17 min
     python benchmarks/estimates.py --system manipulator --top-from manipulator_exhaustive.json \
         --ddp-starts 4 --ddp-seconds 2 --ddp-iter 10 --out manipulator
-    decomp-gym search quadcopter --method ga --evals 10000 --seed 0 --top 10 --out quad_ga.json
-    python benchmarks/estimates.py --system quadcopter --top-from quad_ga.json \
+    decomp-gym exhaustive quadcopter --top 10 --workers 2 --yes --out quad_exhaustive.json  # 5 min
+    python benchmarks/estimates.py --system quadcopter --top-from quad_exhaustive.json \
         --set h_max=0.05 max_node_points=80000 --ddp-starts 0 --out dp
-    python benchmarks/estimates.py --system quadcopter --top-from quad_ga.json \
-        --set h_max=0.05 max_node_points=80000 --ddp-starts 4 --ddp-seconds 4 --ddp-iter 10 --no-dp \
-        --reuse dp/quadcopter.json --out joined
+    python benchmarks/estimates.py --system quadcopter --top-from quad_exhaustive.json \
+        --set h_max=0.05 max_node_points=80000 --ddp-starts 4 --ddp-seconds 4 --ddp-iter 10 --no-dp --out ddp
+    python benchmarks/estimates.py --system quadcopter --top-from quad_exhaustive.json \
+        --set h_max=0.05 max_node_points=80000 --ddp-starts 4 --ddp-seconds 4 --ddp-iter 10 \
+        --reuse dp/quadcopter.json ddp/quadcopter.json --out joined
 
-The quadcopter's top 10 is a seeded GA run's (10,000 evaluations, seed 0), not the certified ranking:
-``exhaustive quadcopter`` takes about 20 min on 2 quiet cores. Its DP runs on ``QUAD_QUICK``'s grid
-(:data:`decomp_gym.report.paper.QUAD_QUICK`), about 1 min a tree.
+The quadcopter's DP runs on ``QUAD_QUICK``'s grid (:data:`decomp_gym.report.paper.QUAD_QUICK`), 7-240 s a
+tree (the MCTS tree's 3-input 8-D node the longest); the DDP about 17 s a tree for 4 starts.
 
 The trees are the paper's (tables III-V, :data:`decomp_gym.report.paper.PAPER_TREES`) and the top
 list of an ``exhaustive`` result (``--top-from``; ``decomp-gym exhaustive SYSTEM --top 10``, the
@@ -39,12 +40,12 @@ certified ranking), without repeats. Per tree:
 
 Then the Spearman rank correlation of each estimate with the mean MuJoCo cost over the trees whose
 DP finished. An estimate that is infinite (no gain, a diverged run) ranks last, as ``filter`` ranks it.
-``rho_tied`` ties the estimates within :data:`ZERO` of 0: on the quadcopter 13 of the 14 trees are
+``rho_tied`` ties the estimates within :data:`ZERO` of 0: on the quadcopter 12 of the 13 trees are
 exact (``err_lqr`` about 1e-29, ``err_cl`` 1e-16), and ``rho`` then ranks rounding noise.
 
 Where each estimate misleads (the README has the figures): all three rank only what the
 linearisation and the chosen starts see, not the DP's grid. On the quadcopter every exact tree has
-``err_lqr`` and ``err_cl`` zero, yet their DP policies' MuJoCo costs span 0.74-7.2 (the coarse grid,
+``err_lqr`` and ``err_cl`` zero, yet their DP policies' MuJoCo costs span 0.77-7.1 (the coarse grid,
 not the decomposition, decides); on the manipulator no DP policy succeeds (SPEC's rate box, which the
 DP clips to), so the costs rank failures no estimate models.
 Rows are written to ``--out/SYSTEM.json`` after every tree (atomically); a rerun with the same
