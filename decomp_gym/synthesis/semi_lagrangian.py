@@ -476,28 +476,14 @@ class SemiLagrangianRun(NodeRunBase):
             self.value, sweeps, change = evaluate_to_tolerance(
                 self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device
             )
-        elif evaluation_blocks(s) > 1:
-            sweeps, change = sl_kernels.evaluate_blocks(
-                self.index,
-                self.weight,
-                self.cost,
-                self.value,
-                s.value_tol,
-                s.max_sweeps,
-                s.evaluation == "gauss_seidel",
-                evaluation_blocks(s),
-                s.threads,
-            )
         else:
-            sweeps, change = sl_kernels.evaluate(
-                self.index,
-                self.weight,
-                self.cost,
-                self.value,
-                s.value_tol,
-                s.max_sweeps,
-                s.evaluation == "gauss_seidel",
-            )
+            stencils = (self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps)
+            gauss_seidel = s.evaluation == "gauss_seidel"
+            blocks = evaluation_blocks(s)
+            if blocks > 1:
+                sweeps, change = sl_kernels.evaluate_blocks(*stencils, gauss_seidel, blocks, s.threads)
+            else:
+                sweeps, change = sl_kernels.evaluate(*stencils, gauss_seidel)
         if not np.isfinite(change):
             raise FloatingPointError(
                 f"the value of node {_label(self.system, self.node)} is not finite; "
