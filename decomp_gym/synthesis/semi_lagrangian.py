@@ -73,7 +73,7 @@ __all__ = [
     "node_memory",
 ]
 
-CHUNKS_PER_THREAD = 4
+_CHUNKS_PER_THREAD = 4
 
 
 class InsufficientMemory(ValueError):
@@ -107,11 +107,11 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
     lazy = w + 11 if settings.lazy_search else 0
-    blocks = w if evaluation_blocks(settings) > 1 else 0
+    blocks = w if _evaluation_blocks(settings) > 1 else 0
     return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy + blocks) + (1 + settings.threads) * settings.chunk_bytes
 
 
-def evaluation_blocks(settings: Settings) -> int:
+def _evaluation_blocks(settings: Settings) -> int:
     """The blocks the numpy backend's evaluation sweeps at once: ``evaluation_blocks``, else ``threads``."""
     return settings.evaluation_blocks if settings.evaluation_blocks is not None else settings.threads
 
@@ -286,12 +286,12 @@ class SemiLagrangianRun(NodeRunBase):
     def chunks(self, nodes: np.ndarray | None = None) -> list[slice] | list[np.ndarray]:
         """Row chunks of the improvement, each within ``chunk_bytes``: slices of the grid, or pieces of the sorted
         flat indices ``nodes``. With ``threads`` over 1 (and the fused kernel), there are at least
-        ``CHUNKS_PER_THREAD * threads`` chunks of at least :data:`~.sl_backup.BLOCK` rows, so that the threads
+        ``_CHUNKS_PER_THREAD * threads`` chunks of at least :data:`~.sl_backup.BLOCK` rows, so that the threads
         stay busy to the end."""
         total = self.grid.size if nodes is None else len(nodes)
         b = self.rows_per_chunk
         if self.settings.threads > 1 and self.kernel is not None:
-            b = min(b, max(sl_backup.BLOCK, -(-total // (CHUNKS_PER_THREAD * self.settings.threads))))
+            b = min(b, max(sl_backup.BLOCK, -(-total // (_CHUNKS_PER_THREAD * self.settings.threads))))
         if nodes is not None:
             return [nodes[s : s + b] for s in range(0, total, b)]
         return [slice(s, min(total, s + b)) for s in range(0, total, b)]
@@ -479,7 +479,7 @@ class SemiLagrangianRun(NodeRunBase):
         else:
             stencils = (self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps)
             gauss_seidel = s.evaluation == "gauss_seidel"
-            blocks = evaluation_blocks(s)
+            blocks = _evaluation_blocks(s)
             if blocks > 1:
                 sweeps, change = sl_kernels.evaluate_blocks(*stencils, gauss_seidel, blocks, s.threads)
             else:
