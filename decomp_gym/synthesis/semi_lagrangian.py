@@ -477,13 +477,13 @@ class SemiLagrangianRun(NodeRunBase):
                 self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device
             )
         else:
-            stencils = (self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps)
+            arguments = (self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps)
             gauss_seidel = s.evaluation == "gauss_seidel"
             blocks = _evaluation_blocks(s)
             if blocks > 1:
-                sweeps, change = sl_kernels.evaluate_blocks(*stencils, gauss_seidel, blocks, s.threads)
+                sweeps, change = sl_kernels.evaluate_blocks(*arguments, gauss_seidel, blocks, s.threads)
             else:
-                sweeps, change = sl_kernels.evaluate(*stencils, gauss_seidel)
+                sweeps, change = sl_kernels.evaluate(*arguments, gauss_seidel)
         if not np.isfinite(change):
             raise FloatingPointError(
                 f"the value of node {_label(self.system, self.node)} is not finite; "
