@@ -190,14 +190,36 @@ def evaluate(index, weight, cost, value, rtol, max_sweeps, gauss_seidel):
     change : float
         The last sweep's largest change relative to ``max|V|`` (NaN if the value is not finite).
     """
-    G = index.shape[0]
-    previous = value if gauss_seidel else np.empty_like(value)
+    G, C = index.shape
+    other = np.empty_like(value) if not gauss_seidel else value
     change = np.inf
     for sweep in range(1, max_sweeps + 1):
-        if not gauss_seidel:
-            previous[:] = value
+        largest = 0.0
+        scale = 0.0
+        finite = True
         forward = (sweep % 2 == 1) or not gauss_seidel
-        largest, scale, finite = sweep_block(index, weight, cost, value, previous, 0, G, forward, gauss_seidel)
+        for step in range(G):
+            i = step if forward else G - 1 - step
+            total = cost[i]
+            diagonal = 0.0
+            for c in range(C):
+                j = index[i, c]
+                if j == i:
+                    diagonal += weight[i, c]
+                else:
+                    total += weight[i, c] * value[j]
+            if diagonal != 0.0:
+                total /= 1.0 - diagonal
+            diff = abs(total - value[i])
+            if diff > largest:
+                largest = diff
+            elif diff != diff:
+                finite = False
+            if abs(total) > scale:
+                scale = abs(total)
+            other[i] = total
+        if not gauss_seidel:
+            value[:] = other
         if not finite:
             return sweep, np.nan
         change = largest / scale if scale > 0 else 0.0
