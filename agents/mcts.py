@@ -1,8 +1,17 @@
-"""Monte-Carlo tree search over input-trees, top-down from the undecomposed system (SPEC section 5).
+"""Monte-Carlo tree search over input-trees, top-down from the undecomposed system (docs/spec.md section 5).
 
 The search graph's nodes are input-trees; a node's children are its splits
-(:func:`decomp_gym.splitting.legal_splits`, one per tree of :func:`decomp_gym.splitting.splits`).
-One rollout:
+(:func:`decomp_gym.splitting.legal_splits`, one per tree of :func:`decomp_gym.splitting.splits`). Two
+planners share that graph's rules (exact ``min`` backup over transpositions, done flags, a budget of unique
+evaluations) and differ in how they grow it; :class:`MctsSettings` ``variant`` picks one.
+
+``variant="prior"`` (the default), :class:`decomp_gym.agents.mcts_prior.PriorPlanner`: a node's children are
+ranked by a cheap prior (:mod:`decomp_gym.splitting_prior`: exact compute fraction and lost joint LQR gain)
+and opened in that order in doubling batches, each scored in one call of the Evaluator (progressive
+widening); a node widens when the trees scored below it catch up with those its batches scored, and
+selection is UCT on values normalised over the candidates. See that module for the design.
+
+``variant="paper"``, :class:`MctsPlanner`, the paper's MCTS, kept as it was. One rollout:
 
 1. starts at the root, the undecomposed system (which is not a decomposition and is never scored);
 2. at a node with unexpanded children, **expands** one drawn uniformly among them: builds the child,
@@ -22,30 +31,16 @@ when the budget is spent or the root is done, at which point every decomposition
 (all ``N(n, m)`` of them) has been scored once. The best decomposition is the root's best child's ``Q``,
 which is the best ``F`` scored.
 
-Values (``value=``):
+Values (``value=``): ``"raw"`` (the paper's), ``Q = F``; ``"log"``, ``Q = 1 - score(F) = clip(1 + log10(F) /
+25, 0, 1)``, which spreads ``F`` (``1e-25 .. 1``) over ``[0, 1]``. ``"auto"`` (the default) is ``"raw"`` for
+the paper variant and ``"log"`` for the prior one.
 
-- ``"raw"`` (the paper's): ``Q = F``;
-- ``"log"``: ``Q = 1 - score(F) = clip(1 + log10(F) / 25, 0, 1)``. ``F`` spans ``1e-25 .. 1`` while the
-  exploration bonus is of order 1, so raw values barely separate good subtrees from poor ones; the
-  log scale spreads them over ``[0, 1]``.
-
-When the values matter: ``value`` and ``exploration`` are read only by selection (step 3), which
-happens only at a node whose children are all expanded, while the expansion draws (step 2) never look at
-values. The root's children are the two-leaf trees, reachable from the root alone, so until the root is
-fully expanded every rollout expands a new one, scores at least one new tree and never selects there.
-The robots' roots have 1,316 / 5,348 / 21,476 children (biped / manipulator / quadcopter). On the
-manipulator a rollout scores about 2.2 new trees (seed 0: 4,565 rollouts in 10,000 unique evaluations),
-so a 10,000-evaluation search expands 4,565 of the root's 5,348 children, selects nowhere, and ``raw``,
-``log`` and any ``exploration`` draw the same random numbers and return the same trees; on the
-quadcopter no budget below 21,476 evaluations can select at the root. The biped's root is full after
-1,316 rollouts (2,861 evaluations, seed 0), and from there the settings diverge. Once the root is full,
-its children all have one visit and the bonus gap between one and two visits,
-``sqrt(2 ln(N + 1)) (1 - 1/sqrt 2)``, is 1.21 at ``N = 5,349``: more than the whole range of either value
-scale, so with ``exploration=1`` every root selection goes to a least-visited child and the values only
-order a breadth sweep (raw and log order it alike, the log being monotone, up to ties). On the
-manipulator at 20,000 evaluations (seed 0) all 5,741 raw and 5,754 log root selections were such, and both
-end at the same best ``F`` (7.47e-9); with ``exploration=0.1`` 942 of 5,356 were not, and it ends at
-4.82e-9. ``selections`` in :func:`mcts_search`'s settings counts the UCT decisions a search took.
+Why the paper variant cannot use its values on a large root: ``value`` and ``exploration`` are read only by
+selection (step 3), which happens only at a node whose children are all expanded, and expansion (step 2)
+never looks at values. The root's children are the two-group trees, so until all of them are expanded
+every rollout expands a new one and never selects there: below that many evaluations (``len(legal_splits)``
+of the undecomposed tree, thousands on the robots) every value, exploration constant and seed gives a random
+breadth sweep. ``selections`` in :func:`mcts_search`'s settings counts the decisions a search took.
 """
 
 from __future__ import annotations
@@ -56,18 +51,21 @@ from typing import Literal
 
 import numpy as np
 
-from decomp_gym._validate import check_number
+from decomp_gym._validate import check_int, check_number
 from decomp_gym.estimate import Evaluator
 from decomp_gym.splitting import legal_splits, next_tree, score
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
 from .common import Progress, SearchRun, make_settings
+from .mcts_graph import SearchGraph
+from .mcts_prior import PRIOR_EXPLORATION, PriorPlanner
 from .result import Budget, SearchResult
 
-__all__ = ["MctsSettings", "MctsPlanner", "SearchNode", "mcts_search", "VALUES"]
+__all__ = ["MctsSettings", "MctsPlanner", "SearchNode", "mcts_search", "VALUES", "VARIANTS"]
 
-VALUES = ("raw", "log")
+VALUES = ("auto", "raw", "log")
+VARIANTS = ("prior", "paper")
 
 
 @dataclass(frozen=True)
@@ -76,19 +74,57 @@ class MctsSettings:
 
     Attributes
     ----------
-    value : {"raw", "log"}
-        ``Q`` on the scale of ``F`` (the paper) or of ``log10 F`` normalised to [0, 1].
+    variant : {"prior", "paper"}
+        ``"prior"``: children opened in the order of a cheap prior, in doubling batches
+        (:mod:`decomp_gym.agents.mcts_prior`); ``"paper"``: the paper's uniform expansion, then UCT.
+    value : {"auto", "raw", "log"}
+        ``Q`` on the scale of ``F`` (the paper) or of ``log10 F`` normalised to [0, 1]; ``"auto"``: raw for the
+        paper variant, log for the prior one.
     exploration : float
-        Factor on the paper's bonus ``sqrt(2 ln(N + 1) / N_c)``; 1 is the paper's UCT.
+        Factor on the UCT bonus; 1 is the paper's UCT. ``None`` (the default): 1 for the paper variant and
+        0.5 for the prior one, whose values are normalised to [0, 1] over the candidates.
+    chunk : int
+        Prior variant: children in a node's first batch (later batches double the open set).
+    widen : float
+        Prior variant: a node opens its next batch once ``widen`` times the trees scored below its open
+        children reach the trees its own batches scored (1: as much breadth as depth at every node).
+    temperature : float
+        Prior variant: Gumbel noise on the opening order, in decades of the prior's fitness guess. The order
+        is then a sample without replacement from the softmax of ``-log10(guess) / temperature`` (Gumbel
+        top-k); 0 opens in the prior's order, ties drawn at random.
     """
 
-    value: Literal["raw", "log"] = "raw"
-    exploration: float = 1.0
+    variant: Literal["prior", "paper"] = "prior"
+    value: Literal["auto", "raw", "log"] = "auto"
+    exploration: float | None = None
+    chunk: int = 32
+    widen: float = 1.0
+    temperature: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"MctsSettings.variant must be one of {list(VARIANTS)}, got {self.variant!r}")
         if self.value not in VALUES:
             raise ValueError(f"MctsSettings.value must be one of {list(VALUES)}, got {self.value!r}")
-        check_number("MctsSettings.exploration", self.exploration, minimum=0)
+        if self.exploration is not None:
+            check_number("MctsSettings.exploration", self.exploration, minimum=0)
+        check_int("MctsSettings.chunk", self.chunk, minimum=1)
+        check_number("MctsSettings.widen", self.widen, minimum=0, open_minimum=True)
+        check_number("MctsSettings.temperature", self.temperature, minimum=0)
+
+    @property
+    def value_scale(self) -> str:
+        """The value scale used: ``value``, with ``"auto"`` resolved for the variant."""
+        if self.value != "auto":
+            return self.value
+        return "raw" if self.variant == "paper" else "log"
+
+    @property
+    def exploration_factor(self) -> float:
+        """The exploration factor used: ``exploration``, with ``None`` resolved for the variant."""
+        if self.exploration is not None:
+            return float(self.exploration)
+        return 1.0 if self.variant == "paper" else PRIOR_EXPLORATION
 
 
 class SearchNode:
@@ -142,7 +178,7 @@ class SearchNode:
         self.done = False
 
 
-class MctsPlanner:
+class MctsPlanner(SearchGraph):
     """The search graph and its rollouts; :func:`mcts_search` drives it under a budget.
 
     Parameters
@@ -170,19 +206,9 @@ class MctsPlanner:
         self.table: dict[bytes, SearchNode] = {self.root.tree.key(): self.root}
         self.selections = 0
 
-    @property
-    def complete(self) -> bool:
-        """Whether every tree reachable from the root has been expanded."""
-        return self.root.done
-
-    @property
-    def decompositions(self) -> int:
-        """Decompositions in the search graph (the root excluded)."""
-        return len(self.table) - 1
-
     def value(self, fitness: float) -> float:
         """``Q`` of a tree of fitness ``F``."""
-        return fitness if self.settings.value == "raw" else 1.0 - score(fitness)
+        return fitness if self.settings.value in ("auto", "raw") else 1.0 - score(fitness)
 
     # -- one rollout --
 
@@ -259,15 +285,7 @@ class MctsPlanner:
 
     def _score(self, fresh: list[SearchNode]) -> None:
         """Score the new nodes of a rollout in one batch and pass their values up."""
-        if not fresh:
-            return
-        estimates = self.run.evaluate([node.tree for node in fresh])
-        if len(estimates) != len(fresh):  # the budget was checked when they were made
-            raise RuntimeError(
-                f"scored {len(estimates)} of {len(fresh)} new trees; the evaluation budget changed during a rollout"
-            )
-        for node, est in zip(fresh, estimates):
-            node.fitness = est.fitness
+        for node, est in zip(fresh, self._scored(fresh)):
             self._improve(node, self.value(est.fitness))
 
     def _select(self, node: SearchNode) -> SearchNode | None:
@@ -278,45 +296,11 @@ class MctsPlanner:
         self.selections += 1
         q = np.fromiter((c.q for c in candidates), float, len(candidates))
         visits = np.fromiter((c.visits for c in candidates), float, len(candidates))
-        bonus = self.settings.exploration * np.sqrt(2.0 * math.log(node.visits + 1) / np.maximum(visits, 1.0))
+        factor = 1.0 if self.settings.exploration is None else self.settings.exploration  # the paper's UCT
+        bonus = factor * np.sqrt(2.0 * math.log(node.visits + 1) / np.maximum(visits, 1.0))
         scores = q - bonus
         ties = np.flatnonzero(scores == scores.min())
         return candidates[int(ties[0] if len(ties) == 1 else self.rng.choice(ties))]
-
-    # -- backup --
-
-    @staticmethod
-    def _improve(node: SearchNode, q: float) -> None:
-        """``Q(v) = min(Q(v), q)`` for ``node`` and, while it drops, for every ancestor."""
-        stack = [node]
-        while stack:
-            v = stack.pop()
-            if q < v.q:
-                v.q = q
-                stack.extend(v.parents)
-
-    def _mark_done(self, node: SearchNode) -> None:
-        stack = [node]
-        while stack:
-            v = stack.pop()
-            if v.done:
-                continue
-            v.done = True
-            for parent in v.parents:
-                parent.done_children += 1
-                if parent.expanded == parent.num_actions and parent.done_children == parent.num_actions:
-                    stack.append(parent)
-
-    def _child_done(self, parent: SearchNode) -> None:
-        parent.done_children += 1
-        if parent.expanded == parent.num_actions and parent.done_children == parent.num_actions:
-            self._mark_done(parent)
-
-    def best_child(self) -> SearchNode | None:
-        """The root's child of least ``Q`` (ties by key); ``None`` before the first expansion."""
-        if not self.root.children:
-            return None
-        return min(self.root.children, key=lambda c: (c.q, c.tree.key()))
 
 
 def mcts_search(
@@ -346,18 +330,23 @@ def mcts_search(
     settings : MctsSettings, optional
         Base settings; ``options`` override its fields.
     **options
-        Fields of :class:`MctsSettings` (``value``, ``exploration``); an unknown one raises ``TypeError``.
+        Fields of :class:`MctsSettings` (``variant``, ``value``, ``exploration``, ``chunk``, ``widen``); an
+        unknown one raises ``TypeError``.
 
     Returns
     -------
     SearchResult
-        ``method="mcts"``; ``settings`` also records ``rollouts``, ``selections`` (UCT decisions: the only
-        steps that read ``value`` and ``exploration``), ``nodes`` (decompositions in the graph) and
-        ``complete`` (every decomposition scored). On Ctrl-C, what was found so far, with ``interrupted=True``.
+        ``method="mcts"``; ``settings`` also records ``value_scale`` and ``exploration_factor`` (the resolved
+        defaults), ``rollouts``, ``selections`` (UCT decisions: the only steps that read ``value`` and
+        ``exploration``), ``nodes`` (decompositions in the graph), ``complete`` (every decomposition scored)
+        and, for the prior variant, ``batches`` (batches of children opened). On Ctrl-C, what was found so
+        far, with ``interrupted=True``.
     """
     cfg = make_settings(MctsSettings, settings, options)
-    run = SearchRun(target, budget, method="mcts", seed=seed, settings=asdict(cfg), top=top, progress=progress)
-    planner = MctsPlanner(run, cfg)
+    recorded = asdict(cfg)
+    recorded.update(value_scale=cfg.value_scale, exploration_factor=cfg.exploration_factor)
+    run = SearchRun(target, budget, method="mcts", seed=seed, settings=recorded, top=top, progress=progress)
+    planner: MctsPlanner | PriorPlanner = MctsPlanner(run, cfg) if cfg.variant == "paper" else PriorPlanner(run, cfg)
     rollouts = 0
 
     def step() -> bool:
@@ -372,4 +361,6 @@ def mcts_search(
         nodes=planner.decompositions,
         complete=planner.complete or run.exhausted,
     )
+    if isinstance(planner, PriorPlanner):
+        run.settings["batches"] = planner.batches
     return run.result()

@@ -1,4 +1,5 @@
-"""Tests of the MCTS agent (SPEC section 5): completeness, optimality, budget, seeds, registry, CLI."""
+"""Tests of the MCTS agent (docs/spec.md section 5): both variants' completeness, optimality, budget, seeds,
+the prior variant's widening and reachability, the paper variant's recorded results, registry, CLI."""
 
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ import pytest
 from decomp_gym.agents import METHODS, get_method
 from decomp_gym.agents.common import SearchRun
 from decomp_gym.agents.mcts import MctsPlanner, MctsSettings, mcts_search
+from decomp_gym.agents.mcts_prior import PriorNode, PriorPlanner
 from decomp_gym.agents.result import Budget, SearchResult
 from decomp_gym.combinatorics import count, enumerate_all
 from decomp_gym.estimate import Evaluator
-from decomp_gym.splitting import legal_splits, score
+from decomp_gym.splitting import legal_splits, score, splits
 from decomp_gym.systems import get_system
 from decomp_gym.tree import InputTree, parse_tree
 
@@ -45,7 +47,7 @@ def test_complete_search_visits_every_decomposition_once_and_finds_the_optimum(n
     system = evaluator.system
     total = count(system.n, system.m)
     run = SearchRun(evaluator, Budget(evals=10**9), method="mcts", seed=7)
-    planner = MctsPlanner(run, MctsSettings(value=value))
+    planner = MctsPlanner(run, MctsSettings(variant="paper", value=value))
     rollouts = 0
     while planner.rollout():
         rollouts += 1
@@ -61,19 +63,20 @@ def test_complete_search_visits_every_decomposition_once_and_finds_the_optimum(n
         assert max(len(node.parents) for node in planner.table.values()) > 1
 
 
+@pytest.mark.parametrize("variant", ["prior", "paper"])
 @pytest.mark.parametrize("name", ["cartpole", "manipulator2"])
-def test_mcts_search_to_completion_with_a_fresh_evaluator(name):
+def test_mcts_search_to_completion_with_a_fresh_evaluator(name, variant):
     system = get_system(name)
     _, optimum = brute_force(name)
-    result = mcts_search(system, Budget(evals=1000), seed=0)
+    result = mcts_search(system, Budget(evals=1000), seed=0, variant=variant)
     assert result.unique == count(system.n, system.m) == result.settings["nodes"]
     assert result.settings["complete"]
     assert result.best[0].fitness == optimum
     assert result.curve[-1].best_fitness == optimum and result.curve[-1].evals == result.unique
 
 
-def test_biped_within_10x_of_the_certified_optimum():
-    result = mcts_search(get_system("biped"), Budget(evals=700), seed=0)
+def test_paper_variant_on_the_biped_within_10x_of_the_certified_optimum():
+    result = mcts_search(get_system("biped"), Budget(evals=700), seed=0, variant="paper")
     assert result.unique == 700
     assert result.best[0].fitness <= 10 * BIPED_OPTIMUM
     assert result.best[0].fitness >= BIPED_OPTIMUM * (1 - 1e-12)
@@ -96,32 +99,35 @@ def test_biped_optimum_recomputed():
         assert best_tree == parse_tree(BIPED_OPTIMUM_TREE, system)
 
 
-def test_same_seed_same_search_and_seeds_differ():
+@pytest.mark.parametrize("options", [{"variant": "paper"}, {"variant": "prior", "temperature": 1.0}])
+def test_same_seed_same_search_and_seeds_differ(options):
     system = get_system("manipulator3")
-    a = mcts_search(system, Budget(evals=80), seed=3)
-    b = mcts_search(system, Budget(evals=80), seed=3)
-    c = mcts_search(system, Budget(evals=80), seed=4)
+    a = mcts_search(system, Budget(evals=80), seed=3, **options)
+    b = mcts_search(system, Budget(evals=80), seed=3, **options)
+    c = mcts_search(system, Budget(evals=80), seed=4, **options)
     assert [x.tree for x in a.best] == [x.tree for x in b.best]
     assert [(p.evals, p.best_fitness) for p in a.curve] == [(p.evals, p.best_fitness) for p in b.curve]
     assert a.settings["rollouts"] == b.settings["rollouts"]
     assert [x.tree for x in a.best] != [x.tree for x in c.best]
 
 
-def test_budget_and_shared_cache():
+@pytest.mark.parametrize("variant", ["prior", "paper"])
+def test_budget_and_shared_cache(variant):
     system = get_system("manipulator3")
     evaluator = Evaluator(system)
-    first = mcts_search(evaluator, Budget(evals=60), seed=1)
+    first = mcts_search(evaluator, Budget(evals=60), seed=1, variant=variant)
     assert first.unique == 60 == evaluator.unique
-    again = mcts_search(evaluator, Budget(evals=60), seed=1)  # same seed, same trees: all cache hits
+    again = mcts_search(evaluator, Budget(evals=60), seed=1, variant=variant)  # same seed, same trees: cache hits
     assert again.unique == 60 and evaluator.unique == 60
     assert [x.tree for x in again.best] == [x.tree for x in first.best]
-    timed = mcts_search(system, Budget(seconds=0.3), seed=0)
+    timed = mcts_search(system, Budget(seconds=0.3), seed=0, variant=variant)
     assert timed.seconds >= 0.3 and timed.unique > 0 and not timed.interrupted  # stopped on its budget
 
 
 def test_log_value_and_exploration_settings():
     planner = MctsPlanner(
-        SearchRun(get_system("cartpole"), Budget(evals=5), method="mcts", seed=0), MctsSettings(value="log")
+        SearchRun(get_system("cartpole"), Budget(evals=5), method="mcts", seed=0),
+        MctsSettings(variant="paper", value="log"),
     )
     assert planner.value(1.0) == 1.0 and planner.value(1e-25) == 0.0
     assert planner.value(1e-5) == pytest.approx(1 - score(1e-5))
@@ -130,14 +136,20 @@ def test_log_value_and_exploration_settings():
     with pytest.raises(ValueError, match="exploration"):
         MctsSettings(exploration=-1.0)
     with pytest.raises(TypeError, match="no option"):
-        mcts_search(get_system("cartpole"), Budget(evals=5), temperature=1.0)
+        mcts_search(get_system("cartpole"), Budget(evals=5), puct=1.0)
     result = mcts_search(get_system("cartpole"), Budget(evals=5), seed=0, value="log", exploration=0.5)
     assert result.settings["value"] == "log" and result.settings["exploration"] == 0.5
+    for variant, scale, factor in (("paper", "raw", 1.0), ("prior", "log", 0.5)):  # what "auto" and None resolve to
+        result = mcts_search(get_system("cartpole"), Budget(evals=5), seed=0, variant=variant)
+        assert (result.settings["value_scale"], result.settings["exploration_factor"]) == (scale, factor)
+    for bad in ({"variant": "greedy"}, {"chunk": 0}, {"widen": 0.0}, {"temperature": -1.0}, {"value": "sqrt"}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            MctsSettings(**bad)
 
 
 def test_selection_is_uct_with_random_ties():
     run = SearchRun(get_system("cartpole"), Budget(evals=10**6), method="mcts", seed=0)
-    planner = MctsPlanner(run, MctsSettings(exploration=0.0))
+    planner = MctsPlanner(run, MctsSettings(variant="paper", exploration=0.0))
     while planner.root.num_actions < 0 or planner.root.expanded < planner.root.num_actions:
         planner.rollout()
     kids = planner.root.children
@@ -146,7 +158,7 @@ def test_selection_is_uct_with_random_ties():
     # With no exploration, UCT is argmin Q.
     assert planner._select(planner.root).q == min(c.q for c in kids)
     # The bonus sqrt(2 ln(N + 1) / N_c) favours the less visited child.
-    planner.settings = MctsSettings(exploration=1.0)
+    planner.settings = MctsSettings(variant="paper", exploration=1.0)
     for kid in kids:
         kid.q, kid.visits = 0.5, 10
     kids[5].visits = 1
@@ -169,6 +181,7 @@ def test_value_and_exploration_act_only_once_the_root_is_fully_expanded():
     system = evaluator.system
     children = len(legal_splits(InputTree.undecomposed(system.n, system.m)))  # 564
     variants = [{"value": "raw"}, {"value": "log"}, {"value": "log", "exploration": 0.1}]
+    variants = [{"variant": "paper", **v} for v in variants]
 
     def trace(result):
         return [(p.evals, p.best_fitness) for p in result.curve], [(s.tree.key(), s.fitness) for s in result.best]
@@ -187,7 +200,7 @@ def test_raw_and_log_values_select_differently_where_their_ucb_orderings_differ(
     """A good, well-visited child against a poor, rarely visited one: raw values are all below 1e-3,
     so the bonus decides (the rare child); on the log scale the good child's lead outweighs a tenth of it."""
     run = SearchRun(get_system("cartpole"), Budget(evals=10**6), method="mcts", seed=0)
-    planner = MctsPlanner(run, MctsSettings(value="raw", exploration=0.1))
+    planner = MctsPlanner(run, MctsSettings(variant="paper", value="raw", exploration=0.1))
     while planner.root.num_actions < 0 or planner.root.expanded < planner.root.num_actions:
         planner.rollout()
     good, poor, *rest = planner.root.children
@@ -198,7 +211,7 @@ def test_raw_and_log_values_select_differently_where_their_ucb_orderings_differ(
     bonus = 0.1 * np.sqrt(2 * np.log(12) / np.array([10, 1]))  # 0.0705, 0.2229
     choices = {}
     for value in ("raw", "log"):
-        planner.settings = MctsSettings(value=value, exploration=0.1)
+        planner.settings = MctsSettings(variant="paper", value=value, exploration=0.1)
         good.q, poor.q = planner.value(1e-10), planner.value(1e-3)  # log: 0.6 and 0.88
         scores = np.array([good.q, poor.q]) - bonus
         choices[value] = planner._select(planner.root)
@@ -206,7 +219,8 @@ def test_raw_and_log_values_select_differently_where_their_ucb_orderings_differ(
     assert choices["raw"] is poor and choices["log"] is good
 
 
-def test_interrupt_keeps_what_was_found():
+@pytest.mark.parametrize("variant", ["prior", "paper"])
+def test_interrupt_keeps_what_was_found(variant):
     calls = []
 
     def hook(info):
@@ -219,7 +233,7 @@ def test_interrupt_keeps_what_was_found():
     old = Run.progress_interval
     Run.progress_interval = 0.0
     try:
-        result = mcts_search(get_system("manipulator3"), Budget(evals=10**6), seed=0, progress=hook)
+        result = mcts_search(get_system("manipulator3"), Budget(evals=10**6), seed=0, progress=hook, variant=variant)
     finally:
         Run.progress_interval = old
     assert result.interrupted and result.best and result.unique >= 2
@@ -255,3 +269,215 @@ def test_registered_for_the_cli_and_the_experiment(tmp_path, capsys):
     saved = SearchResult.load(out)
     assert saved.settings["value"] == "log" and saved.settings["complete"]
     assert saved.best[0].tree.is_decomposition and saved.best[0].names.input_names == ("F", "tau")
+
+
+# ---- the prior variant ---------------------------------------------------------------------------------------
+
+
+def _linear(n: int, m: int, seed: int):
+    """A coupled linear system of n states and m inputs, drawn from a seeded generator (not a robot)."""
+    import dataclasses
+
+    from decomp_gym.systems.linear_kernel import LinearDynamics
+
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n)) - 1.5 * np.eye(n)
+    B = rng.normal(size=(n, m))
+    return dataclasses.replace(
+        get_system("cartpole"),
+        name=f"random_linear{n}x{m}",
+        state_names=tuple(f"x{i}" for i in range(n)),
+        input_names=tuple(f"u{j}" for j in range(m)),
+        dynamics=LinearDynamics(A, B),
+        goal=np.zeros(n),
+        u0=np.zeros(m),
+        Q=np.diag(rng.uniform(0.5, 2.0, n)),
+        R=np.diag(rng.uniform(0.05, 0.2, m)),
+        limits=[[-1, 1]] * n,
+        state_bounds=[[-0.5, 0.5]] * n,
+        lims=[[-5, 5]] * m,
+        num_points=rng.integers(5, 30, n),
+        num_action_samples=rng.integers(2, 12, m),
+        goal_tolerances={},
+        env_id=None,
+        env_kwargs={},
+        camera=None,
+    )
+
+
+def test_prior_variant_visits_every_cartpole_tree_once_and_certifies_its_optimum():
+    evaluator, optimum = brute_force("cartpole")
+    run = SearchRun(evaluator, Budget(evals=10**9), method="mcts", seed=0)
+    planner = PriorPlanner(run, MctsSettings())
+    while planner.rollout():
+        pass
+    assert planner.complete and all(node.done for node in planner.table.values())
+    assert planner.decompositions == run.unique == count(4, 2) == 44
+    assert {node.tree.key() for node in planner.table.values()} == {
+        t.key() for t in [*enumerate_all(4, 2), InputTree.undecomposed(4, 2)]
+    }
+    assert run.best_fitness == optimum == planner.best_child().q == planner.root.q
+
+
+@pytest.mark.parametrize(("n", "m"), [(4, 2), (3, 3)])
+def test_prior_variant_reaches_the_brute_force_optimum_on_random_linear_systems(n, m):
+    for seed in range(2):
+        system = _linear(n, m, seed)
+        optimum = min(e.fitness for e in Evaluator(system).evaluate(list(enumerate_all(n, m))))
+        result = mcts_search(system, Budget(evals=10**6), seed=seed)
+        assert result.settings["complete"] and result.unique == count(n, m)
+        assert result.best[0].fitness == optimum
+        assert result.curve[-1].best_fitness == optimum
+
+
+def test_prior_variant_reaches_the_manipulator3_optimum_within_a_tenth_of_its_trees():
+    evaluator, optimum = brute_force("manipulator3")
+    result = mcts_search(evaluator, Budget(evals=count(6, 3) // 10), seed=0)
+    assert result.best[0].fitness == optimum and result.unique == count(6, 3) // 10
+
+
+def test_prior_never_masks_a_legal_split():
+    """Every legal split of every tree reached is in the node's opening order, and a complete search opens them all,
+    even under a ranker that puts some splits last with infinite keys; on the robots' trees too, the order is a
+    permutation of the legal splits."""
+
+    def hostile(tree, actions, guess):  # the prior's order reversed, and a third of the splits at +inf
+        keys = -np.log10(guess)
+        keys[::3] = np.inf
+        return keys
+
+    system = _linear(4, 3, 0)
+    evaluator = Evaluator(system)
+    for ranker in (None, hostile):
+        run = SearchRun(evaluator, Budget(evals=10**9), method="mcts", seed=0)
+        planner = PriorPlanner(run, MctsSettings(chunk=4), ranker=ranker)
+        while planner.rollout():
+            pass
+        assert planner.complete and planner.decompositions == count(4, 3)
+        for node in planner.table.values():
+            legal = sorted(int(a) for a in legal_splits(node.tree))
+            assert sorted(int(a) for a in node.order) == legal and node.expanded == len(legal) == len(node.children)
+            assert {c.tree.key() for c in node.children} == {t.key() for t in splits(node.tree)}
+    from decomp_gym.combinatorics import sample_uniform
+
+    for name in ("biped", "quadcopter"):
+        robot = get_system(name)
+        run = SearchRun(robot, Budget(evals=1), method="mcts", seed=0)
+        planner = PriorPlanner(run, MctsSettings(temperature=2.0), ranker=hostile)
+        trees = [InputTree.undecomposed(robot.n, robot.m), *sample_uniform(robot.n, robot.m, 10, planner.rng)]
+        for tree in trees:
+            node = PriorNode(tree)
+            planner._reach(node)
+            assert np.array_equal(np.sort(node.order), legal_splits(tree))
+
+
+def test_batches_double_and_each_is_scored_in_one_call():
+    system = get_system("manipulator3")
+    evaluator = Evaluator(system)
+    run = SearchRun(evaluator, Budget(evals=1500), method="mcts", seed=0)
+    calls = []
+    scored = run.evaluate
+    run.evaluate = lambda trees: calls.append(len(trees)) or scored(trees)
+    planner = PriorPlanner(run, MctsSettings(chunk=16))
+    while planner.rollout():
+        pass
+    assert planner.batches == len(calls) and sum(calls) == run.unique == 1500
+    for node in planner.table.values():
+        if node.order is None or node.expanded in (0, len(node.order)):
+            continue
+        # the open set is 16, 32, 64, ...: each batch opens as many as are open (the last one may be cut by the budget)
+        assert node.expanded in {16 * 2**k for k in range(12)} or run.remaining_evals == 0
+        assert node.breadth <= node.expanded
+
+
+def test_a_node_widens_only_when_its_subtree_caught_up():
+    system = get_system("manipulator3")
+    run = SearchRun(system, Budget(evals=1000), method="mcts", seed=0)
+    planner = PriorPlanner(run, MctsSettings(chunk=16, widen=1.0))
+    root = planner.root
+    history = []
+    while planner.rollout():
+        history.append((root.expanded, root.breadth, root.depth))
+    for (opened, breadth, depth), (after, *_) in zip(history, history[1:]):
+        if after > opened:  # the root opened a batch in this rollout: its subtree had caught up before it
+            assert breadth <= depth
+
+
+def test_gumbel_top_k_opens_the_first_split_with_the_softmax_probabilities():
+    """With a temperature, the first split opened is drawn from softmax(-log10(guess) / temperature)."""
+    from scipy.stats import chisquare
+
+    system = get_system("cartpole")
+    run = SearchRun(system, Budget(evals=10), method="mcts", seed=0)
+    planner = PriorPlanner(run, MctsSettings(temperature=0.5))
+    guess = np.array([1e-3, 3e-3, 1e-2, 1e-1])
+    actions = np.arange(4)
+    counts = np.zeros(4)
+    for _ in range(2000):
+        node = PriorNode(InputTree.undecomposed(4, 2))
+        node.order, node.keys = actions.copy(), guess.copy()
+        planner._rank(node)
+        counts[int(node.order[0])] += 1
+    logits = -np.log10(guess) / 0.5
+    expected = np.exp(logits - logits.max())
+    expected *= 2000 / expected.sum()
+    assert chisquare(counts, expected).pvalue > 1e-3
+    assert counts.argmax() == 0
+
+
+def test_split_prior_matches_the_children_it_describes():
+    from decomp_gym.combinatorics import sample_uniform
+    from decomp_gym.estimate import f_comp
+    from decomp_gym.splitting import next_tree
+    from decomp_gym.splitting_prior import PriorModel, split_prior
+
+    for name in ("cartpole", "manipulator3", "quadcopter"):
+        system = get_system(name)
+        model = PriorModel(system)
+        rng = np.random.default_rng(1)
+        trees = [InputTree.undecomposed(system.n, system.m), *sample_uniform(system.n, system.m, 12, rng)]
+        for tree in trees:
+            prior = split_prior(tree, model, err=0.25)
+            assert np.array_equal(prior.actions, legal_splits(tree))
+            _, lost_tree = model.tree_terms(tree)
+            for k in rng.choice(len(prior), size=min(6, len(prior)), replace=False) if len(prior) else []:
+                child = next_tree(tree, int(prior.actions[k]))
+                assert prior.f_comp[k] == pytest.approx(f_comp(system, child, model.ref), rel=1e-12)
+                # the lost gain recomputed from the child's nodes, one by one
+                lost = sum(
+                    model.weight[
+                        np.ix_(node.inputs, [i for i in range(system.n) if i not in node.subtree_states])
+                    ].sum()
+                    for node in child.nodes
+                )
+                assert prior.lost[k] == pytest.approx(lost, rel=1e-9, abs=1e-300)
+                e = max(0.25 + max(prior.lost[k] - lost_tree, 0.0), model.ref.eps)
+                assert prior.fitness[k] == pytest.approx(-np.expm1(-e) * prior.f_comp[k], rel=1e-12)
+    with pytest.raises(ValueError, match="err"):
+        split_prior(InputTree.undecomposed(4, 2), PriorModel(get_system("cartpole")), err=-1.0)
+    with pytest.raises(ValueError, match="n=6"):
+        split_prior(InputTree.undecomposed(6, 3), PriorModel(get_system("cartpole")))
+    with pytest.raises(TypeError, match="model"):
+        split_prior(InputTree.undecomposed(4, 2), get_system("cartpole"))
+
+
+def _recorded_paper_cases():
+    path = os.path.join(os.path.dirname(__file__), "data", "mcts_paper_results.json")
+    with open(path) as handle:
+        return json.load(handle)["cases"]
+
+
+@pytest.mark.parametrize(
+    "case",
+    [pytest.param(c, marks=[pytest.mark.slow] if c["evals"] > 1000 else []) for c in _recorded_paper_cases()],
+    ids=lambda c: f"{c['system']}-{c['evals']}",
+)
+def test_paper_variant_results_are_unchanged(case):
+    """variant="paper" gives exactly what the paper MCTS gave before the prior variant existed (the 2,000-evaluation
+    case is the one that selects: 1,096 UCT decisions)."""
+    system = get_system(case["system"])
+    result = mcts_search(system, Budget(evals=case["evals"]), seed=case["seed"], variant="paper", **case["options"])
+    assert result.unique == case["unique"] and result.settings["nodes"] == case["nodes"]
+    assert (result.settings["rollouts"], result.settings["selections"]) == (case["rollouts"], case["selections"])
+    assert [[p.evals, p.best_fitness] for p in result.curve] == case["curve"]
+    assert [[b.tree.notation(system), b.fitness] for b in result.best] == case["best"]
