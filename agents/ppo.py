@@ -48,6 +48,7 @@ from .common import Progress, ProgressInfo, as_evaluator, make_settings
 from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
 __all__ = [
+    "GUIDES",
     "HEADS",
     "PpoResult",
     "PpoSettings",
@@ -71,7 +72,8 @@ MANIFEST_FORMAT = "decomp_gym.ppo_model"
 MANIFEST_VERSION = 1
 _MAX_MANIFEST_BYTES = 1 << 20
 _MAX_WEIGHTS_BYTES = 1 << 30
-HEADS = ("plain", "bits")
+HEADS = ("plain", "bits", "split")
+GUIDES = (None, "mcts")
 
 
 @dataclass(frozen=True)
@@ -116,14 +118,21 @@ class PpoSettings:
         episode's return counts this much more for every tree it scored that the Evaluator had not scored
         before (:func:`~decomp_gym.agents.risk_seeking.elite_advantages`' ``bonus``). The env's return is
         unchanged, and plain PPO (``elite=None``) ignores it; 0 turns it off.
-    head : {"auto", "plain", "bits"}
-        The policy's action head: ``"plain"`` one logit per choice (SB3's), or ``"bits"``
+    head : {"plain", "bits", "split"}
+        The policy's action head: ``"plain"`` one logit per choice (SB3's), ``"bits"``
         :class:`~decomp_gym.agents.table_policy.BitmaskLogits` (a bitmask choice scored bit by bit; factored
-        action only).
+        action only), or ``"split"`` :class:`~decomp_gym.agents.table_policy.SplitLogits` (a flat split scored
+        from its group, states and arrangement; flat action only, and far cheaper on a large action space).
     action : {"flat", "factored"}
         The env's action option: one index per split, or a split in masked sub-steps.
     observation : {"keys", "table"}
         The env's observation option: the key matrices, or the node table (read by ``NodeTableExtractor``).
+    guide : {None, "mcts"}
+        ``None``: PPO on its own episodes. ``"mcts"``: expert iteration (:mod:`decomp_gym.agents.expert_iteration`):
+        MCTS phases whose prior is the policy alternate with PPO updates on the search's best paths; needs
+        ``action="flat"`` and the risk-seeking update (``elite``).
+    guide_evals : int
+        With ``guide="mcts"``: new trees each search phase scores before the next PPO update.
     """
 
     timesteps: int = 20_000
@@ -142,9 +151,11 @@ class PpoSettings:
     head: str = "plain"
     action: str = "flat"
     observation: str = "keys"
+    guide: str | None = None
+    guide_evals: int = 256
 
     def __post_init__(self) -> None:
-        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs"):
+        for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs", "guide_evals"):
             value = getattr(self, name)
             check_int(f"PpoSettings.{name}", value, minimum=1)
         for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma", "novelty"):
@@ -157,9 +168,14 @@ class PpoSettings:
         if self.elite is not None:
             rule = "None or a fraction in (0, 1]"
             check_number("PpoSettings.elite", self.elite, minimum=0, maximum=1, open_minimum=True, rule=rule)
-        if self.head not in HEADS or (self.head == "bits" and self.action != "factored"):
+        if (
+            self.head not in HEADS
+            or (self.head == "bits" and self.action != "factored")
+            or (self.head == "split" and self.action != "flat")
+        ):
             raise ValueError(
-                f"PpoSettings.head must be one of {list(HEADS)} ('bits' only with action='factored'), got {self.head!r}"
+                f"PpoSettings.head must be one of {list(HEADS)} ('bits' only with action='factored', 'split' only with"
+                f" action='flat'), got {self.head!r} with action={self.action!r}"
             )
         arch = tuple(self.net_arch) if isinstance(self.net_arch, (list, tuple)) else ()
         if not arch or any(not is_int(w) or w < 1 for w in arch):
@@ -169,6 +185,13 @@ class PpoSettings:
             raise ValueError(f"PpoSettings.action must be one of {list(ACTIONS)}, got {self.action!r}")
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"PpoSettings.observation must be one of {list(OBSERVATIONS)}, got {self.observation!r}")
+        if self.guide not in GUIDES:
+            raise ValueError(f"PpoSettings.guide must be one of {list(GUIDES)}, got {self.guide!r}")
+        if self.guide is not None and (self.action != "flat" or self.elite is None):
+            raise ValueError(
+                f"PpoSettings.guide={self.guide!r} needs action='flat' (the policy ranks every split of a tree) and "
+                f"the risk-seeking update (elite a fraction), got action={self.action!r}, elite={self.elite!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -373,6 +396,8 @@ def train_ppo(
     torch.set_num_threads(cfg.threads)
     evaluator = as_evaluator(target)
     system = evaluator.system
+    if cfg.guide is not None:
+        return _train_guided(evaluator, seed, budget, out, top, progress, cfg, torch, MaskablePPO)
     tracker = _Tracker(evaluator, budget, evaluator.unique)
     envs = [
         _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
@@ -411,34 +436,65 @@ def train_ppo(
         one.tracker, one.novel = None, None
     model.novel_steps = None  # it holds the envs, which SB3's save cannot pickle
     seconds = time.perf_counter() - tracker.start_time
+    trained = _Trained(tracker.seen, tracker.curve, tracker.best, tracker.env_steps, tracker.evaluations)
+    trained.returns, trained.ends, trained.seconds, trained.interrupted = (
+        tracker.returns,
+        tracker.ends,
+        seconds,
+        interrupted,
+    )
+    return _finish(model, env, evaluator, cfg, int(seed), budget, top, out, trained, lambda: tracker.unique)
+
+
+@dataclass
+class _Trained:
+    """What a training run leaves for :func:`_finish`: the trees it reached and its counts."""
+
+    seen: set
+    curve: list
+    best: float
+    env_steps: int
+    evaluations: int
+    returns: list = field(default_factory=list)
+    ends: list = field(default_factory=list)
+    seconds: float = 0.0
+    interrupted: bool = False
+    settings: dict = field(default_factory=dict)
+
+
+def _finish(model, env, evaluator, cfg, seed, budget, top, out, trained: _Trained, unique) -> PpoResult:
+    """Build the trained policy's tree, the result, and save them into ``out`` (``unique()``: the run's count)."""
+    system = evaluator.system
     tree, estimate, _ = policy_tree(model, env)
     policy = None if estimate is None else ScoredTree.of(tree, estimate, system)
     if estimate is not None:
-        tracker.seen.add(tree.key())
-        tracker.best = min(tracker.best, estimate.fitness)
-    best = sorted(((evaluator.cache[k].fitness, k) for k in tracker.seen), key=lambda fk: fk)[:top]
+        trained.seen.add(tree.key())
+        trained.best = min(trained.best, estimate.fitness)
+    count = unique()
+    best = sorted(((evaluator.cache[k].fitness, k) for k in trained.seen), key=lambda fk: fk)[:top]
     run_settings = asdict(cfg)
     run_settings["net_arch"] = list(cfg.net_arch)
     run_settings.update(
         budget=None if budget is None else {"seconds": budget.seconds, "evals": budget.evals},
         top=top,
-        env_steps=tracker.env_steps,
-        evaluations=tracker.evaluations,
+        env_steps=trained.env_steps,
+        evaluations=trained.evaluations,
         policy=None if policy is None else policy.as_dict(),
+        **trained.settings,
     )
-    curve = list(tracker.curve)
-    if curve and curve[-1].evals != tracker.unique:
-        curve.append(CurvePoint(seconds, tracker.unique, tracker.best))
+    curve = list(trained.curve)
+    if curve and curve[-1].evals != count:
+        curve.append(CurvePoint(trained.seconds, count, trained.best))
     search = SearchResult(
         method="ppo",
         system=system.name,
-        seed=int(seed),
-        seconds=seconds,
-        unique=tracker.unique,
+        seed=seed,
+        seconds=trained.seconds,
+        unique=count,
         best=tuple(ScoredTree.of(InputTree.from_key(k), evaluator.cache[k], system) for _, k in best),
         curve=tuple(curve),
         settings=run_settings,
-        interrupted=interrupted,
+        interrupted=trained.interrupted,
     )
 
     def save(folder) -> tuple[str, str]:
@@ -452,18 +508,18 @@ def train_ppo(
         from decomp_gym.plots import plot_learning_curve
 
         title = f"ppo on {system.name} ({cfg.action} action, {cfg.observation} observation), seed {seed}"
-        plot_learning_curve(tracker.returns, tracker.ends, search.curve, curve_path, title=title)
-        extra = {"env_steps": tracker.env_steps, "evaluations": tracker.evaluations, "model_path": model_path}
+        plot_learning_curve(trained.returns, trained.ends, search.curve, curve_path, title=title)
+        extra = {"env_steps": trained.env_steps, "evaluations": trained.evaluations, "model_path": model_path}
         extra.update(curve_path=curve_path, policy=None if policy is None else policy.as_dict())
-        extra.update(episode_returns=list(tracker.returns), episode_ends=list(tracker.ends))
+        extra.update(episode_returns=list(trained.returns), episode_ends=list(trained.ends))
         write_json_atomic(folder / RESULT_FILE, {**search.as_dict(), **extra})
         return model_path, curve_path
 
-    returns, ends = tuple(tracker.returns), tuple(tracker.ends)
+    returns, ends = tuple(trained.returns), tuple(trained.ends)
 
     def result_in(model_path: str | None = None, curve_path: str | None = None) -> PpoResult:
-        steps, evaluations = tracker.env_steps, tracker.evaluations
-        return PpoResult(search, policy, steps, evaluations, tracker.unique, model_path, returns, ends, curve_path)
+        steps, evaluations = trained.env_steps, trained.evaluations
+        return PpoResult(search, policy, steps, evaluations, unique(), model_path, returns, ends, curve_path)
 
     if out is None:
         return result_in()
@@ -471,6 +527,33 @@ def train_ppo(
         return result_in(*save(out))
     except OSError as exc:  # training is done: let the caller save the model elsewhere
         raise UnsavedResult(exc, save, result_in()) from exc
+
+
+def _train_guided(evaluator, seed, budget, out, top, progress, cfg, torch, MaskablePPO) -> PpoResult:
+    """``train_ppo`` with ``guide="mcts"``: expert iteration (:mod:`decomp_gym.agents.expert_iteration`)."""
+    from .expert_iteration import guided_training
+
+    system = evaluator.system
+    start_unique = evaluator.unique
+    envs = [DecompositionEnv(system, evaluator=evaluator, action="flat", observation=cfg.observation)]
+    envs += [
+        DecompositionEnv(system, evaluator=evaluator, action="flat", observation=cfg.observation)
+        for _ in range(cfg.n_envs - 1)
+    ]
+    model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
+    guided = guided_training(
+        model, evaluator, budget, cfg, seed=int(seed), top=top, progress=progress, settings={}, torch=torch
+    )
+    result = guided.run.result()
+    seen = {b.tree.key() for b in result.best}
+    seen |= {node.tree.key() for node in guided.planner.table.values() if node is not guided.planner.root}
+    trained = _Trained(seen, list(result.curve), guided.run.best_fitness, guided.env_steps, guided.evaluations)
+    trained.returns, trained.ends, trained.seconds = guided.returns, guided.ends, result.seconds
+    trained.interrupted = guided.interrupted
+    trained.settings = {"updates": guided.updates, "search_nodes": guided.planner.decompositions}
+    return _finish(
+        model, envs[0], evaluator, cfg, int(seed), budget, top, out, trained, lambda: evaluator.unique - start_unique
+    )
 
 
 def _vectorised(envs: list[DecompositionEnv]):
@@ -488,16 +571,22 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = No
         from .table_policy import BitmaskPolicy
 
         policy = BitmaskPolicy
+    elif cfg.head == "split":
+        from .table_policy import SplitPolicy
+
+        policy = SplitPolicy
     if cfg.elite is not None:
         from .risk_seeking import risk_seeking_class
 
-        model = risk_seeking_class(MaskablePPO)(policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed))
+        model = risk_seeking_class(MaskablePPO)(
+            policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed, int(env.action_space.n))
+        )
         model.elite, model.novelty = cfg.elite, cfg.novelty
         return model
-    return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed))
+    return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed, int(env.action_space.n)))
 
 
-def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None) -> dict:
+def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None, actions: int) -> dict:
     return dict(
         learning_rate=cfg.learning_rate,
         n_steps=cfg.n_steps,
@@ -506,15 +595,17 @@ def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None) -> dict:
         gamma=cfg.gamma,
         gae_lambda=cfg.gae_lambda,
         ent_coef=cfg.ent_coef,
-        policy_kwargs=_policy_kwargs(cfg, m),
+        policy_kwargs=_policy_kwargs(cfg, m, actions),
         seed=seed,
         device="cpu",
         verbose=0,
     )
 
 
-def _policy_kwargs(cfg: PpoSettings, m: int) -> dict:
+def _policy_kwargs(cfg: PpoSettings, m: int, actions: int) -> dict:
     kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
+    if cfg.head == "split":  # the flat action has (2**m - 2) * 2**n * 3 + 1 choices
+        kwargs["split_sizes"] = (int(round(math.log2((actions - 1) / (3 * (2**m - 2))))), m)
     if cfg.observation == "table":
         from .table_policy import NodeTableExtractor
 

@@ -21,7 +21,7 @@ from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPo
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-__all__ = ["BitmaskLogits", "BitmaskPolicy", "NodeTableExtractor"]
+__all__ = ["BitmaskLogits", "BitmaskPolicy", "NodeTableExtractor", "SplitLogits", "SplitPolicy"]
 
 
 class NodeTableExtractor(BaseFeaturesExtractor):
@@ -91,3 +91,73 @@ class BitmaskPolicy(MaskableMultiInputActorCriticPolicy):
         if self.ortho_init:
             self.action_net.apply(partial(self.init_weights, gain=0.01))
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+
+class SplitLogits(nn.Module):
+    """An action head for the flat action: a split's logit from its fields, not one free logit per index.
+
+    A flat index is ``((a_mask - 1) * 2**n + s_mask) * 3 + arrangement`` with the stop action last
+    (:mod:`decomp_gym.splitting`). A plain ``Linear(latent, 2**m - 2) * 2**n * 3 + 1)`` head has a weight row
+    per index (5.5 million weights on the quadcopter's 43,009 actions, most of a training step's time) and
+    learns each split on its own. Here the logit of ``(a_mask, s_mask, arrangement)`` is
+    ``g(latent)[a] + sum_i bit_i(s_mask) h(latent)[a, i] + k(latent)[a, arrangement]``: a score of group A's
+    inputs (which also names the leaf, as its smallest input), a score per state for going to A with them, and
+    a score of each arrangement, ``(2**m - 2) * (n + 4) + 1`` outputs in all. Under the env's mask the states
+    of a given group A are independent Bernoullis, as in :class:`BitmaskLogits`.
+
+    Parameters
+    ----------
+    latent_dim : int
+        Width of the policy's latent code.
+    n, m : int
+        States and inputs of the system.
+    """
+
+    def __init__(self, latent_dim: int, n: int, m: int) -> None:
+        super().__init__()
+        self.n, self.groups = int(n), 2 ** int(m) - 2
+        self.group = nn.Linear(latent_dim, self.groups)
+        self.states = nn.Linear(latent_dim, self.groups * self.n)
+        self.arrangement = nn.Linear(latent_dim, self.groups * 3)
+        self.stop = nn.Linear(latent_dim, 1)
+        masks = torch.arange(2**self.n)[:, None]
+        self.register_buffer("state_bits", ((masks >> torch.arange(self.n)) & 1).float(), persistent=False)
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        batch = latent.shape[0]
+        group = self.group(latent)[:, :, None, None]
+        states = (self.states(latent).view(batch, self.groups, self.n) @ self.state_bits.T)[..., None]
+        arrangement = self.arrangement(latent).view(batch, self.groups, 1, 3)
+        splits = (group + states + arrangement).reshape(batch, -1)
+        return torch.cat([splits, self.stop(latent)], dim=1)
+
+
+class SplitPolicy(MaskableMultiInputActorCriticPolicy):
+    """MaskablePPO's ``MultiInputPolicy`` with :class:`SplitLogits` as its action head (``PpoSettings.head="split"``).
+
+    Parameters
+    ----------
+    *args, **kwargs
+        Those of ``MaskableMultiInputActorCriticPolicy``; ``split_sizes=(n, m)`` (a keyword, required) gives the
+        system's numbers of states and inputs.
+    """
+
+    def __init__(self, *args, split_sizes: tuple[int, int], **kwargs) -> None:
+        self.split_sizes = (int(split_sizes[0]), int(split_sizes[1]))
+        super().__init__(*args, **kwargs)
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        n, m = self.split_sizes
+        expected = (2**m - 2) * 2**n * 3 + 1
+        if int(self.action_space.n) != expected:
+            raise ValueError(f"the split head needs the flat action of {expected} choices, got {self.action_space.n}")
+        self.action_net = SplitLogits(self.mlp_extractor.latent_dim_pi, n, m)
+        if self.ortho_init:
+            self.action_net.apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data.update(split_sizes=self.split_sizes)
+        return data
