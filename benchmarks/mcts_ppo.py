@@ -35,16 +35,12 @@ Usage (about 3 hours at load 10 on a shared 2-core machine, most of it expert it
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import re
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-from mdp_leaderboard import AGENTS, BUDGETS, SEEDS, Run, _search, run_agent, run_path
+from mdp_leaderboard import AGENTS, BUDGETS, SEEDS, Run, _search, kept_run
 
-from decomp_gym.io import write_json_atomic
 from decomp_gym.optima import certified_optimum
 
 METHODS = ("mcts", "mcts-paper", "ga", "random", "ppo-exit")
@@ -66,29 +62,12 @@ FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 
 def runs_for(names, systems, seeds, out: Path | None, evals: int | None) -> list[Run]:
     """Run (or reload from ``out``) every method on every system and seed."""
-    runs = []
-    for system in systems:
-        budget = evals or BUDGETS[system]
-        for name in names:
-            for seed in seeds:
-                path = (
-                    None
-                    if out is None
-                    else run_path(out, (re.sub(r"[^A-Za-z0-9_.=-]+", "_", name), system, seed, budget))
-                )
-                if path is not None and path.is_file():
-                    runs.append(Run(**json.loads(path.read_text())))
-                    continue
-                run = run_agent(name, system, seed, budget)
-                runs.append(run)
-                if path is not None:
-                    write_json_atomic(path, asdict(run))
-                print(
-                    f"  [{system}] {name} seed {seed}: best/opt {run.best_at(budget) / certified_optimum(system).fitness:.4g}"
-                    f" after {run.unique:,} evaluations, {run.seconds:.0f} s{' (optimum seen)' if run.stopped else ''}",
-                    flush=True,
-                )
-    return runs
+    return [
+        kept_run(name, system, seed, evals or BUDGETS[system], out)
+        for system in systems
+        for name in names
+        for seed in seeds
+    ]
 
 
 def _median_hits(hits: list[int | None]) -> float:

@@ -39,6 +39,7 @@ import argparse
 import importlib
 import json
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -249,8 +250,26 @@ def _certified() -> set[str]:
 
 
 def run_path(folder: Path, run_key: tuple[str, str, int, int]) -> Path:
+    """Where ``--out`` keeps the run ``(agent, system, seed, budget)``."""
     agent, system, seed, budget = run_key
-    return folder / f"{system}_{agent}_seed{seed}_{budget}.json"
+    return folder / f"{system}_{re.sub(r'[^A-Za-z0-9_.=-]+', '_', agent)}_seed{seed}_{budget}.json"
+
+
+def kept_run(name: str, system: str, seed: int, budget: int, out: Path | None, stop_at_optimum: bool = True) -> Run:
+    """:func:`run_agent`, or the run kept in ``out`` by an earlier call; a new run is kept there (atomically)."""
+    path = None if out is None else run_path(out, (name, system, seed, budget))
+    if path is not None and path.is_file():
+        return Run(**json.loads(path.read_text()))
+    run = run_agent(name, system, seed, budget, stop_at_optimum=stop_at_optimum)
+    if path is not None:
+        write_json_atomic(path, asdict(run))
+    optimum = certified_optimum(system)
+    print(
+        f"  [{system}] {name} seed {seed}: best F / optimum {run.best_at(budget) / optimum.fitness:.4g} after"
+        f" {run.unique:,} unique evaluations, {run.seconds:.0f} s{' (optimum seen)' if run.stopped else ''}",
+        flush=True,
+    )
+    return run
 
 
 def load_runs(folder: Path) -> list[Run]:
@@ -326,19 +345,7 @@ def main() -> None:
             budget = args.evals or BUDGETS.get(system, 2_000)
             for name in names:
                 for seed in args.seeds:
-                    path = None if args.out is None else run_path(args.out, (name, system, seed, budget))
-                    if path is not None and path.is_file():
-                        runs.append(Run(**json.loads(path.read_text())))
-                        continue
-                    run = run_agent(name, system, seed, budget, stop_at_optimum=not args.no_stop)
-                    runs.append(run)
-                    if path is not None:
-                        write_json_atomic(path, asdict(run))
-                    print(
-                        f"  [{system}] {name} seed {seed}: best F {run.best_at(budget):.4e} after {run.unique:,}"
-                        f" unique evaluations, {run.seconds:.0f} s{' (optimum seen)' if run.stopped else ''}",
-                        flush=True,
-                    )
+                    runs.append(kept_run(name, system, seed, budget, args.out, stop_at_optimum=not args.no_stop))
     except KeyboardInterrupt:
         print("interrupted: the table of the runs finished so far", flush=True)
     if runs:
