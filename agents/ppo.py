@@ -14,6 +14,10 @@ number of env steps bounds the number of fitness evaluations; the Evaluator coun
 With ``out``, the model, ``ppo_result.json`` (best trees, curves, episode returns, settings) and
 ``learning_curve.png`` (:func:`decomp_gym.plots.plot_learning_curve`) are written there.
 
+With ``guide="mcts"`` the same learner is trained by expert iteration instead
+(:mod:`decomp_gym.agents.expert_iteration`): MCTS phases whose prior is the policy alternate with MaskablePPO
+updates on the search's best paths, and the result counts the search's evaluations.
+
 torch, stable-baselines3 and sb3-contrib are imported only when a function here runs (the ``rl``
 extra). The model is saved in SB3's zip format, which holds pickled objects; :func:`load_ppo` therefore
 never lets SB3 unpickle it: it checks the SHA-256 manifest that :func:`train_ppo` writes beside the zip
