@@ -147,7 +147,7 @@ def split_prior(tree: InputTree, model: PriorModel, err: float = 0.0) -> SplitPr
     n, m = model.n, model.m
     if (tree.n, tree.m) != (n, m):
         raise ValueError(f"tree is for n={tree.n}, m={tree.m}, not the model's system n={n}, m={m}")
-    if not (isinstance(err, (int, float, np.floating)) and not math.isnan(err) and err >= 0):
+    if isinstance(err, bool) or not (isinstance(err, (int, float, np.floating)) and not math.isnan(err) and err >= 0):
         raise ValueError(f"err must be a number >= 0 (inf for an unstable tree), got {err!r}")
     joint, eps = model.ref.joint_flops, model.ref.eps
     flops_tree, lost_tree = model.tree_terms(tree)
