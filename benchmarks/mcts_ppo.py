@@ -90,17 +90,26 @@ def print_table(system: str, runs: list[Run]) -> dict[str, list]:
         print(
             f"| {run.agent} | {run.seed} | {ratios} | {'-' if hit is None else f'{hit:,}'} | {run.unique:,} | {run.seconds:.0f} |"
         )
-    print("\n| method | optimum reached | evals to opt, median | per seed | best/opt at the budget, worst seed |")
-    print("|---|---|---|---|---|")
+    print(
+        "\n| method | optimum reached | evals to opt, median | per seed | evals to 1.01 x opt, median |"
+        " best/opt at the budget, worst seed |"
+    )
+    print("|---|---|---|---|---|---|")
     for name, values in hits.items():
-        worst = max(r.best_at(r.budget) for r in runs if r.agent == name) / optimum.fitness
+        own = [r for r in runs if r.agent == name]
+        worst = max(r.best_at(r.budget) for r in own) / optimum.fitness
         median = _median_hits(values)
+        close = _median_hits([next((e for e, f in r.curve if f <= 1.01 * optimum.fitness), None) for r in own])
         per_seed = " / ".join("-" if h is None else f"{h:,}" for h in values)
         print(
-            f"| {name} | {sum(h is not None for h in values)} of {len(values)} | {'-' if math.isinf(median) else f'{median:,.0f}'}"
-            f" | {per_seed} | {_ratio(worst)} |"
+            f"| {name} | {sum(h is not None for h in values)} of {len(values)} | {_count(median)} | {per_seed} |"
+            f" {_count(close)} | {_ratio(worst)} |"
         )
     return hits
+
+
+def _count(value: float) -> str:
+    return "-" if math.isinf(value) else f"{value:,.0f}"
 
 
 def _ratio(value: float) -> str:
@@ -149,7 +158,7 @@ def plot_curves(system: str, runs: list[Run], path: Path) -> None:
     grid = np.unique(np.geomspace(1, budget, 400).astype(int))
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for k, name in enumerate(dict.fromkeys(r.agent for r in runs)):
-        colour = f"C{k % 10}"
+        colour, style = f"C{k % 10}", ("-", "--", "-.", ":")[k % 4]  # styles: curves that coincide stay visible
         curves = []
         for run in (r for r in runs if r.agent == name):
             ratio = np.array([run.best_at(x) for x in grid]) / optimum.fitness
@@ -160,6 +169,7 @@ def plot_curves(system: str, runs: list[Run], path: Path) -> None:
             np.median(curves, axis=0),
             where="post",
             color=colour,
+            ls=style,
             lw=1.8,
             label=f"{name} (median of {len(curves)})",
         )
