@@ -241,6 +241,7 @@ class PriorPlanner(SearchGraph):
         node.order[rest], node.keys[rest] = actions[perm], guess[perm]
 
     def _wants_batch(self, node: PriorNode) -> bool:
+        """Whether a rollout at ``node`` opens its next batch rather than descending (the widening rule)."""
         if node.expanded >= node.num_actions:
             return False
         if node.expanded == 0 or node.done_children == node.expanded:
