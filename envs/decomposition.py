@@ -199,6 +199,12 @@ class DecompositionEnv(gym.Env):
       asks for.
     - ``width``, ``height``: size of the ``rgb_array`` frames in pixels (default 640 x 480).
 
+    ## As a benchmark
+
+    docs/mdp.md gives the protocol (these ids, a budget of unique evaluations read from
+    ``info["evaluations"]``, the score ``F_opt / F_best`` against the certified optima of
+    :mod:`decomp_gym.optima`, 5 seeds) and ``benchmarks/mdp_leaderboard.py`` runs it for any agent.
+
     ## Version history
 
     - v0: initial version; ``action`` and ``observation`` options added (defaults unchanged).
