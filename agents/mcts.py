@@ -88,6 +88,9 @@ class MctsSettings:
     widen : float
         Prior variant: a node opens its next batch once ``widen`` times the trees scored below its open
         children reach the trees its own batches scored (1: as much breadth as depth at every node).
+    mix : float
+        Prior variant: the share of each batch drawn uniformly from the unopened splits rather than taken in
+        the prior's order (0: the prior's order alone; 1: no prior).
     temperature : float
         Prior variant: Gumbel noise on the opening order, in decades of the prior's fitness guess. The order
         is then a sample without replacement from the softmax of ``-log10(guess) / temperature`` (Gumbel
@@ -99,6 +102,7 @@ class MctsSettings:
     exploration: float | None = None
     chunk: int = 32
     widen: float = 1.0
+    mix: float = 0.0
     temperature: float = 0.0
 
     def __post_init__(self) -> None:
@@ -111,6 +115,7 @@ class MctsSettings:
         check_int("MctsSettings.chunk", self.chunk, minimum=1)
         check_number("MctsSettings.widen", self.widen, minimum=0, open_minimum=True)
         check_number("MctsSettings.temperature", self.temperature, minimum=0)
+        check_number("MctsSettings.mix", self.mix, minimum=0, maximum=1)
 
     @property
     def value_scale(self) -> str:

@@ -257,8 +257,9 @@ class PriorPlanner(SearchGraph):
         if self.ranker is not None and node.expanded:
             self._rank(node)
         size = max(self.settings.chunk, node.expanded)
-        fresh: list[PriorNode] = []
         end = min(node.num_actions, node.expanded + size)
+        self._mix(node, end - node.expanded)
+        fresh: list[PriorNode] = []
         while node.expanded < end:
             action = int(node.order[node.expanded])
             tree = next_tree(node.tree, action)
@@ -284,6 +285,24 @@ class PriorPlanner(SearchGraph):
             return None
         self._improve(node, min((c.q for c in node.children), default=math.inf))  # linked transpositions
         return fresh
+
+    def _mix(self, node: PriorNode, size: int) -> None:
+        """Bring ``mix`` of the next ``size`` splits forward from the rest of the order, drawn uniformly.
+
+        The rest keeps its order. A prior that misleads then costs at most ``1 / mix`` in breadth, and a good
+        one ``1 / (1 - mix)``.
+        """
+        drawn = int(round(self.settings.mix * size))
+        cut = node.expanded + size - drawn
+        rest = node.num_actions - cut
+        if drawn <= 0 or rest <= drawn:
+            return
+        picked = cut + np.sort(self.rng.choice(rest, size=drawn, replace=False))
+        keep = np.setdiff1d(np.arange(cut, node.num_actions), picked, assume_unique=True)
+        order = np.concatenate([picked, keep])
+        node.order[cut:] = node.order[order]
+        if node.keys is not None:
+            node.keys[cut:] = node.keys[order]
 
     def _score(self, fresh: list[PriorNode]) -> None:
         """Score a batch of new nodes in one call and pass their values up."""

@@ -142,7 +142,8 @@ def test_log_value_and_exploration_settings():
     for variant, scale, factor in (("paper", "raw", 1.0), ("prior", "log", 0.5)):  # what "auto" and None resolve to
         result = mcts_search(get_system("cartpole"), Budget(evals=5), seed=0, variant=variant)
         assert (result.settings["value_scale"], result.settings["exploration_factor"]) == (scale, factor)
-    for bad in ({"variant": "greedy"}, {"chunk": 0}, {"widen": 0.0}, {"temperature": -1.0}, {"value": "sqrt"}):
+    bad_settings = ({"variant": "greedy"}, {"chunk": 0}, {"widen": 0.0}, {"temperature": -1.0}, {"value": "sqrt"})
+    for bad in (*bad_settings, {"mix": 1.5}, {"chunk": True}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             MctsSettings(**bad)
 
@@ -348,9 +349,9 @@ def test_prior_never_masks_a_legal_split():
 
     system = _linear(4, 3, 0)
     evaluator = Evaluator(system)
-    for ranker in (None, hostile):
+    for ranker, mix in ((None, 0.0), (hostile, 0.0), (None, 0.5)):
         run = SearchRun(evaluator, Budget(evals=10**9), method="mcts", seed=0)
-        planner = PriorPlanner(run, MctsSettings(chunk=4), ranker=ranker)
+        planner = PriorPlanner(run, MctsSettings(chunk=4, mix=mix), ranker=ranker)
         while planner.rollout():
             pass
         assert planner.complete and planner.decompositions == count(4, 3)
@@ -481,3 +482,19 @@ def test_paper_variant_results_are_unchanged(case):
     assert (result.settings["rollouts"], result.settings["selections"]) == (case["rollouts"], case["selections"])
     assert [[p.evals, p.best_fitness] for p in result.curve] == case["curve"]
     assert [[b.tree.notation(system), b.fitness] for b in result.best] == case["best"]
+
+
+def test_mix_draws_that_share_of_each_batch_uniformly_from_the_rest_of_the_order():
+    system = get_system("manipulator3")
+    run = SearchRun(system, Budget(evals=10**6), method="mcts", seed=0)
+    planner = PriorPlanner(run, MctsSettings(chunk=40, mix=0.25))
+    node = PriorNode(InputTree.undecomposed(system.n, system.m))
+    planner._reach(node)
+    prior_order = node.order.copy()
+    planner._mix(node, 40)
+    assert np.array_equal(node.order[:30], prior_order[:30])  # 30 in the prior's order, then 10 drawn
+    drawn = node.order[30:40]
+    assert set(drawn.tolist()) <= set(prior_order[30:].tolist()) and len(set(drawn.tolist())) == 10
+    rest = [a for a in prior_order[30:].tolist() if a not in set(drawn.tolist())]
+    assert node.order[40:].tolist() == rest  # the rest keeps its order
+    assert sorted(node.order.tolist()) == sorted(prior_order.tolist())
