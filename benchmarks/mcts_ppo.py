@@ -52,6 +52,7 @@ ABLATIONS = {
     "mcts exploration=0.25": {"exploration": 0.25},
     "mcts exploration=1": {"exploration": 1.0},
     "mcts temperature=1": {"temperature": 1.0},
+    "mcts mix=0.5": {"mix": 0.5},
     "mcts no prior (random order)": {"temperature": 1e9},
     "mcts raw values": {"value": "raw"},
     "mcts-paper log values": {"variant": "paper", "value": "log"},
