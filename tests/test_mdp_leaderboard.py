@@ -55,11 +55,5 @@ def test_every_agent_is_registered_and_the_protocol_names_the_envs():
     for system, env_id in board.ENV_IDS.items():
         assert gym.spec(env_id).kwargs == {"system": system}
         assert board.BUDGETS[system] >= 10_000
-        assert certified_optimum(system).fitness > 0 if system in _shipped() else True
+        assert certified_optimum(system).fitness > 0
     assert list(board.SEEDS) == list(np.arange(5))
-
-
-def _shipped():
-    from decomp_gym.optima import certified_systems
-
-    return set(certified_systems())

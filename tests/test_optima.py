@@ -18,7 +18,7 @@ SHIPPED = certified_systems()
 
 
 def test_the_robots_and_the_small_systems_are_shipped():
-    assert {"biped", "cartpole", "manipulator2", "manipulator3"} <= set(SHIPPED)
+    assert {"biped", "manipulator", "quadcopter", "cartpole", "manipulator2", "manipulator3"} <= set(SHIPPED)
 
 
 @pytest.mark.parametrize("name", SHIPPED)
