@@ -143,7 +143,7 @@ def _fill_buffer(model, env: DecompositionEnv, paths: list[list[int]], guided: G
     rows, cols = buffer.buffer_size, buffer.n_envs
     columns: list[list] = [[] for _ in range(cols)]
     queue = iter(paths)
-    for column in columns:
+    for k, column in enumerate(columns):
         while len(column) < rows:
             path = next(queue, None)
             if path is None:
@@ -151,10 +151,9 @@ def _fill_buffer(model, env: DecompositionEnv, paths: list[list[int]], guided: G
             steps = _play(env, path)
             column.extend(steps)
             guided.evaluations += len(path)
-            ends = guided.env_steps + sum(len(c) for c in columns)
-            if len(column) <= rows:
+            if len(column) <= rows:  # a complete episode: its return, and where it ends among the steps fed
                 guided.returns.append(sum(s[3] for s in steps))
-                guided.ends.append(ends)
+                guided.ends.append(guided.env_steps + k * rows + len(column))
         del column[rows:]
     flat = [column[t] for t in range(rows) for column in columns]  # row-major: step t of every column
     keys = flat[0][0].keys()
