@@ -100,7 +100,7 @@ class MctsSettings:
     variant: Literal["prior", "paper"] = "prior"
     value: Literal["auto", "raw", "log"] = "auto"
     exploration: float | None = None
-    chunk: int = 32
+    chunk: int = 1
     widen: float = 1.0
     mix: float = 0.0
     temperature: float = 0.0
