@@ -45,8 +45,8 @@ from decomp_gym.optima import certified_optimum
 
 METHODS = ("mcts", "mcts-paper", "ga", "random", "ppo-exit")
 ABLATIONS = {
-    "mcts chunk=16": {"chunk": 16},
-    "mcts chunk=64": {"chunk": 64},
+    "mcts chunk=4": {"chunk": 4},
+    "mcts chunk=32": {"chunk": 32},
     "mcts widen=0.5": {"widen": 0.5},
     "mcts widen=2": {"widen": 2.0},
     "mcts exploration=0.25": {"exploration": 0.25},
