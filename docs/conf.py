@@ -1,4 +1,5 @@
-"""Sphinx configuration: the API reference, built from the numpydoc docstrings.
+"""Sphinx configuration: the README as the front page, the Markdown pages of docs/, and the API reference
+built from the numpydoc docstrings.
 
 Build (warnings are errors)::
 
@@ -18,7 +19,7 @@ copyright = "decomp_gym developers"  # noqa: A001 - Sphinx's name
 release = "0.1.0"
 
 extensions = ["sphinx.ext.autodoc", "numpydoc", "myst_parser"]
-source_suffix = {".rst": "restructuredtext"}
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 exclude_patterns = ["_build"]
 root_doc = "index"
 
@@ -29,5 +30,4 @@ numpydoc_show_class_members = False  # members are documented by autodoc itself
 numpydoc_class_members_toctree = False
 numpydoc_validation_checks: set[str] = set()
 myst_heading_anchors = 3
-suppress_warnings = ["myst.xref_missing"]  # README links point into the repository, not into these pages
 html_theme = "alabaster"
