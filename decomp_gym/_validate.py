@@ -13,6 +13,8 @@ from typing import TypeVar
 
 import numpy as np
 
+from ._echo import echo
+
 __all__ = [
     "OptionError",
     "check_field",
@@ -84,7 +86,7 @@ def check_int(
     int
     """
     if not is_int(value, integral_float=integral_float) or (minimum is not None and value < minimum):
-        raise ValueError(f"{name} must be {rule or _integer_rule(minimum)}, got {value!r}")
+        raise ValueError(f"{name} must be {rule or _integer_rule(minimum)}, got {echo(value)}")
     return int(value)
 
 
@@ -114,7 +116,7 @@ def check_number(
             low = "" if minimum is None else (f" > {minimum:g}" if open_minimum else f" >= {minimum:g}")
             high = "" if maximum is None else f" <= {maximum:g}"
             rule = "a finite number" + low + ("," if low and high else "") + high
-        raise ValueError(f"{name} must be {rule}, got {value!r}")
+        raise ValueError(f"{name} must be {rule}, got {echo(value)}")
     return float(value)
 
 
@@ -133,14 +135,14 @@ def check_field(name: str, value: _T, cls: type) -> _T:
     For values read from files: a wrong type there is bad data (``ValueError``), not a bug (``TypeError``).
     """
     if not isinstance(value, cls) or (cls is int and isinstance(value, bool)):
-        raise ValueError(f"{name} must be {cls.__name__}, got {value!r:.60}")
+        raise ValueError(f"{name} must be {cls.__name__}, got {echo(value)}")
     return value
 
 
 def field_number(name: str, value) -> float:
     """A finite number read from a file (an ``int`` or ``float``, not a ``bool`` or a string), else ``ValueError``."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r:.60}")
+        raise ValueError(f"{name} must be a finite number, got {echo(value)}")
     return float(value)
 
 

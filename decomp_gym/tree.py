@@ -15,6 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ._echo import echo
 from ._validate import is_int
 
 __all__ = ["HasNames", "InputTree", "Names", "Node", "parse_tree"]
@@ -41,7 +42,7 @@ class Names:
 def _index(value, kind: str) -> int:
     """An input or state index: an integer (not a bool, not a float such as 0.7 that ``int`` would truncate)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{kind} indices must be integers, got {value!r}")
+        raise TypeError(f"{kind} indices must be integers, got {echo(value)}")
     return int(value)
 
 
@@ -296,7 +297,7 @@ class InputTree:
     def from_key(cls, key: bytes) -> InputTree:
         """Rebuild a tree from :meth:`key`."""
         if not isinstance(key, (bytes, bytearray)) or len(key) < 4:
-            raise ValueError(f"a tree key is bytes with a 4-byte header, got {key!r}")
+            raise ValueError(f"a tree key is bytes with a 4-byte header, got {echo(key)}")
         n, m = int.from_bytes(key[0:2], "big"), int.from_bytes(key[2:4], "big")
         if len(key) != 4 + (m * m + m * n + 7) // 8:
             raise ValueError(f"key of length {len(key)} does not fit n={n}, m={m}")
@@ -386,11 +387,11 @@ class InputTree:
 
         def build(obj, path: str) -> Node:
             if not isinstance(obj, dict):
-                raise ValueError(f"tree node at {path} must be an object with 'inputs' and 'states', got {obj!r}")
+                raise ValueError(f"tree node at {path} must be an object with 'inputs' and 'states', got {echo(obj)}")
             unknown = set(obj) - {"inputs", "states", "children"}
             if unknown:
                 raise ValueError(
-                    f"tree node at {path} has unknown keys {sorted(unknown)}; allowed: inputs, states, children"
+                    f"tree node at {path} has unknown keys {echo(sorted(map(str, unknown)))}; allowed: inputs, states, children"
                 )
             if "inputs" not in obj:
                 raise ValueError(f"tree node at {path} has no 'inputs'")
@@ -435,27 +436,30 @@ class InputTree:
             body = body[1:-1]
         entries = _split_top(body)
         if not entries:
-            raise ValueError(f"no node in tree notation {text!r}")
+            raise ValueError(f"no node in tree notation {echo(text)}")
         parsed = []
         for entry in entries:
             match = _NODE_RE.fullmatch(entry.strip())
             if not match:
-                raise ValueError(f"cannot parse {entry.strip()!r} as a node 'pi_{{inputs}}(states, pi_{{child}}...)'")
-            inputs = _indices(_split_names(match.group(1)), names.input_names, "input", entry.strip())
+                raise ValueError(
+                    f"cannot parse {echo(entry.strip())} as a node 'pi_{{inputs}}(states, pi_{{child}}...)'"
+                )
+            where = echo(entry.strip())
+            inputs = _indices(_split_names(match.group(1)), names.input_names, "input", where)
             args = _split_names(match.group(2) or "")
             child_refs = [
-                tuple(_indices(_split_names(_REF_RE.fullmatch(a).group(1)), names.input_names, "input", entry.strip()))
+                tuple(_indices(_split_names(_REF_RE.fullmatch(a).group(1)), names.input_names, "input", where))
                 for a in args
                 if _REF_RE.fullmatch(a)
             ]
             state_args = [a for a in args if not _REF_RE.fullmatch(a)]
-            states = _indices(state_args, names.state_names, "state", entry.strip())
+            states = _indices(state_args, names.state_names, "state", where)
             parsed.append((tuple(sorted(inputs)), set(states), [tuple(sorted(r)) for r in child_refs], entry.strip()))
         by_inputs: dict[tuple[int, ...], int] = {}
         for idx, (inputs, _, _, entry) in enumerate(parsed):
             if inputs in by_inputs:
                 raise ValueError(
-                    f"two nodes have inputs {list(inputs)}: {parsed[by_inputs[inputs]][3]!r} and {entry!r}"
+                    f"two nodes have inputs {list(inputs)}: {echo(parsed[by_inputs[inputs]][3])} and {echo(entry)}"
                 )
             by_inputs[inputs] = idx
         parent = [-1] * len(parsed)
@@ -463,11 +467,13 @@ class InputTree:
             for ref in refs:
                 if ref not in by_inputs:
                     raise ValueError(
-                        f"{entry!r} refers to a child policy pi_{{{', '.join(names.input_names[j] for j in ref)}}} that is not in the list"
+                        f"{echo(entry)} refers to a child policy pi_{{{', '.join(names.input_names[j] for j in ref)}}} that is not in the list"
                     )
                 child = by_inputs[ref]
                 if parent[child] != -1:
-                    raise ValueError(f"node {parsed[child][3]!r} is the child of two nodes; a tree node has one parent")
+                    raise ValueError(
+                        f"node {echo(parsed[child][3])} is the child of two nodes; a tree node has one parent"
+                    )
                 parent[child] = idx
         own = []
         for _, states, refs, entry in parsed:
@@ -477,7 +483,7 @@ class InputTree:
             if not below <= states:
                 lost = sorted(below - states)
                 raise ValueError(
-                    f"{entry!r} omits states {[names.state_names[i] for i in lost]} of its children; a node lists its whole subtree's states"
+                    f"{echo(entry)} omits states {[names.state_names[i] for i in lost]} of its children; a node lists its whole subtree's states"
                 )
             own.append(sorted(states - below))
         return cls.from_node_list(
@@ -517,12 +523,12 @@ def _split_top(text: str) -> list[str]:
         elif ch in ")}":
             depth -= 1
             if depth < 0:
-                raise ValueError(f"unbalanced brackets in tree notation {text!r}")
+                raise ValueError(f"unbalanced brackets in tree notation {echo(text)}")
         elif ch == "," and depth == 0:
             out.append(text[start:pos])
             start = pos + 1
     if depth != 0:
-        raise ValueError(f"unbalanced brackets in tree notation {text!r}")
+        raise ValueError(f"unbalanced brackets in tree notation {echo(text)}")
     tail = text[start:]
     if tail.strip():
         out.append(tail)
@@ -535,7 +541,7 @@ def _split_names(text: str) -> list[str]:
 
 def _subtree_state_set(idx, parsed, by_inputs, visiting) -> set[int]:
     if idx in visiting:
-        raise ValueError(f"nodes refer to each other in a cycle through {parsed[idx][3]!r}; a tree has no cycle")
+        raise ValueError(f"nodes refer to each other in a cycle through {echo(parsed[idx][3])}; a tree has no cycle")
     visiting = visiting | {idx}
     out = set(parsed[idx][1])
     for ref in parsed[idx][2]:
@@ -546,21 +552,21 @@ def _subtree_state_set(idx, parsed, by_inputs, visiting) -> set[int]:
 
 def _indices(items, known: tuple[str, ...], kind: str, where: str) -> list[int]:
     if isinstance(items, (str, bytes)) or not isinstance(items, (list, tuple)):
-        raise ValueError(f"{kind}s at {where} must be a list, got {items!r}")
+        raise ValueError(f"{kind}s at {where} must be a list, got {echo(items)}")
     out = []
     for item in items:
         if isinstance(item, (bool, np.bool_)):
-            raise ValueError(f"{kind} {item!r} at {where} is neither a name nor an index")
+            raise ValueError(f"{kind} {echo(item)} at {where} is neither a name nor an index")
         if isinstance(item, (int, np.integer)):
             if not 0 <= item < len(known):
                 raise ValueError(f"{kind} index {item} at {where} is out of range 0..{len(known) - 1}")
             idx = int(item)
         elif isinstance(item, str):
             if item not in known:
-                raise ValueError(f"unknown {kind} {item!r} at {where}; known {kind}s: {list(known)}")
+                raise ValueError(f"unknown {kind} {echo(item)} at {where}; known {kind}s: {list(known)}")
             idx = known.index(item)
         else:
-            raise ValueError(f"{kind} {item!r} at {where} is neither a name nor an index")
+            raise ValueError(f"{kind} {echo(item)} at {where} is neither a name nor an index")
         if idx in out:
             raise ValueError(f"{kind} {known[idx]!r} is repeated at {where}")
         out.append(idx)
@@ -598,6 +604,6 @@ def _parse_tree(text_or_data, names: HasNames) -> InputTree:
         if stripped.startswith(("pi_", "π")):
             return InputTree.parse(stripped, names)
         raise ValueError(
-            f"tree {text_or_data[:60]!r} is neither JSON (a list of nodes) nor paper notation ('[pi_{{...}}(...), ...]')"
+            f"tree {echo(text_or_data, 60)} is neither JSON (a list of nodes) nor paper notation ('[pi_{{...}}(...), ...]')"
         )
     return InputTree.from_json(text_or_data, names)
