@@ -11,15 +11,48 @@ the temporary files of writers that are no longer running.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
+import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["UnsavedResult", "atomic_path", "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+from ._echo import echo_path
+
+__all__ = [
+    "NotARegularFileError",
+    "UnsavedResult",
+    "atomic_path",
+    "file_kind",
+    "output_target",
+    "write_bytes_atomic",
+    "write_json_atomic",
+    "write_text_atomic",
+]
+
+
+class NotARegularFileError(OSError):
+    """An output path that exists and is not a regular file: the atomic writer would replace it, so it refuses.
+
+    An ``OSError`` (as ``IsADirectoryError`` is), so that a command that finds it only when it writes its
+    result saves the result to its fallback file instead.
+    """
+
+    def __init__(self, path: str | os.PathLike, kind: str) -> None:
+        super().__init__(
+            errno.EINVAL,
+            f"{echo_path(path)} is {kind}, not a regular file; results are written to a temporary file that is "
+            "renamed over the target, which would replace it: name a regular file",
+            os.fspath(path),
+        )
+
+    def __str__(self) -> str:
+        return self.strerror
 
 
 class UnsavedResult(OSError):
@@ -46,6 +79,73 @@ class UnsavedResult(OSError):
 
     def __str__(self) -> str:
         return f"the result was computed but not written: {self.error}"
+
+
+def file_kind(mode: int) -> str:
+    """What a file of ``stat`` mode ``mode`` is, in words: ``"a regular file"``, ``"a FIFO (named pipe)"``, ..."""
+    for test, name in (
+        (stat.S_ISREG, "a regular file"),
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "a special file"
+
+
+#: Folders whose entries are links to a process's open file descriptors (``/dev/fd`` links to one of them).
+_DESCRIPTOR_FOLDER = re.compile(r"/proc/[^/]+(/task/[^/]+)?/fd")
+
+_MAX_LINKS = 40
+
+
+def output_target(path: str | os.PathLike) -> Path:
+    """The path a write of ``path`` replaces: ``path`` itself, or the file its symbolic link(s) lead to.
+
+    Parameters
+    ----------
+    path : path-like
+        The output path as given.
+
+    Returns
+    -------
+    pathlib.Path
+        Where the new content goes (it may not exist yet).
+
+    Raises
+    ------
+    NotARegularFileError
+        If the path (after its links) exists and is not a regular file, or a link leads to an open file
+        descriptor (``/dev/stdout``).
+    OSError
+        If the links loop, or the path cannot be examined (a name too long, a folder that is a file).
+    """
+    current = Path(path)
+    for _ in range(_MAX_LINKS):
+        if not current.is_symlink():
+            break
+        folder = os.path.realpath(current.parent if str(current.parent) else ".")
+        if _DESCRIPTOR_FOLDER.fullmatch(folder):
+            raise NotARegularFileError(path, "a link to an open file descriptor (a standard stream)")
+        link = os.readlink(current)
+        current = Path(folder) / link
+    else:
+        raise OSError(errno.ELOOP, f"too many levels of symbolic links from {os.fspath(path)}", os.fspath(path))
+    _check_regular(current, path)
+    return current
+
+
+def _check_regular(target: Path, path: str | os.PathLike) -> None:
+    """Nothing, or :class:`NotARegularFileError` (naming ``path``) if ``target`` exists and is not a regular file."""
+    try:
+        mode = os.stat(target).st_mode
+    except (FileNotFoundError, NotADirectoryError):  # nothing there to replace (making its folder may fail later)
+        return
+    if not stat.S_ISREG(mode):
+        raise NotARegularFileError(path, file_kind(mode))
 
 
 def _umask_mode() -> int:
@@ -84,7 +184,8 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp") -> Iterator[Pa
     Parameters
     ----------
     path : path-like
-        The target. Its folder is created if missing.
+        The target. Its folder is created if missing. A symbolic link is followed (the file it points to
+        is replaced, the link stays); a target that is not a regular file is refused (:func:`output_target`).
     suffix : str
         The temporary file's suffix, for writers that insist on one (SB3 appends ``.zip`` otherwise).
 
@@ -93,8 +194,13 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp") -> Iterator[Pa
     pathlib.Path
         Write the whole content there (the file exists, empty). If the block raises, the temporary file
         is removed and the target is untouched.
+
+    Raises
+    ------
+    NotARegularFileError
+        Before anything is written, if the target exists and is not a regular file.
     """
-    target = Path(path)
+    target = output_target(path)
     folder = target.parent if str(target.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
     _remove_stale(folder, target.name, suffix)
@@ -106,6 +212,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp") -> Iterator[Pa
         with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.chmod(tmp, _umask_mode())
+        _check_regular(target, path)  # again: the target may have been replaced while the content was written
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
