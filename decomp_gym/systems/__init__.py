@@ -5,11 +5,19 @@ from .cartpole_model import cartpole
 from .manipulator_model import manipulator
 from .problem import ControlProblem
 from .quadcopter_model import quadcopter
-from .registry import SYSTEMS, available_systems, get_system, register_system
+from .registry import (
+    SYSTEMS,
+    UnregisteredSystemError,
+    available_systems,
+    get_system,
+    register_system,
+    registered_system,
+)
 
 __all__ = [
     "ControlProblem",
     "SYSTEMS",
+    "UnregisteredSystemError",
     "available_systems",
     "biped",
     "cartpole",
@@ -17,4 +25,5 @@ __all__ = [
     "manipulator",
     "quadcopter",
     "register_system",
+    "registered_system",
 ]
