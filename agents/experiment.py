@@ -26,7 +26,6 @@ Ray task (retried if its node dies); on Ctrl-C the runs in flight are cancelled.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import multiprocessing
 import os
@@ -41,6 +40,7 @@ import numpy as np
 
 from decomp_gym._validate import check_int, check_number
 from decomp_gym._workers import worker_pool
+from decomp_gym.datafiles import read_json_file
 from decomp_gym.io import UnsavedResult, write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.plots import save_figure
@@ -348,14 +348,9 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
         return out
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
-        if not path.exists():
-            raise FileNotFoundError(f"no optima file at {path}")
-        if not path.is_file():
+        if path.is_dir():
             raise ValueError(f"optima {path} is a folder; pass a JSON file {{\"biped\": F_opt, ...}} or 'exhaustive'")
-        try:
-            data = json.loads(path.read_text(encoding="utf-8-sig"))
-        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
-            raise ValueError(f"optima file {path} is not valid JSON: {type(exc).__name__}") from None
+        data = read_json_file(path, "optima file")
         where = str(path)
     else:
         data, where = source, "optima"

@@ -26,7 +26,6 @@ from __future__ import annotations
 import collections
 import hashlib
 import io
-import json
 import math
 import os
 import time
@@ -37,7 +36,9 @@ from typing import Any
 
 import numpy as np
 
+from decomp_gym._echo import echo, echo_path
 from decomp_gym._validate import check_int, check_number, is_int
+from decomp_gym.datafiles import read_json_file
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.io import UnsavedResult, atomic_path, write_json_atomic
@@ -530,10 +531,19 @@ def env_options(path: str | os.PathLike) -> dict[str, str]:
     folder = Path(path)
     folder = folder if folder.is_dir() else folder.parent
     try:
-        settings = json.loads((folder / RESULT_FILE).read_text())["settings"]
+        data = read_json_file(folder / RESULT_FILE, "PPO result file")
     except FileNotFoundError:
         return {}
-    return {key: settings[key] for key in ("action", "observation") if key in settings}
+    settings = data.get("settings") if isinstance(data, dict) else None
+    if not isinstance(settings, dict):
+        raise ValueError(f"the PPO result file {echo_path(folder / RESULT_FILE)} holds no settings object")
+    options = {key: settings[key] for key in ("action", "observation") if key in settings}
+    if not all(isinstance(value, str) for value in options.values()):
+        raise ValueError(
+            f"the PPO result file {echo_path(folder / RESULT_FILE)}: action and observation must be "
+            f"strings, got {echo(options)}"
+        )
+    return options
 
 
 def manifest_path(model: str | os.PathLike) -> Path:
@@ -585,9 +595,9 @@ def _read_manifest(path: Path) -> dict:
     if where.stat().st_size > _MAX_MANIFEST_BYTES:
         raise ValueError(f"refusing to load {path}: its manifest {where} is larger than {_MAX_MANIFEST_BYTES} bytes")
     try:
-        manifest = json.loads(where.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise ValueError(f"refusing to load {path}: its manifest {where} is not valid JSON ({exc})") from None
+        manifest = read_json_file(where, "manifest")
+    except ValueError as exc:
+        raise ValueError(f"refusing to load {echo_path(path)}: {exc}") from None
     if (
         not isinstance(manifest, dict)
         or manifest.get("format") != MANIFEST_FORMAT

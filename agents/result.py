@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -10,10 +9,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from decomp_gym._echo import echo, echo_path, excerpt
 from decomp_gym._validate import check_field, field_number
+from decomp_gym.datafiles import FileContentError, read_json_file
 from decomp_gym.estimate import Evaluator
 from decomp_gym.estimate.scored import ScoredTree
 from decomp_gym.io import write_json_atomic
+from decomp_gym.systems import UnregisteredSystemError, registered_system
 from decomp_gym.tree import HasNames, Names
 
 __all__ = ["Budget", "BudgetClock", "CurvePoint", "ScoredTree", "SearchResult"]  # ScoredTree: estimate.scored's
@@ -168,17 +170,20 @@ class SearchResult:
         FileNotFoundError
             If the file is missing.
         ValueError
-            If it is truncated, corrupted or not a search result.
+            If it is truncated, corrupted, not UTF-8 JSON or not a search result, or (a file without names)
+            names a system that is not registered.
         """
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no search result at {path}")
         try:
-            data = check_field("the file's content", json.loads(path.read_text(encoding="utf-8")), dict)
+            data = read_json_file(path, "search result")
+        except FileContentError as exc:
+            raise ValueError(f"{echo_path(path)} is not a valid search result file ({exc.problem})") from None
+        try:
+            data = check_field("the file's content", data, dict)
             curve = check_field("curve", data["curve"], list)
             best = check_field("best", data["best"], list)
             if names is None and best:
-                names = _file_names(data)
+                names = _file_names(data, path)
             return cls(
                 method=check_field("method", data["method"], str),
                 system=check_field("system", data["system"], str),
@@ -198,13 +203,17 @@ class SearchResult:
                 interrupted=check_field("interrupted", data.get("interrupted", False), bool),
             )
         except KeyError as exc:
-            raise ValueError(f"{path} is not a valid search result file (missing field {exc.args[0]!r})") from None
-        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError, TypeError, ValueError) as exc:
-            reason = "nested too deeply" if isinstance(exc, RecursionError) else f"{type(exc).__name__}: {exc}"
-            raise ValueError(f"{path} is not a valid search result file ({reason})") from None
+            raise ValueError(
+                f"{echo_path(path)} is not a valid search result file (missing field {echo(exc.args[0])})"
+            ) from None
+        except UnregisteredSystemError:
+            raise
+        except (RecursionError, TypeError, ValueError) as exc:
+            reason = "nested too deeply" if isinstance(exc, RecursionError) else excerpt(f"{type(exc).__name__}: {exc}")
+            raise ValueError(f"{echo_path(path)} is not a valid search result file ({reason})") from None
 
 
-def _file_names(data: dict) -> Names:
+def _file_names(data: dict, path: Path) -> Names:
     """The names a search result file's trees are written with: its own, else its registered system's."""
     if "state_names" in data or "input_names" in data:
         states = check_field("state_names", data.get("state_names"), list)
@@ -213,12 +222,8 @@ def _file_names(data: dict) -> Names:
             tuple(check_field("a state name", s, str) for s in states),
             tuple(check_field("an input name", u, str) for u in inputs),
         )
-    from decomp_gym.systems import available_systems, get_system
-
-    system = check_field("system", data["system"], str)
-    if system not in available_systems():
-        raise ValueError(
-            f"the file names no state and input names (an earlier version's file) and its system {system!r:.60} is "
-            "not registered; pass names= (the ControlProblem)"
-        )
-    return get_system(system)
+    return registered_system(
+        data["system"],
+        f"{echo_path(path)} (a file of an earlier version, without state and input names)",
+        "pass names= (the ControlProblem) to SearchResult.load",
+    )

@@ -16,21 +16,22 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import heapq
-import json
 import math
 import os
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import combinatorics
+from ._echo import echo, echo_path
 from ._memory import check_memory
 from ._validate import is_int
+from .datafiles import read_json_file
 from .estimate import Estimate, Evaluator, Shape, reference
 from .estimate.scored import ScoredTree
 from .parallel import check_backend, map_blocks
@@ -619,17 +620,66 @@ def _encode(cand: _Candidate) -> list:
     ]
 
 
-def _decode(item: list) -> _Candidate:
+def _estimate_figure(value, name: str, *, infinite: bool = False) -> float:
+    """A candidate's figure: a finite number (``>= 0`` but for ``err``), or ``"inf"`` where ``infinite``."""
+    if infinite and value == "inf":
+        return math.inf
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        rule = 'a finite number or "inf"' if infinite else "a finite number"
+        raise ValueError(f"{name} must be {rule}, got {echo(value)}")
+    if not infinite and value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _decode(item, task, n: int) -> _Candidate:
+    """One candidate of the block of ``task``: its figures, and a labelling of ``n`` states that is a tree of the
+    block's (partition, shape), so that nothing out of range reaches :func:`combinatorics.build_tree`."""
+    if not isinstance(item, list) or len(item) != 7:
+        raise ValueError(f"a candidate must be a list of 7 fields, got {echo(item)}")
     fitness, f_err, f_comp, err, groups, parents, labels = item
+    r, task_groups, task_parents, _ = task
+    if groups != [list(g) for g in task_groups] or parents != list(task_parents):
+        raise ValueError(
+            f"a candidate's groups and parents {echo(groups)}, {echo(parents)} are not those of its block "
+            f"({[list(g) for g in task_groups]}, {list(task_parents)})"
+        )
+    if (
+        not isinstance(labels, list)
+        or len(labels) != n
+        or not all(is_int(v) and 0 <= v < r for v in labels)
+        or not set(combinatorics.leaf_groups(task_parents)) <= set(labels)
+    ):
+        raise ValueError(
+            f"a candidate's labels must give each of the {n} states a group 0..{r - 1}, every leaf group owning one, "
+            f"got {echo(labels)}"
+        )
     return (
-        float(fitness),
-        float(f_err),
-        float(f_comp),
-        float(err),
-        tuple(tuple(int(v) for v in g) for g in groups),
-        tuple(int(p) for p in parents),
+        _estimate_figure(fitness, "fitness"),
+        _estimate_figure(f_err, "f_err"),
+        _estimate_figure(f_comp, "f_comp"),
+        _estimate_figure(err, "err", infinite=True),
+        task_groups,
+        task_parents,
         tuple(int(v) for v in labels),
     )
+
+
+def _decode_block(raw, task, n: int, top: int) -> _Block:
+    """A block ``[trees, scored, unstable, top, pareto]`` of ``task``, every field checked."""
+    if not isinstance(raw, list) or len(raw) != 5:
+        raise ValueError(f"a block must be a list [trees, scored, unstable, top, pareto], got {echo(raw)}")
+    trees, scored, unstable, best, front = raw
+    if not is_int(trees) or trees != task[3]:
+        raise ValueError(f"the block covers {echo(trees)} trees, the search's block has {task[3]}")
+    if not is_int(scored) or not 0 <= scored <= trees or not is_int(unstable) or not 0 <= unstable <= scored:
+        raise ValueError(
+            f"scored and unstable must be integers with 0 <= unstable <= scored <= {trees}, got "
+            f"{echo(scored)} and {echo(unstable)}"
+        )
+    if not isinstance(best, list) or not isinstance(front, list) or len(best) > top:
+        raise ValueError(f"top and pareto must be lists of candidates, top of at most {top}")
+    return trees, scored, unstable, [_decode(c, task, n) for c in best], [_decode(c, task, n) for c in front]
 
 
 def to_file(result: ExhaustiveResult) -> dict:
@@ -667,7 +717,7 @@ def from_file(data: Mapping, system: ControlProblem, where: str = "the file") ->
         raise ValueError(f'{where} is not an exhaustive result file (no "format": "{FILE_FORMAT}")')
     if data.get("fingerprint") != fingerprint(system):
         raise ValueError(
-            f"{where} is of another system or settings than {system.name!r} (its system: {data.get('system')!r})"
+            f"{where} is of another system or settings than {echo(system.name)} (its system: {echo(data.get('system'))})"
         )
     missing = [key for key in ("shard", "blocks", "top_k", "seconds") if key not in data]
     if missing:
@@ -677,34 +727,29 @@ def from_file(data: Mapping, system: ControlProblem, where: str = "the file") ->
         raise ValueError(f'{damaged} "blocks" must map block numbers to blocks, got {type(data["blocks"]).__name__}')
     top, seconds = data["top_k"], data["seconds"]
     if not is_int(top) or top < 1:
-        raise ValueError(f'{damaged} "top_k" must be a positive integer, got {top!r}')
+        raise ValueError(f'{damaged} "top_k" must be a positive integer, got {echo(top)}')
     if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < math.inf:
-        raise ValueError(f'{damaged} "seconds" must be a finite number >= 0, got {seconds!r}')
+        raise ValueError(f'{damaged} "seconds" must be a finite number >= 0, got {echo(seconds)}')
     try:
         shard = None if data["shard"] is None else _check_shard(tuple(data["shard"]))
     except (TypeError, ValueError):
-        raise ValueError(f'{damaged} "shard" must be null or [i, k] with 1 <= i <= k, got {data["shard"]!r}') from None
+        raise ValueError(
+            f'{damaged} "shard" must be null or [i, k] with 1 <= i <= k, got {echo(data["shard"])}'
+        ) from None
     tasks = plan(system)
     wanted = range(len(tasks)) if shard is None else shard_indices(tasks, shard)
     blocks = {}
     for i, b in data["blocks"].items():
+        if not isinstance(i, str) or not re.fullmatch(r"0|[1-9][0-9]{0,8}", i) or int(i) >= len(tasks):
+            raise ValueError(f"{damaged} block number {echo(i)} must be an integer 0..{len(tasks) - 1}")
         try:
-            number = int(i)
-            if number < 0 or number >= len(tasks):
-                raise ValueError(f"there are {len(tasks)} blocks")
-            blocks[number] = (int(b[0]), int(b[1]), int(b[2]), [_decode(c) for c in b[3]], [_decode(c) for c in b[4]])
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-            raise ValueError(
-                f"{damaged} block {i!r} must be a block number mapped to [trees, scored, unstable, top, pareto], each "
-                f"candidate [fitness, f_err, f_comp, err, groups, parents, labels] ({exc})"
-            ) from None
+            blocks[int(i)] = _decode_block(b, tasks[int(i)], system.n, top)
+        except ValueError as exc:
+            raise ValueError(f"{damaged} block {i}: {exc}") from None
     seconds, top = float(seconds), int(top)
     stray = sorted(set(blocks) - set(wanted))
     if stray:
         raise ValueError(f"{where} holds blocks {stray[:5]} that are not in shard {_shard_text(shard)}")
-    for i, b in blocks.items():
-        if b[0] != tasks[i][3]:
-            raise ValueError(f"{where}: block {i} covers {b[0]} trees, the search's block has {tasks[i][3]}")
     meta = _Meta(system, data["fingerprint"], top, shard, sum(tasks[i][3] for i in wanted), len(wanted))
     return _result(meta, blocks, seconds)
 
@@ -719,13 +764,5 @@ def load(path: str | os.PathLike, system: ControlProblem) -> ExhaustiveResult:
     ValueError
         If it is not valid JSON or not an exhaustive result file of ``system``.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no exhaustive result file at {path}")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path} is not valid JSON: {exc}") from None
-    except RecursionError:
-        raise ValueError(f"{path} is nested too deeply to be an exhaustive result file") from None
-    return from_file(data, system, str(path))
+    data = read_json_file(path, "exhaustive result file")
+    return from_file(data, system, echo_path(path))

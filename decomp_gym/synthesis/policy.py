@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -18,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._echo import echo, echo_path, excerpt
 from .._memory import check_memory
-from ..io import atomic_path
+from .._validate import is_int
+from ..io import atomic_path, file_kind
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
 from .grid import Grid
@@ -207,41 +211,53 @@ class DecomposedPolicy:
         ----------
         path : path-like
         system : ControlProblem, optional
-            The system; by default the registered system named in the header. Pass it for a system
-            that is not in the registry.
+            The system; by default the registered system named in the header (a file never imports a
+            ``module:attribute`` it names). Pass it for a system that is not in the registry.
 
         Raises
         ------
         ValueError
-            If the file is not a policy file, names another system, or its tables do not fit the grids.
+            If the file is not a policy file, names another system (or, without ``system``, a system
+            that is not registered), or a field of its header or its tables does not fit the system.
         """
         with _open(path) as data:
             header = _parse_header(data, path)
-            try:
-                return cls._from(data, header, path, system)
-            except (KeyError, TypeError, AttributeError, IndexError) as exc:
-                raise ValueError(
-                    f"{path} is not a valid policy file: its header is malformed ({type(exc).__name__}: {exc})"
-                ) from None
+            return cls._from(data, header, path, system)
 
     @classmethod
     def _from(cls, data, header: dict, path, system: ControlProblem | None) -> DecomposedPolicy:
+        where = f"policy file {echo_path(path)}"
+        name = _field(header, "system", str, where)
         if system is None:
-            from ..systems import get_system
+            from ..systems import registered_system
 
-            system = get_system(header["system"])
-        elif system.name != header["system"]:
-            raise ValueError(f"policy file {path} is for system {header['system']!r}, not {system.name!r}")
-        if header.get("undecomposed"):
-            tree = InputTree.undecomposed(system.n, system.m)
-        else:
-            tree = parse_tree(header["tree"], system)
-        settings = Settings.from_dict(header["settings"])
-        settings.check(system)
+            system = registered_system(name, where, "pass the system to DecomposedPolicy.load(path, system)")
+        elif system.name != name:
+            raise ValueError(f"{where} is for system {echo(name)}, not {echo(system.name)}")
+        try:
+            if _field(header, "undecomposed", bool, where, default=False):
+                tree = InputTree.undecomposed(system.n, system.m)
+            else:
+                tree = parse_tree(_field(header, "tree", (list, str), where), system)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: its tree is not a tree of {system.name} ({excerpt(str(exc))})") from None
+        try:
+            settings = Settings.from_dict(_field(header, "settings", dict, where))
+            settings.check(system)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: its settings are not valid solver settings ({excerpt(str(exc))})") from None
+        seed = header.get("seed")
+        if seed is not None and not is_int(seed):
+            raise ValueError(f"{where}: its seed must be an integer or null, got {echo(seed)}")
+        nodes = _field(header, "nodes", list, where)
+        if len(nodes) > len(tree.nodes):
+            raise ValueError(f"{where} lists {len(nodes)} solved nodes; its tree has {len(tree.nodes)}")
         solutions = []
-        for i, info in enumerate(header["nodes"]):
-            inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
-            dims = tuple(sorted(system.state_index(name) for name in info["states"]))
+        for i, info in enumerate(nodes):
+            node = f"{where}: node {i} of its header"
+            info = _field({"node": info}, "node", dict, node)
+            inputs = tuple(sorted(_names(info, "inputs", system.input_names, node)))
+            dims = tuple(sorted(_names(info, "states", system.state_names, node)))
             grid = Grid.for_node(system.limits, settings, dims)
             policy = _table(data, f"policy_{i}", (grid.size, len(inputs)), path)
             value = _table(data, f"value_{i}", (grid.size,), path)
@@ -251,25 +267,68 @@ class DecomposedPolicy:
                     grid=grid,
                     policy=np.asarray(policy, dtype=float),
                     value=np.asarray(value, dtype=float),
-                    iterations=int(info["iterations"]),
-                    sweeps=int(info["sweeps"]),
-                    converged=bool(info["converged"]),
-                    seconds=float(info["seconds"]),
-                    policy_change=_float_or_nan(info.get("policy_change")),
-                    value_residual=_float_or_nan(info.get("value_residual")),
-                    improvements=_float_or_nan(info.get("improvements")),
+                    iterations=_count(info, "iterations", node),
+                    sweeps=_count(info, "sweeps", node),
+                    converged=_field(info, "converged", bool, node),
+                    seconds=_figure(info, "seconds", node, required=True),
+                    policy_change=_figure(info, "policy_change", node),
+                    value_residual=_figure(info, "value_residual", node),
+                    improvements=_figure(info, "improvements", node),
                 )
             )
-        return cls(system, tree, settings, tuple(solutions), header.get("seed"))
+        try:
+            return cls(system, tree, settings, tuple(solutions), seed)
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+
+_MISSING = object()
+
+
+def _field(header: dict, key: str, kind, where: str, default=_MISSING):
+    """``header[key]`` if it is of type ``kind`` (a ``bool`` is not an ``int``), else ``ValueError`` naming it."""
+    if key not in header:
+        if default is not _MISSING:
+            return default
+        raise ValueError(f"{where} lacks the field {key!r}")
+    value = header[key]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        expected = " or ".join(k.__name__ for k in kinds)
+        raise ValueError(f"{where}: field {key!r} must be {expected}, got {echo(value)}")
+    return value
+
+
+def _names(info: dict, key: str, known: tuple[str, ...], where: str) -> list[int]:
+    """The indices of the names listed under ``key``: a non-empty list of distinct names among ``known``."""
+    names = _field(info, key, list, where)
+    if not names or any(not isinstance(v, str) or v not in known for v in names) or len(set(names)) != len(names):
+        raise ValueError(f"{where}: {key!r} must list distinct names among {list(known)}, got {echo(names)}")
+    return [known.index(v) for v in names]
+
+
+def _count(info: dict, key: str, where: str) -> int:
+    value = _field(info, key, int, where)
+    if value < 0:
+        raise ValueError(f"{where}: field {key!r} must be a non-negative integer, got {value}")
+    return value
+
+
+def _figure(info: dict, key: str, where: str, *, required: bool = False) -> float:
+    """A finite non-negative number of the header (``null`` or absent: NaN, unknown, unless ``required``)."""
+    value = info.get(key) if not required else _field(info, key, (int, float), where)
+    if value is None:
+        return float("nan")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+        raise ValueError(
+            f"{where}: field {key!r} must be a finite number >= 0{'' if required else ' or null'}, got {echo(value)}"
+        )
+    return float(value)
 
 
 def _finite_or_none(value: float) -> float | None:
     """JSON has no NaN or infinity: an unknown figure is written as null."""
     return float(value) if np.isfinite(value) else None
-
-
-def _float_or_nan(value) -> float:
-    return float("nan") if value is None else float(value)
 
 
 def _node_label(node: Node, system: ControlProblem) -> str:
@@ -284,15 +343,26 @@ MAX_HEADER_BYTES = 16 << 20
 
 @contextmanager
 def _open(path) -> Iterator[np.lib.npyio.NpzFile]:
-    """``np.load(path, allow_pickle=False)``, with a damaged or non-zip file reported as ``ValueError``."""
+    """``np.load(path, allow_pickle=False)``, with a damaged or non-zip file reported as ``ValueError``.
+
+    Only a regular file is opened: a FIFO or a device would block the read or never end.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no policy file at {echo_path(path)}") from None
+    if not stat.S_ISREG(mode):
+        raise ValueError(f"policy file {echo_path(path)} is {file_kind(mode)}, not a regular file")
     try:
         data = np.load(path, allow_pickle=False)
     except (EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
         if isinstance(exc, FileNotFoundError):
             raise
-        raise ValueError(f"{path} is not a policy file (.npz): {type(exc).__name__}: {exc}") from None
+        raise ValueError(
+            f"{echo_path(path)} is not a policy file (.npz): {excerpt(f'{type(exc).__name__}: {exc}')}"
+        ) from None
     if not isinstance(data, np.lib.npyio.NpzFile):
-        raise ValueError(f"{path} is not a policy file: it holds one array, not an .npz archive")
+        raise ValueError(f"{echo_path(path)} is not a policy file: it holds one array, not an .npz archive")
     with data:
         yield data
 
@@ -301,12 +371,12 @@ def _entry(data, name: str, path, limit: int) -> np.ndarray:
     """One array of the archive, read only if its uncompressed size is at most ``limit`` bytes."""
     key = name if name in data.files else None
     if key is None:
-        raise ValueError(f"policy file {path} lacks the entry {name!r}")
+        raise ValueError(f"policy file {echo_path(path)} lacks the entry {name!r}")
     try:
         size = data.zip.getinfo(f"{key}.npy").file_size
         if size > limit:
             raise ValueError(
-                f"policy file {path}: entry {name!r} unpacks to {size} bytes, more than the {limit} its header allows"
+                f"policy file {echo_path(path)}: entry {name!r} unpacks to {size} bytes, more than the {limit} its header allows"
             )
         with data.zip.open(f"{key}.npy") as handle:  # the array's own header, before numpy allocates its shape
             version = np.lib.format.read_magic(handle)
@@ -314,51 +384,57 @@ def _entry(data, name: str, path, limit: int) -> np.ndarray:
             shape, _, dtype = read(handle)
         if dtype.hasobject or math.prod(shape) * dtype.itemsize > limit:
             raise ValueError(
-                f"policy file {path}: entry {name!r} declares shape {shape} of {dtype}, more than the {limit} bytes "
+                f"policy file {echo_path(path)}: entry {name!r} declares shape {shape} of {dtype}, more than the {limit} bytes "
                 "its header allows"
             )
         return data[key]
     except (ValueError, EOFError, zipfile.BadZipFile, OSError, MemoryError) as exc:
         if isinstance(exc, ValueError) and str(exc).startswith("policy file"):
             raise
-        raise ValueError(f"policy file {path}: entry {name!r} is damaged ({type(exc).__name__}: {exc})") from None
+        raise ValueError(
+            f"policy file {echo_path(path)}: entry {name!r} is damaged ({excerpt(f'{type(exc).__name__}: {exc}')})"
+        ) from None
 
 
 def _table(data, name: str, shape: tuple[int, ...], path) -> np.ndarray:
     """A float table of the given shape, finite everywhere (checked before it is unpacked)."""
     check_memory(
-        8 * math.prod(shape), f"table {name} of policy file {path}", "re-solve on a coarser grid (--num-points)"
+        8 * math.prod(shape),
+        f"table {name} of policy file {echo_path(path)}",
+        "re-solve on a coarser grid (--num-points)",
     )
     table = _entry(data, name, path, 1024 + 8 * math.prod(shape))
     if table.shape != shape or table.dtype.kind not in "fiu":
         raise ValueError(
-            f"policy file {path}: {name} has shape {table.shape} and dtype {table.dtype}; its grid needs a float "
+            f"policy file {echo_path(path)}: {name} has shape {table.shape} and dtype {table.dtype}; its grid needs a float "
             f"table of shape {shape}"
         )
     table = np.asarray(table, dtype=float)
     if not np.all(np.isfinite(table)):
-        raise ValueError(f"policy file {path}: {name} holds NaN or infinite entries")
+        raise ValueError(f"policy file {echo_path(path)}: {name} holds NaN or infinite entries")
     return table
 
 
 def _parse_header(data, path) -> dict:
     if "header" not in data.files:
-        raise ValueError(f"{path} is not a decomp_gym policy file: it has no header entry")
+        raise ValueError(f"{echo_path(path)} is not a decomp_gym policy file: it has no header entry")
     raw = _entry(data, "header", path, MAX_HEADER_BYTES)
     if raw.shape != () or raw.dtype.kind != "U":
-        raise ValueError(f"{path} is not a decomp_gym policy file: its header is not one string")
+        raise ValueError(f"{echo_path(path)} is not a decomp_gym policy file: its header is not one string")
     try:
         header = json.loads(str(raw))
     except (json.JSONDecodeError, RecursionError) as exc:
-        raise ValueError(f"{path} has a header that is not JSON: {type(exc).__name__}") from None
+        raise ValueError(f"{echo_path(path)} has a header that is not JSON: {type(exc).__name__}") from None
     if not isinstance(header, dict):
         raise ValueError(
-            f"{path} is not a decomp_gym policy file: its header is {type(header).__name__}, not an object"
+            f"{echo_path(path)} is not a decomp_gym policy file: its header is {type(header).__name__}, not an object"
         )
     if header.get("format") != FORMAT:
         raise ValueError(
-            f"{path} is not a decomp_gym policy file (format {header.get('format')!r}, expected {FORMAT!r})"
+            f"{echo_path(path)} is not a decomp_gym policy file (format {echo(header.get('format'))}, expected {FORMAT!r})"
         )
     if header.get("version") != VERSION:
-        raise ValueError(f"{path} has policy format version {header.get('version')!r}; this version reads {VERSION}")
+        raise ValueError(
+            f"{echo_path(path)} has policy format version {echo(header.get('version'))}; this version reads {VERSION}"
+        )
     return header

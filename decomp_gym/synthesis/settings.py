@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .._validate import OptionError, check_int
+from .._echo import echo
+from .._validate import OptionError, check_int, is_int
 from ..systems.problem import ControlProblem
 
 __all__ = ["BOUNDARIES", "Settings", "METHODS"]
@@ -339,7 +342,9 @@ class Settings:
 
     @classmethod
     def from_dict(cls, data: dict) -> Settings:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``.
+        """Inverse of :meth:`to_dict`, for settings read from a file: unknown keys raise ``OptionError``, and a
+        value of the wrong JSON type (a string for a number, a float for an integer) or a missing required
+        setting raises ``ValueError`` naming it.
 
         Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
         paper scheme's, and read as such; those written before ``boundary`` existed clipped, and read as
@@ -347,9 +352,18 @@ class Settings:
         written before ``evaluation_blocks`` existed evaluated serially, and read as 1; and those
         written before ``search_margin`` existed used ``value_tol`` as the margin, and read so.
         """
+        if not isinstance(data, dict):
+            raise ValueError(f"solver settings must be an object of options, got {type(data).__name__}")
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:
-            raise OptionError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
+            raise OptionError(f"unknown solver settings {echo(unknown)}; known: {cls.option_names()}")
+        hints = typing.get_type_hints(cls)
+        for key, value in data.items():
+            if not _fits(value, hints[key]):
+                raise ValueError(f"solver setting {key} must be {_described(hints[key])}, got {echo(value)}")
+        missing = [f.name for f in fields(cls) if f.default is dataclasses.MISSING and f.name not in data]
+        if missing:
+            raise ValueError(f"solver settings lack {missing}")
         old = {
             "method": "paper",
             "boundary": "clip",
@@ -358,3 +372,28 @@ class Settings:
             "search_margin": data.get("value_tol", 1e-6),
         }
         return cls(**{**old, **data})
+
+
+def _fits(value, hint) -> bool:
+    """Whether the JSON value ``value`` is of the type ``hint`` (a field annotation of :class:`Settings`)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return any(_fits(value, arg) for arg in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return isinstance(value, (list, tuple)) and all(_fits(v, typing.get_args(hint)[0]) for v in value)
+    if hint is type(None):
+        return value is None
+    if hint is int:
+        return is_int(value)
+    if hint is float:
+        return is_int(value) or (isinstance(value, float) and math.isfinite(value))
+    return isinstance(value, hint)
+
+
+def _described(hint) -> str:
+    """The type ``hint`` in words, for a message."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_described(arg) for arg in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return f"a list of {_described(typing.get_args(hint)[0]).split(' ', 1)[1]}s"
+    words = {type(None): "null", int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
+    return words.get(hint, hint.__name__)
