@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from .common import CliError, _Parser, load_system, read_tree, sigterm_as_interrupt
+from .common import CliError, _Parser, load_system, one_line, read_tree, sigterm_as_interrupt
 
 __all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
 
@@ -73,7 +73,7 @@ def _main(argv: list[str] | None) -> int:
         sys.stderr.close()
         return 0
     except (CliError, ValueError, OSError) as exc:  # bad input or an unusable file; anything else is a bug: traceback
-        print(f"decomp-gym: error: {exc}", file=sys.stderr)
+        print(f"decomp-gym: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("decomp-gym: interrupted", file=sys.stderr)

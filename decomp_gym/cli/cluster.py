@@ -1,8 +1,9 @@
 """The ``merge`` and ``solve-batch`` sub-commands of ``decomp-gym``: work spread over a cluster or a scheduler.
 
-``decomp-gym merge PART.json ... --out ALL.json``
+``decomp-gym merge PART.json ... --out ALL.json [--system SYSTEM]``
     Combine the ``k`` shards of an exhaustive search (``exhaustive --shard i/k --out part_i.json``) into
-    the one-run result: the same certified top trees and Pareto set.
+    the one-run result: the same certified top trees and Pareto set. The system is the registered one
+    the parts name, or ``--system`` (which may be ``module:attribute``): a file never causes an import.
 ``decomp-gym solve-batch SYSTEM TREES.txt --out DIR [--backend local|ray] [--address ADDR]``
     The DP policies of several decompositions (one per line of ``TREES.txt``), one job per tree,
     saved as ``DIR/tree_NNN.npz`` with ``DIR/summary.json``.
@@ -11,11 +12,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
 
+from .._echo import echo, echo_path
 from .common import (
     add_backend_arguments,
     json_text,
@@ -38,11 +39,19 @@ def add_merge_parser(sub) -> argparse.ArgumentParser:
         "merge",
         help="combine the shards of an exhaustive search into one result",
         description="Combine the k parts of `decomp-gym exhaustive SYSTEM --shard i/k --out part_i.json` into the result\n"
-        "of one run. Refuses parts of different systems or settings, and missing, repeated or unfinished shards.\n\n"
+        "of one run. Refuses parts of different systems or settings, and missing, repeated or unfinished shards.\n"
+        "The system is the registered one the parts name, or --system (which may be module:attribute): a part file\n"
+        "never causes an import.\n\n"
         "example:\n  decomp-gym merge part_*.json --out quadcopter.json",
         formatter_class=_FORMATTER,
     )
     p.add_argument("parts", nargs="+", metavar="PART.json", help="the shards' result files")
+    p.add_argument(
+        "--system",
+        default=None,
+        help="the parts' system: a registered name, or module:attribute (imported). By default the registered "
+        "system the parts name; a part file never causes an import",
+    )
     p.add_argument("--out", required=True, help="the merged result file (written atomically)")
     p.add_argument("--json", action="store_true", help="print the merged result as JSON")
     p.set_defaults(handler=cmd_merge)
@@ -52,24 +61,27 @@ def add_merge_parser(sub) -> argparse.ArgumentParser:
 def cmd_merge(args: argparse.Namespace) -> int:
     """Handler of ``merge``."""
     from .. import exhaustive_search as ex
+    from ..datafiles import read_json_file
     from ..io import write_json_atomic
+    from ..systems import registered_system
     from .estimate import _print_exhaustive
 
     out = output_path(args.out)
-    names = []
+    parts = []
     for path in args.parts:
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"no part file at {path}")
-        try:
-            names.append(json.loads(Path(path).read_text()).get("system"))
-        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as exc:
-            raise ValueError(f"{path} is not an exhaustive result file ({exc})") from None
-    if len(set(names)) > 1:
-        raise ValueError(f"the parts are of different systems: {sorted(set(map(str, names)))}")
-    if not isinstance(names[0], str):
-        raise ValueError(f"{args.parts[0]} is not an exhaustive result file (no system name)")
-    system = load_system(names[0])
-    merged = ex.merge([ex.load(path, system) for path in args.parts], system)
+        parts.append((path, read_json_file(path, "part file")))
+    if args.system is not None:
+        system = load_system(args.system)
+    else:
+        names = [data.get("system") if isinstance(data, dict) else None for _, data in parts]
+        if any(name != names[0] for name in names):
+            raise ValueError(f"the parts are of different systems: {echo(sorted(set(map(str, names))))}")
+        system = registered_system(
+            names[0],
+            f"part file {echo_path(parts[0][0])}",
+            "pass --system SYSTEM (a registered name, or module:attribute to import)",
+        )
+    merged = ex.merge([ex.from_file(data, system, echo_path(path)) for path, data in parts], system)
     save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(merged)), "merged result")
     _print_exhaustive(system, merged, args.json)
     return 0

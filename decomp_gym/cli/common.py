@@ -18,8 +18,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from .._echo import ECHO_LIMIT, echo, echo_path, excerpt
+from ..datafiles import FileContentError, read_text_file
+
 __all__ = [
     "LONG_WORK_SECONDS",
+    "MESSAGE_LIMIT",
     "add_yes_argument",
     "confirm_long",
     "duration",
@@ -40,6 +44,7 @@ __all__ = [
     "byte_size",
     "json_text",
     "number_text",
+    "one_line",
     "output_path",
     "save_or_fallback",
     "shard",
@@ -70,6 +75,24 @@ class _Parser(argparse.ArgumentParser):
         return _plain_text(super().format_help())
 
 
+#: A quoted value in a message (argparse's ``invalid choice: '...'``), long enough to be cut.
+_LONG_QUOTED = re.compile(r"'([^'\n]{" + str(ECHO_LIMIT + 1) + r",})'")
+
+MESSAGE_LIMIT = 2000
+"""Characters of an error line at most: whatever a message echoes, the CLI prints one bounded line."""
+
+
+def one_line(message: str) -> str:
+    """An error message as the CLI prints it: one line, long quoted values cut (:func:`~decomp_gym._echo.echo`),
+    and at most :data:`MESSAGE_LIMIT` characters in all.
+
+    Messages of the package cut the values they echo already; this also bounds those it does not build
+    (argparse's, the operating system's).
+    """
+    message = _LONG_QUOTED.sub(lambda m: echo(m.group(1)), message)
+    return excerpt(message, MESSAGE_LIMIT)
+
+
 def load_system(name: str, **options):
     """The system that a command names: a registered name, or ``module:attribute``.
 
@@ -88,7 +111,7 @@ def read_tree(system, text: str, *, allow_joint: bool = False):
 
     With ``allow_joint``, ``"joint"`` or ``"undecomposed"`` stands for the single-group tree (the joint
     problem), which is not a decomposition but can be solved and rolled out. A file is read as UTF-8;
-    a leading byte-order mark is accepted and ignored.
+    a leading byte-order mark is accepted and ignored, and a file in another encoding is refused naming it.
     """
     from ..tree import InputTree, parse_tree
 
@@ -97,35 +120,20 @@ def read_tree(system, text: str, *, allow_joint: bool = False):
     candidate = Path(text)
     if len(text) < 4096 and not text.lstrip("\ufeff").lstrip().startswith(("[", "{", "pi_", "π")):
         try:
-            is_file = candidate.is_file()
-        except OSError:  # a name too long for the file system, ...: not a file
-            is_file = False
-        if is_file:
-            return parse_tree(candidate.read_text(encoding="utf-8-sig"), system)
+            exists = candidate.exists()
+        except (OSError, ValueError):  # a name too long for the file system, a NUL byte, ...: not a file
+            exists = False
+        if exists:
+            try:
+                return parse_tree(read_text_file(candidate, "tree file"), system)
+            except ValueError as exc:
+                if isinstance(exc, FileContentError):
+                    raise
+                raise ValueError(f"tree file {echo_path(candidate)}: {excerpt(str(exc))}") from None
         raise FileNotFoundError(
-            f"tree {text[:80]!r}{'...' if len(text) > 80 else ''} is neither a tree (JSON or paper notation) nor an "
-            "existing file"
+            f"tree {echo(text, 80)} is neither a tree (JSON or paper notation) nor an existing file"
         )
     return parse_tree(text, system)
-
-
-def read_text_file(path: str | os.PathLike, what: str = "file") -> str:
-    """The UTF-8 text of a file the user names; a leading byte-order mark is dropped.
-
-    Raises
-    ------
-    FileNotFoundError
-        ``no {what} at PATH`` when it is not a file.
-    ValueError
-        When it is not UTF-8 text (naming the file and the byte).
-    """
-    file = Path(path)
-    if not file.is_file():
-        raise FileNotFoundError(f"no {what} at {file}")
-    try:
-        return file.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{file} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 def read_tree_lines(system, path: str | os.PathLike, what: str = "file of trees") -> list:
@@ -147,8 +155,7 @@ def read_tree_lines(system, path: str | os.PathLike, what: str = "file of trees"
             try:
                 trees.append(read_tree(system, line.strip()))
             except (ValueError, FileNotFoundError) as exc:
-                reason = str(exc).replace("\n", " ")
-                raise ValueError(f"{path}:{number}: {reason}") from None
+                raise ValueError(f"{echo_path(path)}:{number}: {excerpt(str(exc))}") from None
     return trees
 
 
@@ -327,35 +334,54 @@ def output_path(text: str, kind: str = "file", *, flag: str = "--out") -> Path:
     Raises
     ------
     CliError
-        If the path is empty, the target is a folder (a file for ``"dir"``), an existing part of its
-        folder is not a folder, or the nearest existing folder is not writable. Missing folders are
-        made when the result is written.
+        If the path is empty or ``-``, the target is a folder (a file for ``"dir"``), an existing part of
+        its folder is not a folder, or the nearest existing folder is not writable. For a file, also if
+        the path exists and is not a regular file (``/dev/null``, a FIFO, a socket) or is a link to an open
+        file descriptor (``/dev/stdout``): results are written to a temporary file renamed over the
+        target, which would replace it (:func:`decomp_gym.io.output_target`). A symbolic link to a
+        regular file is accepted; the file it points to is written. Missing folders are made when the
+        result is written.
     """
+    from ..io import NotARegularFileError, file_kind, output_target
+
     if kind not in ("file", "dir", "figure"):
         raise ValueError(f"kind must be 'file', 'dir' or 'figure', got {kind!r}")
     if not text or not text.strip():
         raise CliError(f"{flag} must name a {'folder' if kind == 'dir' else 'file'}, got an empty path")
+    if text.strip() == "-":
+        raise CliError(
+            f"{flag} '-': standard output is not a file that a result can be written to atomically; name a file "
+            "(--json prints a result to standard output)"
+        )
     path = Path(text)
+    shown = echo(str(path))
     try:
-        if kind == "dir" and path.exists() and not path.is_dir():
-            raise CliError(f"{flag} {str(path)!r} is a file, not a folder")
-        if kind != "dir" and path.is_dir():
-            raise CliError(f"{flag} {str(path)!r} is a folder; name a file inside it")
-        if kind == "figure" and not path.suffix:
-            path = path.with_name(path.name + ".png")
+        if kind == "dir":
+            if path.exists() and not path.is_dir():
+                raise CliError(f"{flag} {shown} is {file_kind(path.stat().st_mode)}, not a folder")
+            folder = path
+        else:
             if path.is_dir():
-                raise CliError(f"{flag} {str(path)!r} is a folder; name a file inside it")
-        folder = path if kind == "dir" else path.parent
+                raise CliError(f"{flag} {shown} is a folder; name a file inside it")
+            output_target(path)
+            if kind == "figure" and not path.suffix:
+                path = path.with_name(path.name + ".png")
+                shown = echo(str(path))
+                if path.is_dir():
+                    raise CliError(f"{flag} {shown} is a folder; name a file inside it")
+            folder = output_target(path).parent
         while not folder.exists():
             if folder.is_symlink():  # a dangling link: makedirs would fail late
-                raise CliError(f"{flag} {str(path)!r}: {str(folder)!r} is a broken symbolic link")
+                raise CliError(f"{flag} {shown}: {echo(str(folder))} is a broken symbolic link")
             folder = folder.parent
         if not folder.is_dir():
-            raise CliError(f"{flag} {str(path)!r}: {str(folder)!r} is a file, not a folder")
+            raise CliError(f"{flag} {shown}: {echo(str(folder))} is a file, not a folder")
         if not os.access(folder, os.W_OK | os.X_OK):
-            raise CliError(f"{flag} {str(path)!r}: folder {str(folder)!r} is not writable")
+            raise CliError(f"{flag} {shown}: folder {echo(str(folder))} is not writable")
+    except NotARegularFileError as exc:
+        raise CliError(f"{flag} {exc}") from None
     except OSError as exc:  # a name too long for the file system, a loop of links, ...
-        raise CliError(f"{flag} {str(path)!r} cannot be used: {exc.strerror or exc}") from None
+        raise CliError(f"{flag} {shown} cannot be used: {exc.strerror or exc}") from None
     return path
 
 

@@ -25,6 +25,7 @@ import json
 import math
 from pathlib import Path
 
+from .._echo import echo, echo_path, excerpt
 from .common import (
     CliError,
     add_run_arguments,
@@ -56,17 +57,16 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
     FileNotFoundError, ValueError
         A missing file, a file of another system, a file with no trees, a line that is not a tree.
     """
+    from ..datafiles import parse_json
+
     file = Path(path)
     text = read_text_file(file, "result file")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError:
-        data = None
-    except RecursionError:
-        raise ValueError(f"{file} is nested too deeply to be a result file") from None
+    shown = echo_path(file)
+    # A result file is one JSON object; anything else is read as JSON lines of trees.
+    data = parse_json(text, f"the result file {shown}") if text.lstrip().startswith("{") else None
     if isinstance(data, dict):
         if "system" in data and data["system"] != system.name:
-            raise ValueError(f"{file} is a result for system {data['system']!r}, not {system.name!r}")
+            raise ValueError(f"{shown} is a result for system {echo(data['system'])}, not {echo(system.name)}")
         key = next(
             (
                 k
@@ -77,11 +77,11 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
         )
         if key is None:
             raise ValueError(
-                f"{file} is not a result of search, exhaustive or filter (no 'best', 'top', 'pareto' or 'trees' list)"
+                f"{shown} is not a result of search, exhaustive or filter (no 'best', 'top', 'pareto' or 'trees' list)"
             )
         entries = data[key]
         if not entries:
-            raise ValueError(f"{file} holds no trees (its '{key}' list is empty)")
+            raise ValueError(f"{shown} holds no trees (its '{key}' list is empty)")
         trees = []
         for i, entry in enumerate(entries):
             try:
@@ -90,18 +90,22 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
                 )
             except KeyError:
                 raise ValueError(
-                    f"{file}: entry {i} of '{key}' names no tree (no 'tree_json' or 'tree' field)"
+                    f"{shown}: entry {i} of '{key}' names no tree (no 'tree_json' or 'tree' field)"
                 ) from None
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"{file}: entry {i} of '{key}' is not a tree: {exc}") from None
+            except (TypeError, ValueError, RecursionError) as exc:
+                raise ValueError(f"{shown}: entry {i} of '{key}' is not a tree: {excerpt(str(exc))}") from None
         estimates = [e.get("estimate") for e in entries] if key == "trees" else None
         for i, value in enumerate(estimates or ()):
-            if value != "inf" and (isinstance(value, bool) or not isinstance(value, (int, float))):
-                raise ValueError(f"{file}: entry {i} of 'trees' has estimate {value!r}; it must be a number or \"inf\"")
+            if value != "inf" and (
+                isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            ):
+                raise ValueError(
+                    f"{shown}: entry {i} of 'trees' has estimate {echo(value)}; it must be a finite number or \"inf\""
+                )
         return trees, estimates
     trees = read_tree_lines(system, file, "result file")
     if not trees:
-        raise ValueError(f"{file} holds no trees")
+        raise ValueError(f"{shown} holds no trees")
     return trees, None
 
 

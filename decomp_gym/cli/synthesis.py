@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from .._echo import echo
 from .common import (
     add_yes_argument,
     byte_size,
@@ -385,8 +386,8 @@ def _policy(system, text: str):
         return lqr_policy(system)
     from ..synthesis import DecomposedPolicy
 
-    if not os.path.isfile(text):
-        raise FileNotFoundError(f"no policy file {text!r} (pass a .npz from 'decomp-gym solve', or 'lqr')")
+    if not os.path.exists(text):  # what exists but is not a file (a FIFO, a folder) is refused by the reader
+        raise FileNotFoundError(f"no policy file {echo(text)} (pass a .npz from 'decomp-gym solve', or 'lqr')")
     policy = DecomposedPolicy.load(text, system)
     if not policy.complete:
         names = [[system.input_names[j] for j in n.inputs] for n in policy.missing_nodes()]
