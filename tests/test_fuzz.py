@@ -967,3 +967,13 @@ def test_an_output_that_turns_special_during_the_run_goes_to_the_fallback(tmp_pa
         save_or_fallback(out, lambda path: write_json_atomic(path, {"F": 1.5}), "search result")
     fallback = Path(str(info.value).split("saved in ")[1].split("'")[1])
     assert json.loads(fallback.read_text()) == {"F": 1.5} and stat.S_ISFIFO(os.stat(out).st_mode)
+
+
+def test_the_cli_bounds_messages_it_does_not_build_and_keeps_the_others_whole():
+    from decomp_gym.cli.common import one_line
+
+    hostile = "invalid choice: '" + "y" * 100_000 + "' (choose from 'closed-loop', 'ddp')"
+    assert one_line(hostile).endswith("'... (100,000 characters) (choose from 'closed-loop', 'ddp')")
+    ordinary = "system 'a' needs " + "an argument " * 60 + "as 'b' does\non two lines"
+    assert one_line(ordinary) == ordinary.replace("\n", " ")
+    assert len(one_line("z " * 10_000)) < MESSAGE_LIMIT + 40

@@ -75,8 +75,9 @@ class _Parser(argparse.ArgumentParser):
         return _plain_text(super().format_help())
 
 
-#: A quoted value in a message (argparse's ``invalid choice: '...'``), long enough to be cut.
-_LONG_QUOTED = re.compile(r"'([^'\n]{" + str(ECHO_LIMIT + 1) + r",})'")
+#: A quoted value in a message (argparse's ``invalid choice: '...'``) long enough to be cut: longer than any run of
+#: text between two quoted values of a message (so that such a run is never taken for a value).
+_LONG_QUOTED = re.compile(r"'([^'\n]{" + str(5 * ECHO_LIMIT) + r",})'")
 
 MESSAGE_LIMIT = 2000
 """Characters of an error line at most: whatever a message echoes, the CLI prints one bounded line."""
