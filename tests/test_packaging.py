@@ -82,3 +82,16 @@ def test_installed_wheel_makes_an_env_from_another_directory(wheel, tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], cwd=work, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert Path(proc.stdout.strip()).resolve().is_relative_to(site.resolve()), proc.stdout
+
+
+def test_constraints_pin_the_rl_extras_torch_and_say_why_in_the_projects_terms():
+    import re
+    import tomllib
+
+    text = (ROOT / "constraints.txt").read_text()
+    pins = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]["rl"]
+    assert pins == [p for p in extra if p.startswith("torch")] == ["torch==2.13.0"], (pins, extra)
+    comment = " ".join(line.lstrip("# ") for line in text.splitlines() if line.startswith("#"))
+    assert "CPU" in comment and "CUDA" in comment and "project" in comment, comment
+    assert not re.search(r"\b(these|this|the) machines?\b|on disk", comment, re.IGNORECASE), comment
