@@ -41,6 +41,7 @@ import numpy as np
 from decomp_gym._validate import check_int, check_number
 from decomp_gym._workers import worker_pool
 from decomp_gym.datafiles import read_json_file
+from decomp_gym.estimate.display import EXACT, FLOOR_NOTE
 from decomp_gym.io import UnsavedResult, write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.plots import save_figure
@@ -180,7 +181,9 @@ class MethodStats:
     """One row of the table: a method on a system over its runs, each figure as ``(mean, std)``.
 
     ``regret`` and ``hit_share`` are ``None`` when the system's optimum is not known. A run whose best
-    tree is unstable has ``err_lqr = inf``, and so has the mean.
+    tree is unstable has ``err_lqr = inf``, and so has the mean. ``exact_runs`` counts the runs whose best
+    tree's ``err_lqr`` lies within the numerical floor (exact up to round-off, docs/spec.md section 2);
+    where that is every run, the table shows ``err_lqr`` as an exact 0.
     """
 
     system: str
@@ -193,6 +196,12 @@ class MethodStats:
     regret: tuple[float, float] | None = None
     hit_share: float | None = None
     interrupted: int = 0
+    exact_runs: int = 0
+
+    @property
+    def exact(self) -> bool:
+        """Whether every run's best tree is exact up to round-off (and there is a run)."""
+        return 0 < self.runs == self.exact_runs
 
     @classmethod
     def of(cls, system: str, method: str, results: Sequence[SearchResult], f_opt: float | None) -> MethodStats:
@@ -215,6 +224,7 @@ class MethodStats:
             regret,
             hit,
             sum(r.interrupted for r in results),
+            sum(b is not None and b.estimate.exact for b in bests),
         )
 
     def as_dict(self) -> dict:
@@ -258,10 +268,12 @@ class ExperimentResult:
         for row in self.rows:
             hit = "-" if row.hit_share is None else f"{row.hit_share:.0%}"
             unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
+            err = EXACT if row.exact else _fmt(row.err_lqr)
             lines.append(
-                f"| {row.system} | {row.method} | {row.runs} | {_fmt(row.err_lqr)} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |"
+                f"| {row.system} | {row.method} | {row.runs} | {err} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |"
             )
-        return "\n".join(lines) + "\n"
+        note = f"\n{FLOOR_NOTE}\n" if any(row.exact for row in self.rows) else ""
+        return "\n".join(lines) + "\n" + note
 
     def as_dict(self) -> dict:
         """What ``experiment.json`` holds."""

@@ -529,11 +529,12 @@ def _result(meta: _Meta, blocks: Mapping[int, _Block], seconds: float) -> Exhaus
     order = sorted(blocks)
     best = sorted((c for i in order for c in blocks[i][3]), key=_rank)[: meta.top]
     front = [p[2] for p in pareto_front([(c[1], c[2], c) for i in order for c in blocks[i][4]])]
+    eps = reference(meta.system).eps
 
     def ranked(cand: _Candidate) -> ScoredTree:
         fitness, f_err, f_comp, err, groups, parents, labels = cand
         tree = combinatorics.build_tree(n, m, groups, parents, labels)
-        return ScoredTree.of(tree, Estimate(err, f_comp, f_err, fitness), meta.system)
+        return ScoredTree.of(tree, Estimate(err, f_comp, f_err, fitness, floor=eps), meta.system)
 
     return ExhaustiveResult(
         system=meta.system.name,

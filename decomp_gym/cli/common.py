@@ -503,12 +503,20 @@ def number_text(value) -> str:
 
 
 def tree_table(trees) -> list[str]:
-    """The lines of a ranked table of :class:`~decomp_gym.estimate.ScoredTree`: ``#, F, err_lqr, F_comp``, notation."""
+    """The lines of a ranked table of :class:`~decomp_gym.estimate.ScoredTree`: ``#, F, err_lqr, F_comp``, notation.
+
+    An ``err_lqr`` within its numerical floor reads ``0 (exact)``, explained in a last line.
+    """
+    from ..estimate.display import EXACT, FLOOR_NOTE
+
     lines = [f"{'#':>3}  {'F':>10}  {'err_lqr':>10}  {'F_comp':>10}  decomposition"]
+    exact = False
     for rank, t in enumerate(trees, 1):
-        figures = "  ".join(f"{number_text(v):>10}" for v in (t.fitness, t.err_lqr, t.f_comp))
+        exact |= t.estimate.exact
+        err = EXACT if t.estimate.exact else number_text(t.err_lqr)
+        figures = f"{number_text(t.fitness):>10}  {err:>10}  {number_text(t.f_comp):>10}"
         lines.append(f"{rank:>3}  {figures}  {t.notation}")
-    return lines
+    return lines + ([FLOOR_NOTE] if exact else [])
 
 
 def _finite(value):

@@ -54,10 +54,12 @@ def _estimate_object(system, tree, estimate) -> dict:
 
 
 def _print_estimate(system, tree, estimate, as_json: bool) -> None:
+    from ..estimate.display import err_text
+
     if as_json:
         print(json_text(_estimate_object(system, tree, estimate)))
         return
-    err = "inf (unstable)" if not estimate.stable else f"{estimate.err_lqr:.6g}"
+    err = err_text(estimate.err_lqr, estimate.floor, 6, long=True)
     print(f"{tree.notation(system)}\n  err_lqr = {err}   F_comp = {estimate.f_comp:.6g}   F = {estimate.fitness:.6g}")
 
 
@@ -161,6 +163,8 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
 
 
 def _print_exhaustive(system, result, as_json: bool) -> None:
+    from ..estimate.display import EXACT, FLOOR_NOTE
+
     if as_json:
         print(json_text(result.as_dict()))
         return
@@ -173,8 +177,10 @@ def _print_exhaustive(system, result, as_json: bool) -> None:
     print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")
     for rank, item in enumerate(result.top, 1):
         e = item.estimate
-        err = "inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}"
+        err = EXACT if e.exact else ("inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}")
         print(f"{rank:3d}. F = {e.fitness:.4e}  err = {err}  F_comp = {e.f_comp:.3e}  {item.tree.notation(system)}")
+    if any(item.estimate.exact for item in result.top):
+        print(FLOOR_NOTE)
     print(f"Pareto set over (F_err, F_comp): {len(result.pareto)} trees")
 
 

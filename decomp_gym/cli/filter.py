@@ -131,6 +131,10 @@ def cmd_filter(args: argparse.Namespace) -> int:
     if args.json:
         print(json_text({"system": data["system"], "estimate": data["estimate"], "trees": data["trees"]}))
         return 0
+    from ..estimate import reference
+    from ..estimate.display import EXACT, FLOOR_NOTE, is_exact
+
+    floor = reference(system).eps
     name = "err_cl" if args.estimate == "closed-loop" else "err_ddp"
     print(f"{system.name}: {len(trees)} trees re-ranked by {name} ({args.estimate})")
     print(f"{'rank':>4} {'was':>4} {'change':>6}  {'err_lqr':>10} {name:>10} {'success':>8}  decomposition")
@@ -138,9 +142,11 @@ def cmd_filter(args: argparse.Namespace) -> int:
         change = t.rank_lqr - t.rank
         note = f"   [{t.status}: {t.reason}]" if t.reason else ""
         print(
-            f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {_num(t.err_lqr):>10} {_num(t.estimate):>10}"
+            f"{t.rank:>4} {t.rank_lqr:>4} {change:>+6}  {EXACT if is_exact(t.err_lqr, floor) else _num(t.err_lqr):>10} {_num(t.estimate):>10}"
             f" {t.success_rate:>8.0%}  {t.tree.notation(system)}{note}"
         )
+    if any(is_exact(t.err_lqr, floor) for t in result.trees):
+        print(FLOOR_NOTE)
     dropped = max(t.details.get("dropped_starts", 0) for t in result.trees)
     if dropped:
         print(f"{dropped} start(s) left out of every tree's means: the joint DDP diverges or ends outside limits there")

@@ -121,9 +121,12 @@ def _table(result, top: int) -> str:
         + (" (interrupted)" if s.interrupted else ""),
     ]
     if result.policy is not None:
+        from ..estimate.display import err_text
+
         p = result.policy
+        err = err_text(p.err_lqr, p.estimate.floor, long=True) if p.estimate.exact else _num(p.err_lqr)
         lines.append(
-            f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={_num(p.err_lqr)}  F_comp={_num(p.f_comp)}  {p.notation}"
+            f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={err}  F_comp={_num(p.f_comp)}  {p.notation}"
         )
     lines.append("best decompositions reached in training:")
     lines += tree_table(s.best[:top])

@@ -84,11 +84,14 @@ def describe(system, tree: InputTree) -> dict:
         "policy_parameters": tree.num_policy_parameters(system.num_points),
         "joint_policy_parameters": system.m * math.prod(int(k) for k in system.num_points),
         **est.as_dict(),
+        "floor": est.floor,
     }
 
 
 def format_text(info: dict) -> str:
-    """The human-readable form of :func:`describe`'s object."""
+    """The human-readable form of :func:`describe`'s object (an ``err_lqr`` within ``floor`` reads as an exact 0)."""
+    from ..estimate.display import err_text
+
     lines = [
         f"{info['system']}: {info['tree']}",
         "",
@@ -107,9 +110,8 @@ def format_text(info: dict) -> str:
     lines.append(
         f"policy parameters: {info['policy_parameters']:,} (undecomposed: {info['joint_policy_parameters']:,})"
     )
-    err = info["err_lqr"]
-    err_text = "inf (unstable)" if err == "inf" else f"{err:.6g}"
-    lines.append(f"LQR estimate: err_lqr = {err_text}   F_comp = {info['f_comp']:.6g}   F = {info['fitness']:.6g}")
+    err = err_text(info["err_lqr"], info.get("floor"), 6, long=True)
+    lines.append(f"LQR estimate: err_lqr = {err}   F_comp = {info['f_comp']:.6g}   F = {info['fitness']:.6g}")
     return "\n".join(lines)
 
 

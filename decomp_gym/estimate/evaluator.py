@@ -216,7 +216,7 @@ class Evaluator:
                 for (key, _), values in zip(
                     items, zip(err.tolist(), f_comp.tolist(), f_err.tolist(), fitness.tolist())
                 ):
-                    self.cache[key] = Estimate(*values)
+                    self.cache[key] = Estimate(*values, floor=self.ref.eps)
         return [self.cache[k] for k in keys]
 
     def evaluate_block(self, shape: Shape, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -26,6 +26,7 @@ import scipy.linalg
 from ..linalg import care
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
+from .display import err_text, is_exact, short_number
 
 __all__ = [
     "FLOOR_RELATIVE",
@@ -62,17 +63,41 @@ class Estimate:
         ``1 - exp(-max(|err|, eps))``, or 1 when unstable.
     fitness : float
         ``F = f_err * f_comp`` in [0, 1]; lower is better.
+    floor : float or None
+        The system's numerical floor ``eps`` the estimate was made with (docs/spec.md section 2), or
+        ``None`` where it is not known (a record read back from a file). It only says how the figures
+        read (:attr:`exact`, ``str``); it takes no part in comparisons.
+
+    Examples
+    --------
+    ``str`` is the line a user reads, ``repr`` the dataclass one:
+
+    >>> print(Estimate(0.10179286119479854, 4.2128894721684613e-07, 0.0967833764944794, 4.077376679145087e-08))
+    err_lqr = 0.10179, F_comp = 4.2e-7, F = 4.1e-8
+    >>> print(Estimate(-5.9e-15, 6.6e-08, 4.5e-13, 3.0e-20, floor=4.5e-13))
+    err_lqr = 0 (exact, |err| < floor 4.5e-13), F_comp = 6.6e-8, F = 3e-20
     """
 
     err_lqr: float
     f_comp: float
     f_err: float
     fitness: float
+    floor: float | None = field(default=None, compare=False)
 
     @property
     def stable(self) -> bool:
         """Whether the decomposed linear closed loop is stable."""
         return math.isfinite(self.err_lqr)
+
+    @property
+    def exact(self) -> bool:
+        """Whether ``|err_lqr|`` is below the numerical floor: exact up to round-off (False when the floor is unknown)."""
+        return is_exact(self.err_lqr, self.floor)
+
+    def __str__(self) -> str:
+        finite = self.stable and not self.exact
+        err = short_number(self.err_lqr, 5) if finite else err_text(self.err_lqr, self.floor, long=True)
+        return f"err_lqr = {err}, F_comp = {short_number(self.f_comp, 2)}, F = {short_number(self.fitness, 2)}"
 
     def as_dict(self) -> dict:
         """JSON-ready figures; ``err_lqr`` is the string ``"inf"`` when unstable."""
@@ -167,9 +192,9 @@ def reference(system: ControlProblem) -> LqrReference:
 def combine(err: float, f_comp: float, eps: float) -> Estimate:
     """Fitness ``F = (1 - exp(-max(|err|, eps))) * F_comp``; unstable (``err = inf``) gives ``F = 1``."""
     if not math.isfinite(err):
-        return Estimate(math.inf, 1.0, 1.0, 1.0)
+        return Estimate(math.inf, 1.0, 1.0, 1.0, floor=eps)
     f_err = -math.expm1(-max(abs(err), eps))
-    return Estimate(float(err), float(f_comp), f_err, f_err * f_comp)
+    return Estimate(float(err), float(f_comp), f_err, f_err * f_comp, floor=eps)
 
 
 def f_comp(system: ControlProblem, tree: InputTree, ref: LqrReference | None = None) -> float:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from .._validate import check_field, field_number
 from ..tree import HasNames, InputTree, Names, parse_tree
+from .display import err_text
 from .lqr import Estimate
 
 __all__ = ["ScoredTree"]
@@ -56,7 +57,8 @@ class ScoredTree:
         return cls(tree, estimate, _names(names))
 
     def __str__(self) -> str:
-        err = "inf" if not self.estimate.stable else f"{self.err_lqr:.4g}"
+        err = err_text(self.err_lqr, self.estimate.floor, long=True)
+        err = "inf" if not self.estimate.stable else err
         return f"F = {self.fitness:.4g}, err_lqr = {err}, F_comp = {self.f_comp:.4g}: {self.notation}"
 
     @property

@@ -5,7 +5,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-__all__ = ["code", "image", "num", "pair", "table"]
+from ..estimate.display import EXACT, FLOOR_NOTE, is_exact
+
+__all__ = ["code", "err", "floor_note", "image", "num", "pair", "table"]
 
 
 def num(value: float, digits: int = 4) -> str:
@@ -14,6 +16,16 @@ def num(value: float, digits: int = 4) -> str:
     if isinstance(value, float) and math.isinf(value):
         return "inf (unstable)"
     return f"{value:.{digits}g}"
+
+
+def err(value: float, floor: float | None, digits: int = 4) -> str:
+    """An ``err_lqr``: :data:`~decomp_gym.estimate.display.EXACT` within the numerical ``floor``, else :func:`num`."""
+    return EXACT if is_exact(value, floor) else num(value, digits)
+
+
+def floor_note(body: str) -> str:
+    """``body`` with the sentence that explains an exact 0 appended, where it shows one."""
+    return body + (f"\n{FLOOR_NOTE}\n" if EXACT in body else "")
 
 
 def pair(pair, digits: int = 4) -> str:

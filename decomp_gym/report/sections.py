@@ -138,7 +138,7 @@ def section_optima(ctx: Context) -> str:
                 f"{total:,}",
                 "yes" if result.complete else "INCOMPLETE",
                 md.num(best.estimate.fitness),
-                md.num(best.estimate.err_lqr),
+                md.err(best.estimate.err_lqr, best.estimate.floor),
                 md.code(best.tree.notation(system)),
                 f"{result.seconds:.1f} s",
             ]
@@ -149,7 +149,7 @@ def section_optima(ctx: Context) -> str:
     body += md.table(
         ["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows
     )
-    return body + ("\n" + "\n".join(notes) + "\n" if notes else "")
+    return md.floor_note(body + ("\n" + "\n".join(notes) + "\n" if notes else ""))
 
 
 # ---- section 3: Table II ---------------------------------------------------------------------------
@@ -203,7 +203,7 @@ def section_search(ctx: Context) -> str:
                 row.system,
                 row.method,
                 str(row.runs),
-                md.pair(row.err_lqr),
+                md.EXACT if row.exact else md.pair(row.err_lqr),
                 md.pair(row.fitness),
                 unique,
                 md.pair(row.time_to_best, 3),
@@ -237,7 +237,7 @@ def section_search(ctx: Context) -> str:
     for s in uncertified:
         best = _best_found(experiment, s)
         if best is not None:
-            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.num(best[1].err_lqr)}: {md.code(best[1].notation)} ({best[0]}).\n"
+            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.err(best[1].err_lqr, best[1].estimate.floor)}: {md.code(best[1].notation)} ({best[0]}).\n"
     if experiment.interrupted:
         ctx.interrupted = True
         body += "\n**Interrupted**: the table holds the runs that finished.\n"
@@ -245,7 +245,7 @@ def section_search(ctx: Context) -> str:
         "experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)"
     )
     body += "\nAll runs, curves included: `experiment/experiment.json`; per run: `experiment/runs/`.\n"
-    return body
+    return md.floor_note(body)
 
 
 def _best_found(experiment, system: str):
@@ -296,7 +296,7 @@ def section_trees(ctx: Context) -> str:
                         f"{method} (ours, seed {spec.seed})",
                         md.code(best.notation),
                         f"{best.tree.num_policy_parameters(system.num_points):,}",
-                        md.num(best.err_lqr),
+                        md.err(best.err_lqr, best.estimate.floor),
                         md.num(best.f_comp),
                         md.num(best.fitness),
                     ]
@@ -314,7 +314,7 @@ def section_trees(ctx: Context) -> str:
                     f"{label} (paper)",
                     md.code(tree.notation(system)),
                     f"{ours:,} (paper: {params})",
-                    md.num(est.err_lqr),
+                    md.err(est.err_lqr, est.floor),
                     md.num(est.f_comp),
                     md.num(est.fitness),
                 ]
@@ -327,7 +327,7 @@ def section_trees(ctx: Context) -> str:
                     "certified optimum",
                     md.code(opt["tree"]),
                     f"{tree.num_policy_parameters(system.num_points):,}",
-                    md.num(est.err_lqr),
+                    md.err(est.err_lqr, est.floor),
                     md.num(est.f_comp),
                     md.num(est.fitness),
                 ]
@@ -348,7 +348,7 @@ def section_trees(ctx: Context) -> str:
     note += "The quadcopter's Pareto tree of the paper lists pi_T under two nodes; it is transcribed with pi_T under F_phi only (this gives the paper's 14,263,214 parameters). "
     note += "Our parameter counts follow SPEC (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
     note += "where the paper's 97,682 counts one table per node instead of one per input (ours: 2 x 97,682).\n\n"
-    return note + "\n".join(parts)
+    return md.floor_note(note + "\n".join(parts))
 
 
 # ---- section 5: policy compute times ---------------------------------------------------------------
@@ -598,7 +598,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
             else "the paper's grid"
         )
         notes.append(
-            f"{label} {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
+            f"{label} {md.code(tree.notation(system))} (err_lqr = {md.err(est.err_lqr, est.floor)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
             f"{seconds:.1f} s, iterations per node {_iterations(policy)}"
         )
     lqr = cl.lqr_policy(system)
@@ -657,4 +657,4 @@ def section_quadcopter_loop(ctx: Context) -> str:
         rows,
     )
     body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
-    return body
+    return md.floor_note(body)
