@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from decomp_gym import combinatorics
 from decomp_gym._echo import echo, echo_path
 from decomp_gym._validate import check_int, check_number, is_int
 from decomp_gym.datafiles import read_json_file
@@ -63,6 +64,9 @@ __all__ = [
     "CURVE_FILE",
     "MANIFEST_FORMAT",
     "MANIFEST_VERSION",
+    "DEFAULT_TIMESTEPS",
+    "STALL_ROLLOUTS",
+    "STOPS",
 ]
 
 MODEL_FILE = "ppo_model.zip"
@@ -73,6 +77,17 @@ MANIFEST_VERSION = 1
 _MAX_MANIFEST_BYTES = 1 << 20
 _MAX_WEIGHTS_BYTES = 1 << 30
 HEADS = ("plain", "bits")
+
+#: Env steps of a run with neither ``timesteps`` nor a budget.
+DEFAULT_TIMESTEPS = 20_000
+
+#: A run bounded by an evaluation budget alone stops once this many rollouts in a row scored no new tree:
+#: a policy that has settled may never reach the budget, and nothing else would end the run.
+STALL_ROLLOUTS = 100
+
+#: What can stop training (:attr:`PpoResult.stopped_by`): the step limit, the evaluation or time budget,
+#: every decomposition of the system scored, :data:`STALL_ROLLOUTS` rollouts without a new tree, Ctrl-C.
+STOPS = ("timesteps", "evals", "seconds", "exhausted", "stalled", "interrupted")
 
 
 @dataclass(frozen=True)
@@ -91,8 +106,10 @@ class PpoSettings:
 
     Attributes
     ----------
-    timesteps : int
-        Env steps to train for (an evaluation budget may stop training earlier).
+    timesteps : int or None
+        Env steps to train for. ``None`` (the default): :data:`DEFAULT_TIMESTEPS` when :func:`train_ppo` has
+        no budget, and no step limit when it has one, so that the budget is what stops training. With both
+        a step count and a budget, whichever is reached first stops it (:attr:`PpoResult.stopped_by` says which).
     n_steps, batch_size, n_epochs : int
         Rollout length, minibatch size and epochs per update.
     learning_rate, ent_coef, gae_lambda : float
@@ -127,7 +144,7 @@ class PpoSettings:
         The env's observation option: the key matrices, or the node table (read by ``NodeTableExtractor``).
     """
 
-    timesteps: int = 20_000
+    timesteps: int | None = None
     n_steps: int = 128
     batch_size: int = 256
     n_epochs: int = 4
@@ -147,7 +164,8 @@ class PpoSettings:
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs"):
             value = getattr(self, name)
-            check_int(f"PpoSettings.{name}", value, minimum=1)
+            if value is not None or name != "timesteps":
+                check_int(f"PpoSettings.{name}", value, minimum=1)
         for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma", "novelty"):
             value = getattr(self, name)
             check_number(f"PpoSettings.{name}", value, minimum=0)
@@ -200,6 +218,8 @@ class PpoResult:
         The training env step at which each of those episodes ended.
     curve_path : str or None
         Where the learning-curve PNG was written.
+    stopped_by : str or None
+        What ended training, one of :data:`STOPS` (also in ``search.settings``).
     """
 
     search: SearchResult
@@ -211,6 +231,7 @@ class PpoResult:
     episode_returns: tuple[float, ...] = ()
     episode_ends: tuple[int, ...] = ()
     curve_path: str | None = None
+    stopped_by: str | None = None
 
     def summary(self) -> dict:
         """JSON-ready figures (what the CLI prints with ``--json``)."""
@@ -220,6 +241,7 @@ class PpoResult:
             evaluations=self.evaluations,
             model_path=self.model_path,
             policy=None if self.policy is None else self.policy.as_dict(),
+            stopped_by=self.stopped_by,
         )
         settings = self.search.settings
         out.update(action=settings.get("action"), observation=settings.get("observation"), curve_path=self.curve_path)
@@ -233,6 +255,10 @@ class _Tracker:
     evaluator: Evaluator
     budget: Budget | None
     start_unique: int
+    trees: int = 0
+    """Stop once the Evaluator holds this many trees (every decomposition: an evaluation budget's end); 0: never."""
+    stall_steps: int | None = None
+    """Stop after this many env steps without a new tree (a run that nothing else bounds)."""
     start_time: float = field(default_factory=time.perf_counter)
     seen: set = field(default_factory=set)
     best: float = math.inf
@@ -241,6 +267,9 @@ class _Tracker:
     evaluations: int = 0
     returns: list = field(default_factory=list)
     ends: list = field(default_factory=list)
+    last_new: int = 0
+    """The env step at which this run last scored a tree never scored before."""
+    unique_seen: int = 0
 
     @property
     def unique(self) -> int:
@@ -253,16 +282,34 @@ class _Tracker:
             return
         self.evaluations += 1
         self.seen.add(tree.key())
+        if self.unique > self.unique_seen:
+            self.unique_seen, self.last_new = self.unique, self.env_steps
         if fitness < self.best or not self.curve:
             self.best = min(self.best, fitness)
             self.curve.append(CurvePoint(time.perf_counter() - self.start_time, self.unique, self.best))
 
-    def spent(self) -> bool:
-        if self.budget is None:
-            return False
-        if self.budget.evals is not None and self.unique >= self.budget.evals:
-            return True
-        return self.budget.seconds is not None and time.perf_counter() - self.start_time >= self.budget.seconds
+    def stop(self) -> str | None:
+        """Which of :data:`STOPS` ends training now (the step limit is SB3's), or None to go on."""
+        budget = self.budget
+        if budget is not None and budget.evals is not None and self.unique >= budget.evals:
+            return "evals"
+        if budget is not None and budget.seconds is not None:
+            if time.perf_counter() - self.start_time >= budget.seconds:
+                return "seconds"
+        if self.trees and self.evaluator.unique >= self.trees:
+            return "exhausted"
+        if self.stall_steps is not None and self.env_steps - self.last_new >= self.stall_steps:
+            return "stalled"
+        return None
+
+    def fraction(self, steps: int | None) -> float:
+        """How much of the run is done: the largest share of the step limit and of each budget."""
+        done = [0.0 if steps is None else self.env_steps / steps]
+        if self.budget is not None and self.budget.evals is not None:
+            done.append(self.unique / self.budget.evals)
+        if self.budget is not None and self.budget.seconds is not None:
+            done.append((time.perf_counter() - self.start_time) / self.budget.seconds)
+        return min(1.0, max(done))
 
 
 class _TrackedEnv(DecompositionEnv):
@@ -343,9 +390,13 @@ def train_ppo(
     seed : int
         Seeds SB3 (torch, numpy) and the env.
     budget : Budget, optional
-        Stop training early once this many unique evaluations (or seconds) are used; checked after every
+        Stop training once this many unique evaluations (or seconds) are used; checked after every
         step of the ``n_envs`` envs, so training may score up to ``n_envs - 1`` trees beyond it.
-        The policy's episode after training may score up to ``m - 1`` more trees.
+        The policy's episode after training may score up to ``m - 1`` more trees. Without ``timesteps``
+        the budget alone stops training; with both, whichever is reached first. An evaluation budget
+        also ends once every decomposition is scored (it cannot be reached then), and one that is
+        the only limit after :data:`STALL_ROLLOUTS` rollouts that scored no new tree.
+        :attr:`PpoResult.stopped_by` says what stopped it.
     out : path, optional
         Folder for ``ppo_model.zip`` (SB3) and ``ppo_result.json`` (written atomically).
     top : int
@@ -374,7 +425,12 @@ def train_ppo(
     torch.set_num_threads(cfg.threads)
     evaluator = as_evaluator(target)
     system = evaluator.system
-    tracker = _Tracker(evaluator, budget, evaluator.unique)
+    total = cfg.timesteps if cfg.timesteps is not None or budget is not None else DEFAULT_TIMESTEPS
+    unbounded = total is None and budget.seconds is None  # an evaluation budget alone
+    stall = STALL_ROLLOUTS * cfg.n_steps * cfg.n_envs if unbounded else None
+    evals = budget is not None and budget.evals is not None  # it cannot be reached once every tree is scored
+    trees = combinatorics.count(system.n, system.m) if evals else 0
+    tracker = _Tracker(evaluator, budget, evaluator.unique, trees, stall)
     envs = [
         _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
         for _ in range(cfg.n_envs)
@@ -383,7 +439,7 @@ def train_ppo(
         one.tracker = tracker
         one.novel = collections.deque(maxlen=cfg.n_steps)
     env = envs[0]
-    total = cfg.timesteps
+    stopped: list[str | None] = [None]
 
     class _Callback(BaseCallback):
         last = -math.inf
@@ -391,23 +447,19 @@ def train_ppo(
         def _on_step(self) -> bool:
             if progress is not None and (time.perf_counter() - self.last >= 0.1):
                 self.last = time.perf_counter()
-                fraction = tracker.env_steps / total
-                if budget is not None and budget.evals is not None:
-                    fraction = max(fraction, tracker.unique / budget.evals)
-                progress(
-                    ProgressInfo(
-                        time.perf_counter() - tracker.start_time, tracker.unique, tracker.best, min(1.0, fraction)
-                    )
-                )
-            return not tracker.spent()
+                elapsed = time.perf_counter() - tracker.start_time
+                progress(ProgressInfo(elapsed, tracker.unique, tracker.best, tracker.fraction(total)))
+            stopped[0] = tracker.stop()
+            return stopped[0] is None
 
     model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
     model.novel_steps = lambda: np.array([list(one.novel) for one in envs], dtype=bool).T
     interrupted = False
     try:
-        model.learn(total_timesteps=total, callback=_Callback())
+        model.learn(total_timesteps=_NO_STEP_LIMIT if total is None else total, callback=_Callback())
     except KeyboardInterrupt:
         interrupted = True
+    stopped_by = "interrupted" if interrupted else (stopped[0] or "timesteps")
     for one in envs:
         one.tracker, one.novel = None, None
     model.novel_steps = None  # it holds the envs, which SB3's save cannot pickle
@@ -426,6 +478,7 @@ def train_ppo(
         env_steps=tracker.env_steps,
         evaluations=tracker.evaluations,
         policy=None if policy is None else policy.as_dict(),
+        stopped_by=stopped_by,
     )
     curve = list(tracker.curve)
     if curve and curve[-1].evals != tracker.unique:
@@ -464,7 +517,8 @@ def train_ppo(
 
     def result_in(model_path: str | None = None, curve_path: str | None = None) -> PpoResult:
         steps, evaluations = tracker.env_steps, tracker.evaluations
-        return PpoResult(search, policy, steps, evaluations, tracker.unique, model_path, returns, ends, curve_path)
+        unique = tracker.unique
+        return PpoResult(search, policy, steps, evaluations, unique, model_path, returns, ends, curve_path, stopped_by)
 
     if out is None:
         return result_in()
@@ -472,6 +526,10 @@ def train_ppo(
         return result_in(*save(out))
     except OSError as exc:  # training is done: let the caller save the model elsewhere
         raise UnsavedResult(exc, save, result_in()) from exc
+
+
+_NO_STEP_LIMIT = 2**62
+"""The ``total_timesteps`` SB3 gets when a budget alone stops training."""
 
 
 def _vectorised(envs: list[DecompositionEnv]):

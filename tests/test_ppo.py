@@ -77,6 +77,50 @@ def test_evaluation_budget_stops_training_early():
     assert 12 <= result.unique <= 12 + (n_envs - 1) + 1
 
 
+SMALL = {"n_steps": 16, "n_envs": 2, "batch_size": 32, "n_epochs": 1, "net_arch": (32,)}
+
+
+def test_an_evaluation_budget_alone_is_what_stops_training(monkeypatch):
+    from decomp_gym.agents import ppo
+
+    # Without a step count the default step limit must not apply: made smaller than the budget can be
+    # reached in (each env step scores at most one tree), it would stop the run first.
+    monkeypatch.setattr(ppo, "DEFAULT_TIMESTEPS", 16, raising=False)
+    result = train_ppo(get_system("biped"), seed=0, budget=Budget(evals=40), **SMALL)
+    assert result.stopped_by == "evals" == result.search.settings["stopped_by"]
+    assert result.env_steps >= 40 > 16 and result.unique >= 40
+    assert result.summary()["stopped_by"] == "evals"
+
+
+def test_with_steps_and_evaluations_the_first_reached_stops_training():
+    biped = get_system("biped")
+    steps = train_ppo(biped, seed=0, budget=Budget(evals=10_000), timesteps=64, **SMALL)
+    assert steps.stopped_by == "timesteps" and steps.env_steps == 64 and steps.unique < 10_000
+    evals = train_ppo(biped, seed=0, budget=Budget(evals=20), timesteps=10_000, **SMALL)
+    assert evals.stopped_by == "evals" and 20 <= evals.unique and evals.env_steps < 10_000
+    plain = train_ppo(biped, seed=0, timesteps=32, **SMALL)
+    assert plain.stopped_by == "timesteps" and plain.env_steps == 32
+
+
+def test_an_evaluation_budget_beyond_every_tree_ends_when_all_are_scored():
+    evaluator = Evaluator(get_system("cartpole"))
+    result = train_ppo(evaluator, seed=0, budget=Budget(evals=1000), **SMALL)
+    assert result.stopped_by == "exhausted" and evaluator.unique == count(4, 2) == 44
+
+
+def test_cli_says_what_stopped_training_and_its_help_states_the_default(capsys):
+    from decomp_gym import cli
+    from decomp_gym.agents.ppo import DEFAULT_TIMESTEPS
+
+    small = [x for k, v in SMALL.items() if k != "net_arch" for x in ("-o", f"{k}={v}")]
+    assert cli.main(["train-ppo", "cartpole", "--evals", "10", "--no-progress", *small]) == 0
+    assert "stopped by the evaluation budget (--evals 10)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["train-ppo", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"default {DEFAULT_TIMESTEPS} without --evals/--seconds; with either, no step limit" in text
+
+
 def test_settings_are_checked():
     with pytest.raises(ValueError, match="timesteps"):
         PpoSettings(timesteps=0)

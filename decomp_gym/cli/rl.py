@@ -8,8 +8,10 @@
     (``DIR/learning_curve.png``), and prints the
     best decompositions the env reached during training and the one the trained policy builds
     (deterministically, with masks), with ``F``, plus the env steps, fitness look-ups and unique
-    evaluations. ``--evals``/``--seconds`` stop training early. Needs the ``rl`` extra. Ctrl-C stops
-    training, saves and prints what it has, and exits with 130.
+    evaluations, and what stopped training. Without ``--timesteps`` it trains for 20,000 env steps, or,
+    given ``--evals`` and/or ``--seconds``, until that budget is spent (or every decomposition is scored);
+    with both a step count and a budget, whichever is reached first stops it. Needs the ``rl`` extra.
+    Ctrl-C stops training, saves and prints what it has, and exits with 130.
 
 User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 through ``cli.main``).
 """
@@ -54,7 +56,12 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
         default=None,
         help="key matrices (keys, default) or the node table (table)",
     )
-    p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
+    p.add_argument(
+        "--timesteps",
+        type=_positive_int,
+        default=None,
+        help="env steps to train for (default 20000 without --evals/--seconds; with either, no step limit)",
+    )
     p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
     p.add_argument("--seconds", type=_positive_float, default=None, help="stop after this many seconds of training")
     add_run_arguments(
@@ -128,6 +135,7 @@ def _table(result, top: int) -> str:
         lines.append(
             f"trained policy (deterministic): F={_num(p.fitness)}  err_lqr={err}  F_comp={_num(p.f_comp)}  {p.notation}"
         )
+    lines.append(f"stopped by {_stop_text(result.stopped_by, s.settings)}")
     lines.append("best decompositions reached in training:")
     lines += tree_table(s.best[:top])
     if result.model_path:
@@ -135,3 +143,22 @@ def _table(result, top: int) -> str:
     if result.curve_path:
         lines.append(f"learning curve in {result.curve_path}")
     return "\n".join(lines)
+
+
+def _stop_text(stop: str | None, settings: dict) -> str:
+    """What ended a training run, in the flags' words."""
+    from decomp_gym.agents.ppo import DEFAULT_TIMESTEPS, STALL_ROLLOUTS
+
+    budget = settings.get("budget") or {}
+    steps = settings.get("timesteps")
+    texts = {
+        "timesteps": f"the step limit (--timesteps {steps})"
+        if steps
+        else f"the default {DEFAULT_TIMESTEPS:,} env steps",
+        "evals": f"the evaluation budget (--evals {budget.get('evals')})",
+        "seconds": f"the time budget (--seconds {budget.get('seconds')})",
+        "exhausted": "having scored every decomposition of the system",
+        "stalled": f"a stall: no new decomposition in the last {STALL_ROLLOUTS} rollouts",
+        "interrupted": "Ctrl-C",
+    }
+    return texts.get(stop, str(stop))
