@@ -59,6 +59,8 @@ __all__ = [
     "load_optima",
     "paper_seconds",
     "plot_curves",
+    "curves_figure",
+    "CURVE_STYLES",
     "run_experiment",
     "run_one",
     "time_to_best",
@@ -296,8 +298,21 @@ class ExperimentResult:
         return path
 
 
-def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
-    """Best ``F`` against time, one panel per system, one colour per method (log y); dashed: ``F_opt``."""
+#: Line styles and markers of the methods in :func:`curves_figure`, so that curves on top of each other stay apart.
+CURVE_STYLES = (("-", "o"), ("--", "s"), ("-.", "^"), (":", "D"), ((0, (5, 1, 1, 1)), "v"), ((0, (1, 3)), "P"))
+
+
+def curves_figure(experiment: ExperimentResult):
+    """Best ``F`` against time, one panel per system, one colour, line style and marker per method (log y).
+
+    The certified optimum ``F_opt`` is a broad grey band beneath the curves, so that a method that
+    sits on it stays visible; the markers are the points where a run improved, and each curve runs on
+    to the end of its run.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -305,20 +320,35 @@ def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
 
     systems = list(dict.fromkeys(spec.system for spec, _ in experiment.runs)) or ["-"]
     methods = list(dict.fromkeys(spec.method for spec, _ in experiment.runs))
-    colours = {m: f"C{i}" for i, m in enumerate(methods)}
+    styles = {m: (f"C{i % 10}", *CURVE_STYLES[i % len(CURVE_STYLES)]) for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(systems), figsize=(5 * len(systems), 4), squeeze=False)
     for ax, system in zip(axes[0], systems):
         labelled = set()
         for spec, result in experiment.runs:
             if spec.system != system or not result.curve:
                 continue
-            xs = [p.seconds for p in result.curve]
+            xs = [p.seconds for p in result.curve] + [max(result.seconds, result.curve[-1].seconds)]
             ys = [max(p.best_fitness, 1e-300) for p in result.curve]
+            ys.append(ys[-1])  # the best so far holds to the end of the run
             label = None if spec.method in labelled else spec.method
             labelled.add(spec.method)
-            ax.step(xs, ys, where="post", color=colours[spec.method], alpha=0.7, lw=1.2, label=label)
+            colour, line, marker = styles[spec.method]
+            ax.step(
+                xs,
+                ys,
+                where="post",
+                color=colour,
+                ls=line,
+                marker=marker,
+                markevery=list(range(len(xs) - 1)),
+                ms=4,
+                mfc="none",
+                alpha=0.85,
+                lw=1.4,
+                label=label,
+            )
         if system in experiment.optima:
-            ax.axhline(experiment.optima[system], color="k", ls="--", lw=0.8, label="F_opt")
+            ax.axhline(experiment.optima[system], color="0.55", lw=5, alpha=0.45, zorder=1, label="F_opt")
         ax.set_yscale("log")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("best F")
@@ -326,6 +356,14 @@ def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
+    """Write :func:`curves_figure` to the PNG ``path`` (atomically) and return the path."""
+    import matplotlib.pyplot as plt
+
+    fig = curves_figure(experiment)
     try:
         return save_figure(fig, path, dpi=120)
     finally:

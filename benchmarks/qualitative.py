@@ -138,7 +138,7 @@ def quadcopter(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
         sl,
         system,
         out / "quadcopter_basins.png",
-        title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal",
+        title="quadcopter: basin over (phi, dy) in state_bounds clipped to limits, the rest at the goal",
     )
     if mujoco:
         _mujoco_check(system, {"heuristic": heuristic}, x0)

@@ -18,7 +18,20 @@ from .tree import InputTree, Node
 if TYPE_CHECKING:
     from .closedloop import Basin, Trajectory
 
-__all__ = ["draw_tree", "plot_basin", "plot_learning_curve", "plot_trajectories", "save_figure", "tree_image"]
+__all__ = [
+    "BASIN_COLOURS",
+    "draw_tree",
+    "learning_curve_figure",
+    "plot_basin",
+    "plot_learning_curve",
+    "plot_trajectories",
+    "readable_count",
+    "save_figure",
+    "tree_image",
+]
+
+#: Colours of the basin maps: failure, success.
+BASIN_COLOURS = ("#f3d3cf", "#3a8f4a")
 
 
 def _pyplot():
@@ -42,8 +55,9 @@ def save_figure(fig, path, *, dpi: int = 110) -> Path:
 
 
 def _finish(fig, path):
-    """Lay ``fig`` out; with a ``path``, write it there and close it. Returns ``fig``."""
-    fig.tight_layout()
+    """Lay ``fig`` out (unless it has a layout engine); with a ``path``, write it there and close it. Returns ``fig``."""
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
     if path is not None:
         save_figure(fig, path)
         _pyplot().close(fig)
@@ -51,19 +65,23 @@ def _finish(fig, path):
 
 
 def plot_trajectories(
-    trajectories: Mapping[str, Trajectory] | list,
+    trajectories: Mapping[str, Trajectory | Sequence[Trajectory]] | list,
     system: ControlProblem,
     path=None,
     *,
     states=None,
     title: str | None = None,
 ):
-    """State trajectories against time, one panel per state, one line per run (panel (b) of the paper's figures).
+    """State trajectories against time, one panel per state (panel (b) of the paper's figures).
+
+    Each label has one colour in every panel, and one legend entry, below the panels where it covers no data.
+    A run that does not settle at the goal is dashed.
 
     Parameters
     ----------
     trajectories : dict or list
-        Label -> :class:`Trajectory` (or a list, labelled by position).
+        Label -> a :class:`Trajectory`, or several (a policy from several starts, drawn in the label's colour);
+        or a list of trajectories, labelled by position.
     system : ControlProblem
     path : path-like, optional
         Write a PNG there.
@@ -74,9 +92,13 @@ def plot_trajectories(
     -------
     matplotlib.figure.Figure
     """
+    from matplotlib.lines import Line2D
+
     plt = _pyplot()
     if not isinstance(trajectories, Mapping):
         trajectories = {f"run {i}": t for i, t in enumerate(trajectories)}
+    runs = {label: [t] if hasattr(t, "states") else list(t) for label, t in trajectories.items()}
+    colours = {label: f"C{k % 10}" for k, label in enumerate(runs)}
     chosen = (
         list(range(system.n))
         if states is None
@@ -84,24 +106,30 @@ def plot_trajectories(
     )
     cols = min(4, len(chosen))
     rows = int(np.ceil(len(chosen) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows + 0.5), squeeze=False, layout="constrained")
     for ax, i in zip(axes.ravel(), chosen):
-        for label, traj in trajectories.items():
-            style = "-" if traj.success else "--"
-            ax.plot(traj.times, traj.states[:, i], style, label=label, lw=1.2)
+        for label, group in runs.items():
+            for traj in group:
+                style = "-" if traj.success else "--"
+                ax.plot(traj.times, traj.states[:, i], style, color=colours[label], label=label, lw=1.2)
         ax.axhline(system.goal[i], color="k", lw=0.6, ls=":")
         ax.set_title(system.state_names[i], fontsize=9)
         ax.set_xlabel("t [s]", fontsize=8)
         ax.tick_params(labelsize=7)
     for ax in axes.ravel()[len(chosen) :]:
         ax.axis("off")
-    axes.ravel()[0].legend(fontsize=6, loc="best")
+    handles = [Line2D([], [], color=colours[label], lw=1.5, label=label) for label in runs]
+    handles.append(Line2D([], [], color="k", lw=0.6, ls=":", label="goal"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 4), fontsize=7, frameon=False)
     fig.suptitle(title or f"{system.name}: closed loop (dashed: not settled at the goal)", fontsize=10)
     return _finish(fig, path)
 
 
 def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path=None, *, title: str | None = None):
-    """Basin maps over 2-D slices (panel (c)): success (filled) or failure over two states, the others at the goal.
+    """Basin maps over 2-D slices (panel (c)): success or failure over two states, the others at the goal.
+
+    A legend below the panels names the colours (:data:`BASIN_COLOURS`) and the goal's marker; an axis whose
+    range :func:`~decomp_gym.closedloop.basin_slice` clipped to ``limits`` says so in its label.
 
     Parameters
     ----------
@@ -114,9 +142,13 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
     -------
     matplotlib.figure.Figure
     """
+    from matplotlib.colors import ListedColormap
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     plt = _pyplot()
     results = result if isinstance(result, Mapping) else {"": result}
-    fig, axes = plt.subplots(1, len(results), figsize=(3.4 * len(results), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(results), figsize=(3.4 * len(results), 3.7), squeeze=False, layout="constrained")
     for ax, (label, res) in zip(axes.ravel(), results.items()):
         if res.axes is None:
             raise ValueError("plot_basin needs a 2-D slice from basin_slice")
@@ -127,14 +159,21 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
             origin="lower",
             extent=(vi[0], vi[-1], vj[0], vj[-1]),
             aspect="auto",
-            cmap="Greens",
+            cmap=ListedColormap(BASIN_COLOURS),
             vmin=0,
-            vmax=1.3,
+            vmax=1,
+            interpolation="nearest",
         )
-        ax.plot(system.goal[i], system.goal[j], "r+", ms=10)
-        ax.set_xlabel(system.state_names[i])
-        ax.set_ylabel(system.state_names[j])
+        ax.plot(system.goal[i], system.goal[j], "k+", ms=10)
+        ax.set_xlabel(system.state_names[i] + (" (clipped to limits)" if res.clipped[0] else ""))
+        ax.set_ylabel(system.state_names[j] + (" (clipped to limits)" if res.clipped[1] else ""))
         ax.set_title(f"{label} ({100 * res.success_rate:.0f}% succeed)".strip(), fontsize=9)
+    handles = [
+        Patch(facecolor=BASIN_COLOURS[1], label="reaches the goal"),
+        Patch(facecolor=BASIN_COLOURS[0], label="fails"),
+        Line2D([], [], color="k", marker="+", ls="", ms=10, label="goal"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(title or f"{system.name}: basin of attraction", fontsize=10)
     return _finish(fig, path)
 
@@ -267,6 +306,22 @@ def draw_tree(system, tree: InputTree, path: str | Path, title: str | None = Non
     return path
 
 
+def readable_count(value: float, _position=None) -> str:
+    """A tick label for a count: ``950``, ``12.5k``, ``3M`` (a matplotlib tick formatter)."""
+    for size, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(value) >= size:
+            return f"{value / size:.4g}{suffix}"
+    return f"{value:.4g}"
+
+
+def _count_axis(axis) -> None:
+    """At most five ticks, labelled :func:`readable_count`, so that large counts never run together."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    axis.set_major_locator(MaxNLocator(nbins=5, integer=True, min_n_ticks=2))
+    axis.set_major_formatter(FuncFormatter(readable_count))
+
+
 def plot_learning_curve(
     returns: Sequence[float],
     ends: Sequence[int],
@@ -276,7 +331,25 @@ def plot_learning_curve(
     title: str | None = None,
     optimum: float | None = None,
 ) -> Path:
+    """Write :func:`learning_curve_figure` to the PNG ``path`` (atomically) and return the path."""
+    fig = learning_curve_figure(returns, ends, curve, title=title, optimum=optimum)
+    try:
+        return save_figure(fig, path)
+    finally:
+        _pyplot().close(fig)
+
+
+def learning_curve_figure(
+    returns: Sequence[float],
+    ends: Sequence[int],
+    curve,
+    *,
+    title: str | None = None,
+    optimum: float | None = None,
+):
     """A training run's learning curve: episode returns against env steps, and best ``F`` against unique evaluations.
+
+    Both x axes are counts that reach the hundred thousands; their ticks are few and short (``12.5k``).
 
     Parameters
     ----------
@@ -284,15 +357,13 @@ def plot_learning_curve(
         Each finished episode's return and the env step at which it ended.
     curve : sequence
         Best-so-far points with ``evals`` and ``best_fitness`` (a search result's ``curve``).
-    path : path-like
-        The PNG to write (atomically).
     title : str, optional
     optimum : float, optional
         A known optimum ``F``, drawn dashed on the right panel.
 
     Returns
     -------
-    pathlib.Path
+    matplotlib.figure.Figure
     """
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -311,12 +382,12 @@ def plot_learning_curve(
         right.step(x, y, where="post", color="C1")
         right.set_yscale("log")
     if optimum is not None:
-        right.axhline(optimum, color="k", ls="--", lw=0.8, label="optimum")
+        right.axhline(optimum, color="k", ls="--", lw=0.8, label="optimum", zorder=1)  # beneath the curve
         right.legend(fontsize=7)
     right.set_xlabel("unique evaluations")
     right.set_ylabel("best F seen")
+    for ax in (left, right):
+        _count_axis(ax.xaxis)
     fig.suptitle(title or "learning curve", fontsize=10)
     fig.tight_layout()
-    path = save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return fig

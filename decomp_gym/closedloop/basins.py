@@ -30,12 +30,16 @@ class Basin:
     axes : tuple, optional
         For a 2-D slice: ``(i, j, values_i, values_j)``; ``success.reshape(len(values_i), len(values_j))``
         is the map.
+    clipped : tuple of bool
+        For a 2-D slice: whether the range asked for state ``i`` (``j``) reached outside ``limits`` and was
+        cut to them.
     """
 
     states: np.ndarray
     success: np.ndarray
     seconds: float
     axes: tuple | None = None
+    clipped: tuple[bool, bool] = (False, False)
 
     @property
     def success_rate(self) -> float:
@@ -163,7 +167,9 @@ def basin_slice(
     points : int or pair
         Grid points per state.
     box : array (2, 2), optional
-        Ranges of the two states; ``limits`` by default.
+        Ranges of the two states; ``limits`` by default. A range is cut to ``limits`` where it reaches
+        outside them (a start there fails by construction: the runs stop at the limits), and the result's
+        ``clipped`` says which; a range wholly outside raises ``ValueError``.
     center : array (n,), optional
         Values of the other states; the goal by default.
     **kwargs
@@ -179,7 +185,19 @@ def basin_slice(
         f"a {int(pi)} x {int(pj)} slice of initial states",
         "use fewer grid points (--points)",
     )
-    rng_box = system.limits[[i, j]] if box is None else np.asarray(box, dtype=float)
+    limits = system.limits[[i, j]]
+    asked = limits if box is None else np.asarray(box, dtype=float)
+    if asked.shape != (2, 2) or not np.all(np.isfinite(asked)) or np.any(asked[:, 0] > asked[:, 1]):
+        raise ValueError(f"box must be two finite ranges [[lo, hi], [lo, hi]] with lo <= hi, got {box!r}")
+    rng_box = np.clip(asked, limits[:, :1], limits[:, 1:])
+    outside = [k for k in range(2) if asked[k, 1] < limits[k, 0] or asked[k, 0] > limits[k, 1]]
+    if outside:
+        k = outside[0]
+        raise ValueError(
+            f"box range {asked[k].tolist()} of state {system.state_names[(i, j)[k]]!r} lies outside its limits "
+            f"{limits[k].tolist()}; a basin slice must lie inside limits"
+        )
+    clipped = tuple(bool(np.any(rng_box[k] != asked[k])) for k in range(2))
     vi = np.linspace(rng_box[0, 0], rng_box[0, 1], int(pi))
     vj = np.linspace(rng_box[1, 0], rng_box[1, 1], int(pj))
     base = system.goal if center is None else np.asarray(center, dtype=float)
@@ -187,4 +205,4 @@ def basin_slice(
     gi, gj = np.meshgrid(vi, vj, indexing="ij")
     X[:, i], X[:, j] = gi.ravel(), gj.ravel()
     result = basin(policy, system, states=X, **kwargs)
-    return Basin(result.states, result.success, result.seconds, (i, j, vi, vj))
+    return Basin(result.states, result.success, result.seconds, (i, j, vi, vj), clipped)

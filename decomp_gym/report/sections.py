@@ -472,16 +472,13 @@ def manipulator_trajectories(policies: dict, system, out) -> dict:
     from decomp_gym import closedloop as cl
 
     x0s = np.array(MANIP_STARTS)
-    trajs, runs = {}, {}
-    for label, pol in policies.items():
-        runs[label] = cl.simulate(pol, x0s, system, stop_outside_limits=False)
-        for k in range(len(x0s)):
-            trajs[f"{label} #{k + 1}"] = runs[label].trajectory(k)
+    runs = {label: cl.simulate(pol, x0s, system, stop_outside_limits=False) for label, pol in policies.items()}
+    trajs = {label: [run.trajectory(k) for k in range(len(x0s))] for label, run in runs.items()}
     cl.plot_trajectories(
         trajs,
         system,
         out / "manipulator_trajectories.png",
-        title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)",
+        title="manipulator swing-up from two starts, one colour per policy (dashed: not at the goal after 4 s)",
     )
     return runs
 
@@ -627,11 +624,13 @@ def section_quadcopter_loop(ctx: Context) -> str:
         label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]])
         for label, pol in policies.items()
     }
+    _, _, phis, dys = next(iter(sl.values())).axes
+    span = f"phi in [{phis[0]:.3g}, {phis[-1]:.3g}], dy in [{dys[0]:.3g}, {dys[-1]:.3g}]"
     cl.plot_basin(
         sl,
         system,
         ctx.out / "quadcopter_basins.png",
-        title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal",
+        title="quadcopter: basin over (phi, dy) in state_bounds clipped to limits, the rest at the goal",
     )
     body = (
         f"{_mode(cfg)}. Solved by the semi-Lagrangian DP: "
@@ -656,5 +655,8 @@ def section_quadcopter_loop(ctx: Context) -> str:
         ],
         rows,
     )
-    body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
+    body += "\n" + md.image(
+        "quadcopter_basins.png",
+        f"Quadcopter: basin over (phi, dy), {points}x{points} grid over state_bounds clipped to limits ({span})",
+    )
     return md.floor_note(body)
