@@ -18,6 +18,7 @@ import time
 from decomp_gym import exhaustive_search as ex
 from decomp_gym.parallel import ray_session
 from decomp_gym.systems import get_system
+from decomp_gym.warmup import warm_up
 
 
 def tables(result) -> tuple:
@@ -51,7 +52,7 @@ def main() -> None:
     )
     for name in args.systems:
         system = get_system(name)
-        ex.exhaustive(get_system("cartpole"), workers=1)  # compiled kernels loaded before any timing
+        warm_up([system])  # compiled kernels loaded before any timing
         pool, base = timed(system, workers=args.workers, shard=shard)
         ray_kw = dict(backend="ray", address=args.address, workers=args.workers, shard=shard)
         cold, cold_result = timed(system, **ray_kw)  # starts (or joins) Ray and its workers, stops after

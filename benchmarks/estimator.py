@@ -21,6 +21,7 @@ from decomp_gym import combinatorics
 from decomp_gym import exhaustive_search as exhaustive_module
 from decomp_gym.estimate import Evaluator, estimate, reference
 from decomp_gym.systems import get_system
+from decomp_gym.warmup import warm_up
 
 
 def random_unique(system, count: int, seed: int):
@@ -86,9 +87,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    start = time.perf_counter()
-    Evaluator(get_system("cartpole")).evaluate(combinatorics.enumerate_all(4, 2))
-    print(f"first call, loading the compiled kernels (numba cache): {time.perf_counter() - start:.2f} s")
+    print(f"first calls, compiling or loading the kernels (numba cache): {warm_up(args.systems)}")
     print(
         f"{'system':12s} {'baseline/s':>11s} {'Evaluator/s':>12s} {'ratio':>7s} {'blocks/s':>10s} {'ratio':>7s}  {'N(n,m)':>12s} {'projected exhaustive, 2 cores':>30s}"
     )

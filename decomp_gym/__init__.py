@@ -45,6 +45,7 @@ _LAZY: dict[str, str] = {
     "lqr_policy": "decomp_gym.closedloop",
     "rollout": "decomp_gym.closedloop",
     "simulate_one": "decomp_gym.closedloop",
+    "warm_up": "decomp_gym.warmup",
 }
 
 __all__ = sorted(_LAZY)
