@@ -13,6 +13,10 @@
 6. Closed loop (:mod:`decomp_gym.closedloop`): the manipulator's decentralised policy against the MCTS one
    (joints 1-2 / 3-4 coupled), and the quadcopter heuristic against the joint LQR.
 
+Before the first section the numba kernels are compiled (or loaded from numba's cache) on tiny problems
+(:func:`decomp_gym.warmup.warm_up`), and the time that took is reported apart in the preamble, so that every
+timed row of the report times its work and not the first-use compile.
+
 ``report.md`` is rewritten atomically after every section, so an interrupted run keeps the finished ones;
 a section that raises is reported in the file with its error and the run goes on. Progress goes to stderr.
 ``quick=True`` uses short budgets and coarse grids (minutes on two cores); every such number is labelled.
@@ -236,6 +240,20 @@ def _preamble(config: Config) -> str:
     )
 
 
+def _warm_up(config: Config, say: Callable[[str], None]) -> str:
+    """Compile the kernels before any section times anything; the preamble's line on it."""
+    from ..warmup import warm_up
+
+    say("compiling the numba kernels (or loading them from numba's cache) before anything is timed")
+    try:
+        warm = warm_up(config.systems, seed=config.seed)
+    except Exception as exc:  # noqa: BLE001 - the sections still run, their first timed rows then compile
+        say(f"warm-up failed: {type(exc).__name__}: {exc}")
+        return f"- kernel warm-up **failed** (`{type(exc).__name__}: {exc}`): the first timed row of each kind includes the compile\n"
+    say(f"kernels ready: {warm}")
+    return f"- numba kernels compiled or loaded before any timing, so no time below includes them: {warm}\n"
+
+
 def _save_copy(report: Report, source: Path, folder) -> Path:
     """The report and whatever figures of ``source`` still exist, written into ``folder``."""
     folder = Path(folder)
@@ -285,6 +303,14 @@ def reproduce(config: Config) -> Path:
     write()
     ctx = Context(config, say)
     start = time.perf_counter()
+    try:
+        report.preamble += _warm_up(config, say)
+    except KeyboardInterrupt:
+        report.preamble += "- **interrupted** (Ctrl-C) while compiling the kernels; no section was run\n"
+        write()
+        saved_or_raise()
+        raise
+    write()
     for title, fn in _sections(config):
         say(f"section: {title}")
         t0 = time.perf_counter()

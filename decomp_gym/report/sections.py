@@ -25,6 +25,7 @@ from .paper import (
 
 __all__ = [
     "MANIP_STARTS",
+    "QUADCOPTER_LOOP_TREES",
     "dp_settings",
     "manipulator_basins",
     "manipulator_trajectories",
@@ -145,7 +146,10 @@ def section_optima(ctx: Context) -> str:
         )
     if not cfg.exhaustive:
         notes.append("The exhaustive search was switched off for this run; no optimum is certified.")
-    body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F.\n\n"
+    body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F. "
+    body += (
+        "The times exclude the numba kernels' first-use compile, done before the first section (see the preamble).\n\n"
+    )
     body += md.table(
         ["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows
     )
@@ -363,10 +367,16 @@ def _iterations(policy) -> str:
     return ", ".join(f"{s['iterations']}{'' if s['converged'] else '*'}" for s in policy.summary())
 
 
+#: The quadcopter's paper trees the closed-loop section solves, in order; the compute-time table points at the first.
+QUADCOPTER_LOOP_TREES = ("Pareto", "Heuristic")
+
+
 def section_dp(ctx: Context) -> str:
     """DP time on this CPU for the GA decompositions of the biped and the manipulator, beside the paper's.
 
     Both solvers run: the semi-Lagrangian one (the default) and the paper's scheme (``method="paper"``).
+    The quadcopter's row names the tree whose solve the closed-loop section times. The kernels were
+    compiled before the report's first section (:func:`decomp_gym.warmup.warm_up`), so no row contains that.
     """
     try:
         from decomp_gym.synthesis import solve
@@ -387,7 +397,7 @@ def section_dp(ctx: Context) -> str:
                 rows.append(
                     [
                         name,
-                        md.code(tree.notation(system)),
+                        "GA " + md.code(tree.notation(system)),
                         method,
                         "-",
                         f"failed: {type(exc).__name__}: {exc}",
@@ -406,7 +416,7 @@ def section_dp(ctx: Context) -> str:
             rows.append(
                 [
                     name,
-                    md.code(tree.notation(system)),
+                    "GA " + md.code(tree.notation(system)),
                     method,
                     grid,
                     f"{wall:.2f}",
@@ -414,24 +424,27 @@ def section_dp(ctx: Context) -> str:
                     _iterations(policy),
                 ]
             )
+    quad = QUADCOPTER_LOOP_TREES[0]
+    quad_tree, _ = _score(_system("quadcopter"), PAPER_TREES["quadcopter"][quad][0])
     rows.append(
         [
             "quadcopter",
-            md.code(PAPER_TREES["quadcopter"]["GA"][0]),
+            f"{quad} " + md.code(quad_tree.notation(_system("quadcopter"))),
+            "semi_lagrangian",
             "-",
-            "-",
-            "see the quadcopter's closed-loop section (Pareto tree)",
-            f"{PAPER_DP_SECONDS['quadcopter']:g}",
+            f"solved and timed in 'Closed loop: the quadcopter' (this {quad} tree)",
+            f"{PAPER_DP_SECONDS['quadcopter']:g} (its GA tree)",
             "-",
         ]
     )
     body = f"{_mode(cfg)}. On this machine's CPU ({os.cpu_count()} cores), one process: the semi-Lagrangian DP (the default: "
     body += "steps of about one cell, evaluation to a relative value tolerance of 1e-6, deterministic minimisation per input) "
-    body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti.\n\n"
+    body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti. "
+    body += "No time here includes the numba kernels' first-use compile: it was done before the first section (see the preamble).\n\n"
     body += md.table(
         [
             "system",
-            "GA decomposition",
+            "decomposition",
             "solver",
             "settings",
             "our DP time (s)",
@@ -581,7 +594,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
     cfg = ctx.config
     system = _system("quadcopter")
     policies, notes = {}, []
-    for label in ("Pareto", "Heuristic"):
+    for label in QUADCOPTER_LOOP_TREES:
         tree, est = _score(system, PAPER_TREES["quadcopter"][label][0])
         # the heuristic's nodes are small: the system grid always; the Pareto tree's 8-D node is coarse in --quick
         options = dict(QUAD_QUICK) if (cfg.quick and label == "Pareto") else dict(QUAD_FULL)
