@@ -45,6 +45,7 @@ import numpy as np
 
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
+from .display import err_text
 from .evaluator import Evaluator
 from .lqr import reference
 
@@ -202,15 +203,19 @@ class PickResult:
     def explain(self, names) -> str:
         """The chosen tree, the runner-up and why, in words."""
         kind, limit = self.budget.kind, self.budget.limit
+
+        def error(value: float) -> str:  # an err_lqr within the floor reads as an exact 0
+            return err_text(value, self.floor, long=True)
+
         lines = [
             f"budget: {kind} <= {limit:.6g}; {self.within} of {self.total} trees fit",
             f"pick:      {self.chosen.tree.notation(names)}",
-            f"           error {self.chosen.error:.4g}, {kind} {self.chosen.cost:.6g}, F_comp {self.chosen.f_comp:.4g}",
+            f"           error {error(self.chosen.error)}, {kind} {self.chosen.cost:.6g}, F_comp {self.chosen.f_comp:.4g}",
         ]
         if self.runner_up is not None:
             lines += [
                 f"runner-up: {self.runner_up.tree.notation(names)}",
-                f"           error {self.runner_up.error:.4g}, {kind} {self.runner_up.cost:.6g},"
+                f"           error {error(self.runner_up.error)}, {kind} {self.runner_up.cost:.6g},"
                 f" F_comp {self.runner_up.f_comp:.4g}",
             ]
         lines.append(f"why: {self.reason()}")
@@ -218,7 +223,7 @@ class PickResult:
             self.chosen.error, self.floor
         ):
             lines.append(
-                f"the front's lowest error, {self.best_overall.error:.4g}, needs {kind}"
+                f"the front's lowest error, {error(self.best_overall.error)}, needs {kind}"
                 f" {self.best_overall.cost:.6g}: over the budget"
             )
         return "\n".join(lines)
