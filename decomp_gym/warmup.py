@@ -96,7 +96,8 @@ def warm_up(systems: Sequence[ControlProblem | str] = (), *, seed: int = 0) -> W
     and its numpy path) and the paper's scheme on a decoupled and a cascaded tree, and the closed loop of
     the LQR and of a solved policy. Then, for each system of ``systems``: its dynamics on a batch, the
     Evaluator on a few of its trees, both DP solvers on a decoupled tree over 3 points per state, and a few
-    closed-loop steps. Call it before timing anything; the report (``decomp-gym reproduce``) does, and
+    closed-loop steps (the first robot named warms the fused closed-loop runner of all of them, which
+    linear dynamics do not take). Call it before timing anything; the report (``decomp-gym reproduce``) does, and
     reports the time apart.
 
     Parameters
