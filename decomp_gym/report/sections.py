@@ -246,7 +246,7 @@ def section_search(ctx: Context) -> str:
         ctx.interrupted = True
         body += "\n**Interrupted**: the table holds the runs that finished.\n"
     body += "\n" + md.image(
-        "experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)"
+        "experiment/curves.png", "Best F against time per method and run (log scale; grey band: certified optimum)"
     )
     body += "\nAll runs, curves included: `experiment/experiment.json`; per run: `experiment/runs/`.\n"
     return md.floor_note(body)
