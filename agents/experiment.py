@@ -306,8 +306,9 @@ def curves_figure(experiment: ExperimentResult):
     """Best ``F`` against time, one panel per system, one colour, line style and marker per method (log y).
 
     The certified optimum ``F_opt`` is a broad grey band beneath the curves, so that a method that
-    sits on it stays visible; the markers are the points where a run improved, and each curve runs on
-    to the end of its run.
+    sits on it stays visible, and earlier methods are drawn wider, so that curves that coincide show
+    side by side; the markers are the points where a run improved, and each curve runs on to the end
+    of its run.
 
     Returns
     -------
@@ -321,6 +322,8 @@ def curves_figure(experiment: ExperimentResult):
     systems = list(dict.fromkeys(spec.system for spec, _ in experiment.runs)) or ["-"]
     methods = list(dict.fromkeys(spec.method for spec, _ in experiment.runs))
     styles = {m: (f"C{i % 10}", *CURVE_STYLES[i % len(CURVE_STYLES)]) for i, m in enumerate(methods)}
+    # earlier methods drawn wider, so that where curves coincide (every method on the optimum) each shows as a band
+    widths = {m: 1.0 + 0.6 * (len(methods) - 1 - i) for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(systems), figsize=(5 * len(systems), 4), squeeze=False)
     for ax, system in zip(axes[0], systems):
         labelled = set()
@@ -344,7 +347,7 @@ def curves_figure(experiment: ExperimentResult):
                 ms=4,
                 mfc="none",
                 alpha=0.85,
-                lw=1.4,
+                lw=widths[spec.method],
                 label=label,
             )
         if system in experiment.optima:

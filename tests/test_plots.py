@@ -185,4 +185,7 @@ def test_curves_keep_methods_on_the_optimum_visible():
     assert len(style) == 4 and all(len(s) == 1 for s in style.values())  # one colour and style per method
     assert len({next(iter(s)) for s in style.values()}) == 4  # four distinct line style and marker pairs
     assert all(line.get_marker() not in (None, "None", "") for line in data)
+    # coinciding curves stay apart: each one drawn on top of another is narrower than it
+    widths = [line.get_linewidth() for line in data]
+    assert all(a >= b for a, b in itertools.pairwise(widths)) and len(set(widths)) == 4
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["ga", "mcts", "random", "nsga2", "F_opt"]
