@@ -118,7 +118,11 @@ def test_cli_says_what_stopped_training_and_its_help_states_the_default(capsys):
     with pytest.raises(SystemExit):
         cli.main(["train-ppo", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert f"default {DEFAULT_TIMESTEPS} without --evals/--seconds; with either, no step limit" in text
+    assert f"env steps to train for (default {DEFAULT_TIMESTEPS})" in text
+    assert (
+        f"Without --timesteps it trains for {DEFAULT_TIMESTEPS:,} env steps, or, given --evals and/or --seconds, until that budget is spent"
+        in text
+    )
 
 
 def test_settings_are_checked():

@@ -56,12 +56,9 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
         default=None,
         help="key matrices (keys, default) or the node table (table)",
     )
-    p.add_argument(
-        "--timesteps",
-        type=_positive_int,
-        default=None,
-        help="env steps to train for (default 20000 without --evals/--seconds; with either, no step limit)",
-    )
+    # the help texts of these three are part of the CLI's 0.1.0 surface (tests/data/cli_options_0.1.0.json); the
+    # description above says how a budget and the step count combine
+    p.add_argument("--timesteps", type=_positive_int, default=None, help="env steps to train for (default 20000)")
     p.add_argument("--evals", type=_positive_int, default=None, help="stop once this many unique evaluations are used")
     p.add_argument("--seconds", type=_positive_float, default=None, help="stop after this many seconds of training")
     add_run_arguments(
