@@ -47,6 +47,17 @@ def test_the_tours_line_is_what_the_biped_ga_tree_prints():
     assert not est.exact and abs(est.err_lqr - 0.1017928611947981) < 1e-12
 
 
+def test_the_readme_tour_promises_what_the_estimate_prints():
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    promised = [
+        line.split("#", 1)[1].strip() for line in readme.splitlines() if "print(Evaluator(biped)(tree))" in line
+    ]
+    biped = get_system("biped")
+    assert promised == [str(Evaluator(biped)(parse_tree(BIPED_GA, biped)))], promised
+
+
 def test_short_numbers_drop_the_exponents_padding():
     assert [short_number(v, 2) for v in (4.2128894721684613e-07, 4.0773766791450873e-08, 1.0, 2.5e10)] == [
         "4.2e-7",
