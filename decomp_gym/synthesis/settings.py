@@ -284,25 +284,35 @@ class Settings:
     def for_system(cls, system: ControlProblem, **options) -> Settings:
         """The system's defaults, with ``options`` overriding them.
 
-        ``num_points`` and ``num_action_samples`` may be a single integer (the same for every
-        state or input).
+        The defaults are, in increasing precedence: this class's, the system's grid and iteration limits,
+        and the system's own ``solver_defaults`` (the configuration its results were measured with, e.g.
+        the quadcopter's ``h_max``); ``options`` override all of them. ``num_points`` and
+        ``num_action_samples`` may be a single integer (the same for every state or input).
 
         Raises
         ------
         TypeError
-            On an unknown option.
+            On an unknown option (an ``OptionError``, also raised for an unknown key in the system's
+            ``solver_defaults``, naming the system).
         ValueError
             On a value that breaks a rule, or a list of the wrong length.
         """
         unknown = sorted(set(options) - set(cls.option_names()))
         if unknown:
             raise OptionError(f"unknown solver options {unknown}; known: {cls.option_names()}")
+        recommended = dict(system.solver_defaults)
+        unknown = sorted(set(recommended) - set(cls.option_names()))
+        if unknown:
+            raise OptionError(
+                f"system {system.name!r} has unknown solver_defaults {unknown}; known: {cls.option_names()}"
+            )
         values = {
             "num_points": tuple(int(k) for k in system.num_points),
             "num_action_samples": tuple(int(k) for k in system.num_action_samples),
             "max_iter": system.max_iter,
             "max_policy_iter": system.max_policy_iter,
             "gtol": system.gtol,
+            **recommended,
         }
         values.update(options)
         for name, size in (("num_points", system.n), ("num_action_samples", system.m)):

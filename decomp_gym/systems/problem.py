@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..tree import parse_tree
+
 __all__ = ["ControlProblem", "Dynamics"]
 
 Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -94,6 +96,16 @@ class ControlProblem:
         Keyword arguments for ``gymnasium.make(env_id, ...)``, e.g. ``{"n_links": 2}``.
     camera : str or None
         Model camera that ``render`` uses; ``None`` takes the env's default.
+    solver_defaults : dict
+        The DP settings this system is solved with unless told otherwise (keys of
+        :class:`~decomp_gym.synthesis.Settings`, e.g. ``{"h_max": 0.05}``): the configuration its documented
+        results were measured with. :meth:`Settings.for_system <decomp_gym.synthesis.Settings.for_system>`
+        applies them over the generic defaults and under the caller's options, so ``solve``, ``solve-batch``
+        and ``design`` run it without flags. The keys are checked there, where the settings are known.
+    heuristic : str or None
+        A hand-made decomposition to compare against (JSON or the paper's notation), such as the
+        paper's heuristic trees; ``design`` flies it beside the joint LQR as a reference. Checked to be
+        a decomposition of this system.
     """
 
     name: str
@@ -119,6 +131,8 @@ class ControlProblem:
     env_id: str | None = None
     env_kwargs: dict = field(default_factory=dict)
     camera: str | None = None
+    solver_defaults: dict = field(default_factory=dict)
+    heuristic: str | None = None
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -182,6 +196,16 @@ class ControlProblem:
             if value is not None and (not isinstance(value, str) or not value):
                 raise ValueError(f"{key} must be a non-empty string or None, got {value!r}")
         set_("env_kwargs", dict(self.env_kwargs))
+        if not isinstance(self.solver_defaults, dict) or not all(isinstance(k, str) for k in self.solver_defaults):
+            raise ValueError(f"solver_defaults must be a dict of setting names to values, got {self.solver_defaults!r}")
+        set_("solver_defaults", dict(self.solver_defaults))
+        if self.heuristic is not None:
+            if not isinstance(self.heuristic, str) or not self.heuristic.strip():
+                raise ValueError(f"heuristic must be a tree (JSON or paper notation) or None, got {self.heuristic!r}")
+            try:
+                parse_tree(self.heuristic, self)  # refuses the single-group tree too: not a decomposition
+            except ValueError as exc:
+                raise ValueError(f"heuristic of system {self.name!r} is not a tree of it: {exc}") from None
 
     @property
     def n(self) -> int:

@@ -132,7 +132,8 @@ def quadcopter() -> ControlProblem:
         States ``z, phi, theta, psi, dx, dy, dz, dphi, dtheta, dpsi`` (world velocities, Euler-angle
         rates); inputs ``T, F_phi, F_theta, F_psi`` giving body torques ``(l F_phi, l F_theta, k_M F_psi)``.
         ``parameters`` holds ``m``, ``I`` (diagonal), ``l``, ``k_M`` and ``g``. ``gtol`` is ``None``:
-        policy evaluation runs every sweep.
+        policy evaluation runs every sweep. ``solver_defaults`` sets the semi-Lagrangian step cap ``h_max`` to
+        50 ms; ``heuristic`` is SPEC section 6's hand-made tree (which fails to stabilise it).
     """
     p = PARAMETERS
     mg = p["m"] * p["g"]
@@ -192,4 +193,7 @@ def quadcopter() -> ControlProblem:
             "dpsi": 0.3,
         },
         env_id="PolicyDecomp-Quadcopter-v0",
+        # its grid cells are large against its speeds: steps up to 50 ms (the configuration of its results)
+        solver_defaults={"h_max": 0.05},
+        heuristic="[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]",
     )
