@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from decomp_gym import cli
 from decomp_gym.estimate import Budget, Evaluator, dp_seconds, estimate, pick, rerank
-from decomp_gym.estimate.picking import DP_TIME_MODEL
 from decomp_gym.report.paper import PAPER_TREES
+from decomp_gym.synthesis.time_model import projected_dp_seconds
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -129,9 +128,9 @@ def test_pick_takes_the_lowest_error_within_the_budget_and_says_why(manipulator,
     code, out, _ = _run(["pick", "manipulator", "--front", str(shortlist), "--max-node-states", "3", "--json"], capsys)
     data = json.loads(out)
     assert code == 0 and data["chosen"]["tree"] == ga.notation(manipulator) and data["runner_up"]["node_states"] == 2.0
-    # the DP time model is the documented sum over nodes (the decentralised tree: four 17 x 13 grids)
-    expected = DP_TIME_MODEL["c_solve"] + 4 * (DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_point"] * 17 * 13)
-    assert dp_seconds(manipulator, ga) == pytest.approx(expected)
+    # the budget asks the solver's time model at the system's default settings
+    assert dp_seconds(manipulator, ga) == projected_dp_seconds(manipulator, ga) > 0
+    assert dp_seconds(manipulator, mcts) > 10 * dp_seconds(manipulator, ga)  # 4-D nodes of 48,841 points against 221
     assert pick(manipulator, trees, Budget("dp_seconds", dp_seconds(manipulator, ga) * 1.01)).chosen.tree == ga
 
 
@@ -153,33 +152,3 @@ def test_rerank_api_rejects_bad_input(manipulator):
         rerank(manipulator, [], "closed-loop")
     with pytest.raises(ValueError, match="positive"):
         Budget("params", 0)
-
-
-def test_dp_time_model_fit_recovers_known_coefficients_and_the_committed_table():
-    from pathlib import Path
-
-    from decomp_gym.estimate.picking import fit_dp_time_model
-
-    truth = {"c_solve": 1.5, "c_node": 0.2, "c_point": 3e-4}
-    rng = np.random.default_rng(0)
-    runs = {}
-    for case in range(4):
-        sizes = rng.integers(10, 400_000, size=3)
-        nodes = [
-            {
-                "grid_points": int(G),
-                "seconds": (truth["c_solve"] if i == 0 else 0) + truth["c_node"] + truth["c_point"] * G,
-            }
-            for i, G in enumerate(sizes)
-        ]
-        runs[f"case{case}"] = {"semi_lagrangian": {"semi_lagrangian": {"nodes": nodes}}}
-    assert fit_dp_time_model(runs) == pytest.approx(truth, rel=1e-6)
-    with pytest.raises(ValueError, match="at least 3 node rows"):
-        fit_dp_time_model(
-            {"a": {"semi_lagrangian": {"nodes": runs["case0"]["semi_lagrangian"]["semi_lagrangian"]["nodes"][:2]}}}
-        )
-    data = json.loads((Path(__file__).parents[1] / "benchmarks" / "dp_time_model.json").read_text())
-    fitted = fit_dp_time_model(data)
-    assert fitted["c_solve"] == pytest.approx(DP_TIME_MODEL["c_solve"], abs=0.01)
-    assert fitted["c_point"] == pytest.approx(DP_TIME_MODEL["c_point"], rel=0.01)
-    assert fitted["c_node"] <= 0.01

@@ -133,19 +133,27 @@ def test_paper_grid_quadcopter_dp_needs_yes(capsys, tmp_path):
 
 
 def test_dp_projection_uses_each_solvers_time_model():
-    from decomp_gym.cli.synthesis import PAPER_SCHEME_TIME_MODEL, projected_dp_seconds
-    from decomp_gym.estimate import DP_TIME_MODEL, node_flops
+    from decomp_gym.estimate import node_flops
+    from decomp_gym.synthesis import Settings
+    from decomp_gym.synthesis.time_model import (
+        PAPER_SCHEME_MODEL,
+        SEMI_LAGRANGIAN_MODEL,
+        node_features,
+        projected_dp_seconds,
+    )
     from decomp_gym.tree import InputTree
 
     joint = InputTree.undecomposed(4, 2)
-    sl = DP_TIME_MODEL["c_solve"] + DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_point"] * 9**4
-    assert projected_dp_seconds(CARTPOLE, joint, {"num_points": 9}) == pytest.approx(sl)
-    capped = DP_TIME_MODEL["c_solve"] + DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_point"] * 5**4
-    assert projected_dp_seconds(CARTPOLE, joint, {"num_points": 9, "max_node_points": 5**4}) == pytest.approx(capped)
-    paper = PAPER_SCHEME_TIME_MODEL["c_node"] + PAPER_SCHEME_TIME_MODEL["c_flop"] * node_flops(
-        CARTPOLE, (0, 1, 2, 3), (0, 1)
-    )
-    assert projected_dp_seconds(CARTPOLE, joint, {"method": "paper"}) == pytest.approx(paper)
+    m = SEMI_LAGRANGIAN_MODEL
+    for options, points in (({"num_points": 9}, 9**4), ({"num_points": 9, "max_node_points": 5**4}, 5**4)):
+        settings = Settings.for_system(CARTPOLE, **options)
+        G, C, E, k = node_features(CARTPOLE, settings, joint.nodes[0])
+        assert (G, C, k) == (points, 16, 2)  # the capped node is coarsened; 4-D: multilinear, 16 corners
+        expected = m.c_solve + m.c_node + G * (m.c_sweep * C * E + m.c_search * k**1.5)
+        assert projected_dp_seconds(CARTPOLE, joint, settings) == pytest.approx(expected)
+        assert projected_dp_seconds(CARTPOLE, joint, **options) == pytest.approx(expected)
+    paper = PAPER_SCHEME_MODEL.c_node + PAPER_SCHEME_MODEL.c_flop * node_flops(CARTPOLE, (0, 1, 2, 3), (0, 1))
+    assert projected_dp_seconds(CARTPOLE, joint, method="paper") == pytest.approx(paper)
 
 
 def test_solve_with_yes_runs(capsys, low_threshold, tmp_path):

@@ -29,7 +29,6 @@ from .common import (
 
 __all__ = [
     "BASIN_STEPS_PER_SECOND",
-    "PAPER_SCHEME_TIME_MODEL",
     "add_basin_parser",
     "add_rollout_parser",
     "add_solve_parser",
@@ -38,7 +37,6 @@ __all__ = [
     "cmd_solve",
     "add_dp_arguments",
     "solve_options",
-    "projected_dp_seconds",
 ]
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
@@ -92,8 +90,9 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def add_dp_arguments(p: argparse.ArgumentParser) -> None:
-    """The DP settings shared by ``solve`` and ``solve-batch`` (read back by :func:`solve_options`)."""
+def add_dp_arguments(p: argparse.ArgumentParser, what: str = "a DP") -> None:
+    """The DP settings shared by ``solve``, ``solve-batch`` and ``design`` (read back by :func:`solve_options`), and
+    ``--yes`` for ``what``."""
     p.add_argument(
         "--num-points",
         type=int,
@@ -125,7 +124,11 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
         help="semi-Lagrangian: coarsen nodes over G grid points (default: none)",
     )
     p.add_argument(
-        "--h-max", type=positive_float, metavar="SECONDS", help="semi-Lagrangian: longest backup step (default: 0.01)"
+        "--h-max",
+        type=positive_float,
+        metavar="SECONDS",
+        help="semi-Lagrangian: longest backup step (default: the system's recommended setting, else 0.01; the "
+        "quadcopter's is 0.05)",
     )
     p.add_argument(
         "--value-tol",
@@ -178,7 +181,7 @@ def add_dp_arguments(p: argparse.ArgumentParser) -> None:
         "at the exit value (exit) (default: clip)",
     )
     p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
-    add_yes_argument(p, "a DP")
+    add_yes_argument(p, what)
 
 
 def solve_options(args, system) -> dict:
@@ -220,43 +223,6 @@ def solve_options(args, system) -> dict:
     return options
 
 
-PAPER_SCHEME_TIME_MODEL = {"c_node": 0.6, "c_flop": 3.85e-08}
-"""Seconds per node of the paper-scheme DP (``method="paper"``), for :func:`projected_dp_seconds`:
-``c_node + c_flop * node_flops`` (SPEC section 2.5's count), fitted to probes of that solver on this project's
-2-core machine (coarse, 1.5-8x). The semi-Lagrangian solver's model is :data:`decomp_gym.estimate.DP_TIME_MODEL`."""
-
-
-def projected_dp_seconds(system, tree, options: dict) -> float:
-    """Projected seconds of ``solve(system, tree, **options)`` on one core.
-
-    The semi-Lagrangian solver: :data:`decomp_gym.estimate.DP_TIME_MODEL` (the model ``pick --max-dp-seconds``
-    uses), ``c_solve + sum_v (c_node + c_point * G_v)`` with ``G_v`` a node's grid points after
-    ``max_node_points``; the paper scheme: :data:`PAPER_SCHEME_TIME_MODEL` at the settings given.
-    """
-    import dataclasses
-
-    from ..estimate import DP_TIME_MODEL, node_flops
-    from ..synthesis import Settings
-
-    settings = Settings.for_system(system, **options)
-    if settings.method == "paper":
-        sized = dataclasses.replace(
-            system,
-            num_points=np.array(settings.num_points),
-            num_action_samples=np.array(settings.num_action_samples),
-        )
-        model = PAPER_SCHEME_TIME_MODEL
-        return sum(
-            model["c_node"] + model["c_flop"] * node_flops(sized, node.subtree_states, node.inputs)
-            for node in tree.nodes
-        )
-    model = DP_TIME_MODEL
-    return model["c_solve"] + sum(
-        model["c_node"] + model["c_point"] * float(np.prod(settings.node_points(node.subtree_states), dtype=float))
-        for node in tree.nodes
-    )
-
-
 BASIN_STEPS_PER_SECOND = {"analytic": 4e5, "env": 2e4}
 """Closed-loop steps a second for ``basin``'s projection: batched RK4 on ``f`` (measured 4.5e5-7e5 on the
 cart-pole, DP and LQR policies, at load) and one MuJoCo env stepped run after run (6k-30k, benchmarks/envs.py)."""
@@ -266,6 +232,7 @@ def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
     """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
     from ..synthesis import Settings
     from ..synthesis.semi_lagrangian import check_memory
+    from ..synthesis.time_model import projected_dp_seconds
 
     settings = Settings.for_system(system, **options)
     if settings.method == "semi_lagrangian":  # what cannot fit is refused first, whatever --yes says
@@ -273,7 +240,7 @@ def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
             check_memory(system, tree.solve_order, settings)
     if settings.backend == "torch":
         return  # an accelerator's speed is not modelled
-    seconds = sum(projected_dp_seconds(system, tree, options) for tree in trees) / max(1, workers)
+    seconds = sum(projected_dp_seconds(system, tree, settings) for tree in trees) / max(1, workers)
     what = f"the DP of {len(trees)} trees" if len(trees) > 1 else "the DP"
     confirm_long(seconds, f"{what} on {system.name}", args.yes, " (or coarsen it: --num-points, --max-node-points)")
 

@@ -30,11 +30,10 @@ from .lqr import (
     node_flops,
     reference,
 )
-from .picking import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
+from .picking import Budget, PickResult, dp_seconds, pick
 from .scored import ScoredTree
 
 __all__ = [
-    "DP_TIME_MODEL",
     "ESTIMATES",
     "Budget",
     "DdpEstimate",

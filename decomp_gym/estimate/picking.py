@@ -9,30 +9,9 @@ Budgets
 -------
 - ``params``: policy parameters, ``sum_v |U_v| prod num_points[X^_v]`` (SPEC section 2.6).
 - ``node_states``: the largest sub-problem, ``max_v |X^_v|``.
-- ``dp_seconds``: DP time predicted by :data:`DP_TIME_MODEL`, a model of the semi-Lagrangian solver
-  (the default of :func:`decomp_gym.synthesis.solve`) fitted to ``benchmarks/synthesis.py`` runs.
-
-The DP time model
------------------
-``seconds(tree) = c_solve + sum_v (c_node + c_point * G_v)``, with ``G_v = prod num_points[X^_v]``
-the node's grid points on the system's grid. The solver's nodes converge in 5-35 iterations whatever
-their size, each a few Gauss-Seidel sweeps and one improvement over every grid point, so a node's
-time grows with its grid; ``c_solve`` is the once-per-solve cost (loading the compiled kernels, which
-lands in the first node's time) and ``c_node`` a node's fixed cost. :func:`fit_dp_time_model` fits
-the three (non-negative, least squares on the log-ratios of predicted to measured times) to the per-node wall times of
-``benchmarks/synthesis.py --no-paper --json FILE`` (the ``nodes`` rows of its ``semi_lagrangian`` runs).
-
-Fit: ``benchmarks/dp_time_model.json``, wall seconds on one core of the shared 2-core machine at
-load 4-9 (December 2026): the biped GA and MCTS trees and the manipulator GA tree
-(``benchmarks/synthesis.py --cases biped-ga biped-mcts manipulator-ga --no-paper``), the
-manipulator MCTS tree (two 4-D nodes of 48,841 points, 33-35 s each) and issue 13's quadcopter
-Pareto run (``--set max_node_points=400000 h_max=0.05``: an 8-D node of 390,625 points in 318 s, a
-5-D node of 26,411 in 34 s). Result: ``c_solve = 1.72 s``, ``c_node = 0`` (the
-data need none beside ``c_solve``), ``c_point = 6.22e-4 s`` per grid point. Predicted over measured node
-times: 0.76-0.98 on the 4-D and 8-D nodes, 0.48 on the quadcopter's 5-D node, 0.75-1.3 on the 2-D ones
-(3x high on one 0.25 s node). It predicts the paper's manipulator MCTS tree at 62 s and the
-quadcopter's Pareto tree on SPEC's grid (a 14.2 M-point node) at 8,900 s. Wall time on a loaded
-shared machine, and iteration counts vary, so it is a budget, not a promise.
+- ``dp_seconds``: the DP's projected seconds with a core to itself, by the solver's fitted time model
+  (:func:`decomp_gym.synthesis.time_model.projected_dp_seconds`, at the system's default settings: its grid and
+  its ``solver_defaults``), the model behind the CLI's ``--yes`` and ``design``'s budget.
 """
 
 from __future__ import annotations
@@ -41,81 +20,23 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .evaluator import Evaluator
 from .lqr import reference
 
-__all__ = ["BUDGETS", "DP_TIME_MODEL", "Budget", "PickResult", "dp_seconds", "fit_dp_time_model", "pick", "tree_cost"]
+__all__ = ["BUDGETS", "Budget", "PickResult", "dp_seconds", "pick", "tree_cost"]
 
 #: The budget measures by name.
 BUDGETS = ("params", "dp_seconds", "node_states")
 
-#: DP time model ``c_solve + sum_v (c_node + c_point * G_v)`` of the semi-Lagrangian solver (module docstring),
-#: fitted by :func:`fit_dp_time_model` to ``benchmarks/dp_time_model.json``.
-DP_TIME_MODEL: dict[str, float] = {"c_solve": 1.72, "c_node": 0.0, "c_point": 6.22e-4}
 
+def dp_seconds(system: ControlProblem, tree: InputTree) -> float:
+    """Projected DP seconds of ``tree`` at the system's default settings, with a core to itself
+    (:func:`decomp_gym.synthesis.time_model.projected_dp_seconds`)."""
+    from ..synthesis.time_model import projected_dp_seconds
 
-def _grid_points(system: ControlProblem, states) -> float:
-    return float(np.prod([system.num_points[i] for i in states], dtype=float))
-
-
-def dp_seconds(system: ControlProblem, tree: InputTree, model: dict[str, float] | None = None) -> float:
-    """Predicted DP seconds of ``tree`` by :data:`DP_TIME_MODEL` (or ``model``), on the system's grid."""
-    model = DP_TIME_MODEL if model is None else model
-    nodes = sum(model["c_node"] + model["c_point"] * _grid_points(system, node.subtree_states) for node in tree.nodes)
-    return model["c_solve"] + nodes
-
-
-def fit_dp_time_model(benchmark: dict) -> dict[str, float]:
-    """Fit :data:`DP_TIME_MODEL`'s ``c_solve``, ``c_node`` and ``c_point`` to ``benchmarks/synthesis.py`` output.
-
-    Parameters
-    ----------
-    benchmark : dict
-        ``{case: {"semi_lagrangian": {label: run}}}`` as ``benchmarks/synthesis.py --no-paper --json``
-        writes it, or ``{case: {"semi_lagrangian": run}}``; each run's ``nodes`` rows (in solve order)
-        give ``seconds`` and ``grid_points``. Runs with an ``"error"`` are skipped.
-
-    Returns
-    -------
-    dict
-        The non-negative coefficients that minimise the squared log-ratios of predicted to measured
-        node times (factor errors, so small and large nodes count alike); node ``v`` is predicted as
-        ``[v is its solve's first node] c_solve + c_node + c_point G_v``.
-
-    Raises
-    ------
-    ValueError
-        If there are fewer than three node rows.
-    """
-    from scipy.optimize import least_squares
-
-    rows, seconds = [], []
-    for case in benchmark.values():
-        runs = case.get("semi_lagrangian", {})
-        runs = [runs] if "nodes" in runs else list(runs.values())
-        for run in runs:
-            if "error" in run:
-                continue
-            for i, node in enumerate(run["nodes"]):
-                rows.append((1.0 if i == 0 else 0.0, 1.0, float(node["grid_points"])))
-                seconds.append(float(node["seconds"]))
-    if len(rows) < 3:
-        raise ValueError(f"fitting the DP time model needs at least 3 node rows, got {len(rows)}")
-    A, t = np.array(rows), np.array(seconds)
-    if not np.all(t > 0):
-        raise ValueError("every node time must be positive to fit the DP time model")
-
-    def log_ratio(p):
-        return np.log(A @ np.exp(p)) - np.log(t)
-
-    # positive coefficients through logs; a coefficient the data do not need tends to 0 (exp(-inf))
-    start = np.log([max(np.min(t), 1e-6), max(np.min(t), 1e-6) / 10, np.median(t / A[:, 2])])
-    coef = np.exp(least_squares(log_ratio, start, xtol=1e-12, ftol=1e-12).x)
-    return {"c_solve": float(coef[0]), "c_node": float(coef[1]), "c_point": float(coef[2])}
+    return projected_dp_seconds(system, tree)
 
 
 @dataclass(frozen=True)
