@@ -6,6 +6,8 @@ Two simulators, one interface:
   Gymnasium's API: ``reset(options={"state": x})`` starts at a state, observations are the system's
   state vector, actions are inputs in physical units, ``env.unwrapped.dt`` is the control period and
   ``terminated`` means the state left the allowed region.
+- :func:`rollouts` runs many starts in such envs side by side, one env per start, calling the policy once per
+  step on all of them (the same runs as :func:`rollout`, a batched table look-up).
 - :func:`simulate` runs the analytic model ``ControlProblem.f`` with RK4 on a batch of initial
   states at once (the same step as the DP, without its clipping), which makes basins cheap and
   shows the DP against the model it was solved on.
@@ -28,6 +30,7 @@ from ..plots import plot_basin, plot_trajectories
 from .analytic import BatchRollout, Trajectory, simulate, simulate_one
 from .basins import Basin, basin, basin_slice, sample_states
 from .compare import ValueComparison, compare_values
+from .env_batch import rollouts
 from .env_rollout import describe_env, rollout
 from .policies import DEFAULT_TOLERANCE, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
 
@@ -49,6 +52,7 @@ __all__ = [
     "plot_basin",
     "plot_trajectories",
     "rollout",
+    "rollouts",
     "sample_states",
     "simulate",
     "simulate_one",
