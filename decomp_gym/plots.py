@@ -18,7 +18,16 @@ from .tree import InputTree, Node
 if TYPE_CHECKING:
     from .closedloop import Basin, Trajectory
 
-__all__ = ["draw_tree", "plot_basin", "plot_learning_curve", "plot_trajectories", "save_figure", "tree_image"]
+__all__ = [
+    "draw_tree",
+    "plot_basin",
+    "plot_estimates",
+    "plot_front",
+    "plot_learning_curve",
+    "plot_trajectories",
+    "save_figure",
+    "tree_image",
+]
 
 
 def _pyplot():
@@ -136,6 +145,113 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
         ax.set_ylabel(system.state_names[j])
         ax.set_title(f"{label} ({100 * res.success_rate:.0f}% succeed)".strip(), fontsize=9)
     fig.suptitle(title or f"{system.name}: basin of attraction", fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_front(
+    points: Mapping[str, tuple[float, float]],
+    path=None,
+    *,
+    front: Sequence[str] = (),
+    marked: Sequence[str] = (),
+    chosen: str | None = None,
+    xlabel: str = "F_comp",
+    ylabel: str = "F_err",
+    title: str | None = None,
+):
+    """A Pareto front of two costs (lower is better in both), on log axes: every point grey, the front's points
+    joined by a staircase, the ``marked`` ones ringed and the ``chosen`` one starred.
+
+    Parameters
+    ----------
+    points : dict
+        Label -> ``(x, y)``; non-positive or non-finite values are left out (log axes).
+    path : path-like, optional
+        Write a PNG there.
+    front : sequence of str
+        The labels on the front.
+    marked : sequence of str
+        Labels to ring (the candidates solved, say).
+    chosen : str, optional
+        The label to star.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot()
+    shown = {k: v for k, v in points.items() if all(np.isfinite(v)) and min(v) > 0}
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    if shown:
+        xy = np.array(list(shown.values()))
+        ax.scatter(xy[:, 0], xy[:, 1], s=14, color="0.6", label="candidates", zorder=2)
+    line = sorted((shown[k] for k in front if k in shown), key=lambda v: v[0])
+    if line:
+        ax.step([v[0] for v in line], [v[1] for v in line], where="post", color="C0", lw=1, label="Pareto front")
+    ringed = [shown[k] for k in marked if k in shown]
+    if ringed:
+        xy = np.array(ringed)
+        ax.scatter(xy[:, 0], xy[:, 1], s=70, facecolors="none", edgecolors="C1", lw=1.4, label="solved", zorder=3)
+    if chosen in shown:
+        ax.scatter(*shown[chosen], s=180, marker="*", color="C3", label="chosen", zorder=4)
+    if shown:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(title or "candidates and the Pareto front", fontsize=10)
+    return _finish(fig, path)
+
+
+def plot_estimates(
+    estimates: Mapping[str, Mapping[str, float]],
+    measured: Mapping[str, float],
+    path=None,
+    *,
+    chosen: str | None = None,
+    correlations: Mapping[str, float | None] | None = None,
+    ylabel: str = "measured mean cost",
+    title: str | None = None,
+):
+    """One panel per estimate: each candidate's estimate against its measured figure, the ``chosen`` one starred.
+
+    Parameters
+    ----------
+    estimates : dict
+        Estimate name -> (label -> value). Values that are not finite are drawn at the panel's right edge.
+    measured : dict
+        Label -> the measured figure (the y axis of every panel).
+    path : path-like, optional
+        Write a PNG there.
+    chosen : str, optional
+    correlations : dict, optional
+        Estimate name -> rank correlation, shown in the panel's title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot()
+    names = list(estimates)
+    fig, axes = plt.subplots(1, max(1, len(names)), figsize=(3.6 * max(1, len(names)), 3.2), squeeze=False)
+    for ax, name in zip(axes.ravel(), names):
+        values = {k: v for k, v in estimates[name].items() if k in measured}
+        finite = [v for v in values.values() if np.isfinite(v)]
+        edge = (max(finite) * 1.5 if finite and max(finite) > 0 else 1.0) if finite else 1.0
+        for label, value in values.items():
+            x = value if np.isfinite(value) else edge
+            style = dict(marker="*", s=160, color="C3", zorder=3) if label == chosen else dict(s=24, color="C0")
+            ax.scatter(x, measured[label], **style)
+        positive = finite and min(finite) > 0 and max(finite) / min(finite) > 100
+        if positive:
+            ax.set_xscale("log")
+        rho = None if correlations is None else correlations.get(name)
+        ax.set_title(f"{name} (Spearman {'-' if rho is None else f'{rho:.2f}'})", fontsize=9)
+        ax.set_xlabel(name, fontsize=8)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(title or "estimates against the measured cost", fontsize=10)
     return _finish(fig, path)
 
 
