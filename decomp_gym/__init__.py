@@ -12,6 +12,7 @@ env is made. The curated API below loads on first use (a module ``__getattr__``)
 - search: :func:`search` (a named method: ``"ga"``, ``"random"``, ``"nsga2"``, ``"mcts"``)
 - synthesis and closed loop: :func:`solve`, :class:`DecomposedPolicy`, :func:`rollout`, :func:`simulate_one`,
   :func:`lqr_policy`
+- the whole workflow: :func:`design` (candidates, budget, screen, solve, verify, choose, report)
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ _LAZY: dict[str, str] = {
     "lqr_policy": "decomp_gym.closedloop",
     "rollout": "decomp_gym.closedloop",
     "simulate_one": "decomp_gym.closedloop",
+    "design": "decomp_gym.workflow",
 }
 
 __all__ = sorted(_LAZY)

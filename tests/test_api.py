@@ -146,7 +146,7 @@ def test_no_submodule_is_shadowed_by_a_package_attribute():
             attribute = getattr(package, info.name, module)
             if attribute is not module:
                 shadowed.append(f"{module.__name__} (by a {type(attribute).__name__})")
-    assert len(_packages()) == 10 and shadowed == []
+    assert len(_packages()) == 11 and shadowed == []
     import decomp_gym.closedloop.analytic as analytic
     import decomp_gym.exhaustive_search as exhaustive_search
 

@@ -229,6 +229,23 @@ def test_solve_batch_through_ray_equals_one_solve_per_tree(driver):
         ]
 
 
+def test_design_solves_through_ray_as_it_does_locally(driver, tmp_path):
+    from decomp_gym.synthesis import DecomposedPolicy
+    from decomp_gym.workflow import design
+
+    cart = get_system("cartpole")
+    quick = dict(top=2, max_solves=2, starts=8, screen_starts=8, seconds=1.0, simulator="analytic", workers=1)
+    quick.update(budget=300.0, solver={"num_points": 5, "max_iter": 4})
+    local = design(cart, tmp_path / "local", **quick)
+    remote = design(cart, tmp_path / "ray", backend="ray", address=driver.address, **quick)
+    jobs = remote.document["stages"]["solve"]["jobs"]
+    assert remote.complete and len(jobs) == 2 and jobs == local.document["stages"]["solve"]["jobs"]
+    for job in jobs:
+        a, b = (DecomposedPolicy.load(r.folder / job["file"], cart) for r in (local, remote))
+        assert [s.policy.tobytes() for s in a.solutions] == [s.policy.tobytes() for s in b.solutions]
+    assert remote.chosen["index"] == local.chosen["index"]
+
+
 def test_killing_the_worker_nodes_raylet_mid_run_gives_the_identical_result(driver, biped, biped_local, tables):
     # Kept last: the worker node does not come back. Its blocks in flight are retried on the head.
     killed = []

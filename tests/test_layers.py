@@ -1,7 +1,7 @@
 """The layers of the house, read from the source with ``ast`` (nothing is imported).
 
-- The core (``decomp_gym`` outside ``cli/`` and ``report/``) imports neither the wiring (``cli``, ``report``)
-  nor the outer layers (``envs``, ``agents``).
+- The core (``decomp_gym`` outside ``cli/``, ``report/`` and ``workflow/``) imports neither the wiring (``cli``,
+  ``report``, ``workflow``) nor the outer layers (``envs``, ``agents``).
 - No two ``decomp_gym`` modules import each other, directly or through others.
 
 How imports count: every ``import`` statement counts wherever it stands, at module level or inside a
@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"decomp_gym": ROOT / "decomp_gym", "decomp_gym.envs": ROOT / "envs", "decomp_gym.agents": ROOT / "agents"}
-OUTER = ("decomp_gym.cli", "decomp_gym.report", "decomp_gym.envs", "decomp_gym.agents")
+OUTER = ("decomp_gym.cli", "decomp_gym.report", "decomp_gym.workflow", "decomp_gym.envs", "decomp_gym.agents")
 FRONT_DOOR_ALLOWED = ("decomp_gym.envs.registration", "decomp_gym.agents")
 
 
@@ -131,7 +131,7 @@ def test_core_imports_no_outer_layer():
     core = [m for m in MODULES if m != "decomp_gym" and not any(_in(m, p) for p in OUTER)]
     assert len(core) > 20
     bad = [f"{m} imports {t} (line {line})" for m in core for t, line in imports_of(m) if any(_in(t, p) for p in OUTER)]
-    assert bad == [], "the core must not import cli, report, envs or agents:\n" + "\n".join(bad)
+    assert bad == [], "the core must not import cli, report, workflow, envs or agents:\n" + "\n".join(bad)
 
 
 def test_front_door_imports_only_registration_and_the_search_entry():

@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     from .cluster import add_merge_parser, add_solve_batch_parser
+    from .design import add_design_parser
     from .estimate import add_estimate_parsers
     from .filter import add_filter_parsers
     from .render import add_render_parser
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_show_parser,
         add_reproduce_parser,
         add_filter_parsers,
+        add_design_parser,
     ):
         add(sub)
     return parser

@@ -1,7 +1,8 @@
 """The ``show`` sub-command of ``decomp-gym``: one decomposition in words, numbers and a picture.
 
 ``decomp-gym show SYSTEM TREE [--out tree.png] [--json]``
-    Prints the tree in the paper's notation and in JSON, its sub-problems (per node, child-first: the
+    TREE is a tree (JSON, a JSON file or the paper's notation) or a policy file (``.npz`` from ``solve`` or
+    ``design``), whose tree is shown. Prints the tree in the paper's notation and in JSON, its sub-problems (per node, child-first: the
     inputs ``U_v``, own states ``X_v``, subtree states ``X^_v``, the DP grid size
     ``prod num_points[X^_v]`` and the action samples ``prod num_action_samples[U_v]``), the number of
     policy parameters (``sum_v |U_v| prod num_points[X^_v]``) and the LQR estimate (``err_lqr``,
@@ -33,7 +34,7 @@ def add_show_parser(sub) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("system", help="registered system name (biped, manipulator, quadcopter, cartpole, ...)")
-    p.add_argument("tree", help="JSON text, a JSON file, or paper notation")
+    p.add_argument("tree", help="JSON text, a JSON file, paper notation, or a policy file (.npz)")
     p.add_argument("--out", default=None, metavar="FILE.png", help="draw the tree into this PNG")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(handler=cmd_show)
@@ -116,6 +117,21 @@ def format_text(info: dict) -> str:
 # ---- handler ---------------------------------------------------------------------------------------
 
 
+def _policy_tree(system, path: str) -> InputTree:
+    """The tree of a policy file (its header's, read without loading the tables)."""
+    from pathlib import Path
+
+    from ..synthesis import DecomposedPolicy
+    from ..tree import parse_tree
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no policy file at {path}")
+    tree = DecomposedPolicy.read_header(path).get("tree")
+    if not isinstance(tree, list):
+        raise ValueError(f"{path} is a policy file without a tree in its header")
+    return parse_tree(tree, system)
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``show``."""
     from ..plots import draw_tree
@@ -123,7 +139,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 
     out = None if args.out is None else output_path(args.out, "figure")
     system = load_system(args.system)
-    tree = read_tree(system, args.tree)
+    tree = _policy_tree(system, args.tree) if args.tree.endswith(".npz") else read_tree(system, args.tree)
     info = describe(system, tree)
     if out is not None:
         info["picture"] = str(save_or_fallback(out, lambda path: draw_tree(system, tree, path), "tree picture"))
