@@ -321,3 +321,94 @@ def test_cartpole_design_flies_in_mujoco(tmp_path, capsys):
     assert "chosen: candidate" in stdout and doc["elapsed"] <= time.perf_counter() - t0 + 1
     code, shown, err = _cli(["show", "cartpole", str(out / "policy.npz")], capsys)
     assert code == 0 and doc["chosen"]["tree"] in shown, err
+
+
+def test_the_plan_fills_the_workers_and_leaves_time_to_fly_every_policy():
+    from decomp_gym.workflow.solve import plan_solves
+
+    projected = {0: 40.0, 1: 30.0, 2: 100.0, 3: 10.0, 4: 10.0}
+    plan = plan_solves(
+        [2, 0, 1, 3, 4],
+        projected,
+        5.0,
+        allowance=130.0,
+        slowdown=1.0,
+        lanes=2,
+        verify_seconds=10.0,
+        max_solves=3,
+        heuristic_share=0.2,
+    )
+    # heuristic (5 s) on lane A; 2 (100 s) on B; 0 (40 s): A = 45, with 3 policies to fly in 2 lanes: 100 + 20 <= 130;
+    # 1 (30 s): A = 75, 4 policies: 100 + 20 = 120 <= 130; then max_solves
+    assert [j.label for j in plan.jobs] == ["heuristic", "candidate 2", "candidate 0", "candidate 1"]
+    assert plan.left_out == ((3, "max_solves (3) reached"), (4, "max_solves (3) reached"))
+    tight = plan_solves(
+        [2, 0, 3],
+        projected,
+        None,
+        allowance=125.0,
+        slowdown=1.0,
+        lanes=2,
+        verify_seconds=10.0,
+        max_solves=5,
+        heuristic_share=0.2,
+    )
+    # 2 alone: 100 + 10 <= 125; 0 too: max(100, 40) + 10 = 110; 3 on lane 0 (50): 100 + 20 = 120 <= 125
+    assert [j.index for j in tight.jobs] == [2, 0, 3] and tight.heuristic is None
+    slow = plan_solves(
+        [2, 0],
+        projected,
+        50.0,
+        allowance=125.0,
+        slowdown=2.0,
+        lanes=1,
+        verify_seconds=10.0,
+        max_solves=5,
+        heuristic_share=0.2,
+    )
+    # twice as slow: 2 needs 200 s, 0 needs 80 + 10; the heuristic's 100 s is 80% of the allowance, over 20%
+    assert [j.index for j in slow.jobs] == [0] and "not solved" in slow.heuristic
+    assert slow.left_out == ((2, "does not fit the time left beside the solves before it"),)
+
+
+def test_the_choice_is_success_then_cost_then_size():
+    from decomp_gym.workflow.choose import choose
+    from decomp_gym.workflow.verify import Verification
+
+    def flown(label, success, cost):
+        return Verification(label, "analytic", 100, success, cost, 1 - success, 1.0)
+
+    lqr = flown("joint LQR", 0.97, 1.0)
+    runs = {"candidate 1": flown("candidate 1", 0.95, 2.0), "candidate 2": flown("candidate 2", 0.93, 1.1)}
+    params = {"candidate 1": 500, "candidate 2": 100, "candidate 3": 400}
+    choice = choose(runs, params, lqr, margin=0.05)
+    assert choice.label == "candidate 1" and choice.verified and "higher success" in choice.reason
+    runs["candidate 3"] = flown("candidate 3", 0.95, 2.0)
+    choice = choose(runs, params, lqr, margin=0.05)
+    assert (
+        choice.ranking == ("candidate 3", "candidate 1", "candidate 2") and "fewer policy parameters" in choice.reason
+    )
+    strict = choose(runs, params, lqr, margin=0.0)
+    assert not strict.verified and "no verified decomposition was found" in strict.reason
+    with pytest.raises(ValueError, match="no candidate was solved"):
+        choose({}, params, lqr, margin=0.05)
+
+
+def test_records_read_back_and_refuse_bad_fields():
+    from decomp_gym.workflow.screen import Screened, ScreenStage
+    from decomp_gym.workflow.solve import Solved, SolveJob, SolveStage
+
+    stage = SolveStage((SolveJob("candidate 1", 1, 2.5, "policies/candidate_001.npz"),), ((4, "why"),), None)
+    stage = stage.with_solved(Solved("candidate 1", 2.0, 2, 2, 100))
+    assert SolveStage.from_dict(json.loads(json.dumps(stage.to_dict()))) == stage and stage.done
+    screened = ScreenStage(8, 1.0, (Screened(1, float("inf"), "no gain", 0.0, 1.0),), (1,))
+    data = json.loads(
+        json.dumps({**screened.to_dict(), "screened": [{**screened.screened[0].to_dict(), "err_cl": "inf"}]})
+    )
+    assert ScreenStage.from_dict(data) == screened
+    with pytest.raises(ValueError, match="lacks 'order'"):
+        ScreenStage.from_dict({k: v for k, v in data.items() if k != "order"})
+    with pytest.raises(ValueError, match="starts must be int"):
+        ScreenStage.from_dict({**data, "starts": "8"})
+    with pytest.raises(ValueError, match="status must be one of"):
+        Screened.from_dict({**data["screened"][0], "status": "great"})

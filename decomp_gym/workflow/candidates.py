@@ -86,7 +86,8 @@ class CandidateStage:
     method : str
         ``"exhaustive"`` or ``"ga+nsga2"``.
     projected_exhaustive : float
-        Seconds the exhaustive search was projected to take (at the exhaustive search's trees per second per core).
+        Wall seconds the exhaustive search was projected to take (at the exhaustive search's trees per second per
+        core, times the machine's load factor).
     seconds : float
         Wall seconds the stage took.
     certified : bool
@@ -143,15 +144,16 @@ def _search_job(job):
 
 
 def find_candidates(
-    system: ControlProblem, config: DesignConfig, workers: int, say: Callable[[str], None]
+    system: ControlProblem, config: DesignConfig, workers: int, slowdown: float, say: Callable[[str], None]
 ) -> CandidateStage:
-    """Stage 1 (module docstring): the exhaustive search when projected within ``exhaustive_share`` of the budget,
-    else ``ga_seeds`` GA runs and one NSGA-II run side by side on ``workers`` processes within ``search_seconds``.
+    """Stage 1 (module docstring): the exhaustive search when projected (times ``slowdown``, the machine's load
+    factor) within ``exhaustive_share`` of the budget, else ``ga_seeds`` GA runs and one NSGA-II run side by side
+    on ``workers`` processes within ``search_seconds``.
 
     ``KeyboardInterrupt`` passes through (the stage is then not done and is run again on resume).
     """
     start = time.perf_counter()
-    projected = exhaustive_seconds(system, workers)
+    projected = exhaustive_seconds(system, workers) * slowdown
     found: dict[InputTree, tuple[ScoredTree, list[str]]] = {}
     pareto: set[InputTree] = set()
 
@@ -167,7 +169,7 @@ def find_candidates(
 
     if projected <= config.exhaustive_share * config.budget:
         total = combinatorics.count(system.n, system.m)
-        say(f"candidates: exhaustive search of {total:,} trees (projected {projected:.0f} s on {workers} core(s))")
+        say(f"candidates: exhaustive search of {total:,} trees (projected {projected:.0f} s wall on {workers} core(s))")
         result = exhaustive(system, top=config.top, workers=workers, progress=_block_progress(say))
         if not result.complete:  # Ctrl-C inside the search: its partial result is not a certified stage
             raise KeyboardInterrupt
@@ -212,13 +214,13 @@ def _lanes(system: ControlProblem, lanes: int) -> int:
 
 
 def _block_progress(say: Callable[[str], None], every: float = 10.0):
-    """An exhaustive-search progress hook that reports the share of blocks done at most every ``every`` seconds."""
+    """An exhaustive-search progress hook that reports the trees covered at most every ``every`` seconds."""
     last = [time.perf_counter()]
 
     def report(done: int, total: int) -> None:
         now = time.perf_counter()
         if now - last[0] >= every or done == total:
             last[0] = now
-            say(f"  exhaustive: {done}/{total} blocks")
+            say(f"  exhaustive: {done:,}/{total:,} trees")
 
     return report

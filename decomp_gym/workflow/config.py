@@ -22,7 +22,7 @@ class DesignConfig:
     ----------
     budget : float
         Wall seconds the whole run may take on this machine (600: ten minutes, the CLI's limit without ``--yes``).
-        The stages are planned to fit it by projection; it is a plan, not a deadline.
+        The stages are planned to fit it by projection; it is a plan, not a deadline. A resumed run may change it.
     max_params : int or None
         Candidates whose policy would have more table entries (``sum_v |U_v| prod num_points[X^_v]``) are dropped.
     top : int
@@ -135,8 +135,9 @@ class DesignConfig:
 
     def differences(self, other: DesignConfig) -> list[str]:
         """The settings in which ``other`` differs from this one, except where the work runs (workers, backend,
-        address), which does not change the result."""
-        free = {"workers", "backend", "address"}
+        address), which does not change the result, and the budget, which a resumed run may raise (the stages done
+        keep what they decided)."""
+        free = {"workers", "backend", "address", "budget"}
         mine, theirs = self.to_dict(), other.to_dict()
         return [k for k in mine if k not in free and not _same(mine[k], theirs[k])]
 

@@ -230,7 +230,7 @@ class _Run:
             stage = CandidateStage.from_dict(self.stages["candidates"], self.system)
             self.say(f"candidates: {len(stage.candidates)} from the run resumed")
             return stage
-        stage = find_candidates(self.system, self.config, self.lanes, self.say)
+        stage = find_candidates(self.system, self.config, self.lanes, machine_slowdown(), self.say)
         if not stage.candidates:
             raise ValueError(f"no stable decomposition of {self.system.name} was found to design with")
         self.store("candidates", stage)
@@ -247,6 +247,12 @@ class _Run:
         # the joint LQR and the heuristic are flown too, and one candidate at least
         flying = -(-3 // self.lanes) * self._verify_one() * slowdown
         allowance = self.left() - screening * slowdown - flying
+        if allowance <= 0:
+            raise ValueError(
+                f"the budget of {self.config.budget:,.0f} s leaves nothing to solve with: {self.elapsed():,.0f} s are "
+                f"spent, and the screen and flying the references are projected at {(screening * slowdown + flying):,.0f} s "
+                f"wall (load x{slowdown:.2g}); raise --budget and resume (--resume), or verify from fewer --starts"
+            )
         stage = check_budget(self.system, cands.candidates, self.settings, allowance, slowdown, self.config.max_params)
         kept = stage.kept()
         self.say(
@@ -297,6 +303,13 @@ class _Run:
                 max_solves=self.config.max_solves,
                 heuristic_share=self.config.heuristic_share,
             )
+            if not any(job.index is not None for job in stage.jobs):
+                first = scr.order[0]
+                raise ValueError(
+                    f"no candidate can be solved and flown in the {max(self.left(), 0):,.0f} s left of the budget (the "
+                    f"screen's first, candidate {first}, is projected at "
+                    f"{budget.of(first).projected_seconds * budget.slowdown:,.0f} s wall); raise --budget and resume"
+                )
             self.say(f"solve: planned {', '.join(j.label for j in stage.jobs)}")
             if stage.heuristic:
                 self.say(f"  heuristic reference {stage.heuristic}")
