@@ -25,13 +25,14 @@ def dp_settings(system: ControlProblem, solver: dict, **changes) -> Settings:
     return Settings.for_system(system, **{**solver, **changes})
 
 
-def machine_slowdown() -> float:
-    """How much slower than a free core a solve runs now: the 1-minute load per core, at least 1."""
+def machine_slowdown(lanes: int = 0) -> float:
+    """How much slower than a free core a process of the run works now: the processes that will share the cores
+    (the 1-minute load average, plus the run's own ``lanes`` workers) per core, at least 1."""
     try:
         load = os.getloadavg()[0]
     except OSError:  # pragma: no cover - platforms without a load average
         return 1.0
-    return max(1.0, load / (os.cpu_count() or 1))
+    return max(1.0, (load + lanes) / (os.cpu_count() or 1))
 
 
 @dataclass(frozen=True)

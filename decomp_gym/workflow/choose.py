@@ -60,10 +60,10 @@ def choose(flown: Mapping[str, Verification], params: Mapping[str, int], lqr: Ve
             why = f"the same success and cost as {ranking[1]}, with fewer policy parameters ({params[ranking[0]]:,} against {params[ranking[1]]:,})"
     against = f"the joint LQR: {lqr.success_rate:.0%} success, mean cost {lqr.mean_cost:.4g}"
     if verified:
-        reason = f"{why}; verified against {against} (margin {margin:.0%})"
+        reason = f"{why}; verified against {against} (margin {100 * margin:.0f} points)"
     else:
         reason = (
-            f"{why}; NOT verified: no candidate reaches the success of {against} (within {margin:.0%}), so no "
+            f"{why}; NOT verified: no candidate reaches the success of {against} (within {100 * margin:.0f} points), so no "
             "verified decomposition was found and the best is written anyway"
         )
     return Choice(ranking[0], tuple(ranking), verified, reason)

@@ -100,6 +100,7 @@ def write_report(
 
     i, j = basin_states(system)
     box = start_box(system)[[i, j]]
+    box = np.column_stack([np.minimum(box[:, 0], system.goal[[i, j]]), np.maximum(box[:, 1], system.goal[[i, j]])])
     points_per_state = document["config"]["basin_points"]
     slices = {
         name: basin_slice(pol, system, states=(i, j), points=points_per_state, box=box, seconds=seconds)
@@ -109,8 +110,8 @@ def write_report(
         slices,
         system,
         figures / "basin.png",
-        title=f"basin over ({system.state_names[i]}, {system.state_names[j]}) in the start box, the rest at the goal "
-        "(analytic model)",
+        title=f"basin over ({system.state_names[i]}, {system.state_names[j]}) over the start box and the goal, the rest "
+        "at the goal (analytic model)",
     )
 
     flown = [r for r in rows if r["closed_loop"] is not None]
@@ -277,8 +278,8 @@ def _markdown(system: ControlProblem, document: dict, simulator: str, slices: di
     out.append(
         md.image(
             "figures/basin.png",
-            f"Basin slice over ({system.state_names[i]}, {system.state_names[j]}) in the start box, the other states at "
-            f"the goal, analytic model: {shares}",
+            f"Basin slice over ({system.state_names[i]}, {system.state_names[j]}) over the start box and the goal, the "
+            f"other states at the goal, analytic model: {shares}",
         )
     )
     out.append(md.image("figures/estimates.png", "Each flown candidate's estimates against its measured mean cost"))

@@ -230,7 +230,7 @@ class _Run:
             stage = CandidateStage.from_dict(self.stages["candidates"], self.system)
             self.say(f"candidates: {len(stage.candidates)} from the run resumed")
             return stage
-        stage = find_candidates(self.system, self.config, self.lanes, machine_slowdown(), self.say)
+        stage = find_candidates(self.system, self.config, self.lanes, machine_slowdown(self.lanes), self.say)
         if not stage.candidates:
             raise ValueError(f"no stable decomposition of {self.system.name} was found to design with")
         self.store("candidates", stage)
@@ -242,7 +242,7 @@ class _Run:
     def budget(self, cands: CandidateStage) -> BudgetStage:
         if "budget" in self.stages:
             return BudgetStage.from_dict(self.stages["budget"])
-        slowdown = machine_slowdown()
+        slowdown = machine_slowdown(self.lanes)
         screening = screen_seconds(self.system, len(cands.candidates), self.config.screen_starts, self.config.seconds)
         # the joint LQR and the heuristic are flown too, and one candidate at least
         flying = -(-3 // self.lanes) * self._verify_one() * slowdown
