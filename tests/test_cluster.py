@@ -229,6 +229,7 @@ def test_solve_batch_through_ray_equals_one_solve_per_tree(driver):
         ]
 
 
+@pytest.mark.slow
 def test_design_solves_through_ray_as_it_does_locally(driver, tmp_path):
     from decomp_gym.synthesis import DecomposedPolicy
     from decomp_gym.workflow import design
