@@ -252,7 +252,9 @@ def test_cli_refuses_bad_input_in_one_line_before_any_work(tmp_path, capsys, reg
     _one_line(*_cli(["design", "toy_design", "--out", str(out), "--num-points", "3", "4"], capsys)[::2], "--num-points")
     assert not out.exists()  # nothing was made
     (tmp_path / "file").write_text("x")
-    _one_line(*_cli(["design", "toy_design", "--out", str(tmp_path / "file")], capsys)[::2], "is a file")
+    _one_line(
+        *_cli(["design", "toy_design", "--out", str(tmp_path / "file")], capsys)[::2], "is a regular file, not a folder"
+    )
     locked = tmp_path / "locked"
     locked.mkdir()
     locked.chmod(0o500)
