@@ -62,6 +62,8 @@ class GuidedRun:
         Every episode's return and the env step at which it ended.
     interrupted : bool
         Stopped by Ctrl-C (or a progress hook raising ``KeyboardInterrupt``).
+    stopped_by : str or None
+        What stopped it, one of :data:`decomp_gym.agents.ppo.STOPS` (``None`` while it runs).
     """
 
     run: SearchRun
@@ -72,6 +74,7 @@ class GuidedRun:
     returns: list = field(default_factory=list)
     ends: list = field(default_factory=list)
     interrupted: bool = False
+    stopped_by: str | None = None
 
 
 def expert_episodes(planner: PriorPlanner, count: int, rng: np.random.Generator) -> list[list[int]]:
@@ -197,7 +200,9 @@ def guided_training(
     settings: dict,
     torch,
 ) -> GuidedRun:
-    """Alternate MCTS and MaskablePPO updates (see the module docstring) until the budget or ``cfg.timesteps``.
+    """Alternate MCTS and MaskablePPO updates (see the module docstring) until the budget or the step limit.
+
+    The step limit is ``cfg.timesteps`` env steps fed to the updates (none when it is ``None``).
 
     Parameters
     ----------
@@ -228,6 +233,7 @@ def guided_training(
     env = DecompositionEnv(evaluator=evaluator, action="flat", observation=cfg.observation)
     planner = PriorPlanner(run, MctsSettings(), ranker=_policy_ranker(model, env, torch))
     guided = GuidedRun(run, planner)
+    steps_limit = cfg.timesteps
     steps = cfg.n_steps * cfg.n_envs  # every episode has a step at least, so this many paths fill the buffer
     try:
         while True:  # a search phase, then an update: at least one of each
@@ -238,9 +244,21 @@ def guided_training(
                 model.num_timesteps = guided.env_steps
                 model.train()
                 guided.updates += 1
-            if run.spent() or planner.complete or guided.env_steps >= cfg.timesteps:
+            if run.spent() or planner.complete or (steps_limit is not None and guided.env_steps >= steps_limit):
                 break
     except KeyboardInterrupt:
         guided.interrupted = True
     run.interrupted = guided.interrupted
+    guided.stopped_by = _stopped_by(guided, budget)
     return guided
+
+
+def _stopped_by(guided: GuidedRun, budget: Budget | None) -> str:
+    """What ended a guided run, in the terms of :attr:`decomp_gym.agents.ppo.PpoResult.stopped_by`."""
+    if guided.interrupted:
+        return "interrupted"
+    if guided.planner.complete:
+        return "exhausted"
+    if guided.run.spent() and budget is not None:
+        return "evals" if budget.evals is not None and guided.run.unique >= budget.evals else "seconds"
+    return "timesteps"

@@ -62,6 +62,15 @@ def test_guided_training_spends_the_budget_on_the_search_and_learns_for_free():
     # every complete episode's return is the score of a tree the search had scored
     scores = {round(score(est.fitness), 12) for est in evaluator.cache.values()}
     assert result.episode_returns and all(round(g, 12) in scores for g in result.episode_returns)
+    assert result.stopped_by == "evals" and settings["stopped_by"] == "evals"
+
+
+def test_guided_training_says_what_stopped_it():
+    cartpole = get_system("cartpole")  # 44 decompositions: a budget of 1,000 cannot be spent
+    done = train_ppo(Evaluator(cartpole), seed=0, budget=Budget(evals=1000), guide_evals=16, **GUIDED)
+    assert done.stopped_by == "exhausted" and done.unique == 44
+    steps = train_ppo(Evaluator(get_system("manipulator3")), seed=0, timesteps=64, guide_evals=8, **GUIDED)
+    assert steps.stopped_by == "timesteps" and steps.env_steps == 64 and steps.search.settings["updates"] == 1
 
 
 def test_expert_episodes_are_paths_of_the_graph_best_first_by_turns():
