@@ -30,18 +30,20 @@ from __future__ import annotations
 import collections
 import hashlib
 import io
-import json
 import math
 import os
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from decomp_gym import combinatorics
+from decomp_gym._echo import echo, echo_path
 from decomp_gym._validate import check_int, check_number, is_int
+from decomp_gym.datafiles import read_json_file
 from decomp_gym.envs.decomposition import ACTIONS, OBSERVATIONS, DecompositionEnv
 from decomp_gym.estimate import Estimate, Evaluator
 from decomp_gym.io import UnsavedResult, atomic_path, write_json_atomic
@@ -67,6 +69,9 @@ __all__ = [
     "CURVE_FILE",
     "MANIFEST_FORMAT",
     "MANIFEST_VERSION",
+    "DEFAULT_TIMESTEPS",
+    "STALL_ROLLOUTS",
+    "STOPS",
 ]
 
 MODEL_FILE = "ppo_model.zip"
@@ -78,6 +83,17 @@ _MAX_MANIFEST_BYTES = 1 << 20
 _MAX_WEIGHTS_BYTES = 1 << 30
 HEADS = ("plain", "bits", "split")
 GUIDES = (None, "mcts")
+
+#: Env steps of a run with neither ``timesteps`` nor a budget.
+DEFAULT_TIMESTEPS = 20_000
+
+#: A run bounded by an evaluation budget alone stops once this many rollouts in a row scored no new tree:
+#: a policy that has settled may never reach the budget, and nothing else would end the run.
+STALL_ROLLOUTS = 100
+
+#: What can stop training (:attr:`PpoResult.stopped_by`): the step limit, the evaluation or time budget,
+#: every decomposition of the system scored, :data:`STALL_ROLLOUTS` rollouts without a new tree, Ctrl-C.
+STOPS = ("timesteps", "evals", "seconds", "exhausted", "stalled", "interrupted")
 
 
 @dataclass(frozen=True)
@@ -96,8 +112,10 @@ class PpoSettings:
 
     Attributes
     ----------
-    timesteps : int
-        Env steps to train for (an evaluation budget may stop training earlier).
+    timesteps : int or None
+        Env steps to train for. ``None`` (the default): :data:`DEFAULT_TIMESTEPS` when :func:`train_ppo` has
+        no budget, and no step limit when it has one, so that the budget is what stops training. With both
+        a step count and a budget, whichever is reached first stops it (:attr:`PpoResult.stopped_by` says which).
     n_steps, batch_size, n_epochs : int
         Rollout length, minibatch size and epochs per update.
     learning_rate, ent_coef, gae_lambda : float
@@ -139,7 +157,7 @@ class PpoSettings:
         With ``guide="mcts"``: new trees each search phase scores before the next PPO update.
     """
 
-    timesteps: int = 20_000
+    timesteps: int | None = None
     n_steps: int = 128
     batch_size: int = 256
     n_epochs: int = 4
@@ -161,7 +179,8 @@ class PpoSettings:
     def __post_init__(self) -> None:
         for name in ("timesteps", "n_steps", "batch_size", "n_epochs", "threads", "n_envs", "guide_evals"):
             value = getattr(self, name)
-            check_int(f"PpoSettings.{name}", value, minimum=1)
+            if value is not None or name != "timesteps":
+                check_int(f"PpoSettings.{name}", value, minimum=1)
         for name in ("learning_rate", "ent_coef", "gae_lambda", "gamma", "novelty"):
             value = getattr(self, name)
             check_number(f"PpoSettings.{name}", value, minimum=0)
@@ -226,6 +245,8 @@ class PpoResult:
         The training env step at which each of those episodes ended.
     curve_path : str or None
         Where the learning-curve PNG was written.
+    stopped_by : str or None
+        What ended training, one of :data:`STOPS` (also in ``search.settings``).
     """
 
     search: SearchResult
@@ -237,6 +258,7 @@ class PpoResult:
     episode_returns: tuple[float, ...] = ()
     episode_ends: tuple[int, ...] = ()
     curve_path: str | None = None
+    stopped_by: str | None = None
 
     def summary(self) -> dict:
         """JSON-ready figures (what the CLI prints with ``--json``)."""
@@ -246,6 +268,7 @@ class PpoResult:
             evaluations=self.evaluations,
             model_path=self.model_path,
             policy=None if self.policy is None else self.policy.as_dict(),
+            stopped_by=self.stopped_by,
         )
         settings = self.search.settings
         out.update(action=settings.get("action"), observation=settings.get("observation"), curve_path=self.curve_path)
@@ -259,6 +282,10 @@ class _Tracker:
     evaluator: Evaluator
     budget: Budget | None
     start_unique: int
+    trees: int = 0
+    """Stop once the Evaluator holds this many trees (every decomposition: an evaluation budget's end); 0: never."""
+    stall_steps: int | None = None
+    """Stop after this many env steps without a new tree (a run that nothing else bounds)."""
     start_time: float = field(default_factory=time.perf_counter)
     seen: set = field(default_factory=set)
     best: float = math.inf
@@ -267,6 +294,9 @@ class _Tracker:
     evaluations: int = 0
     returns: list = field(default_factory=list)
     ends: list = field(default_factory=list)
+    last_new: int = 0
+    """The env step at which this run last scored a tree never scored before."""
+    unique_seen: int = 0
 
     @property
     def unique(self) -> int:
@@ -279,16 +309,34 @@ class _Tracker:
             return
         self.evaluations += 1
         self.seen.add(tree.key())
+        if self.unique > self.unique_seen:
+            self.unique_seen, self.last_new = self.unique, self.env_steps
         if fitness < self.best or not self.curve:
             self.best = min(self.best, fitness)
             self.curve.append(CurvePoint(time.perf_counter() - self.start_time, self.unique, self.best))
 
-    def spent(self) -> bool:
-        if self.budget is None:
-            return False
-        if self.budget.evals is not None and self.unique >= self.budget.evals:
-            return True
-        return self.budget.seconds is not None and time.perf_counter() - self.start_time >= self.budget.seconds
+    def stop(self) -> str | None:
+        """Which of :data:`STOPS` ends training now (the step limit is SB3's), or None to go on."""
+        budget = self.budget
+        if budget is not None and budget.evals is not None and self.unique >= budget.evals:
+            return "evals"
+        if budget is not None and budget.seconds is not None:
+            if time.perf_counter() - self.start_time >= budget.seconds:
+                return "seconds"
+        if self.trees and self.evaluator.unique >= self.trees:
+            return "exhausted"
+        if self.stall_steps is not None and self.env_steps - self.last_new >= self.stall_steps:
+            return "stalled"
+        return None
+
+    def fraction(self, steps: int | None) -> float:
+        """How much of the run is done: the largest share of the step limit and of each budget."""
+        done = [0.0 if steps is None else self.env_steps / steps]
+        if self.budget is not None and self.budget.evals is not None:
+            done.append(self.unique / self.budget.evals)
+        if self.budget is not None and self.budget.seconds is not None:
+            done.append((time.perf_counter() - self.start_time) / self.budget.seconds)
+        return min(1.0, max(done))
 
 
 class _TrackedEnv(DecompositionEnv):
@@ -369,9 +417,13 @@ def train_ppo(
     seed : int
         Seeds SB3 (torch, numpy) and the env.
     budget : Budget, optional
-        Stop training early once this many unique evaluations (or seconds) are used; checked after every
+        Stop training once this many unique evaluations (or seconds) are used; checked after every
         step of the ``n_envs`` envs, so training may score up to ``n_envs - 1`` trees beyond it.
-        The policy's episode after training may score up to ``m - 1`` more trees.
+        The policy's episode after training may score up to ``m - 1`` more trees. Without ``timesteps``
+        the budget alone stops training; with both, whichever is reached first. An evaluation budget
+        also ends once every decomposition is scored (it cannot be reached then), and one that is
+        the only limit after :data:`STALL_ROLLOUTS` rollouts that scored no new tree.
+        :attr:`PpoResult.stopped_by` says what stopped it.
     out : path, optional
         Folder for ``ppo_model.zip`` (SB3) and ``ppo_result.json`` (written atomically).
     top : int
@@ -402,7 +454,12 @@ def train_ppo(
     system = evaluator.system
     if cfg.guide is not None:
         return _train_guided(evaluator, seed, budget, out, top, progress, cfg, torch, MaskablePPO)
-    tracker = _Tracker(evaluator, budget, evaluator.unique)
+    total = cfg.timesteps if cfg.timesteps is not None or budget is not None else DEFAULT_TIMESTEPS
+    unbounded = total is None and budget.seconds is None  # an evaluation budget alone
+    stall = STALL_ROLLOUTS * cfg.n_steps * cfg.n_envs if unbounded else None
+    evals = budget is not None and budget.evals is not None  # it cannot be reached once every tree is scored
+    trees = combinatorics.count(system.n, system.m) if evals else 0
+    tracker = _Tracker(evaluator, budget, evaluator.unique, trees, stall)
     envs = [
         _TrackedEnv(system, evaluator=evaluator, action=cfg.action, observation=cfg.observation)
         for _ in range(cfg.n_envs)
@@ -411,7 +468,7 @@ def train_ppo(
         one.tracker = tracker
         one.novel = collections.deque(maxlen=cfg.n_steps)
     env = envs[0]
-    total = cfg.timesteps
+    stopped: list[str | None] = [None]
 
     class _Callback(BaseCallback):
         last = -math.inf
@@ -419,23 +476,19 @@ def train_ppo(
         def _on_step(self) -> bool:
             if progress is not None and (time.perf_counter() - self.last >= 0.1):
                 self.last = time.perf_counter()
-                fraction = tracker.env_steps / total
-                if budget is not None and budget.evals is not None:
-                    fraction = max(fraction, tracker.unique / budget.evals)
-                progress(
-                    ProgressInfo(
-                        time.perf_counter() - tracker.start_time, tracker.unique, tracker.best, min(1.0, fraction)
-                    )
-                )
-            return not tracker.spent()
+                elapsed = time.perf_counter() - tracker.start_time
+                progress(ProgressInfo(elapsed, tracker.unique, tracker.best, tracker.fraction(total)))
+            stopped[0] = tracker.stop()
+            return stopped[0] is None
 
     model = _new_model(MaskablePPO, cfg, _vectorised(envs), system.m, seed=int(seed))
     model.novel_steps = lambda: np.array([list(one.novel) for one in envs], dtype=bool).T
     interrupted = False
     try:
-        model.learn(total_timesteps=total, callback=_Callback())
+        model.learn(total_timesteps=_NO_STEP_LIMIT if total is None else total, callback=_Callback())
     except KeyboardInterrupt:
         interrupted = True
+    stopped_by = "interrupted" if interrupted else (stopped[0] or "timesteps")
     for one in envs:
         one.tracker, one.novel = None, None
     model.novel_steps = None  # it holds the envs, which SB3's save cannot pickle
@@ -447,6 +500,7 @@ def train_ppo(
         seconds,
         interrupted,
     )
+    trained.stopped_by = stopped_by
     return _finish(model, env, evaluator, cfg, int(seed), budget, top, out, trained, lambda: tracker.unique)
 
 
@@ -464,6 +518,7 @@ class _Trained:
     seconds: float = 0.0
     interrupted: bool = False
     settings: dict = field(default_factory=dict)
+    stopped_by: str | None = None
 
 
 def _finish(model, env, evaluator, cfg, seed, budget, top, out, trained: _Trained, unique) -> PpoResult:
@@ -484,6 +539,7 @@ def _finish(model, env, evaluator, cfg, seed, budget, top, out, trained: _Traine
         env_steps=trained.env_steps,
         evaluations=trained.evaluations,
         policy=None if policy is None else policy.as_dict(),
+        stopped_by=trained.stopped_by,
         **trained.settings,
     )
     curve = list(trained.curve)
@@ -523,7 +579,10 @@ def _finish(model, env, evaluator, cfg, seed, budget, top, out, trained: _Traine
 
     def result_in(model_path: str | None = None, curve_path: str | None = None) -> PpoResult:
         steps, evaluations = trained.env_steps, trained.evaluations
-        return PpoResult(search, policy, steps, evaluations, unique(), model_path, returns, ends, curve_path)
+        stopped_by = trained.stopped_by
+        return PpoResult(
+            search, policy, steps, evaluations, unique(), model_path, returns, ends, curve_path, stopped_by
+        )
 
     if out is None:
         return result_in()
@@ -537,6 +596,8 @@ def _train_guided(evaluator, seed, budget, out, top, progress, cfg, torch, Maska
     """``train_ppo`` with ``guide="mcts"``: expert iteration (:mod:`decomp_gym.agents.expert_iteration`)."""
     from .expert_iteration import guided_training
 
+    if cfg.timesteps is None and budget is None:
+        cfg = replace(cfg, timesteps=DEFAULT_TIMESTEPS)
     system = evaluator.system
     start_unique = evaluator.unique
     envs = [DecompositionEnv(system, evaluator=evaluator, action="flat", observation=cfg.observation)]
@@ -553,11 +614,15 @@ def _train_guided(evaluator, seed, budget, out, top, progress, cfg, torch, Maska
     seen |= {node.tree.key() for node in guided.planner.table.values() if node is not guided.planner.root}
     trained = _Trained(seen, list(result.curve), guided.run.best_fitness, guided.env_steps, guided.evaluations)
     trained.returns, trained.ends, trained.seconds = guided.returns, guided.ends, result.seconds
-    trained.interrupted = guided.interrupted
+    trained.interrupted, trained.stopped_by = guided.interrupted, guided.stopped_by
     trained.settings = {"updates": guided.updates, "search_nodes": guided.planner.decompositions}
     return _finish(
         model, envs[0], evaluator, cfg, int(seed), budget, top, out, trained, lambda: evaluator.unique - start_unique
     )
+
+
+_NO_STEP_LIMIT = 2**62
+"""The ``total_timesteps`` SB3 gets when a budget alone stops training."""
 
 
 def _vectorised(envs: list[DecompositionEnv]):
@@ -625,10 +690,19 @@ def env_options(path: str | os.PathLike) -> dict[str, str]:
     folder = Path(path)
     folder = folder if folder.is_dir() else folder.parent
     try:
-        settings = json.loads((folder / RESULT_FILE).read_text())["settings"]
+        data = read_json_file(folder / RESULT_FILE, "PPO result file")
     except FileNotFoundError:
         return {}
-    return {key: settings[key] for key in ("action", "observation") if key in settings}
+    settings = data.get("settings") if isinstance(data, dict) else None
+    if not isinstance(settings, dict):
+        raise ValueError(f"the PPO result file {echo_path(folder / RESULT_FILE)} holds no settings object")
+    options = {key: settings[key] for key in ("action", "observation") if key in settings}
+    if not all(isinstance(value, str) for value in options.values()):
+        raise ValueError(
+            f"the PPO result file {echo_path(folder / RESULT_FILE)}: action and observation must be "
+            f"strings, got {echo(options)}"
+        )
+    return options
 
 
 def manifest_path(model: str | os.PathLike) -> Path:
@@ -680,9 +754,9 @@ def _read_manifest(path: Path) -> dict:
     if where.stat().st_size > _MAX_MANIFEST_BYTES:
         raise ValueError(f"refusing to load {path}: its manifest {where} is larger than {_MAX_MANIFEST_BYTES} bytes")
     try:
-        manifest = json.loads(where.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise ValueError(f"refusing to load {path}: its manifest {where} is not valid JSON ({exc})") from None
+        manifest = read_json_file(where, "manifest")
+    except ValueError as exc:
+        raise ValueError(f"refusing to load {echo_path(path)}: {exc}") from None
     if (
         not isinstance(manifest, dict)
         or manifest.get("format") != MANIFEST_FORMAT

@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from .common import CliError, _Parser, load_system, read_tree, sigterm_as_interrupt
+from .common import CliError, _Parser, load_system, one_line, read_tree, sigterm_as_interrupt
 
 __all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
 
@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     from .cluster import add_merge_parser, add_solve_batch_parser
+    from .design import add_design_parser
     from .estimate import add_estimate_parsers
     from .filter import add_filter_parsers
     from .render import add_render_parser
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_show_parser,
         add_reproduce_parser,
         add_filter_parsers,
+        add_design_parser,
     ):
         add(sub)
     return parser
@@ -73,7 +75,7 @@ def _main(argv: list[str] | None) -> int:
         sys.stderr.close()
         return 0
     except (CliError, ValueError, OSError) as exc:  # bad input or an unusable file; anything else is a bug: traceback
-        print(f"decomp-gym: error: {exc}", file=sys.stderr)
+        print(f"decomp-gym: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("decomp-gym: interrupted", file=sys.stderr)
