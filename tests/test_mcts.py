@@ -4,8 +4,10 @@ the prior variant's widening and reachability, the paper variant's recorded resu
 from __future__ import annotations
 
 import functools
+import importlib.util
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -276,34 +278,17 @@ def test_registered_for_the_cli_and_the_experiment(tmp_path, capsys):
 
 
 def _linear(n: int, m: int, seed: int):
-    """A coupled linear system of n states and m inputs, drawn from a seeded generator (not a robot)."""
-    import dataclasses
+    """A coupled linear system of n states and m inputs (the held-out benchmark's, ``benchmarks/held_out.py``)."""
+    return _held_out().held_out_system(n, m, seed)
 
-    from decomp_gym.systems.linear_kernel import LinearDynamics
 
-    rng = np.random.default_rng(seed)
-    A = rng.normal(size=(n, n)) - 1.5 * np.eye(n)
-    B = rng.normal(size=(n, m))
-    return dataclasses.replace(
-        get_system("cartpole"),
-        name=f"random_linear{n}x{m}",
-        state_names=tuple(f"x{i}" for i in range(n)),
-        input_names=tuple(f"u{j}" for j in range(m)),
-        dynamics=LinearDynamics(A, B),
-        goal=np.zeros(n),
-        u0=np.zeros(m),
-        Q=np.diag(rng.uniform(0.5, 2.0, n)),
-        R=np.diag(rng.uniform(0.05, 0.2, m)),
-        limits=[[-1, 1]] * n,
-        state_bounds=[[-0.5, 0.5]] * n,
-        lims=[[-5, 5]] * m,
-        num_points=rng.integers(5, 30, n),
-        num_action_samples=rng.integers(2, 12, m),
-        goal_tolerances={},
-        env_id=None,
-        env_kwargs={},
-        camera=None,
-    )
+@functools.cache
+def _held_out():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "held_out.py"
+    spec = importlib.util.spec_from_file_location("held_out", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_prior_variant_visits_every_cartpole_tree_once_and_certifies_its_optimum():
