@@ -7,7 +7,8 @@ iterations; each iteration
 1. **searches**: MCTS rollouts until ``guide_evals`` new trees are scored (or the budget is spent). The
    planner opens a node's splits in the order of the product of two experts, the cheap split prior
    (:mod:`decomp_gym.splitting_prior`) and the policy: ascending ``log10 guess(a) - log10 pi(a | tree)``,
-   re-ranked before every batch, so what the policy learned changes what the search opens next. An untrained
+   re-ranked before a node's next batch after every update, so what the policy learned changes what the search
+   opens next (between updates the policy is fixed and the order stands). An untrained
    policy is near uniform, so the first iteration is the plain prior MCTS;
 2. **learns**: one MaskablePPO update (``n_epochs`` epochs of the clipped surrogate, value loss and entropy
    bonus) on a rollout buffer of ``n_steps x n_envs`` env steps. The episodes are played in the env
@@ -244,6 +245,7 @@ def guided_training(
                 model.num_timesteps = guided.env_steps
                 model.train()
                 guided.updates += 1
+                planner.ranker_version = guided.updates  # the policy changed: rank again before the next batch
             if run.spent() or planner.complete or (steps_limit is not None and guided.env_steps >= steps_limit):
                 break
     except KeyboardInterrupt:

@@ -89,6 +89,8 @@ class PriorNode:
         New trees scored by this node's own batches; new trees scored below its open children.
     done : bool
         Every split below is open and scored, so selection skips the node.
+    ranked : int
+        The planner's ``ranker_version`` when the node's unopened splits were last ranked (``-1``: never).
     """
 
     __slots__ = (
@@ -107,6 +109,7 @@ class PriorNode:
         "depth",
         "done_children",
         "done",
+        "ranked",
     )
 
     def __init__(self, tree: InputTree, via: tuple[PriorNode, int] | None = None) -> None:
@@ -125,6 +128,7 @@ class PriorNode:
         self.depth = 0
         self.done_children = 0
         self.done = False
+        self.ranked = -1
 
     @property
     def num_actions(self) -> int:
@@ -144,9 +148,11 @@ class PriorPlanner(SearchGraph):
     ranker : callable, optional
         ``ranker(tree, actions, guess) -> keys``: the order in which to open the splits ``actions`` of ``tree``
         (ascending ``keys``; ``guess`` is the prior's fitness guess of each). Without one the splits are expanded
-        in ascending ``guess``, ranked once. With one, the splits not yet open are ranked again before every
-        batch, so a ranker that learns (a policy trained between rollouts) changes what is expanded next.
-        Ties are drawn from the run's generator either way.
+        in ascending ``guess``, ranked once. With one, the splits not yet open are ranked again before a
+        batch whenever ``ranker_version`` has changed since the node was last ranked, so a ranker that learns
+        (a policy trained between rollouts, its owner raising ``ranker_version`` after each update) changes
+        what is expanded next, and a ranker that has not changed is not asked again. Ties are drawn from the
+        run's generator either way.
 
     Attributes
     ----------
@@ -158,6 +164,8 @@ class PriorPlanner(SearchGraph):
         Selection decisions taken so far.
     batches : int
         Batches of children expanded so far.
+    ranker_version : int
+        Raised by the ranker's owner whenever the ranker's keys may have changed (0 at the start).
     """
 
     def __init__(self, run: SearchRun, settings, ranker: Ranker | None = None) -> None:
@@ -171,6 +179,7 @@ class PriorPlanner(SearchGraph):
         self.table: dict[bytes, PriorNode] = {self.root.tree.key(): self.root}
         self.selections = 0
         self.batches = 0
+        self.ranker_version = 0
 
     def value(self, fitness: float) -> float:
         """The value of a tree of fitness ``F`` (lower is better): ``F`` or ``1 - score(F)``."""
@@ -239,6 +248,7 @@ class PriorPlanner(SearchGraph):
             keys = keys - self.settings.temperature * self.rng.gumbel(size=len(keys))
         perm = np.lexsort((self.rng.random(len(actions)), keys))
         node.order[rest], node.keys[rest] = actions[perm], guess[perm]
+        node.ranked = self.ranker_version
 
     def _wants_batch(self, node: PriorNode) -> bool:
         """Whether a rollout at ``node`` opens its next batch rather than descending (the widening rule)."""
@@ -254,7 +264,7 @@ class PriorPlanner(SearchGraph):
         Children already in the table (reached by another path) are linked at no cost. Returns ``None``,
         opening nothing, when not one new tree fits in the ``allowed`` evaluations.
         """
-        if self.ranker is not None and node.expanded:
+        if self.ranker is not None and node.expanded and node.ranked != self.ranker_version:
             self._rank(node)
         size = max(self.settings.chunk, node.expanded)
         end = min(node.num_actions, node.expanded + size)

@@ -483,3 +483,27 @@ def test_mix_draws_that_share_of_each_batch_uniformly_from_the_rest_of_the_order
     rest = [a for a in prior_order[30:].tolist() if a not in set(drawn.tolist())]
     assert node.order[40:].tolist() == rest  # the rest keeps its order
     assert sorted(node.order.tolist()) == sorted(prior_order.tolist())
+
+
+def test_a_ranker_is_asked_again_only_after_it_changed():
+    system = get_system("manipulator3")
+    run = SearchRun(system, Budget(evals=400), method="mcts", seed=0)
+    asked: list[str] = []
+
+    def ranker(tree, actions, guess):
+        asked.append(tree.key())
+        return np.log10(guess)
+
+    planner = PriorPlanner(run, MctsSettings(), ranker=ranker)
+    while run.unique < 200 and planner.rollout():
+        pass
+    opened = {key for key, node in planner.table.items() if node.expanded > 0}
+    # once per node, when first reached (the ranker never changed), and every node that opened a batch was ranked
+    assert len(asked) == len(set(asked)) and opened <= set(asked)
+    reached = set(asked)
+    planner.ranker_version = 1
+    asked.clear()
+    while planner.rollout():
+        pass
+    again = [k for k, node in planner.table.items() if node.ranked == 1 and node.expanded > 0 and k in reached]
+    assert again and set(again) <= set(asked) and len(asked) == len(set(asked))
