@@ -190,15 +190,25 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     parser.add_argument("--methods", nargs="+", default=list(METHODS), help=f"default {list(METHODS)}")
     parser.add_argument("--plain-ppo", action="store_true", help="also MaskablePPO on its own (ppo-factored)")
-    parser.add_argument("--ablations", action="store_true", help="also the default MCTS with one choice changed")
+    parser.add_argument(
+        "--ablations",
+        nargs="*",
+        default=None,
+        metavar="LABEL",
+        help=f"also the default MCTS with one choice changed: the labels given, or all of {list(ABLATIONS)}",
+    )
     parser.add_argument("--evals", type=int, default=None, help="one budget for every system (default: the protocol's)")
     parser.add_argument("--out", type=Path, default=None, help="keep every run as JSON here, and draw the curves")
     args = parser.parse_args()
     names = list(args.methods) + (["ppo-factored"] if args.plain_ppo else [])
-    if args.ablations:
-        for label, options in ABLATIONS.items():
-            AGENTS[label] = _search("mcts", **options)
-        names += list(ABLATIONS)
+    if args.ablations is not None:
+        labels = args.ablations or list(ABLATIONS)
+        unknown = sorted(set(labels) - set(ABLATIONS))
+        if unknown:
+            parser.error(f"unknown ablations {unknown}; known: {list(ABLATIONS)}")
+        for label in labels:
+            AGENTS[label] = _search("mcts", **ABLATIONS[label])
+        names += labels
     print(
         "accounting: a unique evaluation is a tree the Evaluator scored for the run; the MCTS prior, the networks and"
         " expert iteration's PPO updates (which replay scored trees) cost none; runs stop once the certified optimum"
