@@ -168,7 +168,10 @@ def _ppo(**options) -> SearchAgent:
     def agent(evaluator, budget, seed, progress):
         from decomp_gym.agents.ppo import train_ppo
 
-        result = train_ppo(evaluator, seed, budget=budget, progress=progress, **options)
+        settings = dict(options)
+        if settings.get("guide") == "mcts":  # about 20 search phases, each followed by a PPO update
+            settings.setdefault("guide_evals", max(64, int(budget.evals) // 20))
+        result = train_ppo(evaluator, seed, budget=budget, progress=progress, **settings)
         policy = result.policy
         extra = {} if policy is None else {"policy_fitness": policy.fitness, "policy_tree": policy.notation}
         return result.search, {**extra, "env_steps": result.env_steps}
@@ -188,7 +191,7 @@ def random_env_agent(env: gym.Env, seed: int) -> None:
 
 
 EXIT = {"guide": "mcts", "action": "flat", "observation": "table", "head": "split", "timesteps": 10**9}
-EXIT |= {"n_envs": 4, "n_steps": 64, "batch_size": 256, "guide_evals": 256}  # an update per 256 new trees
+EXIT |= {"n_envs": 4, "n_steps": 64, "batch_size": 256}
 AGENTS: dict[str, SearchAgent] = {
     "mcts": _search("mcts"),
     "mcts-paper": _search("mcts", variant="paper"),
