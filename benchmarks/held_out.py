@@ -33,13 +33,14 @@ SYSTEMS = ((6, 3, 100), (6, 3, 101), (6, 3, 102), (5, 4, 100))
 
 VARIANTS = {
     "mcts": ("mcts", {}),
+    "mcts chunk=4": ("mcts", {"chunk": 4}),
     "mcts chunk=32": ("mcts", {"chunk": 32}),
     "mcts exploration=0.25": ("mcts", {"exploration": 0.25}),
     "mcts no prior (random order)": ("mcts", {"temperature": 1e9}),
     "mcts-paper": ("mcts", {"variant": "paper"}),
     "ga": ("ga", {}),
 }
-"""Label -> (method, options): the default MCTS, its former chunk, one other setting, no prior, the paper's, GA."""
+"""Label -> (method, options): the default MCTS, two other first batches, one other setting, no prior, the paper's, GA."""
 
 
 def held_out_system(n: int, m: int, seed: int):

@@ -25,11 +25,13 @@ With ``--out DIR`` every run is kept as JSON (a rerun reuses them: interrupt and
 ``SYSTEM_curves.png`` draws best ``F`` / optimum against unique evaluations: each method's median over the seeds,
 and every seed faintly.
 
-Usage (about 3 hours at load 10 on a shared 2-core machine, most of it expert iteration's PPO updates)::
+Usage (several hours on a shared 2-core machine: most of it the quadcopter's runs that spend all 50,000
+evaluations, and expert iteration there)::
 
     python benchmarks/mcts_ppo.py --out runs/mcts_ppo
     python benchmarks/mcts_ppo.py --systems biped --seeds 0 1 --methods mcts ga    # a quick look
     python benchmarks/mcts_ppo.py --out runs/mcts_ppo --ablations                   # and the MCTS design choices
+    python benchmarks/mcts_ppo.py --methods mcts --ablations "mcts chunk=4"        # one of them
 """
 
 from __future__ import annotations
