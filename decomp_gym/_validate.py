@@ -103,8 +103,13 @@ def check_number(
     ------
     ValueError
         Naming ``name`` and the rule, for a ``bool``, a non-number, ``nan``/``inf`` or a value out of range.
+        Python and numpy integers and floats are numbers.
     """
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    ok = (
+        not isinstance(value, (bool, np.bool_))
+        and isinstance(value, (int, float, np.integer, np.floating))
+        and math.isfinite(value)
+    )
     if ok and minimum is not None:
         ok = value > minimum if open_minimum else value >= minimum
     if ok and maximum is not None:

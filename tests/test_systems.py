@@ -687,6 +687,41 @@ def test_control_problem_rejects_bad_input(toy_problem, over, message):
         toy_problem(**over)
 
 
+@pytest.mark.parametrize(
+    "over, message",
+    [
+        (dict(Q="abc"), r"^Q must be a real array of shape \(2, 2\), got 'abc'"),
+        (dict(R=[["x"]]), r"^R must be a real array of shape \(1, 1\)"),
+        (dict(R=[[1 + 1j]]), r"^R must be real, got a complex array"),
+        (dict(Q=np.eye(2) * (1 + 0j)), r"^Q must be real"),
+        (dict(goal=[0, 1j]), r"^goal must be real"),
+        (dict(dt="fast"), r"^dt must be a finite positive number, got 'fast'"),
+        (dict(dt=float("nan")), r"^dt must be a finite positive number"),
+        (dict(gamma="high"), r"^gamma must be a finite number, got 'high'"),
+        (dict(max_iter=float("inf")), r"^max_iter must be a positive integer, got inf"),
+        (dict(max_iter=float("nan")), r"^max_iter must be a positive integer, got nan"),
+        (dict(max_policy_iter="10"), r"^max_policy_iter must be a positive integer, got '10'"),
+        (dict(gtol="tiny"), r"^gtol must be a finite positive number or None, got 'tiny'"),
+        (dict(goal_tolerances="word"), r"^goal_tolerances must be a dict, got str 'word'"),
+        (dict(goal_tolerances={"a": "wide"}), r"^goal_tolerances\['a'\] must be a finite positive number, got 'wide'"),
+        (dict(parameters=3), r"^parameters must be a dict, got int"),
+        (dict(env_kwargs=["n_links"]), r"^env_kwargs must be a dict, got list"),
+        (dict(goal=[2.0, 0]), r"^goal must lie inside limits: a=2 not in \[-1, 1\]"),
+        (dict(u0=[-3.0]), r"^u0 must lie inside lims: u=-3 not in \[-1, 1\]"),
+    ],
+)
+def test_control_problem_names_the_field_of_a_bad_value(toy_problem, over, message):
+    # issue 25: these raised OverflowError, numpy's conversion errors without the field, or nothing at all
+    with pytest.raises(ValueError, match=message):
+        toy_problem(**over)
+
+
+def test_control_problem_takes_numpy_numbers(toy_problem):
+    p = toy_problem(dt=np.float32(0.01), gamma=np.float64(0.99), max_iter=np.int64(7), max_policy_iter=3.0)
+    assert (p.dt, p.gamma, p.max_iter, p.max_policy_iter) == (pytest.approx(0.01), 0.99, 7, 3)
+    assert type(p.max_iter) is int and type(p.dt) is float
+
+
 @pytest.mark.parametrize("name", ["biped", "quadcopter", "manipulator3"])
 def test_wrong_state_or_input_shape(name):
     p = get_system(name)

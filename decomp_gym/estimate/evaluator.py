@@ -386,8 +386,19 @@ class Evaluator:
         Q_t = Q_full[b, X[:, :, None], X[:, None, :]]
         B_t = B_v[b, X[:, :, None], U[:, None, :]]
         R_t = system.R[U[:, :, None], U[:, None, :]]
-        gains, ok = care_gain_batch(A_t, B_t, Q_t, R_t, slow_pole=0.5 * system.lam)
-        K[b, U[:, :, None], X[:, None, :]] = gains
+        # a sub-problem whose linearisation is not finite (f is not at that u0_v) fails like one with no solution
+        finite = (
+            np.isfinite(A_t).all(axis=(1, 2)) & np.isfinite(B_t).all(axis=(1, 2)) & np.isfinite(Q_t).all(axis=(1, 2))
+        )
+        gains = np.zeros((len(K),) + B_t.shape[2:] + (d,))
+        ok = np.zeros(len(K), dtype=bool)
+        if finite.any():
+            rows = np.flatnonzero(finite) if not finite.all() else slice(None)
+            gains[rows], ok[rows] = care_gain_batch(
+                A_t[rows], B_t[rows], Q_t[rows], R_t[rows], slow_pole=0.5 * system.lam
+            )
+        ok &= np.isfinite(gains).all(axis=(1, 2))
+        K[b, U[:, :, None], X[:, None, :]] = np.where(ok[:, None, None], gains, 0.0)
         K[~ok] = 0.0
         offset = 0
         for job in parts:
@@ -422,7 +433,7 @@ class Evaluator:
             stable = ok & self._hurwitz(A_cl[retry], E, ok)
             err[retry] = np.einsum("bij,ij->b", np.where(stable[:, None, None], E, 0.0), ref.M)
             status[retry] = stable
-        stable = status == 1
+        stable = (status == 1) & np.isfinite(err)  # a non-finite estimate is never a score
         errs[rows[stable]] = err[stable]
         return errs
 

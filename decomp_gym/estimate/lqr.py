@@ -148,7 +148,8 @@ def reference(system: ControlProblem) -> LqrReference:
     Raises
     ------
     ValueError
-        If the undecomposed discounted LQR problem has no stabilising solution.
+        If the dynamics are not finite at ``(goal, u0)`` (the system is broken: no tree can be scored), or
+        the undecomposed discounted LQR problem has no stabilising, finite solution.
     """
     A, B = system.jacobians()
     shifted = A - 0.5 * system.lam * np.eye(system.n)
@@ -158,6 +159,8 @@ def reference(system: ControlProblem) -> LqrReference:
     K = np.linalg.solve(system.R, B.T @ P)
     M = box_moments(system)
     value_mean = float(np.sum(P * M))
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(K)) and math.isfinite(value_mean)):
+        raise ValueError(f"system {system.name!r}: its discounted LQR solution at the goal is not finite")
     joint = node_flops(system, range(system.n), range(system.m))
     for arr in (A, B, P, K, M):
         arr.setflags(write=False)
@@ -165,7 +168,8 @@ def reference(system: ControlProblem) -> LqrReference:
 
 
 def combine(err: float, f_comp: float, eps: float) -> Estimate:
-    """Fitness ``F = (1 - exp(-max(|err|, eps))) * F_comp``; unstable (``err = inf``) gives ``F = 1``."""
+    """Fitness ``F = (1 - exp(-max(|err|, eps))) * F_comp``; unstable (``err = inf``) gives ``F = 1``, and so does
+    an ``err`` that is NaN (a non-finite estimate never scores)."""
     if not math.isfinite(err):
         return Estimate(math.inf, 1.0, 1.0, 1.0)
     f_err = -math.expm1(-max(abs(err), eps))
@@ -188,17 +192,22 @@ def _check_tree(system: ControlProblem, tree: InputTree) -> None:
 
 
 def linearise_subtree(system: ControlProblem, subtree_inputs: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """Jacobians at ``(goal, u0_v)``: ``u0`` on ``subtree_inputs`` and 0 on every other input."""
+    """Jacobians at ``(goal, u0_v)``: ``u0`` on ``subtree_inputs`` and 0 on every other input.
+
+    They hold NaN where the dynamics are not finite there: only the trees with such a sub-problem fail
+    (they are scored unstable), not the system.
+    """
     u = np.zeros(system.m)
     idx = list(subtree_inputs)
     u[idx] = system.u0[idx]
-    return system.jacobians(system.goal, u)
+    return system.jacobians(system.goal, u, check_finite=False)
 
 
 def decomposed_gain(system: ControlProblem, tree: InputTree) -> np.ndarray | None:
     """``K_delta`` (m x n): the sum of the root's sub-tree gains, solved child-first (SPEC section 2, step 2).
 
-    Returns ``None`` when a sub-problem's Riccati equation has no stabilising solution.
+    Returns ``None`` when a sub-problem's Riccati equation has no stabilising solution, or its linearisation
+    or its gain is not finite.
     """
     _check_tree(system, tree)
     n, m, half = system.n, system.m, 0.5 * system.lam
@@ -211,22 +220,28 @@ def decomposed_gain(system: ControlProblem, tree: InputTree) -> np.ndarray | Non
         Q_t = (system.Q + K.T @ system.R @ K)[np.ix_(X, X)]
         B_t = B_v[np.ix_(X, U)]
         R_t = system.R[np.ix_(U, U)]
+        if not (np.all(np.isfinite(A_t)) and np.all(np.isfinite(B_t)) and np.all(np.isfinite(Q_t))):
+            return None
         P, solved = care(A_t, B_t, Q_t, R_t)
         if not solved:
             return None
         K = K.copy()
         K[np.ix_(U, X)] = np.linalg.solve(R_t, B_t.T @ P)
+        if not np.all(np.isfinite(K)):
+            return None
         totals[id(node)] = K
     return sum(totals[id(r)] for r in tree.roots)
 
 
 def decomposed_value(system: ControlProblem, K_delta: np.ndarray, ref: LqrReference | None = None) -> np.ndarray | None:
-    """``P_delta``: the discounted value matrix of ``u = u0 - K_delta (x - x_d)`` on the linearisation, or ``None`` if unstable."""
+    """``P_delta``: the discounted value matrix of ``u = u0 - K_delta (x - x_d)`` on the linearisation, or ``None`` if
+    unstable or not finite."""
     ref = ref or reference(system)
     A_cl = ref.A - ref.B @ K_delta - 0.5 * system.lam * np.eye(system.n)
-    if np.linalg.eigvals(A_cl).real.max() >= 0:
+    if not np.all(np.isfinite(A_cl)) or np.linalg.eigvals(A_cl).real.max() >= 0:
         return None
-    return scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(system.Q + K_delta.T @ system.R @ K_delta))
+    P = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(system.Q + K_delta.T @ system.R @ K_delta))
+    return P if np.all(np.isfinite(P)) else None
 
 
 def estimate(system: ControlProblem, tree: InputTree, ref: LqrReference | None = None) -> Estimate:

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..systems.problem import ControlProblem
 from ..tree import Node
-from .dynamics import rk4_step
+from .dynamics import check_finite_step, rk4_step
 from .grid import Grid
 from .settings import Settings
 from .sweeps import make_sweeps
@@ -208,6 +208,7 @@ class Subproblem:
         b, S, _ = actions.shape
         x, u = self.batch(rows, actions)
         out = rk4_step(self.system.f, x, u, self.system.dt, self.system.limits, self.free)
+        check_finite_step(self.system, x, u, out)
         return out[:, self.dims].reshape(b, S, len(self.dims))
 
 
@@ -385,6 +386,7 @@ class NodeRun(NodeRunBase):
             start = time.perf_counter()
             x, u = self.sub.batch(rows, actions)
             nxt = rk4_step(self.system.f, x, u, self.system.dt, self.system.limits, self.sub.free)
+            check_finite_step(self.system, x, u, nxt)
             self.seconds += time.perf_counter() - start
             self.improve(rows, actions, nxt)
         return self.end_iteration(callback)

@@ -60,6 +60,7 @@ from ..systems.problem import ControlProblem
 from ..systems.rates_kernel import kernel_of
 from ..tree import Node
 from . import sl_backup, sl_kernels
+from .dynamics import check_finite_step
 from .grid import Grid
 from .policy_iteration import NodeRunBase, NodeSolution, descendant_inputs
 from .settings import Settings
@@ -361,6 +362,7 @@ class SemiLagrangianRun(NodeRunBase):
             total += weight * rate
         total *= h / 6.0
         total += start
+        check_finite_step(system, X, U, total.T)
         lo, hi = system.limits[self.dims, 0][:, None], system.limits[self.dims, 1][:, None]
         end = total
         leaves = np.any((end < lo) | (end > hi), axis=0)

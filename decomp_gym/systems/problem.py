@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .._validate import check_int, check_number
 
 __all__ = ["ControlProblem", "Dynamics"]
 
@@ -14,7 +15,16 @@ Dynamics = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def _as_matrix(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    array = np.array(value, dtype=float)
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # ragged lists, ...
+        raise ValueError(f"{name} must be a real array of shape {shape}, got {value!r:.80}") from None
+    if np.iscomplexobj(raw):
+        raise ValueError(f"{name} must be real, got a complex array")
+    try:
+        array = np.array(raw, dtype=float)
+    except (TypeError, ValueError):  # strings, objects
+        raise ValueError(f"{name} must be a real array of shape {shape}, got {value!r:.80}") from None
     if array.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
@@ -40,6 +50,19 @@ def _as_counts(name: str, value, size: int, minimum: int) -> np.ndarray:
         raise ValueError(f"{name} must be >= {minimum} everywhere, got {counts.tolist()}")
     counts.setflags(write=False)
     return counts
+
+
+def _inside(name: str, point: np.ndarray, box: np.ndarray, names: tuple[str, ...], box_name: str) -> None:
+    outside = np.flatnonzero((point < box[:, 0]) | (point > box[:, 1]))
+    if outside.size:
+        where = ", ".join(f"{names[i]}={point[i]:g} not in [{box[i, 0]:g}, {box[i, 1]:g}]" for i in outside)
+        raise ValueError(f"{name} must lie inside {box_name}: {where}")
+
+
+def _mapping(name: str, value) -> dict:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{name} must be a dict, got {type(value).__name__} {value!r:.80}")
+    return dict(value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,38 +173,36 @@ class ControlProblem:
             raise ValueError(f"R must be positive definite, eigenvalues {np.linalg.eigvalsh(R).tolist()}")
         set_("Q", Q)
         set_("R", R)
-        if not (0 < float(self.gamma) <= 1):
-            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma}")
-        if not (math.isfinite(float(self.dt)) and float(self.dt) > 0):
-            raise ValueError(f"dt must be positive, got {self.dt}")
-        set_("gamma", float(self.gamma))
-        set_("dt", float(self.dt))
+        gamma = check_number("gamma", self.gamma)
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma!r}")
+        set_("gamma", gamma)
+        set_("dt", check_number("dt", self.dt, minimum=0, open_minimum=True, rule="a finite positive number"))
         set_("limits", _as_box("limits", self.limits, n))
         set_("state_bounds", _as_box("state_bounds", self.state_bounds, n))
         set_("lims", _as_box("lims", self.lims, m))
+        _inside("goal", self.goal, self.limits, states, "limits")
+        _inside("u0", self.u0, self.lims, inputs, "lims")
         set_("num_points", _as_counts("num_points", self.num_points, n, 2))
         set_("num_action_samples", _as_counts("num_action_samples", self.num_action_samples, m, 1))
         for key in ("max_iter", "max_policy_iter"):
-            value = getattr(self, key)
-            if int(value) != value or value < 1:
-                raise ValueError(f"{key} must be a positive integer, got {value}")
-            set_(key, int(value))
-        if self.gtol is not None and not (self.gtol > 0):
-            raise ValueError(f"gtol must be positive or None, got {self.gtol}")
-        set_("parameters", dict(self.parameters))
+            set_(key, check_int(key, getattr(self, key), minimum=1, integral_float=True))
+        if self.gtol is not None:
+            rule = "a finite positive number or None"
+            set_("gtol", check_number("gtol", self.gtol, minimum=0, open_minimum=True, rule=rule))
+        set_("parameters", _mapping("parameters", self.parameters))
         tolerances = {}
-        for key, value in dict(self.goal_tolerances).items():
+        for key, value in _mapping("goal_tolerances", self.goal_tolerances).items():
             if key not in states:
                 raise ValueError(f"goal_tolerances names unknown state {key!r}; states: {list(states)}")
-            if not (float(value) > 0 and np.isfinite(float(value))):
-                raise ValueError(f"goal_tolerances[{key!r}] must be a positive number, got {value!r}")
-            tolerances[key] = float(value)
+            rule = "a finite positive number"
+            tolerances[key] = check_number(f"goal_tolerances[{key!r}]", value, minimum=0, open_minimum=True, rule=rule)
         set_("goal_tolerances", tolerances)
         for key in ("env_id", "camera"):
             value = getattr(self, key)
             if value is not None and (not isinstance(value, str) or not value):
                 raise ValueError(f"{key} must be a non-empty string or None, got {value!r}")
-        set_("env_kwargs", dict(self.env_kwargs))
+        set_("env_kwargs", _mapping("env_kwargs", self.env_kwargs))
 
     @property
     def n(self) -> int:
@@ -204,7 +225,8 @@ class ControlProblem:
         Raises
         ------
         ValueError
-            If the trailing dimensions are not ``n`` and ``m``.
+            If the trailing dimensions are not ``n`` and ``m``, or if ``dynamics`` returns an array whose
+            shape is not the batch shape of ``x`` and ``u`` followed by ``n`` (the message names both).
         """
         x = np.asarray(x)
         u = np.asarray(u)
@@ -212,9 +234,33 @@ class ControlProblem:
             raise ValueError(f"x must have trailing dimension n={self.n}, got shape {x.shape}")
         if u.shape[-1:] != (self.m,):
             raise ValueError(f"u must have trailing dimension m={self.m}, got shape {u.shape}")
-        return self.dynamics(x, u)
+        return self._rates(x, u)
 
-    def jacobians(self, x=None, u=None, step: float = 1e-30) -> tuple[np.ndarray, np.ndarray]:
+    def _rates(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``dynamics(x, u)``, its shape checked against what ``x`` and ``u`` ask for."""
+        same = x.shape[:-1] == u.shape[:-1]
+        try:
+            expected = x.shape[:-1] + (self.n,) if same else np.broadcast_shapes(x.shape[:-1], u.shape[:-1]) + (self.n,)
+        except ValueError:
+            raise ValueError(
+                f"x and u of system {self.name!r} have batch shapes {x.shape[:-1]} and {u.shape[:-1]}, which do not "
+                "broadcast"
+            ) from None
+        out = self.dynamics(x, u)
+        shape = np.shape(out)
+        if shape == expected:
+            return out
+        # a batch dimension of 1 where x and u have more is numpy broadcasting, and harmless
+        if shape[-1:] != (self.n,) or len(shape) > len(expected) or np.broadcast_shapes(shape, expected) != expected:
+            raise ValueError(
+                f"dynamics of system {self.name!r} must return dx/dt of shape {expected} for x of shape {x.shape} and "
+                f"u of shape {u.shape}, got shape {shape}"
+            )
+        return out
+
+    def jacobians(
+        self, x=None, u=None, step: float = 1e-30, *, check_finite: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians ``A = df/dx`` (n x n) and ``B = df/du`` (n x m) by the complex step.
 
         Parameters
@@ -225,6 +271,17 @@ class ControlProblem:
             Linearisation input; ``u0`` by default.
         step : float
             Imaginary step; the complex step has no cancellation, so it can be tiny.
+        check_finite : bool
+            Raise when ``dynamics`` is not finite at the point (real or imaginary part). With False the
+            Jacobians are returned as they come (NaN where ``f`` is not finite), for callers that treat a
+            non-finite linearisation as a failed sub-problem.
+
+        Raises
+        ------
+        ValueError
+            On a wrong shape of ``x``, ``u`` or of what ``dynamics`` returns; when ``dynamics`` returns a real
+            array for complex inputs (it dropped the imaginary part, so every derivative would read 0); and,
+            with ``check_finite``, when its values at the point are not finite.
         """
         x = self.goal if x is None else np.asarray(x, dtype=float)
         u = self.u0 if u is None else np.asarray(u, dtype=float)
@@ -234,7 +291,20 @@ class ControlProblem:
         eye = np.eye(n + m) * (1j * step)
         xs = x.astype(complex) + eye[:, :n]
         us = u.astype(complex) + eye[:, n:]
-        J = np.imag(self.dynamics(xs, us)) / step
+        out = np.asarray(self._rates(xs, us))
+        if not np.iscomplexobj(out):
+            raise ValueError(
+                f"dynamics of system {self.name!r} returned real values for complex x and u, so its Jacobians by the "
+                "complex step would be 0: it must carry complex numbers through (compare only np.real parts)"
+            )
+        if check_finite and not np.all(np.isfinite(out)):
+            raise ValueError(
+                f"dynamics of system {self.name!r} are not finite at x={x.tolist()}, u={u.tolist()}: its Jacobians "
+                "there (and the LQR estimates built on them) need f finite at and around that point"
+            )
+        J = np.imag(np.broadcast_to(out, (n + m, n))) / step
+        if not check_finite:
+            J = np.where(np.isfinite(out), J, np.nan)
         return J[:n].T.copy(), J[n:].T.copy()
 
     def stage_cost(self, x, u) -> np.ndarray:
