@@ -132,3 +132,36 @@ def test_a_damaged_file_is_a_value_error(saved, tmp_path, case):
         _write(target, made)
     with pytest.raises(ValueError):
         DecomposedPolicy.load(target, system)
+
+
+@pytest.mark.parametrize("flip", ["transpose", "reverse", "flatten", "swap"])
+def test_flipped_tables_are_refused_in_one_line_naming_them(saved, tmp_path, capsys, flip):
+    """Issue 25: a policy whose table arrays were transposed or reshaped, or whose header lists its nodes in another
+    order (so that two nodes of equal grids would take each other's tables), is refused on load."""
+    from decomp_gym import cli
+
+    system, path = saved
+    entries = _entries(path)
+    policy = np.load(io.BytesIO(entries["policy_0.npy"]))
+    if flip == "transpose":
+        entries["policy_0.npy"] = _npy(policy.T)
+    elif flip == "reverse":
+        entries["policy_0.npy"] = _npy(policy.reshape(policy.shape[::-1]))
+    elif flip == "flatten":
+        entries["value_1.npy"] = _npy(np.load(io.BytesIO(entries["value_1.npy"]))[:, None])
+    else:
+        header = _header(path)
+        header["nodes"] = header["nodes"][::-1]
+        entries["header.npy"] = _npy(np.array(json.dumps(header)))
+    bad = _write(tmp_path / f"{flip}.npz", entries)
+    message = {
+        "transpose": r"policy_0 has shape \(1, 25\) .* shape \(25, 1\)",
+        "reverse": r"policy_0 has shape \(1, 25\) .* shape \(25, 1\)",
+        "flatten": r"value_1 has shape \(25, 1\) .* shape \(25,\)",
+        "swap": r"nodes are listed as \['pi_\{tau\}\(theta, dtheta\)', 'pi_\{F\}\(x, dx\)'\], not in the tree's solve order",
+    }[flip]
+    with pytest.raises(ValueError, match=message):
+        DecomposedPolicy.load(bad, system)
+    code = cli.main(["rollout", "cartpole", "--policy", str(bad), "--analytic", "--seconds", "0.1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("decomp-gym: error: policy file"), err

@@ -216,6 +216,14 @@ def test_exhaustive_of_a_system_too_large_for_memory_is_refused(linear_problem):
             ).split(),
             "folder",
         ),
+        # issue 25: an OverflowError traceback, a message without "seed", and a traceback from env.reset(seed=-1)
+        (["solve", "cartpole", "joint", "--max-memory", "1e400"], "at most 8 EiB"),
+        (["solve", "cartpole", "joint", "--seed", "-1"], "argument --seed: expected a non-negative integer seed"),
+        (["rollout", "cartpole", "--policy", "lqr", "--seed", "-1"], "argument --seed: expected a non-negative"),
+        (["basin", "cartpole", "--policy", "lqr", "--seed", "-1"], "argument --seed: expected a non-negative"),
+        (["render", "cartpole", "--seed", "-1", "--out", "{tmp}/f.png"], "argument --seed: expected a non-negative"),
+        (["solve-batch", "cartpole", "{tmp}", "--out", "{tmp}/p", "--seed", "-1"], "argument --seed"),
+        (["solve", "cartpole", "joint", "--workers", "0"], "argument --workers: expected a positive integer"),
     ],
 )
 def test_bad_arguments_are_one_line(capsys, tmp_path, args, word):

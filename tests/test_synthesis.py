@@ -377,12 +377,29 @@ def test_solve_is_reproducible_and_independent_of_scheduling_and_chunks(biped_qu
 
 def test_worker_processes_give_the_same_tables(biped_quick):
     events = []
-    parallel = solve("biped", BIPED_GA, seed=3, workers=2, progress=events.append, **QUICK)
+    parallel = solve("biped", BIPED_GA, seed=3, workers=2, oversubscribe=True, progress=events.append, **QUICK)
     for s1, s2 in zip(biped_quick.solutions, parallel.solutions):
         assert np.array_equal(s1.policy, s2.policy)
     assert sorted(e.index for e in events if e.finished) == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="workers"):
         solve("biped", BIPED_GA, seed=3, workers=0, **QUICK)
+
+
+def test_solve_names_a_bad_system_seed_rng_or_device():
+    # issue 25: solve(system=42) raised AttributeError, a negative seed numpy's message, and device="cuda" with
+    # the numpy backend was accepted and ignored
+    tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
+    with pytest.raises(TypeError, match="system must be a ControlProblem or str, got int"):
+        solve(system=42, tree=tree)
+    with pytest.raises(ValueError, match="seed must be a non-negative integer, got -1"):
+        solve("cartpole", tree, seed=-1, **QUICK)
+    with pytest.raises(TypeError, match="rng must be a numpy.random.Generator, got int"):
+        solve("cartpole", tree, rng=3, **QUICK)
+    with pytest.raises(ValueError, match=r"device='cuda' needs backend='torch'; the numpy backend runs on the CPU"):
+        solve("cartpole", tree, device="cuda", **QUICK)
+    with pytest.raises(ValueError, match="device='cuda:1' needs backend='torch'"):
+        Settings.for_system(get_system("cartpole"), device="cuda:1")
+    assert Settings.for_system(get_system("cartpole"), backend="torch", device="cuda").device == "cuda"
 
 
 def test_solve_reports_per_node_statistics(biped_quick):

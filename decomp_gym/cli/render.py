@@ -11,6 +11,8 @@ import json
 import os
 import sys
 
+from .common import seed
+
 #: Largest frame side in pixels (an offscreen buffer of 8192 x 8192 RGB is 200 MB).
 MAX_PIXELS = 8192
 
@@ -44,7 +46,7 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", default="frame.png", help="output PNG file (default: frame.png)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--state", help="SPEC state as a JSON list, in the system's state order (default: the goal)")
-    group.add_argument("--seed", type=int, help="draw the state as the env's reset does, with this seed")
+    group.add_argument("--seed", type=seed, help="draw the state as the env's reset does, with this seed")
     p.add_argument("--n-links", type=int, default=4, choices=(2, 3, 4), help="manipulator links (default: 4)")
     p.add_argument("--width", type=int, default=640, help="frame width in pixels (default: 640)")
     p.add_argument("--height", type=int, default=480, help="frame height in pixels (default: 480)")

@@ -253,7 +253,8 @@ def pick(
     Raises
     ------
     ValueError
-        On an empty front, or a budget no tree fits (naming the cheapest tree's measure).
+        On an empty front, an error that is NaN (naming its tree), or a budget no tree fits (naming the cheapest
+        tree's measure).
     """
     trees = list(trees)
     if not trees:
@@ -262,6 +263,9 @@ def pick(
     errs = [e.err_lqr for e in estimates] if errors is None else [float(e) for e in errors]
     if len(errs) != len(trees):
         raise ValueError(f"got {len(errs)} errors for {len(trees)} trees")
+    for tree, err in zip(trees, errs):
+        if math.isnan(err):  # it would neither fit nor fail the budget's ranking: refuse it by name
+            raise ValueError(f"the error of tree {tree.notation(system)} is NaN; errors must be numbers or inf")
     floor = reference(system).eps
     cands = [
         _Candidate(t, err, tree_cost(system, t, budget.kind), est.f_comp) for t, err, est in zip(trees, errs, estimates)

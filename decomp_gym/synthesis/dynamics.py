@@ -1,12 +1,16 @@
-"""One classic Runge-Kutta step of a system's dynamics, the input held over the step."""
+"""One classic Runge-Kutta step of a system's dynamics, the input held over the step (in numpy on any ``f``, or
+compiled where the dynamics have a compiled twin), and the DP's check that a step is finite."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 
-__all__ = ["rk4_step"]
+from ..systems.rates_kernel import kernel_of, rates
+
+__all__ = ["check_finite_step", "rk4_step", "rk4_step_compiled"]
 
 
 def rk4_step(
@@ -67,6 +71,96 @@ def rk4_step(
         np.maximum(total, limits[:, 0], out=total)
         np.minimum(total, limits[:, 1], out=total)
     return total
+
+
+def rk4_step_compiled(
+    system, x: np.ndarray, u: np.ndarray, dt: float, limits: np.ndarray | None = None, free: np.ndarray | None = None
+) -> np.ndarray | None:
+    """:func:`rk4_step` of ``system.f`` in one compiled call, or ``None`` when its dynamics have no compiled twin
+    (:func:`~decomp_gym.systems.rates_kernel.kernel_of`).
+
+    For batches ``x (N, n)``, ``u (N, m)`` (or ``(m,)``) of real states and inputs of ``system``, ``free`` of shape
+    ``(n,)`` or None; other shapes raise ``ValueError`` (the kernel reads them unchecked). The
+    operations are :func:`rk4_step`'s, in its order, on the same compiled rates its ``f`` reaches, so the two agree
+    to round-off; what it saves is the numpy calls of every stage, which dominate a step of a few rows (the DDP
+    estimate's forward passes: one step of a handful of starts at a time).
+    """
+    kernel = kernel_of(system.dynamics)
+    if kernel is None or np.iscomplexobj(x) or np.iscomplexobj(u) or (free is not None and np.ndim(free) != 1):
+        return None
+    x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
+    n, m = system.n, system.m
+    if x.ndim != 2 or x.shape[1] != n or u.shape[-1:] != (m,) or u.ndim > 2 or (u.ndim == 2 and len(u) != len(x)):
+        raise ValueError(f"x and u must have shapes (N, {n}) and (N, {m}) or ({m},), got {x.shape} and {u.shape}")
+    if (free is not None and np.shape(free) != (n,)) or (limits is not None and np.shape(limits) != (n, 2)):
+        raise ValueError(f"free and limits must have shapes ({n},) and ({n}, 2)")
+    kind, params = kernel
+    xt = np.ascontiguousarray(x.T)
+    ut = np.ascontiguousarray(np.broadcast_to(u, (len(x), m)).T)
+    mask = np.ones(n) if free is None else np.asarray(free, dtype=np.float64)
+    box = np.zeros((n, 2)) if limits is None else np.ascontiguousarray(limits, dtype=np.float64)
+    out = np.empty_like(xt)
+    _rk4_kernel(kind, params, xt, ut, float(dt), mask, box[:, 0].copy(), box[:, 1].copy(), limits is not None, out)
+    return out.T
+
+
+@njit(cache=True, error_model="numpy")
+def _rk4_kernel(kind, params, xt, ut, dt, mask, lo, hi, clip, out):  # pragma: no cover - compiled
+    """:func:`rk4_step` on state-major ``xt (n, N)``, ``ut (m, N)``: the same stages in the same order."""
+    n, N = xt.shape
+    k1, k2, k3, k4 = np.empty((n, N)), np.empty((n, N)), np.empty((n, N)), np.empty((n, N))
+    stage = np.empty((n, N))
+    half = 0.5 * dt
+    rates(kind, params, xt, ut, k1)
+    for i in range(n):
+        for r in range(N):
+            stage[i, r] = k1[i, r] * mask[i] * half + xt[i, r]
+    rates(kind, params, stage, ut, k2)
+    for i in range(n):
+        for r in range(N):
+            stage[i, r] = k2[i, r] * mask[i] * half + xt[i, r]
+    rates(kind, params, stage, ut, k3)
+    for i in range(n):
+        for r in range(N):
+            stage[i, r] = k3[i, r] * mask[i] * dt + xt[i, r]
+    rates(kind, params, stage, ut, k4)
+    sixth = dt / 6.0
+    for i in range(n):
+        for r in range(N):
+            v = ((((k2[i, r] + k3[i, r]) * 2.0 + k1[i, r]) + k4[i, r]) * mask[i]) * sixth + xt[i, r]
+            if clip:  # as np.maximum then np.minimum: a NaN stays NaN
+                if v < lo[i]:
+                    v = lo[i]
+                elif v > hi[i]:
+                    v = hi[i]
+            out[i, r] = v
+
+
+def check_finite_step(system, x: np.ndarray, u: np.ndarray, nxt: np.ndarray) -> None:
+    """Raise ``ValueError`` naming the system and the first ``(x, u)`` whose step ``nxt`` is not finite.
+
+    The DP reads its tables at the next states, so a step that is NaN or infinite (dynamics that are not
+    finite somewhere in ``limits`` x ``lims``) has no value: the solve stops there, rather than
+    interpolating at a NaN state or storing a NaN value.
+
+    Parameters
+    ----------
+    system : ControlProblem
+    x : array, shape (N, n)
+    u : array, shape (N, m)
+    nxt : array, shape (N, k)
+        The step's result per sample (any of its states).
+    """
+    finite = np.isfinite(nxt).all(axis=1)
+    if finite.all():
+        return
+    i = int(np.flatnonzero(~finite)[0])
+    state = ", ".join(f"{name}={value:.4g}" for name, value in zip(system.state_names, np.real(x[i])))
+    action = ", ".join(f"{name}={value:.4g}" for name, value in zip(system.input_names, np.real(u[i])))
+    raise ValueError(
+        f"dynamics of system {system.name!r} give a step that is not finite from {state} with {action} "
+        f"({int((~finite).sum())} of {len(finite)} steps of this batch): the DP needs f finite over limits and lims"
+    )
 
 
 def _own(k: np.ndarray, state: np.ndarray) -> np.ndarray:

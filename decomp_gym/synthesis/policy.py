@@ -238,6 +238,7 @@ class DecomposedPolicy:
             tree = parse_tree(header["tree"], system)
         settings = Settings.from_dict(header["settings"])
         settings.check(system)
+        _check_node_order(header["nodes"], tree, system, path)
         solutions = []
         for i, info in enumerate(header["nodes"]):
             inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
@@ -261,6 +262,31 @@ class DecomposedPolicy:
                 )
             )
         return cls(system, tree, settings, tuple(solutions), header.get("seed"))
+
+
+def _check_node_order(nodes: list, tree: InputTree, system: ControlProblem, path) -> None:
+    """The header lists its nodes in the tree's solve order (as :meth:`DecomposedPolicy.save` writes them).
+
+    Table ``i`` belongs to the header's node ``i``; nodes listed in another order (a hand-edited header) would
+    hand two nodes of equal grids each other's tables, which no shape check can see.
+    """
+    order = {node.inputs: i for i, node in enumerate(tree.solve_order)}
+    positions = []
+    for info in nodes:
+        inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
+        if inputs not in order:
+            names = [system.input_names[j] for j in inputs]
+            raise ValueError(f"policy file {path}: its node with inputs {names} is not a node of its tree")
+        positions.append(order[inputs])
+    if len(set(positions)) < len(positions):
+        return  # a node listed twice: the constructor names it (each node is solved at most once)
+    if any(b < a for a, b in zip(positions, positions[1:])):
+        listed = [_node_label(tree.solve_order[i], system) for i in positions]
+        expected = [_node_label(node, system) for node in tree.solve_order]
+        raise ValueError(
+            f"policy file {path}: its nodes are listed as {listed}, not in the tree's solve order {expected}, so its "
+            "tables cannot be matched to them"
+        )
 
 
 def _finite_or_none(value: float) -> float | None:

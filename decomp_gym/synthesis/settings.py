@@ -66,7 +66,7 @@ class Settings:
     backend : {"numpy", "torch"}
         Where the Bellman sweeps run; ``"torch"`` needs PyTorch and uses ``device``.
     device : str
-        Torch device for the sweeps (``"cpu"``, ``"cuda"``), used only by the torch backend.
+        Torch device for the sweeps (``"cpu"``, ``"cuda"``); any other than ``"cpu"`` needs the torch backend.
     method : {"semi_lagrangian", "paper"}
         Which solver runs.
     h_max : float
@@ -264,6 +264,10 @@ class Settings:
             raise ValueError(f"backend must be one of {list(_BACKENDS)}, got {self.backend!r}")
         if not isinstance(self.device, str) or not self.device:
             raise ValueError(f"device must be a non-empty string such as 'cpu' or 'cuda', got {self.device!r}")
+        if self.backend == "numpy" and self.device != "cpu":
+            raise ValueError(
+                f"device={self.device!r} needs backend='torch'; the numpy backend runs on the CPU (device='cpu')"
+            )
 
     def node_points(self, dims) -> tuple[int, ...]:
         """Grid points per state of a node over the states ``dims`` (sorted): ``num_points``, coarsened

@@ -8,10 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import check_int
+from .._validate import check_int, check_rng, check_type
+from .._workers import pool_size
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
-from .dynamics import rk4_step
+from .dynamics import check_finite_step, rk4_step
 from .policy import DecomposedPolicy
 from .policy_iteration import NodeRun, NodeSolution
 from .semi_lagrangian import SemiLagrangianRun, check_memory
@@ -79,6 +80,7 @@ def solve(
     progress: Callable[[Progress], None] | None = None,
     batch_nodes: bool = True,
     workers: int = 1,
+    oversubscribe: bool = False,
     **options,
 ) -> DecomposedPolicy:
     """Compute the policies of a decomposition by policy iteration on grids, child-first.
@@ -109,7 +111,10 @@ def solve(
         call per improvement (fewer, larger numpy calls on small grids). The result is the same either way.
     workers : int
         With more than 1, solve ready nodes in that many worker processes (one node per job);
-        ``progress`` then hears only of finished nodes. The result is the same.
+        ``progress`` then hears only of finished nodes. The result is the same. Never more processes than
+        nodes, nor than the available cores unless ``oversubscribe``.
+    oversubscribe : bool
+        Allow more worker processes than available cores.
     **options
         Overrides of :class:`Settings` fields (``max_iter``, ``num_points``, ...).
 
@@ -123,7 +128,11 @@ def solve(
     SolveInterrupted
         On ``KeyboardInterrupt``; its ``policy`` has the finished nodes (``complete`` is False).
     TypeError
-        On an unknown option, or both ``seed`` and ``rng``.
+        On an unknown option, both ``seed`` and ``rng``, a ``system`` that is neither a ``ControlProblem`` nor a
+        name, or an ``rng`` that is not a ``numpy.random.Generator``.
+    ValueError
+        On a ``seed`` that is not a non-negative integer, a setting that breaks its rule, or dynamics that are not
+        finite somewhere in ``limits`` x ``lims``.
     InsufficientMemory
         (a ``ValueError``) Before a node starts whose tables would not fit ``max_memory``; the nodes
         finished before it are lost unless the caller solves again with a larger budget.
@@ -132,6 +141,7 @@ def solve(
         from ..systems import get_system
 
         system = get_system(system)
+    check_type("system", system, (ControlProblem, str))
     if not isinstance(tree, InputTree):
         tree = parse_tree(tree, system)
     if tree.n != system.n or tree.m != system.m:
@@ -146,7 +156,8 @@ def solve(
     if seed is not None and rng is not None:
         raise TypeError("pass either seed or rng, not both")
     if rng is None:
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(None if seed is None else check_int("seed", seed, minimum=0))
+    check_rng(rng)
     order = tree.solve_order
     if settings.method == "semi_lagrangian":
         check_memory(system, order, settings)
@@ -177,9 +188,10 @@ def solve(
             )
 
     check_int("workers", workers, minimum=1, integral_float=True)
+    workers = pool_size(int(workers), len(order), oversubscribe=oversubscribe)
     try:
         if workers > 1:
-            _parallel(system, order, settings, streams, done, report, int(workers))
+            _parallel(system, order, settings, streams, done, report, workers)
         elif batch_nodes and settings.method == "paper":
             _lockstep(system, order, settings, streams, done, report)
         else:
@@ -309,6 +321,7 @@ def _step_batch(system: ControlProblem, batch) -> None:
         offset += count
     start = time.perf_counter()
     nxt = rk4_step(system.f, xt.T, ut.T, system.dt, system.limits, free.T)
+    check_finite_step(system, xt.T, ut.T, nxt)
     elapsed = time.perf_counter() - start
     for (run, rows, actions, cols), count in zip(drawn, counts):
         run.seconds += elapsed * count / total
