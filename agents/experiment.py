@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from decomp_gym._validate import check_int, check_number
-from decomp_gym._workers import worker_pool
+from decomp_gym._workers import pool_size, worker_pool
 from decomp_gym.io import UnsavedResult, write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.plots import save_figure
@@ -412,6 +412,7 @@ def run_experiment(
     on_run: Callable[[RunSpec, SearchResult], None] | None = None,
     backend: str = "local",
     address: str | None = None,
+    oversubscribe: bool = False,
 ) -> ExperimentResult:
     """Run every method ``runs`` times on every system and tabulate (see the module docstring).
 
@@ -434,7 +435,8 @@ def run_experiment(
     out : path, optional
         Folder for the output files (none are written without it).
     workers : int, optional
-        Processes; default ``os.cpu_count()``; 1 runs in this process.
+        Processes; default all available cores; 1 runs in this process. Never more than the runs, nor than the
+        available cores unless ``oversubscribe`` (time-budgeted searches that share a core each get less search).
     options : mapping, optional
         Per-method search options, e.g. ``{"ga": {"population": 100}}``.
     on_run : callable, optional
@@ -444,6 +446,8 @@ def run_experiment(
         same seeds and an ``evals`` budget, both give the same runs.
     address : str, optional
         The Ray cluster's address; default ``RAY_ADDRESS``, else a local Ray started for the run.
+    oversubscribe : bool
+        Allow more local processes than available cores.
 
     Raises
     ------
@@ -494,7 +498,8 @@ def run_experiment(
     if backend == "ray":
         done, interrupted = _execute_ray(specs, out_dir, workers, address, on_run)
     else:
-        done, interrupted = _execute(specs, out_dir, workers or os.cpu_count() or 1, on_run)
+        workers = pool_size(workers, len(specs), oversubscribe=oversubscribe)
+        done, interrupted = _execute(specs, out_dir, workers, on_run)
     finished = [(specs[i], result) for i, result in sorted(done, key=lambda pair: pair[0])]
     rows = []
     for s in systems:
@@ -550,7 +555,7 @@ def _execute(
         return done, False
     interrupted = False
     stop = multiprocessing.Event()
-    pool = worker_pool(min(workers, len(specs)), _worker_init, (stop,))
+    pool = worker_pool(workers, _worker_init, (stop,))
     futures: dict[Future, int] = {pool.submit(_worker_run, spec, out_dir): i for i, spec in enumerate(specs)}
     pending = set(futures)
 

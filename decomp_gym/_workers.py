@@ -10,6 +10,9 @@ any Python code runs in the child (an at-fork hook, armed only while one of thes
 that, a ``SIGTERM`` that hit a new worker before its initializer ran went to a handler inherited from the parent
 (Ray installs one that raises ``SystemExit``), and the exception unwound the parent's copied stack in the child,
 which then ran on as a second copy of the parent program.
+
+How many workers a pool gets is decided in one place, :func:`pool_size`: never more than the jobs to run,
+and never more than the cores this process may use unless the caller asks to oversubscribe them.
 """
 
 from __future__ import annotations
@@ -25,11 +28,42 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-__all__ = ["init_worker", "stop_pool", "worker_pool"]
+from ._validate import check_int
+
+__all__ = ["available_cores", "init_worker", "pool_size", "stop_pool", "worker_pool"]
 
 _PR_SET_PDEATHSIG = 1
 POLL_SECONDS = 0.5
 """How often the portable fallback checks that the parent is alive."""
+
+
+def available_cores() -> int:
+    """The CPUs this process may run on: its affinity mask where the system has one (a batch scheduler's
+    allocation, ``taskset``), else ``os.cpu_count()``."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def pool_size(workers: int | None, work: int, *, oversubscribe: bool = False) -> int:
+    """Worker processes to start for ``work`` jobs: ``workers`` (all available cores when None), capped.
+
+    A pool never gets more workers than jobs (the rest would start, import and sit idle), nor, unless
+    ``oversubscribe``, more than :func:`available_cores` (more processes than cores only share them, each with
+    its own memory). At least 1.
+
+    Raises
+    ------
+    ValueError
+        If ``workers`` is not a positive integer or None, or ``work`` is negative.
+    """
+    work = check_int("work", work, minimum=0)
+    cores = available_cores()
+    wanted = cores if workers is None else check_int("workers", workers, minimum=1, rule="a positive integer or None")
+    if not oversubscribe:
+        wanted = min(wanted, cores)
+    return max(1, min(wanted, int(work)))
 
 
 def _set_parent_death_signal() -> bool:

@@ -31,6 +31,7 @@ from threadpoolctl import threadpool_limits
 from . import combinatorics
 from ._memory import check_memory
 from ._validate import is_int
+from ._workers import available_cores, pool_size
 from .estimate import Estimate, Evaluator, Shape, reference
 from .estimate.scored import ScoredTree
 from .parallel import check_backend, map_blocks
@@ -53,6 +54,7 @@ __all__ = [
     "LARGE_SEARCH",
     "TREES_PER_SECOND",
     "task_bytes",
+    "worker_count",
 ]
 
 _Candidate = tuple[float, float, float, float, tuple, tuple, tuple]
@@ -353,6 +355,7 @@ def exhaustive(
     shard: tuple[int, int] | None = None,
     resume: ExhaustiveResult | None = None,
     max_trees: int | None = LARGE_SEARCH,
+    oversubscribe: bool = False,
 ) -> ExhaustiveResult:
     """Search every decomposition of ``system``; return the certified best ``top`` and the Pareto set.
 
@@ -362,7 +365,8 @@ def exhaustive(
     top : int
         How many of the best trees to keep.
     workers : int, optional
-        Worker processes; all cores by default, 1 runs in this process. With ``backend="ray"``, the
+        Worker processes; all cores by default, 1 runs in this process. Never more than the blocks to score, nor
+        than the available cores unless ``oversubscribe`` (:func:`worker_count`). With ``backend="ray"``, the
         CPUs of a Ray started for the run (a cluster's own CPUs decide otherwise).
     prune : bool
         Skip trees that provably cannot enter the best ``top`` or the Pareto set (see
@@ -385,6 +389,8 @@ def exhaustive(
         Refuse a search (this shard's share, less the resumed blocks) of more trees than this; default
         :data:`LARGE_SEARCH` (1e10 trees, about 55 core-hours at :data:`TREES_PER_SECOND`). ``None`` runs
         any size.
+    oversubscribe : bool
+        Allow more local workers than available cores.
 
     Returns
     -------
@@ -409,8 +415,9 @@ def exhaustive(
         raise ValueError(f"workers must be a positive integer (or None for all cores), got {workers!r}")
     check_backend(backend, address)
     total = combinatorics.count(system.n, system.m)
-    cores = workers or os.cpu_count() or 1
+    cores = workers or available_cores()
     if backend == "local":
+        workers = cores = worker_count(system, workers, shard=shard, resume=resume, oversubscribe=oversubscribe)
         check_memory(
             cores * task_bytes(system.n, system.m),
             f"exhaustive search of {system.name} (n={system.n}, m={system.m}; {cores} worker(s) holding a task's label "
@@ -462,6 +469,7 @@ def exhaustive(
         workers=workers,
         initializer=_init_worker,
         initargs=(system,),
+        oversubscribe=oversubscribe,
     )
     try:
         with contextlib.closing(jobs):
@@ -481,6 +489,22 @@ def exhaustive(
             checkpoint(snapshot())  # what finished is kept for a resume
         raise
     return snapshot()
+
+
+def worker_count(
+    system: ControlProblem,
+    workers: int | None = None,
+    *,
+    shard: tuple[int, int] | None = None,
+    resume: ExhaustiveResult | None = None,
+    oversubscribe: bool = False,
+) -> int:
+    """The local worker processes :func:`exhaustive` starts: ``workers`` (all available cores by default), never
+    more than the blocks left to score (a block is one job), nor than the available cores unless ``oversubscribe``."""
+    tasks = plan(system)
+    wanted = range(len(tasks)) if shard is None else shard_indices(tasks, shard)
+    todo = sum(1 for i in wanted if resume is None or i not in resume.blocks)
+    return pool_size(workers, todo, oversubscribe=oversubscribe)
 
 
 def _tighten(running: dict, block: _Block, top: int, floor: float) -> None:

@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from typing import Any
 
-from ._workers import stop_pool, worker_pool
+from ._workers import pool_size, stop_pool, worker_pool
 
 __all__ = ["BACKENDS", "CONNECT_TIMEOUT", "RAY_EXTRA", "BackendError", "check_backend", "map_blocks", "ray_session"]
 
@@ -166,6 +166,7 @@ def map_blocks(
     initargs: tuple = (),
     ahead: int = 2,
     retries: int = 3,
+    oversubscribe: bool = False,
 ) -> Iterator[tuple[int, Any]]:
     """Yield ``(index, fn(tasks[index], *args(tasks[index])))`` for every task, in completion order.
 
@@ -183,11 +184,14 @@ def map_blocks(
         Ray cluster address; see :func:`ray_session`.
     workers : int, optional
         Local processes (all cores by default; 1 runs in this process), or the CPUs of a Ray started
-        for the run. On a cluster, its CPUs decide.
+        for the run. On a cluster, its CPUs decide. Locally, never more than the tasks, nor than the
+        available cores unless ``oversubscribe`` (:func:`decomp_gym._workers.pool_size`).
     ahead : int
         Tasks in flight per worker.
     retries : int
         Times Ray resubmits a task whose worker or node died.
+    oversubscribe : bool
+        Let ``workers`` exceed the available cores (local backend).
 
     Notes
     -----
@@ -203,9 +207,7 @@ def map_blocks(
     if backend == "ray":
         yield from _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries)
         return
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    workers = pool_size(workers, len(tasks), oversubscribe=oversubscribe)
     if workers == 1:
         if initializer is not None:
             initializer(*initargs)

@@ -39,6 +39,7 @@ def solve_batch(
     address: str | None = None,
     workers: int | None = None,
     on_policy: Callable[[int, object], None] | None = None,
+    oversubscribe: bool = False,
     **options,
 ) -> list:
     """Solve every tree of ``trees`` by dynamic programming, one job per tree.
@@ -54,9 +55,12 @@ def solve_batch(
     address : str, optional
         The Ray cluster's address (see :func:`decomp_gym.parallel.ray_session`).
     workers : int, optional
-        Local processes (default: all cores; 1 solves in this process one tree after another).
+        Local processes (default: all cores; 1 solves in this process one tree after another); never more than
+        the trees, nor than the available cores unless ``oversubscribe``.
     on_policy : callable, optional
         ``on_policy(index, policy)`` as each tree finishes (e.g. to save it at once).
+    oversubscribe : bool
+        Allow more local processes than available cores.
     **options
         Settings of :func:`decomp_gym.synthesis.solve` (``max_iter``, ``num_points``, ...).
 
@@ -93,6 +97,7 @@ def solve_batch(
         workers=workers,
         initializer=_init_worker,
         ahead=1,
+        oversubscribe=oversubscribe,
     )
     try:
         with contextlib.closing(jobs):

@@ -26,14 +26,14 @@ def test_every_block_once_with_the_arguments_of_its_submission(workers):
         submitted.append(task)
         return (len(submitted),)  # state at submission time, as exhaustive's pruning bounds
 
-    out = dict(map_blocks(_square_plus, list(range(20)), args=args, workers=workers, ahead=1))
+    out = dict(map_blocks(_square_plus, list(range(20)), args=args, workers=workers, ahead=1, oversubscribe=True))
     assert sorted(out) == list(range(20))
     assert submitted == list(range(20))  # lazily, in order
     assert out == {i: i * i + i + 1 for i in range(20)}
 
 
 def test_closing_early_drops_the_rest():
-    jobs = map_blocks(_square_plus, list(range(50)), args=lambda t: (0,), workers=2, ahead=1)
+    jobs = map_blocks(_square_plus, list(range(50)), args=lambda t: (0,), workers=2, ahead=1, oversubscribe=True)
     first = next(jobs)
     jobs.close()
     assert first[1] == first[0] ** 2

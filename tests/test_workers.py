@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -60,7 +61,7 @@ def kill_all(pids) -> None:
 
 def test_exhaustive_workers_exit_when_the_parent_is_killed(tmp_path):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "decomp_gym.cli", "exhaustive", "biped", "--workers", "2", "--quiet"],
+        [sys.executable, "-m", "decomp_gym.cli", "exhaustive", "biped", "--workers", "2", "--oversubscribe", "--quiet"],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -136,3 +137,77 @@ def test_a_new_worker_has_the_default_sigterm_before_its_initializer_runs(monkey
             assert pool.submit(_sigterm_is_default).result(timeout=60) is False
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+# ---- how many workers a pool gets (issue 25: exhaustive cartpole --workers 24 started 24 processes for 44 trees) ----
+
+
+def test_pool_size_caps_at_the_work_and_at_the_cores_unless_asked():
+    from decomp_gym._workers import available_cores, pool_size
+
+    cores = available_cores()
+    assert cores == len(os.sched_getaffinity(0))
+    assert pool_size(24, 5) == min(5, cores) and pool_size(None, 10**6) == cores
+    assert pool_size(24, 5, oversubscribe=True) == 5 and pool_size(24, 100, oversubscribe=True) == 24
+    assert pool_size(3, 0) == 1 and pool_size(1, 10) == 1
+    for bad in (0, -2, 2.5, True, "4"):
+        with pytest.raises(ValueError, match="workers must be a positive integer or None"):
+            pool_size(bad, 10)
+
+
+@pytest.fixture
+def started(monkeypatch):
+    """The ``max_workers`` of every pool that the project's worker pool makes (the pools still run)."""
+    from decomp_gym import _workers, parallel
+
+    sizes: list[int] = []
+    real = _workers.worker_pool
+
+    def recording(max_workers, *args, **kwargs):
+        sizes.append(max_workers)
+        return real(max_workers, *args, **kwargs)
+
+    monkeypatch.setattr(_workers, "worker_pool", recording)
+    monkeypatch.setattr(parallel, "worker_pool", recording)
+    monkeypatch.setattr(_workers, "available_cores", lambda: 2)  # as on the shared 2-core machine
+    return sizes
+
+
+def test_exhaustive_starts_no_more_workers_than_blocks_or_cores(started, capsys):
+    from decomp_gym import cli
+    from decomp_gym.exhaustive_search import exhaustive, plan, worker_count
+    from decomp_gym.systems import get_system
+
+    cartpole = get_system("cartpole")
+    blocks = len(plan(cartpole))  # the 44 trees of N(4, 2) come in this many blocks
+    assert worker_count(cartpole, 24) == 2 and worker_count(cartpole, 24, oversubscribe=True) == min(24, blocks)
+    code = cli.main(["exhaustive", "cartpole", "--workers", "24", "--quiet", "--json"])
+    captured = capsys.readouterr()
+    assert code == 0 and started == [2], started
+    assert f"2 worker process(es) for {blocks} blocks (asked for 24; capped at the 2 available cores" in captured.err
+    assert "--oversubscribe" in captured.err and json.loads(captured.out)["count"] == 44
+    started.clear()
+    assert exhaustive(cartpole, workers=blocks + 5, oversubscribe=True).complete and started == [blocks]
+
+
+def test_solve_starts_no_more_workers_than_nodes(monkeypatch):
+    from decomp_gym import _workers
+    from decomp_gym.synthesis import solve
+
+    sizes = []
+
+    class Started(Exception):
+        pass
+
+    def recording(max_workers, *args, **kwargs):
+        sizes.append(max_workers)
+        raise Started  # the size is what this test is about; the parallel solve has its own tests
+
+    monkeypatch.setattr(_workers, "worker_pool", recording)
+    tree = "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]"
+    with pytest.raises(Started):
+        solve("cartpole", tree, seed=1, workers=8, oversubscribe=True, num_points=5, max_iter=2)
+    monkeypatch.setattr(_workers, "available_cores", lambda: 1)
+    quick = {"num_points": 3, "max_iter": 1, "max_policy_iter": 1, "num_action_samples": 1, "method": "paper"}
+    solve("cartpole", tree, seed=1, workers=8, **quick)  # one core: solved here, no pool
+    assert sizes == [2]  # two nodes: two processes, not eight

@@ -12,18 +12,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
+from .._workers import pool_size
 from .common import (
     add_backend_arguments,
+    add_workers_arguments,
     json_text,
     load_system,
     output_path,
-    positive_int,
     read_tree_lines,
     save_or_fallback,
+    seed,
+    workers_used,
 )
 from .synthesis import _confirm_dp, add_dp_arguments, solve_options
 
@@ -90,9 +92,9 @@ def add_solve_batch_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("system")
     p.add_argument("trees", metavar="TREES", help="file with one decomposition per line")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the policy files and summary.json")
-    p.add_argument("--seed", type=int, default=0, help="random seed of every solve (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed of every solve (default: 0)")
     add_dp_arguments(p)
-    p.add_argument("--workers", type=positive_int, default=None, help="local processes (default: all cores)")
+    add_workers_arguments(p, "trees")
     add_backend_arguments(p, "solves")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(handler=cmd_solve_batch, backend=None, device=None)  # the sweeps run on numpy
@@ -111,8 +113,11 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
     if not trees:
         raise ValueError(f"{path} holds no decomposition")
     options = solve_options(args, system)
+    workers = args.workers
     if args.engine == "local":
-        _confirm_dp(args, system, trees, options, workers=min(len(trees), args.workers or os.cpu_count() or 1))
+        workers = pool_size(args.workers, len(trees), oversubscribe=args.oversubscribe)
+        _confirm_dp(args, system, trees, options, workers=workers)
+        workers = workers_used(args, len(trees), "trees")
     written: set[int] = set()  # the policies saved in out as they finished
     unsaved: list[OSError] = []
 
@@ -136,7 +141,8 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
         seed=args.seed,
         backend=args.engine,
         address=args.address,
-        workers=args.workers,
+        workers=workers,
+        oversubscribe=args.oversubscribe,
         on_policy=save,
         **options,
     )

@@ -20,6 +20,8 @@ from pathlib import Path
 
 __all__ = [
     "LONG_WORK_SECONDS",
+    "MAX_BYTES",
+    "add_workers_arguments",
     "add_yes_argument",
     "confirm_long",
     "duration",
@@ -45,6 +47,7 @@ __all__ = [
     "shard",
     "sigterm_as_interrupt",
     "tree_table",
+    "workers_used",
 ]
 
 
@@ -190,13 +193,21 @@ _UNITS = {
 }
 
 
+#: The largest memory size accepted (2**63 - 1 bytes, 8 EiB): past any machine, and past a 64-bit count.
+MAX_BYTES = 2**63 - 1
+
+
 def byte_size(text: str) -> int:
-    """A memory size: bytes, or a number with a unit (``8G``, ``512MiB``, ``2.5GB``; K/M/G/T alone are binary)."""
+    """A memory size: bytes, or a number with a unit (``8G``, ``512MiB``, ``2.5GB``; K/M/G/T alone are binary),
+    from 1 byte to :data:`MAX_BYTES`."""
     match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:e[0-9]+)?)\s*([a-zA-Z]*)\s*", text)
     unit = match.group(2).lower() if match else None
     if match is None or unit not in _UNITS or float(match.group(1)) * _UNITS[unit] < 1:
         raise argparse.ArgumentTypeError(f"expected a memory size such as 8G, 512M or 2000000000, got {text!r}")
-    return int(float(match.group(1)) * _UNITS[unit])
+    size = float(match.group(1)) * _UNITS[unit]
+    if not size <= MAX_BYTES:  # also an infinity (1e400)
+        raise argparse.ArgumentTypeError(f"expected a memory size of at most 8 EiB (2**63 - 1 bytes), got {text!r}")
+    return int(size)
 
 
 def seed(text: str) -> int:
@@ -276,6 +287,41 @@ def add_backend_arguments(p: argparse.ArgumentParser, what: str) -> None:
         default=None,
         help="Ray cluster address host:port (default: $RAY_ADDRESS, else a local Ray started for the run)",
     )
+
+
+def add_workers_arguments(p: argparse.ArgumentParser, what: str, default: int | None = None) -> None:
+    """``--workers N`` and ``--oversubscribe``: how many processes run ``what`` (:func:`workers_used` caps them)."""
+    shown = "all available cores" if default is None else str(default)
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=default,
+        help=f"worker processes for {what} (default: {shown}); never more than the {what} to run, nor than the "
+        "available cores unless --oversubscribe",
+    )
+    p.add_argument(
+        "--oversubscribe",
+        action="store_true",
+        help="let --workers exceed the available cores (the processes then share them)",
+    )
+
+
+def workers_used(args: argparse.Namespace, work: int, what: str) -> int:
+    """The processes a command starts for ``work`` jobs (``what``: "blocks", "trees", ...): ``args.workers`` capped by
+    :func:`decomp_gym._workers.pool_size`; a line on stderr says so when the cap lowered what was asked for."""
+    from .._workers import available_cores, pool_size
+
+    used = pool_size(args.workers, work, oversubscribe=args.oversubscribe)
+    if args.workers is not None and used < args.workers:
+        if used == work:
+            why = f"there are only {work} {what} to run"
+        else:
+            why = f"capped at the {available_cores()} available cores; --oversubscribe lifts that cap"
+        print(
+            f"decomp-gym: {used} worker process(es) for {work:,} {what} (asked for {args.workers}; {why})",
+            file=sys.stderr,
+        )
+    return used
 
 
 LONG_WORK_SECONDS = 600.0

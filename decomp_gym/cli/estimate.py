@@ -4,24 +4,25 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 
 from .. import combinatorics
+from .._workers import available_cores, pool_size
 from .common import (
     CliError,
     add_backend_arguments,
+    add_workers_arguments,
     add_yes_argument,
     confirm_long,
     duration,
     json_text,
     load_system,
     output_path,
-    positive_int,
     read_tree,
     read_tree_lines,
     save_or_fallback,
     shard,
+    workers_used,
 )
 
 __all__ = ["count_seconds", "add_estimate_parsers", "LONG_RUN_TREES"]
@@ -124,7 +125,11 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
     existed = out is not None and out.is_file()
     resume = ex.load(out, system) if args.resume and existed else None
     todo = sum(tasks[i][3] for i in wanted if resume is None or i not in resume.blocks)
-    cores = args.workers or os.cpu_count() or 1
+    blocks = sum(1 for i in wanted if resume is None or i not in resume.blocks)
+    if args.engine == "local":
+        cores = pool_size(args.workers, blocks, oversubscribe=args.oversubscribe)
+    else:
+        cores = args.workers or available_cores()
     projected = todo / ex.TREES_PER_SECOND / cores
     if args.engine == "local":  # a cluster's size is not known here
         confirm_long(
@@ -133,6 +138,7 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
             args.yes,
             " (or split it with --shard i/k, or run it on a cluster with --backend ray)",
         )
+        cores = workers_used(args, blocks, "blocks")
     if todo > LONG_RUN_TREES and not args.quiet:
         print(
             f"decomp-gym: {todo:,} trees, about {duration(projected)} on {cores} core(s); "
@@ -143,7 +149,8 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
         result = ex.exhaustive(
             system,
             top=args.top,
-            workers=args.workers,
+            workers=cores if args.engine == "local" else args.workers,
+            oversubscribe=args.oversubscribe,
             progress=lambda done, _: bar.update_to(done),
             checkpoint=_checkpoint(out, system),
             backend=args.engine,
@@ -219,7 +226,7 @@ def add_estimate_parsers(sub) -> None:
     p.add_argument("system")
     p.add_argument("--top", type=int, default=10, help="how many best trees to keep (default 10)")
     p.add_argument("--out", help="write the result JSON here (atomically, also during the run: a checkpoint)")
-    p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
+    add_workers_arguments(p, "blocks")
     add_backend_arguments(p, "blocks")
     p.add_argument("--shard", type=shard, default=None, metavar="I/K", help="score only shard I of K of the blocks")
     p.add_argument(
