@@ -404,7 +404,72 @@ def test_start_box_refuses_boxes_that_do_not_overlap():
     from decomp_gym.costs import start_box
 
     system = get_system("cartpole")
-    limits = system.limits.copy()
-    limits[2] = [system.state_bounds[2, 1] + 1.0, system.state_bounds[2, 1] + 2.0]
+    bounds = system.state_bounds.copy()  # moved off limits (the goal must stay inside limits)
+    bounds[2] = [system.limits[2, 1] + 1.0, system.limits[2, 1] + 2.0]
     with pytest.raises(ValueError, match=r"do not overlap in states \[2\]"):
-        start_box(dataclasses.replace(system, limits=limits))
+        start_box(dataclasses.replace(system, state_bounds=bounds))
+
+
+# ---- an interrupted basin keeps its runs (issue 25) --------------------------------------------------
+
+
+class _StopAfter:
+    """A policy (the joint LQR) that interrupts the run once it has been called ``calls`` times."""
+
+    def __init__(self, system, calls: int, signal_number: int | None = None) -> None:
+        self.policy, self.system, self.left, self.signal_number = lqr_policy(system), system, calls, signal_number
+
+    def __call__(self, x):
+        self.left -= 1
+        if self.left == 0:
+            if self.signal_number is None:
+                raise KeyboardInterrupt
+            import os
+
+            os.kill(os.getpid(), self.signal_number)  # a real signal: the CLI's handler turns it into the interrupt
+        return self.policy(x)
+
+
+def test_an_interrupted_basin_keeps_the_runs_it_finished(cartpole):
+    from decomp_gym.closedloop import BasinInterrupted
+
+    states = sample_states(cartpole, 6, 3, "state_bounds")
+    whole = basin(lqr_policy(cartpole), cartpole, states=states, seconds=0.5, batch=2)
+    assert whole.complete and whole.planned == 6 and whole.to_dict()["complete"] is True
+    stopper = _StopAfter(cartpole, calls=2 * 500 + 10)  # two batches of 500 steps, then 10 steps into the third
+    with pytest.raises(BasinInterrupted) as caught:
+        basin(stopper, cartpole, states=states, seconds=0.5, batch=2)
+    kept = caught.value.basin
+    assert kept.planned == 6 and kept.success.size == 4 and not kept.complete
+    assert np.array_equal(kept.states, states[:4]) and np.array_equal(kept.success, whole.success[:4])
+    assert kept.to_dict() == {**kept.to_dict(), "samples": 4, "planned": 6, "complete": False}
+
+
+@pytest.mark.parametrize("signal_name, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_basin_env_stopped_by_a_signal_writes_the_runs_done_and_exits_130_or_143(
+    cartpole, tmp_path, capsys, monkeypatch, signal_name, code
+):
+    import signal
+
+    from decomp_gym.cli import synthesis
+
+    factory = _env_factory("PolicyDecomp-Cartpole-v0")
+    runs_before_signal = 3
+    probe = factory()
+    steps = int(round(0.2 / probe.unwrapped.dt))
+    probe.close()
+    stopper = _StopAfter(cartpole, calls=runs_before_signal * steps + 5, signal_number=getattr(signal, signal_name))
+    monkeypatch.setattr(synthesis, "_policy", lambda system, text: stopper)
+    out = tmp_path / "basin.json"
+    argv = ["basin", "cartpole", "--policy", "lqr", "--env", "--samples", "8", "--seconds", "0.2", "--seed", "4"]
+    assert _cli([*argv, "--out", str(out), "--no-progress"]) == code
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err and "interrupted after 3 of 8 runs" in captured.err
+    saved = json.loads(out.read_text())
+    assert saved["complete"] is False and saved["samples"] == 3 and saved["planned"] == 8
+    assert len(saved["states"]) == len(saved["success"]) == 3
+    expected = sample_states(cartpole, 8, 4, "limits")[:3]
+    assert np.allclose(saved["states"], expected)
+    # the runs kept are the ones a whole run makes from the same starts
+    whole = basin(lqr_policy(cartpole), cartpole, states=expected, env=factory, seconds=0.2)
+    assert saved["success"] == whole.success.tolist()

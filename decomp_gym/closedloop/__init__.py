@@ -26,7 +26,7 @@ tolerances (``ControlProblem.goal_tolerances``); :func:`goal_tolerance` resolves
 
 from ..plots import plot_basin, plot_trajectories
 from .analytic import BatchRollout, Trajectory, simulate, simulate_one
-from .basins import Basin, basin, basin_slice, sample_states
+from .basins import Basin, BasinInterrupted, basin, basin_slice, sample_states
 from .compare import ValueComparison, compare_values
 from .env_rollout import describe_env, rollout
 from .policies import DEFAULT_TOLERANCE, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
@@ -35,6 +35,7 @@ __all__ = [
     "DEFAULT_TOLERANCE",
     "SECONDS",
     "Basin",
+    "BasinInterrupted",
     "BatchRollout",
     "LinearPolicy",
     "Policy",

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from .._memory import check_memory
+from .._validate import check_int
 from ..costs import start_box
 from ..systems.problem import ControlProblem
 from .analytic import _system_of, simulate
 from .env_rollout import rollout
 from .policies import SECONDS, Policy
 
-__all__ = ["Basin", "basin", "basin_slice", "sample_states"]
+__all__ = ["Basin", "BasinInterrupted", "basin", "basin_slice", "sample_states"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,21 +32,47 @@ class Basin:
     axes : tuple, optional
         For a 2-D slice: ``(i, j, values_i, values_j)``; ``success.reshape(len(values_i), len(values_j))``
         is the map.
+    planned : int, optional
+        The initial states asked for; more than ``success.size`` when an interrupted run kept its first runs.
     """
 
     states: np.ndarray
     success: np.ndarray
     seconds: float
     axes: tuple | None = None
+    planned: int | None = None
 
     @property
     def success_rate(self) -> float:
         """Share of initial states that succeed."""
         return float(np.mean(self.success)) if self.success.size else 0.0
 
+    @property
+    def complete(self) -> bool:
+        """Whether every planned initial state was run (False for the part an interrupted run kept)."""
+        return self.planned is None or self.success.size == self.planned
+
     def to_dict(self) -> dict:
-        """``samples``, ``success_rate``, ``seconds`` (JSON-ready)."""
-        return {"samples": int(self.success.size), "success_rate": self.success_rate, "seconds": float(self.seconds)}
+        """``samples`` (the states run), ``planned``, ``complete``, ``success_rate``, ``seconds`` (JSON-ready)."""
+        return {
+            "samples": int(self.success.size),
+            "planned": int(self.success.size if self.planned is None else self.planned),
+            "complete": self.complete,
+            "success_rate": self.success_rate,
+            "seconds": float(self.seconds),
+        }
+
+
+class BasinInterrupted(KeyboardInterrupt):
+    """A :func:`basin` (or :func:`basin_slice`) stopped by ``KeyboardInterrupt``; ``basin`` holds the runs done.
+
+    ``basin.states`` and ``basin.success`` are the first ``basin.success.size`` of the ``basin.planned`` initial
+    states, in order, so the part kept is an unbiased sample of the box when the states were drawn at random.
+    """
+
+    def __init__(self, basin: Basin) -> None:
+        super().__init__(f"basin interrupted after {basin.success.size} of {basin.planned} initial states")
+        self.basin = basin
 
 
 def sample_states(
@@ -71,7 +99,8 @@ def sample_states(
     if int(samples) != samples or samples < 1:
         raise ValueError(f"samples must be a positive integer, got {samples}")
     check_memory(4 * 8 * int(samples) * system.n, f"{int(samples):,} initial states", "draw fewer states (--samples)")
-    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(None if rng is None else check_int("seed", rng, minimum=0))
     return rng.uniform(box[:, 0], box[:, 1], size=(int(samples), system.n))
 
 
@@ -88,6 +117,7 @@ def basin(
     tolerance=None,
     stop_outside_limits: bool = True,
     batch: int = 1024,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Basin:
     """Basin of attraction: the share of initial states whose run succeeds.
 
@@ -106,6 +136,13 @@ def basin(
         As in :func:`simulate`. The envs always stop at the limits; with the analytic model
         ``stop_outside_limits=False`` counts a run that leaves ``limits`` on the way and still ends
         at the goal as a success.
+    progress : callable, optional
+        ``progress(done, total)`` after every env run, or every analytic batch.
+
+    Raises
+    ------
+    BasinInterrupted
+        On ``KeyboardInterrupt``; its ``basin`` holds the runs finished before it (``complete`` is False).
     """
     system = _system_of(policy, system)
     start = time.perf_counter()
@@ -114,10 +151,16 @@ def basin(
         if states is None
         else np.atleast_2d(np.asarray(states, dtype=float))
     )
-    if env is None:
-        ok = np.concatenate(
-            [
-                simulate(
+    done: list[np.ndarray] = []
+
+    def kept() -> Basin:
+        ok = np.concatenate(done) if done else np.zeros(0, dtype=bool)
+        return Basin(X[: len(ok)], ok, time.perf_counter() - start, planned=len(X))
+
+    try:
+        if env is None:
+            for i in range(0, len(X), batch):
+                runs = simulate(
                     policy,
                     X[i : i + batch],
                     system,
@@ -125,23 +168,33 @@ def basin(
                     tolerance=tolerance,
                     stop_outside_limits=stop_outside_limits,
                     record=False,
-                ).success
-                for i in range(0, len(X), batch)
-            ]
-        )
-    else:
-        if not stop_outside_limits:
-            raise ValueError("stop_outside_limits=False needs the analytic model; the envs stop at the limits")
-        factory = env if not hasattr(env, "step") else None
-        live = env() if factory is not None else env
-        try:
-            ok = np.array(
-                [rollout(policy, live, x, system, seconds=seconds, tolerance=tolerance).success for x in X], dtype=bool
-            )
-        finally:
-            if factory is not None:
-                live.close()
-    return Basin(X, ok, time.perf_counter() - start)
+                )
+                done.append(np.asarray(runs.success, dtype=bool))
+                _report(progress, len(X), done)
+        else:
+            if not stop_outside_limits:
+                raise ValueError("stop_outside_limits=False needs the analytic model; the envs stop at the limits")
+            factory = env if not hasattr(env, "step") else None
+            live = env() if factory is not None else env
+            try:
+                for x in X:
+                    done.append(
+                        np.array([rollout(policy, live, x, system, seconds=seconds, tolerance=tolerance).success])
+                    )
+                    _report(progress, len(X), done)
+            finally:
+                if factory is not None:
+                    live.close()
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, BasinInterrupted):
+            raise
+        raise BasinInterrupted(kept()) from None
+    return kept()
+
+
+def _report(progress: Callable[[int, int], None] | None, total: int, done: list[np.ndarray]) -> None:
+    if progress is not None:
+        progress(sum(len(d) for d in done), total)
 
 
 def basin_slice(
@@ -186,5 +239,5 @@ def basin_slice(
     X = np.tile(base, (len(vi) * len(vj), 1))
     gi, gj = np.meshgrid(vi, vj, indexing="ij")
     X[:, i], X[:, j] = gi.ravel(), gj.ravel()
-    result = basin(policy, system, states=X, **kwargs)
-    return Basin(result.states, result.success, result.seconds, (i, j, vi, vj))
+    result = basin(policy, system, states=X, **kwargs)  # interrupted: the part kept has no map (axes None)
+    return Basin(result.states, result.success, result.seconds, (i, j, vi, vj), planned=len(X))
