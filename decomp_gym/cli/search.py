@@ -8,7 +8,8 @@
     ``{"method", "system", "seed", "seconds", "unique", "interrupted", "best": [{"tree", "tree_json",
     "err_lqr", "f_comp", "f_err", "fitness"}, ...]}``; ``--out`` writes the whole result (every kept tree, the
     best-so-far curve and the settings), atomically, loadable with ``SearchResult.load``. A progress
-    bar goes to stderr when it is a terminal. Ctrl-C stops the search, saves and prints what it found,
+    bar goes to stderr (progress lines when it is not a terminal; ``--no-progress`` hides it); a time
+    budget over 10 minutes needs ``--yes``. Ctrl-C stops the search, saves and prints what it found,
     and exits with 130.
 
 ``decomp-gym experiment [--systems ...] [--methods ...] [--runs 5] [--seconds S ...] [--evals N] [--scale F] [--optima FILE|exhaustive] [--out DIR] [--workers N] [--backend local|ray] [--address ADDR]``
@@ -21,12 +22,13 @@ User errors raise ``ValueError``/``TypeError`` (one line and exit status 2 throu
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
+from .._workers import pool_size
 from .common import (
     add_backend_arguments,
     add_run_arguments,
+    add_workers_arguments,
     add_yes_argument,
     confirm_long,
     json_text,
@@ -35,6 +37,7 @@ from .common import (
     save_or_fallback,
     tree_table,
     unsaved_to_fallback,
+    workers_used,
 )
 from .common import option as _option
 from .common import options as _options
@@ -88,6 +91,7 @@ def add_search_parser(sub) -> argparse.ArgumentParser:
         top={"help": "how many trees to print (default 5; NSGA-II: the whole front)"},
         option={"help": "a method setting, e.g. -o population=100 (repeatable)"},
     )
+    add_yes_argument(p, "a search")
     p.set_defaults(handler=cmd_search)
     return p
 
@@ -104,9 +108,11 @@ def cmd_search(args: argparse.Namespace) -> int:
     if seconds is None and args.evals is None:
         seconds = default_search_seconds(args.system)
     budget = Budget(seconds=seconds, evals=args.evals)
+    if seconds is not None:  # an evaluation budget alone has no time to project
+        confirm_long(seconds, f"a {args.method} search of {system.name} for {seconds:g} s", args.yes)
     shown = args.top if args.top is not None else (None if args.method == "nsga2" else 5)
     keep = max(10, shown or 0)
-    with tqdm_progress(desc=f"{args.method} {args.system}", disable=True if args.no_progress else None) as hook:
+    with tqdm_progress(desc=f"{args.method} {args.system}", disable=bool(args.no_progress)) as hook:
         result = search(system, budget, seed=args.seed, top=keep, progress=hook, **_options(args.option))
     if out is not None:
         save_or_fallback(out, result.save, "search result")
@@ -171,7 +177,7 @@ def add_experiment_parser(sub) -> argparse.ArgumentParser:
     p.add_argument(
         "--out", default="experiment_results", metavar="DIR", help="output folder (default experiment_results)"
     )
-    p.add_argument("--workers", type=_positive_int, default=None, help="processes (default: the number of cores)")
+    add_workers_arguments(p, "runs")
     add_backend_arguments(p, "runs")
     p.add_argument(
         "--option",
@@ -213,12 +219,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     total = len(args.systems) * len(methods) * args.runs
     if args.engine == "local" and seconds is not None:  # an evaluation budget alone has no time to project
         per_run = list(seconds.values()) if isinstance(seconds, dict) else seconds * (len(args.systems) // len(seconds))
-        workers = min(total, args.workers or os.cpu_count() or 1)
+        workers = pool_size(args.workers, total, oversubscribe=args.oversubscribe)
         projected = sum(per_run[: len(args.systems)]) * len(methods) * args.runs / workers
         confirm_long(projected, f"the experiment's {total} runs on {workers} core(s)", args.yes, " (or lower --scale)")
-    with progress_bar(
-        total, "experiment runs", "run", False if args.no_progress else None, leave=True, unit_scale=False
-    ) as bar:
+    workers = workers_used(args, total, "runs") if args.engine == "local" else args.workers
+    with progress_bar(total, "experiment runs", "run", not args.no_progress, leave=True, unit_scale=False) as bar:
         experiment = unsaved_to_fallback(
             out,
             "experiment",
@@ -231,11 +236,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             seed0=args.seed0,
             optima=args.optima,
             out=args.out,
-            workers=args.workers,
+            workers=workers,
             options=options,
             on_run=lambda spec, result: bar.update(1),
             backend=args.engine,
             address=args.address,
+            oversubscribe=args.oversubscribe,
         )
     if existed:
         print(f"decomp-gym: replaced {out / 'experiment.json'}", file=sys.stderr)

@@ -14,7 +14,9 @@ import time
 
 import numpy as np
 
+from .._workers import pool_size
 from .common import (
+    add_workers_arguments,
     add_yes_argument,
     byte_size,
     confirm_long,
@@ -25,11 +27,14 @@ from .common import (
     positive_int,
     read_tree,
     save_or_fallback,
+    seed,
+    workers_used,
 )
 
 __all__ = [
     "BASIN_STEPS_PER_SECOND",
     "PAPER_SCHEME_TIME_MODEL",
+    "ROLLOUT_STEPS_PER_SECOND",
     "add_basin_parser",
     "add_rollout_parser",
     "add_solve_parser",
@@ -79,13 +84,11 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("system", help="system name (biped, manipulator, manipulator2, manipulator3, quadcopter, cartpole)")
     p.add_argument("tree", help="decomposition: JSON, paper notation, a file, or 'joint'")
     p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
     add_dp_arguments(p)
     p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
     p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
-    p.add_argument(
-        "--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)"
-    )
+    add_workers_arguments(p, "nodes (independent ones run at once; the same result)", default=1)
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_solve)
@@ -262,6 +265,12 @@ BASIN_STEPS_PER_SECOND = {"analytic": 4e5, "env": 2e4}
 cart-pole, DP and LQR policies, at load) and one MuJoCo env stepped run after run (6k-30k, benchmarks/envs.py)."""
 
 
+ROLLOUT_STEPS_PER_SECOND = {"analytic": 1e3, "env": 2e4}
+"""Steps a second of one ``rollout`` for its projection: one recorded run of numpy RK4 on ``f`` (the cost of the
+numpy calls, not of the batch: 20,000 cart-pole steps with the LQR policy in 20 s at load 11) and one MuJoCo env
+(as for ``basin``)."""
+
+
 def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
     """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
     from ..synthesis import Settings
@@ -334,11 +343,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     tree = read_tree(system, args.tree, allow_joint=True)
     options = solve_options(args, system)
-    _confirm_dp(args, system, [tree], options, workers=args.workers)
+    workers = pool_size(args.workers, len(tree.nodes), oversubscribe=args.oversubscribe)
+    _confirm_dp(args, system, [tree], options, workers=workers)
+    workers = workers_used(args, len(tree.nodes), "nodes")
     bar = _Bar(tree, system, enabled=not args.quiet)
     start = time.perf_counter()
     try:
-        policy = solve(system, tree, seed=args.seed, progress=bar, workers=args.workers, **options)
+        policy = solve(
+            system, tree, seed=args.seed, progress=bar, workers=workers, oversubscribe=args.oversubscribe, **options
+        )
     except SolveInterrupted as stop:
         bar.close()
         partial = stop.policy
@@ -445,7 +458,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--policy", required=True, help="policy file from 'decomp-gym solve', or 'lqr' for the joint LQR gain"
     )
     p.add_argument("--seconds", type=float, default=4.0, help="simulated time (default: 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of sampled initial states (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of sampled initial states (default: 0)")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -480,6 +493,7 @@ def add_rollout_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--state", type=float, nargs="+", metavar="X", help="initial state, one value per state")
     p.add_argument("--plot", help="write the trajectory as a PNG")
     p.add_argument("--analytic", action="store_true", help="simulate the analytic model (RK4 on f) instead of MuJoCo")
+    add_yes_argument(p, "the rollout")
     p.set_defaults(handler=cmd_rollout)
     return p
 
@@ -492,8 +506,15 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     policy = _policy(system, args.policy)
     x0 = _state(system, args.state, args.seed)
-    if not args.seconds > 0:
-        raise ValueError(f"--seconds must be positive, got {args.seconds}")
+    if not 0 < args.seconds < float("inf"):
+        raise ValueError(f"--seconds must be a finite positive number, got {args.seconds}")
+    steps = args.seconds / system.dt
+    confirm_long(
+        steps / ROLLOUT_STEPS_PER_SECOND["analytic" if args.analytic else "env"],
+        f"a rollout of {args.seconds:g} s ({steps:,.0f} steps)",
+        args.yes,
+        " (or fewer --seconds)",
+    )
     factory = None if args.analytic else _env_factory(system)
     if factory is None:
         traj = simulate_one(policy, x0, system, seconds=args.seconds)
@@ -545,16 +566,42 @@ def add_basin_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--slice", nargs=2, metavar=("A", "B"), help="a 2-D map over states A and B")
     p.add_argument("--points", type=int, default=21, help="grid points per state of --slice (default: 21)")
     p.add_argument("--plot", help="write the --slice map as a PNG")
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the result as JSON, atomically: the figures, every initial state and whether it succeeded; an "
+        "interrupted run writes the states done ('complete': false)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     add_yes_argument(p, "the runs")
     p.set_defaults(handler=cmd_basin)
     return p
 
 
+def _basin_record(args, system, result) -> dict:
+    """What ``basin --out`` writes: the command's settings, the figures, and every initial state with its outcome."""
+    return {
+        "system": system.name,
+        "policy": args.policy,
+        "simulator": "mujoco" if args.env else "analytic",
+        "seconds_simulated": args.seconds,
+        "seed": args.seed,
+        "bounds": None if args.slice else args.bounds,
+        "slice": list(args.slice) if args.slice else None,
+        **result.to_dict(),
+        "states": np.asarray(result.states).tolist(),
+        "success": np.asarray(result.success, dtype=bool).tolist(),
+    }
+
+
 def cmd_basin(args: argparse.Namespace) -> int:
     """Handler of ``basin``."""
-    from ..closedloop import basin, basin_slice, plot_basin
+    from ..closedloop import BasinInterrupted, basin, basin_slice, plot_basin
+    from ..io import write_json_atomic
+    from ..progress import new_bar
 
     plot = None if args.plot is None else output_path(args.plot, "figure", flag="--plot")
+    out = None if args.out is None else output_path(args.out)
     system = load_system(args.system)
     policy = _policy(system, args.policy)
     if args.samples < 1:
@@ -573,36 +620,38 @@ def cmd_basin(args: argparse.Namespace) -> int:
         args.yes,
         " (or fewer --samples / --points)",
     )
+    if args.slice and args.points < 2:
+        raise ValueError(f"--points must be at least 2, got {args.points}")
     env = _env_factory(system) if args.env else None
-    if args.slice:
-        if args.points < 2:
-            raise ValueError(f"--points must be at least 2, got {args.points}")
-        result = basin_slice(
-            policy,
-            system,
-            states=tuple(args.slice),
-            points=args.points,
-            env=env,
-            seconds=args.seconds,
-            stop_outside_limits=not args.through_limits,
-        )
-        if plot is not None:
-            _save_figure(plot_basin({args.policy: result}, system, None), plot, "basin map")
-    else:
-        result = basin(
-            policy,
-            system,
-            samples=args.samples,
-            seed=args.seed,
-            bounds=args.bounds,
-            env=env,
-            seconds=args.seconds,
-            stop_outside_limits=not args.through_limits,
-        )
+    bar = new_bar(runs, f"basin {system.name}", "run", enabled=not args.no_progress, unit_scale=False)
+    run = dict(env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
+    run["progress"] = lambda done, _: bar.update_to(done)
+    try:
+        if args.slice:
+            result = basin_slice(policy, system, states=tuple(args.slice), points=args.points, **run)
+        else:
+            result = basin(policy, system, samples=args.samples, seed=args.seed, bounds=args.bounds, **run)
+    except BasinInterrupted as stop:
+        result = stop.basin
+    finally:
+        bar.close()
+    if out is not None:
+        save_or_fallback(out, lambda path: write_json_atomic(path, _basin_record(args, system, result)), "basin")
+    if plot is not None and result.complete:
+        _save_figure(plot_basin({args.policy: result}, system, None), plot, "basin map")
     if args.json:
         print(json_text(result.to_dict()))
     else:
         print(
-            f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})"
+            f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal "
+            f"({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})"
+            + ("" if result.complete else f"; interrupted after {result.success.size} of {result.planned} runs")
         )
+    if not result.complete:
+        kept = f"; kept in {out}" if out is not None else ""
+        print(
+            f"decomp-gym: basin interrupted after {result.success.size} of {result.planned} runs{kept}",
+            file=sys.stderr,
+        )
+        return 130
     return 0
