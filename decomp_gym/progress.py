@@ -2,17 +2,27 @@
 
 Every bar is made here (:func:`new_bar`, or :func:`progress_bar` as a context manager), so all long work
 looks and behaves alike; the search hook :func:`decomp_gym.agents.tqdm_progress` draws on it too.
+
+On a terminal a bar redraws itself in place. Shown on a stderr that is not a terminal (a log file, a batch
+job's output), it is a :class:`LineBar` instead: a whole line every :data:`LINE_SECONDS` while the work runs,
+whether or not it advanced, and one when it ends, so a log reads as a steady series of progress lines
+rather than one line of carriage returns.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 from tqdm.auto import tqdm
 
-__all__ = ["new_bar", "progress_bar"]
+__all__ = ["LINE_SECONDS", "LineBar", "new_bar", "progress_bar"]
+
+LINE_SECONDS = 10.0
+"""Seconds between the lines of a :class:`LineBar`."""
 
 
 class _Bar(tqdm):
@@ -21,8 +31,74 @@ class _Bar(tqdm):
         self.update(done - self.n)
 
 
-def new_bar(total: float | None, description: str, unit: str = "it", enabled: bool | None = True, **options) -> _Bar:
-    """A tqdm bar on stderr with ``update_to(done)``; close it when done.
+class LineBar:
+    """Progress as whole lines on a stream that is not a terminal: tqdm's meter every :data:`LINE_SECONDS`
+    (from a daemon thread, so a long step still shows the time going by) and once more on :meth:`close`.
+
+    It has the part of the tqdm interface the package uses: ``n``, ``total``, :meth:`update`, :meth:`update_to`,
+    :meth:`set_postfix_str`, :meth:`write` and :meth:`close`.
+    """
+
+    def __init__(self, total: float | None, description: str, unit: str, file, unit_scale: bool = False) -> None:
+        self.total, self.desc, self.unit, self.fp, self.unit_scale = total, description, unit, file, unit_scale
+        self.n = 0
+        self.postfix = ""
+        self.start = time.monotonic()
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        threading.Thread(target=self._tick, name="progress-lines", daemon=True).start()
+
+    def _tick(self) -> None:
+        while not self._closed.wait(LINE_SECONDS):
+            self._line()
+
+    def _line(self) -> None:
+        meter = tqdm.format_meter(
+            self.n,
+            self.total,
+            time.monotonic() - self.start,
+            prefix=self.desc,
+            unit=self.unit,
+            unit_scale=self.unit_scale,
+            postfix=self.postfix or None,
+            ascii=True,  # a log may not be UTF-8
+        )
+        with self._lock:
+            try:
+                self.fp.write(meter + "\n")
+                self.fp.flush()
+            except (OSError, ValueError):  # the stream went away: progress is not worth an error
+                pass
+
+    def update(self, count: float = 1) -> None:
+        """Advance by ``count``."""
+        self.n += count
+
+    def update_to(self, done: float) -> None:
+        """Move to an absolute position."""
+        self.n = done
+
+    def set_postfix_str(self, text: str = "", refresh: bool = True) -> None:
+        """The text after the meter."""
+        self.postfix = text
+
+    def write(self, text: str, file=None, end: str = "\n") -> None:
+        """A line of its own (a finished node, say), between the meter lines."""
+        with self._lock:
+            (file or self.fp).write(text + end)
+
+    def close(self) -> None:
+        """Stop the lines; the last one shows where the work ended."""
+        if not self._closed.is_set():
+            self._closed.set()
+            self._line()
+
+
+def new_bar(
+    total: float | None, description: str, unit: str = "it", enabled: bool | None = True, **options
+) -> _Bar | LineBar:
+    """A tqdm bar on stderr with ``update_to(done)`` (a :class:`LineBar` where stderr is not a terminal and the
+    bar is to be shown); close it when done.
 
     Parameters
     ----------
@@ -33,12 +109,15 @@ def new_bar(total: float | None, description: str, unit: str = "it", enabled: bo
     unit : str
         What is counted.
     enabled : bool or None
-        ``False`` hides the bar; ``None`` hides it when stderr is not a terminal.
+        ``False`` hides the bar; ``None`` hides it when stderr is not a terminal; ``True`` shows it, as lines
+        (:class:`LineBar`) where stderr is not a terminal.
     **options
         Other tqdm options (``leave``, ``bar_format``, ``unit_scale``, ...), over the defaults
         ``unit_scale=True, dynamic_ncols=True, leave=False``.
     """
     settings = {"unit_scale": True, "dynamic_ncols": True, "leave": False, **options}
+    if enabled and not _terminal(sys.stderr):
+        return LineBar(total, description, unit, sys.stderr, unit_scale=bool(settings["unit_scale"]))
     return _Bar(
         total=total,
         desc=description,
@@ -49,10 +128,17 @@ def new_bar(total: float | None, description: str, unit: str = "it", enabled: bo
     )
 
 
+def _terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # closed, or not a file
+        return False
+
+
 @contextmanager
 def progress_bar(
     total: float | None, description: str, unit: str = "it", enabled: bool | None = True, **options
-) -> Iterator[_Bar]:
+) -> Iterator[_Bar | LineBar]:
     """:func:`new_bar` as a context manager that closes the bar."""
     bar = new_bar(total, description, unit, enabled, **options)
     try:

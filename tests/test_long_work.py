@@ -176,6 +176,49 @@ def test_a_basin_of_a_hundred_million_starts_needs_yes(capsys, low_threshold):
     assert code == 0 and json.loads(out)["samples"] == 4
 
 
+def test_a_long_search_or_rollout_needs_yes(capsys, low_threshold):
+    # issue 25, item 7: a search's time budget and a rollout's horizon are its projection
+    common.LONG_WORK_SECONDS = 600.0
+    code, _, err = _run(["search", "cartpole", "--method", "random", "--seconds", "3600"], capsys)
+    _refused(code, err, "random search of cartpole for 3600 s", "60 min")
+    code, _, err = _run(["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "100000"], capsys)
+    _refused(code, err, "rollout of 100000 s (100,000,000 steps)", "--seconds")
+    common.LONG_WORK_SECONDS = 1e-9
+    args = ["search", "cartpole", "--method", "random", "--seconds", "0.5", "--evals", "3", "--no-progress", "--json"]
+    code, _, err = _run(args, capsys)
+    _refused(code, err, "for 0.5 s")
+    code, out, _ = _run([*args, "--yes"], capsys)
+    assert code == 0 and json.loads(out)["unique"] == 3
+    args = ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.05", "--json"]
+    _refused(*_run(args, capsys)[::2], "rollout of 0.05 s")
+    code, out, _ = _run([*args, "--yes"], capsys)
+    assert code == 0 and json.loads(out)["seconds_simulated"] == pytest.approx(0.05)
+
+
+def test_progress_goes_to_a_log_as_steady_lines(monkeypatch):
+    """On a stderr that is not a terminal a shown bar prints a whole line every LINE_SECONDS, advancing or not,
+    and a last one when it closes (issue 25: 24 minutes of DDP left no trace in a log)."""
+    import io
+
+    from decomp_gym import progress
+
+    log = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", log)
+    monkeypatch.setattr(progress, "LINE_SECONDS", 0.05)
+    bar = progress.new_bar(4, "work", "step", enabled=True, unit_scale=False)
+    assert isinstance(bar, progress.LineBar)
+    bar.update(1)
+    time.sleep(0.5)  # a long step with no update: the lines keep coming
+    bar.write("a node finished")
+    bar.update_to(4)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert "a node finished" in lines and "\r" not in log.getvalue()
+    meters = [line for line in lines if line.startswith("work:")]
+    assert sum(" 1/4 " in line for line in meters) >= 3 and " 4/4 " in meters[-1]
+    assert progress.new_bar(4, "work", enabled=None).disable  # None still hides it off a terminal
+
+
 def test_an_evaluation_budget_is_not_gated(capsys, low_threshold, tmp_path):
     args = "experiment --systems cartpole --methods random --runs 1 --evals 3 --workers 1 --no-progress --out"
     assert _run([*args.split(), str(tmp_path / "e")], capsys)[0] == 0
