@@ -159,3 +159,22 @@ def test_starts_are_seeded_and_inside_both_boxes():
         closed_loop_estimates(system, [], dt_multiple=0)
     with pytest.raises(ValueError, match="gains must have shape"):
         run_linear(system, np.zeros((1, 3, 3)), a, seconds=0.1)
+
+
+@pytest.mark.parametrize("name", ["manipulator", "cartpole"])  # the fused kernel, and numpy on f
+def test_chunks_of_gains_give_the_same_estimates_and_report_progress(name, monkeypatch):
+    from decomp_gym.estimate import closed_loop
+
+    system = get_system(name)
+    trees = [parse_tree(text, system) for text, _ in PAPER_TREES.get(name, {}).values()] or [
+        parse_tree(t, system)
+        for t in ("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", "[pi_{tau}(x, dx, theta), pi_{F}(dtheta)]")
+    ]
+    whole = closed_loop_estimates(system, trees, starts=6, seconds=0.3)
+    monkeypatch.setattr(closed_loop, "CHUNK", 1)
+    calls = []
+    chunked = closed_loop_estimates(system, trees, starts=6, seconds=0.3, progress=lambda *a: calls.append(a))
+    assert chunked == whole  # every run is independent: one batch or one gain at a time, the same numbers
+    have = sum(decomposed_gain(system, t) is not None for t in trees) + 1  # and the joint LQR's
+    assert calls == [(k, have) for k in range(1, have + 1)]
+    assert closed_loop.projected_seconds(system, len(trees), starts=6, seconds=0.3) > 0

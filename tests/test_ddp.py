@@ -227,3 +227,56 @@ def test_starts_the_joint_ddp_fails_are_left_out_of_both_means_for_every_tree():
         assert np.isclose(m.details["joint_cost"], a.joint_cost, rtol=1e-12)
     with pytest.raises(ValueError, match="from all 1 starts"):
         ddp_estimates(system, trees, starts=hopeless, seconds=1.5, step=0.02)
+
+
+# ---- defaults, projection and progress (issue 25: the manipulator's err_ddp at SPEC's defaults ran 24+ minutes) ----
+
+
+def test_the_defaults_are_specs_unless_a_fine_step_makes_the_horizon_long():
+    from decomp_gym.estimate.ddp import LIGHT, LONG_HORIZON_STEPS, MAX_ITER, STARTS, default_settings
+    from decomp_gym.systems import get_system
+
+    for name in ("manipulator", "biped", "quadcopter", "cartpole"):
+        system = get_system(name)
+        settings = default_settings(system)
+        h, steps, _ = _steps(system, 4.0, None)
+        assert settings["step"] == h
+        if steps > LONG_HORIZON_STEPS:  # a step under 4 ms: the manipulator's 1 ms, the biped's 2 ms
+            assert {k: settings[k] for k in LIGHT} == LIGHT and settings["light"], name
+        else:
+            assert (settings["starts"], settings["seconds"], settings["max_iter"]) == (STARTS, 4.0, MAX_ITER), name
+    assert (
+        default_settings(get_system("manipulator"))["light"] and not default_settings(get_system("quadcopter"))["light"]
+    )
+
+
+def test_ddp_estimates_takes_the_defaults_and_reports_every_problem(monkeypatch):
+    from decomp_gym.estimate import ddp
+
+    system = _toy()
+    trees = [
+        parse_tree("[pi_{a}(p, v), pi_{b}(q, w)]", system),
+        parse_tree("[pi_{a}(p, v), pi_{b}(p, v, q, w, pi_{a})]", system),
+    ]
+    seen = {}
+    original = ddp.solve_ddp
+
+    def spy(system, x0, **kwargs):
+        seen.update(kwargs, starts=len(x0))
+        return original(system, x0, **kwargs)
+
+    monkeypatch.setattr(
+        ddp,
+        "default_settings",
+        lambda system, step=None: {"starts": 3, "seconds": 0.5, "max_iter": 2, "step": 0.02, "light": True},
+    )
+    monkeypatch.setattr(ddp, "solve_ddp", spy)
+    calls = []
+    found = ddp.ddp_estimates(system, trees, progress=lambda done, total: calls.append((done, total)))
+    assert (seen["starts"], seen["seconds"], seen["max_iter"]) == (3, 0.5, 2) and len(found) == 2
+    total = 1 + sum(len(t.nodes) + 1 for t in trees)  # the joint problem, each node, each final pass
+    assert calls == [(k, total) for k in range(1, total + 1)]
+    # the projection counts the same problems: one more tree of two nodes costs 2 iterations a node and a pass
+    one, two = (ddp.projected_seconds(system, trees[:k], starts=3, seconds=0.5, max_iter=2) for k in (1, 2))
+    per_pass = 25 * (ddp.DDP_TIME_MODEL["c_step"] + 3 * ddp.DDP_TIME_MODEL["c_start_step"])
+    assert two - one == pytest.approx(per_pass * (2 * 2 + 1))

@@ -30,19 +30,21 @@ their reason.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..closedloop.basins import sample_states
-from ..closedloop.linear import run_linear
+from ..closedloop.linear import LinearRuns, compiled_rates, run_linear
 from ..closedloop.policies import SECONDS, goal_tolerance
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .lqr import decomposed_gain, reference
 
 __all__ = [
+    "CHUNK",
+    "CL_TIME_MODEL",
     "DIVERGENCE_WIDTHS",
     "STARTS",
     "ClosedLoopEstimate",
@@ -52,10 +54,17 @@ __all__ = [
     "stop_box",
     "STATUSES",
     "json_figures",
+    "projected_seconds",
 ]
 
 #: Default number of starts.
 STARTS = 64
+#: Gains run in one batch (the trees of a long shortlist run in batches of this many, with progress between).
+CHUNK = 64
+#: Run-steps a second of :func:`~decomp_gym.closedloop.linear.run_linear` for :func:`projected_seconds`: the fused
+#: kernel (about 2.5e6 measured on the biped at load, README) and the numpy path per step of a batch
+#: (``numpy_step + numpy_row * rows``: 2 ms a step at 64 rows, 2.6 ms at 1,024, the basin's figures).
+CL_TIME_MODEL = {"compiled": 1.5e6, "numpy_step": 2.0e-3, "numpy_row": 6.0e-7}
 #: The divergence box is ``limits`` widened by this many widths on each side.
 DIVERGENCE_WIDTHS = 3.0
 
@@ -112,6 +121,24 @@ def json_figures(estimate) -> dict:
     return {k: "inf" if isinstance(v, float) and math.isinf(v) else v for k, v in out.items()}
 
 
+def projected_seconds(
+    system: ControlProblem,
+    trees: int,
+    *,
+    starts: int | np.ndarray = STARTS,
+    seconds: float = SECONDS,
+    dt_multiple: int = 1,
+) -> float:
+    """Projected seconds of :func:`closed_loop_estimates` for ``trees`` trees, by :data:`CL_TIME_MODEL`."""
+    S = int(starts) if np.ndim(starts) == 0 else len(np.atleast_2d(starts))
+    steps = seconds / (dt_multiple * system.dt)
+    gains = trees + 1
+    if compiled_rates(system) is not None:
+        return gains * S * steps / CL_TIME_MODEL["compiled"]
+    chunks = [min(CHUNK, gains - first) for first in range(0, gains, CHUNK)]
+    return sum(steps * (CL_TIME_MODEL["numpy_step"] + CL_TIME_MODEL["numpy_row"] * c * S) for c in chunks)
+
+
 def draw_starts(system: ControlProblem, count: int = STARTS, seed: int | np.random.Generator | None = 0) -> np.ndarray:
     """``count`` states uniform in ``state_bounds`` clipped to ``limits`` (the box where the two overlap), from a
     seeded generator: :func:`~decomp_gym.closedloop.sample_states` with ``bounds="state_bounds"``."""
@@ -146,6 +173,7 @@ def closed_loop_estimates(
     dt_multiple: int = 1,
     tolerance=None,
     gains: Sequence[np.ndarray | None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[ClosedLoopEstimate]:
     """``err_cl`` of every tree, all trees and starts in one batch (module docstring).
 
@@ -165,6 +193,9 @@ def closed_loop_estimates(
         Goal tolerance overrides (:func:`~decomp_gym.closedloop.goal_tolerance`).
     gains : sequence of arrays, optional
         ``K_delta`` per tree when already known (``None`` for a tree without one); computed otherwise.
+    progress : callable, optional
+        ``progress(done, total)`` after every :data:`CHUNK` gains run (``total``: the trees with a gain, plus the
+        joint LQR's).
     """
     if isinstance(dt_multiple, bool) or int(dt_multiple) != dt_multiple or dt_multiple < 1:
         raise ValueError(f"dt_multiple must be a positive integer, got {dt_multiple!r}")
@@ -180,7 +211,20 @@ def closed_loop_estimates(
     joint = reference(system).K
     stack = np.stack([joint] + [np.asarray(gains[i], dtype=float) for i in have])
     box = stop_box(system)
-    runs = run_linear(system, stack, X0, seconds=seconds, dt=dt_multiple * system.dt, stop_box=box)
+    parts = []
+    for first in range(0, len(stack), CHUNK):  # every run is independent: chunks give the same numbers
+        parts.append(
+            run_linear(
+                system, stack[first : first + CHUNK], X0, seconds=seconds, dt=dt_multiple * system.dt, stop_box=box
+            )
+        )
+        if progress is not None:
+            progress(min(first + CHUNK, len(stack)), len(stack))
+    runs = LinearRuns(
+        *(np.concatenate([getattr(p, name) for p in parts]) for name in ("costs", "left", "stopped", "final_states")),
+        parts[0].steps,
+        parts[0].weight,
+    )
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     ends_out = ~np.all((runs.final_states >= lo) & (runs.final_states <= hi), axis=-1)
     charged = ~runs.completed | ends_out

@@ -56,6 +56,19 @@ the trajectory it is still at the bound, and off it it pulls back where the boun
 DP table's policy does (``clamped_feedback=False`` gives the solver's zero gain). The solver's own
 line search keeps Tassa's gain.
 
+Defaults
+--------
+The defaults of docs/spec.md section 7, 16 starts x 4 s (at most 50 iLQR iterations per problem), hold where the 4 s
+horizon takes at most :data:`LONG_HORIZON_STEPS` (1,000) DDP steps. The work of an iteration grows with the
+steps (every forward pass is a loop over them), and a step finer than 4 ms, which a fast pole forces, makes
+those defaults cost tens of minutes a tree: the manipulator (1 ms, 4,000 steps) and the biped (2 ms, 2,000
+steps). There the defaults are :data:`LIGHT`: 4 starts x 2 s, at most 10 iterations (the settings the
+project's rank correlations of ``err_ddp`` were measured with), a small fraction of the work.
+:func:`default_settings` states which apply; ``benchmarks/ddp_defaults.py`` compares the two on a system's
+trees, and :func:`projected_seconds` projects a call from :data:`DDP_TIME_MODEL`. Where the dynamics have a
+compiled twin, every RK4 step of the forward passes and of the Jacobians' differences is one compiled call
+(:func:`~decomp_gym.synthesis.dynamics.rk4_step_compiled`, the same numbers as the numpy step).
+
 Starts the joint solve fails
 ----------------------------
 A start from which the joint DDP fails (its cost is not finite or its final state is outside
@@ -71,7 +84,7 @@ before, are final states within the goal tolerance, so they share that end effec
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -82,12 +95,41 @@ from ..tree import InputTree
 from .closed_loop import draw_starts, json_figures
 from .lqr import decomposed_gain, reference
 
-__all__ = ["STEP", "DdpEstimate", "default_step", "LocalPolicy", "box_qp", "ddp_estimates", "solve_ddp", "STARTS"]
+__all__ = [
+    "DDP_TIME_MODEL",
+    "LIGHT",
+    "LONG_HORIZON_STEPS",
+    "MAX_ITER",
+    "STEP",
+    "DdpEstimate",
+    "default_settings",
+    "default_step",
+    "LocalPolicy",
+    "box_qp",
+    "ddp_estimates",
+    "projected_seconds",
+    "solve_ddp",
+    "STARTS",
+]
 
 #: The DDP's step in seconds (rounded to a whole multiple of the system's ``dt``).
 STEP = 0.02
 #: Default number of starts (DDP is far costlier per start than the closed-loop estimate).
 STARTS = 16
+#: Default iLQR iterations per problem.
+MAX_ITER = 50
+#: Above this many DDP steps in a 4 s horizon the defaults are :data:`LIGHT` (module docstring, "Defaults").
+LONG_HORIZON_STEPS = 1000
+#: The defaults where a 4 s horizon takes more than :data:`LONG_HORIZON_STEPS` steps.
+LIGHT = {"starts": 4, "seconds": 2.0, "max_iter": 10}
+
+DDP_TIME_MODEL = {"c_step": 3.4e-4, "c_start_step": 4.8e-4, "iterations": 20}
+"""Seconds of :func:`ddp_estimates`, for :func:`projected_seconds`: every problem (the joint one, each node of
+each tree) runs ``min(max_iter, iterations)`` iLQR iterations of ``N`` steps, each step of an iteration (its
+backward pass, its line search's forward passes) costing ``c_step + c_start_step * S`` for ``S`` starts; each
+tree's final pass counts as one more iteration. Fitted with ``benchmarks/ddp_defaults.py --compare manipulator``
+(the light defaults and the spec's on the same trees): a budget, not a promise, as the iterations a problem needs
+vary from 2 to the cap."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,10 +311,11 @@ class _Problem:
         return np.einsum("si,ij,sj->s", e, self.Q, e) + np.einsum("si,ij,sj->s", du, self.R, du)
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        from ..synthesis.dynamics import rk4_step
+        from ..synthesis.dynamics import rk4_step, rk4_step_compiled
 
         free = None if self.free.all() else self.free
-        return rk4_step(self.system.f, x, u, self.h, limits=self.limits, free=free)
+        fast = rk4_step_compiled(self.system, x, u, self.h, limits=self.limits, free=free)
+        return rk4_step(self.system.f, x, u, self.h, limits=self.limits, free=free) if fast is None else fast
 
     def forward(self, x0: np.ndarray, control) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Roll ``control(k, x) -> own inputs`` out: states, own inputs, all inputs, ``D``, costs."""
@@ -329,8 +372,13 @@ def _backward(prob: _Problem, X, own, U, D, mu):
     S, N, n = X.shape[0], prob.steps, system.n
     idx = list(prob.inputs)
     kv = len(idx)
-    Fx, Fu = prob.jacobians(X[:, :N].reshape(-1, n), U.reshape(-1, system.m))
+    with np.errstate(all="ignore"):
+        Fx, Fu = prob.jacobians(X[:, :N].reshape(-1, n), U.reshape(-1, system.m))
     Fx, Fu = Fx.reshape(S, N, n, n), Fu.reshape(S, N, n, system.m)
+    # a start whose trajectory touches where f is not finite gets no step (as a failed backward pass)
+    finite = np.isfinite(Fx).all(axis=(1, 2, 3)) & np.isfinite(Fu).all(axis=(1, 2, 3))
+    if not finite.all():
+        Fx, Fu = np.where(finite[:, None, None, None], Fx, 0.0), np.where(finite[:, None, None, None], Fu, 0.0)
     A = Fx + np.einsum("sknm,skmj->sknj", Fu, D)
     B = Fu[..., idx]
     E = np.zeros((system.m, kv))
@@ -350,7 +398,7 @@ def _backward(prob: _Problem, X, own, U, D, mu):
     K_policy = np.zeros((S, N, kv, n))
     Vx, Vxx = np.zeros((S, n)), np.zeros((S, n, n))
     decrease = np.zeros(S)
-    ok = np.ones(S, dtype=bool)
+    ok = finite.copy()
     moving = prob.free.astype(float)
     for k in range(N - 1, -1, -1):
         Ak, Bk = A[:, k], B[:, k]
@@ -456,6 +504,35 @@ def default_step(system: ControlProblem) -> float:
     return min(STEP, 1.0 / fastest) if fastest > 0 else STEP
 
 
+def default_settings(system: ControlProblem, step: float | None = None) -> dict:
+    """The defaults of :func:`ddp_estimates` for ``system``: ``starts``, ``seconds``, ``max_iter``, the step ``h``
+    and ``light`` (whether :data:`LIGHT` applies; module docstring, "Defaults")."""
+    h, steps, _ = _steps(system, SECONDS, step)
+    light = steps > LONG_HORIZON_STEPS
+    chosen = dict(LIGHT) if light else {"starts": STARTS, "seconds": SECONDS, "max_iter": MAX_ITER}
+    return {**chosen, "step": h, "light": light}
+
+
+def projected_seconds(
+    system: ControlProblem,
+    trees: Sequence[InputTree],
+    *,
+    starts: int | np.ndarray | None = None,
+    seconds: float | None = None,
+    step: float | None = None,
+    max_iter: int | None = None,
+) -> float:
+    """Projected seconds of ``ddp_estimates(system, trees, ...)`` with the same arguments, by :data:`DDP_TIME_MODEL`."""
+    defaults = default_settings(system, step)
+    S = defaults["starts"] if starts is None else (int(starts) if np.ndim(starts) == 0 else len(np.atleast_2d(starts)))
+    seconds = defaults["seconds"] if seconds is None else seconds
+    iterations = min(defaults["max_iter"] if max_iter is None else max_iter, DDP_TIME_MODEL["iterations"])
+    _, N, _ = _steps(system, seconds, step)
+    per_pass = N * (DDP_TIME_MODEL["c_step"] + DDP_TIME_MODEL["c_start_step"] * S)
+    problems = 1 + sum(len(tree.nodes) for tree in trees)
+    return per_pass * (problems * iterations + len(trees))
+
+
 def _steps(system: ControlProblem, seconds: float, step: float | None) -> tuple[float, int, np.ndarray]:
     step = default_step(system) if step is None else float(step)
     if not step > 0:
@@ -474,7 +551,7 @@ def solve_ddp(
     *,
     seconds: float = SECONDS,
     step: float | None = None,
-    max_iter: int = 50,
+    max_iter: int = MAX_ITER,
     tol: float = 1e-9,
 ) -> LocalPolicy:
     """The joint box-constrained DDP from every start in ``x0 (S, n)``, seeded with the joint LQR rollout."""
@@ -495,7 +572,7 @@ def solve_ddp(
 
 
 def _decomposed(
-    system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip, stationary=True, clamped_feedback=True
+    system, tree, K_delta, x0, h, N, weights, max_iter, tol, clip, stationary=True, clamped_feedback=True, tick=None
 ) -> tuple[LocalPolicy, ...]:
     solved: dict[int, LocalPolicy] = {}
     below: dict[int, tuple[LocalPolicy, ...]] = {}
@@ -518,6 +595,8 @@ def _decomposed(
             policy = replace(policy, states=tuple(node.subtree_states), scale=scale)
         solved[id(node)] = policy
         below[id(node)] = fixed
+        if tick is not None:
+            tick()
     return tuple(solved.values())
 
 
@@ -525,16 +604,17 @@ def ddp_estimates(
     system: ControlProblem,
     trees: Sequence[InputTree],
     *,
-    starts: int | np.ndarray = STARTS,
-    seconds: float = SECONDS,
+    starts: int | np.ndarray | None = None,
+    seconds: float | None = None,
     seed: int = 0,
     step: float | None = None,
-    max_iter: int = 50,
+    max_iter: int | None = None,
     tol: float = 1e-9,
     tolerance=None,
     subsystem_limits: bool = True,
     stationary: bool = True,
     clamped_feedback: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[DdpEstimate]:
     """``err_ddp`` of every tree (module docstring); the joint DDP is solved once for all of them.
 
@@ -542,12 +622,15 @@ def ddp_estimates(
     ----------
     system : ControlProblem
     trees : sequence of InputTree
-    starts : int or array (S, n)
-        How many seeded starts (:func:`~decomp_gym.estimate.closed_loop.draw_starts`), or the starts.
-    seconds, step : float
-        Horizon and DDP step (rounded down to a multiple of ``dt``; by default :func:`default_step`).
+    starts : int or array (S, n), optional
+        How many seeded starts (:func:`~decomp_gym.estimate.closed_loop.draw_starts`), or the starts; by default
+        :func:`default_settings`' (16, or 4 where the step is fine: module docstring, "Defaults").
+    seconds, step : float, optional
+        Horizon (by default :func:`default_settings`': 4 s, or 2 s) and DDP step (rounded down to a multiple of
+        ``dt``; by default :func:`default_step`).
     max_iter, tol
-        iLQR iterations and relative cost decrease at which a start has converged.
+        iLQR iterations (by default :func:`default_settings`': 50, or 10) and relative cost decrease at which a
+        start has converged.
     tolerance : dict or array, optional
         Goal tolerance overrides for the success rate.
     subsystem_limits : bool
@@ -562,12 +645,29 @@ def ddp_estimates(
         gain (clipped to ``lims`` as always), so that it corrects a state that moves to where the bound
         is no longer active, as a DP table does; with False it has the solver's zero gain there
         (module docstring, "Clamped inputs").
+    progress : callable, optional
+        ``progress(done, total)`` after every problem solved: the joint one, each node of each tree, and each
+        tree's final pass (``total = 1 + sum over trees of (nodes + 1)``).
     """
     from ..closedloop.policies import goal_tolerance
+
+    defaults = default_settings(system, step)
+    starts = defaults["starts"] if starts is None else starts
+    seconds = defaults["seconds"] if seconds is None else seconds
+    max_iter = defaults["max_iter"] if max_iter is None else max_iter
+    trees = list(trees)
+    total = 1 + sum(len(tree.nodes) + 1 for tree in trees)
+    done = [0]
+
+    def tick(count: int = 1) -> None:
+        done[0] += count
+        if progress is not None:
+            progress(done[0], total)
 
     x0 = draw_starts(system, starts, seed) if np.ndim(starts) == 0 else np.atleast_2d(np.asarray(starts, dtype=float))
     h, N, weights = _steps(system, seconds, step)
     joint = solve_ddp(system, x0, seconds=seconds, step=step, max_iter=max_iter, tol=tol)
+    tick()
     tol_goal = goal_tolerance(system, tolerance)
     lo, hi = system.limits[:, 0], system.limits[:, 1]
     end = joint.x_bar[:, -1]
@@ -587,6 +687,7 @@ def ddp_estimates(
     for tree in trees:
         K_delta = decomposed_gain(system, tree)
         if K_delta is None:
+            tick(len(tree.nodes) + 1)
             out.append(
                 DdpEstimate(
                     math.inf,
@@ -600,11 +701,24 @@ def ddp_estimates(
             )
             continue
         policies = _decomposed(
-            system, tree, K_delta, x0, h, N, weights, max_iter, tol, subsystem_limits, stationary, clamped_feedback
+            system,
+            tree,
+            K_delta,
+            x0,
+            h,
+            N,
+            weights,
+            max_iter,
+            tol,
+            subsystem_limits,
+            stationary,
+            clamped_feedback,
+            tick,
         )
         final = _Problem(system, h, N, weights, full.free, (), full.Q, full.R, policies)
         with np.errstate(all="ignore"):
             X, _, _, _, cost = final.forward(x0, lambda k, x: np.zeros((len(x), 0)))
+        tick()
         finite = np.isfinite(cost)
         if not finite.all():
             out.append(

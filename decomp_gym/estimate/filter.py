@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from ..closedloop.policies import SECONDS
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .evaluator import Evaluator
@@ -123,7 +124,9 @@ def rerank(
         ``"closed-loop"`` (:func:`~decomp_gym.estimate.closed_loop_estimates`) or ``"ddp"``
         (:func:`~decomp_gym.estimate.ddp.ddp_estimates`).
     **options
-        Passed to the estimate (``starts``, ``seconds``, ``seed``, ...).
+        Passed to the estimate (``starts``, ``seconds``, ``seed``, ``progress``, ...). The result's ``settings`` are
+        the estimate's own defaults (:func:`~decomp_gym.estimate.ddp.default_settings` for ``"ddp"``) overridden
+        by these.
 
     Raises
     ------
@@ -137,9 +140,17 @@ def rerank(
         raise ValueError("the shortlist is empty: nothing to filter")
     lqr = [e.err_lqr for e in Evaluator(system).evaluate(trees)]
     if estimate == "closed-loop":
+        from .closed_loop import STARTS
         from .closed_loop import closed_loop_estimates as run
+
+        used = {"starts": STARTS, "seconds": SECONDS, **options}
     else:
         from .ddp import ddp_estimates as run
+        from .ddp import default_settings
+
+        defaults = default_settings(system, options.get("step"))
+        used = {k: v for k, v in defaults.items() if k not in ("step", "light")}
+        used.update({k: v for k, v in options.items() if v is not None})
     scores = run(system, trees, **options)
     order_lqr = sorted(range(len(trees)), key=lambda i: (lqr[i], i))
     rank_lqr = {i: r for r, i in enumerate(order_lqr, 1)}
@@ -161,5 +172,6 @@ def rerank(
                 details,
             )
         )
-    settings = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in options.items()}
+    used.pop("progress", None)
+    settings = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in used.items()}
     return FilterResult(system.name, estimate, tuple(items), settings)
