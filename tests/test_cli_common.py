@@ -230,7 +230,15 @@ def test_commands_built_with_add_run_arguments_accept_the_options_of_0_1_0(comma
     # (flags, type, default, action, metavar, help), before they shared add_run_arguments. New options may come.
     before = json.loads((DATA / "cli_options_0.1.0.json").read_text())[command]
     now = _option_rows(command)
-    assert [row for row in now if row in before] == before, [row for row in before if row not in now]
+    # changed on purpose, keeping their flags, types and actions: filter's defaults of --starts and --seconds,
+    # which the DDP estimate now takes from the system (issue 25: light defaults where its step is fine)
+    changed = {("filter", "starts"), ("filter", "seconds")}
+    same = ("flags", "dest", "type", "nargs", "required", "action")
+
+    def kept(row: dict) -> dict:
+        return {k: row[k] for k in same} if (command, row["dest"]) in changed else row
+
+    assert [kept(row) for row in now if kept(row) in map(kept, before)] == [kept(row) for row in before]
 
 
 def test_add_run_arguments_refuses_names_it_does_not_know():

@@ -183,3 +183,56 @@ def test_dp_time_model_fit_recovers_known_coefficients_and_the_committed_table()
     assert fitted["c_solve"] == pytest.approx(DP_TIME_MODEL["c_solve"], abs=0.01)
     assert fitted["c_point"] == pytest.approx(DP_TIME_MODEL["c_point"], rel=0.01)
     assert fitted["c_node"] <= 0.01
+
+
+def test_pick_refuses_a_nan_estimate_naming_its_tree(manipulator, shortlist, tmp_path, capsys):
+    # issue 25: a hand-edited filter result with a NaN estimate counted the tree as fitting, then neither picked it
+    # nor named it runner-up
+    filtered = tmp_path / "filtered.json"
+    code, _, err = _run(
+        ["filter", "manipulator", "--from", str(shortlist), *FAST, "--out", str(filtered), "--no-progress"], capsys
+    )
+    assert code == 0, err
+    text = filtered.read_text()
+    data = json.loads(text)
+    data["trees"][1]["estimate"] = float("nan")
+    filtered.write_text(json.dumps(data))  # json writes the NaN as the bare word NaN, as an editor might
+    assert "NaN" in filtered.read_text()
+    code, out, err = _run(["pick", "manipulator", "--front", str(filtered), "--max-params", "1000000"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and out == "", err
+    assert "entry 1 of 'trees' has estimate nan" in lines[0] and data["trees"][1]["tree"] in lines[0]
+    assert "must be a number (finite)" in lines[0]
+    trees = [parse_tree(t["tree"], manipulator) for t in data["trees"]]
+    with pytest.raises(ValueError, match=r"the error of tree .*tau.* is NaN"):
+        pick(manipulator, trees, Budget("params", 10**6), errors=[0.1, float("nan"), 0.2])
+
+
+def test_filter_states_its_settings_gates_long_work_and_shows_progress(shortlist, tmp_path, capsys):
+    from decomp_gym.estimate.ddp import LIGHT
+
+    # the DDP defaults of SPEC (16 starts x 4 s, 50 iterations) on the manipulator's 1 ms steps: refused up front
+    spec = "--estimate ddp --starts 16 --seconds 4 --max-iter 50".split()
+    code, out, err = _run(["filter", "manipulator", "--from", str(shortlist), *spec], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "projected" in lines[0] and "--yes" in lines[0] and out == "", err
+    assert "16 starts x 4 s, 1 ms steps, at most 50 iLQR iterations" in lines[0]
+    # --max-iter belongs to the DDP
+    code, _, err = _run(["filter", "manipulator", "--from", str(shortlist), "--max-iter", "3"], capsys)
+    assert code == 2 and "--max-iter" in err and "--estimate ddp" in err
+    # the help states the defaults, the light ones included
+    help_text = cli.build_parser()._subparsers._group_actions[0].choices["filter"].format_help()
+    light = f"{LIGHT['starts']} starts x {LIGHT['seconds']:g} s and {LIGHT['max_iter']} iterations"
+    assert "16 starts x 4 s" in " ".join(help_text.split()) and light in " ".join(help_text.split())
+    # a small run: its settings and a projection first, progress lines on a stderr that is not a terminal
+    cartpole = tmp_path / "cartpole.jsonl"
+    cartpole.write_text("[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]\n[pi_{tau}(x, dx), pi_{F}(theta, dtheta)]\n")
+    code, out, err = _run(
+        ["filter", "cartpole", "--from", str(cartpole), "--estimate", "ddp", "--starts", "2", "--seconds", "0.2"],
+        capsys,
+    )
+    assert code == 0, err
+    assert "ddp estimate: 2 starts x 0.2 s, 20 ms steps, at most 50 iLQR iterations; about" in err
+    progress = [line for line in err.splitlines() if line.startswith("filter cartpole:")]
+    assert progress and progress[-1].rstrip().endswith("]") and " 7/7 " in progress[-1], err  # 1 + 2 x (2 + 1)
+    assert "2 starts x 0.2 s" in out.splitlines()[0]

@@ -2,11 +2,15 @@
 
 ``decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] ...``
     Re-ranks a shortlist by a second-stage estimate (SPEC section 7) that sees ``lims`` and the
-    nonlinear model: ``err_cl`` (closed-loop LQR) or ``err_ddp`` (box-constrained DDP). FILE is a
+    nonlinear model: ``err_cl`` (closed-loop LQR: 64 starts x 4 s) or ``err_ddp`` (box-constrained DDP: 16
+    starts x 4 s, at most 50 iLQR iterations per problem; where the DDP step is under 4 ms, so that a 4 s
+    horizon takes more than 1,000 steps, as on the manipulator and the biped, 4 starts x 2 s and 10
+    iterations). The settings used and a projection go to stderr first; work projected beyond 10 minutes
+    needs ``--yes``, and a progress bar follows it on stderr. FILE is a
     result of ``search``, ``exhaustive`` (its top list) or ``filter``, or a JSON-lines file of trees
     (one per line, as ``estimate --batch`` reads); ``--top K`` keeps its first K trees. Prints
     ``err_lqr``, the new estimate, the success rate and the rank change per tree; ``--json`` prints
-    ``{"system", "estimate", "trees": [{"tree", "err_lqr", "estimate", "success_rate", "rank_lqr", "rank", ...}]}``
+    ``{"system", "estimate", "settings", "trees": [{"tree", "err_lqr", "estimate", "success_rate", "rank", ...}]}``
     sorted by the new rank. ``--out`` writes that object with the best tree's JSON under ``"tree"``,
     so ``solve`` and ``show`` accept the file as that tree, and ``filter`` and ``pick`` read it back.
 
@@ -23,11 +27,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 from .common import (
     CliError,
     add_run_arguments,
+    add_yes_argument,
+    confirm_long,
+    duration,
     json_text,
     load_system,
     output_path,
@@ -96,8 +104,13 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
                 raise ValueError(f"{file}: entry {i} of '{key}' is not a tree: {exc}") from None
         estimates = [e.get("estimate") for e in entries] if key == "trees" else None
         for i, value in enumerate(estimates or ()):
-            if value != "inf" and (isinstance(value, bool) or not isinstance(value, (int, float))):
-                raise ValueError(f"{file}: entry {i} of 'trees' has estimate {value!r}; it must be a number or \"inf\"")
+            if value != "inf" and (
+                isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            ):
+                raise ValueError(
+                    f"{file}: entry {i} of 'trees' has estimate {value!r:.40}; it must be a number (finite) or "
+                    f'"inf" (the tree {trees[i].notation(system)})'
+                )
         return trees, estimates
     trees = read_tree_lines(system, file, "result file")
     if not trees:
@@ -112,23 +125,47 @@ def cmd_filter(args: argparse.Namespace) -> int:
     """Handler of ``filter``."""
     from ..estimate.filter import rerank
     from ..io import write_json_atomic
+    from ..progress import progress_bar
 
     out = None if args.out is None else output_path(args.out)
     system = load_system(args.system)
     trees, _ = read_shortlist(system, args.source)
     trees = trees[: args.top] if args.top else trees
-    options = {"seconds": args.seconds, "seed": args.seed}
-    if args.starts is not None:
-        options["starts"] = args.starts
-    result = rerank(system, trees, args.estimate, **options)
+    options = {"seed": args.seed}
+    for key in ("starts", "seconds", "max_iter"):
+        if getattr(args, key) is not None:
+            options[key] = getattr(args, key)
+    if args.estimate == "closed-loop" and "max_iter" in options:
+        raise CliError("--max-iter sets the DDP's iLQR iterations; it needs --estimate ddp")
+    projected, used = _projection(system, trees, args.estimate, options)
+    confirm_long(
+        projected, f"{args.estimate} estimate of {len(trees)} trees on {system.name} ({used})", args.yes, _FEWER
+    )
+    print(f"decomp-gym: {args.estimate} estimate: {used}; about {duration(projected)}", file=sys.stderr)
+    unit, total = ("problem", 1 + sum(len(t.nodes) + 1 for t in trees)) if args.estimate == "ddp" else ("gain", 0)
+    with progress_bar(
+        total or None, f"filter {system.name}", unit, enabled=not args.no_progress, unit_scale=False
+    ) as bar:
+        result = rerank(
+            system, trees, args.estimate, progress=lambda done, count: _advance(bar, done, count), **options
+        )
     data = result.as_dict(system)
     if out is not None:
         save_or_fallback(out, lambda path: write_json_atomic(path, data), "filter result")
     if args.json:
-        print(json_text({"system": data["system"], "estimate": data["estimate"], "trees": data["trees"]}))
+        print(
+            json_text(
+                {
+                    "system": data["system"],
+                    "estimate": data["estimate"],
+                    "settings": data["settings"],
+                    "trees": data["trees"],
+                }
+            )
+        )
         return 0
     name = "err_cl" if args.estimate == "closed-loop" else "err_ddp"
-    print(f"{system.name}: {len(trees)} trees re-ranked by {name} ({args.estimate})")
+    print(f"{system.name}: {len(trees)} trees re-ranked by {name} ({args.estimate}; {used})")
     print(f"{'rank':>4} {'was':>4} {'change':>6}  {'err_lqr':>10} {name:>10} {'success':>8}  decomposition")
     for t in result.trees:
         change = t.rank_lqr - t.rank
@@ -143,6 +180,35 @@ def cmd_filter(args: argparse.Namespace) -> int:
     if out is not None:
         print(f"wrote {out} (solve and show read it as the rank-1 tree)")
     return 0
+
+
+_FEWER = " (or fewer trees: --top, fewer --starts or a shorter --seconds)"
+
+
+def _advance(bar, done: int, total: int) -> None:
+    if bar.total is None:
+        bar.total = total
+    bar.update_to(done)
+
+
+def _projection(system, trees, estimate: str, options: dict) -> tuple[float, str]:
+    """Projected seconds of the estimate and its settings in words (the defaults the estimate takes included)."""
+    if estimate == "closed-loop":
+        from ..estimate.closed_loop import STARTS, projected_seconds
+
+        starts, seconds = options.get("starts", STARTS), options.get("seconds", 4.0)
+        used = f"{starts} starts x {seconds:g} s at the system's dt"
+        return projected_seconds(system, len(trees), starts=starts, seconds=seconds), used
+    from ..estimate.ddp import LONG_HORIZON_STEPS, default_settings, projected_seconds
+
+    defaults = default_settings(system)
+    starts = options.get("starts", defaults["starts"])
+    seconds = options.get("seconds", defaults["seconds"])
+    max_iter = options.get("max_iter", defaults["max_iter"])
+    used = f"{starts} starts x {seconds:g} s, {1000 * defaults['step']:g} ms steps, at most {max_iter} iLQR iterations"
+    if defaults["light"] and not {"starts", "seconds", "max_iter"} <= set(options):
+        used += f" (light defaults: a 4 s horizon takes more than {LONG_HORIZON_STEPS:,} steps)"
+    return projected_seconds(system, trees, starts=starts, seconds=seconds, max_iter=max_iter), used
 
 
 def add_filter_parser(sub) -> argparse.ArgumentParser:
@@ -173,16 +239,28 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
         "--starts",
         type=positive_int,
         default=None,
-        help="seeded starts in state_bounds (default 64 closed-loop, 16 ddp)",
+        help="seeded starts in state_bounds (default 64 closed-loop; ddp 16, or 4 where its step is under 4 ms)",
     )
-    p.add_argument("--seconds", type=positive_float, default=4.0, help="horizon in seconds (default 4)")
+    p.add_argument(
+        "--seconds",
+        type=positive_float,
+        default=None,
+        help="horizon in seconds (default 4; ddp 4, or 2 where its step is under 4 ms)",
+    )
+    p.add_argument(
+        "--max-iter",
+        type=positive_int,
+        default=None,
+        help="ddp: iLQR iterations per problem at most (default 50, or 10 where its step is under 4 ms)",
+    )
     add_run_arguments(
         p,
-        *("seed", "json", "out"),
+        *("seed", "json", "out", "no-progress"),
         seed={"help": "seed of the starts (default 0)"},
         json={"help": "print JSON"},
         out={"help": "write the result JSON (atomically)"},
     )
+    add_yes_argument(p, "the estimate")
     p.set_defaults(handler=cmd_filter)
     return p
 
