@@ -26,7 +26,6 @@ Ray task (retried if its node dies); on Ctrl-C the runs in flight are cancelled.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import multiprocessing
 import os
@@ -41,6 +40,8 @@ import numpy as np
 
 from decomp_gym._validate import check_int, check_number
 from decomp_gym._workers import pool_size, worker_pool
+from decomp_gym.datafiles import read_json_file
+from decomp_gym.estimate.display import EXACT, FLOOR_NOTE
 from decomp_gym.io import UnsavedResult, write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.plots import save_figure
@@ -58,6 +59,8 @@ __all__ = [
     "load_optima",
     "paper_seconds",
     "plot_curves",
+    "curves_figure",
+    "CURVE_STYLES",
     "run_experiment",
     "run_one",
     "time_to_best",
@@ -180,7 +183,9 @@ class MethodStats:
     """One row of the table: a method on a system over its runs, each figure as ``(mean, std)``.
 
     ``regret`` and ``hit_share`` are ``None`` when the system's optimum is not known. A run whose best
-    tree is unstable has ``err_lqr = inf``, and so has the mean.
+    tree is unstable has ``err_lqr = inf``, and so has the mean. ``exact_runs`` counts the runs whose best
+    tree's ``err_lqr`` lies within the numerical floor (exact up to round-off, docs/spec.md section 2);
+    where that is every run, the table shows ``err_lqr`` as an exact 0.
     """
 
     system: str
@@ -193,6 +198,12 @@ class MethodStats:
     regret: tuple[float, float] | None = None
     hit_share: float | None = None
     interrupted: int = 0
+    exact_runs: int = 0
+
+    @property
+    def exact(self) -> bool:
+        """Whether every run's best tree is exact up to round-off (and there is a run)."""
+        return 0 < self.runs == self.exact_runs
 
     @classmethod
     def of(cls, system: str, method: str, results: Sequence[SearchResult], f_opt: float | None) -> MethodStats:
@@ -215,6 +226,7 @@ class MethodStats:
             regret,
             hit,
             sum(r.interrupted for r in results),
+            sum(b is not None and b.estimate.exact for b in bests),
         )
 
     def as_dict(self) -> dict:
@@ -258,10 +270,12 @@ class ExperimentResult:
         for row in self.rows:
             hit = "-" if row.hit_share is None else f"{row.hit_share:.0%}"
             unique = f"{row.unique[0]:,.0f} ± {row.unique[1]:,.0f}" if row.runs else "-"
+            err = EXACT if row.exact else _fmt(row.err_lqr)
             lines.append(
-                f"| {row.system} | {row.method} | {row.runs} | {_fmt(row.err_lqr)} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |"
+                f"| {row.system} | {row.method} | {row.runs} | {err} | {_fmt(row.fitness)} | {unique} | {_fmt(row.time_to_best, 3)} | {_fmt(row.regret)} | {hit} |"
             )
-        return "\n".join(lines) + "\n"
+        note = f"\n{FLOOR_NOTE}\n" if any(row.exact for row in self.rows) else ""
+        return "\n".join(lines) + "\n" + note
 
     def as_dict(self) -> dict:
         """What ``experiment.json`` holds."""
@@ -284,8 +298,22 @@ class ExperimentResult:
         return path
 
 
-def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
-    """Best ``F`` against time, one panel per system, one colour per method (log y); dashed: ``F_opt``."""
+#: Line styles and markers of the methods in :func:`curves_figure`, so that curves on top of each other stay apart.
+CURVE_STYLES = (("-", "o"), ("--", "s"), ("-.", "^"), (":", "D"), ((0, (5, 1, 1, 1)), "v"), ((0, (1, 3)), "P"))
+
+
+def curves_figure(experiment: ExperimentResult):
+    """Best ``F`` against time, one panel per system, one colour, line style and marker per method (log y).
+
+    The certified optimum ``F_opt`` is a broad grey band beneath the curves, so that a method that
+    sits on it stays visible, and earlier methods are drawn wider, so that curves that coincide show
+    side by side; the markers are the points where a run improved, and each curve runs on to the end
+    of its run.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -293,20 +321,37 @@ def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
 
     systems = list(dict.fromkeys(spec.system for spec, _ in experiment.runs)) or ["-"]
     methods = list(dict.fromkeys(spec.method for spec, _ in experiment.runs))
-    colours = {m: f"C{i}" for i, m in enumerate(methods)}
+    styles = {m: (f"C{i % 10}", *CURVE_STYLES[i % len(CURVE_STYLES)]) for i, m in enumerate(methods)}
+    # earlier methods drawn wider, so that where curves coincide (every method on the optimum) each shows as a band
+    widths = {m: 1.0 + 0.6 * (len(methods) - 1 - i) for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(systems), figsize=(5 * len(systems), 4), squeeze=False)
     for ax, system in zip(axes[0], systems):
         labelled = set()
         for spec, result in experiment.runs:
             if spec.system != system or not result.curve:
                 continue
-            xs = [p.seconds for p in result.curve]
+            xs = [p.seconds for p in result.curve] + [max(result.seconds, result.curve[-1].seconds)]
             ys = [max(p.best_fitness, 1e-300) for p in result.curve]
+            ys.append(ys[-1])  # the best so far holds to the end of the run
             label = None if spec.method in labelled else spec.method
             labelled.add(spec.method)
-            ax.step(xs, ys, where="post", color=colours[spec.method], alpha=0.7, lw=1.2, label=label)
+            colour, line, marker = styles[spec.method]
+            ax.step(
+                xs,
+                ys,
+                where="post",
+                color=colour,
+                ls=line,
+                marker=marker,
+                markevery=list(range(len(xs) - 1)),
+                ms=4,
+                mfc="none",
+                alpha=0.85,
+                lw=widths[spec.method],
+                label=label,
+            )
         if system in experiment.optima:
-            ax.axhline(experiment.optima[system], color="k", ls="--", lw=0.8, label="F_opt")
+            ax.axhline(experiment.optima[system], color="0.55", lw=5, alpha=0.45, zorder=1, label="F_opt")
         ax.set_yscale("log")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("best F")
@@ -314,6 +359,14 @@ def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def plot_curves(experiment: ExperimentResult, path: str | os.PathLike) -> Path:
+    """Write :func:`curves_figure` to the PNG ``path`` (atomically) and return the path."""
+    import matplotlib.pyplot as plt
+
+    fig = curves_figure(experiment)
     try:
         return save_figure(fig, path, dpi=120)
     finally:
@@ -348,14 +401,9 @@ def load_optima(source: Mapping | str | os.PathLike | None, systems: Sequence[st
         return out
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
-        if not path.exists():
-            raise FileNotFoundError(f"no optima file at {path}")
-        if not path.is_file():
+        if path.is_dir():
             raise ValueError(f"optima {path} is a folder; pass a JSON file {{\"biped\": F_opt, ...}} or 'exhaustive'")
-        try:
-            data = json.loads(path.read_text(encoding="utf-8-sig"))
-        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
-            raise ValueError(f"optima file {path} is not valid JSON: {type(exc).__name__}") from None
+        data = read_json_file(path, "optima file")
         where = str(path)
     else:
         data, where = source, "optima"

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from decomp_gym import cli
 from decomp_gym.estimate import Budget, Evaluator, dp_seconds, estimate, pick, rerank
-from decomp_gym.estimate.picking import DP_TIME_MODEL
 from decomp_gym.report.paper import PAPER_TREES
+from decomp_gym.synthesis.time_model import projected_dp_seconds
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -129,9 +128,9 @@ def test_pick_takes_the_lowest_error_within_the_budget_and_says_why(manipulator,
     code, out, _ = _run(["pick", "manipulator", "--front", str(shortlist), "--max-node-states", "3", "--json"], capsys)
     data = json.loads(out)
     assert code == 0 and data["chosen"]["tree"] == ga.notation(manipulator) and data["runner_up"]["node_states"] == 2.0
-    # the DP time model is the documented sum over nodes (the decentralised tree: four 17 x 13 grids)
-    expected = DP_TIME_MODEL["c_solve"] + 4 * (DP_TIME_MODEL["c_node"] + DP_TIME_MODEL["c_point"] * 17 * 13)
-    assert dp_seconds(manipulator, ga) == pytest.approx(expected)
+    # the budget asks the solver's time model at the system's default settings
+    assert dp_seconds(manipulator, ga) == projected_dp_seconds(manipulator, ga) > 0
+    assert dp_seconds(manipulator, mcts) > 10 * dp_seconds(manipulator, ga)  # 4-D nodes of 48,841 points against 221
     assert pick(manipulator, trees, Budget("dp_seconds", dp_seconds(manipulator, ga) * 1.01)).chosen.tree == ga
 
 
@@ -155,36 +154,6 @@ def test_rerank_api_rejects_bad_input(manipulator):
         Budget("params", 0)
 
 
-def test_dp_time_model_fit_recovers_known_coefficients_and_the_committed_table():
-    from pathlib import Path
-
-    from decomp_gym.estimate.picking import fit_dp_time_model
-
-    truth = {"c_solve": 1.5, "c_node": 0.2, "c_point": 3e-4}
-    rng = np.random.default_rng(0)
-    runs = {}
-    for case in range(4):
-        sizes = rng.integers(10, 400_000, size=3)
-        nodes = [
-            {
-                "grid_points": int(G),
-                "seconds": (truth["c_solve"] if i == 0 else 0) + truth["c_node"] + truth["c_point"] * G,
-            }
-            for i, G in enumerate(sizes)
-        ]
-        runs[f"case{case}"] = {"semi_lagrangian": {"semi_lagrangian": {"nodes": nodes}}}
-    assert fit_dp_time_model(runs) == pytest.approx(truth, rel=1e-6)
-    with pytest.raises(ValueError, match="at least 3 node rows"):
-        fit_dp_time_model(
-            {"a": {"semi_lagrangian": {"nodes": runs["case0"]["semi_lagrangian"]["semi_lagrangian"]["nodes"][:2]}}}
-        )
-    data = json.loads((Path(__file__).parents[1] / "benchmarks" / "dp_time_model.json").read_text())
-    fitted = fit_dp_time_model(data)
-    assert fitted["c_solve"] == pytest.approx(DP_TIME_MODEL["c_solve"], abs=0.01)
-    assert fitted["c_point"] == pytest.approx(DP_TIME_MODEL["c_point"], rel=0.01)
-    assert fitted["c_node"] <= 0.01
-
-
 def test_pick_refuses_a_nan_estimate_naming_its_tree(manipulator, shortlist, tmp_path, capsys):
     # issue 25: a hand-edited filter result with a NaN estimate counted the tree as fitting, then neither picked it
     # nor named it runner-up
@@ -197,12 +166,16 @@ def test_pick_refuses_a_nan_estimate_naming_its_tree(manipulator, shortlist, tmp
     data = json.loads(text)
     data["trees"][1]["estimate"] = float("nan")
     filtered.write_text(json.dumps(data))  # json writes the NaN as the bare word NaN, as an editor might
-    assert "NaN" in filtered.read_text()
+    code, out, err = _run(["pick", "manipulator", "--front", str(filtered), "--max-params", "1000000"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and out == "" and "NaN" in lines[0] and str(filtered) in lines[0], err
+    # a number JSON reads as infinity (1e400) is no estimate either: refused, naming the entry and its tree
+    filtered.write_text(json.dumps(data).replace("NaN", "1e400"))
     code, out, err = _run(["pick", "manipulator", "--front", str(filtered), "--max-params", "1000000"], capsys)
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and out == "", err
-    assert "entry 1 of 'trees' has estimate nan" in lines[0] and data["trees"][1]["tree"] in lines[0]
-    assert "must be a number (finite)" in lines[0]
+    assert "entry 1 of 'trees' has estimate inf" in lines[0] and data["trees"][1]["tree"] in lines[0]
+    assert "must be a finite number or" in lines[0]
     trees = [parse_tree(t["tree"], manipulator) for t in data["trees"]]
     with pytest.raises(ValueError, match=r"the error of tree .*tau.* is NaN"):
         pick(manipulator, trees, Budget("params", 10**6), errors=[0.1, float("nan"), 0.2])

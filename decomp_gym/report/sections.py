@@ -25,6 +25,7 @@ from .paper import (
 
 __all__ = [
     "MANIP_STARTS",
+    "QUADCOPTER_LOOP_TREES",
     "dp_settings",
     "manipulator_basins",
     "manipulator_trajectories",
@@ -138,18 +139,21 @@ def section_optima(ctx: Context) -> str:
                 f"{total:,}",
                 "yes" if result.complete else "INCOMPLETE",
                 md.num(best.estimate.fitness),
-                md.num(best.estimate.err_lqr),
+                md.err(best.estimate.err_lqr, best.estimate.floor),
                 md.code(best.tree.notation(system)),
                 f"{result.seconds:.1f} s",
             ]
         )
     if not cfg.exhaustive:
         notes.append("The exhaustive search was switched off for this run; no optimum is certified.")
-    body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F.\n\n"
+    body = "Every decomposition is scored (with provably safe pruning); the best is the certified optimum of F. "
+    body += (
+        "The times exclude the numba kernels' first-use compile, done before the first section (see the preamble).\n\n"
+    )
     body += md.table(
         ["system", "N(n, m)", "certified", "F_opt", "err_lqr", "optimal decomposition", "time / note"], rows
     )
-    return body + ("\n" + "\n".join(notes) + "\n" if notes else "")
+    return md.floor_note(body + ("\n" + "\n".join(notes) + "\n" if notes else ""))
 
 
 # ---- section 3: Table II ---------------------------------------------------------------------------
@@ -203,7 +207,7 @@ def section_search(ctx: Context) -> str:
                 row.system,
                 row.method,
                 str(row.runs),
-                md.pair(row.err_lqr),
+                md.EXACT if row.exact else md.pair(row.err_lqr),
                 md.pair(row.fitness),
                 unique,
                 md.pair(row.time_to_best, 3),
@@ -237,15 +241,15 @@ def section_search(ctx: Context) -> str:
     for s in uncertified:
         best = _best_found(experiment, s)
         if best is not None:
-            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.num(best[1].err_lqr)}: {md.code(best[1].notation)} ({best[0]}).\n"
+            body += f"\n**{s}: not certified** (no exhaustive search); the best found by any method is F = {md.num(best[1].fitness)}, err_lqr = {md.err(best[1].err_lqr, best[1].estimate.floor)}: {md.code(best[1].notation)} ({best[0]}).\n"
     if experiment.interrupted:
         ctx.interrupted = True
         body += "\n**Interrupted**: the table holds the runs that finished.\n"
     body += "\n" + md.image(
-        "experiment/curves.png", "Best F against time per method and run (log scale; dashed: certified optimum)"
+        "experiment/curves.png", "Best F against time per method and run (log scale; grey band: certified optimum)"
     )
     body += "\nAll runs, curves included: `experiment/experiment.json`; per run: `experiment/runs/`.\n"
-    return body
+    return md.floor_note(body)
 
 
 def _best_found(experiment, system: str):
@@ -296,7 +300,7 @@ def section_trees(ctx: Context) -> str:
                         f"{method} (ours, seed {spec.seed})",
                         md.code(best.notation),
                         f"{best.tree.num_policy_parameters(system.num_points):,}",
-                        md.num(best.err_lqr),
+                        md.err(best.err_lqr, best.estimate.floor),
                         md.num(best.f_comp),
                         md.num(best.fitness),
                     ]
@@ -314,7 +318,7 @@ def section_trees(ctx: Context) -> str:
                     f"{label} (paper)",
                     md.code(tree.notation(system)),
                     f"{ours:,} (paper: {params})",
-                    md.num(est.err_lqr),
+                    md.err(est.err_lqr, est.floor),
                     md.num(est.f_comp),
                     md.num(est.fitness),
                 ]
@@ -327,7 +331,7 @@ def section_trees(ctx: Context) -> str:
                     "certified optimum",
                     md.code(opt["tree"]),
                     f"{tree.num_policy_parameters(system.num_points):,}",
-                    md.num(est.err_lqr),
+                    md.err(est.err_lqr, est.floor),
                     md.num(est.f_comp),
                     md.num(est.fitness),
                 ]
@@ -348,7 +352,7 @@ def section_trees(ctx: Context) -> str:
     note += "The quadcopter's Pareto tree of the paper lists pi_T under two nodes; it is transcribed with pi_T under F_phi only (this gives the paper's 14,263,214 parameters). "
     note += "Our parameter counts follow SPEC (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
     note += "where the paper's 97,682 counts one table per node instead of one per input (ours: 2 x 97,682).\n\n"
-    return note + "\n".join(parts)
+    return md.floor_note(note + "\n".join(parts))
 
 
 # ---- section 5: policy compute times ---------------------------------------------------------------
@@ -363,10 +367,16 @@ def _iterations(policy) -> str:
     return ", ".join(f"{s['iterations']}{'' if s['converged'] else '*'}" for s in policy.summary())
 
 
+#: The quadcopter's paper trees the closed-loop section solves, in order; the compute-time table points at the first.
+QUADCOPTER_LOOP_TREES = ("Pareto", "Heuristic")
+
+
 def section_dp(ctx: Context) -> str:
     """DP time on this CPU for the GA decompositions of the biped and the manipulator, beside the paper's.
 
     Both solvers run: the semi-Lagrangian one (the default) and the paper's scheme (``method="paper"``).
+    The quadcopter's row names the tree whose solve the closed-loop section times. The kernels were
+    compiled before the report's first section (:func:`decomp_gym.warmup.warm_up`), so no row contains that.
     """
     try:
         from decomp_gym.synthesis import solve
@@ -387,7 +397,7 @@ def section_dp(ctx: Context) -> str:
                 rows.append(
                     [
                         name,
-                        md.code(tree.notation(system)),
+                        "GA " + md.code(tree.notation(system)),
                         method,
                         "-",
                         f"failed: {type(exc).__name__}: {exc}",
@@ -406,7 +416,7 @@ def section_dp(ctx: Context) -> str:
             rows.append(
                 [
                     name,
-                    md.code(tree.notation(system)),
+                    "GA " + md.code(tree.notation(system)),
                     method,
                     grid,
                     f"{wall:.2f}",
@@ -414,24 +424,27 @@ def section_dp(ctx: Context) -> str:
                     _iterations(policy),
                 ]
             )
+    quad = QUADCOPTER_LOOP_TREES[0]
+    quad_tree, _ = _score(_system("quadcopter"), PAPER_TREES["quadcopter"][quad][0])
     rows.append(
         [
             "quadcopter",
-            md.code(PAPER_TREES["quadcopter"]["GA"][0]),
+            f"{quad} " + md.code(quad_tree.notation(_system("quadcopter"))),
+            "semi_lagrangian",
             "-",
-            "-",
-            "see the quadcopter's closed-loop section (Pareto tree)",
-            f"{PAPER_DP_SECONDS['quadcopter']:g}",
+            f"solved and timed in 'Closed loop: the quadcopter' (this {quad} tree)",
+            f"{PAPER_DP_SECONDS['quadcopter']:g} (its GA tree)",
             "-",
         ]
     )
     body = f"{_mode(cfg)}. On this machine's CPU ({os.cpu_count()} cores), one process: the semi-Lagrangian DP (the default: "
     body += "steps of about one cell, evaluation to a relative value tolerance of 1e-6, deterministic minimisation per input) "
-    body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti.\n\n"
+    body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti. "
+    body += "No time here includes the numba kernels' first-use compile: it was done before the first section (see the preamble).\n\n"
     body += md.table(
         [
             "system",
-            "GA decomposition",
+            "decomposition",
             "solver",
             "settings",
             "our DP time (s)",
@@ -472,16 +485,13 @@ def manipulator_trajectories(policies: dict, system, out) -> dict:
     from decomp_gym import closedloop as cl
 
     x0s = np.array(MANIP_STARTS)
-    trajs, runs = {}, {}
-    for label, pol in policies.items():
-        runs[label] = cl.simulate(pol, x0s, system, stop_outside_limits=False)
-        for k in range(len(x0s)):
-            trajs[f"{label} #{k + 1}"] = runs[label].trajectory(k)
+    runs = {label: cl.simulate(pol, x0s, system, stop_outside_limits=False) for label, pol in policies.items()}
+    trajs = {label: [run.trajectory(k) for k in range(len(x0s))] for label, run in runs.items()}
     cl.plot_trajectories(
         trajs,
         system,
         out / "manipulator_trajectories.png",
-        title="manipulator swing-up from two starts (dashed: not at the goal after 4 s)",
+        title="manipulator swing-up from two starts, one colour per policy (dashed: not at the goal after 4 s)",
     )
     return runs
 
@@ -584,7 +594,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
     cfg = ctx.config
     system = _system("quadcopter")
     policies, notes = {}, []
-    for label in ("Pareto", "Heuristic"):
+    for label in QUADCOPTER_LOOP_TREES:
         tree, est = _score(system, PAPER_TREES["quadcopter"][label][0])
         # the heuristic's nodes are small: the system grid always; the Pareto tree's 8-D node is coarse in --quick
         options = dict(QUAD_QUICK) if (cfg.quick and label == "Pareto") else dict(QUAD_FULL)
@@ -598,7 +608,7 @@ def section_quadcopter_loop(ctx: Context) -> str:
             else "the paper's grid"
         )
         notes.append(
-            f"{label} {md.code(tree.notation(system))} (err_lqr = {md.num(est.err_lqr)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
+            f"{label} {md.code(tree.notation(system))} (err_lqr = {md.err(est.err_lqr, est.floor)}): {grid}, h_max {options.get('h_max', 0.01)} s, "
             f"{seconds:.1f} s, iterations per node {_iterations(policy)}"
         )
     lqr = cl.lqr_policy(system)
@@ -627,11 +637,13 @@ def section_quadcopter_loop(ctx: Context) -> str:
         label: cl.basin_slice(pol, system, states=("phi", "dy"), points=points, box=system.state_bounds[[1, 5]])
         for label, pol in policies.items()
     }
+    _, _, phis, dys = next(iter(sl.values())).axes
+    span = f"phi in [{phis[0]:.3g}, {phis[-1]:.3g}], dy in [{dys[0]:.3g}, {dys[-1]:.3g}]"
     cl.plot_basin(
         sl,
         system,
         ctx.out / "quadcopter_basins.png",
-        title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal",
+        title="quadcopter: basin over (phi, dy) in state_bounds clipped to limits, the rest at the goal",
     )
     body = (
         f"{_mode(cfg)}. Solved by the semi-Lagrangian DP: "
@@ -656,5 +668,8 @@ def section_quadcopter_loop(ctx: Context) -> str:
         ],
         rows,
     )
-    body += "\n" + md.image("quadcopter_basins.png", f"Quadcopter: basin over (phi, dy), {points}x{points} grid")
-    return body
+    body += "\n" + md.image(
+        "quadcopter_basins.png",
+        f"Quadcopter: basin over (phi, dy), {points}x{points} grid over state_bounds clipped to limits ({span})",
+    )
+    return md.floor_note(body)

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .._validate import OptionError, check_int
+from .._echo import echo
+from .._validate import OptionError, check_int, is_int
 from ..systems.problem import ControlProblem
 
 __all__ = ["BOUNDARIES", "Settings", "METHODS"]
@@ -288,25 +291,35 @@ class Settings:
     def for_system(cls, system: ControlProblem, **options) -> Settings:
         """The system's defaults, with ``options`` overriding them.
 
-        ``num_points`` and ``num_action_samples`` may be a single integer (the same for every
-        state or input).
+        The defaults are, in increasing precedence: this class's, the system's grid and iteration limits,
+        and the system's own ``solver_defaults`` (the configuration its results were measured with, e.g.
+        the quadcopter's ``h_max``); ``options`` override all of them. ``num_points`` and
+        ``num_action_samples`` may be a single integer (the same for every state or input).
 
         Raises
         ------
         TypeError
-            On an unknown option.
+            On an unknown option (an ``OptionError``, also raised for an unknown key in the system's
+            ``solver_defaults``, naming the system).
         ValueError
             On a value that breaks a rule, or a list of the wrong length.
         """
         unknown = sorted(set(options) - set(cls.option_names()))
         if unknown:
             raise OptionError(f"unknown solver options {unknown}; known: {cls.option_names()}")
+        recommended = dict(system.solver_defaults)
+        unknown = sorted(set(recommended) - set(cls.option_names()))
+        if unknown:
+            raise OptionError(
+                f"system {system.name!r} has unknown solver_defaults {unknown}; known: {cls.option_names()}"
+            )
         values = {
             "num_points": tuple(int(k) for k in system.num_points),
             "num_action_samples": tuple(int(k) for k in system.num_action_samples),
             "max_iter": system.max_iter,
             "max_policy_iter": system.max_policy_iter,
             "gtol": system.gtol,
+            **recommended,
         }
         values.update(options)
         for name, size in (("num_points", system.n), ("num_action_samples", system.m)):
@@ -343,7 +356,9 @@ class Settings:
 
     @classmethod
     def from_dict(cls, data: dict) -> Settings:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``.
+        """Inverse of :meth:`to_dict`, for settings read from a file: unknown keys raise ``OptionError``, and a
+        value of the wrong JSON type (a string for a number, a float for an integer) or a missing required
+        setting raises ``ValueError`` naming it.
 
         Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
         paper scheme's, and read as such; those written before ``boundary`` existed clipped, and read as
@@ -351,9 +366,18 @@ class Settings:
         written before ``evaluation_blocks`` existed evaluated serially, and read as 1; and those
         written before ``search_margin`` existed used ``value_tol`` as the margin, and read so.
         """
+        if not isinstance(data, dict):
+            raise ValueError(f"solver settings must be an object of options, got {type(data).__name__}")
         unknown = sorted(set(data) - set(cls.option_names()))
         if unknown:
-            raise OptionError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
+            raise OptionError(f"unknown solver settings {echo(unknown)}; known: {cls.option_names()}")
+        hints = typing.get_type_hints(cls)
+        for key, value in data.items():
+            if not _fits(value, hints[key]):
+                raise ValueError(f"solver setting {key} must be {_described(hints[key])}, got {echo(value)}")
+        missing = [f.name for f in fields(cls) if f.default is dataclasses.MISSING and f.name not in data]
+        if missing:
+            raise ValueError(f"solver settings lack {missing}")
         old = {
             "method": "paper",
             "boundary": "clip",
@@ -362,3 +386,28 @@ class Settings:
             "search_margin": data.get("value_tol", 1e-6),
         }
         return cls(**{**old, **data})
+
+
+def _fits(value, hint) -> bool:
+    """Whether the JSON value ``value`` is of the type ``hint`` (a field annotation of :class:`Settings`)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return any(_fits(value, arg) for arg in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return isinstance(value, (list, tuple)) and all(_fits(v, typing.get_args(hint)[0]) for v in value)
+    if hint is type(None):
+        return value is None
+    if hint is int:
+        return is_int(value)
+    if hint is float:
+        return is_int(value) or (isinstance(value, float) and math.isfinite(value))
+    return isinstance(value, hint)
+
+
+def _described(hint) -> str:
+    """The type ``hint`` in words, for a message."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_described(arg) for arg in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return f"a list of {_described(typing.get_args(hint)[0]).split(' ', 1)[1]}s"
+    words = {type(None): "null", int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
+    return words.get(hint, hint.__name__)
