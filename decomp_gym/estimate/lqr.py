@@ -262,7 +262,8 @@ def decomposed_value(system: ControlProblem, K_delta: np.ndarray, ref: LqrRefere
     """``P_delta``: the discounted value matrix of ``u = u0 - K_delta (x - x_d)`` on the linearisation, or ``None`` if
     unstable or not finite."""
     ref = ref or reference(system)
-    A_cl = ref.A - ref.B @ K_delta - 0.5 * system.lam * np.eye(system.n)
+    with np.errstate(invalid="ignore", over="ignore"):  # a non-finite gain is checked on the next line
+        A_cl = ref.A - ref.B @ K_delta - 0.5 * system.lam * np.eye(system.n)
     if not np.all(np.isfinite(A_cl)) or np.linalg.eigvals(A_cl).real.max() >= 0:
         return None
     P = scipy.linalg.solve_continuous_lyapunov(A_cl.T, -(system.Q + K_delta.T @ system.R @ K_delta))
