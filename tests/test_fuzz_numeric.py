@@ -266,9 +266,12 @@ def test_runs_into_a_nan_region_are_charged_failures_never_successes():
     trees = [t for t in enumerate_all(4, 2) if estimate(system, t, ref).stable][:2]
     for est in closed_loop_estimates(system, trees, starts=starts, seconds=2.0):
         assert est.status == "charged" and np.isfinite(est.err_cl) and est.success_rate <= 0.5
-    for est in ddp_estimates(system, trees[:1], starts=starts, seconds=0.3, max_iter=1):
-        assert not math.isnan(est.err_ddp) and not math.isnan(est.success_rate)
-        assert est.dropped_starts == 1 or est.status != "ok" or est.success_rate <= 0.5
+    # the joint DDP from the start that reaches the NaN fails, so that start is dropped from both means: the
+    # estimate is the one from the other start alone
+    (est,) = ddp_estimates(system, trees[:1], starts=starts, seconds=0.3, max_iter=1)
+    (alone,) = ddp_estimates(system, trees[:1], starts=starts[1:], seconds=0.3, max_iter=1)
+    assert est.dropped_starts == 1 and alone.dropped_starts == 0 and math.isfinite(est.err_ddp)
+    assert (est.err_ddp, est.cost, est.success_rate) == (alone.err_ddp, alone.cost, alone.success_rate)
 
 
 @pytest.mark.parametrize("method", ["semi_lagrangian", "paper"])
