@@ -209,3 +209,9 @@ def test_filter_states_its_settings_gates_long_work_and_shows_progress(shortlist
     progress = [line for line in err.splitlines() if line.startswith("filter cartpole:")]
     assert progress and progress[-1].rstrip().endswith("]") and " 7/7 " in progress[-1], err  # 1 + 2 x (2 + 1)
     assert "2 starts x 0.2 s" in out.splitlines()[0]
+    # the closed-loop estimate states its settings and projection too
+    code, out, err = _run(
+        ["filter", "cartpole", "--from", str(cartpole), "--starts", "3", "--seconds", "0.2", "--no-progress"], capsys
+    )
+    assert code == 0 and "closed-loop estimate: 3 starts x 0.2 s at the system's dt; about" in err, err
+    assert "(closed-loop; 3 starts x 0.2 s at the system's dt)" in out.splitlines()[0]
