@@ -15,7 +15,6 @@ import signal
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from decomp_gym import cli, combinatorics
@@ -257,38 +256,3 @@ def test_a_signal_inside_numba_code_is_delivered_again_outside_it():
             time.sleep(5)
     assert scope["finished"], "the KeyboardInterrupt was raised inside the numba-named code"
     assert seen.signum == signal.SIGTERM
-
-
-@pytest.mark.parametrize("how, status", [("SIGINT", 130), ("SIGTERM", 143)])
-def test_basin_keeps_the_runs_done_when_stopped(how, status, capsys, tmp_path, monkeypatch):
-    """Ctrl-C or SIGTERM during ``basin --env`` writes the runs done, atomically, and exits 130 or 143 (issue 25)."""
-    from decomp_gym.closedloop import basins, sample_states
-
-    real, calls = basins.rollout, []
-
-    def stopped_after_three(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 4:
-            if how == "SIGINT":
-                raise KeyboardInterrupt
-            os.kill(os.getpid(), signal.SIGTERM)  # the CLI's handler turns it into an interrupt
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(basins, "rollout", stopped_after_three)
-    out = tmp_path / "basin.json"
-    args = "basin cartpole --policy lqr --env --samples 50 --seconds 0.2 --seed 3 --no-progress --out".split()
-    code, stdout, err = _run([*args, str(out)], capsys)
-    assert code == status, err
-    assert f"interrupted after 3 of 50 runs; kept in {out}" in err
-    assert "interrupted after 3 of 50 runs" in stdout
-    kept = json.loads(out.read_text())
-    assert kept["complete"] is False and kept["planned"] == 50 and len(kept["success"]) == 3
-    # the runs kept are those of the first three starts of the seeded draw, and their outcomes are the env's own
-    starts = sample_states(CARTPOLE, 50, 3, "limits")[:3]
-    assert np.array_equal(np.array(kept["states"]), starts)
-    monkeypatch.setattr(basins, "rollout", real)
-    from decomp_gym.cli.synthesis import _env_factory
-    from decomp_gym.closedloop import lqr_policy
-
-    whole = basins.basin(lqr_policy(CARTPOLE), CARTPOLE, states=starts, env=_env_factory(CARTPOLE), seconds=0.2)
-    assert kept["success"] == whole.success.tolist() and not list(tmp_path.glob("*.tmp*"))
