@@ -28,7 +28,7 @@ tolerances (``ControlProblem.goal_tolerances``); :func:`goal_tolerance` resolves
 
 from ..plots import plot_basin, plot_trajectories
 from .analytic import BatchRollout, Trajectory, simulate, simulate_one
-from .basins import Basin, basin, basin_slice, sample_states
+from .basins import Basin, BasinInterrupted, basin, basin_slice, sample_states
 from .compare import ValueComparison, compare_values
 from .env_batch import rollouts
 from .env_rollout import describe_env, rollout
@@ -38,6 +38,7 @@ __all__ = [
     "DEFAULT_TOLERANCE",
     "SECONDS",
     "Basin",
+    "BasinInterrupted",
     "BatchRollout",
     "LinearPolicy",
     "Policy",
