@@ -276,6 +276,7 @@ class DecomposedPolicy:
                     improvements=_figure(info, "improvements", node),
                 )
             )
+        _check_node_order(nodes, tree, system, where)
         try:
             return cls(system, tree, settings, tuple(solutions), seed)
         except ValueError as exc:
@@ -324,6 +325,31 @@ def _figure(info: dict, key: str, where: str, *, required: bool = False) -> floa
             f"{where}: field {key!r} must be a finite number >= 0{'' if required else ' or null'}, got {echo(value)}"
         )
     return float(value)
+
+
+def _check_node_order(nodes: list, tree: InputTree, system: ControlProblem, where: str) -> None:
+    """The header lists its nodes in the tree's solve order (as :meth:`DecomposedPolicy.save` writes them).
+
+    Table ``i`` belongs to the header's node ``i``; nodes listed in another order (a hand-edited header) would
+    hand two nodes of equal grids each other's tables, which no shape check can see.
+    """
+    order = {node.inputs: i for i, node in enumerate(tree.solve_order)}
+    positions = []
+    for info in nodes:
+        inputs = tuple(sorted(system.input_index(name) for name in info["inputs"]))
+        if inputs not in order:
+            names = [system.input_names[j] for j in inputs]
+            raise ValueError(f"{where}: its node with inputs {names} is not a node of its tree")
+        positions.append(order[inputs])
+    if len(set(positions)) < len(positions):
+        return  # a node listed twice: the constructor names it (each node is solved at most once)
+    if any(b < a for a, b in zip(positions, positions[1:])):
+        listed = [_node_label(tree.solve_order[i], system) for i in positions]
+        expected = [_node_label(node, system) for node in tree.solve_order]
+        raise ValueError(
+            f"{where}: its nodes are listed as {listed}, not in the tree's solve order {expected}, so its "
+            "tables cannot be matched to them"
+        )
 
 
 def _finite_or_none(value: float) -> float | None:
