@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from decomp_gym.synthesis import Settings, solve
-from decomp_gym.synthesis.policy_iteration import NodeRun, NodeSolution
+from decomp_gym.synthesis.paper_scheme import NodeRun, NodeSolution
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -141,7 +141,7 @@ CASES: dict[str, Case] = {
 
 
 def node_bytes(G: int, d: int, k: int, m: int, itemsize: int) -> int:
-    """Persistent bytes of a node (see ``policy_iteration``'s memory note)."""
+    """Persistent bytes of a node (see ``paper_scheme``'s memory note)."""
     return G * ((2**d) * (4 + itemsize) + 8 * (d + m + 3 * k + 4))
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from decomp_gym.synthesis import Settings, sl_kernels, solve
+from decomp_gym.synthesis import Settings, sl_stencils, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
 from decomp_gym.systems import get_system
 from decomp_gym.systems.linear_kernel import LinearDynamics, linear_rates
@@ -66,7 +66,7 @@ def test_fused_stencils_and_costs_are_the_numpy_transitions():
     # the stored stencil reads the table at the next state, discounted
     read = np.sum(fused.weight * fused.value[fused.index], axis=1)
     out = np.empty(nxt.shape[1])
-    sl_kernels.interpolate(np.ascontiguousarray(nxt), *fused._grid_args(), fused.value, out)
+    sl_stencils.interpolate(np.ascontiguousarray(nxt), *fused._grid_args(), fused.value, out)
     assert np.allclose(read[~goal], (disc * out)[~goal], rtol=1e-12) and np.all(fused.weight[goal] == 0)
 
 

@@ -6,7 +6,7 @@ semi-Lagrangian solver, or with ``method="paper"`` by SPEC section 4's scheme), 
 
 from .grid import Grid
 from .policy import DecomposedPolicy
-from .policy_iteration import NodeSolution, solve_node
+from .paper_scheme import NodeSolution, solve_node
 from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
 from .solver import Progress, SolveInterrupted, solve

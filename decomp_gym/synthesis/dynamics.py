@@ -40,7 +40,7 @@ def rk4_step(
     -------
     ndarray, shape (..., n)
         In ``x``'s memory layout: a state-major batch (``x.T`` C-contiguous, as
-        :meth:`~decomp_gym.synthesis.policy_iteration.Subproblem.batch` builds it) stays state-major,
+        :meth:`~decomp_gym.synthesis.paper_scheme.Subproblem.batch` builds it) stays state-major,
         and so does every intermediate stage that ``f`` sees.
     """
     mask = None if free is None or np.all(free) else np.asarray(free, dtype=float)

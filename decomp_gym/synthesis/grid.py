@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from . import kernels
+from . import multilinear
 
 __all__ = ["Grid"]
 
@@ -190,7 +190,7 @@ class Grid:
         N = x_t.shape[1]
         index = np.empty((2**self.ndim, N), dtype=itype)
         weight = np.empty((2**self.ndim, N), dtype=dtype)
-        kernels.stencils_t(x_t, self.lower, self._inv_spacing, self._last, self.strides, index, weight)
+        multilinear.stencils_t(x_t, self.lower, self._inv_spacing, self._last, self.strides, index, weight)
         return index, weight
 
     def interpolate_t(self, table: np.ndarray, x_t) -> np.ndarray:
@@ -206,7 +206,7 @@ class Grid:
         if table.shape != (self.size,):
             raise ValueError(f"table must have shape ({self.size},), got {table.shape}")
         out = np.empty(x_t.shape[1], dtype=table.dtype)
-        return kernels.interpolate_t(x_t, self.lower, self._inv_spacing, self._last, self.strides, table, out)
+        return multilinear.interpolate_t(x_t, self.lower, self._inv_spacing, self._last, self.strides, table, out)
 
     @cached_property
     def _inv_spacing(self) -> np.ndarray:

@@ -59,9 +59,9 @@ from scipy import ndimage
 from ..systems.problem import ControlProblem
 from ..systems.rates_kernel import kernel_of
 from ..tree import Node
-from . import sl_backup, sl_kernels
+from . import sl_backup, sl_stencils
 from .grid import Grid
-from .policy_iteration import NodeRunBase, NodeSolution, descendant_inputs
+from .paper_scheme import NodeRunBase, NodeSolution, descendant_inputs
 from .settings import Settings
 
 __all__ = [
@@ -103,7 +103,7 @@ def _simplex(settings: Settings, d: int) -> bool:
 
 def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     """Bytes a semi-Lagrangian node of ``G`` grid nodes over ``d`` states with ``k`` inputs needs."""
-    C = sl_kernels.corners(d, _simplex(settings, d))
+    C = sl_stencils.corners(d, _simplex(settings, d))
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
     lazy = w + 11 if settings.lazy_search else 0
@@ -189,7 +189,7 @@ def _gb(size: float) -> str:
 
 
 class SemiLagrangianRun(NodeRunBase):
-    """The semi-Lagrangian policy iteration of one node, with the interface of :class:`~.policy_iteration.NodeRun`.
+    """The semi-Lagrangian policy iteration of one node, with the interface of :class:`~.paper_scheme.NodeRun`.
 
     Parameters
     ----------
@@ -248,7 +248,7 @@ class SemiLagrangianRun(NodeRunBase):
         self.samples = int(np.prod([settings.num_action_samples[j] for j in own]))
         width = self.samples if settings.improvement == "random" else max(settings.levels, 2)
         n, m = system.n, system.m
-        self.C = C = sl_kernels.corners(d, self.simplex)
+        self.C = C = sl_stencils.corners(d, self.simplex)
         # the fused compiled backup where the dynamics have a compiled twin (the random draws stay in numpy)
         fused = settings.fused and settings.improvement == "coordinate"
         self.kernel = kernel_of(system.dynamics) if fused else None
@@ -389,7 +389,7 @@ class SemiLagrangianRun(NodeRunBase):
         """One-step values ``c + gamma**(h/dt) V(x')`` of own actions ``(b, S, k)``; returns ``(b, S)``."""
         nxt, cost, disc = self.transition(points, base, actions)
         out = np.empty(nxt.shape[1])
-        sl_kernels.interpolate(np.ascontiguousarray(nxt), *self._grid_args(), self.value, out)
+        sl_stencils.interpolate(np.ascontiguousarray(nxt), *self._grid_args(), self.value, out)
         return (cost + disc * out).reshape(actions.shape[:2])
 
     def _grid_args(self) -> tuple:
@@ -456,7 +456,7 @@ class SemiLagrangianRun(NodeRunBase):
         """Write the stencils and costs of the current policy at ``rows`` (a slice, or sorted flat indices)."""
         nxt, cost, disc = self.transition(points, base, self.policy[rows][:, None, :])
         index, weight = self.index[rows], self.weight[rows]
-        sl_kernels.stencils(np.ascontiguousarray(nxt), *self._grid_args(), disc, index, weight)
+        sl_stencils.stencils(np.ascontiguousarray(nxt), *self._grid_args(), disc, index, weight)
         if not isinstance(rows, slice):
             self.index[rows], self.weight[rows] = index, weight
         self.cost[rows] = cost
@@ -481,9 +481,9 @@ class SemiLagrangianRun(NodeRunBase):
             gauss_seidel = s.evaluation == "gauss_seidel"
             blocks = _evaluation_blocks(s)
             if blocks > 1:
-                sweeps, change = sl_kernels.evaluate_blocks(*arguments, gauss_seidel, blocks, s.threads)
+                sweeps, change = sl_stencils.evaluate_blocks(*arguments, gauss_seidel, blocks, s.threads)
             else:
-                sweeps, change = sl_kernels.evaluate(*arguments, gauss_seidel)
+                sweeps, change = sl_stencils.evaluate(*arguments, gauss_seidel)
         if not np.isfinite(change):
             raise FloatingPointError(
                 f"the value of node {_label(self.system, self.node)} is not finite; "

@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..systems.rates_kernel import rates
-from .sl_kernels import _nan_column, _row
+from .sl_stencils import _nan_column, _row
 
 __all__ = ["BLOCK", "backup"]
 
@@ -202,7 +202,7 @@ def backup(
     value : ndarray, shape (G,)
         The value table the one-step values read.
     lower, inv_spacing, last, strides, simplex
-        The node's grid, as for :func:`~.sl_kernels.stencils`.
+        The node's grid, as for :func:`~.sl_stencils.stencils`.
     dims, own, sub_inputs : ndarray of int64
         The node's states, own inputs and subtree inputs.
     goal_x, u0 : ndarray, shapes (n,), (m,)

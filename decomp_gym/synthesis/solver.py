@@ -13,7 +13,7 @@ from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
 from .dynamics import rk4_step
 from .policy import DecomposedPolicy
-from .policy_iteration import NodeRun, NodeSolution
+from .paper_scheme import NodeRun, NodeSolution
 from .semi_lagrangian import SemiLagrangianRun, check_memory
 from .settings import Settings
 

@@ -4,7 +4,7 @@ Only the policy evaluation runs here (for either solver: :class:`TorchSweeps` fo
 :func:`evaluate_to_tolerance` for the semi-Lagrangian one); the dynamics and the policy improvement
 stay in numpy (the systems' ``f`` is numpy code). The stencils live on the device and are updated row-wise when the
 policy changes; the value crosses to the host once per evaluation. Same interface and, up to
-round-off, the same result as :class:`~decomp_gym.synthesis.sweeps.NumpySweeps`.
+round-off, the same result as :class:`~decomp_gym.synthesis.paper_sweeps.NumpySweeps`.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def evaluate_to_tolerance(
 ) -> tuple[np.ndarray, int, float]:
     """Jacobi sweeps ``V <- c + P V`` on a torch device until a sweep changes no value by ``rtol * max|V|``.
 
-    The semi-Lagrangian solver's evaluation (:func:`~decomp_gym.synthesis.sl_kernels.evaluate`) on a
+    The semi-Lagrangian solver's evaluation (:func:`~decomp_gym.synthesis.sl_stencils.evaluate`) on a
     device: the stencils are copied over once per evaluation, the value comes back once.
 
     Parameters

@@ -43,7 +43,7 @@ from ..tree import Node
 from .dynamics import rk4_step
 from .grid import Grid
 from .settings import Settings
-from .sweeps import make_sweeps
+from .paper_sweeps import make_sweeps
 
 __all__ = ["NodeRun", "NodeRunBase", "NodeSolution", "Subproblem", "descendant_inputs", "solve_node"]
 

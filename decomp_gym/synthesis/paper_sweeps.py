@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import sweep_until
+from .multilinear import sweep_until
 
 __all__ = ["NumpySweeps", "make_sweeps"]
 
 
 class NumpySweeps:
-    """Policy evaluation on the CPU: a compiled loop over the CSR rows (:func:`~.kernels.sweep_until`).
+    """Policy evaluation on the CPU: a compiled loop over the CSR rows (:func:`~.multilinear.sweep_until`).
 
     Parameters
     ----------
