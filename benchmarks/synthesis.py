@@ -57,7 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from decomp_gym.synthesis import Settings, solve
-from decomp_gym.synthesis.paper_scheme import NodeRun, NodeSolution
+from decomp_gym.synthesis.node import NodeSolution
+from decomp_gym.synthesis.paper_scheme import NodeRun
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 

@@ -19,6 +19,7 @@ from decomp_gym.synthesis import (
     Settings,
     SolveInterrupted,
     sl_stencils,
+    sl_sweeps,
     solve,
 )
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun, check_memory
@@ -160,7 +161,7 @@ def _random_chain(G: int = 400, C: int = 4):
 def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
     index, weight, cost, exact = _random_chain()
     value = np.zeros(len(cost))
-    sweeps, change = sl_stencils.evaluate(index, weight, cost, value, 1e-10, 100_000, gauss_seidel)
+    sweeps, change = sl_sweeps.evaluate(index, weight, cost, value, 1e-10, 100_000, gauss_seidel)
     assert change < 1e-10 and sweeps < 100_000
     assert np.allclose(value, exact, rtol=1e-7)
 
@@ -169,11 +170,11 @@ def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
 def test_block_evaluation_solves_the_system_and_depends_on_the_blocks_not_the_threads(gauss_seidel):
     index, weight, cost, exact = _random_chain()
     serial = np.zeros(len(cost))
-    serial_sweeps, _ = sl_stencils.evaluate(index, weight, cost, serial, 1e-10, 100_000, gauss_seidel)
+    serial_sweeps, _ = sl_sweeps.evaluate(index, weight, cost, serial, 1e-10, 100_000, gauss_seidel)
     runs = {}
     for blocks, threads in ((1, 1), (1, 3), (5, 1), (5, 3)):
         value = np.zeros(len(cost))
-        sweeps, change = sl_stencils.evaluate_blocks(
+        sweeps, change = sl_sweeps.evaluate_blocks(
             index, weight, cost, value, 1e-10, 100_000, gauss_seidel, blocks, threads
         )
         assert change < 1e-10 and sweeps < 100_000
@@ -195,12 +196,12 @@ def test_block_evaluation_carries_values_across_a_blocks_edge_one_sweep_late():
     cost = np.ones(4)
     for blocks, expected in ((1, [1.0, 1.0, 1.0, 1.0]), (2, [1.0, 1.0, 1.0, 1.0])):
         value = np.zeros(4)
-        sl_stencils.evaluate_blocks(index, weight, cost, value, 0.0, 1, True, blocks, 1)
+        sl_sweeps.evaluate_blocks(index, weight, cost, value, 0.0, 1, True, blocks, 1)
         assert value.tolist() == expected
     value = np.zeros(4)
-    sl_stencils.evaluate_blocks(index, weight, cost, value, 0.0, 2, True, 2, 1)  # the second sweep runs backward
+    sl_sweeps.evaluate_blocks(index, weight, cost, value, 0.0, 2, True, 2, 1)  # the second sweep runs backward
     one = np.zeros(4)
-    sl_stencils.evaluate_blocks(index, weight, cost, one, 0.0, 2, True, 1, 1)
+    sl_sweeps.evaluate_blocks(index, weight, cost, one, 0.0, 2, True, 1, 1)
     # backward in one block, row 2 reads the new row 3 (1.0) and so on down: 1.5, 1.75, 1.875
     assert one.tolist() == [1.875, 1.75, 1.5, 1.0]
     # in two blocks, row 1 reads row 2 from before the sweep (1.0), so the lower block lags by one step

@@ -11,9 +11,8 @@ from scipy.linalg import solve_continuous_are
 
 from decomp_gym.synthesis import DecomposedPolicy, Grid, Settings, SolveInterrupted, solve
 from decomp_gym.synthesis.dynamics import rk4_step
-from decomp_gym.synthesis.multilinear import sweep_until
 from decomp_gym.synthesis.paper_scheme import NodeRun, Subproblem
-from decomp_gym.synthesis.paper_sweeps import NumpySweeps
+from decomp_gym.synthesis.paper_sweeps import NumpySweeps, sweep_until
 from decomp_gym.systems import get_system
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree, parse_tree

@@ -5,8 +5,9 @@ semi-Lagrangian solver, or with ``method="paper"`` by SPEC section 4's scheme), 
 """
 
 from .grid import Grid
+from .node import NodeSolution
+from .paper_scheme import solve_node
 from .policy import DecomposedPolicy
-from .paper_scheme import NodeSolution, solve_node
 from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
 from .solver import Progress, SolveInterrupted, solve

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,67 +41,11 @@ from ..systems.problem import ControlProblem
 from ..tree import Node
 from .dynamics import rk4_step
 from .grid import Grid
-from .settings import Settings
+from .node import NodeRunBase, NodeSolution, descendant_inputs, solved_descendants
 from .paper_sweeps import make_sweeps
+from .settings import Settings
 
-__all__ = ["NodeRun", "NodeRunBase", "NodeSolution", "Subproblem", "descendant_inputs", "solve_node"]
-
-
-@dataclass(frozen=True, eq=False)
-class NodeSolution:
-    """The solved tables of one node.
-
-    Attributes
-    ----------
-    inputs : tuple of int
-        ``U_v``, sorted; column ``j`` of ``policy`` is input ``inputs[j]``.
-    grid : Grid
-        The grid over ``X^_v`` (``grid.dims``).
-    policy : ndarray, shape (G, k)
-        One table per input of the node, in physical units, within ``lims``.
-    value : ndarray, shape (G,)
-        The value of the subsystem's policy at each grid node.
-    iterations : int
-        Policy iterations run.
-    sweeps : int
-        Bellman sweeps run, over all evaluations.
-    converged : bool
-        Whether the node met its convergence rule before ``max_iter`` (paper scheme: the
-        policy-change rule; semi-Lagrangian: a stable policy and an evaluation within ``value_tol``).
-    seconds : float
-        Wall time of the node's solve.
-    policy_change : float
-        The last improvement's largest input change, as a fraction of the input's range.
-    value_residual : float
-        The last evaluation's last sweep change: relative to ``max|V|`` (semi-Lagrangian), absolute
-        (paper scheme). NaN when unknown (files written before these were recorded).
-    improvements : float
-        Semi-Lagrangian: the improvements' work in whole-grid searches (grid nodes searched over every
-        improvement, divided by the grid size): ``iterations`` without ``lazy_search``, fewer with it. NaN for the
-        paper scheme and files written before it was recorded.
-    """
-
-    inputs: tuple[int, ...]
-    grid: Grid
-    policy: np.ndarray
-    value: np.ndarray
-    iterations: int
-    sweeps: int
-    converged: bool
-    seconds: float
-    policy_change: float = float("nan")
-    value_residual: float = float("nan")
-    improvements: float = float("nan")
-
-    @property
-    def states(self) -> tuple[int, ...]:
-        """``X^_v``: the states the node's tables are defined over."""
-        return self.grid.dims
-
-    def actions(self, x: np.ndarray) -> np.ndarray:
-        """The node's inputs at full states ``x (..., n)`` by multilinear interpolation (not clipped)."""
-        x = np.asarray(x, dtype=float)
-        return self.grid.interpolate(self.policy, x[..., list(self.grid.dims)])
+__all__ = ["NodeRun", "Subproblem", "solve_lockstep", "solve_node"]
 
 
 def _bytes_per_sample(n: int, m: int, d: int, dtype_bytes: int) -> int:
@@ -114,24 +57,6 @@ def _bytes_per_sample(n: int, m: int, d: int, dtype_bytes: int) -> int:
 def _chunks(total: int, rows: int):
     for start in range(0, total, rows):
         yield slice(start, min(total, start + rows))
-
-
-def descendant_inputs(node: Node, descendants: Sequence[NodeSolution]) -> list[int]:
-    """The inputs of ``node``'s strict descendants, sorted; checks that ``descendants`` solve exactly those.
-
-    Raises
-    ------
-    ValueError
-        If the solved tables cover other inputs than the descendants' (a missing or extra solution).
-    """
-    below = sorted(set(node.subtree_inputs) - set(node.inputs))
-    covered = sorted(j for sol in descendants for j in sol.inputs)
-    if covered != below:
-        raise ValueError(
-            f"node with inputs {list(node.inputs)} needs solved tables for its descendants' inputs {below}, "
-            f"got {covered}"
-        )
-    return below
 
 
 class Subproblem:
@@ -209,49 +134,6 @@ class Subproblem:
         x, u = self.batch(rows, actions)
         out = rk4_step(self.system.f, x, u, self.system.dt, self.system.limits, self.free)
         return out[:, self.dims].reshape(b, S, len(self.dims))
-
-
-class NodeRunBase:
-    """What the node runs of both solvers share: their checked arguments, the counters of the iteration and the
-    :class:`NodeSolution` they end with.
-
-    :class:`NodeRun` (SPEC section 4's scheme) and :class:`~.semi_lagrangian.SemiLagrangianRun` (the default
-    solver) call it first; each then builds its own grid, tables and stencils.
-
-    Parameters
-    ----------
-    system : ControlProblem
-    node : Node
-    settings : Settings
-        Checked against ``system`` (:meth:`Settings.check`).
-    rng : numpy.random.Generator
-        The node's own stream.
-    """
-
-    def __init__(self, system: ControlProblem, node: Node, settings: Settings, rng: np.random.Generator) -> None:
-        settings.check(system)
-        self.system, self.node, self.settings, self.rng = system, node, settings, rng
-        self.iteration = 0
-        self.stable = 0
-        self.total_sweeps = 0
-        self.converged = False
-        self.done = False
-
-    def _solution(self, value_residual: float, improvements: float = float("nan")) -> NodeSolution:
-        """The :class:`NodeSolution` of the run's ``grid``, ``policy`` and ``value`` and of its counters."""
-        return NodeSolution(
-            inputs=tuple(self.node.inputs),
-            grid=self.grid,
-            policy=self.policy,
-            value=np.asarray(self.value, dtype=np.float64),
-            iterations=self.iteration,
-            sweeps=self.total_sweeps,
-            converged=self.converged,
-            seconds=self.seconds,
-            policy_change=float(self.policy_change),
-            value_residual=float(value_residual),
-            improvements=float(improvements),
-        )
 
 
 class NodeRun(NodeRunBase):
@@ -438,3 +320,82 @@ def solve_node(
     while not run.iterate(callback):
         pass
     return run.solution()
+
+
+def solve_lockstep(system: ControlProblem, order, settings: Settings, streams, done: dict, report) -> None:
+    """Run every node whose descendants are solved together, one iteration at a time, sharing one RK4 call
+    per improvement (``solve(batch_nodes=True)`` of the paper scheme).
+
+    Parameters
+    ----------
+    system : ControlProblem
+    order : sequence of Node
+        The tree's solve order (child-first).
+    settings : Settings
+    streams : dict
+        ``id(node)`` -> the node's random generator.
+    done : dict
+        ``id(node)`` -> :class:`NodeSolution`; filled as nodes finish.
+    report : callable
+        ``report(node, iteration, stable, finished, solution=None, run=None)``.
+    """
+    active: list[tuple[Node, NodeRun]] = []
+    started: set[int] = set()
+    while len(done) < len(order):
+        for node in order:
+            if id(node) not in started and all(id(c) in done for c in node.children):
+                started.add(id(node))
+                descendants = solved_descendants(node, done)
+                active.append((node, NodeRun(system, node, descendants, settings, streams[id(node)])))
+        for _, run in active:
+            run.evaluate()
+        pieces = [(run, rows) for _, run in active for rows in run.chunks()]
+        for batch in _pack(pieces, settings.chunk_bytes):
+            _step_batch(system, batch)
+        still: list[tuple[Node, NodeRun]] = []
+        for node, run in active:
+            if run.end_iteration(lambda it, st, node=node, run=run: report(node, it, st, False, run=run)):
+                done[id(node)] = sol = run.solution()
+                report(node, run.iteration, run.stable, True, sol)
+            else:
+                still.append((node, run))
+        active = still
+
+
+def _pack(pieces, budget: int):
+    """Group consecutive (run, rows) pieces into batches of at most ``budget`` working bytes."""
+    batch, used = [], 0
+    for run, rows in pieces:
+        size = (rows.stop - rows.start) * run.samples * run.bytes_per_sample
+        if batch and used + size > budget:
+            yield batch
+            batch, used = [], 0
+        batch.append((run, rows))
+        used += size
+    if batch:
+        yield batch
+
+
+def _step_batch(system: ControlProblem, batch) -> None:
+    """Draw the actions of every piece, take one RK4 step for all of them, and let each node improve."""
+    counts = [(rows.stop - rows.start) * run.samples for run, rows in batch]
+    total = sum(counts)
+    # the pieces side by side in the state-major layout of Subproblem.batch
+    xt, ut = np.empty((system.n, total)), np.empty((system.m, total))
+    free = np.empty((system.n, total), dtype=bool) if len(batch) > 1 else batch[0][0].sub.free
+    drawn = []
+    offset = 0
+    for (run, rows), count in zip(batch, counts):
+        actions = run.draw(rows)
+        cols = slice(offset, offset + count)
+        run.sub.batch(rows, actions, out=(xt[:, cols], ut[:, cols]))
+        if len(batch) > 1:
+            free[:, cols] = run.sub.free[:, None]
+        drawn.append((run, rows, actions, cols))
+        offset += count
+    start = time.perf_counter()
+    nxt = rk4_step(system.f, xt.T, ut.T, system.dt, system.limits, free.T)
+    elapsed = time.perf_counter() - start
+    for (run, rows, actions, cols), count in zip(drawn, counts):
+        run.seconds += elapsed * count / total
+        run.improve(rows, actions, nxt[cols])

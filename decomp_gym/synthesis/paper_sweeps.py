@@ -8,14 +8,62 @@ node's next state, times ``gamma``. The goal node's row and cost are zero, so it
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from .multilinear import sweep_until
+__all__ = ["NumpySweeps", "make_sweeps", "sweep_until"]
 
-__all__ = ["NumpySweeps", "make_sweeps"]
+
+@njit(cache=True, error_model="numpy")
+def sweep_until(indptr, indices, data, cost, value, max_sweeps, gtol):
+    """Bellman sweeps ``V <- c + P V`` of a CSR matrix ``P`` until ``max|dV| < gtol``.
+
+    Each row is summed as scipy's ``csr_matvec`` sums it: from the cost, corner by corner, in the
+    dtype of the arrays.
+
+    Parameters
+    ----------
+    indptr, indices, data : ndarray
+        ``P`` in CSR form.
+    cost : ndarray, shape (G,)
+        Same dtype as ``data`` and ``value``.
+    value : ndarray, shape (G,)
+        Start value; not modified.
+    max_sweeps : int
+        At most this many sweeps.
+    gtol : float
+        Stop after the first sweep that changes no entry by ``gtol`` or more; a negative value
+        runs every sweep. A NaN change never counts as converged.
+
+    Returns
+    -------
+    value : ndarray, shape (G,)
+    sweeps : int
+        Sweeps done.
+    """
+    G = cost.size
+    old = value.copy()
+    new = np.empty_like(old)
+    for sweep in range(1, max_sweeps + 1):
+        change = 0.0
+        finite = True
+        for i in range(G):
+            total = cost[i]
+            for jj in range(indptr[i], indptr[i + 1]):
+                total += data[jj] * old[indices[jj]]
+            new[i] = total
+            step = abs(total - old[i])
+            if step > change:
+                change = step
+            elif step != step:
+                finite = False
+        old, new = new, old
+        if gtol >= 0 and finite and change < gtol:
+            return old, sweep
+    return old, max_sweeps
 
 
 class NumpySweeps:
-    """Policy evaluation on the CPU: a compiled loop over the CSR rows (:func:`~.multilinear.sweep_until`).
+    """Policy evaluation on the CPU: a compiled loop over the CSR rows (:func:`sweep_until`).
 
     Parameters
     ----------

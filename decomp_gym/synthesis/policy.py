@@ -23,7 +23,7 @@ from ..io import atomic_path
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
 from .grid import Grid
-from .paper_scheme import NodeSolution
+from .node import NodeSolution
 from .settings import Settings
 
 __all__ = ["DecomposedPolicy", "FORMAT", "VERSION", "MAX_HEADER_BYTES"]

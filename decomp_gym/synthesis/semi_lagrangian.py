@@ -59,9 +59,9 @@ from scipy import ndimage
 from ..systems.problem import ControlProblem
 from ..systems.rates_kernel import kernel_of
 from ..tree import Node
-from . import sl_backup, sl_stencils
+from . import sl_backup, sl_stencils, sl_sweeps
 from .grid import Grid
-from .paper_scheme import NodeRunBase, NodeSolution, descendant_inputs
+from .node import NodeRunBase, NodeSolution, descendant_inputs
 from .settings import Settings
 
 __all__ = [
@@ -481,9 +481,9 @@ class SemiLagrangianRun(NodeRunBase):
             gauss_seidel = s.evaluation == "gauss_seidel"
             blocks = _evaluation_blocks(s)
             if blocks > 1:
-                sweeps, change = sl_stencils.evaluate_blocks(*arguments, gauss_seidel, blocks, s.threads)
+                sweeps, change = sl_sweeps.evaluate_blocks(*arguments, gauss_seidel, blocks, s.threads)
             else:
-                sweeps, change = sl_stencils.evaluate(*arguments, gauss_seidel)
+                sweeps, change = sl_sweeps.evaluate(*arguments, gauss_seidel)
         if not np.isfinite(change):
             raise FloatingPointError(
                 f"the value of node {_label(self.system, self.node)} is not finite; "

@@ -147,7 +147,7 @@ class Settings:
     evaluation_blocks : int or None
         *Semi-Lagrangian*, numpy backend: the evaluation cuts the grid's rows into this many contiguous blocks and
         sweeps them at once, one per thread; a block reads the other blocks' values from before the sweep
-        (:func:`~.sl_stencils.evaluate_blocks`). One block is the serial Gauss-Seidel sweep. ``None`` takes
+        (:func:`~.sl_sweeps.evaluate_blocks`). One block is the serial Gauss-Seidel sweep. ``None`` takes
         ``threads``, so ``threads`` alone makes the evaluation parallel too; the values then differ from one
         thread's within ``value_tol`` (a value crosses a block's edge one sweep late), and are the same for any
         thread count once ``evaluation_blocks`` is fixed. Files written before it existed load as 1.

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -11,9 +10,9 @@ import numpy as np
 from .._validate import check_int
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
-from .dynamics import rk4_step
+from .node import NodeSolution, solved_descendants
+from .paper_scheme import NodeRun, solve_lockstep
 from .policy import DecomposedPolicy
-from .paper_scheme import NodeRun, NodeSolution
 from .semi_lagrangian import SemiLagrangianRun, check_memory
 from .settings import Settings
 
@@ -181,10 +180,10 @@ def solve(
         if workers > 1:
             _parallel(system, order, settings, streams, done, report, int(workers))
         elif batch_nodes and settings.method == "paper":
-            _lockstep(system, order, settings, streams, done, report)
+            solve_lockstep(system, order, settings, streams, done, report)
         else:
             for node in order:
-                run = node_run(system, node, _descendants(node, done), settings, streams[id(node)])
+                run = node_run(system, node, solved_descendants(node, done), settings, streams[id(node)])
                 while not run.iterate(lambda it, st, node=node, run=run: report(node, it, st, False, run=run)):
                     pass
                 done[id(node)] = sol = run.solution()
@@ -200,34 +199,6 @@ def node_run(system: ControlProblem, node: Node, descendants, settings: Settings
     """The iteration of one node by ``settings.method``: a :class:`NodeRun` or a :class:`SemiLagrangianRun`."""
     kind = SemiLagrangianRun if settings.method == "semi_lagrangian" else NodeRun
     return kind(system, node, descendants, settings, rng)
-
-
-def _descendants(node: Node, done: dict[int, NodeSolution]) -> list[NodeSolution]:
-    return [done[id(d)] for d in node.postorder() if d is not node]
-
-
-def _lockstep(system: ControlProblem, order, settings: Settings, streams, done: dict, report) -> None:
-    """Run every node whose descendants are solved together, one iteration at a time."""
-    active: list[tuple[Node, NodeRun]] = []
-    started: set[int] = set()
-    while len(done) < len(order):
-        for node in order:
-            if id(node) not in started and all(id(c) in done for c in node.children):
-                started.add(id(node))
-                active.append((node, NodeRun(system, node, _descendants(node, done), settings, streams[id(node)])))
-        for _, run in active:
-            run.evaluate()
-        pieces = [(run, rows) for _, run in active for rows in run.chunks()]
-        for batch in _pack(pieces, settings.chunk_bytes):
-            _step_batch(system, batch)
-        still: list[tuple[Node, NodeRun]] = []
-        for node, run in active:
-            if run.end_iteration(lambda it, st, node=node, run=run: report(node, it, st, False, run=run)):
-                done[id(node)] = sol = run.solution()
-                report(node, run.iteration, run.stable, True, sol)
-            else:
-                still.append((node, run))
-        active = still
 
 
 def _solve_one(system: ControlProblem, node: Node, descendants, settings: Settings, rng) -> tuple[NodeSolution, int]:
@@ -261,7 +232,9 @@ def _parallel(system: ControlProblem, order, settings: Settings, streams, done: 
             for node in order:
                 if id(node) not in submitted and all(id(c) in done for c in node.children):
                     submitted.add(id(node))
-                    job = pool.submit(_solve_one, system, node, _descendants(node, done), settings, streams[id(node)])
+                    job = pool.submit(
+                        _solve_one, system, node, solved_descendants(node, done), settings, streams[id(node)]
+                    )
                     pending[job] = node
             finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
             for job in finished:
@@ -274,42 +247,3 @@ def _parallel(system: ControlProblem, order, settings: Settings, streams, done: 
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _pack(pieces, budget: int):
-    """Group consecutive (run, rows) pieces into batches of at most ``budget`` working bytes."""
-    batch, used = [], 0
-    for run, rows in pieces:
-        size = (rows.stop - rows.start) * run.samples * run.bytes_per_sample
-        if batch and used + size > budget:
-            yield batch
-            batch, used = [], 0
-        batch.append((run, rows))
-        used += size
-    if batch:
-        yield batch
-
-
-def _step_batch(system: ControlProblem, batch) -> None:
-    """Draw the actions of every piece, take one RK4 step for all of them, and let each node improve."""
-    counts = [(rows.stop - rows.start) * run.samples for run, rows in batch]
-    total = sum(counts)
-    # the pieces side by side in the state-major layout of Subproblem.batch
-    xt, ut = np.empty((system.n, total)), np.empty((system.m, total))
-    free = np.empty((system.n, total), dtype=bool) if len(batch) > 1 else batch[0][0].sub.free
-    drawn = []
-    offset = 0
-    for (run, rows), count in zip(batch, counts):
-        actions = run.draw(rows)
-        cols = slice(offset, offset + count)
-        run.sub.batch(rows, actions, out=(xt[:, cols], ut[:, cols]))
-        if len(batch) > 1:
-            free[:, cols] = run.sub.free[:, None]
-        drawn.append((run, rows, actions, cols))
-        offset += count
-    start = time.perf_counter()
-    nxt = rk4_step(system.f, xt.T, ut.T, system.dt, system.limits, free.T)
-    elapsed = time.perf_counter() - start
-    for (run, rows, actions, cols), count in zip(drawn, counts):
-        run.seconds += elapsed * count / total
-        run.improve(rows, actions, nxt[cols])

@@ -82,7 +82,7 @@ def evaluate_to_tolerance(
 ) -> tuple[np.ndarray, int, float]:
     """Jacobi sweeps ``V <- c + P V`` on a torch device until a sweep changes no value by ``rtol * max|V|``.
 
-    The semi-Lagrangian solver's evaluation (:func:`~decomp_gym.synthesis.sl_stencils.evaluate`) on a
+    The semi-Lagrangian solver's evaluation (:func:`~decomp_gym.synthesis.sl_sweeps.evaluate`) on a
     device: the stencils are copied over once per evaluation, the value comes back once.
 
     Parameters
