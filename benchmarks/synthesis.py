@@ -375,7 +375,7 @@ def profile_node(system, tree, settings: Settings, numpy_rows: int, fused_rows: 
             run.rows_per_chunk = max(
                 1,
                 settings.chunk_bytes
-                // (settings.levels * (8 * (20 * system.n + 4 * system.m + 4 * system.n**2 + 16) + 16 * run.C)),
+                // (settings.solver.levels * (8 * (20 * system.n + 4 * system.m + 4 * system.n**2 + 16) + 16 * run.C)),
             )
         pieces = [r for r in run.chunks() if r.start < rows]
         run.improve(slice(0, 64))  # loads (or compiles) the path's kernels outside the timing
@@ -505,7 +505,7 @@ def main(argv=None) -> int:
             continue
         settings = Settings.for_system(system, dtype=args.dtype, method="paper", **dict(case.options))
         print(
-            f"   paper scheme: {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.max_policy_iter}, gtol {settings.gtol}"
+            f"   paper scheme: {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.solver.max_policy_iter}, gtol {settings.solver.gtol}"
         )
         rows = probe(system, tree, settings, args.probe_iters, int(args.max_memory * 2**30))
         for r in rows:

@@ -79,7 +79,7 @@ def test_exit_values_bound_the_clipped_ones_and_are_bounded_by_the_exit_value(wa
     problem, policies = wall_solutions
     clip, out = policies["clip"].solutions[0], policies["exit"].solutions[0]
     assert clip.converged and out.converged
-    B = exit_value(problem, [0, 1], [0], Settings.for_system(problem).h_max)
+    B = exit_value(problem, [0, 1], [0], Settings.for_system(problem).solver.h_max)
     # the exit Bellman operator is the clipped one with V(clip(x')) raised to B, so its fixed point is higher
     assert np.all(out.value >= clip.value - 1e-5 * B)
     assert np.all(out.value <= B * (1 + 1e-9)) and out.value.max() > 0.99 * B
@@ -161,18 +161,18 @@ def test_boundary_is_recorded_and_files_without_it_clip(tmp_path):
     problem = wall_problem(points=9)
     policy = solve(problem, InputTree.undecomposed(2, 1), boundary="exit", max_iter=2)
     path = policy.save(tmp_path / "exit.npz")
-    assert DecomposedPolicy.read_header(path)["settings"]["boundary"] == "exit"
+    assert DecomposedPolicy.read_header(path)["settings"]["solver"]["boundary"] == "exit"
     loaded = DecomposedPolicy.load(path, system=problem)
-    assert loaded.settings.boundary == "exit"
+    assert loaded.settings.solver.boundary == "exit"
     assert np.array_equal(loaded.solutions[0].value, policy.solutions[0].value)
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     header = json.loads(str(arrays["header"]))
-    del header["settings"]["boundary"]
+    del header["settings"]["solver"]["boundary"]
     arrays["header"] = np.array(json.dumps(header))
     np.savez(tmp_path / "old.npz", **arrays)
-    assert DecomposedPolicy.load(tmp_path / "old.npz", system=problem).settings.boundary == "clip"
-    assert Settings.for_system(problem).boundary == "clip"
+    assert DecomposedPolicy.load(tmp_path / "old.npz", system=problem).settings.solver.boundary == "clip"
+    assert Settings.for_system(problem).solver.boundary == "clip"
 
 
 def test_a_bad_boundary_names_the_value_and_the_known_ones(capsys):
@@ -190,7 +190,7 @@ def test_solve_takes_the_boundary_flag(tmp_path, capsys):
         + ["--out", str(out)]
     )
     assert code == 0
-    assert DecomposedPolicy.read_header(out)["settings"]["boundary"] == "exit"
+    assert DecomposedPolicy.read_header(out)["settings"]["solver"]["boundary"] == "exit"
 
 
 def test_the_torch_backend_evaluates_exits_like_numpy():
@@ -198,7 +198,7 @@ def test_the_torch_backend_evaluates_exits_like_numpy():
     problem = wall_problem(points=21)
     options = {"boundary": "exit", "value_tol": 1e-9}
     ref = solve(problem, InputTree.undecomposed(2, 1), **options)
-    dev = solve(problem, InputTree.undecomposed(2, 1), backend="torch", device="cpu", **options)
+    dev = solve(problem, InputTree.undecomposed(2, 1), array_backend="torch", device="cpu", **options)
     a, b = ref.solutions[0], dev.solutions[0]
     assert np.allclose(a.value, b.value, rtol=1e-6, atol=1e-6 * np.abs(a.value).max())
     assert np.allclose(a.policy, b.policy, atol=1e-9)

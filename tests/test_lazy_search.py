@@ -44,8 +44,8 @@ def test_a_lazy_solve_ends_only_on_a_full_improvement_that_moves_nothing():
     policy = run.policy.copy()
     # an independent full improvement of the final policy moves no input by more than policy_tol
     change = max(run.improve(rows) for rows in run.chunks())
-    assert change <= run.settings.policy_tol
-    assert np.max(np.abs(run.policy - policy)) <= run.settings.policy_tol * run.span.max()
+    assert change <= run.sl.policy_tol
+    assert np.max(np.abs(run.policy - policy)) <= run.sl.policy_tol * run.span.max()
 
 
 def test_the_searched_nodes_are_those_within_reach_of_a_change():
@@ -67,7 +67,7 @@ def test_the_searched_nodes_are_those_within_reach_of_a_change():
     assert list(nodes) == sorted(nodes)
     # a change below the improvement margin is not a change
     run.moved[:] = False
-    run.value[:] = before + 0.5 * run.settings.value_tol * np.max(np.abs(before))
+    run.value[:] = before + 0.5 * run.sl.value_tol * np.max(np.abs(before))
     assert len(run._near_changes(before)) == 0
     # near more than half the grid, every node is searched
     run.value[:] = before + 1.0
@@ -93,10 +93,10 @@ def test_lazy_search_reaches_the_full_searchs_values_with_fewer_searches(tmp_pat
 
 def test_lazy_search_setting_is_checked_and_old_files_read_as_the_full_search():
     biped = get_system("biped")
-    assert Settings.for_system(biped).lazy_search is True
+    assert Settings.for_system(biped).solver.lazy_search is True
     old = Settings.for_system(biped).to_dict()
-    del old["lazy_search"]
-    assert Settings.from_dict(old).lazy_search is False
+    del old["solver"]["lazy_search"]
+    assert Settings.from_dict(old).solver.lazy_search is False
     with pytest.raises(ValueError, match="lazy_search must be True or False, got 'yes'"):
         Settings.for_system(biped, lazy_search="yes")
 
@@ -109,11 +109,11 @@ def test_solve_takes_the_search_flags_and_refuses_a_bad_margin(tmp_path, capsys)
     assert (
         cli.main(argv + ["--search-margin", "1e-4", "--full-search", "--threads", "2", "--evaluation-blocks", "3"]) == 0
     )
-    settings = DecomposedPolicy.read_header(out)["settings"]
+    settings = DecomposedPolicy.read_header(out)["settings"]["solver"]
     assert settings["search_margin"] == 1e-4 and settings["lazy_search"] is False
     assert settings["threads"] == 2 and settings["evaluation_blocks"] == 3
     assert cli.main(argv) == 0
-    settings = DecomposedPolicy.read_header(out)["settings"]
+    settings = DecomposedPolicy.read_header(out)["settings"]["solver"]
     assert settings["search_margin"] == 1e-5 and settings["lazy_search"] is True
     assert settings["threads"] == 1 and settings["evaluation_blocks"] is None
     capsys.readouterr()

@@ -4,6 +4,7 @@ linear solves, barycentric coordinates, and the paper scheme's policies in close
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +28,8 @@ from decomp_gym.systems import get_system
 from decomp_gym.systems.linear_kernel import LinearDynamics
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree, parse_tree
+
+DATA = Path(__file__).parent / "data"
 
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
 
@@ -217,10 +220,10 @@ def test_solve_in_evaluation_blocks_is_the_same_for_any_thread_count_and_close_t
         assert (b.iterations, b.sweeps) == (c.iterations, c.sweeps)
         assert b.converged and a.converged
         assert np.max(np.abs(b.value - a.value)) <= 1e-3 * np.max(np.abs(a.value))
-    assert Settings.for_system(get_system("biped"), threads=2).evaluation_blocks is None
+    assert Settings.for_system(get_system("biped"), threads=2).solver.evaluation_blocks is None
     old = Settings.for_system(get_system("biped")).to_dict()
-    del old["evaluation_blocks"]
-    assert Settings.from_dict(old).evaluation_blocks == 1
+    del old["solver"]["evaluation_blocks"]
+    assert Settings.from_dict(old).solver.evaluation_blocks == 1
     with pytest.raises(ValueError, match="evaluation_blocks"):
         Settings.for_system(get_system("biped"), evaluation_blocks=0)
 
@@ -275,7 +278,7 @@ def test_deterministic_improvement_beats_random_draws_on_the_biped():
 def test_settings_pick_the_solver_and_old_files_read_as_the_paper_scheme():
     biped = get_system("biped")
     assert Settings.for_system(biped).method == "semi_lagrangian"
-    old = Settings.for_system(biped, method="paper").to_dict()
+    old = DecomposedPolicy.read_header(DATA / "policy_paper_0.1.0.npz")["settings"]
     del old["method"], old["h_max"]
     assert Settings.from_dict(old).method == "paper"
     with pytest.raises(ValueError, match="method must be one of"):
@@ -331,7 +334,7 @@ def test_torch_backend_runs_the_new_solver_like_numpy():
     pytest.importorskip("torch")
     options = {"num_points": 7, "value_tol": 1e-9}
     ref = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", **options)
-    dev = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", backend="torch", device="cpu", **options)
+    dev = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", array_backend="torch", device="cpu", **options)
     for a, b in zip(ref.solutions, dev.solutions):
         assert np.allclose(a.value, b.value, rtol=1e-6, atol=1e-6 * np.abs(a.value).max())
         assert np.allclose(a.policy, b.policy, atol=1e-9 * np.ptp(get_system("cartpole").lims))
@@ -376,29 +379,20 @@ def test_large_nodes_are_coarsened_and_read_their_descendants_by_interpolation(t
     loaded = DecomposedPolicy.load(capped.save(tmp_path / "capped.npz"))
     x = sample_states(biped, 50, np.random.default_rng(1))
     assert np.array_equal(loaded(x), capped(x))
-    assert Settings.for_system(biped, method="paper", max_node_points=10).node_points((0, 1)) == (13, 13)
+    # the paper scheme never coarsens, and refuses the semi-Lagrangian solver's setting by name
+    assert Settings.for_system(biped, method="paper").node_points((0, 1)) == (13, 13)
+    with pytest.raises(TypeError, match="'max_node_points' belongs to method='semi_lagrangian'"):
+        Settings.for_system(biped, method="paper", max_node_points=10)
 
 
 def test_files_written_before_the_new_solver_still_load_as_the_paper_scheme(tmp_path):
-    policy = solve("biped", BIPED_GA, num_points=5, max_iter=2, method="paper", seed=0)
-    with np.load(policy.save(tmp_path / "new.npz"), allow_pickle=False) as data:
+    # tests/data/policy_paper_0.1.0.npz, with its header as versions before the semi-Lagrangian solver wrote it:
+    # no solver choice and no semi-Lagrangian fields, no convergence figures
+    with np.load(DATA / "policy_paper_0.1.0.npz", allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     header = json.loads(str(arrays["header"]))
-    # the header as the previous version wrote it: no solver choice, no convergence figures
-    old_keys = {
-        "num_points",
-        "num_action_samples",
-        "max_iter",
-        "max_policy_iter",
-        "gtol",
-        "stable_iterations",
-        "u_max_tol",
-        "u_mean_tol",
-        "chunk_bytes",
-        "dtype",
-        "backend",
-        "device",
-    }
+    old_keys = {"num_points", "num_action_samples", "max_iter", "max_policy_iter", "gtol", "stable_iterations"}
+    old_keys |= {"u_max_tol", "u_mean_tol", "chunk_bytes", "dtype", "backend", "device"}
     header["settings"] = {k: v for k, v in header["settings"].items() if k in old_keys}
     for node in header["nodes"]:
         del node["policy_change"], node["value_residual"]
@@ -406,5 +400,26 @@ def test_files_written_before_the_new_solver_still_load_as_the_paper_scheme(tmp_
     np.savez(tmp_path / "old.npz", **arrays)
     old = DecomposedPolicy.load(tmp_path / "old.npz")
     assert old.settings.method == "paper" and np.isnan(old.solutions[0].policy_change)
-    x = sample_states(get_system("biped"), 10, np.random.default_rng(0))
-    assert np.array_equal(old(x), policy(x))
+    assert old.settings.solver.gtol == 2e-6 and old.settings.array_backend == "numpy"
+    expected = json.loads((DATA / "policy_actions_0.1.0.json").read_text())
+    assert np.allclose(old(np.array(expected["states"])), expected["paper"], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["semi_lagrangian", "paper"])
+def test_policy_files_of_0_1_0_with_flat_settings_load_and_act_as_they_did(method, tmp_path):
+    # written by 0.1.0 (every field of both solvers flat, "backend" for the array backend); the actions are
+    # what 0.1.0 computed from them at the same states
+    path = DATA / f"policy_{method}_0.1.0.npz"
+    flat = DecomposedPolicy.read_header(path)["settings"]
+    assert "backend" in flat and "h_max" in flat and "gtol" in flat and "solver" not in flat
+    policy = DecomposedPolicy.load(path)
+    settings = policy.settings
+    assert settings.method == method and settings.array_backend == flat["backend"]
+    assert settings.num_points == tuple(flat["num_points"]) and settings.max_iter == flat["max_iter"]
+    own = {f: flat[f] for f in Settings.option_names(method) if f in flat and hasattr(settings.solver, f)}
+    assert own and all(getattr(settings.solver, f) == value for f, value in own.items())
+    expected = json.loads((DATA / "policy_actions_0.1.0.json").read_text())
+    assert np.allclose(policy(np.array(expected["states"])), expected[method], rtol=0, atol=1e-12)
+    # written again, the groups are stored and read back the same
+    again = DecomposedPolicy.load(policy.save(tmp_path / "again.npz"))
+    assert again.settings == settings and "solver" in DecomposedPolicy.read_header(tmp_path / "again.npz")["settings"]

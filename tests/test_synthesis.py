@@ -228,11 +228,11 @@ def test_compiled_sweeps_match_the_row_sums(dtype):
 
 def test_settings_defaults_overrides_and_unknown_options():
     biped = get_system("biped")
-    s = Settings.for_system(biped)
-    assert s.num_points == tuple(biped.num_points) and s.max_iter == 1000 and s.gtol == 2e-6
-    assert Settings.for_system(get_system("quadcopter")).gtol is None
-    quick = Settings.for_system(biped, num_points=5, gtol=None, num_action_samples=[1, 2, 3, 4])
-    assert quick.num_points == (5,) * 6 and quick.gtol is None and quick.num_action_samples == (1, 2, 3, 4)
+    s = Settings.for_system(biped, method="paper")
+    assert s.num_points == tuple(biped.num_points) and s.max_iter == 1000 and s.solver.gtol == 2e-6
+    assert Settings.for_system(get_system("quadcopter"), method="paper").solver.gtol is None
+    quick = Settings.for_system(biped, method="paper", num_points=5, gtol=None, num_action_samples=[1, 2, 3, 4])
+    assert quick.num_points == (5,) * 6 and quick.solver.gtol is None and quick.num_action_samples == (1, 2, 3, 4)
     assert Settings.from_dict(json.loads(json.dumps(quick.to_dict()))) == quick
     with pytest.raises(TypeError, match="unknown solver options"):
         Settings.for_system(biped, max_iters=3)
@@ -328,7 +328,7 @@ def test_batches_are_state_major_and_draws_are_the_generator_uniforms(biped_quic
 
 def test_manipulator_tables_do_not_depend_on_scheduling():
     tree = "[pi_{tau_1}(theta_1, dtheta_1), pi_{tau_2}(theta_2, dtheta_2), pi_{tau_3}(theta_3, dtheta_3)]"
-    quick = {"num_points": 5, "max_iter": 3, "max_policy_iter": 10, "num_action_samples": 3}
+    quick = {"num_points": 5, "max_iter": 3, "max_policy_iter": 10, "num_action_samples": 3, "method": "paper"}
     lockstep = solve("manipulator3", tree, seed=2, **quick)
     for other in (
         solve("manipulator3", tree, seed=2, batch_nodes=False, **quick),
@@ -438,7 +438,7 @@ def test_torch_backend_matches_numpy_on_cpu():
     assert np.allclose(ref.run(v0, 7, None)[0], dev.run(v0, 7, None)[0], rtol=1e-13)
     quick_np = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", seed=0, **QUICK)
     quick_t = solve(
-        "cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", seed=0, backend="torch", device="cpu", **QUICK
+        "cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", seed=0, array_backend="torch", device="cpu", **QUICK
     )
     for s1, s2 in zip(quick_np.solutions, quick_t.solutions):
         assert np.allclose(s1.value, s2.value, rtol=1e-9, atol=1e-12)

@@ -37,20 +37,12 @@ __all__ = [
     "cmd_rollout",
     "cmd_solve",
     "add_dp_arguments",
+    "dp_option_fields",
     "solve_options",
     "projected_dp_seconds",
 ]
 
 _FORMATTER = argparse.RawDescriptionHelpFormatter
-
-
-def _gtol(text: str):
-    if text.lower() == "none":
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"--gtol must be a positive number or 'none', got {text!r}") from None
 
 
 # ---- solve -----------------------------------------------------------------------------------------
@@ -67,8 +59,8 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
             "'joint' for the undecomposed (joint optimal) policy. Ctrl-C saves the finished nodes in a file\n"
             "marked incomplete.\n\n"
             "--method semi_lagrangian (the default) steps about one cell per backup, evaluates to --value-tol and\n"
-            "minimises each input deterministically; --method paper is SPEC section 4's scheme (--samples,\n"
-            "--max-policy-iter and --gtol apply to it). Each node reports its iterations, sweeps, last policy\n"
+            "minimises each input deterministically; --method paper is docs/spec.md section 4's scheme (the options\n"
+            "marked 'paper scheme' apply to it, the ones marked 'semi-Lagrangian' to the default). Each node reports its iterations, sweeps, last policy\n"
             "change and value residual, and whether it converged. A node that would not fit --max-memory (by\n"
             "default the memory available) is refused before anything starts.\n\n"
             "example: decomp-gym solve biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]'\n"
@@ -80,9 +72,7 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("tree", help="decomposition: JSON, paper notation, a file, or 'joint'")
     p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    add_dp_arguments(p)
-    p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
-    p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
+    add_dp_arguments(p, array_backend=True)
     p.add_argument(
         "--workers", type=int, default=1, help="worker processes for independent nodes (default: 1; same result)"
     )
@@ -92,131 +82,117 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def add_dp_arguments(p: argparse.ArgumentParser) -> None:
-    """The DP settings shared by ``solve`` and ``solve-batch`` (read back by :func:`solve_options`)."""
-    p.add_argument(
-        "--num-points",
-        type=int,
-        nargs="+",
-        metavar="K",
-        help="grid points per state: one value for all, or one per state",
-    )
-    p.add_argument(
-        "--samples",
-        type=int,
-        nargs="+",
-        metavar="K",
-        help="action samples per input: one value for all, or one per input",
-    )
-    p.add_argument("--max-iter", type=int, help="policy iterations per node (default: the system's)")
-    p.add_argument("--max-policy-iter", type=int, help="Bellman sweeps per evaluation (default: the system's)")
-    p.add_argument("--gtol", help="evaluation tolerance, or 'none' to run every sweep (default: the system's)")
-    p.add_argument("--method", choices=["semi_lagrangian", "paper"], help="DP solver (default: semi_lagrangian)")
-    p.add_argument(
-        "--max-memory",
-        type=byte_size,
-        metavar="SIZE",
-        help="memory a node may use, e.g. 8G (default: the memory available)",
-    )
-    p.add_argument(
-        "--max-node-points",
-        type=positive_int,
-        metavar="G",
-        help="semi-Lagrangian: coarsen nodes over G grid points (default: none)",
-    )
-    p.add_argument(
-        "--h-max", type=positive_float, metavar="SECONDS", help="semi-Lagrangian: longest backup step (default: 0.01)"
-    )
-    p.add_argument(
-        "--value-tol",
-        type=positive_float,
-        metavar="TOL",
-        help="semi-Lagrangian: relative evaluation tolerance (default: 1e-6)",
-    )
-    p.add_argument(
-        "--search-margin",
-        type=positive_float,
-        metavar="TOL",
-        help="semi-Lagrangian: an action is replaced only where a candidate's one-step value is lower by more than "
-        "TOL times max|V| (default: 1e-5)",
-    )
-    p.add_argument(
-        "--full-search",
-        dest="lazy_search",
-        action="store_false",
-        default=None,
-        help="semi-Lagrangian: search every grid node in every improvement (default: after a full improvement, only "
-        "the nodes near a change, until a full one decides)",
-    )
-    p.add_argument(
-        "--threads",
-        type=positive_int,
-        help="semi-Lagrangian: threads that run the improvement's chunks, and the evaluation's blocks, at once "
-        "(default: 1)",
-    )
-    p.add_argument(
-        "--evaluation-blocks",
-        type=positive_int,
-        metavar="N",
-        help="semi-Lagrangian: sweep the evaluation in N blocks at once (default: --threads); the result depends on N, "
-        "not on --threads",
-    )
-    p.add_argument(
-        "--interpolation",
-        choices=["auto", "simplex", "multilinear"],
-        help="semi-Lagrangian: value interpolation (default: auto)",
-    )
-    p.add_argument(
-        "--improvement",
-        choices=["coordinate", "random"],
-        help="semi-Lagrangian: deterministic search or random draws (default: coordinate)",
-    )
-    p.add_argument(
-        "--boundary",
-        choices=["clip", "exit"],
-        help="semi-Lagrangian: a step that leaves the limits is clipped back (clip, SPEC section 4) or ends the run "
-        "at the exit value (exit) (default: clip)",
-    )
-    p.add_argument("--dtype", choices=["float64", "float32"], help="precision of the sweeps (default: float64)")
+def _dp_option_type(name: str, rule):
+    """The argparse ``type`` of a setting's rule (the settings check the value again)."""
+    if name == "max_memory":
+        return byte_size
+    if rule.kind in ("count", "counts"):
+        return positive_int if (rule.minimum or 0) >= 1 else _count
+    if rule.kind == "number":
+        return _number_or_none if rule.optional else positive_float
+    return None
+
+
+def _count(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def _number_or_none(text: str):
+    """A positive number, or ``none`` (kept as the text: ``None`` on the command line means 'not given')."""
+    return "none" if text.lower() == "none" else positive_float(text)
+
+
+def dp_option_fields(array_backend: bool = False) -> list[tuple[str, object]]:
+    """``(group, field)`` for every solver setting the command line offers, in its order: the common ones
+    (``array_backend`` and ``device`` only with ``array_backend``), then the semi-Lagrangian solver's, then the
+    paper scheme's. ``group`` is ``""``, ``"semi_lagrangian"`` or ``"paper"``."""
+    from dataclasses import fields
+
+    from ..synthesis.settings import PaperScheme, SemiLagrangian, Settings
+
+    out = []
+    for group, cls in (("", Settings), ("semi_lagrangian", SemiLagrangian), ("paper", PaperScheme)):
+        for f in fields(cls):
+            if f.name == "solver" or (not array_backend and f.name in ("array_backend", "device")):
+                continue
+            out.append((group, f))
+    return out
+
+
+_GROUP_LABEL = {"": "", "semi_lagrangian": "semi-Lagrangian: ", "paper": "paper scheme (--method paper): "}
+
+
+def _default_text(f) -> str:
+    import dataclasses
+
+    if f.metadata.get("system"):
+        return "the system's"
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    return "none" if default is None else str(default)
+
+
+def add_dp_arguments(p: argparse.ArgumentParser, array_backend: bool = False) -> None:
+    """The DP settings shared by ``solve`` and ``solve-batch`` (read back by :func:`solve_options`), one option
+    per field of :class:`~decomp_gym.synthesis.Settings` and of its solvers, with the fields' help, choices and
+    defaults. ``array_backend`` adds ``--backend numpy|torch`` and ``--device`` (``solve`` only: ``solve-batch``'s
+    ``--backend`` is local or ray)."""
+    from ..synthesis.settings import METHODS
+
+    p.add_argument("--method", choices=list(METHODS), help=f"DP solver (default: {METHODS[0]})")
+    for group, f in dp_option_fields(array_backend):
+        meta = f.metadata
+        rule = meta["rule"]
+        flag = meta.get("flag") or "--" + f.name.replace("_", "-")
+        aliases = dict(meta.get("aliases", {}))
+        help_text = f"{_GROUP_LABEL[group]}{meta['help']} (default: {_default_text(f)})"
+        if rule.kind == "flag":
+            p.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+            for alias, value in aliases.items():
+                p.add_argument(
+                    alias,
+                    dest=f.name,
+                    action="store_const",
+                    const=value,
+                    default=None,
+                    help=f"the same as {'--no-' if value is False else ''}{flag[2:] if value is False else flag}",
+                )
+            continue
+        options = {"dest": f.name, "default": None, "help": help_text}
+        if rule.kind == "choice":
+            options["choices"] = list(rule.choices)
+        else:
+            options["type"] = _dp_option_type(f.name, rule)
+            options["metavar"] = meta.get("metavar")
+        if rule.kind == "counts":
+            options["nargs"] = "+"
+            options["help"] = (
+                f"{_GROUP_LABEL[group]}{meta['help']}: one value for all, or one each (default: the system's)"
+            )
+        p.add_argument(flag, *aliases, **options)
     add_yes_argument(p, "a DP")
 
 
 def solve_options(args, system) -> dict:
-    """The :func:`~decomp_gym.synthesis.solve` settings given on the command line."""
+    """The :func:`~decomp_gym.synthesis.solve` settings given on the command line (those left out are absent)."""
     options = {}
-    for flag, key, size in (("num_points", "num_points", system.n), ("samples", "num_action_samples", system.m)):
-        value = getattr(args, flag)
-        if value is not None:
+    if getattr(args, "method", None) is not None:
+        options["method"] = args.method
+    for _, f in dp_option_fields(array_backend=True):
+        value = getattr(args, f.name, None)
+        if value is None:
+            continue
+        if f.metadata["rule"].kind == "counts":
+            size = system.n if f.name == "num_points" else system.m
             if len(value) not in (1, size):
-                raise ValueError(
-                    f"--{flag.replace('_', '-')} takes 1 or {size} values for {system.name}, got {len(value)}"
-                )
-            options[key] = value[0] if len(value) == 1 else tuple(value)
-    for key in (
-        "max_iter",
-        "max_policy_iter",
-        "dtype",
-        "backend",
-        "device",
-        "method",
-        "max_memory",
-        "h_max",
-        "value_tol",
-        "search_margin",
-        "lazy_search",
-        "threads",
-        "evaluation_blocks",
-        "interpolation",
-        "improvement",
-        "max_node_points",
-        "boundary",
-    ):
-        if getattr(args, key, None) is not None:
-            options[key] = getattr(args, key)
-    if args.gtol is not None:
-        options["gtol"] = _gtol(args.gtol)
-    if args.device is not None and args.backend != "torch":
-        raise ValueError(f"--device {args.device} needs --backend torch (the numpy backend runs on the CPU)")
+                flag = f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+                raise ValueError(f"{flag} takes 1 or {size} values for {system.name}, got {len(value)}")
+            value = value[0] if len(value) == 1 else tuple(value)
+        options[f.name] = None if value == "none" else value
+    if options.get("device") is not None and options.get("array_backend") != "torch":
+        raise ValueError(f"--device {options['device']} needs --backend torch (the numpy backend runs on the CPU)")
     return options
 
 
@@ -265,13 +241,11 @@ cart-pole, DP and LQR policies, at load) and one MuJoCo env stepped run after ru
 def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
     """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
     from ..synthesis import Settings
-    from ..synthesis.semi_lagrangian import check_memory
 
     settings = Settings.for_system(system, **options)
-    if settings.method == "semi_lagrangian":  # what cannot fit is refused first, whatever --yes says
-        for tree in trees:
-            check_memory(system, tree.solve_order, settings)
-    if settings.backend == "torch":
+    for tree in trees:  # what cannot fit is refused first, whatever --yes says
+        settings.solver.check_memory(system, tree.solve_order, settings)
+    if settings.array_backend == "torch":
         return  # an accelerator's speed is not modelled
     seconds = sum(projected_dp_seconds(system, tree, options) for tree in trees) / max(1, workers)
     what = f"the DP of {len(trees)} trees" if len(trees) > 1 else "the DP"

@@ -12,13 +12,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..systems.problem import ControlProblem
 from ..tree import Node
 from .grid import Grid
-from .settings import Settings
+
+if TYPE_CHECKING:  # the settings call these modules' runs, so they are named for the annotations only
+    from .settings import Settings
 
 __all__ = ["NodeRunBase", "NodeSolution", "descendant_inputs", "solved_descendants"]
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -43,7 +44,9 @@ from .dynamics import rk4_step
 from .grid import Grid
 from .node import NodeRunBase, NodeSolution, descendant_inputs, solved_descendants
 from .paper_sweeps import make_sweeps
-from .settings import Settings
+
+if TYPE_CHECKING:  # the settings call these modules' runs, so they are named for the annotations only
+    from .settings import Settings
 
 __all__ = ["NodeRun", "Subproblem", "solve_lockstep", "solve_node"]
 
@@ -168,8 +171,8 @@ class NodeRun(NodeRunBase):
         self.dtype = dtype = np.dtype(settings.dtype)
         self.lo, self.hi = system.lims[sub.own, 0], system.lims[sub.own, 1]
         self.span = span = self.hi - self.lo
-        self.max_tol = settings.u_max_tol * span
-        self.mean_tol = settings.u_mean_tol * span
+        self.max_tol = settings.solver.u_max_tol * span
+        self.mean_tol = settings.solver.u_mean_tol * span
         self.samples = int(np.prod([settings.num_action_samples[j] for j in sub.own]))
         self.bytes_per_sample = _bytes_per_sample(system.n, system.m, d, dtype.itemsize)
         self.rows_per_chunk = max(1, settings.chunk_bytes // (self.samples * self.bytes_per_sample))
@@ -191,7 +194,7 @@ class NodeRun(NodeRunBase):
         weight[self.goal] = 0
         cost[self.goal] = 0
         # the stencil matrix of the current policy; improve() rewrites the rows whose action changed
-        self.sweeps = make_sweeps(index, weight, cost, settings.backend, settings.device, copy=False)
+        self.sweeps = make_sweeps(index, weight, cost, settings.array_backend, settings.device, copy=False)
         self.value = np.zeros(G, dtype=dtype)
         self.policy_change = float("nan")
         self.last_searched = float("nan")  # the semi-Lagrangian run's figure; the paper scheme has no lazy search
@@ -201,7 +204,9 @@ class NodeRun(NodeRunBase):
     def evaluate(self) -> None:
         """Policy evaluation, then start an iteration's improvement."""
         start = time.perf_counter()
-        self.value, sweeps = self.sweeps.run(self.value, self.settings.max_policy_iter, self.settings.gtol)
+        self.value, sweeps = self.sweeps.run(
+            self.value, self.settings.solver.max_policy_iter, self.settings.solver.gtol
+        )
         self.total_sweeps += sweeps
         self._new_policy = self.policy.copy()
         self.seconds += time.perf_counter() - start
@@ -253,7 +258,7 @@ class NodeRun(NodeRunBase):
             np.sqrt((du * du).sum(axis=0)) / G < self.mean_tol
         )
         self.stable = self.stable + 1 if small else 0
-        self.converged = self.stable >= self.settings.stable_iterations
+        self.converged = self.stable >= self.settings.solver.stable_iterations
         self.done = self.converged or self.iteration >= self.settings.max_iter
         if callback is not None:
             callback(self.iteration, self.stable)
@@ -274,7 +279,9 @@ class NodeRun(NodeRunBase):
     def solution(self) -> NodeSolution:
         """The tables; the value is re-evaluated for the final policy."""
         start = time.perf_counter()
-        self.value, sweeps = self.sweeps.run(self.value, self.settings.max_policy_iter, self.settings.gtol)
+        self.value, sweeps = self.sweeps.run(
+            self.value, self.settings.solver.max_policy_iter, self.settings.solver.gtol
+        )
         self.total_sweeps += sweeps
         # the change one more sweep would make (computed aside: the tables stay the scheme's)
         residual = float(np.max(np.abs(self.sweeps.run(self.value, 1, None)[0] - self.value)))

@@ -52,6 +52,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
@@ -62,7 +63,9 @@ from ..tree import Node
 from . import sl_backup, sl_stencils, sl_sweeps
 from .grid import Grid
 from .node import NodeRunBase, NodeSolution, descendant_inputs
-from .settings import Settings
+
+if TYPE_CHECKING:  # the settings call these modules' runs, so they are named for the annotations only
+    from .settings import Settings
 
 __all__ = [
     "InsufficientMemory",
@@ -96,9 +99,10 @@ def available_memory() -> int:
 
 
 def _simplex(settings: Settings, d: int) -> bool:
-    if settings.interpolation == "auto":
-        return d >= settings.simplex_from
-    return settings.interpolation == "simplex"
+    sl = settings.solver
+    if sl.interpolation == "auto":
+        return d >= sl.simplex_from
+    return sl.interpolation == "simplex"
 
 
 def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
@@ -106,14 +110,15 @@ def node_memory(G: int, d: int, k: int, settings: Settings) -> int:
     C = sl_stencils.corners(d, _simplex(settings, d))
     w = np.dtype(settings.dtype).itemsize
     i = 4 if G * C < 2**31 else 8
-    lazy = w + 11 if settings.lazy_search else 0
+    lazy = w + 11 if settings.solver.lazy_search else 0
     blocks = w if _evaluation_blocks(settings) > 1 else 0
-    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy + blocks) + (1 + settings.threads) * settings.chunk_bytes
+    return int(G) * (C * (i + w) + 2 * w + 8 * k + lazy + blocks) + (1 + settings.solver.threads) * settings.chunk_bytes
 
 
 def _evaluation_blocks(settings: Settings) -> int:
     """The blocks the numpy backend's evaluation sweeps at once: ``evaluation_blocks``, else ``threads``."""
-    return settings.evaluation_blocks if settings.evaluation_blocks is not None else settings.threads
+    sl = settings.solver
+    return sl.evaluation_blocks if sl.evaluation_blocks is not None else sl.threads
 
 
 def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float) -> float:
@@ -243,14 +248,15 @@ class SemiLagrangianRun(NodeRunBase):
         self.u_start = np.clip(system.u0[own], self.lo, self.hi)
         self.log_gamma = float(np.log(system.gamma))
         self.goal = grid.nearest(system.goal[dims])
-        self.exit = settings.boundary == "exit"
-        self.exit_value = exit_value(system, dims, self.subtree_inputs, settings.h_max) if self.exit else 0.0
+        sl = settings.solver
+        self.exit = sl.boundary == "exit"
+        self.exit_value = exit_value(system, dims, self.subtree_inputs, sl.h_max) if self.exit else 0.0
         self.samples = int(np.prod([settings.num_action_samples[j] for j in own]))
-        width = self.samples if settings.improvement == "random" else max(settings.levels, 2)
+        width = self.samples if sl.improvement == "random" else max(sl.levels, 2)
         n, m = system.n, system.m
         self.C = C = sl_stencils.corners(d, self.simplex)
         # the fused compiled backup where the dynamics have a compiled twin (the random draws stay in numpy)
-        fused = settings.fused and settings.improvement == "coordinate"
+        fused = sl.fused and sl.improvement == "coordinate"
         self.kernel = kernel_of(system.dynamics) if fused else None
         if self.kernel is not None:
             self.rows_per_chunk = max(sl_backup.BLOCK, settings.chunk_bytes // (8 * (d + 2 * m + 2 * k) + 16 * C))
@@ -275,11 +281,16 @@ class SemiLagrangianRun(NodeRunBase):
         # lazy search: the next improvement searches every node while this is set; `moved` marks the nodes whose
         # action the last improvement changed; `searched` counts the nodes searched, over all improvements
         self.search_all = True
-        self.moved = np.zeros(G, dtype=bool) if settings.lazy_search else None
+        self.moved = np.zeros(G, dtype=bool) if sl.lazy_search else None
         self.searched = 0
         self.last_searched = float("nan")
         self._count_lock = threading.Lock()
         self.seconds = time.perf_counter() - start
+
+    @property
+    def sl(self):
+        """The semi-Lagrangian solver's own settings (``settings.solver``)."""
+        return self.settings.solver
 
     # ---- the subproblem ----------------------------------------------------------------------------
 
@@ -290,8 +301,8 @@ class SemiLagrangianRun(NodeRunBase):
         stay busy to the end."""
         total = self.grid.size if nodes is None else len(nodes)
         b = self.rows_per_chunk
-        if self.settings.threads > 1 and self.kernel is not None:
-            b = min(b, max(sl_backup.BLOCK, -(-total // (_CHUNKS_PER_THREAD * self.settings.threads))))
+        if self.sl.threads > 1 and self.kernel is not None:
+            b = min(b, max(sl_backup.BLOCK, -(-total // (_CHUNKS_PER_THREAD * self.sl.threads))))
         if nodes is not None:
             return [nodes[s : s + b] for s in range(0, total, b)]
         return [slice(s, min(total, s + b)) for s in range(0, total, b)]
@@ -335,7 +346,7 @@ class SemiLagrangianRun(NodeRunBase):
         discount : ndarray, shape (b*S,)
             ``gamma ** (h / dt)``; 0 on a step that exits.
         """
-        system, s, dims = self.system, self.settings, self.dims
+        system, s, dims = self.system, self.sl, self.dims
         b, S, k = actions.shape
         N = b * S
         n = system.n
@@ -401,7 +412,7 @@ class SemiLagrangianRun(NodeRunBase):
         """The fused compiled backup of ``rows`` (a slice, or sorted flat indices): improve the policy there when
         ``search`` (a candidate must beat the current action by ``margin``), then store its stencils and costs
         (:func:`~.sl_backup.backup`)."""
-        system, s = self.system, self.settings
+        system, s = self.system, self.sl
         points, base = self._chunk(rows)
         kind, params = self.kernel
         dims = np.asarray(self.dims, dtype=np.int64)
@@ -469,17 +480,17 @@ class SemiLagrangianRun(NodeRunBase):
     def evaluate(self) -> None:
         """Evaluate the current policy to ``value_tol`` (warm-started from the last value)."""
         start = time.perf_counter()
-        s = self.settings
-        if s.backend == "torch":
+        s = self.sl
+        if self.settings.array_backend == "torch":
             from .torch_backend import evaluate_to_tolerance
 
             self.value, sweeps, change = evaluate_to_tolerance(
-                self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, s.device
+                self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, self.settings.device
             )
         else:
             arguments = (self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps)
             gauss_seidel = s.evaluation == "gauss_seidel"
-            blocks = _evaluation_blocks(s)
+            blocks = _evaluation_blocks(self.settings)
             if blocks > 1:
                 sweeps, change = sl_sweeps.evaluate_blocks(*arguments, gauss_seidel, blocks, s.threads)
             else:
@@ -503,7 +514,7 @@ class SemiLagrangianRun(NodeRunBase):
 
     def _improve(self, rows: slice | np.ndarray, margin: float) -> float:
         """:meth:`improve`, with the margin given and untimed (threads run it at once)."""
-        s = self.settings
+        s = self.sl
         if self.kernel is not None:
             old = self.policy[rows].copy()
             self._backup(rows, search=True, margin=margin)
@@ -545,7 +556,7 @@ class SemiLagrangianRun(NodeRunBase):
 
     def _margin(self) -> float:
         """How much lower a candidate's one-step value must be to replace the current action: ``search_margin * max|V|``."""
-        return self.settings.search_margin * float(np.max(np.abs(self.value)))
+        return self.sl.search_margin * float(np.max(np.abs(self.value)))
 
     def _moves(self, rows: slice | np.ndarray, old: np.ndarray) -> float:
         """The largest input change at ``rows`` from ``old``, relative to the range; marks the nodes that moved."""
@@ -569,7 +580,7 @@ class SemiLagrangianRun(NodeRunBase):
         margin = self._margin()
         changed = np.abs(self.value - before) > margin
         changed |= self.moved
-        reach = 2 * int(np.ceil(self.settings.courant)) + 1
+        reach = 2 * int(np.ceil(self.sl.courant)) + 1
         near = ndimage.maximum_filter(changed.reshape(grid.shape).view(np.uint8), size=reach, mode="constant")
         nodes = np.flatnonzero(near.reshape(-1))
         return None if len(nodes) > grid.size // 2 else nodes
@@ -579,7 +590,7 @@ class SemiLagrangianRun(NodeRunBase):
         independent: each writes its own rows and reads the value table); returns the largest change."""
         start = time.perf_counter()
         margin = self._margin()
-        threads = min(self.settings.threads, len(chunks))
+        threads = min(self.sl.threads, len(chunks))
         if threads <= 1 or self.kernel is None:
             changes = [self._improve(rows, margin) for rows in chunks]
         else:
@@ -593,7 +604,7 @@ class SemiLagrangianRun(NodeRunBase):
     def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
         """Evaluate, then improve every chunk (with ``lazy_search``, those near a change); returns whether the
         node is done."""
-        s = self.settings
+        s = self.sl
         lazy = self.moved is not None and not self.search_all
         before = self.value.copy() if lazy else None
         self.evaluate()
@@ -608,7 +619,7 @@ class SemiLagrangianRun(NodeRunBase):
         # a stable partial improvement only schedules a full one; a full one decides
         self.stable = self.stable + 1 if still and nodes is None else 0
         self.search_all = still and nodes is not None
-        self.done = self.stable > 0 or self.iteration >= s.max_iter
+        self.done = self.stable > 0 or self.iteration >= self.settings.max_iter
         if callback is not None:
             callback(self.iteration, self.stable)
         return self.done
@@ -616,5 +627,5 @@ class SemiLagrangianRun(NodeRunBase):
     def solution(self) -> NodeSolution:
         """The tables, with the value evaluated for the final policy."""
         self.evaluate()
-        self.converged = self.stable > 0 and self.value_residual < self.settings.value_tol
+        self.converged = self.stable > 0 and self.value_residual < self.sl.value_tol
         return self._solution(self.value_residual, self.searched / self.grid.size)

@@ -1,310 +1,511 @@
-"""Settings of the DP solver: the system's defaults (SPEC sections 3-4), overridable by keyword."""
+"""Settings of the DP solvers (docs/spec.md section 4): the part both solvers share, and each solver's own.
+
+:class:`Settings` holds what both solvers use (the grid, the iteration limit, the precision and place of
+the sweeps, the memory budget) and ``solver``, a :class:`SemiLagrangian` (the default) or a
+:class:`PaperScheme` holding only that solver's fields. Every field carries its rule and a one-line help
+in its metadata (:func:`setting`): the checks, the messages on unknown keys and the command line's
+options are all derived from them.
+
+Keyword options stay flat: ``Settings.for_system(system, h_max=0.05)`` and ``solve(..., method="paper",
+gtol=1e-6)`` route each key to the part it belongs to, and refuse a key of the other solver by name.
+Files store the groups (``{"method": ..., "solver": {...}}``); files written before the groups existed,
+with every field flat, still load (:meth:`Settings.from_dict`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass, fields
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
 
 import numpy as np
 
-from .._validate import OptionError, check_int
+from .._validate import OptionError, check_int, check_number
 from ..systems.problem import ControlProblem
 
-__all__ = ["BOUNDARIES", "Settings", "METHODS"]
+__all__ = [
+    "BOUNDARIES",
+    "METHODS",
+    "PaperScheme",
+    "Rule",
+    "SOLVERS",
+    "SYSTEM",
+    "SemiLagrangian",
+    "Settings",
+    "setting",
+]
 
-_DTYPES = ("float64", "float32")
-_BACKENDS = ("numpy", "torch")
-METHODS = ("semi_lagrangian", "paper")
-_INTERPOLATIONS = ("auto", "simplex", "multilinear")
-_IMPROVEMENTS = ("coordinate", "random")
-_EVALUATIONS = ("gauss_seidel", "jacobi")
 BOUNDARIES = ("clip", "exit")
+
+# ---- rules: one check per kind of field, each naming the value and the rule it breaks -------------
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What values a setting takes; :meth:`check` returns the value normalised or raises ``ValueError``.
+
+    Parameters
+    ----------
+    kind : {"count", "number", "choice", "flag", "text", "counts"}
+        An integer (``minimum`` or more), a finite number above ``minimum`` (``minimum`` itself is not
+        allowed), one of ``choices``, ``True``/``False``, a non-empty string, or one integer per state
+        or input (each ``minimum`` or more).
+    minimum : float, optional
+    choices : tuple of str
+        For ``"choice"``.
+    optional : bool
+        ``None`` is allowed too (it means what the field's help says).
+    """
+
+    kind: str
+    minimum: float | None = None
+    choices: tuple[str, ...] = ()
+    optional: bool = False
+
+    def check(self, name: str, value: Any) -> Any:
+        """``value`` normalised (``int``, ``float``, ``bool``, ``str`` or a tuple of ``int``), or ``ValueError``."""
+        if value is None and self.optional:
+            return None
+        if self.kind == "count":
+            rule = None if not self.optional else f"an integer >= {self.minimum:g}, or None"
+            return check_int(name, value, minimum=int(self.minimum), integral_float=True, rule=rule)
+        if self.kind == "number":
+            number = float(value) if isinstance(value, np.floating) else value
+            rule = f"a finite number > {self.minimum:g}" + (", or None" if self.optional else "")
+            return check_number(name, number, minimum=self.minimum, open_minimum=True, rule=rule)
+        if self.kind == "choice":
+            if value not in self.choices:
+                raise ValueError(f"{name} must be one of {list(self.choices)}, got {value!r}")
+            return str(value)
+        if self.kind == "flag":
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {value!r}")
+            return bool(value)
+        if self.kind == "text":
+            if not isinstance(value, str) or not value:
+                raise ValueError(f"{name} must be a non-empty string, got {value!r}")
+            return value
+        if self.kind == "counts":
+            raw = np.asarray(value, dtype=object).reshape(-1) if np.ndim(value) else None
+            if raw is None or raw.size == 0:
+                raise ValueError(f"{name} must be a non-empty list of integers, got {value!r}")
+            out = tuple(check_int(name, v, integral_float=True, rule="a list of integers") for v in raw)
+            if min(out) < self.minimum:
+                raise ValueError(f"{name} must be >= {self.minimum:g} for every entry, got {list(out)}")
+            return out
+        raise AssertionError(f"unknown rule kind {self.kind!r}")  # pragma: no cover - a programming error
+
+
+SYSTEM = "the system's"
+"""The ``default`` text of a setting whose default comes from the :class:`ControlProblem`."""
+
+
+def setting(default: Any, rule: Rule, help: str, *, flag: str | None = None, metavar: str | None = None, **extra):
+    """A dataclass field of a settings group, with its ``rule`` and one-line ``help`` in its metadata.
+
+    Parameters
+    ----------
+    default : object
+        The default; :data:`SYSTEM` (the text) for a field that :meth:`Settings.for_system` fills from the
+        system (it then has no dataclass default).
+    rule : Rule
+    help : str
+        What the field does, in a line (the command line shows it, with the default).
+    flag : str, optional
+        The command-line option, by default ``--`` and the name with dashes.
+    metavar : str, optional
+    **extra
+        More metadata (``aliases``: other option strings of the command line).
+    """
+    metadata = {"rule": rule, "help": help, "flag": flag, "metavar": metavar, "system": default == SYSTEM, **extra}
+    if default == SYSTEM:
+        return field(metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+def _check_fields(obj) -> None:
+    """Normalise every field of the frozen dataclass ``obj`` by its rule (the ``__post_init__`` of a group)."""
+    for f in fields(obj):
+        rule = f.metadata.get("rule")
+        if rule is not None:
+            object.__setattr__(obj, f.name, rule.check(f.name, getattr(obj, f.name)))
+
+
+def _names(cls) -> list[str]:
+    return [f.name for f in fields(cls)]
+
+
+# ---- the two solvers -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SemiLagrangian:
+    """The semi-Lagrangian solver's settings (:mod:`~decomp_gym.synthesis.semi_lagrangian`, the default).
+
+    A backup steps about ``courant`` cells (``h`` in ``[dt, h_max]``), the evaluation sweeps to
+    ``value_tol``, and the improvement minimises each input deterministically (``levels``, then
+    ``refinements``).
+
+    Parameters
+    ----------
+    h_max : float
+        The longest step, in seconds.
+    courant : float
+        Cells a step moves along its fastest state, ``h = courant * min_i spacing_i / |f_i(x, u)|``, clipped
+        to ``[dt, h_max]``.
+    value_tol : float
+        An evaluation stops after the first sweep whose largest change is below ``value_tol * max|V|``.
+    max_sweeps : int
+        Sweeps per evaluation at most (a safeguard; the tolerance stops it first).
+    evaluation : {"gauss_seidel", "jacobi"}
+        In-place sweeps of alternating direction, or Jacobi sweeps.
+    interpolation : {"auto", "simplex", "multilinear"}
+        Value interpolation at the next state; ``"auto"`` takes the simplex (``d + 1`` corners) for nodes
+        of ``simplex_from`` states or more, multilinear (``2**d`` corners) below.
+    simplex_from : int
+        See ``interpolation``.
+    improvement : {"coordinate", "random"}
+        Deterministic minimisation input by input (``levels`` evenly spaced values over ``lims``, then
+        ``refinements`` rounds of the best value plus and minus a halving offset), or
+        ``prod num_action_samples[U_v]`` uniform random draws.
+    levels : int
+        Values per input on the coarse level (at least 2).
+    refinements : int
+        Offset rounds after the coarse level.
+    search_margin : float
+        A candidate replaces a node's action only where its one-step value is lower by more than
+        ``search_margin * max|V|``, so that late improvements do not chase gains below what the
+        evaluation resolves. Files written before it existed used ``value_tol``, and load so.
+    policy_tol : float
+        The node has converged when an improvement over every grid node changes no input by more than
+        ``policy_tol`` times its range and the evaluation met ``value_tol``.
+    exit_step : bool
+        A step that would leave ``limits`` is shortened to where it leaves (its chord cut at the box, ``h``
+        scaled alike, at least ``dt``) before the clip; with False the whole step is taken and clipped.
+    boundary : {"clip", "exit"}
+        What a backup whose step leaves ``limits`` (over the node's states) leads to. ``"clip"``: the next
+        state is clipped to ``limits`` and its value read there (docs/spec.md section 4's rule, which makes
+        the box a wall that stops a state at no cost). ``"exit"``: the step ends the run, as the envs and
+        ``closedloop.simulate`` end one that leaves ``limits``: the backup is the stage cost up to the exit
+        plus, discounted, the exit value :func:`~.semi_lagrangian.exit_value`, which no run that stays
+        exceeds. ``"exit"`` needs grids that resolve the box's edge (a step moves about one cell, so on few
+        points per axis nearly every backup reads a node beside the edge), so ``"clip"`` is the default.
+        Files written without it load as ``"clip"``.
+    max_node_points : int or None
+        Grid points a node may have; a larger node's grid is coarsened, the largest per-state count first,
+        two points at a time (so odd counts keep their middle node) down to 3, until it fits
+        (:meth:`Settings.node_points`). A parent reads its descendants' tables by multilinear interpolation
+        where their grids differ.
+    lazy_search : bool
+        After an improvement over every grid node, search only the nodes near a change: those whose action
+        moved in the last improvement, and those within ``ceil(courant)`` cells of a node whose value moved
+        by more than the improvement margin. A one-step value reads corners only that far away, so
+        elsewhere the search would find what it found before. A partial improvement that moves no input by
+        more than ``policy_tol`` schedules a full one, and only a full one that moves none ends the node, so
+        the convergence rule is the one without it. Files written before it existed load as False.
+    threads : int
+        Threads that run the fused kernel's improvement chunks at once (each chunk writes only its own
+        rows, so the result is the same for any count), and the evaluation's ``evaluation_blocks``. Mind
+        ``solve(workers=...)``: each worker process runs this many.
+    evaluation_blocks : int or None
+        The numpy backend's evaluation cuts the grid's rows into this many contiguous blocks swept at once,
+        one per thread, each reading the others' values from before the sweep
+        (:func:`~.sl_sweeps.evaluate_blocks`); one block is the serial Gauss-Seidel sweep. ``None`` takes
+        ``threads``. The values depend on the blocks (within ``value_tol``), never on the threads. Files
+        written before it existed load as 1.
+    fused : bool
+        Where the system's dynamics have a compiled twin, run each backup with the input search in one
+        compiled pass per block of grid nodes (:mod:`~.sl_backup`); False takes the numpy path. Both give
+        the same numbers up to round-off.
+    """
+
+    method: ClassVar[str] = "semi_lagrangian"
+
+    h_max: float = setting(0.01, Rule("number", 0), "the longest backup step, in seconds", metavar="SECONDS")
+    courant: float = setting(1.0, Rule("number", 0), "cells a backup step moves along its fastest state")
+    value_tol: float = setting(
+        1e-6, Rule("number", 0), "an evaluation stops once a sweep changes no value by TOL * max|V|", metavar="TOL"
+    )
+    max_sweeps: int = setting(100_000, Rule("count", 1), "sweeps per evaluation at most (a safeguard)", metavar="N")
+    evaluation: str = setting(
+        "gauss_seidel", Rule("choice", choices=("gauss_seidel", "jacobi")), "how an evaluation sweeps"
+    )
+    interpolation: str = setting(
+        "auto",
+        Rule("choice", choices=("auto", "simplex", "multilinear")),
+        "value interpolation (auto: simplex from --simplex-from states, multilinear below)",
+    )
+    simplex_from: int = setting(5, Rule("count", 1), "nodes of this many states or more interpolate on simplices")
+    improvement: str = setting(
+        "coordinate",
+        Rule("choice", choices=("coordinate", "random")),
+        "deterministic search input by input, or random draws (--num-action-samples per input)",
+    )
+    levels: int = setting(9, Rule("count", 2), "values per input on the search's coarse level", metavar="N")
+    refinements: int = setting(5, Rule("count", 0), "halving offset rounds after the coarse level", metavar="N")
+    search_margin: float = setting(
+        1e-5,
+        Rule("number", 0),
+        "an action is replaced only where a candidate's one-step value is lower by more than TOL * max|V|",
+        metavar="TOL",
+    )
+    policy_tol: float = setting(
+        1e-3,
+        Rule("number", 0),
+        "a node has converged when a full improvement moves no input by more than TOL of its range",
+        metavar="TOL",
+    )
+    exit_step: bool = setting(True, Rule("flag"), "a step that would leave the limits ends where it leaves them")
+    boundary: str = setting(
+        "clip",
+        Rule("choice", choices=BOUNDARIES),
+        "a step that leaves the limits is clipped back (clip, docs/spec.md section 4) or ends the run at the exit "
+        "value (exit)",
+    )
+    max_node_points: int | None = setting(
+        None, Rule("count", 1, optional=True), "coarsen nodes over G grid points", metavar="G"
+    )
+    lazy_search: bool = setting(
+        True,
+        Rule("flag"),
+        "after a full improvement, search only the nodes near a change until a full one decides",
+        aliases={"--full-search": False},
+    )
+    threads: int = setting(1, Rule("count", 1), "threads of the improvement's chunks and the evaluation's blocks")
+    evaluation_blocks: int | None = setting(
+        None,
+        Rule("count", 1, optional=True),
+        "sweep the evaluation in N blocks at once (None: --threads); the result depends on N, not on --threads",
+        metavar="N",
+    )
+    fused: bool = setting(True, Rule("flag"), "one compiled pass per block of grid nodes where the dynamics allow")
+
+    LEGACY: ClassVar[dict[str, Callable[[dict], Any]]] = {
+        "boundary": lambda data: "clip",
+        "lazy_search": lambda data: False,
+        "evaluation_blocks": lambda data: 1,
+        "search_margin": lambda data: data.get("value_tol", 1e-6),
+    }
+    """What a file written before a field existed did, by field: the value it loads with."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+
+    def node_points(self, points: list[int]) -> tuple[int, ...]:
+        """A node's points per state, coarsened to ``max_node_points`` (see the field)."""
+        points = list(points)
+        cap = self.max_node_points
+        while cap is not None and int(np.prod(points, dtype=np.int64)) > cap and max(points) > 3:
+            k = int(np.argmax(points))
+            points[k] = max(3, points[k] - 2)
+        return tuple(points)
+
+    def node_run(self, system, node, descendants, settings, rng):
+        """The run of one node (:class:`~.semi_lagrangian.SemiLagrangianRun`)."""
+        from .semi_lagrangian import SemiLagrangianRun
+
+        return SemiLagrangianRun(system, node, descendants, settings, rng)
+
+    def check_memory(self, system, nodes, settings) -> None:
+        """Refuse, before any node starts, a solve whose largest node would not fit (``InsufficientMemory``)."""
+        from .semi_lagrangian import check_memory
+
+        check_memory(system, nodes, settings)
+
+    def lockstep(self):
+        """The scheduler that runs ready nodes in lockstep, or None: each node runs alone."""
+        return None
+
+
+@dataclass(frozen=True)
+class PaperScheme:
+    """The paper scheme's settings (docs/spec.md section 4's modified policy iteration, unchanged:
+    one RK4 step of ``dt``, random actions, the policy-change rule).
+
+    Parameters
+    ----------
+    max_policy_iter : int
+        Bellman sweeps per policy evaluation at most (the system's ``max_policy_iter``).
+    gtol : float or None
+        A policy evaluation stops once a sweep changes the value by less than this everywhere; ``None``
+        runs every sweep (the system's ``gtol``).
+    stable_iterations : int
+        The node is converged after this many consecutive iterations whose policy change is within
+        ``u_max_tol`` and ``u_mean_tol``.
+    u_max_tol, u_mean_tol : float
+        Fractions of each input's range: an iteration is stable when, for every input of the node,
+        ``max|du| < u_max_tol * range`` and ``||du||_2 / G < u_mean_tol * range`` (``G`` grid nodes).
+    """
+
+    method: ClassVar[str] = "paper"
+
+    max_policy_iter: int = setting(SYSTEM, Rule("count", 1), "Bellman sweeps per evaluation at most", metavar="N")
+    gtol: float | None = setting(
+        SYSTEM, Rule("number", 0, optional=True), "an evaluation stops once a sweep changes no value by TOL"
+    )
+    stable_iterations: int = setting(
+        50, Rule("count", 1), "a node has converged after N stable iterations in a row", metavar="N"
+    )
+    u_max_tol: float = setting(
+        1.0 / 12.0, Rule("number", 0), "stable: no input moves by TOL of its range or more", metavar="TOL"
+    )
+    u_mean_tol: float = setting(
+        2e-6, Rule("number", 0), "stable: the inputs' mean move is under TOL of their range", metavar="TOL"
+    )
+
+    LEGACY: ClassVar[dict[str, Callable[[dict], Any]]] = {}
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+
+    def node_points(self, points: list[int]) -> tuple[int, ...]:
+        """A node's points per state: ``num_points`` as they are (the paper scheme never coarsens)."""
+        return tuple(points)
+
+    def node_run(self, system, node, descendants, settings, rng):
+        """The run of one node (:class:`~.paper_scheme.NodeRun`)."""
+        from .paper_scheme import NodeRun
+
+        return NodeRun(system, node, descendants, settings, rng)
+
+    def check_memory(self, system, nodes, settings) -> None:
+        """The paper scheme estimates no memory; its nodes are refused by the operating system, if at all."""
+
+    def lockstep(self):
+        """The scheduler that runs ready nodes in lockstep, sharing one RK4 call per improvement."""
+        from .paper_scheme import solve_lockstep
+
+        return solve_lockstep
+
+
+SOLVERS = {cls.method: cls for cls in (SemiLagrangian, PaperScheme)}
+METHODS = tuple(SOLVERS)
+_RENAMED = {"backend": "array_backend"}
+
+
+# ---- the common part -------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class Settings:
-    """How one decomposition's policies are computed.
+    """How one decomposition's policies are computed: the part both solvers share, and ``solver``.
 
-    Build it with :meth:`for_system`, which takes the defaults from the :class:`ControlProblem`.
-
-    Two solvers share these settings (``method``):
-
-    - ``"semi_lagrangian"`` (the default; :mod:`~decomp_gym.synthesis.semi_lagrangian`): a backup
-      steps about ``courant`` cells (``h`` in ``[dt, h_max]``), evaluation runs to ``value_tol``,
-      improvement minimises each input deterministically (``levels``, then ``refinements``);
-      it uses ``num_points``, ``max_iter``, ``dtype``, ``backend``, ``device`` and the settings
-      marked *semi-Lagrangian* below.
-    - ``"paper"``: SPEC section 4's scheme, unchanged (one RK4 step of ``dt``, random actions,
-      the policy-change rule); it uses the settings not marked *semi-Lagrangian*.
+    Build it with :meth:`for_system`, which takes the defaults from the :class:`ControlProblem` and routes
+    flat keyword options to the part they belong to.
 
     Parameters
     ----------
     num_points : tuple of int, length n
         Grid nodes per state (the system's ``num_points``; lower it for quick runs).
     num_action_samples : tuple of int, length m
-        Random actions per input and improvement; a node draws ``prod num_action_samples[U_v]``.
-        The semi-Lagrangian solver uses it only with ``improvement="random"``.
+        Random actions per input and improvement; a node draws ``prod num_action_samples[U_v]``. The
+        semi-Lagrangian solver uses it only with ``improvement="random"``.
     max_iter : int
         Policy iterations (evaluate, then improve) at most.
-    max_policy_iter : int
-        Bellman sweeps per policy evaluation at most (paper scheme).
-    gtol : float or None
-        A policy evaluation stops once a sweep changes the value by less than this everywhere;
-        ``None`` runs every sweep.
-    stable_iterations : int
-        The node is converged after this many consecutive iterations whose policy change is
-        within ``u_max_tol`` and ``u_mean_tol``.
-    u_max_tol, u_mean_tol : float
-        Fractions of each input's range: an iteration is stable when, for every input of the node,
-        ``max|du| < u_max_tol * range`` and ``||du||_2 / G < u_mean_tol * range`` (``G`` grid nodes).
-    chunk_bytes : int
-        Working-memory budget of one chunk of the policy improvement (and of building the
-        interpolation stencils); the grid is processed in chunks of about this size.
     dtype : {"float64", "float32"}
         Precision of the value table and the interpolation weights in the sweeps.
-    backend : {"numpy", "torch"}
-        Where the Bellman sweeps run; ``"torch"`` needs PyTorch and uses ``device``.
+    array_backend : {"numpy", "torch"}
+        Where the Bellman sweeps run; ``"torch"`` needs PyTorch and uses ``device``. Files written before
+        0.2.0 call it ``backend``.
     device : str
         Torch device for the sweeps (``"cpu"``, ``"cuda"``), used only by the torch backend.
-    method : {"semi_lagrangian", "paper"}
-        Which solver runs.
-    h_max : float
-        *Semi-Lagrangian*: the longest step, in seconds.
-    courant : float
-        *Semi-Lagrangian*: cells a step moves along its fastest state, ``h = courant * min_i
-        spacing_i / |f_i(x, u)|`` clipped to ``[dt, h_max]``.
-    value_tol : float
-        *Semi-Lagrangian*: an evaluation stops after the first sweep whose largest change is below
-        ``value_tol * max|V|``.
-    max_sweeps : int
-        *Semi-Lagrangian*: sweeps per evaluation at most (a safeguard; the tolerance stops it first).
-    evaluation : {"gauss_seidel", "jacobi"}
-        *Semi-Lagrangian*: in-place sweeps of alternating direction, or Jacobi sweeps.
-    interpolation : {"auto", "simplex", "multilinear"}
-        *Semi-Lagrangian*: value interpolation at the next state; ``"auto"`` takes the simplex
-        (``d + 1`` corners) for nodes of ``simplex_from`` states or more, multilinear below.
-    simplex_from : int
-        *Semi-Lagrangian*: see ``interpolation``.
-    improvement : {"coordinate", "random"}
-        *Semi-Lagrangian*: deterministic minimisation input by input (``levels`` evenly spaced
-        values over ``lims``, then ``refinements`` rounds of the best value plus and minus a
-        halving offset), or ``prod num_action_samples[U_v]`` uniform random draws (the fallback,
-        and the baseline of the benchmark).
-    levels : int
-        *Semi-Lagrangian*: values per input on the coarse level (at least 2).
-    refinements : int
-        *Semi-Lagrangian*: offset rounds after the coarse level.
-    search_margin : float
-        *Semi-Lagrangian*: a candidate replaces a node's action only where its one-step value is lower by more
-        than ``search_margin * max|V|``: the policy is then optimal to that margin per step. A smaller margin
-        chases ever smaller gains: on the biped heuristic's 6-D node at 344,960 points, 1e-6 took 65 iterations
-        (the last 40 each moving a few dozen nodes, with the value no more accurate to ``value_tol=1e-7``), 1e-5
-        27, for a mean value 0.6% higher and the same closed loop (97% success from 200 starts either way, mean
-        cost 9.61 against 9.65). Files written before it existed used ``value_tol``, and load so.
-    policy_tol : float
-        *Semi-Lagrangian*: the node has converged when an improvement changes no input by more than
-        ``policy_tol`` times its range and the evaluation met ``value_tol``.
-    exit_step : bool
-        *Semi-Lagrangian*: a step that would leave ``limits`` is shortened to where it leaves (its
-        chord cut at the box, ``h`` scaled alike, at least ``dt``) before the clip; with False the
-        whole step is taken and clipped, as the paper scheme does.
-    boundary : {"clip", "exit"}
-        *Semi-Lagrangian*: what a backup whose step leaves ``limits`` (over the node's states) leads to.
-        ``"clip"``: the next state is clipped to ``limits`` and its value read there (SPEC section 4's
-        rule, which makes the box a wall that stops a state at no cost). ``"exit"``: the step ends the
-        run, as the envs and ``closedloop.simulate`` end one that leaves ``limits`` (a
-        failure): the backup is the stage cost up to the exit (with ``exit_step``, to where it leaves)
-        plus, discounted, the exit value ``c_max * h_max / (1 - gamma ** (h_max / dt))``, where
-        ``c_max`` is the largest stage cost rate on the node's box (states at a corner of ``limits``,
-        inputs at a corner of ``lims``); no value of a run that stays exceeds it, so leaving is never
-        cheaper than staying (at ``h_max = dt`` it is ``c_max * dt / (1 - gamma)``). ``"exit"`` needs grids
-        that resolve the box's edge: a step moves about one cell, so on few points per axis nearly every
-        backup reads a node beside the edge, and the table flattens towards the exit value (the quadcopter's
-        8-D node on 3-5 points per axis: 13-23% success against 97% with ``"clip"``; the coupled manipulator
-        tree on its system grid: 26.5% against 0%; ``benchmarks/boundary.py``). So ``"clip"`` is the default.
-        The paper scheme always clips. Files written without it load as ``"clip"``.
-    max_node_points : int or None
-        *Semi-Lagrangian*: grid points a node may have; a larger node's grid is coarsened, the
-        largest per-state count first, two points at a time (so odd counts keep their middle node)
-        down to 3, until it fits (:meth:`node_points`). Smaller nodes keep ``num_points``; a
-        parent reads its descendants' tables by multilinear interpolation where their grids differ.
-    lazy_search : bool
-        *Semi-Lagrangian*: after an improvement over every grid node, search only the nodes near a change: those
-        whose action moved in the last improvement, and those within ``ceil(courant)`` cells (per state) of a
-        node whose value moved by more than the improvement margin (``search_margin * max|V|``) in the last evaluation.
-        A step moves about ``courant`` cells along its fastest state, so a one-step value reads corners only that
-        far away, and elsewhere the search would find what it found before. When such a partial improvement moves no input by more than ``policy_tol``, the
-        next improvement searches every node again, and only a full one that moves none ends the node: the
-        convergence rule is the one without ``lazy_search``, on a full improvement. The search is the cost of an
-        iteration, and late in a solve the policy changes at a few thousandths of the nodes (the biped heuristic's
-        6-D node), so this cuts the work, not the answer (``benchmarks/synthesis.py --variants lazy_search=false``).
-        Files written before it existed load as False.
-    threads : int
-        *Semi-Lagrangian*: threads that run the fused kernel's improvement chunks at once (the kernel releases the
-        GIL; each chunk writes only its own rows, so the result is the same for any count), and the evaluation's
-        ``evaluation_blocks``. Mind ``solve(workers=...)``: each worker process runs this many.
-    evaluation_blocks : int or None
-        *Semi-Lagrangian*, numpy backend: the evaluation cuts the grid's rows into this many contiguous blocks and
-        sweeps them at once, one per thread; a block reads the other blocks' values from before the sweep
-        (:func:`~.sl_sweeps.evaluate_blocks`). One block is the serial Gauss-Seidel sweep. ``None`` takes
-        ``threads``, so ``threads`` alone makes the evaluation parallel too; the values then differ from one
-        thread's within ``value_tol`` (a value crosses a block's edge one sweep late), and are the same for any
-        thread count once ``evaluation_blocks`` is fixed. Files written before it existed load as 1.
-    fused : bool
-        *Semi-Lagrangian*: where the system's dynamics have a compiled twin (``dynamics.compiled()``,
-        see :mod:`~decomp_gym.systems.rates_kernel`), run each backup, with the input search, in one
-        compiled pass per block of grid nodes (:mod:`~.sl_backup`); False
-        (or no compiled twin) takes the numpy path. Both give the same numbers up to round-off.
+    chunk_bytes : int
+        Working-memory budget of one chunk of the policy improvement (and of building the interpolation
+        stencils); the grid is processed in chunks of about this size.
     max_memory : int or None
-        Bytes a node may hold; ``None`` takes the memory available now. A node whose estimate
-        exceeds it is refused before it starts (``InsufficientMemory``).
+        Bytes a node may hold; ``None`` takes the memory available now. The semi-Lagrangian solver refuses
+        a node whose estimate exceeds it before it starts (``InsufficientMemory``).
+    solver : SemiLagrangian or PaperScheme
+        Which solver runs, with its own settings.
     """
 
-    num_points: tuple[int, ...]
-    num_action_samples: tuple[int, ...]
-    max_iter: int
-    max_policy_iter: int
-    gtol: float | None
-    stable_iterations: int = 50
-    u_max_tol: float = 1.0 / 12.0
-    u_mean_tol: float = 2e-6
-    chunk_bytes: int = 64 * 2**20
-    dtype: str = "float64"
-    backend: str = "numpy"
-    device: str = "cpu"
-    method: str = "semi_lagrangian"
-    h_max: float = 0.01
-    courant: float = 1.0
-    value_tol: float = 1e-6
-    max_sweeps: int = 100_000
-    evaluation: str = "gauss_seidel"
-    interpolation: str = "auto"
-    simplex_from: int = 5
-    improvement: str = "coordinate"
-    levels: int = 9
-    refinements: int = 5
-    search_margin: float = 1e-5
-    policy_tol: float = 1e-3
-    max_memory: int | None = None
-    exit_step: bool = True
-    boundary: str = "clip"
-    max_node_points: int | None = None
-    lazy_search: bool = True
-    threads: int = 1
-    evaluation_blocks: int | None = None
-    fused: bool = True
+    num_points: tuple[int, ...] = setting(SYSTEM, Rule("counts", 2), "grid points per state", metavar="K")
+    num_action_samples: tuple[int, ...] = setting(
+        SYSTEM,
+        Rule("counts", 1),
+        "random actions per input (the paper scheme, and --improvement random)",
+        metavar="K",
+        aliases={"--samples": None},
+    )
+    max_iter: int = setting(SYSTEM, Rule("count", 1), "policy iterations per node at most", metavar="N")
+    dtype: str = setting("float64", Rule("choice", choices=("float64", "float32")), "precision of the sweeps")
+    array_backend: str = setting(
+        "numpy", Rule("choice", choices=("numpy", "torch")), "where the sweeps run", flag="--backend"
+    )
+    device: str = setting("cpu", Rule("text"), "torch device of --backend torch (e.g. cuda)")
+    chunk_bytes: int = setting(
+        64 * 2**20, Rule("count", 1), "working memory of one chunk of the improvement", metavar="BYTES"
+    )
+    max_memory: int | None = setting(
+        None, Rule("count", 1, optional=True), "memory a node may use (None: the memory available)", metavar="SIZE"
+    )
+    solver: SemiLagrangian | PaperScheme = field(default_factory=SemiLagrangian)
 
     def __post_init__(self) -> None:
-        for name in ("num_points", "num_action_samples"):
-            raw = np.asarray(getattr(self, name))
-            if raw.ndim != 1 or raw.size == 0 or not np.all(np.mod(raw, 1) == 0):
-                raise ValueError(f"{name} must be a non-empty list of integers, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, tuple(int(v) for v in raw))
-        if min(self.num_points) < 2:
-            raise ValueError(f"num_points must be >= 2 for every state, got {list(self.num_points)}")
-        if min(self.num_action_samples) < 1:
-            raise ValueError(f"num_action_samples must be >= 1 for every input, got {list(self.num_action_samples)}")
-        for name in (
-            "max_iter",
-            "max_policy_iter",
-            "stable_iterations",
-            "chunk_bytes",
-            "max_sweeps",
-            "simplex_from",
-            "threads",
-        ):
-            value = getattr(self, name)
-            check_int(name, value, minimum=1, integral_float=True)
-            object.__setattr__(self, name, int(value))
-        if self.gtol is not None:
-            if not (math.isfinite(float(self.gtol)) and float(self.gtol) > 0):
-                raise ValueError(f"gtol must be a finite positive number or None, got {self.gtol!r}")
-            object.__setattr__(self, "gtol", float(self.gtol))
-        for name in ("u_max_tol", "u_mean_tol", "h_max", "courant", "value_tol", "search_margin", "policy_tol"):
-            if isinstance(getattr(self, name), bool) or not float(getattr(self, name)) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, float(getattr(self, name)))
-        for name in ("levels", "refinements"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < (2 if name == "levels" else 0):
-                raise ValueError(f"{name} must be an integer >= {2 if name == 'levels' else 0}, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        if self.evaluation_blocks is not None:
-            check_int("evaluation_blocks", self.evaluation_blocks, minimum=1, integral_float=True)
-            object.__setattr__(self, "evaluation_blocks", int(self.evaluation_blocks))
-        if self.max_node_points is not None:
-            if (
-                isinstance(self.max_node_points, bool)
-                or int(self.max_node_points) != self.max_node_points
-                or self.max_node_points < 1
-            ):
-                raise ValueError(f"max_node_points must be a positive integer or None, got {self.max_node_points!r}")
-            object.__setattr__(self, "max_node_points", int(self.max_node_points))
-        if self.max_memory is not None:
-            if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
-                raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
-            object.__setattr__(self, "max_memory", int(self.max_memory))
-        for name in ("fused", "lazy_search"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        for name, known in (
-            ("method", METHODS),
-            ("interpolation", _INTERPOLATIONS),
-            ("improvement", _IMPROVEMENTS),
-            ("evaluation", _EVALUATIONS),
-            ("boundary", BOUNDARIES),
-        ):
-            if getattr(self, name) not in known:
-                raise ValueError(f"{name} must be one of {list(known)}, got {getattr(self, name)!r}")
-        if self.dtype not in _DTYPES:
-            raise ValueError(f"dtype must be one of {list(_DTYPES)}, got {self.dtype!r}")
-        if self.backend not in _BACKENDS:
-            raise ValueError(f"backend must be one of {list(_BACKENDS)}, got {self.backend!r}")
-        if not isinstance(self.device, str) or not self.device:
-            raise ValueError(f"device must be a non-empty string such as 'cpu' or 'cuda', got {self.device!r}")
+        _check_fields(self)
+        if not isinstance(self.solver, tuple(SOLVERS.values())):
+            raise TypeError(f"solver must be a SemiLagrangian or a PaperScheme, got {type(self.solver).__name__}")
+
+    @property
+    def method(self) -> str:
+        """Which solver runs: ``"semi_lagrangian"`` or ``"paper"``."""
+        return self.solver.method
 
     def node_points(self, dims) -> tuple[int, ...]:
-        """Grid points per state of a node over the states ``dims`` (sorted): ``num_points``, coarsened
-        to ``max_node_points`` for the semi-Lagrangian solver."""
-        points = [self.num_points[i] for i in sorted(dims)]
-        cap = self.max_node_points if self.method == "semi_lagrangian" else None
-        while cap is not None and int(np.prod(points, dtype=np.int64)) > cap and max(points) > 3:
-            k = int(np.argmax(points))
-            points[k] = max(3, points[k] - 2)
-        return tuple(points)
+        """Grid points per state of a node over the states ``dims`` (sorted): ``num_points``, coarsened to
+        ``max_node_points`` by the semi-Lagrangian solver."""
+        return self.solver.node_points([self.num_points[i] for i in sorted(dims)])
+
+    # ---- keyword options ---------------------------------------------------------------------------
 
     @classmethod
-    def option_names(cls) -> list[str]:
-        """The keyword options :meth:`for_system` accepts."""
-        return [f.name for f in fields(cls)]
+    def option_names(cls, method: str | None = None) -> list[str]:
+        """The keyword options :meth:`for_system` accepts: the common ones, ``method`` and the solver's (both
+        solvers' without ``method``)."""
+        groups = [SOLVERS[method]] if method is not None else list(SOLVERS.values())
+        return [n for n in _names(cls) if n != "solver"] + ["method"] + [n for g in groups for n in _names(g)]
+
+    @classmethod
+    def _split(cls, options: dict, method: str) -> tuple[dict, dict]:
+        """``options`` cut into the common part's and ``method``'s; raises ``OptionError`` on any other key."""
+        common_names = set(_names(cls)) - {"solver"}
+        own = set(_names(SOLVERS[method]))
+        common, solver = {}, {}
+        for key, value in options.items():
+            if key in common_names:
+                common[key] = value
+            elif key in own:
+                solver[key] = value
+            elif key != "method":
+                raise OptionError(_unknown_message(key, method, cls.option_names(method)))
+        return common, solver
 
     @classmethod
     def for_system(cls, system: ControlProblem, **options) -> Settings:
         """The system's defaults, with ``options`` overriding them.
 
-        ``num_points`` and ``num_action_samples`` may be a single integer (the same for every
-        state or input).
+        ``num_points`` and ``num_action_samples`` may be a single integer (the same for every state or input).
+        ``method`` picks the solver; the other options may be common ones or that solver's.
 
         Raises
         ------
         TypeError
-            On an unknown option.
+            (an ``OptionError``) On an unknown option, or one of the other solver's; the message names it and
+            the options that are valid.
         ValueError
             On a value that breaks a rule, or a list of the wrong length.
         """
-        unknown = sorted(set(options) - set(cls.option_names()))
-        if unknown:
-            raise OptionError(f"unknown solver options {unknown}; known: {cls.option_names()}")
+        method = options.get("method", SemiLagrangian.method)
+        if method not in SOLVERS:
+            raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+        common, own = cls._split(options, method)
         values = {
             "num_points": tuple(int(k) for k in system.num_points),
             "num_action_samples": tuple(int(k) for k in system.num_action_samples),
             "max_iter": system.max_iter,
-            "max_policy_iter": system.max_policy_iter,
-            "gtol": system.gtol,
+            **common,
         }
-        values.update(options)
         for name, size in (("num_points", system.n), ("num_action_samples", system.m)):
             raw = values[name]
             if np.ndim(raw) == 0:
@@ -312,14 +513,25 @@ class Settings:
             if len(raw) != size:
                 raise ValueError(f"{name} needs {size} entries for {system.name}, got {len(raw)}: {list(raw)}")
             values[name] = tuple(raw)
-        return cls(**values)
+        if method == PaperScheme.method:
+            own = {"max_policy_iter": system.max_policy_iter, "gtol": system.gtol, **own}
+        return cls(**values, solver=SOLVERS[method](**own))
 
     def replace(self, **options) -> Settings:
-        """A copy with ``options`` changed; unknown options raise ``TypeError``."""
-        unknown = sorted(set(options) - set(self.option_names()))
-        if unknown:
-            raise OptionError(f"unknown solver options {unknown}; known: {self.option_names()}")
-        return dataclasses.replace(self, **options)
+        """A copy with ``options`` changed (flat, as for :meth:`for_system`); a new ``method`` starts that
+        solver from its defaults (the paper scheme's ``max_policy_iter`` and ``gtol`` must then be given).
+
+        Raises
+        ------
+        TypeError
+            (an ``OptionError``) On an unknown option, or one of the other solver's.
+        """
+        method = options.get("method", self.method)
+        if method not in SOLVERS:
+            raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+        common, own = self._split(options, method)
+        solver = dataclasses.replace(self.solver, **own) if method == self.method else SOLVERS[method](**own)
+        return dataclasses.replace(self, **common, solver=solver)
 
     def check(self, system: ControlProblem) -> None:
         """Raise ``ValueError`` unless the list lengths match the system."""
@@ -330,31 +542,73 @@ class Settings:
                 f"num_action_samples has {len(self.num_action_samples)} entries; {system.name} has {system.m} inputs"
             )
 
+    # ---- files -------------------------------------------------------------------------------------
+
     def to_dict(self) -> dict:
-        """A JSON-ready dict."""
-        out = dataclasses.asdict(self)
+        """A JSON-ready dict: the common fields, ``method`` and ``solver`` (the solver's fields)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "solver"}
         out["num_points"] = list(self.num_points)
         out["num_action_samples"] = list(self.num_action_samples)
+        out["method"] = self.method
+        out["solver"] = {f.name: getattr(self.solver, f.name) for f in fields(self.solver)}
         return out
 
     @classmethod
     def from_dict(cls, data: dict) -> Settings:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``.
+        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError`` (an ``OptionError``) naming them.
 
-        Settings written before the semi-Lagrangian solver existed have no ``method``: they were the
-        paper scheme's, and read as such; those written before ``boundary`` existed clipped, and read as
-        ``"clip"``; those written before ``lazy_search`` existed searched every node, and read as False; those
-        written before ``evaluation_blocks`` existed evaluated serially, and read as 1; and those
-        written before ``search_margin`` existed used ``value_tol`` as the margin, and read so.
+        Files written before the groups existed hold every field of both solvers flat. Those load: each key
+        goes to its part, the other solver's keys are dropped, ``backend`` reads as ``array_backend``, and a
+        file without ``method`` was the paper scheme's (it predates the semi-Lagrangian solver). A field a file
+        lacks takes what the solver did before the field existed (the groups' ``LEGACY``: ``boundary``
+        ``"clip"``, ``lazy_search`` False, ``evaluation_blocks`` 1, ``search_margin`` the file's ``value_tol``).
         """
-        unknown = sorted(set(data) - set(cls.option_names()))
-        if unknown:
-            raise OptionError(f"unknown solver settings {unknown}; known: {cls.option_names()}")
-        old = {
-            "method": "paper",
-            "boundary": "clip",
-            "lazy_search": False,
-            "evaluation_blocks": 1,
-            "search_margin": data.get("value_tol", 1e-6),
-        }
-        return cls(**{**old, **data})
+        if not isinstance(data, dict):
+            raise ValueError(f"solver settings must be a JSON object, got {type(data).__name__}")
+        data = dict(data)
+        method = data.pop("method", PaperScheme.method)
+        if method not in SOLVERS:
+            raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+        group = SOLVERS[method]
+        common_names = [n for n in _names(cls) if n != "solver"]
+        if "solver" in data:
+            own = data.pop("solver")
+            if not isinstance(own, dict):
+                raise ValueError(f"solver settings' 'solver' must be a JSON object, got {type(own).__name__}")
+            unknown = sorted(set(data) - set(common_names)) + sorted(set(own) - set(_names(group)))
+            if unknown:
+                raise OptionError(
+                    f"unknown solver settings {unknown}; known: {common_names + ['method', 'solver']} and, in "
+                    f"'solver' for method={method!r}, {_names(group)}"
+                )
+            common = data
+        else:
+            for old, new in _RENAMED.items():
+                if old in data:
+                    data.setdefault(new, data.pop(old))
+            every = set(common_names) | {n for g in SOLVERS.values() for n in _names(g)}
+            unknown = sorted(set(data) - every)
+            if unknown:
+                raise OptionError(f"unknown solver settings {unknown}; known: {sorted(every | {'method'})}")
+            common = {k: v for k, v in data.items() if k in common_names}
+            own = {k: v for k, v in data.items() if k in _names(group)}
+        for name, legacy in group.LEGACY.items():
+            if name not in own:
+                own[name] = legacy(own)
+        missing = [f.name for f in fields(group) if f.metadata.get("system") and f.name not in own]
+        missing += [f.name for f in fields(cls) if f.metadata.get("system") and f.name not in common]
+        if missing:
+            raise ValueError(f"solver settings lack {missing}")
+        if isinstance(common.get("num_points"), list):
+            common["num_points"] = tuple(common["num_points"])
+        return cls(**common, solver=group(**own))
+
+
+def _unknown_message(key: str, method: str, known: list[str]) -> str:
+    """Why ``key`` is refused for ``method``: another solver's setting, a renamed one, or unknown."""
+    for other, group in SOLVERS.items():
+        if other != method and key in _names(group):
+            return f"solver option {key!r} belongs to method={other!r}, not method={method!r}; known: {known}"
+    if key in _RENAMED:
+        return f"unknown solver option {key!r} (renamed {_RENAMED[key]!r} in 0.2.0); known: {known}"
+    return f"unknown solver options [{key!r}]; known: {known}"

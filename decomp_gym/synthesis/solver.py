@@ -11,9 +11,7 @@ from .._validate import check_int
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
 from .node import NodeSolution, solved_descendants
-from .paper_scheme import NodeRun, solve_lockstep
 from .policy import DecomposedPolicy
-from .semi_lagrangian import SemiLagrangianRun, check_memory
 from .settings import Settings
 
 __all__ = ["Progress", "SolveInterrupted", "solve", "node_run"]
@@ -147,8 +145,7 @@ def solve(
     if rng is None:
         rng = np.random.default_rng(seed)
     order = tree.solve_order
-    if settings.method == "semi_lagrangian":
-        check_memory(system, order, settings)
+    settings.solver.check_memory(system, order, settings)
     streams = dict(zip((id(n) for n in order), rng.spawn(len(order))))
     position = {id(n): i for i, n in enumerate(order)}
     done: dict[int, NodeSolution] = {}
@@ -179,8 +176,8 @@ def solve(
     try:
         if workers > 1:
             _parallel(system, order, settings, streams, done, report, int(workers))
-        elif batch_nodes and settings.method == "paper":
-            solve_lockstep(system, order, settings, streams, done, report)
+        elif batch_nodes and settings.solver.lockstep() is not None:
+            settings.solver.lockstep()(system, order, settings, streams, done, report)
         else:
             for node in order:
                 run = node_run(system, node, solved_descendants(node, done), settings, streams[id(node)])
@@ -196,9 +193,9 @@ def solve(
 
 
 def node_run(system: ControlProblem, node: Node, descendants, settings: Settings, rng: np.random.Generator):
-    """The iteration of one node by ``settings.method``: a :class:`NodeRun` or a :class:`SemiLagrangianRun`."""
-    kind = SemiLagrangianRun if settings.method == "semi_lagrangian" else NodeRun
-    return kind(system, node, descendants, settings, rng)
+    """The iteration of one node by ``settings.solver``: a :class:`~.paper_scheme.NodeRun` or a
+    :class:`~.semi_lagrangian.SemiLagrangianRun`."""
+    return settings.solver.node_run(system, node, descendants, settings, rng)
 
 
 def _solve_one(system: ControlProblem, node: Node, descendants, settings: Settings, rng) -> tuple[NodeSolution, int]:

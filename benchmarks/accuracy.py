@@ -1,0 +1,245 @@
+"""Accuracy of the DP solvers against the discounted CARE on linear-quadratic problems, and its order.
+
+Usage::
+
+    python benchmarks/accuracy.py                                   # both problems, both solvers
+    python benchmarks/accuracy.py --problems lq2 --points 11 21 41 81
+    python benchmarks/accuracy.py --variants courant=0.5 interpolation=multilinear --no-paper
+    python benchmarks/accuracy.py --json benchmarks/accuracy.json
+
+Two problems whose exact value is ``x' P x`` with ``P`` from the discounted CARE (``A - lambda/2 I``,
+``lambda = -ln(gamma) / dt``), input limits inactive inside ``state_bounds``:
+
+- ``lq2``: the linear-quadratic check of ``tests/test_semi_lagrangian.py`` (an unstable 2-state
+  system, one input), solved jointly;
+- ``lq4``: two decoupled damped double integrators (4 states, 2 inputs), solved by the decomposition
+  that matches the blocks, so that each node's value is its block's ``x' P_i x`` exactly.
+
+For each grid (``--points`` per state) the script solves with the semi-Lagrangian solver (the default
+settings, and each ``--variants`` entry with one change) and with the paper scheme (``method="paper"``),
+each seeded, and prints the wall time and two errors over the grid nodes inside ``state_bounds``: the
+largest absolute error relative to the largest exact value there (the test's figure) and the mean
+absolute error relative to the mean exact value. The observed order is ``log(e_k / e_{k+1}) /
+log(s_k / s_{k+1})`` over consecutive grids (``s`` the spacing). Last, the equal-time comparison: for
+each paper-scheme run, the semi-Lagrangian error at the same wall time, interpolated log-log between
+its runs on either side (or the error of its slowest run that is still faster, when none is slower).
+Timings are wall seconds of this process; on a shared machine they move with the load, so compare
+the solvers within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from decomp_gym.io import atomic_path
+from decomp_gym.synthesis import solve
+from decomp_gym.systems.linear_kernel import LinearDynamics
+from decomp_gym.systems.problem import ControlProblem
+from decomp_gym.tree import InputTree, parse_tree
+
+
+def lq2(points: int) -> tuple[ControlProblem, InputTree]:
+    """The test's problem: ``A = [[0, 1], [0.5, -0.2]]``, ``B = [0, 1]'``, solved jointly."""
+    system = ControlProblem(
+        name="lq2",
+        state_names=("p", "v"),
+        input_names=("u",),
+        dynamics=LinearDynamics([[0.0, 1.0], [0.5, -0.2]], [[0.0], [1.0]]),
+        goal=np.zeros(2),
+        u0=np.zeros(1),
+        Q=np.diag([1.0, 0.5]),
+        R=np.array([[0.1]]),
+        gamma=0.99,
+        dt=0.01,
+        limits=[[-1, 1], [-2, 2]],
+        state_bounds=[[-0.5, 0.5], [-1, 1]],
+        lims=[[-40, 40]],
+        num_points=[points, points],
+        num_action_samples=[10],
+        max_iter=100,
+        max_policy_iter=100,
+        gtol=1e-8,
+    )
+    return system, InputTree.undecomposed(2, 1)
+
+
+def lq4(points: int) -> tuple[ControlProblem, InputTree]:
+    """Two decoupled damped double integrators, ``p_i'' = u_i - c_i p_i'``, by the decomposition of the blocks."""
+    A = np.zeros((4, 4))
+    A[0, 1] = A[2, 3] = 1.0
+    A[1, 1], A[3, 3] = -0.4, -1.0
+    B = np.zeros((4, 2))
+    B[1, 0] = B[3, 1] = 1.0
+    system = ControlProblem(
+        name="lq4",
+        state_names=("p1", "v1", "p2", "v2"),
+        input_names=("u1", "u2"),
+        dynamics=LinearDynamics(A, B),
+        goal=np.zeros(4),
+        u0=np.zeros(2),
+        Q=np.diag([2.0, 0.2, 1.0, 0.4]),
+        R=np.diag([0.05, 0.1]),
+        gamma=0.995,
+        dt=0.005,
+        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
+        state_bounds=[[-0.5, 0.5], [-1, 1], [-0.5, 0.5], [-1, 1]],
+        lims=[[-50, 50], [-50, 50]],
+        num_points=[points] * 4,
+        num_action_samples=[10, 10],
+        max_iter=100,
+        max_policy_iter=100,
+        gtol=1e-8,
+    )
+    tree = parse_tree("[pi_{u1}(p1, v1), pi_{u2}(p2, v2)]", system)
+    return system, tree
+
+
+PROBLEMS = {"lq2": lq2, "lq4": lq4}
+
+
+def block_values(system: ControlProblem, dims: tuple[int, ...], inputs: tuple[int, ...]) -> np.ndarray:
+    """``P`` of the discounted CARE of the block over states ``dims`` and inputs ``inputs``."""
+    A, B = system.jacobians()
+    d, k = list(dims), list(inputs)
+    lam = -np.log(system.gamma) / system.dt
+    return solve_continuous_are(
+        A[np.ix_(d, d)] - lam / 2 * np.eye(len(d)), B[np.ix_(d, k)], system.Q[np.ix_(d, d)], system.R[np.ix_(k, k)]
+    )
+
+
+def errors(system: ControlProblem, policy) -> dict:
+    """Largest and mean absolute value error over the grid nodes inside ``state_bounds``, relative to the exact
+    value's largest and mean there, over every node of the policy (pooled)."""
+    diff, exact = [], []
+    for sol in policy.solutions:
+        x = sol.grid.points()
+        bounds = system.state_bounds[list(sol.grid.dims)]
+        inside = np.all((x >= bounds[:, 0] - 1e-12) & (x <= bounds[:, 1] + 1e-12), axis=1)
+        P = block_values(system, sol.grid.dims, sol.inputs)
+        truth = np.einsum("gi,ij,gj->g", x, P, x)[inside]
+        diff.append(sol.value[inside] - truth)
+        exact.append(truth)
+    diff, exact = np.concatenate(diff), np.concatenate(exact)
+    return {
+        "max_error": float(np.abs(diff).max() / exact.max()),
+        "mean_error": float(np.abs(diff).mean() / exact.mean()),
+        "mean_bias": float(diff.mean() / exact.mean()),
+    }
+
+
+def run(problem: str, points: int, options: dict) -> dict:
+    system, tree = PROBLEMS[problem](points)
+    start = time.perf_counter()
+    policy = solve(system, tree, seed=0, **options)
+    wall = time.perf_counter() - start
+    return {
+        "points": points,
+        "spacing": float(system.limits[0, 1] - system.limits[0, 0]) / (points - 1),
+        "wall": wall,
+        "converged": all(s.converged for s in policy.solutions),
+        "iterations": [s.iterations for s in policy.solutions],
+        **errors(system, policy),
+    }
+
+
+def orders(rows: list[dict], key: str) -> list[float]:
+    return [float(np.log(a[key] / b[key]) / np.log(a["spacing"] / b["spacing"])) for a, b in zip(rows[:-1], rows[1:])]
+
+
+def error_at(rows: list[dict], seconds: float, key: str) -> float:
+    """The error of the runs ``rows`` at ``seconds`` of wall time, log-log interpolated between neighbours."""
+    ordered = sorted(rows, key=lambda r: r["wall"])
+    faster = [r for r in ordered if r["wall"] <= seconds]
+    slower = [r for r in ordered if r["wall"] > seconds]
+    if not faster:
+        return float("nan")
+    if not slower:
+        return min(r[key] for r in faster)
+    a, b = faster[-1], slower[0]
+    t = np.log(seconds / a["wall"]) / np.log(b["wall"] / a["wall"])
+    return float(np.exp((1 - t) * np.log(a[key]) + t * np.log(b[key])))
+
+
+def _options(items) -> dict:
+    out = {}
+    for item in items or ():
+        for pair in item.split(","):
+            key, _, value = pair.partition("=")
+            try:
+                out[key] = json.loads(value)
+            except json.JSONDecodeError:
+                out[key] = value
+    return out
+
+
+DEFAULT_POINTS = {"lq2": [11, 21, 41, 81], "lq4": [16, 31, 61]}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problems", nargs="+", choices=list(PROBLEMS), default=list(PROBLEMS))
+    parser.add_argument("--points", type=int, nargs="+", help="grid points per state (default: per problem)")
+    parser.add_argument("--set", nargs="+", metavar="KEY=VALUE", help="settings of every semi-Lagrangian run")
+    parser.add_argument("--variants", nargs="+", default=[], metavar="KEY=VALUE", help="extra semi-Lagrangian runs")
+    parser.add_argument("--no-paper", action="store_true", help="skip the paper scheme")
+    parser.add_argument("--paper-points", type=int, nargs="+", help="grids of the paper scheme (default: --points)")
+    parser.add_argument("--json", help="write the figures to this JSON file (atomically)")
+    args = parser.parse_args(argv)
+    common = _options(args.set)
+    out: dict = {}
+    for problem in args.problems:
+        grids = args.points or DEFAULT_POINTS[problem]
+        run(problem, min(grids), {"max_iter": 2})  # loads (or compiles) the compiled loops outside the timings
+        run(problem, min(grids), {"max_iter": 2, "method": "paper"})
+        labels = [("semi_lagrangian", common)] + [(v, {**common, **_options([v])}) for v in args.variants]
+        if not args.no_paper:
+            labels.append(("paper", {"method": "paper"}))
+        out[problem] = {}
+        for label, options in labels:
+            rows = []
+            for points in args.paper_points or grids if label == "paper" else grids:
+                row = run(problem, points, options)
+                rows.append(row)
+                print(
+                    f"{problem} {label:>24} {points:4d} points: {row['wall']:8.2f} s, max error {row['max_error']:.4f}, "
+                    f"mean error {row['mean_error']:.4f} (bias {row['mean_bias']:+.4f}), converged {row['converged']}, "
+                    f"iterations {row['iterations']}",
+                    flush=True,
+                )
+            entry = {"options": options, "runs": rows}
+            if len(rows) > 1:
+                entry["order_max"] = orders(rows, "max_error")
+                entry["order_mean"] = orders(rows, "mean_error")
+                print(
+                    f"{problem} {label:>24} observed order: max {np.round(entry['order_max'], 2).tolist()}, "
+                    f"mean {np.round(entry['order_mean'], 2).tolist()}",
+                    flush=True,
+                )
+            out[problem][label] = entry
+        if "paper" in out[problem]:
+            sl_rows = out[problem]["semi_lagrangian"]["runs"]
+            for row in out[problem]["paper"]["runs"]:
+                same = next((r for r in sl_rows if r["points"] == row["points"]), None)
+                at = error_at(sl_rows, row["wall"], "mean_error")
+                row["semi_lagrangian_same_grid"] = None if same is None else same["mean_error"]
+                row["semi_lagrangian_same_time"] = at
+                print(
+                    f"{problem} paper {row['points']} points, {row['wall']:.2f} s: mean error {row['mean_error']:.4f}; "
+                    f"semi-Lagrangian on the same grid {same['mean_error'] if same else float('nan'):.4f}, "
+                    f"at the same wall time {at:.4f}",
+                    flush=True,
+                )
+    if args.json:
+        with atomic_path(args.json) as tmp, open(tmp, "w") as handle:
+            json.dump(out, handle, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
