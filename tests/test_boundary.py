@@ -18,6 +18,7 @@ from decomp_gym import cli
 from decomp_gym.closedloop import simulate
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun, exit_value
+from decomp_gym.synthesis.sl_backup import STORE
 from decomp_gym.systems import get_system
 from decomp_gym.systems.linear_kernel import LinearDynamics
 from decomp_gym.systems.problem import ControlProblem
@@ -99,11 +100,17 @@ def test_exit_value_is_the_worst_corner_held_for_ever():
     p, v = np.meshgrid(np.linspace(-1.0, TOP, 201), np.linspace(-1.0, 1.0, 201))
     c_state = np.max(2.0 * p**2 + p * v + v**2)  # brute force over the box, corners included
     c_max = c_state + 0.01 * 1.0
-    assert exit_value(problem, [0, 1], [0], DT) == pytest.approx(c_max * DT / (1 - GAMMA), rel=1e-12)
+    # the trapezoid without the discount inside a step bounds a step's cost by c_max h
+    old = "trapezoid"
+    assert exit_value(problem, [0, 1], [0], DT, old) == pytest.approx(c_max * DT / (1 - GAMMA), rel=1e-12)
     h = 0.05
-    assert exit_value(problem, [0, 1], [0], h) == pytest.approx(c_max * h / (1 - GAMMA ** (h / DT)), rel=1e-12)
+    g = GAMMA ** (h / DT)
+    assert exit_value(problem, [0, 1], [0], h, old) == pytest.approx(c_max * h / (1 - g), rel=1e-12)
     # a state outside the node (here v) and an input outside the subtree add nothing
-    assert exit_value(problem, [0], [], DT) == pytest.approx(2.0 * DT / (1 - GAMMA), rel=1e-12)
+    assert exit_value(problem, [0], [], DT, old) == pytest.approx(2.0 * DT / (1 - GAMMA), rel=1e-12)
+    # the discounted quadrature bounds it by c_max h (1 + g) / 2; held for ever in steps of h
+    assert exit_value(problem, [0, 1], [0], h) == pytest.approx(c_max * h * (1 + g) / 2 / (1 - g), rel=1e-12)
+    assert exit_value(problem, [0, 1], [0], h) < exit_value(problem, [0, 1], [0], h, old)
 
 
 @pytest.mark.parametrize("fused", [True, False])
@@ -119,7 +126,7 @@ def test_an_exit_backup_has_no_next_value_and_costs_the_exit(fused):
         assert (run.kernel is not None) == fused
         run.policy[:], run.value[:] = policy, value
         rows = slice(0, run.grid.size)
-        run._backup(rows, search=False) if fused else run._store(rows, *run._chunk(rows))
+        run._backup(rows, mode=STORE) if fused else run._store(rows, *run._chunk(rows))
     run, clip = runs["exit"], runs["clip"]
     points, base = clip._chunk(slice(0, clip.grid.size))
     _, cost, disc = clip.transition(points, base, policy[:, None, :])

@@ -124,7 +124,9 @@ def test_flat_settings_of_0_1_0_load_with_the_keys_each_solver_had_then():
     flat = DecomposedPolicyHeader.flat("semi_lagrangian")
     settings = Settings.from_dict(flat)
     assert settings.method == "semi_lagrangian" and settings.array_backend == flat["backend"]
-    assert all(getattr(settings.solver, f.name) == flat[f.name] for f in dataclasses.fields(SemiLagrangian))
+    stored = [f.name for f in dataclasses.fields(SemiLagrangian) if f.name in flat]
+    assert len(stored) >= 19 and all(getattr(settings.solver, name) == flat[name] for name in stored)
+    assert settings.solver.cost_quadrature == "trapezoid"  # 0.1.0 integrated the cost so
     # a field the file lacks takes what the solver did before the field existed
     older = {k: v for k, v in flat.items() if k not in ("lazy_search", "search_margin", "boundary")}
     restored = Settings.from_dict(older).solver

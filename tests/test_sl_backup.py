@@ -8,6 +8,7 @@ import pytest
 
 from decomp_gym.synthesis import Settings, sl_stencils, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
+from decomp_gym.synthesis.sl_backup import STORE
 from decomp_gym.systems import get_system
 from decomp_gym.systems.linear_kernel import LinearDynamics, linear_rates
 from decomp_gym.systems.problem import ControlProblem
@@ -33,10 +34,16 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
-def test_fused_backup_gives_the_numpy_paths_policy_and_value(name):
+SEARCHES = {"coordinate": {}, "grid": {"improvement": "grid", "levels": 4}, "local": {"local_search": True}}
+
+
+@pytest.mark.parametrize(
+    ("name", "search"), [(name, "coordinate") for name in sorted(CASES)] + [("biped", "grid"), ("biped", "local")]
+)
+def test_fused_backup_gives_the_numpy_paths_policy_and_value(name, search):
     system = get_system(name)
     tree, options = CASES[name]
+    options = {**options, **SEARCHES[search]}
     assert kernel_of(system.dynamics) is not None
     fused = solve(system, tree, seed=0, **options)
     reference = solve(system, tree, seed=0, fused=False, **options)
@@ -58,7 +65,7 @@ def test_fused_stencils_and_costs_are_the_numpy_transitions():
     fused.policy[:] = rng.uniform(*system.lims[system.input_index("F_theta")], size=fused.policy.shape)
     fused.value[:] = rng.random(fused.grid.size)
     rows = slice(0, fused.grid.size)
-    fused._backup(rows, search=False)
+    fused._backup(rows, mode=STORE)
     points, base = fused._chunk(rows)
     nxt, cost, disc = fused.transition(points, base, fused.policy[:, None, :])
     goal = np.arange(fused.grid.size) == fused.goal

@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .rl import add_train_ppo_parser
     from .search import add_experiment_parser, add_search_parser
     from .show import add_show_parser
-    from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser
+    from .synthesis import add_basin_parser, add_rollout_parser, add_solve_parser, add_true_error_parser
 
     for add in (
         add_estimate_parsers,
@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_merge_parser,
         add_rollout_parser,
         add_basin_parser,
+        add_true_error_parser,
         add_render_parser,
         add_show_parser,
         add_reproduce_parser,

@@ -33,6 +33,9 @@ __all__ = [
     "add_basin_parser",
     "add_rollout_parser",
     "add_solve_parser",
+    "add_true_error_parser",
+    "cmd_true_error",
+    "EVALUATION_SECONDS_PER_POINT",
     "cmd_basin",
     "cmd_rollout",
     "cmd_solve",
@@ -579,4 +582,98 @@ def cmd_basin(args: argparse.Namespace) -> int:
         print(
             f"{100 * result.success_rate:.1f}% of {result.success.size} initial states reach the goal ({result.seconds:.1f} s, {'mujoco' if env else 'analytic'})"
         )
+    return 0
+
+
+# ---- true-error ------------------------------------------------------------------------------------
+
+EVALUATION_SECONDS_PER_POINT = 2e-5
+"""Rough seconds per grid point of one policy evaluation on the full grid (the stencils, then a few hundred
+sweeps from the optimal value), for ``true-error``'s projection."""
+
+
+def add_true_error_parser(sub) -> argparse.ArgumentParser:
+    """Add ``true-error SYSTEM --optimal JOINT --policy P...``: the true value error of decompositions."""
+    p = sub.add_parser(
+        "true-error",
+        help="measure decompositions' true value error against the optimal (joint) policy",
+        description=(
+            "Evaluate each policy on the full system's grid of the optimal policy (a 'solve SYSTEM joint' file):\n"
+            "policy evaluation only, with the optimal solve's backups, sweeps and tolerance. err_true is the mean\n"
+            "over state_bounds of V_delta - V* (what err_lqr estimates), relative the mean of (V_delta - V*) / V*.\n"
+            "A policy file of a decomposition also gets its err_lqr and err_lqr / err_true. --closed-loop adds the\n"
+            "discounted cost from seeded starts in the MuJoCo env (--analytic: the model) against the optimal\n"
+            "policy's: (mean J_delta - mean J*) / mean J*.\n\n"
+            "example: decomp-gym solve cartpole joint --num-points 9 --out joint.npz\n"
+            "example: decomp-gym solve cartpole '[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]' --num-points 9 --out d.npz\n"
+            "example: decomp-gym true-error cartpole --optimal joint.npz --policy d.npz lqr --closed-loop --json"
+        ),
+        formatter_class=_FORMATTER,
+    )
+    p.add_argument("system", help="system name")
+    p.add_argument("--optimal", required=True, help="the joint policy file ('decomp-gym solve SYSTEM joint')")
+    p.add_argument(
+        "--policy", required=True, nargs="+", metavar="P", help="policy files from 'decomp-gym solve', or 'lqr'"
+    )
+    p.add_argument("--closed-loop", action="store_true", help="also the closed-loop cost against the optimal policy's")
+    p.add_argument("--analytic", action="store_true", help="closed loop on the analytic model instead of MuJoCo")
+    p.add_argument("--starts", type=positive_int, default=30, help="closed-loop starts in state_bounds (default: 30)")
+    p.add_argument("--seconds", type=positive_float, default=4.0, help="closed-loop horizon (default: 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the closed-loop starts (default: 0)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_yes_argument(p, "the evaluations")
+    p.set_defaults(handler=cmd_true_error)
+    return p
+
+
+def cmd_true_error(args: argparse.Namespace) -> int:
+    """Handler of ``true-error``."""
+    from ..estimate import closed_loop_true_error, estimate, true_value_error
+    from ..synthesis import DecomposedPolicy
+
+    system = load_system(args.system)
+    if not os.path.isfile(args.optimal):
+        raise FileNotFoundError(f"no policy file {args.optimal!r} (pass a file of 'decomp-gym solve SYSTEM joint')")
+    optimal = DecomposedPolicy.load(args.optimal, system)
+    policies = [(text, _policy(system, text)) for text in args.policy]
+    points = optimal.solutions[0].grid.size if optimal.solutions else 0
+    confirm_long(
+        EVALUATION_SECONDS_PER_POINT * points * len(policies),
+        f"{len(policies)} policy evaluation(s) on {points:,} grid points",
+        args.yes,
+        " (or solve the joint policy on a coarser grid: --num-points)",
+    )
+    env = None
+    if args.closed_loop and not args.analytic:
+        env = _env_factory(system)
+    rows = []
+    for text, policy in policies:
+        got = true_value_error(policy, optimal)
+        row = {"policy": text, **got.to_dict()}
+        tree = getattr(policy, "tree", None)
+        if tree is not None and tree.is_decomposition:
+            lqr = estimate(system, tree).err_lqr
+            row["tree"] = tree.notation(system)
+            row["err_lqr"] = lqr
+            row["err_lqr_over_err_true"] = lqr / got.err_true if got.err_true > 0 else None
+        if args.closed_loop:
+            cl = closed_loop_true_error(
+                policy, optimal, system, env=env, starts=args.starts, seed=args.seed, seconds=args.seconds
+            )
+            row["closed_loop"] = cl.to_dict()
+        rows.append(row)
+    if args.json:
+        print(json_text({"system": system.name, "optimal": args.optimal, "policies": rows}))
+        return 0
+    for row in rows:
+        line = f"{row['policy']}: err_true {row['err_true']:.6g}, relative {row['relative']:.4g} (mean V* {row['mean_optimal']:.6g}, {row['sweeps']} sweeps)"
+        if "err_lqr" in row:
+            ratio = row["err_lqr_over_err_true"]
+            line += f"; err_lqr {row['err_lqr']:.6g}" + (
+                f", err_lqr / err_true {ratio:.3g}" if ratio is not None else ""
+            )
+        if "closed_loop" in row:
+            cl = row["closed_loop"]
+            line += f"; closed loop ({cl['simulator']}, {cl['starts']} starts): {cl['err_true_cl']:+.4g} ({cl['cost']:.5g} against {cl['optimal_cost']:.5g}, success {100 * cl['success_rate']:.0f}% / {100 * cl['optimal_success_rate']:.0f}%)"
+        print(line)
     return 0

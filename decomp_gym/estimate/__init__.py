@@ -8,6 +8,8 @@
 - :mod:`~decomp_gym.estimate.closed_loop` and :mod:`~decomp_gym.estimate.ddp`: the second-stage estimates of
   SPEC section 7 (``err_cl``, ``err_ddp``), which see ``lims`` and the nonlinear model;
   :mod:`~decomp_gym.estimate.filter` re-ranks a shortlist by either.
+- :mod:`~decomp_gym.estimate.true_error`: :func:`true_value_error`, the truth these estimate: a decomposition's
+  DP policy evaluated on the full system's grid against the optimal (joint) DP policy.
 """
 
 from .closed_loop import ClosedLoopEstimate, closed_loop_estimates, cost_bound, draw_starts
@@ -32,6 +34,7 @@ from .lqr import (
 )
 from .picking import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
 from .scored import ScoredTree
+from .true_error import ClosedLoopTrueError, TrueValueError, closed_loop_true_error, true_value_error
 
 __all__ = [
     "DP_TIME_MODEL",
@@ -70,4 +73,8 @@ __all__ = [
     "node_flops",
     "reference",
     "tree_shape",
+    "ClosedLoopTrueError",
+    "TrueValueError",
+    "closed_loop_true_error",
+    "true_value_error",
 ]

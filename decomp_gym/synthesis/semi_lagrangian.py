@@ -12,12 +12,16 @@ fixed at value 0 and action ``u0``):
   one. The input is held over the step and the new state is clipped to ``limits`` (``boundary="clip"``),
   or a step that leaves ``limits`` ends in an absorbing exit of value :func:`exit_value`
   (``boundary="exit"``). The stage cost
-  is integrated by the trapezoid rule in the state, ``h (c_x(x) + c_x(x')) / 2 + h c_u(u)``, and
-  the value at ``x'`` is discounted by ``gamma ** (h / dt)``: the continuous rate ``-ln(gamma) / dt``
-  is unchanged, so is the problem.
+  is the discounted integral over the step, ``int_0^h gamma**(t/dt) c dt``: by the trapezoid rule on the
+  discounted state cost, ``h (c_x(x) + g c_x(x')) / 2``, plus the held input's cost exactly,
+  ``c_u(u) (1 - g) / lambda`` (``g = gamma ** (h / dt)``, ``lambda = -ln(gamma) / dt``), so it is second order
+  in ``h``; ``cost_quadrature="trapezoid"`` drops the discount inside the step (``h (c_x(x) + c_x(x')) / 2 + h
+  c_u(u)``, first order: the value runs high by about ``lambda h / 2`` of itself). The value at ``x'`` is
+  discounted by ``g``: the continuous rate ``lambda`` is unchanged, so is the problem.
 - **Evaluation.** ``V = c + P V`` with the stencils of the current policy stored (``C`` corners per
   node), swept by Gauss-Seidel in place with alternating direction (or Jacobi) until a sweep
-  changes no value by ``value_tol * max|V|``; with ``evaluation_blocks`` (by default ``threads``) over 1,
+  changes no value by ``value_tol * max|V|`` (with ``early_value_tol``, a looser tolerance while the last
+  improvement still moved the policy by more than ``policy_tol``: :meth:`SemiLagrangianRun.tolerance`); with ``evaluation_blocks`` (by default ``threads``) over 1,
   in that many blocks at once, each reading the others' values from before the sweep.
 - **Improvement.** Input by input over the node's inputs, the others held: ``levels`` values evenly
   spaced over ``lims``, then ``refinements`` rounds that try the best value plus and minus an offset
@@ -121,16 +125,19 @@ def _evaluation_blocks(settings: Settings) -> int:
     return sl.evaluation_blocks if sl.evaluation_blocks is not None else sl.threads
 
 
-def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float) -> float:
+def exit_value(
+    system: ControlProblem, dims: Sequence[int], inputs: Sequence[int], h_max: float, quadrature: str = "discounted"
+) -> float:
     """The value of leaving ``limits`` under ``boundary="exit"``, for a node over the states ``dims`` whose
     subtree has the inputs ``inputs``.
 
-    It is ``c_max * h_max / (1 - gamma ** (h_max / dt))``: the largest stage cost rate on the node's box,
-    ``c_max = max (x - x_d)' Q (x - x_d) + max (u - u0)' R (u - u0)`` over the corners of ``limits[dims]``
-    and of ``lims[inputs]`` (both forms are convex, so their maxima are at corners), held for ever in steps
-    of ``h_max``. A backup of step ``h <= h_max`` adds at most ``c_max * h`` and discounts by
-    ``gamma ** (h / dt)``, and ``h / (1 - gamma ** (h / dt))`` grows with ``h``, so no run that stays in the box
-    is worth more: leaving is never cheaper than staying. At ``h_max = dt`` it is ``c_max * dt / (1 - gamma)``.
+    ``c_max`` is the largest stage cost rate on the node's box, ``max (x - x_d)' Q (x - x_d) + max (u - u0)' R
+    (u - u0)`` over the corners of ``limits[dims]`` and of ``lims[inputs]`` (both forms are convex, so their
+    maxima are at corners), held for ever in steps of ``h_max``; with ``g = gamma ** (h_max / dt)`` the value is
+    ``c_max * h_max * (1 + g) / (2 (1 - g))`` for the ``"discounted"`` cost quadrature and
+    ``c_max * h_max / (1 - g)`` for ``"trapezoid"`` (the bound of a step's cost, over the discount of a step).
+    Both grow with the step, so no backup of a step ``h <= h_max`` leads to more: leaving is never cheaper than
+    staying. At ``h_max = dt`` the trapezoid's is ``c_max * dt / (1 - gamma)``.
     """
     dims, inputs = list(dims), list(inputs)
 
@@ -146,7 +153,9 @@ def exit_value(system: ControlProblem, dims: Sequence[int], inputs: Sequence[int
     c_max = corner_max(system.goal[dims], system.limits[dims], system.Q[np.ix_(dims, dims)]) + corner_max(
         system.u0[inputs], system.lims[inputs], system.R[np.ix_(inputs, inputs)]
     )
-    return c_max * h_max / -np.expm1((h_max / system.dt) * np.log(system.gamma))
+    g = np.exp((h_max / system.dt) * np.log(system.gamma))
+    scale = 0.5 * (1.0 + g) if quadrature == "discounted" else 1.0
+    return c_max * h_max * scale / -np.expm1((h_max / system.dt) * np.log(system.gamma))
 
 
 def check_memory(
@@ -183,6 +192,16 @@ def check_memory(
             )
 
 
+def _table(name: str, table, shape: tuple[int, ...]) -> np.ndarray:
+    """``table`` as a float array of ``shape``, finite everywhere, or ``ValueError`` naming it."""
+    table = np.asarray(table, dtype=float)
+    if table.shape != shape:
+        raise ValueError(f"a start {name} needs shape {shape} (one row per grid node), got {table.shape}")
+    if not np.all(np.isfinite(table)):
+        raise ValueError(f"a start {name} must be finite everywhere")
+    return table
+
+
 def _label(system: ControlProblem, node: Node) -> str:
     inputs = ", ".join(system.input_names[j] for j in node.inputs)
     states = ", ".join(system.state_names[i] for i in node.subtree_states)
@@ -206,11 +225,18 @@ class SemiLagrangianRun(NodeRunBase):
     settings : Settings
     rng : numpy.random.Generator
         Used only by ``improvement="random"``.
+    policy : ndarray, shape (G, k), optional
+        The policy to start from, one row per grid node (clipped to ``lims``; the goal node keeps ``u0``); by
+        default ``u0`` everywhere. An evaluation of a given policy (:mod:`~.policy_evaluation`) starts here.
+    value : ndarray, shape (G,), optional
+        The value the first evaluation starts from (by default 0).
 
     Raises
     ------
     InsufficientMemory
         If the node's estimate (:func:`node_memory`) exceeds ``max_memory`` or the memory available.
+    ValueError
+        If ``policy`` or ``value`` does not have one finite row per grid node.
     """
 
     def __init__(
@@ -220,6 +246,8 @@ class SemiLagrangianRun(NodeRunBase):
         descendants: Sequence[NodeSolution],
         settings: Settings,
         rng: np.random.Generator,
+        policy: np.ndarray | None = None,
+        value: np.ndarray | None = None,
     ) -> None:
         start = time.perf_counter()
         super().__init__(system, node, settings, rng)
@@ -250,13 +278,15 @@ class SemiLagrangianRun(NodeRunBase):
         self.goal = grid.nearest(system.goal[dims])
         sl = settings.solver
         self.exit = sl.boundary == "exit"
-        self.exit_value = exit_value(system, dims, self.subtree_inputs, sl.h_max) if self.exit else 0.0
+        self.exit_value = (
+            exit_value(system, dims, self.subtree_inputs, sl.h_max, sl.cost_quadrature) if self.exit else 0.0
+        )
         self.samples = int(np.prod([settings.num_action_samples[j] for j in own]))
         width = self.samples if sl.improvement == "random" else max(sl.levels, 2)
         n, m = system.n, system.m
         self.C = C = sl_stencils.corners(d, self.simplex)
         # the fused compiled backup where the dynamics have a compiled twin (the random draws stay in numpy)
-        fused = sl.fused and sl.improvement == "coordinate"
+        fused = sl.fused and sl.improvement != "random"
         self.kernel = kernel_of(system.dynamics) if fused else None
         if self.kernel is not None:
             self.rows_per_chunk = max(sl_backup.BLOCK, settings.chunk_bytes // (8 * (d + 2 * m + 2 * k) + 16 * C))
@@ -267,20 +297,25 @@ class SemiLagrangianRun(NodeRunBase):
         self.index = np.empty((G, C), dtype=itype)
         self.weight = np.empty((G, C), dtype=dtype)
         self.cost = np.empty(G, dtype=dtype)
-        self.value = np.zeros(G, dtype=dtype)
+        self.value = np.zeros(G, dtype=dtype) if value is None else _table("value", value, (G,)).astype(dtype)
         self.policy = np.empty((G, k))
-        self.policy[:] = self.u_start
+        self.policy[:] = self.u_start if policy is None else np.clip(_table("policy", policy, (G, k)), self.lo, self.hi)
         self.policy[self.goal] = system.u0[own]
+        if value is not None:
+            self.value[self.goal] = 0
         for rows in self.chunks():
             if self.kernel is not None:
-                self._backup(rows, search=False)
+                self._backup(rows, mode=sl_backup.STORE)
             else:
                 self._store(rows, *self._chunk(rows))
         self.policy_change = np.inf
         self.value_residual = np.inf
+        self.last_tolerance = np.inf
         # lazy search: the next improvement searches every node while this is set; `moved` marks the nodes whose
         # action the last improvement changed; `searched` counts the nodes searched, over all improvements
         self.search_all = True
+        # local search: set once a full improvement moved no input by more than one level spacing
+        self.settled = False
         self.moved = np.zeros(G, dtype=bool) if sl.lazy_search else None
         self.searched = 0
         self.last_searched = float("nan")
@@ -388,9 +423,16 @@ class SemiLagrangianRun(NodeRunBase):
         goal = system.goal[self.dims][:, None]
         d0, d1 = x[self.dims] - goal, nxt - goal
         du = u[self.subtree_inputs] - system.u0[self.subtree_inputs][:, None]
-        cx = 0.5 * (np.einsum("in,ij,jn->n", d0, self.Qv, d0) + np.einsum("in,ij,jn->n", d1, self.Qv, d1))
-        cost = h * (cx + np.einsum("in,ij,jn->n", du, self.Rs, du))
-        discount = np.exp(h * (self.log_gamma / system.dt))
+        c0, c1 = np.einsum("in,ij,jn->n", d0, self.Qv, d0), np.einsum("in,ij,jn->n", d1, self.Qv, d1)
+        cu = np.einsum("in,ij,jn->n", du, self.Rs, du)
+        rate = self.log_gamma / system.dt
+        discount = np.exp(h * rate)
+        if s.cost_quadrature == "discounted":
+            # int_0^h gamma**(t/dt) c dt: the trapezoid on the discounted state cost, the held input's exactly
+            held = np.expm1(h * rate) / rate if rate < 0 else h
+            cost = 0.5 * h * (c0 + discount * c1) + held * cu
+        else:
+            cost = h * (0.5 * (c0 + c1) + cu)
         if self.exit:
             cost = np.where(leaves, cost + discount * self.exit_value, cost)
             discount = np.where(leaves, 0.0, discount)
@@ -408,16 +450,25 @@ class SemiLagrangianRun(NodeRunBase):
         grid = self.grid
         return grid.lower, 1.0 / grid.spacing, grid.num_points - 1, grid.strides, self.simplex
 
-    def _backup(self, rows: slice | np.ndarray, search: bool, margin: float = 0.0) -> None:
-        """The fused compiled backup of ``rows`` (a slice, or sorted flat indices): improve the policy there when
-        ``search`` (a candidate must beat the current action by ``margin``), then store its stencils and costs
-        (:func:`~.sl_backup.backup`)."""
+    def _backup(self, rows: slice | np.ndarray, mode: int, margin: float = 0.0) -> None:
+        """The fused compiled backup of ``rows`` (a slice, or sorted flat indices): improve the policy there by the
+        search ``mode`` (:data:`~.sl_backup.STORE`: none; a candidate must beat the current action by ``margin``),
+        then store its stencils and costs (:func:`~.sl_backup.backup`)."""
         system, s = self.system, self.sl
         points, base = self._chunk(rows)
         kind, params = self.kernel
         dims = np.asarray(self.dims, dtype=np.int64)
         step = np.array(
-            [system.dt, s.h_max, s.courant, self.log_gamma, float(s.exit_step), float(self.exit), self.exit_value]
+            [
+                system.dt,
+                s.h_max,
+                s.courant,
+                self.log_gamma,
+                float(s.exit_step),
+                float(self.exit),
+                self.exit_value,
+                float(s.cost_quadrature == "discounted"),
+            ]
         )
         goal_row = self._goal_row(rows)
         sliced = isinstance(rows, slice)
@@ -444,7 +495,7 @@ class SemiLagrangianRun(NodeRunBase):
             np.ascontiguousarray(self.lo, dtype=np.float64),
             np.ascontiguousarray(self.hi, dtype=np.float64),
             step,
-            search,
+            mode,
             s.levels,
             s.refinements,
             margin,
@@ -477,18 +528,34 @@ class SemiLagrangianRun(NodeRunBase):
 
     # ---- policy iteration --------------------------------------------------------------------------
 
-    def evaluate(self) -> None:
-        """Evaluate the current policy to ``value_tol`` (warm-started from the last value)."""
+    def tolerance(self) -> float:
+        """The next evaluation's tolerance: ``value_tol``, loosened while the policy still moves.
+
+        With ``early_value_tol`` set, it is ``value_tol * change / policy_tol`` for the last improvement's largest
+        input change (as a fraction of the range; before any improvement, unbounded), clipped to ``[value_tol,
+        early_value_tol]``: an evaluation that the next improvement will overturn need not be exact, and once an
+        improvement moves no input by more than ``policy_tol`` the tolerance is ``value_tol`` again.
+        """
+        s = self.sl
+        if s.early_value_tol is None or s.early_value_tol <= s.value_tol:
+            return s.value_tol
+        return float(min(s.early_value_tol, max(s.value_tol, s.value_tol * self.policy_change / s.policy_tol)))
+
+    def evaluate(self, tolerance: float | None = None) -> None:
+        """Evaluate the current policy to ``tolerance`` (by default :meth:`tolerance`), warm-started from the last
+        value."""
         start = time.perf_counter()
         s = self.sl
+        tol = self.tolerance() if tolerance is None else float(tolerance)
+        self.last_tolerance = tol
         if self.settings.array_backend == "torch":
             from .torch_backend import evaluate_to_tolerance
 
             self.value, sweeps, change = evaluate_to_tolerance(
-                self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps, self.settings.device
+                self.index, self.weight, self.cost, self.value, tol, s.max_sweeps, self.settings.device
             )
         else:
-            arguments = (self.index, self.weight, self.cost, self.value, s.value_tol, s.max_sweeps)
+            arguments = (self.index, self.weight, self.cost, self.value, tol, s.max_sweeps)
             gauss_seidel = s.evaluation == "gauss_seidel"
             blocks = _evaluation_blocks(self.settings)
             if blocks > 1:
@@ -512,12 +579,15 @@ class SemiLagrangianRun(NodeRunBase):
         self.seconds += time.perf_counter() - start
         return change
 
-    def _improve(self, rows: slice | np.ndarray, margin: float) -> float:
-        """:meth:`improve`, with the margin given and untimed (threads run it at once)."""
+    def _improve(self, rows: slice | np.ndarray, margin: float, mode: int | None = None) -> float:
+        """:meth:`improve`, with the margin given and untimed (threads run it at once); ``mode`` is the search
+        (:data:`~.sl_backup.COORDINATE`, :data:`~.sl_backup.GRID` or :data:`~.sl_backup.LOCAL`; by default the
+        ``improvement`` setting's)."""
         s = self.sl
+        mode = sl_backup.SEARCHES.get(s.improvement, sl_backup.COORDINATE) if mode is None else mode
         if self.kernel is not None:
             old = self.policy[rows].copy()
-            self._backup(rows, search=True, margin=margin)
+            self._backup(rows, mode=mode, margin=margin)
             return self._moves(rows, old)
         points, base = self._chunk(rows)
         old = self.policy[rows].copy()
@@ -536,12 +606,17 @@ class SemiLagrangianRun(NodeRunBase):
         if s.improvement == "random":
             take(self.lo + self.span * self.rng.random((b, self.samples, k)))
         else:
+            if mode == sl_backup.GRID:
+                levels = np.meshgrid(*[np.linspace(self.lo[j], self.hi[j], s.levels) for j in range(k)], indexing="ij")
+                take(np.broadcast_to(np.stack([v.reshape(-1) for v in levels], axis=-1), (b, s.levels**k, k)).copy())
             for j in range(k):
-                cand = np.repeat(cur[:, None, :], s.levels, axis=1)
-                cand[:, :, j] = np.linspace(self.lo[j], self.hi[j], s.levels)
-                take(cand)
-                offset = self.span[j] / (s.levels - 1) / 2
-                for _ in range(s.refinements):
+                spacing = self.span[j] / (s.levels - 1)
+                if mode == sl_backup.COORDINATE:
+                    cand = np.repeat(cur[:, None, :], s.levels, axis=1)
+                    cand[:, :, j] = np.linspace(self.lo[j], self.hi[j], s.levels)
+                    take(cand)
+                offset = spacing if mode == sl_backup.LOCAL else spacing / 2
+                for _ in range(s.refinements + 1 if mode == sl_backup.LOCAL else s.refinements):
                     cand = np.repeat(cur[:, None, :], 2, axis=1)
                     cand[:, 0, j] = np.maximum(cur[:, j] - offset, self.lo[j])
                     cand[:, 1, j] = np.minimum(cur[:, j] + offset, self.hi[j])
@@ -585,25 +660,26 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = np.flatnonzero(near.reshape(-1))
         return None if len(nodes) > grid.size // 2 else nodes
 
-    def _improve_chunks(self, chunks: list) -> float:
-        """:meth:`improve` every chunk, over ``threads`` threads where the fused kernel runs (the chunks are
-        independent: each writes its own rows and reads the value table); returns the largest change."""
+    def _improve_chunks(self, chunks: list, mode: int | None = None) -> float:
+        """:meth:`improve` every chunk by the search ``mode``, over ``threads`` threads where the fused kernel runs
+        (the chunks are independent: each writes its own rows and reads the value table); returns the largest
+        change."""
         start = time.perf_counter()
         margin = self._margin()
         threads = min(self.sl.threads, len(chunks))
         if threads <= 1 or self.kernel is None:
-            changes = [self._improve(rows, margin) for rows in chunks]
+            changes = [self._improve(rows, margin, mode) for rows in chunks]
         else:
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(threads) as pool:
-                changes = list(pool.map(lambda rows: self._improve(rows, margin), chunks))
+                changes = list(pool.map(lambda rows: self._improve(rows, margin, mode), chunks))
         self.seconds += time.perf_counter() - start
         return max(changes, default=0.0)
 
     def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
-        """Evaluate, then improve every chunk (with ``lazy_search``, those near a change); returns whether the
-        node is done."""
+        """Evaluate, then improve every chunk (with ``lazy_search``, those near a change; with ``local_search``, once
+        the policy has settled, around each node's action); returns whether the node is done."""
         s = self.sl
         lazy = self.moved is not None and not self.search_all
         before = self.value.copy() if lazy else None
@@ -611,21 +687,27 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = self._near_changes(before) if lazy else None
         if self.moved is not None:
             self.moved[:] = False
+        local = s.local_search and self.settled and not self.search_all and s.improvement != "random"
         searched = self.searched
-        self.policy_change = self._improve_chunks(self.chunks(nodes))
+        self.policy_change = self._improve_chunks(self.chunks(nodes), sl_backup.LOCAL if local else None)
         self.last_searched = (self.searched - searched) / self.grid.size
         self.iteration += 1
         still = self.policy_change <= s.policy_tol
-        # a stable partial improvement only schedules a full one; a full one decides
-        self.stable = self.stable + 1 if still and nodes is None else 0
-        self.search_all = still and nodes is not None
+        # a stable partial or local improvement only schedules a full one; a full one after an evaluation to
+        # value_tol decides
+        full = nodes is None and not local
+        exact = self.last_tolerance <= s.value_tol
+        self.stable = self.stable + 1 if still and full and exact else 0
+        self.search_all = still and not full
+        if full and self.policy_change <= 1.0 / (s.levels - 1):
+            self.settled = True
         self.done = self.stable > 0 or self.iteration >= self.settings.max_iter
         if callback is not None:
             callback(self.iteration, self.stable)
         return self.done
 
     def solution(self) -> NodeSolution:
-        """The tables, with the value evaluated for the final policy."""
-        self.evaluate()
+        """The tables, with the value evaluated for the final policy to ``value_tol``."""
+        self.evaluate(self.sl.value_tol)
         self.converged = self.stable > 0 and self.value_residual < self.sl.value_tol
         return self._solution(self.value_residual, self.searched / self.grid.size)

@@ -156,6 +156,13 @@ class SemiLagrangian:
         to ``[dt, h_max]``.
     value_tol : float
         An evaluation stops after the first sweep whose largest change is below ``value_tol * max|V|``.
+    early_value_tol : float or None
+        While the policy still moves, an evaluation stops at a looser tolerance, ``value_tol * change /
+        policy_tol`` for the last improvement's largest input change (a fraction of its range), at most this
+        (:meth:`~.semi_lagrangian.SemiLagrangianRun.tolerance`): the next improvement overturns that value
+        anyway. Only an improvement after an evaluation to ``value_tol`` can end the node, so ``converged``
+        means what it does without it. ``None`` evaluates to ``value_tol`` every time, as files written before it
+        existed did.
     max_sweeps : int
         Sweeps per evaluation at most (a safeguard; the tolerance stops it first).
     evaluation : {"gauss_seidel", "jacobi"}
@@ -165,10 +172,18 @@ class SemiLagrangian:
         of ``simplex_from`` states or more, multilinear (``2**d`` corners) below.
     simplex_from : int
         See ``interpolation``.
-    improvement : {"coordinate", "random"}
+    improvement : {"coordinate", "grid", "random"}
         Deterministic minimisation input by input (``levels`` evenly spaced values over ``lims``, then
-        ``refinements`` rounds of the best value plus and minus a halving offset), or
-        ``prod num_action_samples[U_v]`` uniform random draws.
+        ``refinements`` rounds of the best value plus and minus a halving offset); the search over every
+        combination of the inputs' levels (``levels ** k`` one-step values), then the same refinements input by
+        input (the full search, the coordinate search's reference); or ``prod num_action_samples[U_v]`` uniform
+        random draws.
+    local_search : bool
+        Once an improvement over every grid node has moved no input by more than one level spacing (the policy
+        has settled), the improvements search only around each node's action: the refinement rounds, starting
+        a level spacing away, without the coarse levels. An improvement that moves no input by more than
+        ``policy_tol`` schedules a full search, and only a full search ends the node, so ``converged`` means what
+        it does without it.
     levels : int
         Values per input on the coarse level (at least 2).
     refinements : int
@@ -180,6 +195,12 @@ class SemiLagrangian:
     policy_tol : float
         The node has converged when an improvement over every grid node changes no input by more than
         ``policy_tol`` times its range and the evaluation met ``value_tol``.
+    cost_quadrature : {"discounted", "trapezoid"}
+        How a backup integrates the stage cost over its step: ``"discounted"`` integrates ``gamma**(t/dt) c``
+        (the trapezoid rule on the discounted state cost, the held input's cost exactly), second order in the
+        step; ``"trapezoid"`` leaves the discount out inside the step, which biases the value up by about
+        ``lambda h / 2`` of itself (``lambda = -ln(gamma) / dt``). Files written before it existed used
+        ``"trapezoid"``, and load so.
     exit_step : bool
         A step that would leave ``limits`` is shortened to where it leaves (its chord cut at the box, ``h``
         scaled alike, at least ``dt``) before the clip; with False the whole step is taken and clipped.
@@ -227,6 +248,12 @@ class SemiLagrangian:
     value_tol: float = setting(
         1e-6, Rule("number", 0), "an evaluation stops once a sweep changes no value by TOL * max|V|", metavar="TOL"
     )
+    early_value_tol: float | None = setting(
+        None,
+        Rule("number", 0, optional=True),
+        "while the policy moves, evaluate only to TOL * change / policy_tol, at most this (None: never looser)",
+        metavar="TOL",
+    )
     max_sweeps: int = setting(100_000, Rule("count", 1), "sweeps per evaluation at most (a safeguard)", metavar="N")
     evaluation: str = setting(
         "gauss_seidel", Rule("choice", choices=("gauss_seidel", "jacobi")), "how an evaluation sweeps"
@@ -239,8 +266,11 @@ class SemiLagrangian:
     simplex_from: int = setting(5, Rule("count", 1), "nodes of this many states or more interpolate on simplices")
     improvement: str = setting(
         "coordinate",
-        Rule("choice", choices=("coordinate", "random")),
-        "deterministic search input by input, or random draws (--num-action-samples per input)",
+        Rule("choice", choices=("coordinate", "grid", "random")),
+        "search input by input, over every combination of levels, or random draws (--num-action-samples)",
+    )
+    local_search: bool = setting(
+        False, Rule("flag"), "once the policy settles, search only around each node's action until a full search"
     )
     levels: int = setting(9, Rule("count", 2), "values per input on the search's coarse level", metavar="N")
     refinements: int = setting(5, Rule("count", 0), "halving offset rounds after the coarse level", metavar="N")
@@ -255,6 +285,11 @@ class SemiLagrangian:
         Rule("number", 0),
         "a node has converged when a full improvement moves no input by more than TOL of its range",
         metavar="TOL",
+    )
+    cost_quadrature: str = setting(
+        "discounted",
+        Rule("choice", choices=("discounted", "trapezoid")),
+        "the stage cost over a step: discounted inside the step (second order), or not (first order)",
     )
     exit_step: bool = setting(True, Rule("flag"), "a step that would leave the limits ends where it leaves them")
     boundary: str = setting(
@@ -286,6 +321,9 @@ class SemiLagrangian:
         "lazy_search": lambda data: False,
         "evaluation_blocks": lambda data: 1,
         "search_margin": lambda data: data.get("value_tol", 1e-6),
+        "cost_quadrature": lambda data: "trapezoid",
+        "early_value_tol": lambda data: None,
+        "local_search": lambda data: False,
     }
     """What a file written before a field existed did, by field: the value it loads with."""
 

@@ -1,13 +1,13 @@
-"""The fused semi-Lagrangian backup: RK4 over ``h``, trapezoid cost, interpolation and the input search in one pass.
+"""The fused semi-Lagrangian backup: RK4 over ``h``, discounted cost, interpolation and the input search in one pass.
 
 For systems whose dynamics have a compiled twin (:func:`~decomp_gym.systems.rates_kernel.kernel_of`),
 :func:`backup` does per block of :data:`BLOCK` grid nodes what :class:`~.semi_lagrangian.SemiLagrangianRun`
 does in numpy over chunks: the one-step values of the current action, the coordinate search over each
 own input (``levels`` values over ``lims``, then ``refinements`` rounds of a halving offset, an action
 kept only where it improves by more than ``margin``), and the stencil, cost and discount of the chosen
-action. Nothing per candidate is stored. The loop is serial: numba's ``prange`` gained nothing on the loaded
-2-core machine, and its OpenMP layer makes a later ``fork`` (``solve(workers=...)``) abort. It releases the GIL
-instead (``nogil``), so that ``Settings.threads`` Python threads run independent chunks at once.
+action. Nothing per candidate is stored. The loop is serial, because numba's OpenMP layer (``prange``) makes a later
+``fork`` (``solve(workers=...)``) abort; it releases the GIL instead (``nogil``), so that the semi-Lagrangian
+settings' ``threads`` Python threads run independent chunks at once.
 The numbers are those of the numpy path up to round-off (a step cut at the box is cut only for the
 nodes that leave; with ``boundary="exit"`` such a step ends in the exit value, its stencil weights 0).
 """
@@ -22,9 +22,16 @@ from numba import njit
 from ..systems.rates_kernel import rates
 from .sl_stencils import _nan_column, _row
 
-__all__ = ["BLOCK", "backup"]
+__all__ = ["BLOCK", "COORDINATE", "GRID", "LOCAL", "SEARCHES", "STORE", "backup"]
 
 BLOCK = 64
+
+STORE, COORDINATE, GRID, LOCAL = 0, 1, 2, 3
+"""What :func:`backup` does before it stores: nothing (the current action's backup), the coordinate search, the
+search over every combination of the inputs' levels followed by the coordinate refinements, or the refinements
+alone around the current action (starting a level spacing away)."""
+
+SEARCHES = {"coordinate": COORDINATE, "grid": GRID, "local": LOCAL}
 
 
 @njit(error_model="numpy")
@@ -34,7 +41,8 @@ def _transition(
     """The backup of every column of ``x`` with inputs ``u``: next states into ``nxt (d, nb)``, and into
     ``out (3, nb)`` the cost, the discount and ``h``. ``st`` holds ``x`` in the rows outside ``dims``."""
     dt, h_max, courant, log_gamma, exit_step = step[0], step[1], step[2], step[3], step[4] != 0.0
-    absorb, exit_value = step[5] != 0.0, step[6]
+    absorb, exit_value, discounted = step[5] != 0.0, step[6], step[7] != 0.0
+    rate = log_gamma / dt
     d, nb = nxt.shape
     rates(kind, params, x, u, k1)
     for r in range(nb):
@@ -103,8 +111,12 @@ def _transition(
                 q = Rs[a, b]
                 if q != 0.0:
                     cu += e * q * (u[sub_inputs[b], r] - u0[sub_inputs[b]])
-        out[0, r] = h * (0.5 * (c0 + c1) + cu)
-        out[1, r] = math.exp(h * (log_gamma / dt))
+        out[1, r] = math.exp(h * rate)
+        if discounted:  # int_0^h gamma**(t/dt) c dt: the trapezoid on the discounted state cost, the input's exactly
+            held = math.expm1(h * rate) / rate if rate < 0.0 else h
+            out[0, r] = 0.5 * h * (c0 + out[1, r] * c1) + held * cu
+        else:
+            out[0, r] = h * (0.5 * (c0 + c1) + cu)
         if absorb and leaves:  # an absorbing exit: no next value to read
             out[0, r] += out[1, r] * exit_value
             out[1, r] = 0.0
@@ -212,11 +224,11 @@ def backup(
         ``limits`` over ``dims``.
     ulo, uhi : ndarray, shape (k,)
         ``lims`` of the own inputs.
-    step : ndarray, shape (7,)
-        ``dt, h_max, courant, log(gamma), exit_step``, then ``boundary == "exit"`` and the exit value
-        (:func:`~.semi_lagrangian.exit_value`) as floats.
-    search : bool
-        Run the coordinate search before storing (else store the backups of ``policy``).
+    step : ndarray, shape (8,)
+        ``dt, h_max, courant, log(gamma), exit_step``, then ``boundary == "exit"``, the exit value
+        (:func:`~.semi_lagrangian.exit_value`) and ``cost_quadrature == "discounted"``, as floats.
+    search : int
+        :data:`STORE` (store the backups of ``policy``), :data:`COORDINATE`, :data:`GRID` or :data:`LOCAL`.
     levels, refinements : int
     margin : float
         An action replaces the current one only where its value is lower by more than this.
@@ -247,6 +259,7 @@ def backup(
             np.empty((1, C)),
         )
         q, q_cur, q_best, u_best, u_cur = np.empty(nb), np.empty(nb), np.empty(nb), np.empty(nb), np.empty(nb)
+        u_combo = np.empty((k, nb))
         for i in range(n):
             for r in range(nb):
                 x[i, r] = goal_x[i]
@@ -260,21 +273,24 @@ def backup(
         for c in range(k):
             for r in range(nb):
                 u[own[c], r] = policy[r0 + r, c]
-        if search:
+        if search != STORE:
             _q_values(
                 kind, params, x, u, st, k1, k2, k3, k4, dims, grid, lo, hi, goal_x, Qv, Rs, sub_inputs, u0, step,
                 value, work, q_cur,
             )  # fmt: skip
-            for c in range(k):
-                j = own[c]
+            if search == GRID:
+                # every combination of the own inputs' levels (a mixed-radix count), then refinements input by input
                 for r in range(nb):
-                    u_cur[r] = u[j, r]
                     q_best[r] = np.inf
-                spacing = (uhi[c] - ulo[c]) / (levels - 1)
-                for level in range(levels):
-                    level_value = uhi[c] if level == levels - 1 else ulo[c] + level * spacing
-                    for r in range(nb):
-                        u[j, r] = level_value
+                for combo in range(levels**k):
+                    rest = combo
+                    for c in range(k):
+                        level = rest % levels
+                        rest //= levels
+                        spacing = (uhi[c] - ulo[c]) / (levels - 1)
+                        level_value = uhi[c] if level == levels - 1 else ulo[c] + level * spacing
+                        for r in range(nb):
+                            u[own[c], r] = level_value
                     _q_values(
                         kind, params, x, u, st, k1, k2, k3, k4, dims, grid, lo, hi, goal_x, Qv, Rs, sub_inputs, u0,
                         step, value, work, q,
@@ -282,10 +298,35 @@ def backup(
                     for r in range(nb):
                         if q[r] < q_best[r]:
                             q_best[r] = q[r]
-                            u_best[r] = level_value
-                _take(q_best, u_best, q_cur, u_cur, margin)
-                offset = spacing / 2
-                for _ in range(refinements):
+                            for c in range(k):
+                                u_combo[c, r] = u[own[c], r]
+                for r in range(nb):
+                    better = q_best[r] < q_cur[r] - margin
+                    for c in range(k):
+                        u[own[c], r] = u_combo[c, r] if better else policy[r0 + r, c]
+                    if better:
+                        q_cur[r] = q_best[r]
+            for c in range(k):
+                j = own[c]
+                for r in range(nb):
+                    u_cur[r] = u[j, r]
+                spacing = (uhi[c] - ulo[c]) / (levels - 1)
+                if search == COORDINATE:
+                    for r in range(nb):
+                        q_best[r] = np.inf
+                    for level in range(levels):
+                        level_value = uhi[c] if level == levels - 1 else ulo[c] + level * spacing
+                        for r in range(nb):
+                            u[j, r] = level_value
+                        _q_values(
+                            kind, params, x, u, st, k1, k2, k3, k4, dims, grid, lo, hi, goal_x, Qv, Rs, sub_inputs,
+                            u0, step, value, work, q,
+                        )  # fmt: skip
+                        _keep_best(q, q_best, u_best, u, j)
+                    _take(q_best, u_best, q_cur, u_cur, margin)
+                # a local search starts a round wider: around the current action, up to a level spacing each way
+                offset = spacing if search == LOCAL else spacing / 2
+                for _ in range(refinements + 1 if search == LOCAL else refinements):
                     for r in range(nb):
                         q_best[r] = np.inf
                     for side in range(2):
@@ -295,10 +336,7 @@ def backup(
                             kind, params, x, u, st, k1, k2, k3, k4, dims, grid, lo, hi, goal_x, Qv, Rs, sub_inputs,
                             u0, step, value, work, q,
                         )  # fmt: skip
-                        for r in range(nb):
-                            if q[r] < q_best[r]:
-                                q_best[r] = q[r]
-                                u_best[r] = u[j, r]
+                        _keep_best(q, q_best, u_best, u, j)
                     _take(q_best, u_best, q_cur, u_cur, margin)
                     offset /= 2
                 for r in range(nb):
@@ -327,6 +365,15 @@ def backup(
                     index[r0 + r, c] = row_i[0, c]
                     weight[r0 + r, c] = row_w[0, c] * out[1, r]
                 cost[r0 + r] = out[0, r]
+
+
+@njit(inline="always")
+def _keep_best(q, q_best, u_best, u, j):
+    """Keep, per column, the candidate of input ``j`` in ``u`` whose one-step value ``q`` is the lowest so far."""
+    for r in range(q.shape[0]):
+        if q[r] < q_best[r]:
+            q_best[r] = q[r]
+            u_best[r] = u[j, r]
 
 
 @njit(inline="always")
