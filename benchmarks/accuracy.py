@@ -22,7 +22,9 @@ largest absolute error relative to the largest exact value there (the test's fig
 absolute error relative to the mean exact value. The observed order is ``log(e_k / e_{k+1}) /
 log(s_k / s_{k+1})`` over consecutive grids (``s`` the spacing). Last, the equal-time comparison: for
 each paper-scheme run, the semi-Lagrangian error at the same wall time, interpolated log-log between
-its runs on either side (or the error of its slowest run that is still faster, when none is slower).
+its runs on either side (or the error of its slowest run that is still faster, when none is slower). For
+every pair of grids ``n`` and ``(n + 1) / 2`` of a semi-Lagrangian label, the Richardson combination ``2 V_n -
+V_(n+1)/2`` at the coarse grid's nodes is measured too (it cancels a first-order error term).
 Timings are wall seconds of this process; on a shared machine they move with the load, so compare
 the solvers within one run.
 """
@@ -133,11 +135,13 @@ def errors(system: ControlProblem, policy) -> dict:
     }
 
 
-def run(problem: str, points: int, options: dict) -> dict:
+def run(problem: str, points: int, options: dict, keep: dict | None = None) -> dict:
     system, tree = PROBLEMS[problem](points)
     start = time.perf_counter()
     policy = solve(system, tree, seed=0, **options)
     wall = time.perf_counter() - start
+    if keep is not None:
+        keep[points] = (system, policy)
     return {
         "points": points,
         "spacing": float(system.limits[0, 1] - system.limits[0, 0]) / (points - 1),
@@ -146,6 +150,41 @@ def run(problem: str, points: int, options: dict) -> dict:
         "iterations": [s.iterations for s in policy.solutions],
         **errors(system, policy),
     }
+
+
+def richardson(solved: dict) -> list[dict]:
+    """``2 V_fine - V_coarse`` at the coarse grid's nodes, for every pair of grids ``n`` and ``(n + 1) / 2`` solved.
+
+    A first-order error ``V_h = V + C h + O(h^2)`` cancels in that combination; the coarse grid's nodes are the
+    fine grid's even ones. The errors are taken as :func:`errors` takes them, over the coarse nodes."""
+    rows = []
+    for fine in sorted(solved):
+        coarse = (fine + 1) // 2
+        if fine % 2 == 0 or coarse not in solved:
+            continue
+        system, fine_policy = solved[fine]
+        _, coarse_policy = solved[coarse]
+        diff, exact = [], []
+        for f, c in zip(fine_policy.solutions, coarse_policy.solutions):
+            even = f.value.reshape(f.grid.shape)[tuple(slice(None, None, 2) for _ in f.grid.shape)].reshape(-1)
+            x = c.grid.points()
+            bounds = system.state_bounds[list(c.grid.dims)]
+            inside = np.all((x >= bounds[:, 0] - 1e-12) & (x <= bounds[:, 1] + 1e-12), axis=1)
+            P = block_values(system, c.grid.dims, c.inputs)
+            truth = np.einsum("gi,ij,gj->g", x, P, x)[inside]
+            diff.append((2 * even - c.value)[inside] - truth)
+            exact.append(truth)
+        diff, exact = np.concatenate(diff), np.concatenate(exact)
+        rows.append(
+            {
+                "points": fine,
+                "coarse_points": coarse,
+                "spacing": float(system.limits[0, 1] - system.limits[0, 0]) / (fine - 1),
+                "max_error": float(np.abs(diff).max() / exact.max()),
+                "mean_error": float(np.abs(diff).mean() / exact.mean()),
+            }
+        )
+    return rows
 
 
 def orders(rows: list[dict], key: str) -> list[float]:
@@ -202,9 +241,9 @@ def main(argv=None) -> int:
             labels.append(("paper", {"method": "paper"}))
         out[problem] = {}
         for label, options in labels:
-            rows = []
+            rows, solved = [], {}
             for points in args.paper_points or grids if label == "paper" else grids:
-                row = run(problem, points, options)
+                row = run(problem, points, options, solved)
                 rows.append(row)
                 print(
                     f"{problem} {label:>24} {points:4d} points: {row['wall']:8.2f} s, max error {row['max_error']:.4f}, "
@@ -221,6 +260,17 @@ def main(argv=None) -> int:
                     f"mean {np.round(entry['order_mean'], 2).tolist()}",
                     flush=True,
                 )
+            extrapolated = richardson(solved) if label != "paper" else []
+            if extrapolated:
+                entry["richardson"] = extrapolated
+                for row in extrapolated:
+                    print(
+                        f"{problem} {label:>24} Richardson {row['coarse_points']}/{row['points']} points: max error "
+                        f"{row['max_error']:.4f}, mean error {row['mean_error']:.4f}",
+                        flush=True,
+                    )
+                if len(extrapolated) > 1:
+                    entry["richardson_order_mean"] = orders(extrapolated, "mean_error")
             out[problem][label] = entry
         if "paper" in out[problem]:
             sl_rows = out[problem]["semi_lagrangian"]["runs"]

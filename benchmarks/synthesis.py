@@ -24,25 +24,16 @@ node that meets the policy-change rule stops before ``max_iter``.
 
 The paper's numbers are MATLAB on an RTX 2080 Ti (table "Summary of search results"): biped GA
 7.35 s, biped MCTS 23 s (mean over runs), manipulator GA 14.94 s, manipulator MCTS 821 s, quadcopter
-GA 9534 s. The machine here is shared, so CPU seconds are printed next to wall seconds. The probe's
+GA 9534 s. On a shared machine wall seconds move with the load, so CPU seconds are printed next to them. The probe's
 first iterations run more sweeps than later ones (the value starts at 0), so projections for
 nodes with ``gtol`` lean high.
 
-Measured here (2 shared Xeon cores, another process busy on one of them, load about 1.8):
-biped GA 5.0 s wall with ``--workers 1``, 4.4 s with ``--workers 2``; manipulator GA 10.2 s and
-7.9 s. CPU seconds include the worker processes'. The first solve after installing compiles the
-numba kernels (about 6 s, cached on disk afterwards; loading them takes about 0.5 s per process).
-
-The lazy search and the 1e-5 search margin (the defaults) against the old rule (every node searched each
-iteration, margin 1e-6), same run, load 1.9: manipulator MCTS 25.1 s CPU (30 and 25 iterations, 16.9 and 15.6 grids
-searched) against 48.0 s (32 and 35, all searched); biped GA and manipulator GA unchanged (0.4 s). A solve prints a
-line to stderr per finished node, and per iteration once 10 s have passed since the last line.
+A solve prints a line to stderr per finished node, and per iteration once 10 s have passed since the last line.
+The first solve after installing compiles the numba kernels (cached on disk afterwards).
 
 ``--profile`` times the largest node of each case on its full grid instead, the numpy path (``fused=False``) and
 the fused kernel in the same process, per grid point, and projects the node from ``--project`` iterations and
-sweeps. Measured (load 7-10, CPU seconds): the quadcopter Pareto tree's 8-D node (14,235,529 points) 44.2 us per
-point and iteration on the numpy path against 8.1 us fused (5.5x; 629 s -> 115 s per iteration), a sweep 0.38 s;
-the biped heuristic's 6-D node (13,216,476 points, 2 inputs) 55.0 against 12.6 us (4.4x), a sweep 0.30 s.
+sweeps. The figures these runs gave are in docs/results.md, each with its command and machine.
 """
 
 from __future__ import annotations

@@ -57,6 +57,7 @@ def plot_trajectories(
     *,
     states=None,
     title: str | None = None,
+    colors: Mapping[str, str] | None = None,
 ):
     """State trajectories against time, one panel per state, one line per run (panel (b) of the paper's figures).
 
@@ -69,6 +70,8 @@ def plot_trajectories(
         Write a PNG there.
     states : list of int or str, optional
         The states to draw; all by default.
+    colors : dict, optional
+        Label -> a matplotlib colour (the paper's figures colour each policy); matplotlib's cycle by default.
 
     Returns
     -------
@@ -88,7 +91,7 @@ def plot_trajectories(
     for ax, i in zip(axes.ravel(), chosen):
         for label, traj in trajectories.items():
             style = "-" if traj.success else "--"
-            ax.plot(traj.times, traj.states[:, i], style, label=label, lw=1.2)
+            ax.plot(traj.times, traj.states[:, i], style, label=label, lw=1.2, color=(colors or {}).get(label))
         ax.axhline(system.goal[i], color="k", lw=0.6, ls=":")
         ax.set_title(system.state_names[i], fontsize=9)
         ax.set_xlabel("t [s]", fontsize=8)
@@ -100,7 +103,14 @@ def plot_trajectories(
     return _finish(fig, path)
 
 
-def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path=None, *, title: str | None = None):
+def plot_basin(
+    result: Basin | Mapping[str, Basin],
+    system: ControlProblem,
+    path=None,
+    *,
+    title: str | None = None,
+    colors: Mapping[str, str] | None = None,
+):
     """Basin maps over 2-D slices (panel (c)): success (filled) or failure over two states, the others at the goal.
 
     Parameters
@@ -109,6 +119,8 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
         From :func:`basin_slice`; a dict draws one panel per label.
     path : path-like, optional
         Write a PNG there.
+    colors : dict, optional
+        Label -> a matplotlib colour that fills that panel's successes (green by default).
 
     Returns
     -------
@@ -127,7 +139,7 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
             origin="lower",
             extent=(vi[0], vi[-1], vj[0], vj[-1]),
             aspect="auto",
-            cmap="Greens",
+            cmap=_fill(colors.get(label)) if colors and colors.get(label) else "Greens",
             vmin=0,
             vmax=1.3,
         )
@@ -137,6 +149,13 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
         ax.set_title(f"{label} ({100 * res.success_rate:.0f}% succeed)".strip(), fontsize=9)
     fig.suptitle(title or f"{system.name}: basin of attraction", fontsize=10)
     return _finish(fig, path)
+
+
+def _fill(color: str):
+    """A colour map from white (failure) to ``color`` (success)."""
+    from matplotlib.colors import LinearSegmentedColormap
+
+    return LinearSegmentedColormap.from_list(f"basin_{color}", ["white", color])
 
 
 def _layout(roots: Sequence[Node]) -> tuple[dict[int, tuple[float, int]], float]:

@@ -19,8 +19,7 @@ from test_true_error import pair
 from decomp_gym.synthesis import Settings, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
 from decomp_gym.synthesis.sl_backup import COORDINATE
-from decomp_gym.systems import get_system
-from decomp_gym.tree import InputTree, parse_tree
+from decomp_gym.tree import InputTree
 
 JOINT = InputTree.undecomposed(2, 2)
 
@@ -61,11 +60,8 @@ def test_the_full_search_takes_the_best_combination_of_levels(fused):
 
 @pytest.mark.parametrize("fused", [True, False])
 def test_a_local_search_ends_only_where_a_full_search_moves_nothing(fused):
-    system = get_system("biped")
-    node = parse_tree("[pi_{F_r, tau_r}(l_r, alpha_r, theta), pi_{F_l, tau_l}(dx, dz, dtheta)]", system).solve_order[0]
-    settings = Settings.for_system(system, num_points=7, local_search=True, fused=fused)
-    run = _to_the_end(SemiLagrangianRun(system, node, [], settings, np.random.default_rng(0)))
-    assert run.settled and run.stable == 1 and run.iteration < settings.max_iter
+    run = _to_the_end(_run(pair(41, 1.0), local_search=True, fused=fused))
+    assert run.stable == 1 and run.iteration < run.settings.max_iter and run.local_searched > 0
     policy = run.policy.copy()
     change = max(run._improve(rows, run._margin(), COORDINATE) for rows in run.chunks())  # a full search
     assert change <= run.sl.policy_tol

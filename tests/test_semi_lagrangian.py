@@ -290,7 +290,9 @@ def test_settings_pick_the_solver_and_old_files_read_as_the_paper_scheme():
 
 
 def test_nodes_report_convergence_in_the_policy_header(tmp_path):
-    policy = solve("biped", BIPED_GA, num_points=7, max_iter=2)
+    # every evaluation to value_tol: converged is then a last improvement that moved nothing and a final residual
+    # within the tolerance (with the looser early evaluation, the improvement must also follow an exact one)
+    policy = solve("biped", BIPED_GA, num_points=7, max_iter=2, early_value_tol=None)
     path = policy.save(tmp_path / "p.npz")
     header = json.loads(str(np.load(path, allow_pickle=False)["header"]))
     assert header["settings"]["method"] == "semi_lagrangian"
@@ -298,6 +300,8 @@ def test_nodes_report_convergence_in_the_policy_header(tmp_path):
         assert set(info) >= {"iterations", "sweeps", "policy_change", "value_residual", "converged"}
         assert info["converged"] == (info["policy_change"] <= 1e-3 and info["value_residual"] < 1e-6)
         assert sol.iterations <= 2
+    for sol in solve("biped", BIPED_GA, num_points=7, max_iter=2).solutions:
+        assert not sol.converged or (sol.policy_change <= 1e-3 and sol.value_residual < 1e-6)
     loaded = DecomposedPolicy.load(path)
     assert [s.policy_change for s in loaded.solutions] == [s.policy_change for s in policy.solutions]
     x = sample_states(get_system("biped"), 20, np.random.default_rng(0))
@@ -332,7 +336,7 @@ def test_interrupted_solve_keeps_the_finished_nodes():
 
 def test_torch_backend_runs_the_new_solver_like_numpy():
     pytest.importorskip("torch")
-    options = {"num_points": 7, "value_tol": 1e-9}
+    options = {"num_points": 7, "value_tol": 1e-9, "early_value_tol": None}  # every evaluation to 1e-9 on both
     ref = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", **options)
     dev = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", array_backend="torch", device="cpu", **options)
     for a, b in zip(ref.solutions, dev.solutions):

@@ -65,6 +65,13 @@ def add_reproduce_parser(sub) -> argparse.ArgumentParser:
     g.add_argument("--skip-exhaustive", action="store_true", help="no exhaustive search (no certified optima)")
     g.add_argument("--skip-dp", action="store_true", help="no policy compute times")
     g.add_argument("--skip-closedloop", action="store_true", help="no closed-loop figures")
+    g.add_argument(
+        "--biped-optimal",
+        metavar="FILE",
+        default=None,
+        help="a solved joint biped policy ('decomp-gym solve biped joint') for Fig. 3, instead of solving it "
+        "(hours on the paper's grid)",
+    )
     p.set_defaults(handler=cmd_reproduce)
     return p
 
@@ -88,6 +95,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         closed_loop=not args.skip_closedloop,
         exhaustive=not args.skip_exhaustive,
         progress=not args.quiet,
+        biped_optimal=args.biped_optimal,
     )
     if not config.quick:  # --quick is minutes by design
         workers = config.workers or os.cpu_count() or 1

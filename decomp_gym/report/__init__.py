@@ -12,6 +12,8 @@
    the manipulator, beside the paper's 7.35 s / 14.94 s / 9534 s.
 6. Closed loop (:mod:`decomp_gym.closedloop`): the manipulator's decentralised policy against the MCTS one
    (joints 1-2 / 3-4 coupled), and the quadcopter heuristic against the joint LQR.
+7. Fig. 3 (:mod:`~decomp_gym.report.biped`): the biped's optimal (joint) DP policy beside the paper's heuristic,
+   GA, MCTS and random trees, trajectories and basins, with each tree's err_lqr and true value error.
 
 ``report.md`` is rewritten atomically after every section, so an interrupted run keeps the finished ones;
 a section that raises is reported in the file with its error and the run goes on. Progress goes to stderr.
@@ -32,6 +34,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from ..io import UnsavedResult, write_text_atomic
+from .biped import section_biped_loop
 from .paper import PAPER_DP_SECONDS, PAPER_TABLE_II, PAPER_TREES, QUICK_SECONDS
 from .sections import (
     _mode,
@@ -76,6 +79,9 @@ class Config:
         Whether to run those sections.
     progress : bool
         Progress messages on stderr.
+    biped_optimal : Path or None
+        A solved joint biped policy (``decomp-gym solve biped joint``) for Fig. 3, instead of solving it here
+        (hours on the paper's grid); the section's other policies are solved on its grid.
     """
 
     out: Path
@@ -90,6 +96,7 @@ class Config:
     closed_loop: bool = True
     exhaustive: bool = True
     progress: bool = True
+    biped_optimal: Path | None = None
 
     @classmethod
     def make(
@@ -107,6 +114,7 @@ class Config:
         closed_loop: bool = True,
         exhaustive: bool = True,
         progress: bool = True,
+        biped_optimal: str | os.PathLike | None = None,
     ) -> Config:
         """Defaults for the quick or the full run, with overrides; unknown systems/methods raise ``ValueError``."""
         from decomp_gym.agents import METHODS
@@ -144,6 +152,7 @@ class Config:
             closed_loop,
             exhaustive,
             progress,
+            None if biped_optimal is None else Path(biped_optimal),
         )
 
     def search_methods(self) -> tuple[str, ...]:
@@ -224,6 +233,8 @@ def _sections(config: Config) -> list[tuple[str, Callable[[Context], str]]]:
             out.append(("Closed loop: the manipulator", section_manipulator_loop))
         if "quadcopter" in config.systems:
             out.append(("Closed loop: the quadcopter", section_quadcopter_loop))
+        if "biped" in config.systems:
+            out.append(("Fig. 3: the biped's optimal policy and the paper's trees", section_biped_loop))
     return out
 
 

@@ -314,9 +314,10 @@ class SemiLagrangianRun(NodeRunBase):
         # lazy search: the next improvement searches every node while this is set; `moved` marks the nodes whose
         # action the last improvement changed; `searched` counts the nodes searched, over all improvements
         self.search_all = True
-        # local search: set once a full improvement moved no input by more than one level spacing
-        self.settled = False
         self.moved = np.zeros(G, dtype=bool) if sl.lazy_search else None
+        # local search: each node's largest input move (a fraction of the range) in its last search; inf: none yet
+        self.last_move = np.full(G, np.inf, dtype=np.float32) if sl.local_search else None
+        self.local_searched = 0
         self.searched = 0
         self.last_searched = float("nan")
         self._count_lock = threading.Lock()
@@ -531,13 +532,18 @@ class SemiLagrangianRun(NodeRunBase):
     def tolerance(self) -> float:
         """The next evaluation's tolerance: ``value_tol``, loosened while the policy still moves.
 
-        With ``early_value_tol`` set, it is ``value_tol * change / policy_tol`` for the last improvement's largest
-        input change (as a fraction of the range; before any improvement, unbounded), clipped to ``[value_tol,
-        early_value_tol]``: an evaluation that the next improvement will overturn need not be exact, and once an
-        improvement moves no input by more than ``policy_tol`` the tolerance is ``value_tol`` again.
+        With ``early_value_tol`` set, and while the improvements search every grid node, it is ``value_tol *
+        change / policy_tol`` for the last improvement's largest input change (as a fraction of the range; before
+        any improvement, unbounded), clipped to ``[value_tol, early_value_tol]``: an evaluation that the next
+        improvement will overturn need not be exact. Once the lazy search narrows (the last improvement searched
+        part of the grid), or an improvement moves no input by more than ``policy_tol``, the tolerance is
+        ``value_tol`` again: the lazy search picks its nodes by how much their values moved, and loose values
+        would move everywhere.
         """
         s = self.sl
         if s.early_value_tol is None or s.early_value_tol <= s.value_tol:
+            return s.value_tol
+        if self.moved is not None and self.last_searched < 1.0:
             return s.value_tol
         return float(min(s.early_value_tol, max(s.value_tol, s.value_tol * self.policy_change / s.policy_tol)))
 
@@ -642,6 +648,8 @@ class SemiLagrangianRun(NodeRunBase):
         change = np.max(np.abs(self.policy[rows] - old) / self.span, axis=1)
         if self.moved is not None:
             self.moved[rows] = change > 0
+        if self.last_move is not None:
+            self.last_move[rows] = change
         return float(np.max(change))
 
     def _near_changes(self, before: np.ndarray) -> np.ndarray | None:
@@ -660,26 +668,40 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = np.flatnonzero(near.reshape(-1))
         return None if len(nodes) > grid.size // 2 else nodes
 
-    def _improve_chunks(self, chunks: list, mode: int | None = None) -> float:
-        """:meth:`improve` every chunk by the search ``mode``, over ``threads`` threads where the fused kernel runs
-        (the chunks are independent: each writes its own rows and reads the value table); returns the largest
-        change."""
+    def _improve_chunks(self, chunks: list) -> float:
+        """:meth:`improve` every ``(rows, mode)`` chunk, over ``threads`` threads where the fused kernel runs (the
+        chunks are independent: each writes its own rows and reads the value table); returns the largest change."""
         start = time.perf_counter()
         margin = self._margin()
         threads = min(self.sl.threads, len(chunks))
         if threads <= 1 or self.kernel is None:
-            changes = [self._improve(rows, margin, mode) for rows in chunks]
+            changes = [self._improve(rows, margin, mode) for rows, mode in chunks]
         else:
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(threads) as pool:
-                changes = list(pool.map(lambda rows: self._improve(rows, margin, mode), chunks))
+                changes = list(pool.map(lambda piece: self._improve(piece[0], margin, piece[1]), chunks))
         self.seconds += time.perf_counter() - start
         return max(changes, default=0.0)
 
+    def _plan(self, nodes: np.ndarray | None) -> tuple[list, bool]:
+        """The chunks of the next improvement over ``nodes`` (sorted flat indices; None: every node), each with its
+        search, and whether any is local: with ``local_search``, outside a deciding full search, the nodes whose
+        last search moved no input by a level spacing or more search around their action only."""
+        s = self.sl
+        if self.last_move is None or self.search_all or s.improvement == "random":
+            return [(rows, None) for rows in self.chunks(nodes)], False
+        targets = np.arange(self.grid.size) if nodes is None else nodes
+        near = self.last_move[targets] < 1.0 / (s.levels - 1)
+        if not near.any():
+            return [(rows, None) for rows in self.chunks(nodes)], False
+        self.local_searched += int(near.sum())
+        local = [(rows, sl_backup.LOCAL) for rows in self.chunks(targets[near])]
+        return local + [(rows, None) for rows in self.chunks(targets[~near])], True
+
     def iterate(self, callback: Callable[[int, int], None] | None = None) -> bool:
-        """Evaluate, then improve every chunk (with ``lazy_search``, those near a change; with ``local_search``, once
-        the policy has settled, around each node's action); returns whether the node is done."""
+        """Evaluate, then improve every chunk (with ``lazy_search``, those near a change; with ``local_search``,
+        around their action the nodes whose last search moved them little); returns whether the node is done."""
         s = self.sl
         lazy = self.moved is not None and not self.search_all
         before = self.value.copy() if lazy else None
@@ -687,9 +709,9 @@ class SemiLagrangianRun(NodeRunBase):
         nodes = self._near_changes(before) if lazy else None
         if self.moved is not None:
             self.moved[:] = False
-        local = s.local_search and self.settled and not self.search_all and s.improvement != "random"
+        chunks, local = self._plan(nodes)
         searched = self.searched
-        self.policy_change = self._improve_chunks(self.chunks(nodes), sl_backup.LOCAL if local else None)
+        self.policy_change = self._improve_chunks(chunks)
         self.last_searched = (self.searched - searched) / self.grid.size
         self.iteration += 1
         still = self.policy_change <= s.policy_tol
@@ -699,8 +721,6 @@ class SemiLagrangianRun(NodeRunBase):
         exact = self.last_tolerance <= s.value_tol
         self.stable = self.stable + 1 if still and full and exact else 0
         self.search_all = still and not full
-        if full and self.policy_change <= 1.0 / (s.levels - 1):
-            self.settled = True
         self.done = self.stable > 0 or self.iteration >= self.settings.max_iter
         if callback is not None:
             callback(self.iteration, self.stable)

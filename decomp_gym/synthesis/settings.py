@@ -157,10 +157,10 @@ class SemiLagrangian:
     value_tol : float
         An evaluation stops after the first sweep whose largest change is below ``value_tol * max|V|``.
     early_value_tol : float or None
-        While the policy still moves, an evaluation stops at a looser tolerance, ``value_tol * change /
-        policy_tol`` for the last improvement's largest input change (a fraction of its range), at most this
-        (:meth:`~.semi_lagrangian.SemiLagrangianRun.tolerance`): the next improvement overturns that value
-        anyway. Only an improvement after an evaluation to ``value_tol`` can end the node, so ``converged``
+        While the policy still moves and the improvements search every grid node, an evaluation stops at a
+        looser tolerance, ``value_tol * change / policy_tol`` for the last improvement's largest input change (a
+        fraction of its range), at most this (:meth:`~.semi_lagrangian.SemiLagrangianRun.tolerance`): the next
+        improvement overturns that value anyway. Only an improvement after an evaluation to ``value_tol`` can end the node, so ``converged``
         means what it does without it. ``None`` evaluates to ``value_tol`` every time, as files written before it
         existed did.
     max_sweeps : int
@@ -179,11 +179,10 @@ class SemiLagrangian:
         input (the full search, the coordinate search's reference); or ``prod num_action_samples[U_v]`` uniform
         random draws.
     local_search : bool
-        Once an improvement over every grid node has moved no input by more than one level spacing (the policy
-        has settled), the improvements search only around each node's action: the refinement rounds, starting
-        a level spacing away, without the coarse levels. An improvement that moves no input by more than
-        ``policy_tol`` schedules a full search, and only a full search ends the node, so ``converged`` means what
-        it does without it.
+        A node whose last search moved no input by a level spacing or more (its action has settled) is searched
+        around its action only: the refinement rounds, starting a level spacing away, without the coarse
+        levels. An improvement that moves no input by more than ``policy_tol`` schedules a full search of every
+        node, and only such a full search ends the node, so ``converged`` means what it does without it.
     levels : int
         Values per input on the coarse level (at least 2).
     refinements : int
@@ -243,13 +242,13 @@ class SemiLagrangian:
 
     method: ClassVar[str] = "semi_lagrangian"
 
-    h_max: float = setting(0.01, Rule("number", 0), "the longest backup step, in seconds", metavar="SECONDS")
+    h_max: float = setting(0.05, Rule("number", 0), "the longest backup step, in seconds", metavar="SECONDS")
     courant: float = setting(1.0, Rule("number", 0), "cells a backup step moves along its fastest state")
     value_tol: float = setting(
         1e-6, Rule("number", 0), "an evaluation stops once a sweep changes no value by TOL * max|V|", metavar="TOL"
     )
     early_value_tol: float | None = setting(
-        None,
+        1e-3,
         Rule("number", 0, optional=True),
         "while the policy moves, evaluate only to TOL * change / policy_tol, at most this (None: never looser)",
         metavar="TOL",
@@ -270,7 +269,7 @@ class SemiLagrangian:
         "search input by input, over every combination of levels, or random draws (--num-action-samples)",
     )
     local_search: bool = setting(
-        False, Rule("flag"), "once the policy settles, search only around each node's action until a full search"
+        False, Rule("flag"), "search a node whose action has settled only around it (a full search decides)"
     )
     levels: int = setting(9, Rule("count", 2), "values per input on the search's coarse level", metavar="N")
     refinements: int = setting(5, Rule("count", 0), "halving offset rounds after the coarse level", metavar="N")
