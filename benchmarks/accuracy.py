@@ -37,6 +37,7 @@ import sys
 import time
 
 import numpy as np
+from key_values import key_values
 from scipy.linalg import solve_continuous_are
 
 from decomp_gym.io import atomic_path
@@ -205,18 +206,6 @@ def error_at(rows: list[dict], seconds: float, key: str) -> float:
     return float(np.exp((1 - t) * np.log(a[key]) + t * np.log(b[key])))
 
 
-def _options(items) -> dict:
-    out = {}
-    for item in items or ():
-        for pair in item.split(","):
-            key, _, value = pair.partition("=")
-            try:
-                out[key] = json.loads(value)
-            except json.JSONDecodeError:
-                out[key] = value
-    return out
-
-
 DEFAULT_POINTS = {"lq2": [11, 21, 41, 81], "lq4": [16, 31, 61]}
 
 
@@ -230,13 +219,13 @@ def main(argv=None) -> int:
     parser.add_argument("--paper-points", type=int, nargs="+", help="grids of the paper scheme (default: --points)")
     parser.add_argument("--json", help="write the figures to this JSON file (atomically)")
     args = parser.parse_args(argv)
-    common = _options(args.set)
+    common = key_values(args.set)
     out: dict = {}
     for problem in args.problems:
         grids = args.points or DEFAULT_POINTS[problem]
         run(problem, min(grids), {"max_iter": 2})  # loads (or compiles) the compiled loops outside the timings
         run(problem, min(grids), {"max_iter": 2, "method": "paper"})
-        labels = [("semi_lagrangian", common)] + [(v, {**common, **_options([v])}) for v in args.variants]
+        labels = [("semi_lagrangian", common)] + [(v, {**common, **key_values([v])}) for v in args.variants]
         if not args.no_paper:
             labels.append(("paper", {"method": "paper"}))
         out[problem] = {}

@@ -47,6 +47,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from key_values import key_values
 
 from decomp_gym.io import atomic_path
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
@@ -56,18 +57,6 @@ from decomp_gym.tree import InputTree, parse_tree
 
 HERE = Path(__file__).resolve().parent
 TREES_FROM = HERE / "estimates_biped.json"
-
-
-def _options(items) -> dict:
-    out = {}
-    for item in items or ():
-        for pair in item.split(","):
-            key, _, value = pair.partition("=")
-            try:
-                out[key] = json.loads(value)
-            except json.JSONDecodeError:
-                out[key] = value
-    return out
 
 
 def _write_json(path, data) -> None:
@@ -108,7 +97,7 @@ def _checkpoint(path: Path, run: SemiLagrangianRun, wall: float, cpu: float) -> 
 
 def joint(args) -> int:
     system = get_system("biped")
-    options = _options(args.set)
+    options = key_values(args.set)
     if args.points:
         options["num_points"] = args.points[0] if len(args.points) == 1 else args.points
     settings = Settings.for_system(system, **options)
@@ -209,7 +198,7 @@ def search(args) -> int:
     system = get_system("biped")
     tree = InputTree.undecomposed(system.n, system.m)
     x0 = sample_states(system, 200, np.random.default_rng(0), "state_bounds")
-    common = _options(args.set)
+    common = key_values(args.set)
     rows, policies = {}, {}
     for name in args.variants:
         options = {**common, **SEARCHES[name], "num_points": args.points}
@@ -281,7 +270,7 @@ def trees(args) -> int:
     optimal = DecomposedPolicy.load(args.optimal, system)
     folder = Path(args.policies) if args.policies else Path(args.optimal).with_suffix("")
     folder.mkdir(parents=True, exist_ok=True)
-    options = {**_options(args.set), "num_points": list(optimal.settings.num_points)}
+    options = {**key_values(args.set), "num_points": list(optimal.settings.num_points)}
     env = (lambda: gymnasium.make(system.env_id, **dict(system.env_kwargs))) if args.starts else None
     json_path = Path(args.json) if args.json else None
     data = json.loads(json_path.read_text()) if json_path and json_path.is_file() else {}

@@ -46,6 +46,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from key_values import key_values
 
 from decomp_gym.synthesis import Settings, solve
 from decomp_gym.synthesis.node import NodeSolution
@@ -227,23 +228,6 @@ def run_full(system, tree, settings: Settings, workers: int, seed: int = 0) -> d
         "nodes": policy.summary(),
         "parameters": policy.num_parameters,
     }
-
-
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _options(items) -> dict:
-    """``key=value`` pairs (values as JSON where they parse, else strings), comma-separated within an item."""
-    out = {}
-    for item in items or ():
-        for pair in item.split(","):
-            key, _, value = pair.partition("=")
-            out[key] = _parse_value(value)
-    return out
 
 
 def _progress_lines(t0: float, c0, every: float = 10.0):
@@ -462,7 +446,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     results = {}
-    common = _options(args.set)
+    common = key_values(args.set)
     for name in args.cases:
         case = CASES[name]
         system = get_system(case.system)
@@ -476,7 +460,7 @@ def main(argv=None) -> int:
             continue
         if not args.no_new:
             runs = {}
-            for label, change in [("semi_lagrangian", {})] + [(v, _options([v])) for v in args.variants]:
+            for label, change in [("semi_lagrangian", {})] + [(v, key_values([v])) for v in args.variants]:
                 settings = Settings.for_system(system, dtype=args.dtype, **{**common, **change})
                 got = run_isolated(system, tree, settings)
                 runs[label] = {"settings": {**common, **change}, **got}
