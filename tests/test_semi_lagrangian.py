@@ -66,10 +66,14 @@ def lq_problem(points: int) -> ControlProblem:
 
 def lq_error(points: int, **options) -> float:
     """Largest error of the grid value against ``x' P x`` inside the state bounds, relative to its largest there."""
-    lam = -np.log(GAMMA) / DT  # the continuous discount rate that gamma per dt stands for
-    P = solve_continuous_are(A - lam / 2 * np.eye(2), B, Q, R)
     sol = solve(lq_problem(points), InputTree.undecomposed(2, 1), h_max=0.05, refinements=8, **options).solutions[0]
     assert sol.converged and sol.value[sol.grid.nearest([0.0, 0.0])] == 0
+    return _care_error(sol)
+
+
+def _care_error(sol) -> float:
+    lam = -np.log(GAMMA) / DT  # the continuous discount rate that gamma per dt stands for
+    P = solve_continuous_are(A - lam / 2 * np.eye(2), B, Q, R)
     x = sol.grid.points()
     inside = (np.abs(x[:, 0]) <= 0.5) & (np.abs(x[:, 1]) <= 1)
     exact = np.einsum("gi,ij,gj->g", x, P, x)[inside]
@@ -77,12 +81,22 @@ def lq_error(points: int, **options) -> float:
 
 
 @pytest.mark.parametrize("interpolation", ["multilinear", "simplex"])
-def test_value_converges_to_the_discounted_care_at_first_order(interpolation):
+def test_value_converges_to_the_discounted_care_at_first_order_or_better(interpolation):
     errors = [lq_error(points, interpolation=interpolation) for points in (11, 21, 41)]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    # a monotone scheme is first order in the spacing (h ~ one cell): the error halves per halving
+    # a monotone scheme is at least first order in the spacing (h ~ one cell): the error halves per halving
     assert np.all(orders > 0.8), (errors, orders)
     assert errors[-1] < 0.05, errors
+
+
+def test_the_default_solver_is_at_least_as_accurate_as_the_paper_scheme_on_the_same_grid():
+    joint = InputTree.undecomposed(2, 1)
+    for points in (11, 21):
+        default = _care_error(solve(lq_problem(points), joint, seed=0).solutions[0])
+        paper = _care_error(solve(lq_problem(points), joint, seed=0, method="paper").solutions[0])
+        assert default <= paper, (points, default, paper)
+    old = {"h_max": 0.01, "cost_quadrature": "trapezoid"}  # 0.1.0's defaults: first order, and no more accurate
+    assert _care_error(solve(lq_problem(21), joint, seed=0, **old).solutions[0]) > default
 
 
 # ---- kernels ---------------------------------------------------------------------------------------
