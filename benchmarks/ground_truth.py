@@ -8,6 +8,7 @@ Usage::
     python benchmarks/ground_truth.py joint --out results/biped_joint.npz --resume         # after a stop
     python benchmarks/ground_truth.py trees --optimal results/biped_joint.npz              # the truth table
     python benchmarks/ground_truth.py joint --points 7 --out results/biped_joint7.npz      # a coarse try
+    python benchmarks/ground_truth.py solve --label heuristic --tree "$HEURISTIC" --out results/biped_joint/tree_04.npz
 
 ``search`` solves the biped's joint problem on a small grid (``--points`` per state) once per input search:
 ``grid`` (every combination of each input's levels, then the refinements: the full search), ``coordinate``
@@ -26,9 +27,10 @@ from the checkpoint, the counts carried on), and at the end writes the policy fi
 git) and its figures (wall, CPU, peak resident memory, iterations, sweeps, converged) into ``--json``. Ctrl-C or
 SIGTERM stops it after writing the checkpoint (exit status 130 or 143).
 
-``trees`` solves the paper's four biped trees and the certified top 10 (the rows of
-``benchmarks/estimates_biped.json``, 11 distinct trees) on the optimal policy's grid, saves each policy next
-to the optimal one, and measures per tree ``err_lqr``, ``err_true`` (mean over ``state_bounds`` of ``V_delta -
+``solve`` solves one tree on the paper's grid (or ``--points``) with a line per iteration, saves its policy
+and records its wall and CPU seconds, peak memory and per-node figures. ``trees`` solves the paper's four biped trees and the certified top 10 (the rows of
+``benchmarks/estimates_biped.json``, 11 distinct trees) on the optimal policy's grid (a policy file already in
+the folder, ``tree_NN.npz`` in the rows' order, is used as it is), saves each policy next to the optimal one, and measures per tree ``err_lqr``, ``err_true`` (mean over ``state_bounds`` of ``V_delta -
 V*``), the relative error, ``err_lqr / err_true`` and the closed-loop version in the MuJoCo env (``--starts``
 seeded starts, discounted cost against the optimal policy's); then the Spearman rank correlation of
 ``err_lqr`` against ``err_true`` and every pair of trees that ``err_lqr`` orders the other way. The JSON is
@@ -185,6 +187,42 @@ def joint(args) -> int:
     return 0
 
 
+# ---- one tree ---------------------------------------------------------------------------------------
+
+
+def one_tree(args) -> int:
+    system = get_system("biped")
+    tree = parse_tree(args.tree, system)
+    options = key_values(args.set)
+    if args.points:
+        options["num_points"] = args.points[0] if len(args.points) == 1 else args.points
+    settings = Settings.for_system(system, **options)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    t, c = time.perf_counter(), _cpu()
+    try:
+        policy = solve(system, tree, settings, seed=0, progress=_progress(args.label, every=0))
+    except (KeyboardInterrupt, _Stop) as exc:
+        print("stopped (a node's run keeps no checkpoint)", file=sys.stderr)
+        return 143 if isinstance(exc, _Stop) else 130
+    wall, cpu = time.perf_counter() - t, _cpu() - c
+    policy.save(args.out)
+    figures = {
+        "tree": tree.notation(system),
+        "policy": args.out,
+        "wall": wall,
+        "cpu": cpu,
+        "peak_bytes": _peak_bytes(),
+        "nodes": policy.summary(),
+        "load_at_end": os.getloadavg()[0],
+    }
+    print(json.dumps(figures), flush=True)
+    if args.json:
+        data = json.loads(Path(args.json).read_text()) if Path(args.json).is_file() else {}
+        data[f"solve_{args.label}_{policy.solutions[-1].grid.size}"] = figures
+        _write_json(args.json, data)
+    return 0
+
+
 # ---- search -----------------------------------------------------------------------------------------
 
 
@@ -292,9 +330,10 @@ def trees(args) -> int:
                 continue
             path = folder / f"tree_{len(seen):02d}.npz"
             t, c = time.perf_counter(), _cpu()
-            if path.is_file() and args.resume:
-                policy = DecomposedPolicy.load(path, system)
-            else:
+            policy = DecomposedPolicy.load(path, system) if path.is_file() else None
+            if policy is not None and policy.tree.notation(system) != notation:
+                raise ValueError(f"{path} holds another tree ({policy.tree.notation(system)}), not {notation}")
+            if policy is None:
                 policy = solve(system, tree, seed=0, progress=_progress(label), **options)
                 policy.save(path)
             solve_wall, solve_cpu = time.perf_counter() - t, _cpu() - c
@@ -353,13 +392,14 @@ def _summarise(table: dict) -> None:
         table["spearman_closed_loop"] = {"rho": float(rho_cl), "p": float(p_cl), "trees": len(rows)}
 
 
-def _progress(label: str):
+def _progress(label: str, every: float = 30.0):
+    """A ``solve`` progress callback printing a line per finished node, and per iteration ``every`` seconds apart."""
     t0, c0 = time.perf_counter(), _cpu()
     last = [t0]
 
     def report(p) -> None:
         now = time.perf_counter()
-        if not p.finished and now - last[0] < 30:
+        if not p.finished and now - last[0] < every:
             return
         last[0] = now
         what = (
@@ -387,6 +427,14 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint-minutes", type=float, default=15.0)
     p.add_argument("--json", default=str(HERE / "ground_truth_biped.json"))
     p.set_defaults(handler=joint)
+    p = sub.add_parser("solve", help="one tree's policies, with a line per iteration")
+    p.add_argument("--tree", required=True, help="the decomposition (notation or JSON)")
+    p.add_argument("--label", default="tree")
+    p.add_argument("--points", type=int, nargs="+", help="grid points per state (default: the paper's grid)")
+    p.add_argument("--set", nargs="+", metavar="KEY=VALUE", help="solver settings")
+    p.add_argument("--out", required=True, help="the policy file (keep it out of git)")
+    p.add_argument("--json", default=str(HERE / "ground_truth_biped.json"))
+    p.set_defaults(handler=one_tree)
     p = sub.add_parser("search", help="the input searches on a small grid, against the full search")
     p.add_argument("--points", type=int, default=5)
     p.add_argument("--variants", nargs="+", choices=list(SEARCHES), default=list(SEARCHES))
