@@ -147,3 +147,25 @@ def test_true_error_on_the_command_line(tmp_path, capsys):
     assert cli.main(["true-error", "cartpole", "--optimal", str(cut), "--policy", "lqr"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "joint policy" in err[0]
+
+
+@pytest.mark.slow
+def test_the_joint_cartpole_solve_agrees_with_the_paper_scheme_and_the_former_defaults():
+    from decomp_gym.closedloop import lqr_policy
+    from decomp_gym.systems import get_system
+
+    # a coarse joint grid (9^4); the closed loops of both solvers agree on 15^4 (test_semi_lagrangian's slow test)
+    cartpole = get_system("cartpole")
+    joint = InputTree.undecomposed(4, 2)
+    optimal = solve(cartpole, joint, seed=0, num_points=9)
+    others = {
+        "paper scheme": solve(cartpole, joint, seed=0, num_points=9, method="paper", num_action_samples=4, max_iter=40),
+        "0.1.0 defaults": solve(cartpole, joint, seed=0, num_points=9, h_max=0.01, cost_quadrature="trapezoid"),
+    }
+    floor = 10 * optimal.settings.solver.value_tol * np.abs(optimal.solutions[0].value).max()
+    for label, policy in others.items():
+        got = true_value_error(policy, optimal)
+        # evaluated alike, the earlier joint solves' policies are not better than the optimal one, and nearly as good
+        assert -floor <= got.err_true and got.relative < 0.02, (label, got)
+    lqr = true_value_error(lqr_policy(cartpole), optimal)  # the joint LQR, clipped: no swing-up plan
+    assert lqr.relative > 0.05 and lqr.err_true > max(true_value_error(p, optimal).err_true for p in others.values())
