@@ -21,13 +21,19 @@ from .paper import PAPER_TREES
 if TYPE_CHECKING:
     from . import Context
 
-__all__ = ["BIPED_COLORS", "BIPED_QUICK", "BIPED_STARTS", "biped_policies", "section_biped_loop"]
+__all__ = ["BIPED_COLORS", "BIPED_QUICK", "BIPED_RUNS", "BIPED_STARTS", "biped_policies", "section_biped_loop"]
 
 #: The paper's colours: the optimal policy magenta, the heuristic blue, GA yellow, MCTS cyan, random green.
 BIPED_COLORS = {"optimal": "magenta", "Heuristic": "blue", "GA": "gold", "MCTS": "cyan", "Random": "green"}
 
 #: ``--quick``: every policy, the joint one included, on 7 points per state (117,649 points on the joint node).
 BIPED_QUICK = {"num_points": 7}
+
+#: Closed-loop starts in state_bounds and basin points per axis: ``--quick`` and the full run.
+BIPED_RUNS = {
+    "quick": {"starts": 24, "basin_points": 9, "seconds": 4.0},
+    "full": {"starts": 200, "basin_points": 15, "seconds": 4.0},
+}
 
 #: Starts of the trajectory panel: leaning forward and sinking, leaning back and rising (inside state_bounds).
 BIPED_STARTS = ((0.99, np.pi / 2 + 0.38, 0.08, -0.25, 0.15, -0.15), (0.96, np.pi / 2 + 0.32, -0.08, 0.2, -0.15, 0.1))
@@ -91,10 +97,11 @@ def section_biped_loop(ctx: Context) -> str:
         else f"the paper's grid ({grid.size:,} points on the joint node)"
     )
     rows = []
-    X = cl.sample_states(system, 24 if cfg.quick else 200, cfg.seed, "state_bounds")
+    runs_of = BIPED_RUNS["quick" if cfg.quick else "full"]
+    X = cl.sample_states(system, runs_of["starts"], cfg.seed, "state_bounds")
     for label, policy in policies.items():
         ctx.say(f"Fig. 3: the {label} policy's true value error and closed loop")
-        runs = cl.simulate(policy, X, system, record=False)
+        runs = cl.simulate(policy, X, system, record=False, seconds=runs_of["seconds"])
         row = [label, md.code(policy.tree.notation(system)) if policy.tree.is_decomposition else "joint (undecomposed)"]
         if label == "optimal":
             row += ["0", "0", "0"]
@@ -107,18 +114,19 @@ def section_biped_loop(ctx: Context) -> str:
     trajectories = {}
     for k, x0 in enumerate(np.array(BIPED_STARTS)):
         for label, policy in policies.items():
-            trajectories[f"{label} #{k + 1}"] = cl.simulate_one(policy, x0, system)
+            trajectories[f"{label} #{k + 1}"] = cl.simulate_one(policy, x0, system, seconds=runs_of["seconds"])
     colors = {f"{label} #{k + 1}": BIPED_COLORS[label] for label in policies for k in range(len(BIPED_STARTS))}
     cl.plot_trajectories(
         trajectories,
         system,
         ctx.out / "biped_trajectories.png",
-        title="biped: closed loop from two starts (dashed: not at the goal after 4 s)",
+        title=f"biped: closed loop (dashed: not at the goal after {runs_of['seconds']:g} s)",
         colors=colors,
     )
-    points = 9 if cfg.quick else 15
+    points = runs_of["basin_points"]
     basins = {
-        label: cl.basin_slice(policy, system, states=("dx", "dz"), points=points) for label, policy in policies.items()
+        label: cl.basin_slice(policy, system, states=("dx", "dz"), points=points, seconds=runs_of["seconds"])
+        for label, policy in policies.items()
     }
     cl.plot_basin(
         basins,
@@ -129,7 +137,7 @@ def section_biped_loop(ctx: Context) -> str:
     )
     body = (
         f"{'**quick run**' if cfg.quick else 'full run'}: every policy solved by the semi-Lagrangian DP on {where}, "
-        f"seed {cfg.seed}; analytic model, 4 s, from {len(X)} seeded starts in state_bounds.\n"
+        f"seed {cfg.seed}; analytic model, {runs_of['seconds']:g} s, from {len(X)} seeded starts in state_bounds.\n"
     )
     body += (
         "err_true is the mean over state_bounds of V_delta - V*, the quantity err_lqr estimates: each tree's policy "
