@@ -113,7 +113,6 @@ def quadcopter(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
         reuse,
         num_action_samples=10,
         max_iter=60 if quick else 200,
-        max_policy_iter=200,
     )
     print(f"  err_lqr heuristic: {_lqr_error(system, QUAD_HEURISTIC)}")
     lqr = cl.lqr_policy(system)
@@ -138,7 +137,7 @@ def quadcopter(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
         sl,
         system,
         out / "quadcopter_basins.png",
-        title="quadcopter: basin over (phi, dy) in state_bounds, the rest at the goal",
+        title="quadcopter: basin over (phi, dy) in state_bounds clipped to limits, the rest at the goal",
     )
     if mujoco:
         _mujoco_check(system, {"heuristic": heuristic}, x0)

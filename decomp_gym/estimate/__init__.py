@@ -32,12 +32,11 @@ from .lqr import (
     node_flops,
     reference,
 )
-from .picking import DP_TIME_MODEL, Budget, PickResult, dp_seconds, pick
+from .picking import Budget, PickResult, dp_seconds, pick
 from .scored import ScoredTree
 from .true_error import ClosedLoopTrueError, TrueValueError, closed_loop_true_error, true_value_error
 
 __all__ = [
-    "DP_TIME_MODEL",
     "ESTIMATES",
     "Budget",
     "DdpEstimate",

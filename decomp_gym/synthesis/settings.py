@@ -15,13 +15,17 @@ with every field flat, still load (:meth:`Settings.from_dict`).
 from __future__ import annotations
 
 import dataclasses
+import math
+import types
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
 
-from .._validate import OptionError, check_int, check_number
+from .._echo import echo
+from .._validate import OptionError, check_int, check_number, is_int
 from ..systems.problem import ControlProblem
 
 __all__ = [
@@ -522,21 +526,32 @@ class Settings:
     def for_system(cls, system: ControlProblem, **options) -> Settings:
         """The system's defaults, with ``options`` overriding them.
 
-        ``num_points`` and ``num_action_samples`` may be a single integer (the same for every state or input).
-        ``method`` picks the solver; the other options may be common ones or that solver's.
+        The defaults are, in increasing precedence: the groups', the system's grid and iteration limits, and
+        the system's own ``solver_defaults`` (the configuration its results were measured with, e.g. the
+        quadcopter's ``h_max``; those of the solver that does not run are left out); ``options`` override all
+        of them. ``num_points`` and ``num_action_samples`` may be a single integer (the same for every state
+        or input). ``method`` picks the solver; the other options may be common ones or that solver's.
 
         Raises
         ------
         TypeError
             (an ``OptionError``) On an unknown option, or one of the other solver's; the message names it and
-            the options that are valid.
+            the options that are valid. Also for an unknown key in the system's ``solver_defaults``, naming
+            the system.
         ValueError
             On a value that breaks a rule, or a list of the wrong length.
         """
-        method = options.get("method", SemiLagrangian.method)
+        recommended = dict(system.solver_defaults)
+        unknown = sorted(set(recommended) - set(cls.option_names()))
+        if unknown:
+            raise OptionError(
+                f"system {system.name!r} has unknown solver_defaults {unknown}; known: {cls.option_names()}"
+            )
+        method = options.get("method", recommended.get("method", SemiLagrangian.method))
         if method not in SOLVERS:
             raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
-        common, own = cls._split(options, method)
+        mine = set(cls.option_names(method))
+        common, own = cls._split({**{k: v for k, v in recommended.items() if k in mine}, **options}, method)
         values = {
             "num_points": tuple(int(k) for k in system.num_points),
             "num_action_samples": tuple(int(k) for k in system.num_action_samples),
@@ -602,6 +617,9 @@ class Settings:
         """
         if not isinstance(data, dict):
             raise ValueError(f"solver settings must be a JSON object, got {type(data).__name__}")
+        _check_json_types(cls, {k: v for k, v in data.items() if k != "solver"})
+        if isinstance(data.get("solver"), dict):
+            _check_json_types(SOLVERS.get(data.get("method"), SemiLagrangian), data["solver"])
         data = dict(data)
         method = data.pop("method", PaperScheme.method)
         if method not in SOLVERS:
@@ -626,7 +644,7 @@ class Settings:
             every = set(common_names) | {n for g in SOLVERS.values() for n in _names(g)}
             unknown = sorted(set(data) - every)
             if unknown:
-                raise OptionError(f"unknown solver settings {unknown}; known: {sorted(every | {'method'})}")
+                raise OptionError(f"unknown solver settings {echo(unknown)}; known: {sorted(every | {'method'})}")
             common = {k: v for k, v in data.items() if k in common_names}
             own = {k: v for k, v in data.items() if k in _names(group)}
         for name, legacy in group.LEGACY.items():
@@ -639,6 +657,45 @@ class Settings:
         if isinstance(common.get("num_points"), list):
             common["num_points"] = tuple(common["num_points"])
         return cls(**common, solver=group(**own))
+
+
+def _check_json_types(cls, data: dict) -> None:
+    """Raise ``ValueError`` naming the first key of ``data`` whose JSON value is not of the type of the field of
+    that name in ``cls`` or in either solver (a string for a number, a float for an integer); keys of no field
+    are left to the unknown-key check."""
+    hints = {}
+    for group in (*SOLVERS.values(), cls):
+        types_of = typing.get_type_hints(group)
+        hints.update({name: types_of[name] for name in _names(group)})
+    hints["method"] = str
+    for key, value in data.items():
+        if key in hints and key != "solver" and not _fits(value, hints[key]):
+            raise ValueError(f"solver setting {key} must be {_described(hints[key])}, got {echo(value)}")
+
+
+def _fits(value, hint) -> bool:
+    """Whether the JSON value ``value`` is of the type ``hint`` (a field annotation of a settings group)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return any(_fits(value, arg) for arg in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return isinstance(value, (list, tuple)) and all(_fits(v, typing.get_args(hint)[0]) for v in value)
+    if hint is type(None):
+        return value is None
+    if hint is int:
+        return is_int(value)
+    if hint is float:
+        return is_int(value) or (isinstance(value, float) and math.isfinite(value))
+    return isinstance(value, hint)
+
+
+def _described(hint) -> str:
+    """The type ``hint`` in words, for a message."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_described(arg) for arg in typing.get_args(hint))
+    if typing.get_origin(hint) is tuple:
+        return f"a list of {_described(typing.get_args(hint)[0]).split(' ', 1)[1]}s"
+    words = {type(None): "null", int: "an integer", float: "a finite number", str: "a string", bool: "true or false"}
+    return words.get(hint, hint.__name__)
 
 
 def _unknown_message(key: str, method: str, known: list[str]) -> str:
