@@ -450,7 +450,7 @@ class Settings:
         Where the Bellman sweeps run; ``"torch"`` needs PyTorch and uses ``device``. Files written before
         0.2.0 call it ``backend``.
     device : str
-        Torch device for the sweeps (``"cpu"``, ``"cuda"``), used only by the torch backend.
+        Torch device for the sweeps (``"cpu"``, ``"cuda"``); any other than ``"cpu"`` needs the torch backend.
     chunk_bytes : int
         Working-memory budget of one chunk of the policy improvement (and of building the interpolation
         stencils); the grid is processed in chunks of about this size.
@@ -487,6 +487,11 @@ class Settings:
         _check_fields(self)
         if not isinstance(self.solver, tuple(SOLVERS.values())):
             raise TypeError(f"solver must be a SemiLagrangian or a PaperScheme, got {type(self.solver).__name__}")
+        if self.array_backend == "numpy" and self.device != "cpu":
+            raise ValueError(
+                f"device={self.device!r} needs array_backend='torch' (--backend torch); the numpy backend runs on the "
+                "CPU (device='cpu')"
+            )
 
     @property
     def method(self) -> str:
