@@ -137,6 +137,11 @@ def _warm_up() -> None:
     solve(get_system("cartpole"), CARTPOLE_SPLIT, seed=0, num_points=5, max_iter=2)
 
 
+def _one_thread(settings):
+    """``settings`` on one thread (the paper scheme has no threads setting)."""
+    return settings.replace(threads=1) if settings.method == "semi_lagrangian" else settings
+
+
 def compare(cases: dict, models: dict | None = None) -> list[tuple[str, float, float, float]]:
     """``(case, projected, measured, ratio)`` for every measured case, by ``models`` (the committed ones by default).
 
@@ -154,8 +159,8 @@ def compare(cases: dict, models: dict | None = None) -> list[tuple[str, float, f
         settings = Settings.for_system(system, **run["options"])
         model = None if models is None else models[settings.method]
         tree = _tree(system, run["tree"])
-        projected = projected_dp_seconds(system, tree, settings.replace(threads=1), model=model)
-        if settings.threads > 1:
+        projected = projected_dp_seconds(system, tree, _one_thread(settings), model=model)
+        if getattr(settings.solver, "threads", 1) > 1:
             wall = projected_dp_seconds(system, tree, settings, model=model)
             name = f"{name} (free-core wall {wall:.1f} s)"
         rows.append((name, projected, run["cpu"], projected / run["cpu"]))

@@ -18,6 +18,7 @@ from decomp_gym import cli
 from decomp_gym.closedloop import simulate
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun, exit_value
+from decomp_gym.synthesis.sl_backup import STORE
 from decomp_gym.systems import get_system
 from decomp_gym.systems.linear_kernel import LinearDynamics
 from decomp_gym.systems.problem import ControlProblem
@@ -79,7 +80,7 @@ def test_exit_values_bound_the_clipped_ones_and_are_bounded_by_the_exit_value(wa
     problem, policies = wall_solutions
     clip, out = policies["clip"].solutions[0], policies["exit"].solutions[0]
     assert clip.converged and out.converged
-    B = exit_value(problem, [0, 1], [0], Settings.for_system(problem).h_max)
+    B = exit_value(problem, [0, 1], [0], Settings.for_system(problem).solver.h_max)
     # the exit Bellman operator is the clipped one with V(clip(x')) raised to B, so its fixed point is higher
     assert np.all(out.value >= clip.value - 1e-5 * B)
     assert np.all(out.value <= B * (1 + 1e-9)) and out.value.max() > 0.99 * B
@@ -99,11 +100,17 @@ def test_exit_value_is_the_worst_corner_held_for_ever():
     p, v = np.meshgrid(np.linspace(-1.0, TOP, 201), np.linspace(-1.0, 1.0, 201))
     c_state = np.max(2.0 * p**2 + p * v + v**2)  # brute force over the box, corners included
     c_max = c_state + 0.01 * 1.0
-    assert exit_value(problem, [0, 1], [0], DT) == pytest.approx(c_max * DT / (1 - GAMMA), rel=1e-12)
+    # the trapezoid without the discount inside a step bounds a step's cost by c_max h
+    old = "trapezoid"
+    assert exit_value(problem, [0, 1], [0], DT, old) == pytest.approx(c_max * DT / (1 - GAMMA), rel=1e-12)
     h = 0.05
-    assert exit_value(problem, [0, 1], [0], h) == pytest.approx(c_max * h / (1 - GAMMA ** (h / DT)), rel=1e-12)
+    g = GAMMA ** (h / DT)
+    assert exit_value(problem, [0, 1], [0], h, old) == pytest.approx(c_max * h / (1 - g), rel=1e-12)
     # a state outside the node (here v) and an input outside the subtree add nothing
-    assert exit_value(problem, [0], [], DT) == pytest.approx(2.0 * DT / (1 - GAMMA), rel=1e-12)
+    assert exit_value(problem, [0], [], DT, old) == pytest.approx(2.0 * DT / (1 - GAMMA), rel=1e-12)
+    # the discounted quadrature bounds it by c_max h (1 + g) / 2; held for ever in steps of h
+    assert exit_value(problem, [0, 1], [0], h) == pytest.approx(c_max * h * (1 + g) / 2 / (1 - g), rel=1e-12)
+    assert exit_value(problem, [0, 1], [0], h) < exit_value(problem, [0, 1], [0], h, old)
 
 
 @pytest.mark.parametrize("fused", [True, False])
@@ -119,7 +126,7 @@ def test_an_exit_backup_has_no_next_value_and_costs_the_exit(fused):
         assert (run.kernel is not None) == fused
         run.policy[:], run.value[:] = policy, value
         rows = slice(0, run.grid.size)
-        run._backup(rows, search=False) if fused else run._store(rows, *run._chunk(rows))
+        run._backup(rows, mode=STORE) if fused else run._store(rows, *run._chunk(rows))
     run, clip = runs["exit"], runs["clip"]
     points, base = clip._chunk(slice(0, clip.grid.size))
     _, cost, disc = clip.transition(points, base, policy[:, None, :])
@@ -161,18 +168,18 @@ def test_boundary_is_recorded_and_files_without_it_clip(tmp_path):
     problem = wall_problem(points=9)
     policy = solve(problem, InputTree.undecomposed(2, 1), boundary="exit", max_iter=2)
     path = policy.save(tmp_path / "exit.npz")
-    assert DecomposedPolicy.read_header(path)["settings"]["boundary"] == "exit"
+    assert DecomposedPolicy.read_header(path)["settings"]["solver"]["boundary"] == "exit"
     loaded = DecomposedPolicy.load(path, system=problem)
-    assert loaded.settings.boundary == "exit"
+    assert loaded.settings.solver.boundary == "exit"
     assert np.array_equal(loaded.solutions[0].value, policy.solutions[0].value)
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     header = json.loads(str(arrays["header"]))
-    del header["settings"]["boundary"]
+    del header["settings"]["solver"]["boundary"]
     arrays["header"] = np.array(json.dumps(header))
     np.savez(tmp_path / "old.npz", **arrays)
-    assert DecomposedPolicy.load(tmp_path / "old.npz", system=problem).settings.boundary == "clip"
-    assert Settings.for_system(problem).boundary == "clip"
+    assert DecomposedPolicy.load(tmp_path / "old.npz", system=problem).settings.solver.boundary == "clip"
+    assert Settings.for_system(problem).solver.boundary == "clip"
 
 
 def test_a_bad_boundary_names_the_value_and_the_known_ones(capsys):
@@ -190,7 +197,7 @@ def test_solve_takes_the_boundary_flag(tmp_path, capsys):
         + ["--out", str(out)]
     )
     assert code == 0
-    assert DecomposedPolicy.read_header(out)["settings"]["boundary"] == "exit"
+    assert DecomposedPolicy.read_header(out)["settings"]["solver"]["boundary"] == "exit"
 
 
 def test_the_torch_backend_evaluates_exits_like_numpy():
@@ -198,7 +205,7 @@ def test_the_torch_backend_evaluates_exits_like_numpy():
     problem = wall_problem(points=21)
     options = {"boundary": "exit", "value_tol": 1e-9}
     ref = solve(problem, InputTree.undecomposed(2, 1), **options)
-    dev = solve(problem, InputTree.undecomposed(2, 1), backend="torch", device="cpu", **options)
+    dev = solve(problem, InputTree.undecomposed(2, 1), array_backend="torch", device="cpu", **options)
     a, b = ref.solutions[0], dev.solutions[0]
     assert np.allclose(a.value, b.value, rtol=1e-6, atol=1e-6 * np.abs(a.value).max())
     assert np.allclose(a.policy, b.policy, atol=1e-9)

@@ -4,6 +4,7 @@ linear solves, barycentric coordinates, and the paper scheme's policies in close
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,8 @@ from decomp_gym.synthesis import (
     InsufficientMemory,
     Settings,
     SolveInterrupted,
-    sl_kernels,
+    sl_stencils,
+    sl_sweeps,
     solve,
 )
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun, check_memory
@@ -26,6 +28,8 @@ from decomp_gym.systems import get_system
 from decomp_gym.systems.linear_kernel import LinearDynamics
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree, parse_tree
+
+DATA = Path(__file__).parent / "data"
 
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
 
@@ -62,10 +66,14 @@ def lq_problem(points: int) -> ControlProblem:
 
 def lq_error(points: int, **options) -> float:
     """Largest error of the grid value against ``x' P x`` inside the state bounds, relative to its largest there."""
-    lam = -np.log(GAMMA) / DT  # the continuous discount rate that gamma per dt stands for
-    P = solve_continuous_are(A - lam / 2 * np.eye(2), B, Q, R)
     sol = solve(lq_problem(points), InputTree.undecomposed(2, 1), h_max=0.05, refinements=8, **options).solutions[0]
     assert sol.converged and sol.value[sol.grid.nearest([0.0, 0.0])] == 0
+    return _care_error(sol)
+
+
+def _care_error(sol) -> float:
+    lam = -np.log(GAMMA) / DT  # the continuous discount rate that gamma per dt stands for
+    P = solve_continuous_are(A - lam / 2 * np.eye(2), B, Q, R)
     x = sol.grid.points()
     inside = (np.abs(x[:, 0]) <= 0.5) & (np.abs(x[:, 1]) <= 1)
     exact = np.einsum("gi,ij,gj->g", x, P, x)[inside]
@@ -73,12 +81,22 @@ def lq_error(points: int, **options) -> float:
 
 
 @pytest.mark.parametrize("interpolation", ["multilinear", "simplex"])
-def test_value_converges_to_the_discounted_care_at_first_order(interpolation):
+def test_value_converges_to_the_discounted_care_at_first_order_or_better(interpolation):
     errors = [lq_error(points, interpolation=interpolation) for points in (11, 21, 41)]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    # a monotone scheme is first order in the spacing (h ~ one cell): the error halves per halving
+    # a monotone scheme is at least first order in the spacing (h ~ one cell): the error halves per halving
     assert np.all(orders > 0.8), (errors, orders)
     assert errors[-1] < 0.05, errors
+
+
+def test_the_default_solver_is_at_least_as_accurate_as_the_paper_scheme_on_the_same_grid():
+    joint = InputTree.undecomposed(2, 1)
+    for points in (11, 21):
+        default = _care_error(solve(lq_problem(points), joint, seed=0).solutions[0])
+        paper = _care_error(solve(lq_problem(points), joint, seed=0, method="paper").solutions[0])
+        assert default <= paper, (points, default, paper)
+    old = {"h_max": 0.01, "cost_quadrature": "trapezoid"}  # 0.1.0's defaults: first order, and no more accurate
+    assert _care_error(solve(lq_problem(21), joint, seed=0, **old).solutions[0]) > default
 
 
 # ---- kernels ---------------------------------------------------------------------------------------
@@ -91,7 +109,7 @@ def test_simplex_weights_are_the_barycentric_coordinates_of_a_kuhn_simplex():
         x = grid.lower + (grid.upper - grid.lower) * rng.random((300, d))
         index = np.empty((300, d + 1), dtype=np.int64)
         weight = np.empty((300, d + 1))
-        sl_kernels.stencils(
+        sl_stencils.stencils(
             np.ascontiguousarray(x.T),
             grid.lower,
             1 / grid.spacing,
@@ -114,7 +132,7 @@ def test_simplex_weights_are_the_barycentric_coordinates_of_a_kuhn_simplex():
         # so affine functions are interpolated exactly
         a, c = rng.normal(size=d), rng.normal()
         out = np.empty(300)
-        sl_kernels.interpolate(
+        sl_stencils.interpolate(
             np.ascontiguousarray(x.T),
             grid.lower,
             1 / grid.spacing,
@@ -133,7 +151,7 @@ def test_multilinear_stencils_match_the_grid_interpolation():
     table = rng.normal(size=grid.size)
     x = rng.uniform([-0.1, -1.1, 2], [1.1, 1.1, 3], size=(200, 3))
     out = np.empty(200)
-    sl_kernels.interpolate(
+    sl_stencils.interpolate(
         np.ascontiguousarray(x.T), grid.lower, 1 / grid.spacing, grid.num_points - 1, grid.strides, False, table, out
     )
     assert np.allclose(out, grid.interpolate(table, x))
@@ -160,7 +178,7 @@ def _random_chain(G: int = 400, C: int = 4):
 def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
     index, weight, cost, exact = _random_chain()
     value = np.zeros(len(cost))
-    sweeps, change = sl_kernels.evaluate(index, weight, cost, value, 1e-10, 100_000, gauss_seidel)
+    sweeps, change = sl_sweeps.evaluate(index, weight, cost, value, 1e-10, 100_000, gauss_seidel)
     assert change < 1e-10 and sweeps < 100_000
     assert np.allclose(value, exact, rtol=1e-7)
 
@@ -169,11 +187,11 @@ def test_evaluation_solves_the_linear_system_to_its_tolerance(gauss_seidel):
 def test_block_evaluation_solves_the_system_and_depends_on_the_blocks_not_the_threads(gauss_seidel):
     index, weight, cost, exact = _random_chain()
     serial = np.zeros(len(cost))
-    serial_sweeps, _ = sl_kernels.evaluate(index, weight, cost, serial, 1e-10, 100_000, gauss_seidel)
+    serial_sweeps, _ = sl_sweeps.evaluate(index, weight, cost, serial, 1e-10, 100_000, gauss_seidel)
     runs = {}
     for blocks, threads in ((1, 1), (1, 3), (5, 1), (5, 3)):
         value = np.zeros(len(cost))
-        sweeps, change = sl_kernels.evaluate_blocks(
+        sweeps, change = sl_sweeps.evaluate_blocks(
             index, weight, cost, value, 1e-10, 100_000, gauss_seidel, blocks, threads
         )
         assert change < 1e-10 and sweeps < 100_000
@@ -195,12 +213,12 @@ def test_block_evaluation_carries_values_across_a_blocks_edge_one_sweep_late():
     cost = np.ones(4)
     for blocks, expected in ((1, [1.0, 1.0, 1.0, 1.0]), (2, [1.0, 1.0, 1.0, 1.0])):
         value = np.zeros(4)
-        sl_kernels.evaluate_blocks(index, weight, cost, value, 0.0, 1, True, blocks, 1)
+        sl_sweeps.evaluate_blocks(index, weight, cost, value, 0.0, 1, True, blocks, 1)
         assert value.tolist() == expected
     value = np.zeros(4)
-    sl_kernels.evaluate_blocks(index, weight, cost, value, 0.0, 2, True, 2, 1)  # the second sweep runs backward
+    sl_sweeps.evaluate_blocks(index, weight, cost, value, 0.0, 2, True, 2, 1)  # the second sweep runs backward
     one = np.zeros(4)
-    sl_kernels.evaluate_blocks(index, weight, cost, one, 0.0, 2, True, 1, 1)
+    sl_sweeps.evaluate_blocks(index, weight, cost, one, 0.0, 2, True, 1, 1)
     # backward in one block, row 2 reads the new row 3 (1.0) and so on down: 1.5, 1.75, 1.875
     assert one.tolist() == [1.875, 1.75, 1.5, 1.0]
     # in two blocks, row 1 reads row 2 from before the sweep (1.0), so the lower block lags by one step
@@ -216,10 +234,10 @@ def test_solve_in_evaluation_blocks_is_the_same_for_any_thread_count_and_close_t
         assert (b.iterations, b.sweeps) == (c.iterations, c.sweeps)
         assert b.converged and a.converged
         assert np.max(np.abs(b.value - a.value)) <= 1e-3 * np.max(np.abs(a.value))
-    assert Settings.for_system(get_system("biped"), threads=2).evaluation_blocks is None
+    assert Settings.for_system(get_system("biped"), threads=2).solver.evaluation_blocks is None
     old = Settings.for_system(get_system("biped")).to_dict()
-    del old["evaluation_blocks"]
-    assert Settings.from_dict(old).evaluation_blocks == 1
+    del old["solver"]["evaluation_blocks"]
+    assert Settings.from_dict(old).solver.evaluation_blocks == 1
     with pytest.raises(ValueError, match="evaluation_blocks"):
         Settings.for_system(get_system("biped"), evaluation_blocks=0)
 
@@ -274,7 +292,7 @@ def test_deterministic_improvement_beats_random_draws_on_the_biped():
 def test_settings_pick_the_solver_and_old_files_read_as_the_paper_scheme():
     biped = get_system("biped")
     assert Settings.for_system(biped).method == "semi_lagrangian"
-    old = Settings.for_system(biped, method="paper").to_dict()
+    old = DecomposedPolicy.read_header(DATA / "policy_paper_0.1.0.npz")["settings"]
     del old["method"], old["h_max"]
     assert Settings.from_dict(old).method == "paper"
     with pytest.raises(ValueError, match="method must be one of"):
@@ -286,7 +304,9 @@ def test_settings_pick_the_solver_and_old_files_read_as_the_paper_scheme():
 
 
 def test_nodes_report_convergence_in_the_policy_header(tmp_path):
-    policy = solve("biped", BIPED_GA, num_points=7, max_iter=2)
+    # every evaluation to value_tol: converged is then a last improvement that moved nothing and a final residual
+    # within the tolerance (with the looser early evaluation, the improvement must also follow an exact one)
+    policy = solve("biped", BIPED_GA, num_points=7, max_iter=2, early_value_tol=None)
     path = policy.save(tmp_path / "p.npz")
     header = json.loads(str(np.load(path, allow_pickle=False)["header"]))
     assert header["settings"]["method"] == "semi_lagrangian"
@@ -294,6 +314,8 @@ def test_nodes_report_convergence_in_the_policy_header(tmp_path):
         assert set(info) >= {"iterations", "sweeps", "policy_change", "value_residual", "converged"}
         assert info["converged"] == (info["policy_change"] <= 1e-3 and info["value_residual"] < 1e-6)
         assert sol.iterations <= 2
+    for sol in solve("biped", BIPED_GA, num_points=7, max_iter=2).solutions:
+        assert not sol.converged or (sol.policy_change <= 1e-3 and sol.value_residual < 1e-6)
     loaded = DecomposedPolicy.load(path)
     assert [s.policy_change for s in loaded.solutions] == [s.policy_change for s in policy.solutions]
     x = sample_states(get_system("biped"), 20, np.random.default_rng(0))
@@ -328,9 +350,9 @@ def test_interrupted_solve_keeps_the_finished_nodes():
 
 def test_torch_backend_runs_the_new_solver_like_numpy():
     pytest.importorskip("torch")
-    options = {"num_points": 7, "value_tol": 1e-9}
+    options = {"num_points": 7, "value_tol": 1e-9, "early_value_tol": None}  # every evaluation to 1e-9 on both
     ref = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", **options)
-    dev = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", backend="torch", device="cpu", **options)
+    dev = solve("cartpole", "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]", array_backend="torch", device="cpu", **options)
     for a, b in zip(ref.solutions, dev.solutions):
         assert np.allclose(a.value, b.value, rtol=1e-6, atol=1e-6 * np.abs(a.value).max())
         assert np.allclose(a.policy, b.policy, atol=1e-9 * np.ptp(get_system("cartpole").lims))
@@ -375,29 +397,20 @@ def test_large_nodes_are_coarsened_and_read_their_descendants_by_interpolation(t
     loaded = DecomposedPolicy.load(capped.save(tmp_path / "capped.npz"))
     x = sample_states(biped, 50, np.random.default_rng(1))
     assert np.array_equal(loaded(x), capped(x))
-    assert Settings.for_system(biped, method="paper", max_node_points=10).node_points((0, 1)) == (13, 13)
+    # the paper scheme never coarsens, and refuses the semi-Lagrangian solver's setting by name
+    assert Settings.for_system(biped, method="paper").node_points((0, 1)) == (13, 13)
+    with pytest.raises(TypeError, match="'max_node_points' belongs to method='semi_lagrangian'"):
+        Settings.for_system(biped, method="paper", max_node_points=10)
 
 
 def test_files_written_before_the_new_solver_still_load_as_the_paper_scheme(tmp_path):
-    policy = solve("biped", BIPED_GA, num_points=5, max_iter=2, method="paper", seed=0)
-    with np.load(policy.save(tmp_path / "new.npz"), allow_pickle=False) as data:
+    # tests/data/policy_paper_0.1.0.npz, with its header as versions before the semi-Lagrangian solver wrote it:
+    # no solver choice and no semi-Lagrangian fields, no convergence figures
+    with np.load(DATA / "policy_paper_0.1.0.npz", allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     header = json.loads(str(arrays["header"]))
-    # the header as the previous version wrote it: no solver choice, no convergence figures
-    old_keys = {
-        "num_points",
-        "num_action_samples",
-        "max_iter",
-        "max_policy_iter",
-        "gtol",
-        "stable_iterations",
-        "u_max_tol",
-        "u_mean_tol",
-        "chunk_bytes",
-        "dtype",
-        "backend",
-        "device",
-    }
+    old_keys = {"num_points", "num_action_samples", "max_iter", "max_policy_iter", "gtol", "stable_iterations"}
+    old_keys |= {"u_max_tol", "u_mean_tol", "chunk_bytes", "dtype", "backend", "device"}
     header["settings"] = {k: v for k, v in header["settings"].items() if k in old_keys}
     for node in header["nodes"]:
         del node["policy_change"], node["value_residual"]
@@ -405,5 +418,26 @@ def test_files_written_before_the_new_solver_still_load_as_the_paper_scheme(tmp_
     np.savez(tmp_path / "old.npz", **arrays)
     old = DecomposedPolicy.load(tmp_path / "old.npz")
     assert old.settings.method == "paper" and np.isnan(old.solutions[0].policy_change)
-    x = sample_states(get_system("biped"), 10, np.random.default_rng(0))
-    assert np.array_equal(old(x), policy(x))
+    assert old.settings.solver.gtol == 2e-6 and old.settings.array_backend == "numpy"
+    expected = json.loads((DATA / "policy_actions_0.1.0.json").read_text())
+    assert np.allclose(old(np.array(expected["states"])), expected["paper"], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["semi_lagrangian", "paper"])
+def test_policy_files_of_0_1_0_with_flat_settings_load_and_act_as_they_did(method, tmp_path):
+    # written by 0.1.0 (every field of both solvers flat, "backend" for the array backend); the actions are
+    # what 0.1.0 computed from them at the same states
+    path = DATA / f"policy_{method}_0.1.0.npz"
+    flat = DecomposedPolicy.read_header(path)["settings"]
+    assert "backend" in flat and "h_max" in flat and "gtol" in flat and "solver" not in flat
+    policy = DecomposedPolicy.load(path)
+    settings = policy.settings
+    assert settings.method == method and settings.array_backend == flat["backend"]
+    assert settings.num_points == tuple(flat["num_points"]) and settings.max_iter == flat["max_iter"]
+    own = {f: flat[f] for f in Settings.option_names(method) if f in flat and hasattr(settings.solver, f)}
+    assert own and all(getattr(settings.solver, f) == value for f, value in own.items())
+    expected = json.loads((DATA / "policy_actions_0.1.0.json").read_text())
+    assert np.allclose(policy(np.array(expected["states"])), expected[method], rtol=0, atol=1e-12)
+    # written again, the groups are stored and read back the same
+    again = DecomposedPolicy.load(policy.save(tmp_path / "again.npz"))
+    assert again.settings == settings and "solver" in DecomposedPolicy.read_header(tmp_path / "again.npz")["settings"]

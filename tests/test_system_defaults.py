@@ -11,6 +11,7 @@ from decomp_gym import cli
 from decomp_gym._validate import OptionError
 from decomp_gym.report.paper import PAPER_TREES
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
+from decomp_gym.synthesis.settings import SemiLagrangian
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -20,9 +21,16 @@ SPLIT = '[{"inputs":["F"],"states":["x","dx"]},{"inputs":["tau"],"states":["thet
 def test_the_quadcopter_solves_with_its_measured_step_cap_unless_told():
     quad = get_system("quadcopter")
     assert quad.solver_defaults == {"h_max": 0.05}
-    assert Settings.for_system(quad).h_max == 0.05
-    assert Settings.for_system(quad, h_max=0.01).h_max == 0.01  # the caller's option wins
-    assert Settings.for_system(get_system("biped")).h_max == 0.01  # the generic default elsewhere
+    assert Settings.for_system(quad).solver.h_max == 0.05
+    assert Settings.for_system(quad, h_max=0.01).solver.h_max == 0.01  # the caller's option wins
+    assert Settings.for_system(get_system("biped")).solver.h_max == SemiLagrangian().h_max  # the generic default
+    cart = dataclasses.replace(get_system("cartpole"), solver_defaults={"h_max": 0.02})
+    assert Settings.for_system(cart).solver.h_max == 0.02
+    # the other solver's recommended settings are left out, and the paper scheme runs with its own
+    assert (
+        Settings.for_system(cart, method="paper").solver
+        == Settings.for_system(get_system("cartpole"), method="paper").solver
+    )
 
 
 def test_solve_and_solve_batch_record_the_systems_defaults(tmp_path, capsys, monkeypatch):
@@ -32,14 +40,14 @@ def test_solve_and_solve_batch_record_the_systems_defaults(tmp_path, capsys, mon
     monkeypatch.setitem(registry.SYSTEMS, "cart_h", lambda: cart)
     small = ["--num-points", "5", "--max-iter", "3", "--quiet"]
     assert cli.main(["solve", "cart_h", SPLIT, "--out", str(tmp_path / "a.npz"), *small]) == 0
-    assert DecomposedPolicy.load(tmp_path / "a.npz", cart).settings.h_max == 0.02
+    assert DecomposedPolicy.load(tmp_path / "a.npz", cart).settings.solver.h_max == 0.02
     assert cli.main(["solve", "cart_h", SPLIT, "--out", str(tmp_path / "b.npz"), "--h-max", "0.03", *small]) == 0
-    assert DecomposedPolicy.load(tmp_path / "b.npz", cart).settings.h_max == 0.03
+    assert DecomposedPolicy.load(tmp_path / "b.npz", cart).settings.solver.h_max == 0.03
     (tmp_path / "trees.txt").write_text(SPLIT + "\n")
     args = ["solve-batch", "cart_h", str(tmp_path / "trees.txt"), "--out", str(tmp_path / "batch"), "--workers", "1"]
     assert cli.main([*args, "--num-points", "5", "--max-iter", "3"]) == 0
-    assert DecomposedPolicy.load(tmp_path / "batch" / "tree_001.npz", cart).settings.h_max == 0.02
-    assert solve(cart, SPLIT, num_points=5, max_iter=2).settings.h_max == 0.02
+    assert DecomposedPolicy.load(tmp_path / "batch" / "tree_001.npz", cart).settings.solver.h_max == 0.02
+    assert solve(cart, SPLIT, num_points=5, max_iter=2).settings.solver.h_max == 0.02
     capsys.readouterr()
 
 
@@ -54,7 +62,7 @@ def test_unknown_or_malformed_solver_defaults_are_refused(capsys, monkeypatch):
     assert "unknown solver_defaults" in capsys.readouterr().err
     with pytest.raises(ValueError, match="solver_defaults must be a dict"):
         dataclasses.replace(get_system("cartpole"), solver_defaults=[("h_max", 1)])
-    with pytest.raises(ValueError, match="h_max must be positive"):
+    with pytest.raises(ValueError, match="h_max must be a finite number > 0"):
         Settings.for_system(dataclasses.replace(get_system("cartpole"), solver_defaults={"h_max": -1}))
 
 

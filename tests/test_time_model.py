@@ -46,6 +46,11 @@ def _synthetic_runs(sl: SemiLagrangianModel, paper: PaperSchemeModel) -> list[di
     return runs
 
 
+def _one_thread(settings):
+    """``settings`` on one thread (the paper scheme has no threads setting)."""
+    return settings.replace(threads=1) if settings.method == "semi_lagrangian" else settings
+
+
 def test_the_fit_recovers_known_coefficients():
     truth_sl = SemiLagrangianModel(c_solve=0.8, c_node=0.05, c_sweep=3e-8, c_search=2e-4)
     truth_paper = PaperSchemeModel(c_node=0.3, c_flop=5e-9)
@@ -69,7 +74,7 @@ def test_the_committed_models_are_the_fit_of_the_committed_solves_and_within_one
         settings = Settings.for_system(system, **run["options"])
         methods.add(settings.method)
         tree = InputTree.undecomposed(system.n, system.m) if run["tree"] == "joint" else parse_tree(run["tree"], system)
-        ratio = projected_dp_seconds(system, tree, settings.replace(threads=1)) / run["cpu"]
+        ratio = projected_dp_seconds(system, tree, _one_thread(settings)) / run["cpu"]
         assert 1 / 1.5 <= ratio <= 1.5, (name, ratio)
     assert methods == {"semi_lagrangian", "paper"}
 

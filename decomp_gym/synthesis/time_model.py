@@ -15,7 +15,7 @@ about ``courant`` cells (clipped to ``[dt, h_max]``); more inputs take more iter
     seconds = c_solve + sum_v (c_node + G_v * (c_sweep * C_v * E_v + c_search * k_v ** 1.5 / t))
 
 with ``G_v`` the node's grid points after ``max_node_points``, ``t`` the threads that share the search
-(``Settings.threads``, at most the machine's cores) and ``E_v`` from the median step over 256 states of the
+(``SemiLagrangian.threads``, at most the machine's cores) and ``E_v`` from the median step over 256 states of the
 node's box drawn from a fixed seed, with the node's inputs drawn in ``lims`` (:func:`node_features`).
 ``c_solve`` is paid once (loading the compiled kernels). The figures are seconds with a core to itself; on a
 shared machine the wall time grows with the load, which ``design`` measures and applies.
@@ -83,14 +83,14 @@ PAPER_SCHEME_MODEL = PaperSchemeModel(c_node=1.09, c_flop=3.98e-9)
 
 
 def _threads(settings: Settings) -> int:
-    return max(1, min(settings.threads, os.cpu_count() or 1))
+    return max(1, min(getattr(settings.solver, "threads", 1), os.cpu_count() or 1))
 
 
 def node_features(system: ControlProblem, settings: Settings, node: Node) -> tuple[float, int, float, int]:
     """``(G, C, E, k)`` of a semi-Lagrangian node (module docstring): grid points after ``max_node_points``,
     interpolation corners, the discounted horizon in steps and the inputs."""
     from .semi_lagrangian import _simplex
-    from .sl_kernels import corners
+    from .sl_stencils import corners
 
     dims = list(node.subtree_states)
     d = len(dims)
@@ -104,8 +104,8 @@ def node_features(system: ControlProblem, settings: Settings, node: Node) -> tup
     u[:, inputs] = rng.uniform(system.lims[inputs, 0], system.lims[inputs, 1], (256, len(inputs)))
     with np.errstate(all="ignore"):
         speed = np.abs(np.nan_to_num(np.real(system.f(x, u))[:, dims], nan=0.0, posinf=0.0, neginf=0.0))
-        steps = settings.courant * np.min((hi - lo) / (points - 1) / np.maximum(speed, 1e-12), axis=1)
-    h = float(np.median(np.clip(steps, system.dt, max(settings.h_max, system.dt))))
+        steps = settings.solver.courant * np.min((hi - lo) / (points - 1) / np.maximum(speed, 1e-12), axis=1)
+    h = float(np.median(np.clip(steps, system.dt, max(settings.solver.h_max, system.dt))))
     horizon = 1.0 / (1.0 - system.gamma ** (h / system.dt)) if system.gamma < 1 else 1e6
     return float(np.prod(points)), corners(d, _simplex(settings, d)), horizon, len(node.inputs)
 
@@ -247,5 +247,5 @@ def _sized(system: ControlProblem, settings: Settings) -> ControlProblem:
         num_points=np.array(settings.num_points),
         num_action_samples=np.array(settings.num_action_samples),
         max_iter=settings.max_iter,
-        max_policy_iter=settings.max_policy_iter,
+        max_policy_iter=settings.solver.max_policy_iter,
     )
