@@ -24,25 +24,16 @@ node that meets the policy-change rule stops before ``max_iter``.
 
 The paper's numbers are MATLAB on an RTX 2080 Ti (table "Summary of search results"): biped GA
 7.35 s, biped MCTS 23 s (mean over runs), manipulator GA 14.94 s, manipulator MCTS 821 s, quadcopter
-GA 9534 s. The machine here is shared, so CPU seconds are printed next to wall seconds. The probe's
+GA 9534 s. On a shared machine wall seconds move with the load, so CPU seconds are printed next to them. The probe's
 first iterations run more sweeps than later ones (the value starts at 0), so projections for
 nodes with ``gtol`` lean high.
 
-Measured here (2 shared Xeon cores, another process busy on one of them, load about 1.8):
-biped GA 5.0 s wall with ``--workers 1``, 4.4 s with ``--workers 2``; manipulator GA 10.2 s and
-7.9 s. CPU seconds include the worker processes'. The first solve after installing compiles the
-numba kernels (about 6 s, cached on disk afterwards; loading them takes about 0.5 s per process).
-
-The lazy search and the 1e-5 search margin (the defaults) against the old rule (every node searched each
-iteration, margin 1e-6), same run, load 1.9: manipulator MCTS 25.1 s CPU (30 and 25 iterations, 16.9 and 15.6 grids
-searched) against 48.0 s (32 and 35, all searched); biped GA and manipulator GA unchanged (0.4 s). A solve prints a
-line to stderr per finished node, and per iteration once 10 s have passed since the last line.
+A solve prints a line to stderr per finished node, and per iteration once 10 s have passed since the last line.
+The first solve after installing compiles the numba kernels (cached on disk afterwards).
 
 ``--profile`` times the largest node of each case on its full grid instead, the numpy path (``fused=False``) and
 the fused kernel in the same process, per grid point, and projects the node from ``--project`` iterations and
-sweeps. Measured (load 7-10, CPU seconds): the quadcopter Pareto tree's 8-D node (14,235,529 points) 44.2 us per
-point and iteration on the numpy path against 8.1 us fused (5.5x; 629 s -> 115 s per iteration), a sweep 0.38 s;
-the biped heuristic's 6-D node (13,216,476 points, 2 inputs) 55.0 against 12.6 us (4.4x), a sweep 0.30 s.
+sweeps. The figures these runs gave are in docs/results.md, each with its command and machine.
 """
 
 from __future__ import annotations
@@ -55,9 +46,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from key_values import key_values
 
 from decomp_gym.synthesis import Settings, solve
-from decomp_gym.synthesis.policy_iteration import NodeRun, NodeSolution
+from decomp_gym.synthesis.node import NodeSolution
+from decomp_gym.synthesis.paper_scheme import NodeRun
 from decomp_gym.systems import get_system
 from decomp_gym.tree import parse_tree
 
@@ -141,7 +134,7 @@ CASES: dict[str, Case] = {
 
 
 def node_bytes(G: int, d: int, k: int, m: int, itemsize: int) -> int:
-    """Persistent bytes of a node (see ``policy_iteration``'s memory note)."""
+    """Persistent bytes of a node (see ``paper_scheme``'s memory note)."""
     return G * ((2**d) * (4 + itemsize) + 8 * (d + m + 3 * k + 4))
 
 
@@ -235,23 +228,6 @@ def run_full(system, tree, settings: Settings, workers: int, seed: int = 0) -> d
         "nodes": policy.summary(),
         "parameters": policy.num_parameters,
     }
-
-
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _options(items) -> dict:
-    """``key=value`` pairs (values as JSON where they parse, else strings), comma-separated within an item."""
-    out = {}
-    for item in items or ():
-        for pair in item.split(","):
-            key, _, value = pair.partition("=")
-            out[key] = _parse_value(value)
-    return out
 
 
 def _progress_lines(t0: float, c0, every: float = 10.0):
@@ -374,7 +350,7 @@ def profile_node(system, tree, settings: Settings, numpy_rows: int, fused_rows: 
             run.rows_per_chunk = max(
                 1,
                 settings.chunk_bytes
-                // (settings.levels * (8 * (20 * system.n + 4 * system.m + 4 * system.n**2 + 16) + 16 * run.C)),
+                // (settings.solver.levels * (8 * (20 * system.n + 4 * system.m + 4 * system.n**2 + 16) + 16 * run.C)),
             )
         pieces = [r for r in run.chunks() if r.start < rows]
         run.improve(slice(0, 64))  # loads (or compiles) the path's kernels outside the timing
@@ -470,7 +446,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     results = {}
-    common = _options(args.set)
+    common = key_values(args.set)
     for name in args.cases:
         case = CASES[name]
         system = get_system(case.system)
@@ -484,7 +460,7 @@ def main(argv=None) -> int:
             continue
         if not args.no_new:
             runs = {}
-            for label, change in [("semi_lagrangian", {})] + [(v, _options([v])) for v in args.variants]:
+            for label, change in [("semi_lagrangian", {})] + [(v, key_values([v])) for v in args.variants]:
                 settings = Settings.for_system(system, dtype=args.dtype, **{**common, **change})
                 got = run_isolated(system, tree, settings)
                 runs[label] = {"settings": {**common, **change}, **got}
@@ -504,7 +480,7 @@ def main(argv=None) -> int:
             continue
         settings = Settings.for_system(system, dtype=args.dtype, method="paper", **dict(case.options))
         print(
-            f"   paper scheme: {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.max_policy_iter}, gtol {settings.gtol}"
+            f"   paper scheme: {case.note}; {tree.num_policy_parameters(settings.num_points):,} parameters; max_iter {settings.max_iter}, max_policy_iter {settings.solver.max_policy_iter}, gtol {settings.solver.gtol}"
         )
         rows = probe(system, tree, settings, args.probe_iters, int(args.max_memory * 2**30))
         for r in rows:

@@ -73,6 +73,7 @@ def plot_trajectories(
     *,
     states=None,
     title: str | None = None,
+    colors: Mapping[str, str] | None = None,
 ):
     """State trajectories against time, one panel per state (panel (b) of the paper's figures).
 
@@ -89,6 +90,8 @@ def plot_trajectories(
         Write a PNG there.
     states : list of int or str, optional
         The states to draw; all by default.
+    colors : dict, optional
+        Label -> a matplotlib colour (the paper's figures colour each policy); matplotlib's cycle by default.
 
     Returns
     -------
@@ -100,7 +103,7 @@ def plot_trajectories(
     if not isinstance(trajectories, Mapping):
         trajectories = {f"run {i}": t for i, t in enumerate(trajectories)}
     runs = {label: [t] if hasattr(t, "states") else list(t) for label, t in trajectories.items()}
-    colours = {label: f"C{k % 10}" for k, label in enumerate(runs)}
+    colours = {label: (colors or {}).get(label) or f"C{k % 10}" for k, label in enumerate(runs)}
     chosen = (
         list(range(system.n))
         if states is None
@@ -127,7 +130,14 @@ def plot_trajectories(
     return _finish(fig, path)
 
 
-def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path=None, *, title: str | None = None):
+def plot_basin(
+    result: Basin | Mapping[str, Basin],
+    system: ControlProblem,
+    path=None,
+    *,
+    title: str | None = None,
+    colors: Mapping[str, str] | None = None,
+):
     """Basin maps over 2-D slices (panel (c)): success or failure over two states, the others at the goal.
 
     A legend below the panels names the colours (:data:`BASIN_COLOURS`) and the goal's marker; an axis whose
@@ -139,6 +149,9 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
         From :func:`basin_slice`; a dict draws one panel per label.
     path : path-like, optional
         Write a PNG there.
+    colors : dict, optional
+        Label -> a matplotlib colour that fills that panel's successes (the paper's figures colour each
+        policy); ``BASIN_COLOURS[1]`` by default.
 
     Returns
     -------
@@ -161,7 +174,7 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
             origin="lower",
             extent=(vi[0], vi[-1], vj[0], vj[-1]),
             aspect="auto",
-            cmap=ListedColormap(BASIN_COLOURS),
+            cmap=ListedColormap([BASIN_COLOURS[0], (colors or {}).get(label) or BASIN_COLOURS[1]]),
             vmin=0,
             vmax=1,
             interpolation="nearest",
@@ -171,7 +184,7 @@ def plot_basin(result: Basin | Mapping[str, Basin], system: ControlProblem, path
         ax.set_ylabel(system.state_names[j] + (" (clipped to limits)" if res.clipped[1] else ""))
         ax.set_title(f"{label} ({100 * res.success_rate:.0f}% succeed)".strip(), fontsize=9)
     handles = [
-        Patch(facecolor=BASIN_COLOURS[1], label="reaches the goal"),
+        Patch(facecolor=BASIN_COLOURS[1], label="reaches the goal" + (" (or the panel's colour)" if colors else "")),
         Patch(facecolor=BASIN_COLOURS[0], label="fails"),
         Line2D([], [], color="k", marker="+", ls="", ms=10, label="goal"),
     ]
