@@ -139,6 +139,11 @@ class DecomposedPolicy:
 
     # ---- evaluation --------------------------------------------------------------------------------
 
+    def _check_complete(self) -> None:
+        if not self.complete:
+            missing = [[self.system.input_names[j] for j in node.inputs] for node in self.missing_nodes()]
+            raise ValueError(f"policy is incomplete (an interrupted solve): nodes with inputs {missing} have no tables")
+
     def __call__(self, x) -> np.ndarray:
         """Inputs at states ``x (..., n)``: each node's tables interpolated on its states, clipped to ``lims``.
 
@@ -147,9 +152,7 @@ class DecomposedPolicy:
         ValueError
             If the policy is incomplete or ``x`` has the wrong trailing dimension.
         """
-        if not self.complete:
-            missing = [[self.system.input_names[j] for j in node.inputs] for node in self.missing_nodes()]
-            raise ValueError(f"policy is incomplete (an interrupted solve): nodes with inputs {missing} have no tables")
+        self._check_complete()
         x = np.asarray(x, dtype=float)
         if x.shape[-1:] != (self.system.n,):
             raise ValueError(f"states must have trailing dimension n={self.system.n}, got shape {x.shape}")
@@ -157,6 +160,34 @@ class DecomposedPolicy:
         for sol in self.solutions:
             u[..., list(sol.inputs)] = sol.actions(x)
         return np.clip(u, self.system.lims[:, 0], self.system.lims[:, 1])
+
+    def as_callable(self, env=None, *, normalized: bool | None = None, dtype=None):
+        """This policy as an env's callable, observation -> action, for RL users (:mod:`decomp_gym.policies`).
+
+        Parameters
+        ----------
+        env : gymnasium.Env, optional
+            A control env of this policy's system: its ``normalize_actions`` and action dtype set the
+            defaults of ``normalized`` and ``dtype``.
+        normalized : bool, optional
+            Actions in ``[-1, 1]`` (:func:`~decomp_gym.policies.input_to_unit`) instead of physical units.
+        dtype : optional
+            dtype of the actions (``float64`` by default).
+
+        Returns
+        -------
+        decomp_gym.policies.EnvPolicy
+            Callable on one observation or a batch, with SB3's ``predict``.
+
+        Raises
+        ------
+        ValueError
+            If the policy is incomplete, or ``env`` simulates another system.
+        """
+        from ..policies import for_env
+
+        self._check_complete()
+        return for_env(self, env, normalized=normalized, dtype=dtype)
 
     def node_value(self, node_or_input, x) -> np.ndarray:
         """The DP value of a node's subsystem at states ``x (..., n)`` (interpolated on its states)."""
