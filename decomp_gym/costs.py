@@ -31,7 +31,14 @@ import numpy as np
 
 from .systems.problem import ControlProblem
 
-__all__ = ["start_box", "cost_scale", "worst_stage_cost", "leaving_penalty", "terminal_charge"]
+__all__ = [
+    "start_box",
+    "cost_scale",
+    "worst_stage_cost",
+    "leaving_penalty",
+    "discounted_leaving_charge",
+    "terminal_charge",
+]
 
 #: Beyond this many entries the box corners are not enumerated; the bound ``lambda_max * |d|^2`` is used.
 _MAX_CORNER_DIM = 16
@@ -97,6 +104,24 @@ def worst_stage_cost(problem: ControlProblem, region=None) -> float:
 def leaving_penalty(worst: float, horizon: int, step: int) -> float:
     """``worst * (horizon - step)``, at least ``worst``: the extra charge for leaving on step ``step`` (0-based)."""
     return worst * max(horizon - step, 1)
+
+
+def discounted_leaving_charge(worst: float, discount: float) -> float:
+    """``worst / (1 - discount)``: a one-off charge for leaving, the discounted cost of paying ``worst`` for ever.
+
+    ``worst`` is the largest reward loss of one step. A learner whose discount per step is at most
+    ``discount`` values any stay at no less than ``-worst * discount / (1 - discount)`` from the next step on,
+    more than this charge, so staying returns more than leaving; unlike :func:`leaving_penalty` the charge
+    does not depend on the time left, which the observation does not show.
+
+    Raises
+    ------
+    ValueError
+        If ``discount`` is not in (0, 1).
+    """
+    if not 0.0 < discount < 1.0:
+        raise ValueError(f"discount must be in (0, 1), got {discount!r}")
+    return float(worst) / (1.0 - float(discount))
 
 
 def terminal_charge(system: ControlProblem, h: float, paid_steps, total_steps: int, region=None) -> np.ndarray:

@@ -34,14 +34,19 @@ import numpy as np
 from gymnasium import spaces
 
 from decomp_gym._validate import check_int
-from decomp_gym.costs import cost_scale, leaving_penalty, start_box, worst_stage_cost
+from decomp_gym.costs import cost_scale, discounted_leaving_charge, leaving_penalty, start_box, worst_stage_cost
+from decomp_gym.policies import unit_to_input
 from decomp_gym.systems import ControlProblem, get_system
 
 __all__ = [
     "ASSETS_DIR",
     "ControlEnv",
+    "DEFAULT_DISCOUNT",
+    "DEFAULT_LEAVING_CHARGE",
     "EPISODE_SECONDS",
+    "LEAVING_CHARGES",
     "RENDER_MODES",
+    "physics_steps_per_control_step",
     "asset_path",
     "check_no_passive_terms",
     "set_physics_options",
@@ -56,6 +61,18 @@ ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 EPISODE_SECONDS = 4.0
 
 RENDER_MODES = ("human", "rgb_array")
+
+#: What the step that leaves the allowed box is charged (the envs' *Reward* section).
+LEAVING_CHARGES = ("remaining", "discounted")
+
+#: The charge by default.
+DEFAULT_LEAVING_CHARGE = "discounted"
+
+#: The learner's discount per control step that ``leaving_charge="discounted"`` is sized for (SB3's default).
+DEFAULT_DISCOUNT = 0.99
+
+#: How far a control period may be from a whole number of physics steps, relative to the step.
+_PERIOD_TOLERANCE = 1e-9
 
 
 def asset_path(name: str) -> Path:
@@ -129,60 +146,128 @@ def _positive_int(name: str, value) -> int:
 
 
 # ---------------------------------------------------------------------------- the envs' manual
-_REWARD_DOC = """    ## Reward
+_CONTROL_PERIOD_DOC = """    ## Control period
 
-    ``-c(x, u) / cost_scale`` per step, with SPEC's stage cost
-    ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (:meth:`ControlProblem.stage_cost`) at the state ``x``
-    where the step starts and the clipped action ``u``. ``env.unwrapped.cost_scale`` is the mean of
-    ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped to ``limits`` ({scale:.4g}), so a step
-    from a typical start pays about -1 and a step at the goal 0, on every robot alike.
-
-    The step that ends the episode by leaving the allowed region pays, in addition,
-    ``worst_cost / cost_scale * (horizon - k)`` (``info["penalty"]``), where ``worst_cost`` is the
-    largest stage cost anywhere in the region with any input in ``lims`` ({worst:.4g}), ``horizon`` the
-    episode length in steps ({horizon}) and ``k`` the index of this step (0 for the first). Staying
-    inside would have cost at most that, so **staying always returns more than leaving**, for any
-    discount factor. ``info["cost"]`` keeps the raw, unscaled control cost ``c(x, u) * dt`` of the step.
+    Each action is held for ``control_period`` seconds ({period_ms:g} ms by default) while the physics keep
+    their RK4 step ``timestep`` ({timestep_ms:g} ms): a control step is ``frame_skip`` physics steps
+    ({frame_skip} by default; ``frame_skip`` is an alias of ``control_period``, as in Gymnasium's MuJoCo
+    envs). An episode lasts 4 s at any period: the env truncates it after ``horizon`` control steps
+    ({horizon} at the default period), and no ``max_episode_steps`` is registered. The default period is
+    the one to learn at: with SB3's discount 0.99 an agent sees {lookahead:g} s ahead (0.1 s at 1 ms).
+    The project's DP policies and SPEC's LQR gain are designed for {closed_ms:g} ms, the period of its
+    closed-loop checks: ``gym.make(system.env_id, **system.env_kwargs)`` with
+    ``system = decomp_gym.get_system("{system}")`` makes the env at that period (``rollout``, ``basin --env``
+    and ``render`` do so). At the default period use the LQR designed for the hold,
+    ``decomp_gym.policies.lqr(env, control_period=env.unwrapped.dt)``.
 
 """
 
-_ARGUMENTS_DOC = """    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
-      the penalty above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
+_REWARD_DOC = """    ## Reward
+
+    The integral of SPEC's stage cost ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` over the control step,
+    normalised: the sum over the step's physics steps ``j`` of ``-c(x_j, u) / cost_scale``, with ``x_j`` the
+    state where physics step ``j`` starts and ``u`` the applied input (clipped to ``lims``). A control step
+    thus pays the sum of what ``frame_skip=1`` pays over the same time, and returns compare across periods.
+    ``env.unwrapped.cost_scale`` is the mean of ``c(x, u0)`` over starts uniform in ``state_bounds`` clipped
+    to ``limits`` ({scale:.4g}): a physics step from a typical start pays about -1 and one at the goal 0, on
+    every robot alike. ``info["cost"]`` keeps the raw control cost of the step, ``sum_j c(x_j, u) timestep``.
+
+    Leaving the allowed region ends the episode with a charge in the reward (``info["penalty"]``), in units
+    of ``worst_cost / cost_scale`` ({worst_ratio:.4g}), the largest normalised stage cost anywhere in the
+    region with any input in ``lims``, picked by ``leaving_charge``:
+
+    - ``"discounted"`` (default): a one-off ``worst_cost / cost_scale * frame_skip / (1 - discount)``
+      ({discounted:.4g} at the default period and ``discount=0.99``): the worst reward of a control step,
+      paid for ever and discounted. A learner whose discount per control step is at most ``discount``
+      values any stay above it, so **staying returns more than leaving**. The charge is the same on every
+      step, as the observation shows no clock.
+    - ``"remaining"``: the worst stage cost for every physics step left in the episode,
+      ``worst_cost / cost_scale * (horizon * frame_skip - j)`` on physics step ``j`` (0-based; at least
+      one step's worth): staying returns more than leaving for any discount, but the charge falls with
+      time the agent cannot see, from {remaining:.4g} at the start. Until issue 29 it was the only charge.
+
+    ``docs/envs.md`` shows how each trains PPO and SAC (``benchmarks/rl_control.py``).
+
+"""
+
+_ARGUMENTS_DOC = """    - ``control_period``: seconds each action is held, a whole number of physics steps (see *Control
+      period*); ``frame_skip``: the same in physics steps. Give one, or both if they agree.
+    - ``leaving_charge``: ``"discounted"`` (default) or ``"remaining"``, and ``discount`` (0.99): the
+      learner's discount per control step that the discounted charge is sized for (see *Reward*).
+    - ``dtype``: ``"float64"`` (default) or ``"float32"``, the dtype of both spaces and the observations.
+      The physics and ``info`` stay float64.
+    - ``normalize_actions``: False (default) takes SPEC's inputs in physical units, clipped to ``lims``;
+      True takes actions in ``[-1, 1]`` and maps them piecewise linearly onto ``lims`` with ``0`` at the
+      equilibrium ``u0`` (:func:`decomp_gym.policies.unit_to_input`; on the biped the middle of ``lims``
+      is not ``u0``, so ``RescaleAction`` would push it off the ground at action 0). Physical units stay
+      the default because the observation and the action are SPEC's state and input, which the LQR, the
+      DP policies and the closed-loop code speak; ``decomp_gym.policies.lqr(env)`` and
+      ``DecomposedPolicy.as_callable(env)`` follow the env's choice. ``info["action"]`` is always the
+      applied input in physical units.
+    - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
+      the charge above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
       SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
-    - ``horizon``: the episode length in steps that the penalty counts ({horizon} by default, the
-      registered ``max_episode_steps``); pass the same number as ``max_episode_steps`` when you change it.
+    - ``horizon``: the episode length in control steps, after which the env truncates ({horizon} by
+      default: 4 s); the ``"remaining"`` charge counts it. ``gym.make(..., max_episode_steps=N)`` can
+      only shorten an episode; pass ``horizon=N`` to lengthen one.
     - ``render_mode``: ``"rgb_array"`` or ``"human"``. ``rgb_array`` renders offscreen; with
       ``MUJOCO_GL`` unset and no display, ``import decomp_gym`` sets it to ``egl`` (else ``osmesa``).
       A 640 x 480 frame costs about 60-200 ms with software EGL on a 2-core machine without a GPU
       (about 10-35 ms at 160 x 120). ``"human"`` opens MuJoCo's viewer, at most in real time; without
-      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt``, so a video
-      recorded with one frame per step (``RecordVideo``, ``pip install decomp_gym[video]``) plays in
-      simulated time.
+      a display it warns once and shows nothing. ``metadata["render_fps"]`` is ``1 / dt`` ({fps} at the
+      default period), so ``RecordVideo`` (``pip install "decomp_gym[video]"``), one frame per control
+      step, plays in real time; at finer periods :class:`decomp_gym.envs.RealTimeVideo` keeps a frame every
+      ``k``-th step for about 50 fps.
 """
 
 _VERSION_DOC = """    ## Version history
 
     - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
-      leaving (random actions then out-returned the LQR); the ids were kept, as nothing was released.
+      leaving (random actions then out-returned the LQR). Until issue 29 the control period was the
+      closed-loop period, the reward of a step ``-c(x_k, u_k) / cost_scale`` at its start only, the only
+      charge ``"remaining"``, and ``max_episode_steps`` was registered. The ids were kept, as nothing was
+      released.
 """
 
 
-def env_manual(system: str, horizon: int, region=None, **system_kwargs):
+def env_manual(system: str, *, timestep: float, control_period: float, region=None, **system_kwargs):
     """Class decorator: fill an env docstring's shared sections with its problem's numbers.
 
-    The placeholders ``{reward}``, ``{common_arguments}`` and ``{version_history}`` (each alone on a
-    line) become the reward, the arguments every control env takes, and the version history.
-    ``region(problem)`` gives the allowed box when it is not ``limits``.
+    The placeholders ``{control_period}``, ``{reward}``, ``{common_arguments}`` and ``{version_history}``
+    (each alone on a line) become the control period, the reward, the arguments every control env takes,
+    and the version history, with the numbers of the default ``control_period`` on physics steps of
+    ``timestep``. ``region(problem)`` gives the allowed box when it is not ``limits``.
     """
 
     def decorate(cls):
         problem = get_system(system, **system_kwargs)
         box = problem.limits if region is None else region(problem)
-        values = {"scale": cost_scale(problem), "worst": worst_stage_cost(problem, box), "horizon": horizon}
+        skip = int(round(control_period / timestep))
+        horizon = max(1, int(round(EPISODE_SECONDS / control_period)))
+        ratio = worst_stage_cost(problem, box) / cost_scale(problem)
+        values = {
+            "system": system,
+            "scale": cost_scale(problem),
+            "worst_ratio": ratio,
+            "discounted": discounted_leaving_charge(ratio * skip, DEFAULT_DISCOUNT),
+            "remaining": ratio * horizon * skip,
+            "horizon": horizon,
+            "frame_skip": skip,
+            "period_ms": 1e3 * control_period,
+            "timestep_ms": 1e3 * timestep,
+            "closed_ms": 1e3 * float(problem.env_kwargs.get("control_period", problem.dt)),
+            "lookahead": control_period / (1.0 - DEFAULT_DISCOUNT),
+            "fps": int(round(1.0 / control_period)),
+        }
         doc = cls.__doc__
         if doc is None:  # python -OO
             return cls
-        sections = (("reward", _REWARD_DOC), ("common_arguments", _ARGUMENTS_DOC), ("version_history", _VERSION_DOC))
+        sections = (
+            ("control_period", _CONTROL_PERIOD_DOC),
+            ("reward", _REWARD_DOC),
+            ("common_arguments", _ARGUMENTS_DOC),
+            ("version_history", _VERSION_DOC),
+        )
         for key, text in sections:
             placeholder = "    {" + key + "}\n"
             if placeholder not in doc:
@@ -192,6 +277,54 @@ def env_manual(system: str, horizon: int, region=None, **system_kwargs):
         return cls
 
     return decorate
+
+
+def physics_steps_per_control_step(
+    timestep: float, control_period: float | None, frame_skip: int | None, default_control_period: float
+) -> int:
+    """Physics steps per control step from ``control_period`` (seconds) or its alias ``frame_skip`` (steps).
+
+    With neither, ``default_control_period``. A period must be a whole number of physics steps.
+
+    Raises
+    ------
+    ValueError
+        If a period is not a positive whole multiple of ``timestep``, ``frame_skip`` is not a positive
+        integer, or the two are given and disagree.
+    """
+    skip = None if frame_skip is None else _positive_int("frame_skip", frame_skip)
+    period = control_period
+    if period is None and skip is None:
+        period = default_control_period
+    if period is not None:
+        name = "control_period" if control_period is not None else "the default control period"
+        period = _positive_float(name, period)
+        if not math.isfinite(period):
+            raise ValueError(f"{name} must be a finite number of seconds, got {period!r}")
+        steps = round(period / timestep)
+        if steps < 1 or abs(steps * timestep - period) > _PERIOD_TOLERANCE * timestep * max(steps, 1):
+            raise ValueError(
+                f"{name} must be a whole number of physics steps of {timestep:g} s, got {period!r} s "
+                f"({period / timestep:.6g} steps)"
+            )
+        if skip is not None and skip != steps:
+            raise ValueError(
+                f"frame_skip={skip} and control_period={period!r} disagree: the period is {steps} physics steps "
+                f"of {timestep:g} s; give one of them"
+            )
+        return int(steps)
+    return skip
+
+
+def _float_dtype(dtype) -> np.dtype:
+    """``float64`` or ``float32`` (a numpy dtype, a type or its name); ``ValueError`` otherwise."""
+    try:
+        found = np.dtype(dtype)
+    except TypeError as exc:
+        raise ValueError(f"dtype must be float64 or float32, got {dtype!r}") from exc
+    if found not in (np.dtype(np.float64), np.dtype(np.float32)):
+        raise ValueError(f"dtype must be float64 or float32, got {dtype!r}")
+    return found
 
 
 def _positive_float(name: str, value) -> float:
@@ -244,7 +377,9 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         problem: ControlProblem,
         model: mujoco.MjModel,
         *,
-        frame_skip: int,
+        default_control_period: float,
+        control_period: float | None = None,
+        frame_skip: int | None = None,
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,
@@ -253,6 +388,10 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         terminate_outside_limits: bool = True,
         region=None,
         horizon: int | None = None,
+        leaving_charge: str = DEFAULT_LEAVING_CHARGE,
+        discount: float = DEFAULT_DISCOUNT,
+        dtype="float64",
+        normalize_actions: bool = False,
     ) -> None:
         if not isinstance(problem, ControlProblem):
             raise TypeError(f"problem must be a ControlProblem, got {type(problem).__name__}")
@@ -261,10 +400,25 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.problem = problem
         self.model = model
         self.data = mujoco.MjData(model)
-        self.frame_skip = _positive_int("frame_skip", frame_skip)
-        self._dt = float(model.opt.timestep) * self.frame_skip
+        self.timestep = float(model.opt.timestep)
+        self.frame_skip = physics_steps_per_control_step(
+            self.timestep, control_period, frame_skip, default_control_period
+        )
+        self._dt = self.timestep * self.frame_skip
         default_horizon = max(1, int(round(EPISODE_SECONDS / self._dt)))
         self._horizon = default_horizon if horizon is None else _positive_int("horizon", horizon)
+        if leaving_charge not in LEAVING_CHARGES:
+            raise ValueError(f"leaving_charge must be one of {list(LEAVING_CHARGES)}, got {leaving_charge!r}")
+        self.leaving_charge = leaving_charge
+        if isinstance(discount, (bool, np.bool_)) or not isinstance(discount, (int, float, np.integer, np.floating)):
+            raise ValueError(f"discount must be a number in (0, 1), got {discount!r}")
+        if not 0.0 < float(discount) < 1.0:
+            raise ValueError(f"discount must be a number in (0, 1), got {discount!r}")
+        self.discount = float(discount)
+        self.dtype = _float_dtype(dtype)
+        if not isinstance(normalize_actions, (bool, np.bool_)):
+            raise TypeError(f"normalize_actions must be a bool, got {normalize_actions!r}")
+        self.normalize_actions = bool(normalize_actions)
         self.render_mode = render_mode
         self.width = _positive_int("width", width)
         self.height = _positive_int("height", height)
@@ -274,7 +428,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
             cams = [model.camera(i).name for i in range(model.ncam)]
             raise ValueError(f"unknown camera {camera!r}; the model has {cams}")
         check_no_passive_terms(model)
-        # a recorded video plays in real time: one frame per control step
+        # a recorded video plays in real time: one frame per control step (RealTimeVideo thins finer periods)
         self.metadata = {**type(self).metadata, "render_fps": int(round(1.0 / self.dt))}
         if not isinstance(terminate_outside_limits, (bool, np.bool_)):
             raise TypeError(f"terminate_outside_limits must be a bool, got {terminate_outside_limits!r}")
@@ -288,8 +442,11 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self._lims = np.array(problem.lims, dtype=np.float64)
         self._lo, self._hi = self._lims[:, 0].copy(), self._lims[:, 1].copy()
         self._limits_lo, self._limits_hi = self._limits[:, 0].copy(), self._limits[:, 1].copy()
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
-        self.action_space = spaces.Box(self._lims[:, 0].copy(), self._lims[:, 1].copy(), dtype=np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=self.dtype)
+        if self.normalize_actions:
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(m,), dtype=self.dtype)
+        else:
+            self.action_space = spaces.Box(self._lo.astype(self.dtype), self._hi.astype(self.dtype), dtype=self.dtype)
         self._input_matrix = self._build_input_matrix(input_actuators)
         self._identity_input = bool(np.array_equal(self._input_matrix, np.eye(model.nu, m)))
 
@@ -297,12 +454,18 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         self.cost_scale = cost_scale(problem)
         self.worst_cost = worst_stage_cost(problem, self._limits)
         self._inv_scale = 1.0 / self.cost_scale
+        #: The one-off charge of ``leaving_charge="discounted"``: the worst reward of a control step, for ever.
+        self._discounted_charge = discounted_leaving_charge(
+            self.worst_cost * self._inv_scale * self.frame_skip, self.discount
+        )
         self._goal = np.array(problem.goal, dtype=np.float64)
         self._u0 = np.array(problem.u0, dtype=np.float64)
         self._Q, self._R = np.array(problem.Q, dtype=np.float64), np.array(problem.R, dtype=np.float64)
         self._Q_diag = np.diag(self._Q).copy() if np.count_nonzero(self._Q - np.diag(np.diag(self._Q))) == 0 else None
         self._R_diag = np.diag(self._R).copy() if np.count_nonzero(self._R - np.diag(np.diag(self._R))) == 0 else None
         self._steps = 0
+        self._fine_steps = 0
+        self._starts = np.empty((self.frame_skip, n))
 
         self._renderer: mujoco.Renderer | None = None
         self._no_display = False
@@ -358,21 +521,24 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         """``ctrl`` for input ``u`` at state ``x``."""
         return self._input_matrix @ self._effective_input(x, u)
 
-    def _simulate(self, u: np.ndarray) -> None:
-        """Advance one control step with the input held (zero-order hold)."""
+    def _hold(self, u: np.ndarray) -> None:
+        """Set ``ctrl`` for a control step that holds ``u`` (zero-order hold) before its physics steps."""
         self.data.ctrl[:] = u if self._identity_input else self._ctrl(self._x, u)
-        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+
+    def _physics_step(self, x: np.ndarray, u: np.ndarray) -> None:
+        """One physics step from state ``x`` with ``u`` held; ``ctrl`` was set by :meth:`_hold`."""
+        mujoco.mj_step(self.model, self.data)
 
     def _check_state(self, x: np.ndarray) -> None:
         """Extra validation of an initial state; raise ``ValueError`` naming the rule."""
 
-    def _stage_cost(self, x: np.ndarray, u: np.ndarray) -> float:
-        """SPEC's ``c(x, u)`` for one state and input (``ControlProblem.stage_cost`` without its einsums)."""
-        d = x - self._goal
+    def _hold_cost(self, X: np.ndarray, u: np.ndarray) -> float:
+        """``sum_j c(X[j], u)``: SPEC's stage cost summed over the states ``X (k, n)`` with one input ``u``."""
+        D = X - self._goal
         e = u - self._u0
-        if self._Q_diag is not None and self._R_diag is not None:
-            return float(d * d @ self._Q_diag + e * e @ self._R_diag)
-        return float(d @ self._Q @ d + e @ self._R @ e)
+        state = (D * D) @ self._Q_diag if self._Q_diag is not None else np.einsum("ki,ij,kj->k", D, self._Q, D)
+        control = e * e @ self._R_diag if self._R_diag is not None else e @ self._R @ e
+        return float(state.sum() + len(X) * control)
 
     #: Whether :meth:`_terminated` may end an episode inside the box (the biped's lift-off rule).
     _extra_termination = False
@@ -407,9 +573,10 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return G
 
     def _check_action(self, action) -> np.ndarray:
+        """The action as a finite float array of shape (m,), not yet clipped; raise ``ValueError`` otherwise."""
         if type(action) is np.ndarray and action.dtype == np.float64 and action.shape == self._lo.shape:
             if math.isfinite(action.sum()):  # the common case, checked in a few microseconds
-                return np.minimum(np.maximum(action, self._lo), self._hi)
+                return action
         if np.iscomplexobj(action):
             raise ValueError(f"action must be real, got a complex value {action!r}")
         try:
@@ -425,7 +592,23 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
             if bad.size:
                 named = {self.problem.input_names[i]: float(u[i]) for i in bad}
                 raise ValueError(f"action must be finite; got non-finite values {named}")
-        return np.minimum(np.maximum(u, self._lo), self._hi)
+        return u
+
+    def action_to_input(self, action) -> np.ndarray:
+        """SPEC's input (physical units, clipped to ``lims``) that ``step(action)`` applies.
+
+        With ``normalize_actions`` the action is first clipped to ``[-1, 1]`` and mapped by
+        :func:`decomp_gym.policies.unit_to_input` (``0`` is ``u0``, ``-1`` and ``1`` the bounds of ``lims``).
+
+        Raises
+        ------
+        ValueError
+            If the action has the wrong shape or a non-finite entry.
+        """
+        a = self._check_action(action)
+        if self.normalize_actions:
+            return unit_to_input(np.minimum(np.maximum(a, -1.0), 1.0), self._lims, self._u0)
+        return np.minimum(np.maximum(a, self._lo), self._hi)
 
     def validate_state(self, x) -> np.ndarray:
         """Check a SPEC state for use as an initial state and return it as a float array.
@@ -534,57 +717,83 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         x = self._sample_state() if x is None else self.validate_state(x)
         self._set_state(x)
         self._steps = 0
+        self._fine_steps = 0
         if self.render_mode == "human":
             self.render()
-        return self._x.copy(), {}
+        return self._observe(self._x), {}
 
     def step(self, action):
-        """Apply SPEC's input ``action`` (clipped to ``lims``) for one control period ``dt``.
+        """Hold the input of ``action`` for one control period ``dt`` (``frame_skip`` physics steps).
 
         Returns
         -------
         observation : ndarray, shape (n,)
-            The SPEC state after the step.
+            The SPEC state after the step, or where it left the allowed box if it did so within the step.
         reward : float
-            ``-c(x, u) / cost_scale`` with ``x`` the state at the start of the step and ``u`` the clipped
-            action, minus ``worst_cost / cost_scale * (horizon - k)`` on the step ``k`` (0-based) that ends
-            the episode by leaving the allowed box (see :mod:`decomp_gym.costs`).
+            The sum over the step's physics steps ``j`` of ``-c(x_j, u) / cost_scale``, with ``x_j`` the state
+            where physics step ``j`` starts and ``u`` the applied input (:meth:`action_to_input`); so it
+            equals the sum of the rewards of ``frame_skip`` steps at ``frame_skip=1``. On the step that ends
+            the episode by leaving the allowed box it includes the leaving charge ``info["penalty"]`` (the
+            class docstring's *Reward*).
         terminated : bool
-            The new state is outside the allowed box (``limits``; systems may add rules, see the class
-            docstring), unless ``terminate_outside_limits=False``; always when it is not finite.
+            The state left the allowed box (``limits``; systems may add rules, see the class docstring),
+            unless ``terminate_outside_limits=False``; always when it is not finite. The physics steps stop
+            where it happened.
         truncated : bool
-            Always False here; the registered envs add a 4 s time limit.
+            True on step ``horizon`` of an episode (4 s at the default arguments) unless it terminated.
         info : dict
-            ``cost``: the raw control cost of the step, ``c(x, u) * dt`` (the discounted sum of these is
-            the closed-loop cost); ``action``: the clipped action; ``time``: simulated time;
-            ``outside_limits``: whether the new state is outside the allowed box; ``penalty`` (only on
-            a terminating step): the leaving charge included in the reward.
+            ``cost``: the raw control cost of the step, the sum of ``c(x_j, u) * timestep`` (the
+            closed-loop cost is the discounted sum of these); ``action``: the applied input, clipped to
+            ``lims`` in physical units; ``time``: simulated time; ``outside_limits``: whether the new state
+            is outside the allowed box; ``penalty`` (only on a terminating step): the leaving charge
+            included in the reward.
 
         Raises
         ------
         ValueError
             If the action has the wrong shape or a non-finite entry.
         """
-        u = self._check_action(action)
-        cost = self._stage_cost(self._x, u)
-        self._simulate(u)
-        x = self._read_state()
+        u = self.action_to_input(action)
+        x = self._x
+        self._hold(u)
+        terminated = False
+        lo, hi = self._limits_lo, self._limits_hi
+        starts = self._starts  # the state where each physics step starts, for the cost below
+        taken = 0
+        while taken < self.frame_skip:
+            starts[taken] = x
+            self._physics_step(x, u)
+            x = self._read_state()
+            self._after_observe(x)
+            taken += 1
+            inside = bool((x >= lo).all() and (x <= hi).all())
+            terminated = self._terminated(x, inside) if (self._extra_termination or not inside) else False
+            if terminated:
+                break
+        self._fine_steps += taken
         self._x = x
-        self._after_observe(x)
-        inside = bool(((x >= self._limits_lo) & (x <= self._limits_hi)).all())
-        terminated = False if inside else self._terminated(x, inside)
-        if self._extra_termination and inside:
-            terminated = self._terminated(x, inside)
+        cost = self._hold_cost(starts[:taken], u)
         reward = -cost * self._inv_scale
-        info = {"cost": cost * self._dt, "action": u, "time": self.data.time, "outside_limits": not inside}
+        info = {"cost": cost * self.timestep, "action": u, "time": self.data.time, "outside_limits": not inside}
         if terminated:
-            penalty = leaving_penalty(self.worst_cost * self._inv_scale, self.horizon, self._steps)
+            penalty = self._leaving_charge()
             reward -= penalty
             info["penalty"] = penalty
         self._steps += 1
+        truncated = not terminated and self._steps >= self._horizon
         if self.render_mode == "human":
             self.render()
-        return x.copy(), reward, terminated, False, info
+        return self._observe(x), reward, terminated, truncated, info
+
+    def _leaving_charge(self) -> float:
+        """The charge of the physics step just taken, which left the box (``leaving_charge``, *Reward*)."""
+        if self.leaving_charge == "discounted":
+            return self._discounted_charge
+        # the worst stage cost for every physics step left, this one included (0-based index fine_steps - 1)
+        return leaving_penalty(self.worst_cost * self._inv_scale, self._horizon * self.frame_skip, self._fine_steps - 1)
+
+    def _observe(self, x: np.ndarray) -> np.ndarray:
+        return x.copy() if self.dtype == np.float64 else x.astype(self.dtype)
 
     # ------------------------------------------------------------------ rendering
     def render(self):

@@ -11,10 +11,14 @@ from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
-__all__ = ["BipedEnv", "DEFAULT_FRAME_SKIP", "biped_model", "biped_spec"]
+__all__ = ["BipedEnv", "CLOSED_LOOP_PERIOD", "DEFAULT_CONTROL_PERIOD", "biped_model", "biped_spec"]
 
-#: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
-DEFAULT_FRAME_SKIP = 1
+#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
+CLOSED_LOOP_PERIOD = float(get_system("biped").env_kwargs["control_period"])
+
+#: Default control period in seconds: the period an RL agent acts at (the class docstring says why).
+DEFAULT_CONTROL_PERIOD = 0.01
 
 _LEGS = ("r", "l")
 #: Horizontal distance of the pulley-tendon anchors from their foot, and their height.
@@ -57,7 +61,7 @@ def biped_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     return biped_spec(problem).compile()
 
 
-@env_manual("biped", horizon=4000)
+@env_manual("biped", timestep=1e-3, control_period=DEFAULT_CONTROL_PERIOD)
 class BipedEnv(ControlEnv):
     """Planar biped in double stance: a torso on two massless telescopic legs (SPEC section 3).
 
@@ -75,21 +79,25 @@ class BipedEnv(ControlEnv):
 
     ## Observation space
 
-    ``Box(-inf, inf, (6,), float64)``: SPEC's state ``[l_r, alpha_r, dx, dz, theta, dtheta]``,
-    i.e. leg ``r``'s length (m) and angle from the +x ground axis (rad), the COM velocity (m/s),
-    the torso pitch (rad, counter-clockwise) and its rate (rad/s). ``l_r, alpha_r`` are computed
-    from the hip position (torso joints and the hip site), ``dx, dz`` are the COM velocity.
+    ``Box(-inf, inf, (6,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``[l_r, alpha_r, dx, dz, theta, dtheta]``, i.e. leg ``r``'s length (m) and angle from the +x ground
+    axis (rad), the COM velocity (m/s), the torso pitch (rad, counter-clockwise) and its rate (rad/s).
+    ``l_r, alpha_r`` are computed from the hip position (torso joints and the hip site), ``dx, dz`` are
+    the COM velocity.
 
     ## Action space
 
     ``Box(lims)``, float64: ``[F_r, F_l, tau_r, tau_l]`` in N and N m, with
-    ``F in [0, 2118.96]`` (3 m g) and ``tau in [-176.58, 176.58]`` (0.25 m g / l0). Actions are
+    ``F in [0, 2118.96]`` (3 m g) and ``tau in [-176.58, 176.58]`` (0.25 m g / l0); with
+    ``normalize_actions=True``, ``Box(-1, 1, (4,))``, whose 0 is the standing input ``u0``. Actions are
     clipped to the box; a non-finite entry or a wrong shape raises ``ValueError``.
     Note for ``gymnasium.wrappers.RescaleAction(env, -1, 1)``: its action 0 is the middle of the
     box, ``F = 1059.48`` N per leg, not the standing input ``u0`` (``F = 365.78`` N, ``tau = 0``);
-    an agent that outputs 0 pushes the biped up and off the ground. (On the other robots the middle
-    of ``lims`` is ``u0``.)
+    an agent that outputs 0 pushes the biped up and off the ground. ``normalize_actions=True`` maps
+    ``[-1, 0]`` onto ``[0, u0]`` and ``[0, 1]`` onto ``[u0, 3 m g]`` instead. (On the other robots the
+    middle of ``lims`` is ``u0``.)
 
+    {control_period}
     {reward}
     ## Starting state
 
@@ -106,20 +114,22 @@ class BipedEnv(ControlEnv):
       The pinned-foot model no longer describes a robot one of whose feet has lifted.
       With ``terminate_on_liftoff=False`` only ``limits`` end an episode and SPEC's rule applies
       throughout: a leg longer than ``l0`` exerts no force.
-    - Truncated after 4 s (``max_episode_steps = 4000`` at the default ``frame_skip``).
+    - Truncated after 4 s (``horizon`` control steps).
 
     Contact is evaluated at the start of every physics step and held over it.
 
     ## Arguments
 
-    ``gym.make("PolicyDecomp-Biped-v0", frame_skip=1, terminate_on_liftoff=True,
+    ``gym.make("PolicyDecomp-Biped-v0", control_period=0.01, terminate_on_liftoff=True,
+    leaving_charge="discounted", discount=0.99, dtype="float64", normalize_actions=False,
     terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
     camera="side")``
 
-    - ``frame_skip``: physics steps (1 ms each) per control step; ``env.unwrapped.dt`` is the
-      control period, 1 ms by default. The default is SPEC's ``dt`` because the biped's LQR gains
-      (tiny ``R``) do not tolerate a zero-order hold of 5 ms: the sampled closed loop becomes
-      unstable. Pass ``max_episode_steps`` to ``gym.make`` along with another ``frame_skip`` to keep 4 s.
+    The physics step is SPEC's ``dt = 1`` ms; the control period is a multiple of it, 10 ms by default
+    and 1 ms in the closed-loop checks. SPEC's LQR gain (tiny ``R``, fastest closed-loop pole 404 rad/s)
+    makes the linearised closed loop unstable under a hold longer than 4.9 ms. The default is shorter
+    than the cart-pole's and the quadcopter's because the clipped LQR designed for the hold keeps its
+    success at 10 ms and loses starts at 20 ms (``docs/envs.md``).
     - ``terminate_on_liftoff``: see *Episode end*.
     {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
@@ -129,18 +139,7 @@ class BipedEnv(ControlEnv):
     {version_history}
     """
 
-    def __init__(
-        self,
-        *,
-        frame_skip: int = DEFAULT_FRAME_SKIP,
-        terminate_on_liftoff: bool = True,
-        terminate_outside_limits: bool = True,
-        horizon: int | None = None,
-        render_mode: str | None = None,
-        width: int = 640,
-        height: int = 480,
-        camera: str = "side",
-    ) -> None:
+    def __init__(self, *, terminate_on_liftoff: bool = True, camera: str = "side", **options) -> None:
         problem = get_system("biped")
         model = biped_model(problem)
         actuators = {
@@ -152,14 +151,10 @@ class BipedEnv(ControlEnv):
         super().__init__(
             problem,
             model,
-            frame_skip=frame_skip,
-            render_mode=render_mode,
-            width=width,
-            height=height,
+            default_control_period=DEFAULT_CONTROL_PERIOD,
             camera=camera,
             input_actuators=actuators,
-            terminate_outside_limits=terminate_outside_limits,
-            horizon=horizon,
+            **options,
         )
         if not isinstance(terminate_on_liftoff, (bool, np.bool_)):
             raise TypeError(f"terminate_on_liftoff must be a bool, got {terminate_on_liftoff!r}")
@@ -264,14 +259,12 @@ class BipedEnv(ControlEnv):
             return u
         return u * np.array([on_r, on_l, on_r, on_l], dtype=np.float64)
 
-    def _simulate(self, u: np.ndarray) -> None:
-        # Contact is re-evaluated at the start of every physics step.
-        x = self._x
-        for k in range(self.frame_skip):
-            if k:
-                x = self._read_state()
-            self.data.ctrl[:] = self._ctrl(x, u)
-            mujoco.mj_step(self.model, self.data)
+    def _hold(self, u: np.ndarray) -> None:
+        """Nothing to set once: contact, and so ``ctrl``, is re-evaluated at every physics step."""
+
+    def _physics_step(self, x: np.ndarray, u: np.ndarray) -> None:
+        self.data.ctrl[:] = self._ctrl(x, u)
+        mujoco.mj_step(self.model, self.data)
 
     @property
     def _extra_termination(self) -> bool:

@@ -9,14 +9,25 @@ from decomp_gym.systems import ControlProblem, get_system
 
 from .base import ControlEnv, _positive_float, asset_path, env_manual, set_physics_options
 
-__all__ = ["CartpoleEnv", "DEFAULT_FRAME_SKIP", "DEFAULT_TIMESTEP", "cartpole_model", "cartpole_spec"]
+__all__ = [
+    "CartpoleEnv",
+    "CLOSED_LOOP_PERIOD",
+    "DEFAULT_CONTROL_PERIOD",
+    "DEFAULT_TIMESTEP",
+    "cartpole_model",
+    "cartpole_spec",
+]
 
-#: Default physics step: one RK4 step of 5 ms per control step (5 ms control period). Five RK4 steps
-#: of SPEC's 1 ms (``timestep=1e-3, frame_skip=5``) agree to 7e-9 over 4 s LQR episodes (tested).
+#: Default physics step: one RK4 step of 5 ms (a closed-loop control step; 4 at the default period). Five RK4 steps
+#: of SPEC's 1 ms (``timestep=1e-3, control_period=5e-3``) agree to 7e-9 over 4 s LQR episodes (tested).
 DEFAULT_TIMESTEP = 5e-3
 
-#: Default physics steps per control step.
-DEFAULT_FRAME_SKIP = 1
+#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
+CLOSED_LOOP_PERIOD = float(get_system("cartpole").env_kwargs["control_period"])
+
+#: Default control period in seconds: the period an RL agent acts at (the class docstring says why).
+DEFAULT_CONTROL_PERIOD = 0.02
 
 
 def cartpole_spec(problem: ControlProblem | None = None, timestep: float | None = None) -> mujoco.MjSpec:
@@ -50,7 +61,7 @@ def cartpole_model(problem: ControlProblem | None = None, timestep: float | None
     return cartpole_spec(problem, timestep).compile()
 
 
-@env_manual("cartpole", horizon=800)
+@env_manual("cartpole", timestep=DEFAULT_TIMESTEP, control_period=DEFAULT_CONTROL_PERIOD)
 class CartpoleEnv(ControlEnv):
     """Cart-pole with a force on the cart and a torque at the pivot (SPEC section 3).
 
@@ -62,18 +73,20 @@ class CartpoleEnv(ControlEnv):
     ``tau`` turns the pole at the pivot, reacting on the cart. ``theta = 0`` hangs down, positive
     counter-clockwise in the x-z view (the bob moves to +x); the goal is upright,
     ``theta = pi``, which is the model's exact reference pose. RK4 with a 5 ms timestep
-    (``timestep=1e-3, frame_skip=5`` integrates at SPEC's ``dt`` instead), no contacts.
+    (``timestep=1e-3`` integrates at SPEC's ``dt`` instead), no contacts.
 
     ## Observation space
 
-    ``Box(-inf, inf, (4,), float64)``: SPEC's state ``[x, dx, theta, dtheta]`` (m, m/s, rad,
-    rad/s), read from the joints ``x`` and ``theta`` by name.
+    ``Box(-inf, inf, (4,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``[x, dx, theta, dtheta]`` (m, m/s, rad, rad/s), read from the joints ``x`` and ``theta`` by name.
 
     ## Action space
 
-    ``Box(lims)``, float64: ``[F, tau]`` in N and N m, each in ``[-9, 9]``. Actions are clipped
-    to the box; a non-finite entry or a wrong shape raises ``ValueError``.
+    ``Box(lims)``, float64: ``[F, tau]`` in N and N m, each in ``[-9, 9]``; with
+    ``normalize_actions=True``, ``Box(-1, 1, (2,))`` mapped onto them. Actions are clipped to the box;
+    a non-finite entry or a wrong shape raises ``ValueError``.
 
+    {control_period}
     {reward}
     ## Starting state
 
@@ -84,19 +97,18 @@ class CartpoleEnv(ControlEnv):
 
     Terminated when the state leaves SPEC's ``limits`` (bounds included):
     ``x in [-1.5, 1.5]``, ``dx in [-3, 3]``, ``theta in [0, 2 pi]``, ``dtheta in [-3, 3]``.
-    Truncated after 4 s (``max_episode_steps = 800`` at the default ``frame_skip``).
+    Truncated after 4 s (``horizon`` control steps).
 
     ## Arguments
 
-    ``gym.make("PolicyDecomp-Cartpole-v0", frame_skip=1, timestep=5e-3,
-    terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
-    camera="side")``
+    ``gym.make("PolicyDecomp-Cartpole-v0", control_period=0.02, timestep=5e-3, leaving_charge="discounted",
+    discount=0.99, dtype="float64", normalize_actions=False, terminate_outside_limits=True, horizon=None,
+    render_mode=None, width=640, height=480, camera="side")``
 
-    - ``frame_skip``: physics steps per control step; ``env.unwrapped.dt = frame_skip * timestep``
-      is the control period, 5 ms by default (the cart-pole's LQR closed loop, fastest pole about
-      14 rad/s, is insensitive to it). Pass ``max_episode_steps`` to ``gym.make`` along with
-      another control period to keep 4 s.
-    - ``timestep``: the RK4 physics step in seconds, 5 ms by default (SPEC's ``dt`` is 1 ms).
+    - ``timestep``: the RK4 physics step in seconds, 5 ms by default (SPEC's ``dt`` is 1 ms; five RK4
+      steps of 1 ms agree with one of 5 ms to 7e-9 over 4 s). The control period is a multiple of it:
+      20 ms by default, 5 ms (one physics step) in the closed-loop checks. SPEC's LQR gain (fastest pole
+      14 rad/s) tolerates holds up to 99 ms.
     {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
@@ -105,30 +117,10 @@ class CartpoleEnv(ControlEnv):
     {version_history}
     """
 
-    def __init__(
-        self,
-        *,
-        frame_skip: int = DEFAULT_FRAME_SKIP,
-        timestep: float = DEFAULT_TIMESTEP,
-        terminate_outside_limits: bool = True,
-        horizon: int | None = None,
-        render_mode: str | None = None,
-        width: int = 640,
-        height: int = 480,
-        camera: str = "side",
-    ) -> None:
+    def __init__(self, *, timestep: float = DEFAULT_TIMESTEP, camera: str = "side", **options) -> None:
         problem = get_system("cartpole")
-        super().__init__(
-            problem,
-            cartpole_model(problem, _positive_float("timestep", timestep)),
-            frame_skip=frame_skip,
-            render_mode=render_mode,
-            width=width,
-            height=height,
-            camera=camera,
-            terminate_outside_limits=terminate_outside_limits,
-            horizon=horizon,
-        )
+        model = cartpole_model(problem, _positive_float("timestep", timestep))
+        super().__init__(problem, model, default_control_period=DEFAULT_CONTROL_PERIOD, camera=camera, **options)
         jx, jt = self.model.joint("x"), self.model.joint("theta")
         self._q = (int(jx.qposadr[0]), int(jt.qposadr[0]))
         self._v = (int(jx.dofadr[0]), int(jt.dofadr[0]))

@@ -11,7 +11,8 @@ from decomp_gym.systems import ControlProblem, get_system
 from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
 __all__ = [
-    "DEFAULT_FRAME_SKIP",
+    "CLOSED_LOOP_PERIOD",
+    "DEFAULT_CONTROL_PERIOD",
     "LINK_COUNTS",
     "ManipulatorEnv",
     "manipulator_model",
@@ -19,8 +20,12 @@ __all__ = [
     "DEFAULT_RATE_LIMIT",
 ]
 
-#: Default physics steps per control step: the control period is SPEC's dt = 1 ms.
-DEFAULT_FRAME_SKIP = 1
+#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
+CLOSED_LOOP_PERIOD = float(get_system("manipulator").env_kwargs["control_period"])
+
+#: Default control period in seconds: the period an RL agent acts at (the class docstring says why).
+DEFAULT_CONTROL_PERIOD = 0.01
 
 #: Link counts with presets in :func:`decomp_gym.systems.get_system`.
 LINK_COUNTS = (2, 3, 4)
@@ -119,7 +124,12 @@ def manipulator_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     return manipulator_spec(problem).compile()
 
 
-@env_manual("manipulator", horizon=4000, region=lambda problem: _allowed_region(problem, DEFAULT_RATE_LIMIT))
+@env_manual(
+    "manipulator",
+    timestep=1e-3,
+    control_period=DEFAULT_CONTROL_PERIOD,
+    region=lambda problem: _allowed_region(problem, DEFAULT_RATE_LIMIT),
+)
 class ManipulatorEnv(ControlEnv):
     """Planar n-link arm of uniform rods with joint torque motors (SPEC section 3).
 
@@ -135,15 +145,16 @@ class ManipulatorEnv(ControlEnv):
 
     ## Observation space
 
-    ``Box(-inf, inf, (2 n,), float64)``: SPEC's state ``[theta_1..theta_n, dtheta_1..dtheta_n]``
-    (rad, rad/s), read from the hinges by name.
+    ``Box(-inf, inf, (2 n,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``[theta_1..theta_n, dtheta_1..dtheta_n]`` (rad, rad/s), read from the hinges by name.
 
     ## Action space
 
     ``Box(lims)``, float64: ``[tau_1..tau_n]`` in N m, within ``[+-24, +-15, +-7.5, +-1]``
-    (first ``n``). Actions are clipped to the box; a non-finite entry or a wrong shape raises
-    ``ValueError``.
+    (first ``n``); with ``normalize_actions=True``, ``Box(-1, 1, (n,))`` mapped onto them. Actions are
+    clipped to the box; a non-finite entry or a wrong shape raises ``ValueError``.
 
+    {control_period}
     {reward}
     ## Starting state
 
@@ -172,22 +183,24 @@ class ManipulatorEnv(ControlEnv):
     ``terminate_outside_limits=False`` (the report's closed-loop checks run the analytic model with
     ``stop_outside_limits=False`` for the same reason).
 
-    Truncated after 4 s (``max_episode_steps = 4000`` at the default ``frame_skip``).
+    Truncated after 4 s (``horizon`` control steps).
 
     ## Arguments
 
-    ``gym.make("PolicyDecomp-Manipulator-v0", n_links=4, frame_skip=1, rate_limit=8.0,
+    ``gym.make("PolicyDecomp-Manipulator-v0", n_links=4, rate_limit=8.0, control_period=0.01,
+    leaving_charge="discounted", discount=0.99, dtype="float64", normalize_actions=False,
     terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
     camera="side")``
 
     - ``n_links``: 2, 3 or 4 (the presets of ``get_system("manipulator", n_links=n)``).
     - ``rate_limit``: bound on the joint rates of the allowed region (see *Episode end*); at least
       SPEC's 1.5 rad/s.
-    - ``frame_skip``: physics steps (1 ms each) per control step; ``env.unwrapped.dt`` is the
-      control period, 1 ms by default. The default is SPEC's ``dt`` because the arm's LQR gains
-      (its fastest closed-loop pole is near 2000 rad/s) make the sampled closed loop unstable
-      already with a 2 ms zero-order hold. Pass ``max_episode_steps`` to ``gym.make`` along with
-      another ``frame_skip`` to keep 4 s.
+
+    The physics step is SPEC's ``dt = 1`` ms; the control period is a multiple of it, 10 ms by default
+    and 1 ms in the closed-loop checks. SPEC's LQR gain (fastest closed-loop pole near 2000 rad/s) makes
+    the linearised closed loop unstable under any hold longer than 1.02 ms. The default is shorter than
+    the cart-pole's and the quadcopter's because the clipped LQR designed for the hold keeps nearly all
+    of its success at 10 ms and loses starts at 20 ms (``docs/envs.md``).
     {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.
 
@@ -197,17 +210,7 @@ class ManipulatorEnv(ControlEnv):
     """
 
     def __init__(
-        self,
-        *,
-        n_links: int = 4,
-        frame_skip: int = DEFAULT_FRAME_SKIP,
-        rate_limit: float = DEFAULT_RATE_LIMIT,
-        terminate_outside_limits: bool = True,
-        horizon: int | None = None,
-        render_mode: str | None = None,
-        width: int = 640,
-        height: int = 480,
-        camera: str = "side",
+        self, *, n_links: int = 4, rate_limit: float = DEFAULT_RATE_LIMIT, camera: str = "side", **options
     ) -> None:
         if not is_int(n_links, integral_float=True) or n_links not in LINK_COUNTS:
             raise ValueError(f"n_links must be one of {list(LINK_COUNTS)}, got {n_links!r}")
@@ -217,18 +220,13 @@ class ManipulatorEnv(ControlEnv):
         if isinstance(rate_limit, bool) or not isinstance(rate_limit, (int, float)) or not rate_limit >= spec_rate:
             raise ValueError(f"rate_limit must be a number >= SPEC's rate limit {spec_rate} rad/s, got {rate_limit!r}")
         self.rate_limit = float(rate_limit)
-        region = _allowed_region(problem, self.rate_limit)
         super().__init__(
             problem,
             manipulator_model(problem),
-            frame_skip=frame_skip,
-            render_mode=render_mode,
-            width=width,
-            height=height,
+            default_control_period=DEFAULT_CONTROL_PERIOD,
             camera=camera,
-            terminate_outside_limits=terminate_outside_limits,
-            horizon=horizon,
-            region=region,
+            region=_allowed_region(problem, self.rate_limit),
+            **options,
         )
         joints = [self.model.joint(f"theta_{j}") for j in range(1, self.n_links + 1)]
         self._qpos_idx = np.array([int(j.qposadr[0]) for j in joints])

@@ -13,7 +13,8 @@ from decomp_gym.systems.quadcopter_model import euler_rate_matrix, euler_rate_ma
 from .base import ControlEnv, _positive_float, asset_path, env_manual, set_physics_options
 
 __all__ = [
-    "DEFAULT_FRAME_SKIP",
+    "CLOSED_LOOP_PERIOD",
+    "DEFAULT_CONTROL_PERIOD",
     "DEFAULT_TIMESTEP",
     "QuadcopterEnv",
     "euler_rates",
@@ -23,13 +24,17 @@ __all__ = [
     "quat_to_euler",
 ]
 
-#: Default physics step: one RK4 step of 1 ms per control step (1 ms control period). Four RK4 steps
-#: of SPEC's 0.25 ms (``timestep=2.5e-4, frame_skip=4``) agree to 4e-11 over 4 s LQR episodes
+#: Default physics step: one RK4 step of 1 ms (a closed-loop control step; 20 at the default period). Four RK4 steps
+#: of SPEC's 0.25 ms (``timestep=2.5e-4, control_period=1e-3``) agree to 4e-11 over 4 s LQR episodes
 #: (tested) and cost four times as much.
 DEFAULT_TIMESTEP = 1e-3
 
-#: Default physics steps per control step.
-DEFAULT_FRAME_SKIP = 1
+#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
+CLOSED_LOOP_PERIOD = float(get_system("quadcopter").env_kwargs["control_period"])
+
+#: Default control period in seconds: the period an RL agent acts at (the class docstring says why).
+DEFAULT_CONTROL_PERIOD = 0.02
 
 
 def quadcopter_spec(problem: ControlProblem | None = None, timestep: float | None = None) -> mujoco.MjSpec:
@@ -98,7 +103,7 @@ def euler_rates(phi: float, theta: float, omega) -> np.ndarray:
     return np.array([p + (sp * q + cp * r) * tt, cp * q - sp * r, (sp * q + cp * r) / ct])
 
 
-@env_manual("quadcopter", horizon=4000)
+@env_manual("quadcopter", timestep=DEFAULT_TIMESTEP, control_period=DEFAULT_CONTROL_PERIOD)
 class QuadcopterEnv(ControlEnv):
     """Quadcopter with thrust and three body torques, ZYX Euler angles (SPEC section 3).
 
@@ -109,12 +114,12 @@ class QuadcopterEnv(ControlEnv):
     ``(l F_phi, l F_theta, k_M F_psi)`` with ``l = 0.225``, ``k_M = 0.0382550336``, applied by four
     motors on one site at the centre of mass (gears ``[0 0 1 0 0 0]``, ``[0 0 0 l 0 0]``, ...).
     The attitude is described by Euler angles ``R = Rz(psi) Ry(theta) Rx(phi)``. The horizontal
-    position is not a state; it starts at 0. RK4 with a 1 ms timestep (``timestep=2.5e-4,
-    frame_skip=4`` integrates at SPEC's ``dt`` instead, and agrees to 4e-11 over 4 s), no contacts.
+    position is not a state; it starts at 0. RK4 with a 1 ms timestep (``timestep=2.5e-4``
+    integrates at SPEC's ``dt`` instead, and agrees to 4e-11 over 4 s), no contacts.
 
     ## Observation space
 
-    ``Box(-inf, inf, (10,), float64)``: SPEC's state
+    ``Box(-inf, inf, (10,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
     ``[z, phi, theta, psi, dx, dy, dz, dphi, dtheta, dpsi]``: height (m), Euler angles (rad),
     world-frame velocity (m/s) and Euler-angle rates (rad/s). The angles come from the free joint's
     quaternion; the rates from its angular velocity, which MuJoCo gives in the body frame
@@ -124,9 +129,11 @@ class QuadcopterEnv(ControlEnv):
     ## Action space
 
     ``Box(lims)``, float64: ``[T, F_phi, F_theta, F_psi]`` in N with ``T in [0, 2 m g]``,
-    ``F_phi, F_theta in [-0.25 m g, 0.25 m g]``, ``F_psi in [-0.125 m g, 0.125 m g]``. Actions
-    are clipped to the box; a non-finite entry or a wrong shape raises ``ValueError``.
+    ``F_phi, F_theta in [-0.25 m g, 0.25 m g]``, ``F_psi in [-0.125 m g, 0.125 m g]``; with
+    ``normalize_actions=True``, ``Box(-1, 1, (4,))`` mapped onto them (0 is hover). Actions are clipped
+    to the box; a non-finite entry or a wrong shape raises ``ValueError``.
 
+    {control_period}
     {reward}
     ## Starting state
 
@@ -138,18 +145,19 @@ class QuadcopterEnv(ControlEnv):
     Terminated when the state leaves SPEC's ``limits`` (bounds included):
     ``z in [0.5, 1.5]``, ``phi, theta in [-0.7, 0.7]``, ``psi in [-pi, pi]``, ``dx, dy in [-2, 2]``,
     ``dz in [-1.5, 1.5]``, ``dphi, dtheta in [-6, 6]``, ``dpsi in [-2.5, 2.5]``.
-    Truncated after 4 s (``max_episode_steps = 4000`` at the default ``frame_skip``).
+    Truncated after 4 s (``horizon`` control steps).
 
     ## Arguments
 
-    ``gym.make("PolicyDecomp-Quadcopter-v0", frame_skip=1, timestep=1e-3,
+    ``gym.make("PolicyDecomp-Quadcopter-v0", control_period=0.02, timestep=1e-3,
+    leaving_charge="discounted", discount=0.99, dtype="float64", normalize_actions=False,
     terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
     camera="chase")``
 
-    - ``frame_skip``: physics steps per control step; ``env.unwrapped.dt = frame_skip * timestep``
-      is the control period, 1 ms by default. Pass ``max_episode_steps`` to ``gym.make`` along with
-      another control period to keep 4 s.
-    - ``timestep``: the RK4 physics step in seconds, 1 ms by default (SPEC's ``dt`` is 0.25 ms).
+    - ``timestep``: the RK4 physics step in seconds, 1 ms by default (SPEC's ``dt`` is 0.25 ms). The
+      control period is a multiple of it: 20 ms by default, 1 ms (one physics step) in the closed-loop
+      checks. SPEC's LQR gain makes the linearised closed loop unstable under a hold longer than 15 ms;
+      ``decomp_gym.policies.lqr(env, control_period=0.02)`` is the LQR designed for the 20 ms hold.
     {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera (``"chase"`` follows the body).
 
@@ -158,30 +166,10 @@ class QuadcopterEnv(ControlEnv):
     {version_history}
     """
 
-    def __init__(
-        self,
-        *,
-        frame_skip: int = DEFAULT_FRAME_SKIP,
-        timestep: float = DEFAULT_TIMESTEP,
-        terminate_outside_limits: bool = True,
-        horizon: int | None = None,
-        render_mode: str | None = None,
-        width: int = 640,
-        height: int = 480,
-        camera: str = "chase",
-    ) -> None:
+    def __init__(self, *, timestep: float = DEFAULT_TIMESTEP, camera: str = "chase", **options) -> None:
         problem = get_system("quadcopter")
-        super().__init__(
-            problem,
-            quadcopter_model(problem, _positive_float("timestep", timestep)),
-            frame_skip=frame_skip,
-            render_mode=render_mode,
-            width=width,
-            height=height,
-            camera=camera,
-            terminate_outside_limits=terminate_outside_limits,
-            horizon=horizon,
-        )
+        model = quadcopter_model(problem, _positive_float("timestep", timestep))
+        super().__init__(problem, model, default_control_period=DEFAULT_CONTROL_PERIOD, camera=camera, **options)
         root = self.model.joint("root")
         if root.type[0] != mujoco.mjtJoint.mjJNT_FREE:
             raise ValueError("the quadcopter's root joint must be a free joint")

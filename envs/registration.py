@@ -17,14 +17,14 @@ import gymnasium
 
 __all__ = ["DECOMPOSE_ENTRY_POINT", "DECOMPOSE_ENVS", "ENVS", "SYSTEM_ENV_IDS", "register_envs"]
 
-#: Env id -> (entry point, max_episode_steps). The steps give 4 s at each env's default
-#: control period: biped, manipulator and quadcopter 1 ms, cart-pole 5 ms. The envs' leaving penalty
-#: counts the same 4 s by default (their ``horizon`` argument).
-ENVS: dict[str, tuple[str, int]] = {
-    "PolicyDecomp-Biped-v0": ("decomp_gym.envs.biped:BipedEnv", 4000),
-    "PolicyDecomp-Manipulator-v0": ("decomp_gym.envs.manipulator:ManipulatorEnv", 4000),
-    "PolicyDecomp-Quadcopter-v0": ("decomp_gym.envs.quadcopter:QuadcopterEnv", 4000),
-    "PolicyDecomp-Cartpole-v0": ("decomp_gym.envs.cartpole:CartpoleEnv", 800),
+#: Env id -> entry point. No ``max_episode_steps`` is registered: each env ends its own episodes after
+#: ``horizon`` control steps, 4 s at whatever ``control_period`` it is made with (Gymnasium's time limit is
+#: fixed at registration, in steps, and could not follow the period).
+ENVS: dict[str, str] = {
+    "PolicyDecomp-Biped-v0": "decomp_gym.envs.biped:BipedEnv",
+    "PolicyDecomp-Manipulator-v0": "decomp_gym.envs.manipulator:ManipulatorEnv",
+    "PolicyDecomp-Quadcopter-v0": "decomp_gym.envs.quadcopter:QuadcopterEnv",
+    "PolicyDecomp-Cartpole-v0": "decomp_gym.envs.cartpole:CartpoleEnv",
 }
 
 #: System name (as in :func:`decomp_gym.systems.get_system`) -> env id.
@@ -56,9 +56,9 @@ def register_envs() -> list[str]:
     list of str
         All ids of this package, registered now or before.
     """
-    for env_id, (entry_point, steps) in ENVS.items():
+    for env_id, entry_point in ENVS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+            gymnasium.register(id=env_id, entry_point=entry_point)
     for env_id, system in DECOMPOSE_ENVS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(

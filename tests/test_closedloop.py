@@ -72,7 +72,7 @@ def test_cartpole_joint_dp_swings_up_and_stabilises_in_the_model(cartpole, cartp
 
 @pytest.mark.slow
 def test_cartpole_joint_dp_swings_up_in_mujoco(cartpole, cartpole_dp):
-    factory = _env_factory("PolicyDecomp-Cartpole-v0")
+    factory = _env_factory("PolicyDecomp-Cartpole-v0", **cartpole.env_kwargs)  # its closed-loop period, 5 ms
     for x0 in (SWING_UP[0], STABILISE[0]):
         traj = rollout(cartpole_dp, factory, x0, cartpole)
         assert traj.success and not traj.terminated

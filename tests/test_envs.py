@@ -37,16 +37,6 @@ FACTORIES = {
     "cartpole": CartpoleEnv,
 }
 
-#: Warnings that the checkers raise by design: observations are unbounded (a terminal state lies
-#: outside any box), actions are SPEC's inputs in physical units (not [-1, 1]) and float64 (so
-#: that the bounds are exactly ``lims``).
-EXPECTED_CHECKER_WARNINGS = (
-    "observation space maximum value is infinity",
-    "observation space minimum value is -infinity",
-    "symmetric and normalized",
-    "action space has dtype float64",
-)
-
 
 def _in_contact(x: np.ndarray, l0: float) -> bool:
     return x[0] < l0 and left_leg(x[0], x[1])[0] < l0
@@ -117,7 +107,7 @@ def test_biped_pulley_tendons_give_exact_leg_angles():
 
 @pytest.mark.parametrize("name", ["biped", "manipulator", "quadcopter", "cartpole"])
 def test_one_control_step_matches_rk4_of_f(name):
-    """One env step equals ``frame_skip`` classic RK4 steps of ``f`` with MuJoCo's timestep.
+    """One physics step (``frame_skip=1``) equals one classic RK4 step of ``f`` with MuJoCo's timestep.
 
     MuJoCo's RK4 and the RK4 of ``f`` are the same 4th-order method with the same step on the same
     vector field (the previous test), but they combine their stages in different coordinates
@@ -126,7 +116,7 @@ def test_one_control_step_matches_rk4_of_f(name):
     curved, is the largest at about 3e-11), while each method's own truncation error against a
     10x finer RK4 reaches 1e-6 (manipulator); so 1e-9 absolute (states are O(1)) is strict.
     """
-    env = FACTORIES[name]()
+    env = FACTORIES[name](frame_skip=1)
     p = env.problem
     h = env.model.opt.timestep
     for x, u in _random_states(env, 25, np.random.default_rng(5), box="state_bounds"):
@@ -211,10 +201,10 @@ def test_goal_is_held_with_u0(name):
 def test_registration_is_idempotent_and_uses_string_entry_points():
     first = register_envs()
     assert register_envs() == first and set(IDS) <= set(first)
-    for env_id, (entry, steps) in ENVS.items():
+    for env_id, entry in ENVS.items():
         spec = gym.spec(env_id)
         assert spec.entry_point == entry and isinstance(spec.entry_point, str)
-        assert spec.max_episode_steps == steps
+        assert spec.max_episode_steps is None  # the envs end their own episodes after 4 s, at any period
     assert set(SYSTEM_ENV_IDS.values()) == set(IDS)
 
 
@@ -226,34 +216,7 @@ def test_importing_registration_loads_neither_mujoco_nor_torch():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-@pytest.mark.parametrize("env_id", IDS)
-def test_time_limit_is_four_seconds(env_id):
-    env = gym.make(env_id)
-    assert env.spec.max_episode_steps * env.unwrapped.dt == pytest.approx(4.0, rel=1e-12)
-    assert env.unwrapped.metadata["render_fps"] == round(1 / env.unwrapped.dt)
-
-
-@pytest.mark.parametrize("env_id", IDS)
-def test_gymnasium_check_env(env_id):
-    from gymnasium.utils.env_checker import check_env
-
-    env = gym.make(env_id)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        # the render check would open a "human" viewer; rgb_array rendering is tested below
-        check_env(env.unwrapped, skip_render_check=True)
-    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in EXPECTED_CHECKER_WARNINGS)]
-    assert not unexpected
-
-
-@pytest.mark.parametrize("env_id", IDS)
-def test_sb3_check_env(env_id):
-    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        sb3_checker.check_env(gym.make(env_id).unwrapped, warn=True)
-    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in EXPECTED_CHECKER_WARNINGS)]
-    assert not unexpected
+# Episode length, check_env at every period and the spaces' options: tests/test_control_period.py.
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -344,6 +307,8 @@ def test_bad_actions_raise_and_actions_are_clipped():
         env.step([0.0, np.nan])
     with pytest.raises(ValueError, match="inf"):
         env.step([np.inf, 0.0])
+    env = CartpoleEnv(frame_skip=1)
+    env.reset(seed=0)
     x = env.state()
     _, reward, _, _, info = env.step([100.0, -100.0])
     np.testing.assert_array_equal(info["action"], [9.0, -9.0])

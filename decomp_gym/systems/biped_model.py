@@ -139,4 +139,5 @@ def biped() -> ControlProblem:
         # off the goal (its sub-policies balance each other there), so leg length and angle get 0.05 m, 0.1 rad.
         goal_tolerances={"l_r": 0.05, "alpha_r": 0.1, "dx": 0.1, "dz": 0.1, "theta": 0.1, "dtheta": 0.2},
         env_id="PolicyDecomp-Biped-v0",
+        env_kwargs={"control_period": 1e-3},  # the closed loop at SPEC's dt (the env's RL default is coarser)
     )

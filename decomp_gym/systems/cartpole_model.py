@@ -63,4 +63,5 @@ def cartpole() -> ControlProblem:
         parameters=dict(p),
         goal_tolerances={"x": 0.15, "dx": 0.3, "theta": 0.1, "dtheta": 0.3},
         env_id="PolicyDecomp-Cartpole-v0",
+        env_kwargs={"control_period": 5e-3},  # one 5 ms RK4 step a control step (the env's RL default is coarser)
     )

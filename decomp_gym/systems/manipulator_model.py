@@ -199,5 +199,6 @@ def manipulator(n_links: int = 4) -> ControlProblem:
         parameters={"m": masses, "l": lengths, "g": GRAVITY, "n_links": n},
         goal_tolerances={**{f"theta_{i + 1}": 0.1 for i in range(n)}, **{f"dtheta_{i + 1}": 0.3 for i in range(n)}},
         env_id="PolicyDecomp-Manipulator-v0",
-        env_kwargs={} if n == 4 else {"n_links": n},
+        # the closed loop at SPEC's dt (the env's RL default is coarser)
+        env_kwargs={"control_period": 1e-3, **({} if n == 4 else {"n_links": n})},
     )

@@ -91,7 +91,8 @@ class ControlProblem:
         Gymnasium id of the system's control env (for ``rollout``, ``basin --env`` and ``render``);
         ``None`` when it has none, and the closed loop then simulates ``f`` itself.
     env_kwargs : dict
-        Keyword arguments for ``gymnasium.make(env_id, ...)``, e.g. ``{"n_links": 2}``.
+        Keyword arguments for ``gymnasium.make(env_id, ...)`` in the closed-loop checks, e.g. ``{"n_links": 2}``;
+        the built-in systems name the ``control_period`` their policies are checked at.
     camera : str or None
         Model camera that ``render`` uses; ``None`` takes the env's default.
     """

@@ -192,4 +192,5 @@ def quadcopter() -> ControlProblem:
             "dpsi": 0.3,
         },
         env_id="PolicyDecomp-Quadcopter-v0",
+        env_kwargs={"control_period": 1e-3},  # one 1 ms RK4 step a control step (the env's RL default is coarser)
     )
