@@ -25,6 +25,7 @@ _LAZY = {
     "QuadcopterEnv": "quadcopter",
     "CartpoleEnv": "cartpole",
     "DecompositionEnv": "decomposition",
+    "RealTimeVideo": "video",
 }
 
 
