@@ -18,7 +18,15 @@ from .tree import InputTree, Node
 if TYPE_CHECKING:
     from .closedloop import Basin, Trajectory
 
-__all__ = ["draw_tree", "plot_basin", "plot_learning_curve", "plot_trajectories", "save_figure", "tree_image"]
+__all__ = [
+    "draw_tree",
+    "plot_basin",
+    "plot_control_learning",
+    "plot_learning_curve",
+    "plot_trajectories",
+    "save_figure",
+    "tree_image",
+]
 
 
 def _pyplot():
@@ -316,6 +324,60 @@ def plot_learning_curve(
     right.set_xlabel("unique evaluations")
     right.set_ylabel("best F seen")
     fig.suptitle(title or "learning curve", fontsize=10)
+    fig.tight_layout()
+    path = save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_control_learning(
+    curves: Mapping[str, Sequence[Mapping[str, float]]],
+    references: Mapping[str, Mapping[str, float]],
+    path,
+    *,
+    title: str | None = None,
+) -> Path:
+    """Learners on a control env: success rate and mean return of evaluations against env steps.
+
+    Parameters
+    ----------
+    curves : mapping
+        Learner name -> its evaluations, each with ``steps``, ``success`` (a fraction) and ``mean_return``.
+    references : mapping
+        Policy name -> ``success`` and ``mean_return``, drawn as horizontal lines (e.g. the joint LQR).
+    path : path-like
+        The PNG to write (atomically).
+    title : str, optional
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for k, (name, points) in enumerate(curves.items()):
+        if not points:
+            continue
+        steps = [p["steps"] for p in points]
+        left.plot(steps, [100 * p["success"] for p in points], "o-", ms=3, color=f"C{k}", label=name)
+        right.plot(steps, [p["mean_return"] for p in points], "o-", ms=3, color=f"C{k}", label=name)
+    dashes = ("--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))
+    for k, (name, ref) in enumerate(references.items()):
+        style = {"color": f"C{k + len(curves)}", "ls": dashes[k % len(dashes)], "lw": 1.0, "label": name}
+        left.axhline(100 * ref["success"], **style)
+        right.axhline(ref["mean_return"], **style)
+    from matplotlib.ticker import EngFormatter
+
+    for ax in (left, right):
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    left.set_xlabel("env steps")
+    left.set_ylabel("success (%)")
+    left.set_ylim(-3, 103)
+    right.set_xlabel("env steps")
+    right.set_ylabel("mean return")
+    right.set_yscale("symlog", linthresh=100.0)
+    left.legend(fontsize=7)
+    fig.suptitle(title or "learning curves", fontsize=10)
     fig.tight_layout()
     path = save_figure(fig, path)
     plt.close(fig)

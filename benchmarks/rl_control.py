@@ -1,0 +1,389 @@
+"""SB3 PPO and SAC on the control envs from the default starts, against zero input, random, the LQR and the DP.
+
+Usage::
+
+    python benchmarks/rl_control.py --smallest                          # every row in seconds (a smoke test)
+    nice -n 10 python benchmarks/rl_control.py --robots cartpole quadcopter --algos ppo --yes
+    nice -n 10 python benchmarks/rl_control.py --robots cartpole --algos ppo --leaving-charge discounted --yes
+
+Every learner trains on ``gym.make(id, normalize_actions=True, dtype="float32", leaving_charge=...)`` at the
+env's default control period (20 ms cart-pole and quadcopter, 10 ms biped and manipulator), from the default
+starts (uniform in ``state_bounds`` clipped to ``limits``), with SB3 on the CPU and torch on one thread:
+
+- PPO (:data:`PPO_SETTINGS`): 8 envs in one process (``DummyVecEnv``), ``VecNormalize`` of observations and
+  rewards, the RL-Zoo settings of its MuJoCo envs (2048 steps a rollout, minibatches of 64, 10 epochs,
+  ``gamma = 0.99``, ``gae_lambda = 0.95``), a 64-64 tanh MLP.
+- SAC (:data:`SAC_SETTINGS`): one env, ``VecNormalize`` likewise, RL-Zoo's MuJoCo settings (a 256-256 MLP,
+  batches of 256, ``learning_starts = 10,000``, one gradient step per env step).
+
+Every ``--timesteps / --evals`` steps the deterministic policy is evaluated on ``--curve-episodes`` seeded starts;
+the final table evaluates every row on the same ``--episodes`` starts (seeds ``10000 + k``): mean return (the
+env's reward with the ``"remaining"`` leaving charge, which counts physics steps and so compares across periods,
+whatever the learner trained with), success (SPEC section 6: not left the allowed region, final state within the
+goal tolerance) and mean episode length. The rows:
+
+- zero input (``u = 0``) and uniform random actions;
+- the joint LQR, SPEC's continuous-time gain, at the closed-loop period (``system.env_kwargs``, 1 ms, cart-pole
+  5 ms: the period it is designed for) and at the env's default period; and the sampled-data LQR designed for
+  the default period (:func:`decomp_gym.policies.lqr` with ``control_period``);
+- the decomposed DP policy of :data:`DP_CASES` (coarse solves, seconds each; the quadcopter's Pareto tree on the
+  ``reproduce --quick`` grid), at the closed-loop and the default period;
+- PPO and SAC after training.
+
+It writes ``OUT/rl_control.json`` (the rows, the curves, wall time and steps/s of each training) and
+``OUT/learning_<robot>.png``, atomically, after every robot. Ctrl-C or SIGTERM stops training where it is,
+keeps what was measured, and exits with 130 or 143. A run projected beyond 10 minutes (from
+:data:`STEPS_PER_SECOND`, rates measured on a shared 2-core CPU) needs ``--yes``. Needs the ``rl`` extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+import numpy as np
+
+import decomp_gym  # noqa: F401  (registers the ids)
+from decomp_gym import policies
+from decomp_gym.cli.common import CliError, confirm_long, duration, sigterm_as_interrupt
+from decomp_gym.closedloop import goal_tolerance
+from decomp_gym.envs import SYSTEM_ENV_IDS
+from decomp_gym.io import write_json_atomic
+from decomp_gym.plots import plot_control_learning
+from decomp_gym.report.paper import PAPER_TREES, QUAD_QUICK
+from decomp_gym.systems import get_system
+
+ROBOTS = tuple(SYSTEM_ENV_IDS)
+ALGOS = ("ppo", "sac")
+
+#: PPO: RL Zoo's settings for its MuJoCo envs (``normalize: true``, SB3's PPO defaults), 8 envs a rollout.
+PPO_SETTINGS = {
+    "n_steps": 256,  # x 8 envs = 2048 steps a rollout
+    "batch_size": 64,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "ent_coef": 0.0,
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+PPO_ENVS = 8
+
+#: SAC: RL Zoo's settings for its MuJoCo envs (SB3's SAC defaults with ``learning_starts = 10000``).
+SAC_SETTINGS = {
+    "learning_rate": 3e-4,
+    "buffer_size": 1_000_000,
+    "batch_size": 256,
+    "tau": 0.005,
+    "gamma": 0.99,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "learning_starts": 10_000,
+    "policy_kwargs": {"net_arch": [256, 256]},
+}
+
+#: Training steps per second on the shared 2-core CPU (nice 10, load 10-14), evaluations included: the projection.
+STEPS_PER_SECOND = {"ppo": 200.0, "sac": 30.0}
+
+#: The decomposed DP policy per robot: (label, tree, solve options). Coarse where the system grid is slow.
+DP_CASES = {
+    "biped": ("GA tree, system grid", PAPER_TREES["biped"]["GA"][0], {}),
+    "manipulator": ("GA tree (decentralised), system grid", PAPER_TREES["manipulator"]["GA"][0], {}),
+    "quadcopter": ("Pareto tree, reproduce --quick grid", PAPER_TREES["quadcopter"]["Pareto"][0], dict(QUAD_QUICK)),
+    "cartpole": (
+        "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)], 31^2 a node",
+        "[pi_{F}(x, dx), pi_{tau}(theta, dtheta)]",
+        {},
+    ),
+}
+
+#: The smallest configuration (``--smallest``): every row and both learners on the cart-pole in seconds.
+SMALLEST = {"robots": ["cartpole"], "timesteps": 512, "evals": 1, "episodes": 2, "curve_episodes": 1}
+SMALLEST_PPO = {"n_steps": 32, "batch_size": 64, "n_epochs": 1}
+SMALLEST_SAC = {
+    "learning_starts": 256,
+    "batch_size": 32,
+    "buffer_size": 10_000,
+    "policy_kwargs": {"net_arch": [32, 32]},
+}
+
+
+# ---------------------------------------------------------------------------- evaluation
+
+
+#: The leaving charge of every table row and curve point: it counts physics steps, so returns compare across
+#: control periods (the ``"discounted"`` charge is sized per control step) and whatever the learner trained on.
+TABLE_CHARGE = "remaining"
+
+
+def learner_env(env_id: str, leaving_charge: str | None = None) -> gym.Env:
+    """The env as the learners see it: actions in [-1, 1], float32 spaces, the default control period."""
+    charge = {} if leaving_charge is None else {"leaving_charge": leaving_charge}
+    return gym.make(env_id, normalize_actions=True, dtype="float32", **charge)
+
+
+def table_env(env_id: str) -> gym.Env:
+    """The learners' env with the table's leaving charge."""
+    return learner_env(env_id, TABLE_CHARGE)
+
+
+def evaluate(make_env, act, episodes: int, seed: int = 10_000) -> dict:
+    """Mean return, success rate and mean length of ``act(obs) -> action`` over seeded default starts."""
+    env = make_env()
+    system = env.unwrapped.problem
+    tol = goal_tolerance(system)
+    returns, lengths, successes = [], [], []
+    try:
+        for k in range(episodes):
+            obs, _ = env.reset(seed=seed + k)
+            total, steps, terminated, truncated = 0.0, 0, False, False
+            while not (terminated or truncated):
+                obs, reward, terminated, truncated, _ = env.step(act(obs))
+                total += float(reward)
+                steps += 1
+            x = env.unwrapped.state()
+            successes.append((not terminated) and bool(np.all(np.abs(x - system.goal) <= tol)))
+            returns.append(total)
+            lengths.append(steps)
+    finally:
+        env.close()
+    return {
+        "mean_return": float(np.mean(returns)),
+        "success": float(np.mean(successes)),
+        "mean_length": float(np.mean(lengths)),
+        "episodes": episodes,
+    }
+
+
+def reference_rows(robot: str, episodes: int, dp: bool) -> dict[str, dict]:
+    """The rows that need no training: zero input, random, the joint LQR and the DP policy."""
+    env_id = SYSTEM_ENV_IDS[robot]
+    system = get_system(robot)
+
+    def default():
+        return table_env(env_id)
+
+    def closed_loop():
+        return gym.make(system.env_id, **system.env_kwargs, leaving_charge=TABLE_CHARGE)
+
+    probe = default()
+    period, space = probe.unwrapped.dt, probe.action_space
+    probe.close()
+    rng = np.random.default_rng(0)
+    zero = policies.input_to_unit(np.zeros(system.m), system.lims, system.u0).astype(np.float32)
+    rows = {
+        "zero input": evaluate(default, lambda obs: zero, episodes),
+        "random": evaluate(default, lambda obs: rng.uniform(space.low, space.high).astype(np.float32), episodes),
+        "joint LQR, closed-loop period": evaluate(closed_loop, policies.lqr(system), episodes),
+        "joint LQR, default period": evaluate(default, policies.lqr(system, normalized=True), episodes),
+        "sampled-data LQR, default period": evaluate(
+            default, policies.lqr(system, control_period=period, normalized=True), episodes
+        ),
+    }
+    if dp:
+        from decomp_gym.synthesis import solve
+
+        label, tree, options = DP_CASES[robot]
+        start = time.perf_counter()
+        dp_policy = solve(system, tree, seed=0, **options)
+        wall = time.perf_counter() - start
+        for where, make in (("closed-loop period", closed_loop), ("default period", default)):
+            callable_ = dp_policy.as_callable(normalized=where == "default period")
+            row = evaluate(make, callable_, episodes)
+            rows[f"DP ({label}), {where}"] = {**row, "solve_wall_s": round(wall, 1)}
+    return rows
+
+
+# ---------------------------------------------------------------------------- training
+
+
+def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point) -> dict:
+    """Train ``algo`` on ``robot`` for ``timesteps`` env steps; ``on_point`` hears each curve point.
+
+    Returns the curve, the training's wall time and steps/s, and the final row (unless interrupted).
+    """
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)
+    env_id = SYSTEM_ENV_IDS[robot]
+    n_envs = PPO_ENVS if algo == "ppo" else 1
+    vec = make_vec_env(
+        learner_env, n_envs=n_envs, seed=args.seed, env_kwargs={"env_id": env_id, "leaving_charge": args.leaving_charge}
+    )
+    vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=settings["gamma"])
+    cls = PPO if algo == "ppo" else SAC
+    model = cls("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0, **settings)
+
+    def act(obs):
+        return model.predict(vec.normalize_obs(np.asarray(obs, dtype=np.float32)), deterministic=True)[0]
+
+    curve: list[dict] = []
+    every = max(1, timesteps // args.evals)
+    clock = {"train": 0.0, "since": time.perf_counter()}
+
+    class Evaluations(BaseCallback):
+        """Evaluate every ``every`` env steps (training time excludes the evaluations)."""
+
+        def __init__(self):
+            super().__init__()
+            self.next = every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next:
+                self.next += every
+                clock["train"] += time.perf_counter() - clock["since"]
+                point = evaluate(lambda: table_env(env_id), act, args.curve_episodes, seed=20_000)
+                point["steps"] = int(self.num_timesteps)
+                point["train_wall_s"] = round(clock["train"], 1)
+                curve.append(point)
+                on_point(point)
+                clock["since"] = time.perf_counter()
+            return True
+
+    interrupted = False
+    try:
+        model.learn(total_timesteps=timesteps, callback=Evaluations())
+    except KeyboardInterrupt:
+        interrupted = True
+    clock["train"] += time.perf_counter() - clock["since"]
+    steps = int(model.num_timesteps)
+    result = {
+        "steps": steps,
+        "train_wall_s": round(clock["train"], 1),
+        "steps_per_s": round(steps / max(clock["train"], 1e-9), 1),
+        "interrupted": interrupted,
+        "curve": curve,
+        "settings": {k: v for k, v in settings.items() if k != "policy_kwargs"} | {"n_envs": n_envs},
+    }
+    if not interrupted:
+        result["final"] = evaluate(lambda: table_env(env_id), act, args.episodes)
+    return result
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def table(robot: str, rows: dict[str, dict]) -> str:
+    """The robot's rows as a fixed-width table."""
+    lines = [f"{robot}: {'policy':<58s} {'success':>8s} {'mean return':>13s} {'mean length':>12s}"]
+    for name, row in rows.items():
+        lines.append(
+            f"{'':{len(robot) + 1}s} {name:<58s} {100 * row['success']:7.0f}% {row['mean_return']:13.1f} "
+            f"{row['mean_length']:12.1f}"
+        )
+    return "\n".join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robots", nargs="+", choices=ROBOTS, default=["cartpole", "quadcopter"])
+    p.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
+    p.add_argument("--timesteps", type=int, default=1_000_000, help="PPO training steps (default 1,000,000)")
+    p.add_argument("--sac-timesteps", type=int, default=200_000, help="SAC training steps (default 200,000)")
+    p.add_argument("--evals", type=int, default=10, help="curve points per training (default 10)")
+    p.add_argument("--episodes", type=int, default=50, help="episodes of each table row (default 50)")
+    p.add_argument("--curve-episodes", type=int, default=20, help="episodes of each curve point (default 20)")
+    p.add_argument("--leaving-charge", choices=("remaining", "discounted"), default=None, help="the learners' charge")
+    p.add_argument("--no-dp", action="store_true", help="skip the DP rows (no solve)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="rl_control", help="folder of the JSON and the PNGs (default rl_control)")
+    p.add_argument("--smallest", action="store_true", help="the smallest configuration: seconds, for a smoke test")
+    p.add_argument("--yes", action="store_true", help="run even when projected beyond 10 minutes")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    ppo, sac = dict(PPO_SETTINGS), dict(SAC_SETTINGS)
+    if args.smallest:
+        for key, value in SMALLEST.items():
+            setattr(args, key, value)
+        args.sac_timesteps = args.timesteps
+        ppo.update(SMALLEST_PPO)
+        sac.update(SMALLEST_SAC)
+    for name in ("timesteps", "sac_timesteps", "evals", "episodes", "curve_episodes"):
+        if getattr(args, name) < 1:
+            print(f"rl_control: --{name.replace('_', '-')} must be a positive integer", file=sys.stderr)
+            return 2
+    budget = {"ppo": args.timesteps, "sac": args.sac_timesteps}
+    projected = len(args.robots) * sum(budget[a] / STEPS_PER_SECOND[a] for a in args.algos)
+    try:
+        confirm_long(projected, "rl_control", args.yes)
+    except CliError as exc:
+        print(f"rl_control: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    print(f"projected {duration(projected)} of training (shared 2-core CPU rates); results in {out}/", flush=True)
+    results: dict = {
+        "settings": {"ppo": ppo, "sac": sac, "ppo_envs": PPO_ENVS, "table_charge": TABLE_CHARGE, **vars(args)},
+        "load_average_at_start": list(os.getloadavg()),
+        "robots": {},
+    }
+    with sigterm_as_interrupt() as stopped:
+        try:
+            for robot in args.robots:
+                entry = results["robots"].setdefault(robot, {"rows": {}, "training": {}})
+                entry["rows"] = reference_rows(robot, args.episodes, dp=not (args.no_dp or args.smallest))
+                for algo in args.algos:
+                    settings = ppo if algo == "ppo" else sac
+                    run = train(algo, robot, budget[algo], args, settings, _progress(robot, algo))
+                    entry["training"][algo] = run
+                    if "final" in run:
+                        entry["rows"][f"{algo.upper()} after {run['steps']:,} steps"] = run["final"]
+                    if run["interrupted"]:
+                        raise KeyboardInterrupt
+                _report(robot, entry, out)
+                write_json_atomic(out / "rl_control.json", results)
+        except KeyboardInterrupt:
+            print("interrupted: keeping what was measured", file=sys.stderr)
+            for robot, entry in results["robots"].items():
+                _report(robot, entry, out)
+            write_json_atomic(out / "rl_control.json", results | {"load_average_at_end": list(os.getloadavg())})
+            return 143 if stopped.signum is not None else 130
+    write_json_atomic(out / "rl_control.json", results | {"load_average_at_end": list(os.getloadavg())})
+    return 0
+
+
+def _progress(robot: str, algo: str):
+    """A printer of one learner's curve points."""
+
+    def show(point: dict) -> None:
+        print(
+            f"  {robot} {algo.upper()} {point['steps']:>8,} steps: success {100 * point['success']:.0f}%, "
+            f"return {point['mean_return']:.1f} ({point['train_wall_s']:.0f} s training)",
+            flush=True,
+        )
+
+    return show
+
+
+def _report(robot: str, entry: dict, out: Path) -> None:
+    """Print the robot's table and timings, draw its curves."""
+    print(table(robot, entry["rows"]), flush=True)
+    for algo, run in entry["training"].items():
+        print(
+            f"  {algo.upper()}: {run['steps']:,} steps in {run['train_wall_s']:.0f} s of training "
+            f"({run['steps_per_s']:.0f} steps/s, shared 2-core CPU)"
+        )
+    references = {k: v for k, v in entry["rows"].items() if "LQR" in k or k.startswith("DP")}
+    curves = {algo.upper(): run["curve"] for algo, run in entry["training"].items()}
+    if any(curves.values()):
+        path = plot_control_learning(
+            curves, references, out / f"learning_{robot}.png", title=f"{robot}: from the default starts"
+        )
+        print(f"  curves: {path}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""benchmarks/rl_control.py: its smallest configuration runs every row, and its numbers are the envs' own."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import importlib.util
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import decomp_gym  # noqa: F401  (registers the ids)
+from decomp_gym import policies
+from decomp_gym.closedloop import goal_tolerance
+from decomp_gym.systems import get_system
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "rl_control.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("rl_control", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _episodes(make, act, seeds):
+    """Return, success and length of ``act`` from each seed, recomputed here."""
+    out = []
+    for seed in seeds:
+        env = make()
+        p = env.unwrapped.problem
+        obs, _ = env.reset(seed=seed)
+        total, steps, terminated, truncated = 0.0, 0, False, False
+        while not (terminated or truncated):
+            obs, r, terminated, truncated, _ = env.step(act(obs))
+            total, steps = total + r, steps + 1
+        x = env.unwrapped.state()
+        out.append((total, (not terminated) and bool(np.all(np.abs(x - p.goal) <= goal_tolerance(p))), steps))
+    return out
+
+
+@pytest.mark.slow
+def test_the_smallest_configuration_runs_every_row(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    rl = _script()
+    assert rl.main(["--smallest", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    result = json.loads((tmp_path / "rl_control.json").read_text())
+    rows = result["robots"]["cartpole"]["rows"]
+    for name in ("zero input", "random", "joint LQR, closed-loop period", "sampled-data LQR, default period"):
+        assert name in rows and name in printed
+    for algo in ("ppo", "sac"):
+        run = result["robots"]["cartpole"]["training"][algo]
+        assert run["steps"] >= 512 and not run["interrupted"] and len(run["curve"]) == 1
+        assert f"{algo.upper()} after {run['steps']:,} steps" in rows
+    # the table's numbers are the envs' own: recomputed here from the same seeds
+    system = get_system("cartpole")
+    seeds = [10_000, 10_001]
+    closed = _episodes(
+        lambda: gym.make(system.env_id, **system.env_kwargs, leaving_charge="remaining"), policies.lqr(system), seeds
+    )
+    row = rows["joint LQR, closed-loop period"]
+    assert row["mean_return"] == pytest.approx(np.mean([r for r, _, _ in closed]), rel=1e-9)
+    assert row["success"] == np.mean([s for _, s, _ in closed]) and row["mean_length"] == 800
+    unit = gym.make("PolicyDecomp-Cartpole-v0", normalize_actions=True, dtype="float32", leaving_charge="remaining")
+    zero = policies.input_to_unit(np.zeros(2), system.lims, system.u0).astype(np.float32)
+    fell = _episodes(lambda: unit, lambda obs: zero, seeds)
+    assert rows["zero input"]["mean_return"] == pytest.approx(np.mean([r for r, _, _ in fell]), rel=1e-9)
+    assert rows["zero input"]["success"] == 0.0
+    import matplotlib.image
+
+    image = matplotlib.image.imread(tmp_path / "learning_cartpole.png")
+    assert image.ndim == 3 and image[..., :3].std() > 0.05
+
+
+def test_long_runs_are_refused_without_yes_and_bad_counts_exit_2(tmp_path, capsys):
+    rl = _script()
+    assert rl.main(["--robots", "cartpole", "--algos", "ppo", "--out", str(tmp_path)]) == 2
+    assert "pass --yes" in capsys.readouterr().err
+    assert rl.main(["--timesteps", "0", "--out", str(tmp_path)]) == 2
+    assert not (tmp_path / "rl_control.json").exists()
+
+
+def test_an_interrupted_run_keeps_its_rows_and_exits_130(tmp_path, monkeypatch):
+    """Ctrl-C during training: the rows measured so far are written, and the exit status is 130."""
+    rl = _script()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rl, "train", interrupted)
+    argv = ["--robots", "cartpole", "--algos", "ppo", "--timesteps", "100", "--episodes", "1", "--no-dp"]
+    assert rl.main([*argv, "--out", str(tmp_path)]) == 130
+    rows = json.loads((tmp_path / "rl_control.json").read_text())["robots"]["cartpole"]["rows"]
+    assert rows["joint LQR, closed-loop period"]["success"] == 1.0 and rows["zero input"]["success"] == 0.0
