@@ -30,8 +30,9 @@ goal tolerance) and mean episode length. The rows:
   ``reproduce --quick`` grid), at the closed-loop and the default period;
 - PPO and SAC after training.
 
-It writes ``OUT/rl_control.json`` (the rows, the curves, wall time and steps/s of each training) and
-``OUT/learning_<robot>.png``, atomically, after every robot. Ctrl-C or SIGTERM stops training where it is,
+It writes ``OUT/rl_control.json`` (the rows, the curves, wall time and steps/s of each training),
+``OUT/learning_<robot>.png``, and each trained model as ``OUT/<algo>_<robot>.zip`` (SB3's format) with its
+observation normaliser's mean and variance in ``OUT/<algo>_<robot>.npz``, atomically, after every robot. Ctrl-C or SIGTERM stops training where it is,
 keeps what was measured, and exits with 130 or 143. A run projected beyond 10 minutes (from
 :data:`STEPS_PER_SECOND`, rates measured on a shared 2-core CPU) needs ``--yes``. Needs the ``rl`` extra.
 """
@@ -268,7 +269,21 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
     }
     if not interrupted:
         result["final"] = evaluate(lambda: table_env(env_id), act, args.episodes)
+    result["model"] = str(_save(model, vec, Path(args.out) / f"{algo}_{robot}"))
     return result
+
+
+def _save(model, vec, stem: Path) -> Path:
+    """The trained model (SB3's zip) and its observation normaliser (npz, no pickle), atomically."""
+    from decomp_gym.io import atomic_path
+
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(stem.with_suffix(".zip"), suffix=".zip") as tmp:
+        model.save(tmp)
+    rms = vec.obs_rms
+    with atomic_path(stem.with_suffix(".npz"), suffix=".npz") as tmp:
+        np.savez(tmp, obs_mean=rms.mean, obs_var=rms.var, clip_obs=vec.clip_obs, epsilon=vec.epsilon)
+    return stem.with_suffix(".zip")
 
 
 # ---------------------------------------------------------------------------- report

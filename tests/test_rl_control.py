@@ -73,6 +73,20 @@ def test_the_smallest_configuration_runs_every_row(tmp_path, capsys):
     fell = _episodes(lambda: unit, lambda obs: zero, seeds)
     assert rows["zero input"]["mean_return"] == pytest.approx(np.mean([r for r, _, _ in fell]), rel=1e-9)
     assert rows["zero input"]["success"] == 0.0
+    # the saved model and its normaliser reproduce the final row's first episode
+    from stable_baselines3 import PPO
+
+    model = PPO.load(tmp_path / "ppo_cartpole.zip", device="cpu")
+    stats = np.load(tmp_path / "ppo_cartpole.npz", allow_pickle=False)
+
+    def act(obs):
+        z = np.clip((obs - stats["obs_mean"]) / np.sqrt(stats["obs_var"] + stats["epsilon"]), -10, 10)
+        return model.predict(z.astype(np.float32), deterministic=True)[0]
+
+    again = _episodes(lambda: unit, act, seeds)
+    final = rows[f"PPO after {result['robots']['cartpole']['training']['ppo']['steps']:,} steps"]
+    assert final["mean_length"] == np.mean([n for _, _, n in again])
+    assert final["mean_return"] == pytest.approx(np.mean([r for r, _, _ in again]), rel=1e-9)
     import matplotlib.image
 
     image = matplotlib.image.imread(tmp_path / "learning_cartpole.png")
