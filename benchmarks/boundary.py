@@ -110,7 +110,8 @@ def _mujoco(policy, system, x0: np.ndarray) -> dict:
     envs.register_envs()
     out = {}
     for label, kwargs in (("env_default", {}), ("env_rate_1.5", {"rate_limit": 1.5})):
-        runs = [cl.rollout(policy, functools.partial(gym.make, system.env_id, **kwargs), x, system) for x in x0]
+        make = functools.partial(gym.make, system.env_id, **system.env_kwargs, **kwargs)  # the closed-loop period
+        runs = [cl.rollout(policy, make, x, system) for x in x0]
         out[label] = {
             "starts": len(runs),
             "success": int(sum(r.success for r in runs)),

@@ -26,6 +26,10 @@ from decomp_gym.closedloop import lqr_policy
 
 ENV_ID = "PolicyDecomp-Cartpole-v0"
 
+#: The 5 ms control period this benchmark was measured at (the env's default is now 20 ms, for learning; see
+#: benchmarks/rl_control.py for PPO and SAC from the default starts at the default period).
+ENV_KWARGS = {"control_period": 0.005}
+
 
 class NearUprightStarts(gym.Wrapper):
     """Reset to a state drawn near the upright goal from the env's own ``np_random``."""
@@ -40,7 +44,7 @@ class NearUprightStarts(gym.Wrapper):
 
 
 def make_env() -> gym.Env:
-    return gym.wrappers.RescaleAction(NearUprightStarts(gym.make(ENV_ID)), -1.0, 1.0)
+    return gym.wrappers.RescaleAction(NearUprightStarts(gym.make(ENV_ID, **ENV_KWARGS)), -1.0, 1.0)
 
 
 def evaluate(act, episodes: int, seed: int) -> tuple[float, float]:
@@ -75,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)
-    base = gym.make(ENV_ID).unwrapped
+    base = gym.make(ENV_ID, **ENV_KWARGS).unwrapped
     K = lqr_policy(base.problem)
     lo, hi = base.problem.lims[:, 0], base.problem.lims[:, 1]
     to_unit = lambda u: 2 * (u - lo) / (hi - lo) - 1  # noqa: E731  (the inverse of RescaleAction)

@@ -14,8 +14,8 @@ Cost
 ----
 Both recompute the discounted cost from the recorded states and actions: with control period ``h``
 and ``t_k = k h``, ``cost = sum_k gamma^(t_k / dt) c(x_k, u_k) h``, where ``dt`` and ``gamma`` are the
-system's. With ``h = dt`` this is the DP's own objective; an env's reward is ``-c(x_k, u_k) h``, so this
-is also the discounted sum of its rewards.
+system's. With ``h = dt`` this is the DP's own objective, and the discounted sum of the control envs'
+``info["cost"]`` when they run one physics step a control step (``system.env_kwargs``).
 
 Success
 -------
