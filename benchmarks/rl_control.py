@@ -40,6 +40,7 @@ keeps what was measured, and exits with 130 or 143. A run projected beyond 10 mi
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -136,11 +137,16 @@ def table_env(env_id: str) -> gym.Env:
 
 
 def evaluate(make_env, act, episodes: int, seed: int = 10_000) -> dict:
-    """Mean return, success rate and mean length of ``act(obs) -> action`` over seeded default starts."""
+    """Mean return, success rate and mean length of ``act(obs) -> action`` over seeded default starts.
+
+    Also the share of episodes that left the allowed region, and for the episodes that stayed without
+    succeeding, how often each state ended outside its goal tolerance (the cause of a miss).
+    """
     env = make_env()
     system = env.unwrapped.problem
     tol = goal_tolerance(system)
-    returns, lengths, successes = [], [], []
+    returns, lengths, successes, left = [], [], [], []
+    missed = np.zeros(system.n)
     try:
         for k in range(episodes):
             obs, _ = env.reset(seed=seed + k)
@@ -149,8 +155,11 @@ def evaluate(make_env, act, episodes: int, seed: int = 10_000) -> dict:
                 obs, reward, terminated, truncated, _ = env.step(act(obs))
                 total += float(reward)
                 steps += 1
-            x = env.unwrapped.state()
-            successes.append((not terminated) and bool(np.all(np.abs(x - system.goal) <= tol)))
+            outside = np.abs(env.unwrapped.state() - system.goal) > tol
+            successes.append((not terminated) and not outside.any())
+            if not terminated:
+                missed += outside
+            left.append(terminated)
             returns.append(total)
             lengths.append(steps)
     finally:
@@ -158,8 +167,10 @@ def evaluate(make_env, act, episodes: int, seed: int = 10_000) -> dict:
     return {
         "mean_return": float(np.mean(returns)),
         "success": float(np.mean(successes)),
+        "left": float(np.mean(left)),
         "mean_length": float(np.mean(lengths)),
         "episodes": episodes,
+        "missed_by_state": {name: float(v / episodes) for name, v in zip(system.state_names, missed) if v},
     }
 
 
@@ -291,12 +302,15 @@ def _save(model, vec, stem: Path) -> Path:
 
 def table(robot: str, rows: dict[str, dict]) -> str:
     """The robot's rows as a fixed-width table."""
-    lines = [f"{robot}: {'policy':<58s} {'success':>8s} {'mean return':>13s} {'mean length':>12s}"]
+    lines = [f"{robot}: {'policy':<58s} {'success':>8s} {'left':>6s} {'mean return':>13s} {'mean length':>12s}"]
     for name, row in rows.items():
         lines.append(
-            f"{'':{len(robot) + 1}s} {name:<58s} {100 * row['success']:7.0f}% {row['mean_return']:13.1f} "
-            f"{row['mean_length']:12.1f}"
+            f"{'':{len(robot) + 1}s} {name:<58s} {100 * row['success']:7.0f}% {100 * row.get('left', 0):5.0f}% "
+            f"{row['mean_return']:13.1f} {row['mean_length']:12.1f}"
         )
+        if row.get("missed_by_state") and row["success"] < 1.0:
+            misses = ", ".join(f"{k} {100 * v:.0f}%" for k, v in row["missed_by_state"].items())
+            lines.append(f"{'':{len(robot) + 1}s}   stayed but missed the tolerance in: {misses}")
     return "\n".join(lines)
 
 
@@ -313,6 +327,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-dp", action="store_true", help="skip the DP rows (no solve)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="rl_control", help="folder of the JSON and the PNGs (default rl_control)")
+    p.add_argument(
+        "-o",
+        "--option",
+        action="append",
+        default=[],
+        metavar="ALGO.KEY=VALUE",
+        help="override a setting, e.g. ppo.learning_rate=1e-4 or ppo.policy_kwargs.log_std_init=-1 (JSON values)",
+    )
     p.add_argument("--smallest", action="store_true", help="the smallest configuration: seconds, for a smoke test")
     p.add_argument("--yes", action="store_true", help="run even when projected beyond 10 minutes")
     return p
@@ -320,13 +342,20 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    ppo, sac = dict(PPO_SETTINGS), dict(SAC_SETTINGS)
+    ppo = {**PPO_SETTINGS, "policy_kwargs": dict(PPO_SETTINGS["policy_kwargs"])}
+    sac = {**SAC_SETTINGS, "policy_kwargs": dict(SAC_SETTINGS["policy_kwargs"])}
     if args.smallest:
         for key, value in SMALLEST.items():
             setattr(args, key, value)
         args.sac_timesteps = args.timesteps
         ppo.update(SMALLEST_PPO)
         sac.update(SMALLEST_SAC)
+    try:
+        for text in args.option:
+            _override({"ppo": ppo, "sac": sac}, text)
+    except ValueError as exc:
+        print(f"rl_control: {exc}", file=sys.stderr)
+        return 2
     for name in ("timesteps", "sac_timesteps", "evals", "episodes", "curve_episodes"):
         if getattr(args, name) < 1:
             print(f"rl_control: --{name.replace('_', '-')} must be a positive integer", file=sys.stderr)
@@ -370,13 +399,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _override(settings: dict, text: str) -> None:
+    """Apply ``ALGO.KEY[.SUBKEY]=VALUE`` (VALUE in JSON, else a string) to ``settings[ALGO]``, in place."""
+    path, sep, value = text.partition("=")
+    keys = path.split(".")
+    if not sep or len(keys) < 2 or keys[0] not in settings or not all(keys):
+        raise ValueError(f"-o takes ALGO.KEY=VALUE with ALGO in {sorted(settings)}, got {text!r}")
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    target = settings[keys[0]]
+    for key in keys[1:-1]:
+        target[key] = dict(target.get(key, {}))
+        target = target[key]
+    target[keys[-1]] = parsed
+
+
 def _progress(robot: str, algo: str):
     """A printer of one learner's curve points."""
 
     def show(point: dict) -> None:
         print(
             f"  {robot} {algo.upper()} {point['steps']:>8,} steps: success {100 * point['success']:.0f}%, "
-            f"return {point['mean_return']:.1f} ({point['train_wall_s']:.0f} s training)",
+            f"left {100 * point['left']:.0f}%, return {point['mean_return']:.1f} ({point['train_wall_s']:.0f} s training)",
             flush=True,
         )
 

@@ -113,3 +113,20 @@ def test_an_interrupted_run_keeps_its_rows_and_exits_130(tmp_path, monkeypatch):
     assert rl.main([*argv, "--out", str(tmp_path)]) == 130
     rows = json.loads((tmp_path / "rl_control.json").read_text())["robots"]["cartpole"]["rows"]
     assert rows["joint LQR, closed-loop period"]["success"] == 1.0 and rows["zero input"]["success"] == 0.0
+
+
+@pytest.mark.slow
+def test_the_manuals_training_example_runs(capsys):
+    """docs/envs.md's training example, with its step and episode counts cut, runs and prints both rows."""
+    pytest.importorskip("stable_baselines3")
+    text = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
+    section = text[text.index("## A training run") :]
+    code = section[section.index("```python") + len("```python") : section.index("```", section.index("```python") + 9)]
+    assert code.count("\n") <= 14  # a short example
+    assert "100_000" in code and "n_eval_episodes=20" in code
+    exec(
+        compile(code.replace("100_000", "512").replace("n_eval_episodes=20", "n_eval_episodes=2"), "envs.md", "exec"),
+        {},
+    )
+    out = capsys.readouterr().out
+    assert "PPO (" in out and "LQR (" in out
