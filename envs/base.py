@@ -338,16 +338,20 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Subclasses build the model, then call this ``__init__``; they implement the hooks
     :meth:`_write_state`, :meth:`_read_state` and :meth:`_read_derivative`, and may override
-    :meth:`_ctrl`, :meth:`_simulate`, :meth:`_terminated` and :meth:`_check_state`.
+    :meth:`_ctrl`, :meth:`_hold`, :meth:`_physics_step`, :meth:`_terminated` and :meth:`_check_state`.
 
     Parameters
     ----------
     problem : ControlProblem
         Names, costs, boxes and the analytic dynamics; the env's numbers all come from it.
     model : mujoco.MjModel
-        The compiled model. Its timestep is the physics step; one env step is ``frame_skip`` of them.
-    frame_skip : int
-        Physics steps per control step; ``dt = frame_skip * model.opt.timestep``.
+        The compiled model. Its timestep is the physics step; a control step is ``frame_skip`` of them.
+    default_control_period : float
+        The control period in seconds when neither ``control_period`` nor ``frame_skip`` is given.
+    control_period : float, optional
+        Seconds each action is held, a whole number of physics steps; ``dt`` is this period.
+    frame_skip : int, optional
+        The same in physics steps (Gymnasium's name); with ``control_period`` too, they must agree.
     render_mode : {None, "human", "rgb_array"}
         ``"rgb_array"`` renders offscreen with :class:`mujoco.Renderer` (headless with ``MUJOCO_GL=egl``);
         ``"human"`` opens :func:`mujoco.viewer.launch_passive`.
@@ -359,15 +363,30 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         For each input name, the ``(actuator name, coefficient)`` pairs it drives; by default each
         input drives the actuator of the same name with coefficient 1.
     terminate_outside_limits : bool
-        True (default): leaving the allowed box ends the episode, with the penalty of
-        :mod:`decomp_gym.costs`. False: episodes run on past it (the box then only bounds the DP
-        grid); only a non-finite state ends one. ``info["outside_limits"]`` says where the state is.
+        True (default): leaving the allowed box ends the episode, with the leaving charge.
+        False: episodes run on past it (the box then only bounds the DP grid); only a non-finite state
+        ends one. ``info["outside_limits"]`` says where the state is.
     region : array (n, 2), optional
         The allowed box; ``problem.limits`` by default.
     horizon : int, optional
-        Episode length in steps for the leaving penalty; by default 4 s of control steps, the registered
-        ``max_episode_steps``. Pass the same number when you make the env with another
-        ``max_episode_steps`` (the env cannot see Gymnasium's time limit).
+        Episode length in control steps, after which ``step`` truncates; 4 s by default.
+    leaving_charge : {"discounted", "remaining"}
+        The charge for leaving the box (:func:`decomp_gym.costs.discounted_leaving_charge`,
+        :func:`decomp_gym.costs.leaving_penalty`; the subclasses' *Reward* section).
+    discount : float
+        The learner's discount per control step that the ``"discounted"`` charge is sized for, in (0, 1).
+    dtype : {"float64", "float32"}
+        dtype of the spaces and of the observations.
+    normalize_actions : bool
+        Actions in ``[-1, 1]``, mapped onto ``lims`` by :func:`decomp_gym.policies.unit_to_input`.
+
+    Raises
+    ------
+    ValueError
+        For a period that is not a whole number of physics steps, disagreeing ``control_period`` and
+        ``frame_skip``, an unknown charge, a discount outside (0, 1), another dtype, a bad box or camera.
+    TypeError
+        For a ``problem`` that is not a ControlProblem or flags that are not bools.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 50}
@@ -481,8 +500,8 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def horizon(self) -> int:
-        """Episode length ``H`` in steps that the leaving penalty charges for: the ``horizon`` argument,
-        by default 4 s of control steps (the registered ``max_episode_steps``)."""
+        """Episode length in control steps, after which ``step`` truncates: the ``horizon`` argument, by
+        default 4 s. The ``"remaining"`` leaving charge counts its physics steps, ``horizon * frame_skip``."""
         return self._horizon
 
     @property
