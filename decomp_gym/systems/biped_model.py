@@ -140,4 +140,5 @@ def biped() -> ControlProblem:
         goal_tolerances={"l_r": 0.05, "alpha_r": 0.1, "dx": 0.1, "dz": 0.1, "theta": 0.1, "dtheta": 0.2},
         env_id="PolicyDecomp-Biped-v0",
         env_kwargs={"control_period": 1e-3},  # the closed loop at SPEC's dt (the env's RL default is coarser)
+        heuristic="[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]",
     )
