@@ -26,9 +26,10 @@ from decomp_gym.closedloop import lqr_policy
 
 ENV_ID = "PolicyDecomp-Cartpole-v0"
 
-#: The 5 ms control period this benchmark was measured at (the env's default is now 20 ms, for learning; see
-#: benchmarks/rl_control.py for PPO and SAC from the default starts at the default period).
-ENV_KWARGS = {"control_period": 0.005}
+#: The 5 ms control period and the leaving charge this benchmark was measured at (the env's defaults are now
+#: 20 ms and the discounted charge, for learning; see benchmarks/rl_control.py for PPO and SAC from the default
+#: starts at the default period).
+ENV_KWARGS = {"control_period": 0.005, "leaving_charge": "remaining"}
 
 
 class NearUprightStarts(gym.Wrapper):
