@@ -302,10 +302,11 @@ def _save(model, vec, stem: Path) -> Path:
 
 def table(robot: str, rows: dict[str, dict]) -> str:
     """The robot's rows as a fixed-width table."""
-    lines = [f"{robot}: {'policy':<58s} {'success':>8s} {'left':>6s} {'mean return':>13s} {'mean length':>12s}"]
+    width = max([58, *map(len, rows)])
+    lines = [f"{robot}: {'policy':<{width}s} {'success':>8s} {'left':>6s} {'mean return':>13s} {'mean length':>12s}"]
     for name, row in rows.items():
         lines.append(
-            f"{'':{len(robot) + 1}s} {name:<58s} {100 * row['success']:7.0f}% {100 * row.get('left', 0):5.0f}% "
+            f"{'':{len(robot) + 1}s} {name:<{width}s} {100 * row['success']:7.0f}% {100 * row.get('left', 0):5.0f}% "
             f"{row['mean_return']:13.1f} {row['mean_length']:12.1f}"
         )
         if row.get("missed_by_state") and row["success"] < 1.0:
