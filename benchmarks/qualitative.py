@@ -113,7 +113,6 @@ def quadcopter(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
         reuse,
         num_action_samples=10,
         max_iter=60 if quick else 200,
-        max_policy_iter=200,
     )
     print(f"  err_lqr heuristic: {_lqr_error(system, QUAD_HEURISTIC)}")
     lqr = cl.lqr_policy(system)

@@ -1,7 +1,7 @@
 """Compile the numba kernels before anything is timed: :func:`warm_up`.
 
-The estimator (:mod:`decomp_gym._kernels`), both DP solvers (:mod:`decomp_gym.synthesis.kernels`,
-``sl_kernels``, ``sl_backup``), the closed-loop runner and the systems' compiled dynamics are numba
+The estimator (:mod:`decomp_gym._kernels`), both DP solvers (:mod:`decomp_gym.synthesis.multilinear`,
+``sl_stencils``, ``sl_sweeps``, ``sl_backup``), the closed-loop runner and the systems' compiled dynamics are numba
 kernels. Each compiles on its first call in a fresh install (minutes in all on two cores), and loads
 from numba's disk cache in a later process (a fraction of a second each). A timing that contains that
 first call measures the compiler, not the work, and a small problem timed first can read slower than a
@@ -155,7 +155,8 @@ def _solve(system: ControlProblem, tree: InputTree, seed: int, **options):
     from .synthesis import solve
 
     coarse = {"num_points": (3,) * system.n} if system.name != "warm-up toy" else {}
-    return solve(system, tree, seed=seed, max_iter=2, max_policy_iter=2, **coarse, **options)
+    sweeps = {"max_policy_iter": 2} if options.get("method") == "paper" else {"max_sweeps": 2}
+    return solve(system, tree, seed=seed, max_iter=2, **sweeps, **coarse, **options)
 
 
 def _closed_loop(system: ControlProblem, policy, rng: np.random.Generator) -> None:

@@ -201,11 +201,12 @@ def _markdown(system: ControlProblem, document: dict, simulator: str, slices: di
     ]
     out.append(md.table(["stage", "what", "time"], stage_rows))
     out.append(f"Whole run: {document['elapsed']:.0f} s wall of a budget of {config['budget']:.0f} s.\n")
-    settings = document["solver_settings"]
+    written = document["solver_settings"]
+    settings = {**written, **written.get("solver", {})}  # the common part and the solver's (flat in 0.1.0's files)
     grid = f"grid {settings['num_points']}" + (
         f", nodes over {settings['max_node_points']:,} points coarsened" if settings.get("max_node_points") else ""
     )
-    out.append(f"DP: {settings['method']}, {grid}, h_max {settings['h_max']} s, seed {config['seed']}.\n")
+    out.append(f"DP: {settings['method']}, {grid}, h_max {settings.get('h_max', '-')} s, seed {config['seed']}.\n")
     if _coarse(system, settings):
         out.append(f"> {COARSE_GRID_CAVEAT}\n")
     out.append("## Candidates\n")
