@@ -379,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for robot in args.robots:
                 entry = results["robots"].setdefault(robot, {"rows": {}, "training": {}})
-                entry["rows"] = reference_rows(robot, args.episodes, dp=not (args.no_dp or args.smallest))
+                entry["rows"] = reference_rows(robot, args.episodes, dp=not args.no_dp)
                 for algo in args.algos:
                     settings = ppo if algo == "ppo" else sac
                     run = train(algo, robot, budget[algo], args, settings, _progress(robot, algo))

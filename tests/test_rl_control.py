@@ -55,6 +55,8 @@ def test_the_smallest_configuration_runs_every_row(tmp_path, capsys):
     rows = result["robots"]["cartpole"]["rows"]
     for name in ("zero input", "random", "joint LQR, closed-loop period", "sampled-data LQR, default period"):
         assert name in rows and name in printed
+    dp_rows = [name for name in rows if name.startswith("DP (")]  # the coarse cart-pole solve, at both periods
+    assert sorted(name.rsplit(", ", 1)[1] for name in dp_rows) == ["closed-loop period", "default period"]
     for algo in ("ppo", "sac"):
         run = result["robots"]["cartpole"]["training"][algo]
         assert run["steps"] >= 512 and not run["interrupted"] and len(run["curve"]) == 1
