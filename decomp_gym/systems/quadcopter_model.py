@@ -193,6 +193,7 @@ def quadcopter() -> ControlProblem:
             "dpsi": 0.3,
         },
         env_id="PolicyDecomp-Quadcopter-v0",
+        env_kwargs={"control_period": 1e-3},  # one 1 ms RK4 step a control step (the env's RL default is coarser)
         # its grid cells are large against its speeds: steps up to 50 ms (the configuration of its results)
         solver_defaults={"h_max": 0.05},
         heuristic="[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]",
