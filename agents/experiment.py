@@ -42,6 +42,7 @@ from decomp_gym._validate import check_int, check_number
 from decomp_gym._workers import pool_size, worker_pool
 from decomp_gym.datafiles import read_json_file
 from decomp_gym.estimate.display import EXACT, FLOOR_NOTE
+from decomp_gym.fileformat import format_tag, json_value
 from decomp_gym.io import UnsavedResult, write_json_atomic, write_text_atomic
 from decomp_gym.parallel import check_backend, map_blocks
 from decomp_gym.plots import save_figure
@@ -231,15 +232,7 @@ class MethodStats:
 
     def as_dict(self) -> dict:
         """JSON-ready (non-finite numbers as strings)."""
-        return {k: _jsonable(v) for k, v in asdict(self).items()}
-
-
-def _jsonable(value):
-    if isinstance(value, float):
-        return value if math.isfinite(value) else str(value)
-    if isinstance(value, (tuple, list)):
-        return [_jsonable(v) for v in value]
-    return value
+        return json_value(asdict(self))
 
 
 def _fmt(pair: tuple[float, float] | None, digits: int = 4) -> str:
@@ -278,8 +271,9 @@ class ExperimentResult:
         return "\n".join(lines) + "\n" + note
 
     def as_dict(self) -> dict:
-        """What ``experiment.json`` holds."""
+        """What ``experiment.json`` holds (tagged ``decomp_gym.experiment``, version 1)."""
         return {
+            **format_tag("experiment", 1),
             "settings": self.settings,
             "optima": self.optima,
             "interrupted": self.interrupted,

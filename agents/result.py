@@ -14,11 +14,22 @@ from decomp_gym._validate import check_field, field_number
 from decomp_gym.datafiles import FileContentError, read_json_file
 from decomp_gym.estimate import Evaluator
 from decomp_gym.estimate.scored import ScoredTree
+from decomp_gym.fileformat import check_format, format_tag, read_number
 from decomp_gym.io import write_json_atomic
 from decomp_gym.systems import UnregisteredSystemError, registered_system
 from decomp_gym.tree import HasNames, Names
 
-__all__ = ["Budget", "BudgetClock", "CurvePoint", "ScoredTree", "SearchResult"]  # ScoredTree: estimate.scored's
+__all__ = [
+    "FORMAT",
+    "Budget",
+    "BudgetClock",
+    "CurvePoint",
+    "ScoredTree",
+    "SearchResult",
+]  # ScoredTree: estimate.scored's
+
+#: The format tag of a search result file.
+FORMAT = format_tag("search_result", 1)
 
 
 @dataclass(frozen=True)
@@ -81,9 +92,9 @@ class BudgetClock:
 
 def _curve_best(value) -> float:
     # A curve's best fitness is inf until a stable tree is found; the file holds it as a number or "inf".
-    if value == "inf" or (isinstance(value, float) and math.isinf(value) and value > 0):
+    if isinstance(value, float) and math.isinf(value) and value > 0:
         return math.inf
-    return field_number("curve best_fitness", value)
+    return read_number("curve best_fitness", value, allowed=("inf",))
 
 
 @dataclass(frozen=True)
@@ -97,7 +108,7 @@ class CurvePoint:
 
 @dataclass(frozen=True)
 class SearchResult:
-    """What a search returns and writes.
+    """What a search returns and writes (a file tagged :data:`FORMAT`; files written before the tag load too).
 
     Attributes
     ----------
@@ -141,7 +152,7 @@ class SearchResult:
 
     def as_dict(self) -> dict:
         """Everything, the curve included: what ``save`` writes."""
-        out = self.summary()
+        out = {**FORMAT, **self.summary()}
         if self.best:  # the names the trees are written with, so that load() needs no registry
             out["state_names"] = list(self.best[0].names.state_names)
             out["input_names"] = list(self.best[0].names.input_names)
@@ -180,6 +191,7 @@ class SearchResult:
             raise ValueError(f"{echo_path(path)} is not a valid search result file ({exc.problem})") from None
         try:
             data = check_field("the file's content", data, dict)
+            check_format(data, "search_result", (1,), "the file")
             curve = check_field("curve", data["curve"], list)
             best = check_field("best", data["best"], list)
             if names is None and best:

@@ -35,12 +35,14 @@ from ._workers import available_cores, pool_size
 from .datafiles import read_json_file
 from .estimate import Estimate, Evaluator, Shape, reference
 from .estimate.scored import ScoredTree
+from .fileformat import check_format, format_tag, json_number, read_number
 from .parallel import check_backend, map_blocks
 from .pareto import front_superset, pareto_front
 from .systems.problem import ControlProblem
 
 __all__ = [
     "FILE_FORMAT",
+    "LEGACY_FORMATS",
     "ExhaustiveResult",
     "exhaustive",
     "fingerprint",
@@ -320,7 +322,7 @@ def fingerprint(system: ControlProblem) -> str:
     versions of the enumeration are never merged. The dynamics enter through the system's name.
     """
     digest = hashlib.sha256()
-    digest.update(repr((FILE_FORMAT, system.name, system.state_names, system.input_names)).encode())
+    digest.update(repr((_FINGERPRINT_FORMAT, system.name, system.state_names, system.input_names)).encode())
     for name in (
         "goal",
         "u0",
@@ -624,21 +626,24 @@ def merge(parts: Sequence[ExhaustiveResult], system: ControlProblem) -> Exhausti
     return _result(meta, blocks, sum(part.seconds for part in parts))
 
 
-FILE_FORMAT = "decomp_gym.exhaustive/1"
-"""The ``format`` of an exhaustive result file (a checkpoint, a shard or a whole search)."""
+FILE_FORMAT = format_tag("exhaustive", 1)
+"""The format tag of an exhaustive result file (a checkpoint, a shard or a whole search)."""
 
+#: The tag files carried before the one tag convention; it also salts :func:`fingerprint`, so that the
+#: fingerprints (and the resumes they allow) stay those of the files already written.
+_FINGERPRINT_FORMAT = "decomp_gym.exhaustive/1"
 
-def _number(value: float):
-    return value if math.isfinite(value) else str(value)
+#: The ``"format"`` strings of exhaustive result files written before the one tag convention, and their versions.
+LEGACY_FORMATS = {_FINGERPRINT_FORMAT: 1}
 
 
 def _encode(cand: _Candidate) -> list:
     fitness, f_err, f_comp, err, groups, parents, labels = cand
     return [
-        _number(fitness),
-        _number(f_err),
-        _number(f_comp),
-        _number(err),
+        json_number(fitness),
+        json_number(f_err),
+        json_number(f_comp),
+        json_number(err),
         [list(g) for g in groups],
         list(parents),
         list(labels),
@@ -647,14 +652,10 @@ def _encode(cand: _Candidate) -> list:
 
 def _estimate_figure(value, name: str, *, infinite: bool = False) -> float:
     """A candidate's figure: a finite number (``>= 0`` but for ``err``), or ``"inf"`` where ``infinite``."""
-    if infinite and value == "inf":
-        return math.inf
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        rule = 'a finite number or "inf"' if infinite else "a finite number"
-        raise ValueError(f"{name} must be {rule}, got {echo(value)}")
-    if not infinite and value < 0:
+    number = read_number(name, value, allowed=("inf",) if infinite else ())
+    if not infinite and number < 0:
         raise ValueError(f"{name} must be >= 0, got {value!r}")
-    return float(value)
+    return number
 
 
 def _decode(item, task, n: int) -> _Candidate:
@@ -717,7 +718,7 @@ def to_file(result: ExhaustiveResult) -> dict:
         for i, b in result.blocks.items()
     }
     extra = {
-        "format": FILE_FORMAT,
+        **FILE_FORMAT,
         "fingerprint": result.fingerprint,
         "top_k": result.top_k,
         "num_blocks": result.num_blocks,
@@ -738,8 +739,9 @@ def from_file(data: Mapping, system: ControlProblem, where: str = "the file") ->
     ValueError
         If ``data`` is not such an object, or is of another system or version of the search.
     """
-    if not isinstance(data, Mapping) or data.get("format") != FILE_FORMAT:
-        raise ValueError(f'{where} is not an exhaustive result file (no "format": "{FILE_FORMAT}")')
+    if not isinstance(data, Mapping) or "format" not in data:
+        raise ValueError(f'{where} is not an exhaustive result file (no "format": "{FILE_FORMAT["format"]}")')
+    check_format(data, "exhaustive", (1,), where, legacy=LEGACY_FORMATS)
     if data.get("fingerprint") != fingerprint(system):
         raise ValueError(
             f"{where} is of another system or settings than {echo(system.name)} (its system: {echo(data.get('system'))})"

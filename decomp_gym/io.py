@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ._echo import echo_path
+from .fileformat import json_value
 
 __all__ = [
     "NotARegularFileError",
@@ -231,5 +232,9 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 
 
 def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
-    """Write ``data`` as JSON (no NaN or infinity: ``allow_nan=False``) to ``path`` atomically; returns the path."""
-    return write_text_atomic(path, json.dumps(data, indent=1, allow_nan=False))
+    """Write ``data`` as JSON to ``path`` atomically; returns the path.
+
+    Non-finite floats are written as the strings ``"inf"``, ``"-inf"`` and ``"nan"``
+    (:func:`~decomp_gym.fileformat.json_value`), so the file is standard JSON.
+    """
+    return write_text_atomic(path, json.dumps(json_value(data), indent=1, allow_nan=False))

@@ -33,11 +33,16 @@ def test_json_round_trip_and_replacement(tmp_path):
     assert sorted(p.name for p in path.parent.iterdir()) == ["r.json"]
 
 
-def test_nan_is_refused_and_the_old_file_survives(tmp_path):
+def test_non_finite_numbers_are_written_as_strings(tmp_path):
+    path = write_json_atomic(tmp_path / "r.json", {"x": [float("nan"), float("inf"), -float("inf"), 1.5]})
+    assert json.loads(path.read_text()) == {"x": ["nan", "inf", "-inf", 1.5]}
+
+
+def test_a_value_json_cannot_hold_is_refused_and_the_old_file_survives(tmp_path):
     path = tmp_path / "r.json"
     write_json_atomic(path, {"ok": 1})
-    with pytest.raises(ValueError):
-        write_json_atomic(path, {"bad": float("nan")})
+    with pytest.raises(TypeError):
+        write_json_atomic(path, {"bad": object()})
     assert json.loads(path.read_text()) == {"ok": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .._echo import echo, echo_path
 from .._workers import pool_size
+from ..fileformat import format_tag
 from .common import (
     add_backend_arguments,
     add_workers_arguments,
@@ -172,6 +173,7 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
             if policy is not None
         ]
         return {
+            **format_tag("solve_batch_summary", 1),
             "system": system.name,
             "seed": args.seed,
             "backend": args.engine,

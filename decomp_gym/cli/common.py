@@ -565,20 +565,12 @@ def tree_table(trees) -> list[str]:
     return lines + ([FLOOR_NOTE] if exact else [])
 
 
-def _finite(value):
-    if isinstance(value, float) and not math.isfinite(value):  # numpy floats are floats too
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
 def json_text(value, **kwargs) -> str:
     """``json.dumps`` for ``--json`` output: always valid JSON.
 
     NaN and infinities (which ``json.dumps`` would print as the invalid ``NaN``/``Infinity``) are written
-    as the strings ``"nan"``, ``"inf"`` and ``"-inf"``.
+    as the strings ``"nan"``, ``"inf"`` and ``"-inf"`` (:func:`~decomp_gym.fileformat.json_value`).
     """
-    return json.dumps(_finite(value), allow_nan=False, **kwargs)
+    from ..fileformat import json_value
+
+    return json.dumps(json_value(value), allow_nan=False, **kwargs)

@@ -26,11 +26,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
 from .._echo import echo, echo_path, excerpt
+from ..fileformat import check_format, read_number
 from .common import (
     CliError,
     add_run_arguments,
@@ -73,6 +73,7 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
     # A result file is one JSON object; anything else is read as JSON lines of trees.
     data = parse_json(text, f"the result file {shown}") if text.lstrip().startswith("{") else None
     if isinstance(data, dict):
+        _check_shortlist_format(data, f"the result file {shown}")
         if "system" in data and data["system"] != system.name:
             raise ValueError(f"{shown} is a result for system {echo(data['system'])}, not {echo(system.name)}")
         key = next(
@@ -102,20 +103,42 @@ def read_shortlist(system, path: str, *, front: bool = False) -> tuple[list, lis
                 ) from None
             except (TypeError, ValueError, RecursionError) as exc:
                 raise ValueError(f"{shown}: entry {i} of '{key}' is not a tree: {excerpt(str(exc))}") from None
-        estimates = [e.get("estimate") for e in entries] if key == "trees" else None
-        for i, value in enumerate(estimates or ()):
-            if value != "inf" and (
-                isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
-            ):
+        if key != "trees":
+            return trees, None
+        estimates = []
+        for i, entry in enumerate(entries):
+            try:
+                estimates.append(read_number("estimate", entry.get("estimate"), allowed=("inf", "nan")))
+            except ValueError:
                 raise ValueError(
-                    f"{shown}: entry {i} of 'trees' has estimate {echo(value)}; it must be a finite number or "
-                    f'"inf" (the tree {excerpt(trees[i].notation(system))})'
-                )
+                    f"{shown}: entry {i} of 'trees' has estimate {echo(entry.get('estimate'))}; it must be a finite "
+                    f'number or the string "inf" or "nan" (the tree {excerpt(trees[i].notation(system))})'
+                ) from None
         return trees, estimates
     trees = read_tree_lines(system, file, "result file")
     if not trees:
         raise ValueError(f"{shown} holds no trees")
     return trees, None
+
+
+#: The result files a shortlist is read from, by format tag, and the versions read.
+_SHORTLIST_FORMATS = {"search_result": (1,), "exhaustive": (1,), "filter_result": (1,)}
+
+
+def _check_shortlist_format(data: dict, where: str) -> None:
+    """Refuse a tagged file that is no search, exhaustive or filter result, or of a version not read."""
+    from ..exhaustive_search import LEGACY_FORMATS
+
+    tag = data.get("format")
+    if tag is None or tag in LEGACY_FORMATS:
+        return
+    kind = tag[len("decomp_gym.") :] if isinstance(tag, str) and tag.startswith("decomp_gym.") else None
+    if kind not in _SHORTLIST_FORMATS:
+        kinds = ", ".join(f"decomp_gym.{k}" for k in _SHORTLIST_FORMATS)
+        raise ValueError(
+            f"{where} is not a result of search, exhaustive or filter (its format is {echo(tag)}; read: {kinds})"
+        )
+    check_format(data, kind, _SHORTLIST_FORMATS[kind], where)
 
 
 # ---- filter ----------------------------------------------------------------------------------------
@@ -291,10 +314,9 @@ def cmd_pick(args: argparse.Namespace) -> int:
     ]
     if len(chosen) != 1:
         raise CliError("give exactly one budget: --max-params N, --max-dp-seconds S or --max-node-states D")
-    errors = None if estimates is None else [math.inf if e == "inf" else float(e) for e in estimates]
-    result = pick(system, trees, Budget(*chosen[0]), errors=errors)
+    result = pick(system, trees, Budget(*chosen[0]), errors=estimates)
     if args.json:
-        print(json.dumps(result.as_dict(system)))
+        print(json_text(result.as_dict(system)))
     else:
         print(result.explain(system))
     return 0

@@ -548,7 +548,10 @@ def add_basin_parser(sub) -> argparse.ArgumentParser:
 
 def _basin_record(args, system, result) -> dict:
     """What ``basin --out`` writes: the command's settings, the figures, and every initial state with its outcome."""
+    from ..fileformat import format_tag
+
     return {
+        **format_tag("basin", 1),
         "system": system.name,
         "policy": args.policy,
         "simulator": "mujoco" if args.env else "analytic",

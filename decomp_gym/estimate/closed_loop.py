@@ -109,16 +109,18 @@ class ClosedLoopEstimate:
         return self.err_cl
 
     def as_dict(self) -> dict:
-        """JSON-ready figures; infinite values as the string ``"inf"``."""
+        """JSON-ready figures; non-finite values as the strings ``"inf"``, ``"-inf"`` and ``"nan"``."""
         return json_figures(self)
 
 
 def json_figures(estimate) -> dict:
-    """The fields of a frozen estimate dataclass as JSON-ready values (infinite floats as ``"inf"``)."""
+    """The fields of a frozen estimate dataclass as JSON-ready values (non-finite floats as
+    :func:`~decomp_gym.fileformat.json_value` writes them)."""
     from dataclasses import fields
 
-    out = {f.name: getattr(estimate, f.name) for f in fields(estimate)}
-    return {k: "inf" if isinstance(v, float) and math.isinf(v) else v for k, v in out.items()}
+    from ..fileformat import json_value
+
+    return json_value({f.name: getattr(estimate, f.name) for f in fields(estimate)})
 
 
 def projected_seconds(

@@ -222,7 +222,7 @@ class DdpEstimate:
         return self.err_ddp
 
     def as_dict(self) -> dict:
-        """JSON-ready figures; infinite values as the string ``"inf"``."""
+        """JSON-ready figures; non-finite values as the strings ``"inf"``, ``"-inf"`` and ``"nan"``."""
         return json_figures(self)
 
 

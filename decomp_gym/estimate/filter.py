@@ -9,24 +9,23 @@ diverge ranks behind every tree whose runs do not, and keeps its reason; none is
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from ..closedloop.policies import SECONDS
+from ..fileformat import format_tag, json_number
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .evaluator import Evaluator
 
-__all__ = ["ESTIMATES", "FilterResult", "FilteredTree", "rerank"]
+__all__ = ["ESTIMATES", "FORMAT", "FilterResult", "FilteredTree", "rerank"]
+
+#: The format tag of a filter result file.
+FORMAT = format_tag("filter_result", 1)
 
 #: The second-stage estimates by name.
 ESTIMATES = ("closed-loop", "ddp")
 _STATUS_ORDER = {"ok": 0, "charged": 1, "diverged": 1, "no gain": 2}
-
-
-def _number(value: float):
-    return value if math.isfinite(value) else "inf"
 
 
 @dataclass(frozen=True)
@@ -64,8 +63,8 @@ class FilteredTree:
         return {
             "tree": self.tree.notation(names),
             "tree_json": self.tree.to_json(names),
-            "err_lqr": _number(self.err_lqr),
-            "estimate": _number(self.estimate),
+            "err_lqr": json_number(self.err_lqr),
+            "estimate": json_number(self.estimate),
             "success_rate": self.success_rate,
             "rank_lqr": self.rank_lqr,
             "rank": self.rank,
@@ -99,9 +98,10 @@ class FilterResult:
         return self.trees[0]
 
     def as_dict(self, names) -> dict:
-        """JSON form: ``{"system", "estimate", "settings", "tree", "trees"}``. ``"tree"`` is the best tree's JSON,
+        """JSON form: the tag :data:`FORMAT`, then ``{"system", "estimate", "settings", "tree", "trees"}``. ``"tree"`` is the best tree's JSON,
         so ``solve`` and ``show`` read the file as that tree."""
         return {
+            **FORMAT,
             "system": self.system,
             "estimate": self.estimate,
             "settings": self.settings,

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from ..fileformat import json_number
 from ..linalg import care
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
@@ -102,7 +103,7 @@ class Estimate:
     def as_dict(self) -> dict:
         """JSON-ready figures; ``err_lqr`` is the string ``"inf"`` when unstable."""
         return {
-            "err_lqr": self.err_lqr if self.stable else "inf",
+            "err_lqr": json_number(self.err_lqr) if self.stable else "inf",
             "f_comp": self.f_comp,
             "f_err": self.f_err,
             "fitness": self.fitness,

@@ -20,6 +20,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from ..fileformat import json_number
 from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .display import err_text
@@ -76,7 +77,7 @@ class _Candidate:
         return {
             "tree": self.tree.notation(names),
             "tree_json": self.tree.to_json(names),
-            "error": self.error if math.isfinite(self.error) else "inf",
+            "error": json_number(self.error),
             kind: self.cost,
             "f_comp": self.f_comp,
         }

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 from .._validate import check_field, field_number
+from ..fileformat import read_number
 from ..tree import HasNames, InputTree, Names, parse_tree
 from .display import err_text
 from .lqr import Estimate
@@ -118,7 +119,7 @@ class ScoredTree:
         for key in ("err_lqr", "f_comp", "fitness"):
             if key not in data:
                 raise ValueError(f"a tree entry lacks {key!r}")
-        err = math.inf if data["err_lqr"] == "inf" else field_number("err_lqr", data["err_lqr"])
+        err = read_number("err_lqr", data["err_lqr"], allowed=("inf",))
         f_comp, fitness = field_number("f_comp", data["f_comp"]), field_number("fitness", data["fitness"])
         if "f_err" in data:
             f_err = field_number("f_err", data["f_err"])

@@ -23,6 +23,7 @@ import numpy as np
 from .._echo import echo, echo_path, excerpt
 from .._memory import check_memory
 from .._validate import is_int
+from ..fileformat import json_number, read_number
 from ..io import atomic_path, file_kind
 from ..systems.problem import ControlProblem
 from ..tree import InputTree, Node, parse_tree
@@ -134,9 +135,9 @@ class DecomposedPolicy:
                 "sweeps": sol.sweeps,
                 "converged": sol.converged,
                 "seconds": sol.seconds,
-                "policy_change": _finite_or_none(sol.policy_change),
-                "value_residual": _finite_or_none(sol.value_residual),
-                "improvements": _finite_or_none(sol.improvements),
+                "policy_change": json_number(float(sol.policy_change)),
+                "value_residual": json_number(float(sol.value_residual)),
+                "improvements": json_number(float(sol.improvements)),
             }
             for sol in self.solutions
         ]
@@ -316,15 +317,19 @@ def _count(info: dict, key: str, where: str) -> int:
 
 
 def _figure(info: dict, key: str, where: str, *, required: bool = False) -> float:
-    """A finite non-negative number of the header (``null`` or absent: NaN, unknown, unless ``required``)."""
+    """A non-negative number of the header; unless ``required`` also ``"inf"``, or ``"nan"`` (unknown), which files
+    written before the one JSON encoding hold as ``null`` or leave out."""
     value = info.get(key) if not required else _field(info, key, (int, float), where)
     if value is None:
         return float("nan")
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
-        raise ValueError(
-            f"{where}: field {key!r} must be a finite number >= 0{'' if required else ' or null'}, got {echo(value)}"
-        )
-    return float(value)
+    rule = "a finite number >= 0" if required else 'a number >= 0, "inf", "nan" or null'
+    try:
+        number = read_number(key, value, allowed=() if required else ("inf", "nan"))
+    except ValueError:
+        raise ValueError(f"{where}: field {key!r} must be {rule}, got {echo(value)}") from None
+    if number < 0:
+        raise ValueError(f"{where}: field {key!r} must be {rule}, got {echo(value)}")
+    return number
 
 
 def _check_node_order(nodes: list, tree: InputTree, system: ControlProblem, where: str) -> None:
@@ -350,11 +355,6 @@ def _check_node_order(nodes: list, tree: InputTree, system: ControlProblem, wher
             f"{where}: its nodes are listed as {listed}, not in the tree's solve order {expected}, so its "
             "tables cannot be matched to them"
         )
-
-
-def _finite_or_none(value: float) -> float | None:
-    """JSON has no NaN or infinity: an unknown figure is written as null."""
-    return float(value) if np.isfinite(value) else None
 
 
 def _node_label(node: Node, system: ControlProblem) -> str:

@@ -4,12 +4,12 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import types
 import typing
 from typing import Any, TypeVar
 
 from .._validate import check_field
+from ..fileformat import read_number
 
 __all__ = ["Record"]
 
@@ -49,9 +49,6 @@ def _out(value):
     return value
 
 
-_NUMBERS = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
 def _read(name: str, value, kind) -> Any:
     origin, args = typing.get_origin(kind), typing.get_args(kind)
     if origin in (typing.Union, types.UnionType):
@@ -69,9 +66,5 @@ def _read(name: str, value, kind) -> Any:
     if isinstance(kind, type) and issubclass(kind, Record):
         return kind.from_dict(value)
     if kind is float:
-        if isinstance(value, str) and value in _NUMBERS:
-            return _NUMBERS[value]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{name} must be a number, got {value!r:.60}")
-        return float(value)
+        return read_number(name, value)
     return check_field(name, value, kind)

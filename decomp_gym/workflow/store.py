@@ -5,18 +5,18 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from pathlib import Path
 
 from ..exhaustive_search import fingerprint as exhaustive_fingerprint
+from ..fileformat import format_tag, json_value
 from ..io import write_bytes_atomic, write_json_atomic
 from ..systems.problem import ControlProblem
 
-__all__ = ["FORMAT", "DesignFolder", "design_fingerprint", "encode"]
+__all__ = ["FORMAT", "DesignFolder", "design_fingerprint"]
 
 #: The format tag of ``design.json``.
-FORMAT = {"format": "decomp_gym.design", "version": 1}
+FORMAT = format_tag("design", 1)
 
 
 def design_fingerprint(system: ControlProblem) -> str:
@@ -25,17 +25,6 @@ def design_fingerprint(system: ControlProblem) -> str:
     digest = hashlib.sha256(exhaustive_fingerprint(system).encode())
     digest.update(repr((sorted(system.solver_defaults.items()), system.heuristic)).encode())
     return digest.hexdigest()[:32]
-
-
-def encode(value):
-    """``value`` with every non-finite float written as the string ``"inf"``, ``"-inf"`` or ``"nan"`` (JSON has none)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    if isinstance(value, dict):
-        return {k: encode(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [encode(v) for v in value]
-    return value
 
 
 class DesignFolder:
@@ -104,7 +93,7 @@ class DesignFolder:
 
     def write(self, document: dict) -> dict:
         """Write ``design.json`` atomically (with the format tag); returns its content as read back."""
-        content = json.loads(json.dumps(encode({**FORMAT, **document})))
+        content = json.loads(json.dumps(json_value({**FORMAT, **document})))
         write_json_atomic(self.state_path, content)
         return content
 

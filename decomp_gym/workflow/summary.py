@@ -7,18 +7,13 @@ import math
 
 import numpy as np
 
+from ..fileformat import read_number
 from ..systems.problem import ControlProblem
 
 __all__ = ["ESTIMATES", "rank_correlation", "summarise"]
 
 #: The estimates correlated with the measured cost: the LQR value error, the closed-loop LQR estimate, the fitness.
 ESTIMATES = ("err_lqr", "err_cl", "fitness")
-
-
-def _number(value) -> float:
-    if isinstance(value, str):
-        return float(value)  # "inf", "-inf", "nan"
-    return float(value)
 
 
 def rank_correlation(estimate, measured) -> float | None:
@@ -81,7 +76,9 @@ def summarise(system: ControlProblem, stages: dict) -> dict:
     chosen = next((r for r in rows if r["chosen"]), None)
     measured = [r for r in rows if r["closed_loop"] is not None]
     correlation = {
-        name: rank_correlation([_number(r[name]) for r in measured], [r["closed_loop"]["mean_cost"] for r in measured])
+        name: rank_correlation(
+            [read_number(name, r[name]) for r in measured], [r["closed_loop"]["mean_cost"] for r in measured]
+        )
         for name in ESTIMATES
     }
     timed = [r for r in measured if r["measured_dp_seconds"] is not None]
