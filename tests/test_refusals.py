@@ -56,7 +56,9 @@ def test_exhaustive_workers_zero_is_refused(capsys):
     assert code == 2 and "positive integer" in err
 
 
-@pytest.mark.parametrize(("args", "word"), [(["--gtol", "inf"], "gtol"), (["--device", "cuda"], "--backend torch")])
+@pytest.mark.parametrize(
+    ("args", "word"), [(["--gtol", "inf"], "gtol"), (["--device", "cuda"], "--array-backend torch")]
+)
 def test_solve_refuses_meaningless_settings(capsys, tmp_path, args, word):
     code, _, err = _cli(
         ["solve", "cartpole", "joint", "--num-points", "5", "--quiet", "--out", str(tmp_path / "p.npz"), *args], capsys
@@ -64,6 +66,22 @@ def test_solve_refuses_meaningless_settings(capsys, tmp_path, args, word):
     assert code == 2
     _one_line(err, word)
     assert not (tmp_path / "p.npz").exists()
+
+
+@pytest.mark.parametrize("value", ["numpy", "torch", "ray"])
+def test_solve_names_array_backend_for_its_old_backend_flag(capsys, tmp_path, value):
+    out = tmp_path / "p.npz"
+    code, _, err = _cli(["solve", "cartpole", "joint", "--backend", value, "--quiet", "--out", str(out)], capsys)
+    assert code == 2 and not out.exists()
+    _one_line(err, "--array-backend numpy|torch")
+
+
+def test_solve_array_backend_sets_the_settings_backend():
+    from decomp_gym import cli
+    from decomp_gym.cli.synthesis import solve_options
+
+    args = cli.build_parser().parse_args(["solve", "cartpole", "joint", "--array-backend", "torch", "--device", "cpu"])
+    assert solve_options(args, CARTPOLE)["backend"] == "torch" and args.array_backend == "torch"
 
 
 def test_nan_initial_state_is_refused(capsys):

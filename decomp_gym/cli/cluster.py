@@ -110,7 +110,7 @@ def add_solve_batch_parser(sub) -> argparse.ArgumentParser:
     add_workers_arguments(p, "trees")
     add_backend_arguments(p, "solves")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(handler=cmd_solve_batch, backend=None, device=None)  # the sweeps run on numpy
+    p.set_defaults(handler=cmd_solve_batch, array_backend=None, device=None)  # the sweeps run on numpy
     return p
 
 

@@ -96,7 +96,7 @@ def add_design_parser(sub) -> argparse.ArgumentParser:
     add_backend_arguments(p, "solves")
     add_dp_arguments(p, "the design")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.set_defaults(handler=cmd_design, backend=None, device=None)  # the sweeps run on numpy
+    p.set_defaults(handler=cmd_design, array_backend=None, device=None)  # the sweeps run on numpy
     return p
 
 

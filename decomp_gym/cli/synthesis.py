@@ -17,6 +17,7 @@ import numpy as np
 from .._echo import echo
 from .._workers import pool_size
 from .common import (
+    CliError,
     add_workers_arguments,
     add_yes_argument,
     byte_size,
@@ -85,13 +86,26 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
     p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
     add_dp_arguments(p)
-    p.add_argument("--backend", choices=["numpy", "torch"], help="where the sweeps run (default: numpy)")
-    p.add_argument("--device", help="torch device for --backend torch (e.g. cuda)")
+    p.add_argument(
+        "--array-backend", choices=["numpy", "torch"], help="the array library the sweeps run on (default: numpy)"
+    )
+    p.add_argument("--device", help="torch device for --array-backend torch (e.g. cuda)")
+    p.add_argument("--backend", action=_RenamedBackend, help=argparse.SUPPRESS)
     add_workers_arguments(p, "nodes (independent ones run at once; the same result)", default=1)
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_solve)
     return p
+
+
+class _RenamedBackend(argparse.Action):
+    """``solve --backend``: the numpy/torch choice is ``--array-backend`` now, and ``--backend`` means local/ray."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        raise CliError(
+            f"solve has no --backend (given {echo(values)}): the sweeps' array library is --array-backend numpy|torch; "
+            "--backend local|ray is where solve-batch, design and exhaustive run their jobs"
+        )
 
 
 def add_dp_arguments(p: argparse.ArgumentParser, what: str = "a DP") -> None:
@@ -203,7 +217,6 @@ def solve_options(args, system) -> dict:
         "max_iter",
         "max_policy_iter",
         "dtype",
-        "backend",
         "device",
         "method",
         "max_memory",
@@ -220,10 +233,13 @@ def solve_options(args, system) -> dict:
     ):
         if getattr(args, key, None) is not None:
             options[key] = getattr(args, key)
+    array_backend = getattr(args, "array_backend", None)
+    if array_backend is not None:
+        options["backend"] = array_backend  # Settings.backend: the array library
     if args.gtol is not None:
         options["gtol"] = _gtol(args.gtol)
-    if args.device is not None and args.backend != "torch":
-        raise ValueError(f"--device {args.device} needs --backend torch (the numpy backend runs on the CPU)")
+    if args.device is not None and array_backend != "torch":
+        raise ValueError(f"--device {args.device} needs --array-backend torch (the numpy backend runs on the CPU)")
     return options
 
 
