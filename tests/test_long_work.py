@@ -290,5 +290,5 @@ def test_basin_keeps_the_runs_done_when_stopped(how, status, capsys, tmp_path, m
     from decomp_gym.cli.synthesis import _env_factory
     from decomp_gym.closedloop import lqr_policy
 
-    whole = basins.basin(lqr_policy(CARTPOLE), CARTPOLE, states=starts, env=_env_factory(CARTPOLE), seconds=0.2)
+    whole = basins.basin(lqr_policy(CARTPOLE), CARTPOLE, states=starts, env=_env_factory(CARTPOLE, "-"), seconds=0.2)
     assert kept["success"] == whole.success.tolist() and not list(tmp_path.glob("*.tmp*"))

@@ -267,3 +267,37 @@ def test_count_refuses_a_number_too_long_to_print(capsys):
     assert code == 2
     _one_line(err, "digits")
     assert _cli(["count", "10", "4"], capsys)[1].strip() == "121645676"
+
+
+# ---- a missing or broken MuJoCo --------------------------------------------------------------------
+
+
+@pytest.fixture
+def broken_mujoco(monkeypatch):
+    """Making any env fails as a MuJoCo whose shared library cannot be loaded does."""
+    import gymnasium
+
+    def make(*args, **kwargs):
+        raise ImportError("libmujoco.so.3: cannot open shared object file")
+
+    monkeypatch.setattr(gymnasium, "make", make)
+
+
+@pytest.mark.parametrize(
+    "args, instead",
+    [
+        (["rollout", "cartpole", "--policy", "lqr", "--seconds", "0.1"], "--analytic"),
+        (["basin", "cartpole", "--policy", "lqr", "--env", "--samples", "2", "--seconds", "0.1"], "drop --env"),
+    ],
+)
+def test_a_broken_mujoco_is_a_one_line_error_not_a_fallback(broken_mujoco, capsys, args, instead):
+    code, out, err = _cli(args, capsys)
+    assert code == 2 and out == ""
+    _one_line(err, "cannot make cartpole's env", "libmujoco.so.3", 'pip install "mujoco>=3.1"', instead)
+
+
+def test_analytic_runs_without_mujoco(broken_mujoco, capsys):
+    code, out, err = _cli(
+        ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--json"], capsys
+    )
+    assert code == 0 and json.loads(out)["simulator"] == "analytic", err

@@ -393,29 +393,18 @@ def _policy(system, text: str):
     return policy
 
 
-def _env_factory(system):
-    """A factory of the system's control env (``system.env_id``), or None (with a message) when it cannot be made."""
+def _env_factory(system, instead: str):
+    """A factory of the system's control env (``system.env_id``), or None (with a message) for a system that names
+    none; an env that cannot be made (MuJoCo missing or broken) is a ``ValueError`` that names ``instead``."""
+    from ..workflow.verify import checked_env_factory
+
     if system.env_id is None:
         print(
             f"decomp-gym: {system.name} names no env (ControlProblem.env_id); using the analytic model instead",
             file=sys.stderr,
         )
         return None
-    env_id, kwargs = system.env_id, dict(system.env_kwargs)
-    try:
-        import gymnasium
-
-        from .. import envs as _envs
-
-        _envs.register_envs()
-        gymnasium.make(env_id, **kwargs).close()
-    except Exception as exc:  # noqa: BLE001 - any failure means: no env, use the model
-        print(
-            f"decomp-gym: no MuJoCo env for {system.name} ({type(exc).__name__}: {exc}); using the analytic model instead",
-            file=sys.stderr,
-        )
-        return None
-    return lambda: gymnasium.make(env_id, **kwargs)
+    return checked_env_factory(system, instead)
 
 
 def _state(system, values, seed: int) -> np.ndarray:
@@ -499,7 +488,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         args.yes,
         " (or fewer --seconds)",
     )
-    factory = None if args.analytic else _env_factory(system)
+    factory = None if args.analytic else _env_factory(system, "pass --analytic to simulate the analytic model")
     if factory is None:
         traj = simulate_one(policy, x0, system, seconds=args.seconds)
         source = "analytic"
@@ -609,7 +598,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
     )
     if args.slice and args.points < 2:
         raise ValueError(f"--points must be at least 2, got {args.points}")
-    env = _env_factory(system) if args.env else None
+    env = _env_factory(system, "drop --env to run the analytic model") if args.env else None
     bar = new_bar(runs, f"basin {system.name}", "run", enabled=not args.no_progress, unit_scale=False)
     run = dict(env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
     run["progress"] = lambda done, _: bar.update_to(done)

@@ -14,6 +14,7 @@ from ..systems.problem import ControlProblem
 from .records import Record
 
 __all__ = [
+    "checked_env_factory",
     "ENV_STEP_SECONDS",
     "ANALYTIC_STEP_SECONDS",
     "Verification",
@@ -78,14 +79,35 @@ def simulator_of(system: ControlProblem, choice: str) -> str:
     """
     if choice == "analytic" or system.env_id is None:
         return "analytic"
+    checked_env_factory(system, "verify on the analytic model (--analytic)")
+    return "mujoco"
+
+
+def checked_env_factory(system: ControlProblem, instead: str) -> Callable:
+    """:func:`env_factory`, once one env of it has been made and closed: MuJoCo is never found broken mid-run.
+
+    Parameters
+    ----------
+    system : ControlProblem
+        A system that names an env (``system.env_id``).
+    instead : str
+        The way to run without MuJoCo, for the message (``"pass --analytic"``).
+
+    Raises
+    ------
+    ValueError
+        When the env cannot be made (MuJoCo missing or broken), in one line naming the failure, the package to
+        install and ``instead``; never a silent fall back to the analytic model.
+    """
     try:
-        env_factory(system)().close()
+        factory = env_factory(system)
+        factory().close()
     except Exception as exc:  # noqa: BLE001 - any failure to make the env is reported as such, in one line
         raise ValueError(
             f"cannot make {system.name}'s env {system.env_id} ({type(exc).__name__}: {exc}); install MuJoCo "
-            '(pip install "decomp_gym"; it is a core dependency) or verify on the analytic model (--analytic)'
+            f'(pip install "mujoco>=3.1", a core dependency of decomp_gym) or {instead}'
         ) from None
-    return "mujoco"
+    return factory
 
 
 def env_factory(system: ControlProblem) -> Callable:
