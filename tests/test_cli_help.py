@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -41,3 +42,16 @@ def test_help_has_no_restructuredtext_markup(command, capsys):
     text = capsys.readouterr().out
     assert f"decomp-gym {command}" in text
     assert not re.search(r"``|:(mod|func|class|meth|attr|data):`", text), text
+
+
+def test_no_cli_module_imports_private_names_or_cuts_its_help_from_a_docstring():
+    import ast
+
+    folder = Path(__file__).parent.parent / "decomp_gym" / "cli"
+    for path in sorted(folder.glob("*.py")):
+        module = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(module):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                private = [a.name for a in node.names if a.name.startswith("_")]
+                assert not private, f"{path.name} imports {private} from .{node.module}"
+            assert not (isinstance(node, ast.Attribute) and node.attr == "__doc__"), f"{path.name} reads __doc__"

@@ -6,20 +6,22 @@ import argparse
 import os
 import sys
 
-from .common import CliError, _Parser, load_system, one_line, read_tree, sigterm_as_interrupt
+from .common import CliError, Parser, load_system, one_line, read_tree, sigterm_as_interrupt
 
 __all__ = ["CliError", "build_parser", "load_system", "main", "read_tree"]
+
+_Parser = Parser  # the name tests build their sub-parsers with
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     from .. import __version__
 
-    parser = _Parser(
+    parser = Parser(
         prog="decomp-gym", description="Policy decomposition: count, estimate, search, solve and check decompositions."
     )
     parser.add_argument("--version", action="version", version=f"decomp-gym {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     from .cluster import add_merge_parser, add_solve_batch_parser
     from .design import add_design_parser

@@ -21,15 +21,17 @@ from ..fileformat import format_tag
 from .common import (
     add_backend_arguments,
     add_workers_arguments,
+    confirm_dp,
     json_text,
     load_system,
     output_path,
+    print_exhaustive,
     read_tree_lines,
     save_or_fallback,
     seed,
     workers_used,
 )
-from .synthesis import _confirm_dp, add_dp_arguments, solve_options
+from .synthesis import add_dp_arguments, solve_options
 
 __all__ = ["add_merge_parser", "add_solve_batch_parser", "cmd_merge", "cmd_solve_batch"]
 
@@ -67,7 +69,6 @@ def cmd_merge(args: argparse.Namespace) -> int:
     from ..datafiles import read_json_file
     from ..io import write_json_atomic
     from ..systems import registered_system
-    from .estimate import _print_exhaustive
 
     out = output_path(args.out)
     parts = []
@@ -86,7 +87,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
         )
     merged = ex.merge([ex.from_file(data, system, echo_path(path)) for path, data in parts], system)
     save_or_fallback(out, lambda path: write_json_atomic(path, ex.to_file(merged)), "merged result")
-    _print_exhaustive(system, merged, args.json)
+    print_exhaustive(system, merged, args.json)
     return 0
 
 
@@ -129,7 +130,7 @@ def cmd_solve_batch(args: argparse.Namespace) -> int:
     workers = args.workers
     if args.engine == "local":
         workers = pool_size(args.workers, len(trees), oversubscribe=args.oversubscribe)
-        _confirm_dp(args, system, trees, options, workers=workers)
+        confirm_dp(args, system, trees, options, workers=workers)
         workers = workers_used(args, len(trees), "trees")
     written: set[int] = set()  # the policies saved in out as they finished
     unsaved: list[OSError] = []

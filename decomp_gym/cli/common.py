@@ -25,8 +25,10 @@ __all__ = [
     "LONG_WORK_SECONDS",
     "MAX_BYTES",
     "MESSAGE_LIMIT",
+    "Parser",
     "add_workers_arguments",
     "add_yes_argument",
+    "confirm_dp",
     "confirm_long",
     "duration",
     "fallback_save",
@@ -35,6 +37,7 @@ __all__ = [
     "add_run_arguments",
     "load_system",
     "option",
+    "print_exhaustive",
     "options",
     "positive_float",
     "positive_int",
@@ -60,7 +63,7 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
-#: Sphinx roles and literals in the module docstrings that the --help texts are cut from.
+#: Sphinx roles and literals, which a --help text may share with the docstrings it follows.
 _ROLE = re.compile(r":(?:mod|func|class|meth|attr|data):`~?([^`]+)`")
 _LITERAL = re.compile(r"``([^`]+)``")
 
@@ -70,11 +73,13 @@ def _plain_text(text: str) -> str:
     return _LITERAL.sub(r"\1", _ROLE.sub(lambda m: m.group(1), text))
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
+    """The CLI's parser: a usage error is a :class:`CliError` (one line, exit 2), and help is plain text."""
+
     def error(self, message: str) -> None:  # one line, exit 2, no usage dump
         raise CliError(message)
 
-    def format_help(self) -> str:  # the descriptions come from docstrings: show them as plain text
+    def format_help(self) -> str:  # help may quote reStructuredText markup: show it as plain text
         return _plain_text(super().format_help())
 
 
@@ -574,3 +579,43 @@ def json_text(value, **kwargs) -> str:
     from ..fileformat import json_value
 
     return json.dumps(json_value(value), allow_nan=False, **kwargs)
+
+
+def confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
+    """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
+    from ..synthesis import Settings
+    from ..synthesis.semi_lagrangian import check_memory
+    from ..synthesis.time_model import projected_dp_seconds
+
+    settings = Settings.for_system(system, **options)
+    if settings.method == "semi_lagrangian":  # what cannot fit is refused first, whatever --yes says
+        for tree in trees:
+            check_memory(system, tree.solve_order, settings)
+    if settings.backend == "torch":
+        return  # an accelerator's speed is not modelled
+    seconds = sum(projected_dp_seconds(system, tree, settings) for tree in trees) / max(1, workers)
+    what = f"the DP of {len(trees)} trees" if len(trees) > 1 else "the DP"
+    confirm_long(seconds, f"{what} on {system.name}", args.yes, " (or coarsen it: --num-points, --max-node-points)")
+
+
+def print_exhaustive(system, result, as_json: bool) -> None:
+    """Print an exhaustive result (``exhaustive``, ``merge``): its state and top trees, or its JSON."""
+    from ..estimate.display import EXACT, FLOOR_NOTE
+
+    if as_json:
+        print(json_text(result.as_dict()))
+        return
+    if not result.complete:
+        state = f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
+    elif result.shard is not None:
+        state = f"shard {result.shard[0]}/{result.shard[1]} done; its best (merge all {result.shard[1]} parts for the certified optimum)"
+    else:
+        state = "certified optimum"
+    print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")
+    for rank, item in enumerate(result.top, 1):
+        e = item.estimate
+        err = EXACT if e.exact else ("inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}")
+        print(f"{rank:3d}. F = {e.fitness:.4e}  err = {err}  F_comp = {e.f_comp:.3e}  {item.tree.notation(system)}")
+    if any(item.estimate.exact for item in result.top):
+        print(FLOOR_NOTE)
+    print(f"Pareto set over (F_err, F_comp): {len(result.pareto)} trees")

@@ -18,6 +18,7 @@ from .common import (
     json_text,
     load_system,
     output_path,
+    print_exhaustive,
     read_tree,
     read_tree_lines,
     save_or_fallback,
@@ -165,30 +166,8 @@ def _cmd_exhaustive(args: argparse.Namespace) -> int:
         save_or_fallback(
             out, lambda path: write_json_atomic(path, ex.to_file(result)), "exhaustive result", replaced=existed
         )
-    _print_exhaustive(system, result, args.json)
+    print_exhaustive(system, result, args.json)
     return 0 if result.complete else 130
-
-
-def _print_exhaustive(system, result, as_json: bool) -> None:
-    from ..estimate.display import EXACT, FLOOR_NOTE
-
-    if as_json:
-        print(json_text(result.as_dict()))
-        return
-    if not result.complete:
-        state = f"INTERRUPTED after {result.count:,} of {result.total:,} trees; best so far"
-    elif result.shard is not None:
-        state = f"shard {result.shard[0]}/{result.shard[1]} done; its best (merge all {result.shard[1]} parts for the certified optimum)"
-    else:
-        state = "certified optimum"
-    print(f"{system.name}: {result.count:,} trees in {result.seconds:.1f} s ({result.unstable:,} unstable); {state}:")
-    for rank, item in enumerate(result.top, 1):
-        e = item.estimate
-        err = EXACT if e.exact else ("inf" if math.isinf(e.err_lqr) else f"{e.err_lqr:.4g}")
-        print(f"{rank:3d}. F = {e.fitness:.4e}  err = {err}  F_comp = {e.f_comp:.3e}  {item.tree.notation(system)}")
-    if any(item.estimate.exact for item in result.top):
-        print(FLOOR_NOTE)
-    print(f"Pareto set over (F_err, F_comp): {len(result.pareto)} trees")
 
 
 def add_estimate_parsers(sub) -> None:

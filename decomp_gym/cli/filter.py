@@ -244,7 +244,21 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "filter",
         help="re-rank a shortlist by the closed-loop LQR or the DDP estimate (sees input limits)",
-        description=__doc__.split("\n\n")[1].strip()
+        description=(
+            "decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] ...\n"
+            "Re-ranks a shortlist by a second-stage estimate (SPEC section 7) that sees lims and the\n"
+            "nonlinear model: err_cl (closed-loop LQR: 64 starts x 4 s) or err_ddp (box-constrained DDP: 16\n"
+            "starts x 4 s, at most 50 iLQR iterations per problem; where the DDP step is under 4 ms, so that a 4 s\n"
+            "horizon takes more than 1,000 steps, as on the manipulator and the biped, 4 starts x 2 s and 10\n"
+            "iterations). The settings used and a projection go to stderr first; work projected beyond 10 minutes\n"
+            "needs --yes, and a progress bar follows it on stderr. FILE is a\n"
+            "result of search, exhaustive (its top list) or filter, or a JSON-lines file of trees\n"
+            "(one per line, as estimate --batch reads); --top K keeps its first K trees. Prints\n"
+            "err_lqr, the new estimate, the success rate and the rank change per tree; --json prints\n"
+            '{"system", "estimate", "settings", "trees": [{"tree", "err_lqr", "estimate", "success_rate", "rank", ...}]}\n'
+            'sorted by the new rank. --out writes that object with the best tree\'s JSON under "tree",\n'
+            "so solve and show accept the file as that tree, and filter and pick read it back."
+        )
         + "\n\nexamples:\n  decomp-gym filter manipulator --from search.json --top 10 --estimate closed-loop\n"
         "  decomp-gym filter quadcopter --from exhaustive.json --estimate ddp --starts 8 --json --out filtered.json",
         formatter_class=_FORMATTER,
@@ -326,7 +340,12 @@ def add_pick_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "pick",
         help="the lowest-error tree of a Pareto front within a compute budget, with the runner-up",
-        description=__doc__.split("\n\n")[2].strip()
+        description=(
+            "decomp-gym pick SYSTEM --front FILE (--max-params N | --max-dp-seconds S | --max-node-states D) [--json]\n"
+            "The lowest-error tree of a Pareto front (exhaustive's Pareto set, an NSGA-II search\n"
+            "result) or any result file above that fits the budget, with the runner-up and why\n"
+            "(decomp_gym.estimate.pick)."
+        )
         + "\n\nexamples:\n  decomp-gym pick quadcopter --front nsga2.json --max-params 15000000\n"
         "  decomp-gym pick biped --front exhaustive.json --max-dp-seconds 60",
         formatter_class=_FORMATTER,

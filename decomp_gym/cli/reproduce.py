@@ -31,7 +31,16 @@ def add_reproduce_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "reproduce",
         help="regenerate the paper's figures and tables into a Markdown report",
-        description=__doc__.split("\n\n")[1].strip()
+        description=(
+            "decomp-gym reproduce [--quick] [--out DIR] [--seed K]\n"
+            "Regenerates Fig. 2 (the decomposition counts), the certified optima, table II (every search method,\n"
+            "several runs per system), tables III-V (the best decompositions, with the paper's trees scored by our\n"
+            "estimator), the DP policy compute times and the closed-loop figures into DIR/report.md with PNGs\n"
+            "(see decomp_gym.report). --quick uses short budgets and coarse grids (under 10 minutes on\n"
+            "two cores); the full run uses the paper's budgets (300/600/1200 s, 5 runs) and certifies the\n"
+            "manipulator's optimum too (hours). report.md is rewritten after every section, so Ctrl-C keeps the\n"
+            "finished ones (exit status 130); a failing section is reported in the file."
+        )
         + "\n\nexamples:\n  decomp-gym reproduce --quick --out repro_quick\n  decomp-gym reproduce --out repro_full --seed 1",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

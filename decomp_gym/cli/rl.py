@@ -39,7 +39,20 @@ def add_train_ppo_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "train-ppo",
         help="train a MaskablePPO baseline on the splitting MDP and report its decompositions",
-        description=__doc__.split("\n\n")[1].strip()
+        description=(
+            "decomp-gym train-ppo SYSTEM [--action flat|factored] [--observation keys|table] [--timesteps N] [--evals N]\n"
+            "[--seconds S] [--out DIR] [--seed K] [--json] [-o KEY=VALUE ...]\n"
+            "Trains MaskablePPO (sb3-contrib) on the splitting MDP PolicyDecomp-Decompose of SYSTEM with the env's\n"
+            "action and observation options, saves the model (DIR/ppo_model.zip, SB3's format), the result\n"
+            "(DIR/ppo_result.json: the best trees seen, the curves) and the learning curve\n"
+            "(DIR/learning_curve.png), and prints the\n"
+            "best decompositions the env reached during training and the one the trained policy builds\n"
+            "(deterministically, with masks), with F, plus the env steps, fitness look-ups and unique\n"
+            "evaluations, and what stopped training. Without --timesteps it trains for 20,000 env steps, or,\n"
+            "given --evals and/or --seconds, until that budget is spent (or every decomposition is scored);\n"
+            "with both a step count and a budget, whichever is reached first stops it. Needs the rl extra.\n"
+            "Ctrl-C stops training, saves and prints what it has, and exits with 130."
+        )
         + "\n\nexamples:\n  decomp-gym train-ppo cartpole --timesteps 4000 --out ppo_cartpole\n  decomp-gym train-ppo biped --evals 2000 --seed 1 --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -74,7 +74,19 @@ def add_search_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "search",
         help="search decompositions with GA, random sampling, NSGA-II or MCTS",
-        description=__doc__.split("\n\n")[1].strip()
+        description=(
+            "decomp-gym search SYSTEM --method ga|random|nsga2|mcts [--seconds S] [--evals N] [--seed K] [--out FILE] [--json] [--top K]\n"
+            "Runs one search and prints its best decompositions in the paper's notation with F, err_lqr\n"
+            "and F_comp (NSGA-II: its Pareto front, sorted by F_err). Without --seconds and\n"
+            "--evals the budget is 10% of the paper's (biped 30 s, manipulator 60 s, quadcopter 120 s;\n"
+            "other systems 1 s). With both, the search stops at whichever comes first. --json prints\n"
+            '{"method", "system", "seed", "seconds", "unique", "interrupted", "best": [{"tree", "tree_json",\n'
+            '"err_lqr", "f_comp", "f_err", "fitness"}, ...]}; --out writes the whole result (every kept tree, the\n'
+            "best-so-far curve and the settings), atomically, loadable with SearchResult.load. A progress\n"
+            "bar goes to stderr (progress lines when it is not a terminal; --no-progress hides it); a time\n"
+            "budget over 10 minutes needs --yes. Ctrl-C stops the search, saves and prints what it found,\n"
+            "and exits with 130."
+        )
         + "\n\nexamples:\n  decomp-gym search biped --method ga --seconds 30\n  decomp-gym search cartpole --method nsga2 --evals 40 --seed 1 --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -147,7 +159,11 @@ def add_experiment_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "experiment",
         help="the paper's table II: every method, several runs per system, in parallel",
-        description=__doc__.split("\n\n")[2].strip()
+        description=(
+            "decomp-gym experiment [--systems ...] [--methods ...] [--runs 5] [--seconds S ...] [--evals N] [--scale F] [--optima FILE|exhaustive] [--out DIR] [--workers N] [--backend local|ray] [--address ADDR]\n"
+            "The paper's table II (see decomp_gym.agents.experiment): prints the Markdown table and\n"
+            "writes experiment.json, table.md, curves.png and runs/*.json into DIR."
+        )
         + "\n\nexample:\n  decomp-gym experiment --systems biped --methods ga random --runs 5 --scale 0.1 --optima optima.json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

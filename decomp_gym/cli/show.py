@@ -28,7 +28,17 @@ def add_show_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "show",
         help="print a decomposition's notation, JSON, sub-problems and estimate; draw it as a PNG",
-        description=__doc__.split("\n\n")[1].strip() + "\n\nexamples:\n"
+        description=(
+            "decomp-gym show SYSTEM TREE [--out tree.png] [--json]\n"
+            "TREE is a tree (JSON, a JSON file or the paper's notation) or a policy file (.npz from solve or\n"
+            "design), whose tree is shown. Prints the tree in the paper's notation and in JSON, its sub-problems (per node, child-first: the\n"
+            "inputs U_v, own states X_v, subtree states X^_v, the DP grid size\n"
+            "prod num_points[X^_v] and the action samples prod num_action_samples[U_v]), the number of\n"
+            "policy parameters (sum_v |U_v| prod num_points[X^_v]) and the LQR estimate (err_lqr,\n"
+            "F_comp, F). --out draws the tree as a PNG: one box per node with its inputs and own\n"
+            "states, edges to the parent, the virtual root on top."
+        )
+        + "\n\nexamples:\n"
         "  decomp-gym show biped '[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]' --out tree.png\n"
         "  decomp-gym show quadcopter tree.json --json",
         formatter_class=argparse.RawDescriptionHelpFormatter,

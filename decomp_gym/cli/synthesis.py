@@ -21,6 +21,7 @@ from .common import (
     add_workers_arguments,
     add_yes_argument,
     byte_size,
+    confirm_dp,
     confirm_long,
     json_text,
     load_system,
@@ -254,23 +255,6 @@ numpy calls, not of the batch: 20,000 cart-pole steps with the LQR policy in 20 
 (as for ``basin``)."""
 
 
-def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
-    """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
-    from ..synthesis import Settings
-    from ..synthesis.semi_lagrangian import check_memory
-    from ..synthesis.time_model import projected_dp_seconds
-
-    settings = Settings.for_system(system, **options)
-    if settings.method == "semi_lagrangian":  # what cannot fit is refused first, whatever --yes says
-        for tree in trees:
-            check_memory(system, tree.solve_order, settings)
-    if settings.backend == "torch":
-        return  # an accelerator's speed is not modelled
-    seconds = sum(projected_dp_seconds(system, tree, settings) for tree in trees) / max(1, workers)
-    what = f"the DP of {len(trees)} trees" if len(trees) > 1 else "the DP"
-    confirm_long(seconds, f"{what} on {system.name}", args.yes, " (or coarsen it: --num-points, --max-node-points)")
-
-
 def _state_of(node) -> str:
     """``converged`` or ``NOT converged``, with the last policy change and value residual where known."""
     get = node.get if isinstance(node, dict) else lambda key: getattr(node, key)
@@ -328,7 +312,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     tree = read_tree(system, args.tree, allow_joint=True)
     options = solve_options(args, system)
     workers = pool_size(args.workers, len(tree.nodes), oversubscribe=args.oversubscribe)
-    _confirm_dp(args, system, [tree], options, workers=workers)
+    confirm_dp(args, system, [tree], options, workers=workers)
     workers = workers_used(args, len(tree.nodes), "nodes")
     bar = _Bar(tree, system, enabled=not args.quiet)
     start = time.perf_counter()
