@@ -207,6 +207,20 @@ def test_oversized_work_is_refused_before_allocating(capsys, args, word):
     _one_line(err, word)
 
 
+def test_one_insufficient_memory_and_unknown_memory_lets_a_solve_run(monkeypatch):
+    from decomp_gym import synthesis
+    from decomp_gym.synthesis import Settings, semi_lagrangian
+    from decomp_gym.tree import InputTree
+
+    assert synthesis.InsufficientMemory is InsufficientMemory  # the DP's refusal is the one every check raises
+    nodes = InputTree.undecomposed(CARTPOLE.n, CARTPOLE.m).solve_order
+    settings = Settings.for_system(CARTPOLE, num_points=5)
+    with pytest.raises(InsufficientMemory, match=r"needs .* \(\d+ bytes\), but the available memory is 1000 B"):
+        semi_lagrangian.check_memory(CARTPOLE, nodes, settings, available=1000)
+    monkeypatch.setattr(semi_lagrangian, "available_bytes", lambda: None)  # a platform that does not say
+    semi_lagrangian.check_memory(CARTPOLE, nodes, settings)
+
+
 def test_exhaustive_of_a_system_too_large_for_memory_is_refused(linear_problem):
     from decomp_gym.exhaustive_search import exhaustive, task_bytes
 

@@ -48,7 +48,6 @@ the memory available.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -56,6 +55,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy import ndimage
 
+from .._memory import InsufficientMemory, available_bytes, format_bytes
 from ..systems.problem import ControlProblem
 from ..systems.rates_kernel import kernel_of
 from ..tree import Node
@@ -68,32 +68,12 @@ from .settings import Settings
 __all__ = [
     "InsufficientMemory",
     "SemiLagrangianRun",
-    "available_memory",
     "check_memory",
     "exit_value",
     "node_memory",
 ]
 
 _CHUNKS_PER_THREAD = 4
-
-
-class InsufficientMemory(ValueError):
-    """A node whose tables would not fit the memory budget (raised before the node starts)."""
-
-
-def available_memory() -> int:
-    """Bytes of memory available now (``MemAvailable`` of ``/proc/meminfo``, else the free pages)."""
-    try:
-        with open("/proc/meminfo") as handle:
-            for line in handle:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - platforms without sysconf
-        return 2**62
 
 
 def _simplex(settings: Settings, d: int) -> bool:
@@ -155,7 +135,8 @@ def check_memory(
     system : ControlProblem
     nodes : sequence of Node
     settings : Settings
-        Its ``max_memory`` is the budget; ``None`` takes ``available`` (by default :func:`available_memory`).
+        Its ``max_memory`` is the budget; ``None`` takes ``available`` (by default
+        :func:`~decomp_gym._memory.available_bytes`; memory that cannot be read lets the solve run).
     available : int, optional
 
     Raises
@@ -166,16 +147,18 @@ def check_memory(
     have = (
         settings.max_memory
         if settings.max_memory is not None
-        else (available_memory() if available is None else available)
+        else (available_bytes() if available is None else available)
     )
+    if have is None:
+        return
     budget = "max_memory" if settings.max_memory is not None else "the available memory"
     for node in nodes:
         G = int(np.prod(settings.node_points(node.subtree_states), dtype=np.int64))
         need = node_memory(G, len(node.subtree_states), len(node.inputs), settings)
         if need > have:
             raise InsufficientMemory(
-                f"node {_label(system, node)} ({G} grid points) needs {_gb(need)} ({need} bytes), but {budget} is "
-                f"{_gb(have)} ({have} bytes); lower num_points (--num-points) or raise max_memory (--max-memory)"
+                f"node {_label(system, node)} ({G} grid points) needs {format_bytes(need)} ({need} bytes), but "
+                f"{budget} is {format_bytes(have)} ({have} bytes); lower num_points (--num-points) or raise max_memory (--max-memory)"
             )
 
 
@@ -183,10 +166,6 @@ def _label(system: ControlProblem, node: Node) -> str:
     inputs = ", ".join(system.input_names[j] for j in node.inputs)
     states = ", ".join(system.state_names[i] for i in node.subtree_states)
     return f"pi_{{{inputs}}}({states})"
-
-
-def _gb(size: float) -> str:
-    return f"{size / 1e9:.2f} GB"
 
 
 class SemiLagrangianRun(NodeRunBase):
