@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from decomp_gym._echo import echo, echo_path, excerpt
-from decomp_gym._validate import check_field, field_number
+from decomp_gym._validate import check_field, check_int, field_number
 from decomp_gym.datafiles import FileContentError, read_json_file
 from decomp_gym.estimate import Evaluator
 from decomp_gym.estimate.scored import ScoredTree
@@ -47,8 +47,8 @@ class Budget:
             raise ValueError("a budget needs seconds and/or evals")
         if self.seconds is not None and not (self.seconds > 0):
             raise ValueError(f"budget seconds must be positive, got {self.seconds}")
-        if self.evals is not None and (int(self.evals) != self.evals or self.evals < 1):
-            raise ValueError(f"budget evals must be a positive integer, got {self.evals}")
+        if self.evals is not None:
+            check_int("budget evals", self.evals, minimum=1, integral_float=True)
 
 
 @dataclass

@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 from . import combinatorics
 from ._echo import echo, echo_path
 from ._memory import check_memory
-from ._validate import is_int
+from ._validate import check_int, check_number, is_int
 from ._workers import available_cores, pool_size
 from .datafiles import read_json_file
 from .estimate import Estimate, Evaluator, Shape, reference
@@ -412,10 +412,9 @@ def exhaustive(
     """
     if not isinstance(system, ControlProblem):
         raise TypeError(f"exhaustive needs a ControlProblem, got {type(system).__name__}")
-    if int(top) != top or top < 1:
-        raise ValueError(f"top must be a positive integer, got {top}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
-        raise ValueError(f"workers must be a positive integer (or None for all cores), got {workers!r}")
+    top = check_int("top", top, minimum=1, integral_float=True)
+    if workers is not None:
+        check_int("workers", workers, minimum=1, rule="a positive integer (or None for all cores)")
     check_backend(backend, address)
     total = combinatorics.count(system.n, system.m)
     cores = workers or available_cores()
@@ -755,8 +754,7 @@ def from_file(data: Mapping, system: ControlProblem, where: str = "the file") ->
     top, seconds = data["top_k"], data["seconds"]
     if not is_int(top) or top < 1:
         raise ValueError(f'{damaged} "top_k" must be a positive integer, got {echo(top)}')
-    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < math.inf:
-        raise ValueError(f'{damaged} "seconds" must be a finite number >= 0, got {echo(seconds)}')
+    check_number(f'{damaged} "seconds"', seconds, minimum=0)
     try:
         shard = None if data["shard"] is None else _check_shard(tuple(data["shard"]))
     except (TypeError, ValueError):

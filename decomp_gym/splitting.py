@@ -405,7 +405,7 @@ def decode_index(index: int, n: int, m: int) -> ActionCode | Stop:
 
 
 def _check_index(index, total: int) -> int:
-    if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)):
+    if not is_int(index):
         if isinstance(index, np.ndarray) and index.shape in ((), (1,)) and np.issubdtype(index.dtype, np.integer):
             index = int(index.reshape(-1)[0])
         else:

@@ -37,6 +37,7 @@ from typing import Final
 
 import numpy as np
 
+from ._validate import is_int
 from .splitting import ARRANGEMENTS, STOP, Split, Stop, _check_sizes
 from .tree import InputTree, Node
 
@@ -209,7 +210,7 @@ def choose(tree: InputTree, partial: Partial, choice: int) -> Partial | Split | 
             f"choose needs an InputTree and a Partial, got {type(tree).__name__} and {type(partial).__name__}"
         )
     mask = _choice_mask(tree, partial)
-    if isinstance(choice, (bool, np.bool_)) or not isinstance(choice, (int, np.integer)) or not 0 <= choice < len(mask):
+    if not is_int(choice) or not 0 <= choice < len(mask):
         raise ValueError(f"a factored choice must be an integer in 0..{len(mask) - 1}, got {choice!r}")
     choice = int(choice)
     phase = partial.phase

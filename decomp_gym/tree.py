@@ -41,7 +41,7 @@ class Names:
 
 def _index(value, kind: str) -> int:
     """An input or state index: an integer (not a bool, not a float such as 0.7 that ``int`` would truncate)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+    if not is_int(value):
         raise TypeError(f"{kind} indices must be integers, got {echo(value)}")
     return int(value)
 

@@ -144,11 +144,11 @@ def test_report_tables_show_exact_trees_as_zero(quad, tmp_path):
 
 
 def test_pick_explains_an_exact_choice_as_zero(quad, quad_floor):
-    from decomp_gym.estimate import Budget, pick
+    from decomp_gym.estimate import ComputeBudget, pick
 
     trees = [parse_tree(t, quad) for t in QUAD_EXACT]
-    result = pick(quad, trees, Budget("params", 1e12))
+    result = pick(quad, trees, ComputeBudget("params", 1e12))
     text = result.explain(quad)
     assert "error 0 (exact, |err| < floor 4.5e-13)" in text and "e-15" not in text and "e-28" not in text
-    given = pick(quad, trees, Budget("params", 1e12), errors=[-5.9e-15, 1e-3, 2e-3]).explain(quad)
+    given = pick(quad, trees, ComputeBudget("params", 1e12), errors=[-5.9e-15, 1e-3, 2e-3]).explain(quad)
     assert "error -5.9e-15" in given  # a second-stage estimate has no floor: shown as computed

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from decomp_gym import cli
-from decomp_gym.estimate import Budget, Evaluator, dp_seconds, estimate, pick, rerank
+from decomp_gym.estimate import ComputeBudget, Evaluator, dp_seconds, estimate, pick, rerank
 from decomp_gym.report.paper import PAPER_TREES
 from decomp_gym.synthesis.time_model import projected_dp_seconds
 from decomp_gym.systems import get_system
@@ -121,17 +121,17 @@ def test_pick_takes_the_lowest_error_within_the_budget_and_says_why(manipulator,
     trees = [parse_tree(text, manipulator) for text, _ in PAPER_TREES["manipulator"].values()]
     ga, mcts, random_tree = trees
     # 884 parameters for the decentralised and the Random tree, 97,682 for MCTS (paper table IV)
-    result = pick(manipulator, trees, Budget("params", 1000))
+    result = pick(manipulator, trees, ComputeBudget("params", 1000))
     assert result.chosen.tree == ga and result.runner_up.tree == random_tree and "lower error" in result.reason()
-    assert pick(manipulator, trees, Budget("params", 10**6)).chosen.tree == mcts  # its err_lqr 0.0122 < 0.0357
-    assert pick(manipulator, trees, Budget("node_states", 2)).chosen.tree == ga
+    assert pick(manipulator, trees, ComputeBudget("params", 10**6)).chosen.tree == mcts  # its err_lqr 0.0122 < 0.0357
+    assert pick(manipulator, trees, ComputeBudget("node_states", 2)).chosen.tree == ga
     code, out, _ = _run(["pick", "manipulator", "--front", str(shortlist), "--max-node-states", "3", "--json"], capsys)
     data = json.loads(out)
     assert code == 0 and data["chosen"]["tree"] == ga.notation(manipulator) and data["runner_up"]["node_states"] == 2.0
     # the budget asks the solver's time model at the system's default settings
     assert dp_seconds(manipulator, ga) == projected_dp_seconds(manipulator, ga) > 0
     assert dp_seconds(manipulator, mcts) > 10 * dp_seconds(manipulator, ga)  # 4-D nodes of 48,841 points against 221
-    assert pick(manipulator, trees, Budget("dp_seconds", dp_seconds(manipulator, ga) * 1.01)).chosen.tree == ga
+    assert pick(manipulator, trees, ComputeBudget("dp_seconds", dp_seconds(manipulator, ga) * 1.01)).chosen.tree == ga
 
 
 def test_pick_breaks_ties_on_the_error_floor_by_cost():
@@ -140,7 +140,7 @@ def test_pick_breaks_ties_on_the_error_floor_by_cost():
     trees = [parse_tree(PAPER_TREES["quadcopter"][label][0], quad) for label in ("GA", "MCTS", "Pareto", "Heuristic")]
     errs = [e.err_lqr for e in Evaluator(quad).evaluate(trees)]
     assert max(abs(e) for e in errs[:3]) < 1e-12  # all three exact
-    result = pick(quad, trees, Budget("params", 5e7))
+    result = pick(quad, trees, ComputeBudget("params", 5e7))
     # Pareto 14,263,214 < GA 14,817,796 < MCTS 42,707,812 parameters
     assert result.chosen.tree == trees[2] and result.runner_up.tree == trees[0] and "floor" in result.reason()
 
@@ -151,7 +151,7 @@ def test_rerank_api_rejects_bad_input(manipulator):
     with pytest.raises(ValueError, match="empty"):
         rerank(manipulator, [], "closed-loop")
     with pytest.raises(ValueError, match="positive"):
-        Budget("params", 0)
+        ComputeBudget("params", 0)
 
 
 def test_pick_refuses_a_nan_estimate_naming_its_tree(manipulator, shortlist, tmp_path, capsys):
@@ -178,7 +178,7 @@ def test_pick_refuses_a_nan_estimate_naming_its_tree(manipulator, shortlist, tmp
     assert "must be a finite number or" in lines[0]
     trees = [parse_tree(t["tree"], manipulator) for t in data["trees"]]
     with pytest.raises(ValueError, match=r"the error of tree .*tau.* is NaN"):
-        pick(manipulator, trees, Budget("params", 10**6), errors=[0.1, float("nan"), 0.2])
+        pick(manipulator, trees, ComputeBudget("params", 10**6), errors=[0.1, float("nan"), 0.2])
 
 
 def test_filter_states_its_settings_gates_long_work_and_shows_progress(shortlist, tmp_path, capsys):

@@ -315,3 +315,29 @@ def test_analytic_runs_without_mujoco(broken_mujoco, capsys):
         ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--json"], capsys
     )
     assert code == 0 and json.loads(out)["simulator"] == "analytic", err
+
+
+# ---- integers through _validate --------------------------------------------------------------------
+
+
+def test_true_is_no_count_anywhere():
+    from decomp_gym.agents import Budget
+    from decomp_gym.closedloop import lqr_policy
+    from decomp_gym.closedloop.basins import basin
+    from decomp_gym.estimate.closed_loop import draw_starts
+    from decomp_gym.exhaustive_search import exhaustive
+    from decomp_gym.synthesis import Settings
+
+    with pytest.raises(ValueError, match="top must be a positive integer, got True"):
+        exhaustive(CARTPOLE, top=True)
+    with pytest.raises(ValueError, match="budget evals must be a positive integer, got True"):
+        Budget(evals=True)
+    with pytest.raises(ValueError, match="samples must be a positive integer, got True"):
+        basin(lqr_policy(CARTPOLE), CARTPOLE, samples=True)
+    with pytest.raises(ValueError, match="the number of starts must be a positive integer, got True"):
+        draw_starts(CARTPOLE, True)
+    with pytest.raises(ValueError, match="max_memory must be a positive number of bytes or None, got True"):
+        Settings.for_system(CARTPOLE, max_memory=True)
+    assert (
+        Budget(evals=3.0).evals == 3.0 and Settings.for_system(CARTPOLE, max_node_points=4.0).max_node_points == 4
+    )  # as before

@@ -130,7 +130,7 @@ def _check_shortlist_format(data: dict, where: str) -> None:
     from ..exhaustive_search import LEGACY_FORMATS
 
     tag = data.get("format")
-    if tag is None or tag in LEGACY_FORMATS:
+    if tag is None or (isinstance(tag, str) and tag in LEGACY_FORMATS):
         return
     kind = tag[len("decomp_gym.") :] if isinstance(tag, str) and tag.startswith("decomp_gym.") else None
     if kind not in _SHORTLIST_FORMATS:
@@ -313,7 +313,7 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
 
 def cmd_pick(args: argparse.Namespace) -> int:
     """Handler of ``pick``."""
-    from ..estimate.picking import Budget, pick
+    from ..estimate.picking import ComputeBudget, pick
 
     system = load_system(args.system)
     trees, estimates = read_shortlist(system, args.front, front=True)
@@ -328,7 +328,7 @@ def cmd_pick(args: argparse.Namespace) -> int:
     ]
     if len(chosen) != 1:
         raise CliError("give exactly one budget: --max-params N, --max-dp-seconds S or --max-node-states D")
-    result = pick(system, trees, Budget(*chosen[0]), errors=estimates)
+    result = pick(system, trees, ComputeBudget(*chosen[0]), errors=estimates)
     if args.json:
         print(json_text(result.as_dict(system)))
     else:

@@ -11,6 +11,7 @@ import json
 import os
 import sys
 
+from .._validate import is_int
 from .common import seed
 
 #: Largest frame side in pixels (an offscreen buffer of 8192 x 8192 RGB is 200 MB).
@@ -103,7 +104,7 @@ def render_frame(
     if system.env_id is None:
         raise ValueError(f"system {system.name!r} has no env to render (its ControlProblem has env_id=None)")
     for name, size in (("width", width), ("height", height)):
-        if isinstance(size, bool) or not isinstance(size, int) or not 1 <= size <= MAX_PIXELS:
+        if not is_int(size) or not 1 <= size <= MAX_PIXELS:
             raise ValueError(f"{name} must be an integer from 1 to {MAX_PIXELS} pixels, got {size!r}")
     _default_headless_gl()
     import gymnasium

@@ -100,8 +100,7 @@ def sample_states(
         box = np.asarray(bounds, dtype=float)
         if box.shape != (system.n, 2):
             raise ValueError(f"bounds box must have shape ({system.n}, 2), got {box.shape}")
-    if int(samples) != samples or samples < 1:
-        raise ValueError(f"samples must be a positive integer, got {samples}")
+    samples = check_int("samples", samples, minimum=1, integral_float=True)
     check_memory(4 * 8 * int(samples) * system.n, f"{int(samples):,} initial states", "draw fewer states (--samples)")
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(None if rng is None else check_int("seed", rng, minimum=0))

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from .._memory import check_memory
+from .._validate import check_int
 from ..costs import terminal_charge
 from ..systems.problem import ControlProblem
 from .analytic import BatchRollout, _system_of
@@ -64,8 +65,7 @@ def rollouts(
     X0 = np.atleast_2d(np.asarray(x0, dtype=float))
     if X0.ndim != 2 or X0.shape[1] != system.n:
         raise ValueError(f"starts must have shape (N, {system.n}), got {np.shape(x0)}")
-    if isinstance(batch, bool) or int(batch) != batch or batch < 1:
-        raise ValueError(f"batch must be a positive integer, got {batch!r}")
+    batch = check_int("batch", batch, minimum=1, integral_float=True)
     N = len(X0)
     costs, charges = np.zeros(N), np.zeros(N)
     terminated = np.zeros(N, dtype=bool)

@@ -30,12 +30,12 @@ from .lqr import (
     node_flops,
     reference,
 )
-from .picking import Budget, PickResult, dp_seconds, pick
+from .picking import ComputeBudget, PickResult, dp_seconds, pick
 from .scored import ScoredTree
 
 __all__ = [
     "ESTIMATES",
-    "Budget",
+    "ComputeBudget",
     "DdpEstimate",
     "FilterResult",
     "FilteredTree",

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validate import check_int
 from ..closedloop.basins import sample_states
 from ..closedloop.linear import LinearRuns, compiled_rates, run_linear
 from ..closedloop.policies import SECONDS, goal_tolerance
@@ -144,9 +145,8 @@ def projected_seconds(
 def draw_starts(system: ControlProblem, count: int = STARTS, seed: int | np.random.Generator | None = 0) -> np.ndarray:
     """``count`` states uniform in ``state_bounds`` clipped to ``limits`` (the box where the two overlap), from a
     seeded generator: :func:`~decomp_gym.closedloop.sample_states` with ``bounds="state_bounds"``."""
-    if int(count) != count or count < 1:
-        raise ValueError(f"the number of starts must be a positive integer, got {count}")
-    return sample_states(system, int(count), seed, "state_bounds")
+    count = check_int("the number of starts", count, minimum=1, integral_float=True)
+    return sample_states(system, count, seed, "state_bounds")
 
 
 def stop_box(system: ControlProblem) -> np.ndarray:
@@ -199,8 +199,7 @@ def closed_loop_estimates(
         ``progress(done, total)`` after every :data:`CHUNK` gains run (``total``: the trees with a gain, plus the
         joint LQR's).
     """
-    if isinstance(dt_multiple, bool) or int(dt_multiple) != dt_multiple or dt_multiple < 1:
-        raise ValueError(f"dt_multiple must be a positive integer, got {dt_multiple!r}")
+    dt_multiple = check_int("dt_multiple", dt_multiple, minimum=1, integral_float=True)
     X0 = draw_starts(system, starts, seed) if np.ndim(starts) == 0 else np.atleast_2d(np.asarray(starts, dtype=float))
     if X0.shape[1:] != (system.n,):
         raise ValueError(f"starts must have shape (S, {system.n}), got {X0.shape}")

@@ -27,7 +27,7 @@ from .display import err_text
 from .evaluator import Evaluator
 from .lqr import reference
 
-__all__ = ["BUDGETS", "Budget", "PickResult", "dp_seconds", "pick", "tree_cost"]
+__all__ = ["BUDGETS", "ComputeBudget", "PickResult", "dp_seconds", "pick", "tree_cost"]
 
 #: The budget measures by name.
 BUDGETS = ("params", "dp_seconds", "node_states")
@@ -42,7 +42,7 @@ def dp_seconds(system: ControlProblem, tree: InputTree) -> float:
 
 
 @dataclass(frozen=True)
-class Budget:
+class ComputeBudget:
     """A compute budget: ``kind`` in :data:`BUDGETS` and its upper limit."""
 
     kind: str
@@ -89,7 +89,7 @@ class PickResult:
 
     Attributes
     ----------
-    budget : Budget
+    budget : ComputeBudget
     chosen, runner_up : candidate or None
         Tree, error, cost under the budget's measure, ``F_comp``.
     best_overall : candidate
@@ -100,7 +100,7 @@ class PickResult:
         How many trees fit the budget.
     """
 
-    budget: Budget
+    budget: ComputeBudget
     chosen: _Candidate
     runner_up: _Candidate | None
     best_overall: _Candidate
@@ -165,7 +165,7 @@ class PickResult:
 
 
 def pick(
-    system: ControlProblem, trees: Sequence[InputTree], budget: Budget, errors: Sequence[float] | None = None
+    system: ControlProblem, trees: Sequence[InputTree], budget: ComputeBudget, errors: Sequence[float] | None = None
 ) -> PickResult:
     """The lowest-error tree of ``trees`` within ``budget`` (module docstring).
 
@@ -173,7 +173,7 @@ def pick(
     ----------
     system : ControlProblem
     trees : sequence of InputTree
-    budget : Budget
+    budget : ComputeBudget
     errors : sequence of float, optional
         Each tree's error (a second-stage estimate, say); ``err_lqr`` by default.
 

@@ -9,14 +9,14 @@ from .policy import DecomposedPolicy
 from .policy_iteration import NodeSolution, solve_node
 from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
-from .solver import Progress, SolveInterrupted, solve
+from .solver import SolveInterrupted, SolveProgress, solve
 
 __all__ = [
     "DecomposedPolicy",
     "Grid",
     "InsufficientMemory",
     "NodeSolution",
-    "Progress",
+    "SolveProgress",
     "Settings",
     "SolveInterrupted",
     "solve",

@@ -230,24 +230,20 @@ class Settings:
             object.__setattr__(self, name, float(getattr(self, name)))
         for name in ("levels", "refinements"):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < (2 if name == "levels" else 0):
-                raise ValueError(f"{name} must be an integer >= {2 if name == 'levels' else 0}, got {value!r}")
-            object.__setattr__(self, name, int(value))
+            least = 2 if name == "levels" else 0
+            value = check_int(name, value, minimum=least, integral_float=True, rule=f"an integer >= {least}")
+            object.__setattr__(self, name, value)
         if self.evaluation_blocks is not None:
             check_int("evaluation_blocks", self.evaluation_blocks, minimum=1, integral_float=True)
             object.__setattr__(self, "evaluation_blocks", int(self.evaluation_blocks))
         if self.max_node_points is not None:
-            if (
-                isinstance(self.max_node_points, bool)
-                or int(self.max_node_points) != self.max_node_points
-                or self.max_node_points < 1
-            ):
-                raise ValueError(f"max_node_points must be a positive integer or None, got {self.max_node_points!r}")
-            object.__setattr__(self, "max_node_points", int(self.max_node_points))
+            rule = "a positive integer or None"
+            points = check_int("max_node_points", self.max_node_points, minimum=1, integral_float=True, rule=rule)
+            object.__setattr__(self, "max_node_points", points)
         if self.max_memory is not None:
-            if isinstance(self.max_memory, bool) or int(self.max_memory) != self.max_memory or self.max_memory < 1:
-                raise ValueError(f"max_memory must be a positive number of bytes or None, got {self.max_memory!r}")
-            object.__setattr__(self, "max_memory", int(self.max_memory))
+            rule = "a positive number of bytes or None"
+            memory = check_int("max_memory", self.max_memory, minimum=1, integral_float=True, rule=rule)
+            object.__setattr__(self, "max_memory", memory)
         for name in ("fused", "lazy_search"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")

@@ -18,11 +18,11 @@ from .policy_iteration import NodeRun, NodeSolution
 from .semi_lagrangian import SemiLagrangianRun, check_memory
 from .settings import Settings
 
-__all__ = ["Progress", "SolveInterrupted", "solve", "node_run"]
+__all__ = ["SolveProgress", "SolveInterrupted", "solve", "node_run"]
 
 
 @dataclass(frozen=True)
-class Progress:
+class SolveProgress:
     """What a ``progress`` callback of :func:`solve` receives.
 
     Attributes
@@ -77,7 +77,7 @@ def solve(
     *,
     seed: int | None = None,
     rng: np.random.Generator | None = None,
-    progress: Callable[[Progress], None] | None = None,
+    progress: Callable[[SolveProgress], None] | None = None,
     batch_nodes: bool = True,
     workers: int = 1,
     oversubscribe: bool = False,
@@ -104,7 +104,7 @@ def solve(
         (``rng.spawn``, one per node in solve order), so the result does not depend on scheduling.
     rng : numpy.random.Generator, optional
     progress : callable, optional
-        Called with a :class:`Progress` after every iteration of every node and once per finished node.
+        Called with a :class:`SolveProgress` after every iteration of every node and once per finished node.
         It may raise ``KeyboardInterrupt`` to stop.
     batch_nodes : bool
         Paper scheme: run the nodes whose descendants are solved in lockstep, sharing one dynamics
@@ -174,7 +174,7 @@ def solve(
         if progress is not None:
             figures = (float(run.policy_change), float(run.last_searched)) if run is not None else ()
             progress(
-                Progress(
+                SolveProgress(
                     node,
                     position[id(node)],
                     len(order),
