@@ -51,7 +51,7 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = sorted(_LAZY)
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def __getattr__(name: str):

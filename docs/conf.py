@@ -16,7 +16,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 project = "decomp_gym"
 author = "decomp_gym developers"
 copyright = "decomp_gym developers"  # noqa: A001 - Sphinx's name
-release = "0.1.0"
+release = "0.2.0"
 
 extensions = ["sphinx.ext.autodoc", "numpydoc", "myst_parser"]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
