@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
@@ -67,6 +66,7 @@ from threadpoolctl import threadpool_limits
 from decomp_gym.cli.filter import read_shortlist
 from decomp_gym.closedloop import rollout
 from decomp_gym.estimate import Evaluator, closed_loop_estimates, ddp_estimates, draw_starts
+from decomp_gym.fileformat import json_number, read_number
 from decomp_gym.io import write_json_atomic
 from decomp_gym.report.paper import PAPER_TREES
 from decomp_gym.synthesis import InsufficientMemory, Settings, solve
@@ -122,10 +122,6 @@ def mujoco_cost(system, policy, starts: np.ndarray, seconds: float) -> tuple[flo
     return float(np.mean([r.cost for r in runs])), float(np.mean([r.success for r in runs]))
 
 
-def _finite(x: float) -> float | str:
-    return x if math.isfinite(x) else "inf"
-
-
 #: Estimates within this of 0 are numerical zeros (exact decompositions: ``err_lqr`` 1e-29, ``err_cl`` 1e-16 on
 #: the quadcopter): ``rho_tied`` ranks them as ties.
 ZERO = 1e-9
@@ -142,7 +138,7 @@ def spearman(rows: list[dict]) -> dict:
         have = [r for r in done if name in r]
         if len(have) < 3:
             continue
-        est = [math.inf if r[name] == "inf" else r[name] for r in have]
+        est = [read_number(name, r[name]) for r in have]
         cost = [r["dp_cost"] for r in have]
         res = spearmanr(est, cost)
         tied = [0.0 if abs(e) <= ZERO else e for e in est]
@@ -234,7 +230,7 @@ def main(argv=None) -> int:
             print(f"  err_ddp of {len(todo)} trees in {took * len(todo):.1f} s", flush=True)
             for tree, d in zip(todo, found):
                 cached.setdefault(tree.notation(system), {}).update(
-                    err_ddp=_finite(d.err_ddp),
+                    err_ddp=json_number(d.err_ddp),
                     ddp_success=d.success_rate,
                     ddp_dropped=d.dropped_starts,
                     ddp_status=d.status,
@@ -247,8 +243,8 @@ def main(argv=None) -> int:
             row.update(
                 label=label,
                 tree=notation,
-                err_lqr=_finite(float(evaluator(tree).err_lqr)),
-                err_cl=_finite(est_cl.err_cl),
+                err_lqr=json_number(float(evaluator(tree).err_lqr)),
+                err_cl=json_number(est_cl.err_cl),
                 cl_success=est_cl.success_rate,
             )
             if not args.no_dp and "dp_cost" not in row:
