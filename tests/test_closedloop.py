@@ -453,7 +453,7 @@ def test_basin_env_stopped_by_a_signal_writes_the_runs_done_and_exits_130_or_143
 
     from decomp_gym.cli import synthesis
 
-    factory = _env_factory("PolicyDecomp-Cartpole-v0")
+    factory = _env_factory("PolicyDecomp-Cartpole-v0", **cartpole.env_kwargs)
     runs_before_signal = 3
     probe = factory()
     steps = int(round(0.2 / probe.unwrapped.dt))

@@ -56,7 +56,9 @@ def test_exhaustive_workers_zero_is_refused(capsys):
     assert code == 2 and "positive integer" in err
 
 
-@pytest.mark.parametrize(("args", "word"), [(["--gtol", "inf"], "gtol"), (["--device", "cuda"], "--backend torch")])
+@pytest.mark.parametrize(
+    ("args", "word"), [(["--gtol", "inf"], "gtol"), (["--device", "cuda"], "--array-backend torch")]
+)
 def test_solve_refuses_meaningless_settings(capsys, tmp_path, args, word):
     code, _, err = _cli(
         ["solve", "cartpole", "joint", "--num-points", "5", "--quiet", "--out", str(tmp_path / "p.npz"), *args], capsys
@@ -64,6 +66,22 @@ def test_solve_refuses_meaningless_settings(capsys, tmp_path, args, word):
     assert code == 2
     _one_line(err, word)
     assert not (tmp_path / "p.npz").exists()
+
+
+@pytest.mark.parametrize("value", ["numpy", "torch", "ray"])
+def test_solve_names_array_backend_for_its_old_backend_flag(capsys, tmp_path, value):
+    out = tmp_path / "p.npz"
+    code, _, err = _cli(["solve", "cartpole", "joint", "--backend", value, "--quiet", "--out", str(out)], capsys)
+    assert code == 2 and not out.exists()
+    _one_line(err, "--array-backend numpy|torch")
+
+
+def test_solve_array_backend_sets_the_settings_array_backend():
+    from decomp_gym import cli
+    from decomp_gym.cli.synthesis import solve_options
+
+    args = cli.build_parser().parse_args(["solve", "cartpole", "joint", "--array-backend", "torch", "--device", "cpu"])
+    assert solve_options(args, CARTPOLE)["array_backend"] == "torch" and args.array_backend == "torch"
 
 
 def test_nan_initial_state_is_refused(capsys):
@@ -189,6 +207,20 @@ def test_oversized_work_is_refused_before_allocating(capsys, args, word):
     _one_line(err, word)
 
 
+def test_one_insufficient_memory_and_unknown_memory_lets_a_solve_run(monkeypatch):
+    from decomp_gym import synthesis
+    from decomp_gym.synthesis import Settings, semi_lagrangian
+    from decomp_gym.tree import InputTree
+
+    assert synthesis.InsufficientMemory is InsufficientMemory  # the DP's refusal is the one every check raises
+    nodes = InputTree.undecomposed(CARTPOLE.n, CARTPOLE.m).solve_order
+    settings = Settings.for_system(CARTPOLE, num_points=5)
+    with pytest.raises(InsufficientMemory, match=r"needs .* \(\d+ bytes\), but the available memory is 1000 B"):
+        semi_lagrangian.check_memory(CARTPOLE, nodes, settings, available=1000)
+    monkeypatch.setattr(semi_lagrangian, "available_bytes", lambda: None)  # a platform that does not say
+    semi_lagrangian.check_memory(CARTPOLE, nodes, settings)
+
+
 def test_exhaustive_of_a_system_too_large_for_memory_is_refused(linear_problem):
     from decomp_gym.exhaustive_search import exhaustive, task_bytes
 
@@ -249,3 +281,64 @@ def test_count_refuses_a_number_too_long_to_print(capsys):
     assert code == 2
     _one_line(err, "digits")
     assert _cli(["count", "10", "4"], capsys)[1].strip() == "121645676"
+
+
+# ---- a missing or broken MuJoCo --------------------------------------------------------------------
+
+
+@pytest.fixture
+def broken_mujoco(monkeypatch):
+    """Making any env fails as a MuJoCo whose shared library cannot be loaded does."""
+    import gymnasium
+
+    def make(*args, **kwargs):
+        raise ImportError("libmujoco.so.3: cannot open shared object file")
+
+    monkeypatch.setattr(gymnasium, "make", make)
+
+
+@pytest.mark.parametrize(
+    "args, instead",
+    [
+        (["rollout", "cartpole", "--policy", "lqr", "--seconds", "0.1"], "--analytic"),
+        (["basin", "cartpole", "--policy", "lqr", "--env", "--samples", "2", "--seconds", "0.1"], "drop --env"),
+    ],
+)
+def test_a_broken_mujoco_is_a_one_line_error_not_a_fallback(broken_mujoco, capsys, args, instead):
+    code, out, err = _cli(args, capsys)
+    assert code == 2 and out == ""
+    _one_line(err, "cannot make cartpole's env", "libmujoco.so.3", 'pip install "mujoco>=3.1"', instead)
+
+
+def test_analytic_runs_without_mujoco(broken_mujoco, capsys):
+    code, out, err = _cli(
+        ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--json"], capsys
+    )
+    assert code == 0 and json.loads(out)["simulator"] == "analytic", err
+
+
+# ---- integers through _validate --------------------------------------------------------------------
+
+
+def test_true_is_no_count_anywhere():
+    from decomp_gym.agents import Budget
+    from decomp_gym.closedloop import lqr_policy
+    from decomp_gym.closedloop.basins import basin
+    from decomp_gym.estimate.closed_loop import draw_starts
+    from decomp_gym.exhaustive_search import exhaustive
+    from decomp_gym.synthesis import Settings
+
+    with pytest.raises(ValueError, match="top must be a positive integer, got True"):
+        exhaustive(CARTPOLE, top=True)
+    with pytest.raises(ValueError, match="budget evals must be a positive integer, got True"):
+        Budget(evals=True)
+    with pytest.raises(ValueError, match="samples must be a positive integer, got True"):
+        basin(lqr_policy(CARTPOLE), CARTPOLE, samples=True)
+    with pytest.raises(ValueError, match="the number of starts must be a positive integer, got True"):
+        draw_starts(CARTPOLE, True)
+    with pytest.raises(ValueError, match="max_memory must be an integer >= 1, or None, got True"):
+        Settings.for_system(CARTPOLE, max_memory=True)
+    assert (
+        Budget(evals=3.0).evals == 3.0
+        and Settings.for_system(CARTPOLE, max_node_points=4.0).solver.max_node_points == 4
+    )  # as before

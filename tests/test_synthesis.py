@@ -396,7 +396,7 @@ def test_solve_names_a_bad_system_seed_rng_or_device():
         solve("cartpole", tree, rng=3, **QUICK)
     with pytest.raises(
         ValueError,
-        match=r"device='cuda' needs array_backend='torch' \(--backend torch\); the numpy backend runs on the CPU",
+        match=r"device='cuda' needs array_backend='torch' \(--array-backend torch\); the numpy backend runs on the CPU",
     ):
         solve("cartpole", tree, device="cuda", **QUICK)
     with pytest.raises(ValueError, match="device='cuda:1' needs array_backend='torch'"):

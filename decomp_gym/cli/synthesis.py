@@ -17,9 +17,11 @@ import numpy as np
 from .._echo import echo
 from .._workers import pool_size
 from .common import (
+    CliError,
     add_workers_arguments,
     add_yes_argument,
     byte_size,
+    confirm_dp,
     confirm_long,
     json_text,
     load_system,
@@ -80,11 +82,22 @@ def add_solve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", default="policy.npz", help="policy file to write (default: policy.npz)")
     p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
     add_dp_arguments(p, array_backend=True)
+    p.add_argument("--backend", action=_RenamedBackend, help=argparse.SUPPRESS)
     add_workers_arguments(p, "nodes (independent ones run at once; the same result)", default=1)
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_solve)
     return p
+
+
+class _RenamedBackend(argparse.Action):
+    """``solve --backend``: the numpy/torch choice is ``--array-backend`` now, and ``--backend`` means local/ray."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        raise CliError(
+            f"solve has no --backend (given {echo(values)}): the sweeps' array library is --array-backend numpy|torch; "
+            "--backend local|ray is where solve-batch, design and exhaustive run their jobs"
+        )
 
 
 def _dp_option_type(name: str, rule):
@@ -143,7 +156,7 @@ def add_dp_arguments(p: argparse.ArgumentParser, what: str = "a DP", *, array_ba
     """The DP settings shared by ``solve``, ``solve-batch`` and ``design`` (read back by :func:`solve_options`),
     one option per field of :class:`~decomp_gym.synthesis.Settings` and of its solvers, with the fields' help,
     choices and defaults (a system's ``solver_defaults`` override these), and ``--yes`` for ``what``.
-    ``array_backend`` adds ``--backend numpy|torch`` and ``--device`` (``solve`` only: ``solve-batch``'s
+    ``array_backend`` adds ``--array-backend numpy|torch`` and ``--device`` (``solve`` only: ``solve-batch``'s
     ``--backend`` is local or ray)."""
     from ..synthesis.settings import METHODS
 
@@ -198,7 +211,9 @@ def solve_options(args, system) -> dict:
             value = value[0] if len(value) == 1 else tuple(value)
         options[f.name] = None if value == "none" else value
     if options.get("device") is not None and options.get("array_backend") != "torch":
-        raise ValueError(f"--device {options['device']} needs --backend torch (the numpy backend runs on the CPU)")
+        raise ValueError(
+            f"--device {options['device']} needs --array-backend torch (the numpy backend runs on the CPU)"
+        )
     return options
 
 
@@ -211,21 +226,6 @@ ROLLOUT_STEPS_PER_SECOND = {"analytic": 1e3, "env": 2e4}
 """Steps a second of one ``rollout`` for its projection: one recorded run of numpy RK4 on ``f`` (the cost of the
 numpy calls, not of the batch: 20,000 cart-pole steps with the LQR policy in 20 s at load 11) and one MuJoCo env
 (as for ``basin``)."""
-
-
-def _confirm_dp(args, system, trees, options: dict, workers: int = 1) -> None:
-    """Refuse a DP projected beyond the CLI's threshold without ``--yes`` (the CPU backend only)."""
-    from ..synthesis import Settings
-    from ..synthesis.time_model import projected_dp_seconds
-
-    settings = Settings.for_system(system, **options)
-    for tree in trees:  # what cannot fit is refused first, whatever --yes says
-        settings.solver.check_memory(system, tree.solve_order, settings)
-    if settings.array_backend == "torch":
-        return  # an accelerator's speed is not modelled
-    seconds = sum(projected_dp_seconds(system, tree, settings) for tree in trees) / max(1, workers)
-    what = f"the DP of {len(trees)} trees" if len(trees) > 1 else "the DP"
-    confirm_long(seconds, f"{what} on {system.name}", args.yes, " (or coarsen it: --num-points, --max-node-points)")
 
 
 def _state_of(node) -> str:
@@ -285,7 +285,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     tree = read_tree(system, args.tree, allow_joint=True)
     options = solve_options(args, system)
     workers = pool_size(args.workers, len(tree.nodes), oversubscribe=args.oversubscribe)
-    _confirm_dp(args, system, [tree], options, workers=workers)
+    confirm_dp(args, system, [tree], options, workers=workers)
     workers = workers_used(args, len(tree.nodes), "nodes")
     bar = _Bar(tree, system, enabled=not args.quiet)
     start = time.perf_counter()
@@ -350,29 +350,18 @@ def _policy(system, text: str):
     return policy
 
 
-def _env_factory(system):
-    """A factory of the system's control env (``system.env_id``), or None (with a message) when it cannot be made."""
+def _env_factory(system, instead: str):
+    """A factory of the system's control env (``system.env_id``), or None (with a message) for a system that names
+    none; an env that cannot be made (MuJoCo missing or broken) is a ``ValueError`` that names ``instead``."""
+    from ..workflow.verify import checked_env_factory
+
     if system.env_id is None:
         print(
             f"decomp-gym: {system.name} names no env (ControlProblem.env_id); using the analytic model instead",
             file=sys.stderr,
         )
         return None
-    env_id, kwargs = system.env_id, dict(system.env_kwargs)
-    try:
-        import gymnasium
-
-        from .. import envs as _envs
-
-        _envs.register_envs()
-        gymnasium.make(env_id, **kwargs).close()
-    except Exception as exc:  # noqa: BLE001 - any failure means: no env, use the model
-        print(
-            f"decomp-gym: no MuJoCo env for {system.name} ({type(exc).__name__}: {exc}); using the analytic model instead",
-            file=sys.stderr,
-        )
-        return None
-    return lambda: gymnasium.make(env_id, **kwargs)
+    return checked_env_factory(system, instead)
 
 
 def _state(system, values, seed: int) -> np.ndarray:
@@ -456,7 +445,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         args.yes,
         " (or fewer --seconds)",
     )
-    factory = None if args.analytic else _env_factory(system)
+    factory = None if args.analytic else _env_factory(system, "pass --analytic to simulate the analytic model")
     if factory is None:
         traj = simulate_one(policy, x0, system, seconds=args.seconds)
         source = "analytic"
@@ -521,7 +510,10 @@ def add_basin_parser(sub) -> argparse.ArgumentParser:
 
 def _basin_record(args, system, result) -> dict:
     """What ``basin --out`` writes: the command's settings, the figures, and every initial state with its outcome."""
+    from ..fileformat import format_tag
+
     return {
+        **format_tag("basin", 1),
         "system": system.name,
         "policy": args.policy,
         "simulator": "mujoco" if args.env else "analytic",
@@ -563,7 +555,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
     )
     if args.slice and args.points < 2:
         raise ValueError(f"--points must be at least 2, got {args.points}")
-    env = _env_factory(system) if args.env else None
+    env = _env_factory(system, "drop --env to run the analytic model") if args.env else None
     bar = new_bar(runs, f"basin {system.name}", "run", enabled=not args.no_progress, unit_scale=False)
     run = dict(env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
     run["progress"] = lambda done, _: bar.update_to(done)

@@ -32,13 +32,13 @@ from .lqr import (
     node_flops,
     reference,
 )
-from .picking import Budget, PickResult, dp_seconds, pick
+from .picking import ComputeBudget, PickResult, dp_seconds, pick
 from .scored import ScoredTree
 from .true_error import ClosedLoopTrueError, TrueValueError, closed_loop_true_error, true_value_error
 
 __all__ = [
     "ESTIMATES",
-    "Budget",
+    "ComputeBudget",
     "DdpEstimate",
     "FilterResult",
     "FilteredTree",

@@ -10,14 +10,14 @@ from .paper_scheme import solve_node
 from .policy import DecomposedPolicy
 from .semi_lagrangian import InsufficientMemory
 from .settings import Settings
-from .solver import Progress, SolveInterrupted, solve
+from .solver import SolveInterrupted, SolveProgress, solve
 
 __all__ = [
     "DecomposedPolicy",
     "Grid",
     "InsufficientMemory",
     "NodeSolution",
-    "Progress",
+    "SolveProgress",
     "Settings",
     "SolveInterrupted",
     "solve",

@@ -472,9 +472,9 @@ class Settings:
     max_iter: int = setting(SYSTEM, Rule("count", 1), "policy iterations per node at most", metavar="N")
     dtype: str = setting("float64", Rule("choice", choices=("float64", "float32")), "precision of the sweeps")
     array_backend: str = setting(
-        "numpy", Rule("choice", choices=("numpy", "torch")), "where the sweeps run", flag="--backend"
+        "numpy", Rule("choice", choices=("numpy", "torch")), "where the sweeps run", flag="--array-backend"
     )
-    device: str = setting("cpu", Rule("text"), "torch device of --backend torch (e.g. cuda)")
+    device: str = setting("cpu", Rule("text"), "torch device of --array-backend torch (e.g. cuda)")
     chunk_bytes: int = setting(
         64 * 2**20, Rule("count", 1), "working memory of one chunk of the improvement", metavar="BYTES"
     )
@@ -489,7 +489,7 @@ class Settings:
             raise TypeError(f"solver must be a SemiLagrangian or a PaperScheme, got {type(self.solver).__name__}")
         if self.array_backend == "numpy" and self.device != "cpu":
             raise ValueError(
-                f"device={self.device!r} needs array_backend='torch' (--backend torch); the numpy backend runs on the "
+                f"device={self.device!r} needs array_backend='torch' (--array-backend torch); the numpy backend runs on the "
                 "CPU (device='cpu')"
             )
 

@@ -1,4 +1,4 @@
-"""Bellman sweeps in PyTorch, for a GPU (``Settings(backend="torch", device="cuda")``).
+"""Bellman sweeps in PyTorch, for a GPU (``Settings(array_backend="torch", device="cuda")``).
 
 Only the policy evaluation runs here (for either solver: :class:`TorchSweeps` for the paper scheme,
 :func:`evaluate_to_tolerance` for the semi-Lagrangian one); the dynamics and the policy improvement
@@ -31,7 +31,9 @@ class TorchSweeps:
         try:
             import torch
         except ImportError:  # pragma: no cover - torch is optional
-            raise ValueError("backend 'torch' needs PyTorch; install torch or use backend='numpy'") from None
+            raise ValueError(
+                "array_backend 'torch' needs PyTorch; install torch or use array_backend='numpy'"
+            ) from None
         self.torch = torch
         try:
             self.device = torch.device(device)
