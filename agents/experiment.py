@@ -69,7 +69,7 @@ __all__ = [
 ]
 
 PAPER_SECONDS: dict[str, float] = {"biped": 300.0, "manipulator": 600.0, "manipulator4": 600.0, "quadcopter": 1200.0}
-"""The paper's time budget per system (SPEC section 5)."""
+"""The paper's time budget per system (docs/spec.md section 5)."""
 
 DEFAULT_SECONDS = 10.0
 """Time budget of a system the paper did not run (cart-pole, 2- and 3-link manipulators)."""

@@ -1,4 +1,4 @@
-"""The genetic algorithm of the paper (SPEC section 5): mutation only, elitism, restarts on stall.
+"""The genetic algorithm of the paper (docs/spec.md section 5): mutation only, elitism, restarts on stall.
 
 One generation:
 

@@ -1,4 +1,4 @@
-"""NSGA-II over decompositions through pymoo (SPEC section 5): a Pareto front over ``(F_err, F_comp)``.
+"""NSGA-II over decompositions through pymoo (docs/spec.md section 5): a Pareto front over ``(F_err, F_comp)``.
 
 pymoo's :class:`~pymoo.algorithms.moo.nsga2.NSGA2` (non-dominated sorting, crowding distance, binary
 tournament) runs with our operators plugged in:

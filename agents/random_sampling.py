@@ -1,4 +1,4 @@
-"""Random sampling (SPEC section 5): uniform decompositions, in batches, until the budget is spent."""
+"""Random sampling (docs/spec.md section 5): uniform decompositions, in batches, until the budget is spent."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The semi-Lagrangian DP's boundary rule, ``clip`` (SPEC section 4) against ``exit``, in closed loop.
+"""The semi-Lagrangian DP's boundary rule, ``clip`` (docs/spec.md section 4) against ``exit``, in closed loop.
 
 Usage::
 
@@ -11,11 +11,11 @@ residual and ``converged``; then the closed loop from ``--starts`` seeded starts
 ``limits`` (analytic RK4 at the system's ``dt``, 4 s, a run that leaves ``limits`` stopped as a failure): the
 success rate, the share that left, the mean charged cost, and the success rate when runs may leave. Manipulator
 cases also run the first ``--mujoco`` starts in ``PolicyDecomp-Manipulator-v0``, with its default 8 rad/s rate box
-and with SPEC's 1.5 (``rate_limit=1.5``). ``manipulator-lqr`` runs the joint LQR instead of a DP policy, and
+and with the spec's 1.5 (``rate_limit=1.5``). ``manipulator-lqr`` runs the joint LQR instead of a DP policy, and
 ``manipulator-hold`` / ``manipulator-swing`` two computed-torque references that show whether the rate box can be
 kept at all (:func:`computed_torque`).
 
-Measured (December 2026, 2 shared cores at load 4-8, nice 10; CPU seconds by ``process_time``): see the README's
+The figures (with the machine they came from) are docs/results.md's
 manipulator rows and ``Settings.boundary``.
 """
 

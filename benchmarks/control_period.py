@@ -1,4 +1,4 @@
-"""The joint LQR at each control period: SPEC's continuous gain against the LQR designed for the hold.
+"""The joint LQR at each control period: the spec's continuous gain against the LQR designed for the hold.
 
 Usage::
 
@@ -7,9 +7,9 @@ Usage::
 
 For each robot and period (a whole number of the env's physics steps; others are skipped), the env is made with
 ``control_period`` and run from ``--starts`` seeded default starts (seeds ``1000 + k``) for 4 s, with
-``decomp_gym.policies.lqr(system)`` (SPEC's gain, designed for the system's ``dt``) and with
+``decomp_gym.policies.lqr(system)`` (the spec's gain, designed for the system's ``dt``) and with
 ``decomp_gym.policies.lqr(system, control_period=h)`` (the LQR for a zero-order hold of ``h``). It prints the
-success rate (SPEC section 6), the share that left the allowed region, the mean return (the env's reward with
+success rate (docs/spec.md section 6), the share that left the allowed region, the mean return (the env's reward with
 the ``"remaining"`` charge, comparable across periods) and the mean discounted cost
 ``sum_k gamma^(t_k / dt) info["cost"]_k`` plus, for a run that left, the closed loop's charge for the rest of
 the 4 s (:func:`decomp_gym.costs.terminal_charge`). Uses the envs' defaults otherwise; the closed-loop period
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
                     continue  # not a whole number of physics steps
                 p = env.unwrapped.problem
                 seeds = range(1000, 1000 + args.starts)
-                for gain, act in (("SPEC", policies.lqr(p)), ("hold", policies.lqr(p, control_period=h))):
+                for gain, act in (("spec", policies.lqr(p)), ("hold", policies.lqr(p, control_period=h))):
                     start = time.perf_counter()
                     row = {"robot": robot, "period": h, "gain": gain, **run(env, act, seeds)}
                     row["wall_s"] = round(time.perf_counter() - start, 1)

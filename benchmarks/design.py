@@ -13,7 +13,7 @@ baseline flown in the same run), with the ratio of each to its target:
 - ``biped``: ``--budget 180``; target: the run within 3 minutes, at least 95% success from 100 starts.
 - ``quadcopter``: ``--budget 3600``, 60 starts; target: the run within an hour, success at least the joint
   LQR's minus 5 points.
-- ``manipulator``: the defaults; no target: what it finds is reported as it is (under SPEC's 1.5 rad/s rate
+- ``manipulator``: the defaults; no target: what it finds is reported as it is (under the spec's 1.5 rad/s rate
   box no decomposed policy is expected to swing up, and the run must then say that no verified decomposition
   was found).
 

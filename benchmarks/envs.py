@@ -9,7 +9,7 @@ with Gymnasium's wrappers, random actions, resetting on episode end), the raw ph
 second of ``mj_step`` on the env's own model and data, the ratio of the physics steps the env
 achieves (``frame_skip`` per control step) to the raw rate (1.0 would mean no Python overhead), the
 Python overhead per control step in microseconds, and whether the 20,000 steps/s target is met. Two
-baseline rows integrate at SPEC's ``dt`` (quadcopter 4 x 0.25 ms, cart-pole 5 x 1 ms per control step),
+baseline rows integrate at the spec's ``dt`` (quadcopter 4 x 0.25 ms, cart-pole 5 x 1 ms per control step),
 as the envs did before they took one RK4 step per control step.
 """
 
@@ -24,13 +24,13 @@ import numpy as np
 
 from decomp_gym.envs import ENVS, register_envs
 
-#: Steps per second per env that the envs are meant to reach (issue 14).
+#: Steps per second per env that the envs are meant to reach.
 TARGET = 20_000
 
-#: Baselines at SPEC's dt: label -> (env id, kwargs).
+#: Baselines at the spec's dt: label -> (env id, kwargs).
 SPEC_DT = {
-    "Quadcopter, SPEC dt": ("PolicyDecomp-Quadcopter-v0", {"timestep": 2.5e-4, "frame_skip": 4}),
-    "Cartpole, SPEC dt": ("PolicyDecomp-Cartpole-v0", {"timestep": 1e-3, "frame_skip": 5}),
+    "Quadcopter, spec dt": ("PolicyDecomp-Quadcopter-v0", {"timestep": 2.5e-4, "frame_skip": 4}),
+    "Cartpole, spec dt": ("PolicyDecomp-Cartpole-v0", {"timestep": 1e-3, "frame_skip": 5}),
 }
 
 

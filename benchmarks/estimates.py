@@ -1,6 +1,6 @@
 """Rank correlation of ``err_lqr``, ``err_cl`` and ``err_ddp`` with the closed-loop cost of the DP policies in MuJoCo.
 
-Usage (the README's figures; the DP runs and the DDP runs were made apart and joined)::
+Usage (docs/results.md's "Estimate validation" figures; the DP runs and the DDP runs were made apart and joined)::
 
     decomp-gym exhaustive biped --top 10 --out biped_exhaustive.json
     python benchmarks/estimates.py --system biped --top-from biped_exhaustive.json \
@@ -43,10 +43,10 @@ DP finished. An estimate that is infinite (no gain, a diverged run) ranks last, 
 ``rho_tied`` ties the estimates within :data:`ZERO` of 0: on the quadcopter 12 of the 13 trees are
 exact (``err_lqr`` about 1e-29, ``err_cl`` 1e-16), and ``rho`` then ranks rounding noise.
 
-Where each estimate misleads (the README has the figures): all three rank only what the
+Where each estimate misleads (docs/estimates.md has the figures): all three rank only what the
 linearisation and the chosen starts see, not the DP's grid. On the quadcopter every exact tree has
 ``err_lqr`` and ``err_cl`` zero, yet their DP policies' MuJoCo costs span 0.77-7.1 (the coarse grid,
-not the decomposition, decides); on the manipulator no DP policy succeeds (SPEC's rate box, which the
+not the decomposition, decides); on the manipulator no DP policy succeeds (the spec's rate box, which the
 DP clips to), so the costs rank failures no estimate models.
 Rows are written to ``--out/SYSTEM.json`` after every tree (atomically); a rerun with the same
 ``--out`` reuses what its rows hold for the same settings (and so do the files named by ``--reuse``),

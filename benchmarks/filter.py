@@ -124,7 +124,7 @@ def main() -> None:
         "--dt-multiple",
         type=int,
         default=1,
-        help="RK4 step in units of the system's dt (SPEC section 7 allows a documented multiple)",
+        help="RK4 step in units of the system's dt (docs/spec.md section 7 allows a documented multiple)",
     )
     parser.add_argument("--basin", default=None, metavar="SYSTEM", help="time a basin of the joint LQR instead")
     parser.add_argument("--samples", type=int, default=10000)

@@ -6,7 +6,7 @@ Usage::
 
 The starts are ``theta = pi + U(-0.15, 0.15)``, ``x, dx, dtheta ~ U(-0.1, 0.1)`` (a wrapper passes them to
 ``reset(options={"state": ...})``); episodes last up to 4 s (800 steps of 5 ms). PPO (SB3 defaults, an MLP,
-``gamma = 0.99``) sees the SPEC state and acts through ``RescaleAction`` to ``[-1, 1]`` (on the cart-pole the
+``gamma = 0.99``) sees the spec state and acts through ``RescaleAction`` to ``[-1, 1]`` (on the cart-pole the
 middle of ``lims`` is ``u0 = 0``); rewards are normalised with ``VecNormalize`` during training only.
 After every ``timesteps / evals`` steps the deterministic policy is evaluated on the same ``episodes`` starts
 as uniform random actions and the joint LQR: mean episode length (steps, 800 = kept up for 4 s) and mean

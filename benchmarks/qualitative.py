@@ -1,4 +1,4 @@
-"""The paper's qualitative closed-loop findings (SPEC section 6), as PNGs of trajectories and basins.
+"""The paper's qualitative closed-loop findings (docs/spec.md section 6), as PNGs of trajectories and basins.
 
 Usage::
 

@@ -19,11 +19,11 @@ starts (uniform in ``state_bounds`` clipped to ``limits``), with SB3 on the CPU 
 Every ``--timesteps / --evals`` steps the deterministic policy is evaluated on ``--curve-episodes`` seeded starts;
 the final table evaluates every row on the same ``--episodes`` starts (seeds ``10000 + k``): mean return (the
 env's reward with the ``"remaining"`` leaving charge, which counts physics steps and so compares across periods,
-whatever the learner trained with), success (SPEC section 6: not left the allowed region, final state within the
+whatever the learner trained with), success (docs/spec.md section 6: not left the allowed region, final state within the
 goal tolerance) and mean episode length. The rows:
 
 - zero input (``u = 0``) and uniform random actions;
-- the joint LQR, SPEC's continuous-time gain, at the closed-loop period (``system.env_kwargs``, 1 ms, cart-pole
+- the joint LQR, the spec's continuous-time gain, at the closed-loop period (``system.env_kwargs``, 1 ms, cart-pole
   5 ms: the period it is designed for) and at the env's default period; and the sampled-data LQR designed for
   the default period (:func:`decomp_gym.policies.lqr` with ``control_period``);
 - the decomposed DP policy of :data:`DP_CASES` (coarse solves, seconds each; the quadcopter's Pareto tree on the

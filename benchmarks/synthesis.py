@@ -127,7 +127,7 @@ CASES: dict[str, Case] = {
         "quadcopter",
         "[pi_{F_psi}(psi, dpsi), pi_{T}(z, dz), pi_{F_phi}(phi, dphi, dy), pi_{F_theta}(theta, dtheta, dx)]",
         None,
-        "samples 10 per input (SPEC: DP may use 10); the paper's 9534 s is its GA tree",
+        "samples 10 per input (the spec: DP may use 10); the paper's 9534 s is its GA tree",
         (("num_action_samples", 10),),
     ),
 }

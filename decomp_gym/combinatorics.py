@@ -367,7 +367,7 @@ def _covering_labels(num: int, r: int, required: np.ndarray, rng: np.random.Gene
 def sample_uniform(n: int, m: int, size: int, rng: np.random.Generator) -> list[InputTree]:
     """Draw ``size`` decompositions uniformly at random (appendix C).
 
-    The draws follow SPEC section 1 and are vectorised over the batch: ``r`` proportional to its count,
+    The draws follow docs/spec.md section 1 and are vectorised over the batch: ``r`` proportional to its count,
     a uniform set partition (a uniform surjection, re-drawn until onto), ``k`` proportional to its
     count, a uniform shape with ``k`` leaves (a uniform Pruefer code with exactly ``r - k`` distinct
     non-root entries; for ``r <= 5`` drawn from the table of all such shapes, which is the same

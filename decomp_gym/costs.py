@@ -2,7 +2,7 @@
 
 Envs
 ----
-With ``c(x, u) = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (SPEC's stage cost), each env pays
+With ``c(x, u) = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` (the spec's stage cost), each env pays
 
 - ``r_k = -c(x_k, u_k) / c_ref`` per step, where ``c_ref`` (:func:`cost_scale`) is the mean of ``c(x, u0)``
   over starts uniform in ``state_bounds`` clipped to ``limits``: a step from a typical start pays about

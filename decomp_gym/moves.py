@@ -1,4 +1,4 @@
-"""Moves on input-trees: the five GA mutations (SPEC section 1).
+"""Moves on input-trees: the five GA mutations (docs/spec.md section 1).
 
 Mutations
 ---------
@@ -548,7 +548,7 @@ NEIGHBOURS: Mapping[str, Callable[..., tuple[InputTree, ...]]] = {
 
 
 def mutate(tree: InputTree, rng: np.random.Generator) -> InputTree:
-    """One GA mutation with the paper's probabilities (SPEC section 1).
+    """One GA mutation with the paper's probabilities (docs/spec.md section 1).
 
     With probability 1/4 each: :func:`swap_states`, :func:`move_state`, :func:`move_subtree`.
     Otherwise two distinct inputs are drawn uniformly: :func:`couple` them if they lie in different

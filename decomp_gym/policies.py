@@ -1,6 +1,6 @@
 """Reference policies for RL users: the joint LQR and any state-feedback policy as an env's callable.
 
-A policy of the project maps SPEC's state to SPEC's input in physical units (``closedloop.Policy``). An RL
+A policy of the project maps the spec's state to the spec's input in physical units (``closedloop.Policy``). An RL
 user's env may instead take actions normalised to ``[-1, 1]`` and give ``float32`` observations (the control
 envs' ``normalize_actions`` and ``dtype`` options). :class:`EnvPolicy` adapts one to the other, and has SB3's
 ``predict`` method, so ``stable_baselines3.common.evaluation.evaluate_policy(policy, env)`` runs it:
@@ -8,11 +8,11 @@ envs' ``normalize_actions`` and ``dtype`` options). :class:`EnvPolicy` adapts on
 >>> import gymnasium as gym, decomp_gym
 >>> from decomp_gym import policies
 >>> env = gym.make("PolicyDecomp-Cartpole-v0", normalize_actions=True)
->>> act = policies.lqr(env)  # SPEC's joint LQR gain, actions in [-1, 1] like the env's
+>>> act = policies.lqr(env)  # the spec's joint LQR gain, actions in [-1, 1] like the env's
 >>> obs, _ = env.reset(seed=0)
 >>> obs, reward, terminated, truncated, info = env.step(act(obs))
 
-:func:`lqr` gives SPEC's continuous-time gain (designed for the system's ``dt``), or with ``control_period=h``
+:func:`lqr` gives the spec's continuous-time gain (designed for the system's ``dt``), or with ``control_period=h``
 the LQR of the same linearisation and cost for a zero-order hold of ``h`` (exact discretisation), which stays
 stable at the coarse periods RL trains at, where the continuous gain of the biped and the manipulator does not.
 ``DecomposedPolicy.as_callable`` wraps a DP policy the same way. This module never imports the envs: an env
@@ -37,7 +37,7 @@ __all__ = ["EnvPolicy", "for_env", "input_to_unit", "lqr", "sampled_lqr_gain", "
 
 
 def unit_to_input(a, lims, u0) -> np.ndarray:
-    """SPEC's input for a normalised action ``a`` in ``[-1, 1]``: ``0`` is ``u0``, ``-1`` and ``1`` the bounds.
+    """The spec's input for a normalised action ``a`` in ``[-1, 1]``: ``0`` is ``u0``, ``-1`` and ``1`` the bounds.
 
     Piecewise linear per input, ``u = u0 + a (hi - u0)`` for ``a >= 0`` and ``u0 + a (u0 - lo)`` below, so
     the middle of the action box is the equilibrium input on every robot (on the biped the middle of
@@ -84,7 +84,7 @@ class EnvPolicy:
     Attributes
     ----------
     policy : callable
-        ``policy(x (..., n)) -> u (..., m)``: SPEC's state to SPEC's input in physical units.
+        ``policy(x (..., n)) -> u (..., m)``: the spec's state to the spec's input in physical units.
     system : ControlProblem
         Names, ``lims`` and ``u0`` of the inputs.
     normalized : bool
@@ -138,7 +138,7 @@ class EnvPolicy:
 
 
 def for_env(policy: Callable[[np.ndarray], np.ndarray], env=None, *, system=None, normalized=None, dtype=None):
-    """Wrap ``policy`` (SPEC's state -> physical input) as an :class:`EnvPolicy` for ``env``'s spaces.
+    """Wrap ``policy`` (the spec's state -> physical input) as an :class:`EnvPolicy` for ``env``'s spaces.
 
     Parameters
     ----------
@@ -216,11 +216,11 @@ def _system_for(target) -> ControlProblem:
 def sampled_lqr_gain(system: ControlProblem, control_period: float) -> np.ndarray:
     """The LQR gain ``K (m, n)`` for a zero-order hold of ``control_period`` on the linearised system.
 
-    The exact discretisation of SPEC section 2's problem (Jacobians ``A, B`` at ``(x_d, u0)``, cost
+    The exact discretisation of docs/spec.md section 2's problem (Jacobians ``A, B`` at ``(x_d, u0)``, cost
     ``integral e^(-lambda t) c dt`` with ``lambda = (1 - gamma) / dt``): over one hold ``h`` the state moves
     by ``expm`` of ``[[A, B], [0, 0]] h`` and the discounted cost of the hold is the quadratic form of
     Van Loan's integral in ``(x, u)``, cross terms included; the discrete Riccati equation with discount
-    ``e^(-lambda h)`` gives ``K``. As ``h -> 0`` it tends to SPEC's continuous gain.
+    ``e^(-lambda h)`` gives ``K``. As ``h -> 0`` it tends to the spec's continuous gain.
 
     Raises
     ------
@@ -267,7 +267,7 @@ def lqr(target, *, control_period: float | None = None, normalized: bool | None 
         A system, a system name (``"quadcopter"``), an env id (``"PolicyDecomp-Quadcopter-v0"``) or a control
         env; an env also sets the defaults of ``normalized`` and ``dtype`` (see :func:`for_env`).
     control_period : float, optional
-        None: SPEC's continuous-time gain (:func:`decomp_gym.closedloop.lqr_policy`, the project's joint LQR,
+        None: the spec's continuous-time gain (:func:`decomp_gym.closedloop.lqr_policy`, the project's joint LQR,
         designed for the system's ``dt``). A period ``h`` in seconds: the LQR for a zero-order hold of ``h``
         (:func:`sampled_lqr_gain`); pass the env's ``env.unwrapped.dt`` when it holds each action longer
         than the system's ``dt``.

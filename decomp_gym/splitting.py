@@ -3,12 +3,12 @@
 The Gymnasium env :class:`decomp_gym.envs.decomposition.DecompositionEnv` (``PolicyDecomp-Decompose-*-v0``)
 wraps these functions; MCTS uses them directly, without gymnasium.
 
-An episode starts at the undecomposed system; each action splits one leaf in two (SPEC section 1,
+An episode starts at the undecomposed system; each action splits one leaf in two (docs/spec.md section 1,
 "MCTS children") or stops. The transition functions are public and pure, so that planners (MCTS)
 use them without an env:
 
 - :class:`Split`, :func:`split_actions`, :func:`apply_split`, :func:`splits`: the MCTS children of a tree
-  (SPEC section 1) as structured moves and as trees;
+  (docs/spec.md section 1) as structured moves and as trees;
 - :func:`num_actions`, :func:`stop_index`: the size of the action space and the stop action;
 - :func:`encode_split` / :func:`decode_action`: a :class:`Split` on a tree <-> an index;
 - :func:`decode_index`: the fields of an index, without a tree;
@@ -252,7 +252,7 @@ def split_actions(tree: InputTree) -> tuple[Split, ...]:
 
 
 def splits(tree: InputTree) -> tuple[InputTree, ...]:
-    """The MCTS children of ``tree`` (SPEC section 1), distinct, in the order of :func:`split_actions`.
+    """The MCTS children of ``tree`` (docs/spec.md section 1), distinct, in the order of :func:`split_actions`.
 
     ``splits(tree)[i] == apply_split(tree, split_actions(tree)[i])``. Distinct actions give distinct
     trees; the result is still de-duplicated (by tree equality, which is key equality).

@@ -1,4 +1,4 @@
-"""Input-trees: the decompositions of a control problem (SPEC section 1).
+"""Input-trees: the decompositions of a control problem (docs/spec.md section 1).
 
 A tree is held by indices; names enter only when it is parsed or printed, through any object with
 ``state_names`` and ``input_names`` (a :class:`~decomp_gym.systems.ControlProblem`, or :class:`Names`).
@@ -117,7 +117,7 @@ class InputTree:
 
     Construct it from :class:`Node` objects, from JSON (:meth:`from_json`), from a node list with parent
     indices (:meth:`from_node_list`) or from the paper's notation (:meth:`parse`). The constructor enforces
-    every rule of SPEC section 1 and raises ``ValueError`` naming the node and the rule.
+    every rule of docs/spec.md section 1 and raises ``ValueError`` naming the node and the rule.
     The undecomposed system, a single node, exists only as :meth:`undecomposed`.
 
     Attributes
@@ -370,7 +370,7 @@ class InputTree:
 
     @classmethod
     def from_json(cls, data, names: HasNames) -> InputTree:
-        """Build a tree from SPEC's JSON form (text or parsed): a list of the root's subtrees.
+        """Build a tree from the spec's JSON form (text or parsed): a list of the root's subtrees.
 
         Each node is ``{"inputs": [...], "states": [...], "children": [...]}``, with names or indices.
         """
@@ -406,7 +406,7 @@ class InputTree:
         return cls(n, m, roots)
 
     def to_json(self, names: HasNames) -> list:
-        """SPEC's JSON form with names (a list; ``json.dumps`` it for text)."""
+        """The spec's JSON form with names (a list; ``json.dumps`` it for text)."""
 
         def dump(node: Node) -> dict:
             out: dict = {

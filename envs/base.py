@@ -2,15 +2,15 @@
 
 It is not ``gymnasium.envs.mujoco.MujocoEnv``: that class resolves relative asset paths inside
 Gymnasium's own package, needs ``imageio`` and reads states as raw ``qpos``/``qvel``. Here every
-env speaks SPEC's state vector (names, order, units of its :class:`~decomp_gym.systems.ControlProblem`)
-and SPEC's inputs in physical units; the MuJoCo model is an implementation detail behind a few hooks:
+env speaks the spec's state vector (names, order, units of its :class:`~decomp_gym.systems.ControlProblem`)
+and the spec's inputs in physical units; the MuJoCo model is an implementation detail behind a few hooks:
 
-- :meth:`ControlEnv._write_state` maps a SPEC state to ``qpos``/``qvel`` (the inverse map, used by
+- :meth:`ControlEnv._write_state` maps a spec state to ``qpos``/``qvel`` (the inverse map, used by
   ``reset``),
-- :meth:`ControlEnv._read_state` maps ``qpos``/``qvel`` back to the SPEC state,
-- :meth:`ControlEnv._read_derivative` maps ``qvel``/``qacc`` to SPEC's state derivative (velocity
+- :meth:`ControlEnv._read_state` maps ``qpos``/``qvel`` back to the spec state,
+- :meth:`ControlEnv._read_derivative` maps ``qvel``/``qacc`` to the spec's state derivative (velocity
   kinematics),
-- :meth:`ControlEnv._ctrl` maps SPEC's inputs to ``ctrl``,
+- :meth:`ControlEnv._ctrl` maps the spec's inputs to ``ctrl``,
 - :meth:`ControlEnv._terminated` decides termination.
 
 The reward, shared by every env, is in :mod:`decomp_gym.costs`. Rendering never ends the process:
@@ -154,7 +154,7 @@ _CONTROL_PERIOD_DOC = """    ## Control period
     envs). An episode lasts 4 s at any period: the env truncates it after ``horizon`` control steps
     ({horizon} at the default period), and no ``max_episode_steps`` is registered. The default period is
     the one to learn at: with SB3's discount 0.99 an agent sees {lookahead:g} s ahead (0.1 s at 1 ms).
-    The project's DP policies and SPEC's LQR gain are designed for {closed_ms:g} ms, the period of its
+    The project's DP policies and the spec's LQR gain are designed for {closed_ms:g} ms, the period of its
     closed-loop checks: ``gym.make(system.env_id, **system.env_kwargs)`` with
     ``system = decomp_gym.get_system("{system}")`` makes the env at that period (``rollout``, ``basin --env``
     and ``render`` do so). At the default period use the LQR designed for the hold,
@@ -164,7 +164,7 @@ _CONTROL_PERIOD_DOC = """    ## Control period
 
 _REWARD_DOC = """    ## Reward
 
-    The integral of SPEC's stage cost ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` over the control step,
+    The integral of the spec's stage cost ``c = (x-x_d)'Q(x-x_d) + (u-u0)'R(u-u0)`` over the control step,
     normalised: the sum over the step's physics steps ``j`` of ``-c(x_j, u) / cost_scale``, with ``x_j`` the
     state where physics step ``j`` starts and ``u`` the applied input (clipped to ``lims``). A control step
     thus pays the sum of what ``frame_skip=1`` pays over the same time, and returns compare across periods.
@@ -196,17 +196,17 @@ _ARGUMENTS_DOC = """    - ``control_period``: seconds each action is held, a who
       learner's discount per control step that the discounted charge is sized for (see *Reward*).
     - ``dtype``: ``"float64"`` (default) or ``"float32"``, the dtype of both spaces and the observations.
       The physics and ``info`` stay float64.
-    - ``normalize_actions``: False (default) takes SPEC's inputs in physical units, clipped to ``lims``;
+    - ``normalize_actions``: False (default) takes the spec's inputs in physical units, clipped to ``lims``;
       True takes actions in ``[-1, 1]`` and maps them piecewise linearly onto ``lims`` with ``0`` at the
       equilibrium ``u0`` (:func:`decomp_gym.policies.unit_to_input`; on the biped the middle of ``lims``
       is not ``u0``, so ``RescaleAction`` would push it off the ground at action 0). Physical units stay
-      the default because the observation and the action are SPEC's state and input, which the LQR, the
+      the default because the observation and the action are the spec's state and input, which the LQR, the
       DP policies and the closed-loop code speak; ``decomp_gym.policies.lqr(env)`` and
       ``DecomposedPolicy.as_callable(env)`` follow the env's choice. ``info["action"]`` is always the
       applied input in physical units.
     - ``terminate_outside_limits``: True (default) ends an episode on leaving the allowed region, with
       the charge above; False lets it run on (``info["outside_limits"]`` flags the steps outside,
-      SPEC's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
+      the spec's ``limits`` then only bound the DP grid), and only a non-finite state ends it.
     - ``horizon``: the episode length in control steps, after which the env truncates ({horizon} by
       default: 4 s); the ``"remaining"`` charge counts it. ``gym.make(..., max_episode_steps=N)`` can
       only shorten an episode; pass ``horizon=N`` to lengthen one.
@@ -222,8 +222,8 @@ _ARGUMENTS_DOC = """    - ``control_period``: seconds each action is held, a who
 
 _VERSION_DOC = """    ## Version history
 
-    - v0: initial version. Until issue 14 the reward was the raw ``-c(x, u) dt`` with no charge for
-      leaving (random actions then out-returned the LQR). Until issue 29 the control period was the
+    - v0: initial version. In 0.1.0 the reward at first was the raw ``-c(x, u) dt`` with no charge for
+      leaving (random actions then out-returned the LQR). Until 0.2.0 the control period was the
       closed-loop period, the reward of a step ``-c(x_k, u_k) / cost_scale`` at its start only, the only
       charge ``"remaining"``, and ``max_episode_steps`` was registered. The ids were kept, as nothing was
       released.
@@ -511,25 +511,25 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def state_names(self) -> tuple[str, ...]:
-        """Names of the observation entries (SPEC's state names)."""
+        """Names of the observation entries (the spec's state names)."""
         return self.problem.state_names
 
     @property
     def input_names(self) -> tuple[str, ...]:
-        """Names of the action entries (SPEC's input names)."""
+        """Names of the action entries (the spec's input names)."""
         return self.problem.input_names
 
     # ------------------------------------------------------------------ hooks
     def _write_state(self, x: np.ndarray) -> None:
-        """Write the SPEC state ``x`` into ``self.data.qpos``/``qvel`` (no forward call needed)."""
+        """Write the spec state ``x`` into ``self.data.qpos``/``qvel`` (no forward call needed)."""
         raise NotImplementedError
 
     def _read_state(self) -> np.ndarray:
-        """The SPEC state from ``self.data.qpos``/``qvel`` (must not rely on derived quantities)."""
+        """The spec state from ``self.data.qpos``/``qvel`` (must not rely on derived quantities)."""
         raise NotImplementedError
 
     def _read_derivative(self) -> np.ndarray:
-        """SPEC's state derivative from ``qvel``/``qacc`` after :func:`mujoco.mj_forward`."""
+        """The spec's state derivative from ``qvel``/``qacc`` after :func:`mujoco.mj_forward`."""
         raise NotImplementedError
 
     def _effective_input(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -552,7 +552,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         """Extra validation of an initial state; raise ``ValueError`` naming the rule."""
 
     def _hold_cost(self, X: np.ndarray, u: np.ndarray) -> float:
-        """``sum_j c(X[j], u)``: SPEC's stage cost summed over the states ``X (k, n)`` with one input ``u``."""
+        """``sum_j c(X[j], u)``: the spec's stage cost summed over the states ``X (k, n)`` with one input ``u``."""
         D = X - self._goal
         e = u - self._u0
         state = (D * D) @ self._Q_diag if self._Q_diag is not None else np.einsum("ki,ij,kj->k", D, self._Q, D)
@@ -614,7 +614,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return u
 
     def action_to_input(self, action) -> np.ndarray:
-        """SPEC's input (physical units, clipped to ``lims``) that ``step(action)`` applies.
+        """The spec's input (physical units, clipped to ``lims``) that ``step(action)`` applies.
 
         With ``normalize_actions`` the action is first clipped to ``[-1, 1]`` and mapped by
         :func:`decomp_gym.policies.unit_to_input` (``0`` is ``u0``, ``-1`` and ``1`` the bounds of ``lims``).
@@ -630,7 +630,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.minimum(np.maximum(a, self._lo), self._hi)
 
     def validate_state(self, x) -> np.ndarray:
-        """Check a SPEC state for use as an initial state and return it as a float array.
+        """Check a spec state for use as an initial state and return it as a float array.
 
         Raises
         ------
@@ -670,22 +670,22 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ public API
     def state(self) -> np.ndarray:
-        """The current SPEC state vector (a fresh array), in the problem's order and units."""
+        """The current spec state vector (a fresh array), in the problem's order and units."""
         return self._read_state()
 
     def state_derivative(self, x, u) -> np.ndarray:
-        """SPEC's ``dx/dt`` as MuJoCo computes it at state ``x`` and input ``u``.
+        """The spec's ``dx/dt`` as MuJoCo computes it at state ``x`` and input ``u``.
 
         Sets the state, the controls (``u`` is used as given, not clipped), runs
-        :func:`mujoco.mj_forward` and maps ``qvel``/``qacc`` to the SPEC state derivative. It
+        :func:`mujoco.mj_forward` and maps ``qvel``/``qacc`` to the spec state derivative. It
         overwrites the simulator state: call :meth:`reset` before stepping again.
 
         Parameters
         ----------
         x : array, shape (n,)
-            SPEC state (any finite value; ``limits`` are not enforced here).
+            spec state (any finite value; ``limits`` are not enforced here).
         u : array, shape (m,)
-            SPEC input in physical units.
+            spec input in physical units.
         """
         x = np.array(x, dtype=np.float64)
         u = np.array(u, dtype=np.float64)
@@ -709,7 +709,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         seed : int, optional
             Seeds ``self.np_random``, which draws the initial state.
         options : dict, optional
-            ``{"state": x}`` starts at exactly the SPEC state ``x`` (validated: shape, finite, inside
+            ``{"state": x}`` starts at exactly the spec state ``x`` (validated: shape, finite, inside
             ``limits``); without it the initial state is uniform in the problem's ``state_bounds``
             intersected with ``limits``.
 
@@ -747,7 +747,7 @@ class ControlEnv(gym.Env[np.ndarray, np.ndarray]):
         Returns
         -------
         observation : ndarray, shape (n,)
-            The SPEC state after the step, or where it left the allowed box if it did so within the step.
+            The spec state after the step, or where it left the allowed box if it did so within the step.
         reward : float
             The sum over the step's physics steps ``j`` of ``-c(x_j, u) / cost_scale``, with ``x_j`` the state
             where physics step ``j`` starts and ``u`` the applied input (:meth:`action_to_input`); so it

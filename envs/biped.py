@@ -13,7 +13,7 @@ from .base import ControlEnv, asset_path, env_manual, set_physics_options
 
 __all__ = ["BipedEnv", "CLOSED_LOOP_PERIOD", "DEFAULT_CONTROL_PERIOD", "biped_model", "biped_spec"]
 
-#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: Control period in seconds of the closed-loop checks of the DP policies and the spec's LQR: one physics step.
 #: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
 CLOSED_LOOP_PERIOD = float(get_system("biped").env_kwargs["control_period"])
 
@@ -63,7 +63,7 @@ def biped_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
 
 @env_manual("biped", timestep=1e-3, control_period=DEFAULT_CONTROL_PERIOD)
 class BipedEnv(ControlEnv):
-    """Planar biped in double stance: a torso on two massless telescopic legs (SPEC section 3).
+    """Planar biped in double stance: a torso on two massless telescopic legs (docs/spec.md section 3).
 
     ## Description
 
@@ -73,13 +73,13 @@ class BipedEnv(ControlEnv):
     along itself with ``F`` and has a hip motor ``tau`` between torso and leg; since the leg is
     massless and pinned, the hip motor gives the torso a torque ``tau`` and the hip a force
     ``tau / l`` perpendicular to the leg. A leg longer than ``l0 = 1.15`` has lost contact: its
-    ``F`` and ``tau`` act no more. The MuJoCo model (``assets/biped.xml``) reproduces SPEC's ``f``
+    ``F`` and ``tau`` act no more. The MuJoCo model (``assets/biped.xml``) reproduces the spec's ``f``
     exactly: the torso is a planar body (slide x, slide z, hinge theta), the legs are tendons
-    (see the XML's header), the integrator is RK4 with timestep SPEC's ``dt = 1e-3`` s.
+    (see the XML's header), the integrator is RK4 with timestep the spec's ``dt = 1e-3`` s.
 
     ## Observation space
 
-    ``Box(-inf, inf, (6,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``Box(-inf, inf, (6,), float64)`` (float32 with ``dtype="float32"``): the spec's state
     ``[l_r, alpha_r, dx, dz, theta, dtheta]``, i.e. leg ``r``'s length (m) and angle from the +x ground
     axis (rad), the COM velocity (m/s), the torso pitch (rad, counter-clockwise) and its rate (rad/s).
     ``l_r, alpha_r`` are computed from the hip position (torso joints and the hip site), ``dx, dz`` are
@@ -101,18 +101,18 @@ class BipedEnv(ControlEnv):
     {reward}
     ## Starting state
 
-    Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
+    Uniform in the spec's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
     ``options["state"]``, which must have shape (6,), be finite and lie inside ``limits``.
 
     ## Episode end
 
-    - Terminated when the state leaves SPEC's ``limits``
+    - Terminated when the state leaves the spec's ``limits``
       (``l_r in [0.85, 1.25]``, ``alpha_r in [pi/2, pi/2 + 0.6]``, ``dx in [-0.3, 0.5]``,
       ``dz in [-0.5, 1]``, ``theta in [-pi/8, pi/8]``, ``dtheta in [-2, 2]``, bounds included), or
     - when the biped falls, i.e. (with ``terminate_on_liftoff=True``, the default) a leg has lost
       contact: ``l_r > l0`` or ``l_l > l0`` after the step, ``l_l`` being leg ``l``'s length.
       The pinned-foot model no longer describes a robot one of whose feet has lifted.
-      With ``terminate_on_liftoff=False`` only ``limits`` end an episode and SPEC's rule applies
+      With ``terminate_on_liftoff=False`` only ``limits`` end an episode and the spec's rule applies
       throughout: a leg longer than ``l0`` exerts no force.
     - Truncated after 4 s (``horizon`` control steps).
 
@@ -125,8 +125,8 @@ class BipedEnv(ControlEnv):
     terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
     camera="side")``
 
-    The physics step is SPEC's ``dt = 1`` ms; the control period is a multiple of it, 10 ms by default
-    and 1 ms in the closed-loop checks. SPEC's LQR gain (tiny ``R``, fastest closed-loop pole 404 rad/s)
+    The physics step is the spec's ``dt = 1`` ms; the control period is a multiple of it, 10 ms by default
+    and 1 ms in the closed-loop checks. The spec's LQR gain (tiny ``R``, fastest closed-loop pole 404 rad/s)
     makes the linearised closed loop unstable under a hold longer than 4.9 ms. The default is shorter
     than the cart-pole's and the quadcopter's because the clipped LQR designed for the hold keeps its
     success at 10 ms and loses starts at 20 ms (``docs/envs.md``).
@@ -248,7 +248,7 @@ class BipedEnv(ControlEnv):
         )
 
     def _contact(self, x: np.ndarray) -> tuple[bool, bool]:
-        """Whether legs r and l touch the ground (length at most ``l0``) at SPEC state ``x``."""
+        """Whether legs r and l touch the ground (length at most ``l0``) at spec state ``x``."""
         l_r, alpha_r = float(x[0]), float(x[1])
         l_l = math.hypot(l_r * math.cos(alpha_r) + self.df, l_r * math.sin(alpha_r))
         return l_r <= self.l0, l_l <= self.l0

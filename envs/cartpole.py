@@ -19,10 +19,10 @@ __all__ = [
 ]
 
 #: Default physics step: one RK4 step of 5 ms (a closed-loop control step; 4 at the default period). Five RK4 steps
-#: of SPEC's 1 ms (``timestep=1e-3, control_period=5e-3``) agree to 7e-9 over 4 s LQR episodes (tested).
+#: of the spec's 1 ms (``timestep=1e-3, control_period=5e-3``) agree to 7e-9 over 4 s LQR episodes (tested).
 DEFAULT_TIMESTEP = 5e-3
 
-#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: Control period in seconds of the closed-loop checks of the DP policies and the spec's LQR: one physics step.
 #: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
 CLOSED_LOOP_PERIOD = float(get_system("cartpole").env_kwargs["control_period"])
 
@@ -63,21 +63,21 @@ def cartpole_model(problem: ControlProblem | None = None, timestep: float | None
 
 @env_manual("cartpole", timestep=DEFAULT_TIMESTEP, control_period=DEFAULT_CONTROL_PERIOD)
 class CartpoleEnv(ControlEnv):
-    """Cart-pole with a force on the cart and a torque at the pivot (SPEC section 3).
+    """Cart-pole with a force on the cart and a torque at the pivot (docs/spec.md section 3).
 
     ## Description
 
     A cart of mass ``mc = 5`` moves on a rail (slide x); a pole carries a point mass
-    ``mp = 1`` at ``l = 0.9`` from the pivot (SPEC's equations are those of a point mass on a
+    ``mp = 1`` at ``l = 0.9`` from the pivot (the spec's equations are those of a point mass on a
     massless rod; the pole's inertia about the pivot axis is ``1e-12``). ``F`` pushes the cart and
     ``tau`` turns the pole at the pivot, reacting on the cart. ``theta = 0`` hangs down, positive
     counter-clockwise in the x-z view (the bob moves to +x); the goal is upright,
     ``theta = pi``, which is the model's exact reference pose. RK4 with a 5 ms timestep
-    (``timestep=1e-3`` integrates at SPEC's ``dt`` instead), no contacts.
+    (``timestep=1e-3`` integrates at the spec's ``dt`` instead), no contacts.
 
     ## Observation space
 
-    ``Box(-inf, inf, (4,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``Box(-inf, inf, (4,), float64)`` (float32 with ``dtype="float32"``): the spec's state
     ``[x, dx, theta, dtheta]`` (m, m/s, rad, rad/s), read from the joints ``x`` and ``theta`` by name.
 
     ## Action space
@@ -90,12 +90,12 @@ class CartpoleEnv(ControlEnv):
     {reward}
     ## Starting state
 
-    Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
+    Uniform in the spec's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
     ``options["state"]`` (shape (4,), finite, inside ``limits``).
 
     ## Episode end
 
-    Terminated when the state leaves SPEC's ``limits`` (bounds included):
+    Terminated when the state leaves the spec's ``limits`` (bounds included):
     ``x in [-1.5, 1.5]``, ``dx in [-3, 3]``, ``theta in [0, 2 pi]``, ``dtheta in [-3, 3]``.
     Truncated after 4 s (``horizon`` control steps).
 
@@ -105,9 +105,9 @@ class CartpoleEnv(ControlEnv):
     discount=0.99, dtype="float64", normalize_actions=False, terminate_outside_limits=True, horizon=None,
     render_mode=None, width=640, height=480, camera="side")``
 
-    - ``timestep``: the RK4 physics step in seconds, 5 ms by default (SPEC's ``dt`` is 1 ms; five RK4
+    - ``timestep``: the RK4 physics step in seconds, 5 ms by default (the spec's ``dt`` is 1 ms; five RK4
       steps of 1 ms agree with one of 5 ms to 7e-9 over 4 s). The control period is a multiple of it:
-      20 ms by default, 5 ms (one physics step) in the closed-loop checks. SPEC's LQR gain (fastest pole
+      20 ms by default, 5 ms (one physics step) in the closed-loop checks. The spec's LQR gain (fastest pole
       14 rad/s) tolerates holds up to 99 ms.
     {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera for rendering.

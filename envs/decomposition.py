@@ -75,7 +75,7 @@ OBSERVATIONS = ("keys", "table")
 
 
 class DecompositionEnv(gym.Env):
-    """Decompose a control problem top-down, one split at a time (SPEC section 1 and 5).
+    """Decompose a control problem top-down, one split at a time (docs/spec.md section 1 and 5).
 
     ## Description
 

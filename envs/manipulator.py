@@ -20,7 +20,7 @@ __all__ = [
     "DEFAULT_RATE_LIMIT",
 ]
 
-#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: Control period in seconds of the closed-loop checks of the DP policies and the spec's LQR: one physics step.
 #: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
 CLOSED_LOOP_PERIOD = float(get_system("manipulator").env_kwargs["control_period"])
 
@@ -30,10 +30,10 @@ DEFAULT_CONTROL_PERIOD = 0.01
 #: Link counts with presets in :func:`decomp_gym.systems.get_system`.
 LINK_COUNTS = (2, 3, 4)
 
-#: Default bound on the joint rates of the env's allowed region, in rad/s (SPEC's ``limits`` say 1.5).
+#: Default bound on the joint rates of the env's allowed region, in rad/s (the spec's ``limits`` say 1.5).
 #: The joint LQR, clipped to ``lims``, swings up from all of 100 starts drawn from ``state_bounds`` on the
 #: analytic model, and 99 of them pass +-1.5 rad/s on the way, peaking at 3.5 / 4.8 / 6.6 / 5.1 rad/s on
-#: joints 1-4: inside SPEC's limits no episode would last beyond the first 1-40 ms.
+#: joints 1-4: inside the spec's limits no episode would last beyond the first 1-40 ms.
 DEFAULT_RATE_LIMIT = 8.0
 
 #: Inertia about a rod's own axis (irrelevant in the plane; MuJoCo needs it positive).
@@ -54,7 +54,7 @@ def manipulator_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
     Link ``j`` is a body at the end of link ``j-1`` with a hinge ``theta_j`` about ``-y`` at its
     upper end, an explicit inertial (mass ``m_j`` at the midpoint, inertia ``m_j l_j^2 / 12`` about
     the hinge axis) and a motor ``tau_j``. The links are built upright with ``ref = pi`` on
-    ``theta_1``, so ``qpos`` equals SPEC's relative angles (all zero hangs down) and the upright
+    ``theta_1``, so ``qpos`` equals the spec's relative angles (all zero hangs down) and the upright
     goal is the exact reference pose. Geoms are visual only.
     """
     problem = get_system("manipulator") if problem is None else problem
@@ -112,7 +112,7 @@ def manipulator_spec(problem: ControlProblem | None = None) -> mujoco.MjSpec:
 
 
 def _allowed_region(problem: ControlProblem, rate_limit: float) -> np.ndarray:
-    """SPEC's ``limits`` of an arm problem with every joint rate bounded by ``rate_limit`` instead."""
+    """The spec's ``limits`` of an arm problem with every joint rate bounded by ``rate_limit`` instead."""
     n = problem.m
     region = np.array(problem.limits, dtype=np.float64)
     region[n:] = [-rate_limit, rate_limit]
@@ -131,7 +131,7 @@ def manipulator_model(problem: ControlProblem | None = None) -> mujoco.MjModel:
     region=lambda problem: _allowed_region(problem, DEFAULT_RATE_LIMIT),
 )
 class ManipulatorEnv(ControlEnv):
-    """Planar n-link arm of uniform rods with joint torque motors (SPEC section 3).
+    """Planar n-link arm of uniform rods with joint torque motors (docs/spec.md section 3).
 
     ## Description
 
@@ -141,11 +141,11 @@ class ManipulatorEnv(ControlEnv):
     angles, counter-clockwise in the x-z view; all zero hangs straight down and the goal is
     upright, ``theta_1 = pi``. Each joint has a torque motor; no damping, armature or friction.
     The model is generated with :class:`mujoco.MjSpec` (:func:`manipulator_spec`). RK4, timestep
-    SPEC's ``dt = 1e-3`` s, no contacts.
+    the spec's ``dt = 1e-3`` s, no contacts.
 
     ## Observation space
 
-    ``Box(-inf, inf, (2 n,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``Box(-inf, inf, (2 n,), float64)`` (float32 with ``dtype="float32"``): the spec's state
     ``[theta_1..theta_n, dtheta_1..dtheta_n]`` (rad, rad/s), read from the hinges by name.
 
     ## Action space
@@ -158,27 +158,27 @@ class ManipulatorEnv(ControlEnv):
     {reward}
     ## Starting state
 
-    Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
+    Uniform in the spec's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
     ``options["state"]`` (shape (2 n,), finite, inside ``limits``).
 
     ## Episode end
 
-    Terminated when the state leaves the allowed region (bounds included): SPEC's ``limits`` on the
+    Terminated when the state leaves the allowed region (bounds included): the spec's ``limits`` on the
     angles, ``theta_1 in [pi/2, 3 pi/2]`` and the other angles in ``[-pi/2, pi/2]``, and
-    ``[-rate_limit, rate_limit]`` on every rate, 8 rad/s by default, where SPEC's ``limits`` say 1.5.
+    ``[-rate_limit, rate_limit]`` on every rate, 8 rad/s by default, where the spec's ``limits`` say 1.5.
 
-    Why the rates are wider than SPEC's: SPEC's ``limits`` are the DP grid box and, by default, the
+    Why the rates are wider than the spec's: the spec's ``limits`` are the DP grid box and, by default, the
     envs' allowed region. The arm's +-1.5 rad/s cannot hold under the joint LQR: from 100 starts drawn
     from ``state_bounds``, the LQR (clipped to ``lims``) swings up every time on the analytic model, yet
     99 of the runs pass 1.5 rad/s, peaking at 3.5 / 4.8 / 6.6 / 5.1 rad/s on joints 1-4, within the first
     1-40 ms. Ending those episodes would end almost every episode of every good policy. So the env
     allows 8 rad/s and the +-1.5 box only bounds the DP grid (a policy table is read clipped to it).
-    ``rate_limit=1.5`` gives SPEC's box exactly.
+    ``rate_limit=1.5`` gives the spec's box exactly.
 
     DP policies leave even 8 rad/s: the decentralised GA tree solved on the system grid (300
     iterations) swings up from all of 50 such starts on the analytic model, but its light fourth link
     chatters at up to 55 rad/s (joints 1-3: 2.1 / 4.0 / 9.6 rad/s), and 36 of the 50 runs pass 8 rad/s.
-    SPEC's DP clips every next state to ``limits``, so the policy never learns what happens beyond
+    The spec's DP clips every next state to ``limits``, so the policy never learns what happens beyond
     1.5 rad/s. To judge such a policy by where it ends up, make the env with
     ``terminate_outside_limits=False`` (the report's closed-loop checks run the analytic model with
     ``stop_outside_limits=False`` for the same reason).
@@ -194,10 +194,10 @@ class ManipulatorEnv(ControlEnv):
 
     - ``n_links``: 2, 3 or 4 (the presets of ``get_system("manipulator", n_links=n)``).
     - ``rate_limit``: bound on the joint rates of the allowed region (see *Episode end*); at least
-      SPEC's 1.5 rad/s.
+      the spec's 1.5 rad/s.
 
-    The physics step is SPEC's ``dt = 1`` ms; the control period is a multiple of it, 10 ms by default
-    and 1 ms in the closed-loop checks. SPEC's LQR gain (fastest closed-loop pole near 2000 rad/s) makes
+    The physics step is the spec's ``dt = 1`` ms; the control period is a multiple of it, 10 ms by default
+    and 1 ms in the closed-loop checks. The spec's LQR gain (fastest closed-loop pole near 2000 rad/s) makes
     the linearised closed loop unstable under any hold longer than 1.02 ms. The default is shorter than
     the cart-pole's and the quadcopter's because the clipped LQR designed for the hold keeps nearly all
     of its success at 10 ms and loses starts at 20 ms (``docs/envs.md``).
@@ -218,7 +218,9 @@ class ManipulatorEnv(ControlEnv):
         problem = get_system("manipulator", n_links=self.n_links)
         spec_rate = float(np.max(np.abs(problem.limits[self.n_links :])))
         if isinstance(rate_limit, bool) or not isinstance(rate_limit, (int, float)) or not rate_limit >= spec_rate:
-            raise ValueError(f"rate_limit must be a number >= SPEC's rate limit {spec_rate} rad/s, got {rate_limit!r}")
+            raise ValueError(
+                f"rate_limit must be a number >= the spec's rate limit {spec_rate} rad/s, got {rate_limit!r}"
+            )
         self.rate_limit = float(rate_limit)
         super().__init__(
             problem,

@@ -25,11 +25,11 @@ __all__ = [
 ]
 
 #: Default physics step: one RK4 step of 1 ms (a closed-loop control step; 20 at the default period). Four RK4 steps
-#: of SPEC's 0.25 ms (``timestep=2.5e-4, control_period=1e-3``) agree to 4e-11 over 4 s LQR episodes
+#: of the spec's 0.25 ms (``timestep=2.5e-4, control_period=1e-3``) agree to 4e-11 over 4 s LQR episodes
 #: (tested) and cost four times as much.
 DEFAULT_TIMESTEP = 1e-3
 
-#: Control period in seconds of the closed-loop checks of the DP policies and SPEC's LQR: one physics step.
+#: Control period in seconds of the closed-loop checks of the DP policies and the spec's LQR: one physics step.
 #: The system's ``env_kwargs`` name it, so ``gym.make(system.env_id, **system.env_kwargs)`` runs at it.
 CLOSED_LOOP_PERIOD = float(get_system("quadcopter").env_kwargs["control_period"])
 
@@ -105,7 +105,7 @@ def euler_rates(phi: float, theta: float, omega) -> np.ndarray:
 
 @env_manual("quadcopter", timestep=DEFAULT_TIMESTEP, control_period=DEFAULT_CONTROL_PERIOD)
 class QuadcopterEnv(ControlEnv):
-    """Quadcopter with thrust and three body torques, ZYX Euler angles (SPEC section 3).
+    """Quadcopter with thrust and three body torques, ZYX Euler angles (docs/spec.md section 3).
 
     ## Description
 
@@ -115,11 +115,11 @@ class QuadcopterEnv(ControlEnv):
     motors on one site at the centre of mass (gears ``[0 0 1 0 0 0]``, ``[0 0 0 l 0 0]``, ...).
     The attitude is described by Euler angles ``R = Rz(psi) Ry(theta) Rx(phi)``. The horizontal
     position is not a state; it starts at 0. RK4 with a 1 ms timestep (``timestep=2.5e-4``
-    integrates at SPEC's ``dt`` instead, and agrees to 4e-11 over 4 s), no contacts.
+    integrates at the spec's ``dt`` instead, and agrees to 4e-11 over 4 s), no contacts.
 
     ## Observation space
 
-    ``Box(-inf, inf, (10,), float64)`` (float32 with ``dtype="float32"``): SPEC's state
+    ``Box(-inf, inf, (10,), float64)`` (float32 with ``dtype="float32"``): the spec's state
     ``[z, phi, theta, psi, dx, dy, dz, dphi, dtheta, dpsi]``: height (m), Euler angles (rad),
     world-frame velocity (m/s) and Euler-angle rates (rad/s). The angles come from the free joint's
     quaternion; the rates from its angular velocity, which MuJoCo gives in the body frame
@@ -137,12 +137,12 @@ class QuadcopterEnv(ControlEnv):
     {reward}
     ## Starting state
 
-    Uniform in SPEC's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
+    Uniform in the spec's ``state_bounds`` clipped to ``limits`` (drawn with ``np_random``), or exactly
     ``options["state"]`` (shape (10,), finite, inside ``limits``), at horizontal position 0.
 
     ## Episode end
 
-    Terminated when the state leaves SPEC's ``limits`` (bounds included):
+    Terminated when the state leaves the spec's ``limits`` (bounds included):
     ``z in [0.5, 1.5]``, ``phi, theta in [-0.7, 0.7]``, ``psi in [-pi, pi]``, ``dx, dy in [-2, 2]``,
     ``dz in [-1.5, 1.5]``, ``dphi, dtheta in [-6, 6]``, ``dpsi in [-2.5, 2.5]``.
     Truncated after 4 s (``horizon`` control steps).
@@ -154,9 +154,9 @@ class QuadcopterEnv(ControlEnv):
     terminate_outside_limits=True, horizon=None, render_mode=None, width=640, height=480,
     camera="chase")``
 
-    - ``timestep``: the RK4 physics step in seconds, 1 ms by default (SPEC's ``dt`` is 0.25 ms). The
+    - ``timestep``: the RK4 physics step in seconds, 1 ms by default (the spec's ``dt`` is 0.25 ms). The
       control period is a multiple of it: 20 ms by default, 1 ms (one physics step) in the closed-loop
-      checks. SPEC's LQR gain makes the linearised closed loop unstable under a hold longer than 15 ms;
+      checks. The spec's LQR gain makes the linearised closed loop unstable under a hold longer than 15 ms;
       ``decomp_gym.policies.lqr(env, control_period=0.02)`` is the LQR designed for the 20 ms hold.
     {common_arguments}
     - ``width``, ``height``, ``camera``: frame size and model camera (``"chase"`` follows the body).

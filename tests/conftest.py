@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from decomp_gym.combinatorics import sample_uniform
 from decomp_gym.tree import InputTree, Names
 
-#: The biped's names (SPEC section 3), for trees written in the paper's notation.
+#: The biped's names (docs/spec.md section 3), for trees written in the paper's notation.
 BIPED = Names(("l_r", "alpha_r", "dx", "dz", "theta", "dtheta"), ("F_r", "F_l", "tau_r", "tau_l"))
 
 
@@ -143,7 +143,7 @@ def split_trees():
     return st.one_of(trees(), undecomposed)
 
 
-# ---- views of a tree by input groups, straight from SPEC's definitions (shared by the moves' tests) ----
+# ---- views of a tree by input groups, straight from the spec's definitions (shared by the moves' tests) ----
 
 
 def view(tree: InputTree) -> dict[frozenset, tuple[frozenset, frozenset | None]]:

@@ -1,4 +1,4 @@
-"""The semi-Lagrangian DP's boundary rule (``Settings.boundary``): SPEC section 4's clip makes ``limits`` a wall that
+"""The semi-Lagrangian DP's boundary rule (``Settings.boundary``): docs/spec.md section 4's clip makes ``limits`` a wall that
 stops a state at no cost; ``"exit"`` makes leaving them an absorbing failure, as the closed loop does.
 
 The truth here is a double integrator whose goal sits next to the wall: from a state whose braking distance

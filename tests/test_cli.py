@@ -207,9 +207,9 @@ def test_show_json_object(tmp_path, capsys):
 
 
 def test_paper_trees_parse_and_match_the_paper():
-    """The transcribed trees of tables III-V give the paper's parameter counts and SPEC's err_lqr figures.
+    """The transcribed trees of tables III-V give the paper's parameter counts and the spec's err_lqr figures.
 
-    The one exception is the manipulator's MCTS tree: the paper prints 97,682, one table per node; SPEC's
+    The one exception is the manipulator's MCTS tree: the paper prints 97,682, one table per node; the spec's
     formula counts one per input, 2 x 97,682.
     """
     from decomp_gym.estimate import estimate

@@ -109,7 +109,7 @@ def test_err_cl_is_zero_for_an_exact_decomposition_and_ranks_a_diverging_tree_la
     est = dict(zip(trees, closed_loop_estimates(system, list(trees.values()), starts=8, seconds=1.0)))
     # the GA tree is exact (err_lqr on the floor): its gain is K*, so its runs are the joint LQR's
     assert abs(est["GA"].err_cl) < 1e-9 and est["GA"].status == "ok" and est["GA"].charged == 0
-    # the heuristic fails (SPEC section 6): charged runs, with the reason, and costlier than any uncharged run
+    # the heuristic fails (docs/spec.md section 6): charged runs, with the reason, and costlier than any uncharged run
     heuristic = est["Heuristic"]
     assert heuristic.status == "charged" and heuristic.reason and heuristic.charged > 0
     assert heuristic.success_rate < est["GA"].success_rate

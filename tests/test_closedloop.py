@@ -385,7 +385,7 @@ def test_starts_are_uniform_in_state_bounds_clipped_to_limits(name):
     from decomp_gym.estimate import draw_starts
 
     system = get_system(name)
-    lo = np.maximum(system.state_bounds[:, 0], system.limits[:, 0])  # the box, from SPEC's two boxes directly
+    lo = np.maximum(system.state_bounds[:, 0], system.limits[:, 0])  # the box, from the spec's two boxes directly
     hi = np.minimum(system.state_bounds[:, 1], system.limits[:, 1])
     X = sample_states(system, 4000, np.random.default_rng(7), "state_bounds")
     assert np.array_equal(draw_starts(system, 4000, np.random.default_rng(7)), X)  # draw_starts is this rule

@@ -83,7 +83,7 @@ def brute_force(n: int, m: int) -> set[frozenset]:
 
 
 def block_bits(block, n: int, m: int) -> np.ndarray:
-    """The (C, S) bits (C then S, row-major) of every tree of a block, straight from SPEC's definition, shape (B, m*m + m*n)."""
+    """The (C, S) bits (C then S, row-major) of every tree of a block, straight from the spec's definition, shape (B, m*m + m*n)."""
     group_of = np.empty(m, dtype=int)
     for g, members in enumerate(block.groups):
         group_of[list(members)] = g

@@ -28,7 +28,7 @@ ROBOTS = list(SYSTEM_ENV_IDS)
 MODULES = {"biped": biped, "manipulator": manipulator, "quadcopter": quadcopter, "cartpole": cartpole}
 
 #: Warnings the checkers give on purpose: observations are unbounded (a terminal state lies outside any box);
-#: by default actions are SPEC's inputs, float64 and in physical units.
+#: by default actions are the spec's inputs, float64 and in physical units.
 UNBOUNDED = ("observation space maximum value is infinity", "observation space minimum value is -infinity")
 PHYSICAL_ACTIONS = ("symmetric and normalized", "action space has dtype float64")
 

@@ -229,7 +229,7 @@ def test_starts_the_joint_ddp_fails_are_left_out_of_both_means_for_every_tree():
         ddp_estimates(system, trees, starts=hopeless, seconds=1.5, step=0.02)
 
 
-# ---- defaults, projection and progress (issue 25: the manipulator's err_ddp at SPEC's defaults ran 24+ minutes) ----
+# ---- defaults, projection and progress (issue 25: the manipulator's err_ddp at the spec's defaults ran 24+ minutes) ----
 
 
 def test_the_defaults_are_specs_unless_a_fine_step_makes_the_horizon_long():

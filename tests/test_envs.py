@@ -71,7 +71,7 @@ def _rk4(problem, x, u, h):
 def test_state_derivative_equals_analytic_f(name):
     """At 200 random states in ``limits`` and inputs in ``lims``, MuJoCo's ``dx/dt`` equals ``f(x, u)``.
 
-    MuJoCo's accelerations (``mj_forward``, ``qacc``) are mapped to SPEC's state derivative by the
+    MuJoCo's accelerations (``mj_forward``, ``qacc``) are mapped to the spec's state derivative by the
     velocity kinematics. The relative error of each entry is measured against ``|f|`` plus a
     floor of 1e-9 times that entry's RMS over the sample (for entries that cross zero). Asked for
     is 1e-6; the models agree to round-off (measured below 1e-11), so the test demands 1e-9.
@@ -111,8 +111,8 @@ def test_one_control_step_matches_rk4_of_f(name):
 
     MuJoCo's RK4 and the RK4 of ``f`` are the same 4th-order method with the same step on the same
     vector field (the previous test), but they combine their stages in different coordinates
-    (COM position / quaternion / joint angles versus SPEC's state), which changes a step by
-    O(h^5). Measured: below 1e-10 for every system (the biped, whose SPEC coordinates are the most
+    (COM position / quaternion / joint angles versus the spec's state), which changes a step by
+    O(h^5). Measured: below 1e-10 for every system (the biped, whose spec coordinates are the most
     curved, is the largest at about 3e-11), while each method's own truncation error against a
     10x finer RK4 reaches 1e-6 (manipulator); so 1e-9 absolute (states are O(1)) is strict.
     """
@@ -174,7 +174,7 @@ def test_goal_is_held_with_u0(name):
     The manipulator, cart-pole and quadcopter hold it exactly: their models put the goal at the
     joints' reference pose (``ref = pi``), so the kinematics do not round ``sin(pi)``, and hover
     thrust cancels gravity exactly. The biped's equilibrium is unstable (eigenvalue 7.65/s) and
-    SPEC's ``u0`` is given to 10 digits, leaving a residual acceleration of about 3e-13 that this
+    the spec's ``u0`` is given to 10 digits, leaving a residual acceleration of about 3e-13 that this
     mode amplifies by ``exp(7.65 t)``: about 1e-9 after 2 s and 6e-3 after 4 s (the analytic model
     does the same). Its test asserts 1e-8 over 2 s, where a model error of even 1e-9 m/s^2 would
     already show, and 0.05 over 4 s.
@@ -348,7 +348,7 @@ def test_termination_rules():
     free = BipedEnv(terminate_on_liftoff=False)
     free.reset(options={"state": x})
     assert not free.step([0, 0, 0, 0])[2]
-    # the leg out of contact exerts nothing, as in SPEC's f (gravity and leg l only)
+    # the leg out of contact exerts nothing, as in the spec's f (gravity and leg l only)
     u = np.array([1000.0, 300.0, 50.0, -20.0])
     np.testing.assert_allclose(free.state_derivative(x, u), free.problem.f(x, u), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(

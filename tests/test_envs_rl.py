@@ -69,7 +69,7 @@ def test_joint_lqr_returns_more_than_zero_input_and_random_actions(name):
     """On every robot and seed, the joint LQR out-returns doing nothing and acting at random.
 
     At the default (RL) period with the sampled-data LQR designed for it, and at the closed-loop period with
-    SPEC's continuous gain. Before the reward was normalised and leaving penalised, random actions
+    the spec's continuous gain. Before the reward was normalised and leaving penalised, random actions
     out-returned the LQR on the biped and the quadcopter (they fall within ~50 steps and stop paying).
     """
     env = gym.make(SYSTEM_ENV_IDS[name])
@@ -172,7 +172,7 @@ def test_episodes_run_past_the_limits_when_asked():
 
 
 def test_manipulator_allows_the_rates_of_its_lqr_swing_up():
-    """The joint LQR from every seed stays in the arm's allowed region for 4 s; SPEC's +-1.5 rad/s box ends it."""
+    """The joint LQR from every seed stays in the arm's allowed region for 4 s; the spec's +-1.5 rad/s box ends it."""
     system = get_system("manipulator")
     K = lqr_policy(system)
     env = gym.make(system.env_id, **system.env_kwargs)  # at the closed-loop period the gain is designed for
@@ -195,7 +195,7 @@ def test_manipulator_allows_the_rates_of_its_lqr_swing_up():
     ],
 )
 def test_one_coarse_rk4_step_per_control_step_matches_spec_dt(env_id, fine):
-    """The default physics step (one a closed-loop control step) tracks RK4 at SPEC's dt along LQR episodes."""
+    """The default physics step (one a closed-loop control step) tracks RK4 at the spec's dt along LQR episodes."""
     system = gym.make(env_id).unwrapped.problem
     coarse, precise = gym.make(env_id, **system.env_kwargs).unwrapped, gym.make(env_id, **fine).unwrapped
     assert coarse.dt == precise.dt

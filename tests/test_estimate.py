@@ -36,7 +36,7 @@ def systems():
     return {name: get_system(name) for name in ("biped", "manipulator", "quadcopter", "cartpole", "manipulator3")}
 
 
-# ---- the paper's figures (SPEC section 2) -------------------------------------------------------
+# ---- the paper's figures (docs/spec.md section 2) -------------------------------------------------------
 
 
 @pytest.mark.parametrize("scorer", ["reference", "evaluator"])

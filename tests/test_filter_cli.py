@@ -184,7 +184,7 @@ def test_pick_refuses_a_nan_estimate_naming_its_tree(manipulator, shortlist, tmp
 def test_filter_states_its_settings_gates_long_work_and_shows_progress(shortlist, tmp_path, capsys):
     from decomp_gym.estimate.ddp import LIGHT
 
-    # the DDP defaults of SPEC (16 starts x 4 s, 50 iterations) on the manipulator's 1 ms steps: refused up front
+    # the spec's DDP defaults (16 starts x 4 s, 50 iterations) on the manipulator's 1 ms steps: refused up front
     spec = "--estimate ddp --starts 16 --seconds 4 --max-iter 50".split()
     code, out, err = _run(["filter", "manipulator", "--from", str(shortlist), *spec], capsys)
     lines = err.strip().splitlines()

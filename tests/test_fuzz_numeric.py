@@ -7,7 +7,7 @@ Three classes of broken dynamics, on small linear toys registered here (4 states
 - broken at the goal (NaN, inf, a NaN real part with a zero imaginary part, which the complex step alone reads as a
   zero Jacobian, and a real array for complex inputs): the system itself is broken, so every entry point refuses it
   with a ``ValueError`` naming it;
-- broken in a sub-problem only (NaN wherever input ``ub`` is exactly 0): SPEC section 2 linearises a node at ``u0`` on
+- broken in a sub-problem only (NaN wherever input ``ub`` is exactly 0): docs/spec.md section 2 linearises a node at ``u0`` on
   its subtree's inputs and 0 elsewhere, so exactly the trees with a node whose subtree lacks ``ub`` are non-finite.
   Those must be unstable, and every other tree must score exactly as on the same dynamics without the NaN (the
   independent truth: at every point those trees read, the two dynamics agree);
@@ -168,7 +168,7 @@ def _reads_only_ub(tree: InputTree) -> bool:
 
 @pytest.fixture(autouse=True)
 def _one_blas_thread():
-    """scipy's CARE on tiny matrices crawls when BLAS threads contend for a busy core (DESIGN.md)."""
+    """scipy's CARE on tiny matrices crawls when BLAS threads contend for a busy core (docs/architecture.md, "Threads and BLAS")."""
     with threadpool_limits(1):
         yield
 

@@ -1,4 +1,4 @@
-"""Tests of the GA mutations (SPEC section 1); the MCTS splits are in test_splitting.py."""
+"""Tests of the GA mutations (docs/spec.md section 1); the MCTS splits are in test_splitting.py."""
 
 from __future__ import annotations
 

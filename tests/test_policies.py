@@ -185,7 +185,7 @@ def test_sampled_lqr_is_optimal_among_gains_for_its_hold():
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_sampled_lqr_stabilises_the_hold_where_the_continuous_gain_may_not(name):
-    """The sampled closed loop ``Phi - Gamma K`` at 20 ms: stable with the sampled gain on every robot; SPEC's
+    """The sampled closed loop ``Phi - Gamma K`` at 20 ms: stable with the sampled gain on every robot; the spec's
     continuous gain is unstable there but on the cart-pole (it holds up to a 4.9 ms hold on the biped, 1.02 ms
     on the manipulator, 15 ms on the quadcopter and 99 ms on the cart-pole)."""
     system = get_system(name)

@@ -59,7 +59,7 @@ def test_shards_cover_every_block_once_and_merge_to_the_single_run(arm3, arm3_wh
 )
 def test_sharded_biped_equals_the_single_run(tmp_path, tables):
     # The biped's 242 blocks in 3 shards; compared with a whole run that is itself checked against
-    # the paper's GA optimum (F = 4.0774e-08, SPEC section 2).
+    # the paper's GA optimum (F = 4.0774e-08, docs/spec.md section 2).
     biped = get_system("biped")
     whole = ex.exhaustive(biped, top=3, workers=2)
     assert whole.optimum.estimate.fitness == pytest.approx(4.0774e-08, rel=1e-4)

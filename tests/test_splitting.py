@@ -1,4 +1,4 @@
-"""Tests of the MCTS split moves of the splitting MDP (decomp_gym/splitting.py, SPEC section 1)."""
+"""Tests of the MCTS split moves of the splitting MDP (decomp_gym/splitting.py, docs/spec.md section 1)."""
 
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree, parse_tree
 
 BIPED_GA = "[pi_{tau_r}(theta, dtheta), pi_{tau_l}(l_r), pi_{F_r}(l_r, dz, pi_{tau_l}), pi_{F_l}(alpha_r, dx)]"
-#: the paper scheme (SPEC section 4) on a coarse grid: its tables are what these tests pin down
+#: the paper scheme (docs/spec.md section 4) on a coarse grid: its tables are what these tests pin down
 QUICK = {"num_points": 7, "max_iter": 4, "max_policy_iter": 20, "num_action_samples": 3, "method": "paper"}
 
 

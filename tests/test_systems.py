@@ -1,4 +1,4 @@
-"""Tests of the robot models against SPEC section 3 and independent derivations."""
+"""Tests of the robot models against docs/spec.md section 3 and independent derivations."""
 
 from __future__ import annotations
 
@@ -129,17 +129,17 @@ def test_goal_and_bounds_consistent(name):
     p = get_system(name)
     assert np.all(p.limits[:, 0] <= p.goal) and np.all(p.goal <= p.limits[:, 1])
     inside = (p.state_bounds[:, 0] <= p.goal) & (p.goal <= p.state_bounds[:, 1])
-    # SPEC's biped box S sits beside the goal in alpha_r: [pi/2 + 0.3, pi/2 + 0.4] vs. goal 1.834 = pi/2 + 0.264.
+    # the spec's biped box S sits beside the goal in alpha_r: [pi/2 + 0.3, pi/2 + 0.4] vs. goal 1.834 = pi/2 + 0.264.
     expected_outside = ["alpha_r"] if name == "biped" else []
     assert [s for s, ok in zip(p.state_names, inside) if not ok] == expected_outside
     assert np.all(p.lims[:, 0] <= p.u0) and np.all(p.u0 <= p.lims[:, 1])
     within = (p.limits[:, 0] <= p.state_bounds[:, 0]) & (p.state_bounds[:, 1] <= p.limits[:, 1])
-    # SPEC's quadcopter box S reaches +-pi/4 in roll and pitch, beyond the DP grid's +-0.7.
+    # the spec's quadcopter box S reaches +-pi/4 in roll and pitch, beyond the DP grid's +-0.7.
     expected_beyond = ["phi", "theta"] if name == "quadcopter" else []
     assert [s for s, ok in zip(p.state_names, within) if not ok] == expected_beyond
 
 
-# ---------------------------------------------------------------- SPEC numbers
+# ---------------------------------------------------------------- the spec's numbers
 
 
 def test_biped_spec_numbers():
@@ -614,7 +614,7 @@ def test_cartpole_matches_lagrangian():
 
 
 def _lqr_value_error(p: ControlProblem, tree) -> float:
-    """SPEC section 2 written out plainly for one tree of ``(inputs, own states, children)`` by name.
+    """docs/spec.md section 2 written out plainly for one tree of ``(inputs, own states, children)`` by name.
 
     This pins the models to the paper's numbers; the estimator has its own, faster tests.
     """
@@ -652,7 +652,7 @@ def _lqr_value_error(p: ControlProblem, tree) -> float:
 
 
 def test_models_reproduce_paper_value_errors():
-    """SPEC section 2: biped GA's best 0.10179..., manipulator fully decentralised 0.03571."""
+    """docs/spec.md section 2: biped GA's best 0.10179..., manipulator fully decentralised 0.03571."""
     biped_tree = [
         (["tau_r"], ["theta", "dtheta"], []),
         (["F_r"], ["dz"], [(["tau_l"], ["l_r"], [])]),

@@ -1,4 +1,4 @@
-"""Tests of input-trees (SPEC section 1): keys, round-trips, the biped example and errors that name the rule."""
+"""Tests of input-trees (docs/spec.md section 1): keys, round-trips, the biped example and errors that name the rule."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ HEURISTIC = "[pi_{F_r,F_l}(l_r,alpha_r,dx,dz), pi_{tau_r,tau_l}(l_r, alpha_r, dx
 
 
 def reference_key(tree: InputTree) -> tuple[np.ndarray, np.ndarray]:
-    """``C`` and ``S`` straight from SPEC's definition, input by input."""
+    """``C`` and ``S`` straight from the spec's definition, input by input."""
     node_of = {j: node for node in tree.nodes for j in node.inputs}
     parent_of = {id(child): node for node in tree.nodes for child in node.children}
     C = np.zeros((tree.m, tree.m), dtype=int)

@@ -1,7 +1,7 @@
 """The ``filter`` and ``pick`` sub-commands of ``decomp-gym``.
 
 ``decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] ...``
-    Re-ranks a shortlist by a second-stage estimate (SPEC section 7) that sees ``lims`` and the
+    Re-ranks a shortlist by a second-stage estimate (docs/spec.md section 7) that sees ``lims`` and the
     nonlinear model: ``err_cl`` (closed-loop LQR: 64 starts x 4 s) or ``err_ddp`` (box-constrained DDP: 16
     starts x 4 s, at most 50 iLQR iterations per problem; where the DDP step is under 4 ms, so that a 4 s
     horizon takes more than 1,000 steps, as on the manipulator and the biped, 4 starts x 2 s and 10
@@ -246,7 +246,7 @@ def add_filter_parser(sub) -> argparse.ArgumentParser:
         help="re-rank a shortlist by the closed-loop LQR or the DDP estimate (sees input limits)",
         description=(
             "decomp-gym filter SYSTEM --from FILE [--top K] --estimate closed-loop|ddp [--starts N] [--seconds T] [--seed K] ...\n"
-            "Re-ranks a shortlist by a second-stage estimate (SPEC section 7) that sees lims and the\n"
+            "Re-ranks a shortlist by a second-stage estimate (docs/spec.md section 7) that sees lims and the\n"
             "nonlinear model: err_cl (closed-loop LQR: 64 starts x 4 s) or err_ddp (box-constrained DDP: 16\n"
             "starts x 4 s, at most 50 iLQR iterations per problem; where the DDP step is under 4 ms, so that a 4 s\n"
             "horizon takes more than 1,000 steps, as on the manipulator and the biped, 4 starts x 2 s and 10\n"

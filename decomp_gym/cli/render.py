@@ -46,7 +46,7 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="frame.png", help="output PNG file (default: frame.png)")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--state", help="SPEC state as a JSON list, in the system's state order (default: the goal)")
+    group.add_argument("--state", help="spec state as a JSON list, in the system's state order (default: the goal)")
     group.add_argument("--seed", type=seed, help="draw the state as the env's reset does, with this seed")
     p.add_argument("--n-links", type=int, default=4, choices=(2, 3, 4), help="manipulator links (default: 4)")
     p.add_argument("--width", type=int, default=640, help="frame width in pixels (default: 640)")

@@ -87,7 +87,7 @@ def sample_states(
 ) -> np.ndarray:
     """``samples`` initial states uniform in ``limits`` (default), ``state_bounds``, or an explicit (n, 2) box.
 
-    ``"state_bounds"`` means ``state_bounds`` clipped to ``limits`` (SPEC section 7), as the envs' ``reset``
+    ``"state_bounds"`` means ``state_bounds`` clipped to ``limits`` (docs/spec.md section 7), as the envs' ``reset``
     draws them: uniform in the box where the two overlap (:func:`~decomp_gym.costs.start_box`), not uniform
     samples of ``state_bounds`` clipped afterwards, which would put mass on the limits (the quadcopter's
     +-pi/4 on ``phi`` and ``theta`` exceed its limits' +-0.7). Every start of the package is drawn here.

@@ -18,7 +18,7 @@ __all__ = ["DEFAULT_TOLERANCE", "SECONDS", "LinearPolicy", "Policy", "goal_toler
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
-#: Default episode length in seconds (SPEC section 6).
+#: Default episode length in seconds (docs/spec.md section 6).
 SECONDS = 4.0
 
 #: Tolerance fraction of the ``limits`` width for states missing in ``ControlProblem.goal_tolerances``.

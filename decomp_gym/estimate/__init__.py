@@ -1,4 +1,4 @@
-"""Scores of decompositions: the LQR value-error estimate, the compute fraction and the fitness (SPEC section 2).
+"""Scores of decompositions: the LQR value-error estimate, the compute fraction and the fitness (docs/spec.md section 2).
 
 - :mod:`~decomp_gym.estimate.lqr`: :func:`estimate` scores one tree the straightforward way, one scipy
   call per node and per tree. It is the reference and the benchmarks' baseline.
@@ -6,7 +6,7 @@
 - :mod:`~decomp_gym.estimate.scored`: :class:`ScoredTree`, the one record of a tree with its figures that
   every search and the exhaustive search return.
 - :mod:`~decomp_gym.estimate.closed_loop` and :mod:`~decomp_gym.estimate.ddp`: the second-stage estimates of
-  SPEC section 7 (``err_cl``, ``err_ddp``), which see ``lims`` and the nonlinear model;
+  docs/spec.md section 7 (``err_cl``, ``err_ddp``), which see ``lims`` and the nonlinear model;
   :mod:`~decomp_gym.estimate.filter` re-ranks a shortlist by either.
 - :mod:`~decomp_gym.estimate.true_error`: :func:`true_value_error`, the truth these estimate: a decomposition's
   DP policy evaluated on the full system's grid against the optimal (joint) DP policy.

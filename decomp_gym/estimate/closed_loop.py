@@ -1,4 +1,4 @@
-"""The closed-loop LQR estimate ``err_cl`` (SPEC section 7): the decomposition's LQR gains on the nonlinear
+"""The closed-loop LQR estimate ``err_cl`` (docs/spec.md section 7): the decomposition's LQR gains on the nonlinear
 model with the inputs clipped to ``lims``, against the joint LQR run the same way from the same starts.
 
 Per tree, ``K_delta`` is the gain ``err_lqr`` builds (:func:`~decomp_gym.estimate.decomposed_gain`).
@@ -186,7 +186,7 @@ def closed_loop_estimates(
     starts : int or array (S, n)
         How many seeded starts to draw (:func:`draw_starts`), or the starts themselves.
     seconds : float
-        Horizon (SPEC section 6: 4 s).
+        Horizon (docs/spec.md section 6: 4 s).
     seed : int
         Seed of the starts.
     dt_multiple : int

@@ -1,4 +1,4 @@
-"""The DDP estimate ``err_ddp`` (SPEC section 7): box-constrained iLQR, joint and child-first over the tree.
+"""The DDP estimate ``err_ddp`` (docs/spec.md section 7): box-constrained iLQR, joint and child-first over the tree.
 
 The problem
 -----------
@@ -29,7 +29,7 @@ Joint and decomposed
   are 0, its descendants' inputs come from their local policies ``clip(u_bar_t + K_t (x - x_bar_t), lims)``
   from the same start, and its cost counts the states ``X^_v`` and the subtree's inputs. It is seeded
   with its own LQR gain (the rows ``U_v`` of ``K_delta``).
-- A node's subsystem is the DP's (SPEC section 4) in one more respect: every new state is clipped to
+- A node's subsystem is the DP's (docs/spec.md section 4) in one more respect: every new state is clipped to
   ``limits``. The DP's policies are optimal for that model, in which ``limits`` is a wall that stops a
   rate at its bound for free; a policy that leans on the wall fails on the real system, which has
   none. Solving the nodes on the same model lets the final forward pass see that failure
@@ -635,7 +635,7 @@ def ddp_estimates(
         Goal tolerance overrides for the success rate.
     subsystem_limits : bool
         Clip each node's subsystem state to ``limits`` after every step, as the DP's subsystem does
-        (SPEC section 4; module docstring). The joint problem and the final forward pass never clip.
+        (docs/spec.md section 4; module docstring). The joint problem and the final forward pass never clip.
     stationary : bool
         Each node's local policy is a function of its subsystem's states only (the law of its
         trajectory's nearest point, :class:`LocalPolicy`), as a DP table is; with False it is indexed

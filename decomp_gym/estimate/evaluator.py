@@ -1,5 +1,5 @@
 """The batched :class:`Evaluator`: scores stacks of decompositions at once, with a sub-tree cache and the
-fitness cache keyed by ``(C, S)`` that every search shares (SPEC section 2).
+fitness cache keyed by ``(C, S)`` that every search shares (docs/spec.md section 2).
 
 It computes ``P_delta - P*`` directly as the solution ``E`` of
 ``A_cl' E + E A_cl + (K - K*)' R (K - K*) = 0``, which follows from subtracting the Riccati equation
@@ -24,7 +24,7 @@ from .lqr import Estimate, _check_tree, flops_formula, linearise_subtree, refere
 
 __all__ = ["Evaluator", "Shape", "tree_shape"]
 
-# Tiny matrices: BLAS threads only contend (DESIGN.md); a controller made once limits cheaply.
+# Tiny matrices: BLAS threads only contend (docs/architecture.md, "Threads and BLAS"); a controller made once limits cheaply.
 _BLAS = ThreadpoolController()
 
 

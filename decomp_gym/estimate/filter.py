@@ -1,4 +1,4 @@
-"""Re-rank a shortlist of decompositions by a second-stage estimate (SPEC section 7), beside the Evaluator.
+"""Re-rank a shortlist of decompositions by a second-stage estimate (docs/spec.md section 7), beside the Evaluator.
 
 :func:`rerank` scores the trees by ``err_lqr`` (the :class:`~decomp_gym.estimate.Evaluator`) and by
 ``err_cl`` (:mod:`~decomp_gym.estimate.closed_loop`) or ``err_ddp`` (:mod:`~decomp_gym.estimate.ddp`),

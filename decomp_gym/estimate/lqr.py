@@ -1,4 +1,4 @@
-"""The LQR value-error estimate, the compute fraction and the fitness of one decomposition (SPEC section 2).
+"""The LQR value-error estimate, the compute fraction and the fitness of one decomposition (docs/spec.md section 2).
 
 The package has two implementations of the same definitions:
 
@@ -151,7 +151,7 @@ def box_moments(system: ControlProblem) -> np.ndarray:
 
 
 def flops_formula(system: ControlProblem, grid, actions, d):
-    """SPEC section 2, step 5: ``M * (G*(MP*2^d + 4d) + G*NA*(1 + 4d + 2^d + 2))``, on scalars or arrays.
+    """docs/spec.md section 2, step 5: ``M * (G*(MP*2^d + 4d) + G*NA*(1 + 4d + 2^d + 2))``, on scalars or arrays.
 
     ``grid`` = G (grid points of the sub-problem's states), ``actions`` = NA (action samples of its inputs),
     ``d`` = its number of states; ``M``, ``MP`` are the system's ``max_iter`` and ``max_policy_iter``.
@@ -162,7 +162,7 @@ def flops_formula(system: ControlProblem, grid, actions, d):
 
 
 def node_flops(system: ControlProblem, states: Sequence[int], inputs: Sequence[int]) -> float:
-    """Estimated policy-iteration flops of one sub-problem (SPEC section 2, step 5)."""
+    """Estimated policy-iteration flops of one sub-problem (docs/spec.md section 2, step 5)."""
     grid = float(np.prod(system.num_points[list(states)].astype(float)))
     actions = float(np.prod(system.num_action_samples[list(inputs)].astype(float)))
     return flops_formula(system, grid, actions, len(states))
@@ -230,7 +230,7 @@ def linearise_subtree(system: ControlProblem, subtree_inputs: Sequence[int]) -> 
 
 
 def decomposed_gain(system: ControlProblem, tree: InputTree) -> np.ndarray | None:
-    """``K_delta`` (m x n): the sum of the root's sub-tree gains, solved child-first (SPEC section 2, step 2).
+    """``K_delta`` (m x n): the sum of the root's sub-tree gains, solved child-first (docs/spec.md section 2, step 2).
 
     Returns ``None`` when a sub-problem's Riccati equation has no stabilising solution, or its linearisation
     or its gain is not finite.
@@ -272,7 +272,7 @@ def decomposed_value(system: ControlProblem, K_delta: np.ndarray, ref: LqrRefere
 
 
 def estimate(system: ControlProblem, tree: InputTree, ref: LqrReference | None = None) -> Estimate:
-    """Score one tree exactly as SPEC section 2 reads, with one scipy solve per node (the reference).
+    """Score one tree exactly as docs/spec.md section 2 reads, with one scipy solve per node (the reference).
 
     Parameters
     ----------

@@ -1,13 +1,13 @@
 """Pick a decomposition from a Pareto front (or any shortlist) under a compute budget.
 
 The pick is the tree of lowest error among those within the budget. Errors are compared on the
-numerical floor ``eps = 1e-12 Vbar*`` of SPEC section 2 (``max(|err|, eps)``), so exact
+numerical floor ``eps = 1e-12 Vbar*`` of docs/spec.md section 2 (``max(|err|, eps)``), so exact
 decompositions tie (second-stage estimates given as ``errors`` are compared as they are), and ties go
 to the cheaper tree by the budget's own measure, then by ``F_comp``.
 
 Budgets
 -------
-- ``params``: policy parameters, ``sum_v |U_v| prod num_points[X^_v]`` (SPEC section 2.6).
+- ``params``: policy parameters, ``sum_v |U_v| prod num_points[X^_v]`` (docs/spec.md section 2, step 6).
 - ``node_states``: the largest sub-problem, ``max_v |X^_v|``.
 - ``dp_seconds``: the DP's projected seconds with a core to itself, by the solver's fitted time model
   (:func:`decomp_gym.synthesis.time_model.projected_dp_seconds`, at the system's default settings: its grid and
@@ -198,7 +198,7 @@ def pick(
         _Candidate(t, err, tree_cost(system, t, budget.kind), est.f_comp) for t, err, est in zip(trees, errs, estimates)
     ]
 
-    # err_lqr on SPEC's floor; a second-stage estimate as it is (a negative err_cl beats the clipped joint LQR)
+    # err_lqr on the spec's floor; a second-stage estimate as it is (a negative err_cl beats the clipped joint LQR)
     level = (lambda e: max(abs(e), floor)) if errors is None else (lambda e: e)
 
     def key(c: _Candidate):

@@ -69,7 +69,7 @@ class ScoredTree:
 
     @property
     def tree_json(self) -> list:
-        """The tree in SPEC's JSON form, with names."""
+        """The tree in the spec's JSON form, with names."""
         return self.tree.to_json(self.names)
 
     @property

@@ -15,7 +15,7 @@ __all__ = [
     "ROBOTS",
 ]
 
-#: The paper's decompositions (tables III-V; SPEC section 6 for the quadcopter heuristic), by system and label.
+#: The paper's decompositions (tables III-V; docs/spec.md section 6 for the quadcopter heuristic), by system and label.
 #: The quadcopter "Pareto" row lists ``pi_T`` under both ``F_phi`` and ``F_theta``; a tree node has one
 #: parent, so it is transcribed with ``pi_T`` under ``F_phi`` only (``F_theta`` still sees it through ``F_phi``).
 PAPER_TREES: dict[str, dict[str, tuple[str, str]]] = {

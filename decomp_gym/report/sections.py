@@ -348,9 +348,9 @@ def section_trees(ctx: Context) -> str:
                 ["decomposition from", "delta (paper notation)", "# policy parameters", "err_lqr", "F_comp", "F"], rows
             )
         )
-    note = "Each search row is the tree of lowest F over that method's runs. The paper's trees are scored by our estimator (SPEC section 2).\n"
+    note = "Each search row is the tree of lowest F over that method's runs. The paper's trees are scored by our estimator (docs/spec.md section 2).\n"
     note += "The quadcopter's Pareto tree of the paper lists pi_T under two nodes; it is transcribed with pi_T under F_phi only (this gives the paper's 14,263,214 parameters). "
-    note += "Our parameter counts follow SPEC (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
+    note += "Our parameter counts follow the spec (sum over nodes of |U_v| prod num_points[X^_v]); they match the paper's everywhere except the manipulator's MCTS tree, "
     note += "where the paper's 97,682 counts one table per node instead of one per input (ours: 2 x 97,682).\n\n"
     return md.floor_note(note + "\n".join(parts))
 
@@ -439,7 +439,7 @@ def section_dp(ctx: Context) -> str:
     )
     body = f"{_mode(cfg)}. On this machine's CPU ({os.cpu_count()} cores), one process: the semi-Lagrangian DP (the default: "
     body += "steps of about one cell, evaluation to a relative value tolerance of 1e-6, deterministic minimisation per input) "
-    body += "and SPEC section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti. "
+    body += "and docs/spec.md section 4's modified policy iteration (`method=\"paper\"`). The paper's times are MATLAB on an RTX 2080 Ti. "
     body += "No time here includes the numba kernels' first-use compile: it was done before the first section (see the preamble).\n\n"
     body += md.table(
         [

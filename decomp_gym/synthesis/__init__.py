@@ -1,7 +1,7 @@
-"""Policy synthesis by dynamic programming on lookup tables (SPEC section 4).
+"""Policy synthesis by dynamic programming on lookup tables (docs/spec.md section 4).
 
 ``solve(system, tree)`` computes one table per input over its node's states, child-first (by the
-semi-Lagrangian solver, or with ``method="paper"`` by SPEC section 4's scheme), and returns a :class:`DecomposedPolicy` (callable on states, saved as ``.npz`` with a JSON header).
+semi-Lagrangian solver, or with ``method="paper"`` by docs/spec.md section 4's scheme), and returns a :class:`DecomposedPolicy` (callable on states, saved as ``.npz`` with a JSON header).
 """
 
 from .grid import Grid

@@ -110,7 +110,7 @@ class NodeRunBase:
     """What the node runs of both solvers share: their checked arguments, the counters of the iteration and the
     :class:`NodeSolution` they end with.
 
-    :class:`NodeRun` (SPEC section 4's scheme) and :class:`~.semi_lagrangian.SemiLagrangianRun` (the default
+    :class:`NodeRun` (docs/spec.md section 4's scheme) and :class:`~.semi_lagrangian.SemiLagrangianRun` (the default
     solver) call it first; each then builds its own grid, tables and stencils.
 
     Parameters

@@ -1,4 +1,4 @@
-"""Modified policy iteration for one node of an input-tree (SPEC section 4).
+"""Modified policy iteration for one node of an input-tree (docs/spec.md section 4).
 
 The node ``v`` has inputs ``U_v`` and the subsystem states ``X^_v``. Its subproblem:
 
@@ -10,7 +10,7 @@ The node ``v`` has inputs ``U_v`` and the subsystem states ``X^_v``. Its subprob
 - one step is classic RK4 of length ``dt``, input held, the new state clipped to ``limits``;
 - the stage cost is ``c dt`` with ``c = (x-x_d)' Q (x-x_d) + (u-u0)' R (u-u0)`` over ``X^_v`` (``Q``
   restricted) and over the subtree's inputs (``R`` restricted). The deviation is taken from ``u0``
-  for every subtree input, own or descendant: this is the cost the LQR estimate of SPEC section 2
+  for every subtree input, own or descendant: this is the cost the LQR estimate of docs/spec.md section 2
   uses, and it makes the cost zero at the goal with the nominal input, so the goal node's value 0 is
   consistent. Inputs outside the subtree carry no cost (they are constant 0, and costing them would
   only add a constant that breaks ``V(goal) = 0``);

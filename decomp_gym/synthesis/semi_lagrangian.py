@@ -1,6 +1,6 @@
 """The scalable DP solver: semi-Lagrangian backups, evaluation to a tolerance, deterministic improvement.
 
-It approximates the same continuous-time discounted problem as SPEC section 4's scheme (a Markov
+It approximates the same continuous-time discounted problem as docs/spec.md section 4's scheme (a Markov
 chain approximation in the sense of Kushner & Dupuis, with the interpolation of Munos & Moore), on
 the same grids and subproblems (states outside ``X^_v`` held at the goal, inputs outside the subtree
 0, the descendants' inputs read from their tables at the grid node, the grid node nearest the goal

@@ -84,7 +84,7 @@ def solve(
 
     ``settings.method`` picks the solver: ``"semi_lagrangian"`` (the default; steps matched to the
     grid, evaluation to a value tolerance, deterministic improvement, see
-    :mod:`~decomp_gym.synthesis.semi_lagrangian`) or ``"paper"`` (SPEC section 4's modified policy
+    :mod:`~decomp_gym.synthesis.semi_lagrangian`) or ``"paper"`` (docs/spec.md section 4's modified policy
     iteration, unchanged).
 
     Parameters

@@ -22,7 +22,7 @@ shared machine the wall time grows with the load, which ``design`` measures and 
 
 The paper scheme (``method="paper"``)
 -------------------------------------
-``seconds = sum_v (c_node + c_flop * flops_v)`` with ``flops_v`` docs/spec.md section 2.5's count of the node at
+``seconds = sum_v (c_node + c_flop * flops_v)`` with ``flops_v`` docs/spec.md section 2 step 5's count of the node at
 the settings' grid, action samples and iteration limits.
 """
 
@@ -240,7 +240,7 @@ def fit_time_model(runs: Sequence[dict]) -> dict:
 
 
 def _sized(system: ControlProblem, settings: Settings) -> ControlProblem:
-    """``system`` with the settings' grid, action samples and iteration limits, for docs/spec.md section 2.5's flop
+    """``system`` with the settings' grid, action samples and iteration limits, for docs/spec.md section 2 step 5's flop
     count."""
     return dataclasses.replace(
         system,

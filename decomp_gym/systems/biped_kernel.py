@@ -1,6 +1,6 @@
 """Compiled (numba) state derivative of the biped on real batches, state-major.
 
-The same equations as :func:`~decomp_gym.systems.biped_model.biped_dynamics` (SPEC section 3), per sample.
+The same equations as :func:`~decomp_gym.systems.biped_model.biped_dynamics` (docs/spec.md section 3), per sample.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Planar biped: a torso on two massless telescopic legs (SPEC section 3)."""
+"""Planar biped: a torso on two massless telescopic legs (docs/spec.md section 3)."""
 
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ class BipedDynamics:
 
 
 def biped() -> ControlProblem:
-    """The biped of the paper, with SPEC section 3's costs, boxes and grids.
+    """The biped of the paper, with docs/spec.md section 3's costs, boxes and grids.
 
     Returns
     -------
@@ -127,7 +127,7 @@ def biped() -> ControlProblem:
         dt=1e-3,
         limits=[[0.85, 1.25], [half_pi, half_pi + 0.6], [-0.3, 0.5], [-0.5, 1], [-np.pi / 8, np.pi / 8], [-2, 2]],
         state_bounds=[[0.95, 1], [half_pi + 0.3, half_pi + 0.4], [-0.1, 0.1], [-0.3, 0.3], [-0.2, 0.2], [-0.2, 0.2]],
-        # 3 m g and 0.25 m g, as SPEC lists them.
+        # 3 m g and 0.25 m g, as the spec lists them.
         lims=[[0, 2118.96], [0, 2118.96], [-176.58, 176.58], [-176.58, 176.58]],
         num_points=[13, 13, 14, 19, 14, 21],
         num_action_samples=[5, 5, 5, 5],
@@ -139,6 +139,6 @@ def biped() -> ControlProblem:
         # off the goal (its sub-policies balance each other there), so leg length and angle get 0.05 m, 0.1 rad.
         goal_tolerances={"l_r": 0.05, "alpha_r": 0.1, "dx": 0.1, "dz": 0.1, "theta": 0.1, "dtheta": 0.2},
         env_id="PolicyDecomp-Biped-v0",
-        env_kwargs={"control_period": 1e-3},  # the closed loop at SPEC's dt (the env's RL default is coarser)
+        env_kwargs={"control_period": 1e-3},  # the closed loop at the spec's dt (the env's RL default is coarser)
         heuristic="[pi_{F_r, F_l}(l_r, alpha_r, dx, dz), pi_{tau_r, tau_l}(l_r, alpha_r, dx, dz, theta, dtheta, pi_{F_r, F_l})]",
     )

@@ -1,4 +1,4 @@
-"""Cart-pole with a force on the cart and a torque at the pivot (SPEC section 3)."""
+"""Cart-pole with a force on the cart and a torque at the pivot (docs/spec.md section 3)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""Planar n-link arm of uniform rods with relative joint angles (SPEC section 3).
+"""Planar n-link arm of uniform rods with relative joint angles (docs/spec.md section 3).
 
-Only the 4-link arm has numbers in SPEC. The 2- and 3-link presets take the first ``n`` entries of
+Only the 4-link arm has numbers in the spec. The 2- and 3-link presets take the first ``n`` entries of
 every per-link list of the 4-link preset (masses, lengths, the diagonals of ``Q`` and ``R``,
 ``lims``, boxes, ``num_points`` and ``num_action_samples``), so they are the base of the 4-link arm.
 """
@@ -199,6 +199,6 @@ def manipulator(n_links: int = 4) -> ControlProblem:
         parameters={"m": masses, "l": lengths, "g": GRAVITY, "n_links": n},
         goal_tolerances={**{f"theta_{i + 1}": 0.1 for i in range(n)}, **{f"dtheta_{i + 1}": 0.3 for i in range(n)}},
         env_id="PolicyDecomp-Manipulator-v0",
-        # the closed loop at SPEC's dt (the env's RL default is coarser)
+        # the closed loop at the spec's dt (the env's RL default is coarser)
         env_kwargs={"control_period": 1e-3, **({} if n == 4 else {"n_links": n})},
     )

@@ -1,6 +1,6 @@
 """Compiled (numba) state derivative of the quadcopter on real batches, state-major.
 
-The same equations as :func:`~decomp_gym.systems.quadcopter_model.quadcopter_dynamics` (SPEC section 3),
+The same equations as :func:`~decomp_gym.systems.quadcopter_model.quadcopter_dynamics` (docs/spec.md section 3),
 written per sample: ``W(phi, theta)`` is inverted in closed form (its determinant is ``cos(theta)``)
 instead of by a batched LU solve, so results agree with the numpy reference to round-off.
 """

@@ -1,4 +1,4 @@
-"""Quadcopter: a rigid body with ZYX Euler angles; horizontal position is not a state (SPEC section 3)."""
+"""Quadcopter: a rigid body with ZYX Euler angles; horizontal position is not a state (docs/spec.md section 3)."""
 
 from __future__ import annotations
 
@@ -124,7 +124,7 @@ class QuadcopterDynamics:
 
 
 def quadcopter() -> ControlProblem:
-    """The quadcopter of the paper, with SPEC section 3's costs, boxes and grids.
+    """The quadcopter of the paper, with docs/spec.md section 3's costs, boxes and grids.
 
     Returns
     -------
@@ -133,7 +133,7 @@ def quadcopter() -> ControlProblem:
         rates); inputs ``T, F_phi, F_theta, F_psi`` giving body torques ``(l F_phi, l F_theta, k_M F_psi)``.
         ``parameters`` holds ``m``, ``I`` (diagonal), ``l``, ``k_M`` and ``g``. ``gtol`` is ``None``:
         policy evaluation runs every sweep. ``solver_defaults`` sets the semi-Lagrangian step cap ``h_max`` to
-        50 ms; ``heuristic`` is SPEC section 6's hand-made tree (which fails to stabilise it).
+        50 ms; ``heuristic`` is docs/spec.md section 6's hand-made tree (which fails to stabilise it).
     """
     p = PARAMETERS
     mg = p["m"] * p["g"]

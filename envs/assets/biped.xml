@@ -1,8 +1,8 @@
 <!--
-  Planar biped of decomp_gym SPEC section 3: a torso on two massless telescopic legs whose feet are
+  Planar biped of decomp_gym's docs/spec.md section 3: a torso on two massless telescopic legs whose feet are
   pinned at (0, 0) (leg r) and (-df, 0) (leg l).
 
-  The physical numbers below are SPEC's, so that this file can be viewed on its own
+  The physical numbers below are the spec's, so that this file can be viewed on its own
   (python -m mujoco.viewer --mjcf biped.xml). decomp_gym.envs.biped.BipedEnv overwrites all of them
   from decomp_gym.systems.get_system("biped").parameters when it loads the file, so the
   ControlProblem stays the single source of truth.
@@ -12,7 +12,7 @@
   and qvel[x], qvel[z] the COM velocity. The hip is the site "hip", d below the COM along the torso.
 
   The legs are massless, so they are force elements, not bodies (a leg body closed onto its foot
-  with an equality constraint would be soft and miss SPEC's f by about 1e-4):
+  with an equality constraint would be soft and miss the spec's f by about 1e-4):
   - leg_X is a spatial tendon from the foot to the hip; its length is the leg length and the motor
     F_X on it pushes the hip away from the foot along the leg.
   - The hip motor tau_X acts between torso and leg; as the leg is massless and pinned at the foot,
@@ -111,7 +111,7 @@
     </spatial>
   </tendon>
 
-  <!-- ctrl is set by the env from SPEC's inputs: F_X drives one motor, tau_X three (same control). -->
+  <!-- ctrl is set by the env from the spec's inputs: F_X drives one motor, tau_X three (same control). -->
   <actuator>
     <motor name="F_r" tendon="leg_r"/>
     <motor name="F_l" tendon="leg_l"/>

@@ -1,15 +1,15 @@
 <!--
-  Cart-pole of decomp_gym SPEC section 3: a cart of mass mc on a rail (slide x) and a pole that is a
+  Cart-pole of decomp_gym's docs/spec.md section 3: a cart of mass mc on a rail (slide x) and a pole that is a
   point mass mp at distance l from the pivot (hinge theta), driven by a force F on the cart and a
   torque tau at the pivot (the pivot motor reacts on the cart).
 
-  SPEC's equations are those of a point mass on a massless rod, so the pole body has its whole mass
+  The spec's equations are those of a point mass on a massless rod, so the pole body has its whole mass
   at the tip and zero rotational inertia about the pivot axis; the rod and bob geoms are visual only.
   theta = 0 hangs down. The pole is modelled upright with the hinge's ref = pi, so qpos[theta] is
-  SPEC's theta and the upright goal theta = pi is the model's exact reference pose (no rounding of
+  The spec's theta and the upright goal theta = pi is the model's exact reference pose (no rounding of
   sin(pi) in the kinematics).
 
-  The physical numbers below are SPEC's, so that this file can be viewed on its own.
+  The physical numbers below are the spec's, so that this file can be viewed on its own.
   decomp_gym.envs.cartpole.CartpoleEnv overwrites them from decomp_gym.systems.get_system("cartpole").
 -->
 <mujoco model="decomp_gym_cartpole">

@@ -1,5 +1,5 @@
 <!--
-  The scene of the planar n-link arm of decomp_gym SPEC section 3: floor, lights, camera and the
+  The scene of the planar n-link arm of decomp_gym's docs/spec.md section 3: floor, lights, camera and the
   base mount. The links are added by decomp_gym.envs.manipulator.manipulator_spec() with
   mujoco.MjSpec, from decomp_gym.systems.get_system("manipulator", n_links=n).parameters:
 
@@ -11,7 +11,7 @@
   - a motor "tau_j" on each hinge.
 
   The links are modelled upright (the goal), with ref = pi on theta_1 and 0 on the others, so
-  qpos[theta_j] is SPEC's relative angle (all zero hangs down) and the upright goal is the model's
+  qpos[theta_j] is the spec's relative angle (all zero hangs down) and the upright goal is the model's
   exact reference pose.
 -->
 <mujoco model="decomp_gym_manipulator">

@@ -1,9 +1,9 @@
 <!--
-  Quadcopter of decomp_gym SPEC section 3: one free rigid body with four Crazyflie-style motors on a
+  Quadcopter of decomp_gym's docs/spec.md section 3: one free rigid body with four Crazyflie-style motors on a
   site at its centre of mass: thrust T along body z and the body torques (l F_phi, l F_theta,
   k_M F_psi) about body x, y, z.
 
-  The physical numbers below are SPEC's, so that this file can be viewed on its own.
+  The physical numbers below are the spec's, so that this file can be viewed on its own.
   decomp_gym.envs.quadcopter.QuadcopterEnv overwrites them (mass, inertia, the gears l and k_M,
   gravity and the timestep) from decomp_gym.systems.get_system("quadcopter") when it loads the file.
 
