@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from importlib import resources
 
 from .estimate.scored import ScoredTree
-from .exhaustive_search import FILE_FORMAT, fingerprint
+from .exhaustive_search import LEGACY_FORMATS, fingerprint
+from .fileformat import check_format
 from .systems import ControlProblem, get_system
 from .tree import InputTree
 
@@ -100,7 +101,8 @@ def certified_optimum(system: ControlProblem | str) -> CertifiedOptimum:
         raise ValueError(f"no certified optimum is shipped for system {problem.name!r}; shipped: {list(known)}")
     data = json.loads(_files().joinpath(f"{problem.name}.json").read_text(encoding="utf-8"))
     where = f"decomp_gym/data/optima/{problem.name}.json"
-    if data.get("format") != FILE_FORMAT or data.get("fingerprint") != fingerprint(problem):
+    check_format(data, "exhaustive", (1,), where, legacy=LEGACY_FORMATS)
+    if data.get("fingerprint") != fingerprint(problem):
         raise ValueError(
             f"{where} is not a certified optimum of {problem.name!r} as registered now (fingerprint"
             f" {data.get('fingerprint')!r}, the system's {fingerprint(problem)!r}); make it again with the command it"

@@ -251,7 +251,7 @@ def test_the_closed_loop_keeps_the_period_its_policies_are_designed_for():
     system = get_system("biped")
     x0 = np.array([0.97, np.pi / 2 + 0.35, 0.05, -0.1, 0.1, 0.0])
     K = lqr_policy(system)
-    factory = _env_factory(system)
+    factory = _env_factory(system, "--analytic")
     assert factory().unwrapped.dt == pytest.approx(1e-3, rel=1e-12)
     run = rollout(K, factory, x0, system, seconds=1.0)
     model = simulate_one(K, x0, system, seconds=1.0)
@@ -271,5 +271,7 @@ def test_every_closed_loop_env_factory_runs_at_the_closed_loop_period(name):
     from decomp_gym.cli.synthesis import _env_factory
 
     system = get_system(name)
-    assert _env_factory(system)().unwrapped.dt == pytest.approx(MODULES[name].CLOSED_LOOP_PERIOD, rel=1e-12)
+    assert _env_factory(system, "--analytic")().unwrapped.dt == pytest.approx(
+        MODULES[name].CLOSED_LOOP_PERIOD, rel=1e-12
+    )
     assert render_frame(system, width=32, height=24).shape == (24, 32, 3)
