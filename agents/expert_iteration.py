@@ -224,11 +224,10 @@ def guided_training(
     -------
     GuidedRun
     """
-    from stable_baselines3.common.logger import configure
-
     from .mcts import MctsSettings
+    from .ppo import in_memory_logger
 
-    model.set_logger(configure(None, []))
+    model.set_logger(in_memory_logger())
     run_budget = budget if budget is not None else Budget(evals=10**12)
     run = SearchRun(evaluator, run_budget, method="ppo", seed=seed, settings=settings, top=top, progress=progress)
     env = DecompositionEnv(evaluator=evaluator, action="flat", observation=cfg.observation)

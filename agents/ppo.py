@@ -651,8 +651,18 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = No
             policy, env, normalize_advantage=False, **_model_kwargs(cfg, m, seed, int(env.action_space.n))
         )
         model.elite, model.novelty = cfg.elite, cfg.novelty
-        return model
-    return MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed, int(env.action_space.n)))
+    else:
+        model = MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed, int(env.action_space.n)))
+    model.set_logger(in_memory_logger())
+    return model
+
+
+def in_memory_logger():
+    """An SB3 logger that keeps its records in memory and writes nothing: SB3's default logger makes an empty
+    ``SB3-<date>`` folder in the temporary directory on every ``learn``, even with ``verbose=0``."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
 
 
 def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None, actions: int) -> dict:

@@ -79,6 +79,8 @@ def main(argv: list[str] | None = None) -> None:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from decomp_gym.agents.ppo import in_memory_logger
+
     torch.set_num_threads(1)
     base = gym.make(ENV_ID, **ENV_KWARGS).unwrapped
     K = lqr_policy(base.problem)
@@ -92,6 +94,7 @@ def main(argv: list[str] | None = None) -> None:
 
     vec = VecNormalize(make_vec_env(make_env, n_envs=1, seed=args.seed), norm_obs=False, norm_reward=True)
     model = PPO("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0)
+    model.set_logger(in_memory_logger())
     chunk = max(1, args.timesteps // args.evals)
     start = time.perf_counter()
     for _ in range(1, args.evals + 1):

@@ -227,6 +227,8 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from decomp_gym.agents.ppo import in_memory_logger
+
     torch.set_num_threads(1)
     env_id = SYSTEM_ENV_IDS[robot]
     n_envs = PPO_ENVS if algo == "ppo" else 1
@@ -236,6 +238,7 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
     vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=settings["gamma"])
     cls = PPO if algo == "ppo" else SAC
     model = cls("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0, **settings)
+    model.set_logger(in_memory_logger())
 
     def act(obs):
         return model.predict(vec.normalize_obs(np.asarray(obs, dtype=np.float32)), deterministic=True)[0]

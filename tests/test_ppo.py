@@ -264,3 +264,15 @@ def test_vectorised_envs_share_the_tracker_and_every_return_is_a_final_trees_sco
     assert result.unique == evaluator.unique <= count(4, 2)
     with pytest.raises(ValueError, match="n_envs"):
         PpoSettings(n_envs=0)
+
+
+@pytest.mark.parametrize("guide", [None, "mcts"])
+def test_training_leaves_no_logger_folder_in_the_temporary_directory(tmp_path, monkeypatch, guide):
+    # SB3's default logger makes an empty SB3-<date> folder in the temporary directory on every learn()
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    result = train_ppo(get_system("cartpole"), seed=0, timesteps=64, guide=guide, **SMALL)
+    assert result.env_steps >= 1
+    assert sorted(p.name for p in tmp_path.glob("SB3-*")) == []
