@@ -88,6 +88,7 @@ __all__ = [
     "SearchRun",
     "as_evaluator",
     "best_fitness",
+    "in_memory_logger",
     "make_settings",
     "tqdm_progress",
 ]
@@ -450,3 +451,11 @@ def tqdm_progress(desc: str = "search", disable: bool | None = None) -> Iterator
             bar.set_postfix_str(f"unique={info.evals} best F={best}", refresh=False)
 
         yield hook
+
+
+def in_memory_logger():
+    """An SB3 logger that keeps its records in memory and writes nothing: SB3's default logger makes an empty
+    ``SB3-<date>`` folder in the temporary directory on every ``learn``, even with ``verbose=0``."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])

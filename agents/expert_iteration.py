@@ -37,7 +37,7 @@ from decomp_gym.envs.decomposition import DecompositionEnv
 from decomp_gym.estimate import Evaluator
 from decomp_gym.splitting import stop_index
 
-from .common import Progress, SearchRun
+from .common import Progress, SearchRun, in_memory_logger
 from .mcts_prior import PriorPlanner, path_to
 from .result import Budget
 
@@ -225,7 +225,6 @@ def guided_training(
     GuidedRun
     """
     from .mcts import MctsSettings
-    from .ppo import in_memory_logger
 
     model.set_logger(in_memory_logger())
     run_budget = budget if budget is not None else Budget(evals=10**12)

@@ -50,7 +50,7 @@ from decomp_gym.io import UnsavedResult, atomic_path, write_json_atomic
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
-from .common import Progress, ProgressInfo, as_evaluator, make_settings
+from .common import Progress, ProgressInfo, as_evaluator, in_memory_logger, make_settings
 from .result import Budget, CurvePoint, ScoredTree, SearchResult
 
 __all__ = [
@@ -655,14 +655,6 @@ def _new_model(MaskablePPO, cfg: PpoSettings, env, m: int, seed: int | None = No
         model = MaskablePPO(policy, env, **_model_kwargs(cfg, m, seed, int(env.action_space.n)))
     model.set_logger(in_memory_logger())
     return model
-
-
-def in_memory_logger():
-    """An SB3 logger that keeps its records in memory and writes nothing: SB3's default logger makes an empty
-    ``SB3-<date>`` folder in the temporary directory on every ``learn``, even with ``verbose=0``."""
-    from stable_baselines3.common.logger import Logger
-
-    return Logger(folder=None, output_formats=[])
 
 
 def _model_kwargs(cfg: PpoSettings, m: int, seed: int | None, actions: int) -> dict:

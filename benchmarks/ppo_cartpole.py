@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from decomp_gym.agents.ppo import in_memory_logger
+    from decomp_gym.agents.common import in_memory_logger
 
     torch.set_num_threads(1)
     base = gym.make(ENV_ID, **ENV_KWARGS).unwrapped

@@ -227,7 +227,7 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from decomp_gym.agents.ppo import in_memory_logger
+    from decomp_gym.agents.common import in_memory_logger
 
     torch.set_num_threads(1)
     env_id = SYSTEM_ENV_IDS[robot]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import decomp_gym  # noqa: F401  (registers the ids)
+from decomp_gym.agents.common import in_memory_logger
 from decomp_gym.envs.decomposition import DecompositionEnv
 from decomp_gym.plots import tree_image
 from decomp_gym.systems import get_system
@@ -67,6 +68,7 @@ def test_maskable_ppo_trains_through_make_vec_env_in_subprocesses():
     try:
         settings = {"n_steps": 64, "batch_size": 64, "n_epochs": 2, "seed": 0, "device": "cpu"}
         model = sb3_contrib.MaskablePPO("MultiInputPolicy", vec, **settings)
+        model.set_logger(in_memory_logger())
         model.learn(total_timesteps=256)
         assert model.num_timesteps >= 256
     finally:

@@ -118,9 +118,12 @@ def test_an_interrupted_run_keeps_its_rows_and_exits_130(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_the_manuals_training_example_runs(capsys):
+def test_the_manuals_training_example_runs(capsys, tmp_path, monkeypatch):
     """docs/envs.md's training example, with its step and episode counts cut, runs and prints both rows."""
     pytest.importorskip("stable_baselines3")
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # plain SB3 logs to a folder there, as it does for users
     text = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
     section = text[text.index("## A training run") :]
     code = section[section.index("```python") + len("```python") : section.index("```", section.index("```python") + 9)]
