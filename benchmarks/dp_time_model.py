@@ -88,6 +88,9 @@ CASES: dict[str, Case] = {
     "biped-ga-paper": Case("biped", BIPED_GA, {"method": "paper"}),
     "manipulator-ga-paper": Case("manipulator", MANIP_GA, {"method": "paper"}),
     "cartpole-split-paper": Case("cartpole", CARTPOLE_SPLIT, {"method": "paper", "num_points": 7, "max_iter": 100}),
+    "biped-mcts-paper": Case("biped", BIPED_MCTS, {"method": "paper"}),
+    "quadcopter-heuristic-paper": Case("quadcopter", QUAD_HEURISTIC, {"method": "paper", "max_iter": 300}),
+    "cartpole-joint-paper": Case("cartpole", "joint", {"method": "paper", "num_points": 7, "max_iter": 50}),
 }
 
 

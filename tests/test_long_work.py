@@ -133,6 +133,8 @@ def test_paper_grid_quadcopter_dp_needs_yes(capsys, tmp_path):
 
 
 def test_dp_projection_uses_each_solvers_time_model():
+    import numpy as np
+
     from decomp_gym.estimate import node_flops
     from decomp_gym.synthesis import Settings
     from decomp_gym.synthesis.time_model import (
@@ -152,7 +154,14 @@ def test_dp_projection_uses_each_solvers_time_model():
         expected = m.c_solve + m.c_node + G * (m.c_sweep * C * E + m.c_search * k**1.5)
         assert projected_dp_seconds(CARTPOLE, joint, settings) == pytest.approx(expected)
         assert projected_dp_seconds(CARTPOLE, joint, **options) == pytest.approx(expected)
-    paper = PAPER_SCHEME_MODEL.c_node + PAPER_SCHEME_MODEL.c_flop * node_flops(CARTPOLE, (0, 1, 2, 3), (0, 1))
+    # the spec's flop count of the joint 4-D node at the system's own grid, samples and limits, term by term
+    p, c = PAPER_SCHEME_MODEL, CARTPOLE
+    G, NA = float(np.prod(c.num_points)), float(np.prod(c.num_action_samples))
+    evaluation = c.max_iter * G * (c.max_policy_iter * 2.0**4 + 16)
+    improvement = c.max_iter * G * NA * (1 + 16 + 16 + 2)
+    assert evaluation + improvement == pytest.approx(node_flops(c, (0, 1, 2, 3), (0, 1)))
+    paper = p.c_node + p.c_sweep * c.max_iter * c.max_policy_iter + p.c_evaluation * evaluation
+    paper += p.c_improvement * improvement
     assert projected_dp_seconds(CARTPOLE, joint, method="paper") == pytest.approx(paper)
 
 

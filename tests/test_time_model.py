@@ -38,8 +38,8 @@ def _synthetic_runs(sl: SemiLagrangianModel, paper: PaperSchemeModel) -> list[di
     runs = []
     for text in trees:
         tree = InputTree.undecomposed(4, 2) if text == "joint" else parse_tree(text, cart)
-        for points in (5, 9, 13):
-            for options in ({"num_points": points}, {"num_points": points, "method": "paper", "max_iter": 50}):
+        for points, iterations in ((5, 40), (9, 60), (13, 50)):
+            for options in ({"num_points": points}, {"num_points": points, "method": "paper", "max_iter": iterations}):
                 model = paper if "method" in options else sl
                 cpu = projected_dp_seconds(cart, tree, Settings.for_system(cart, **options), model=model)
                 runs.append({"system": "cartpole", "tree": text, "options": options, "cpu": cpu, "wall": 2 * cpu})
@@ -53,7 +53,7 @@ def _one_thread(settings):
 
 def test_the_fit_recovers_known_coefficients():
     truth_sl = SemiLagrangianModel(c_solve=0.8, c_node=0.05, c_sweep=3e-8, c_search=2e-4)
-    truth_paper = PaperSchemeModel(c_node=0.3, c_flop=5e-9)
+    truth_paper = PaperSchemeModel(c_node=0.3, c_sweep=2e-5, c_evaluation=2e-9, c_improvement=9e-9)
     fitted = fit_time_model(_synthetic_runs(truth_sl, truth_paper))
     for got, truth in ((fitted["semi_lagrangian"], truth_sl), (fitted["paper"], truth_paper)):
         assert np.array(list(vars(got).values())) == pytest.approx(np.array(list(vars(truth).values())), rel=1e-5)

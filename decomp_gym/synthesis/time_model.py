@@ -22,8 +22,11 @@ shared machine the wall time grows with the load, which ``design`` measures and 
 
 The paper scheme (``method="paper"``)
 -------------------------------------
-``seconds = sum_v (c_node + c_flop * flops_v)`` with ``flops_v`` docs/spec.md section 2 step 5's count of the node at
-the settings' grid, action samples and iteration limits.
+``seconds = sum_v (c_node + c_sweep * M * MP + c_evaluation * e_v + c_improvement * i_v)``, with ``e_v`` and
+``i_v`` the two terms of docs/spec.md section 2 step 5's flop count of the node (policy evaluation and policy
+improvement, :func:`~decomp_gym.estimate.lqr.flops_terms`) at the settings' grid, action samples and iteration
+limits, and ``M * MP`` the node's sweeps at most, each of which has a fixed cost beside its flops (it dominates
+on the small nodes).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ __all__ = [
     "SemiLagrangianModel",
     "fit_time_model",
     "node_features",
+    "paper_node_features",
     "projected_dp_bytes",
     "projected_dp_seconds",
 ]
@@ -70,20 +74,38 @@ class PaperSchemeModel:
     """Coefficients of the paper scheme's time (module docstring), in seconds."""
 
     c_node: float
-    c_flop: float
+    c_sweep: float
+    c_evaluation: float
+    c_improvement: float
+
+    def node_seconds(self, sweeps: float, evaluation: float, improvement: float) -> float:
+        """One node's seconds: ``c_node + c_sweep M MP + c_evaluation e + c_improvement i``."""
+        return self.c_node + self.c_sweep * sweeps + self.c_evaluation * evaluation + self.c_improvement * improvement
 
 
 #: Fitted by :func:`fit_time_model` to the semi-Lagrangian solves of ``benchmarks/dp_time_model.json``
-#: (``benchmarks/dp_time_model.py --fit``). Its solves load the compiled kernels beforehand, so the fixed costs
-#: fit to nothing: a fresh process adds the kernels' loading, about a second.
-SEMI_LAGRANGIAN_MODEL = SemiLagrangianModel(c_solve=0.0, c_node=0.0, c_sweep=5.36e-8, c_search=1.0e-4)
+#: (``benchmarks/dp_time_model.py --fit``). Its solves load the compiled kernels beforehand, so the per-solve
+#: cost fits to nothing: a fresh process adds the kernels' loading, about a second.
+SEMI_LAGRANGIAN_MODEL = SemiLagrangianModel(c_solve=0.0, c_node=3.36e-3, c_sweep=4.37e-8, c_search=1.36e-4)
 
 #: Fitted by :func:`fit_time_model` to the paper-scheme solves of ``benchmarks/dp_time_model.json``.
-PAPER_SCHEME_MODEL = PaperSchemeModel(c_node=1.09, c_flop=3.98e-9)
+PAPER_SCHEME_MODEL = PaperSchemeModel(c_node=0.0, c_sweep=5.33e-6, c_evaluation=1.19e-9, c_improvement=1.49e-8)
 
 
 def _threads(settings: Settings) -> int:
     return max(1, min(getattr(settings.solver, "threads", 1), os.cpu_count() or 1))
+
+
+def paper_node_features(system: ControlProblem, settings: Settings, node: Node) -> tuple[float, float, float]:
+    """``(M MP, e, i)`` of a paper-scheme node (module docstring): its sweeps at most and the evaluation and
+    improvement terms of its flop count."""
+    from ..estimate.lqr import flops_terms
+
+    sized = _sized(system, settings)
+    grid = float(np.prod(sized.num_points[list(node.subtree_states)].astype(float)))
+    actions = float(np.prod(sized.num_action_samples[list(node.inputs)].astype(float)))
+    evaluation, improvement = flops_terms(sized, grid, actions, len(node.subtree_states))
+    return float(sized.max_iter * sized.max_policy_iter), float(evaluation), float(improvement)
 
 
 def node_features(system: ControlProblem, settings: Settings, node: Node) -> tuple[float, int, float, int]:
@@ -137,13 +159,8 @@ def projected_dp_seconds(
     elif options:
         settings = settings.replace(**options)
     if settings.method == "paper":
-        from ..estimate.lqr import node_flops
-
         paper = PAPER_SCHEME_MODEL if model is None else model
-        sized = _sized(system, settings)
-        return sum(
-            paper.c_node + paper.c_flop * node_flops(sized, node.subtree_states, node.inputs) for node in tree.nodes
-        )
+        return sum(paper.node_seconds(*paper_node_features(system, settings, node)) for node in tree.nodes)
     sl = SEMI_LAGRANGIAN_MODEL if model is None else model
     threads = _threads(settings)
     return sl.c_solve + sum(sl.node_seconds(*node_features(system, settings, node), threads) for node in tree.nodes)
@@ -207,10 +224,7 @@ def fit_time_model(runs: Sequence[dict]) -> dict:
         settings = Settings.for_system(system, **run["options"])
         tree = InputTree.undecomposed(system.n, system.m) if run["tree"] == "joint" else parse_tree(run["tree"], system)
         if settings.method == "paper":
-            sized = _sized(system, settings)
-            from ..estimate.lqr import node_flops
-
-            features = [[1.0, node_flops(sized, node.subtree_states, node.inputs)] for node in tree.nodes]
+            features = [[1.0, *paper_node_features(system, settings, node)] for node in tree.nodes]
         else:
             features = []
             for node in tree.nodes:
