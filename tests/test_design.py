@@ -414,3 +414,57 @@ def test_records_read_back_and_refuse_bad_fields():
         ScreenStage.from_dict({**data, "starts": "8"})
     with pytest.raises(ValueError, match="status must be one of"):
         Screened.from_dict({**data["screened"][0], "status": "great"})
+
+
+def _fake_task(root: Path, pid: int, tid: int, state: str, nice: int, command: str = "py (x) thon") -> None:
+    """A thread's stat line as Linux writes it (stat(5)): pid, (command), state, ..., nice in field 19."""
+    fields = [state, *["0"] * 14, "20", str(nice), "1"]
+    folder = root / str(pid) / "task" / str(tid)
+    folder.mkdir(parents=True)
+    (folder / "stat").write_text(f"{tid} ({command}) {' '.join(fields)}\n")
+
+
+def test_competing_processes_count_runnable_threads_at_this_priority_or_above(tmp_path):
+    from decomp_gym.workflow.budget import competing_processes
+
+    own = os.nice(0)
+    _fake_task(tmp_path, 100, 100, "R", own)  # counted
+    _fake_task(tmp_path, 100, 101, "R", own - 5)  # a thread at a higher priority: counted
+    _fake_task(tmp_path, 100, 102, "S", own)  # sleeping
+    _fake_task(tmp_path, 200, 200, "R", own + 1)  # lower priority: yields its core
+    _fake_task(tmp_path, 300, 300, "D", own)  # waiting on disk
+    _fake_task(tmp_path, os.getpid(), 400, "R", own)  # this process itself
+    (tmp_path / "500" / "task" / "500").mkdir(parents=True)  # a thread that ended before it was read
+    assert competing_processes(samples=2, interval=0.0, proc=str(tmp_path)) == 2
+    assert competing_processes(proc=str(tmp_path / "absent")) is None
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_competing_processes_see_busy_work_at_this_priority_and_not_niced_work():
+    from decomp_gym.workflow.budget import competing_processes, machine_slowdown
+
+    if os.nice(0) >= 18:
+        pytest.skip("the test process is already at the lowest priority")
+    busy = [sys.executable, "-c", "while True: pass"]
+    before = competing_processes(samples=5, interval=0.05)
+    niced = [subprocess.Popen(["nice", "-n", "19", *busy]) for _ in range(2)]
+    try:
+        time.sleep(0.3)
+        with_niced = competing_processes(samples=5, interval=0.05)
+        same = [subprocess.Popen(busy) for _ in range(2)]
+        try:
+            time.sleep(0.3)
+            with_same = competing_processes(samples=5, interval=0.05)
+            slowdown = machine_slowdown(lanes=2)
+        finally:
+            for p in same:
+                p.kill()
+                p.wait()
+    finally:
+        for p in niced:
+            p.kill()
+            p.wait()
+    # two busy loops at this priority are runnable at every look; the niced ones never count
+    assert with_same - with_niced >= 1.5
+    assert with_niced < before + 1.5
+    assert slowdown >= (with_same + 2) / (os.cpu_count() or 1) - 1.0

@@ -5,8 +5,10 @@ have more entries than ``max_params``; say which were dropped and why."""
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from .._memory import available_bytes, format_bytes
 from ..synthesis import Settings
@@ -16,7 +18,15 @@ from ..tree import InputTree
 from .candidates import Candidate
 from .records import Record
 
-__all__ = ["BudgetStage", "Fit", "check_budget", "dp_settings", "machine_slowdown", "tree_cost"]
+__all__ = [
+    "BudgetStage",
+    "Fit",
+    "check_budget",
+    "competing_processes",
+    "dp_settings",
+    "machine_slowdown",
+    "tree_cost",
+]
 
 
 def dp_settings(system: ControlProblem, solver: dict, **changes) -> Settings:
@@ -27,12 +37,50 @@ def dp_settings(system: ControlProblem, solver: dict, **changes) -> Settings:
 
 def machine_slowdown(lanes: int = 0) -> float:
     """How much slower than a free core a process of the run works now: the processes that will share the cores
-    (the 1-minute load average, plus the run's own ``lanes`` workers) per core, at least 1."""
-    try:
-        load = os.getloadavg()[0]
-    except OSError:  # pragma: no cover - platforms without a load average
-        return 1.0
-    return max(1.0, (load + lanes) / (os.cpu_count() or 1))
+    (those competing now, :func:`competing_processes`, plus the run's own ``lanes`` workers) per core, at least 1."""
+    competing = competing_processes()
+    if competing is None:
+        try:
+            competing = os.getloadavg()[0]
+        except OSError:  # pragma: no cover - platforms without a load average
+            return 1.0
+    return max(1.0, (competing + lanes) / (os.cpu_count() or 1))
+
+
+def competing_processes(samples: int = 5, interval: float = 0.1, proc: str = "/proc") -> float | None:
+    """The threads of other processes that are runnable, at this process's priority or a higher one, on average
+    over ``samples`` looks ``interval`` seconds apart; ``None`` where there is no ``proc`` folder (Linux's
+    process table, ``/proc/PID/task/TID/stat``) to read.
+
+    The load average would also count background work at a lower priority (``nice``), which yields its cores
+    to the run, so a machine busy only with such work would look loaded and the budget would drop trees that fit.
+    """
+    root = Path(proc)
+    if not root.is_dir():
+        return None
+    own, own_nice = os.getpid(), os.nice(0)
+    counts = []
+    for k in range(max(1, samples)):
+        if k:
+            time.sleep(interval)
+        counts.append(_runnable_at_or_above(root, own, own_nice))
+    return sum(counts) / len(counts)
+
+
+def _runnable_at_or_above(root: Path, own: int, own_nice: int) -> int:
+    """Runnable threads (state ``R``) of processes other than ``own`` whose nice value is at most ``own_nice``."""
+    count = 0
+    for task in root.glob("[0-9]*/task/[0-9]*/stat"):
+        if task.parts[-4] == str(own):
+            continue
+        try:
+            fields = task.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):  # the thread ended while it was read
+            continue
+        # after the command: state is field 3 of stat(5), nice field 19
+        if len(fields) > 16 and fields[0] == "R" and int(fields[16]) <= own_nice:
+            count += 1
+    return count
 
 
 @dataclass(frozen=True)
