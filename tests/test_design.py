@@ -416,12 +416,15 @@ def test_records_read_back_and_refuse_bad_fields():
         Screened.from_dict({**data["screened"][0], "status": "great"})
 
 
-def _fake_task(root: Path, pid: int, tid: int, state: str, nice: int, command: str = "py (x) thon") -> None:
-    """A thread's stat line as Linux writes it (stat(5)): pid, (command), state, ..., nice in field 19."""
+def _fake_task(root: Path, pid: int, tid: int, state: str, nice: int, group: str | None = None) -> None:
+    """A thread's stat line as Linux writes it (stat(5): pid, (command), state, ..., nice in field 19), and its
+    session's autogroup line (``/autogroup-N nice K``) when given."""
     fields = [state, *["0"] * 14, "20", str(nice), "1"]
     folder = root / str(pid) / "task" / str(tid)
     folder.mkdir(parents=True)
-    (folder / "stat").write_text(f"{tid} ({command}) {' '.join(fields)}\n")
+    (folder / "stat").write_text(f"{tid} (py (x) thon) {' '.join(fields)}\n")
+    if group is not None:
+        (root / str(pid) / "autogroup").write_text(group + "\n")
 
 
 def test_competing_processes_count_runnable_threads_at_this_priority_or_above(tmp_path):
@@ -437,6 +440,23 @@ def test_competing_processes_count_runnable_threads_at_this_priority_or_above(tm
     (tmp_path / "500" / "task" / "500").mkdir(parents=True)  # a thread that ended before it was read
     assert competing_processes(samples=2, interval=0.0, proc=str(tmp_path)) == 2
     assert competing_processes(proc=str(tmp_path / "absent")) is None
+
+
+def test_with_autogroups_other_sessions_compete_by_their_sessions_nice_value(tmp_path):
+    from decomp_gym.workflow.budget import competing_processes
+
+    (tmp_path / "sys" / "kernel").mkdir(parents=True)
+    (tmp_path / "sys" / "kernel" / "sched_autogroup_enabled").write_text("1\n")
+    own = os.nice(0)
+    _fake_task(tmp_path, os.getpid(), os.getpid(), "S", own, "/autogroup-7 nice 0")
+    _fake_task(tmp_path, 100, 100, "R", own, "/autogroup-7 nice 0")  # this session, same nice: counted
+    _fake_task(tmp_path, 100, 101, "R", own + 3, "/autogroup-7 nice 0")  # this session, niced: yields
+    _fake_task(tmp_path, 200, 200, "R", own, "/autogroup-8 nice 19")  # a niced session: yields
+    _fake_task(tmp_path, 300, 300, "R", own + 19, "/autogroup-9 nice 0")  # niced in its own session: competes
+    _fake_task(tmp_path, 400, 400, "R", own + 19, "/autogroup-10 nice -5")  # a session ahead of this one
+    assert competing_processes(samples=1, proc=str(tmp_path)) == 3
+    (tmp_path / "sys" / "kernel" / "sched_autogroup_enabled").write_text("0\n")  # off: the threads' nice only
+    assert competing_processes(samples=1, proc=str(tmp_path)) == 2
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")

@@ -48,37 +48,79 @@ def machine_slowdown(lanes: int = 0) -> float:
 
 
 def competing_processes(samples: int = 5, interval: float = 0.1, proc: str = "/proc") -> float | None:
-    """The threads of other processes that are runnable, at this process's priority or a higher one, on average
-    over ``samples`` looks ``interval`` seconds apart; ``None`` where there is no ``proc`` folder (Linux's
-    process table, ``/proc/PID/task/TID/stat``) to read.
+    """The threads of other processes that are runnable and would share the cores with this one as equals or
+    ahead of it, on average over ``samples`` looks ``interval`` seconds apart; ``None`` where there is no ``proc``
+    folder (Linux's process table, ``/proc/PID/task/TID/stat``) to read.
 
-    The load average would also count background work at a lower priority (``nice``), which yields its cores
-    to the run, so a machine busy only with such work would look loaded and the budget would drop trees that fit.
+    A thread competes when its priority is this process's or a higher one. With Linux's autogroups
+    (``/proc/sys/kernel/sched_autogroup_enabled``), the scheduler first shares the cores between sessions, by each
+    session's own nice value (``/proc/PID/autogroup``), and only within a session by the threads' nice values: so
+    a thread of another session is compared by its session's nice value, one of this session by its own. The load
+    average would count every runnable thread, so a machine busy only with background work at a lower priority,
+    which yields its cores, would look loaded and the budget would drop trees that fit.
     """
     root = Path(proc)
     if not root.is_dir():
         return None
-    own, own_nice = os.getpid(), os.nice(0)
+    own = _Priority.of(root, os.getpid(), own=True)
     counts = []
     for k in range(max(1, samples)):
         if k:
             time.sleep(interval)
-        counts.append(_runnable_at_or_above(root, own, own_nice))
+        counts.append(_competitors(root, own))
     return sum(counts) / len(counts)
 
 
-def _runnable_at_or_above(root: Path, own: int, own_nice: int) -> int:
-    """Runnable threads (state ``R``) of processes other than ``own`` whose nice value is at most ``own_nice``."""
+@dataclass(frozen=True)
+class _Priority:
+    """A process's scheduling priority as the competition reads it: its nice value, and its session's autogroup
+    (name and nice value) where autogroups are on."""
+
+    pid: int
+    nice: int
+    group: str | None
+    group_nice: int
+
+    @classmethod
+    def of(cls, root: Path, pid: int, *, own: bool = False, nice: int | None = None) -> _Priority:
+        if nice is None:
+            nice = os.nice(0) if own else 0
+        group, group_nice = None, 0
+        if _autogroups(root):
+            try:
+                name, _, value = (root / str(pid) / "autogroup").read_text().split()
+                group, group_nice = name, int(value)
+            except (OSError, ValueError):
+                pass
+        return cls(pid, nice, group, group_nice)
+
+    def yields_to(self, other: _Priority) -> bool:
+        """Whether ``other``'s runnable thread takes a share of the cores at least this process's."""
+        if self.group is not None and other.group is not None and other.group != self.group:
+            return other.group_nice <= self.group_nice
+        return other.nice <= self.nice
+
+
+def _autogroups(root: Path) -> bool:
+    try:
+        return (root / "sys" / "kernel" / "sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
+def _competitors(root: Path, own: _Priority) -> int:
+    """Runnable threads (state ``R``) of processes other than ``own`` that ``own`` yields to."""
     count = 0
     for task in root.glob("[0-9]*/task/[0-9]*/stat"):
-        if task.parts[-4] == str(own):
+        pid = int(task.parts[-4])
+        if pid == own.pid:
             continue
         try:
             fields = task.read_text().rsplit(")", 1)[1].split()
         except (OSError, IndexError):  # the thread ended while it was read
             continue
         # after the command: state is field 3 of stat(5), nice field 19
-        if len(fields) > 16 and fields[0] == "R" and int(fields[16]) <= own_nice:
+        if len(fields) > 16 and fields[0] == "R" and own.yields_to(_Priority.of(root, pid, nice=int(fields[16]))):
             count += 1
     return count
 
