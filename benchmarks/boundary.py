@@ -22,7 +22,6 @@ manipulator rows and ``Settings.boundary``.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import sys
 import time
@@ -103,14 +102,9 @@ def _closed_loop(policy, system, x0: np.ndarray) -> dict:
 
 
 def _mujoco(policy, system, x0: np.ndarray) -> dict:
-    import gymnasium as gym
-
-    import decomp_gym.envs as envs
-
-    envs.register_envs()
     out = {}
     for label, kwargs in (("env_default", {}), ("env_rate_1.5", {"rate_limit": 1.5})):
-        make = functools.partial(gym.make, system.env_id, **system.env_kwargs, **kwargs)  # the closed-loop period
+        make = cl.env_factory(system, overrides=kwargs)  # the closed-loop period
         runs = [cl.rollout(policy, make, x, system) for x in x0]
         out[label] = {
             "starts": len(runs),

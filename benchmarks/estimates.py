@@ -64,7 +64,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from decomp_gym.cli.filter import read_shortlist
-from decomp_gym.closedloop import rollout
+from decomp_gym.closedloop import env_factory, rollout
 from decomp_gym.estimate import Evaluator, closed_loop_estimates, ddp_estimates, draw_starts
 from decomp_gym.fileformat import json_number, read_number
 from decomp_gym.io import write_json_atomic
@@ -109,12 +109,7 @@ def tree_list(system, labels, top_from: str | None, top: int) -> list[tuple[str,
 
 def mujoco_cost(system, policy, starts: np.ndarray, seconds: float) -> tuple[float, float]:
     """Mean discounted cost and success rate of ``policy`` rolled out in the system's MuJoCo env."""
-    import gymnasium as gym
-
-    import decomp_gym.envs as envs
-
-    envs.register_envs()
-    env = gym.make(system.env_id, **system.env_kwargs)
+    env = env_factory(system)()
     try:
         runs = [rollout(policy, env, x0, system, seconds=seconds) for x0 in starts]
     finally:

@@ -298,10 +298,9 @@ def _discordant(names, lqr, true) -> list[list[str]]:
 
 
 def trees(args) -> int:
-    import gymnasium
     from scipy.stats import spearmanr
 
-    import decomp_gym.envs  # noqa: F401 - registers the env ids
+    from decomp_gym.closedloop import env_factory
     from decomp_gym.estimate import closed_loop_true_error, estimate, true_value_error
 
     system = get_system("biped")
@@ -309,7 +308,7 @@ def trees(args) -> int:
     folder = Path(args.policies) if args.policies else Path(args.optimal).with_suffix("")
     folder.mkdir(parents=True, exist_ok=True)
     options = {**key_values(args.set), "num_points": list(optimal.settings.num_points)}
-    env = (lambda: gymnasium.make(system.env_id, **dict(system.env_kwargs))) if args.starts else None
+    env = env_factory(system, analytic=not args.starts)
     json_path = Path(args.json) if args.json else None
     data = json.loads(json_path.read_text()) if json_path and json_path.is_file() else {}
     key = f"trees_{optimal.solutions[0].grid.size}"

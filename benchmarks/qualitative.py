@@ -167,13 +167,9 @@ def biped(out: Path, quick: bool, reuse: bool, mujoco: bool) -> None:
 
 
 def _mujoco_check(system, policies: dict, x0) -> None:
-    import gymnasium as gym
-
-    import decomp_gym.envs as envs
-
-    envs.register_envs()
+    make = cl.env_factory(system)
     for label, pol in policies.items():
-        traj = cl.rollout(pol, lambda: gym.make(system.env_id, **system.env_kwargs), x0, system)
+        traj = cl.rollout(pol, make, x0, system)
         model = cl.simulate_one(pol, x0, system)
         print(
             f"  MuJoCo {label}: success {traj.success} (model: {model.success}), cost {traj.cost:.4g} (model: {model.cost:.4g})"

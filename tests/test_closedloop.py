@@ -14,6 +14,7 @@ from decomp_gym.closedloop import (
     basin,
     basin_slice,
     compare_values,
+    env_factory,
     goal_tolerance,
     lqr_policy,
     plot_basin,
@@ -44,7 +45,7 @@ def cartpole_dp(cartpole):
     return solve(cartpole, InputTree.undecomposed(cartpole.n, cartpole.m), seed=0, **CARTPOLE_DP)
 
 
-def _env_factory(name: str, **kwargs):
+def _gym_factory(name: str, **kwargs):
     gym = pytest.importorskip("gymnasium")
     pytest.importorskip("mujoco")
     try:
@@ -72,7 +73,7 @@ def test_cartpole_joint_dp_swings_up_and_stabilises_in_the_model(cartpole, cartp
 
 @pytest.mark.slow
 def test_cartpole_joint_dp_swings_up_in_mujoco(cartpole, cartpole_dp):
-    factory = _env_factory("PolicyDecomp-Cartpole-v0", **cartpole.env_kwargs)  # its closed-loop period, 5 ms
+    factory = env_factory(cartpole)  # the closed loop's env, at its period of 5 ms
     for x0 in (SWING_UP[0], STABILISE[0]):
         traj = rollout(cartpole_dp, factory, x0, cartpole)
         assert traj.success and not traj.terminated
@@ -106,7 +107,7 @@ def test_lqr_policy_is_the_discounted_care_gain_and_clips(cartpole):
 
 
 def test_simulate_matches_mujoco_for_lqr(cartpole):
-    factory = _env_factory("PolicyDecomp-Cartpole-v0", timestep=1e-3, frame_skip=1, max_episode_steps=1000)
+    factory = _gym_factory("PolicyDecomp-Cartpole-v0", timestep=1e-3, frame_skip=1, max_episode_steps=1000)
     x0 = np.array([0.2, 0.0, np.pi + 0.2, 0.0])
     lqr = lqr_policy(cartpole)
     env_run = rollout(lqr, factory, x0, cartpole, seconds=1.0)
@@ -307,7 +308,7 @@ def test_cli_solve_rollout_basin(tmp_path, capsys):
 
 
 def test_cli_rollout_in_mujoco_with_a_plot(tmp_path, capsys):
-    _env_factory("PolicyDecomp-Cartpole-v0")
+    _gym_factory("PolicyDecomp-Cartpole-v0")
     plot = tmp_path / "run.png"
     assert (
         _cli(
@@ -453,7 +454,7 @@ def test_basin_env_stopped_by_a_signal_writes_the_runs_done_and_exits_130_or_143
 
     from decomp_gym.cli import synthesis
 
-    factory = _env_factory("PolicyDecomp-Cartpole-v0", **cartpole.env_kwargs)
+    factory = env_factory(cartpole)
     runs_before_signal = 3
     probe = factory()
     steps = int(round(0.2 / probe.unwrapped.dt))

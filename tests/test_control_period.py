@@ -20,7 +20,7 @@ import pytest
 
 import decomp_gym  # noqa: F401  (registers the ids)
 from decomp_gym import policies
-from decomp_gym.closedloop import lqr_policy, rollout, simulate_one
+from decomp_gym.closedloop import env_factory, lqr_policy, rollout, simulate_one
 from decomp_gym.envs import SYSTEM_ENV_IDS, biped, cartpole, manipulator, quadcopter
 from decomp_gym.systems import get_system
 
@@ -246,12 +246,10 @@ def test_float32_spaces_and_normalised_actions(name):
 def test_the_closed_loop_keeps_the_period_its_policies_are_designed_for():
     """``rollout`` and ``decomp-gym rollout`` make their envs from ``env_kwargs``: the biped's LQR runs at 1 ms,
     matches the analytic model there and stands, while at the RL default of 10 ms the same gain fails."""
-    from decomp_gym.cli.synthesis import _env_factory
-
     system = get_system("biped")
     x0 = np.array([0.97, np.pi / 2 + 0.35, 0.05, -0.1, 0.1, 0.0])
     K = lqr_policy(system)
-    factory = _env_factory(system, "--analytic")
+    factory = env_factory(system)
     assert factory().unwrapped.dt == pytest.approx(1e-3, rel=1e-12)
     run = rollout(K, factory, x0, system, seconds=1.0)
     model = simulate_one(K, x0, system, seconds=1.0)
@@ -268,10 +266,7 @@ def test_the_closed_loop_keeps_the_period_its_policies_are_designed_for():
 @pytest.mark.parametrize("name", ROBOTS)
 def test_every_closed_loop_env_factory_runs_at_the_closed_loop_period(name):
     from decomp_gym.cli.render import render_frame
-    from decomp_gym.cli.synthesis import _env_factory
 
     system = get_system(name)
-    assert _env_factory(system, "--analytic")().unwrapped.dt == pytest.approx(
-        MODULES[name].CLOSED_LOOP_PERIOD, rel=1e-12
-    )
+    assert env_factory(system)().unwrapped.dt == pytest.approx(MODULES[name].CLOSED_LOOP_PERIOD, rel=1e-12)
     assert render_frame(system, width=32, height=24).shape == (24, 32, 3)

@@ -88,14 +88,16 @@ def render_frame(
 ):
     """One RGB frame of ``system``'s env at ``state`` (default: the goal), shape ``(height, width, 3)``.
 
-    ``system`` is a ``ControlProblem`` or a name for :func:`~decomp_gym.cli.common.load_system`; its env is
-    ``gymnasium.make(system.env_id, **system.env_kwargs)`` (``n_links`` applies to ``"manipulator"`` only),
-    seen through ``camera`` or else ``system.camera`` or else the env's default camera.
+    ``system`` is a ``ControlProblem`` or a name for :func:`~decomp_gym.cli.common.load_system` (``n_links``
+    applies to ``"manipulator"`` only). Its env is the one its closed loop runs in,
+    :func:`~decomp_gym.closedloop.env_factory`, seen through ``camera`` or else ``system.camera`` or else the
+    env's default camera.
 
     Raises
     ------
     ValueError
-        For an unknown system, a system without an env, or an invalid state (the env's validation message).
+        For an unknown system, a system without an env, an env that cannot be made (MuJoCo missing or broken, an
+        unknown camera), or an invalid state (the env's validation message).
     """
     from .common import load_system
 
@@ -107,16 +109,13 @@ def render_frame(
         if not is_int(size) or not 1 <= size <= MAX_PIXELS:
             raise ValueError(f"{name} must be an integer from 1 to {MAX_PIXELS} pixels, got {size!r}")
     _default_headless_gl()
-    import gymnasium
+    from ..closedloop import env_factory
 
-    from decomp_gym import envs
-
-    envs.register_envs()
-    kwargs = {**system.env_kwargs, "render_mode": "rgb_array", "width": width, "height": height}
+    view = {"render_mode": "rgb_array", "width": width, "height": height}
     camera = camera if camera is not None else system.camera
     if camera is not None:
-        kwargs["camera"] = camera
-    env = gymnasium.make(system.env_id, **kwargs)
+        view["camera"] = camera
+    env = env_factory(system, overrides=view, instead=None)()
     try:
         if state is None and seed is not None:
             env.reset(seed=seed)

@@ -350,18 +350,17 @@ def _policy(system, text: str):
     return policy
 
 
-def _env_factory(system, instead: str):
-    """A factory of the system's control env (``system.env_id``), or None (with a message) for a system that names
-    none; an env that cannot be made (MuJoCo missing or broken) is a ``ValueError`` that names ``instead``."""
-    from ..workflow.verify import checked_env_factory
+def _closed_loop_env(system, analytic: bool, instead: str):
+    """:func:`~decomp_gym.closedloop.env_factory` for a command, saying so on stderr when the analytic model runs
+    because the system names no env."""
+    from ..closedloop import env_factory
 
-    if system.env_id is None:
+    if not analytic and system.env_id is None:
         print(
             f"decomp-gym: {system.name} names no env (ControlProblem.env_id); using the analytic model instead",
             file=sys.stderr,
         )
-        return None
-    return checked_env_factory(system, instead)
+    return env_factory(system, analytic=analytic, instead=instead)
 
 
 def _state(system, values, seed: int) -> np.ndarray:
@@ -445,7 +444,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         args.yes,
         " (or fewer --seconds)",
     )
-    factory = None if args.analytic else _env_factory(system, "pass --analytic to simulate the analytic model")
+    factory = _closed_loop_env(system, args.analytic, "pass --analytic to simulate the analytic model")
     if factory is None:
         traj = simulate_one(policy, x0, system, seconds=args.seconds)
         source = "analytic"
@@ -555,7 +554,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
     )
     if args.slice and args.points < 2:
         raise ValueError(f"--points must be at least 2, got {args.points}")
-    env = _env_factory(system, "drop --env to run the analytic model") if args.env else None
+    env = _closed_loop_env(system, not args.env, "drop --env to run the analytic model")
     bar = new_bar(runs, f"basin {system.name}", "run", enabled=not args.no_progress, unit_scale=False)
     run = dict(env=env, seconds=args.seconds, stop_outside_limits=not args.through_limits)
     run["progress"] = lambda done, _: bar.update_to(done)
@@ -648,9 +647,7 @@ def cmd_true_error(args: argparse.Namespace) -> int:
         args.yes,
         " (or solve the joint policy on a coarser grid: --num-points)",
     )
-    env = None
-    if args.closed_loop and not args.analytic:
-        env = _env_factory(system)
+    env = _closed_loop_env(system, args.analytic or not args.closed_loop, "pass --analytic to run the analytic model")
     rows = []
     for text, policy in policies:
         got = true_value_error(policy, optimal)

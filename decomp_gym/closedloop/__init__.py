@@ -8,6 +8,8 @@ Two simulators, one interface:
   ``terminated`` means the state left the allowed region.
 - :func:`rollouts` runs many starts in such envs side by side, one env per start, calling the policy once per
   step on all of them (the same runs as :func:`rollout`, a batched table look-up).
+- :func:`env_factory` makes the env a system's closed loop runs in (its registered control env at the DP's
+  control period), or says to run the analytic model.
 - :func:`simulate` runs the analytic model ``ControlProblem.f`` with RK4 on a batch of initial
   states at once (the same step as the DP, without its clipping), which makes basins cheap and
   shows the DP against the model it was solved on.
@@ -33,6 +35,7 @@ from .compare import ValueComparison, compare_values
 from .env_batch import rollouts
 from .env_rollout import describe_env, rollout
 from .policies import DEFAULT_TOLERANCE, SECONDS, LinearPolicy, Policy, goal_tolerance, lqr_policy
+from .system_env import env_factory
 
 __all__ = [
     "DEFAULT_TOLERANCE",
@@ -48,6 +51,7 @@ __all__ = [
     "basin_slice",
     "compare_values",
     "describe_env",
+    "env_factory",
     "goal_tolerance",
     "lqr_policy",
     "plot_basin",

@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..closedloop import basin_slice, lqr_policy, rollout, simulate_one
+from ..closedloop import basin_slice, env_factory, lqr_policy, rollout, simulate_one
 from ..costs import start_box
 from ..estimate.lqr import reference
 from ..io import write_text_atomic
@@ -19,7 +19,7 @@ from ..synthesis import DecomposedPolicy
 from ..systems.problem import ControlProblem
 from ..tree import parse_tree
 from .store import DesignFolder
-from .verify import env_factory, verification_starts
+from .verify import verification_starts
 
 __all__ = ["COARSE_GRID_CAVEAT", "basin_states", "write_report"]
 

@@ -4,21 +4,18 @@ MuJoCo env (one env per start, side by side) or, when it names none or the user 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..closedloop import rollouts, sample_states, simulate
+from ..closedloop import env_factory, rollouts, sample_states, simulate
 from ..systems.problem import ControlProblem
 from .records import Record
 
 __all__ = [
-    "checked_env_factory",
     "ENV_STEP_SECONDS",
     "ANALYTIC_STEP_SECONDS",
     "Verification",
-    "env_factory",
     "simulator_of",
     "verification_seconds",
     "verification_starts",
@@ -79,46 +76,8 @@ def simulator_of(system: ControlProblem, choice: str) -> str:
     """
     if choice == "analytic" or system.env_id is None:
         return "analytic"
-    checked_env_factory(system, "verify on the analytic model (--analytic)")
+    env_factory(system, instead="verify on the analytic model (--analytic)")
     return "mujoco"
-
-
-def checked_env_factory(system: ControlProblem, instead: str) -> Callable:
-    """:func:`env_factory`, once one env of it has been made and closed: MuJoCo is never found broken mid-run.
-
-    Parameters
-    ----------
-    system : ControlProblem
-        A system that names an env (``system.env_id``).
-    instead : str
-        The way to run without MuJoCo, for the message (``"pass --analytic"``).
-
-    Raises
-    ------
-    ValueError
-        When the env cannot be made (MuJoCo missing or broken), in one line naming the failure, the package to
-        install and ``instead``; never a silent fall back to the analytic model.
-    """
-    try:
-        factory = env_factory(system)
-        factory().close()
-    except Exception as exc:  # noqa: BLE001 - any failure to make the env is reported as such, in one line
-        raise ValueError(
-            f"cannot make {system.name}'s env {system.env_id} ({type(exc).__name__}: {exc}); install MuJoCo "
-            f'(pip install "mujoco>=3.1", a core dependency of decomp_gym) or {instead}'
-        ) from None
-    return factory
-
-
-def env_factory(system: ControlProblem) -> Callable:
-    """A factory of the system's registered control env (``system.env_id`` with ``system.env_kwargs``)."""
-    import gymnasium
-
-    from ..envs.registration import register_envs
-
-    register_envs()
-    env_id, kwargs = system.env_id, dict(system.env_kwargs)
-    return lambda: gymnasium.make(env_id, **kwargs)
 
 
 def verification_starts(system: ControlProblem, count: int, seed: int) -> np.ndarray:
