@@ -52,6 +52,7 @@ import numpy as np
 from key_values import key_values
 
 from decomp_gym.io import atomic_path
+from decomp_gym.progress import solve_progress_lines
 from decomp_gym.synthesis import DecomposedPolicy, Settings, solve
 from decomp_gym.synthesis.semi_lagrangian import SemiLagrangianRun
 from decomp_gym.systems import get_system
@@ -200,7 +201,7 @@ def one_tree(args) -> int:
     signal.signal(signal.SIGTERM, _on_sigterm)
     t, c = time.perf_counter(), _cpu()
     try:
-        policy = solve(system, tree, settings, seed=0, progress=_progress(args.label, every=0))
+        policy = solve(system, tree, settings, seed=0, progress=solve_progress_lines(f"  {args.label}: ", every=0))
     except (KeyboardInterrupt, _Stop) as exc:
         print("stopped (a node's run keeps no checkpoint)", file=sys.stderr)
         return 143 if isinstance(exc, _Stop) else 130
@@ -333,7 +334,9 @@ def trees(args) -> int:
             if policy is not None and policy.tree.notation(system) != notation:
                 raise ValueError(f"{path} holds another tree ({policy.tree.notation(system)}), not {notation}")
             if policy is None:
-                policy = solve(system, tree, seed=0, progress=_progress(label), **options)
+                policy = solve(
+                    system, tree, seed=0, progress=solve_progress_lines(f"  {label}: ", every=30.0), **options
+                )
                 policy.save(path)
             solve_wall, solve_cpu = time.perf_counter() - t, _cpu() - c
             got = true_value_error(policy, optimal)
@@ -389,30 +392,6 @@ def _summarise(table: dict) -> None:
     if all("closed_loop" in r for r in rows):
         rho_cl, p_cl = spearmanr(lqr, [r["closed_loop"]["err_true_cl"] for r in rows])
         table["spearman_closed_loop"] = {"rho": float(rho_cl), "p": float(p_cl), "trees": len(rows)}
-
-
-def _progress(label: str, every: float = 30.0):
-    """A ``solve`` progress callback printing a line per finished node, and per iteration ``every`` seconds apart."""
-    t0, c0 = time.perf_counter(), _cpu()
-    last = [t0]
-
-    def report(p) -> None:
-        now = time.perf_counter()
-        if not p.finished and now - last[0] < every:
-            return
-        last[0] = now
-        what = (
-            "finished"
-            if p.finished
-            else f"iteration {p.iteration}, change {p.policy_change:.2g}, searched {p.searched:.1%}"
-        )
-        print(
-            f"  {label}: node {p.index + 1}/{p.num_nodes} {what}: {now - t0:.0f} s wall, {_cpu() - c0:.0f} s CPU",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    return report
 
 
 def main(argv=None) -> int:

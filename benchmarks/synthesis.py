@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from key_values import key_values
 
+from decomp_gym.progress import solve_progress_lines
 from decomp_gym.synthesis import Settings, solve
 from decomp_gym.synthesis.node import NodeSolution
 from decomp_gym.synthesis.paper_scheme import NodeRun
@@ -230,38 +231,12 @@ def run_full(system, tree, settings: Settings, workers: int, seed: int = 0) -> d
     }
 
 
-def _progress_lines(t0: float, c0, every: float = 10.0):
-    """A ``solve`` progress callback that prints to stderr each finished node, and each iteration once ``every``
-    seconds have passed since the last line, so that a run stopped by hand still says how far it got."""
-    last = [t0]
-
-    def report(p) -> None:
-        now = time.perf_counter()
-        if not p.finished and now - last[0] < every:
-            return
-        last[0] = now
-        c1 = os.times()
-        what = "finished" if p.finished else f"iteration {p.iteration} (stable {p.stable})"
-        if not p.finished and np.isfinite(p.policy_change):
-            what += f", change {p.policy_change:.2g}"
-        if not p.finished and np.isfinite(p.searched):
-            what += f", searched {p.searched:.1%} of the grid"
-        print(
-            f"       node {p.index + 1}/{p.num_nodes} {what}: {now - t0:.0f} s wall, "
-            f"{c1.user + c1.system - c0.user - c0.system:.0f} s CPU",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    return report
-
-
 def _measure_child(system, tree, settings: Settings, pipe) -> None:
     import resource
 
     t0, c0 = time.perf_counter(), os.times()
     try:
-        policy = solve(system, tree, settings, seed=0, progress=_progress_lines(t0, c0))
+        policy = solve(system, tree, settings, seed=0, progress=solve_progress_lines("       "))
         c1 = os.times()
         pipe.send(
             {

@@ -3,6 +3,9 @@
 Every bar is made here (:func:`new_bar`, or :func:`progress_bar` as a context manager), so all long work
 looks and behaves alike; the search hook :func:`decomp_gym.agents.tqdm_progress` draws on it too.
 
+A long DP solve that is followed from a log rather than a terminal can print whole lines instead
+(:func:`solve_progress_lines`, a ``progress`` callback of :func:`~decomp_gym.synthesis.solve`).
+
 On a terminal a bar redraws itself in place. Shown on a stderr that is not a terminal (a log file, a batch
 job's output), it is a :class:`LineBar` instead: a whole line every :data:`LINE_SECONDS` while the work runs,
 whether or not it advanced, and one when it ends, so a log reads as a steady series of progress lines
@@ -11,15 +14,21 @@ rather than one line of carriage returns.
 
 from __future__ import annotations
 
+import math
+import os
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 from tqdm.auto import tqdm
 
-__all__ = ["LINE_SECONDS", "LineBar", "new_bar", "progress_bar"]
+if TYPE_CHECKING:
+    from .synthesis.solver import SolveProgress
+
+__all__ = ["LINE_SECONDS", "LineBar", "new_bar", "progress_bar", "solve_progress_lines"]
 
 LINE_SECONDS = 10.0
 """Seconds between the lines of a :class:`LineBar`."""
@@ -145,3 +154,54 @@ def progress_bar(
         yield bar
     finally:
         bar.close()
+
+
+def solve_progress_lines(prefix: str = "", every: float = 10.0, file=None) -> Callable[[SolveProgress], None]:
+    """A ``progress`` callback of :func:`~decomp_gym.synthesis.solve` that prints a line per finished node, and
+    per iteration once ``every`` seconds have passed since the last line, so that a long solve read from a log,
+    or stopped by hand, says how far it got.
+
+    Parameters
+    ----------
+    prefix : str
+        Text before each line (an indent, a label).
+    every : float
+        Seconds between two iteration lines (0: every iteration); a finished node always prints.
+    file : file-like, optional
+        Where the lines go (default: ``sys.stderr`` at the time of each line).
+
+    Returns
+    -------
+    callable
+        ``report(event)``. A line reads ``{prefix}node 2/5 iteration 7 (stable 1), change 0.031, searched 42.0% of
+        the grid: 12 s wall, 20 s CPU`` (``finished`` in place of the iteration's figures once the node is done;
+        figures that are not known, NaN, left out); wall and CPU seconds (this process's and its waited-for
+        children's) count from this call.
+    """
+    start, cpu0 = time.perf_counter(), _cpu_seconds()
+    last = start
+
+    def report(event: SolveProgress) -> None:
+        nonlocal last
+        now = time.perf_counter()
+        if not event.finished and now - last < every:
+            return
+        last = now
+        what = "finished" if event.finished else f"iteration {event.iteration} (stable {event.stable})"
+        if not event.finished and math.isfinite(event.policy_change):
+            what += f", change {event.policy_change:.2g}"
+        if not event.finished and math.isfinite(event.searched):
+            what += f", searched {event.searched:.1%} of the grid"
+        print(
+            f"{prefix}node {event.index + 1}/{event.num_nodes} {what}: {now - start:.0f} s wall, "
+            f"{_cpu_seconds() - cpu0:.0f} s CPU",
+            file=file or sys.stderr,
+            flush=True,
+        )
+
+    return report
+
+
+def _cpu_seconds() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
