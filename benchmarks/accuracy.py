@@ -8,7 +8,7 @@ Usage::
     python benchmarks/accuracy.py --json benchmarks/accuracy.json
 
 Two problems whose exact value is ``x' P x`` with ``P`` from the discounted CARE (``A - lambda/2 I``,
-``lambda = -ln(gamma) / dt``), input limits inactive inside ``state_bounds``:
+``lambda = -ln(gamma) / dt``), input limits inactive inside ``state_bounds`` (``lq_problems.py``):
 
 - ``lq2``: the linear-quadratic check of ``tests/test_semi_lagrangian.py`` (an unstable 2-state
   system, one input), solved jointly;
@@ -38,82 +38,11 @@ import time
 
 import numpy as np
 from key_values import key_values
-from scipy.linalg import solve_continuous_are
+from lq_problems import PROBLEMS, block_values
 
 from decomp_gym.io import atomic_path
 from decomp_gym.synthesis import solve
-from decomp_gym.systems.linear_kernel import LinearDynamics
 from decomp_gym.systems.problem import ControlProblem
-from decomp_gym.tree import InputTree, parse_tree
-
-
-def lq2(points: int) -> tuple[ControlProblem, InputTree]:
-    """The test's problem: ``A = [[0, 1], [0.5, -0.2]]``, ``B = [0, 1]'``, solved jointly."""
-    system = ControlProblem(
-        name="lq2",
-        state_names=("p", "v"),
-        input_names=("u",),
-        dynamics=LinearDynamics([[0.0, 1.0], [0.5, -0.2]], [[0.0], [1.0]]),
-        goal=np.zeros(2),
-        u0=np.zeros(1),
-        Q=np.diag([1.0, 0.5]),
-        R=np.array([[0.1]]),
-        gamma=0.99,
-        dt=0.01,
-        limits=[[-1, 1], [-2, 2]],
-        state_bounds=[[-0.5, 0.5], [-1, 1]],
-        lims=[[-40, 40]],
-        num_points=[points, points],
-        num_action_samples=[10],
-        max_iter=100,
-        max_policy_iter=100,
-        gtol=1e-8,
-    )
-    return system, InputTree.undecomposed(2, 1)
-
-
-def lq4(points: int) -> tuple[ControlProblem, InputTree]:
-    """Two decoupled damped double integrators, ``p_i'' = u_i - c_i p_i'``, by the decomposition of the blocks."""
-    A = np.zeros((4, 4))
-    A[0, 1] = A[2, 3] = 1.0
-    A[1, 1], A[3, 3] = -0.4, -1.0
-    B = np.zeros((4, 2))
-    B[1, 0] = B[3, 1] = 1.0
-    system = ControlProblem(
-        name="lq4",
-        state_names=("p1", "v1", "p2", "v2"),
-        input_names=("u1", "u2"),
-        dynamics=LinearDynamics(A, B),
-        goal=np.zeros(4),
-        u0=np.zeros(2),
-        Q=np.diag([2.0, 0.2, 1.0, 0.4]),
-        R=np.diag([0.05, 0.1]),
-        gamma=0.995,
-        dt=0.005,
-        limits=[[-1, 1], [-2, 2], [-1, 1], [-2, 2]],
-        state_bounds=[[-0.5, 0.5], [-1, 1], [-0.5, 0.5], [-1, 1]],
-        lims=[[-50, 50], [-50, 50]],
-        num_points=[points] * 4,
-        num_action_samples=[10, 10],
-        max_iter=100,
-        max_policy_iter=100,
-        gtol=1e-8,
-    )
-    tree = parse_tree("[pi_{u1}(p1, v1), pi_{u2}(p2, v2)]", system)
-    return system, tree
-
-
-PROBLEMS = {"lq2": lq2, "lq4": lq4}
-
-
-def block_values(system: ControlProblem, dims: tuple[int, ...], inputs: tuple[int, ...]) -> np.ndarray:
-    """``P`` of the discounted CARE of the block over states ``dims`` and inputs ``inputs``."""
-    A, B = system.jacobians()
-    d, k = list(dims), list(inputs)
-    lam = -np.log(system.gamma) / system.dt
-    return solve_continuous_are(
-        A[np.ix_(d, d)] - lam / 2 * np.eye(len(d)), B[np.ix_(d, k)], system.Q[np.ix_(d, d)], system.R[np.ix_(k, k)]
-    )
 
 
 def errors(system: ControlProblem, policy) -> dict:
