@@ -53,7 +53,7 @@ import numpy as np
 
 from decomp_gym._validate import check_int, check_number
 from decomp_gym.estimate import Evaluator
-from decomp_gym.splitting import legal_splits, next_tree, score
+from decomp_gym.splitting import legal_splits, score
 from decomp_gym.systems.problem import ControlProblem
 from decomp_gym.tree import InputTree
 
@@ -267,26 +267,21 @@ class MctsPlanner(SearchGraph):
         actions = node.actions
         pick = int(self.rng.integers(node.expanded, node.num_actions))
         actions[node.expanded], actions[pick] = actions[pick], actions[node.expanded]
-        tree = next_tree(node.tree, int(actions[node.expanded]))
-        key = tree.key()
-        child = self.table.get(key)
+        child = self._link(node, int(actions[node.expanded]), fresh, allowed)
         if child is None:
-            if len(fresh) >= allowed:
-                return None
-            child = SearchNode(tree, math.nan, math.inf)
-            self.table[key] = child
-            fresh.append(child)
-        node.expanded += 1
+            return None
         if node.expanded == node.num_actions:
             node.actions = None
-        node.children.append(child)
-        child.parents.append(node)
         self._improve(node, child.q)
         if child.done:
             self._child_done(node)
         elif node.expanded == node.num_actions and node.done_children == node.num_actions:
             self._mark_done(node)
         return child
+
+    def _new_node(self, tree: InputTree, parent: SearchNode, action: int) -> SearchNode:
+        """An unscored node for ``tree``."""
+        return SearchNode(tree, math.nan, math.inf)
 
     def _score(self, fresh: list[SearchNode]) -> None:
         """Score the new nodes of a rollout in one batch and pass their values up."""

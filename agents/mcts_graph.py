@@ -1,6 +1,7 @@
-"""What both MCTS planners share: exact ``min`` values and done flags over a graph with transpositions.
+"""What both MCTS planners share: expanding a child through the transposition table, exact ``min`` values and done
+flags over the graph.
 
-A node here is anything with ``q``, ``parents``, ``children``, ``expanded`` (children made so far),
+A node here is anything with ``tree``, ``q``, ``parents``, ``children``, ``expanded`` (children made so far),
 ``num_actions``, ``done_children`` and ``done``: :class:`decomp_gym.agents.mcts.SearchNode` and
 :class:`decomp_gym.agents.mcts_prior.PriorNode`. A node's ``q`` is the best value among it and the nodes
 made below it; a node is done when every one of its children is made and done, so that selection can skip it.
@@ -8,11 +9,14 @@ made below it; a node is done when every one of its children is made and done, s
 
 from __future__ import annotations
 
+from decomp_gym.splitting import next_tree
+
 __all__ = ["SearchGraph"]
 
 
 class SearchGraph:
-    """Backup methods of a planner whose ``root`` heads a graph of such nodes and ``table`` maps keys to them."""
+    """Expansion and backup methods of a planner whose ``root`` heads a graph of such nodes and ``table`` maps keys
+    to them; the planner makes its own kind of node (:meth:`_new_node`)."""
 
     root = None
     table: dict = {}
@@ -30,6 +34,31 @@ class SearchGraph:
         for node, est in zip(fresh, estimates):
             node.fitness = est.fitness
         return estimates
+
+    def _new_node(self, tree, parent, action: int):
+        """A node for ``tree``, first reached from ``parent`` by the split ``action`` (each planner's own kind)."""
+        raise NotImplementedError
+
+    def _link(self, node, action: int, fresh: list, allowed: float):
+        """Expand ``node``'s child by the split ``action``: the table's node of that tree (a transposition, linked
+        at no cost) or a new one from :meth:`_new_node`, entered in the table and appended to ``fresh`` (scored by
+        the caller).
+
+        Returns the child, or ``None``, expanding nothing, when a new node would exceed the ``allowed`` evaluations.
+        """
+        tree = next_tree(node.tree, action)
+        key = tree.key()
+        child = self.table.get(key)
+        if child is None:
+            if len(fresh) >= allowed:
+                return None
+            child = self._new_node(tree, node, action)
+            self.table[key] = child
+            fresh.append(child)
+        node.expanded += 1
+        node.children.append(child)
+        child.parents.append(node)
+        return child
 
     @property
     def complete(self) -> bool:

@@ -35,7 +35,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from decomp_gym.splitting import SCORE_DECADES, is_terminal, next_tree, score
+from decomp_gym.splitting import SCORE_DECADES, is_terminal, score
 from decomp_gym.splitting_prior import PriorModel, split_prior
 from decomp_gym.tree import InputTree
 
@@ -271,22 +271,12 @@ class PriorPlanner(SearchGraph):
         self._mix(node, end - node.expanded)
         fresh: list[PriorNode] = []
         while node.expanded < end:
-            action = int(node.order[node.expanded])
-            tree = next_tree(node.tree, action)
-            key = tree.key()
-            child = self.table.get(key)
+            child = self._link(node, int(node.order[node.expanded]), fresh, allowed)
             if child is None:
-                if len(fresh) >= allowed:
-                    break
-                child = PriorNode(tree, (node, action))
-                self.table[key] = child
-                fresh.append(child)
-            node.expanded += 1
-            node.children.append(child)
-            child.parents.append(node)
+                break
             if child.done:
                 self._child_done(node)
-            elif child.order is None and is_terminal(tree):
+            elif child.order is None and is_terminal(child.tree):
                 child.order = np.zeros(0, dtype=np.int64)
                 self._mark_done(child)
         if node.expanded == node.num_actions:
@@ -295,6 +285,10 @@ class PriorPlanner(SearchGraph):
             return None
         self._improve(node, min((c.q for c in node.children), default=math.inf))  # linked transpositions
         return fresh
+
+    def _new_node(self, tree: InputTree, parent: PriorNode, action: int) -> PriorNode:
+        """An unscored node for ``tree``, which remembers how it was first reached."""
+        return PriorNode(tree, (parent, action))
 
     def _mix(self, node: PriorNode, size: int) -> None:
         """Bring ``mix`` of the next ``size`` splits forward from the rest of the order, drawn uniformly.
