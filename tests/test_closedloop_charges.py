@@ -14,7 +14,7 @@ import pytest
 
 import decomp_gym  # noqa: F401  (registers the ids)
 from decomp_gym import cli
-from decomp_gym.closedloop import compare_values, lqr_policy, rollout, sample_states, simulate
+from decomp_gym.closedloop import compare_values, env_factory, lqr_policy, rollout, sample_states, simulate
 from decomp_gym.costs import worst_stage_cost
 from decomp_gym.envs import SYSTEM_ENV_IDS
 from decomp_gym.systems import get_system
@@ -55,7 +55,7 @@ def test_charge_equals_the_term_by_term_sum_in_simulate_and_in_the_env():
     inside = np.all((run.states >= system.limits[:, 0]) & (run.states <= system.limits[:, 1]), axis=-1)
     paid = int(np.argmax(~inside))  # the first state outside came after this many steps
     assert run.charge == pytest.approx(_brute_charge(system, system.dt, paid, 1000), rel=1e-9)
-    env = gym.make(system.env_id, **system.env_kwargs)  # the closed loop's 5 ms period
+    env = env_factory(system)()  # the closed loop's env, at its 5 ms period
     h = env.unwrapped.dt
     traj = rollout(_zero(system), env, x0, system, seconds=2.0)
     assert traj.terminated and len(traj.actions) < 400

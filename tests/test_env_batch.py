@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import decomp_gym  # noqa: F401 - registers the env ids
-from decomp_gym.closedloop import lqr_policy, rollout, rollouts, sample_states
+from decomp_gym.closedloop import env_factory, lqr_policy, rollout, rollouts, sample_states
 from decomp_gym.synthesis import solve
 from decomp_gym.systems import get_system
 
@@ -17,7 +17,7 @@ def test_lockstep_runs_equal_one_by_one_runs(name):
     system = get_system(name)
     policy = lqr_policy(system)
     X = sample_states(system, 5, np.random.default_rng(3), "limits")  # some leave the limits
-    factory = lambda: gymnasium.make(system.env_id, **system.env_kwargs)  # noqa: E731
+    factory = env_factory(system)
     batch = rollouts(policy, factory, X, system, seconds=1.0, batch=2)  # three batches of envs
     alone = [rollout(policy, factory, x, system, seconds=1.0) for x in X]
     assert batch.costs == pytest.approx([r.cost for r in alone], rel=1e-9)
