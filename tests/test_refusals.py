@@ -310,6 +310,25 @@ def test_a_broken_mujoco_is_a_one_line_error_not_a_fallback(broken_mujoco, capsy
     _one_line(err, "cannot make cartpole's env", "libmujoco.so.3", 'pip install "mujoco>=3.1"', instead)
 
 
+def test_render_and_a_mujoco_true_error_without_mujoco_are_one_line_errors(broken_mujoco, capsys, tmp_path):
+    frame = tmp_path / "frame.png"
+    code, out, err = _cli(["render", "cartpole", "--out", str(frame)], capsys)
+    assert code == 2 and out == "" and not frame.exists()
+    _one_line(err, "cannot make cartpole's env", "libmujoco.so.3", 'pip install "mujoco>=3.1"')
+    assert err.strip().endswith("a core dependency of decomp_gym)")  # rendering has no analytic way around
+    joint = tmp_path / "joint.npz"
+    assert (
+        cli.main(["solve", "cartpole", "joint", "--num-points", "5", "--max-iter", "2", "--quiet", "--out", str(joint)])
+        == 0
+    )
+    capsys.readouterr()
+    code, out, err = _cli(
+        ["true-error", "cartpole", "--optimal", str(joint), "--policy", "lqr", "--closed-loop"], capsys
+    )
+    assert code == 2 and out == ""
+    _one_line(err, "cannot make cartpole's env", 'pip install "mujoco>=3.1"', "--analytic")
+
+
 def test_analytic_runs_without_mujoco(broken_mujoco, capsys):
     code, out, err = _cli(
         ["rollout", "cartpole", "--policy", "lqr", "--analytic", "--seconds", "0.1", "--json"], capsys
