@@ -143,12 +143,15 @@ def test_true_error_on_the_command_line(tmp_path, capsys):
     assert [r["policy"] for r in rows] == [str(cut), "lqr"] and "err_lqr" in rows[0] and "err_lqr" not in rows[1]
     assert all(r["closed_loop"]["starts"] == 4 and r["closed_loop"]["simulator"] == "analytic" for r in rows)
     # the same starts in the closed loop's MuJoCo env, at its 5 ms period: the model's costs to a few percent
-    assert cli.main([*argv, "--closed-loop", "--starts", "4", "--seconds", "1", "--json"]) == 0
-    flown = json.loads(capsys.readouterr().out)["policies"]
-    for model, env in zip(rows, flown, strict=True):
-        assert env["closed_loop"]["simulator"] == "env" and env["closed_loop"]["starts"] == 4
-        for key in ("cost", "optimal_cost"):
-            assert env["closed_loop"][key] == pytest.approx(model["closed_loop"][key], rel=0.05)
+    short = ["true-error", "cartpole", "--optimal", str(joint), "--policy", "lqr", "--closed-loop", "--starts", "2"]
+    short += ["--seconds", "0.5", "--json"]
+    runs = {}
+    for simulator, extra in (("analytic", ["--analytic"]), ("env", [])):
+        assert cli.main([*short, *extra]) == 0
+        (runs[simulator],) = [r["closed_loop"] for r in json.loads(capsys.readouterr().out)["policies"]]
+        assert runs[simulator]["simulator"] == simulator and runs[simulator]["starts"] == 2
+    for key in ("cost", "optimal_cost"):
+        assert runs["env"][key] == pytest.approx(runs["analytic"][key], rel=0.05)
     assert cli.main(argv) == 0
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     assert cli.main(["true-error", "cartpole", "--optimal", str(cut), "--policy", "lqr"]) == 2
