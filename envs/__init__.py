@@ -26,6 +26,7 @@ _LAZY = {
     "CartpoleEnv": "cartpole",
     "DecompositionEnv": "decomposition",
     "RealTimeVideo": "video",
+    "ToleranceBonus": "wrappers",
 }
 
 
