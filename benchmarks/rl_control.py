@@ -5,6 +5,8 @@ Usage::
     python benchmarks/rl_control.py --smallest                          # every row in seconds (a smoke test)
     nice -n 10 python benchmarks/rl_control.py --robots cartpole quadcopter --algos ppo --yes
     nice -n 10 python benchmarks/rl_control.py --robots cartpole --algos ppo --leaving-charge discounted --yes
+    nice -n 19 python benchmarks/rl_control.py --robots quadcopter --algos ppo --no-dp --yes  # ROBOT_CONFIG's
+    nice -n 19 python benchmarks/rl_control.py --robots quadcopter --algos ppo --tolerance-bonus 0 --yes  # unshaped
 
 Every learner trains on ``gym.make(id, normalize_actions=True, dtype="float32", leaving_charge=...)`` at the
 env's default control period (20 ms cart-pole and quadcopter, 10 ms biped and manipulator), from the default
@@ -15,11 +17,16 @@ starts (uniform in ``state_bounds`` clipped to ``limits``), with SB3 on the CPU 
   ``gamma = 0.99``, ``gae_lambda = 0.95``), a 64-64 tanh MLP.
 - SAC (:data:`SAC_SETTINGS`): one env, ``VecNormalize`` likewise, RL-Zoo's MuJoCo settings (a 256-256 MLP,
   batches of 256, ``learning_starts = 10,000``, one gradient step per env step).
+- Per robot, :data:`ROBOT_CONFIG` changes these. The quadcopter's PPO trains with ``gamma = 0.995`` and
+  ``gae_lambda = 0.98`` (its slowest loop, the horizontal velocity through the tilt, takes seconds), an initial
+  action std of 0.14 (``log_std_init = -2``) and the reward shaped by :class:`decomp_gym.envs.ToleranceBonus`
+  (0.5 per physics step with every state in its goal tolerance, a tenth for each). The env's
+  ``discount`` is always the learner's ``gamma``, so its discounted leaving charge keeps staying above leaving.
 
 Every ``--timesteps / --evals`` steps the deterministic policy is evaluated on ``--curve-episodes`` seeded starts;
 the final table evaluates every row on the same ``--episodes`` starts (seeds ``10000 + k``): mean return (the
-env's reward with the ``"remaining"`` leaving charge, which counts physics steps and so compares across periods,
-whatever the learner trained with), success (docs/spec.md section 6: not left the allowed region, final state within the
+env's own reward with the ``"remaining"`` leaving charge, which counts physics steps and so compares across
+periods, whatever charge or shaping the learner trained with), success (docs/spec.md section 6: not left the allowed region, final state within the
 goal tolerance) and mean episode length. The rows:
 
 - zero input (``u = 0``) and uniform random actions;
@@ -32,8 +39,9 @@ goal tolerance) and mean episode length. The rows:
 
 It writes ``OUT/rl_control.json`` (the rows, the curves, wall time and steps/s of each training),
 ``OUT/learning_<robot>.png``, and each trained model as ``OUT/<algo>_<robot>.zip`` (SB3's format) with its
-observation normaliser's mean and variance in ``OUT/<algo>_<robot>.npz``, atomically, after every robot. Ctrl-C or SIGTERM stops training where it is,
-keeps what was measured, and exits with 130 or 143. A run projected beyond 10 minutes (from
+observation normaliser's mean and variance in ``OUT/<algo>_<robot>.npz``, atomically, after every curve point
+(the JSON and the PNG too, so a stopped run keeps its curve and its last model). Ctrl-C or SIGTERM stops
+training where it is, keeps what was measured, and exits with 130 or 143. A run projected beyond 10 minutes (from
 :data:`STEPS_PER_SECOND`, rates measured on a shared 2-core CPU) needs ``--yes``. Needs the ``rl`` extra.
 """
 
@@ -94,6 +102,18 @@ SAC_SETTINGS = {
 #: Training steps per second on the shared 2-core CPU (nice 10, load 10-14), evaluations included: the projection.
 STEPS_PER_SECOND = {"ppo": 200.0, "sac": 30.0}
 
+#: Per robot: what its learners train with beyond the settings above. On the quadcopter PPO hovers from 100k
+#: steps but settles off the goal tolerance (a height, yaw or drift offset that the quadratic cost hardly pays
+#: for), so it trains on :class:`decomp_gym.envs.ToleranceBonus` (0.5 per physics step for all states in their
+#: tolerance, a share for each) with a lower initial action noise (``log_std_init = -2``, std 0.14 on actions in
+#: [-1, 1]). Returns and success are always the env's own.
+ROBOT_CONFIG = {
+    "quadcopter": {
+        "tolerance_bonus": 0.5,
+        "ppo": {"gamma": 0.995, "gae_lambda": 0.98, "policy_kwargs": {"log_std_init": -2.0}},
+    },
+}
+
 #: The decomposed DP policy per robot: (label, tree, solve options). Coarse where the system grid is slow.
 DP_CASES = {
     "biped": ("GA tree, system grid", PAPER_TREES["biped"]["GA"][0], {}),
@@ -125,10 +145,26 @@ SMALLEST_SAC = {
 TABLE_CHARGE = "remaining"
 
 
-def learner_env(env_id: str, leaving_charge: str | None = None) -> gym.Env:
-    """The env as the learners see it: actions in [-1, 1], float32 spaces, the default control period."""
+def learner_env(
+    env_id: str,
+    leaving_charge: str | None = None,
+    tolerance_bonus: float = 0.0,
+    all_states_bonus: float = 0.0,
+    discount: float = 0.99,
+) -> gym.Env:
+    """The env as the learners see it: actions in [-1, 1], float32 spaces, the default control period.
+
+    ``discount`` is the learner's ``gamma``, which the discounted leaving charge is sized for. With
+    ``tolerance_bonus > 0`` the learner trains on :class:`decomp_gym.envs.ToleranceBonus`'s shaped reward
+    (``bonus=tolerance_bonus, all_states=all_states_bonus``).
+    """
     charge = {} if leaving_charge is None else {"leaving_charge": leaving_charge}
-    return gym.make(env_id, normalize_actions=True, dtype="float32", **charge)
+    env = gym.make(env_id, normalize_actions=True, dtype="float32", discount=discount, **charge)
+    if tolerance_bonus:
+        from decomp_gym.envs import ToleranceBonus
+
+        env = ToleranceBonus(env, bonus=tolerance_bonus, all_states=all_states_bonus)
+    return env
 
 
 def table_env(env_id: str) -> gym.Env:
@@ -216,9 +252,13 @@ def reference_rows(robot: str, episodes: int, dp: bool) -> dict[str, dict]:
 # ---------------------------------------------------------------------------- training
 
 
-def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point) -> dict:
-    """Train ``algo`` on ``robot`` for ``timesteps`` env steps; ``on_point`` hears each curve point.
+def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point, shaping: dict | None = None) -> dict:
+    """Train ``algo`` on ``robot`` for ``timesteps`` env steps; ``on_point(point, curve)`` hears each curve point.
 
+    ``shaping`` (``tolerance_bonus``, ``all_states_bonus``: :func:`learner_env`'s) adds
+    :class:`decomp_gym.envs.ToleranceBonus` to the learner's reward; the curve and the final row are evaluated
+    on the env's own reward. After each curve point the model and its normaliser are saved
+    (``OUT/<algo>_<robot>.zip`` and ``.npz``), so a stopped run keeps one.
     Returns the curve, the training's wall time and steps/s, and the final row (unless interrupted).
     """
     import torch
@@ -232,9 +272,9 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
     torch.set_num_threads(1)
     env_id = SYSTEM_ENV_IDS[robot]
     n_envs = PPO_ENVS if algo == "ppo" else 1
-    vec = make_vec_env(
-        learner_env, n_envs=n_envs, seed=args.seed, env_kwargs={"env_id": env_id, "leaving_charge": args.leaving_charge}
-    )
+    shaping = dict(shaping or {})
+    options = {"env_id": env_id, "leaving_charge": args.leaving_charge, "discount": settings["gamma"], **shaping}
+    vec = make_vec_env(learner_env, n_envs=n_envs, seed=args.seed, env_kwargs=options)
     vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=settings["gamma"])
     cls = PPO if algo == "ppo" else SAC
     model = cls("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0, **settings)
@@ -244,6 +284,7 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
         return model.predict(vec.normalize_obs(np.asarray(obs, dtype=np.float32)), deterministic=True)[0]
 
     curve: list[dict] = []
+    stem = Path(args.out) / f"{algo}_{robot}"
     every = max(1, timesteps // args.evals)
     clock = {"train": 0.0, "since": time.perf_counter()}
 
@@ -262,7 +303,8 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
                 point["steps"] = int(self.num_timesteps)
                 point["train_wall_s"] = round(clock["train"], 1)
                 curve.append(point)
-                on_point(point)
+                _save(model, vec, stem)
+                on_point(point, curve)
                 clock["since"] = time.perf_counter()
             return True
 
@@ -279,11 +321,11 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point)
         "steps_per_s": round(steps / max(clock["train"], 1e-9), 1),
         "interrupted": interrupted,
         "curve": curve,
-        "settings": {k: v for k, v in settings.items() if k != "policy_kwargs"} | {"n_envs": n_envs},
+        "settings": settings | {"n_envs": n_envs, **shaping},
     }
     if not interrupted:
         result["final"] = evaluate(lambda: table_env(env_id), act, args.episodes)
-    result["model"] = str(_save(model, vec, Path(args.out) / f"{algo}_{robot}"))
+    result["model"] = str(_save(model, vec, stem))
     return result
 
 
@@ -328,6 +370,22 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=50, help="episodes of each table row (default 50)")
     p.add_argument("--curve-episodes", type=int, default=20, help="episodes of each curve point (default 20)")
     p.add_argument("--leaving-charge", choices=("remaining", "discounted"), default=None, help="the learners' charge")
+    p.add_argument(
+        "--tolerance-bonus",
+        type=float,
+        default=None,
+        metavar="B",
+        help="train on the reward plus B per physics step for each state in its goal tolerance (ToleranceBonus; "
+        "0: the env's reward; default: ROBOT_CONFIG's, 0.5 on the quadcopter)",
+    )
+    p.add_argument(
+        "--all-states-bonus",
+        type=float,
+        default=None,
+        metavar="A",
+        help="with --tolerance-bonus, A more per physics step with every state in its tolerance "
+        "(default: ROBOT_CONFIG's)",
+    )
     p.add_argument("--no-dp", action="store_true", help="skip the DP rows (no solve)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="rl_control", help="folder of the JSON and the PNGs (default rl_control)")
@@ -356,10 +414,15 @@ def main(argv: list[str] | None = None) -> int:
         sac.update(SMALLEST_SAC)
     try:
         for text in args.option:
-            _override({"ppo": ppo, "sac": sac}, text)
+            _override({"ppo": dict(ppo), "sac": dict(sac)}, text)  # checked once here, applied per robot below
     except ValueError as exc:
         print(f"rl_control: {exc}", file=sys.stderr)
         return 2
+    for name in ("tolerance_bonus", "all_states_bonus"):
+        value = getattr(args, name)
+        if value is not None and not (0 <= value < float("inf")):
+            print(f"rl_control: --{name.replace('_', '-')} must be a finite number >= 0, got {value}", file=sys.stderr)
+            return 2
     for name in ("timesteps", "sac_timesteps", "evals", "episodes", "curve_episodes"):
         if getattr(args, name) < 1:
             print(f"rl_control: --{name.replace('_', '-')} must be a positive integer", file=sys.stderr)
@@ -384,8 +447,16 @@ def main(argv: list[str] | None = None) -> int:
                 entry = results["robots"].setdefault(robot, {"rows": {}, "training": {}})
                 entry["rows"] = reference_rows(robot, args.episodes, dp=not args.no_dp)
                 for algo in args.algos:
-                    settings = ppo if algo == "ppo" else sac
-                    run = train(algo, robot, budget[algo], args, settings, _progress(robot, algo))
+                    settings, shaping = robot_settings(robot, algo, ppo if algo == "ppo" else sac, args)
+                    show = _progress(robot, algo)
+
+                    def on_point(point, curve, robot=robot, algo=algo, entry=entry, show=show):
+                        show(point)  # and keep the curve so far, in case the run is stopped
+                        entry["training"][algo] = {"curve": list(curve), "partial": True}
+                        write_json_atomic(out / "rl_control.json", results)
+                        _plot(robot, entry, out)
+
+                    run = train(algo, robot, budget[algo], args, settings, on_point, shaping)
                     entry["training"][algo] = run
                     if "final" in run:
                         entry["rows"][f"{algo.upper()} after {run['steps']:,} steps"] = run["final"]
@@ -401,6 +472,27 @@ def main(argv: list[str] | None = None) -> int:
             return 143 if stopped.signum is not None else 130
     write_json_atomic(out / "rl_control.json", results | {"load_average_at_end": list(os.getloadavg())})
     return 0
+
+
+def robot_settings(robot: str, algo: str, base: dict, args) -> tuple[dict, dict]:
+    """``algo``'s settings on ``robot`` and the learner's reward shaping (:func:`learner_env`'s bonuses).
+
+    :data:`ROBOT_CONFIG`'s overrides of ``base`` first, then ``-o`` (``args.option``); ``--tolerance-bonus``
+    and ``--all-states-bonus`` replace the robot's bonuses (``--tolerance-bonus 0`` trains on the env's reward).
+    """
+    config = ROBOT_CONFIG.get(robot, {})
+    settings = {**base, "policy_kwargs": dict(base["policy_kwargs"])}
+    for key, value in config.get(algo, {}).items():
+        settings[key] = {**settings[key], **value} if key == "policy_kwargs" else value
+    wrapped = {algo: settings}
+    for text in args.option:
+        if text.startswith(f"{algo}."):
+            _override(wrapped, text)
+    shaping = {}
+    for key in ("tolerance_bonus", "all_states_bonus"):
+        given = getattr(args, key)
+        shaping[key] = float(config.get(key, 0.0) if given is None else given)
+    return wrapped[algo], shaping
 
 
 def _override(settings: dict, text: str) -> None:
@@ -437,17 +529,25 @@ def _report(robot: str, entry: dict, out: Path) -> None:
     """Print the robot's table and timings, draw its curves."""
     print(table(robot, entry["rows"]), flush=True)
     for algo, run in entry["training"].items():
-        print(
-            f"  {algo.upper()}: {run['steps']:,} steps in {run['train_wall_s']:.0f} s of training "
-            f"({run['steps_per_s']:.0f} steps/s, shared 2-core CPU)"
-        )
+        if "steps" in run:
+            print(
+                f"  {algo.upper()}: {run['steps']:,} steps in {run['train_wall_s']:.0f} s of training "
+                f"({run['steps_per_s']:.0f} steps/s, shared 2-core CPU)"
+            )
+    path = _plot(robot, entry, out)
+    if path is not None:
+        print(f"  curves: {path}")
+
+
+def _plot(robot: str, entry: dict, out: Path):
+    """Draw the robot's learning curves against its references; the PNG's path, or None without a curve."""
     references = {k: v for k, v in entry["rows"].items() if "LQR" in k or k.startswith("DP")}
     curves = {algo.upper(): run["curve"] for algo, run in entry["training"].items()}
-    if any(curves.values()):
-        path = plot_control_learning(
-            curves, references, out / f"learning_{robot}.png", title=f"{robot}: from the default starts"
-        )
-        print(f"  curves: {path}")
+    if not any(curves.values()):
+        return None
+    return plot_control_learning(
+        curves, references, out / f"learning_{robot}.png", title=f"{robot}: from the default starts"
+    )
 
 
 if __name__ == "__main__":

@@ -103,6 +103,30 @@ def test_long_runs_are_refused_without_yes_and_bad_counts_exit_2(tmp_path, capsy
     assert not (tmp_path / "rl_control.json").exists()
 
 
+def test_the_quadcopters_configuration_shapes_the_learner_and_not_the_table(tmp_path, capsys):
+    """ROBOT_CONFIG's PPO settings and bonus reach the learner's env; --tolerance-bonus 0 and bad values."""
+    from decomp_gym.envs import ToleranceBonus
+
+    rl = _script()
+    args = rl._parser().parse_args(["--robots", "quadcopter", "-o", "ppo.learning_rate=1e-4"])
+    settings, shaping = rl.robot_settings("quadcopter", "ppo", rl.PPO_SETTINGS, args)
+    assert settings["gamma"] == 0.995 and settings["gae_lambda"] == 0.98 and settings["learning_rate"] == 1e-4
+    assert settings["policy_kwargs"] == {"net_arch": [64, 64], "log_std_init": -2.0}
+    assert shaping == {"tolerance_bonus": 0.5, "all_states_bonus": 0.0}
+    assert rl.PPO_SETTINGS["gamma"] == 0.99 and "log_std_init" not in rl.PPO_SETTINGS["policy_kwargs"]
+    env = rl.learner_env("PolicyDecomp-Quadcopter-v0", discount=settings["gamma"], **shaping)
+    assert isinstance(env, ToleranceBonus) and env.bonus == 0.5 and env.unwrapped.discount == 0.995
+    assert not isinstance(rl.table_env("PolicyDecomp-Quadcopter-v0"), ToleranceBonus)
+    plain = rl._parser().parse_args(["--tolerance-bonus", "0"])
+    assert rl.robot_settings("quadcopter", "ppo", rl.PPO_SETTINGS, plain)[1]["tolerance_bonus"] == 0.0
+    assert not isinstance(rl.learner_env("PolicyDecomp-Quadcopter-v0", tolerance_bonus=0.0), ToleranceBonus)
+    cart = rl.robot_settings("cartpole", "ppo", rl.PPO_SETTINGS, rl._parser().parse_args([]))
+    assert cart == ({**rl.PPO_SETTINGS}, {"tolerance_bonus": 0.0, "all_states_bonus": 0.0})
+    for bad in (["--tolerance-bonus", "-1"], ["--all-states-bonus", "nan"]):
+        assert rl.main([*bad, "--out", str(tmp_path)]) == 2
+        assert "bonus must be a finite number >= 0" in capsys.readouterr().err
+
+
 def test_an_interrupted_run_keeps_its_rows_and_exits_130(tmp_path, monkeypatch):
     """Ctrl-C during training: the rows measured so far are written, and the exit status is 130."""
     rl = _script()
