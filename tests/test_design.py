@@ -183,14 +183,14 @@ def test_resume_skips_finished_solves_and_gives_the_uninterrupted_result(tmp_pat
     full, _ = toy_run
     out = tmp_path / "resumed"
 
-    def stop_after_two(line: str) -> None:
+    def interrupt_after_two(line: str) -> None:
         if line.startswith("solve 2/"):
             raise KeyboardInterrupt
 
-    with pytest.raises(DesignInterrupted) as stopped:
-        design(toy(), out, progress=stop_after_two, **QUICK)
+    with pytest.raises(DesignInterrupted) as interrupted:
+        design(toy(), out, progress=interrupt_after_two, **QUICK)
     doc = json.loads((out / "design.json").read_text())
-    assert doc["interrupted"] and not doc["complete"] and stopped.value.result.document == doc
+    assert doc["interrupted"] and not doc["complete"] and interrupted.value.result.document == doc
     solved = [s["label"] for s in doc["stages"]["solve"]["solved"]]
     assert len(solved) == 2 and "verify" not in doc["stages"]
     files = {j["label"]: out / j["file"] for j in doc["stages"]["solve"]["jobs"] if j["label"] in solved}
@@ -418,7 +418,7 @@ def test_records_read_back_and_refuse_bad_fields():
 
 def _fake_task(root: Path, pid: int, tid: int, state: str, nice: int, group: str | None = None) -> None:
     """A thread's stat line as Linux writes it (stat(5): pid, (command), state, ..., nice in field 19), and its
-    session's autogroup line (``/autogroup-N nice K``) when given."""
+    autogroup line (``/autogroup-N nice K``) when given."""
     fields = [state, *["0"] * 14, "20", str(nice), "1"]
     folder = root / str(pid) / "task" / str(tid)
     folder.mkdir(parents=True)
@@ -442,18 +442,18 @@ def test_competing_processes_count_runnable_threads_at_this_priority_or_above(tm
     assert competing_processes(proc=str(tmp_path / "absent")) is None
 
 
-def test_with_autogroups_other_sessions_compete_by_their_sessions_nice_value(tmp_path):
+def test_with_autogroups_other_groups_compete_by_their_groups_nice_value(tmp_path):
     from decomp_gym.workflow.budget import competing_processes
 
     (tmp_path / "sys" / "kernel").mkdir(parents=True)
     (tmp_path / "sys" / "kernel" / "sched_autogroup_enabled").write_text("1\n")
     own = os.nice(0)
     _fake_task(tmp_path, os.getpid(), os.getpid(), "S", own, "/autogroup-7 nice 0")
-    _fake_task(tmp_path, 100, 100, "R", own, "/autogroup-7 nice 0")  # this session, same nice: counted
-    _fake_task(tmp_path, 100, 101, "R", own + 3, "/autogroup-7 nice 0")  # this session, niced: yields
-    _fake_task(tmp_path, 200, 200, "R", own, "/autogroup-8 nice 19")  # a niced session: yields
-    _fake_task(tmp_path, 300, 300, "R", own + 19, "/autogroup-9 nice 0")  # niced in its own session: competes
-    _fake_task(tmp_path, 400, 400, "R", own + 19, "/autogroup-10 nice -5")  # a session ahead of this one
+    _fake_task(tmp_path, 100, 100, "R", own, "/autogroup-7 nice 0")  # this autogroup, same nice: counted
+    _fake_task(tmp_path, 100, 101, "R", own + 3, "/autogroup-7 nice 0")  # this autogroup, niced: yields
+    _fake_task(tmp_path, 200, 200, "R", own, "/autogroup-8 nice 19")  # a niced autogroup: yields
+    _fake_task(tmp_path, 300, 300, "R", own + 19, "/autogroup-9 nice 0")  # niced in its own autogroup: competes
+    _fake_task(tmp_path, 400, 400, "R", own + 19, "/autogroup-10 nice -5")  # an autogroup ahead of this one
     assert competing_processes(samples=1, proc=str(tmp_path)) == 3
     (tmp_path / "sys" / "kernel" / "sched_autogroup_enabled").write_text("0\n")  # off: the threads' nice only
     assert competing_processes(samples=1, proc=str(tmp_path)) == 2

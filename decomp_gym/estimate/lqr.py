@@ -42,7 +42,6 @@ __all__ = [
     "f_comp",
     "fitness",
     "flops_formula",
-    "flops_terms",
     "linearise_subtree",
     "node_flops",
     "reference",
@@ -160,15 +159,6 @@ def flops_formula(system: ControlProblem, grid, actions, d):
     return system.max_iter * (
         grid * (system.max_policy_iter * 2.0**d + 4 * d) + grid * actions * (1 + 4 * d + 2.0**d + 2)
     )
-
-
-def flops_terms(system: ControlProblem, grid, actions, d):
-    """The two terms of :func:`flops_formula`, apart: the policy evaluations' ``M * G * (MP*2^d + 4d)`` and the
-    improvements' ``M * G * NA * (1 + 4d + 2^d + 2)``. Their costs per flop differ, so the DP time model fits
-    one coefficient to each; :func:`flops_formula` keeps the spec's single expression (the searches' fitness)."""
-    evaluation = system.max_iter * grid * (system.max_policy_iter * 2.0**d + 4 * d)
-    improvement = system.max_iter * grid * actions * (1 + 4 * d + 2.0**d + 2)
-    return evaluation, improvement
 
 
 def node_flops(system: ControlProblem, states: Sequence[int], inputs: Sequence[int]) -> float:

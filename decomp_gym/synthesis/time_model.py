@@ -24,7 +24,7 @@ The paper scheme (``method="paper"``)
 -------------------------------------
 ``seconds = sum_v (c_node + c_sweep * M * MP + c_evaluation * e_v + c_improvement * i_v)``, with ``e_v`` and
 ``i_v`` the two terms of docs/spec.md section 2 step 5's flop count of the node (policy evaluation and policy
-improvement, :func:`~decomp_gym.estimate.lqr.flops_terms`) at the settings' grid, action samples and iteration
+improvement, from :func:`~decomp_gym.estimate.lqr.flops_formula`) at the settings' grid, action samples and iteration
 limits, and ``M * MP`` the node's sweeps at most, each of which has a fixed cost beside its flops (it dominates
 on the small nodes).
 """
@@ -98,14 +98,16 @@ def _threads(settings: Settings) -> int:
 
 def paper_node_features(system: ControlProblem, settings: Settings, node: Node) -> tuple[float, float, float]:
     """``(M MP, e, i)`` of a paper-scheme node (module docstring): its sweeps at most and the evaluation and
-    improvement terms of its flop count."""
-    from ..estimate.lqr import flops_terms
+    improvement terms of its flop count (the count with no action samples is the evaluation's alone)."""
+    from ..estimate.lqr import flops_formula
 
     sized = _sized(system, settings)
     grid = float(np.prod(sized.num_points[list(node.subtree_states)].astype(float)))
     actions = float(np.prod(sized.num_action_samples[list(node.inputs)].astype(float)))
-    evaluation, improvement = flops_terms(sized, grid, actions, len(node.subtree_states))
-    return float(sized.max_iter * sized.max_policy_iter), float(evaluation), float(improvement)
+    d = len(node.subtree_states)
+    evaluation = float(flops_formula(sized, grid, 0.0, d))
+    improvement = float(flops_formula(sized, grid, actions, d)) - evaluation
+    return float(sized.max_iter * sized.max_policy_iter), evaluation, improvement
 
 
 def node_features(system: ControlProblem, settings: Settings, node: Node) -> tuple[float, int, float, int]:

@@ -53,27 +53,28 @@ def competing_processes(samples: int = 5, interval: float = 0.1, proc: str = "/p
     folder (Linux's process table, ``/proc/PID/task/TID/stat``) to read.
 
     A thread competes when its priority is this process's or a higher one. With Linux's autogroups
-    (``/proc/sys/kernel/sched_autogroup_enabled``), the scheduler first shares the cores between sessions, by each
-    session's own nice value (``/proc/PID/autogroup``), and only within a session by the threads' nice values: so
-    a thread of another session is compared by its session's nice value, one of this session by its own. The load
+    (``/proc/sys/kernel/sched_autogroup_enabled``), the scheduler first shares the cores between autogroups, by each
+    group's own nice value (``/proc/PID/autogroup``), and only within a group by the threads' nice values: so a
+    thread of another autogroup is compared by its group's nice value, one of this group by its own. The load
     average would count every runnable thread, so a machine busy only with background work at a lower priority,
     which yields its cores, would look loaded and the budget would drop trees that fit.
     """
     root = Path(proc)
     if not root.is_dir():
         return None
-    own = _Priority.of(root, os.getpid(), own=True)
+    autogroups = _autogroups(root)
+    own = _Priority.of(root, os.getpid(), os.nice(0), autogroups)
     counts = []
     for k in range(max(1, samples)):
         if k:
             time.sleep(interval)
-        counts.append(_competitors(root, own))
+        counts.append(_competitors(root, own, autogroups))
     return sum(counts) / len(counts)
 
 
 @dataclass(frozen=True)
 class _Priority:
-    """A process's scheduling priority as the competition reads it: its nice value, and its session's autogroup
+    """A process's scheduling priority as the competition reads it: its nice value, and its autogroup
     (name and nice value) where autogroups are on."""
 
     pid: int
@@ -82,11 +83,9 @@ class _Priority:
     group_nice: int
 
     @classmethod
-    def of(cls, root: Path, pid: int, *, own: bool = False, nice: int | None = None) -> _Priority:
-        if nice is None:
-            nice = os.nice(0) if own else 0
+    def of(cls, root: Path, pid: int, nice: int, autogroups: bool) -> _Priority:
         group, group_nice = None, 0
-        if _autogroups(root):
+        if autogroups:
             try:
                 name, _, value = (root / str(pid) / "autogroup").read_text().split()
                 group, group_nice = name, int(value)
@@ -108,7 +107,7 @@ def _autogroups(root: Path) -> bool:
         return False
 
 
-def _competitors(root: Path, own: _Priority) -> int:
+def _competitors(root: Path, own: _Priority, autogroups: bool) -> int:
     """Runnable threads (state ``R``) of processes other than ``own`` that ``own`` yields to."""
     count = 0
     for task in root.glob("[0-9]*/task/[0-9]*/stat"):
@@ -120,7 +119,11 @@ def _competitors(root: Path, own: _Priority) -> int:
         except (OSError, IndexError):  # the thread ended while it was read
             continue
         # after the command: state is field 3 of stat(5), nice field 19
-        if len(fields) > 16 and fields[0] == "R" and own.yields_to(_Priority.of(root, pid, nice=int(fields[16]))):
+        if (
+            len(fields) > 16
+            and fields[0] == "R"
+            and own.yields_to(_Priority.of(root, pid, int(fields[16]), autogroups))
+        ):
             count += 1
     return count
 
