@@ -167,6 +167,7 @@ def map_blocks(
     ahead: int = 2,
     retries: int = 3,
     oversubscribe: bool = False,
+    admit: Callable[[int], bool] | None = None,
 ) -> Iterator[tuple[int, Any]]:
     """Yield ``(index, fn(tasks[index], *args(tasks[index])))`` for every task, in completion order.
 
@@ -192,6 +193,10 @@ def map_blocks(
         Times Ray resubmits a task whose worker or node died.
     oversubscribe : bool
         Let ``workers`` exceed the available cores (local backend).
+    admit : callable, optional
+        ``admit(index)`` is asked as a task's turn comes, just before it is submitted (after every result
+        yielded so far was consumed); a task it refuses is neither run nor yielded. A caller re-plans with it
+        from what the finished tasks showed.
 
     Notes
     -----
@@ -205,17 +210,17 @@ def map_blocks(
     check_backend(backend, address)
     args = args or (lambda task: ())
     if backend == "ray":
-        yield from _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries)
+        yield from _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries, admit)
         return
     workers = pool_size(workers, len(tasks), oversubscribe=oversubscribe)
     if workers == 1:
         if initializer is not None:
             initializer(*initargs)
-        for index, task in enumerate(tasks):
+        for index, task in _admitted(tasks, admit):
             yield index, fn(task, *args(task))
         return
     with worker_pool(workers, initializer, initargs) as pool:
-        queue = iter(enumerate(tasks))
+        queue = _admitted(tasks, admit)
         pending: dict = {}
 
         def submit(n: int) -> None:
@@ -235,13 +240,18 @@ def map_blocks(
                 stop_pool(pool)
 
 
-def _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries):
+def _admitted(tasks: Sequence, admit: Callable[[int], bool] | None) -> Iterator[tuple[int, Any]]:
+    """``(index, task)`` in order, each asked of ``admit`` only when the one before it was taken."""
+    return ((i, t) for i, t in enumerate(tasks) if admit is None or admit(i))
+
+
+def _map_ray(fn, tasks, args, address, workers, initializer, initargs, ahead, retries, admit):
     with ray_session(address, workers) as ray:
         remote = ray.remote(_ray_call).options(num_cpus=1, max_retries=retries, retry_exceptions=False)
         setup = ray.put((initializer, initargs))
         token = uuid.uuid4().hex
         slots = max(1, int(ray.cluster_resources().get("CPU", 1))) * ahead
-        queue = iter(enumerate(tasks))
+        queue = _admitted(tasks, admit)
         pending: dict = {}
 
         def submit(n: int) -> None:

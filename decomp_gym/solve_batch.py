@@ -40,6 +40,7 @@ def solve_batch(
     workers: int | None = None,
     on_policy: Callable[[int, object], None] | None = None,
     oversubscribe: bool = False,
+    admit: Callable[[int], bool] | None = None,
     **options,
 ) -> list:
     """Solve every tree of ``trees`` by dynamic programming, one job per tree.
@@ -61,13 +62,16 @@ def solve_batch(
         ``on_policy(index, policy)`` as each tree finishes (e.g. to save it at once).
     oversubscribe : bool
         Allow more local processes than available cores.
+    admit : callable, optional
+        ``admit(index)`` is asked as tree ``index``'s turn comes, after the trees before it that finished were
+        passed to ``on_policy``; a tree it refuses is not solved (to re-plan a budget from the solves done).
     **options
         Settings of :func:`decomp_gym.synthesis.solve` (``max_iter``, ``num_points``, ...).
 
     Returns
     -------
     list of DecomposedPolicy
-        In the order of ``trees``. On Ctrl-C, the finished ones (``None`` for the others).
+        In the order of ``trees``: ``None`` for a tree ``admit`` refused and, on Ctrl-C, for those not finished.
 
     Raises
     ------
@@ -98,6 +102,7 @@ def solve_batch(
         initializer=_init_worker,
         ahead=1,
         oversubscribe=oversubscribe,
+        admit=admit,
     )
     try:
         with contextlib.closing(jobs):

@@ -182,6 +182,15 @@ def test_both_nodes_take_blocks(cluster):
     assert len(seen) == 2  # the blocks ran on both nodes
 
 
+def test_a_task_admit_refuses_is_not_run_through_ray(driver):
+    out = dict(map_blocks(_square, range(6), backend="ray", address=driver.address, admit=lambda i: i != 2))
+    assert out == {i: i * i for i in range(6) if i != 2}
+
+
+def _square(i):
+    return i * i
+
+
 def _node_of(i):
     time.sleep(0.3)
     return ray.get_runtime_context().get_node_id()

@@ -488,3 +488,60 @@ def test_competing_processes_see_busy_work_at_this_priority_and_not_niced_work()
     assert with_same - with_niced >= 1.5
     assert with_niced < before + 1.5
     assert slowdown >= (with_same + 2) / (os.cpu_count() or 1) - 1.0
+
+
+def test_the_guard_refuses_a_solve_that_the_run_s_pace_would_carry_past_the_budget():
+    from decomp_gym.workflow.solve import SolveGuard, SolveJob
+
+    now, left = [0.0], [1000.0]
+    guard = SolveGuard(lambda: left[0], slowdown=1.0, lanes=2, verify_seconds=10.0, reserve=5.0, clock=lambda: now[0])
+    first, second = SolveJob("candidate 1", 1, 440.0, "a"), SolveJob("candidate 2", 2, 440.0, "b")
+    assert guard.refusal(first) is None and guard.refusal(second) is None  # 440 + 5 + 10 <= 1000
+    now[0], left[0] = 680.0, 320.0
+    guard.finish(first, 680.0)
+    # the pace: (680 + 60 s of the plan's pace 1) / (440 + 60) = 1.48, and the same for the one still running
+    assert guard.pace() == pytest.approx(1.48)
+    # 250 s would fit at the plan's pace (250 + 5 + 2 flights of 10 = 275 <= 320); at 1.48x it needs 395 s
+    reason = guard.refusal(SolveJob("candidate 3", 3, 250.0, "c"))
+    assert reason is not None and "1.48x" in reason and "395 s of the 320 s left" in reason
+    assert guard.refusal(SolveJob("candidate 4", 4, 100.0, "d")) is None  # 148 + 5 + 20 = 173
+    # the running one, 440 s projected, has run 680 s: its elapsed over projected holds the pace up
+    guard.finish(SolveJob("candidate 4", 4, 100.0, "d"), 100.0)
+    assert guard.pace() == pytest.approx((680 + 60) / (440 + 60))
+    # a solve of a second cannot move the pace of solves of minutes: drawn to the plan's by a minute's weight
+    quick = SolveGuard(lambda: 100.0, slowdown=1.0, lanes=1, verify_seconds=0.0, reserve=0.0, clock=lambda: 0.0)
+    quick.finish(SolveJob("heuristic", None, 0.5, "h"), 1.5)
+    assert quick.pace() == pytest.approx(61.5 / 60.5)
+
+
+def test_a_solve_refused_when_its_turn_comes_is_left_out_and_the_others_are_solved(registered):
+    from decomp_gym.workflow.solve import SolveGuard, SolveJob, SolveStage, candidate_file, run_solves
+
+    # the first solve's measured seconds over its projection (1e-4 s) make a pace of hundreds or more: the next,
+    # projected at 100 s, no longer fits 30 s; the last, projected at 1e-9 s, still does
+    projected = {0: 1e-4, 1: 100.0, 2: 1e-9}
+    jobs = tuple(SolveJob(f"candidate {i}", i, s, candidate_file(i)) for i, s in projected.items())
+    stage = SolveStage(jobs, (), None)
+    tree = parse_tree(registered.heuristic, registered)
+    saved, recorded, lines = [], [], []
+    guard = SolveGuard(lambda: 30.0, slowdown=1.0, lanes=1, verify_seconds=0.0, reserve=0.0, prior_seconds=0.0)
+    result = run_solves(
+        registered,
+        stage,
+        {job.label: tree for job in jobs},
+        options={},
+        seed=0,
+        backend="local",
+        address=None,
+        workers=1,
+        save=lambda job, policy: saved.append(job.label),
+        record=recorded.append,
+        say=lines.append,
+        guard=guard,
+    )
+    assert saved == ["candidate 0", "candidate 2"] and result.done
+    assert [j.label for j in result.jobs] == saved and [s.label for s in result.solved] == saved
+    ((index, reason),) = result.left_out
+    assert index == 1 and reason.startswith("re-projected at ") and "of the 30 s left" in reason
+    assert any(line.startswith("solve: candidate 1 not started: re-projected") for line in lines)
+    assert recorded[-1] == result and any(len(r.jobs) == 2 and not r.solved[1:] for r in recorded)

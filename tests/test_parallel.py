@@ -73,3 +73,28 @@ def test_a_port_that_is_not_ray_fails_within_the_timeout(monkeypatch):
             exhaustive(get_system("cartpole"), backend="ray", address=f"127.0.0.1:{port}")
     finally:
         server.close()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_task_admit_refuses_is_neither_run_nor_yielded_and_admit_sees_the_results_before_it(workers):
+    consumed: list[int] = []
+    asked: list[tuple[int, int]] = []
+
+    def admit(index: int) -> bool:
+        asked.append((index, len(consumed)))
+        return index % 3 != 1
+
+    jobs = map_blocks(
+        _square_plus, list(range(9)), args=lambda t: (0,), workers=workers, ahead=1, admit=admit, oversubscribe=True
+    )
+    for index, value in jobs:
+        assert value == index * index
+        consumed.append(index)
+    assert sorted(consumed) == [0, 2, 3, 5, 6, 8]
+    assert [i for i, _ in asked] == list(range(9))  # each asked once, in order
+    # lazily: when a task is asked, at most `workers` admitted before it are still unconsumed
+    for index, seen in asked:
+        admitted_before = sum(i % 3 != 1 for i in range(index))
+        assert seen >= admitted_before - workers
+        if workers == 1:
+            assert seen == admitted_before

@@ -20,7 +20,7 @@ from .choose import Choice, choose
 from .config import DesignConfig
 from .report import write_report
 from .screen import ScreenStage, screen, screen_seconds
-from .solve import SolveStage, plan_solves, run_solves
+from .solve import SolveGuard, SolveStage, plan_solves, run_solves
 from .store import DesignFolder, design_fingerprint
 from .summary import summarise
 from .verify import Verification, simulator_of, verification_seconds, verification_starts, verify_policy
@@ -288,9 +288,10 @@ class _Run:
     def solve(self, cands: CandidateStage, budget: BudgetStage, scr: ScreenStage) -> SolveStage:
         from ..synthesis.time_model import projected_dp_seconds
 
-        if "solve" in self.stages:
-            stage = SolveStage.from_dict(self.stages["solve"])
-        else:
+        recorded = SolveStage.from_dict(self.stages["solve"]) if "solve" in self.stages else None
+        if recorded is not None and any(job.index is not None for job in recorded.jobs):
+            stage = recorded
+        else:  # planned afresh, also when a resumed run's every candidate was refused for time before
             heuristic = self._heuristic_tree()
             stage = plan_solves(
                 scr.order,
@@ -303,13 +304,10 @@ class _Run:
                 max_solves=self.config.max_solves,
                 heuristic_share=self.config.heuristic_share,
             )
+            if recorded is not None:
+                stage = stage.with_earlier(recorded)
             if not any(job.index is not None for job in stage.jobs):
-                first = scr.order[0]
-                raise ValueError(
-                    f"no candidate can be solved and flown in the {max(self.left(), 0):,.0f} s left of the budget (the "
-                    f"screen's first, candidate {first}, is projected at "
-                    f"{budget.of(first).projected_seconds * budget.slowdown:,.0f} s wall); raise --budget and resume"
-                )
+                self._nothing_to_solve(budget, scr)
             self.say(f"solve: planned {', '.join(j.label for j in stage.jobs)}")
             if stage.heuristic:
                 self.say(f"  heuristic reference {stage.heuristic}")
@@ -318,7 +316,16 @@ class _Run:
         heuristic = self._heuristic_tree()
         if heuristic is not None:
             trees["heuristic"] = heuristic
-        return run_solves(
+        flight = self._verify_one() * budget.slowdown
+        guard = SolveGuard(
+            self.left,
+            slowdown=budget.slowdown,
+            lanes=self.lanes,
+            verify_seconds=flight,
+            reserve=flight,  # the joint LQR's flight
+            finished=[(job, stage.result(job.label)) for job in stage.jobs if stage.result(job.label) is not None],
+        )
+        stage = run_solves(
             self.system,
             stage,
             trees,
@@ -330,6 +337,18 @@ class _Run:
             save=lambda job, policy: self.folder.save_policy(job.file, policy),
             record=lambda s: self.store("solve", s),
             say=self.say,
+            guard=guard,
+        )
+        if not any(job.index is not None for job in stage.jobs):
+            self._nothing_to_solve(budget, scr)
+        return stage
+
+    def _nothing_to_solve(self, budget: BudgetStage, scr: ScreenStage) -> None:
+        first = scr.order[0]
+        raise ValueError(
+            f"no candidate can be solved and flown in the {max(self.left(), 0):,.0f} s left of the budget (the "
+            f"screen's first, candidate {first}, is projected at "
+            f"{budget.of(first).projected_seconds * budget.slowdown:,.0f} s wall); raise --budget and resume"
         )
 
     def verify(self, cands: CandidateStage, solve: SolveStage) -> dict[str, Verification]:

@@ -1,10 +1,14 @@
 """Stage 4, solve: plan which candidates to solve (the screen's order, as many as the time left holds on the
 workers, each policy then verified) and solve them as local processes or Ray tasks (:func:`~decomp_gym.solve_batch`),
-each policy written as soon as it is done."""
+each policy written as soon as it is done. As each planned solve's turn comes it is projected again at the pace the
+run's solves have kept (:class:`SolveGuard`), so that a time model that was optimistic for this machine or these
+nodes does not carry the run past its budget."""
 
 from __future__ import annotations
 
 import heapq
+import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -13,7 +17,16 @@ from ..systems.problem import ControlProblem
 from ..tree import InputTree
 from .records import Record
 
-__all__ = ["HEURISTIC_FILE", "SolveJob", "SolveStage", "Solved", "candidate_file", "plan_solves", "run_solves"]
+__all__ = [
+    "HEURISTIC_FILE",
+    "SolveGuard",
+    "SolveJob",
+    "SolveStage",
+    "Solved",
+    "candidate_file",
+    "plan_solves",
+    "run_solves",
+]
 
 
 @dataclass(frozen=True)
@@ -97,6 +110,20 @@ class SolveStage(Record):
         rest = tuple(s for s in self.solved if s.label != solved.label)
         return SolveStage(self.jobs, self.left_out, self.heuristic, rest + (solved,))
 
+    def with_earlier(self, earlier: SolveStage) -> SolveStage:
+        """A copy that keeps ``earlier``'s finished solves of the jobs planned here (a plan made again)."""
+        labels = {j.label for j in self.jobs}
+        return SolveStage(
+            self.jobs, self.left_out, self.heuristic, tuple(s for s in earlier.solved if s.label in labels)
+        )
+
+    def without(self, job: SolveJob, reason: str) -> SolveStage:
+        """A copy with ``job`` taken out of the plan, left out for ``reason`` (the heuristic: not solved)."""
+        jobs = tuple(j for j in self.jobs if j.label != job.label)
+        if job.index is None:
+            return SolveStage(jobs, self.left_out, f"not solved: {reason}", self.solved)
+        return SolveStage(jobs, self.left_out + ((job.index, reason),), self.heuristic, self.solved)
+
 
 def candidate_file(index: int) -> str:
     """The policy file of candidate ``index``, relative to the design's folder."""
@@ -168,6 +195,95 @@ def plan_solves(
     return SolveStage(tuple(jobs), tuple(left_out), note)
 
 
+class SolveGuard:
+    """Decides, as each planned solve's turn comes, whether it still fits the budget at the pace of this run.
+
+    The plan projects every solve by the time model times the machine's load (``slowdown``). Once solves finish,
+    their measured seconds over their projected ones is the pace that holds for this machine and these nodes
+    (at least the elapsed over projected seconds of each solve still running). Both ratios start from the plan's
+    ``slowdown`` as if ``prior_seconds`` of projected solving had kept it, so that a solve of a second, whose
+    fixed costs the model may miss by a factor, cannot move the pace of solves of an hour. A solve is started
+    only when, at that pace, it and the solves running end, and every policy solved by then is flown
+    (``verify_seconds`` each, ``lanes`` at a time, after ``reserve`` seconds for the references), within the
+    seconds ``left()`` of the run.
+
+    Parameters
+    ----------
+    left : callable
+        Wall seconds left of the run's budget, now.
+    slowdown : float
+        The pace before any solve has finished.
+    lanes : int
+        Solves (and flights) that run at once.
+    verify_seconds : float
+        Wall seconds of flying one policy.
+    reserve : float
+        Wall seconds kept for flying the references.
+    finished : sequence of (SolveJob, Solved)
+        Solves finished before (a resumed run), which set the pace too.
+    prior_seconds : float
+        The weight of the plan's pace, in projected seconds.
+    clock : callable
+        Monotonic seconds (``time.perf_counter``).
+    """
+
+    def __init__(
+        self,
+        left: Callable[[], float],
+        *,
+        slowdown: float,
+        lanes: int,
+        verify_seconds: float,
+        reserve: float,
+        finished: Sequence[tuple[SolveJob, Solved]] = (),
+        prior_seconds: float = 60.0,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.left, self.slowdown, self.lanes, self.prior = left, slowdown, max(1, int(lanes)), prior_seconds
+        self.verify_seconds, self.reserve, self.clock = verify_seconds, reserve, clock
+        self.projected = sum(job.projected_seconds for job, _ in finished)
+        self.measured = sum(done.seconds for _, done in finished)
+        self.done = len(finished)
+        self.running: dict[str, tuple[float, float]] = {}
+
+    def pace(self) -> float:
+        """Measured over projected DP seconds so far, at least each running solve's elapsed over projected
+        seconds, both drawn to ``slowdown`` by ``prior_seconds``."""
+        pace = self._ratio(self.measured, self.projected)
+        now = self.clock()
+        for started, projected in self.running.values():
+            pace = max(pace, self._ratio(now - started, projected))
+        return pace
+
+    def _ratio(self, measured: float, projected: float) -> float:
+        return (measured + self.slowdown * self.prior) / max(projected + self.prior, 1e-12)
+
+    def refusal(self, job: SolveJob) -> str | None:
+        """Why ``job`` cannot start now (``None`` when it can; it is then counted as running)."""
+        pace, now = self.pace(), self.clock()
+        ends = [job.projected_seconds * pace] + [
+            started + projected * pace - now for started, projected in self.running.values()
+        ]
+        policies = self.done + len(self.running) + 1
+        needed = max(ends) + self.reserve + math.ceil(policies / self.lanes) * self.verify_seconds
+        left = self.left()
+        if needed > left:
+            return (
+                f"re-projected at {job.projected_seconds * pace:,.0f} s wall at this run's pace ({pace:.2f}x the "
+                f"time model's {job.projected_seconds:,.0f} s), which with the solves running and flying "
+                f"{policies} policies needs {needed:,.0f} s of the {max(left, 0):,.0f} s left"
+            )
+        self.running[job.label] = (now, job.projected_seconds)
+        return None
+
+    def finish(self, job: SolveJob, seconds: float) -> None:
+        """Count ``job``'s measured ``seconds`` in the pace."""
+        self.running.pop(job.label, None)
+        self.projected += job.projected_seconds
+        self.measured += seconds
+        self.done += 1
+
+
 def run_solves(
     system: ControlProblem,
     stage: SolveStage,
@@ -181,9 +297,11 @@ def run_solves(
     save: Callable[[SolveJob, object], None],
     record: Callable[[SolveStage], None],
     say: Callable[[str], None],
+    guard: SolveGuard | None = None,
 ) -> SolveStage:
     """Solve the jobs of ``stage`` not yet solved, all with ``options`` and ``seed``; ``save(job, policy)`` writes
-    each policy as it finishes, then ``record(stage)`` the stage with it. Returns the stage with the new solves.
+    each policy as it finishes, then ``record(stage)`` the stage with it. A job the ``guard`` refuses when its turn
+    comes is taken out of the plan and left out with the guard's reason. Returns the stage with the new solves.
 
     Raises
     ------
@@ -197,9 +315,22 @@ def run_solves(
     if not todo:
         return stage
     state = {"stage": stage}
+    refused: set[int] = set()
+
+    def admit(position: int) -> bool:
+        job = todo[position]
+        reason = None if guard is None else guard.refusal(job)
+        if reason is not None:
+            refused.add(position)
+            state["stage"] = state["stage"].without(job, reason)
+            record(state["stage"])
+            say(f"solve: {job.label} not started: {reason}")
+        return reason is None
 
     def finished(position: int, policy) -> None:
         job = todo[position]
+        if guard is not None:
+            guard.finish(job, policy.seconds)
         save(job, policy)
         nodes = policy.summary()
         solved = Solved(
@@ -209,7 +340,7 @@ def run_solves(
         record(state["stage"])
         done = len(state["stage"].solved)
         say(
-            f"solve {done}/{len(stage.jobs)}: {job.label} in {policy.seconds:.1f} s "
+            f"solve {done}/{len(state['stage'].jobs)}: {job.label} in {policy.seconds:.1f} s "
             f"(projected {job.projected_seconds:.1f} s), {solved.converged}/{solved.nodes} nodes converged"
         )
 
@@ -222,8 +353,9 @@ def run_solves(
         address=address,
         workers=workers,
         on_policy=finished,
+        admit=admit,
         **options,
     )
-    if any(p is None for p in policies):
+    if any(p is None for i, p in enumerate(policies) if i not in refused):
         raise KeyboardInterrupt
     return state["stage"]
