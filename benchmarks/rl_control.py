@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -277,13 +278,14 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point,
     vec = make_vec_env(learner_env, n_envs=n_envs, seed=args.seed, env_kwargs=options)
     vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=settings["gamma"])
     cls = PPO if algo == "ppo" else SAC
-    model = cls("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0, **settings)
+    model = cls("MlpPolicy", vec, seed=args.seed, device="cpu", verbose=0, **with_schedules(settings))
     model.set_logger(in_memory_logger())
 
     def act(obs):
         return model.predict(vec.normalize_obs(np.asarray(obs, dtype=np.float32)), deterministic=True)[0]
 
     curve: list[dict] = []
+    best: dict = {}
     stem = Path(args.out) / f"{algo}_{robot}"
     every = max(1, timesteps // args.evals)
     clock = {"train": 0.0, "since": time.perf_counter()}
@@ -304,6 +306,9 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point,
                 point["train_wall_s"] = round(clock["train"], 1)
                 curve.append(point)
                 _save(model, vec, stem)
+                if not best or (point["success"], point["mean_return"]) > (best["success"], best["mean_return"]):
+                    best.update(_snapshot(model, vec), success=point["success"], mean_return=point["mean_return"])
+                    best["steps"] = point["steps"]
                 on_point(point, curve)
                 clock["since"] = time.perf_counter()
             return True
@@ -326,7 +331,47 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point,
     if not interrupted:
         result["final"] = evaluate(lambda: table_env(env_id), act, args.episodes)
     result["model"] = str(_save(model, vec, stem))
+    if not interrupted and best and best["steps"] != curve[-1]["steps"]:
+        # the curve's best point, as an evaluation callback keeps it, flown from the table's (other) starts
+        model.policy.load_state_dict(best["policy"])
+        mean, var = best["obs_mean"], best["obs_var"]
+
+        def act_best(obs):
+            scaled = np.clip(
+                (np.asarray(obs, dtype=np.float64) - mean) / np.sqrt(var + vec.epsilon), -vec.clip_obs, vec.clip_obs
+            )
+            return model.predict(scaled.astype(np.float32), deterministic=True)[0]
+
+        result["best"] = {"steps": best["steps"], **evaluate(lambda: table_env(env_id), act_best, args.episodes)}
     return result
+
+
+def with_schedules(settings: dict) -> dict:
+    """``settings`` with RL Zoo's ``"lin_X"`` values of ``learning_rate`` and ``clip_range`` as SB3 schedules
+    (linear from X to 0 over the training)."""
+    out = dict(settings)
+    for key in ("learning_rate", "clip_range"):
+        value = out.get(key)
+        if isinstance(value, str):
+            try:
+                start = float(value.removeprefix("lin_")) if value.startswith("lin_") else math.nan
+            except ValueError:
+                start = math.nan
+            if not (start > 0 and math.isfinite(start)):
+                raise ValueError(f"{key} must be a number or 'lin_X' (linear from X > 0 to 0), got {value!r}")
+            out[key] = lambda progress, start=start: progress * start
+    return out
+
+
+def _snapshot(model, vec) -> dict:
+    """The policy's weights and the observation normaliser's statistics now (copies)."""
+    import copy
+
+    return {
+        "policy": copy.deepcopy(model.policy.state_dict()),
+        "obs_mean": np.array(vec.obs_rms.mean, dtype=np.float64),
+        "obs_var": np.array(vec.obs_rms.var, dtype=np.float64),
+    }
 
 
 def _save(model, vec, stem: Path) -> Path:
@@ -413,8 +458,11 @@ def main(argv: list[str] | None = None) -> int:
         ppo.update(SMALLEST_PPO)
         sac.update(SMALLEST_SAC)
     try:
-        for text in args.option:
-            _override({"ppo": dict(ppo), "sac": dict(sac)}, text)  # checked once here, applied per robot below
+        for text in args.option:  # checked once here, applied per robot below
+            checked = {"ppo": dict(ppo), "sac": dict(sac)}
+            _override(checked, text)
+            for values in checked.values():
+                with_schedules(values)
     except ValueError as exc:
         print(f"rl_control: {exc}", file=sys.stderr)
         return 2
@@ -460,6 +508,10 @@ def main(argv: list[str] | None = None) -> int:
                     entry["training"][algo] = run
                     if "final" in run:
                         entry["rows"][f"{algo.upper()} after {run['steps']:,} steps"] = run["final"]
+                    if "best" in run:
+                        entry["rows"][f"{algo.upper()} at its best curve point, {run['best']['steps']:,} steps"] = {
+                            k: v for k, v in run["best"].items() if k != "steps"
+                        }
                     if run["interrupted"]:
                         raise KeyboardInterrupt
                 _report(robot, entry, out)

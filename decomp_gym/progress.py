@@ -156,7 +156,7 @@ def progress_bar(
         bar.close()
 
 
-def solve_progress_lines(prefix: str = "", every: float = 10.0, file=None) -> Callable[[SolveProgress], None]:
+def solve_progress_lines(prefix: str = "", every: float = LINE_SECONDS, file=None) -> Callable[[SolveProgress], None]:
     """A ``progress`` callback of :func:`~decomp_gym.synthesis.solve` that prints a line per finished node, and
     per iteration once ``every`` seconds have passed since the last line, so that a long solve read from a log,
     or stopped by hand, says how far it got.

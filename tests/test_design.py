@@ -494,7 +494,15 @@ def test_the_guard_refuses_a_solve_that_the_run_s_pace_would_carry_past_the_budg
     from decomp_gym.workflow.solve import SolveGuard, SolveJob
 
     now, left = [0.0], [1000.0]
-    guard = SolveGuard(lambda: left[0], slowdown=1.0, lanes=2, verify_seconds=10.0, reserve=5.0, clock=lambda: now[0])
+    guard = SolveGuard(
+        lambda: left[0],
+        slowdown=1.0,
+        lanes=2,
+        verify_seconds=10.0,
+        reserve=5.0,
+        prior_seconds=60.0,
+        clock=lambda: now[0],
+    )
     first, second = SolveJob("candidate 1", 1, 440.0, "a"), SolveJob("candidate 2", 2, 440.0, "b")
     assert guard.refusal(first) is None and guard.refusal(second) is None  # 440 + 5 + 10 <= 1000
     now[0], left[0] = 680.0, 320.0
@@ -508,10 +516,11 @@ def test_the_guard_refuses_a_solve_that_the_run_s_pace_would_carry_past_the_budg
     # the running one, 440 s projected, has run 680 s: its elapsed over projected holds the pace up
     guard.finish(SolveJob("candidate 4", 4, 100.0, "d"), 100.0)
     assert guard.pace() == pytest.approx((680 + 60) / (440 + 60))
-    # a solve of a second cannot move the pace of solves of minutes: drawn to the plan's by a minute's weight
+    # a solve of a second that compiled the kernels for 18 s cannot move the pace of solves of minutes: drawn to
+    # the plan's by two minutes' weight (the default)
     quick = SolveGuard(lambda: 100.0, slowdown=1.0, lanes=1, verify_seconds=0.0, reserve=0.0, clock=lambda: 0.0)
-    quick.finish(SolveJob("heuristic", None, 0.5, "h"), 1.5)
-    assert quick.pace() == pytest.approx(61.5 / 60.5)
+    quick.finish(SolveJob("heuristic", None, 0.3, "h"), 18.6)
+    assert quick.pace() == pytest.approx(138.6 / 120.3)
 
 
 def test_a_solve_refused_when_its_turn_comes_is_left_out_and_the_others_are_solved(registered):

@@ -159,3 +159,14 @@ def test_the_manuals_training_example_runs(capsys, tmp_path, monkeypatch):
     )
     out = capsys.readouterr().out
     assert "PPO (" in out and "LQR (" in out
+
+
+def test_rl_zoo_linear_schedules_go_from_their_value_to_zero_and_bad_ones_exit_2(tmp_path, capsys):
+    rl = _script()
+    settings = rl.with_schedules({"learning_rate": "lin_3e-4", "clip_range": 0.2, "gamma": 0.99})
+    assert settings["clip_range"] == 0.2 and settings["gamma"] == 0.99
+    # SB3 calls a schedule with the progress remaining: 1 at the start, 0 at the end
+    assert [settings["learning_rate"](p) for p in (1.0, 0.5, 0.0)] == pytest.approx([3e-4, 1.5e-4, 0.0])
+    for bad in ("ppo.learning_rate=lin_x", "ppo.clip_range=cosine", "ppo.learning_rate=lin_-1"):
+        assert rl.main(["-o", bad, "--out", str(tmp_path)]) == 2
+        assert "must be a number or 'lin_X'" in capsys.readouterr().err

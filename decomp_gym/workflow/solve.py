@@ -202,10 +202,10 @@ class SolveGuard:
     their measured seconds over their projected ones is the pace that holds for this machine and these nodes
     (at least the elapsed over projected seconds of each solve still running). Both ratios start from the plan's
     ``slowdown`` as if ``prior_seconds`` of projected solving had kept it, so that a solve of a second, whose
-    fixed costs the model may miss by a factor, cannot move the pace of solves of an hour. A solve is started
-    only when, at that pace, it and the solves running end, and every policy solved by then is flown
-    (``verify_seconds`` each, ``lanes`` at a time, after ``reserve`` seconds for the references), within the
-    seconds ``left()`` of the run.
+    fixed costs the model leaves out (a worker's first solve compiles the kernels, tens of seconds), cannot move
+    the pace of solves of an hour. A solve is started only when, at that pace, it and the solves running end,
+    and every policy solved by then is flown (``verify_seconds`` each, ``lanes`` at a time, after ``reserve``
+    seconds for the references), within the seconds ``left()`` of the run.
 
     Parameters
     ----------
@@ -236,7 +236,7 @@ class SolveGuard:
         verify_seconds: float,
         reserve: float,
         finished: Sequence[tuple[SolveJob, Solved]] = (),
-        prior_seconds: float = 60.0,
+        prior_seconds: float = 120.0,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.left, self.slowdown, self.lanes, self.prior = left, slowdown, max(1, int(lanes)), prior_seconds
