@@ -19,7 +19,9 @@ starts (uniform in ``state_bounds`` clipped to ``limits``), with SB3 on the CPU 
   batches of 256, ``learning_starts = 10,000``, one gradient step per env step).
 - Per robot, :data:`ROBOT_CONFIG` changes these. The quadcopter's PPO trains with ``gamma = 0.995`` and
   ``gae_lambda = 0.98`` (its slowest loop, the horizontal velocity through the tilt, takes seconds), an initial
-  action std of 0.14 (``log_std_init = -2``) and the reward shaped by :class:`decomp_gym.envs.ToleranceBonus`
+  action std of 0.14 (``log_std_init = -2``), a 128-128 MLP, 4,096 steps a rollout (``n_steps = 512`` on each
+  of the 8 envs), a learning rate decaying linearly from 3e-4 to 0 (RL Zoo's ``"lin_3e-4"``, so the late policy
+  settles instead of wandering off the tolerance) and the reward shaped by :class:`decomp_gym.envs.ToleranceBonus`
   (0.5 per physics step with every state in its goal tolerance, a tenth for each). The env's
   ``discount`` is always the learner's ``gamma``, so its discounted leaving charge keeps staying above leaving.
 
@@ -107,11 +109,18 @@ STEPS_PER_SECOND = {"ppo": 200.0, "sac": 30.0}
 #: steps but settles off the goal tolerance (a height, yaw or drift offset that the quadratic cost hardly pays
 #: for), so it trains on :class:`decomp_gym.envs.ToleranceBonus` (0.5 per physics step for all states in their
 #: tolerance, a share for each) with a lower initial action noise (``log_std_init = -2``, std 0.14 on actions in
-#: [-1, 1]). Returns and success are always the env's own.
+#: [-1, 1]); a wider net, longer rollouts and a decaying learning rate hold the precision once it is reached.
+#: Returns and success are always the env's own.
 ROBOT_CONFIG = {
     "quadcopter": {
         "tolerance_bonus": 0.5,
-        "ppo": {"gamma": 0.995, "gae_lambda": 0.98, "policy_kwargs": {"log_std_init": -2.0}},
+        "ppo": {
+            "gamma": 0.995,
+            "gae_lambda": 0.98,
+            "n_steps": 512,
+            "learning_rate": "lin_3e-4",
+            "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -2.0},
+        },
     },
 }
 

@@ -111,7 +111,10 @@ def test_the_quadcopters_configuration_shapes_the_learner_and_not_the_table(tmp_
     args = rl._parser().parse_args(["--robots", "quadcopter", "-o", "ppo.learning_rate=1e-4"])
     settings, shaping = rl.robot_settings("quadcopter", "ppo", rl.PPO_SETTINGS, args)
     assert settings["gamma"] == 0.995 and settings["gae_lambda"] == 0.98 and settings["learning_rate"] == 1e-4
-    assert settings["policy_kwargs"] == {"net_arch": [64, 64], "log_std_init": -2.0}
+    assert settings["n_steps"] == 512
+    assert settings["policy_kwargs"] == {"net_arch": [128, 128], "log_std_init": -2.0}
+    default = rl.robot_settings("quadcopter", "ppo", rl.PPO_SETTINGS, rl._parser().parse_args([]))[0]
+    assert rl.with_schedules(default)["learning_rate"](0.5) == pytest.approx(1.5e-4)
     assert shaping == {"tolerance_bonus": 0.5, "all_states_bonus": 0.0}
     assert rl.PPO_SETTINGS["gamma"] == 0.99 and "log_std_init" not in rl.PPO_SETTINGS["policy_kwargs"]
     env = rl.learner_env("PolicyDecomp-Quadcopter-v0", discount=settings["gamma"], **shaping)
