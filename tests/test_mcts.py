@@ -465,8 +465,11 @@ def test_paper_variant_results_are_unchanged(case):
     result = mcts_search(system, Budget(evals=case["evals"]), seed=case["seed"], variant="paper", **case["options"])
     assert result.unique == case["unique"] and result.settings["nodes"] == case["nodes"]
     assert (result.settings["rollouts"], result.settings["selections"]) == (case["rollouts"], case["selections"])
-    assert [[p.evals, p.best_fitness] for p in result.curve] == case["curve"]
-    assert [[b.tree.notation(system), b.fitness] for b in result.best] == case["best"]
+    # the decisions exactly; the fitnesses to rounding, whose last bits differ between CPUs' vector units
+    assert [p.evals for p in result.curve] == [evals for evals, _ in case["curve"]]
+    assert [p.best_fitness for p in result.curve] == pytest.approx([f for _, f in case["curve"]], rel=1e-12)
+    assert [b.tree.notation(system) for b in result.best] == [name for name, _ in case["best"]]
+    assert [b.fitness for b in result.best] == pytest.approx([f for _, f in case["best"]], rel=1e-12)
 
 
 def test_mix_draws_that_share_of_each_batch_uniformly_from_the_rest_of_the_order():
