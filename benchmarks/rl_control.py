@@ -316,8 +316,7 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point,
                 curve.append(point)
                 _save(model, vec, stem)
                 if not best or (point["success"], point["mean_return"]) > (best["success"], best["mean_return"]):
-                    best.update(_snapshot(model, vec), success=point["success"], mean_return=point["mean_return"])
-                    best["steps"] = point["steps"]
+                    best.update(_snapshot(model, vec), **{k: point[k] for k in ("success", "mean_return", "steps")})
                 on_point(point, curve)
                 clock["since"] = time.perf_counter()
             return True
@@ -343,15 +342,8 @@ def train(algo: str, robot: str, timesteps: int, args, settings: dict, on_point,
     if not interrupted and best and best["steps"] != curve[-1]["steps"]:
         # the curve's best point, as an evaluation callback keeps it, flown from the table's (other) starts
         model.policy.load_state_dict(best["policy"])
-        mean, var = best["obs_mean"], best["obs_var"]
-
-        def act_best(obs):
-            scaled = np.clip(
-                (np.asarray(obs, dtype=np.float64) - mean) / np.sqrt(var + vec.epsilon), -vec.clip_obs, vec.clip_obs
-            )
-            return model.predict(scaled.astype(np.float32), deterministic=True)[0]
-
-        result["best"] = {"steps": best["steps"], **evaluate(lambda: table_env(env_id), act_best, args.episodes)}
+        vec.obs_rms = best["obs_rms"]
+        result["best"] = {"steps": best["steps"], **evaluate(lambda: table_env(env_id), act, args.episodes)}
     return result
 
 
@@ -373,14 +365,10 @@ def with_schedules(settings: dict) -> dict:
 
 
 def _snapshot(model, vec) -> dict:
-    """The policy's weights and the observation normaliser's statistics now (copies)."""
+    """The policy's weights and the observation normaliser's running statistics now (copies)."""
     import copy
 
-    return {
-        "policy": copy.deepcopy(model.policy.state_dict()),
-        "obs_mean": np.array(vec.obs_rms.mean, dtype=np.float64),
-        "obs_var": np.array(vec.obs_rms.var, dtype=np.float64),
-    }
+    return {"policy": copy.deepcopy(model.policy.state_dict()), "obs_rms": copy.deepcopy(vec.obs_rms)}
 
 
 def _save(model, vec, stem: Path) -> Path:

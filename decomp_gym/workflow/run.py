@@ -323,7 +323,7 @@ class _Run:
             lanes=self.lanes,
             verify_seconds=flight,
             reserve=flight,  # the joint LQR's flight
-            finished=[(job, stage.result(job.label)) for job in stage.jobs if stage.result(job.label) is not None],
+            finished=[(job, done) for job in stage.jobs if (done := stage.result(job.label)) is not None],
         )
         stage = run_solves(
             self.system,
